@@ -1,0 +1,37 @@
+# Two entry points for a fresh machine: `make run` (server with the shipped model on SQLite)
+# and `make test` (ruff + every test). Both create .venv when absent.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+HOST ?= 127.0.0.1
+PORT ?= 8000
+
+.PHONY: run test lint bench clean
+
+$(PY):
+	python3 -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+
+$(VENV)/.runtime: pyproject.toml | $(PY)
+	$(PIP) install -q -e .
+	touch $@
+
+$(VENV)/.dev: pyproject.toml | $(PY)
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[train,dev]'
+	touch $@ $(VENV)/.runtime
+
+run: $(VENV)/.runtime
+	$(VENV)/bin/groundrisk serve --host $(HOST) --port $(PORT)
+
+lint: $(VENV)/.dev
+	$(VENV)/bin/ruff check app tests bench
+
+test: lint
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.dev
+	$(PY) bench/inference.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,249 @@
+"""The ``groundrisk`` command line: serve, db, predict, evaluate, train, export.
+
+Errors with an input file print one line naming the file, the other files are still processed, and
+the exit code is 2. Heavy imports (torch, the web stack) happen inside the subcommand that needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_INPUT_ERROR = 2
+
+
+def _err(msg: str) -> None:
+    print(f"error: {msg}", file=sys.stderr)
+
+
+def _progress(i: int, n: int, name: str, error: str | None, extra: str = "") -> None:
+    status = f"error: {error}" if error else extra
+    print(f"[{i}/{n}] {name} {status}".rstrip(), file=sys.stderr, flush=True)
+
+
+def _segmenter(args):
+    from app.ml.segmenter import Segmenter
+    from app.ml.shipped import resolve_model
+
+    return Segmenter.from_path(resolve_model(args.model), threads=args.threads, backend=args.backend,
+                               policy=args.policy, tile_scale=args.tile_scale)
+
+
+def _table(args):
+    from app.risk.tables import default_table, load_table
+
+    return load_table(args.risk_table) if args.risk_table else default_table()
+
+
+def cmd_predict(args) -> int:
+    from app.imaging import ImageError, read_image
+    from app.prediction import Dilation, assess, summary, write_outputs
+
+    if (args.dilate_level is None) != (args.dilate_px is None):
+        _err("--dilate-level and --dilate-px go together")
+        return EXIT_INPUT_ERROR
+    dilation = Dilation(args.dilate_level, args.dilate_px) if args.dilate_px is not None else None
+    segmenter, table = _segmenter(args), _table(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    stems: set[str] = set()
+    for i, name in enumerate(args.images, 1):
+        path = Path(name)
+        try:
+            image = read_image(path)
+        except ImageError as exc:
+            failed += 1
+            _progress(i, len(args.images), path.name, str(exc))
+            continue
+        stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
+        stems.add(stem)
+        result = assess(image, segmenter, table, dilation)
+        info = summary(result, segmenter, table, str(path), dilation)
+        write_outputs(image, result, out, stem, info, alpha=args.alpha)
+        total = sum(result.timings_ms.values())
+        _progress(i, len(args.images), path.name, None, f"ok {total:.0f} ms, max level {info['max_level']}")
+    return EXIT_INPUT_ERROR if failed else 0
+
+
+def cmd_evaluate(args) -> int:
+    from app.evaluation import evaluate, find_pairs, format_summary, report, write_plots
+
+    images, labels = Path(args.images), Path(args.labels)
+    for d in (images, labels):
+        if not d.is_dir():
+            _err(f"{d}: not a directory")
+            return EXIT_INPUT_ERROR
+    stems = None
+    if args.split:
+        stems = [s.strip() for s in Path(args.split).read_text().splitlines() if s.strip()]
+    pairs = find_pairs(images, labels, stems)
+    if args.limit:
+        pairs = pairs[: args.limit]
+    if not pairs:
+        _err(f"no image in {images} has a label of the same stem in {labels}")
+        return EXIT_INPUT_ERROR
+    segmenter, table = _segmenter(args), _table(args)
+    state = evaluate(pairs, segmenter, on_progress=lambda i, n, name, e: _progress(i, n, name, e))
+    if not state.images:
+        _err("no image could be evaluated")
+        return EXIT_INPUT_ERROR
+    result = report(state, table, segmenter)
+    print(format_summary(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    if args.plots:
+        write_plots(result, Path(args.plots))
+    return EXIT_INPUT_ERROR if state.errors else 0
+
+
+def cmd_train(args) -> int:
+    from app.training.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        data_root=args.data, train_split=args.train_split, val_split=args.val_split, out_dir=args.out,
+        arch=args.arch, pretrained=args.pretrained if args.pretrained else args.arch == "lite0-segformer",
+        input_w=args.width, input_h=args.height, crop=args.crop, batch=args.batch, lr=args.lr,
+        epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
+        seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
+        dice_weight=args.dice_weight, rare_prob=args.rare_prob,
+    )
+    result = train(cfg)
+    best = result["best"] or {}
+    print(json.dumps({"epochs": result["epochs"], "minutes": result["minutes"],
+                      "best_class_miou": best.get("classes", {}).get("miou"),
+                      "best_risk_miou": best.get("risk", {}).get("miou"), "out": args.out}))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from app.imaging import read_image
+    from app.training.export import export_checkpoint
+
+    samples = [read_image(p) for p in args.sample] if args.sample else []
+    metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
+    card, check = export_checkpoint(args.checkpoint, args.out, args.name, args.version, samples, metrics)
+    print(json.dumps({"onnx": str(args.out), "sha256": card.sha256, "parity": check}))
+    if samples and check["argmax_agreement"] < 0.999:
+        _err(f"ONNX Runtime and torch disagree on {1 - check['argmax_agreement']:.2%} of pixels")
+        return 1
+    return 0
+
+
+def cmd_serve(args) -> int:
+    from app.config import Settings
+    from app.main import run_server
+
+    run_server(Settings.from_env(host=args.host, port=args.port, data_dir=args.data_dir))
+    return 0
+
+
+def cmd_db(args) -> int:
+    from app.config import Settings
+    from app.db import upgrade
+
+    settings = Settings.from_env(data_dir=args.data_dir)
+    upgrade(settings.database_url)
+    print(f"database at {settings.database_url} is up to date")
+    return 0
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", help="ONNX model file (default: $GROUNDRISK_MODEL, else the shipped model)")
+    p.add_argument("--risk-table", help="class-to-risk table JSON (default: the paper's)")
+    p.add_argument("--threads", type=int, help="inference threads (default: all cores, at most 8)")
+    p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
+    p.add_argument("--policy", choices=("downscale", "tile"), default="downscale",
+                   help="large images: fit into the model's working size, or overlapping tiles")
+    p.add_argument("--tile-scale", type=float, default=1.0, help="with --policy tile: resize factor before tiling")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="groundrisk", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("serve", help="run the web app")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--data-dir", help="where the database and files live (default $GROUNDRISK_DATA_DIR or ./data)")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("db", help="database maintenance")
+    p.add_argument("action", choices=("upgrade",))
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_db)
+
+    p = sub.add_parser("predict", help="class, risk and confidence maps for images")
+    p.add_argument("images", nargs="+")
+    p.add_argument("--out", required=True)
+    _model_args(p)
+    p.add_argument("--dilate-level", type=int, help="dilate levels >= K ...")
+    p.add_argument("--dilate-px", type=int, help="... by R pixels (safety margin)")
+    p.add_argument("--alpha", type=float, default=0.5, help="overlay opacity of the risk colours")
+    p.set_defaults(func=cmd_predict)
+
+    p = sub.add_parser("evaluate", help="metrics against id labels")
+    p.add_argument("--images", required=True)
+    p.add_argument("--labels", required=True)
+    p.add_argument("--split", help="file of stems to evaluate (e.g. val.txt)")
+    p.add_argument("--limit", type=int, help="only the first N pairs")
+    p.add_argument("--json", help="write the metrics JSON here")
+    p.add_argument("--plots", help="write confusion-matrix and IoU plots into this directory")
+    _model_args(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("train", help="train a segmentation model (needs the [train] extra)")
+    p.add_argument("--data", default="../shared/data/sdd", help="SDD root with images/, labels/, train.txt, val.txt")
+    p.add_argument("--train-split")
+    p.add_argument("--val-split")
+    p.add_argument("--out", default="runs/train", help="checkpoints, log and summary go here")
+    p.add_argument("--arch", default="lite0-segformer", choices=("lite0-segformer", "mit-b0", "mit-b1"))
+    p.add_argument("--pretrained", help="local HF SegFormer checkpoint directory (mit-* only)")
+    p.add_argument("--width", type=int, default=768, help="working width of a whole landscape image")
+    p.add_argument("--height", type=int, default=512)
+    p.add_argument("--crop", type=int, default=384)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=6e-4)
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--max-minutes", type=float, default=60.0)
+    p.add_argument("--threads", type=int)
+    p.add_argument("--fp32", action="store_true", help="disable bf16 autocast")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--limit-train", type=int)
+    p.add_argument("--limit-val", type=int)
+    p.add_argument("--dice-weight", type=float, default=0.5)
+    p.add_argument("--rare-prob", type=float, default=0.6, help="share of crops centred on rare classes")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("export", help="checkpoint -> ONNX + model card, with a torch/ORT parity check")
+    p.add_argument("checkpoint")
+    p.add_argument("--out", required=True, help="ONNX file to write (the card goes beside it)")
+    p.add_argument("--name", default="groundrisk-lite0")
+    p.add_argument("--version", default="1")
+    p.add_argument("--sample", nargs="*", help="images for the parity check")
+    p.add_argument("--metrics", help="metrics JSON (from evaluate) to put in the card")
+    p.set_defaults(func=cmd_export)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from app.ml.model_card import ModelCardError
+    from app.ml.shipped import ModelNotInstalled
+    from app.risk.tables import RiskTableError
+
+    try:
+        return args.func(args)
+    except (ModelNotInstalled, ModelCardError, RiskTableError) as exc:
+        _err(str(exc))
+        return EXIT_INPUT_ERROR
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

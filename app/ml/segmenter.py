@@ -1,0 +1,156 @@
+"""From an RGB image to per-pixel class ids and confidence at the image's own resolution.
+
+Size policy for images larger than the model's working size (``input`` in the model card):
+
+- ``downscale`` (default): the image is fitted into the working box (either orientation), padded to a
+  multiple of 32, run once; the 1/4-resolution logits are upsampled to the full image.
+- ``tile``: the image is first scaled by ``tile_scale`` (1.0 = native pixels), then covered by
+  working-size tiles overlapping by ``overlap``; each tile's logits are weighted by a window that
+  falls off towards its edges and blended into one 1/4-resolution logit canvas.
+
+In both, upsampling + softmax + argmax runs in horizontal bands of output rows, so memory stays
+bounded (about C x band x W floats) however large the image: a 6000x4000 image never materialises
+its full-resolution logits.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.ml.backends import Backend, OnnxBackend
+from app.ml.model_card import ModelCard, load_card
+from app.ml.processing import STRIDE, fit_size, normalize, pad_to_stride, resize_image
+
+POLICIES = ("downscale", "tile")
+BAND_ROWS = 128
+
+
+@dataclass
+class Segmentation:
+    class_ids: np.ndarray  # (H, W) uint8, SDD ids
+    confidence: np.ndarray  # (H, W) float32, softmax probability of the chosen class
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+def _vertical_weights(out_rows: np.ndarray, src_h: int, out_h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row indices and weights of bilinear (half-pixel) interpolation from src_h rows to out_h rows."""
+    sy = (out_rows + 0.5) * (src_h / out_h) - 0.5
+    sy = np.clip(sy, 0, src_h - 1)
+    y0 = np.floor(sy).astype(np.int64)
+    y1 = np.minimum(y0 + 1, src_h - 1)
+    return y0, y1, (sy - y0).astype(np.float32)
+
+
+def upsample_argmax(
+    logits: np.ndarray, width: int, height: int, band: int = BAND_ROWS
+) -> tuple[np.ndarray, np.ndarray]:
+    """(C, h, w) logits -> (height, width) uint8 ids and float32 softmax confidence, band by band.
+
+    Bilinear upsampling is separable: rows are interpolated in numpy, then columns by cv2.resize on
+    the band, which equals one 2-D bilinear resize with half-pixel centres.
+    """
+    c, h, w = logits.shape
+    ids = np.empty((height, width), dtype=np.uint8)
+    conf = np.empty((height, width), dtype=np.float32)
+    hwc = np.ascontiguousarray(logits.transpose(1, 2, 0), dtype=np.float32)  # (h, w, C)
+    for top in range(0, height, band):
+        rows = np.arange(top, min(top + band, height))
+        y0, y1, wy = _vertical_weights(rows, h, height)
+        part = hwc[y0] * (1 - wy)[:, None, None] + hwc[y1] * wy[:, None, None]  # (band, w, C)
+        part = cv2.resize(part, (width, len(rows)), interpolation=cv2.INTER_LINEAR)
+        if part.ndim == 2:
+            part = part[:, :, None]
+        top_id = part.argmax(axis=2)
+        best = np.take_along_axis(part, top_id[:, :, None], axis=2)
+        ids[rows] = top_id
+        conf[rows] = 1.0 / np.exp(part - best).sum(axis=2)
+    return ids, conf
+
+
+def _window(h: int, w: int) -> np.ndarray:
+    """(h, w) blending weights: 1 in the middle, linear ramps to a small floor at the tile's edges."""
+    def ramp(n: int) -> np.ndarray:
+        d = np.minimum(np.arange(n) + 0.5, n - np.arange(n) - 0.5) / (n / 4)
+        return np.clip(d, 0.05, 1.0).astype(np.float32)
+    return ramp(h)[:, None] * ramp(w)[None, :]
+
+
+def _tile_starts(length: int, tile: int, overlap: float) -> list[int]:
+    if length <= tile:
+        return [0]
+    step = max(STRIDE, int(tile * (1 - overlap)) // STRIDE * STRIDE)
+    starts = list(range(0, length - tile, step))
+    return starts + [length - tile]
+
+
+class Segmenter:
+    """Runs a model (through a backend) on whole images with a documented size policy."""
+
+    def __init__(self, backend: Backend, card: ModelCard, policy: str = "downscale", tile_scale: float = 1.0,
+                 overlap: float = 0.25, model_path: Path | None = None):
+        if policy not in POLICIES:
+            raise ValueError(f"unknown size policy {policy!r}; choose one of {', '.join(POLICIES)}")
+        self.backend, self.card, self.policy = backend, card, policy
+        self.tile_scale, self.overlap, self.model_path = tile_scale, overlap, model_path
+        self.num_classes = len(card.classes)
+
+    @classmethod
+    def from_path(cls, onnx_path: str | Path, threads: int | None = None, backend: str = "onnxruntime",
+                  **kwargs) -> Segmenter:
+        """Load ``onnx_path`` and its card (sha256 checked) with the named backend."""
+        card = load_card(onnx_path)
+        if backend == "onnxruntime":
+            be: Backend = OnnxBackend(onnx_path, threads)
+        elif backend == "torch":
+            from app.ml.backends import TorchBackend
+
+            be = TorchBackend(onnx_path, card.architecture, len(card.classes), threads)
+        else:
+            raise ValueError(f"unknown backend {backend!r} (onnxruntime or torch)")
+        return cls(be, card, model_path=Path(onnx_path), **kwargs)
+
+    def _forward(self, image: np.ndarray) -> np.ndarray:
+        """(h, w, 3) uint8 -> (C, ceil32(h)/4, ceil32(w)/4) logits cropped to the image's (h/4, w/4)."""
+        chw, (h, w) = pad_to_stride(normalize(image, self.card.mean_array, self.card.std_array))
+        logits = self.backend.run(chw[None])
+        return logits[:, : -(-h // 4), : -(-w // 4)]
+
+    def logits(self, image: np.ndarray) -> np.ndarray:
+        """1/4-resolution logits of the whole (policy-resized) image: (C, h', w')."""
+        height, width = image.shape[:2]
+        if self.policy == "downscale":
+            w, h = fit_size(width, height, self.card.input_width, self.card.input_height)
+            return self._forward(resize_image(image, w, h))
+        w, h = max(1, round(width * self.tile_scale)), max(1, round(height * self.tile_scale))
+        scaled = resize_image(image, w, h)
+        tw, th = (self.card.input_width, self.card.input_height) if w >= h else (self.card.input_height,
+                                                                                 self.card.input_width)
+        tw, th = min(tw, w), min(th, h)
+        lh, lw = -(-h // 4), -(-w // 4)
+        acc = np.zeros((self.num_classes, lh, lw), dtype=np.float32)
+        weight = np.zeros((lh, lw), dtype=np.float32)
+        for y in _tile_starts(h, th, self.overlap):
+            for x in _tile_starts(w, tw, self.overlap):
+                out = self._forward(scaled[y : y + th, x : x + tw])  # (C, th/4, tw/4)
+                win = _window(*out.shape[1:])
+                ys, xs = y // 4, x // 4
+                oh, ow = min(out.shape[1], lh - ys), min(out.shape[2], lw - xs)
+                acc[:, ys : ys + oh, xs : xs + ow] += out[:, :oh, :ow] * win[:oh, :ow]
+                weight[ys : ys + oh, xs : xs + ow] += win[:oh, :ow]
+        return acc / np.maximum(weight, 1e-6)
+
+    def predict(self, image: np.ndarray) -> Segmentation:
+        """Class ids and confidence for an (H, W, 3) uint8 RGB image, at (H, W)."""
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+        t0 = time.perf_counter()
+        logits = self.logits(image)
+        t1 = time.perf_counter()
+        ids, conf = upsample_argmax(logits, image.shape[1], image.shape[0])
+        t2 = time.perf_counter()
+        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3})

@@ -1,0 +1,30 @@
+"""Where the shipped model lives and how a user's ``--model`` choice is resolved."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+SHIPPED_NAME = "groundrisk-lite0.onnx"
+
+
+class ModelNotInstalled(RuntimeError):
+    """No model file was given and none is shipped in this installation."""
+
+
+def resolve_model(path: str | Path | None = None) -> Path:
+    """``path``, else ``$GROUNDRISK_MODEL``, else the shipped model; raise if none exists."""
+    chosen = path or os.environ.get("GROUNDRISK_MODEL")
+    if chosen:
+        p = Path(chosen)
+        if not p.is_file():
+            raise ModelNotInstalled(f"model file {p} does not exist")
+        return p
+    shipped = WEIGHTS_DIR / SHIPPED_NAME
+    if not shipped.is_file():
+        raise ModelNotInstalled(
+            f"no model is installed ({shipped} is absent): pass --model FILE.onnx, or train and export one "
+            "with 'groundrisk train' and 'groundrisk export'"
+        )
+    return shipped

@@ -1,0 +1,99 @@
+"""One image through the whole pipeline (segment, risk, render) and the files ``groundrisk predict`` writes.
+
+Per input ``NAME``: ``NAME.class.png`` (ids), ``NAME.class.color.png``, ``NAME.risk.png`` (levels),
+``NAME.risk.color.png``, ``NAME.overlay.jpg``, ``NAME.confidence.png`` (0..255 = softmax 0..1),
+``NAME.confidence.color.png`` (heat map) and ``NAME.json`` (provenance, shares, timings).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.ml.segmenter import Segmenter
+from app.risk.maps import class_shares, dilate_levels, level_shares, risk_map
+from app.risk.render import (
+    colorize_classes,
+    colorize_levels,
+    confidence_heatmap,
+    encode_jpeg,
+    encode_png,
+    overlay,
+    quantize_confidence,
+)
+from app.risk.tables import RiskTable
+from app.risk.taxonomy import CLASS_NAMES, LEVELS
+
+
+@dataclass(frozen=True)
+class Dilation:
+    min_level: int
+    radius_px: int
+
+
+@dataclass
+class RiskResult:
+    class_ids: np.ndarray
+    confidence: np.ndarray
+    risk: np.ndarray
+    timings_ms: dict[str, float]
+
+
+def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: Dilation | None = None) -> RiskResult:
+    """Segment ``image`` and map it to risk levels (optionally with a safety-margin dilation)."""
+    seg = segmenter.predict(image)
+    t0 = time.perf_counter()
+    risk = risk_map(seg.class_ids, table)
+    if dilation and dilation.radius_px > 0:
+        risk = dilate_levels(risk, dilation.min_level, dilation.radius_px)
+    timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings)
+
+
+def _write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: str,
+            dilation: Dilation | None) -> dict:
+    card = segmenter.card
+    return {
+        "source": source,
+        "size": {"width": int(result.class_ids.shape[1]), "height": int(result.class_ids.shape[0])},
+        "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "backend": segmenter.backend.name,
+                  "size_policy": segmenter.policy},
+        "risk_table": {"name": table.name, "version": table.version},
+        "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
+        "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
+        "level_shares": {str(lv.level): s for lv, s in zip(LEVELS, level_shares(result.risk), strict=True)},
+        "max_level": int(result.risk[result.risk < len(LEVELS)].max(initial=0)),
+        "mean_confidence": float(result.confidence.mean()),
+        "timings_ms": {k: round(v, 1) for k, v in result.timings_ms.items()},
+    }
+
+
+def write_outputs(image: np.ndarray, result: RiskResult, out_dir: Path, stem: str, info: dict,
+                  alpha: float = 0.5) -> dict:
+    """Write every output file for one image; returns ``info`` with the file names added."""
+    risk_rgb = colorize_levels(result.risk)
+    files = {
+        "class": (f"{stem}.class.png", encode_png(result.class_ids)),
+        "class_color": (f"{stem}.class.color.png", encode_png(colorize_classes(result.class_ids))),
+        "risk": (f"{stem}.risk.png", encode_png(result.risk)),
+        "risk_color": (f"{stem}.risk.color.png", encode_png(risk_rgb)),
+        "overlay": (f"{stem}.overlay.jpg", encode_jpeg(overlay(image, risk_rgb, alpha))),
+        "confidence": (f"{stem}.confidence.png", encode_png(quantize_confidence(result.confidence))),
+        "confidence_color": (f"{stem}.confidence.color.png", encode_png(confidence_heatmap(result.confidence))),
+    }
+    for name, data in files.values():
+        _write(out_dir / name, data)
+    info = {**info, "files": {k: v[0] for k, v in files.items()}}
+    _write(out_dir / f"{stem}.json", (json.dumps(info, indent=1) + "\n").encode())
+    return info

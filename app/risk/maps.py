@@ -1,0 +1,52 @@
+"""Risk maps from class maps: table lookup, safety-margin dilation, per-level and per-class shares."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from app.risk.tables import RiskTable
+from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
+
+
+def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
+    """(H, W) class ids -> (H, W) uint8 risk levels; ignore pixels (255) stay 255."""
+    return table.lut()[class_ids]
+
+
+def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarray:
+    """Grow every level >= ``min_level`` by a disc of ``radius_px`` pixels (the paper's safety margin).
+
+    Where grown areas overlap, the higher level wins; a pixel never ends below its own level.
+    Levels are processed from the top down, so each dilation sees the original areas of its level.
+    """
+    if radius_px <= 0:
+        return risk.copy()
+    if not 0 <= min_level < NUM_LEVELS:
+        raise ValueError(f"min_level must be in 0..{NUM_LEVELS - 1}")
+    k = 2 * radius_px + 1
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    valid = risk != IGNORE_INDEX
+    out = risk.copy()
+    for level in range(NUM_LEVELS - 1, min_level - 1, -1):
+        mask = (risk == level).astype(np.uint8)
+        if not mask.any():
+            continue
+        grown = cv2.dilate(mask, disc).astype(bool)
+        raise_to = grown & valid & ((out < level) | ~valid)
+        out[raise_to] = level
+    return out
+
+
+def level_shares(risk: np.ndarray) -> list[float]:
+    """Share of labelled pixels at each level 0..5 (ignore pixels excluded); zeros when nothing is labelled."""
+    counts = np.bincount(risk.ravel(), minlength=256)[:NUM_LEVELS].astype(np.float64)
+    total = counts.sum()
+    return (counts / total).tolist() if total else [0.0] * NUM_LEVELS
+
+
+def class_shares(class_ids: np.ndarray) -> list[float]:
+    """Share of labelled pixels of each SDD class (ignore pixels excluded)."""
+    counts = np.bincount(class_ids.ravel(), minlength=256)[:NUM_CLASSES].astype(np.float64)
+    total = counts.sum()
+    return (counts / total).tolist() if total else [0.0] * NUM_CLASSES

@@ -1,0 +1,76 @@
+"""Rendering: colourised class and risk maps with the paper's palettes, overlays, confidence heat maps,
+a legend image and PNG/JPEG encoding. Arrays in, RGB uint8 arrays (or bytes) out."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from app.risk.taxonomy import CLASSES, LEVELS, class_palette, level_palette
+
+_CLASS_PAL = class_palette()
+_LEVEL_PAL = level_palette()
+
+
+def colorize_classes(class_ids: np.ndarray) -> np.ndarray:
+    """(H, W) ids -> (H, W, 3) RGB in the SDD palette (255/unknown ids white)."""
+    return _CLASS_PAL[class_ids]
+
+
+def colorize_levels(risk: np.ndarray) -> np.ndarray:
+    """(H, W) levels -> (H, W, 3) RGB: 0 blue, 1 cyan, 2 green, 3 yellow, 4 orange, 5 red."""
+    return _LEVEL_PAL[risk]
+
+
+def overlay(image: np.ndarray, colors: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """Blend ``colors`` over ``image``: ``(1 - alpha) * image + alpha * colors``."""
+    if not 0.0 <= alpha <= 1.0:
+        raise ValueError("alpha must be in [0, 1]")
+    if image.shape != colors.shape:
+        raise ValueError(f"image {image.shape} and colours {colors.shape} differ in shape")
+    return cv2.addWeighted(image, 1.0 - alpha, colors, alpha, 0.0)
+
+
+def confidence_heatmap(confidence: np.ndarray) -> np.ndarray:
+    """(H, W) float in [0, 1] -> (H, W, 3) RGB, inferno colour map (dark = uncertain, bright = sure)."""
+    q = np.clip(confidence * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(cv2.applyColorMap(q, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+
+
+def quantize_confidence(confidence: np.ndarray) -> np.ndarray:
+    """(H, W) float in [0, 1] -> (H, W) uint8 0..255, the stored confidence PNG."""
+    return np.clip(confidence * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def legend_image(kind: str = "risk", row_h: int = 22, width: int = 360) -> np.ndarray:
+    """Legend as an RGB image: swatch + name for each risk level (``risk``) or SDD class (``classes``)."""
+    if kind == "risk":
+        items = [(lv.color, f"{lv.level}  {lv.name}") for lv in LEVELS]
+    elif kind == "classes":
+        items = [(c.color, f"{c.id:2d}  {c.name}") for c in CLASSES]
+    else:
+        raise ValueError("kind must be 'risk' or 'classes'")
+    img = np.full((row_h * len(items) + 8, width, 3), 255, dtype=np.uint8)
+    for i, (color, text) in enumerate(items):
+        y = 4 + i * row_h
+        cv2.rectangle(img, (6, y + 3), (6 + 2 * row_h, y + row_h - 3), tuple(int(v) for v in color), -1)
+        cv2.rectangle(img, (6, y + 3), (6 + 2 * row_h, y + row_h - 3), (60, 60, 60), 1)
+        cv2.putText(img, text, (14 + 2 * row_h, y + row_h - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1,
+                    cv2.LINE_AA)
+    return img
+
+
+def encode_png(array: np.ndarray, compression: int = 3) -> bytes:
+    """PNG bytes of an (H, W) grey/id array or an (H, W, 3) RGB array."""
+    data = array if array.ndim == 2 else cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", data, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()

@@ -1,0 +1,1 @@
+"""Offline training, export and retraining (needs the ``[train]`` extra: torch, transformers)."""

@@ -1,0 +1,127 @@
+"""SDD training data: loading a split into memory, rare-class-favouring crop sampling and augmentation.
+
+Augmentation follows the paper (brightness/contrast, rotations, flips, random crops) plus a random
+scale; one affine warp per sample maps the output crop straight from the full-resolution image, so
+rotation, scale, flip and crop cost a single resample. Labels are warped with nearest neighbour and
+areas outside the image become 255 (ignored by the loss).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
+
+
+def read_split(root: Path, split_file: Path) -> list[str]:
+    """Image stems listed in a split file (one per line, blank lines skipped)."""
+    return [s.strip() for s in split_file.read_text().splitlines() if s.strip()]
+
+
+def load_pairs(root: Path, stems: list[str]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """RGB images and id labels for ``stems`` from ``root/images/*.jpg`` and ``root/labels/*.png``."""
+    images, labels = [], []
+    for stem in stems:
+        img = cv2.imread(str(root / "images" / f"{stem}.jpg"), cv2.IMREAD_COLOR)
+        lab = cv2.imread(str(root / "labels" / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+        if img is None or lab is None:
+            raise FileNotFoundError(f"missing or unreadable image/label for {stem} under {root}")
+        if lab.shape != img.shape[:2]:
+            raise ValueError(f"{stem}: label {lab.shape} does not match image {img.shape[:2]}")
+        images.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        labels.append(lab)
+    return images, labels
+
+
+def class_frequencies(labels: list[np.ndarray]) -> np.ndarray:
+    """Pixel share of each class over a set of labels (ignore pixels excluded)."""
+    counts = np.zeros(NUM_CLASSES, dtype=np.int64)
+    for lab in labels:
+        counts += np.bincount(lab.ravel(), minlength=256)[:NUM_CLASSES]
+    return counts / max(counts.sum(), 1)
+
+
+def class_weights(freq: np.ndarray, power: float = 0.5, clip: tuple[float, float] = (0.2, 10.0)) -> np.ndarray:
+    """Loss weights ``(median_freq / freq) ** power``, clipped; absent classes get the upper clip."""
+    present = freq[freq > 0]
+    med = np.median(present) if present.size else 1.0
+    w = np.where(freq > 0, (med / np.maximum(freq, 1e-12)) ** power, clip[1])
+    return np.clip(w, *clip).astype(np.float32)
+
+
+@dataclass
+class AugmentConfig:
+    crop: int = 384
+    base_scale: float = 768 / 1500  # full-resolution -> working resolution
+    scale_range: tuple[float, float] = (0.7, 1.4)
+    rare_prob: float = 0.6  # share of crops centred on a pixel of a rarity-sampled class
+    free_rotation_prob: float = 0.3  # else a multiple of 90 degrees
+    brightness: float = 25.0
+    contrast: tuple[float, float] = (0.75, 1.25)
+
+
+class CropSampler:
+    """Draws augmented (image, label) crops; rare classes are favoured via ``rare_prob``."""
+
+    def __init__(self, images: list[np.ndarray], labels: list[np.ndarray], cfg: AugmentConfig, seed: int = 0):
+        self.images, self.labels, self.cfg = images, labels, cfg
+        self.rng = np.random.default_rng(seed)
+        freq = class_frequencies(labels)
+        # per class: (image index, y, x) candidates, at most 64 per image, for centred crops
+        self.points: dict[int, np.ndarray] = {}
+        rng = np.random.default_rng(seed + 1)
+        for c in range(1, NUM_CLASSES):
+            pts = []
+            for i, lab in enumerate(labels):
+                ys, xs = np.nonzero(lab[::4, ::4] == c)
+                if ys.size:
+                    pick = rng.choice(ys.size, size=min(64, ys.size), replace=False)
+                    pts.append(np.stack([np.full(pick.size, i), ys[pick] * 4, xs[pick] * 4], axis=1))
+            if pts:
+                self.points[c] = np.concatenate(pts)
+        cls = np.array(sorted(self.points))
+        p = freq[cls] ** -0.5
+        self.rare_classes, self.rare_p = cls, p / p.sum()
+
+    def _centre(self) -> tuple[int, float, float]:
+        if self.rare_classes.size and self.rng.random() < self.cfg.rare_prob:
+            c = self.rng.choice(self.rare_classes, p=self.rare_p)
+            i, y, x = self.points[c][self.rng.integers(len(self.points[c]))]
+            return int(i), float(y), float(x)
+        i = int(self.rng.integers(len(self.images)))
+        h, w = self.labels[i].shape
+        return i, float(self.rng.uniform(0, h)), float(self.rng.uniform(0, w))
+
+    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+        cfg, rng = self.cfg, self.rng
+        i, cy, cx = self._centre()
+        img, lab = self.images[i], self.labels[i]
+        h, w = lab.shape
+        s = cfg.base_scale * rng.uniform(*cfg.scale_range)
+        half_src = cfg.crop / 2 / s
+        # keep the crop inside the image where it fits (centres near edges slide inwards)
+        cx = float(np.clip(cx, min(half_src, w / 2), max(w - half_src, w / 2)))
+        cy = float(np.clip(cy, min(half_src, h / 2), max(h - half_src, h / 2)))
+        angle = rng.uniform(0, 360) if rng.random() < cfg.free_rotation_prob else 90.0 * rng.integers(4)
+        m = cv2.getRotationMatrix2D((cx, cy), angle, s)
+        m[:, 2] += (cfg.crop / 2 - cx, cfg.crop / 2 - cy)
+        if rng.random() < 0.5:  # horizontal flip folded into the same warp
+            m[0] = -m[0]
+            m[0, 2] += cfg.crop
+        size = (cfg.crop, cfg.crop)
+        out = cv2.warpAffine(img, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+        out_lab = cv2.warpAffine(lab, m, size, flags=cv2.INTER_NEAREST, borderValue=IGNORE_INDEX)
+        c = rng.uniform(*cfg.contrast)
+        b = rng.uniform(-cfg.brightness, cfg.brightness)
+        mean = out.mean()
+        out = np.clip((out.astype(np.float32) - mean) * c + mean + b, 0, 255).astype(np.uint8)
+        return out, out_lab
+
+    def batch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        pairs = [self.sample() for _ in range(n)]
+        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+

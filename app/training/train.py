@@ -1,0 +1,239 @@
+"""The training loop behind ``groundrisk train``: bf16 autocast, time-budgeted poly schedule,
+weighted cross-entropy + Dice, per-epoch validation, resumable checkpoints and a log file.
+
+Checkpoints in ``out_dir``: ``last.pt`` (written every epoch and every few minutes, atomically) and
+``best.pt`` (best validation class mIoU). ``resume=True`` continues from ``last.pt`` with the same
+optimiser state, sampler RNG and elapsed time, so a killed run loses at most a few minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD, fit_size, resize_image
+from app.risk.metrics import confusion_matrix, fold_confusion, summarize
+from app.risk.tables import default_table
+from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
+from app.training.architectures import build_model
+from app.training.dataset import AugmentConfig, CropSampler, class_frequencies, class_weights, load_pairs, read_split
+
+log = logging.getLogger("groundrisk.train")
+
+
+@dataclass
+class TrainConfig:
+    data_root: str = "../shared/data/sdd"
+    train_split: str | None = None  # default data_root/train.txt
+    val_split: str | None = None  # default data_root/val.txt
+    out_dir: str = "runs/train"
+    arch: str = "lite0-segformer"
+    pretrained: bool | str = True  # True: ImageNet encoder (lite0); a path: local HF checkpoint (mit-*)
+    input_w: int = 768  # working size of a whole 3:2 image (landscape); crops are taken at this scale
+    input_h: int = 512
+    crop: int = 384
+    batch: int = 8
+    lr: float = 6e-4
+    weight_decay: float = 0.01
+    warmup_iters: int = 50
+    epochs: int | None = None  # None: run until max_minutes
+    max_minutes: float | None = 60.0
+    samples_per_image: int = 4  # the paper's x4 augmentation: an epoch is 4 crops per training image
+    dice_weight: float = 0.5
+    class_weight_power: float = 0.5
+    rare_prob: float = 0.6
+    threads: int | None = None
+    bf16: bool = True
+    seed: int = 0
+    limit_train: int | None = None  # use only the first N training images (smoke tests)
+    limit_val: int | None = None
+    resume: bool = False
+
+    def splits(self) -> tuple[Path, Path]:
+        root = Path(self.data_root)
+        return Path(self.train_split or root / "train.txt"), Path(self.val_split or root / "val.txt")
+
+
+def _to_tensor(batch: np.ndarray) -> torch.Tensor:
+    """(B, H, W, 3) uint8 -> normalised (B, 3, H, W) float32."""
+    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
+    mean = torch.from_numpy(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.from_numpy(IMAGENET_STD).view(1, 3, 1, 1)
+    return (x - mean) / std
+
+
+def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Soft Dice over the classes present in ``target`` (ignore pixels masked out)."""
+    valid = target != IGNORE_INDEX
+    prob = logits.float().softmax(1) * valid[:, None]
+    onehot = F.one_hot(torch.where(valid, target, 0), NUM_CLASSES).permute(0, 3, 1, 2).float() * valid[:, None]
+    inter = (prob * onehot).sum((0, 2, 3))
+    denom = prob.sum((0, 2, 3)) + onehot.sum((0, 2, 3))
+    present = onehot.sum((0, 2, 3)) > 0
+    dice = (2 * inter + 1) / (denom + 1)
+    return (1 - dice[present]).mean() if present.any() else logits.sum() * 0
+
+
+def predict_logits(model: torch.nn.Module, image: np.ndarray, width: int, height: int, bf16: bool) -> torch.Tensor:
+    """Whole-image forward at (width, height) -> (C, height, width) float logits (upsampled)."""
+    x = _to_tensor(resize_image(image, width, height)[None])
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        out = model(x)
+    return F.interpolate(out.float(), size=(height, width), mode="bilinear", align_corners=False)[0]
+
+
+def validate(model, images, labels, cfg: TrainConfig) -> dict:
+    """Class and risk metrics at the working resolution (labels resized with nearest neighbour)."""
+    import cv2
+
+    model.eval()
+    cm = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
+    for img, lab in zip(images, labels):
+        w, h = fit_size(img.shape[1], img.shape[0], cfg.input_w, cfg.input_h)
+        pred = predict_logits(model, img, w, h, cfg.bf16).argmax(0).numpy()
+        cm += confusion_matrix(cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST), pred, NUM_CLASSES)
+    model.train()
+    risk = fold_confusion(cm, default_table().levels, NUM_LEVELS)
+    return {"classes": summarize(cm), "risk": {**summarize(risk), "confusion": risk.tolist()}, "confusion": cm.tolist()}
+
+
+def _save(obj: dict, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _progress(it: int, total: int | None, loss: float, ips: float, eta_s: float | None, epoch: int) -> None:
+    if not sys.stderr.isatty():
+        return
+    frac = f"{it}/{total}" if total else str(it)
+    eta = f"{eta_s / 60:5.1f} min" if eta_s is not None else "?"
+    sys.stderr.write(f"\r  epoch {epoch}  iter {frac}  loss {loss:.3f}  {ips:.1f} img/s  ETA {eta}   ")
+    sys.stderr.flush()
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run (or resume) a training run; returns the summary also written to ``out_dir/summary.json``."""
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(out / "train.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(message)s"))
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    try:
+        return _train(cfg, out)
+    finally:
+        log.removeHandler(handler)
+        handler.close()
+
+
+def _train(cfg: TrainConfig, out: Path) -> dict:
+    train_file, val_file = cfg.splits()
+    root = Path(cfg.data_root)
+    train_stems = read_split(root, train_file)[: cfg.limit_train]
+    val_stems = read_split(root, val_file)[: cfg.limit_val]
+    if set(train_stems) & set(val_stems):
+        raise ValueError("train and validation splits overlap")
+    images, labels = load_pairs(root, train_stems)
+    val_images, val_labels = load_pairs(root, val_stems)
+    log.info("train %d images, val %d images, arch %s", len(images), len(val_images), cfg.arch)
+
+    freq = class_frequencies(labels)
+    weights = torch.from_numpy(class_weights(freq, cfg.class_weight_power))
+    aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob)
+    sampler = CropSampler(images, labels, aug, seed=cfg.seed)
+    model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    iters_per_epoch = max(1, cfg.samples_per_image * len(images) // cfg.batch)
+    total_iters = cfg.epochs * iters_per_epoch if cfg.epochs else None
+    budget_s = cfg.max_minutes * 60 if cfg.max_minutes else None
+    if total_iters is None and budget_s is None:
+        raise ValueError("give epochs or max_minutes")
+    state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": []}
+    last = out / "last.pt"
+    if cfg.resume and last.exists():
+        ck = torch.load(last, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sampler.rng.bit_generator.state = ck["rng"]
+        state = ck["state"]
+        log.info("resumed at iter %d (epoch %d, %.1f min)", state["iter"], state["epoch"], state["elapsed_s"] / 60)
+
+    def checkpoint(path: Path) -> None:
+        _save({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": sampler.rng.bit_generator.state,
+               "state": state, "config": asdict(cfg)}, path)
+
+    def progress() -> float:
+        p = [state["iter"] / total_iters] if total_iters else []
+        if budget_s:
+            p.append(state["elapsed_s"] / budget_s)
+        return max(p)
+
+    model.train()
+    t_last, t_ckpt, loss_ema = time.monotonic(), time.monotonic(), None
+    while progress() < 1.0:
+        frac = progress()
+        lr = cfg.lr * min(1.0, (state["iter"] + 1) / cfg.warmup_iters) * (1 - frac) ** 0.9
+        for g in opt.param_groups:
+            g["lr"] = lr
+        xb, yb = sampler.batch(cfg.batch)
+        x, y = _to_tensor(xb), torch.from_numpy(yb).long()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+            logits = model(x)  # (B, C, crop/4, crop/4)
+        logits = F.interpolate(logits.float(), size=y.shape[-2:], mode="bilinear", align_corners=False)
+        loss = F.cross_entropy(logits, y, weight=weights, ignore_index=IGNORE_INDEX)
+        if cfg.dice_weight:
+            loss = loss + cfg.dice_weight * dice_loss(logits, y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        now = time.monotonic()
+        state["elapsed_s"] += now - t_last
+        step_s, t_last = now - t_last, now
+        state["iter"] += 1
+        loss_ema = loss.item() if loss_ema is None else 0.95 * loss_ema + 0.05 * loss.item()
+        rem = 1 - progress()
+        eta = state["elapsed_s"] / max(progress(), 1e-9) * rem if state["iter"] > 5 else None
+        _progress(state["iter"], total_iters, loss_ema, cfg.batch / max(step_s, 1e-9), eta, state["epoch"])
+        if state["iter"] % 25 == 0:
+            log.info("iter %d loss %.4f lr %.2e %.2f img/s elapsed %.1f min", state["iter"], loss_ema, lr,
+                     cfg.batch / max(step_s, 1e-9), state["elapsed_s"] / 60)
+        epoch_done = state["iter"] % iters_per_epoch == 0
+        if epoch_done or progress() >= 1.0:
+            state["epoch"] += int(epoch_done)
+            metrics = validate(model, val_images, val_labels, cfg)
+            rec = {"epoch": state["epoch"], "iter": state["iter"], "minutes": round(state["elapsed_s"] / 60, 2),
+                   "loss": loss_ema, "class_miou": metrics["classes"]["miou"], "risk_miou": metrics["risk"]["miou"],
+                   "acc": metrics["classes"]["acc"]}
+            state["history"].append(rec)
+            log.info("validation %s", json.dumps(rec))
+            if metrics["classes"]["miou"] > state["best_miou"]:
+                state["best_miou"] = metrics["classes"]["miou"]
+                state["best_metrics"] = metrics
+                checkpoint(out / "best.pt")
+            checkpoint(last)
+            t_ckpt = time.monotonic()
+            t_last = time.monotonic()  # validation time is not training time
+        elif time.monotonic() - t_ckpt > 300:
+            checkpoint(last)
+            t_ckpt = t_last = time.monotonic()
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+    summary = {"config": asdict(cfg), "iterations": state["iter"], "epochs": state["epoch"],
+               "minutes": round(state["elapsed_s"] / 60, 2), "history": state["history"],
+               "best": state.get("best_metrics"), "train_images": len(images), "val_images": len(val_images)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary

@@ -1,0 +1,123 @@
+"""End-to-end tests of the ``groundrisk`` CLI with a tiny real ONNX model (and real files)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.risk.tables import default_table
+
+from .conftest import SDD, need_shared
+
+
+def _write_jpeg(path: Path, img: np.ndarray) -> Path:
+    cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    return path
+
+
+def test_predict_writes_every_output_and_continues_after_bad_files(tmp_path, tiny_model, rgb_image, capsys):
+    good = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    truncated = tmp_path / "b.jpg"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    text = tmp_path / "c.jpg"
+    text.write_text("not an image")
+    out = tmp_path / "out"
+    rc = main(["predict", str(truncated), str(good), str(text), str(tmp_path / "missing.png"), "--out", str(out),
+               "--model", str(tiny_model)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "b.jpg: corrupt or truncated" in err and "c.jpg: not an image" in err and "missing.png: cannot read" in err
+    names = {p.name for p in out.iterdir()}
+    assert names == {f"a.{s}" for s in ("class.png", "class.color.png", "risk.png", "risk.color.png", "overlay.jpg",
+                                        "confidence.png", "confidence.color.png", "json")}
+    ids = cv2.imread(str(out / "a.class.png"), cv2.IMREAD_UNCHANGED)
+    risk = cv2.imread(str(out / "a.risk.png"), cv2.IMREAD_UNCHANGED)
+    assert ids.shape == risk.shape == rgb_image.shape[:2]
+    assert np.array_equal(risk, default_table().lut()[ids])  # risk file is exactly the table applied to classes
+    info = json.loads((out / "a.json").read_text())
+    assert info["model"]["name"] == "tiny-test" and info["risk_table"] == {"name": "paper-default", "version": 1}
+    assert abs(sum(info["level_shares"].values()) - 1) < 1e-9
+    shares = np.bincount(risk.ravel(), minlength=6)[:6] / risk.size
+    assert np.allclose([info["level_shares"][str(k)] for k in range(6)], shares)
+
+
+def test_predict_dilation_and_custom_table(tmp_path, tiny_model, rgb_image):
+    img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    table = default_table().to_dict()
+    for e in table["entries"]:
+        e["level"] = 5 if e["name"] == "grass" else 0
+    (tmp_path / "t.json").write_text(json.dumps({**table, "name": "grass-is-lava", "version": 3}))
+    plain, grown = tmp_path / "plain", tmp_path / "grown"
+    args = [str(img), "--model", str(tiny_model), "--risk-table", str(tmp_path / "t.json")]
+    assert main(["predict", *args, "--out", str(plain)]) == 0
+    assert main(["predict", *args, "--out", str(grown), "--dilate-level", "5", "--dilate-px", "4"]) == 0
+    a = cv2.imread(str(plain / "a.risk.png"), cv2.IMREAD_UNCHANGED)
+    b = cv2.imread(str(grown / "a.risk.png"), cv2.IMREAD_UNCHANGED)
+    ids = cv2.imread(str(plain / "a.class.png"), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(a == 5, ids == 3)
+    assert 0 < (a == 5).sum() < (b == 5).sum()  # the margin grows the level-5 area
+    assert np.all(b >= a)
+    assert json.loads((grown / "a.json").read_text())["risk_table"] == {"name": "grass-is-lava", "version": 3}
+
+
+def test_bad_risk_table_and_missing_model_are_one_line_errors(tmp_path, tiny_model, rgb_image, capsys):
+    img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    bad = default_table().to_dict()
+    bad["entries"][15]["level"] = 7
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    rc = main(["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tiny_model),
+               "--risk-table", str(tmp_path / "bad.json")])
+    assert rc == 2
+    assert "person" in capsys.readouterr().err
+    rc = main(["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tmp_path / "nope.onnx")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_evaluate_json_plots_and_bad_labels(tmp_path, tiny_model, rgb_image, capsys):
+    images, labels = tmp_path / "images", tmp_path / "labels"
+    images.mkdir()
+    labels.mkdir()
+    for stem in ("x", "y"):
+        _write_jpeg(images / f"{stem}.jpg", rgb_image)
+    # label "x": the model's own prediction -> perfect scores on x
+    assert main(["predict", str(images / "x.jpg"), "--out", str(tmp_path / "p"), "--model", str(tiny_model)]) == 0
+    (labels / "x.png").write_bytes((tmp_path / "p" / "x.class.png").read_bytes())
+    cv2.imwrite(str(labels / "y.png"), np.zeros((10, 10), np.uint8))  # wrong size
+    capsys.readouterr()
+    rc = main(["evaluate", "--images", str(images), "--labels", str(labels), "--model", str(tiny_model),
+               "--json", str(tmp_path / "m.json"), "--plots", str(tmp_path / "plots")])
+    captured = capsys.readouterr()
+    assert rc == 2 and "y.png: label is 10x10" in captured.err
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["images"] == 1 and m["images_per_s"] > 0
+    assert m["classes"]["acc"] == 1.0 and m["classes"]["miou"] == 1.0 and m["risk"]["miou"] == 1.0
+    assert set(m["risk"]) >= {"acc", "miou", "f1", "bal_acc", "per_class_iou", "confusion"}
+    assert {p.name for p in (tmp_path / "plots").iterdir()} == {"risk_confusion.png", "class_confusion.png",
+                                                                 "class_iou.png", "risk_iou.png"}
+
+
+def test_console_script_help_runs_without_torch_import():
+    code = "import sys; from app.cli import build_parser; build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
+
+
+def test_evaluate_on_shared_val_images(tmp_path, tiny_model):
+    sdd = need_shared(SDD)
+    stems = (sdd / "val.txt").read_text().split()[:2]
+    (tmp_path / "split.txt").write_text("\n".join(stems))
+    rc = main(["evaluate", "--images", str(sdd / "images"), "--labels", str(sdd / "labels"), "--split",
+               str(tmp_path / "split.txt"), "--model", str(tiny_model), "--json", str(tmp_path / "m.json")])
+    assert rc == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["images"] == 2
+    assert sum(map(sum, m["classes"]["confusion"])) == 2 * 1500 * 1000
+
+
