@@ -128,5 +128,7 @@ def read_exif(data: bytes) -> dict:
     gps = exif.get_ifd(ExifTags.IFD.GPSInfo) if exif else {}
     if gps and 6 in gps:  # GPSAltitude; GPSAltitudeRef 1 = below sea level
         alt = float(gps[6])
-        out["altitude_m"] = -alt if gps.get(5) == 1 else alt
+        ref = gps.get(5)  # a BYTE tag: Pillow returns b"\x01"
+        ref = ref[0] if isinstance(ref, bytes) and ref else ref
+        out["altitude_m"] = -alt if ref == 1 else alt
     return out

@@ -49,7 +49,12 @@ def onnx_state_dict(onnx_path: str | Path) -> dict:
     from onnx import numpy_helper
 
     model = onnx.load(str(onnx_path))
-    return {init.name: numpy_helper.to_array(init) for init in model.graph.initializer}
+    weights = {init.name: numpy_helper.to_array(init) for init in model.graph.initializer}
+    # the exporter merges equal initializers (e.g. a fresh BatchNorm's ones/zeros) behind Identity nodes
+    for node in model.graph.node:
+        if node.op_type == "Identity" and node.input[0] in weights:
+            weights[node.output[0]] = weights[node.input[0]]
+    return weights
 
 
 class TorchBackend:

@@ -8,9 +8,8 @@ Size policy for images larger than the model's working size (``input`` in the mo
   working-size tiles overlapping by ``overlap``; each tile's logits are weighted by a window that
   falls off towards its edges and blended into one 1/4-resolution logit canvas.
 
-In both, upsampling + softmax + argmax runs in horizontal bands of output rows, so memory stays
-bounded (about C x band x W floats) however large the image: a 6000x4000 image never materialises
-its full-resolution logits.
+In both, upsampling + softmax + argmax runs one class plane at a time (:func:`upsample_argmax`), so
+a 6000x4000 image never materialises its full-resolution logits.
 """
 
 from __future__ import annotations
@@ -27,7 +26,6 @@ from app.ml.model_card import ModelCard, load_card
 from app.ml.processing import STRIDE, fit_size, normalize, pad_to_stride, resize_image
 
 POLICIES = ("downscale", "tile")
-BAND_ROWS = 128
 
 
 @dataclass
@@ -37,39 +35,33 @@ class Segmentation:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-def _vertical_weights(out_rows: np.ndarray, src_h: int, out_h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Row indices and weights of bilinear (half-pixel) interpolation from src_h rows to out_h rows."""
-    sy = (out_rows + 0.5) * (src_h / out_h) - 0.5
-    sy = np.clip(sy, 0, src_h - 1)
-    y0 = np.floor(sy).astype(np.int64)
-    y1 = np.minimum(y0 + 1, src_h - 1)
-    return y0, y1, (sy - y0).astype(np.float32)
+def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(C, h, w) logits -> (height, width) uint8 ids and float32 softmax confidence of the chosen class.
 
-
-def upsample_argmax(
-    logits: np.ndarray, width: int, height: int, band: int = BAND_ROWS
-) -> tuple[np.ndarray, np.ndarray]:
-    """(C, h, w) logits -> (height, width) uint8 ids and float32 softmax confidence, band by band.
-
-    Bilinear upsampling is separable: rows are interpolated in numpy, then columns by cv2.resize on
-    the band, which equals one 2-D bilinear resize with half-pixel centres.
+    Each class's logit plane is bilinearly upsampled (half-pixel centres, as torch's
+    ``align_corners=False``) twice: a first pass keeps the running maximum and argmax, a second sums
+    ``exp(logit - max)``. Only a few full-resolution planes are alive at once (about 4 floats per output
+    pixel, not C), which keeps a 6000x4000 output within a few hundred MB.
     """
-    c, h, w = logits.shape
-    ids = np.empty((height, width), dtype=np.uint8)
-    conf = np.empty((height, width), dtype=np.float32)
-    hwc = np.ascontiguousarray(logits.transpose(1, 2, 0), dtype=np.float32)  # (h, w, C)
-    for top in range(0, height, band):
-        rows = np.arange(top, min(top + band, height))
-        y0, y1, wy = _vertical_weights(rows, h, height)
-        part = hwc[y0] * (1 - wy)[:, None, None] + hwc[y1] * wy[:, None, None]  # (band, w, C)
-        part = cv2.resize(part, (width, len(rows)), interpolation=cv2.INTER_LINEAR)
-        if part.ndim == 2:
-            part = part[:, :, None]
-        top_id = part.argmax(axis=2)
-        best = np.take_along_axis(part, top_id[:, :, None], axis=2)
-        ids[rows] = top_id
-        conf[rows] = 1.0 / np.exp(part - best).sum(axis=2)
-    return ids, conf
+    c = logits.shape[0]
+    planes = [np.ascontiguousarray(logits[k], dtype=np.float32) for k in range(c)]
+
+    def up(k: int) -> np.ndarray:
+        return cv2.resize(planes[k], (width, height), interpolation=cv2.INTER_LINEAR)
+
+    best = up(0)
+    ids = np.zeros((height, width), dtype=np.uint8)
+    for k in range(1, c):
+        plane = up(k)
+        ids[plane > best] = k
+        np.maximum(best, plane, out=best)
+    total = np.zeros((height, width), dtype=np.float32)
+    for k in range(c):
+        plane = up(k)
+        cv2.subtract(plane, best, dst=plane)
+        cv2.exp(plane, dst=plane)
+        cv2.add(total, plane, dst=total)
+    return ids, np.reciprocal(total, out=total)
 
 
 def _window(h: int, w: int) -> np.ndarray:
@@ -85,7 +77,8 @@ def _tile_starts(length: int, tile: int, overlap: float) -> list[int]:
         return [0]
     step = max(STRIDE, int(tile * (1 - overlap)) // STRIDE * STRIDE)
     starts = list(range(0, length - tile, step))
-    return starts + [length - tile]
+    # the last tile is aligned to the logit grid (a multiple of 4); it may run past the edge and is padded
+    return starts + [-(-(length - tile) // 4) * 4]
 
 
 class Segmenter:

@@ -20,12 +20,12 @@ def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarra
     Where grown areas overlap, the higher level wins; a pixel never ends below its own level.
     Levels are processed from the top down, so each dilation sees the original areas of its level.
     """
-    if radius_px <= 0:
-        return risk.copy()
     if not 0 <= min_level < NUM_LEVELS:
         raise ValueError(f"min_level must be in 0..{NUM_LEVELS - 1}")
-    k = 2 * radius_px + 1
-    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    if radius_px <= 0:
+        return risk.copy()
+    yy, xx = np.ogrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+    disc = (xx * xx + yy * yy <= radius_px * radius_px).astype(np.uint8)  # exact Euclidean disc
     valid = risk != IGNORE_INDEX
     out = risk.copy()
     for level in range(NUM_LEVELS - 1, min_level - 1, -1):

@@ -8,6 +8,7 @@ into the convolutions itself when it builds its session.
 from __future__ import annotations
 
 import platform
+import warnings
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -38,12 +39,14 @@ def export_onnx(model: torch.nn.Module, out_path: str | Path, height: int = 512,
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_suffix(".tmp.onnx")
     dummy = torch.zeros(1, 3, height, width)
-    torch.onnx.export(
-        model, dummy, str(tmp), input_names=["pixel_values"], output_names=["logits"], opset_version=17,
-        dynamic_axes={"pixel_values": {0: "batch", 2: "height", 3: "width"},
-                      "logits": {0: "batch", 2: "height4", 3: "width4"}},
-        do_constant_folding=False, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE,
-    )
+    with warnings.catch_warnings():  # the TorchScript exporter notes that it skips folding strided slices
+        warnings.filterwarnings("ignore", message="Constant folding", category=UserWarning)
+        torch.onnx.export(
+            model, dummy, str(tmp), input_names=["pixel_values"], output_names=["logits"], opset_version=17,
+            dynamic_axes={"pixel_values": {0: "batch", 2: "height", 3: "width"},
+                          "logits": {0: "batch", 2: "height4", 3: "width4"}},
+            do_constant_folding=False, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE,
+        )
     tmp.replace(out_path)
     return out_path
 

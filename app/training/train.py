@@ -162,7 +162,7 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
     budget_s = cfg.max_minutes * 60 if cfg.max_minutes else None
     if total_iters is None and budget_s is None:
         raise ValueError("give epochs or max_minutes")
-    state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": []}
+    state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": [], "losses": []}
     last = out / "last.pt"
     if cfg.resume and last.exists():
         ck = torch.load(last, weights_only=False)
@@ -204,6 +204,7 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
         state["elapsed_s"] += now - t_last
         step_s, t_last = now - t_last, now
         state["iter"] += 1
+        state["losses"].append(round(loss.item(), 4))
         loss_ema = loss.item() if loss_ema is None else 0.95 * loss_ema + 0.05 * loss.item()
         rem = 1 - progress()
         eta = state["elapsed_s"] / max(progress(), 1e-9) * rem if state["iter"] > 5 else None
@@ -233,7 +234,7 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     summary = {"config": asdict(cfg), "iterations": state["iter"], "epochs": state["epoch"],
-               "minutes": round(state["elapsed_s"] / 60, 2), "history": state["history"],
+               "minutes": round(state["elapsed_s"] / 60, 2), "history": state["history"], "losses": state["losses"],
                "best": state.get("best_metrics"), "train_images": len(images), "val_images": len(val_images)}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary

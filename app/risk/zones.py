@@ -1,0 +1,480 @@
+"""Landing-zone finder: ranked, explained candidate discs on a risk map (numpy + OpenCV only, pure).
+
+A *zone* is a disc of radius ``r`` pixels (the rasterised disc: pixels ``q`` with ``|q - c| <= r``)
+around an integer centre ``c = (x, y)``. With ``k = ZoneParams.max_level`` a centre is **feasible** iff
+
+1. the disc holds no pixel of level ``>= k``; *unknown* pixels (255, or any value outside 0..5) count as
+   level ``>= k`` for every ``k``, i.e. unknown ground is never landed on;
+2. for each level ``L`` with a buffer ``b_L``, no disc pixel lies within ``b_L`` of a pixel of level ``>= L``
+   (0..5 only). So a level never gets a smaller buffer than a lower one: ``{3: r, 4: 2r, 5: 4r}``
+   (the default) keeps a disc edge ``4r`` from people and ``2r`` from cars, dogs and conflicting objects;
+3. unless ``border_forbidden=False``, the disc lies inside the image (ground outside the frame is unseen).
+
+These are tested exactly with Euclidean distance transforms (``cv2.distanceTransform``, ``DIST_L2``,
+``DIST_MASK_PRECISE``): with ``d_S(c)`` the distance from ``c`` to the nearest pixel of set ``S``,
+condition 1 is ``d_{>=k}(c) > r``, condition 2 is ``d_{>=L}(c) > r + b_L`` (by the triangle inequality every
+disc pixel is then more than ``b_L`` away), condition 3 is ``min(x + 1, y + 1, W - x, H - y) > r``.
+Comparisons carry a 1e-3 px safety margin against float32 rounding, so the guarantees are exact.
+
+**Grid.** Centres are searched on a grid of stride ``s`` px (``ZoneParams.stride``, or automatically
+``s = max(1, ceil(sqrt(H * W / max_candidates)))``; 1 for images up to 250 000 px, 10 for 6000x4000 with the
+default ``max_candidates``). Distances are computed at full resolution (one image-size float32 map at a
+time) and read at the grid points, so feasibility is exact at every grid centre; a feasible region narrower
+than ``s`` may be missed. Mean risk and uncertain share are computed on ``s x s`` block means filtered with
+a disc of radius ``r / s`` (exact for ``s = 1``, a close approximation otherwise).
+
+**Score** (lower is better, in [0, 1])::
+
+    score = (w_risk * t_risk + w_hazard * t_hazard + w_uncertain * t_uncertain + w_centre * t_centre)
+            / (w_risk + w_hazard + w_uncertain + w_centre)
+
+    t_risk      = mean level inside the disc / max(k - 1, 1)          (0 = all ideal ground)
+    t_hazard    = exp(-clearance / hazard_scale_px)                 0 when the image has no hazard;
+                  clearance = distance from the disc edge to the nearest pixel of level >= 3 (HAZARD_LEVEL),
+                  hazard_scale_px defaults to max(2 r, 10 % of the image diagonal, 1 px)
+    t_uncertain = share of disc pixels with confidence < confidence_threshold (0 without a confidence map)
+    t_centre    = distance from the image centre / half the image diagonal
+
+Each term lies in [0, 1]; without a confidence map the uncertain term and its weight are left out of both
+sums; a zero sum of weights gives score 0 everywhere. Ties go to the upper-left centre.
+The ``top_n`` zones are picked greedily, best first, with centres at least ``min_separation_px`` apart
+(default ``2 r``: discs do not overlap).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from app.risk.scale import GroundScale
+from app.risk.taxonomy import IGNORE_INDEX, LEVELS, NUM_LEVELS
+
+HAZARD_LEVEL = 3
+"""Levels from here up are *hazards*: distances to them are scored and given as reasons."""
+
+DEFAULT_BUFFER_FACTORS = {3: 1.0, 4: 2.0, 5: 4.0}
+"""Default buffers as multiples of the zone radius (people get the widest)."""
+
+EPS_PX = 1e-3
+"""Safety margin (px) on every distance comparison."""
+
+SCORE_FORMULA = ("score = (w_risk*mean_level/max(k-1,1) + w_hazard*exp(-clearance/hazard_scale_px) "
+                 "+ w_uncertain*uncertain_share + w_centre*centre_distance/(diagonal/2)) / sum(w); lower is better")
+
+
+def _number(name: str, value: object, *, minimum: float = 0.0, allow_none: bool = False,
+            strict: bool = False) -> float | None:
+    """``value`` as a finite float >= ``minimum`` (> when ``strict``), or ValueError naming ``name``."""
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < minimum or (strict and v == minimum):
+        rel = ">" if strict else ">="
+        raise ValueError(f"{name} must be a finite number {rel} {minimum:g}, got {value!r}")
+    return v
+
+
+def _integer(name: str, value: object, lo: int, hi: int | None = None, *, allow_none: bool = False) -> int | None:
+    if value is None and allow_none:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    v = int(value)
+    if v < lo or (hi is not None and v > hi):
+        span = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
+        raise ValueError(f"{name} must be {span}, got {v}")
+    return v
+
+
+def _buffers(name: str, value: object) -> dict[int, float] | None:
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        raise ValueError(f"{name} must be a mapping level -> distance, got {type(value).__name__}")
+    out: dict[int, float] = {}
+    for lv, dist in value.items():
+        if isinstance(lv, str) and lv.strip().isdigit():  # JSON object keys
+            lv = int(lv)
+        lv = _integer(f"{name} level", lv, 0, NUM_LEVELS - 1)
+        out[lv] = _number(f"{name}[{lv}]", dist)
+    return out
+
+
+@dataclass(frozen=True)
+class ScoreWeights:
+    """Weights of the score terms (see the module docstring); non-negative, finite."""
+
+    risk: float = 1.0
+    hazard: float = 1.0
+    uncertain: float = 1.0
+    centre: float = 0.25
+
+    def __post_init__(self) -> None:
+        for f in ("risk", "hazard", "uncertain", "centre"):
+            object.__setattr__(self, f, _number(f"weights.{f}", getattr(self, f)))
+
+    def to_dict(self) -> dict:
+        return {"risk": self.risk, "hazard": self.hazard, "uncertain": self.uncertain, "centre": self.centre}
+
+
+@dataclass(frozen=True)
+class ZoneParams:
+    """What a landing zone must satisfy and how zones are ranked.
+
+    * ``max_level`` (k, 1..6): zones contain no pixel of level >= k (default 2: only levels 0 and 1);
+    * ``radius_m`` is used when a ground scale is known, else ``radius_px``; at least one is required;
+    * ``buffers_m`` (with a scale) or ``buffers_px``: level -> clearance around pixels of that level and up;
+      when neither applies, :data:`DEFAULT_BUFFER_FACTORS` times the radius;
+    * ``top_n`` zones at most; ``min_separation_px`` between centres (default 2 * radius);
+    * ``border_forbidden``: the disc must lie inside the image;
+    * ``confidence_threshold``: pixels below it are *uncertain* (confidence in 0..1; uint8 maps are / 255);
+    * ``hazard_scale_px``: decay length of the hazard term (default in the module docstring);
+    * ``stride`` (px) of the centre grid, or None for ``ceil(sqrt(H*W / max_candidates))``.
+    """
+
+    max_level: int = 2
+    radius_px: float | None = None
+    radius_m: float | None = None
+    buffers_px: Mapping[int, float] | None = None
+    buffers_m: Mapping[int, float] | None = None
+    top_n: int = 5
+    min_separation_px: float | None = None
+    border_forbidden: bool = True
+    confidence_threshold: float = 0.5
+    weights: ScoreWeights = field(default_factory=ScoreWeights)
+    hazard_scale_px: float | None = None
+    stride: int | None = None
+    max_candidates: int = 250_000
+
+    def __post_init__(self) -> None:
+        s = object.__setattr__
+        s(self, "max_level", _integer("max_level", self.max_level, 1, NUM_LEVELS))
+        s(self, "radius_px", _number("radius_px", self.radius_px, allow_none=True))
+        s(self, "radius_m", _number("radius_m", self.radius_m, allow_none=True))
+        if self.radius_px is None and self.radius_m is None:
+            raise ValueError("give radius_px and/or radius_m (radius_m is used when a ground scale is known)")
+        s(self, "buffers_px", _buffers("buffers_px", self.buffers_px))
+        s(self, "buffers_m", _buffers("buffers_m", self.buffers_m))
+        s(self, "top_n", _integer("top_n", self.top_n, 0))
+        s(self, "min_separation_px", _number("min_separation_px", self.min_separation_px, allow_none=True))
+        if not isinstance(self.border_forbidden, bool):
+            raise ValueError(f"border_forbidden must be true or false, got {self.border_forbidden!r}")
+        thr = _number("confidence_threshold", self.confidence_threshold)
+        if thr > 1:
+            raise ValueError(f"confidence_threshold must be in 0..1, got {thr:g}")
+        s(self, "confidence_threshold", thr)
+        if isinstance(self.weights, Mapping):
+            s(self, "weights", ScoreWeights(**self.weights))
+        elif not isinstance(self.weights, ScoreWeights):
+            raise ValueError(f"weights must be ScoreWeights or a mapping, got {type(self.weights).__name__}")
+        s(self, "hazard_scale_px", _number("hazard_scale_px", self.hazard_scale_px, allow_none=True, strict=True))
+        s(self, "stride", _integer("stride", self.stride, 1, allow_none=True))
+        s(self, "max_candidates", _integer("max_candidates", self.max_candidates, 1))
+
+    def resolve(self, scale: GroundScale | None = None) -> ResolvedParams:
+        """All lengths in pixels for ``scale`` (ValueError when only metres are given and there is no scale)."""
+        if scale is not None and not isinstance(scale, GroundScale):
+            raise ValueError(f"scale must be a GroundScale or None, got {type(scale).__name__}")
+        if scale is not None and self.radius_m is not None:
+            radius = scale.to_pixels(self.radius_m)
+        elif self.radius_px is not None:
+            radius = self.radius_px
+        else:
+            raise ValueError("radius_m needs a ground scale (altitude and camera); give radius_px as a fallback")
+        if scale is not None and self.buffers_m is not None:
+            buffers, source = {lv: scale.to_pixels(m) for lv, m in self.buffers_m.items()}, "buffers_m"
+        elif self.buffers_px is not None:
+            buffers, source = dict(self.buffers_px), "buffers_px"
+        else:
+            buffers, source = {lv: f * radius for lv, f in DEFAULT_BUFFER_FACTORS.items()}, "default multiples"
+        sep = 2 * radius if self.min_separation_px is None else self.min_separation_px
+        return ResolvedParams(self, float(radius), dict(sorted(buffers.items())), source, float(sep), scale)
+
+
+@dataclass(frozen=True)
+class ResolvedParams:
+    params: ZoneParams
+    radius_px: float
+    buffers_px: dict[int, float]
+    buffers_source: str
+    min_separation_px: float
+    scale: GroundScale | None
+
+    def stride_for(self, shape: tuple[int, int]) -> int:
+        if self.params.stride is not None:
+            return self.params.stride
+        return max(1, math.ceil(math.sqrt(shape[0] * shape[1] / self.params.max_candidates)))
+
+
+@dataclass(frozen=True)
+class Hazard:
+    """The nearest pixel of one hazard level, seen from a zone centre."""
+
+    level: int
+    distance_px: float
+    distance_m: float | None
+
+    @property
+    def name(self) -> str:
+        return LEVELS[self.level].name
+
+    def to_dict(self) -> dict:
+        return {"kind": "hazard", "level": self.level, "name": self.name, "distance_px": round(self.distance_px, 1),
+                "distance_m": None if self.distance_m is None else round(self.distance_m, 3)}
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A landing zone in the risk map's (= input image's) pixel coordinates; ``x`` column, ``y`` row."""
+
+    x: int
+    y: int
+    radius_px: float
+    radius_m: float | None
+    score: float
+    mean_risk: float
+    uncertain_share: float | None
+    hazards: tuple[Hazard, ...] = ()
+    terms: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def reasons(self) -> list[dict]:
+        """Nearest pixel of each hazard level present (nearest first), then mean risk and uncertain share."""
+        out = [h.to_dict() for h in self.hazards]
+        out.append({"kind": "mean_risk", "value": round(self.mean_risk, 4)})
+        if self.uncertain_share is not None:
+            out.append({"kind": "uncertain_share", "value": round(self.uncertain_share, 4)})
+        return out
+
+    def to_dict(self) -> dict:
+        return {"x": self.x, "y": self.y, "radius_px": round(self.radius_px, 2),
+                "radius_m": None if self.radius_m is None else round(self.radius_m, 3),
+                "score": round(self.score, 5), "reasons": self.reasons}
+
+
+def _levels(risk: object) -> np.ndarray:
+    """(H, W) uint8 levels with every value outside 0..5 as 255 (unknown); ValueError for non-integer maps."""
+    a = np.asarray(risk)
+    if a.ndim != 2:
+        raise ValueError(f"risk map must be 2-D (H, W), got shape {a.shape}")
+    if a.dtype == np.uint8:
+        return a
+    if a.dtype == bool or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"risk map must hold integer levels, got dtype {a.dtype}")
+    return np.where((a >= 0) & (a < NUM_LEVELS), a, IGNORE_INDEX).astype(np.uint8)
+
+
+def _confidence(conf: object, shape: tuple[int, int], thr: float) -> np.ndarray:
+    """(H, W) uint8 mask, 1 where uncertain (below ``thr``, or NaN)."""
+    c = np.asarray(conf)
+    if c.shape != shape:
+        raise ValueError(f"confidence map shape {c.shape} differs from the risk map's {shape}")
+    if c.dtype == np.uint8:
+        return (c < thr * 255).astype(np.uint8)
+    if c.dtype == bool or not np.issubdtype(c.dtype, np.number):
+        raise ValueError(f"confidence map must be numeric, got dtype {c.dtype}")
+    return (~(c >= thr)).astype(np.uint8)
+
+
+def _grid_distance(mask: np.ndarray, oy: int, ox: int, s: int) -> np.ndarray | None:
+    """Exact Euclidean distance to the nearest True pixel, read at the grid; None when ``mask`` is empty."""
+    if not mask.any():
+        return None
+    dist = cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return dist[oy::s, ox::s].copy()
+
+
+def _disc_mean(values: np.ndarray, gh: int, gw: int, radius_cells: float) -> np.ndarray:
+    """Mean of a uint8 (H, W) map over a disc around every grid point: block means, then a disc filter."""
+    blocks = values.astype(np.float32) if values.shape == (gh, gw) else \
+        cv2.resize(values, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float32)
+    rc = min(radius_cells, float(max(gh, gw)))
+    n = int(math.floor(rc + EPS_PX))
+    yy, xx = np.mgrid[-n:n + 1, -n:n + 1]
+    kernel = ((yy * yy + xx * xx) <= rc * rc + EPS_PX).astype(np.float32)
+    total = cv2.filter2D(blocks, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    count = cv2.filter2D(np.ones_like(blocks), -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    return total / np.maximum(count, 1e-6)
+
+
+def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None,
+               confidence: np.ndarray | None = None) -> list[Zone]:
+    """Ranked landing zones (best first, at most ``params.top_n``) on an (H, W) risk map; [] when none fit.
+
+    ``confidence``: optional (H, W) softmax confidence (float 0..1, or uint8 0..255) for the uncertain term.
+    See the module docstring for the feasibility rules, the grid and the score.
+    """
+    if not isinstance(params, ZoneParams):
+        raise ValueError(f"params must be ZoneParams, got {type(params).__name__}")
+    rp = params.resolve(scale)
+    lv = _levels(risk)
+    shape = (int(lv.shape[0]), int(lv.shape[1]))
+    unc_full = _confidence(confidence, shape, params.confidence_threshold) if confidence is not None else None
+    h, w = shape
+    if h == 0 or w == 0 or params.top_n == 0:
+        return []
+    r, k = rp.radius_px, params.max_level
+    s = rp.stride_for(shape)
+    oy, ox = min(s // 2, (h - 1) // 2), min(s // 2, (w - 1) // 2)
+    ys, xs = np.arange(oy, h, s), np.arange(ox, w, s)
+    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+
+    feasible = np.ones(gy.shape, dtype=bool)
+    if params.border_forbidden:
+        edge = np.minimum(np.minimum(gx + 1, gy + 1), np.minimum(w - gx, h - gy))
+        feasible &= edge > r + EPS_PX
+    if not feasible.any():
+        return []
+    d_base = _grid_distance(lv >= k, oy, ox, s)
+    if d_base is not None:
+        feasible &= d_base > r + EPS_PX
+    del d_base
+    # distance to the nearest pixel of each hazard level (exactly that level), at the grid points
+    counts = np.bincount(lv.ravel(), minlength=256)
+    d_level: dict[int, np.ndarray] = {}
+    for L in range(HAZARD_LEVEL, NUM_LEVELS):
+        if counts[L] and feasible.any():
+            d_level[L] = _grid_distance(lv == L, oy, ox, s)
+    for L, b in rp.buffers_px.items():
+        if not feasible.any():
+            break
+        if L >= HAZARD_LEVEL:
+            ds = [d_level[m] for m in range(L, NUM_LEVELS) if m in d_level]
+            d = np.minimum.reduce(ds) if ds else None
+        else:
+            d = _grid_distance((lv >= L) & (lv < NUM_LEVELS), oy, ox, s) if counts[L:NUM_LEVELS].any() else None
+        if d is not None:
+            feasible &= d > r + b + EPS_PX
+    if not feasible.any():
+        return []
+
+    # score terms on the grid, read at the feasible points
+    fy, fx = np.nonzero(feasible)
+    cy, cx = gy[fy, fx].astype(np.float64), gx[fy, fx].astype(np.float64)
+    rc = r / s
+    risk_scaled = (np.minimum(lv, NUM_LEVELS - 1) * 51).astype(np.uint8)  # 0..5 -> 0..255, unknown as 5
+    mean_risk = np.clip(_disc_mean(risk_scaled, len(ys), len(xs), rc)[fy, fx].astype(np.float64) / 51.0,
+                        0.0, NUM_LEVELS - 1)
+    del risk_scaled
+    t_risk = np.clip(mean_risk / max(k - 1, 1), 0.0, 1.0)
+    if unc_full is not None:
+        unc = np.clip(_disc_mean(unc_full * 255, len(ys), len(xs), rc)[fy, fx].astype(np.float64) / 255.0, 0, 1)
+    else:
+        unc = None
+    diag = math.hypot(h, w)
+    if d_level:
+        d_haz = np.minimum.reduce([d[fy, fx] for d in d_level.values()]).astype(np.float64)
+        hs = params.hazard_scale_px or max(2 * r, 0.1 * diag, 1.0)
+        t_hazard = np.exp(-np.maximum(d_haz - r, 0.0) / hs)
+    else:
+        t_hazard = np.zeros_like(cx)
+    t_centre = np.hypot(cx - (w - 1) / 2, cy - (h - 1) / 2) / max(diag / 2, 1e-9)
+    wt = params.weights
+    wsum = wt.risk + wt.hazard + wt.centre
+    score = wt.risk * t_risk + wt.hazard * t_hazard + wt.centre * t_centre
+    if unc is not None:
+        score, wsum = score + wt.uncertain * unc, wsum + wt.uncertain
+    score = score / wsum if wsum > 0 else np.zeros_like(score)
+
+    # greedy non-maximum suppression, best (lowest) first; ties to the upper-left
+    order = np.lexsort((cx, cy, score))
+    picked: list[int] = []
+    sep2 = rp.min_separation_px ** 2
+    while order.size and len(picked) < params.top_n:
+        i = int(order[0])
+        picked.append(i)
+        rest = order[1:]
+        far = (cx[rest] - cx[i]) ** 2 + (cy[rest] - cy[i]) ** 2 >= sep2 - EPS_PX
+        order = rest[far]
+
+    mpp = scale.metres_per_pixel if scale is not None else None
+    zones = []
+    for i in picked:
+        hz = sorted(
+            (Hazard(L, float(d[fy[i], fx[i]]), None if mpp is None else float(d[fy[i], fx[i]]) * mpp)
+             for L, d in d_level.items()),
+            key=lambda z: (z.distance_px, -z.level))
+        terms = {"risk": float(t_risk[i]), "hazard": float(t_hazard[i]), "centre": float(t_centre[i]),
+                 "uncertain": None if unc is None else float(unc[i])}
+        zones.append(Zone(int(cx[i]), int(cy[i]), r, None if mpp is None else r * mpp, float(score[i]),
+                          float(mean_risk[i]), None if unc is None else float(unc[i]), tuple(hz), terms))
+    return zones
+
+
+def search_info(params: ZoneParams, shape: tuple[int, int], scale: GroundScale | None = None) -> dict:
+    """The settings a zone search used, for the JSON next to ``landing_zones`` (scale shown with metric values)."""
+    rp = params.resolve(scale)
+    mpp = scale.metres_per_pixel if scale is not None else None
+    return {
+        "max_level": params.max_level,
+        "radius_px": round(rp.radius_px, 2),
+        "radius_m": None if mpp is None else round(rp.radius_px * mpp, 3),
+        "buffers_px": {str(k): round(v, 2) for k, v in rp.buffers_px.items()},
+        "buffers_m": None if mpp is None else {str(k): round(v * mpp, 3) for k, v in rp.buffers_px.items()},
+        "buffers_source": rp.buffers_source,
+        "min_separation_px": round(rp.min_separation_px, 2),
+        "border_forbidden": params.border_forbidden,
+        "confidence_threshold": params.confidence_threshold,
+        "stride_px": rp.stride_for(shape),
+        "weights": params.weights.to_dict(),
+        "score": SCORE_FORMULA,
+        "scale": None if scale is None else scale.to_dict(),
+    }
+
+
+def _zone_xyr(z: object) -> tuple[float, float, float]:
+    if isinstance(z, Mapping):
+        return float(z["x"]), float(z["y"]), float(z["radius_px"])
+    return float(z.x), float(z.y), float(z.radius_px)  # type: ignore[attr-defined]
+
+
+def zone_hits(zones: Iterable[Zone | Mapping], true_risk: np.ndarray, k: int = 2,
+              class_map: np.ndarray | None = None, margin_px: float = 1.0) -> dict:
+    """How many proposed zones contain or touch true ground of level >= ``k`` (evaluation against labels).
+
+    A zone *hits* when a true pixel of level ``k..5`` lies within ``radius_px + margin_px`` of its centre
+    (``margin_px = 1`` makes a 4-neighbour of the disc count as touching); unknown truth (255) never hits.
+    Returns ``{"k", "top1": {"zones", "hits", "share"}, "top5": {...}, "zones": [{"rank", "x", "y", "hit",
+    "levels", "class_ids"}]}``; ``share`` is None without zones; ``class_ids`` (offending SDD ids) only with
+    a ``class_map``. Zones may be :class:`Zone` objects or their ``to_dict()`` form.
+    """
+    k = _integer("k", k, 0, NUM_LEVELS)
+    margin = _number("margin_px", margin_px)
+    truth = _levels(true_risk)
+    if class_map is not None:
+        class_map = np.asarray(class_map)
+        if class_map.shape != truth.shape:
+            raise ValueError(f"class map shape {class_map.shape} differs from the risk map's {truth.shape}")
+    h, w = truth.shape
+    bad = (truth >= k) & (truth < NUM_LEVELS)
+    rows = []
+    for rank, z in enumerate(zones, start=1):
+        x, y, r = _zone_xyr(z)
+        rr = r + margin
+        x0, x1 = max(0, math.floor(x - rr)), min(w, math.floor(x + rr) + 1)
+        y0, y1 = max(0, math.floor(y - rr)), min(h, math.floor(y + rr) + 1)
+        row = {"rank": rank, "x": x, "y": y, "hit": False, "levels": []}
+        if class_map is not None:
+            row["class_ids"] = []
+        if x0 < x1 and y0 < y1:
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            inside = ((xx - x) ** 2 + (yy - y) ** 2 <= rr * rr) & bad[y0:y1, x0:x1]
+            if inside.any():
+                row["hit"] = True
+                row["levels"] = sorted(int(v) for v in np.unique(truth[y0:y1, x0:x1][inside]))
+                if class_map is not None:
+                    row["class_ids"] = sorted(int(v) for v in np.unique(class_map[y0:y1, x0:x1][inside]))
+        rows.append(row)
+
+    def summary(n: int) -> dict:
+        top = rows[:n]
+        hits = sum(r["hit"] for r in top)
+        return {"zones": len(top), "hits": hits, "share": hits / len(top) if top else None}
+
+    return {"k": k, "top1": summary(1), "top5": summary(5), "zones": rows}
