@@ -16,7 +16,7 @@ from app.ml.segmenter import Segmenter
 from app.risk.tables import default_table
 from app.video.memory import RiskMemory, estimate_homography
 from app.video.pipeline import process_video
-from app.video.probe import VideoError, probe_video
+from app.video.probe import VideoError, is_video_name, probe_video
 from app.video.sampling import iter_frames, sample_times
 from app.video.writer import AnnotatedVideoWriter, compose_frame
 from tests.conftest import SHARED, need_shared
@@ -92,6 +92,13 @@ def test_probe_mkv_without_frame_count(tmp_path):
             c.mux(p)
     info = probe_video(path)
     assert info.frame_count == 12 and info.codec == "h264" and info.fps == 10
+    avi = tmp_path / "clip.avi"
+    vw = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for k in range(9):
+        vw.write(np.full((48, 64, 3), k * 20, np.uint8))
+    vw.release()
+    assert (probe_video(avi).codec, probe_video(avi).frame_count) == ("mjpeg", 9)
+    assert is_video_name("a.MOV") and is_video_name("b.mkv") and not is_video_name("c.png")
 
 
 def test_corrupt_files_are_refused(tmp_path, h264_video):
@@ -107,7 +114,8 @@ def test_corrupt_files_are_refused(tmp_path, h264_video):
     head = tmp_path / "head.mp4"
     head.write_bytes(data[:2000])
     for path, why in [(rnd, "not a readable video"), (empty, "empty"), (text, "not a readable video"),
-                      (half, "truncated"), (head, "video"), (tmp_path / "missing.mp4", "not found")]:
+                      (half, "truncated"), (head, "cannot be decoded|not a readable|truncated"),
+                      (tmp_path / "missing.mp4", "not found")]:
         with pytest.raises(VideoError, match=why) as e:
             probe_video(path)
         assert path.name in str(e.value)

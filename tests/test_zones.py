@@ -214,6 +214,7 @@ def test_stride_keeps_guarantees():
     ({"radius_px": 5, "top_n": -1}, "top_n"),
     ({"radius_px": 5, "confidence_threshold": 2}, "confidence_threshold"),
     ({"radius_px": 5, "weights": {"risk": -1}}, "weights.risk"),
+    ({"radius_px": 5, "weights": {"speed": 1}}, "unknown score weights: speed"),
     ({"radius_px": 5, "stride": 0}, "stride"),
     ({"radius_px": 5, "hazard_scale_px": 0}, "hazard_scale_px"),
     ({"radius_px": 5, "border_forbidden": "no"}, "border_forbidden"),

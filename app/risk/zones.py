@@ -170,6 +170,9 @@ class ZoneParams:
             raise ValueError(f"confidence_threshold must be in 0..1, got {thr:g}")
         s(self, "confidence_threshold", thr)
         if isinstance(self.weights, Mapping):
+            unknown = set(self.weights) - {"risk", "hazard", "uncertain", "centre"}
+            if unknown:
+                raise ValueError(f"unknown score weights: {', '.join(sorted(map(str, unknown)))}")
             s(self, "weights", ScoreWeights(**self.weights))
         elif not isinstance(self.weights, ScoreWeights):
             raise ValueError(f"weights must be ScoreWeights or a mapping, got {type(self.weights).__name__}")

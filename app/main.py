@@ -1,0 +1,108 @@
+"""The web app: ``create_app(settings)`` (migrate, seed, load the model once, start the worker) and
+``run_server(settings)`` for ``groundrisk serve``. Errors are always JSON ``{"detail": ...}`` under /api."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import jinja2
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from fastapi.templating import Jinja2Templates
+
+import app
+from app.config import Settings
+from app.db import make_engine, make_session_factory, upgrade
+from app.deps import AppState
+from app.routes import flights, health, jobs, media, pages, risk_tables
+from app.services import risk_tables as risk_table_service
+from app.services.errors import ServiceError
+from app.services.predictions import ModelHandle
+from app.storage import Storage
+from app.worker import Worker
+
+ROOT = Path(__file__).resolve().parent.parent
+log = logging.getLogger(__name__)
+
+
+def _wants_html(request: Request) -> bool:
+    return not request.url.path.startswith("/api") and "text/html" in request.headers.get("accept", "")
+
+
+def _error(request: Request, status: int, detail: str, **extra) -> JSONResponse | HTMLResponse:
+    if _wants_html(request):
+        return request.app.state.templates.TemplateResponse(
+            request, "error.html", {"status": status, "detail": detail}, status_code=status)
+    return JSONResponse({"detail": detail, **extra}, status_code=status)
+
+
+def _validation_message(errors: list[dict]) -> str:
+    parts = []
+    for e in errors:
+        loc = ".".join(str(p) for p in e.get("loc", ()) if p not in ("body", "query", "path"))
+        parts.append(f"{loc}: {e.get('msg')}" if loc else str(e.get("msg")))
+    return "; ".join(parts) or "invalid request"
+
+
+def _install_error_handlers(api: FastAPI) -> None:
+    @api.exception_handler(ServiceError)
+    async def service_error(request: Request, exc: ServiceError):
+        return _error(request, exc.status_code, exc.detail)
+
+    @api.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError):
+        errors = jsonable_encoder(exc.errors(), custom_encoder={bytes: lambda b: b[:80].decode("latin-1")})
+        for e in errors:
+            e.pop("input", None)  # never echo (possibly huge or binary) input back
+        return _error(request, 422, _validation_message(errors), errors=errors)
+
+    @api.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception):
+        log.exception("unhandled error on %s", request.url.path)
+        return _error(request, 500, "internal server error")
+
+
+def create_app(settings: Settings) -> FastAPI:
+    @asynccontextmanager
+    async def lifespan(api: FastAPI):
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        upgrade(settings.database_url)
+        engine = make_engine(settings.database_url)
+        session_factory = make_session_factory(engine)
+        with session_factory() as session:
+            risk_table_service.seed_default(session)
+        storage = Storage(settings.files_dir)
+        model = ModelHandle.load(settings)
+        log.info("model: %s", model.status)
+        worker = Worker(session_factory, storage, model)
+        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker)
+        worker.start()
+        try:
+            yield
+        finally:
+            worker.stop()
+            engine.dispose()
+
+    api = FastAPI(title="groundrisk", version=app.__version__, lifespan=lifespan,
+                  description="Per-pixel ground-risk maps from nadir aerial images: upload, review, tune risk tables.")
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(ROOT / "templates"), autoescape=True)
+    api.state.templates = Jinja2Templates(env=env, context_processors=[pages.base_context])
+    api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
+    for module in (health, flights, media, jobs, risk_tables, pages):
+        api.include_router(module.router)
+    _install_error_handlers(api)
+    return api
+
+
+def run_server(settings: Settings) -> None:
+    """Serve on ``settings.host:port`` until interrupted (migrations run at start-up)."""
+    import uvicorn
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")

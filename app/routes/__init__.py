@@ -1,0 +1,1 @@
+"""HTTP routers: thin adapters from requests to services; one module per resource plus pages."""

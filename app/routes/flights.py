@@ -1,0 +1,59 @@
+"""Flights and uploads: /api/flights, /api/flights/{id}, /api/flights/{id}/media."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, File, Query, Response, UploadFile, status
+from fastapi.responses import JSONResponse
+
+from app.deps import SessionDep, StateDep
+from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
+from app.services import flights, media, risk_tables, uploads
+
+router = APIRouter(prefix="/api/flights", tags=["flights"])
+
+
+@router.post("", response_model=FlightPublic, status_code=status.HTTP_201_CREATED)
+def create_flight(data: FlightCreate, session: SessionDep) -> FlightPublic:
+    return flights.public(session, flights.create(session, data))
+
+
+@router.get("", response_model=list[FlightPublic])
+def list_flights(session: SessionDep) -> list[FlightPublic]:
+    return flights.public_list(session)
+
+
+@router.get("/{flight_id}", response_model=FlightPublic)
+def get_flight(flight_id: int, session: SessionDep) -> FlightPublic:
+    return flights.public(session, flights.get(session, flight_id))
+
+
+@router.get("/{flight_id}/media", response_model=list[MediaPublic])
+def list_media(flight_id: int, session: SessionDep, table: int | None = None, sort: media.SortKey = "uploaded",
+               desc: bool = False, status: str | None = None,
+               min_level: Annotated[int | None, Query(ge=0, le=5)] = None) -> list[MediaPublic]:
+    """The gallery: filter by prediction status and max risk level present, sort by a key."""
+    flight = flights.get(session, flight_id)
+    return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level)
+
+
+@router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],
+             responses={207: {"description": "some files were refused"},
+                        422: {"description": "every file was refused"}})
+def upload(flight_id: int, files: Annotated[list[UploadFile], File()], state: StateDep, session: SessionDep,
+           response: Response):
+    """Upload images (multipart field ``files``); one item per file: a media, or {filename, error}."""
+    flight = flights.get(session, flight_id)
+    limit = state.settings.max_upload_bytes
+    results = uploads.add_files(session, state.storage, state.settings, flight,
+                                [(f.filename, f.file.read(limit + 1)) for f in files])
+    table = risk_tables.default(session)
+    items = [r if isinstance(r, UploadRefused) else media.public(r, table) for r in results]
+    refused = [r for r in items if isinstance(r, UploadRefused)]
+    if len(refused) == len(items):
+        detail = "no file was stored: " + "; ".join(r.error for r in refused)
+        return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]}, status_code=422)
+    state.worker.wake()
+    response.status_code = 207 if refused else 200
+    return items

@@ -1,0 +1,23 @@
+"""Jobs: GET /api/jobs/{id}, POST /api/jobs/{id}/retry."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from app.deps import SessionDep, StateDep
+from app.schemas import JobPublic
+from app.services import jobs
+
+router = APIRouter(prefix="/api/jobs", tags=["jobs"])
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job_id: int, session: SessionDep) -> JobPublic:
+    return JobPublic.model_validate(jobs.get(session, job_id))
+
+
+@router.post("/{job_id}/retry", response_model=JobPublic)
+def retry_job(job_id: int, session: SessionDep, state: StateDep) -> JobPublic:
+    job = JobPublic.model_validate(jobs.retry(session, job_id))
+    state.worker.wake()
+    return job

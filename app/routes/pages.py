@@ -1,0 +1,51 @@
+"""HTML pages (Jinja, autoescaped); each has a JSON twin under /api that its ES module fetches."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+from fastapi.responses import HTMLResponse
+from fastapi.templating import Jinja2Templates
+
+from app.deps import SessionDep
+from app.risk.taxonomy import CLASSES, LEVELS
+from app.services import flights, media, risk_tables
+
+router = APIRouter(include_in_schema=False)
+TAXONOMY = {
+    "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in CLASSES],
+    "levels": [{"level": lv.level, "name": lv.name, "color": list(lv.color), "definition": lv.definition}
+               for lv in LEVELS],
+}
+
+
+def base_context(request: Request) -> dict:
+    """What every template (error pages included) sees: model status and the taxonomy."""
+    model = request.app.state.groundrisk.model
+    return {"model_status": model.status, "model_ok": model.segmenter is not None, "classes": CLASSES,
+            "levels": LEVELS, "taxonomy": TAXONOMY}
+
+
+def _page(request: Request, name: str, **context) -> HTMLResponse:
+    templates: Jinja2Templates = request.app.state.templates
+    return templates.TemplateResponse(request, name, context)
+
+
+@router.get("/", response_class=HTMLResponse)
+def index(request: Request, session: SessionDep) -> HTMLResponse:
+    return _page(request, "index.html", flights=flights.public_list(session))
+
+
+@router.get("/flights/{flight_id}", response_class=HTMLResponse)
+def flight_page(flight_id: int, request: Request, session: SessionDep) -> HTMLResponse:
+    return _page(request, "flight.html", flight=flights.get(session, flight_id))
+
+
+@router.get("/media/{media_id}", response_class=HTMLResponse)
+def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLResponse:
+    row = media.get(session, media_id)
+    return _page(request, "viewer.html", media=row, flight=row.flight)
+
+
+@router.get("/risk-tables", response_class=HTMLResponse)
+def risk_tables_page(request: Request, session: SessionDep) -> HTMLResponse:
+    return _page(request, "risk_tables.html", default=risk_tables.default(session))

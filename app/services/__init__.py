@@ -1,0 +1,1 @@
+"""Use cases: the only layer that commits transactions and touches the database and files together."""

@@ -1,0 +1,52 @@
+"""Flights: create, list (with media and status counts), load."""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app import models
+from app.schemas import FlightCreate, FlightPublic
+from app.services.errors import NotFound
+
+
+def create(session: Session, data: FlightCreate) -> models.Flight:
+    flight = models.Flight(**data.model_dump())
+    session.add(flight)
+    session.commit()
+    return flight
+
+
+def get(session: Session, flight_id: int) -> models.Flight:
+    flight = session.get(models.Flight, flight_id)
+    if flight is None:
+        raise NotFound(f"flight {flight_id} not found")
+    return flight
+
+
+def _status_counts(session: Session) -> dict[int, dict[str, int]]:
+    """flight id -> {status of each media's latest prediction: count}."""
+    latest = (select(func.max(models.Prediction.id)).group_by(models.Prediction.media_id)).scalar_subquery()
+    rows = session.execute(
+        select(models.Media.flight_id, models.Prediction.status, func.count())
+        .join(models.Prediction, models.Prediction.media_id == models.Media.id)
+        .where(models.Prediction.id.in_(latest))
+        .group_by(models.Media.flight_id, models.Prediction.status)
+    )
+    out: dict[int, dict[str, int]] = {}
+    for flight_id, status, n in rows:
+        out.setdefault(flight_id, {})[status] = n
+    return out
+
+
+def public_list(session: Session) -> list[FlightPublic]:
+    counts = dict(session.execute(select(models.Media.flight_id, func.count()).group_by(models.Media.flight_id)).all())
+    statuses = _status_counts(session)
+    flights = session.scalars(select(models.Flight).order_by(models.Flight.id.desc()))
+    return [FlightPublic.model_validate(f).model_copy(update={"media_count": counts.get(f.id, 0),
+                                                               "status_counts": statuses.get(f.id, {})})
+            for f in flights]
+
+
+def public(session: Session, flight: models.Flight) -> FlightPublic:
+    return next(f for f in public_list(session) if f.id == flight.id)

@@ -1,0 +1,68 @@
+"""Job queue in the database: claim, progress, finish, fail, retry, and recovery after a restart."""
+
+from __future__ import annotations
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from app import models
+from app.models import utcnow
+from app.services.errors import Conflict, NotFound
+
+
+def get(session: Session, job_id: int) -> models.Job:
+    job = session.get(models.Job, job_id)
+    if job is None:
+        raise NotFound(f"job {job_id} not found")
+    return job
+
+
+def requeue_interrupted(session: Session) -> int:
+    """Jobs left 'running' by a stopped server go back to the queue; returns how many."""
+    ids = list(session.scalars(select(models.Job.prediction_id).where(models.Job.status == "running")))
+    session.execute(update(models.Job).where(models.Job.status == "running")
+                    .values(status="queued", progress=0.0, stage="requeued after restart"))
+    session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids)).values(status="queued"))
+    session.commit()
+    return len(ids)
+
+
+def claim_next(session: Session) -> models.Job | None:
+    """Mark the oldest queued job running (one worker, so no race) and return it."""
+    job = session.scalar(select(models.Job).where(models.Job.status == "queued").order_by(models.Job.id).limit(1))
+    if job is None:
+        return None
+    job.status, job.progress, job.stage, job.error = "running", 0.0, "starting", None
+    job.attempts += 1
+    job.started_at, job.finished_at = utcnow(), None
+    job.prediction.status = "running"
+    session.commit()
+    return job
+
+
+def progress(session: Session, job: models.Job, fraction: float, stage: str) -> None:
+    job.progress, job.stage = round(fraction, 3), stage
+    session.commit()
+
+
+def finish(session: Session, job: models.Job) -> None:
+    job.status, job.progress, job.stage, job.finished_at = "done", 1.0, "done", utcnow()
+    job.prediction.status, job.prediction.error, job.prediction.finished_at = "done", None, job.finished_at
+    session.commit()
+
+
+def fail(session: Session, job: models.Job, error: str) -> None:
+    job.status, job.error, job.stage, job.finished_at = "failed", error, "failed", utcnow()
+    job.prediction.status, job.prediction.error, job.prediction.finished_at = "failed", error, job.finished_at
+    session.commit()
+
+
+def retry(session: Session, job_id: int) -> models.Job:
+    """Put a failed job back in the queue (its prediction too)."""
+    job = get(session, job_id)
+    if job.status != "failed":
+        raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
+    job.status, job.progress, job.stage, job.error, job.finished_at = "queued", 0.0, "queued for retry", None, None
+    job.prediction.status, job.prediction.error = "queued", None
+    session.commit()
+    return job

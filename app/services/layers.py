@@ -1,0 +1,110 @@
+"""Derived images of a media: preview levels, colourised layers and raw data PNGs for the hover readout.
+
+Risk layers are computed on request from the stored class mask and a table version (never stored);
+results are cached in memory by content (mask sha, table levels, layer, size), which never goes stale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from app import models
+from app.imaging import decode_image
+from app.risk import render
+from app.risk.maps import risk_map
+from app.risk.tables import RiskTable
+from app.services.errors import Conflict
+from app.services.uploads import BROWSER_MIMES, EXTENSIONS, PREVIEW_SIZES
+from app.storage import Storage
+
+Layer = Literal["class", "risk", "confidence", "overlay"]
+DataKind = Literal["classes", "confidence"]
+OVERLAY_ALPHA = 0.5
+
+
+def snap_size(media: models.Media, size: int | None) -> int | None:
+    """The pyramid level serving a request for ``size`` px (longest side); None = full resolution."""
+    if size is None:
+        return None
+    level = next((s for s in PREVIEW_SIZES if s >= size), None)
+    return None if level is None or level >= max(media.width, media.height) else level
+
+
+def image_file(storage: Storage, media: models.Media, size: int | None) -> tuple[Path, str]:
+    """(path, MIME) of the stored image level closest above ``size``; the original at full size."""
+    level = snap_size(media, size)
+    if level is not None:
+        return storage.path("preview", f"{media.sha256}_{level}"), "image/jpeg"
+    if media.mime in BROWSER_MIMES:
+        return storage.path("image", media.sha256, EXTENSIONS[media.mime]), media.mime
+    return storage.path("preview", f"{media.sha256}_{max(media.width, media.height)}"), "image/jpeg"
+
+
+@dataclass(frozen=True)
+class LayerKey:
+    """Everything a rendered layer depends on (all immutable content), so it can key a cache."""
+
+    mask_sha: str
+    confidence_sha: str
+    image_sha: str
+    image_ext: str
+    mime: str
+    width: int
+    height: int
+    levels: tuple[int, ...]
+    layer: str
+    size: int | None
+
+
+def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
+              size: int | None) -> LayerKey:
+    if pred is None or pred.status != "done":
+        raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
+    return LayerKey(pred.mask_sha256, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
+                    media.width, media.height, tuple(levels), layer, snap_size(media, size))
+
+
+def _fit(key: LayerKey) -> tuple[int, int]:
+    if key.size is None:
+        return key.width, key.height
+    scale = key.size / max(key.width, key.height)
+    return max(1, round(key.width * scale)), max(1, round(key.height * scale))
+
+
+def _gray(storage: Storage, kind: str, sha: str, key: LayerKey, interpolation: int) -> np.ndarray:
+    arr = cv2.imdecode(np.frombuffer(storage.read(kind, sha), np.uint8), cv2.IMREAD_UNCHANGED)
+    w, h = _fit(key)
+    return arr if (w, h) == (key.width, key.height) else cv2.resize(arr, (w, h), interpolation=interpolation)
+
+
+def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
+    if key.size is not None:
+        data = storage.read("preview", f"{key.image_sha}_{key.size}")
+    else:
+        data = storage.read("image", key.image_sha, key.image_ext)
+    rgb = decode_image(data, key.image_sha, max_pixels=key.width * key.height + 1)
+    w, h = _fit(key)
+    return rgb if rgb.shape[:2] == (h, w) else cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+
+@lru_cache(maxsize=48)
+def render_png(storage: Storage, key: LayerKey) -> bytes:
+    """PNG bytes of one layer (colourised) or data kind ('classes' ids / 'confidence' 0..255 values)."""
+    if key.layer in ("confidence", "confidence-data"):
+        conf = _gray(storage, "confidence", key.confidence_sha, key, cv2.INTER_AREA)
+        return render.encode_png(conf if key.layer == "confidence-data" else render.confidence_heatmap(conf / 255.0))
+    ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
+    if key.layer == "classes-data":
+        return render.encode_png(ids)
+    if key.layer == "class":
+        return render.encode_png(render.colorize_classes(ids))
+    risk = render.colorize_levels(risk_map(ids, RiskTable("", 1, key.levels)))
+    if key.layer == "risk":
+        return render.encode_png(risk)
+    return render.encode_png(render.overlay(_base_image(storage, key), risk, OVERLAY_ALPHA))

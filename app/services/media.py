@@ -1,0 +1,79 @@
+"""Media views: one media with its latest prediction, job and risk summary; a flight's gallery list."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, selectinload
+
+from app import models
+from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
+from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
+from app.services.errors import NotFound
+
+SortKey = Literal["uploaded", "name", "max_level", "person_share", "status"]
+
+
+def get(session: Session, media_id: int) -> models.Media:
+    media = session.get(models.Media, media_id)
+    if media is None:
+        raise NotFound(f"media {media_id} not found")
+    return media
+
+
+def latest_prediction(media: models.Media) -> models.Prediction | None:
+    return media.predictions[-1] if media.predictions else None
+
+
+def risk_summary(class_shares: list[float], table: models.RiskTable) -> RiskSummary:
+    """Level shares of a prediction under ``table``, from its stored class shares (no mask needed)."""
+    shares = [0.0] * NUM_LEVELS
+    for share, level in zip(class_shares, table.levels):
+        shares[level] += share
+    present = [lv for lv, s in enumerate(shares) if s > 0]
+    return RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
+                       person_share=class_shares[PERSON_CLASS_ID])
+
+
+def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
+           ) -> MediaPublic:
+    out = MediaPublic.model_validate(media)
+    pred = latest_prediction(media)
+    if pred is not None:
+        job = JobPublic.model_validate(pred.job) if pred.job else None
+        out.prediction = PredictionPublic.model_validate(pred).model_copy(update={"job": job})
+        if pred.status == "done" and pred.class_shares:
+            out.risk = risk_summary(pred.class_shares, table)
+    out.prev_id, out.next_id = neighbours
+    return out
+
+
+def neighbours(session: Session, media: models.Media) -> tuple[int | None, int | None]:
+    """Previous and next media ids in the same flight (upload order)."""
+    ids = list(session.scalars(select(models.Media.id).where(models.Media.flight_id == media.flight_id)
+                               .order_by(models.Media.id)))
+    i = ids.index(media.id)
+    return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
+
+
+def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
+            descending: bool = False, status: str | None = None, min_level: int | None = None) -> list[MediaPublic]:
+    """A flight's media, filtered by prediction status / max level present, sorted by ``sort``."""
+    rows = session.scalars(
+        select(models.Media).where(models.Media.flight_id == flight.id).order_by(models.Media.id)
+        .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
+    )
+    items = [public(m, table) for m in rows]
+    if status:
+        items = [m for m in items if m.prediction and m.prediction.status == status]
+    if min_level is not None:
+        items = [m for m in items if m.risk and m.risk.max_level is not None and m.risk.max_level >= min_level]
+    keys = {
+        "uploaded": lambda m: m.id,
+        "name": lambda m: m.filename.lower(),
+        "max_level": lambda m: -1 if not m.risk or m.risk.max_level is None else m.risk.max_level,
+        "person_share": lambda m: m.risk.person_share if m.risk else -1.0,
+        "status": lambda m: m.prediction.status if m.prediction else "",
+    }
+    return sorted(items, key=keys[sort], reverse=descending)

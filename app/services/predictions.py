@@ -1,0 +1,59 @@
+"""Running a prediction job: decode the stored image, segment it, store mask + confidence, record provenance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app import models
+from app.config import Settings
+from app.imaging import decode_image
+from app.ml.model_card import ModelCardError
+from app.ml.segmenter import Segmenter
+from app.ml.shipped import ModelNotInstalled, resolve_model
+from app.risk.maps import class_shares
+from app.risk.render import encode_png, quantize_confidence
+from app.services import jobs
+from app.services.uploads import EXTENSIONS
+from app.storage import Storage
+
+
+@dataclass
+class ModelHandle:
+    """The loaded segmenter, or the reason there is none (shown by /healthz and on failed jobs)."""
+
+    segmenter: Segmenter | None
+    status: str
+
+    @classmethod
+    def load(cls, settings: Settings) -> ModelHandle:
+        try:
+            path: Path = resolve_model(settings.model)
+            seg = Segmenter.from_path(path, threads=settings.threads)
+        except (ModelNotInstalled, ModelCardError, OSError) as exc:
+            return cls(None, f"no model installed: {exc}")
+        except Exception as exc:  # onnxruntime refuses a corrupt file with its own error types
+            return cls(None, f"no model installed: {path} could not be loaded ({exc})")
+        return cls(seg, f"{seg.card.name} {seg.card.version} ({seg.card.sha256[:12]})")
+
+
+def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job) -> None:
+    """Do ``job`` (already claimed); raise on failure, the worker records the error."""
+    if model.segmenter is None:
+        raise RuntimeError(model.status)
+    seg, media, pred = model.segmenter, job.media, job.prediction
+    jobs.progress(session, job, 0.05, "decoding image")
+    data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
+    rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1))
+    jobs.progress(session, job, 0.15, "segmenting")
+    out = seg.predict(rgb)
+    jobs.progress(session, job, 0.85, "saving masks")
+    pred.mask_sha256 = storage.put("mask", encode_png(out.class_ids.astype(np.uint8), compression=6))
+    pred.confidence_sha256 = storage.put("confidence", encode_png(quantize_confidence(out.confidence), 6))
+    pred.class_shares = class_shares(out.class_ids)
+    pred.timings_ms = {k: round(v, 1) for k, v in out.timings_ms.items()}
+    pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
+    jobs.finish(session, job)

@@ -1,0 +1,94 @@
+"""Risk table versions: seed the paper's table, create immutable versions, pick the default, diff."""
+
+from __future__ import annotations
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from app import models
+from app.risk import tables
+from app.risk.taxonomy import CLASSES
+from app.schemas import LevelChange, RiskEntry, RiskTableCreate, RiskTablePublic
+from app.services.errors import Invalid, NotFound
+
+
+def seed_default(session: Session) -> None:
+    """On an empty database, store the paper-default table as version 1 and make it the default."""
+    if session.scalar(select(func.count()).select_from(models.RiskTable)):
+        return
+    t = tables.default_table()
+    session.add(models.RiskTable(name=t.name, version=t.version, note=t.note, levels=list(t.levels),
+                                 author="groundrisk", is_default=True))
+    session.commit()
+
+
+def get(session: Session, table_id: int) -> models.RiskTable:
+    row = session.get(models.RiskTable, table_id)
+    if row is None:
+        raise NotFound(f"risk table {table_id} not found")
+    return row
+
+
+def default(session: Session) -> models.RiskTable:
+    row = session.scalar(select(models.RiskTable).where(models.RiskTable.is_default))
+    if row is None:
+        raise NotFound("no default risk table")
+    return row
+
+
+def resolve(session: Session, table_id: int | None) -> models.RiskTable:
+    """The version ``table_id``, or the default one when None."""
+    return default(session) if table_id is None else get(session, table_id)
+
+
+def as_table(row: models.RiskTable) -> tables.RiskTable:
+    return tables.RiskTable(name=row.name, version=row.version, levels=tuple(row.levels), note=row.note)
+
+
+def list_all(session: Session) -> list[models.RiskTable]:
+    return list(session.scalars(select(models.RiskTable).order_by(models.RiskTable.name, models.RiskTable.version)))
+
+
+def create_version(session: Session, data: RiskTableCreate) -> models.RiskTable:
+    """Validate the entries and store them as the next version of ``data.name``."""
+    try:
+        levels = tables.parse_entries([e.model_dump(exclude_none=True) for e in data.entries])
+    except tables.RiskTableError as exc:
+        raise Invalid(str(exc)) from exc
+    latest = session.scalar(select(func.max(models.RiskTable.version)).where(models.RiskTable.name == data.name))
+    row = models.RiskTable(name=data.name, version=(latest or 0) + 1, note=data.note, levels=list(levels),
+                           author=data.author)
+    session.add(row)
+    session.commit()
+    return row
+
+
+def set_default(session: Session, table_id: int) -> models.RiskTable:
+    row = get(session, table_id)
+    session.execute(update(models.RiskTable).where(models.RiskTable.is_default).values(is_default=False))
+    session.flush()
+    row.is_default = True
+    session.commit()
+    return row
+
+
+def _previous(session: Session, row: models.RiskTable) -> models.RiskTable | None:
+    return session.scalar(
+        select(models.RiskTable)
+        .where(models.RiskTable.name == row.name, models.RiskTable.version < row.version)
+        .order_by(models.RiskTable.version.desc())
+        .limit(1)
+    )
+
+
+def public(session: Session, row: models.RiskTable) -> RiskTablePublic:
+    """JSON view of a version, with the diff against the previous version of the same name."""
+    prev = _previous(session, row)
+    diff = []
+    if prev is not None:
+        diff = [LevelChange(class_id=c.id, name=c.name, old=a, new=b)
+                for c, a, b in zip(CLASSES, prev.levels, row.levels) if a != b]
+    entries = [RiskEntry(class_id=c.id, name=c.name, level=lv) for c, lv in zip(CLASSES, row.levels)]
+    return RiskTablePublic(id=row.id, name=row.name, version=row.version, note=row.note, author=row.author,
+                           created_at=row.created_at, is_default=row.is_default, entries=entries,
+                           previous_id=prev.id if prev else None, diff=diff)

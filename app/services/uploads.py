@@ -1,0 +1,88 @@
+"""Uploads: validate each file fully before storing anything, then store files + rows + a queued job.
+
+A file is refused (with a message naming it) when empty, over the byte or pixel limit, not a
+JPEG/PNG/TIFF, or truncated; refused files leave nothing behind, and the other files still go in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import PurePosixPath
+
+import cv2
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app import models
+from app.config import Settings
+from app.imaging import ImageError, decode_image, image_format, read_exif
+from app.risk.render import encode_jpeg
+from app.schemas import UploadRefused
+from app.storage import Storage
+
+PREVIEW_SIZES = (256, 1024, 2048)
+"""Longest side of the stored preview levels (only those smaller than the image are made)."""
+EXTENSIONS = {"image/jpeg": ".jpg", "image/png": ".png", "image/tiff": ".tif"}
+BROWSER_MIMES = ("image/jpeg", "image/png")
+"""Originals browsers can show; others (TIFF) also get a full-size JPEG preview."""
+
+
+@dataclass
+class _Checked:
+    filename: str
+    data: bytes
+    mime: str
+    rgb: np.ndarray
+
+
+def clean_filename(name: str | None) -> str:
+    """The last path component of a client file name, at most 255 characters."""
+    base = PurePosixPath((name or "").replace("\\", "/")).name.strip()
+    return (base or "unnamed")[:255]
+
+
+def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
+    if len(data) > settings.max_upload_bytes:
+        raise ImageError(f"{filename}: larger than the upload limit of {settings.max_upload_bytes / 1e6:.1f} MB")
+    mime, _, _ = image_format(data, filename, settings.max_pixels)  # header first: bombs never decode
+    return _Checked(filename, data, mime, decode_image(data, filename, settings.max_pixels))
+
+
+def _previews(storage: Storage, sha: str, rgb: np.ndarray, mime: str) -> list[int]:
+    h, w = rgb.shape[:2]
+    sizes = [s for s in PREVIEW_SIZES if s < max(w, h)]
+    if mime not in BROWSER_MIMES:
+        sizes.append(max(w, h))
+    for size in sizes:
+        scale = size / max(w, h)
+        small = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        storage.put("preview", encode_jpeg(small, 85), name=f"{sha}_{size}")
+    return sizes
+
+
+def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked) -> models.Media:
+    sha = storage.put("image", item.data, ext=EXTENSIONS[item.mime])
+    exif = read_exif(item.data)
+    h, w = item.rgb.shape[:2]
+    media = models.Media(
+        flight=flight, filename=item.filename, mime=item.mime, width=w, height=h, size_bytes=len(item.data),
+        sha256=sha, preview_sizes=_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
+        camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
+    )
+    prediction = models.Prediction(media=media, status="queued")
+    session.add_all([media, prediction, models.Job(kind="predict", media=media, prediction=prediction)])
+    return media
+
+
+def add_files(session: Session, storage: Storage, settings: Settings, flight: models.Flight,
+              files: list[tuple[str | None, bytes]]) -> list[models.Media | UploadRefused]:
+    """Store every valid file of one upload into ``flight``; one result per file, in order."""
+    results: list[models.Media | UploadRefused] = []
+    for raw_name, data in files:
+        name = clean_filename(raw_name)
+        try:
+            results.append(_store(session, storage, flight, _check(name, data, settings)))
+        except ImageError as exc:
+            results.append(UploadRefused(filename=name, error=str(exc)))
+    session.commit()
+    return results

@@ -1,0 +1,351 @@
+"""A whole video through the risk pipeline: probe, sample, segment, remember, annotate, write.
+
+:func:`process_video` is made for a background job:
+
+- ``on_frame(done, total, frame_result)`` is called after each frame (``done`` counts sampled frames, 1..total);
+- ``should_cancel()`` is polled before each frame; a cancelled run keeps its finished frames and returns a
+  summary with ``status == "cancelled"``;
+- ``resume_from=k`` continues a cancelled or crashed run in the same ``out_dir`` after its first ``k`` frames.
+
+Durability: annotated frames are encoded in short MP4 segments (``chunk_frames`` each) under
+``out_dir/.video-work``; a segment and its per-frame results (a JSON file, the commit marker) are written
+atomically when it fills, when the run is cancelled and when it stops on an error. A resumed run starts at
+``min(resume_from, frames committed)`` (rounded down to a segment start) and first replays the previous
+``memory.window`` frames through the risk memory, so its output is what an uninterrupted run gives. If the
+settings differ from the interrupted run's (another model, rate, range, table, memory ...) it starts over.
+
+Finished outputs in ``out_dir`` (each written to a temporary name, then ``os.replace``):
+``annotated.mp4`` (H.264 yuv420p, plays at the sampling rate, so in real time), ``shares.csv`` and
+``shares.json`` (per-frame level shares, raw and remembered, and the run's summary).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from contextlib import closing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+
+from app.ml.segmenter import Segmenter
+from app.prediction import Dilation, assess
+from app.risk.maps import level_shares
+from app.risk.tables import RiskTable
+from app.risk.taxonomy import NUM_LEVELS
+from app.video.memory import RiskMemory
+from app.video.probe import VideoError, VideoInfo, probe_video
+from app.video.sampling import DEFAULT_RATE_FPS, iter_frames, sample_times
+from app.video.writer import AnnotatedVideoWriter, compose_frame
+
+WORK_DIR = ".video-work"
+VIDEO_NAME, CSV_NAME, JSON_NAME = "annotated.mp4", "shares.csv", "shares.json"
+DEFAULT_WINDOW = 6  # sampled frames: 3 s at the default 2 frames/s
+_DEFAULT = object()
+
+
+@dataclass
+class FrameResult:
+    position: int  # 0-based among the sampled frames
+    index: int  # frame index in the video
+    t_s: float
+    raw_shares: list[float]
+    raw_max: int
+    remembered_shares: list[float] | None = None
+    remembered_max: int | None = None
+    aligned: bool | None = None  # None: no memory, or nothing to align to yet
+    inliers: int | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    # in-memory only (not in the CSV/JSON): for live previews
+    risk: np.ndarray | None = field(default=None, repr=False)
+    remembered: np.ndarray | None = field(default=None, repr=False)
+    annotated: np.ndarray | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "position": self.position, "index": self.index, "t_s": round(self.t_s, 4),
+            "raw_max": self.raw_max, "raw_shares": [round(s, 6) for s in self.raw_shares],
+            "remembered_max": self.remembered_max,
+            "remembered_shares": None if self.remembered_shares is None
+            else [round(s, 6) for s in self.remembered_shares],
+            "aligned": self.aligned, "inliers": self.inliers,
+            "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()},
+        }
+
+
+def _max_level(risk: np.ndarray) -> int:
+    return int(risk[risk < NUM_LEVELS].max(initial=0))
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _file_id(path: Path) -> dict:
+    st = path.stat()
+    return {"name": path.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+# --- segments -----------------------------------------------------------------------------------------------
+
+def _segments(work: Path) -> list[tuple[int, list[dict], Path]]:
+    """Committed segments forming a contiguous run from position 0: (start, frame dicts, mp4 path)."""
+    found = []
+    for meta in sorted(work.glob("seg_*.json")):
+        try:
+            frames = json.loads(meta.read_text())["frames"]
+        except (OSError, ValueError, KeyError):
+            continue
+        mp4 = meta.with_suffix(".mp4")
+        if frames and mp4.is_file():
+            found.append((frames[0]["position"], frames, mp4))
+    run, expected = [], 0
+    for start, frames, mp4 in sorted(found, key=lambda s: s[0]):
+        if start != expected:
+            break
+        run.append((start, frames, mp4))
+        expected += len(frames)
+    return run
+
+
+def _prepare(work: Path, settings: dict, resume_from: int) -> list[tuple[int, list[dict], Path]]:
+    """Segments to keep (possibly none); everything else in ``work`` is removed."""
+    keep: list[tuple[int, list[dict], Path]] = []
+    if resume_from > 0 and (work / "settings.json").is_file():
+        try:
+            same = json.loads((work / "settings.json").read_text()) == settings
+        except ValueError:
+            same = False
+        if same:
+            for seg in _segments(work):
+                if seg[0] + len(seg[1]) > resume_from:
+                    break
+                keep.append(seg)
+    kept = {p for _, _, mp4 in keep for p in (mp4, mp4.with_suffix(".json"))}
+    if work.is_dir():
+        for p in work.iterdir():
+            if p not in kept:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    work.mkdir(parents=True, exist_ok=True)
+    _write_atomic(work / "settings.json", json.dumps(settings, sort_keys=True).encode())
+    return keep
+
+
+def _concat(parts: list[Path], dest: Path, fps: float) -> None:
+    """Join H.264 MP4 segments by remuxing (no re-encoding); re-encode if their parameters differ."""
+    tmp = dest.with_name(dest.name + ".tmp")
+    if len(parts) == 1:
+        shutil.copyfile(parts[0], tmp)
+        os.replace(tmp, dest)
+        return
+    inputs = [av.open(str(p)) for p in parts]
+    try:
+        extra = {c.streams.video[0].codec_context.extradata for c in inputs}
+        if len(extra) == 1:
+            with av.open(str(tmp), "w", format="mp4", options={"movflags": "+faststart"}) as out:
+                ostream = out.add_stream_from_template(inputs[0].streams.video[0])
+                offset_s = 0.0
+                for c in inputs:
+                    s = c.streams.video[0]
+                    off = round(offset_s / s.time_base)
+                    for pkt in c.demux(s):
+                        if pkt.dts is None:
+                            continue
+                        pkt.pts, pkt.dts = pkt.pts + off, pkt.dts + off
+                        pkt.stream = ostream
+                        out.mux(pkt)
+                    offset_s += s.frames / fps
+        else:
+            first = inputs[0].streams.video[0]
+            with AnnotatedVideoWriter(tmp, first.width, first.height, fps) as w:
+                for c in inputs:
+                    for frame in c.decode(c.streams.video[0]):
+                        w.write(frame.to_ndarray(format="rgb24"))
+    finally:
+        for c in inputs:
+            c.close()
+    os.replace(tmp, dest)
+
+
+# --- outputs ------------------------------------------------------------------------------------------------
+
+def _csv(frames: list[dict]) -> bytes:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    levels = range(NUM_LEVELS)
+    w.writerow(["position", "frame_index", "t_s", "raw_max_level", "remembered_max_level", "aligned", "inliers",
+                *[f"raw_share_{lv}" for lv in levels], *[f"remembered_share_{lv}" for lv in levels]])
+    for f in frames:
+        mem = f["remembered_shares"] or [""] * NUM_LEVELS
+        w.writerow([f["position"], f["index"], f"{f['t_s']:.4f}", f["raw_max"],
+                    "" if f["remembered_max"] is None else f["remembered_max"],
+                    "" if f["aligned"] is None else int(f["aligned"]), "" if f["inliers"] is None else f["inliers"],
+                    *[f"{s:.6f}" for s in f["raw_shares"]], *[s if s == "" else f"{s:.6f}" for s in mem]])
+    return buf.getvalue().encode()
+
+
+def _aggregate(frames: list[dict], key: str) -> dict | None:
+    rows = [f[f"{key}_shares"] for f in frames if f[f"{key}_shares"] is not None]
+    if not rows:
+        return None
+    arr = np.array(rows)
+    peaks = [f[f"{key}_max"] for f in frames]
+    return {"mean_shares": {str(lv): round(float(v), 6) for lv, v in enumerate(arr.mean(axis=0))},
+            "max_shares": {str(lv): round(float(v), 6) for lv, v in enumerate(arr.max(axis=0))},
+            "max_level": int(max(peaks)),
+            "frames_at_level": {str(lv): int(sum(p == lv for p in peaks)) for lv in range(NUM_LEVELS)}}
+
+
+# --- the run ------------------------------------------------------------------------------------------------
+
+def process_video(
+    path: str | Path,
+    segmenter: Segmenter,
+    table: RiskTable,
+    out_dir: str | Path,
+    rate_fps: float | None = DEFAULT_RATE_FPS,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    memory: RiskMemory | None = _DEFAULT,  # type: ignore[assignment]
+    on_frame: Callable[[int, int, FrameResult], None] | None = None,
+    should_cancel: Callable[[], bool] | None = None,
+    resume_from: int = 0,
+    dilation: Dilation | None = None,
+    max_duration_s: float | None = None,
+    alpha: float = 0.45,
+    max_width: int = 1920,
+    chunk_frames: int = 16,
+    info: VideoInfo | None = None,
+) -> dict:
+    """Analyse the sampled frames of ``path`` and write ``annotated.mp4``, ``shares.csv``, ``shares.json``.
+
+    ``rate_fps``: frames per second of video to analyse (``None``: every frame); ``start_s``/``end_s``: the
+    time range. ``memory``: a :class:`RiskMemory` (reset here; default ``RiskMemory(DEFAULT_WINDOW)``) or
+    ``None`` for raw risk only. Raises :class:`VideoError` for an unusable video. Returns the summary (also in
+    ``shares.json``) with ``status`` ``"done"`` or ``"cancelled"`` and ``done``/``total`` frame counts.
+    """
+    t_start = time.perf_counter()
+    path, out_dir = Path(path), Path(out_dir)
+    if memory is _DEFAULT:
+        memory = RiskMemory(DEFAULT_WINDOW)
+    info = info or probe_video(path, max_duration_s)
+    try:
+        samples = sample_times(info, rate_fps, start_s, end_s)
+    except ValueError as e:
+        raise VideoError(f"{path.name}: {e}") from None
+    total = len(samples)
+    out_fps = info.fps if rate_fps is None or rate_fps >= info.fps else float(rate_fps)
+    card = segmenter.card
+    settings = {
+        "source": _file_id(path), "samples": hashlib.sha256(json.dumps(samples).encode()).hexdigest(),
+        "rate_fps": rate_fps, "start_s": start_s, "end_s": end_s,
+        "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "size_policy": segmenter.policy},
+        "risk_table": table.to_dict(),
+        "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
+        "memory": memory.settings() if memory is not None else None, "alpha": alpha, "max_width": max_width,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    work = out_dir / WORK_DIR
+    segments = _prepare(work, settings, int(resume_from))
+    start = sum(len(f) for _, f, _ in segments)
+    replay_from = max(0, start - memory.window) if memory is not None else start
+    if memory is not None:
+        memory.reset()
+    label = f"remembered ({memory.window} frames, decay {memory.decay:g})" if memory is not None else ""
+
+    writer: AnnotatedVideoWriter | None = None
+    pending: list[dict] = []
+
+    def commit() -> None:
+        nonlocal writer, pending
+        if writer is None:
+            return
+        writer.close()
+        part = writer.path
+        if pending and writer.frames == len(pending):
+            name = f"seg_{pending[0]['position']:06d}"
+            os.replace(part, work / f"{name}.mp4")
+            _write_atomic(work / f"{name}.json", json.dumps({"frames": pending}).encode())
+            segments.append((pending[0]["position"], pending, work / f"{name}.mp4"))
+        else:
+            part.unlink(missing_ok=True)
+        writer, pending = None, []
+
+    cancelled, done = False, start
+    t_frames = time.perf_counter()
+    try:
+        wanted = [i for i, _ in samples[replay_from:]] if start < total else []
+        with closing(iter_frames(path, wanted)) as frames_in:
+            for pos, (index, t_s, rgb) in enumerate(frames_in, start=replay_from):
+                if pos >= start and should_cancel is not None and should_cancel():
+                    cancelled = True
+                    break
+                t0 = time.perf_counter()
+                res = assess(rgb, segmenter, table, dilation)
+                timings = dict(res.timings_ms)
+                remembered = None
+                if memory is not None:
+                    t1 = time.perf_counter()
+                    remembered = memory.update(res.risk, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+                    timings["memory"] = (time.perf_counter() - t1) * 1e3
+                if pos < start:
+                    continue  # replay: only the memory needed this frame
+                t2 = time.perf_counter()
+                canvas = compose_frame(rgb, res.risk, t_s, index, remembered, max_width, alpha, label)
+                if writer is None:
+                    writer = AnnotatedVideoWriter(work / f"part_{pos:06d}.mp4", canvas.shape[1], canvas.shape[0],
+                                                  out_fps)
+                writer.write(canvas)
+                timings["annotate"] = (time.perf_counter() - t2) * 1e3
+                timings["total"] = (time.perf_counter() - t0) * 1e3
+                last = memory.last if memory is not None else None
+                fr = FrameResult(
+                    pos, index, t_s, level_shares(res.risk), _max_level(res.risk),
+                    level_shares(remembered) if remembered is not None else None,
+                    _max_level(remembered) if remembered is not None else None,
+                    None if last is None else last.homography is not None, None if last is None else last.inliers,
+                    timings, res.risk, remembered, canvas,
+                )
+                pending.append(fr.to_dict())
+                done = pos + 1
+                if len(pending) >= chunk_frames:
+                    commit()
+                if on_frame is not None:
+                    on_frame(done, total, fr)
+    finally:
+        commit()
+    elapsed = time.perf_counter() - t_frames
+    summary = {
+        "status": "cancelled" if cancelled else "done", "done": done, "total": total, "resumed_from": start,
+        "video": info.to_dict(), "output_fps": out_fps,
+        "settings": {k: v for k, v in settings.items() if k not in ("source", "samples", "risk_table")}
+        | {"risk_table": {"name": table.name, "version": table.version}},
+        "processing": {"frames": done - start, "seconds": round(elapsed, 3),
+                       "frames_per_s": round((done - start) / elapsed, 3) if elapsed > 0 and done > start else None},
+    }
+    if cancelled:
+        return summary
+    if done < total:
+        raise VideoError(f"{path.name}: decoding ended after {done} of {total} sampled frames")
+    frames = [f for _, fs, _ in segments for f in fs]
+    _concat([mp4 for _, _, mp4 in segments], out_dir / VIDEO_NAME, out_fps)
+    _write_atomic(out_dir / CSV_NAME, _csv(frames))
+    summary |= {
+        "raw": _aggregate(frames, "raw"), "remembered": _aggregate(frames, "remembered"),
+        "files": {"video": VIDEO_NAME, "csv": CSV_NAME, "json": JSON_NAME},
+    }
+    summary["processing"]["total_seconds"] = round(time.perf_counter() - t_start, 3)
+    _write_atomic(out_dir / JSON_NAME, (json.dumps({**summary, "frames": frames}, indent=1) + "\n").encode())
+    shutil.rmtree(work, ignore_errors=True)
+    return summary

@@ -1,0 +1,171 @@
+"""Inference speed and accuracy of each runtime variant, as ratios against eager torch in the same run.
+
+Variants: eager torch fp32 (the baseline a user would write), torch bf16 autocast, ONNX Runtime fp32
+(full graph optimisation, tuned threads) and ONNX Runtime static int8 (QDQ, per-channel, calibrated on
+training images). For each: images/s of the network at 768x512 and 1500x1000 and the class/risk mIoU
+on the validation split. Also: the pre/post-processing profile of one 1500x1000 image and the
+end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak is its own).
+
+    .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.evaluation import evaluate, find_pairs, report  # noqa: E402
+from app.imaging import read_image  # noqa: E402
+from app.ml.backends import OnnxBackend, TorchBackend  # noqa: E402
+from app.ml.model_card import load_card  # noqa: E402
+from app.ml.processing import normalize, pad_to_stride, resize_image  # noqa: E402
+from app.ml.segmenter import Segmenter, upsample_argmax  # noqa: E402
+from app.ml.shipped import resolve_model  # noqa: E402
+from app.risk.maps import risk_map  # noqa: E402
+from app.risk.render import colorize_levels, encode_png  # noqa: E402
+from app.risk.tables import default_table  # noqa: E402
+
+SIZES = ((768, 512), (1500, 1000))
+
+
+def time_backend(backend, image: np.ndarray, card, width: int, height: int, repeats: int) -> float:
+    """Images/s of ``backend.run`` on one preprocessed image at (width, height)."""
+    x, _ = pad_to_stride(normalize(resize_image(image, width, height), card.mean_array, card.std_array))
+    x = x[None]
+    for _ in range(2):
+        backend.run(x)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        backend.run(x)
+    return repeats / (time.perf_counter() - t0)
+
+
+def profile_processing(image: np.ndarray, segmenter: Segmenter, repeats: int = 3) -> dict:
+    """Milliseconds of each pre/post-processing step for one image at its own resolution."""
+    card = segmenter.card
+    h, w = image.shape[:2]
+    steps = {}
+
+    def clock(name, fn):
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            out = fn()
+        steps[name] = (time.perf_counter() - t0) / repeats * 1e3
+        return out
+
+    small = clock("resize", lambda: resize_image(image, card.input_width, card.input_height))
+    x = clock("normalise+pad", lambda: pad_to_stride(normalize(small, card.mean_array, card.std_array))[0])
+    logits = clock("network", lambda: segmenter.backend.run(x[None]))
+    ids, conf = clock("upsample+softmax+argmax", lambda: upsample_argmax(logits, w, h))
+    table = default_table()
+    risk = clock("risk lookup", lambda: risk_map(ids, table))
+    rgb = clock("colourise", lambda: colorize_levels(risk))
+    clock("png encode (risk colour)", lambda: encode_png(rgb))
+    total = sum(steps.values())
+    return {"ms": {k: round(v, 1) for k, v in steps.items()}, "network_share": steps["network"] / total}
+
+
+def big_image_run(model: Path, threads: int) -> dict:
+    """End-to-end tiled 6000x4000 in a fresh process: seconds and peak RSS (MB)."""
+    code = f"""
+import json, resource, time, numpy as np
+from app.ml.segmenter import Segmenter
+seg = Segmenter.from_path({str(model)!r}, threads={threads}, policy="tile", tile_scale=0.512)
+rng = np.random.default_rng(0)
+img = np.ascontiguousarray(np.kron(rng.integers(0, 255, (400, 600, 3), dtype=np.uint8), np.ones((10, 10, 1), np.uint8)))
+t0 = time.perf_counter(); seg.predict(img); dt = time.perf_counter() - t0
+print(json.dumps({{"seconds": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parent.parent)
+    return {"size": "6000x4000", "policy": "tile, tile_scale 0.512 (SDD working scale)", **json.loads(out.stdout)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model")
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parent.parent.parent / "shared/data/sdd"))
+    ap.add_argument("--threads", type=int, default=os.cpu_count())
+    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--val-limit", type=int, default=40)
+    ap.add_argument("--calibration", type=int, default=16, help="training images for int8 calibration")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+
+    model = resolve_model(args.model)
+    card = load_card(model)
+    data = Path(args.data)
+    val_stems = (data / "val.txt").read_text().split()[: args.val_limit]
+    pairs = find_pairs(data / "images", data / "labels", val_stems)
+    sample = read_image(pairs[0][0])
+    tmp = Path(tempfile.mkdtemp())
+
+    from app.training.quantize import quantize_int8
+
+    train_stems = (data / "train.txt").read_text().split()[: args.calibration]
+    calib = [read_image(data / "images" / f"{s}.jpg") for s in train_stems]
+    int8_path = quantize_int8(model, tmp / "int8.onnx", calib)
+
+    def torch_backend(bf16: bool):
+        return TorchBackend(model, card.architecture, len(card.classes), args.threads, bf16=bf16)
+
+    variants = {
+        "torch-eager-fp32": (lambda: torch_backend(False), card),
+        "torch-bf16": (lambda: torch_backend(True), card),
+        "onnxruntime-fp32": (lambda: OnnxBackend(model, args.threads), card),
+        "onnxruntime-int8-qdq": (lambda: OnnxBackend(int8_path, args.threads), load_card(int8_path)),
+    }
+    results = []
+    for name, (make, vcard) in variants.items():
+        backend = make()
+        row = {"name": name}
+        for w, h in SIZES:
+            row[f"img_per_s_{w}x{h}"] = time_backend(backend, sample, vcard, w, h, args.repeats)
+        state = evaluate(pairs, Segmenter(backend, vcard))
+        metrics = report(state, default_table(), Segmenter(backend, vcard))
+        row["class_miou"], row["risk_miou"] = metrics["classes"]["miou"], metrics["risk"]["miou"]
+        results.append(row)
+        print(json.dumps(row), flush=True)
+
+    by = {r["name"]: r for r in results}
+    eager = by["torch-eager-fp32"]["img_per_s_768x512"]
+    for r in results:
+        for w, h in SIZES:
+            base = by["torch-eager-fp32"][f"img_per_s_{w}x{h}"]
+            r[f"speedup_vs_eager_{w}x{h}"] = r[f"img_per_s_{w}x{h}"] / base
+    fp32 = by["onnxruntime-fp32"]
+    int8 = by["onnxruntime-int8-qdq"]
+    default = int8 if int8["class_miou"] >= fp32["class_miou"] - 0.005 else fp32
+    out = {
+        "model": {"name": card.name, "sha256": card.sha256},
+        "threads": args.threads,
+        "cpu": os.cpu_count(),
+        "val_images": len(pairs),
+        "default_variant": default["name"],
+        "default_img_per_s": default["img_per_s_768x512"],
+        "speedup_vs_eager_torch": default["img_per_s_768x512"] / eager,
+        "variants": results,
+        "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads), card)),
+        "big_image": big_image_run(model, args.threads),
+        "peak_rss_mb_this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    print(json.dumps({k: v for k, v in out.items() if k != "variants"}, indent=1))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

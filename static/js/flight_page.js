@@ -1,0 +1,90 @@
+// Flight page: drag-and-drop / picker upload, gallery with per-image progress, sort/filter, retry.
+import { api } from "./api.js";
+import { el, shareBar } from "./dom.js";
+import { needsPolling, pct, shareSegments, statusText, taxonomy } from "./format.js";
+
+const root = document.getElementById("flight");
+const flightId = root.dataset.flightId;
+const { levels } = taxonomy();
+const gallery = document.getElementById("gallery");
+const messages = document.getElementById("upload-messages");
+const controls = ["sort", "desc", "status-filter", "level-filter"].map((id) => document.getElementById(id));
+let timer = null;
+
+function query() {
+  const [sort, desc, status, level] = controls;
+  const q = new URLSearchParams({ sort: sort.value, desc: desc.checked });
+  if (status.value) q.set("status", status.value);
+  if (level.value) q.set("min_level", level.value);
+  return q;
+}
+
+function card(m) {
+  const p = m.prediction;
+  const status = p ? p.status : "none";
+  const progress = p && p.job && status !== "done" ? el("progress", { max: 1, value: p.job.progress }) : null;
+  const retry = p && status === "failed" && p.job
+    ? el("button", { type: "button", class: "retry", onclick: () => retryJob(p.job.id) }, "Retry") : null;
+  const risk = m.risk
+    ? [shareBar(shareSegments(m.risk.level_shares, levels)),
+      el("span", { class: "meta" }, `max level ${m.risk.max_level ?? "–"} · person ${pct(m.risk.person_share, 2)}`)]
+    : [];
+  return el("figure", { class: `thumb ${status}`, "data-media-id": m.id },
+    el("a", { href: `/media/${m.id}` }, el("img", { src: `/api/media/${m.id}/image?size=256`, alt: m.filename,
+      loading: "lazy" })),
+    el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
+      el("span", { class: `badge ${status}` }, statusText(p)), progress, ...risk,
+      p && p.error ? el("span", { class: "error" }, p.error) : null, retry));
+}
+
+async function refresh() {
+  clearTimeout(timer);
+  try {
+    const items = await api(`/api/flights/${flightId}/media?${query()}`);
+    gallery.replaceChildren(...items.map(card));
+    document.getElementById("gallery-count").textContent = `${items.length} image(s)`;
+    if (needsPolling(items)) timer = setTimeout(refresh, 1000);
+  } catch (err) {
+    gallery.replaceChildren(el("p", { class: "error" }, err.message));
+  }
+}
+
+async function retryJob(jobId) {
+  try {
+    await api(`/api/jobs/${jobId}/retry`, { method: "POST" });
+  } catch (err) {
+    messages.append(el("li", { class: "error" }, err.message));
+  }
+  refresh();
+}
+
+async function upload(files) {
+  if (!files.length) return;
+  const body = new FormData();
+  for (const f of files) body.append("files", f, f.name);
+  messages.replaceChildren(el("li", {}, `Uploading ${files.length} file(s)…`));
+  try {
+    const items = await api(`/api/flights/${flightId}/media`, { method: "POST", body });
+    const refused = items.filter((i) => i.id === undefined);
+    messages.replaceChildren(el("li", { class: "ok" }, `${items.length - refused.length} stored`),
+      ...refused.map((r) => el("li", { class: "error" }, r.error)));
+  } catch (err) {
+    const refused = (err.body && err.body.items) || [];
+    messages.replaceChildren(...(refused.length ? refused.map((r) => el("li", { class: "error" }, r.error))
+      : [el("li", { class: "error" }, err.message)]));
+  }
+  refresh();
+}
+
+const input = document.getElementById("file-input");
+const zone = document.getElementById("dropzone");
+input.addEventListener("change", () => { upload([...input.files]); input.value = ""; });
+zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
+zone.addEventListener("dragleave", () => zone.classList.remove("over"));
+zone.addEventListener("drop", (e) => {
+  e.preventDefault();
+  zone.classList.remove("over");
+  upload([...e.dataTransfer.files]);
+});
+for (const c of controls) c.addEventListener("change", refresh);
+refresh();

@@ -1,0 +1,31 @@
+// Hover readout: class, risk level and confidence at an image point from downscaled raw-value grids (pure).
+
+/** Value (R channel) of an RGBA grid {data, width, height} at image point (x, y) of a W x H image. */
+export function sample(grid, x, y, W, H) {
+  const px = Math.min(grid.width - 1, Math.max(0, Math.floor((x * grid.width) / W)));
+  const py = Math.min(grid.height - 1, Math.max(0, Math.floor((y * grid.height) / H)));
+  return grid.data[(py * grid.width + px) * 4];
+}
+
+/** {classId, className, level, levelName, confidence} at (x, y), or null outside the image / without data. */
+export function readout({ classGrid, confGrid, tableLevels, classes, levels }, x, y, W, H) {
+  if (!classGrid || x < 0 || y < 0 || x >= W || y >= H) return null;
+  const classId = sample(classGrid, x, y, W, H);
+  const cls = classes[classId];
+  const level = cls ? tableLevels[classId] : undefined;
+  return {
+    x: Math.floor(x),
+    y: Math.floor(y),
+    classId,
+    className: cls ? cls.name : "unlabelled",
+    level,
+    levelName: level === undefined ? "–" : levels[level].name,
+    confidence: confGrid ? sample(confGrid, x, y, W, H) / 255 : null,
+  };
+}
+
+export function formatReadout(r) {
+  if (!r) return "";
+  const conf = r.confidence === null ? "" : ` · confidence ${(100 * r.confidence).toFixed(0)}%`;
+  return `(${r.x}, ${r.y}) ${r.className} · risk ${r.level ?? "–"} ${r.levelName}${conf}`;
+}

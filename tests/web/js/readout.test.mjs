@@ -1,0 +1,23 @@
+import assert from "node:assert/strict";
+import { test } from "node:test";
+
+import { formatReadout, readout, sample } from "../../../static/js/readout.js";
+
+const grid = (w, h, values) => ({ width: w, height: h, data: Uint8ClampedArray.from(values.flatMap((v) => [v, v, v, 255])) });
+
+test("sample maps image coordinates onto a downscaled grid", () => {
+  const g = grid(2, 1, [3, 15]);
+  assert.equal(sample(g, 0, 0, 100, 50), 3);
+  assert.equal(sample(g, 99, 49, 100, 50), 15);
+});
+
+test("readout names class, level and confidence; null outside", () => {
+  const classes = Array.from({ length: 24 }, (_, i) => ({ name: `c${i}` }));
+  const levels = Array.from({ length: 6 }, (_, i) => ({ name: `l${i}` }));
+  const tableLevels = Array.from({ length: 24 }, (_, i) => i % 6);
+  const ctx = { classGrid: grid(1, 1, [15]), confGrid: grid(1, 1, [255]), tableLevels, classes, levels };
+  const r = readout(ctx, 5, 5, 10, 10);
+  assert.deepEqual([r.className, r.level, r.levelName, r.confidence], ["c15", 3, "l3", 1]);
+  assert.match(formatReadout(r), /c15 · risk 3 l3 · confidence 100%/);
+  assert.equal(readout(ctx, -1, 5, 10, 10), null);
+});
