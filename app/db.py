@@ -44,8 +44,8 @@ def make_session_factory(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 
 
-def upgrade(database_url: str, revision: str = "head") -> None:
-    """Apply Alembic migrations up to ``revision`` (creates the SQLite file if needed)."""
+def upgrade(database_url: str, revision: str = "heads") -> None:
+    """Apply Alembic migrations up to ``revision`` (default every head; creates the SQLite file if needed)."""
     from alembic import command
     from alembic.config import Config
 
