@@ -1,4 +1,5 @@
-"""The ``groundrisk`` command line: serve, db, predict, evaluate, train, export.
+"""The ``groundrisk`` command line: serve, db, user, token, backup, restore, predict, evaluate, report, train,
+export, export-labels, retrain.
 
 Errors with an input file print one line naming the file, the other files are still processed, and
 the exit code is 2. Heavy imports (torch, the web stack) happen inside the subcommand that needs them.
@@ -37,14 +38,48 @@ def _table(args):
     return load_table(args.risk_table) if args.risk_table else default_table()
 
 
+DEFAULT_ZONE_RADIUS_PX = 16.0
+
+
+def _zone_params(args):
+    """ZoneParams from the --zone-* flags (radius in metres needs a ground scale, else pixels are used)."""
+    from app.risk.zones import ZoneParams
+
+    radius_px = args.zone_radius_px
+    if radius_px is None and args.zone_radius_m is None:
+        radius_px = DEFAULT_ZONE_RADIUS_PX
+    return ZoneParams(max_level=args.zone_level, radius_px=radius_px, radius_m=args.zone_radius_m,
+                      top_n=args.zone_top)
+
+
+def _scale_for(args, path: Path, width: int, height: int):
+    """Ground scale of one image: --altitude-m/--focal-mm/--sensor-width-mm override the file's EXIF."""
+    from app.imaging import read_exif
+    from app.risk.scale import scale_from_metadata
+
+    try:
+        exif = read_exif(path.read_bytes())
+    except OSError:
+        exif = {}
+    manual = {"altitude_agl_m": args.altitude_m, "focal_length_mm": args.focal_mm,
+              "sensor_width_mm": args.sensor_width_mm}
+    return scale_from_metadata(exif, {k: v for k, v in manual.items() if v is not None},
+                               image_width_px=width, image_height_px=height)
+
+
 def cmd_predict(args) -> int:
     from app.imaging import ImageError, read_image
-    from app.prediction import Dilation, assess, summary, write_outputs
+    from app.prediction import Dilation, assess, landing_zones, summary, write_outputs
 
     if (args.dilate_level is None) != (args.dilate_px is None):
         _err("--dilate-level and --dilate-px go together")
         return EXIT_INPUT_ERROR
     dilation = Dilation(args.dilate_level, args.dilate_px) if args.dilate_px is not None else None
+    try:
+        zone_params = _zone_params(args)
+    except ValueError as exc:
+        _err(f"landing zones: {exc}")
+        return EXIT_INPUT_ERROR
     segmenter, table = _segmenter(args), _table(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -62,6 +97,13 @@ def cmd_predict(args) -> int:
         stems.add(stem)
         result = assess(image, segmenter, table, dilation)
         info = summary(result, segmenter, table, str(path), dilation)
+        scale = _scale_for(args, path, image.shape[1], image.shape[0])
+        try:
+            info.update(landing_zones(result, zone_params, scale))
+        except ValueError as exc:  # e.g. --zone-radius-m without any ground scale
+            failed += 1
+            _progress(i, len(args.images), path.name, f"landing zones: {exc}")
+            info.update({"landing_zones": [], "landing_zone_search": {"error": str(exc)}})
         write_outputs(image, result, out, stem, info, alpha=args.alpha)
         total = sum(result.timings_ms.values())
         _progress(i, len(args.images), path.name, None, f"ok {total:.0f} ms, max level {info['max_level']}")
@@ -85,8 +127,15 @@ def cmd_evaluate(args) -> int:
     if not pairs:
         _err(f"no image in {images} has a label of the same stem in {labels}")
         return EXIT_INPUT_ERROR
+    try:
+        zone_params = _zone_params(args)
+    except ValueError as exc:
+        _err(f"landing zones: {exc}")
+        return EXIT_INPUT_ERROR
     segmenter, table = _segmenter(args), _table(args)
-    state = evaluate(pairs, segmenter, on_progress=lambda i, n, name, e: _progress(i, n, name, e))
+    state = evaluate(pairs, segmenter, on_progress=lambda i, n, name, e: _progress(i, n, name, e),
+                     table=table, zone_params=zone_params,
+                     scale_for=lambda path, w, h: _scale_for(args, path, w, h))
     if not state.images:
         _err("no image could be evaluated")
         return EXIT_INPUT_ERROR
@@ -151,6 +200,165 @@ def cmd_db(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from app.config import Settings
+    from app.db import make_engine, make_session_factory, upgrade
+    from app.reporting import write_report
+    from app.services import reports
+    from app.services.errors import ServiceError
+    from app.storage import Storage
+
+    settings = Settings.from_env(data_dir=args.data_dir, model=args.model)
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            try:
+                report = reports.gather(session, Storage(settings.files_dir), args.flight, media_ids=args.media,
+                                        table_id=args.table, model_card=reports.installed_card(settings))
+            except ServiceError as exc:
+                _err(exc.detail)
+                return EXIT_INPUT_ERROR
+    finally:
+        engine.dispose()
+    paths = write_report(report, Path(args.out))
+    print(json.dumps({k: str(v) for k, v in paths.items()}))
+    return 0
+
+
+def _read_password(prompt: str = "password: ") -> str:
+    """From stdin when piped (one line), else an interactive prompt asked twice."""
+    import getpass
+
+    if not sys.stdin.isatty():
+        return sys.stdin.readline().rstrip("\n")
+    first = getpass.getpass(prompt)
+    if getpass.getpass("again: ") != first:
+        raise ValueError("the passwords differ")
+    return first
+
+
+def _web_session(args):
+    from app.config import Settings
+    from app.db import make_engine, make_session_factory, upgrade
+
+    settings = Settings.from_env(data_dir=args.data_dir)
+    upgrade(settings.database_url)
+    return make_session_factory(make_engine(settings.database_url))()
+
+
+def cmd_user(args) -> int:
+    from app.services import accounts
+    from app.services.errors import ServiceError
+
+    try:
+        password = _read_password()
+        with _web_session(args) as session:
+            user = accounts.create_user(session, username=args.name, role=args.role, password=password)
+    except (ServiceError, ValueError) as exc:
+        _err(getattr(exc, "detail", str(exc)))
+        return EXIT_INPUT_ERROR
+    print(f"created user {user.username} ({user.role})")
+    return 0
+
+
+def cmd_token(args) -> int:
+    from app.services import accounts
+
+    with _web_session(args) as session:
+        user = accounts.get_user(session, args.name)
+        if user is None:
+            _err(f"no user {args.name!r} (create it with `groundrisk user create {args.name} --role ROLE`)")
+            return EXIT_INPUT_ERROR
+        print(accounts.create_token(session, user=user, name=args.label or "cli", actor="cli"))
+    return 0
+
+
+def cmd_backup(args) -> int:
+    from app.config import Settings
+    from app.services.backup import BackupError, backup
+
+    settings = Settings.from_env(data_dir=args.data_dir)
+    try:
+        manifest = backup(settings.database_url, settings.files_dir, Path(args.out))
+    except BackupError as exc:
+        _err(str(exc))
+        return EXIT_INPUT_ERROR
+    print(f"backed up the database and {manifest['files']} files ({manifest['bytes'] / 1e6:.1f} MB) to {args.out}")
+    return 0
+
+
+def cmd_restore(args) -> int:
+    from app.config import Settings
+    from app.services.backup import BackupError, restore
+
+    settings = Settings.from_env(data_dir=args.data_dir)
+    try:
+        manifest = restore(Path(args.file), settings.database_url, settings.data_dir, settings.files_dir, args.force)
+    except BackupError as exc:
+        _err(str(exc))
+        return EXIT_INPUT_ERROR
+    print(f"restored {args.file} ({manifest.get('files', '?')} files, made {manifest.get('created', '?')})")
+    return 0
+
+
+def _storage_session(args):
+    from app.config import Settings
+    from app.db import make_engine, make_session_factory, upgrade
+    from app.storage import Storage
+
+    settings = Settings.from_env(data_dir=args.data_dir)
+    upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    return engine, make_session_factory(engine)(), Storage(settings.files_dir), settings
+
+
+def cmd_export_labels(args) -> int:
+    from app.services import exports
+    from app.services.errors import ServiceError
+
+    engine, session, storage, _ = _storage_session(args)
+    try:
+        data, manifest = exports.build_zip(session, storage, args.flight)
+    except ServiceError as exc:
+        _err(exc.detail)
+        return EXIT_INPUT_ERROR
+    finally:
+        session.close()
+        engine.dispose()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(data)
+    print(json.dumps({"out": str(out), "labels": manifest["count"], "bytes": len(data)}))
+    return 0
+
+
+def cmd_retrain(args) -> int:
+    from app.services import model_versions
+    from app.services.errors import ServiceError
+    from app.services.predictions import ModelHandle
+    from app.training.retrain import RetrainOptions, format_comparison, retrain
+
+    engine, session, storage, settings = _storage_session(args)
+    try:
+        model_versions.sync(session, ModelHandle.load(settings))
+        opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
+                              max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
+                              batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight)
+        result = retrain(session, storage, opts, actor=args.actor)
+        if args.activate:
+            model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)
+    except ServiceError as exc:
+        _err(exc.detail)
+        return EXIT_INPUT_ERROR
+    finally:
+        session.close()
+        engine.dispose()
+    print(format_comparison(result["metrics"]), file=sys.stderr)
+    print(json.dumps({k: result[k] for k in ("model_version", "onnx", "sha256")} | {"activated": args.activate}))
+    return 0
+
+
 def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", help="ONNX model file (default: $GROUNDRISK_MODEL, else the shipped model)")
     p.add_argument("--risk-table", help="class-to-risk table JSON (default: the paper's)")
@@ -159,6 +367,21 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", choices=("downscale", "tile"), default="downscale",
                    help="large images: fit into the model's working size, or overlapping tiles")
     p.add_argument("--tile-scale", type=float, default=1.0, help="with --policy tile: resize factor before tiling")
+
+
+def _zone_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("landing zones")
+    g.add_argument("--zone-level", type=int, default=2, metavar="K",
+                   help="zones hold no pixel of level >= K (default 2: only levels 0 and 1)")
+    size = g.add_mutually_exclusive_group()
+    size.add_argument("--zone-radius-px", type=float, metavar="R",
+                      help=f"zone radius in pixels (default {DEFAULT_ZONE_RADIUS_PX:g})")
+    size.add_argument("--zone-radius-m", type=float, metavar="M",
+                      help="zone radius in metres on the ground (needs a ground scale: EXIF or the flags below)")
+    g.add_argument("--zone-top", type=int, default=5, metavar="N", help="at most N zones per image (default 5)")
+    g.add_argument("--altitude-m", type=float, help="height above ground (m); overrides EXIF GPS altitude")
+    g.add_argument("--focal-mm", type=float, help="lens focal length (mm); overrides EXIF")
+    g.add_argument("--sensor-width-mm", type=float, help="sensor width (mm, long side)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dilate-level", type=int, help="dilate levels >= K ...")
     p.add_argument("--dilate-px", type=int, help="... by R pixels (safety margin)")
     p.add_argument("--alpha", type=float, default=0.5, help="overlay opacity of the risk colours")
+    _zone_args(p)
     p.set_defaults(func=cmd_predict)
 
     p = sub.add_parser("evaluate", help="metrics against id labels")
@@ -193,7 +417,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="write the metrics JSON here")
     p.add_argument("--plots", help="write confusion-matrix and IoU plots into this directory")
     _model_args(p)
+    _zone_args(p)
     p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("report", help="evidence report of a flight: report.html, report.pdf, report.json")
+    p.add_argument("--flight", type=int, required=True, help="flight id")
+    p.add_argument("--out", required=True, help="directory to write the three files into")
+    p.add_argument("--media", type=int, nargs="*", help="only these media ids of the flight")
+    p.add_argument("--table", type=int, help="risk table version id (default: the default table)")
+    p.add_argument("--data-dir", help="where the database and files live (default $GROUNDRISK_DATA_DIR or ./data)")
+    p.add_argument("--model", help="ONNX model whose card goes into the report (default: the installed one)")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("train", help="train a segmentation model (needs the [train] extra)")
     p.add_argument("--data", default="../shared/data/sdd", help="SDD root with images/, labels/, train.txt, val.txt")
@@ -227,6 +461,54 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample", nargs="*", help="images for the parity check")
     p.add_argument("--metrics", help="metrics JSON (from evaluate) to put in the card")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("user", help="accounts: user create NAME --role ROLE (password from stdin or prompt)")
+    p.add_argument("action", choices=("create",))
+    p.add_argument("name")
+    p.add_argument("--role", required=True, choices=("admin", "analyst", "annotator", "regulator"))
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_user)
+
+    p = sub.add_parser("token", help="token create NAME: print a new API token (Authorization: Bearer TOKEN)")
+    p.add_argument("action", choices=("create",))
+    p.add_argument("name", help="the user the token acts as")
+    p.add_argument("--label", help="what the token is for")
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_token)
+
+    p = sub.add_parser("backup", help="database + files into one .tar.gz")
+    p.add_argument("--out", required=True)
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_backup)
+
+    p = sub.add_parser("restore", help="put a backup in place (an empty data dir, or --force)")
+    p.add_argument("file")
+    p.add_argument("--force", action="store_true", help="replace a non-empty data dir")
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_restore)
+
+    p = sub.add_parser("export-labels", help="accepted labels as a deterministic SDD-layout zip (+ COCO RLE JSON)")
+    p.add_argument("--flight", type=int, help="one flight (default: all)")
+    p.add_argument("--out", required=True, help="zip file to write")
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_export_labels)
+
+    p = sub.add_parser("retrain", help="fine-tune the active model on accepted labels; register a new version")
+    p.add_argument("--out", default="runs/retrain", help="corrections, checkpoints, the ONNX model go here")
+    p.add_argument("--data", default="../shared/data/sdd", help="base SDD set (used when its split files exist)")
+    p.add_argument("--flight", type=int, help="only this flight's accepted labels")
+    p.add_argument("--epochs", type=int, default=2)
+    p.add_argument("--max-minutes", type=float, default=30.0)
+    p.add_argument("--width", type=int, help="working width (default: the active model's)")
+    p.add_argument("--height", type=int)
+    p.add_argument("--crop", type=int, default=384)
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--limit-base", type=int, help="only the first N base train/val images")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--activate", action="store_true", help="make the new version active")
+    p.add_argument("--actor", default="cli", help="name recorded in the audit trail")
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_retrain)
     return parser
 
 

@@ -7,7 +7,7 @@ the only constructor the CLI and ``create_app`` use. Nothing is read at import t
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from app.imaging import DEFAULT_MAX_PIXELS
@@ -21,6 +21,14 @@ SETTINGS_HELP = {
     "threads": "GROUNDRISK_THREADS: inference threads (default: min(CPU cores, 8))",
     "max_upload_bytes": "GROUNDRISK_MAX_UPLOAD_BYTES: largest accepted file (default 100 MB)",
     "max_pixels": f"GROUNDRISK_MAX_PIXELS: largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
+    "max_request_bytes": "GROUNDRISK_MAX_REQUEST_BYTES: largest request body, all files together (default 512 MB)",
+    "inference_rate_per_minute": "GROUNDRISK_INFERENCE_RATE_PER_MINUTE: inference requests a user may make "
+                                 "per minute, sustained (default 30)",
+    "inference_burst": "GROUNDRISK_INFERENCE_BURST: inference requests a user may make at once (default 10)",
+    "session_hours": "GROUNDRISK_SESSION_HOURS: how long a browser login lasts (default 12)",
+    "admin_password": "GROUNDRISK_ADMIN_PASSWORD: on first start with no users, create user 'admin' with this "
+                      "password (default: none; the console says how to create one)",
+    "max_video_seconds": "GROUNDRISK_MAX_VIDEO_SECONDS: longest accepted video in seconds (default 600)",
 }
 
 
@@ -38,6 +46,12 @@ class Settings:
     threads: int | None = None
     max_upload_bytes: int = 100 * 1024 * 1024
     max_pixels: int = DEFAULT_MAX_PIXELS
+    max_request_bytes: int = 512 * 1024 * 1024
+    inference_rate_per_minute: int = 30
+    inference_burst: int = 10
+    session_hours: int = 12
+    admin_password: str = field(default="", repr=False)
+    max_video_seconds: float = 600.0
 
     @property
     def files_dir(self) -> Path:
@@ -66,11 +80,17 @@ class Settings:
 def _coerce(name: str, value: object) -> object:
     """Turn an env string (or a CLI value) into the field's type, with a message naming the variable."""
     try:
-        if name in ("port", "threads", "max_upload_bytes", "max_pixels"):
+        if name in ("port", "threads", "max_upload_bytes", "max_pixels", "max_request_bytes",
+                    "inference_rate_per_minute", "inference_burst", "session_hours"):
             number = int(value)  # type: ignore[arg-type]
             if number < (0 if name == "port" else 1):
                 raise ValueError("must be positive")
             return number
+        if name == "max_video_seconds":
+            seconds = float(value)  # type: ignore[arg-type]
+            if not seconds > 0:
+                raise ValueError("must be positive")
+            return seconds
         if name in ("data_dir", "model"):
             return Path(value).expanduser()  # type: ignore[arg-type]
         return str(value)

@@ -4,6 +4,11 @@ Images are matched to labels by file stem (``images/001.jpg`` <-> ``labels/001.p
 computed at the label's resolution from one confusion matrix accumulated over all images, for the 24
 classes and, folded through the risk table, for the 6 levels (see :mod:`app.risk.metrics` for the
 rule on absent classes).
+
+With a risk table and :class:`~app.risk.zones.ZoneParams`, landing zones are also proposed on each
+predicted risk map and checked against the true one (:func:`app.risk.zones.zone_hits`): ``landing_zones``
+in the JSON gives the share of top-1 and top-5 zones that contain or touch a true pixel of level >= k,
+with the offending classes.
 """
 
 from __future__ import annotations
@@ -17,9 +22,11 @@ import numpy as np
 
 from app.imaging import ImageError, read_image, read_label
 from app.ml.segmenter import Segmenter
+from app.risk.maps import risk_map
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_CLASSES, NUM_LEVELS
+from app.risk.zones import ZoneParams, find_zones, search_info, zone_hits
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
@@ -30,6 +37,8 @@ class EvalState:
     images: int = 0
     seconds: float = 0.0
     errors: list[str] = field(default_factory=list)
+    zone_images: list[dict] = field(default_factory=list)  # per image: name, zone_hits(...) and search info
+    zone_params: ZoneParams | None = None
 
 
 def find_pairs(images_dir: Path, labels_dir: Path, stems: Iterable[str] | None = None) -> list[tuple[Path, Path]]:
@@ -46,9 +55,15 @@ def find_pairs(images_dir: Path, labels_dir: Path, stems: Iterable[str] | None =
 
 
 def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
-             on_progress: Callable[[int, int, str, str | None], None] | None = None) -> EvalState:
-    """Accumulate the confusion matrix; a bad image or label is recorded in ``errors`` and skipped."""
-    state = EvalState()
+             on_progress: Callable[[int, int, str, str | None], None] | None = None,
+             table: RiskTable | None = None, zone_params: ZoneParams | None = None,
+             scale_for: Callable[[Path, int, int], object] | None = None) -> EvalState:
+    """Accumulate the confusion matrix; a bad image or label is recorded in ``errors`` and skipped.
+
+    With ``table`` and ``zone_params`` landing zones are proposed on each prediction and checked
+    against the label (``scale_for(path, width, height)`` gives the image's ground scale, or None).
+    """
+    state = EvalState(zone_params=zone_params if table is not None else None)
     for i, (img_path, lab_path) in enumerate(pairs, 1):
         error = None
         try:
@@ -59,12 +74,57 @@ def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
             state.seconds += time.perf_counter() - t0
             state.confusion += confusion_matrix(label, seg.class_ids, NUM_CLASSES)
             state.images += 1
+            if state.zone_params is not None:
+                _evaluate_zones(state, img_path, label, seg, table, scale_for)
         except ImageError as exc:
             error = str(exc)
             state.errors.append(error)
         if on_progress:
             on_progress(i, len(pairs), img_path.name, error)
     return state
+
+
+def _evaluate_zones(state: EvalState, img_path: Path, label: np.ndarray, seg, table: RiskTable,
+                    scale_for: Callable | None) -> None:
+    h, w = label.shape
+    scale = scale_for(img_path, w, h) if scale_for else None
+    params = state.zone_params
+    try:
+        zones = find_zones(risk_map(seg.class_ids, table), params, scale, confidence=seg.confidence)
+    except ValueError as exc:  # radius in metres without a ground scale
+        state.zone_images.append({"image": img_path.name, "error": str(exc)})
+        return
+    hits = zone_hits(zones, risk_map(label, table), params.max_level, class_map=label)
+    state.zone_images.append({"image": img_path.name, "zones": [z.to_dict() for z in zones], "hits": hits,
+                              "search": search_info(params, (h, w), scale)})
+
+
+def zone_report(state: EvalState) -> dict | None:
+    """The ``landing_zones`` part of the metrics JSON: top-1/top-5 hit shares over all images."""
+    if state.zone_params is None:
+        return None
+    done = [im for im in state.zone_images if "hits" in im]
+    out: dict = {"k": state.zone_params.max_level, "images": len(done),
+                 "images_without_zones": sum(1 for im in done if not im["zones"]),
+                 "errors": [f"{im['image']}: {im['error']}" for im in state.zone_images if "error" in im]}
+    for top in ("top1", "top5"):
+        n = sum(im["hits"][top]["zones"] for im in done)
+        hits = sum(im["hits"][top]["hits"] for im in done)
+        out[top] = {"zones": n, "hits": hits, "share": hits / n if n else None}
+    offending: dict[int, int] = {}
+    for im in done:
+        for row in im["hits"]["zones"]:
+            for cid in row.get("class_ids", []):
+                if 0 <= cid < NUM_CLASSES:
+                    offending[cid] = offending.get(cid, 0) + 1
+    out["offending_classes"] = [{"class_id": c, "name": CLASS_NAMES[c], "zones": n}
+                                for c, n in sorted(offending.items(), key=lambda kv: (-kv[1], kv[0]))]
+    out["search"] = done[0]["search"] if done else None
+    out["per_image"] = [{"image": im["image"], "zones": len(im["zones"]), "top1_hit": im["hits"]["top1"]["hits"] > 0,
+                         "top5_hits": im["hits"]["top5"]["hits"],
+                         "offending": [{"rank": r["rank"], "levels": r["levels"], "class_ids": r["class_ids"]}
+                                       for r in im["hits"]["zones"] if r["hit"]]} for im in done]
+    return out
 
 
 def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
@@ -84,6 +144,7 @@ def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
         "model": {"name": segmenter.card.name, "version": segmenter.card.version, "sha256": segmenter.card.sha256,
                   "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version},
+        **({"landing_zones": zones} if (zones := zone_report(state)) is not None else {}),
     }
 
 
@@ -118,4 +179,8 @@ def format_summary(result: dict) -> str:
         f"person IoU: {f(result['person_iou'])}   true level 4/5 pixels predicted at level <= 1: "
         f"{f(result['high_risk_called_safe'])}",
     ]
+    lz = result.get("landing_zones")
+    if lz:
+        lines.append(f"landing zones (k={lz['k']}): top-1 touching level >= k {f(lz['top1']['share'])}, "
+                     f"top-5 {f(lz['top5']['share'])} ({lz['top5']['zones']} zones)")
     return "\n".join(lines)

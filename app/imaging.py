@@ -13,7 +13,7 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
-from PIL import ExifTags, Image, ImageOps, UnidentifiedImageError
+from PIL import ExifTags, Image, ImageFile, ImageOps, UnidentifiedImageError
 
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 
@@ -47,6 +47,8 @@ def _open(data: bytes, name: str, max_pixels: int) -> Image.Image:
 
 
 def _load(img: Image.Image, name: str) -> None:
+    # strict decoding is our policy; WeasyPrint sets this process-wide flag to True when it is imported
+    ImageFile.LOAD_TRUNCATED_IMAGES = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")

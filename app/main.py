@@ -19,7 +19,23 @@ import app
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.deps import AppState
-from app.routes import flights, health, jobs, media, pages, risk_tables
+from app.routes import (
+    audit,
+    auth,
+    flights,
+    health,
+    jobs,
+    labels,
+    media,
+    model_versions,
+    pages,
+    reports,
+    risk_tables,
+    video,
+)
+from app.security import SecurityMiddleware
+from app.services import accounts
+from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
 from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
@@ -41,6 +57,29 @@ def _error(request: Request, status: int, detail: str, **extra) -> JSONResponse 
     return JSONResponse({"detail": detail, **extra}, status_code=status)
 
 
+def render_error_page(scope, status: int, detail: str) -> bytes:
+    """The HTML error page for a refusal made outside FastAPI (``app.security``)."""
+    request = Request(scope)
+    return request.app.state.templates.TemplateResponse(
+        request, "error.html", {"status": status, "detail": detail}, status_code=status).body
+
+
+def _first_admin(session_factory, settings: Settings) -> None:
+    """With no users: create 'admin' from GROUNDRISK_ADMIN_PASSWORD, or say how to create one."""
+    with session_factory() as session:
+        if accounts.count_users(session):
+            return
+        if settings.admin_password:
+            accounts.create_user(session, username="admin", role="admin", password=settings.admin_password,
+                                 actor="GROUNDRISK_ADMIN_PASSWORD")
+            log.warning("created user 'admin' from GROUNDRISK_ADMIN_PASSWORD")
+            return
+    msg = ("no users yet: create an admin with `groundrisk user create admin --role admin` (password from stdin "
+           "or prompt), or start with GROUNDRISK_ADMIN_PASSWORD set")
+    log.warning(msg)
+    print(msg, flush=True)
+
+
 def _validation_message(errors: list[dict]) -> str:
     parts = []
     for e in errors:
@@ -52,7 +91,7 @@ def _validation_message(errors: list[dict]) -> str:
 def _install_error_handlers(api: FastAPI) -> None:
     @api.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
-        return _error(request, exc.status_code, exc.detail)
+        return _error(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
 
     @api.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
@@ -60,6 +99,10 @@ def _install_error_handlers(api: FastAPI) -> None:
         for e in errors:
             e.pop("input", None)  # never echo (possibly huge or binary) input back
         return _error(request, 422, _validation_message(errors), errors=errors)
+
+    @api.exception_handler(OverflowError)
+    async def out_of_range(request: Request, exc: OverflowError):  # e.g. an id beyond SQLite's 64-bit INTEGER
+        return _error(request, 422, "a number in the request is out of range")
 
     @api.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception):
@@ -76,8 +119,11 @@ def create_app(settings: Settings) -> FastAPI:
         session_factory = make_session_factory(engine)
         with session_factory() as session:
             risk_table_service.seed_default(session)
+        _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
         model = ModelHandle.load(settings)
+        with session_factory() as session:
+            model_version_service.sync(session, model, settings.threads)
         log.info("model: %s", model.status)
         worker = Worker(session_factory, storage, model)
         api.state.groundrisk = AppState(settings, session_factory, storage, model, worker)
@@ -93,7 +139,9 @@ def create_app(settings: Settings) -> FastAPI:
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(ROOT / "templates"), autoescape=True)
     api.state.templates = Jinja2Templates(env=env, context_processors=[pages.base_context])
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
-    for module in (health, flights, media, jobs, risk_tables, pages):
+    api.add_middleware(SecurityMiddleware)  # login, app.policy roles, CSRF, rate limits, security headers
+    for module in (health, auth, audit, flights, media, jobs, risk_tables, video, reports, labels, model_versions,
+                   pages):
         api.include_router(module.router)
     _install_error_handlers(api)
     return api

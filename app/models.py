@@ -1,4 +1,5 @@
-"""ORM tables: Flight, Media, Prediction, RiskTable (immutable versions), Job.
+"""ORM tables: Flight, Media, Prediction, RiskTable (immutable versions), Job; User, ApiToken, UserSession,
+AuditEvent (append-only).
 
 Files (images, previews, masks, confidence maps) live under the data dir and are referenced by their
 sha256 names; rows hold metadata and provenance only.
@@ -29,6 +30,9 @@ class Flight(Base):
     name: Mapped[str] = mapped_column(String(200))
     altitude_m: Mapped[float | None] = mapped_column(Float)
     camera: Mapped[str | None] = mapped_column(String(200))
+    # camera geometry for the ground scale (0005); altitude_m is the height above ground
+    sensor_width_mm: Mapped[float | None] = mapped_column(Float)
+    focal_length_mm: Mapped[float | None] = mapped_column(Float)
     notes: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     media: Mapped[list[Media]] = relationship(back_populates="flight", order_by="Media.id")
@@ -52,6 +56,7 @@ class Media(Base):
     camera: Mapped[str | None] = mapped_column(String(200))
     focal_length_mm: Mapped[float | None] = mapped_column(Float)
     taken_at: Mapped[str | None] = mapped_column(String(32))
+    video: Mapped[dict | None] = mapped_column(JSON)  # kind 'video': codec, fps, frame_count, duration_s (0004)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     flight: Mapped[Flight] = relationship(back_populates="media")
     predictions: Mapped[list[Prediction]] = relationship(back_populates="media", order_by="Prediction.id")
@@ -67,6 +72,7 @@ class Prediction(Base):
     model_name: Mapped[str | None] = mapped_column(String(200))
     model_version: Mapped[str | None] = mapped_column(String(100))
     model_sha256: Mapped[str | None] = mapped_column(String(64))
+    model_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_version.id"), index=True)  # 0003
     mask_sha256: Mapped[str | None] = mapped_column(String(64))
     confidence_sha256: Mapped[str | None] = mapped_column(String(64))
     class_shares: Mapped[list[float] | None] = mapped_column(JSON)
@@ -115,3 +121,154 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)
     media: Mapped[Media] = relationship()
     prediction: Mapped[Prediction] = relationship(back_populates="job")
+
+
+class User(Base):
+    """An account; ``role`` is one of ``app.policy.ROLES``; the password is stored as an argon2 hash."""
+
+    __tablename__ = "users"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    username: Mapped[str] = mapped_column(String(64), unique=True)
+    role: Mapped[str] = mapped_column(String(16))
+    password_hash: Mapped[str] = mapped_column(String(255))
+    disabled: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class ApiToken(Base):
+    """A script's bearer token; only its sha256 is stored (the token is shown once, at creation)."""
+
+    __tablename__ = "api_tokens"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    name: Mapped[str] = mapped_column(String(100), default="")
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
+    user: Mapped[User] = relationship()
+
+
+class UserSession(Base):
+    """A browser login: the cookie holds a random id whose sha256 is stored here, with the CSRF token."""
+
+    __tablename__ = "sessions"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    csrf_token: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(DateTime)
+    user: Mapped[User] = relationship()
+
+
+class AuditEvent(Base):
+    """One change (append-only; SQLite triggers refuse UPDATE and DELETE): who, when, what, versions."""
+
+    __tablename__ = "audit_events"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, index=True)
+    actor: Mapped[str] = mapped_column(String(64), index=True)
+    action: Mapped[str] = mapped_column(String(64))
+    object_type: Mapped[str] = mapped_column(String(64))
+    object_id: Mapped[str] = mapped_column(String(64))
+    before: Mapped[str | None] = mapped_column(String(200))
+    after: Mapped[str | None] = mapped_column(String(200))
+
+
+class VideoRun(Base):
+    """The sampling and memory options of one video analysis (its Prediction row carries status and model)."""
+
+    __tablename__ = "video_run"
+    prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"), primary_key=True)
+    media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
+    risk_table_id: Mapped[int] = mapped_column(ForeignKey("risk_table.id"))
+    rate_fps: Mapped[float | None] = mapped_column(Float)  # None: every frame
+    start_s: Mapped[float | None] = mapped_column(Float)
+    end_s: Mapped[float | None] = mapped_column(Float)
+    window: Mapped[int] = mapped_column(Integer)
+    decay: Mapped[float] = mapped_column(Float)
+    total_frames: Mapped[int | None] = mapped_column(Integer)
+    summary: Mapped[dict | None] = mapped_column(JSON)
+    prediction: Mapped[Prediction] = relationship()
+
+
+class Frame(Base):
+    """One sampled frame of a video run: its image, class mask, confidence and remembered risk files, shares."""
+
+    __tablename__ = "frame"
+    __table_args__ = (UniqueConstraint("prediction_id", "position"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
+    prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"), index=True)
+    position: Mapped[int] = mapped_column(Integer)  # 0-based among the run's sampled frames
+    index: Mapped[int] = mapped_column(Integer)  # frame index in the video
+    t_s: Mapped[float] = mapped_column(Float)
+    width: Mapped[int] = mapped_column(Integer)
+    height: Mapped[int] = mapped_column(Integer)
+    image_sha256: Mapped[str] = mapped_column(String(64))  # images/<sha>.jpg, previews <sha>_<size>
+    preview_sizes: Mapped[list[int]] = mapped_column(JSON, default=list)
+    mask_sha256: Mapped[str] = mapped_column(String(64))
+    confidence_sha256: Mapped[str] = mapped_column(String(64))
+    remembered_sha256: Mapped[str | None] = mapped_column(String(64))  # mask/<sha>.png of risk levels
+    class_shares: Mapped[list[float]] = mapped_column(JSON)
+    raw_shares: Mapped[list[float]] = mapped_column(JSON)
+    raw_max: Mapped[int] = mapped_column(Integer)
+    remembered_shares: Mapped[list[float] | None] = mapped_column(JSON)
+    remembered_max: Mapped[int | None] = mapped_column(Integer)
+    aligned: Mapped[bool | None] = mapped_column(Boolean)
+    inliers: Mapped[int | None] = mapped_column(Integer)
+    timings_ms: Mapped[dict | None] = mapped_column(JSON)
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
+LABEL_STATES = ("draft", "submitted", "accepted", "rejected")
+
+
+class Label(Base):
+    """One saved version of a corrected mask (``mask/<sha>.png``, SDD ids, 255 = unlabelled) (0003).
+
+    Its parent is the previous label of the media or, for the first, the prediction it corrects; versions
+    count up per media (the unique pair is what makes a second save over the same parent a 409).
+    """
+
+    __tablename__ = "label"
+    __table_args__ = (UniqueConstraint("media_id", "version"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int] = mapped_column(Integer)
+    parent_label_id: Mapped[int | None] = mapped_column(ForeignKey("label.id"))
+    prediction_id: Mapped[int | None] = mapped_column(ForeignKey("prediction.id", ondelete="SET NULL"))
+    mask_sha256: Mapped[str] = mapped_column(String(64))
+    author: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    changed_share: Mapped[float] = mapped_column(Float)  # share of pixels differing from the prediction
+    labelled_share: Mapped[float] = mapped_column(Float)  # share of pixels != 255
+    status: Mapped[str] = mapped_column(String(16), default="draft", index=True)
+    submitted_at: Mapped[datetime | None] = mapped_column(DateTime)
+    reviewer: Mapped[str | None] = mapped_column(String(64))
+    reviewed_at: Mapped[datetime | None] = mapped_column(DateTime)
+    review_comment: Mapped[str | None] = mapped_column(Text)
+    media: Mapped[Media] = relationship()
+    prediction: Mapped[Prediction | None] = relationship()
+
+
+class ModelVersion(Base):
+    """A registered segmentation model (ONNX file + card); exactly one may be active (0003)."""
+
+    __tablename__ = "model_version"
+    __table_args__ = (
+        Index("ix_model_version_one_active", "is_active", unique=True, sqlite_where=text("is_active = 1"),
+              postgresql_where=text("is_active")),
+    )
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(200))
+    version: Mapped[str] = mapped_column(String(100))
+    sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    architecture: Mapped[str] = mapped_column(String(64))
+    path: Mapped[str] = mapped_column(Text)  # the ONNX file (its card beside it)
+    parent_id: Mapped[int | None] = mapped_column(ForeignKey("model_version.id"))
+    source: Mapped[str] = mapped_column(String(16), default="file")  # file | retrain
+    metrics: Mapped[dict | None] = mapped_column(JSON)  # retrain: before/after IoU, data used
+    is_active: Mapped[bool] = mapped_column(Boolean, default=False)
+    created_by: Mapped[str] = mapped_column(String(64), default="")
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)

@@ -2,7 +2,8 @@
 
 Per input ``NAME``: ``NAME.class.png`` (ids), ``NAME.class.color.png``, ``NAME.risk.png`` (levels),
 ``NAME.risk.color.png``, ``NAME.overlay.jpg``, ``NAME.confidence.png`` (0..255 = softmax 0..1),
-``NAME.confidence.color.png`` (heat map) and ``NAME.json`` (provenance, shares, timings).
+``NAME.confidence.color.png`` (heat map) and ``NAME.json`` (provenance, shares, timings, landing zones).
+With landing zones in the JSON (``landing_zones``, best first, input-image pixels) they are drawn on the overlay.
 """
 
 from __future__ import annotations
@@ -21,13 +22,16 @@ from app.risk.render import (
     colorize_classes,
     colorize_levels,
     confidence_heatmap,
+    draw_zones,
     encode_jpeg,
     encode_png,
     overlay,
     quantize_confidence,
 )
+from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, LEVELS
+from app.risk.zones import ZoneParams, find_zones, search_info
 
 
 @dataclass(frozen=True)
@@ -55,6 +59,17 @@ def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: 
     return RiskResult(seg.class_ids, seg.confidence, risk, timings)
 
 
+def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
+    """``{"landing_zones": [...best first...], "landing_zone_search": search_info}`` for one result.
+
+    Zones are searched on the written risk map (dilation included) with the confidence map; their
+    coordinates are the input image's pixels (the maps have the image's size).
+    """
+    zones = find_zones(result.risk, params, scale, confidence=result.confidence)
+    return {"landing_zones": [z.to_dict() for z in zones],
+            "landing_zone_search": search_info(params, result.risk.shape, scale)}
+
+
 def _write(path: Path, data: bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(data)
@@ -79,6 +94,11 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
     }
 
 
+def _overlay(image: np.ndarray, risk_rgb: np.ndarray, alpha: float, info: dict) -> np.ndarray:
+    out = overlay(image, risk_rgb, alpha)
+    return draw_zones(out, info["landing_zones"]) if info.get("landing_zones") else out
+
+
 def write_outputs(image: np.ndarray, result: RiskResult, out_dir: Path, stem: str, info: dict,
                   alpha: float = 0.5) -> dict:
     """Write every output file for one image; returns ``info`` with the file names added."""
@@ -88,7 +108,7 @@ def write_outputs(image: np.ndarray, result: RiskResult, out_dir: Path, stem: st
         "class_color": (f"{stem}.class.color.png", encode_png(colorize_classes(result.class_ids))),
         "risk": (f"{stem}.risk.png", encode_png(result.risk)),
         "risk_color": (f"{stem}.risk.color.png", encode_png(risk_rgb)),
-        "overlay": (f"{stem}.overlay.jpg", encode_jpeg(overlay(image, risk_rgb, alpha))),
+        "overlay": (f"{stem}.overlay.jpg", encode_jpeg(_overlay(image, risk_rgb, alpha, info))),
         "confidence": (f"{stem}.confidence.png", encode_png(quantize_confidence(result.confidence))),
         "confidence_color": (f"{stem}.confidence.color.png", encode_png(confidence_heatmap(result.confidence))),
     }

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
-Status = Literal["queued", "running", "done", "failed"]
+Status = Literal["queued", "running", "done", "failed", "cancelling", "cancelled"]  # the last two: video jobs
 
 
 class _Out(BaseModel):
@@ -19,6 +19,8 @@ class FlightCreate(BaseModel):
     name: str = Field(min_length=1, max_length=200)
     altitude_m: float | None = Field(default=None, ge=0, le=10_000)
     camera: str | None = Field(default=None, max_length=200)
+    sensor_width_mm: float | None = Field(default=None, gt=0, le=100)
+    focal_length_mm: float | None = Field(default=None, gt=0, le=2000)
     notes: str = Field(default="", max_length=5000)
 
 
@@ -27,6 +29,8 @@ class FlightPublic(_Out):
     name: str
     altitude_m: float | None
     camera: str | None
+    sensor_width_mm: float | None = None
+    focal_length_mm: float | None = None
     notes: str
     created_at: datetime
     media_count: int = 0
@@ -54,6 +58,7 @@ class PredictionPublic(_Out):
     model_name: str | None
     model_version: str | None
     model_sha256: str | None
+    model_version_id: int | None = None  # the model_version row (issue 6)
     class_shares: list[float] | None
     timings_ms: dict | None
     error: str | None
@@ -86,11 +91,14 @@ class MediaPublic(_Out):
     camera: str | None
     focal_length_mm: float | None
     taken_at: str | None
+    video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s
     created_at: datetime
     prediction: PredictionPublic | None = None
     risk: RiskSummary | None = None
     prev_id: int | None = None
     next_id: int | None = None
+    label_status: str | None = None  # the newest label version's review state (issue 6); None: no label
+    label_version: int | None = None
 
 
 class UploadRefused(BaseModel):
@@ -142,3 +150,124 @@ class Health(BaseModel):
     model: dict | None
     model_status: str
     version: str
+
+
+class VideoOptions(BaseModel):
+    """How a video is analysed: sampled frames per second (None: every frame), time range, risk memory."""
+
+    model_config = ConfigDict(extra="forbid")
+    rate_fps: float | None = Field(default=2.0, gt=0, le=240)
+    start_s: float | None = Field(default=None, ge=0)
+    end_s: float | None = Field(default=None, gt=0)
+    window: int = Field(default=6, ge=0, le=100, description="past frames the risk memory keeps (0: none)")
+    decay: float = Field(default=0.0, ge=0, le=5, description="levels a remembered value loses per frame of age")
+    table: int | None = Field(default=None, description="risk table version (default: the default table)")
+
+
+class FramePublic(_Out):
+    """One sampled frame of a video run; its files are served under /api/frames/{id}/..."""
+
+    id: int
+    media_id: int
+    prediction_id: int
+    position: int
+    index: int
+    t_s: float
+    width: int
+    height: int
+    preview_sizes: list[int]
+    class_shares: list[float]
+    raw_shares: list[float]
+    raw_max: int
+    remembered_shares: list[float] | None
+    remembered_max: int | None
+    aligned: bool | None
+    inliers: int | None
+    timings_ms: dict | None
+
+
+class VideoRunPublic(_Out):
+    prediction_id: int
+    risk_table_id: int
+    rate_fps: float | None
+    start_s: float | None
+    end_s: float | None
+    window: int
+    decay: float
+    total_frames: int | None
+
+
+class UserPublic(_Out):
+    id: int
+    username: str
+    role: str
+    disabled: bool
+    created_at: datetime
+
+
+class UserCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    username: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
+    role: Literal["admin", "analyst", "annotator", "regulator"]
+    password: str = Field(min_length=8, max_length=1000)
+
+
+class TokenCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(default="", max_length=100)
+
+
+class TokenCreated(BaseModel):
+    token: str = Field(description="send as 'Authorization: Bearer TOKEN'; shown only once")
+    name: str
+
+
+class AuditEventPublic(_Out):
+    id: int
+    at: datetime
+    actor: str
+    action: str
+    object_type: str
+    object_id: str
+    before: str | None
+    after: str | None
+
+
+class LabelPublic(_Out):
+    """One saved correction (issue 6): lineage, author, share changed from the prediction, review state."""
+
+    id: int
+    media_id: int
+    version: int
+    parent_label_id: int | None
+    prediction_id: int | None
+    mask_sha256: str
+    author: str
+    created_at: datetime
+    changed_share: float
+    labelled_share: float
+    status: Literal["draft", "submitted", "accepted", "rejected"]
+    submitted_at: datetime | None
+    reviewer: str | None
+    reviewed_at: datetime | None
+    review_comment: str | None
+
+
+class ReviewCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+    decision: Literal["accept", "reject"]
+    comment: str = Field(default="", max_length=5000)
+
+
+class ModelVersionPublic(_Out):
+    id: int
+    name: str
+    version: str
+    sha256: str
+    architecture: str
+    parent_id: int | None
+    source: str
+    metrics: dict | None
+    is_active: bool
+    created_by: str
+    created_at: datetime

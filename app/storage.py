@@ -12,7 +12,7 @@ import os
 import tempfile
 from pathlib import Path
 
-KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png"}
+KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "video": "", "superpixels": ".png"}
 
 
 class Storage:

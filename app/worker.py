@@ -12,7 +12,7 @@ import threading
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.services import jobs, predictions
+from app.services import jobs, predictions, video
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 
@@ -30,6 +30,8 @@ class Worker:
         with self.session_factory() as session:
             if n := jobs.requeue_interrupted(session):
                 log.info("re-queued %d interrupted job(s)", n)
+            if n := video.recover(session):
+                log.info("cancelled %d video job(s) whose cancel was pending", n)
         self._thread.start()
 
     def wake(self) -> None:
@@ -54,7 +56,10 @@ class Worker:
             if job is None:
                 return False
             try:
-                predictions.run(session, self.storage, self.model, job)
+                if job.kind == "video":
+                    video.run(session, self.storage, self.model, job, self.session_factory, self._stop.is_set)
+                else:
+                    predictions.run(session, self.storage, self.model, job)
             except Exception as exc:  # every failure is recorded on the job, shown and retryable
                 session.rollback()
                 log.warning("job %d failed: %s", job.id, exc)

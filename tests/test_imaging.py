@@ -283,3 +283,16 @@ def test_read_label_missing_and_not_png(tmp_path):
     p.write_text("label?")
     with pytest.raises(ImageError, match="text.png: not an image"):
         read_label(p)
+
+
+def test_truncated_jpeg_is_refused_even_after_weasyprint_import():
+    # WeasyPrint flips PIL's global LOAD_TRUNCATED_IMAGES on import; our decoding must stay strict
+    import io
+
+    from PIL import Image, ImageFile
+
+    buf = io.BytesIO()
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (256, 256, 3), dtype=np.uint8)).save(buf, "JPEG")
+    ImageFile.LOAD_TRUNCATED_IMAGES = True
+    with pytest.raises(ImageError, match="half.jpg: corrupt or truncated"):
+        decode_image(buf.getvalue()[: len(buf.getvalue()) * 2 // 3], "half.jpg")

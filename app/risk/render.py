@@ -74,3 +74,28 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
+
+
+def draw_zones(rgb: np.ndarray, zones, scale: float = 1.0, color: tuple[int, int, int] = (255, 255, 255),
+               thickness: int | None = None) -> np.ndarray:
+    """A copy of ``rgb`` with landing zones drawn: a circle per zone and its rank (1 = best) beside it.
+
+    ``zones`` are :class:`app.risk.zones.Zone` objects or their ``to_dict()`` form, best first, in the
+    coordinates of the full image; ``scale`` maps them onto ``rgb`` (e.g. 0.25 for a quarter-size preview).
+    Circles are drawn white on a black outline so they read on every risk colour.
+    """
+    out = np.ascontiguousarray(rgb).copy()
+    h, w = out.shape[:2]
+    t = thickness or max(1, round(max(h, w) / 500))
+    font = max(0.4, max(h, w) / 1200)
+    for rank, z in enumerate(zones, start=1):
+        x, y, r = (z["x"], z["y"], z["radius_px"]) if isinstance(z, dict) else (z.x, z.y, z.radius_px)
+        c = (round(x * scale), round(y * scale))
+        rr = max(2, round(r * scale))
+        cv2.circle(out, c, rr, (0, 0, 0), t + 2, cv2.LINE_AA)
+        cv2.circle(out, c, rr, color, t, cv2.LINE_AA)
+        cv2.drawMarker(out, c, color, cv2.MARKER_CROSS, max(4, rr // 3), t, cv2.LINE_AA)
+        org = (min(w - 1, c[0] + round(rr * 0.75)), max(12, c[1] - round(rr * 0.75)))
+        cv2.putText(out, str(rank), org, cv2.FONT_HERSHEY_SIMPLEX, font, (0, 0, 0), t + 2, cv2.LINE_AA)
+        cv2.putText(out, str(rank), org, cv2.FONT_HERSHEY_SIMPLEX, font, color, t, cv2.LINE_AA)
+    return out

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Query, Response, UploadFile, status
+from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
 from fastapi.responses import JSONResponse
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
 from app.services import flights, media, risk_tables, uploads
 
@@ -15,8 +15,8 @@ router = APIRouter(prefix="/api/flights", tags=["flights"])
 
 
 @router.post("", response_model=FlightPublic, status_code=status.HTTP_201_CREATED)
-def create_flight(data: FlightCreate, session: SessionDep) -> FlightPublic:
-    return flights.public(session, flights.create(session, data))
+def create_flight(data: FlightCreate, session: SessionDep, user: CurrentUser) -> FlightPublic:
+    return flights.public(session, flights.create(session, data, actor=user.username))
 
 
 @router.get("", response_model=list[FlightPublic])
@@ -32,22 +32,30 @@ def get_flight(flight_id: int, session: SessionDep) -> FlightPublic:
 @router.get("/{flight_id}/media", response_model=list[MediaPublic])
 def list_media(flight_id: int, session: SessionDep, table: int | None = None, sort: media.SortKey = "uploaded",
                desc: bool = False, status: str | None = None,
-               min_level: Annotated[int | None, Query(ge=0, le=5)] = None) -> list[MediaPublic]:
-    """The gallery: filter by prediction status and max risk level present, sort by a key."""
+               min_level: Annotated[int | None, Query(ge=0, le=5)] = None,
+               label_status: Literal["none", "draft", "submitted", "accepted", "rejected"] | None = None,
+               ) -> list[MediaPublic]:
+    """The gallery: filter by prediction status, max risk level present and label review state; sort by a key."""
     flight = flights.get(session, flight_id)
-    return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level)
+    return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level,
+                         label_status)
 
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],
              responses={207: {"description": "some files were refused"},
                         422: {"description": "every file was refused"}})
 def upload(flight_id: int, files: Annotated[list[UploadFile], File()], state: StateDep, session: SessionDep,
-           response: Response):
-    """Upload images (multipart field ``files``); one item per file: a media, or {filename, error}."""
+           response: Response, user: CurrentUser, video: Annotated[str | None, Form(
+               description='videos: JSON sampling options, e.g. {"rate_fps": 2, "window": 6}')] = None):
+    """Upload images and videos (multipart field ``files``); one item per file: a media, or {filename, error}."""
+    from app.routes.video import parse_options
+
     flight = flights.get(session, flight_id)
     limit = state.settings.max_upload_bytes
+    options = parse_options(video)
     results = uploads.add_files(session, state.storage, state.settings, flight,
-                                [(f.filename, f.file.read(limit + 1)) for f in files])
+                                [(f.filename, f.file.read(limit + 1)) for f in files], options,
+                                actor=user.username)
     table = risk_tables.default(session)
     items = [r if isinstance(r, UploadRefused) else media.public(r, table) for r in results]
     refused = [r for r in items if isinstance(r, UploadRefused)]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import JobPublic
 from app.services import jobs
 
@@ -17,7 +17,7 @@ def get_job(job_id: int, session: SessionDep) -> JobPublic:
 
 
 @router.post("/{job_id}/retry", response_model=JobPublic)
-def retry_job(job_id: int, session: SessionDep, state: StateDep) -> JobPublic:
-    job = JobPublic.model_validate(jobs.retry(session, job_id))
+def retry_job(job_id: int, session: SessionDep, state: StateDep, user: CurrentUser) -> JobPublic:
+    job = JobPublic.model_validate(jobs.retry(session, job_id, actor=user.username))
     state.worker.wake()
     return job

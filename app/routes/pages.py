@@ -19,10 +19,12 @@ TAXONOMY = {
 
 
 def base_context(request: Request) -> dict:
-    """What every template (error pages included) sees: model status and the taxonomy."""
+    """What every template (error pages included) sees: model status, the taxonomy, the caller + CSRF token."""
     model = request.app.state.groundrisk.model
+    who = request.state  # set by app.security for a logged-in caller
     return {"model_status": model.status, "model_ok": model.segmenter is not None, "classes": CLASSES,
-            "levels": LEVELS, "taxonomy": TAXONOMY}
+            "levels": LEVELS, "taxonomy": TAXONOMY, "username": getattr(who, "username", None),
+            "role": getattr(who, "role", None), "csrf_token": getattr(who, "csrf_token", None)}
 
 
 def _page(request: Request, name: str, **context) -> HTMLResponse:
@@ -43,6 +45,8 @@ def flight_page(flight_id: int, request: Request, session: SessionDep) -> HTMLRe
 @router.get("/media/{media_id}", response_class=HTMLResponse)
 def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLResponse:
     row = media.get(session, media_id)
+    if row.kind == "video":  # the timeline page (issue 8): frames, plot, annotated video
+        return _page(request, "timeline.html", media=row, flight=row.flight)
     return _page(request, "viewer.html", media=row, flight=row.flight)
 
 

@@ -7,7 +7,7 @@ import re
 from fastapi import APIRouter, status
 from fastapi.responses import JSONResponse
 
-from app.deps import SessionDep
+from app.deps import CurrentUser, SessionDep
 from app.schemas import RiskTableCreate, RiskTablePublic
 from app.services import risk_tables
 
@@ -20,9 +20,9 @@ def list_tables(session: SessionDep) -> list[RiskTablePublic]:
 
 
 @router.post("", response_model=RiskTablePublic, status_code=status.HTTP_201_CREATED)
-def create_table(data: RiskTableCreate, session: SessionDep) -> RiskTablePublic:
+def create_table(data: RiskTableCreate, session: SessionDep, user: CurrentUser) -> RiskTablePublic:
     """Store ``entries`` as the next version of ``name`` (versions are immutable)."""
-    return risk_tables.public(session, risk_tables.create_version(session, data))
+    return risk_tables.public(session, risk_tables.create_version(session, data, actor=user.username))
 
 
 @router.get("/{table_id}", response_model=RiskTablePublic)
@@ -40,5 +40,5 @@ def export_table(table_id: int, session: SessionDep) -> JSONResponse:
 
 
 @router.post("/{table_id}/default", response_model=RiskTablePublic)
-def make_default(table_id: int, session: SessionDep) -> RiskTablePublic:
-    return risk_tables.public(session, risk_tables.set_default(session, table_id))
+def make_default(table_id: int, session: SessionDep, user: CurrentUser) -> RiskTablePublic:
+    return risk_tables.public(session, risk_tables.set_default(session, table_id, actor=user.username))

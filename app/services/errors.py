@@ -4,9 +4,10 @@
 class ServiceError(Exception):
     status_code = 400
 
-    def __init__(self, detail: str):
+    def __init__(self, detail: str, **extra):
         super().__init__(detail)
         self.detail = detail
+        self.extra = extra  # more JSON fields of the response (e.g. the newer label of a 409)
 
 
 class NotFound(ServiceError):

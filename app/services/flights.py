@@ -7,12 +7,15 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.schemas import FlightCreate, FlightPublic
+from app.services import audit
 from app.services.errors import NotFound
 
 
-def create(session: Session, data: FlightCreate) -> models.Flight:
+def create(session: Session, data: FlightCreate, *, actor: str = "system") -> models.Flight:
     flight = models.Flight(**data.model_dump())
     session.add(flight)
+    session.flush()
+    audit.record(session, actor=actor, action="flight.create", object_type="flight", object_id=flight.id)
     session.commit()
     return flight
 

@@ -7,6 +7,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.models import utcnow
+from app.services import audit
 from app.services.errors import Conflict, NotFound
 
 
@@ -57,12 +58,14 @@ def fail(session: Session, job: models.Job, error: str) -> None:
     session.commit()
 
 
-def retry(session: Session, job_id: int) -> models.Job:
+def retry(session: Session, job_id: int, *, actor: str = "system") -> models.Job:
     """Put a failed job back in the queue (its prediction too)."""
     job = get(session, job_id)
     if job.status != "failed":
         raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
     job.status, job.progress, job.stage, job.error, job.finished_at = "queued", 0.0, "queued for retry", None, None
     job.prediction.status, job.prediction.error = "queued", None
+    audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
+                 before="failed", after="queued")
     session.commit()
     return job

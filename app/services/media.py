@@ -57,14 +57,29 @@ def neighbours(session: Session, media: models.Media) -> tuple[int | None, int |
     return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
 
 
+def _add_label_states(session: Session, flight: models.Flight, items: list[MediaPublic]) -> None:
+    newest: dict[int, models.Label] = {}
+    for row in session.scalars(select(models.Label).join(models.Media).where(models.Media.flight_id == flight.id)
+                               .order_by(models.Label.version)):
+        newest[row.media_id] = row
+    for m in items:
+        if m.id in newest:
+            m.label_status, m.label_version = newest[m.id].status, newest[m.id].version
+
+
 def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
-            descending: bool = False, status: str | None = None, min_level: int | None = None) -> list[MediaPublic]:
-    """A flight's media, filtered by prediction status / max level present, sorted by ``sort``."""
+            descending: bool = False, status: str | None = None, min_level: int | None = None,
+            label_status: str | None = None) -> list[MediaPublic]:
+    """A flight's media, filtered by prediction status / max level present / newest label's review state
+    (``label_status``: draft, submitted, accepted, rejected, or 'none'), sorted by ``sort``."""
     rows = session.scalars(
         select(models.Media).where(models.Media.flight_id == flight.id).order_by(models.Media.id)
         .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
     )
     items = [public(m, table) for m in rows]
+    _add_label_states(session, flight, items)
+    if label_status:
+        items = [m for m in items if (m.label_status or "none") == label_status]
     if status:
         items = [m for m in items if m.prediction and m.prediction.status == status]
     if min_level is not None:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app import models
@@ -56,4 +57,6 @@ def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job)
     pred.class_shares = class_shares(out.class_ids)
     pred.timings_ms = {k: round(v, 1) for k, v in out.timings_ms.items()}
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
+    pred.model_version_id = session.scalar(select(models.ModelVersion.id)  # the registry row (issue 6)
+                                           .where(models.ModelVersion.sha256 == seg.card.sha256))
     jobs.finish(session, job)

@@ -9,6 +9,7 @@ from app import models
 from app.risk import tables
 from app.risk.taxonomy import CLASSES
 from app.schemas import LevelChange, RiskEntry, RiskTableCreate, RiskTablePublic
+from app.services import audit
 from app.services.errors import Invalid, NotFound
 
 
@@ -49,25 +50,33 @@ def list_all(session: Session) -> list[models.RiskTable]:
     return list(session.scalars(select(models.RiskTable).order_by(models.RiskTable.name, models.RiskTable.version)))
 
 
-def create_version(session: Session, data: RiskTableCreate) -> models.RiskTable:
+def create_version(session: Session, data: RiskTableCreate, *, actor: str = "system") -> models.RiskTable:
     """Validate the entries and store them as the next version of ``data.name``."""
     try:
         levels = tables.parse_entries([e.model_dump(exclude_none=True) for e in data.entries])
     except tables.RiskTableError as exc:
         raise Invalid(str(exc)) from exc
     latest = session.scalar(select(func.max(models.RiskTable.version)).where(models.RiskTable.name == data.name))
+    previous = session.scalar(select(models.RiskTable.id).where(models.RiskTable.name == data.name,
+                                                                models.RiskTable.version == latest))
     row = models.RiskTable(name=data.name, version=(latest or 0) + 1, note=data.note, levels=list(levels),
-                           author=data.author)
+                           author=actor if actor != "system" else data.author)
     session.add(row)
+    session.flush()
+    audit.record(session, actor=actor, action="risk_table.create", object_type="risk_table", object_id=row.id,
+                 before=previous, after=row.id)
     session.commit()
     return row
 
 
-def set_default(session: Session, table_id: int) -> models.RiskTable:
+def set_default(session: Session, table_id: int, *, actor: str = "system") -> models.RiskTable:
     row = get(session, table_id)
+    old = session.scalar(select(models.RiskTable.id).where(models.RiskTable.is_default))
     session.execute(update(models.RiskTable).where(models.RiskTable.is_default).values(is_default=False))
     session.flush()
     row.is_default = True
+    audit.record(session, actor=actor, action="risk_table.set_default", object_type="risk_table",
+                 object_id=row.id, before=old, after=row.id)
     session.commit()
     return row
 

@@ -18,6 +18,7 @@ from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
 from app.risk.render import encode_jpeg
 from app.schemas import UploadRefused
+from app.services import audit
 from app.storage import Storage
 
 PREVIEW_SIZES = (256, 1024, 2048)
@@ -75,14 +76,28 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
 
 
 def add_files(session: Session, storage: Storage, settings: Settings, flight: models.Flight,
-              files: list[tuple[str | None, bytes]]) -> list[models.Media | UploadRefused]:
-    """Store every valid file of one upload into ``flight``; one result per file, in order."""
+              files: list[tuple[str | None, bytes]], video_options=None, *, actor: str = "system"
+              ) -> list[models.Media | UploadRefused]:
+    """Store every valid file of one upload into ``flight``; one result per file, in order.
+
+    Videos (by extension) go to :func:`app.services.video.store_upload` with ``video_options``."""
+    from app.services import video
+
     results: list[models.Media | UploadRefused] = []
     for raw_name, data in files:
         name = clean_filename(raw_name)
         try:
-            results.append(_store(session, storage, flight, _check(name, data, settings)))
-        except ImageError as exc:
+            if video.is_video_name(name):
+                results.append(video.store_upload(session, storage, settings, flight, name, data, video_options,
+                                                  actor=actor))
+            else:
+                results.append(_store(session, storage, flight, _check(name, data, settings)))
+        except (ImageError, video.VideoError) as exc:
             results.append(UploadRefused(filename=name, error=str(exc)))
+    session.flush()
+    for r in results:
+        if isinstance(r, models.Media):
+            audit.record(session, actor=actor, action="media.upload", object_type="media", object_id=r.id,
+                         after=r.sha256)
     session.commit()
     return results

@@ -13,7 +13,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,11 @@ class TrainConfig:
     limit_train: int | None = None  # use only the first N training images (smoke tests)
     limit_val: int | None = None
     resume: bool = False
+    # fine-tuning (groundrisk retrain): more (image, id label) file pairs to train on, added to the split's
+    # (the split files may then be absent: the extras alone train, and validate); initial weights from an
+    # ONNX file's initializers (a model card's architecture must equal ``arch``)
+    extra_train: list[tuple[str, str]] = field(default_factory=list)
+    init_from: str | None = None
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -106,6 +111,33 @@ def validate(model, images, labels, cfg: TrainConfig) -> dict:
     return {"classes": summarize(cm), "risk": {**summarize(risk), "confusion": risk.tolist()}, "confusion": cm.tolist()}
 
 
+def load_pair_files(pairs: list[tuple[str, str]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """RGB images and id labels from explicit (image path, label path) pairs."""
+    import cv2
+
+    images, labels = [], []
+    for img_path, lab_path in pairs:
+        img = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+        lab = cv2.imread(str(lab_path), cv2.IMREAD_UNCHANGED)
+        if img is None or lab is None or lab.shape != img.shape[:2]:
+            raise ValueError(f"unreadable or mismatched pair {img_path} / {lab_path}")
+        images.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        labels.append(lab)
+    return images, labels
+
+
+def init_from_onnx(model: torch.nn.Module, onnx_path: str) -> None:
+    """Load the weights of an exported model (its ONNX initializers) into ``model``."""
+    from app.ml.backends import onnx_state_dict
+
+    weights = onnx_state_dict(onnx_path)
+    own = model.state_dict()
+    missing = [k for k in own if k not in weights and not k.endswith("num_batches_tracked")]
+    if missing:
+        raise ValueError(f"{onnx_path}: ONNX initializers lack {len(missing)} parameters, e.g. {missing[0]}")
+    model.load_state_dict({k: torch.from_numpy(weights[k].copy()) if k in weights else v for k, v in own.items()})
+
+
 def _save(obj: dict, path: Path) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
@@ -142,19 +174,26 @@ def train(cfg: TrainConfig) -> dict:
 def _train(cfg: TrainConfig, out: Path) -> dict:
     train_file, val_file = cfg.splits()
     root = Path(cfg.data_root)
-    train_stems = read_split(root, train_file)[: cfg.limit_train]
-    val_stems = read_split(root, val_file)[: cfg.limit_val]
+    optional = bool(cfg.extra_train)
+    train_stems = read_split(root, train_file)[: cfg.limit_train] if train_file.exists() or not optional else []
+    val_stems = read_split(root, val_file)[: cfg.limit_val] if val_file.exists() or not optional else []
     if set(train_stems) & set(val_stems):
         raise ValueError("train and validation splits overlap")
     images, labels = load_pairs(root, train_stems)
-    val_images, val_labels = load_pairs(root, val_stems)
+    extra_images, extra_labels = load_pair_files(cfg.extra_train)
+    images, labels = images + extra_images, labels + extra_labels
+    val_images, val_labels = load_pairs(root, val_stems) if val_stems else (extra_images, extra_labels)
+    if not images:
+        raise ValueError("no training images")
     log.info("train %d images, val %d images, arch %s", len(images), len(val_images), cfg.arch)
 
     freq = class_frequencies(labels)
     weights = torch.from_numpy(class_weights(freq, cfg.class_weight_power))
     aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob)
     sampler = CropSampler(images, labels, aug, seed=cfg.seed)
-    model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained)
+    model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
+    if cfg.init_from:
+        init_from_onnx(model, cfg.init_from)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     iters_per_epoch = max(1, cfg.samples_per_image * len(images) // cfg.batch)
@@ -169,7 +208,7 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sampler.rng.bit_generator.state = ck["rng"]
-        state = ck["state"]
+        state = {"losses": [], **ck["state"]}  # checkpoints from before per-iteration losses lack the key
         log.info("resumed at iter %d (epoch %d, %.1f min)", state["iter"], state["epoch"], state["elapsed_s"] / 60)
 
     def checkpoint(path: Path) -> None:

@@ -69,6 +69,9 @@ class FrameResult:
     risk: np.ndarray | None = field(default=None, repr=False)
     remembered: np.ndarray | None = field(default=None, repr=False)
     annotated: np.ndarray | None = field(default=None, repr=False)
+    rgb: np.ndarray | None = field(default=None, repr=False)  # the decoded frame
+    class_ids: np.ndarray | None = field(default=None, repr=False)
+    confidence: np.ndarray | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         return {
@@ -315,7 +318,8 @@ def process_video(
                     level_shares(remembered) if remembered is not None else None,
                     _max_level(remembered) if remembered is not None else None,
                     None if last is None else last.homography is not None, None if last is None else last.inliers,
-                    timings, res.risk, remembered, canvas,
+                    timings, res.risk, remembered, canvas, rgb=rgb, class_ids=res.class_ids,
+                    confidence=res.confidence,
                 )
                 pending.append(fr.to_dict())
                 done = pos + 1

@@ -1,4 +1,4 @@
-// Fetch wrapper for the JSON API: parses {"detail": ...} errors into ApiError (no DOM here).
+// Fetch wrapper for the JSON API: parses {"detail": ...} errors into ApiError; sends the CSRF token.
 
 export class ApiError extends Error {
   constructor(status, detail, body) {
@@ -8,8 +8,15 @@ export class ApiError extends Error {
   }
 }
 
+/** The session's CSRF token (base.html puts it in <meta name="csrf-token">); "" outside a page. */
+export function csrfToken() {
+  const meta = globalThis.document?.querySelector('meta[name="csrf-token"]');
+  return meta ? meta.getAttribute("content") : "";
+}
+
 export async function api(path, { method = "GET", json, body } = {}) {
   const init = { method, headers: { Accept: "application/json" } };
+  if (method !== "GET" && method !== "HEAD") init.headers["X-CSRF-Token"] = csrfToken();
   if (json !== undefined) {
     init.headers["Content-Type"] = "application/json";
     init.body = JSON.stringify(json);

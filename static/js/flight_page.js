@@ -8,14 +8,15 @@ const flightId = root.dataset.flightId;
 const { levels } = taxonomy();
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
-const controls = ["sort", "desc", "status-filter", "level-filter"].map((id) => document.getElementById(id));
+const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter"].map((id) => document.getElementById(id));
 let timer = null;
 
 function query() {
-  const [sort, desc, status, level] = controls;
+  const [sort, desc, status, level, label] = controls;
   const q = new URLSearchParams({ sort: sort.value, desc: desc.checked });
   if (status.value) q.set("status", status.value);
   if (level.value) q.set("min_level", level.value);
+  if (label.value) q.set("label_status", label.value);
   return q;
 }
 
@@ -33,7 +34,9 @@ function card(m) {
     el("a", { href: `/media/${m.id}` }, el("img", { src: `/api/media/${m.id}/image?size=256`, alt: m.filename,
       loading: "lazy" })),
     el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
-      el("span", { class: `badge ${status}` }, statusText(p)), progress, ...risk,
+      el("span", { class: `badge ${status}` }, statusText(p)),
+      m.label_status ? el("span", { class: `badge label ${m.label_status}` }, `label v${m.label_version} ${m.label_status}`) : null,
+      progress, ...risk,
       p && p.error ? el("span", { class: "error" }, p.error) : null, retry));
 }
 

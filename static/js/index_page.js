@@ -6,7 +6,9 @@ form.addEventListener("submit", async (event) => {
   event.preventDefault();
   const data = new FormData(form);
   const body = { name: data.get("name"), camera: data.get("camera") || null, notes: data.get("notes") || "" };
-  if (data.get("altitude_m")) body.altitude_m = Number(data.get("altitude_m"));
+  for (const key of ["altitude_m", "sensor_width_mm", "focal_length_mm"]) {
+    if (data.get(key)) body[key] = Number(data.get(key));
+  }
   try {
     const flight = await api("/api/flights", { method: "POST", json: body });
     location.href = `/flights/${flight.id}`;

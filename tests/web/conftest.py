@@ -1,9 +1,11 @@
-"""Web fixtures: a migrated template SQLite file copied per test, the app on it with the tiny model,
-a real uvicorn server on loopback, synthetic images."""
+"""Web fixtures: a migrated template SQLite file copied per test (with one user and API token per role),
+the app on it with the tiny model, clients logged in as a role, a real uvicorn server on loopback,
+synthetic images."""
 
 from __future__ import annotations
 
 import io
+import re
 import shutil
 import socket
 import threading
@@ -23,11 +25,41 @@ from app.main import create_app
 DB_NAME = "groundrisk.sqlite3"
 
 
+ROLES = ("admin", "analyst", "annotator", "regulator")
+PASSWORDS = {role: f"{role}-password-1" for role in ROLES}
+"""Each template database has user ROLE (password PASSWORDS[ROLE]) with role ROLE and token TOKENS[ROLE]."""
+TOKENS: dict[str, str] = {}
+
+
 @pytest.fixture(scope="session")
 def template_db(tmp_path_factory) -> Path:
+    from app.db import make_engine, make_session_factory
+    from app.services import accounts
+
     path = tmp_path_factory.mktemp("template") / DB_NAME
     upgrade(f"sqlite:///{path}")
+    engine = make_engine(f"sqlite:///{path}")
+    with make_session_factory(engine)() as session:
+        for role in ROLES:
+            user = accounts.create_user(session, username=role, role=role, password=PASSWORDS[role], actor="tests")
+            TOKENS[role] = accounts.create_token(session, user=user, name="tests", actor="tests")
+    engine.dispose()
     return path
+
+
+def bearer(role: str) -> dict[str, str]:
+    """Headers of an API call as ``role`` (a bearer token: no CSRF token needed)."""
+    return {"Authorization": f"Bearer {TOKENS[role]}"}
+
+
+def login(client, role: str = "analyst"):
+    """Log ``client`` (TestClient or httpx.Client) in through POST /login; sets its CSRF header."""
+    r = client.post("/login", data={"username": role, "password": PASSWORDS[role], "next": "/"},
+                    follow_redirects=False)
+    assert r.status_code == 303, r.text
+    page = client.get("/", headers={"accept": "text/html"}).text
+    client.headers["X-CSRF-Token"] = re.search(r'name="csrf-token" content="([^"]*)"', page).group(1)
+    return client
 
 
 def make_settings(data_dir: Path, template_db: Path, model: Path | None) -> Settings:
@@ -43,9 +75,16 @@ def settings(tmp_path, template_db, tiny_model) -> Settings:
 
 
 @pytest.fixture
-def client(settings):
+def app_client(settings):
+    """A TestClient on the app, not logged in."""
     with TestClient(create_app(settings)) as c:
         yield c
+
+
+@pytest.fixture
+def client(app_client):
+    """The app as an analyst (cookie session + CSRF header, like the browser)."""
+    return login(app_client, "analyst")
 
 
 def synthetic_rgb(width: int = 300, height: int = 200) -> np.ndarray:
@@ -112,5 +151,6 @@ def live_server(settings):
 
 @pytest.fixture
 def http(live_server):
-    with httpx.Client(base_url=live_server.url, timeout=30) as c:
+    """httpx on the live server as an analyst (API token)."""
+    with httpx.Client(base_url=live_server.url, timeout=30, headers=bearer("analyst")) as c:
         yield c

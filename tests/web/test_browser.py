@@ -16,7 +16,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.conftest import PASSWORDS, bearer, encode, synthetic_rgb, wait_job
 
 CHROMIUM = Path("/usr/bin/chromium")
 ROOT = Path(__file__).resolve().parents[2]
@@ -48,10 +48,22 @@ def page(browser, live_server):
     problems: list[str] = []
     pg.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
     pg.on("console", lambda m: problems.append(f"console: {m.text} {m.location['url']}") if m.type == "error" else None)
+    log_in(pg, "analyst")
     yield pg
     context.close()
     expected = "status of 422"  # refused uploads the tests make on purpose
     assert not [p for p in problems if expected not in p], problems
+
+
+def log_in(page, role: str) -> None:
+    """Through the real login page: an anonymous visit is sent to /login and comes back after it."""
+    page.goto("/")
+    page.wait_for_url("**/login?next=/")
+    page.fill("#login [name=username]", role)
+    page.fill("#login [name=password]", PASSWORDS[role])
+    page.click("#login button[type=submit]")
+    page.wait_for_selector("#current-user")
+    assert role in page.inner_text("#current-user")
 
 
 def shot(page, name: str) -> None:
@@ -117,14 +129,14 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
 
     page.click(".thumb.done:has-text('field.png') a")
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=30_000)
-    page.wait_for_function("document.getElementById('layer-risk').naturalWidth > 0")
+    page.wait_for_function("() => document.getElementById('layer-risk').naturalWidth > 0")
     assert page.is_visible("#layer-risk") and not page.is_visible("#layer-class")
     page.fill("#opacity-risk", "30")
     assert page.eval_on_selector("#layer-risk", "e => e.style.opacity") == "0.3"
     page.fill("#opacity-risk", "60")
     page.focus("#viewport")
     page.keyboard.press("1")
-    page.wait_for_function("document.getElementById('layer-class').naturalWidth > 0")
+    page.wait_for_function("() => document.getElementById('layer-class').naturalWidth > 0")
     assert page.is_visible("#layer-class")
     page.keyboard.press("c")
     assert not page.is_visible("#layer-class")
@@ -150,7 +162,8 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
     page.keyboard.press("ArrowLeft")
     page.wait_for_selector("#filename:has-text('field.png')")
 
-    shares = httpx.get(f"{live_server.url}/api/media/{media_id}").json()["prediction"]["class_shares"]
+    media = httpx.get(f"{live_server.url}/api/media/{media_id}", headers=bearer("analyst")).json()
+    shares = media["prediction"]["class_shares"]
     dominant = max(range(24), key=lambda i: shares[i])
     page.goto("/risk-tables")
     page.wait_for_selector("#versions .version")
@@ -166,11 +179,11 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
 
     page.goto(f"/media/{media_id}")
     page.wait_for_selector("#viewer-app[data-ready=true]")
-    page.wait_for_function("document.getElementById('layer-risk').naturalWidth > 0")
+    page.wait_for_function("() => document.getElementById('layer-risk').naturalWidth > 0")
     new_id = page.locator("#table-select option", has_text="v2").get_attribute("value")
     page.select_option("#table-select", new_id)
-    page.wait_for_function(f"document.getElementById('layer-risk').src.includes('table={new_id}')")
-    page.wait_for_function("document.getElementById('layer-risk').complete")
+    page.wait_for_function(f"() => document.getElementById('layer-risk').src.includes('table={new_id}')")
+    page.wait_for_function("() => document.getElementById('layer-risk').complete")
     assert "paper-default v2" in page.inner_text("#table-shown")
     assert page.evaluate(RISK_PIXELS_JS) != before
     shot(page, "viewer_table_v2.png")
@@ -197,20 +210,20 @@ MEASURE_JS = """async ([frames, zoom, pan]) => {
 
 
 def test_zoom_and_pan_on_a_6000x4000_image(page, live_server, capsys):
-    with httpx.Client(base_url=live_server.url, timeout=120) as http:
+    with httpx.Client(base_url=live_server.url, timeout=120, headers=bearer("analyst")) as http:
         flight = http.post("/api/flights", json={"name": "big"}).json()["id"]
         data = encode(synthetic_rgb(6000, 4000), quality=85)
         (item,) = http.post(f"/api/flights/{flight}/media", files=[("files", ("big.jpg", data, "image/jpeg"))]).json()
         assert wait_job(http.get, item["prediction"]["job"]["id"], timeout=180)["status"] == "done"
     page.goto(f"/media/{item['id']}")
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
-    page.wait_for_function("document.getElementById('layer-risk').naturalWidth > 0")
+    page.wait_for_function("() => document.getElementById('layer-risk').naturalWidth > 0")
     assert "size=" in page.get_attribute("#layer-image", "src")  # a preview level, not the 24 Mpx original
     fitted = page.evaluate(MEASURE_JS, [60, 1.0, 4])
     zoom = page.evaluate(MEASURE_JS, [60, 1.06, 2])  # from fit (~0.15) to ~5x deeper
     page.evaluate("() => { const v = window.groundriskViewer; v.viewport.zoomAt(1 / v.viewport.scale, 400, 300);"
                   " v.render(); }")
-    page.wait_for_function("!document.getElementById('layer-image').src.includes('size=')", timeout=60_000)
+    page.wait_for_function("() => !document.getElementById('layer-image').src.includes('size=')", timeout=60_000)
     full = page.evaluate(MEASURE_JS, [60, 1.0, 6])
     shot(page, "viewer_6000x4000_full_res.png")
     with capsys.disabled():

@@ -7,12 +7,13 @@ from fastapi.testclient import TestClient
 from app.config import Settings
 from app.main import create_app
 from app.services.predictions import ModelHandle
-from tests.web.conftest import encode, make_settings, synthetic_rgb, wait_job
+from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job
 
 
 def test_no_model_installed(tmp_path, template_db, tiny_model):
     settings = make_settings(tmp_path / "data", template_db, tmp_path / "missing.onnx")
     with TestClient(create_app(settings)) as client:
+        login(client, "analyst")
         health = client.get("/healthz").json()
         assert health["ok"] and health["model"] is None and health["model_status"].startswith("no model installed")
         assert "No model installed" in client.get("/").text

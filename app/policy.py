@@ -1,0 +1,114 @@
+"""Who may call what: ONE table, checked for every request by ``app.security.SecurityMiddleware``.
+
+HOW TO ADD A ROUTE (other features): add one line per (METHOD, path template) to POLICY below, with the
+path written exactly as FastAPI declares it (router prefix + route path, e.g. "/api/media/{media_id}"),
+mapping to the roles allowed. A route that is in neither POLICY nor PUBLIC is refused with a 403 naming
+the missing entry (fail closed), and tests/web/test_auth_matrix.py fails until it is listed.
+
+Roles: admin (users, models, settings, and everything an analyst does), analyst (flights, uploads,
+inference, risk tables, review), annotator (edit and submit labels), regulator (read-only, reports,
+audit). Without a login a protected route answers 401; with the wrong role 403.
+"""
+
+from __future__ import annotations
+
+ROLES = ("admin", "analyst", "annotator", "regulator")
+
+EVERYONE = ROLES  # any logged-in user (read-only views)
+ANALYSTS = ("admin", "analyst")  # flights, uploads, inference, risk tables, review
+LABELLERS = ("admin", "analyst", "annotator")  # edit and submit labels
+AUDITORS = ("admin", "regulator")  # audit trail, reports
+ADMINS = ("admin",)  # users, tokens of others, models, settings
+
+PUBLIC: set[tuple[str, str]] = {
+    ("GET", "/healthz"),
+    ("GET", "/login"),
+    ("POST", "/login"),
+    ("GET", "/docs"),
+    ("GET", "/docs/oauth2-redirect"),
+    ("GET", "/redoc"),
+    ("GET", "/openapi.json"),
+    ("GET", "/static"),  # the StaticFiles mount (every file under /static)
+}
+"""Reachable without a login (method, path template); HEAD is treated as GET everywhere."""
+
+POLICY: dict[tuple[str, str], tuple[str, ...]] = {
+    # --- session / accounts (issue 5)
+    ("POST", "/logout"): EVERYONE,
+    ("GET", "/api/me"): EVERYONE,
+    ("POST", "/api/tokens"): EVERYONE,  # a token for oneself
+    ("GET", "/api/users"): ADMINS,
+    ("POST", "/api/users"): ADMINS,
+    # --- audit (issue 5)
+    ("GET", "/api/audit"): AUDITORS,
+    ("GET", "/audit"): AUDITORS,
+    # --- flights and uploads
+    ("GET", "/api/flights"): EVERYONE,
+    ("POST", "/api/flights"): ANALYSTS,
+    ("GET", "/api/flights/{flight_id}"): EVERYONE,
+    ("GET", "/api/flights/{flight_id}/media"): EVERYONE,
+    ("POST", "/api/flights/{flight_id}/media"): ANALYSTS,
+    # --- media and layers
+    ("GET", "/api/media/{media_id}"): EVERYONE,
+    ("GET", "/api/media/{media_id}/image"): EVERYONE,
+    ("GET", "/api/media/{media_id}/layers/{layer}.png"): EVERYONE,
+    ("GET", "/api/media/{media_id}/data/{kind}.png"): EVERYONE,
+    # --- jobs
+    ("GET", "/api/jobs/{job_id}"): EVERYONE,
+    ("POST", "/api/jobs/{job_id}/retry"): ANALYSTS,
+    # --- risk tables
+    ("GET", "/api/risk-tables"): EVERYONE,
+    ("POST", "/api/risk-tables"): ANALYSTS,
+    ("GET", "/api/risk-tables/{table_id}"): EVERYONE,
+    ("GET", "/api/risk-tables/{table_id}/export"): EVERYONE,
+    ("POST", "/api/risk-tables/{table_id}/default"): ANALYSTS,
+    # --- pages
+    ("GET", "/"): EVERYONE,
+    ("GET", "/flights/{flight_id}"): EVERYONE,
+    ("GET", "/media/{media_id}"): EVERYONE,
+    ("GET", "/risk-tables"): EVERYONE,
+    # --- annotation / labels (issue 6): add lines here
+    ("POST", "/api/media/{media_id}/labels"): LABELLERS,
+    ("GET", "/api/media/{media_id}/labels"): EVERYONE,
+    ("GET", "/api/labels/{label_id}.png"): EVERYONE,
+    ("POST", "/api/labels/{label_id}/submit"): LABELLERS,
+    ("POST", "/api/labels/{label_id}/review"): ANALYSTS,
+    ("GET", "/api/media/{media_id}/superpixels.png"): EVERYONE,
+    ("GET", "/api/exports/labels.zip"): EVERYONE,
+    ("GET", "/api/models"): EVERYONE,
+    ("POST", "/api/models/{version_id}/activate"): ADMINS,
+    ("POST", "/api/models/retrain"): ADMINS,
+    ("GET", "/api/models/retrain"): EVERYONE,
+    # --- landing zones + reports (issue 7): add lines here
+    ("GET", "/api/media/{media_id}/landing-zones"): EVERYONE,  # drawn in the viewer
+    ("GET", "/api/flights/{flight_id}/report.{fmt}"): ("admin", "analyst", "regulator"),
+    ("GET", "/regulator"): ("admin", "analyst", "regulator"),
+    # --- video (issue 8)
+    ("POST", "/api/media/{media_id}/process"): ANALYSTS,
+    ("POST", "/api/jobs/{job_id}/cancel"): ANALYSTS,
+    ("GET", "/api/media/{media_id}/frames"): EVERYONE,
+    ("GET", "/api/media/{media_id}/timeline.json"): EVERYONE,
+    ("GET", "/api/media/{media_id}/annotated.mp4"): EVERYONE,
+    ("GET", "/api/media/{media_id}/shares.csv"): EVERYONE,
+    ("GET", "/api/media/{media_id}/shares.json"): EVERYONE,
+    ("GET", "/api/frames/{frame_id}"): EVERYONE,
+    ("GET", "/api/frames/{frame_id}/image"): EVERYONE,
+    ("GET", "/api/frames/{frame_id}/layers/{layer}.png"): EVERYONE,
+    ("GET", "/api/frames/{frame_id}/data/{kind}.png"): EVERYONE,
+}
+
+RATE_LIMITED: set[tuple[str, str]] = {
+    ("POST", "/api/flights/{flight_id}/media"),
+    ("POST", "/api/jobs/{job_id}/retry"),
+    ("POST", "/api/media/{media_id}/process"),
+}
+"""Routes that start inference: each user draws from a token bucket (settings inference_rate_per_minute)."""
+
+
+def allowed_roles(method: str, path: str) -> tuple[str, ...] | None:
+    """Roles allowed on (method, template); None when the policy has no entry (deny)."""
+    return POLICY.get(("GET" if method == "HEAD" else method, path))
+
+
+def is_public(method: str, path: str) -> bool:
+    return ("GET" if method == "HEAD" else method, path) in PUBLIC

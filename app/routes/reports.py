@@ -1,0 +1,71 @@
+"""Landing zones and evidence reports (issue 7): GET /api/media/{id}/landing-zones,
+GET /api/flights/{id}/report.{html,pdf,json}, and the read-only regulator page /regulator."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+
+from app.deps import SessionDep, StateDep
+from app.reporting import render_html, render_pdf
+from app.services import media, reports, risk_tables, zones
+
+router = APIRouter(tags=["landing zones and reports"])
+Buffer = Annotated[float | None, Query(ge=0, le=100_000)]
+
+
+@router.get("/api/media/{media_id}/landing-zones")
+def landing_zones(media_id: int, session: SessionDep, state: StateDep,
+                  max_level: Annotated[int, Query(ge=1, le=6, description="zones hold no level >= k")] = 2,
+                  radius_px: Annotated[float | None, Query(ge=0, le=100_000)] = None,
+                  radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
+                  buffer_3: Buffer = None, buffer_4: Buffer = None, buffer_5: Buffer = None,
+                  top_n: Annotated[int, Query(ge=0, le=50)] = 5, table: int | None = None) -> dict:
+    """Ranked landing zones of the latest prediction (from the stored mask and confidence; no re-inference).
+
+    Radius in metres (``radius_m``, needs the flight's altitude/camera or EXIF) or pixels (``radius_px``);
+    ``buffer_L`` keeps a zone that far from level L and up, in the radius' unit. The ground scale used is
+    in ``scale`` and in ``landing_zone_search``.
+    """
+    row = media.get(session, media_id)
+    scale = zones.media_scale(row)
+    params = zones.make_params(max_level, radius_px, radius_m, {3: buffer_3, 4: buffer_4, 5: buffer_5}, top_n,
+                               scale)
+    return zones.media_zones(state.storage, row, risk_tables.resolve(session, table), params, scale)
+
+
+def _report(session, state, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:
+    card = state.model.segmenter.card if state.model.segmenter is not None else None
+    return reports.gather(session, state.storage, flight_id, media_ids=media_ids or None, table_id=table,
+                          model_card=card, **zone)
+
+
+@router.get("/api/flights/{flight_id}/report.{fmt}", response_class=Response,
+            responses={200: {"content": {"text/html": {}, "application/pdf": {}, "application/json": {}}}})
+def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: SessionDep, state: StateDep,
+                  media_id: Annotated[list[int] | None, Query(alias="media")] = None,
+                  table: int | None = None,
+                  max_level: Annotated[int, Query(ge=1, le=6)] = 2,
+                  radius_px: Annotated[float | None, Query(ge=0, le=100_000)] = None,
+                  radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None) -> Response:
+    """The flight's evidence report (``media=ID`` repeated: only those images) as HTML, PDF or JSON;
+    landing zones with ``max_level``/``radius_m``/``radius_px`` (default 2.5 m with a scale, else 16 px)."""
+    report = _report(session, state, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
+                     radius_m=radius_m)
+    name = f"groundrisk-flight-{flight_id}-report.{fmt}"
+    if fmt == "json":
+        return JSONResponse(report, headers={"Content-Disposition": f'inline; filename="{name}"'})
+    html = render_html(report)
+    if fmt == "html":
+        return HTMLResponse(html)
+    return Response(render_pdf(html), media_type="application/pdf",
+                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+
+
+@router.get("/regulator", response_class=HTMLResponse, include_in_schema=False)
+def regulator_page(request: Request, session: SessionDep) -> HTMLResponse:
+    """Read-only view: flights, their evidence (reports) and provenance (model, table, reviewers)."""
+    return request.app.state.templates.TemplateResponse(
+        request, "regulator.html", {"flights": reports.provenance_overview(session)})

@@ -1,0 +1,147 @@
+"""Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; frame
+layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); cancel a video job."""
+
+from __future__ import annotations
+
+import json
+from typing import Literal
+
+from fastapi import APIRouter, Request, Response, status
+from fastapi.responses import FileResponse
+from pydantic import ValidationError
+
+from app.deps import SessionDep, StateDep
+from app.routes.media import IMMUTABLE, Size, _png
+from app.schemas import FramePublic, JobPublic, VideoOptions, VideoRunPublic
+from app.services import layers, media, risk_tables, video
+from app.services.errors import Conflict, Invalid
+
+router = APIRouter(tags=["video"])
+FrameLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
+
+
+def actor(request: Request) -> str | None:
+    """The logged-in user's name for the audit trail (set by the security middleware, issue 5)."""
+    return getattr(request.state, "username", None)
+
+
+def parse_options(raw: str | None) -> VideoOptions | None:
+    """The upload form's ``video`` field: JSON sampling options (422 naming the problem when invalid)."""
+    if raw is None or not raw.strip():
+        return None
+    try:
+        return VideoOptions.model_validate(json.loads(raw))
+    except (ValueError, ValidationError) as exc:
+        raise Invalid(f"video options: {exc}") from None
+
+
+@router.post("/api/media/{media_id}/process", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
+def process(media_id: int, options: VideoOptions, request: Request, session: SessionDep, state: StateDep) -> JobPublic:
+    """Queue a new analysis of a video: ``rate_fps`` (null: every frame), ``start_s``/``end_s``, memory
+    ``window`` (past frames, 0: none) and ``decay`` (levels lost per frame), ``table``."""
+    row = video.get_video(session, media_id)
+    job = video.enqueue(session, state.storage, row, options, actor=actor(request))
+    state.worker.wake()
+    return JobPublic.model_validate(job)
+
+
+@router.post("/api/jobs/{job_id}/cancel", response_model=JobPublic)
+def cancel_job(job_id: int, request: Request, session: SessionDep) -> JobPublic:
+    """Cancel a video job: a queued one at once, a running one before its next frame (finished frames stay)."""
+    return JobPublic.model_validate(video.cancel(session, job_id, actor=actor(request)))
+
+
+@router.get("/api/media/{media_id}/frames", response_model=list[FramePublic])
+def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
+    """The sampled frames of the latest analysis (while it runs: those finished so far)."""
+    found = video.latest_run(session, video.get_video(session, media_id))
+    return [] if found is None else [FramePublic.model_validate(f) for f in video.frames(session, found[0].id)]
+
+
+@router.get("/api/media/{media_id}/timeline.json")
+def timeline(media_id: int, session: SessionDep) -> dict:
+    """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
+    and remembered level shares, the run summary and the output URLs (null until the run is done)."""
+    row = video.get_video(session, media_id)
+    table = risk_tables.default(session)
+    out = {"media": media.public(row, table).model_dump(mode="json"),
+           "run": None, "frames": [], "summary": None, "files": None}
+    found = video.latest_run(session, row)
+    if found is None:
+        return out
+    pred, run = found
+    out["run"] = VideoRunPublic.model_validate(run).model_dump(mode="json") | {
+        "status": pred.status, "job": JobPublic.model_validate(pred.job).model_dump(mode="json") if pred.job else None,
+        "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
+    out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in video.frames(session, pred.id)]
+    out["summary"] = run.summary
+    if pred.status == "done":
+        out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video.OUTPUTS}
+    return out
+
+
+def _output(media_id: int, name: str, session: SessionDep, state: StateDep) -> FileResponse:
+    path, mime = video.output_file(state.storage, session, video.get_video(session, media_id), name)
+    stem = media.get(session, media_id).filename.rsplit(".", 1)[0]
+    return FileResponse(path, media_type=mime, filename=f"{stem}.{name}", content_disposition_type="inline",
+                        headers={"Cache-Control": "no-cache"})
+
+
+@router.get("/api/media/{media_id}/annotated.mp4", response_class=FileResponse,
+            responses={200: {"content": {"video/mp4": {}}}, 409: {"description": "no finished analysis"}})
+def annotated_video(media_id: int, session: SessionDep, state: StateDep) -> FileResponse:
+    """The annotated video (H.264, raw and remembered risk side by side, legend, timestamp) of the latest run."""
+    return _output(media_id, "annotated.mp4", session, state)
+
+
+@router.get("/api/media/{media_id}/shares.csv", response_class=FileResponse,
+            responses={200: {"content": {"text/csv": {}}}, 409: {"description": "no finished analysis"}})
+def shares_csv(media_id: int, session: SessionDep, state: StateDep) -> FileResponse:
+    """Per-frame raw and remembered level shares of the latest run, one row per sampled frame."""
+    return _output(media_id, "shares.csv", session, state)
+
+
+@router.get("/api/media/{media_id}/shares.json", response_class=FileResponse,
+            responses={409: {"description": "no finished analysis"}})
+def shares_json(media_id: int, session: SessionDep, state: StateDep) -> FileResponse:
+    """The run summary and per-frame shares as JSON (the pipeline's shares.json)."""
+    return _output(media_id, "shares.json", session, state)
+
+
+@router.get("/api/frames/{frame_id}", response_model=FramePublic)
+def get_frame(frame_id: int, session: SessionDep) -> FramePublic:
+    return FramePublic.model_validate(video.get_frame(session, frame_id))
+
+
+@router.get("/api/frames/{frame_id}/image", response_class=FileResponse)
+def frame_image(frame_id: int, session: SessionDep, state: StateDep, size: Size = None) -> FileResponse:
+    """The frame as JPEG: the stored preview level closest above ``size``, or full size."""
+    path = video.frame_image(state.storage, video.get_frame(session, frame_id), size)
+    return FileResponse(path, media_type="image/jpeg", headers={"Cache-Control": IMMUTABLE})
+
+
+@router.get("/api/frames/{frame_id}/layers/{layer}.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}}, 409: {"description": "no remembered risk"}})
+def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: SessionDep, state: StateDep,
+                table: int | None = None, size: Size = None) -> Response:
+    """class, risk (under ``table``), confidence, overlay, or ``remembered`` (the run's temporal memory)."""
+    frame = video.get_frame(session, frame_id)
+    if layer == "remembered":
+        if frame.remembered_sha256 is None:
+            raise Conflict(f"frame {frame_id} has no remembered risk (its run had no memory)")
+        png = video.remembered_png(state.storage, frame.remembered_sha256, frame.width, frame.height,
+                                   layers.snap_size(frame, size))
+        return Response(png, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
+    levels = risk_tables.resolve(session, table).levels
+    key = video.frame_key(frame, levels, layer, size)
+    return _png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
+
+
+@router.get("/api/frames/{frame_id}/data/{kind}.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}}})
+def frame_data(frame_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
+               size: Size = None) -> Response:
+    """Grey PNG of raw values for the hover readout: class ids, or confidence x 255."""
+    key = video.frame_key(video.get_frame(session, frame_id), [], f"{kind}-data", size)
+    return _png(request, key, state, immutable=True)
+

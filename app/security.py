@@ -1,0 +1,256 @@
+"""The one gate every request passes: route -> policy check, login, CSRF, inference rate, headers.
+
+A pure ASGI middleware (it runs before FastAPI reads the body, so an anonymous caller learns nothing
+from validation errors). For each request it finds the matched route's path template, then:
+
+1. public (``app.policy.PUBLIC``)? go on. Otherwise identify the caller: ``Authorization: Bearer TOKEN``
+   (API token) or the session cookie. None -> 401 (HTML GETs are redirected to /login).
+2. the (method, template) must be in ``app.policy.POLICY`` (else 403 naming the missing entry) and
+   list the caller's role (else 403).
+3. cookie sessions on POST/PUT/PATCH/DELETE must echo the session's CSRF token in ``X-CSRF-Token``
+   (or, for url-encoded forms, a ``csrf_token`` field). Bearer calls are exempt (no ambient credential).
+4. routes in ``app.policy.RATE_LIMITED`` draw from the caller's token bucket (429 with a message).
+5. every response gets the security headers (CSP without inline scripts, nosniff, frame-ancestors).
+
+The caller lands in ``request.state``: ``user_id``, ``username``, ``role``, ``csrf_token``.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import hmac
+import json
+import re
+import time
+from dataclasses import dataclass
+from urllib.parse import parse_qs, quote
+
+import anyio
+from fastapi.routing import iter_route_contexts
+from starlette.routing import Match
+
+from app import policy
+from app.services import accounts
+
+SESSION_COOKIE = "groundrisk_session"
+CSRF_HEADER = "x-csrf-token"
+UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
+MAX_FORM_BYTES = 64 * 1024
+CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
+       "connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
+DOCS_PATHS = ("/docs", "/redoc")
+DOCS_CDN = "https://cdn.jsdelivr.net"
+HEADERS = [
+    (b"x-content-type-options", b"nosniff"),
+    (b"x-frame-options", b"DENY"),
+    (b"referrer-policy", b"same-origin"),
+    (b"cross-origin-opener-policy", b"same-origin"),
+]
+
+
+@dataclass
+class Caller:
+    user_id: int
+    username: str
+    role: str
+    csrf_token: str | None  # None for bearer-token calls (CSRF exempt)
+
+
+def match_route(app, scope) -> tuple[str | None, bool]:
+    """(path template of the route matching ``scope``, whether the match was full)."""
+    partial = None
+    for route in iter_route_contexts(app.router.routes):  # flattens included routers (FastAPI >= 0.16x)
+        match, _ = route.matches(scope)
+        if match == Match.FULL:
+            return route.path, True
+        if match == Match.PARTIAL and partial is None:
+            partial = route.path
+    return partial, False
+
+
+class TokenBucket:
+    """Per-key buckets of ``burst`` tokens refilled at ``rate_per_minute``."""
+
+    def __init__(self) -> None:
+        self._state: dict[object, tuple[float, float]] = {}
+
+    def take(self, key: object, rate_per_minute: float, burst: int) -> float:
+        """Take one token; returns 0 when allowed, else the seconds until one is available."""
+        now = time.monotonic()
+        tokens, last = self._state.get(key, (float(burst), now))
+        tokens = min(float(burst), tokens + (now - last) * rate_per_minute / 60.0)
+        if tokens >= 1.0:
+            self._state[key] = (tokens - 1.0, now)
+            return 0.0
+        self._state[key] = (tokens, now)
+        return (1.0 - tokens) * 60.0 / rate_per_minute
+
+
+def _header(scope, name: bytes) -> str | None:
+    for k, v in scope.get("headers", ()):
+        if k == name:
+            return v.decode("latin-1")
+    return None
+
+
+def _cookie(scope, name: str) -> str | None:
+    raw = _header(scope, b"cookie") or ""
+    for part in raw.split(";"):
+        k, _, v = part.strip().partition("=")
+        if k == name:
+            return v
+    return None
+
+
+def _identify(state, scope) -> Caller | None:
+    """The caller from a bearer token or the session cookie (runs in a worker thread: DB access)."""
+    auth = _header(scope, b"authorization") or ""
+    with state.session_factory() as session:
+        if auth[:7].lower() == "bearer ":
+            user = accounts.user_for_token(session, auth[7:].strip())
+            return Caller(user.id, user.username, user.role, None) if user else None
+        secret = _cookie(scope, SESSION_COOKIE)
+        row = accounts.find_session(session, secret) if secret else None
+        return Caller(row.user.id, row.user.username, row.user.role, row.csrf_token) if row else None
+
+
+def _wants_html(scope) -> bool:
+    return not scope["path"].startswith("/api") and "text/html" in (_header(scope, b"accept") or "")
+
+
+async def _read_body(receive, limit: int) -> bytes | None:
+    """The whole request body, or None when it exceeds ``limit``."""
+    body, more = b"", True
+    while more:
+        message = await receive()
+        if message["type"] != "http.request":
+            return body
+        body += message.get("body", b"")
+        more = message.get("more_body", False)
+        if len(body) > limit:
+            return None
+    return body
+
+
+def _docs_csp(body: bytes) -> str:
+    """CSP for the Swagger/ReDoc pages: their CDN plus the hash of each inline script they carry."""
+    hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(s).digest()).decode() + "'"
+                      for s in re.findall(rb"<script>(.*?)</script>", body, re.S))
+    return (f"default-src 'self'; script-src 'self' {DOCS_CDN} {hashes}; style-src 'self' {DOCS_CDN} 'unsafe-inline'; "
+            f"img-src 'self' data: https://fastapi.tiangolo.com; worker-src blob:; frame-ancestors 'none'")
+
+
+class SecurityMiddleware:
+    def __init__(self, app):
+        self.app = app
+        self.buckets = TokenBucket()
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        send = self._with_headers(scope, send)
+        api = scope["app"]
+        state = getattr(api.state, "groundrisk", None)
+        method = scope["method"]
+        template, full = match_route(api, scope)
+        if not full:
+            return await self.app(scope, receive, send)  # 404 / 405 from the router
+        if state is None:  # before the lifespan ran: nothing to check against, so refuse
+            return await self._deny(scope, send, 503, "server starting")
+        length = _header(scope, b"content-length")
+        if length and length.isdigit() and int(length) > state.settings.max_request_bytes:
+            limit = state.settings.max_request_bytes / 1e6
+            return await self._deny(scope, send, 413, f"request body larger than {limit:.0f} MB")
+        caller = await anyio.to_thread.run_sync(_identify, state, scope)
+        if caller is not None:
+            scope.setdefault("state", {}).update(user_id=caller.user_id, username=caller.username,
+                                                  role=caller.role, csrf_token=caller.csrf_token)
+        if policy.is_public(method, template):
+            return await self.app(scope, receive, send)
+        if caller is None:
+            if method == "GET" and _wants_html(scope):
+                return await self._redirect(send, "/login?next=" + quote(scope["path"], safe="/"))
+            return await self._deny(scope, send, 401, "login required (session cookie or Authorization: Bearer)")
+        roles = policy.allowed_roles(method, template)
+        if roles is None:
+            return await self._deny(scope, send, 403, f"no policy entry for ({method!r}, {template!r}): "
+                                                      "add it to app.policy.POLICY")
+        if caller.role not in roles:
+            return await self._deny(scope, send, 403, f"role {caller.role} may not {method} {template} "
+                                                      f"(allowed: {', '.join(roles)})")
+        if method in UNSAFE and caller.csrf_token is not None:
+            receive, ok = await self._check_csrf(scope, receive, caller.csrf_token)
+            if not ok:
+                return await self._deny(scope, send, 403, "CSRF token missing or wrong (send X-CSRF-Token)")
+        if (method, template) in policy.RATE_LIMITED:
+            wait = self.buckets.take(caller.user_id, state.settings.inference_rate_per_minute,
+                                     state.settings.inference_burst)
+            if wait:
+                return await self._deny(scope, send, 429, f"too many inference requests: try again in "
+                                                          f"{wait:.0f} s", {b"retry-after": str(int(wait) + 1)})
+        return await self.app(scope, receive, send)
+
+    async def _check_csrf(self, scope, receive, expected: str):
+        """(receive to pass on, whether the token matched); form bodies are read and replayed."""
+        given = _header(scope, CSRF_HEADER.encode())
+        if given is not None:
+            return receive, hmac.compare_digest(given, expected)
+        ctype = _header(scope, b"content-type") or ""
+        if not ctype.startswith("application/x-www-form-urlencoded"):
+            return receive, False
+        body = await _read_body(receive, MAX_FORM_BYTES)
+        if body is None:
+            return receive, False
+        field = parse_qs(body.decode("latin-1")).get("csrf_token", [""])[0]
+        sent = False
+
+        async def replay():
+            nonlocal sent
+            if not sent:
+                sent = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        return replay, hmac.compare_digest(field, expected)
+
+    def _with_headers(self, scope, send):
+        docs = scope["path"] in DOCS_PATHS
+
+        async def wrapped(message):
+            if message["type"] == "http.response.start":
+                headers = [(k, v) for k, v in message.get("headers", []) if k != b"content-security-policy"]
+                headers += HEADERS
+                if not docs:
+                    headers.append((b"content-security-policy", CSP.encode()))
+                message = {**message, "headers": headers}
+                if docs:
+                    wrapped.start = message
+                    return None
+            elif docs and message["type"] == "http.response.body" and wrapped.start is not None:
+                start, wrapped.start = wrapped.start, None
+                start["headers"].append((b"content-security-policy", _docs_csp(message.get("body", b"")).encode()))
+                await send(start)
+            return await send(message)
+
+        wrapped.start = None
+        return wrapped
+
+    async def _deny(self, scope, send, status: int, detail: str, extra: dict | None = None):
+        if _wants_html(scope):
+            from app.main import render_error_page
+
+            body, ctype = render_error_page(scope, status, detail), b"text/html; charset=utf-8"
+        else:
+            body, ctype = json.dumps({"detail": detail}).encode(), b"application/json"
+        headers = [(b"content-type", ctype), (b"content-length", str(len(body)).encode())]
+        if status == 401:
+            headers.append((b"www-authenticate", b"Bearer"))
+        headers += [(k, v.encode()) for k, v in (extra or {}).items()]
+        await send({"type": "http.response.start", "status": status, "headers": headers})
+        await send({"type": "http.response.body", "body": body})
+
+    async def _redirect(self, send, location: str):
+        await send({"type": "http.response.start", "status": 303,
+                    "headers": [(b"location", location.encode()), (b"content-length", b"0")]})
+        await send({"type": "http.response.body", "body": b""})

@@ -1,0 +1,118 @@
+"""Dataset export of accepted labels: a zip in SDD layout (``images/``, ``labels/`` id PNGs, ``class_dict.csv``),
+``manifest.json`` (label versions, hashes, authors, model and table versions) and ``coco.json`` (RLE).
+
+Deterministic: entries sorted, fixed timestamps and permissions, no export time, JSON with sorted keys,
+so the same accepted labels give the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import re
+import zipfile
+from pathlib import PurePosixPath
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from app import models
+from app.risk.taxonomy import CLASSES, IGNORE_INDEX
+from app.services import labels as label_service
+from app.services import risk_tables
+from app.services.errors import NotFound
+from app.services.uploads import EXTENSIONS
+from app.storage import Storage
+
+ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+FORMAT = "groundrisk-labels/1"
+
+
+def _stem(media: models.Media) -> str:
+    base = re.sub(r"[^A-Za-z0-9._-]+", "_", PurePosixPath(media.filename).stem)[:80] or "image"
+    return f"{media.id:06d}_{base}"
+
+
+def class_dict_csv() -> str:
+    return "name, r, g, b\n" + "".join(f"{c.name}, {c.color[0]}, {c.color[1]}, {c.color[2]}\n" for c in CLASSES)
+
+
+def rle(mask: np.ndarray) -> dict:
+    """COCO uncompressed RLE of a boolean (H, W) mask (column-major runs, starting with a 0-run)."""
+    flat = np.asfortranarray(mask).ravel(order="F").astype(np.int8)
+    change = np.flatnonzero(np.diff(flat)) + 1
+    bounds = np.concatenate([[0], change, [flat.size]])
+    counts = np.diff(bounds).tolist()
+    if flat.size and flat[0]:
+        counts = [0, *counts]
+    return {"size": [int(mask.shape[0]), int(mask.shape[1])], "counts": counts}
+
+
+def _bbox(mask: np.ndarray) -> list[int]:
+    ys, xs = np.nonzero(mask)
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+def _entry(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
+    info = zipfile.ZipInfo(name, date_time=ZIP_TIME)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.external_attr = 0o644 << 16
+    info.create_system = 3
+    zf.writestr(info, data, compresslevel=6)
+
+
+def _json(obj) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
+
+
+def build_zip(session: Session, storage: Storage, flight_id: int | None = None) -> tuple[bytes, dict]:
+    """(zip bytes, manifest) of the newest accepted label of every media of ``flight_id`` (or all flights)."""
+    if flight_id is not None and session.get(models.Flight, flight_id) is None:
+        raise NotFound(f"flight {flight_id} not found")
+    rows = label_service.accepted(session, flight_id)
+    table = risk_tables.default(session)
+    files: dict[str, bytes] = {}
+    items, images, annotations = [], [], []
+    for n, label in enumerate(rows, 1):
+        media = label.media
+        stem = _stem(media)
+        ext = EXTENSIONS[media.mime]
+        image = storage.read("image", media.sha256, ext)
+        mask_png = storage.read("mask", label.mask_sha256)
+        files[f"images/{stem}{ext}"] = image
+        files[f"labels/{stem}.png"] = mask_png
+        pred = label.prediction
+        items.append({
+            "image": f"images/{stem}{ext}", "label": f"labels/{stem}.png", "media_id": media.id,
+            "flight_id": media.flight_id, "filename": media.filename, "width": media.width, "height": media.height,
+            "image_sha256": media.sha256, "label_sha256": hashlib.sha256(mask_png).hexdigest(),
+            "label_id": label.id, "label_version": label.version, "author": label.author,
+            "reviewer": label.reviewer, "created_at": label.created_at.isoformat(),
+            "changed_share": round(label.changed_share, 6),
+            "model": None if pred is None else {"prediction_id": pred.id, "name": pred.model_name,
+                                                "version": pred.model_version, "sha256": pred.model_sha256,
+                                                "model_version_id": pred.model_version_id},
+        })
+        images.append({"id": n, "file_name": f"images/{stem}{ext}", "width": media.width, "height": media.height})
+        ids = label_service.read_mask(storage, label.mask_sha256)
+        for cid in sorted(int(v) for v in np.unique(ids) if v != IGNORE_INDEX):
+            m = ids == cid
+            annotations.append({"id": len(annotations) + 1, "image_id": n, "category_id": cid, "iscrowd": 1,
+                                "area": int(m.sum()), "bbox": _bbox(m), "segmentation": rle(m)})
+    manifest = {
+        "format": FORMAT, "flight_id": flight_id, "count": len(items), "items": items,
+        "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in CLASSES],
+        "ignore_index": IGNORE_INDEX,
+        "risk_table": {"id": table.id, "name": table.name, "version": table.version, "levels": table.levels},
+    }
+    coco = {"images": images, "annotations": annotations,
+            "categories": [{"id": c.id, "name": c.name} for c in CLASSES]}
+    files["class_dict.csv"] = class_dict_csv().encode()
+    files["manifest.json"] = _json(manifest)
+    files["coco.json"] = _json(coco)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name in sorted(files):
+            _entry(zf, name, files[name])
+    return buf.getvalue(), manifest

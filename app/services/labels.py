@@ -1,0 +1,146 @@
+"""Label versions of a media: save a corrected mask over its parent (409 when the parent is no longer the
+newest), list, read, submit and review. Masks are ``mask/<sha>.png`` (SDD ids, 255 = unlabelled)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app import models
+from app.risk.render import encode_png
+from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
+from app.schemas import LabelPublic
+from app.services import audit
+from app.services.errors import Conflict, Invalid, NotFound
+from app.storage import Storage
+
+
+def get(session: Session, label_id: int) -> models.Label:
+    row = session.get(models.Label, label_id)
+    if row is None:
+        raise NotFound(f"label {label_id} not found")
+    return row
+
+
+def for_media(session: Session, media_id: int) -> list[models.Label]:
+    return list(session.scalars(select(models.Label).where(models.Label.media_id == media_id)
+                                .order_by(models.Label.version)))
+
+
+def head(session: Session, media_id: int) -> models.Label | None:
+    return session.scalars(select(models.Label).where(models.Label.media_id == media_id)
+                           .order_by(models.Label.version.desc()).limit(1)).first()
+
+
+def decode_mask(data: bytes, width: int, height: int) -> np.ndarray:
+    """uint8 (H, W) SDD ids from PNG bytes (grey, or RGB/RGBA with equal channels); Invalid otherwise."""
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if arr is None:
+        raise Invalid("mask: not a PNG image")
+    if arr.ndim == 3:
+        colour = arr[..., :3]
+        if not (np.array_equal(colour[..., 0], colour[..., 1]) and np.array_equal(colour[..., 0], colour[..., 2])):
+            raise Invalid("mask: must hold class ids (a grey image), not colours")
+        arr = colour[..., 0]
+    if arr.dtype != np.uint8:
+        raise Invalid("mask: must be 8-bit")
+    if arr.shape != (height, width):
+        raise Invalid(f"mask: {arr.shape[1]}x{arr.shape[0]}, the image is {width}x{height}")
+    bad = (arr >= NUM_CLASSES) & (arr != IGNORE_INDEX)
+    if bad.any():
+        raise Invalid(f"mask: value {int(arr[bad][0])} is not a class id (0..{NUM_CLASSES - 1}) or 255")
+    return np.ascontiguousarray(arr)
+
+
+def read_mask(storage: Storage, sha: str) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(storage.read("mask", sha), np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _parse_parent(parent: str) -> tuple[str, int]:
+    kind, _, ident = parent.partition(":")
+    if kind not in ("prediction", "label") or not ident.isdigit():
+        raise Invalid("parent: expected 'prediction:ID' or 'label:ID'")
+    return kind, int(ident)
+
+
+def _stale(session: Session, latest: models.Label) -> Conflict:
+    return Conflict(f"version {latest.version} (by {latest.author}) was saved since; reload it and merge",
+                    latest=public(latest))
+
+
+def save(session: Session, storage: Storage, media: models.Media, *, mask_png: bytes, parent: str,
+         author: str) -> models.Label:
+    """A new label version over ``parent``, which must be the newest label (or, for the first, a prediction)."""
+    kind, ident = _parse_parent(parent)
+    latest = head(session, media.id)
+    if latest is not None and (kind, ident) != ("label", latest.id):
+        raise _stale(session, latest)
+    if latest is None:
+        pred = session.get(models.Prediction, ident) if kind == "prediction" else None
+        if pred is None or pred.media_id != media.id or pred.status != "done" or not pred.mask_sha256:
+            raise Invalid(f"parent: {parent} is not a finished prediction of media {media.id}")
+    else:
+        pred = latest.prediction
+    ids = decode_mask(mask_png, media.width, media.height)
+    changed = 1.0
+    if pred is not None and pred.mask_sha256:
+        changed = float(np.count_nonzero(read_mask(storage, pred.mask_sha256) != ids)) / ids.size
+    row = models.Label(media_id=media.id, version=(latest.version + 1) if latest else 1,
+                       parent_label_id=latest.id if latest else None, prediction_id=pred.id if pred else None,
+                       mask_sha256=storage.put("mask", encode_png(ids, compression=6)), author=author,
+                       changed_share=changed, labelled_share=float(np.count_nonzero(ids != IGNORE_INDEX)) / ids.size,
+                       status="draft")
+    session.add(row)
+    try:
+        session.flush()
+    except IntegrityError:  # another save took this version number between our read and write
+        session.rollback()
+        raise _stale(session, head(session, media.id)) from None
+    audit.record(session, actor=author, action="label.save", object_type="label", object_id=row.id,
+                 before=latest.id if latest else f"prediction:{pred.id if pred else None}", after=row.id)
+    session.commit()
+    return row
+
+
+def submit(session: Session, label: models.Label, *, actor: str) -> models.Label:
+    if label.status not in ("draft", "rejected"):
+        raise Conflict(f"label {label.id} is {label.status}; only a draft or rejected label can be submitted")
+    before, label.status, label.submitted_at = label.status, "submitted", models.utcnow()
+    audit.record(session, actor=actor, action="label.submit", object_type="label", object_id=label.id,
+                 before=before, after=label.status)
+    session.commit()
+    return label
+
+
+def review(session: Session, label: models.Label, *, decision: str, comment: str, actor: str) -> models.Label:
+    """Accept or reject a submitted label (by someone other than its author); a rejection needs a comment."""
+    if label.status != "submitted":
+        raise Conflict(f"label {label.id} is {label.status}; only a submitted label can be reviewed")
+    if actor == label.author:
+        raise Conflict("a label is reviewed by someone other than its author")
+    if decision == "reject" and not comment:
+        raise Invalid("comment: say why the label is rejected")
+    label.status = "accepted" if decision == "accept" else "rejected"
+    label.reviewer, label.reviewed_at, label.review_comment = actor, models.utcnow(), comment or None
+    audit.record(session, actor=actor, action=f"label.{label.status}", object_type="label", object_id=label.id,
+                 before="submitted", after=label.status)
+    session.commit()
+    return label
+
+
+def accepted(session: Session, flight_id: int | None = None) -> list[models.Label]:
+    """The newest accepted label of each media (of one flight, or all), ordered by media id."""
+    q = select(models.Label).where(models.Label.status == "accepted")
+    if flight_id is not None:
+        q = q.join(models.Media).where(models.Media.flight_id == flight_id)
+    best: dict[int, models.Label] = {}
+    for row in session.scalars(q.order_by(models.Label.media_id, models.Label.version)):
+        best[row.media_id] = row
+    return [best[k] for k in sorted(best)]
+
+
+def public(row: models.Label) -> LabelPublic:
+    return LabelPublic.model_validate(row)

@@ -1,0 +1,281 @@
+"""Evidence reports: everything a regulator needs about one flight (or selected media), as one plain dict.
+
+:func:`gather` reads the database and stored files and returns JSON-ready data; the HTML/PDF rendering
+(:mod:`app.reporting`) and the JSON download show exactly this dict, so the three never disagree. No HTTP
+here: the CLI (``groundrisk report``) and the API both call :func:`gather`.
+
+Review states and corrections come from the annotation/review tables when this installation has them
+(:func:`reviews_for`, :func:`corrections_for` are the only places that know about them); the audit trail
+from ``AuditEvent`` when present.
+"""
+
+from __future__ import annotations
+
+import base64
+from datetime import UTC, datetime
+
+import cv2
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+import app
+from app import models
+from app.ml.model_card import ModelCard
+from app.risk import render
+from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
+from app.services import flights as flight_service
+from app.services import layers, risk_tables, zones
+from app.services.errors import Invalid
+from app.services.media import risk_summary
+from app.storage import Storage
+
+REPORT_FORMAT = 1
+OVERLAY_SIDE = 640
+SCOPE = (
+    "This report is image-based, SORA-informed evidence for ground-risk mitigation and emergency-landing "
+    "planning: per-pixel class and risk maps of nadir aerial images, derived by a segmentation model and a "
+    "class-to-risk table, and candidate landing zones on those maps. It is not a GRC or SAIL determination "
+    "(ground risk class, specific assurance and integrity level) and does not replace the operator's SORA "
+    "assessment; map quality is bounded by the "
+    "model's measured metrics below, and metric distances by the ground scale shown with them."
+)
+
+
+def _iso(dt: datetime | None) -> str | None:
+    return None if dt is None else dt.replace(microsecond=0).isoformat()
+
+
+def installed_card(settings) -> ModelCard | None:
+    """The card of the model ``settings`` resolve to (sha256 verified), or None when none is installed."""
+    from app.ml.model_card import ModelCardError, load_card
+    from app.ml.shipped import ModelNotInstalled, resolve_model
+
+    try:
+        return load_card(resolve_model(settings.model), verify=True)
+    except (ModelNotInstalled, ModelCardError, OSError):
+        return None
+
+
+def _metrics(metrics: dict | None) -> dict | None:
+    """The measured metrics of a card (evaluate-style JSON), reduced to what the report shows."""
+    if not isinstance(metrics, dict) or not metrics:
+        return None
+    out: dict = {}
+    cls = metrics.get("classes") or {}
+    if cls:
+        names = cls.get("names") or list(CLASS_NAMES)
+        ious = cls.get("per_class_iou") or []
+        out["classes"] = {k: cls.get(k) for k in ("acc", "miou", "f1", "bal_acc")}
+        out["classes"]["per_class_iou"] = [{"class_id": i, "name": names[i] if i < len(names) else str(i),
+                                            "iou": v} for i, v in enumerate(ious)]
+    risk = metrics.get("risk") or {}
+    if risk:
+        ious = risk.get("per_class_iou") or []
+        out["risk"] = {k: risk.get(k) for k in ("acc", "miou", "f1", "bal_acc")}
+        out["risk"]["per_level_iou"] = [{"level": i, "name": LEVELS[i].name if i < NUM_LEVELS else str(i),
+                                         "iou": v} for i, v in enumerate(ious)]
+        out["risk"]["confusion"] = risk.get("confusion")
+    for k in ("person_iou", "high_risk_called_safe", "people_called_safe", "images"):
+        if k in metrics:
+            out[k] = metrics[k]
+    if "landing_zones" in metrics:
+        lz = metrics["landing_zones"]
+        out["landing_zones"] = {k: lz.get(k) for k in ("k", "images", "top1", "top5", "offending_classes")}
+    return out
+
+
+def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
+    """Model card (version, sha256, training data and licence, metrics); ``matches`` tells whether the
+    predictions in the report were made by this very file."""
+    if card is None:
+        return None
+    extra = card.extra
+    return {"name": card.name, "version": card.version, "sha256": card.sha256, "architecture": card.architecture,
+            "training": extra.get("training"), "licence": extra.get("licence") or extra.get("license"),
+            "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")),
+            "matches_predictions": bool(used) and all(m["sha256"] == card.sha256 for m in used)}
+
+
+def table_section(row: models.RiskTable) -> dict:
+    return {"id": row.id, "name": row.name, "version": row.version, "note": row.note, "author": row.author,
+            "created_at": _iso(row.created_at), "is_default": row.is_default,
+            "entries": [{"class_id": c.id, "name": c.name, "level": lv, "level_name": LEVELS[lv].name}
+                        for c, lv in zip(CLASSES, row.levels)]}
+
+
+def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
+                 zone_list: list[dict]) -> str | None:
+    """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
+    try:
+        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)))
+        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
+                                        cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    except (OSError, ValueError, KeyError, cv2.error):
+        return None
+    f = min(1.0, OVERLAY_SIDE / max(rgb.shape[:2]))
+    if f < 1.0:
+        rgb = cv2.resize(rgb, (max(1, round(rgb.shape[1] * f)), max(1, round(rgb.shape[0] * f))),
+                         interpolation=cv2.INTER_AREA)
+    rgb = render.draw_zones(rgb, zone_list, scale=rgb.shape[1] / m.width)
+    return "data:image/jpeg;base64," + base64.b64encode(render.encode_jpeg(rgb, 82)).decode("ascii")
+
+
+def _labels(session: Session, media_ids: list[int]) -> list:
+    """Label versions (issue 6's ``label`` table: corrected masks carrying their review state) of the media;
+    [] when this installation has no such table."""
+    cls = getattr(models, "Label", None)
+    if cls is None or not media_ids:
+        return []
+    return list(session.scalars(select(cls).where(cls.media_id.in_(media_ids)).order_by(cls.media_id, cls.id)))
+
+
+def reviews_for(session: Session, media_ids: list[int]) -> list[dict]:
+    """Review states of the media's labels (submitted / approved / rejected, reviewer, comment); the only
+    function besides :func:`corrections_for` that knows the review schema. [] without it."""
+    out = []
+    for lab in _labels(session, media_ids):
+        if getattr(lab, "status", "draft") == "draft":
+            continue
+        out.append({"media_id": lab.media_id, "label_id": lab.id, "label_version": lab.version, "status": lab.status,
+                    "author": lab.author, "submitted_at": _iso(getattr(lab, "submitted_at", None)),
+                    "reviewer": getattr(lab, "reviewer", None), "reviewed_at": _iso(getattr(lab, "reviewed_at", None)),
+                    "comment": getattr(lab, "review_comment", None)})
+    return out
+
+
+def corrections_for(session: Session, media_ids: list[int]) -> list[dict]:
+    """Corrections made: every saved label version (who, when, share of pixels changed from the prediction)."""
+    return [{"media_id": lab.media_id, "label_id": lab.id, "label_version": lab.version, "author": lab.author,
+             "created_at": _iso(lab.created_at), "changed_share": getattr(lab, "changed_share", None),
+             "labelled_share": getattr(lab, "labelled_share", None), "status": getattr(lab, "status", None),
+             "corrects_prediction": getattr(lab, "prediction_id", None),
+             "parent_label_id": getattr(lab, "parent_label_id", None), "mask_sha256": lab.mask_sha256}
+            for lab in _labels(session, media_ids)]
+
+
+def audit_for(session: Session, objects: set[tuple[str, str]], limit: int = 1000) -> list[dict] | None:
+    """Audit events about ``objects`` ((object_type, id) pairs: the flight, its media, jobs, labels, the
+    table); None when this installation keeps no audit trail."""
+    cls = getattr(models, "AuditEvent", None)
+    if cls is None:
+        return None
+    out = []
+    for ev in session.scalars(select(cls).where(cls.object_id.in_({i for _, i in objects})).order_by(cls.id)):
+        if (str(ev.object_type), str(ev.object_id)) in objects:
+            out.append({"at": _iso(ev.at), "actor": ev.actor, "action": ev.action, "object_type": ev.object_type,
+                        "object_id": ev.object_id, "before": ev.before, "after": ev.after})
+            if len(out) >= limit:
+                break
+    return out
+
+
+def _scale_text(scale: dict | None) -> str:
+    return scale["label"] if scale else "no ground scale (pixels only)"
+
+
+def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[int] | None = None,
+           table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
+           radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
+           now: datetime | None = None) -> dict:
+    """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default)."""
+    flight = flight_service.get(session, flight_id)
+    table = risk_tables.resolve(session, table_id)
+    chosen = list(flight.media)
+    if media_ids:
+        known = {m.id for m in chosen}
+        missing = [i for i in media_ids if i not in known]
+        if missing:
+            raise Invalid(f"media {', '.join(map(str, missing))} not in flight {flight_id}")
+        chosen = [m for m in chosen if m.id in set(media_ids)]
+    items, used_models, pred_ids, job_ids = [], {}, [], []
+    for m in chosen:
+        pred = m.predictions[-1] if m.predictions else None
+        scale = zones.media_scale(m, flight)
+        item = {"id": m.id, "kind": m.kind, "filename": m.filename, "mime": m.mime, "width": m.width,
+                "height": m.height, "size_bytes": m.size_bytes, "sha256": m.sha256, "taken_at": m.taken_at,
+                "uploaded_at": _iso(m.created_at),
+                "exif": {"altitude_m": m.altitude_m, "camera": m.camera, "focal_length_mm": m.focal_length_mm},
+                "scale": None if scale is None else scale.to_dict(), "scale_label": _scale_text(
+                    None if scale is None else scale.to_dict()),
+                "prediction": None, "level_shares": None, "max_level": None, "person_share": None,
+                "landing_zones": [], "landing_zone_search": None, "overlay": None}
+        if pred is not None:
+            pred_ids.append(pred.id)
+            job_ids += [pred.job.id] if pred.job is not None else []
+            item["prediction"] = {"id": pred.id, "status": pred.status, "model_name": pred.model_name,
+                                  "model_version": pred.model_version, "model_sha256": pred.model_sha256,
+                                  "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
+                                  "finished_at": _iso(pred.finished_at), "error": pred.error}
+        if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
+            used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
+                                                      "sha256": pred.model_sha256, "media_ids": []}
+                                   )["media_ids"].append(m.id)
+            summ = risk_summary(pred.class_shares, table)
+            item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": summ.level_shares[lv.level]}
+                                    for lv in LEVELS]
+            item["max_level"], item["person_share"] = summ.max_level, summ.person_share
+            try:
+                params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
+                z = zones.media_zones(storage, m, table, params, scale)
+                item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
+            except (Invalid, OSError) as exc:
+                item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
+            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"])
+        items.append(item)
+    ids = [m.id for m in chosen]
+    used = list(used_models.values())
+    reviews, corrections = reviews_for(session, ids), corrections_for(session, ids)
+    names = {m.id: m.filename for m in chosen}
+    for r in (*reviews, *corrections):
+        r.setdefault("filename", names.get(r.get("media_id")))
+    objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in ids}
+    objects |= {("prediction", str(i)) for i in pred_ids} | {("job", str(i)) for i in job_ids}
+    objects |= {("label", str(r["label_id"])) for r in corrections}
+    audit = audit_for(session, objects)
+    generated = (now or datetime.now(UTC)).replace(microsecond=0)
+    return {
+        "report_format": REPORT_FORMAT,
+        "title": f"Ground-risk evidence report: flight {flight.name}",
+        "scope": SCOPE,
+        "generated_at": generated.isoformat(),
+        "app": {"name": "groundrisk", "version": app.__version__},
+        "flight": {"id": flight.id, "name": flight.name, "altitude_m": flight.altitude_m, "camera": flight.camera,
+                   "sensor_width_mm": getattr(flight, "sensor_width_mm", None),
+                   "focal_length_mm": getattr(flight, "focal_length_mm", None), "notes": flight.notes,
+                   "created_at": _iso(flight.created_at)},
+        "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
+        "risk_table": table_section(table),
+        "models_used": used,
+        "model_card": model_section(model_card, used),
+        "zone_settings": {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,
+                          "default_radius": f"{zones.DEFAULT_RADIUS_M:g} m with a ground scale, else "
+                                            f"{zones.DEFAULT_RADIUS_PX:g} px"},
+        "media": items,
+        "reviews": reviews,
+        "corrections": corrections,
+        "review_tables_present": hasattr(models, "Label"),
+        "audit": audit,
+        "levels": [{"level": lv.level, "name": lv.name, "color": list(lv.color), "definition": lv.definition}
+                   for lv in LEVELS],
+    }
+
+
+def provenance_overview(session: Session) -> list[dict]:
+    """Per flight, for the regulator page: media counts, models used, default table, reviewers."""
+    default = risk_tables.default(session)
+    out = []
+    for f in session.scalars(select(models.Flight).order_by(models.Flight.id.desc())):
+        ids = [m.id for m in f.media]
+        preds = [m.predictions[-1] for m in f.media if m.predictions]
+        used: dict[str, dict] = {}
+        for p in preds:
+            if p.status == "done" and p.model_sha256:
+                used.setdefault(p.model_sha256, {"name": p.model_name, "version": p.model_version,
+                                                 "sha256": p.model_sha256, "count": 0})["count"] += 1
+        reviewers = sorted({r["reviewer"] for r in reviews_for(session, ids) if r.get("reviewer")})
+        out.append({"id": f.id, "name": f.name, "created_at": _iso(f.created_at), "media_count": len(ids),
+                    "done": sum(p.status == "done" for p in preds), "models": list(used.values()),
+                    "table": {"id": default.id, "name": default.name, "version": default.version},
+                    "reviewers": reviewers, "altitude_m": f.altitude_m, "camera": f.camera})
+    return out

@@ -1,0 +1,31 @@
+"""The superpixels of a media for the editor's magic wand: SLIC on the stored image, cached by content
+(``superpixels/<image sha>_<params>.png``, ids as R + 256 G)."""
+
+from __future__ import annotations
+
+import threading
+
+from app import models
+from app.imaging import decode_image
+from app.ml.superpixels import encode_ids, slic
+from app.risk.render import encode_png
+from app.services.uploads import EXTENSIONS
+from app.storage import Storage
+
+N_SEGMENTS, COMPACTNESS, MAX_SIDE = 2000, 10, 1024
+_lock = threading.Lock()  # one computation at a time (CPU heavy); later callers find the cached file
+
+
+def png(storage: Storage, media: models.Media) -> bytes:
+    name = f"{media.sha256}_slic{N_SEGMENTS}c{COMPACTNESS}s{MAX_SIDE}"
+    path = storage.path("superpixels", name)
+    if path.is_file():
+        return path.read_bytes()
+    with _lock:
+        if path.is_file():
+            return path.read_bytes()
+        data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
+        rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)
+        out = encode_png(encode_ids(slic(rgb, N_SEGMENTS, COMPACTNESS, max_side=MAX_SIDE)), compression=6)
+        storage.put("superpixels", out, name=name)
+        return out

@@ -1,0 +1,116 @@
+"""Landing zones of a stored prediction: from its class mask + confidence PNGs and a risk table version
+(no re-inference), with the ground scale from the flight's altitude/camera fields and the media's EXIF.
+
+Buffers in a request are in the unit of its radius: metres when ``radius_m`` is given (and a scale is
+known), pixels otherwise; a level without a buffer gets none unless no buffer at all is given, in which
+case the engine's default multiples of the radius apply (``app.risk.zones.DEFAULT_BUFFER_FACTORS``).
+Results are cached in memory by content (mask sha, table levels, parameters, scale).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import cv2
+import numpy as np
+
+from app import models
+from app.risk.maps import risk_map
+from app.risk.scale import GroundScale, scale_from_metadata
+from app.risk.tables import RiskTable
+from app.risk.zones import ZoneParams, find_zones, search_info
+from app.services.errors import Conflict, Invalid
+from app.storage import Storage
+
+DEFAULT_RADIUS_PX = 16.0
+DEFAULT_RADIUS_M = 2.5
+
+
+def media_scale(media: models.Media, flight: models.Flight | None = None) -> GroundScale | None:
+    """Ground scale of a media: the flight's height above ground, sensor width and focal length override
+    the media's EXIF (whose GPS altitude is usually above sea level)."""
+    flight = flight if flight is not None else media.flight
+    exif = {"altitude_m": media.altitude_m, "focal_length_mm": media.focal_length_mm}
+    fl = {"altitude_agl_m": getattr(flight, "altitude_m", None),
+          "sensor_width_mm": getattr(flight, "sensor_width_mm", None),
+          "focal_length_mm": getattr(flight, "focal_length_mm", None)}
+    return scale_from_metadata({k: v for k, v in exif.items() if v is not None},
+                               {k: v for k, v in fl.items() if v is not None},
+                               image_width_px=media.width, image_height_px=media.height)
+
+
+def make_params(max_level: int = 2, radius_px: float | None = None, radius_m: float | None = None,
+                buffers: dict[int, float | None] | None = None, top_n: int = 5,
+                scale: GroundScale | None = None) -> ZoneParams:
+    """ZoneParams from request values; Invalid (422) with the engine's message when they do not fit.
+
+    Without any radius: ``DEFAULT_RADIUS_M`` when a scale is known, else ``DEFAULT_RADIUS_PX``.
+    ``radius_m`` without a scale is refused unless ``radius_px`` is given as a fallback.
+    """
+    given = {lv: b for lv, b in (buffers or {}).items() if b is not None}
+    if radius_px is None and radius_m is None:
+        if scale is not None:
+            radius_m = DEFAULT_RADIUS_M
+        else:
+            radius_px = DEFAULT_RADIUS_PX
+    if radius_m is not None and scale is None and radius_px is None:
+        raise Invalid("radius_m needs a ground scale: enter the flight's altitude above ground, sensor width and "
+                      "focal length (or upload images with EXIF focal length), or give radius_px")
+    metric = radius_m is not None and scale is not None
+    try:
+        return ZoneParams(max_level=max_level, radius_px=radius_px, radius_m=radius_m, top_n=top_n,
+                          buffers_m=given if metric and given else None,
+                          buffers_px=given if not metric and given else None)
+    except ValueError as exc:
+        raise Invalid(str(exc)) from exc
+
+
+def _decode(data: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+_CACHE: OrderedDict[tuple, tuple[tuple[dict, ...], dict]] = OrderedDict()
+_CACHE_SIZE = 64
+_LOCK = threading.Lock()
+
+
+def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
+            scale: GroundScale | None) -> tuple[tuple[dict, ...], dict]:
+    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale)  # ZoneParams holds dicts
+    with _LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key]
+    value = _compute(storage, mask_sha, conf_sha, levels, params, scale)
+    with _LOCK:
+        _CACHE[key] = value
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return value
+
+
+def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
+             scale: GroundScale | None) -> tuple[tuple[dict, ...], dict]:
+    ids = _decode(storage.read("mask", mask_sha))
+    conf = _decode(storage.read("confidence", conf_sha))
+    risk = risk_map(ids, RiskTable("", 1, levels))
+    zones = find_zones(risk, params, scale, confidence=conf)
+    return tuple(z.to_dict() for z in zones), search_info(params, risk.shape, scale)
+
+
+def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,
+                scale: GroundScale | None) -> dict:
+    """``{"media_id", "table", "landing_zones", "landing_zone_search", "scale"}`` of the latest prediction."""
+    pred = media.predictions[-1] if media.predictions else None
+    if pred is None or pred.status != "done" or not pred.mask_sha256:
+        raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
+    try:
+        zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale)
+    except ValueError as exc:
+        raise Invalid(str(exc)) from exc
+    return {"media_id": media.id, "prediction_id": pred.id,
+            "table": {"id": table.id, "name": table.name, "version": table.version},
+            "width": media.width, "height": media.height,
+            "landing_zones": [dict(z) for z in zones], "landing_zone_search": info,
+            "scale": None if scale is None else scale.to_dict()}

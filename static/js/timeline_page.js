@@ -1,0 +1,397 @@
+// Video timeline page: per-frame stacked risk-level shares as an SVG plot over time (click to jump), the
+// current frame with the image viewer's class/risk/confidence layers (zoom/pan, opacity, hover readout),
+// play/step, raw vs remembered risk, reprocess with other sampling/memory options, the annotated video.
+import { api } from "./api.js";
+import { el } from "./dom.js";
+import { pct, rgb, tableLabel, taxonomy } from "./format.js";
+import { formatReadout, readout } from "./readout.js";
+import { clampPosition, levelShares, nearestFrame, span, stackedAreas, timeToX, xToTime } from "./timeline_logic.js";
+import { chooseLevel, Viewport } from "./viewport.js";
+
+const app = document.getElementById("timeline-app");
+const mediaId = app.dataset.mediaId;
+const W = Number(app.dataset.width);
+const H = Number(app.dataset.height);
+const duration = Number(app.dataset.duration);
+const { classes, levels } = taxonomy();
+const byId = (id) => document.getElementById(id);
+const view = byId("viewport");
+const stage = byId("stage");
+const plot = byId("plot");
+const LAYERS = ["class", "risk", "confidence"];
+const KEYS = { 1: "class", c: "class", 2: "risk", r: "risk", 3: "confidence", f: "confidence" };
+const PLOT_W = 1000;
+const PLOT_H = 160;
+const SVG = "http://www.w3.org/2000/svg";
+const vp = new Viewport(W, H);
+const state = { tl: null, frames: [], pos: -1, mode: "raw", tables: [], table: null, shown: {}, grids: {},
+  playing: false, pollTimer: 0 };
+
+const svg = (tag, attrs = {}) => {
+  const node = document.createElementNS(SVG, tag);
+  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v);
+  return node;
+};
+const current = () => state.frames[state.pos];
+const active = () => state.tl && state.tl.run && ["queued", "running", "cancelling"].includes(state.tl.run.status);
+const hasMemory = () => state.frames.some((f) => f.remembered_shares);
+
+// ---- viewport (same model as the image viewer) -------------------------------------------------------------
+let raf = 0;
+function render() {
+  if (raf) return;
+  raf = requestAnimationFrame(() => {
+    raf = 0;
+    stage.style.transform = vp.transform();
+  });
+}
+
+function fit() {
+  vp.fit(view.clientWidth, view.clientHeight);
+  render();
+}
+
+function sizeFor(frame) {
+  const level = chooseLevel(frame.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
+  return level === Infinity ? "" : `size=${level}`;
+}
+
+function layerUrl(frame, layer, size) {
+  const q = [size];
+  if (layer === "risk" && state.mode === "remembered" && frame.remembered_shares) {
+    return `/api/frames/${frame.id}/layers/remembered.png?${q.filter(Boolean).join("&")}`;
+  }
+  if (layer === "risk") q.push(`table=${state.table.id}`);
+  return `/api/frames/${frame.id}/layers/${layer}.png?${q.filter(Boolean).join("&")}`;
+}
+
+/** Decode `url` off-screen, then swap it into `img` (no flash while stepping). */
+async function swap(img, url) {
+  img.dataset.pending = url;
+  const probe = new Image();
+  probe.src = url;
+  try {
+    await probe.decode();
+  } catch {
+    return;
+  }
+  if (img.dataset.pending === url) img.src = url;
+}
+
+async function showFrame(pos, { grids = true } = {}) {
+  if (!state.frames.length) return;
+  state.pos = clampPosition(pos, state.frames.length);
+  const f = current();
+  app.dataset.position = state.pos;
+  app.dataset.frameId = f.id;
+  const size = sizeFor(f);
+  const loads = [swap(byId("layer-image"), `/api/frames/${f.id}/image${size ? `?${size}` : ""}`)];
+  for (const layer of LAYERS) {
+    const img = byId(`layer-${layer}`);
+    img.hidden = !state.shown[layer];
+    if (state.shown[layer]) loads.push(swap(img, layerUrl(f, layer, size)));
+  }
+  byId("frame-label").textContent = `frame ${state.pos + 1}/${state.frames.length} · video frame ${f.index}`
+    + ` · t = ${f.t_s.toFixed(2)} s`;
+  renderShares();
+  drawCursor();
+  await Promise.all(loads);
+  if (grids && !state.playing) loadGrids(f);
+}
+
+async function loadGrid(frame, kind) {
+  const res = await fetch(`/api/frames/${frame.id}/data/${kind}.png?size=1024`);
+  if (!res.ok) return null;
+  const bitmap = await createImageBitmap(await res.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+  const ctx = canvas.getContext("2d", { willReadFrequently: true });
+  ctx.drawImage(bitmap, 0, 0);
+  return ctx.getImageData(0, 0, bitmap.width, bitmap.height);
+}
+
+async function loadGrids(frame) {
+  const [classGrid, confGrid] = await Promise.all([loadGrid(frame, "classes"), loadGrid(frame, "confidence")]);
+  if (current() === frame) state.grids = { classGrid, confGrid };
+}
+
+// ---- plot ---------------------------------------------------------------------------------------------------
+function plotFrames() {
+  const tableLevels = state.table.entries.map((e) => e.level);
+  return state.frames.map((f) => ({ ...f, raw_shares: levelShares(f.class_shares, tableLevels, levels.length) }));
+}
+
+function drawPlot() {
+  plot.setAttribute("viewBox", `0 0 ${PLOT_W} ${PLOT_H}`);
+  const tspan = span(state.frames, duration);
+  const areas = stackedAreas(plotFrames(), state.mode, levels.length, PLOT_W, PLOT_H, tspan);
+  const nodes = areas.map((points, lv) => {
+    const poly = svg("polygon", { points, fill: rgb(levels[lv].color), class: `level level-${lv}` });
+    poly.append(Object.assign(svg("title"), { textContent: `${lv} ${levels[lv].name}` }));
+    return poly;
+  });
+  const ticks = state.frames.map((f) => svg("line", { x1: timeToX(f.t_s, tspan, PLOT_W), x2: timeToX(f.t_s, tspan, PLOT_W),
+    y1: PLOT_H - 4, y2: PLOT_H, class: "tick" }));
+  const cursor = svg("line", { id: "plot-cursor", y1: 0, y2: PLOT_H, class: "cursor" });
+  plot.replaceChildren(...nodes, ...ticks, cursor);
+  const shown = state.mode === "remembered" && hasMemory() ? "remembered" : "raw";
+  const run = state.tl && state.tl.run;
+  byId("plot-caption").textContent = state.frames.length
+    ? `${shown} risk level shares of ${state.frames.length} sampled frame(s), 0–${tspan[1].toFixed(1)} s`
+      + (shown === "raw" ? ` · ${tableLabel(state.table)}` : ` · memory ${run.window} frames, decay ${run.decay}`
+        + " (computed with the run's table)") + " · click to jump"
+    : "no analysed frames yet";
+  drawCursor();
+}
+
+function drawCursor() {
+  const cursor = byId("plot-cursor");
+  if (!cursor || !current()) return;
+  const x = timeToX(current().t_s, span(state.frames, duration), PLOT_W);
+  cursor.setAttribute("x1", x);
+  cursor.setAttribute("x2", x);
+}
+
+plot.addEventListener("click", (e) => {
+  if (!state.frames.length) return;
+  const r = plot.getBoundingClientRect();
+  const t = xToTime(((e.clientX - r.left) / r.width) * PLOT_W, span(state.frames, duration), PLOT_W);
+  stop();
+  showFrame(nearestFrame(state.frames, t));
+});
+
+// ---- side panels --------------------------------------------------------------------------------------------
+function renderShares() {
+  const f = current();
+  const box = byId("shares");
+  if (!f) return box.replaceChildren(el("p", { class: "meta" }, "no frame yet"));
+  const raw = levelShares(f.class_shares, state.table.entries.map((e) => e.level), levels.length);
+  const rows = (shares, label) => [el("p", { class: "meta" }, label), ...levels.map((lv) => el("div",
+    { class: "share-row", title: lv.definition }, el("span", { class: "share-label" }, `${lv.level} ${lv.name}`),
+    el("span", { class: "share-track" }, el("span", { class: "share-fill",
+      style: { width: pct(shares[lv.level], 3), background: rgb(lv.color) } })),
+    el("span", { class: "share-value" }, pct(shares[lv.level]))))];
+  box.replaceChildren(...rows(raw, `raw (max level ${f.raw_max})`),
+    ...(f.remembered_shares ? rows(f.remembered_shares, `remembered (max level ${f.remembered_max}`
+      + `${f.aligned === false ? ", alignment lost: memory cleared" : ""})`) : []));
+}
+
+function renderRun() {
+  const run = state.tl.run;
+  const box = byId("run");
+  const badge = byId("status");
+  if (!run) {
+    badge.textContent = "not analysed";
+    return box.replaceChildren(el("p", {}, "no analysis yet"));
+  }
+  const job = run.job;
+  badge.textContent = run.status === "running" && job ? `running ${Math.round(100 * job.progress)}%` : run.status;
+  badge.className = `badge ${run.status}`;
+  const rate = run.rate_fps === null ? "every frame" : `${run.rate_fps} frames/s`;
+  const range = run.start_s !== null || run.end_s !== null ? ` · ${run.start_s ?? 0}–${run.end_s ?? "end"} s` : "";
+  const rows = [el("p", {}, `${run.status}${job && job.stage ? ` (${job.stage})` : ""}`),
+    el("p", { class: "meta" }, `${rate}${range} · memory ${run.window} frames, decay ${run.decay} · `
+      + `${state.frames.length}/${run.total_frames ?? "?"} frames`)];
+  if (job && active()) {
+    rows.push(el("progress", { max: 1, value: job.progress }));
+    if (run.status !== "cancelling") {
+      rows.push(el("button", { type: "button", id: "cancel", onclick: () => cancel(job.id) }, "Cancel"));
+    }
+  }
+  if (run.error) rows.push(el("p", { class: "error" }, run.error));
+  if (run.model_name) rows.push(el("p", { class: "meta" }, `model ${run.model_name} ${run.model_version}`));
+  const proc = state.tl.summary && state.tl.summary.processing;
+  if (proc && proc.frames_per_s) rows.push(el("p", { class: "meta" }, `${proc.frames_per_s} frames/s`));
+  box.replaceChildren(...rows);
+  byId("mode-remembered").disabled = !hasMemory();
+}
+
+function renderOutputs() {
+  const files = state.tl.files;
+  const video = byId("annotated");
+  if (!files) {
+    video.removeAttribute("src");
+    byId("downloads").textContent = "Available when the analysis is done.";
+    return;
+  }
+  const src = files["annotated.mp4"];
+  if (video.getAttribute("src") !== src) video.src = src;
+  byId("downloads").replaceChildren("Download: ",
+    el("a", { href: src, download: "", id: "download-mp4" }, "annotated.mp4"), " · ",
+    el("a", { href: files["shares.csv"], download: "", id: "download-csv" }, "shares.csv"), " · ",
+    el("a", { href: files["shares.json"], download: "", id: "download-json" }, "shares.json"));
+}
+
+async function loadTimeline() {
+  clearTimeout(state.pollTimer);
+  const before = state.frames.length;
+  state.tl = await api(`/api/media/${mediaId}/timeline.json`);
+  const samePrediction = state.frames.length && state.tl.frames.length
+    && state.frames[0].prediction_id === state.tl.frames[0].prediction_id;
+  state.frames = state.tl.frames;
+  renderRun();
+  renderOutputs();
+  drawPlot();
+  if (state.frames.length && (state.pos < 0 || !samePrediction || state.pos >= state.frames.length)) {
+    await showFrame(0);
+  } else if (state.frames.length !== before) {
+    renderShares();
+  }
+  app.dataset.ready = state.frames.length ? "true" : "false";
+  app.dataset.status = state.tl.run ? state.tl.run.status : "none";
+  if (active()) state.pollTimer = setTimeout(loadTimeline, 1000);
+}
+
+async function cancel(jobId) {
+  try {
+    await api(`/api/jobs/${jobId}/cancel`, { method: "POST" });
+  } catch (err) {
+    byId("process-error").textContent = err.message;
+  }
+  loadTimeline();
+}
+
+byId("opt-every").addEventListener("change", (e) => { byId("opt-rate").disabled = e.target.checked; });
+byId("process-form").addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const num = (id) => (byId(id).value === "" ? null : Number(byId(id).value));
+  const body = { rate_fps: byId("opt-every").checked ? null : num("opt-rate"), start_s: num("opt-start"),
+    end_s: num("opt-end"), window: num("opt-window") ?? 0, decay: num("opt-decay") ?? 0, table: state.table.id };
+  byId("process-error").textContent = "";
+  try {
+    await api(`/api/media/${mediaId}/process`, { method: "POST", json: body });
+    state.pos = -1;
+    await loadTimeline();
+  } catch (err) {
+    byId("process-error").textContent = err.message;
+  }
+});
+
+function fillForm(run) {
+  if (!run) return;
+  byId("opt-every").checked = run.rate_fps === null;
+  byId("opt-rate").disabled = run.rate_fps === null;
+  if (run.rate_fps !== null) byId("opt-rate").value = run.rate_fps;
+  byId("opt-start").value = run.start_s ?? "";
+  byId("opt-end").value = run.end_s ?? "";
+  byId("opt-window").value = run.window;
+  byId("opt-decay").value = run.decay;
+}
+
+// ---- play / step / mode -------------------------------------------------------------------------------------
+async function play() {
+  if (!state.frames.length) return;
+  state.playing = true;
+  byId("play").textContent = "❚❚ pause";
+  if (state.pos >= state.frames.length - 1) await showFrame(0, { grids: false });
+  while (state.playing && state.pos < state.frames.length - 1) {
+    const t0 = performance.now();
+    const gap = 1000 * (state.frames[state.pos + 1].t_s - current().t_s);
+    await showFrame(state.pos + 1, { grids: false });
+    await new Promise((r) => setTimeout(r, Math.max(0, gap - (performance.now() - t0))));
+  }
+  stop();
+}
+
+function stop() {
+  if (!state.playing) return;
+  state.playing = false;
+  byId("play").textContent = "▶ play";
+  if (current()) loadGrids(current());
+}
+
+function step(d) {
+  stop();
+  showFrame(state.pos + d);
+}
+
+function setMode(mode) {
+  state.mode = mode === "remembered" && hasMemory() ? "remembered" : "raw";
+  byId(`mode-${state.mode}`).checked = true;
+  app.dataset.mode = state.mode;
+  drawPlot();
+  if (current()) showFrame(state.pos, { grids: false });
+}
+
+function setShown(layer, on) {
+  state.shown[layer] = on;
+  byId(`toggle-${layer}`).checked = on;
+  if (current()) showFrame(state.pos, { grids: false });
+}
+
+byId("play").addEventListener("click", () => (state.playing ? stop() : play()));
+byId("step-back").addEventListener("click", () => step(-1));
+byId("step-forward").addEventListener("click", () => step(1));
+for (const input of document.querySelectorAll("input[name=risk-mode]")) {
+  input.addEventListener("change", () => setMode(input.value));
+}
+for (const layer of LAYERS) {
+  state.shown[layer] = byId(`toggle-${layer}`).checked;
+  byId(`toggle-${layer}`).addEventListener("change", (e) => setShown(layer, e.target.checked));
+  const apply = () => { byId(`layer-${layer}`).style.opacity = byId(`opacity-${layer}`).value / 100; };
+  byId(`opacity-${layer}`).addEventListener("input", apply);
+  apply();
+}
+
+document.addEventListener("keydown", (e) => {
+  if (e.target.closest("input, select, textarea, button, video") || e.ctrlKey || e.metaKey || e.altKey) return;
+  const key = e.key.toLowerCase();
+  if (KEYS[key]) setShown(KEYS[key], !state.shown[KEYS[key]]);
+  else if (key === "arrowleft") step(-1);
+  else if (key === "arrowright") step(1);
+  else if (key === " ") (state.playing ? stop() : play());
+  else if (key === "m") setMode(state.mode === "raw" ? "remembered" : "raw");
+  else if (key === "0") fit();
+  else return;
+  e.preventDefault();
+});
+
+view.addEventListener("wheel", (e) => {
+  e.preventDefault();
+  const r = view.getBoundingClientRect();
+  vp.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
+  render();
+}, { passive: false });
+let drag = null;
+view.addEventListener("pointerdown", (e) => {
+  view.setPointerCapture(e.pointerId);
+  drag = { x: e.clientX, y: e.clientY };
+});
+view.addEventListener("pointermove", (e) => {
+  const r = view.getBoundingClientRect();
+  if (drag) {
+    vp.panBy(e.clientX - drag.x, e.clientY - drag.y);
+    drag = { x: e.clientX, y: e.clientY };
+    render();
+  }
+  const [x, y] = vp.toImage(e.clientX - r.left, e.clientY - r.top);
+  byId("readout").textContent = formatReadout(readout({ ...state.grids, tableLevels: state.table
+    ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H));
+});
+view.addEventListener("pointerup", () => { drag = null; });
+view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });
+
+// ---- tables and start ---------------------------------------------------------------------------------------
+async function loadTables() {
+  state.tables = await api("/api/risk-tables");
+  const wanted = Number(new URLSearchParams(location.search).get("table"));
+  state.table = state.tables.find((t) => t.id === wanted) || state.tables.find((t) => t.is_default);
+  const select = byId("table-select");
+  select.replaceChildren(...state.tables.map((t) => el("option", { value: t.id, selected: t.id === state.table.id },
+    tableLabel(t))));
+  select.addEventListener("change", () => {
+    state.table = state.tables.find((t) => t.id === Number(select.value));
+    byId("table-shown").textContent = `raw risk under ${tableLabel(state.table)}`;
+    drawPlot();
+    if (current()) showFrame(state.pos, { grids: false });
+  });
+  byId("table-shown").textContent = `raw risk under ${tableLabel(state.table)}`;
+}
+
+stage.style.width = `${W}px`;
+stage.style.height = `${H}px`;
+new ResizeObserver(fit).observe(view);
+window.groundriskTimeline = { state, showFrame, viewport: vp };
+await loadTables();
+fit();
+await loadTimeline();
+fillForm(state.tl.run);

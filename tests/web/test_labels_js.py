@@ -1,0 +1,20 @@
+"""The editor's DOM-free modules (label map, history, tools, PNG encoder) under ``node --test``."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+JS_TESTS = sorted((Path(__file__).parent / "js").glob("editor_*.test.mjs"))
+
+
+def test_editor_modules():
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node not installed")
+    assert JS_TESTS
+    out = subprocess.run([node, "--test", *map(str, JS_TESTS)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
