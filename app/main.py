@@ -121,6 +121,7 @@ def create_app(settings: Settings) -> FastAPI:
             risk_table_service.seed_default(session)
         _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
+        storage.sweep_temp()  # a crash mid-write leaves only a hidden temp file; the row was never committed
         model = ModelHandle.load(settings)
         with session_factory() as session:
             model_version_service.sync(session, model, settings.threads)

@@ -51,6 +51,13 @@ class Storage:
     def read(self, kind: str, name: str, ext: str = "") -> bytes:
         return self.path(kind, name, ext).read_bytes()
 
+    def sweep_temp(self) -> int:
+        """Delete temp files a killed process left behind (``.*.tmp`` beside their target); returns the count."""
+        stale = list(self.root.rglob(".*.tmp")) if self.root.exists() else []
+        for p in stale:
+            p.unlink(missing_ok=True)
+        return len(stale)
+
     def files(self) -> list[Path]:
         """Every stored file (tests and maintenance)."""
         return sorted(p for p in self.root.rglob("*") if p.is_file()) if self.root.exists() else []

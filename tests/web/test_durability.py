@@ -1,0 +1,79 @@
+"""Killing the server (SIGKILL) in the middle of an inference job: after a restart the job is re-run,
+no half rows or temp files remain, and every stored file is referenced by a row."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+from tests.web.conftest import bearer, encode, free_port, synthetic_rgb, wait_job
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _serve(settings, port: int) -> subprocess.Popen:
+    env = {**os.environ, "GROUNDRISK_DATA_DIR": str(settings.data_dir), "GROUNDRISK_MODEL": str(settings.model),
+           "GROUNDRISK_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2).status_code == 200:
+                return proc
+        except httpx.TransportError:
+            time.sleep(0.1)
+    proc.kill()
+    raise AssertionError("server did not start")
+
+
+def test_sigkill_mid_job_then_restart_recovers(settings):
+    port = free_port()
+    proc = _serve(settings, port)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        with httpx.Client(base_url=url, headers=bearer("analyst"), timeout=30) as c:
+            flight = c.post("/api/flights", json={"name": "crash"}).json()["id"]
+            big = encode(synthetic_rgb(4000, 3000), quality=85)
+            (item,) = c.post(f"/api/flights/{flight}/media", files=[("files", ("big.jpg", big, "image/jpeg"))]).json()
+            job_id = item["prediction"]["job"]["id"]
+            deadline = time.monotonic() + 60
+            while c.get(f"/api/jobs/{job_id}").json()["status"] != "running":
+                assert time.monotonic() < deadline, "job never started"
+                time.sleep(0.01)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+
+    db = sqlite3.connect(settings.data_dir / "groundrisk.sqlite3")
+    assert db.execute("select status from job where id = ?", (job_id,)).fetchone() == ("running",)
+    db.close()
+
+    proc = _serve(settings, port)
+    try:
+        with httpx.Client(base_url=url, headers=bearer("analyst"), timeout=30) as c:
+            job = wait_job(c.get, job_id, timeout=120)
+            assert job["status"] == "done"
+            media = c.get(f"/api/media/{job['media_id']}").json()
+            assert media["prediction"]["status"] == "done"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+    files = [p for p in (settings.data_dir / "files").rglob("*") if p.is_file()]
+    assert not [p for p in files if p.name.endswith(".tmp")]
+    db = sqlite3.connect(settings.data_dir / "groundrisk.sqlite3")
+    refs = {r[0] for r in db.execute("select sha256 from media")}
+    refs |= {r for row in db.execute("select mask_sha256, confidence_sha256 from prediction") for r in row if r}
+    half = db.execute("select count(*) from prediction where status = 'done' and mask_sha256 is null").fetchone()[0]
+    assert half == 0
+    db.close()
+    for p in files:
+        assert p.name.split(".")[0].split("_")[0] in refs, f"orphan file {p}"
