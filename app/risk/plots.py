@@ -26,7 +26,7 @@ def plot_confusion(confusion: np.ndarray, names: list[str], path: str | Path, ti
     size = max(4.5, 0.42 * n + 2)
     fig, ax = plt.subplots(figsize=(size, size * 0.9))
     im = ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
-    ax.set_xticks(range(n), names, rotation=60 if n > 8 else 0, ha="right" if n > 8 else "center", fontsize=8)
+    ax.set_xticks(range(n), names, rotation=60 if n > 8 else 30, ha="right", fontsize=8)
     ax.set_yticks(range(n), names, fontsize=8)
     ax.set_xlabel("predicted")
     ax.set_ylabel("true")

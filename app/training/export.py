@@ -90,8 +90,10 @@ def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, v
     out_path = export_onnx(model, out_path, cfg["input_h"], cfg["input_w"])
     check = parity(model, out_path, sample_images)
     training = {
-        "data": "Semantic Drone Dataset, 1500x1000 copy", "split": {"train": "train.txt", "val": "val.txt"},
-        "train_images": None, "epochs": state["epoch"], "iterations": state["iter"],
+        "data": f"Semantic Drone Dataset ({Path(cfg['data_root']).name} copy, 1500x1000)",
+        "split": {"train": Path(cfg["train_split"] or "train.txt").name,
+                  "val": Path(cfg["val_split"] or "val.txt").name},
+        "epochs": state["epoch"], "iterations": state["iter"],
         "minutes": round(state["elapsed_s"] / 60, 1), "history": state["history"],
         "config": {k: cfg[k] for k in ("arch", "input_w", "input_h", "crop", "batch", "lr", "weight_decay",
                                        "dice_weight", "class_weight_power", "rare_prob", "bf16", "seed")},
