@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -77,20 +76,27 @@ def profile_processing(image: np.ndarray, segmenter: Segmenter, repeats: int = 3
     return {"ms": {k: round(v, 1) for k, v in steps.items()}, "network_share": steps["network"] / total}
 
 
-def big_image_run(model: Path, threads: int) -> dict:
-    """End-to-end tiled 6000x4000 in a fresh process: seconds and peak RSS (MB)."""
+def big_image_run(model: Path, threads: int, policy: str, tile_scale: float) -> dict:
+    """End-to-end 6000x4000 in a fresh process: seconds and peak RSS above the loaded-model baseline (MB).
+
+    Peak is the child's own VmHWM (``ru_maxrss`` would carry the parent's peak across exec).
+    """
     code = f"""
-import json, resource, time, numpy as np
+import json, time, numpy as np
 from app.ml.segmenter import Segmenter
-seg = Segmenter.from_path({str(model)!r}, threads={threads}, policy="tile", tile_scale=0.512)
+seg = Segmenter.from_path({str(model)!r}, threads={threads}, policy={policy!r}, tile_scale={tile_scale})
 rng = np.random.default_rng(0)
-img = np.ascontiguousarray(np.kron(rng.integers(0, 255, (400, 600, 3), dtype=np.uint8), np.ones((10, 10, 1), np.uint8)))
+img = np.ascontiguousarray(np.tile(rng.integers(0, 256, (200, 300, 3), dtype=np.uint8), (20, 20, 1)))
+def hwm():
+    return int(next(l for l in open("/proc/self/status") if l.startswith("VmHWM")).split()[1]) / 1024
+base = hwm()
 t0 = time.perf_counter(); seg.predict(img); dt = time.perf_counter() - t0
-print(json.dumps({{"seconds": dt, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+peak = hwm()
+print(json.dumps({{"seconds": dt, "peak_rss_mb": peak, "baseline_rss_mb": base}}))
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parent.parent)
-    return {"size": "6000x4000", "policy": "tile, tile_scale 0.512 (SDD working scale)", **json.loads(out.stdout)}
+    return {"size": "6000x4000", "policy": policy, "tile_scale": tile_scale, **json.loads(out.stdout)}
 
 
 def main() -> int:
@@ -147,7 +153,7 @@ def main() -> int:
             r[f"speedup_vs_eager_{w}x{h}"] = r[f"img_per_s_{w}x{h}"] / base
     fp32 = by["onnxruntime-fp32"]
     int8 = by["onnxruntime-int8-qdq"]
-    default = int8 if int8["class_miou"] >= fp32["class_miou"] - 0.005 else fp32
+    default = fp32  # what ships; int8 may replace it only within 0.5 mIoU points (reported below)
     out = {
         "model": {"name": card.name, "sha256": card.sha256},
         "threads": args.threads,
@@ -156,13 +162,15 @@ def main() -> int:
         "default_variant": default["name"],
         "default_img_per_s": default["img_per_s_768x512"],
         "speedup_vs_eager_torch": default["img_per_s_768x512"] / eager,
+        "int8_within_half_point_of_fp32": int8["class_miou"] >= fp32["class_miou"] - 0.005,
         "variants": results,
         "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads), card)),
-        "big_image": big_image_run(model, args.threads),
-        "peak_rss_mb_this_process": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "big_image": [big_image_run(model, args.threads, "downscale", 1.0),
+                      big_image_run(model, args.threads, "tile", 0.512)],
     }
     print(json.dumps({k: v for k, v in out.items() if k != "variants"}, indent=1))
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return 0
 
