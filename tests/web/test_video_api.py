@@ -276,3 +276,22 @@ def test_shared_sample_end_to_end(vclient):
     fid = tl["frames"][5]["id"]
     small = c.get(f"/api/frames/{fid}/layers/risk.png?size=1024")
     assert Image.open(io.BytesIO(small.content)).size == (1024, 576)
+
+
+def test_video_that_lies_about_its_length_is_refused(vclient, settings, tmp_path):
+    """A faststart MP4 cut short: its index still claims every frame, the data holds fewer."""
+    from app.video.writer import AnnotatedVideoWriter
+
+    path = tmp_path / "liar.mp4"
+    rng = np.random.default_rng(1)
+    with AnnotatedVideoWriter(path, W, H, FPS) as out:
+        for _ in range(40):
+            out.write(rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
+    data = path.read_bytes()
+    flight = new_flight(vclient)
+    r = upload(vclient, flight, [("liar.mp4", data[: len(data) * 6 // 10], "video/mp4")])
+    assert r.status_code == 422, r.text
+    (item,) = r.json()["items"]
+    assert item["filename"] == "liar.mp4" and "truncated" in item["error"]
+    assert Storage(settings.files_dir).files() == []
+    assert vclient.get(f"/api/flights/{flight}/media").json() == []
