@@ -158,7 +158,7 @@ def cmd_train(args) -> int:
         input_w=args.width, input_h=args.height, crop=args.crop, batch=args.batch, lr=args.lr,
         epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
         seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
-        dice_weight=args.dice_weight, rare_prob=args.rare_prob,
+        dice_weight=args.dice_weight, rare_prob=args.rare_prob, class_weight_power=args.class_weight_power,
     )
     result = train(cfg)
     best = result["best"] or {}
@@ -451,6 +451,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit-val", type=int)
     p.add_argument("--dice-weight", type=float, default=0.5)
     p.add_argument("--rare-prob", type=float, default=0.6, help="share of crops centred on rare classes")
+    p.add_argument("--class-weight-power", type=float, default=0.5,
+                   help="loss weights (median freq / freq) ** P; 0 gives plain cross-entropy")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("export", help="checkpoint -> ONNX + model card, with a torch/ORT parity check")

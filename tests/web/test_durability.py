@@ -18,11 +18,12 @@ from tests.web.conftest import bearer, encode, free_port, synthetic_rgb, wait_jo
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _serve(settings, port: int) -> subprocess.Popen:
+def _serve(settings, port: int, log: Path) -> subprocess.Popen:
     env = {**os.environ, "GROUNDRISK_DATA_DIR": str(settings.data_dir), "GROUNDRISK_MODEL": str(settings.model),
            "GROUNDRISK_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with log.open("ab") as err:  # the child keeps its own copy of the descriptor
+        proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT,
+                                env=env, stdout=subprocess.DEVNULL, stderr=err)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
@@ -34,9 +35,10 @@ def _serve(settings, port: int) -> subprocess.Popen:
     raise AssertionError("server did not start")
 
 
-def test_sigkill_mid_job_then_restart_recovers(settings):
+def test_sigkill_mid_job_then_restart_recovers(settings, tmp_path):
     port = free_port()
-    proc = _serve(settings, port)
+    log = tmp_path / "server.log"
+    proc = _serve(settings, port, log)
     url = f"http://127.0.0.1:{port}"
     try:
         with httpx.Client(base_url=url, headers=bearer("analyst"), timeout=30) as c:
@@ -45,9 +47,10 @@ def test_sigkill_mid_job_then_restart_recovers(settings):
             (item,) = c.post(f"/api/flights/{flight}/media", files=[("files", ("big.jpg", big, "image/jpeg"))]).json()
             job_id = item["prediction"]["job"]["id"]
             deadline = time.monotonic() + 60
-            while c.get(f"/api/jobs/{job_id}").json()["status"] != "running":
+            while (r := c.get(f"/api/jobs/{job_id}")).json().get("status") != "running":
+                assert r.status_code == 200, (r.status_code, r.text, log.read_text()[-2000:])
                 assert time.monotonic() < deadline, "job never started"
-                time.sleep(0.01)
+                time.sleep(0.02)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
@@ -56,7 +59,7 @@ def test_sigkill_mid_job_then_restart_recovers(settings):
     assert db.execute("select status from job where id = ?", (job_id,)).fetchone() == ("running",)
     db.close()
 
-    proc = _serve(settings, port)
+    proc = _serve(settings, port, log)
     try:
         with httpx.Client(base_url=url, headers=bearer("analyst"), timeout=30) as c:
             job = wait_job(c.get, job_id, timeout=120)
