@@ -154,7 +154,8 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
     before = page.evaluate(RISK_PIXELS_JS)
     media_id = page.get_attribute("#viewer-app", "data-media-id")
     page.keyboard.press("s")
-    assert page.is_visible("#swipe-handle") and "inset" in page.eval_on_selector("#layers", "e => e.style.clipPath")
+    page.wait_for_selector("#swipe-handle", state="visible", timeout=5000)  # the viewer renders on the next frame
+    assert "inset" in page.eval_on_selector("#layers", "e => e.style.clipPath")
     shot(page, "viewer_swipe.png")
     page.keyboard.press("ArrowRight")
     page.wait_for_selector("#filename:has-text('dropped.jpg')")
