@@ -1,7 +1,8 @@
 """The UI in a real browser (Playwright + Debian chromium) against a real uvicorn server.
 
 Skipped when playwright or /usr/bin/chromium is missing, unless CI is set (then they must run).
-Screenshots go to artifacts/screenshots/; one viewer screenshot also to docs/screenshot-viewer.png.
+Screenshots go to artifacts/screenshots/; with GROUNDRISK_UPDATE_DOCS=1 the viewer one also refreshes
+docs/screenshot-viewer.png (the README screenshot).
 """
 
 from __future__ import annotations
@@ -149,8 +150,8 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
     assert "risk" in page.inner_text("#readout") and "confidence" in page.inner_text("#readout")
     assert "paper-default v1" in page.inner_text("#table-shown")
     shot(page, "viewer.png")
-    (ROOT / "docs").mkdir(exist_ok=True)
-    page.screenshot(path=str(ROOT / "docs" / "screenshot-viewer.png"))
+    if os.environ.get("GROUNDRISK_UPDATE_DOCS"):  # refresh the README screenshot on request only
+        page.screenshot(path=str(ROOT / "docs" / "screenshot-viewer.png"))
     before = page.evaluate(RISK_PIXELS_JS)
     media_id = page.get_attribute("#viewer-app", "data-media-id")
     page.keyboard.press("s")
