@@ -15,6 +15,10 @@ from pathlib import Path
 EXIT_INPUT_ERROR = 2
 
 
+class InputError(ValueError):
+    """A bad command-line value; main() prints it as one line and exits with 2."""
+
+
 def _err(msg: str) -> None:
     print(f"error: {msg}", file=sys.stderr)
 
@@ -42,6 +46,14 @@ DEFAULT_ZONE_RADIUS_PX = 16.0
 
 
 def _zone_params(args):
+    """ZoneParams from the --zone-* flags; bad values raise :class:`InputError`."""
+    try:
+        return _parse_zone_params(args)
+    except ValueError as exc:
+        raise InputError(f"landing zones: {exc}") from exc
+
+
+def _parse_zone_params(args):
     """ZoneParams from the --zone-* flags (radius in metres needs a ground scale, else pixels are used)."""
     from app.risk.zones import ZoneParams
 
@@ -75,11 +87,7 @@ def cmd_predict(args) -> int:
         _err("--dilate-level and --dilate-px go together")
         return EXIT_INPUT_ERROR
     dilation = Dilation(args.dilate_level, args.dilate_px) if args.dilate_px is not None else None
-    try:
-        zone_params = _zone_params(args)
-    except ValueError as exc:
-        _err(f"landing zones: {exc}")
-        return EXIT_INPUT_ERROR
+    zone_params = _zone_params(args)
     segmenter, table = _segmenter(args), _table(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -127,11 +135,7 @@ def cmd_evaluate(args) -> int:
     if not pairs:
         _err(f"no image in {images} has a label of the same stem in {labels}")
         return EXIT_INPUT_ERROR
-    try:
-        zone_params = _zone_params(args)
-    except ValueError as exc:
-        _err(f"landing zones: {exc}")
-        return EXIT_INPUT_ERROR
+    zone_params = _zone_params(args)
     segmenter, table = _segmenter(args), _table(args)
     state = evaluate(pairs, segmenter, on_progress=lambda i, n, name, e: _progress(i, n, name, e),
                      table=table, zone_params=zone_params,
@@ -522,7 +526,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (ModelNotInstalled, ModelCardError, RiskTableError) as exc:
+    except (InputError, ModelNotInstalled, ModelCardError, RiskTableError) as exc:
         _err(str(exc))
         return EXIT_INPUT_ERROR
     except KeyboardInterrupt:
