@@ -58,3 +58,38 @@ def test_export_parity_and_card(tmp_path):
     a = Segmenter.from_path(onnx_path).predict(sample)
     b = Segmenter.from_path(onnx_path, backend="torch").predict(sample)
     assert (a.class_ids == b.class_ids).mean() > 0.999
+
+
+def test_factorized_head_equals_standard_head():
+    """The export's reordered decode head computes the same logits as SegFormer's (BatchNorm folded in)."""
+    from app.training.architectures import Lite0SegFormer
+
+    torch.manual_seed(0)
+    model = Lite0SegFormer(24, pretrained=False).eval()
+    bn = model.head.batch_norm
+    with torch.no_grad():  # non-trivial statistics, so the fold of BatchNorm into the projections matters
+        bn.running_mean.uniform_(-1, 1), bn.running_var.uniform_(0.5, 2), bn.weight.uniform_(0.5, 2)
+        bn.bias.uniform_(-1, 1)
+    x = torch.randn(2, 3, 96, 160)
+    with torch.inference_mode():
+        standard = model(x)
+        model.factorized_head = True
+        factorized = model(x)
+    assert factorized.shape == standard.shape == (2, 24, 24, 40)
+    torch.testing.assert_close(factorized, standard, rtol=1e-4, atol=1e-4)
+
+
+def test_export_traces_the_factorized_head(tmp_path):
+    """The exported graph has no 4D->D fusion convolution, yet keeps every trained parameter by name."""
+    import onnx
+
+    from app.training.architectures import Lite0SegFormer
+    from app.training.export import export_onnx
+
+    model = Lite0SegFormer(24, pretrained=False).eval()
+    graph = onnx.load(export_onnx(model, tmp_path / "m.onnx", 128, 192)).graph
+    assert not model.factorized_head  # restored for eager use
+    inits = {i.name: i for i in graph.initializer}
+    assert "head.linear_fuse.weight" in inits and tuple(inits["head.linear_fuse.weight"].dims) == (256, 1024, 1, 1)
+    conv_weights = {n.input[1] for n in graph.node if n.op_type == "Conv"}
+    assert "head.linear_fuse.weight" not in conv_weights  # it is only multiplied into the stage projections

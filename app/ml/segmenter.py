@@ -51,10 +51,12 @@ def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.nda
 
     best = up(0)
     ids = np.zeros((height, width), dtype=np.uint8)
+    label = np.empty_like(ids)  # OpenCV's masked copy is several times faster than numpy's ids[mask] = k
     for k in range(1, c):
         plane = up(k)
-        ids[plane > best] = k
-        np.maximum(best, plane, out=best)
+        label.fill(k)
+        cv2.copyTo(label, cv2.compare(plane, best, cv2.CMP_GT), ids)
+        cv2.max(best, plane, dst=best)
     total = np.zeros((height, width), dtype=np.float32)
     for k in range(c):
         plane = up(k)

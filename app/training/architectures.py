@@ -6,12 +6,16 @@
   checkpoint directory given as ``pretrained``.
 
 H and W must be multiples of 32 (the engine pads to that).
+
+``Lite0SegFormer.factorized_head`` (set by the ONNX export) computes the same decode head in an order
+that costs ~20x fewer multiply-adds; see :meth:`Lite0SegFormer.factorized_decode`.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 ARCHITECTURES = ("lite0-segformer", "mit-b0", "mit-b1")
 
@@ -48,6 +52,7 @@ class Lite0SegFormer(nn.Module):
             classifier_dropout_prob=0.1,
         )
         self.head = SegformerDecodeHead(cfg)
+        self.factorized_head = False
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.stem(x)  # (B, 32, H/2, W/2)
@@ -58,7 +63,38 @@ class Lite0SegFormer(nn.Module):
                 feats.append(x)  # (B, C_k, H/2^(k+2), W/2^(k+2))
             if i == self.taps[-1]:
                 break
+        if self.factorized_head:
+            return self.factorized_decode(feats)
         return self.head(feats)  # (B, num_classes, H/4, W/4)
+
+    def factorized_decode(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        """``self.head(feats)`` in eval mode, reordered to skip the 4D->D fusion at 1/4 resolution.
+
+        The head projects stage k to D channels (``A_k x + a_k``), upsamples it to 1/4 resolution,
+        concatenates the four maps and fuses them with a 1x1 convolution ``W = [W_3 W_2 W_1 W_0]``, then
+        BatchNorm (``s * y + t``). Bilinear upsampling and 1x1 convolutions are both linear and act on
+        different axes, so they commute: the result equals ``s * sum_k up(W_k A_k x_k + W_k a_k) + t``.
+        Each stage is therefore projected once by the composed (D, C_k) matrix at its own resolution and
+        only then upsampled and summed. The weights stay the trained parameters (ONNX Runtime folds
+        the small matrix products into constants when it loads the graph).
+        """
+        head = self.head
+        d = head.linear_fuse.out_channels
+        fuse = head.linear_fuse.weight[:, :, 0, 0]  # (D, 4D); blocks ordered stage 4..1 (HF concatenates reversed)
+        bn = head.batch_norm
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        shift = bn.bias - bn.running_mean * scale
+        size = feats[0].shape[2:]
+        n = len(feats)
+        total = None
+        for k, (x, mlp) in enumerate(zip(feats, head.linear_projections)):
+            block = fuse[:, (n - 1 - k) * d:(n - k) * d] * scale[:, None]  # (D, D)
+            bias = block @ mlp.proj.bias + (shift if k == 0 else 0.0)
+            y = F.conv2d(x, (block @ mlp.proj.weight)[:, :, None, None], bias)
+            if k:
+                y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+            total = y if total is None else total + y
+        return head.classifier(head.activation(total))
 
 
 class HFSegFormer(nn.Module):

@@ -2,7 +2,9 @@
 
 The export keeps parameter names as ONNX initializer names (no constant folding, BatchNorm kept), so
 the torch backend can reload exactly these weights from the ONNX file; ONNX Runtime fuses BatchNorm
-into the convolutions itself when it builds its session.
+into the convolutions itself when it builds its session. Models with a ``factorized_head`` switch
+(``Lite0SegFormer``) are traced with it on: the same function at a fraction of the cost, and the parity
+check then compares the exported graph with the eager model's standard head.
 """
 
 from __future__ import annotations
@@ -39,6 +41,9 @@ def export_onnx(model: torch.nn.Module, out_path: str | Path, height: int = 512,
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_suffix(".tmp.onnx")
     dummy = torch.zeros(1, 3, height, width)
+    factorizable = hasattr(model, "factorized_head")
+    if factorizable:
+        model.factorized_head = True
     with warnings.catch_warnings():  # the TorchScript exporter notes that it skips folding strided slices
         warnings.filterwarnings("ignore", message="Constant folding", category=UserWarning)
         torch.onnx.export(
@@ -47,6 +52,8 @@ def export_onnx(model: torch.nn.Module, out_path: str | Path, height: int = 512,
                           "logits": {0: "batch", 2: "height4", 3: "width4"}},
             do_constant_folding=False, dynamo=False, training=torch.onnx.TrainingMode.PRESERVE,
         )
+    if factorizable:
+        model.factorized_head = False
     tmp.replace(out_path)
     return out_path
 
