@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 EXIT_INPUT_ERROR = 2
@@ -242,13 +243,19 @@ def _read_password(prompt: str = "password: ") -> str:
     return first
 
 
+@contextmanager
 def _web_session(args):
     from app.config import Settings
     from app.db import make_engine, make_session_factory, upgrade
 
     settings = Settings.from_env(data_dir=args.data_dir)
     upgrade(settings.database_url)
-    return make_session_factory(make_engine(settings.database_url))()
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            yield session
+    finally:
+        engine.dispose()
 
 
 def cmd_user(args) -> int:

@@ -1,4 +1,5 @@
-"""Shared fixtures: paths to ../shared, and a tiny real ONNX segmentation model built with onnx.helper."""
+"""Shared fixtures: paths to ../shared, a tiny real ONNX segmentation model built with onnx.helper, and a
+throwaway PostgreSQL server."""
 
 from __future__ import annotations
 
@@ -60,6 +61,20 @@ def make_tiny_model(path: Path, seed: int = 0) -> Path:
     )
     write_card(card, path)
     return path
+
+
+@pytest.fixture(scope="session")
+def postgres():
+    """A PostgreSQL server for the session (``tests.pg_server``): skips without the binaries unless ``CI`` is set;
+    the databases made on it are dropped at the end."""
+    from tests.pg_server import Databases, server_url
+
+    with server_url() as url:
+        databases = Databases(url)
+        try:
+            yield databases
+        finally:
+            databases.drop_all()
 
 
 @pytest.fixture(scope="session")

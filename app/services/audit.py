@@ -2,7 +2,7 @@
 
 Call ``record`` from a service right before its ``session.commit()`` so the change and its audit row
 land together (or not at all). ``before``/``after`` are version ids (or short states) as strings.
-Nothing updates or deletes these rows (SQLite triggers refuse both).
+Nothing updates or deletes these rows (database triggers refuse both, on SQLite and PostgreSQL).
 """
 
 from __future__ import annotations

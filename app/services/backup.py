@@ -1,5 +1,6 @@
 """Backup and restore of one installation: the SQLite database (online backup API, consistent while the
-server runs) and the files dir, in one ``.tar.gz`` with a manifest.
+server runs) and the files dir, in one ``.tar.gz`` with a manifest. A PostgreSQL installation is refused
+with a message pointing to ``pg_dump``.
 
 Restore refuses a non-empty data dir unless ``force``; archive members are checked (no absolute paths,
 no '..', no links) before anything is written.
@@ -29,8 +30,11 @@ class BackupError(Exception):
 
 def _sqlite_path(database_url: str) -> Path:
     url = make_url(database_url)
+    if url.get_backend_name() == "postgresql":
+        raise BackupError("backup and restore handle SQLite installations; on PostgreSQL use pg_dump/pg_restore "
+                          "for the database and copy the files dir alongside")
     if url.get_backend_name() != "sqlite" or not url.database or url.database == ":memory:":
-        raise BackupError(f"backup needs a SQLite file database, not {database_url}")
+        raise BackupError(f"backup needs a SQLite file database, not {url.render_as_string(hide_password=True)}")
     return Path(url.database)
 
 

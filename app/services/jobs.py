@@ -29,13 +29,22 @@ def requeue_interrupted(session: Session) -> int:
 
 
 def claim_next(session: Session) -> models.Job | None:
-    """Mark the oldest queued job running (one worker, so no race) and return it."""
-    job = session.scalar(select(models.Job).where(models.Job.status == "queued").order_by(models.Job.id).limit(1))
-    if job is None:
+    """Mark the oldest queued job running and return it; concurrent workers never get the same job.
+
+    The claim is one ``UPDATE ... RETURNING``: SQLite runs it under its write lock, PostgreSQL picks the row
+    with ``FOR UPDATE SKIP LOCKED`` so workers pass over each other's rows instead of waiting or doubling up.
+    """
+    oldest = (select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id).limit(1)
+              .with_for_update(skip_locked=True).scalar_subquery())
+    job_id = session.scalar(
+        update(models.Job).where(models.Job.id == oldest, models.Job.status == "queued")
+        .values(status="running", progress=0.0, stage="starting", error=None, attempts=models.Job.attempts + 1,
+                started_at=utcnow(), finished_at=None)
+        .returning(models.Job.id).execution_options(synchronize_session=False))
+    if job_id is None:
+        session.commit()
         return None
-    job.status, job.progress, job.stage, job.error = "running", 0.0, "starting", None
-    job.attempts += 1
-    job.started_at, job.finished_at = utcnow(), None
+    job = session.get(models.Job, job_id, populate_existing=True)
     job.prediction.status = "running"
     session.commit()
     return job

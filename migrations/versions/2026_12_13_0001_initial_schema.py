@@ -116,16 +116,30 @@ def upgrade() -> None:
         batch_op.create_index(batch_op.f("ix_job_media_id"), ["media_id"], unique=False)
         batch_op.create_index(batch_op.f("ix_job_status"), ["status"], unique=False)
 
-    if op.get_bind().dialect.name == "sqlite":  # versions are immutable: only is_default may change
+    dialect = op.get_bind().dialect.name  # versions are immutable: only is_default may change
+    if dialect == "sqlite":
         op.execute(
             "CREATE TRIGGER risk_table_immutable BEFORE UPDATE OF name, version, note, levels, author, created_at "
             "ON risk_table BEGIN SELECT RAISE(ABORT, 'risk table versions are immutable'); END"
         )
+    elif dialect == "postgresql":
+        op.execute(
+            "CREATE FUNCTION risk_table_immutable() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN "
+            "RAISE EXCEPTION 'risk table versions are immutable' USING ERRCODE = 'restrict_violation'; END $$"
+        )
+        op.execute(
+            "CREATE TRIGGER risk_table_immutable BEFORE UPDATE OF name, version, note, levels, author, created_at "
+            "ON risk_table FOR EACH ROW EXECUTE FUNCTION risk_table_immutable()"
+        )
 
 
 def downgrade() -> None:
-    if op.get_bind().dialect.name == "sqlite":
+    dialect = op.get_bind().dialect.name
+    if dialect == "sqlite":
         op.execute("DROP TRIGGER IF EXISTS risk_table_immutable")
+    elif dialect == "postgresql":
+        op.execute("DROP TRIGGER IF EXISTS risk_table_immutable ON risk_table")
+        op.execute("DROP FUNCTION IF EXISTS risk_table_immutable()")
     with op.batch_alter_table("job", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_job_status"))
         batch_op.drop_index(batch_op.f("ix_job_media_id"))

@@ -1,15 +1,23 @@
-"""Web fixtures: a migrated template SQLite file copied per test (with one user and API token per role),
+"""Web fixtures: a migrated template database copied per test (with one user and API token per role),
 the app on it with the tiny model, clients logged in as a role, a real uvicorn server on loopback,
-synthetic images."""
+synthetic images.
+
+The template is a SQLite file copied into each test's data dir; with ``GROUNDRISK_TEST_DATABASE=postgresql``
+it is a PostgreSQL database (on the session's server, ``tests.pg_server``) and each test gets
+``CREATE DATABASE ... TEMPLATE`` of it."""
 
 from __future__ import annotations
 
 import io
+import itertools
+import os
 import re
 import shutil
 import socket
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -17,12 +25,16 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
+from sqlalchemy import Connection
+from sqlalchemy.engine import make_url
 
 from app.config import Settings
-from app.db import upgrade
+from app.db import make_engine, make_session_factory, upgrade
 from app.main import create_app
+from tests.pg_server import Databases
 
 DB_NAME = "groundrisk.sqlite3"
+POSTGRES = os.environ.get("GROUNDRISK_TEST_DATABASE", "sqlite") == "postgresql"
 
 
 ROLES = ("admin", "analyst", "annotator", "regulator")
@@ -31,20 +43,38 @@ PASSWORDS = {role: f"{role}-password-1" for role in ROLES}
 TOKENS: dict[str, str] = {}
 
 
+class TemplateDB:
+    """The migrated template database; :meth:`copy` gives one test its own copy."""
+
+    def __init__(self, url: str, postgres: Databases | None = None):
+        self.url, self.postgres = url, postgres
+        self.copies = itertools.count()
+
+    def copy(self, data_dir: Path) -> str | None:
+        """A copy for ``data_dir``'s installation; returns its URL (None: the default SQLite file there)."""
+        if self.postgres is None:
+            shutil.copy(make_url(self.url).database, data_dir / DB_NAME)
+            return None
+        return self.postgres.create(f"test_{next(self.copies)}", template=make_url(self.url).database)
+
+
 @pytest.fixture(scope="session")
-def template_db(tmp_path_factory) -> Path:
-    from app.db import make_engine, make_session_factory
+def template_db(request, tmp_path_factory) -> TemplateDB:
     from app.services import accounts
 
-    path = tmp_path_factory.mktemp("template") / DB_NAME
-    upgrade(f"sqlite:///{path}")
-    engine = make_engine(f"sqlite:///{path}")
+    if POSTGRES:
+        postgres = request.getfixturevalue("postgres")
+        template = TemplateDB(postgres.create("template"), postgres)
+    else:
+        template = TemplateDB(f"sqlite:///{tmp_path_factory.mktemp('template') / DB_NAME}")
+    upgrade(template.url)
+    engine = make_engine(template.url)
     with make_session_factory(engine)() as session:
         for role in ROLES:
             user = accounts.create_user(session, username=role, role=role, password=PASSWORDS[role], actor="tests")
             TOKENS[role] = accounts.create_token(session, user=user, name="tests", actor="tests")
     engine.dispose()
-    return path
+    return template
 
 
 def bearer(role: str) -> dict[str, str]:
@@ -62,11 +92,21 @@ def login(client, role: str = "analyst"):
     return client
 
 
-def make_settings(data_dir: Path, template_db: Path, model: Path | None) -> Settings:
+@contextmanager
+def connect(settings: Settings) -> Iterator[Connection]:
+    """A connection to the database of ``settings`` (either backend) past the app, e.g. to try its triggers."""
+    engine = make_engine(settings.database_url)
+    try:
+        with engine.connect() as conn:
+            yield conn
+    finally:
+        engine.dispose()
+
+
+def make_settings(data_dir: Path, template_db: TemplateDB, model: Path | None) -> Settings:
     data_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copy(template_db, data_dir / DB_NAME)
-    return Settings.from_env(env={}, data_dir=data_dir, model=model, threads=1, max_upload_bytes=8_000_000,
-                             max_pixels=40_000_000)
+    return Settings.from_env(env={}, data_dir=data_dir, database_url=template_db.copy(data_dir), model=model,
+                             threads=1, max_upload_bytes=8_000_000, max_pixels=40_000_000)
 
 
 @pytest.fixture

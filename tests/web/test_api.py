@@ -1,4 +1,5 @@
-"""JSON API against a real SQLite file: flights, uploads, background prediction, layers, risk tables."""
+"""JSON API against a real database (SQLite, or PostgreSQL): flights, uploads, background prediction, layers,
+risk tables."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from PIL import Image
 
 from app.risk.tables import default_table
 from app.storage import Storage
-from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.conftest import connect, encode, synthetic_rgb, wait_job
 
 
 def new_flight(client, name="Test flight") -> int:
@@ -178,15 +179,15 @@ def test_table_versions_default_export_import(client):
 
 
 def test_table_versions_are_immutable_in_the_database(client):
-    import sqlite3
-
     import pytest
+    from sqlalchemy import text
+    from sqlalchemy.exc import IntegrityError
 
-    db = client.app.state.groundrisk.settings.database_url.removeprefix("sqlite:///")
-    with sqlite3.connect(db) as conn:
-        assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        with pytest.raises(sqlite3.IntegrityError, match="immutable"):
-            conn.execute("UPDATE risk_table SET levels = '[]'")
+    with connect(client.app.state.groundrisk.settings) as conn:
+        if conn.dialect.name == "sqlite":
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        with pytest.raises(IntegrityError, match="immutable"):
+            conn.execute(text("UPDATE risk_table SET levels = '[]'"))
 
 
 def test_gallery_sort_and_filter(client):

@@ -4,15 +4,16 @@ API tokens, the append-only audit trail, inference rate limits and security head
 from __future__ import annotations
 
 import re
-import sqlite3
 
 import pytest
 from fastapi.routing import iter_route_contexts
 from fastapi.testclient import TestClient
+from sqlalchemy import text
+from sqlalchemy.exc import IntegrityError
 
 from app import policy
 from app.main import create_app
-from tests.web.conftest import PASSWORDS, ROLES, bearer, encode, login, synthetic_rgb
+from tests.web.conftest import PASSWORDS, ROLES, bearer, connect, encode, login, synthetic_rgb
 
 SAMPLE_PARAMS = {"layer": "risk", "kind": "classes"}
 
@@ -104,9 +105,8 @@ def test_tokens_users_and_disabled_login(app_client):
     secret = created.json()["token"]
     assert app_client.get("/api/me", headers={"Authorization": f"Bearer {secret}"}).json()["role"] == "regulator"
     assert app_client.get("/api/me", headers={"Authorization": "Bearer grk_wrong"}).status_code == 401
-    db = app_client.app.state.groundrisk.settings.database_url.removeprefix("sqlite:///")
-    with sqlite3.connect(db) as conn:
-        assert secret not in str(conn.execute("SELECT * FROM api_tokens").fetchall())
+    with connect(app_client.app.state.groundrisk.settings) as conn:
+        assert secret not in str(conn.execute(text("SELECT * FROM api_tokens")).all())
     r = app_client.post("/api/users", json={"username": "bob", "role": "annotator", "password": "long-enough"},
                         headers=bearer("admin"))
     assert r.status_code == 201 and r.json()["role"] == "annotator"
@@ -132,11 +132,9 @@ def test_audit_trail_records_changes_and_is_append_only(client):
     assert client.delete("/api/audit", headers=bearer("admin")).status_code == 405
     page = client.get("/audit", headers={**bearer("admin"), "accept": "text/html"})
     assert page.status_code == 200 and "risk_table.set_default" in page.text
-    db = client.app.state.groundrisk.settings.database_url.removeprefix("sqlite:///")
-    with sqlite3.connect(db) as conn:
-        for sql in ("UPDATE audit_events SET actor = 'x'", "DELETE FROM audit_events"):
-            with pytest.raises(sqlite3.IntegrityError, match="append-only"):
-                conn.execute(sql)
+    for sql in ("UPDATE audit_events SET actor = 'x'", "DELETE FROM audit_events"):
+        with connect(client.app.state.groundrisk.settings) as conn, pytest.raises(IntegrityError, match="append-only"):
+            conn.execute(text(sql))
 
 
 def test_inference_rate_limit_is_per_user(settings):

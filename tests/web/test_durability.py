@@ -5,22 +5,22 @@ from __future__ import annotations
 
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import httpx
+from sqlalchemy import text
 
-from tests.web.conftest import bearer, encode, free_port, synthetic_rgb, wait_job
+from tests.web.conftest import bearer, connect, encode, free_port, synthetic_rgb, wait_job
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _serve(settings, port: int, log: Path) -> subprocess.Popen:
     env = {**os.environ, "GROUNDRISK_DATA_DIR": str(settings.data_dir), "GROUNDRISK_MODEL": str(settings.model),
-           "GROUNDRISK_THREADS": "1"}
+           "GROUNDRISK_DATABASE_URL": settings.database_url, "GROUNDRISK_THREADS": "1"}
     with log.open("ab") as err:  # the child keeps its own copy of the descriptor
         proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)], cwd=ROOT,
                                 env=env, stdout=subprocess.DEVNULL, stderr=err)
@@ -55,9 +55,8 @@ def test_sigkill_mid_job_then_restart_recovers(settings, tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
 
-    db = sqlite3.connect(settings.data_dir / "groundrisk.sqlite3")
-    assert db.execute("select status from job where id = ?", (job_id,)).fetchone() == ("running",)
-    db.close()
+    with connect(settings) as db:
+        assert db.scalar(text("select status from job where id = :id"), {"id": job_id}) == "running"
 
     proc = _serve(settings, port, log)
     try:
@@ -72,11 +71,10 @@ def test_sigkill_mid_job_then_restart_recovers(settings, tmp_path):
 
     files = [p for p in (settings.data_dir / "files").rglob("*") if p.is_file()]
     assert not [p for p in files if p.name.endswith(".tmp")]
-    db = sqlite3.connect(settings.data_dir / "groundrisk.sqlite3")
-    refs = {r[0] for r in db.execute("select sha256 from media")}
-    refs |= {r for row in db.execute("select mask_sha256, confidence_sha256 from prediction") for r in row if r}
-    half = db.execute("select count(*) from prediction where status = 'done' and mask_sha256 is null").fetchone()[0]
-    assert half == 0
-    db.close()
+    with connect(settings) as db:
+        refs = set(db.scalars(text("select sha256 from media")))
+        refs |= {r for row in db.execute(text("select mask_sha256, confidence_sha256 from prediction")) for r in row
+                 if r}
+        assert db.scalar(text("select count(*) from prediction where status = 'done' and mask_sha256 is null")) == 0
     for p in files:
         assert p.name.split(".")[0].split("_")[0] in refs, f"orphan file {p}"

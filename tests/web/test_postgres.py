@@ -1,0 +1,153 @@
+"""PostgreSQL as the database, on a real server (``tests.pg_server``): the same Alembic migrations go up to
+every head and back to base and match the ORM tables, the audit trail and risk-table versions are guarded by
+triggers, concurrent workers never claim the same job (checked on SQLite too), and an upload goes through
+prediction via the app; the CLI migrates and creates users there, and ``backup`` points to pg_dump.
+
+Skipped without PostgreSQL's server binaries on a developer machine; in CI (``CI`` set) they are required.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import threading
+
+import pytest
+from alembic import command
+from alembic.autogenerate import compare_metadata
+from alembic.config import Config
+from alembic.migration import MigrationContext
+from fastapi.testclient import TestClient
+from sqlalchemy import inspect, select, text
+from sqlalchemy.exc import IntegrityError
+
+from app import models
+from app.cli import main
+from app.config import Settings
+from app.db import MIGRATIONS_DIR, Base, make_engine, make_session_factory, upgrade
+from app.main import create_app
+from app.services import accounts, jobs
+from tests.web.conftest import encode, synthetic_rgb, wait_job
+
+NAMES = itertools.count()
+TRIGGER_FUNCTIONS = {"audit_events_append_only", "risk_table_immutable"}
+
+
+@pytest.fixture
+def pg_url(postgres) -> str:
+    """A new, empty database on the session's server."""
+    return postgres.create(f"pg_{next(NAMES)}")
+
+
+@pytest.fixture
+def engine(pg_url):
+    upgrade(pg_url)
+    engine = make_engine(pg_url)
+    yield engine
+    engine.dispose()
+
+
+def _functions(conn) -> set[str]:
+    return set(conn.scalars(text("SELECT proname FROM pg_proc JOIN pg_namespace n ON n.oid = pronamespace "
+                                 "WHERE nspname = 'public'")))
+
+
+def test_migrations_up_down_and_match_the_models(pg_url):
+    upgrade(pg_url)
+    upgrade(pg_url)  # already at every head: a no-op
+    engine = make_engine(pg_url)
+    try:
+        with engine.connect() as conn:
+            assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+            assert _functions(conn) == TRIGGER_FUNCTIONS
+        cfg = Config()
+        cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
+        cfg.attributes["engine"] = engine
+        command.downgrade(cfg, "base")
+        assert set(inspect(engine).get_table_names()) == {"alembic_version"}
+        with engine.connect() as conn:
+            assert _functions(conn) == set()
+    finally:
+        engine.dispose()
+    upgrade(pg_url)  # and up again from base
+
+
+def test_audit_trail_is_append_only_and_table_versions_immutable(engine):
+    with make_session_factory(engine)() as session:
+        accounts.create_user(session, username="ann", role="admin", password="long-enough-1", actor="tests")
+    for sql in ("UPDATE audit_events SET actor = 'x'", "DELETE FROM audit_events", "TRUNCATE audit_events"):
+        with engine.connect() as conn, pytest.raises(IntegrityError, match="append-only"):
+            conn.execute(text(sql))
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO risk_table (name, version, note, levels, author, created_at, is_default) "
+                          "VALUES ('t', 1, '', '[]', 'tests', now(), false)"))
+        conn.execute(text("UPDATE risk_table SET is_default = true"))  # the one column that may change
+    with engine.connect() as conn, pytest.raises(IntegrityError, match="immutable"):
+        conn.execute(text("UPDATE risk_table SET levels = '[1]'"))
+    with engine.connect() as conn:
+        assert conn.scalar(text("SELECT count(*) FROM audit_events")) == 1
+
+
+@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path):
+    url = request.getfixturevalue("pg_url") if backend == "postgresql" else f"sqlite:///{tmp_path / 'q.sqlite3'}"
+    upgrade(url)
+    engine = make_engine(url)
+    factory = make_session_factory(engine)
+    with factory() as session:
+        flight = models.Flight(name="queue")
+        media = models.Media(flight=flight, filename="a.png", mime="image/png", width=1, height=1, size_bytes=1,
+                             sha256="0" * 64)
+        for _ in range(40):
+            prediction = models.Prediction(media=media)
+            session.add(models.Job(media=media, prediction=prediction))
+        session.commit()
+    claimed: list[list[int]] = [[] for _ in range(4)]
+    start = threading.Barrier(len(claimed))
+
+    def work(mine: list[int]) -> None:
+        with factory() as session:
+            start.wait()
+            while (job := jobs.claim_next(session)) is not None:
+                mine.append(job.id)
+
+    threads = [threading.Thread(target=work, args=(mine,)) for mine in claimed]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    everything = [i for mine in claimed for i in mine]
+    assert sorted(everything) == sorted(set(everything)) and len(everything) == 40
+    with factory() as session:
+        assert set(session.scalars(select(models.Job.status))) == {"running"}
+        assert set(session.scalars(select(models.Prediction.status))) == {"running"}
+    engine.dispose()
+
+
+def test_upload_to_prediction_through_the_app(pg_url, tmp_path, tiny_model):
+    upgrade(pg_url)
+    engine = make_engine(pg_url)
+    with make_session_factory(engine)() as session:
+        user = accounts.create_user(session, username="pat", role="analyst", password="long-enough-1", actor="tests")
+        token = accounts.create_token(session, user=user, name="tests", actor="tests")
+    engine.dispose()
+    settings = Settings.from_env(env={}, data_dir=tmp_path / "data", database_url=pg_url, model=tiny_model, threads=1)
+    with TestClient(create_app(settings), headers={"Authorization": f"Bearer {token}"}) as c:
+        flight = c.post("/api/flights", json={"name": "on postgres", "altitude_m": 30}).json()["id"]
+        r = c.post(f"/api/flights/{flight}/media", files=[("files", ("a.jpg", encode(synthetic_rgb()), "image/jpeg"))])
+        (item,) = r.json()
+        assert wait_job(c.get, item["prediction"]["job"]["id"])["status"] == "done"
+        media = c.get(f"/api/media/{item['id']}").json()
+        assert media["prediction"]["status"] == "done" and abs(sum(media["prediction"]["class_shares"]) - 1) < 1e-6
+        layer = c.get(f"/api/media/{item['id']}/layers/risk.png")
+        assert layer.status_code == 200 and layer.content.startswith(b"\x89PNG")
+        assert [m["id"] for m in c.get(f"/api/flights/{flight}/media").json()] == [item["id"]]
+
+
+def test_cli_on_postgres(pg_url, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", pg_url)
+    assert main(["db", "upgrade", "--data-dir", str(tmp_path)]) == 0
+    monkeypatch.setattr("sys.stdin", io.StringIO("a-long-password\n"))
+    assert main(["user", "create", "root", "--role", "admin", "--data-dir", str(tmp_path)]) == 0
+    assert main(["backup", "--out", str(tmp_path / "b.tar.gz"), "--data-dir", str(tmp_path)]) == 2
+    assert "pg_dump" in capsys.readouterr().err and not (tmp_path / "b.tar.gz").exists()
