@@ -39,7 +39,8 @@ class Flight(Base):
 
 
 class Media(Base):
-    """One uploaded image (``kind`` leaves room for video); its file is ``images/<sha256>``."""
+    """One uploaded image or video (``kind``), or a video frame opened for correction (kind ``frame``,
+    app.services.frames); its file is ``images/<sha256>`` (a video's ``video/<sha256>``)."""
 
     __tablename__ = "media"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -56,7 +57,8 @@ class Media(Base):
     camera: Mapped[str | None] = mapped_column(String(200))
     focal_length_mm: Mapped[float | None] = mapped_column(Float)
     taken_at: Mapped[str | None] = mapped_column(String(32))
-    video: Mapped[dict | None] = mapped_column(JSON)  # kind 'video': codec, fps, frame_count, duration_s (0004)
+    video: Mapped[dict | None] = mapped_column(JSON)  # kind 'video': codec, fps, frame_count, duration_s (0004);
+    # kind 'frame': video_media_id, prediction_id (the run), position, index, t_s of the frame
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     flight: Mapped[Flight] = relationship(back_populates="media")
     predictions: Mapped[list[Prediction]] = relationship(back_populates="media", order_by="Prediction.id")

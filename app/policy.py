@@ -95,6 +95,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/frames/{frame_id}/image"): EVERYONE,
     ("GET", "/api/frames/{frame_id}/layers/{layer}.png"): EVERYONE,
     ("GET", "/api/frames/{frame_id}/data/{kind}.png"): EVERYONE,
+    ("POST", "/api/frames/{frame_id}/correction"): LABELLERS,  # the frame as a media for the mask editor
 }
 
 RATE_LIMITED: set[tuple[str, str]] = {

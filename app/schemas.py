@@ -91,7 +91,8 @@ class MediaPublic(_Out):
     camera: str | None
     focal_length_mm: float | None
     taken_at: str | None
-    video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s
+    video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s; 'frame': which
+    # frame (video_media_id, video_filename, prediction_id, frame_id, position, index, t_s; app.services.frames)
     created_at: datetime
     prediction: PredictionPublic | None = None
     risk: RiskSummary | None = None

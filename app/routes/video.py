@@ -1,5 +1,6 @@
 """Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; frame
-layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); cancel a video job."""
+layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); a frame opened for correction
+(an image-like media the editor and label endpoints work on); cancel a video job."""
 
 from __future__ import annotations
 
@@ -10,10 +11,10 @@ from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import FileResponse
 from pydantic import ValidationError
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep
 from app.routes.media import IMMUTABLE, Size, _png
-from app.schemas import FramePublic, JobPublic, VideoOptions, VideoRunPublic
-from app.services import layers, media, risk_tables, video
+from app.schemas import FramePublic, JobPublic, MediaPublic, VideoOptions, VideoRunPublic
+from app.services import frames, layers, media, risk_tables, video
 from app.services.errors import Conflict, Invalid
 
 router = APIRouter(tags=["video"])
@@ -61,11 +62,12 @@ def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
 @router.get("/api/media/{media_id}/timeline.json")
 def timeline(media_id: int, session: SessionDep) -> dict:
     """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
-    and remembered level shares, the run summary and the output URLs (null until the run is done)."""
+    and remembered level shares, the run summary, the output URLs (null until the run is done) and the frames
+    opened for correction (``corrections``: position, media id, newest label version and state)."""
     row = video.get_video(session, media_id)
     table = risk_tables.default(session)
     out = {"media": media.public(row, table).model_dump(mode="json"),
-           "run": None, "frames": [], "summary": None, "files": None}
+           "run": None, "frames": [], "summary": None, "files": None, "corrections": []}
     found = video.latest_run(session, row)
     if found is None:
         return out
@@ -75,6 +77,7 @@ def timeline(media_id: int, session: SessionDep) -> dict:
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
     out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in video.frames(session, pred.id)]
     out["summary"] = run.summary
+    out["corrections"] = frames.corrections(session, pred.id)
     if pred.status == "done":
         out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video.OUTPUTS}
     return out
@@ -111,6 +114,15 @@ def shares_json(media_id: int, session: SessionDep, state: StateDep) -> FileResp
 @router.get("/api/frames/{frame_id}", response_model=FramePublic)
 def get_frame(frame_id: int, session: SessionDep) -> FramePublic:
     return FramePublic.model_validate(video.get_frame(session, frame_id))
+
+
+@router.post("/api/frames/{frame_id}/correction", response_model=MediaPublic,
+             responses={409: {"description": "the frame's analysis is still going"}})
+def correct_frame(frame_id: int, session: SessionDep, state: StateDep, user: CurrentUser) -> MediaPublic:
+    """The frame as an image-like media (kind ``frame``, made on the first call): open ``/media/{id}`` for the
+    mask editor; its labels are saved, submitted, reviewed and exported with the image endpoints."""
+    row = frames.open_for_correction(session, state.storage, video.get_frame(session, frame_id), actor=user.username)
+    return media.public(row, risk_tables.default(session))
 
 
 @router.get("/api/frames/{frame_id}/image", response_class=FileResponse)

@@ -1,4 +1,4 @@
-"""Flights: create, list (with media and status counts), load."""
+"""Flights: create, list (with counts of uploaded media and their statuses), load."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from app import models
 from app.schemas import FlightCreate, FlightPublic
 from app.services import audit
 from app.services.errors import NotFound
+from app.services.media import LISTED
 
 
 def create(session: Session, data: FlightCreate, *, actor: str = "system") -> models.Flight:
@@ -33,7 +34,7 @@ def _status_counts(session: Session) -> dict[int, dict[str, int]]:
     rows = session.execute(
         select(models.Media.flight_id, models.Prediction.status, func.count())
         .join(models.Prediction, models.Prediction.media_id == models.Media.id)
-        .where(models.Prediction.id.in_(latest))
+        .where(models.Prediction.id.in_(latest), LISTED)
         .group_by(models.Media.flight_id, models.Prediction.status)
     )
     out: dict[int, dict[str, int]] = {}
@@ -43,7 +44,8 @@ def _status_counts(session: Session) -> dict[int, dict[str, int]]:
 
 
 def public_list(session: Session) -> list[FlightPublic]:
-    counts = dict(session.execute(select(models.Media.flight_id, func.count()).group_by(models.Media.flight_id)).all())
+    counts = dict(session.execute(select(models.Media.flight_id, func.count()).where(LISTED)
+                                  .group_by(models.Media.flight_id)).all())
     statuses = _status_counts(session)
     flights = session.scalars(select(models.Flight).order_by(models.Flight.id.desc()))
     return [FlightPublic.model_validate(f).model_copy(update={"media_count": counts.get(f.id, 0),

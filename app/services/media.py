@@ -1,4 +1,7 @@
-"""Media views: one media with its latest prediction, job and risk summary; a flight's gallery list."""
+"""Media views: one media with its latest prediction, job and risk summary; a flight's gallery list.
+
+Media of kind ``frame`` (a video frame opened for correction, app.services.frames) are not uploads: the
+gallery, prev/next and flight counts list only :data:`LISTED` media."""
 
 from __future__ import annotations
 
@@ -13,6 +16,9 @@ from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
 from app.services.errors import NotFound
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status"]
+FRAME_KIND = "frame"
+LISTED = models.Media.kind != FRAME_KIND
+"""The media a flight lists: its uploads (images and videos), not the frames opened for correction."""
 
 
 def get(session: Session, media_id: int) -> models.Media:
@@ -50,8 +56,10 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
 
 
 def neighbours(session: Session, media: models.Media) -> tuple[int | None, int | None]:
-    """Previous and next media ids in the same flight (upload order)."""
-    ids = list(session.scalars(select(models.Media.id).where(models.Media.flight_id == media.flight_id)
+    """Previous and next media ids in the same flight (upload order); none for a video frame."""
+    if media.kind == FRAME_KIND:
+        return None, None
+    ids = list(session.scalars(select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED)
                                .order_by(models.Media.id)))
     i = ids.index(media.id)
     return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
@@ -73,7 +81,7 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
     """A flight's media, filtered by prediction status / max level present / newest label's review state
     (``label_status``: draft, submitted, accepted, rejected, or 'none'), sorted by ``sort``."""
     rows = session.scalars(
-        select(models.Media).where(models.Media.flight_id == flight.id).order_by(models.Media.id)
+        select(models.Media).where(models.Media.flight_id == flight.id, LISTED).order_by(models.Media.id)
         .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
     )
     items = [public(m, table) for m in rows]

@@ -27,7 +27,7 @@ from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import layers, risk_tables, zones
 from app.services.errors import Invalid
-from app.services.media import risk_summary
+from app.services.media import FRAME_KIND, risk_summary
 from app.storage import Storage
 
 REPORT_FORMAT = 1
@@ -181,7 +181,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default)."""
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
-    chosen = list(flight.media)
+    chosen = [m for m in flight.media if m.kind != FRAME_KIND]  # uploads; corrected frames below
     if media_ids:
         known = {m.id for m in chosen}
         missing = [i for i in media_ids if i not in known]
@@ -225,11 +225,14 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         items.append(item)
     ids = [m.id for m in chosen]
     used = list(used_models.values())
-    reviews, corrections = reviews_for(session, ids), corrections_for(session, ids)
-    names = {m.id: m.filename for m in chosen}
+    # corrected frames of the chosen videos are reviewed and corrected like images
+    frames = [m for m in flight.media if m.kind == FRAME_KIND and m.video["video_media_id"] in ids]
+    labelled = ids + [m.id for m in frames]
+    reviews, corrections = reviews_for(session, labelled), corrections_for(session, labelled)
+    names = {m.id: m.filename for m in (*chosen, *frames)}
     for r in (*reviews, *corrections):
         r.setdefault("filename", names.get(r.get("media_id")))
-    objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in ids}
+    objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in labelled}
     objects |= {("prediction", str(i)) for i in pred_ids} | {("job", str(i)) for i in job_ids}
     objects |= {("label", str(r["label_id"])) for r in corrections}
     audit = audit_for(session, objects)
@@ -266,8 +269,9 @@ def provenance_overview(session: Session) -> list[dict]:
     default = risk_tables.default(session)
     out = []
     for f in session.scalars(select(models.Flight).order_by(models.Flight.id.desc())):
-        ids = [m.id for m in f.media]
-        preds = [m.predictions[-1] for m in f.media if m.predictions]
+        uploads = [m for m in f.media if m.kind != FRAME_KIND]
+        ids = [m.id for m in uploads]
+        preds = [m.predictions[-1] for m in uploads if m.predictions]
         used: dict[str, dict] = {}
         for p in preds:
             if p.status == "done" and p.model_sha256:

@@ -1,6 +1,7 @@
 // Video timeline page: per-frame stacked risk-level shares as an SVG plot over time (click to jump), the
 // current frame with the image viewer's class/risk/confidence layers (zoom/pan, opacity, hover readout),
-// play/step, raw vs remembered risk, reprocess with other sampling/memory options, the annotated video.
+// play/step, raw vs remembered risk, reprocess with other sampling/memory options, the annotated video;
+// "Correct this frame" ('e') opens the current frame in the viewer's mask editor; ?t=SECONDS starts there.
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { pct, rgb, tableLabel, taxonomy } from "./format.js";
@@ -25,7 +26,7 @@ const PLOT_H = 160;
 const SVG = "http://www.w3.org/2000/svg";
 const vp = new Viewport(W, H);
 const state = { tl: null, frames: [], pos: -1, mode: "raw", tables: [], table: null, shown: {}, grids: {},
-  playing: false, pollTimer: 0 };
+  playing: false, pollTimer: 0, startT: new URLSearchParams(location.search).get("t") };
 
 const svg = (tag, attrs = {}) => {
   const node = document.createElementNS(SVG, tag);
@@ -91,8 +92,10 @@ async function showFrame(pos, { grids = true } = {}) {
     img.hidden = !state.shown[layer];
     if (state.shown[layer]) loads.push(swap(img, layerUrl(f, layer, size)));
   }
+  const fix = correction(state.pos);
   byId("frame-label").textContent = `frame ${state.pos + 1}/${state.frames.length} · video frame ${f.index}`
-    + ` · t = ${f.t_s.toFixed(2)} s`;
+    + ` · t = ${f.t_s.toFixed(2)} s`
+    + (fix && fix.label_version ? ` · correction v${fix.label_version} ${fix.label_status}` : "");
   renderShares();
   drawCursor();
   await Promise.all(loads);
@@ -232,7 +235,9 @@ async function loadTimeline() {
   renderOutputs();
   drawPlot();
   if (state.frames.length && (state.pos < 0 || !samePrediction || state.pos >= state.frames.length)) {
-    await showFrame(0);
+    const start = state.startT === null ? 0 : nearestFrame(state.frames, Number(state.startT));
+    state.startT = null;
+    await showFrame(start);
   } else if (state.frames.length !== before) {
     renderShares();
   }
@@ -275,6 +280,25 @@ function fillForm(run) {
   byId("opt-end").value = run.end_s ?? "";
   byId("opt-window").value = run.window;
   byId("opt-decay").value = run.decay;
+}
+
+// ---- correction of the current frame (the viewer's mask editor on the frame as a media) ---------------------
+function correction(pos) {
+  return ((state.tl && state.tl.corrections) || []).find((c) => c.position === pos);
+}
+
+async function correctFrame() {
+  const f = current();
+  if (!f) return;
+  stop();
+  byId("correct-error").textContent = "";
+  try {
+    const known = correction(state.pos);
+    const mediaId = known ? known.media_id : (await api(`/api/frames/${f.id}/correction`, { method: "POST" })).id;
+    location.assign(`/media/${mediaId}#edit`);
+  } catch (err) {
+    byId("correct-error").textContent = err.message;
+  }
 }
 
 // ---- play / step / mode -------------------------------------------------------------------------------------
@@ -321,6 +345,7 @@ function setShown(layer, on) {
 byId("play").addEventListener("click", () => (state.playing ? stop() : play()));
 byId("step-back").addEventListener("click", () => step(-1));
 byId("step-forward").addEventListener("click", () => step(1));
+byId("correct-frame").addEventListener("click", correctFrame);
 for (const input of document.querySelectorAll("input[name=risk-mode]")) {
   input.addEventListener("change", () => setMode(input.value));
 }
@@ -340,6 +365,7 @@ document.addEventListener("keydown", (e) => {
   else if (key === "arrowright") step(1);
   else if (key === " ") (state.playing ? stop() : play());
   else if (key === "m") setMode(state.mode === "raw" ? "remembered" : "raw");
+  else if (key === "e") correctFrame();
   else if (key === "0") fit();
   else return;
   e.preventDefault();

@@ -1,6 +1,7 @@
 // Mask correction editor of the viewer ('e'): brush, eraser, polygon, flood fill and superpixel wand over a
 // label map, per-stroke undo/redo, save as a new label version (409 -> merge onto the newer one), submit
-// and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans).
+// and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans). A video frame
+// opened from its timeline is a media like an image (kind "frame"); "#edit" in the URL starts editing.
 import { api, ApiError } from "../api.js";
 import { el } from "../dom.js";
 import { pct, rgb, taxonomy } from "../format.js";
@@ -96,8 +97,8 @@ async function loadLabels() {
 }
 
 async function load() {
-  const viewer = window.groundriskViewer;
   while (!(app.dataset.ready === "true")) await new Promise((r) => setTimeout(r, 50));
+  const viewer = window.groundriskViewer; // set by viewer.js, which may run after this module
   const pred = viewer.state.media.prediction;
   const t0 = performance.now();
   message("loading the full-resolution prediction…");
@@ -381,4 +382,5 @@ canvas.style.opacity = byId("edit-opacity").value / 100;
 buildPicker();
 refreshUi();
 loadLabels().catch(() => {});
+if (location.hash === "#edit") toggle(); // opened to correct (a video frame from its timeline)
 window.groundriskEditor = { ed, toggle, save, undo, redo, strokeTo, commit, setTool, setClass };

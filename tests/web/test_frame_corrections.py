@@ -1,0 +1,164 @@
+"""Correcting video frames (issue 8): a sampled frame of a processed video is opened as a media of kind
+``frame`` and then corrected, saved over its parent (409 on a stale one), submitted, reviewed and exported
+with the image endpoints; its export names carry the video's media id, the frame index and the time. In a
+real browser: the timeline's "Correct this frame" opens the frame in the mask editor, a stroke is saved."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from app.risk.render import encode_png
+from tests.web.conftest import bearer, wait_job
+from tests.web.test_browser import browser, shot  # noqa: F401  (the module-scoped fixture)
+from tests.web.test_labels_api import api, as_  # noqa: F401  (the fixture)
+from tests.web.test_labels_browser import LABELS_SHA, _context, _drag, _hash
+from tests.web.test_video_api import make_video
+
+
+def processed_video(get, post, tmp_path) -> tuple[int, int, list[dict]]:
+    """(flight id, video media id, frames) of a synthetic 3 s clip analysed at 4 frames/s."""
+    clip = make_video(tmp_path / "moving.mp4").read_bytes()
+    flight = post("/api/flights", json={"name": "frames"}).json()["id"]
+    (item,) = post(f"/api/flights/{flight}/media", files=[("files", ("moving.mp4", clip, "video/mp4"))],
+                   data={"video": json.dumps({"rate_fps": 4, "window": 3})}).json()
+    assert wait_job(get, item["prediction"]["job"]["id"], timeout=120)["status"] == "done"
+    return flight, item["id"], get(f"/api/media/{item['id']}/frames").json()
+
+
+def ids_of(png: bytes) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F811
+    get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
+    post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
+    flight, video_id, frames = processed_video(get, post, tmp_path)
+    frame = frames[3]
+    assert (frame["index"], frame["t_s"]) == (6, 0.75)
+
+    assert api.post(f"/api/frames/{frame['id']}/correction", **as_("regulator")).status_code == 403
+    r = api.post(f"/api/frames/{frame['id']}/correction", **as_("annotator"))
+    assert r.status_code == 200, r.text
+    fm = r.json()
+    assert (fm["kind"], fm["flight_id"], fm["width"], fm["height"], fm["mime"]) == ("frame", flight, 160, 120,
+                                                                                     "image/jpeg")
+    assert fm["filename"] == f"moving_media{video_id}_frame000006_t0000.750s.jpg"
+    assert fm["video"] == {"video_media_id": video_id, "video_filename": "moving.mp4", "frame_id": frame["id"],
+                                "prediction_id": frame["prediction_id"], "position": 3, "index": 6, "t_s": 0.75}
+    pred = fm["prediction"]
+    assert pred["status"] == "done" and pred["model_name"] and fm["risk"]["max_level"] is not None
+    again = api.post(f"/api/frames/{frame['id']}/correction", **as_("analyst")).json()
+    assert again["id"] == fm["id"] and again["prediction"]["id"] == pred["id"]  # one media per frame
+
+    # the frame media is no upload: the gallery and the flight's count list the video only
+    assert [m["id"] for m in get(f"/api/flights/{flight}/media").json()] == [video_id]
+    assert get(f"/api/flights/{flight}").json()["media_count"] == 1
+    # the image endpoints serve the frame: its prediction is the frame's mask, its image the frame's JPEG
+    predicted = ids_of(get(f"/api/media/{fm['id']}/data/classes.png").content)
+    assert np.array_equal(predicted, ids_of(get(f"/api/frames/{frame['id']}/data/classes.png").content))
+    assert get(f"/api/media/{fm['id']}/image").content == get(f"/api/frames/{frame['id']}/image").content
+    assert get(f"/api/media/{fm['id']}/superpixels.png").status_code == 200
+    page = api.get(f"/media/{fm['id']}", headers={"accept": "text/html"} | bearer("annotator")).text
+    assert "t = 0.75 s" in page and f'href="/media/{video_id}?t=0.75"' in page and 'id="edit-toggle"' in page
+
+    # versions with lineage and the 409 of a stale parent, as for an image
+    ids = predicted.copy()
+    ids[20:60, 30:90] = 15
+    save = lambda mask, parent, role: api.post(  # noqa: E731
+        f"/api/media/{fm['id']}/labels", data={"parent": parent},
+        files={"mask": ("mask.png", encode_png(mask), "image/png")}, **as_(role))
+    r = save(ids, f"prediction:{pred['id']}", "annotator")
+    assert r.status_code == 201, r.text
+    v1 = r.json()
+    assert (v1["version"], v1["prediction_id"], v1["author"]) == (1, pred["id"], "annotator")
+    assert v1["changed_share"] == pytest.approx(np.count_nonzero(ids != predicted) / ids.size)
+    stale = save(ids, f"prediction:{pred['id']}", "analyst")
+    assert stale.status_code == 409 and stale.json()["latest"]["id"] == v1["id"]
+    ids[0:10, :] = 9
+    v2 = save(ids, f"label:{v1['id']}", "annotator").json()
+    assert v2["parent_label_id"] == v1["id"] and v2["version"] == 2
+
+    assert api.post(f"/api/labels/{v2['id']}/submit", **as_("annotator")).json()["status"] == "submitted"
+    assert api.post(f"/api/labels/{v2['id']}/review", json={"decision": "accept", "comment": "ok"},
+                    **as_("annotator")).status_code == 403  # annotators do not review
+    r = api.post(f"/api/labels/{v2['id']}/review", json={"decision": "accept", "comment": "frame ok"},
+                 **as_("analyst"))
+    assert r.status_code == 200 and r.json()["status"] == "accepted", r.text
+    tl = get(f"/api/media/{video_id}/timeline.json").json()
+    assert tl["corrections"] == [{"position": 3, "media_id": fm["id"], "label_version": 2,
+                                  "label_status": "accepted"}]
+
+    # the export holds the frame, named by media ids, frame index and time; deterministic
+    one = get(f"/api/exports/labels.zip?flight={flight}").content
+    assert api.get(f"/api/exports/labels.zip?flight={flight}", **as_("admin")).content == one
+    zf = zipfile.ZipFile(io.BytesIO(one))
+    stem = f"{fm['id']:06d}_moving_media{video_id}_frame000006_t0000.750s"
+    assert {f"images/{stem}.jpg", f"labels/{stem}.png"} <= set(zf.namelist())
+    assert np.array_equal(ids_of(zf.read(f"labels/{stem}.png")), ids)
+    assert zf.read(f"images/{stem}.jpg") == get(f"/api/frames/{frame['id']}/image").content
+    (item,) = json.loads(zf.read("manifest.json"))["items"]
+    assert (item["media_id"], item["label_id"], item["frame"]["t_s"], item["frame"]["index"]) == (fm["id"], v2["id"],
+                                                                                                   0.75, 6)
+    assert item["model"]["prediction_id"] == pred["id"]
+
+    # the flight's evidence report lists the video as its input and the frame's correction and review
+    report = get(f"/api/flights/{flight}/report.json").json()
+    assert [m["id"] for m in report["media"]] == [video_id]
+    assert {(c["media_id"], c["label_version"]) for c in report["corrections"]} == {(fm["id"], 1), (fm["id"], 2)}
+    assert [(r["media_id"], r["status"], r["filename"]) for r in report["reviews"]] == [
+        (fm["id"], "accepted", fm["filename"])]
+
+
+def test_correct_a_frame_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        _, video_id, frames = processed_video(http.get, http.post, tmp_path)
+    context, page, problems = _context(browser, live_server, "annotator")
+    page.goto(f"/media/{video_id}?t=1.0")  # the timeline starts at the frame nearest 1 s
+    page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
+    assert page.get_attribute("#timeline-app", "data-position") == "4"
+    page.focus("#viewport")
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function("() => document.getElementById('timeline-app').dataset.position === '5'")
+    frame = frames[5]
+    page.keyboard.press("e")  # "Correct this frame": the viewer's mask editor on the frame, editing
+    page.wait_for_selector("#viewer-app[data-editor-ready=true]", timeout=60_000)
+    assert page.url.endswith("#edit")
+    assert f"t = {frame['t_s']:.2f} s" in page.inner_text("#frame-info")
+    back = page.get_attribute("#back-to-timeline", "href")
+    assert back == f"/media/{video_id}?t={frame['t_s']}"
+    media_id = int(page.get_attribute("#viewer-app", "data-media-id"))
+
+    page.keyboard.press("1")  # class 15 (person)
+    page.keyboard.press("5")
+    _drag(page, [(300, 300), (700, 420)])
+    assert int(page.get_attribute("#viewer-app", "data-edited")) > 0
+    expected = page.evaluate(LABELS_SHA)
+    shot(page, "frame_editor.png")
+    page.click("#save")
+    page.wait_for_selector("#editor-msg .ok:has-text('saved v1')")
+    page.click(".label-version .submit")
+    page.wait_for_selector(".label-version .badge.submitted")
+
+    page.click("#back-to-timeline")  # back at the same frame, which now shows its correction
+    page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
+    assert page.get_attribute("#timeline-app", "data-position") == "5"
+    assert "correction v1 submitted" in page.inner_text("#frame-label")
+    shot(page, "frame_timeline.png")
+    context.close()
+    assert not problems, problems
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as http:
+        media = http.get(f"/api/media/{media_id}").json()
+        (label,) = http.get(f"/api/media/{media_id}/labels").json()
+        ids = ids_of(http.get(f"/api/labels/{label['id']}.png").content)
+    assert (media["kind"], media["video"]["frame_id"]) == ("frame", frame["id"])
+    assert (label["author"], label["status"], label["prediction_id"]) == ("annotator", "submitted",
+                                                                          media["prediction"]["id"])
+    assert _hash(ids) == expected and np.count_nonzero(ids == 15) > 0
