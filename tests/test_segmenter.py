@@ -183,6 +183,18 @@ def test_upsample_argmax_equals_full_reference(shape, size):
     np.testing.assert_allclose(conf, ref_conf, atol=1e-5)
 
 
+def test_upsample_argmax_with_huge_logit_jumps():
+    # neighbouring cells whose winners differ by hundreds: the single-pass shift would underflow exp;
+    # the result must still be the exact softmax (the second pass against the true maximum)
+    rng = np.random.default_rng(1)
+    logits = rng.normal(0, 300, (5, 6, 7)).astype(np.float32)
+    ref_ids, ref_conf, gap = _reference_upsample(logits, 29, 23)
+    ids, conf = upsample_argmax(logits, 29, 23)
+    assert np.isfinite(conf).all()
+    assert (gap[ids != ref_ids] < 1e-2).all()
+    np.testing.assert_allclose(conf, ref_conf, atol=1e-4)  # float32 logits of magnitude ~1000 carry ~1e-4
+
+
 def test_upsample_argmax_single_channel():
     ids, conf = upsample_argmax(np.zeros((1, 2, 3), np.float32), 12, 8)
     assert (ids == 0).all()
