@@ -1,4 +1,4 @@
-"""The ``groundrisk`` command line: serve, db, user, token, backup, restore, predict, evaluate, report, train,
+"""The ``groundrisk`` command line: serve, worker, db, user, token, backup, restore, predict, evaluate, report, train,
 export, export-labels, retrain.
 
 Errors with an input file print one line naming the file, the other files are still processed, and
@@ -192,6 +192,14 @@ def cmd_serve(args) -> int:
     from app.main import run_server
 
     run_server(Settings.from_env(host=args.host, port=args.port, data_dir=args.data_dir))
+    return 0
+
+
+def cmd_worker(args) -> int:
+    from app.config import Settings
+    from app.tasks import run_worker
+
+    run_worker(Settings.from_env(data_dir=args.data_dir, worker_concurrency=args.concurrency))
     return 0
 
 
@@ -404,6 +412,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data-dir", help="where the database and files live (default $GROUNDRISK_DATA_DIR or ./data)")
     p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("worker", help="run background jobs for servers with GROUNDRISK_QUEUE=celery (a Celery worker)")
+    p.add_argument("--concurrency", type=int, help="jobs at once (default $GROUNDRISK_WORKER_CONCURRENCY or 1)")
+    p.add_argument("--data-dir", help="the server's data dir, shared (default $GROUNDRISK_DATA_DIR or ./data)")
+    p.set_defaults(func=cmd_worker)
 
     p = sub.add_parser("db", help="database maintenance")
     p.add_argument("action", choices=("upgrade",))

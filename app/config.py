@@ -29,7 +29,14 @@ SETTINGS_HELP = {
     "admin_password": "GROUNDRISK_ADMIN_PASSWORD: on first start with no users, create user 'admin' with this "
                       "password (default: none; the console says how to create one)",
     "max_video_seconds": "GROUNDRISK_MAX_VIDEO_SECONDS: longest accepted video in seconds (default 600)",
+    "queue": "GROUNDRISK_QUEUE: who runs background jobs: 'embedded' (a thread in the server, default) or 'celery' "
+             "(`groundrisk worker` processes fed through GROUNDRISK_BROKER_URL; see app/tasks.py)",
+    "broker_url": "GROUNDRISK_BROKER_URL: Celery broker of GROUNDRISK_QUEUE=celery (default redis://127.0.0.1:6379/0)",
+    "worker_concurrency": "GROUNDRISK_WORKER_CONCURRENCY: jobs one `groundrisk worker` runs at once (default 1)",
 }
+
+
+QUEUES = ("embedded", "celery")
 
 
 class SettingsError(ValueError):
@@ -52,6 +59,9 @@ class Settings:
     session_hours: int = 12
     admin_password: str = field(default="", repr=False)
     max_video_seconds: float = 600.0
+    queue: str = "embedded"
+    broker_url: str = "redis://127.0.0.1:6379/0"
+    worker_concurrency: int = 1
 
     @property
     def files_dir(self) -> Path:
@@ -81,7 +91,7 @@ def _coerce(name: str, value: object) -> object:
     """Turn an env string (or a CLI value) into the field's type, with a message naming the variable."""
     try:
         if name in ("port", "threads", "max_upload_bytes", "max_pixels", "max_request_bytes",
-                    "inference_rate_per_minute", "inference_burst", "session_hours"):
+                    "inference_rate_per_minute", "inference_burst", "session_hours", "worker_concurrency"):
             number = int(value)  # type: ignore[arg-type]
             if number < (0 if name == "port" else 1):
                 raise ValueError("must be positive")
@@ -91,6 +101,8 @@ def _coerce(name: str, value: object) -> object:
             if not seconds > 0:
                 raise ValueError("must be positive")
             return seconds
+        if name == "queue" and value not in QUEUES:
+            raise ValueError(f"must be one of {', '.join(QUEUES)}")
         if name in ("data_dir", "model"):
             return Path(value).expanduser()  # type: ignore[arg-type]
         return str(value)

@@ -1,4 +1,4 @@
-"""FastAPI dependencies: the app's state (settings, storage, worker, model), a session per request and the
+"""FastAPI dependencies: the app's state (settings, storage, job queue, model), a session per request and the
 current user (``CurrentUser``).
 
 Typed aliases keep route signatures short; missing rows are the services' NotFound (a JSON 404).
@@ -17,7 +17,7 @@ from app import models
 from app.config import Settings
 from app.services.predictions import ModelHandle
 from app.storage import Storage
-from app.worker import Worker
+from app.tasks import JobQueue
 
 
 @dataclass
@@ -28,7 +28,7 @@ class AppState:
     session_factory: sessionmaker[Session]
     storage: Storage
     model: ModelHandle
-    worker: Worker
+    worker: JobQueue  # app.tasks: the embedded Worker, or the sender of Celery messages
 
 
 def get_state(request: Request) -> AppState:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import time
 from pathlib import Path
 
 KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "video": "", "superpixels": ".png"}
@@ -51,12 +52,19 @@ class Storage:
     def read(self, kind: str, name: str, ext: str = "") -> bytes:
         return self.path(kind, name, ext).read_bytes()
 
-    def sweep_temp(self) -> int:
-        """Delete temp files a killed process left behind (``.*.tmp`` beside their target); returns the count."""
-        stale = list(self.root.rglob(".*.tmp")) if self.root.exists() else []
-        for p in stale:
-            p.unlink(missing_ok=True)
-        return len(stale)
+    def sweep_temp(self, older_than_s: float = 0.0) -> int:
+        """Delete temp files a killed process left behind (``.*.tmp`` beside their target) whose last write is at
+        least ``older_than_s`` ago (younger ones may belong to another live process); returns the count."""
+        cutoff = time.time() - older_than_s
+        stale = 0
+        for p in self.root.rglob(".*.tmp") if self.root.exists() else ():
+            try:
+                if p.stat().st_mtime <= cutoff:
+                    p.unlink()
+                    stale += 1
+            except FileNotFoundError:  # its writer just moved it into place
+                pass
+        return stale
 
     def files(self) -> list[Path]:
         """Every stored file (tests and maintenance)."""

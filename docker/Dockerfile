@@ -1,5 +1,8 @@
-# CPU image of the groundrisk server with the shipped model. Build from the repository root:
+# CPU image of the groundrisk server and job worker with the shipped model (runtime dependencies, PostgreSQL
+# and Redis clients included). Build from the repository root:
 #   docker build -f docker/Dockerfile -t groundrisk .
+#   docker run groundrisk             -> migrate, then serve on :8000
+#   docker run groundrisk worker      -> migrate, then run jobs (GROUNDRISK_QUEUE=celery; docker/compose.yaml)
 FROM python:3.11-slim
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libglib2.0-0 libpango-1.0-0 libpangoft2-1.0-0 fonts-dejavu-core \

@@ -265,6 +265,22 @@ def test_pipeline_synthetic_and_resume(synthetic_video, tiny_model, tmp_path):
     assert not (part / ".video-work").exists()
 
 
+def test_resume_joins_segments_encoded_with_different_delays(synthetic_video, tiny_model, tmp_path):
+    """A 2-frame first segment has no B-frames, the next one has: their joined timestamps still increase."""
+    seg = Segmenter.from_path(tiny_model, threads=1)
+    n = {"k": 0}
+
+    def cancel():
+        n["k"] += 1
+        return n["k"] > 2
+
+    s1 = process_video(synthetic_video, seg, default_table(), tmp_path, rate_fps=4.0, should_cancel=cancel)
+    assert s1["status"] == "cancelled" and s1["done"] == 2
+    s2 = process_video(synthetic_video, seg, default_table(), tmp_path, rate_fps=4.0, resume_from=2)
+    assert s2["status"] == "done" and s2["resumed_from"] == 2
+    assert _open_video(tmp_path / "annotated.mp4") == ("h264", "yuv420p", 16)
+
+
 def test_pipeline_time_range_without_memory(synthetic_video, tiny_model, tmp_path):
     seg = Segmenter.from_path(tiny_model, threads=1)
     summary = process_video(synthetic_video, seg, default_table(), tmp_path, rate_fps=None, start_s=1.0,

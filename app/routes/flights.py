@@ -62,6 +62,7 @@ def upload(flight_id: int, files: Annotated[list[UploadFile], File()], state: St
     if len(refused) == len(items):
         detail = "no file was stored: " + "; ".join(r.error for r in refused)
         return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]}, status_code=422)
-    state.worker.wake()
+    state.worker.wake(*(m.prediction.job.id for m in items if isinstance(m, MediaPublic) and m.prediction
+                        and m.prediction.job))
     response.status_code = 207 if refused else 200
     return items

@@ -19,5 +19,5 @@ def get_job(job_id: int, session: SessionDep) -> JobPublic:
 @router.post("/{job_id}/retry", response_model=JobPublic)
 def retry_job(job_id: int, session: SessionDep, state: StateDep, user: CurrentUser) -> JobPublic:
     job = JobPublic.model_validate(jobs.retry(session, job_id, actor=user.username))
-    state.worker.wake()
+    state.worker.wake(job.id)
     return job

@@ -158,7 +158,7 @@ def _concat(parts: list[Path], dest: Path, fps: float) -> None:
         if len(extra) == 1:
             with av.open(str(tmp), "w", format="mp4", options={"movflags": "+faststart"}) as out:
                 ostream = out.add_stream_from_template(inputs[0].streams.video[0])
-                offset_s = 0.0
+                offset_s, last_dts = 0.0, None
                 for c in inputs:
                     s = c.streams.video[0]
                     off = round(offset_s / s.time_base)
@@ -166,6 +166,11 @@ def _concat(parts: list[Path], dest: Path, fps: float) -> None:
                         if pkt.dts is None:
                             continue
                         pkt.pts, pkt.dts = pkt.pts + off, pkt.dts + off
+                        if last_dts is not None and pkt.dts <= last_dts:
+                            # a segment with B-frames starts decoding before its first frame is shown; after a
+                            # short one without (a resumed run's first part) that overlaps: decode just later
+                            pkt.dts = last_dts + 1
+                        last_dts = pkt.dts
                         pkt.stream = ostream
                         out.mux(pkt)
                     offset_s += s.frames / fps

@@ -1,0 +1,197 @@
+"""Where background jobs run: the embedded thread worker (``GROUNDRISK_QUEUE=embedded``, the default) or
+``groundrisk worker`` processes fed by Celery through a Redis broker (``GROUNDRISK_QUEUE=celery``).
+
+Both run :func:`app.worker.run_job`. The database row is the job's state and ``jobs.claim_next`` the only
+way to take a job, so a job never runs twice, however many workers there are. A Celery message only says
+"a job is ready" (it carries the new job's id, for the logs): the worker that takes it runs the oldest queued
+job, then the next, until none is left, like the embedded worker. So a message whose job was cancelled or
+taken by another worker costs nothing, and one message is enough for any number of queued jobs; the server
+sends one per new job so that idle workers start in parallel.
+
+Lost messages (a broker restarted, or down while a job was created: the job stays queued and the server logs
+it) are made good by the workers' sweep: at start, and every :data:`SWEEP_S` seconds while the broker queue is
+empty, a worker sends a message for every queued job.
+
+Recovery: a worker that starts while no other worker answers a ping does what the embedded worker does at
+start (:func:`app.worker.recover`: jobs left running are re-queued, pending cancels completed); while other
+workers are alive it leaves running jobs alone, since they may be theirs. A worker told to stop (SIGTERM)
+stops a running video before its next frame, puts it back in the queue and sends a message for it. Cancel is
+the database flag that ``video.run`` checks before each frame, whichever process runs it.
+
+Celery is imported only in this module's functions: a server with the embedded worker never imports it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+from typing import TYPE_CHECKING, Protocol
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from app import models
+from app.config import Settings
+from app.services.predictions import ModelHandle
+from app.storage import Storage
+from app.worker import Worker, recover, run_job
+
+if TYPE_CHECKING:
+    from celery import Celery
+
+log = logging.getLogger(__name__)
+
+QUEUE = "groundrisk"
+TASK = "groundrisk.job_ready"
+SWEEP_S = 60.0
+PING_TIMEOUT_S = 1.0
+TEMP_GRACE_S = 600.0
+"""With workers elsewhere, a start-up sweep deletes only temp files this old (younger ones may be in use)."""
+
+
+class JobQueue(Protocol):
+    """What the server holds as ``AppState.worker``: told when jobs are queued."""
+
+    def start(self) -> None: ...
+
+    def wake(self, *job_ids: int) -> None: ...
+
+    def stop(self, timeout: float = 30.0) -> None: ...
+
+
+def make_queue(settings: Settings, session_factory: sessionmaker[Session], storage: Storage,
+               model: ModelHandle) -> JobQueue:
+    """The server's job queue for ``settings.queue``."""
+    if settings.queue == "celery":
+        return CeleryQueue(settings.broker_url)
+    return Worker(session_factory, storage, model)
+
+
+def temp_grace_s(settings: Settings) -> float:
+    """How old a temp file must be for the server's start-up sweep to delete it."""
+    return TEMP_GRACE_S if settings.queue == "celery" else 0.0
+
+
+class CeleryQueue:
+    """The server's side of ``GROUNDRISK_QUEUE=celery``: sends "a job is ready" messages, runs nothing (and
+    recovers nothing at start: the workers may be running the jobs that are marked running)."""
+
+    def __init__(self, broker_url: str):
+        self.app = celery_app(broker_url)
+
+    def start(self) -> None:
+        pass
+
+    def wake(self, *job_ids: int) -> None:
+        for job_id in job_ids or (None,):
+            if not send(self.app, job_id):
+                break  # the broker is away: the others stay queued as well, for the sweep
+
+    def stop(self, timeout: float = 30.0) -> None:
+        self.app.close()
+
+
+def celery_app(broker_url: str) -> Celery:
+    from celery import Celery
+
+    app = Celery("groundrisk", broker=broker_url, set_as_current=False)
+    app.conf.update(task_default_queue=QUEUE, task_ignore_result=True, worker_prefetch_multiplier=1,
+                    broker_connection_retry_on_startup=True, worker_hijack_root_logger=True)
+    return app
+
+
+def send(app: Celery, job_id: int | None) -> bool:
+    """Send one "a job is ready" message; a broker that cannot be reached is logged (the job stays queued
+    and a worker's sweep sends it later), never raised to the request that queued the job."""
+    try:
+        app.send_task(TASK, args=[job_id], queue=QUEUE, retry=True,
+                      retry_policy={"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5})
+        return True
+    except Exception as exc:  # kombu's OperationalError and the socket errors under it
+        log.warning("job %s stays queued: the broker could not be reached (%s)", job_id, exc)
+        return False
+
+
+def queued_ids(session: Session) -> list[int]:
+    return list(session.scalars(select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id)))
+
+
+def sweep(app: Celery, session_factory: sessionmaker[Session], *, only_if_idle: bool) -> int:
+    """Send a message for every queued job (with ``only_if_idle``: only while the broker queue is empty, so
+    messages that are merely waiting are not doubled); returns how many were sent."""
+    if only_if_idle:
+        with app.connection_for_read() as conn:
+            if conn.default_channel.queue_declare(queue=QUEUE).message_count:
+                return 0
+    with session_factory() as session:
+        ids = queued_ids(session)
+    return sum(send(app, job_id) for job_id in ids)
+
+
+def _alone(app: Celery) -> bool:
+    """Whether no other worker answers a ping (called before this one consumes anything)."""
+    return not app.control.ping(timeout=PING_TIMEOUT_S)
+
+
+def run_worker(settings: Settings) -> None:
+    """``groundrisk worker``: a Celery worker with ``settings.worker_concurrency`` threads that runs jobs on the
+    server's database and files (GROUNDRISK_DATABASE_URL, GROUNDRISK_DATA_DIR) with the active model version."""
+    from celery import signals
+
+    from app.db import make_engine, make_session_factory
+    from app.services import model_versions
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")  # Celery's from its start
+    engine = make_engine(settings.database_url)
+    session_factory = make_session_factory(engine)
+    storage = Storage(settings.files_dir)
+    model = ModelHandle.load(settings)
+    with session_factory() as session:
+        model_versions.sync(session, model, settings.threads)
+    log.info("model: %s", model.status)
+    app = celery_app(settings.broker_url)
+    stopping, done = threading.Event(), threading.Event()
+    handoff: list[int | None] = []  # messages for other workers, sent once this one has stopped consuming
+
+    @app.task(name=TASK)
+    def job_ready(job_id: int | None) -> None:
+        """Run queued jobs, oldest first, until none is left or the worker is stopping."""
+        if stopping.is_set():  # taken while shutting down: pass it on
+            handoff.append(job_id)
+            return
+        with session_factory() as session:
+            model_versions.sync(session, model, settings.threads)  # an admin may have activated another version
+        while not stopping.is_set() and (ran := run_job(session_factory, storage, model, stopping.is_set)):
+            log.info("ran job %d (message for job %s)", ran, job_id)
+            with session_factory() as session:
+                job = session.get(models.Job, ran)
+                if job is not None and job.status == "queued":  # a video stopped by the shutdown
+                    handoff.append(ran)
+
+    def sweep_loop() -> None:
+        while not done.wait(SWEEP_S):
+            try:
+                if n := sweep(app, session_factory, only_if_idle=True):
+                    log.info("sent %d message(s) for queued jobs the broker had lost", n)
+            except Exception as exc:  # the broker or the database is away: try again next time
+                log.warning("sweep failed: %s", exc)
+
+    signals.worker_shutting_down.connect(lambda **_: stopping.set(), weak=False)
+    storage.sweep_temp(TEMP_GRACE_S)
+    if _alone(app):
+        recover(session_factory)
+    else:
+        log.info("other workers are alive: jobs marked running are left to them")
+    sweep(app, session_factory, only_if_idle=False)
+    threading.Thread(target=sweep_loop, name="groundrisk-sweep", daemon=True).start()
+    try:
+        app.worker_main(["worker", "--pool", "threads", "--concurrency", str(settings.worker_concurrency),
+                         "--queues", QUEUE, "--hostname", f"groundrisk-{os.getpid()}@%h", "--loglevel", "INFO",
+                         "--without-mingle", "--without-gossip"])
+    finally:
+        done.set()
+        for job_id in handoff:
+            send(app, job_id)
+        engine.dispose()
+
