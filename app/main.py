@@ -14,6 +14,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
+from sqlalchemy.exc import DataError
 
 import app
 from app.config import Settings
@@ -40,7 +41,7 @@ from app.services import risk_tables as risk_table_service
 from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
 from app.storage import Storage
-from app.tasks import make_queue, temp_grace_s
+from app.worker import Worker
 
 ROOT = Path(__file__).resolve().parent.parent
 log = logging.getLogger(__name__)
@@ -100,9 +101,11 @@ def _install_error_handlers(api: FastAPI) -> None:
             e.pop("input", None)  # never echo (possibly huge or binary) input back
         return _error(request, 422, _validation_message(errors), errors=errors)
 
-    @api.exception_handler(OverflowError)
-    async def out_of_range(request: Request, exc: OverflowError):  # e.g. an id beyond SQLite's 64-bit INTEGER
-        return _error(request, 422, "a number in the request is out of range")
+    @api.exception_handler(OverflowError)  # e.g. an id beyond SQLite's 64-bit INTEGER
+    @api.exception_handler(DataError)  # PostgreSQL: an id beyond its 32-bit INTEGER, a NUL character in text
+    async def out_of_range(request: Request, exc: Exception):
+        return _error(request, 422, "a value in the request does not fit the database (a number out of range "
+                                    "or a NUL character)")
 
     @api.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception):
@@ -121,12 +124,12 @@ def create_app(settings: Settings) -> FastAPI:
             risk_table_service.seed_default(session)
         _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
-        storage.sweep_temp(temp_grace_s(settings))  # a crash mid-write leaves a hidden temp file, no row
+        storage.sweep_temp()  # a crash mid-write leaves only a hidden temp file; the row was never committed
         model = ModelHandle.load(settings)
         with session_factory() as session:
             model_version_service.sync(session, model, settings.threads)
         log.info("model: %s", model.status)
-        worker = make_queue(settings, session_factory, storage, model)  # the embedded worker, or Celery's side
+        worker = Worker(session_factory, storage, model)
         api.state.groundrisk = AppState(settings, session_factory, storage, model, worker)
         worker.start()
         try:

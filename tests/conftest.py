@@ -65,16 +65,12 @@ def make_tiny_model(path: Path, seed: int = 0) -> Path:
 
 @pytest.fixture(scope="session")
 def postgres():
-    """A PostgreSQL server for the session (``tests.pg_server``): skips without the binaries unless ``CI`` is set;
-    the databases made on it are dropped at the end."""
-    from tests.pg_server import Databases, server_url
+    """Databases on a PostgreSQL server for the session (``tests.pg_server``); skips without the server binaries
+    unless ``CI`` is set."""
+    from tests.pg_server import databases
 
-    with server_url() as url:
-        databases = Databases(url)
-        try:
-            yield databases
-        finally:
-            databases.drop_all()
+    with databases() as made:
+        yield made
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,7 @@ Debian's ``postgresql`` package creates) and the binaries run through ``runuser`
 byte-wise, like SQLite's.
 
 ``GROUNDRISK_TEST_POSTGRES_URL`` (a ``postgresql+psycopg://`` URL of a role that may create databases) makes
-:func:`server_url` use that server instead.
+:func:`databases` use that server instead.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import shutil
 import subprocess
 import tempfile
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import pytest
@@ -76,20 +76,9 @@ def throwaway_server(bindir: Path) -> Iterator[URL]:
         shutil.rmtree(root, ignore_errors=True)
 
 
-@contextmanager
-def server_url() -> Iterator[URL]:
-    """The maintenance-database URL of ``GROUNDRISK_TEST_POSTGRES_URL``'s server, else of a throwaway one."""
-    existing = os.environ.get(EXISTING_SERVER_ENV)
-    if existing:
-        yield make_url(existing)
-        return
-    with throwaway_server(need_postgres()) as url:
-        yield url
-
-
 class Databases:
-    """Creates and drops databases on one server through its maintenance database; their names start with
-    this process's id, so test sessions sharing a server do not collide."""
+    """Creates databases on one server through its maintenance database; their names start with this
+    process's id, so test sessions sharing a server do not collide."""
 
     def __init__(self, server: URL):
         self.server = server
@@ -110,4 +99,18 @@ class Databases:
             for name in reversed(self.created):
                 conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
         self.created.clear()
-        self.engine.dispose()
+
+
+@contextmanager
+def databases() -> Iterator[Databases]:
+    """Databases on ``GROUNDRISK_TEST_POSTGRES_URL``'s server (dropped at the end), else on a throwaway server
+    (stopped at the end: dropping each database would cost a checkpoint)."""
+    existing = os.environ.get(EXISTING_SERVER_ENV)
+    with nullcontext(make_url(existing)) if existing else throwaway_server(need_postgres()) as url:
+        made = Databases(url)
+        try:
+            yield made
+        finally:
+            if existing:
+                made.drop_all()
+            made.engine.dispose()

@@ -110,8 +110,11 @@ def make_settings(data_dir: Path, template_db: TemplateDB, model: Path | None) -
 
 
 @pytest.fixture
-def settings(tmp_path, template_db, tiny_model) -> Settings:
-    return make_settings(tmp_path / "data", template_db, tiny_model)
+def settings(tmp_path, template_db, tiny_model, monkeypatch) -> Settings:
+    settings = make_settings(tmp_path / "data", template_db, tiny_model)
+    if POSTGRES:  # the CLI and servers started by a test find the same installation
+        monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)
+    return settings
 
 
 @pytest.fixture

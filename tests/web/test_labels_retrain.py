@@ -34,8 +34,9 @@ def lite0_model(tmp_path_factory):
     return path
 
 
-def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, capsys):
+def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, capsys, monkeypatch):
     settings = make_settings(tmp_path / "data", template_db, lite0_model)
+    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)  # for the CLI below
     analyst, annotator = bearer("analyst"), bearer("annotator")
     with TestClient(create_app(settings)) as c:
         flight = c.post("/api/flights", json={"name": "retrain"}, headers=analyst).json()["id"]

@@ -142,6 +142,8 @@ def test_upload_to_prediction_through_the_app(pg_url, tmp_path, tiny_model):
         layer = c.get(f"/api/media/{item['id']}/layers/risk.png")
         assert layer.status_code == 200 and layer.content.startswith(b"\x89PNG")
         assert [m["id"] for m in c.get(f"/api/flights/{flight}/media").json()] == [item["id"]]
+        assert c.get("/api/media/3000000000").status_code == 422  # beyond INTEGER: refused, not a server error
+        assert c.post("/api/flights", json={"name": "nul\x00"}).status_code == 422  # text cannot hold NUL
 
 
 def test_cli_on_postgres(pg_url, tmp_path, monkeypatch, capsys):
