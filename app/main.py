@@ -41,7 +41,7 @@ from app.services import risk_tables as risk_table_service
 from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
 from app.storage import Storage
-from app.worker import Worker
+from app.tasks import make_queue, temp_grace_s
 
 ROOT = Path(__file__).resolve().parent.parent
 log = logging.getLogger(__name__)
@@ -124,12 +124,12 @@ def create_app(settings: Settings) -> FastAPI:
             risk_table_service.seed_default(session)
         _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
-        storage.sweep_temp()  # a crash mid-write leaves only a hidden temp file; the row was never committed
+        storage.sweep_temp(temp_grace_s(settings))  # a crash mid-write leaves a hidden temp file, no row
         model = ModelHandle.load(settings)
         with session_factory() as session:
             model_version_service.sync(session, model, settings.threads)
         log.info("model: %s", model.status)
-        worker = Worker(session_factory, storage, model)
+        worker = make_queue(settings, session_factory, storage, model)  # the embedded worker, or Celery's side
         api.state.groundrisk = AppState(settings, session_factory, storage, model, worker)
         worker.start()
         try:
