@@ -1,5 +1,5 @@
 """The ``groundrisk`` command line: serve, worker, db, user, token, backup, restore, predict, evaluate, report, train,
-export, export-labels, retrain.
+export, quantize, export-labels, retrain.
 
 Errors with an input file print one line naming the file, the other files are still processed, and
 the exit code is 2. Heavy imports (torch, the web stack) happen inside the subcommand that needs them.
@@ -184,6 +184,25 @@ def cmd_export(args) -> int:
     if samples and check["argmax_agreement"] < 0.999:
         _err(f"ONNX Runtime and torch disagree on {1 - check['argmax_agreement']:.2%} of pixels")
         return 1
+    return 0
+
+
+def cmd_quantize(args) -> int:
+    from app.imaging import read_image
+    from app.ml.model_card import load_card
+    from app.training.quantize import quantize_int8
+
+    if Path(args.out).resolve().parent != Path(args.model).resolve().parent:
+        raise InputError(f"--out must be in {Path(args.model).parent}: the int8 card names the float model beside it")
+    data = Path(args.data)
+    split = data / "train.txt"
+    if not split.is_file():
+        raise InputError(f"{split}: no train split to calibrate on")
+    stems = split.read_text().split()[: args.calibration]
+    images = [read_image(data / "images" / f"{s}.jpg") for s in stems]
+    metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
+    out = quantize_int8(args.model, args.out, images, metrics)
+    print(json.dumps({"onnx": str(out), "sha256": load_card(out).sha256, "calibration_images": len(images)}))
     return 0
 
 
@@ -487,6 +506,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sample", nargs="*", help="images for the parity check")
     p.add_argument("--metrics", help="metrics JSON (from evaluate) to put in the card")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("quantize", help="static int8 (QDQ, per-channel) copy of an exported model, for speed")
+    p.add_argument("model", help="float ONNX model with its card")
+    p.add_argument("--out", required=True, help="ONNX file to write, next to the float model (its card names it)")
+    p.add_argument("--data", default="../shared/data/sdd", help="SDD root: calibrates on the first train.txt images")
+    p.add_argument("--calibration", type=int, default=16, help="number of calibration images")
+    p.add_argument("--metrics", help="the quantised model's own metrics JSON (from evaluate) for its card")
+    p.set_defaults(func=cmd_quantize)
 
     p = sub.add_parser("user", help="accounts: user create NAME --role ROLE (password from stdin or prompt)")
     p.add_argument("action", choices=("create",))

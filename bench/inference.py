@@ -1,10 +1,12 @@
 """Inference speed and accuracy of each runtime variant, as ratios against eager torch in the same run.
 
-Variants: eager torch fp32 (the baseline a user would write), torch bf16 autocast, ONNX Runtime fp32
-(full graph optimisation, tuned threads) and ONNX Runtime static int8 (QDQ, per-channel, calibrated on
-training images). For each: images/s of the network at 768x512 and 1500x1000 and the class/risk mIoU
-on the validation split. Also: the pre/post-processing profile of one 1500x1000 image and the
-end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak is its own).
+Variants: eager torch fp32 (the baseline a user would write: SegFormer's own decode head), torch bf16
+autocast, ONNX Runtime fp32 (the exported graph with the factorized head, full graph optimisation, tuned
+threads) and ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped
+default's own file when the default is quantised, else quantised here). For each: images/s of the
+network at 768x512 and 1500x1000 and the class/risk mIoU on the validation split. Also: the
+pre/post-processing profile of one 1500x1000 image and the end-to-end time and peak memory of a tiled
+6000x4000 image (in a subprocess, so its peak is its own).
 
     .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--json OUT]
 """
@@ -27,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.evaluation import evaluate, find_pairs, report  # noqa: E402
 from app.imaging import read_image  # noqa: E402
 from app.ml.backends import OnnxBackend, TorchBackend  # noqa: E402
-from app.ml.model_card import load_card  # noqa: E402
+from app.ml.model_card import float_weights_file, load_card  # noqa: E402
 from app.ml.processing import normalize, pad_to_stride, resize_image  # noqa: E402
 from app.ml.segmenter import Segmenter, upsample_argmax  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
@@ -110,8 +112,9 @@ def main() -> int:
     ap.add_argument("--json")
     args = ap.parse_args()
 
-    model = resolve_model(args.model)
-    card = load_card(model)
+    model = resolve_model(args.model)  # the default variant: the shipped model unless --model
+    float_model = float_weights_file(model)
+    card = load_card(float_model)
     data = Path(args.data)
     val_stems = (data / "val.txt").read_text().split()[: args.val_limit]
     pairs = find_pairs(data / "images", data / "labels", val_stems)
@@ -120,17 +123,20 @@ def main() -> int:
 
     from app.training.quantize import quantize_int8
 
-    train_stems = (data / "train.txt").read_text().split()[: args.calibration]
-    calib = [read_image(data / "images" / f"{s}.jpg") for s in train_stems]
-    int8_path = quantize_int8(model, tmp / "int8.onnx", calib)
+    if float_model != model:  # a quantised default: measure that very file against its float source
+        int8_path = model
+    else:
+        train_stems = (data / "train.txt").read_text().split()[: args.calibration]
+        calib = [read_image(data / "images" / f"{s}.jpg") for s in train_stems]
+        int8_path = quantize_int8(model, tmp / "int8.onnx", calib)
 
     def torch_backend(bf16: bool):
-        return TorchBackend(model, card.architecture, len(card.classes), args.threads, bf16=bf16)
+        return TorchBackend(float_model, card.architecture, len(card.classes), args.threads, bf16=bf16)
 
     variants = {
         "torch-eager-fp32": (lambda: torch_backend(False), card),
         "torch-bf16": (lambda: torch_backend(True), card),
-        "onnxruntime-fp32": (lambda: OnnxBackend(model, args.threads), card),
+        "onnxruntime-fp32": (lambda: OnnxBackend(float_model, args.threads), card),
         "onnxruntime-int8-qdq": (lambda: OnnxBackend(int8_path, args.threads), load_card(int8_path)),
     }
     results = []
@@ -153,9 +159,11 @@ def main() -> int:
             r[f"speedup_vs_eager_{w}x{h}"] = r[f"img_per_s_{w}x{h}"] / base
     fp32 = by["onnxruntime-fp32"]
     int8 = by["onnxruntime-int8-qdq"]
-    default = fp32  # what ships; int8 may replace it only within 0.5 mIoU points (reported below)
+    # int8 may be the default only within 0.5 class-mIoU points of fp32 (reported below)
+    default = int8 if int8_path == model else fp32
+    default_card = load_card(model)
     out = {
-        "model": {"name": card.name, "sha256": card.sha256},
+        "model": {"name": default_card.name, "sha256": default_card.sha256, "float_source": card.name},
         "threads": args.threads,
         "cpu": os.cpu_count(),
         "val_images": len(pairs),
@@ -164,7 +172,8 @@ def main() -> int:
         "speedup_vs_eager_torch": default["img_per_s_768x512"] / eager,
         "int8_within_half_point_of_fp32": int8["class_miou"] >= fp32["class_miou"] - 0.005,
         "variants": results,
-        "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads), card)),
+        "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads),
+                                                                     default_card)),
         "big_image": [big_image_run(model, args.threads, "downscale", 1.0),
                       big_image_run(model, args.threads, "tile", 0.512)],
     }

@@ -201,3 +201,13 @@ def test_jpeg_round_trip_close_and_rgb_order():
     assert back.shape == img.shape
     assert np.abs(back[8:56, 4:28] - img[8:56, 4:28]).max() < 12
     assert np.abs(back[8:56, 36:60] - img[8:56, 36:60]).max() < 12
+
+
+def test_colourising_uint8_and_wider_ids_agree():
+    # uint8 maps take OpenCV's table lookup, other dtypes plain indexing: same colours for every id
+    ids = np.arange(256, dtype=np.uint8).reshape(16, 16)
+    for fn in (colorize_classes, colorize_levels):
+        fast, slow = fn(ids), fn(ids.astype(np.int64))
+        assert fast.shape == (16, 16, 3) and fast.dtype == np.uint8
+        np.testing.assert_array_equal(fast, slow)
+    assert tuple(colorize_levels(np.array([[5]], np.uint8))[0, 0]) == LEVEL_RGB[5]

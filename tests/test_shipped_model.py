@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from app.cli import main
 from app.ml.model_card import load_card, sha256_file
 from app.ml.shipped import resolve_model
@@ -35,3 +37,30 @@ def test_evaluate_few_val_images_is_well_above_chance(tmp_path):
     # chance level for 24 classes is ~0.04 mIoU; the paper's model reaches 0.41 on its test set
     assert m["classes"]["acc"] > 0.75 and m["classes"]["miou"] > 0.25
     assert m["risk"]["acc"] > 0.8 and m["risk"]["miou"] > 0.4
+
+
+def test_shipped_default_is_int8_with_its_float_source_beside_it():
+    from app.ml.model_card import float_weights_file
+
+    default = resolve_model()
+    card = load_card(default)
+    assert card.extra["quantization"]["kind"].startswith("static int8")
+    source = float_weights_file(default)  # sha256 of the float model checked against the int8 card
+    assert source != default and source.parent == default.parent
+    float_card = load_card(source)
+    # each card carries its own model's metrics, and the int8 one stays within 0.5 class-mIoU points
+    assert card.extra["metrics"]["model"]["sha256"] == card.sha256
+    assert float_card.extra["metrics"]["model"]["sha256"] == float_card.sha256
+    assert card.extra["metrics"]["classes"]["miou"] >= float_card.extra["metrics"]["classes"]["miou"] - 0.005
+
+
+def test_torch_backend_on_the_default_runs_its_float_source():
+    pytest.importorskip("torch")
+    from app.imaging import read_image
+    from app.ml.segmenter import Segmenter
+
+    sdd = need_shared(SDD)
+    img = read_image(sdd / "images" / f"{(sdd / 'val.txt').read_text().split()[0]}.jpg")
+    int8 = Segmenter.from_path(resolve_model(), threads=2).predict(img).class_ids
+    eager = Segmenter.from_path(resolve_model(), threads=2, backend="torch").predict(img).class_ids
+    assert (int8 == eager).mean() > 0.97  # quantisation moves few pixels

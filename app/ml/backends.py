@@ -3,7 +3,8 @@
 ``OnnxBackend`` (ONNX Runtime, the default, no torch needed) and ``TorchBackend`` (eager torch, only with
 the ``[train]`` extra). The torch backend rebuilds the network named by the model card and loads the
 weights from the ONNX file's initializers (export keeps parameter names), so both run the same weights
-from the one shipped file.
+from the one shipped file; for a quantised model, from the float model it was quantised from (named in
+its card).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
+from app.ml.model_card import float_weights_file
 
 
 class Backend(Protocol):
@@ -44,11 +47,11 @@ class OnnxBackend:
 
 
 def onnx_state_dict(onnx_path: str | Path) -> dict:
-    """Initializers of an ONNX file as a name -> numpy array mapping."""
+    """Initializers of an ONNX file as a name -> numpy array mapping (a quantised model's: its float source's)."""
     import onnx
     from onnx import numpy_helper
 
-    model = onnx.load(str(onnx_path))
+    model = onnx.load(str(float_weights_file(onnx_path)))
     weights = {init.name: numpy_helper.to_array(init) for init in model.graph.initializer}
     # the exporter merges equal initializers (e.g. a fresh BatchNorm's ones/zeros) behind Identity nodes
     for node in model.graph.node:

@@ -2,7 +2,9 @@
 
 Required keys: ``name``, ``version``, ``architecture``, ``classes`` (names in id order), ``input``
 (``width``, ``height``, ``mean``, ``std``), ``onnx_file`` and ``sha256`` (of the ONNX file). Optional:
-``training``, ``metrics``, ``licence``, ``created``. A card lives next to its model as ``NAME.card.json``.
+``training``, ``metrics``, ``licence``, ``created``, ``quantization`` (a quantised model names the float
+model it was made from: ``source`` = ``{"file", "sha256"}``, a file next to it). A card lives next to its
+model as ``NAME.card.json``.
 """
 
 from __future__ import annotations
@@ -115,3 +117,24 @@ def write_card(card: ModelCard, onnx_path: str | Path) -> Path:
     tmp.write_text(json.dumps(card.to_dict(), indent=1) + "\n", encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+def float_weights_file(onnx_path: str | Path) -> Path:
+    """The ONNX file that holds ``onnx_path``'s trained float weights under their torch names.
+
+    That is the file itself, unless its card says it was quantised from a float model: then the float
+    model next to it (its sha256 checked against the card), since quantised initializers are not the
+    trained parameters. Used by the torch backend and by fine-tuning from an exported model.
+    """
+    path = Path(onnx_path)
+    if not card_path_for(path).is_file():
+        return path
+    source = load_card(path, verify=False).extra.get("quantization", {}).get("source")
+    if not source:
+        return path
+    float_path = path.with_name(source["file"])
+    if not float_path.is_file():
+        raise ModelCardError(f"{path.name} was quantised from {float_path.name}, which is not next to it")
+    if sha256_file(float_path) != source["sha256"]:
+        raise ModelCardError(f"{float_path.name} is not the float model {path.name} was quantised from (sha256)")
+    return float_path

@@ -6,7 +6,8 @@ import os
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED_NAME = "groundrisk-lite0.onnx"
+SHIPPED_NAME = "groundrisk-lite0-int8.onnx"
+"""The default: the int8 copy of ``groundrisk-lite0.onnx`` (its float source, which stays beside it)."""
 
 
 class ModelNotInstalled(RuntimeError):

@@ -12,14 +12,21 @@ _CLASS_PAL = class_palette()
 _LEVEL_PAL = level_palette()
 
 
+def _colorize(ids: np.ndarray, palette: np.ndarray) -> np.ndarray:
+    """``palette[ids]``; for uint8 ids through OpenCV's table lookup, several times faster than indexing."""
+    if ids.dtype != np.uint8 or palette.shape[0] != 256:
+        return palette[ids]
+    return cv2.LUT(cv2.merge([ids, ids, ids]), palette[:, None, :])
+
+
 def colorize_classes(class_ids: np.ndarray) -> np.ndarray:
     """(H, W) ids -> (H, W, 3) RGB in the SDD palette (255/unknown ids white)."""
-    return _CLASS_PAL[class_ids]
+    return _colorize(class_ids, _CLASS_PAL)
 
 
 def colorize_levels(risk: np.ndarray) -> np.ndarray:
     """(H, W) levels -> (H, W, 3) RGB: 0 blue, 1 cyan, 2 green, 3 yellow, 4 orange, 5 red."""
-    return _LEVEL_PAL[risk]
+    return _colorize(risk, _LEVEL_PAL)
 
 
 def overlay(image: np.ndarray, colors: np.ndarray, alpha: float = 0.5) -> np.ndarray:

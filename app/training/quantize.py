@@ -27,8 +27,14 @@ class _Reader:
         return next(self._it, None)
 
 
-def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_images: list[np.ndarray]) -> Path:
-    """Write a QDQ int8 copy of ``onnx_path`` calibrated on ``calibration_images`` (RGB uint8)."""
+def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_images: list[np.ndarray],
+                  metrics: dict | None = None) -> Path:
+    """Write a QDQ int8 copy of ``onnx_path`` calibrated on ``calibration_images`` (RGB uint8).
+
+    Its card keeps the float card's fields but not its metrics (``metrics``, when given, are the
+    quantised model's own, from ``evaluate``), and names the float model as its ``source``, which
+    must stay next to it for the torch backend and fine-tuning.
+    """
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -47,8 +53,11 @@ def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_image
             per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod.MinMax,
         )
+    source = Path(onnx_path)
     qcard = replace(card, name=f"{card.name}-int8", onnx_file=out_path.name, sha256=sha256_file(out_path),
-                    extra={**card.extra, "quantization": {"kind": "static int8 QDQ, per-channel",
-                                                          "calibration_images": len(batches)}})
+                    extra={**card.extra, "metrics": metrics or {},
+                           "quantization": {"kind": "static int8 QDQ, per-channel",
+                                            "calibration_images": len(batches),
+                                            "source": {"file": source.name, "sha256": card.sha256}}})
     write_card(qcard, out_path)
     return out_path
