@@ -28,11 +28,11 @@ import os
 import threading
 from typing import TYPE_CHECKING, Protocol
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
+from app.services import jobs
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.worker import Worker, recover, run_job
@@ -113,10 +113,6 @@ def send(app: Celery, job_id: int | None) -> bool:
         return False
 
 
-def queued_ids(session: Session) -> list[int]:
-    return list(session.scalars(select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id)))
-
-
 def sweep(app: Celery, session_factory: sessionmaker[Session], *, only_if_idle: bool) -> int:
     """Send a message for every queued job (with ``only_if_idle``: only while the broker queue is empty, so
     messages that are merely waiting are not doubled); returns how many were sent."""
@@ -125,7 +121,7 @@ def sweep(app: Celery, session_factory: sessionmaker[Session], *, only_if_idle: 
             if conn.default_channel.queue_declare(queue=QUEUE).message_count:
                 return 0
     with session_factory() as session:
-        ids = queued_ids(session)
+        ids = jobs.queued_ids(session)
     return sum(send(app, job_id) for job_id in ids)
 
 

@@ -28,6 +28,11 @@ def requeue_interrupted(session: Session) -> int:
     return len(ids)
 
 
+def queued_ids(session: Session) -> list[int]:
+    """Ids of the queued jobs, oldest first."""
+    return list(session.scalars(select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id)))
+
+
 def claim_next(session: Session) -> models.Job | None:
     """Mark the oldest queued job running and return it; concurrent workers never get the same job.
 

@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import httpx
@@ -190,6 +191,26 @@ def test_lost_messages_and_a_dead_workers_job_run_when_a_worker_starts(stack):
     assert [j["status"] for j in jobs] == ["done", "done"] and [j["attempts"] for j in jobs] == [1, 2], jobs
     assert "could not be reached" in (stack.logs / "server.log").read_text()
     assert "re-queued 1 interrupted job(s)" in log.read_text()
+
+
+def test_the_periodic_sweep_resends_only_what_the_broker_lost(settings, redis_url):
+    """In-process: the server's side sends one message per new job; the sweep adds none while they wait."""
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.tasks import sweep
+
+    broker_url = f"{redis_url}/{next(databases) % 16}"
+    broker = redis.Redis.from_url(broker_url)
+    with TestClient(create_app(replace(settings, queue="celery", broker_url=broker_url))) as c:
+        c.headers.update(bearer("analyst"))
+        items = upload(c, image("a.jpg"), image("b.jpg", 320))
+        assert broker.llen(QUEUE) == 2 and all(i["prediction"]["status"] == "queued" for i in items)
+        state = c.app.state.groundrisk
+        assert sweep(state.worker.app, state.session_factory, only_if_idle=True) == 0
+        broker.flushdb()  # the broker restarted without its data
+        assert sweep(state.worker.app, state.session_factory, only_if_idle=True) == 2
+        assert broker.llen(QUEUE) == 2
 
 
 @pytest.fixture(scope="module")
