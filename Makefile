@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: run test lint bench clean
+.PHONY: run test test-postgres lint bench clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -29,6 +29,10 @@ lint: $(VENV)/.dev
 
 test: lint
 	$(PY) -m pytest -q
+
+# the database-backed web tests again, on a throwaway PostgreSQL server (needs Debian's postgresql package)
+test-postgres: $(VENV)/.dev
+	GROUNDRISK_TEST_DATABASE=postgresql $(PY) -m pytest -q tests/web -k "not browser"
 
 bench: $(VENV)/.dev
 	$(PY) bench/inference.py

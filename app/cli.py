@@ -567,6 +567,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from sqlalchemy.exc import OperationalError
+
     from app.ml.model_card import ModelCardError
     from app.ml.shipped import ModelNotInstalled
     from app.risk.tables import RiskTableError
@@ -576,6 +578,9 @@ def main(argv: list[str] | None = None) -> int:
     except (InputError, ModelNotInstalled, ModelCardError, RiskTableError) as exc:
         _err(str(exc))
         return EXIT_INPUT_ERROR
+    except OperationalError as exc:  # e.g. no such database, the server is down, the login is refused
+        _err(f"database: {str(exc.orig).strip()}")
+        return 1
     except KeyboardInterrupt:
         return 130
 

@@ -16,7 +16,8 @@ SETTINGS_HELP = {
     "host": "GROUNDRISK_HOST: address the server binds to (default 127.0.0.1)",
     "port": "GROUNDRISK_PORT: TCP port (default 8000)",
     "data_dir": "GROUNDRISK_DATA_DIR: folder for the database and all stored files (default ./data)",
-    "database_url": "GROUNDRISK_DATABASE_URL: SQLAlchemy URL (default sqlite:///DATA_DIR/groundrisk.sqlite3)",
+    "database_url": "GROUNDRISK_DATABASE_URL: SQLAlchemy URL (default sqlite:///DATA_DIR/groundrisk.sqlite3; "
+                    "or postgresql+psycopg://USER:PASSWORD@HOST/DB)",
     "model": "GROUNDRISK_MODEL: ONNX model file (default: the shipped model, if installed)",
     "threads": "GROUNDRISK_THREADS: inference threads (default: min(CPU cores, 8))",
     "max_upload_bytes": "GROUNDRISK_MAX_UPLOAD_BYTES: largest accepted file (default 100 MB)",

@@ -1,7 +1,8 @@
 """Database engine and sessions: SQLite pragmas (WAL, foreign keys, busy timeout) and Alembic upgrades.
 
-Engines are made on demand (never at import time). :func:`upgrade` is what ``groundrisk db upgrade``
-and the server's start-up both run.
+SQLite is the default; PostgreSQL (``postgresql+psycopg://``) runs the same migrations, which are
+dialect-aware where the two differ (triggers). Engines are made on demand (never at import time).
+:func:`upgrade` is what ``groundrisk db upgrade`` and the server's start-up both run.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ def _sqlite_pragmas(dbapi_conn, _record) -> None:
 def make_engine(database_url: str) -> Engine:
     """An engine for ``database_url``; SQLite files get their folder created and the pragmas above."""
     url = make_url(database_url)
+    if url.drivername == "postgresql":  # SQLAlchemy's default driver would be psycopg2; psycopg (3) is installed
+        url = url.set(drivername="postgresql+psycopg")
     if url.get_backend_name() != "sqlite":
         return create_engine(url, pool_pre_ping=True)
     if url.database and url.database != ":memory:":

@@ -25,6 +25,8 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import URL, make_url
 
 EXISTING_SERVER_ENV = "GROUNDRISK_TEST_POSTGRES_URL"
+WEB_TESTS_ON_POSTGRES = os.environ.get("GROUNDRISK_TEST_DATABASE", "sqlite") == "postgresql"
+"""``GROUNDRISK_TEST_DATABASE=postgresql``: the web fixtures use PostgreSQL (``make test-postgres``)."""
 
 
 def find_bindir() -> Path | None:
@@ -38,11 +40,12 @@ def find_bindir() -> Path | None:
 
 
 def need_postgres() -> Path:
-    """The binaries' folder; without one, skip on a developer machine and fail in CI (``CI`` set)."""
+    """The binaries' folder; without one, skip on a developer machine, fail in CI (``CI`` set) or when the web
+    tests were asked to run on PostgreSQL."""
     bindir = find_bindir()
     if bindir is None:
-        if os.environ.get("CI"):
-            pytest.fail("PostgreSQL server binaries (Debian package postgresql) are required in CI")
+        if os.environ.get("CI") or WEB_TESTS_ON_POSTGRES:
+            pytest.fail("PostgreSQL server binaries (Debian package postgresql) are required here")
         pytest.skip("no PostgreSQL server binaries (initdb, pg_ctl) found")
     return bindir
 

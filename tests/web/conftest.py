@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import itertools
-import os
 import re
 import shutil
 import socket
@@ -31,10 +30,9 @@ from sqlalchemy.engine import make_url
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.main import create_app
-from tests.pg_server import Databases
+from tests.pg_server import WEB_TESTS_ON_POSTGRES, Databases
 
 DB_NAME = "groundrisk.sqlite3"
-POSTGRES = os.environ.get("GROUNDRISK_TEST_DATABASE", "sqlite") == "postgresql"
 
 
 ROLES = ("admin", "analyst", "annotator", "regulator")
@@ -62,7 +60,7 @@ class TemplateDB:
 def template_db(request, tmp_path_factory) -> TemplateDB:
     from app.services import accounts
 
-    if POSTGRES:
+    if WEB_TESTS_ON_POSTGRES:
         postgres = request.getfixturevalue("postgres")
         template = TemplateDB(postgres.create("template"), postgres)
     else:
@@ -112,7 +110,7 @@ def make_settings(data_dir: Path, template_db: TemplateDB, model: Path | None) -
 @pytest.fixture
 def settings(tmp_path, template_db, tiny_model, monkeypatch) -> Settings:
     settings = make_settings(tmp_path / "data", template_db, tiny_model)
-    if POSTGRES:  # the CLI and servers started by a test find the same installation
+    if WEB_TESTS_ON_POSTGRES:  # the CLI and servers started by a test find the same installation
         monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)
     return settings
 

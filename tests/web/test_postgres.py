@@ -19,6 +19,7 @@ from alembic.config import Config
 from alembic.migration import MigrationContext
 from fastapi.testclient import TestClient
 from sqlalchemy import inspect, select, text
+from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError
 
 from app import models
@@ -147,7 +148,12 @@ def test_upload_to_prediction_through_the_app(pg_url, tmp_path, tiny_model):
 
 
 def test_cli_on_postgres(pg_url, tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", pg_url)
+    missing = make_url(pg_url).set(drivername="postgresql", database="no_such_db")  # plain scheme: psycopg too
+    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", missing.render_as_string(hide_password=False))
+    assert main(["db", "upgrade", "--data-dir", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: database:") and "no_such_db" in err and "Traceback" not in err
+    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", pg_url.replace("postgresql+psycopg://", "postgresql://"))
     assert main(["db", "upgrade", "--data-dir", str(tmp_path)]) == 0
     monkeypatch.setattr("sys.stdin", io.StringIO("a-long-password\n"))
     assert main(["user", "create", "root", "--role", "admin", "--data-dir", str(tmp_path)]) == 0
