@@ -63,12 +63,12 @@ def throwaway_server(bindir: Path) -> Iterator[URL]:
     options = (f"-k {root} -c listen_addresses='' -p {port} -c fsync=off -c synchronous_commit=off "
                "-c full_page_writes=off -c max_connections=200")
     try:
-        subprocess.run([*as_user, str(bindir / "initdb"), "-D", str(data), "-U", "postgres", "-A", "trust",
-                        "-E", "UTF8", "--locale=C", "--no-sync"], check=True, capture_output=True, text=True)
-        started = subprocess.run([*as_user, str(bindir / "pg_ctl"), "-D", str(data), "-o", options, "-l", str(log),
-                                  "-w", "-t", "60", "start"], capture_output=True, text=True)
-        if started.returncode:
-            raise RuntimeError(f"pg_ctl start failed: {started.stderr}\n{log.read_text() if log.exists() else ''}")
+        for command in (["initdb", "-D", str(data), "-U", "postgres", "-A", "trust", "-E", "UTF8", "--locale=C",
+                         "--no-sync"],
+                        ["pg_ctl", "-D", str(data), "-o", options, "-l", str(log), "-w", "-t", "60", "start"]):
+            done = subprocess.run([*as_user, str(bindir / command[0]), *command[1:]], capture_output=True, text=True)
+            if done.returncode:
+                raise RuntimeError(f"{command[0]} failed: {done.stderr}\n{log.read_text() if log.exists() else ''}")
         try:
             yield URL.create("postgresql+psycopg", username="postgres", database="postgres",
                              query={"host": str(root), "port": str(port)})
