@@ -159,3 +159,15 @@ def test_cli_on_postgres(pg_url, tmp_path, monkeypatch, capsys):
     assert main(["user", "create", "root", "--role", "admin", "--data-dir", str(tmp_path)]) == 0
     assert main(["backup", "--out", str(tmp_path / "b.tar.gz"), "--data-dir", str(tmp_path)]) == 2
     assert "pg_dump" in capsys.readouterr().err and not (tmp_path / "b.tar.gz").exists()
+
+
+def test_media_sizes_beyond_32_bits_fit(engine):
+    # PostgreSQL's INTEGER stops at 2 GiB; migration 0006 makes media.size_bytes a BIGINT
+    with make_session_factory(engine)() as session:
+        flight = models.Flight(name="long flight")
+        session.add(flight)
+        session.flush()
+        session.add(models.Media(flight_id=flight.id, kind="video", filename="long.mp4", mime="video/mp4",
+                                 sha256="0" * 64, size_bytes=5 * 2**30, width=1920, height=1080))
+        session.commit()
+        assert session.scalars(select(models.Media.size_bytes)).one() == 5 * 2**30
