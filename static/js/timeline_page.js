@@ -4,8 +4,8 @@
 // "Correct this frame" ('e') opens the current frame in the viewer's mask editor; ?t=SECONDS starts there.
 import { api } from "./api.js";
 import { el } from "./dom.js";
-import { pct, rgb, tableLabel, taxonomy } from "./format.js";
-import { formatReadout, readout } from "./readout.js";
+import { rgb, tableLabel, taxonomy } from "./format.js";
+import { bindKeys, bindLayerRows, bindViewport, LAYERS, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { clampPosition, levelShares, nearestFrame, span, stackedAreas, timeToX, xToTime } from "./timeline_logic.js";
 import { chooseLevel, Viewport } from "./viewport.js";
 
@@ -14,13 +14,9 @@ const mediaId = app.dataset.mediaId;
 const W = Number(app.dataset.width);
 const H = Number(app.dataset.height);
 const duration = Number(app.dataset.duration);
-const { classes, levels } = taxonomy();
+const { levels } = taxonomy();
 const byId = (id) => document.getElementById(id);
-const view = byId("viewport");
-const stage = byId("stage");
 const plot = byId("plot");
-const LAYERS = ["class", "risk", "confidence"];
-const KEYS = { 1: "class", c: "class", 2: "risk", r: "risk", 3: "confidence", f: "confidence" };
 const PLOT_W = 1000;
 const PLOT_H = 160;
 const SVG = "http://www.w3.org/2000/svg";
@@ -38,19 +34,7 @@ const active = () => state.tl && state.tl.run && ["queued", "running", "cancelli
 const hasMemory = () => state.frames.some((f) => f.remembered_shares);
 
 // ---- viewport (same model as the image viewer) -------------------------------------------------------------
-let raf = 0;
-function render() {
-  if (raf) return;
-  raf = requestAnimationFrame(() => {
-    raf = 0;
-    stage.style.transform = vp.transform();
-  });
-}
-
-function fit() {
-  vp.fit(view.clientWidth, view.clientHeight);
-  render();
-}
+const { fit } = bindViewport(vp, W, H, state);
 
 function sizeFor(frame) {
   const level = chooseLevel(frame.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
@@ -64,19 +48,6 @@ function layerUrl(frame, layer, size) {
   }
   if (layer === "risk") q.push(`table=${state.table.id}`);
   return `/api/frames/${frame.id}/layers/${layer}.png?${q.filter(Boolean).join("&")}`;
-}
-
-/** Decode `url` off-screen, then swap it into `img` (no flash while stepping). */
-async function swap(img, url) {
-  img.dataset.pending = url;
-  const probe = new Image();
-  probe.src = url;
-  try {
-    await probe.decode();
-  } catch {
-    return;
-  }
-  if (img.dataset.pending === url) img.src = url;
 }
 
 async function showFrame(pos, { grids = true } = {}) {
@@ -102,19 +73,9 @@ async function showFrame(pos, { grids = true } = {}) {
   if (grids && !state.playing) loadGrids(f);
 }
 
-async function loadGrid(frame, kind) {
-  const res = await fetch(`/api/frames/${frame.id}/data/${kind}.png?size=1024`);
-  if (!res.ok) return null;
-  const bitmap = await createImageBitmap(await res.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
-  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
-  const ctx = canvas.getContext("2d", { willReadFrequently: true });
-  ctx.drawImage(bitmap, 0, 0);
-  return ctx.getImageData(0, 0, bitmap.width, bitmap.height);
-}
-
 async function loadGrids(frame) {
-  const [classGrid, confGrid] = await Promise.all([loadGrid(frame, "classes"), loadGrid(frame, "confidence")]);
-  if (current() === frame) state.grids = { classGrid, confGrid };
+  const grids = await readoutGrids((kind) => `/api/frames/${frame.id}/data/${kind}.png?size=1024`);
+  if (current() === frame) state.grids = grids;
 }
 
 // ---- plot ---------------------------------------------------------------------------------------------------
@@ -168,11 +129,7 @@ function renderShares() {
   const box = byId("shares");
   if (!f) return box.replaceChildren(el("p", { class: "meta" }, "no frame yet"));
   const raw = levelShares(f.class_shares, state.table.entries.map((e) => e.level), levels.length);
-  const rows = (shares, label) => [el("p", { class: "meta" }, label), ...levels.map((lv) => el("div",
-    { class: "share-row", title: lv.definition }, el("span", { class: "share-label" }, `${lv.level} ${lv.name}`),
-    el("span", { class: "share-track" }, el("span", { class: "share-fill",
-      style: { width: pct(shares[lv.level], 3), background: rgb(lv.color) } })),
-    el("span", { class: "share-value" }, pct(shares[lv.level]))))];
+  const rows = (shares, label) => [el("p", { class: "meta" }, label), ...shareRows(shares)];
   box.replaceChildren(...rows(raw, `raw (max level ${f.raw_max})`),
     ...(f.remembered_shares ? rows(f.remembered_shares, `remembered (max level ${f.remembered_max}`
       + `${f.aligned === false ? ", alignment lost: memory cleared" : ""})`) : []));
@@ -349,73 +306,31 @@ byId("correct-frame").addEventListener("click", correctFrame);
 for (const input of document.querySelectorAll("input[name=risk-mode]")) {
   input.addEventListener("change", () => setMode(input.value));
 }
-for (const layer of LAYERS) {
-  state.shown[layer] = byId(`toggle-${layer}`).checked;
-  byId(`toggle-${layer}`).addEventListener("change", (e) => setShown(layer, e.target.checked));
-  const apply = () => { byId(`layer-${layer}`).style.opacity = byId(`opacity-${layer}`).value / 100; };
-  byId(`opacity-${layer}`).addEventListener("input", apply);
-  apply();
-}
-
-document.addEventListener("keydown", (e) => {
-  if (e.target.closest("input, select, textarea, button, video") || e.ctrlKey || e.metaKey || e.altKey) return;
-  const key = e.key.toLowerCase();
-  if (KEYS[key]) setShown(KEYS[key], !state.shown[KEYS[key]]);
-  else if (key === "arrowleft") step(-1);
-  else if (key === "arrowright") step(1);
-  else if (key === " ") (state.playing ? stop() : play());
-  else if (key === "m") setMode(state.mode === "raw" ? "remembered" : "raw");
-  else if (key === "e") correctFrame();
-  else if (key === "0") fit();
-  else return;
-  e.preventDefault();
+bindLayerRows(state.shown, setShown);
+bindKeys("input, select, textarea, button, video", state.shown, setShown, {
+  arrowleft: () => step(-1),
+  arrowright: () => step(1),
+  " ": () => (state.playing ? stop() : play()),
+  m: () => setMode(state.mode === "raw" ? "remembered" : "raw"),
+  e: correctFrame,
+  0: fit,
 });
-
-view.addEventListener("wheel", (e) => {
-  e.preventDefault();
-  const r = view.getBoundingClientRect();
-  vp.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
-  render();
-}, { passive: false });
-let drag = null;
-view.addEventListener("pointerdown", (e) => {
-  view.setPointerCapture(e.pointerId);
-  drag = { x: e.clientX, y: e.clientY };
-});
-view.addEventListener("pointermove", (e) => {
-  const r = view.getBoundingClientRect();
-  if (drag) {
-    vp.panBy(e.clientX - drag.x, e.clientY - drag.y);
-    drag = { x: e.clientX, y: e.clientY };
-    render();
-  }
-  const [x, y] = vp.toImage(e.clientX - r.left, e.clientY - r.top);
-  byId("readout").textContent = formatReadout(readout({ ...state.grids, tableLevels: state.table
-    ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H));
-});
-view.addEventListener("pointerup", () => { drag = null; });
-view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });
 
 // ---- tables and start ---------------------------------------------------------------------------------------
-async function loadTables() {
-  state.tables = await api("/api/risk-tables");
-  const wanted = Number(new URLSearchParams(location.search).get("table"));
-  state.table = state.tables.find((t) => t.id === wanted) || state.tables.find((t) => t.is_default);
-  const select = byId("table-select");
-  select.replaceChildren(...state.tables.map((t) => el("option", { value: t.id, selected: t.id === state.table.id },
-    tableLabel(t))));
-  select.addEventListener("change", () => {
-    state.table = state.tables.find((t) => t.id === Number(select.value));
-    byId("table-shown").textContent = `raw risk under ${tableLabel(state.table)}`;
-    drawPlot();
-    if (current()) showFrame(state.pos, { grids: false });
-  });
+function showTable() {
   byId("table-shown").textContent = `raw risk under ${tableLabel(state.table)}`;
 }
 
-stage.style.width = `${W}px`;
-stage.style.height = `${H}px`;
-new ResizeObserver(fit).observe(view);
+async function loadTables() {
+  Object.assign(state, await tablePicker((table) => {
+    state.table = table;
+    showTable();
+    drawPlot();
+    if (current()) showFrame(state.pos, { grids: false });
+  }));
+  showTable();
+}
+
 window.groundriskTimeline = { state, showFrame, viewport: vp };
 await loadTables();
 fit();

@@ -1,0 +1,146 @@
+// Layer view shared by the image viewer (viewer.js) and the video timeline (timeline_page.js): the
+// _layer_rows.html toggles and opacity sliders, shortcut keys, wheel zoom / drag pan of #stage in #viewport
+// with the hover readout in #readout, readout grids, decode-then-swap of layer images, level share rows and
+// the #table-select risk-table picker.
+import { api } from "./api.js";
+import { el } from "./dom.js";
+import { pct, rgb, tableLabel, taxonomy } from "./format.js";
+import { formatReadout, readout } from "./readout.js";
+
+export const LAYERS = ["class", "risk", "confidence"];
+const LAYER_KEYS = { 1: "class", c: "class", 2: "risk", r: "risk", 3: "confidence", f: "confidence" };
+const { classes, levels } = taxonomy();
+const byId = (id) => document.getElementById(id);
+
+/** `shown[layer]` starts from the layer's checkbox, which then calls `setShown(layer, on)`; opacity follows
+ * the layer's slider. */
+export function bindLayerRows(shown, setShown) {
+  for (const layer of LAYERS) {
+    shown[layer] = byId(`toggle-${layer}`).checked;
+    byId(`toggle-${layer}`).addEventListener("change", (e) => setShown(layer, e.target.checked));
+    const apply = () => { byId(`layer-${layer}`).style.opacity = byId(`opacity-${layer}`).value / 100; };
+    byId(`opacity-${layer}`).addEventListener("input", apply);
+    apply();
+  }
+}
+
+/** Keys pressed outside `skip` (a selector) without Ctrl/Meta/Alt: 1/2/3 and c/r/f toggle a layer with
+ * `setShown`, any other key runs `actions[key]` (lower-case `e.key`); an action returning false leaves the
+ * key to the browser. */
+export function bindKeys(skip, shown, setShown, actions) {
+  document.addEventListener("keydown", (e) => {
+    if (e.target.closest(skip) || e.ctrlKey || e.metaKey || e.altKey) return;
+    const key = e.key.toLowerCase();
+    if (LAYER_KEYS[key]) setShown(LAYER_KEYS[key], !shown[LAYER_KEYS[key]]);
+    else if (!actions[key] || actions[key]() === false) return;
+    e.preventDefault();
+  });
+}
+
+/** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted
+ * when the view resizes; #readout shows what `state.grids` and `state.table` say under the pointer. A drag
+ * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view). Returns {render, fit}:
+ * render() applies `vp` to #stage, then calls `draw()`, once per animation frame. */
+export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe } = {}) {
+  const view = byId("viewport");
+  const stage = byId("stage");
+  let raf = 0;
+  const render = () => {
+    if (raf) return;
+    raf = requestAnimationFrame(() => {
+      raf = 0;
+      stage.style.transform = vp.transform();
+      draw();
+    });
+  };
+  const fit = () => {
+    vp.fit(view.clientWidth, view.clientHeight);
+    render();
+  };
+  view.addEventListener("wheel", (e) => {
+    e.preventDefault();
+    const r = view.getBoundingClientRect();
+    vp.zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
+    render();
+  }, { passive: false });
+  let drag = null;
+  view.addEventListener("pointerdown", (e) => {
+    view.setPointerCapture(e.pointerId);
+    drag = { x: e.clientX, y: e.clientY, swipe: e.target.id === "swipe-handle" };
+  });
+  view.addEventListener("pointermove", (e) => {
+    const r = view.getBoundingClientRect();
+    if (drag && drag.swipe) {
+      onSwipe(Math.min(1, Math.max(0, (e.clientX - r.left) / view.clientWidth)));
+    } else if (drag) {
+      vp.panBy(e.clientX - drag.x, e.clientY - drag.y);
+      drag.x = e.clientX;
+      drag.y = e.clientY;
+      render();
+    }
+    const [x, y] = vp.toImage(e.clientX - r.left, e.clientY - r.top);
+    byId("readout").textContent = formatReadout(readout({ ...state.grids, tableLevels: state.table
+      ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H));
+  });
+  view.addEventListener("pointerup", () => { drag = null; });
+  view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });
+  stage.style.width = `${W}px`;
+  stage.style.height = `${H}px`;
+  new ResizeObserver(fit).observe(view);
+  return { render, fit };
+}
+
+async function loadGrid(url) {
+  const res = await fetch(url);
+  if (!res.ok) return null;
+  const bitmap = await createImageBitmap(await res.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+  const ctx = canvas.getContext("2d", { willReadFrequently: true });
+  ctx.drawImage(bitmap, 0, 0);
+  return ctx.getImageData(0, 0, bitmap.width, bitmap.height);
+}
+
+/** The readout's {classGrid, confGrid} as ImageData (null where missing) from `url("classes")` and
+ * `url("confidence")`. */
+export async function readoutGrids(url) {
+  const [classGrid, confGrid] = await Promise.all([loadGrid(url("classes")), loadGrid(url("confidence"))]);
+  return { classGrid, confGrid };
+}
+
+/** Decode `url` off-screen, then swap it into `img` and copy `data` into its dataset (no flash of an empty
+ * layer); a later swap into the same `img` wins. */
+export async function swap(img, url, data = {}) {
+  img.dataset.pending = url;
+  const probe = new Image();
+  probe.src = url;
+  try {
+    await probe.decode();
+  } catch {
+    return;
+  }
+  if (img.dataset.pending !== url) return;
+  img.src = url;
+  Object.assign(img.dataset, data);
+}
+
+/** One share bar row per risk level of `shares` (indexed by level). */
+export function shareRows(shares) {
+  return levels.map((lv) => el("div", { class: "share-row", title: lv.definition },
+    el("span", { class: "share-label" }, `${lv.level} ${lv.name}`),
+    el("span", { class: "share-track" }, el("span", { class: "share-fill",
+      style: { width: pct(shares[lv.level], 3), background: rgb(lv.color) } })),
+    el("span", { class: "share-value" }, pct(shares[lv.level]))));
+}
+
+/** Fill #table-select with the risk tables, choosing ?table= or the default; `onChange(table)` on another
+ * choice. Returns {tables, table}. */
+export async function tablePicker(onChange) {
+  const tables = await api("/api/risk-tables");
+  const wanted = Number(new URLSearchParams(location.search).get("table"));
+  const table = tables.find((t) => t.id === wanted) || tables.find((t) => t.is_default);
+  const select = byId("table-select");
+  select.replaceChildren(...tables.map((t) => el("option", { value: t.id, selected: t.id === table.id },
+    tableLabel(t))));
+  select.addEventListener("change", () => onChange(tables.find((t) => t.id === Number(select.value))));
+  return { tables, table };
+}
