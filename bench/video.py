@@ -1,6 +1,6 @@
 """End-to-end video throughput: decode + segment + risk + memory + annotate + encode, in frames/s.
 
-    python bench/video.py [--model FILE.onnx] [--video FILE] [--rate 2] [--every-frame] [--window 6]
+    python bench/video.py [--model FILE.onnx] [--video FILE] [--rate 2] [--every-frame] [--window 6] [--json OUT]
 
 Defaults: the shipped model (``app.ml.shipped.resolve_model``) and ``../shared/data/video/nadir_junction.mp4``.
 Not a test: prints one line per setting and a JSON summary.
@@ -37,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window", type=int, default=DEFAULT_WINDOW, help="memory window (0: no memory)")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--policy", default="downscale", choices=["downscale", "tile"])
+    ap.add_argument("--json", help="also write the summary here")
     args = ap.parse_args(argv)
 
     model = resolve_model(args.model)
@@ -65,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{result['frames']} frames of {result['size']} in {wall:.2f} s: {result['frames_per_s']:.2f} frames/s "
           f"end to end ({model.name}, rate {rate or 'every frame'})")
     print(json.dumps(result, indent=1))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     return 0
 
 

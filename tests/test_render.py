@@ -164,9 +164,10 @@ def test_legend_unknown_kind():
 # --------------------------------------------------------------------------------------------- encoding
 
 
-def test_png_rgb_round_trip_exact():
+@pytest.mark.parametrize("flat", [True, False])
+def test_png_rgb_round_trip_exact(flat):
     img, _ = _pair(3, (17, 23, 3))
-    data = encode_png(img)
+    data = encode_png(img, flat=flat)
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     # PIL reads RGB
     np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data)).convert("RGB")), img)
@@ -183,6 +184,15 @@ def test_png_id_map_round_trip_exact():
     assert pil.mode == "L" and pil.size == (19, 31)
     np.testing.assert_array_equal(np.asarray(pil), ids)
     np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED), ids)
+
+
+def test_png_of_a_flat_map_is_small():
+    # a piecewise-constant risk map (four blocks, 720 kB of RGB) deflates to a few kB, and the run-length
+    # strategy for flat content beats the default one
+    levels = np.zeros((400, 600), np.uint8)
+    levels[:200, 300:], levels[200:, :300], levels[200:, 300:] = 2, 4, 5
+    rgb = colorize_levels(levels)
+    assert len(encode_png(rgb)) < min(4000, len(encode_png(rgb, flat=False)))
 
 
 def test_png_colour_order_single_pixel():

@@ -107,4 +107,4 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
     risk = render.colorize_levels(risk_map(ids, RiskTable("", 1, key.levels)))
     if key.layer == "risk":
         return render.encode_png(risk)
-    return render.encode_png(render.overlay(_base_image(storage, key), risk, OVERLAY_ALPHA))
+    return render.encode_png(render.overlay(_base_image(storage, key), risk, OVERLAY_ALPHA), flat=False)
