@@ -26,8 +26,8 @@ from app.ml.model_card import ModelCard, load_card
 from app.ml.processing import STRIDE, fit_size, normalize, pad_to_stride, resize_image
 
 POLICIES = ("downscale", "tile")
-UNDERFLOW_GAP = 60.0
-"""Largest ``s - max`` (see :func:`upsample_argmax`) for which float32 ``exp`` sums stay exact enough."""
+EXP_SAFE = 80.0
+"""Logits within +-EXP_SAFE have float32 exponentials whose sum over the classes neither overflows nor vanishes."""
 
 
 @dataclass
@@ -42,29 +42,22 @@ def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.nda
 
     One pass over the classes: each logit plane is bilinearly upsampled once (half-pixel centres, as
     torch's ``align_corners=False``), updating a running maximum and argmax and a running sum of
-    ``exp(plane - s)``. The shift ``s`` is the upsampled per-pixel maximum of the low-resolution
-    logits: bilinear weights are non-negative and sum to one, so ``s`` bounds every upsampled logit
-    from above (no ``exp`` overflows) and stays close to the true maximum, and the confidence is
-    ``exp(best - s) / sum_k exp(plane_k - s)``, the softmax of the chosen class. Only a few
-    full-resolution planes are alive at once (about 5 floats per output pixel, not C), which keeps a
-    6000x4000 output within a few hundred MB. Where ``s`` exceeds the maximum by more than
-    :data:`UNDERFLOW_GAP` (logits jumping by that much between neighbouring cells), a second pass
-    sums against the true maximum instead.
+    ``exp(plane)``; the confidence is ``exp(best) / sum``. That is exact in float32 when every logit lies
+    within :data:`EXP_SAFE` of zero (a trained model's do): no exponential overflows or underflows, and a
+    sum of positive terms keeps its relative precision. Otherwise a second pass sums ``exp(plane - best)``
+    against the per-pixel maximum (the usual stable softmax). Only a few full-resolution planes are alive
+    at once (about 4 floats per output pixel, not C), which keeps a 6000x4000 output within a few
+    hundred MB.
     """
     c = logits.shape[0]
     planes = [np.ascontiguousarray(logits[k], dtype=np.float32) for k in range(c)]
+    direct = max(max(-float(p.min()), float(p.max())) for p in planes) < EXP_SAFE
 
     def up(plane: np.ndarray) -> np.ndarray:
         return cv2.resize(plane, (width, height), interpolation=cv2.INTER_LINEAR)
 
-    def add_exp(total: np.ndarray, plane: np.ndarray, ref: np.ndarray) -> None:
-        cv2.subtract(plane, ref, dst=plane)
-        cv2.exp(plane, dst=plane)
-        cv2.add(total, plane, dst=total)
-
-    shift = up(np.max(planes, axis=0))
     best = up(planes[0])
-    total = cv2.exp(cv2.subtract(best, shift))
+    total = cv2.exp(best) if direct else None
     ids = np.zeros((height, width), dtype=np.uint8)
     label = np.empty_like(ids)  # OpenCV's masked copy is several times faster than numpy's ids[mask] = k
     for k in range(1, c):
@@ -72,15 +65,16 @@ def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.nda
         label.fill(k)
         cv2.copyTo(label, cv2.compare(plane, best, cv2.CMP_GT), ids)
         cv2.max(best, plane, dst=best)
-        add_exp(total, plane, shift)
-    gap = cv2.subtract(best, shift)  # <= 0; far below zero only where logits jump between cells
-    if gap.min() < -UNDERFLOW_GAP:  # exp(gap) and the sum could underflow: sum again against the true maximum
-        total.fill(0)
-        for k in range(c):
-            add_exp(total, up(planes[k]), best)
-        return ids, np.reciprocal(total, out=total)
-    cv2.exp(gap, dst=gap)
-    return ids, cv2.divide(gap, total, dst=gap)
+        if direct:
+            cv2.add(total, cv2.exp(plane, dst=plane), dst=total)
+    if direct:
+        return ids, cv2.divide(cv2.exp(best, dst=best), total, dst=best)
+    total = np.zeros_like(best)
+    for k in range(c):
+        plane = up(planes[k])
+        cv2.subtract(plane, best, dst=plane)
+        cv2.add(total, cv2.exp(plane, dst=plane), dst=total)
+    return ids, np.reciprocal(total, out=total)
 
 
 def _window(h: int, w: int) -> np.ndarray:
