@@ -5,8 +5,8 @@ autocast, ONNX Runtime fp32 (the exported graph with the factorized head, full g
 threads) and ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped
 default's own file when the default is quantised, else quantised here). For each: images/s of the
 network at 768x512 and 1500x1000 and the class/risk mIoU on the validation split. Also: the
-pre/post-processing profile of one 1500x1000 image and the end-to-end time and peak memory of a tiled
-6000x4000 image (in a subprocess, so its peak is its own).
+pre/post-processing profile of one image at 1500x1000 and at the working size 768x512, and the
+end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak is its own).
 
     .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--json OUT]
 """
@@ -174,6 +174,8 @@ def main() -> int:
         "variants": results,
         "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads),
                                                                      default_card)),
+        "processing_768x512": profile_processing(resize_image(sample, 768, 512),
+                                                 Segmenter(OnnxBackend(model, args.threads), default_card)),
         "big_image": [big_image_run(model, args.threads, "downscale", 1.0),
                       big_image_run(model, args.threads, "tile", 0.512)],
     }
