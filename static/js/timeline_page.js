@@ -21,7 +21,7 @@ const PLOT_W = 1000;
 const PLOT_H = 160;
 const SVG = "http://www.w3.org/2000/svg";
 const vp = new Viewport(W, H);
-const state = { tl: null, frames: [], pos: -1, mode: "raw", tables: [], table: null, shown: {}, grids: {},
+const state = { tl: null, frames: [], pos: -1, level: 0, mode: "raw", tables: [], table: null, shown: {}, grids: {},
   playing: false, pollTimer: 0, startT: new URLSearchParams(location.search).get("t") };
 
 const svg = (tag, attrs = {}) => {
@@ -34,11 +34,19 @@ const active = () => state.tl && state.tl.run && ["queued", "running", "cancelli
 const hasMemory = () => state.frames.some((f) => f.remembered_shares);
 
 // ---- viewport (same model as the image viewer) -------------------------------------------------------------
-const { fit } = bindViewport(vp, W, H, state);
+let upgradeTimer = 0;
+const { fit } = bindViewport(vp, W, H, state, {
+  draw() {  // zoomed in past the shown preview: show the current frame again at the sharper level
+    clearTimeout(upgradeTimer);
+    upgradeTimer = setTimeout(() => {
+      const sharper = state.frames.length && !state.playing && levelFor(current()) > state.level;
+      if (sharper) showFrame(state.pos, { grids: false });
+    }, 120);
+  },
+});
 
-function sizeFor(frame) {
-  const level = chooseLevel(frame.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
-  return level === Infinity ? "" : `size=${level}`;
+function levelFor(frame) {
+  return chooseLevel(frame.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
 }
 
 function layerUrl(frame, layer, size) {
@@ -56,7 +64,8 @@ async function showFrame(pos, { grids = true } = {}) {
   const f = current();
   app.dataset.position = state.pos;
   app.dataset.frameId = f.id;
-  const size = sizeFor(f);
+  state.level = levelFor(f);
+  const size = state.level === Infinity ? "" : `size=${state.level}`;
   const loads = [swap(byId("layer-image"), `/api/frames/${f.id}/image${size ? `?${size}` : ""}`)];
   for (const layer of LAYERS) {
     const img = byId(`layer-${layer}`);

@@ -2,7 +2,8 @@
 uvicorn), on the pages that use it: on the video timeline the hover readout (what is under the pointer, gone
 when it leaves), wheel zoom, drag pan and the fit key, the layer keys 1/2/3 and c/r/f, keys left alone while a
 button, field, select or the video has focus, the opacity sliders; on the image viewer the +/=/-/0 zoom keys,
-dragging the swipe handle, keys left alone while the table select or a field has focus.
+dragging the swipe handle, keys left alone while the table select or a field has focus; zooming into a
+timeline frame loads its sharper level (a 1280x720 clip).
 
 One server, one processed video and one processed image serve the whole module. Skipped when playwright or
 /usr/bin/chromium is missing, unless CI is set (then they must run)."""
@@ -304,3 +305,43 @@ def test_viewer_keys_ignored_while_a_select_or_field_has_focus(page, media):  # 
     page.keyboard.press("1")
     assert shown(page, "class")
     assert changed_transform(page, lambda: page.keyboard.press("+"))[2] == pytest.approx(fitted[2] * 1.25, rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def wide_video(live_server, tmp_path_factory) -> int:
+    """Media id of a processed 1280x720 clip (4 frames at 4 frames/s), whose frames have 256 and 1024 previews."""
+    path = tmp_path_factory.mktemp("wide") / "wide.mp4"
+    world = scene(1400, 760)
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 4, (1280, 720))
+    for k in range(4):
+        vw.write(cv2.cvtColor(np.ascontiguousarray(world[10 * k:10 * k + 720, 20 * k:20 * k + 1280]),
+                              cv2.COLOR_RGB2BGR))
+    vw.release()
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        flight = http.post("/api/flights", json={"name": "wide"}).json()["id"]
+        (item,) = http.post(f"/api/flights/{flight}/media", files=[("files", ("wide.mp4", path.read_bytes(),
+                                                                             "video/mp4"))],
+                            data={"video": '{"rate_fps": 4}'}).json()
+        assert wait_job(http.get, item["prediction"]["job"]["id"], timeout=120)["status"] == "done"
+        assert http.get(f"/api/media/{item['id']}/frames").json()[0]["preview_sizes"] == [256, 1024]
+    return item["id"]
+
+
+def test_timeline_zooming_in_loads_the_sharper_frame(page, wide_video):  # noqa: F811
+    page.goto(f"/media/{wide_video}")
+    page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
+    page.wait_for_function("() => document.getElementById('layer-image').naturalWidth > 0")
+    src = "(id) => document.getElementById(id).getAttribute('src')"
+    fitted = page.evaluate(src, "layer-image")
+    assert fitted.endswith("?size=1024")  # fitted into the view, the 1024 preview is sharp enough
+    assert "size=1024" in page.evaluate(src, "layer-risk")
+    x, y = view_point(page, 0.5, 0.5)
+    page.mouse.move(x, y)
+    page.mouse.wheel(0, -600)  # x2.5: the view now needs more than 1024 pixels across
+    page.wait_for_function(f"() => ({src})('layer-image').endsWith('/image') && !({src})('layer-risk')"
+                           ".includes('size=') && document.getElementById('layer-image').naturalWidth === 1280",
+                           timeout=10_000)
+    page.mouse.wheel(0, 600)  # zooming out again never trades down to a coarser frame
+    next_frame(page)
+    page.wait_for_timeout(300)  # longer than the 120 ms debounce: a reload would have started by now
+    assert page.evaluate(src, "layer-image").endswith("/image")
