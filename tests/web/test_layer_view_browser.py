@@ -3,7 +3,8 @@ uvicorn), on the pages that use it: on the video timeline the hover readout (wha
 when it leaves), wheel zoom, drag pan and the fit key, the layer keys 1/2/3 and c/r/f, keys left alone while a
 button, field, select or the video has focus, the opacity sliders; on the image viewer the +/=/-/0 zoom keys,
 dragging the swipe handle, keys left alone while the table select or a field has focus; zooming into a
-timeline frame loads its sharper level (a 1280x720 clip).
+timeline frame loads its sharper level (a 1280x720 clip; with GROUNDRISK_UPDATE_DOCS=1 its timeline also
+refreshes docs/screenshot-timeline.png, the README's).
 
 One server, one processed video and one processed image serve the whole module. Skipped when playwright or
 /usr/bin/chromium is missing, unless CI is set (then they must run)."""
@@ -11,6 +12,7 @@ One server, one processed video and one processed image serve the whole module. 
 from __future__ import annotations
 
 import math
+import os
 import re
 from functools import partial
 
@@ -21,7 +23,7 @@ import pytest
 
 from app.risk.taxonomy import CLASS_NAMES, LEVELS
 from tests.web.conftest import LiveServer, bearer, encode, make_settings, wait_job
-from tests.web.test_browser import browser, page, scene  # noqa: F401  (fixtures)
+from tests.web.test_browser import ROOT, browser, page, scene, shot  # noqa: F401  (fixtures)
 from tests.web.test_frame_corrections import processed_video
 from tests.web.test_video_api import H as VIDEO_H
 from tests.web.test_video_api import W as VIDEO_W
@@ -309,12 +311,13 @@ def test_viewer_keys_ignored_while_a_select_or_field_has_focus(page, media):  # 
 
 @pytest.fixture(scope="module")
 def wide_video(live_server, tmp_path_factory) -> int:
-    """Media id of a processed 1280x720 clip (4 frames at 4 frames/s), whose frames have 256 and 1024 previews."""
+    """Media id of a processed 1280x720 clip (16 frames at 4 frames/s, panning over a scene), whose frames have
+    256 and 1024 previews."""
     path = tmp_path_factory.mktemp("wide") / "wide.mp4"
-    world = scene(1400, 760)
+    world = scene(1600, 1700, seed=3)
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 4, (1280, 720))
-    for k in range(4):
-        vw.write(cv2.cvtColor(np.ascontiguousarray(world[10 * k:10 * k + 720, 20 * k:20 * k + 1280]),
+    for k in range(16):
+        vw.write(cv2.cvtColor(np.ascontiguousarray(world[60 * k:60 * k + 720, 20 * k:20 * k + 1280]),
                               cv2.COLOR_RGB2BGR))
     vw.release()
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
@@ -331,10 +334,20 @@ def test_timeline_zooming_in_loads_the_sharper_frame(page, wide_video):  # noqa:
     page.goto(f"/media/{wide_video}")
     page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
     page.wait_for_function("() => document.getElementById('layer-image').naturalWidth > 0")
+    page.focus("#viewport")
+    for _ in range(7):  # to the middle of the clip, where the road is in view
+        page.keyboard.press("ArrowRight")
+    page.wait_for_selector("#timeline-app[data-position='7']")
     src = "(id) => document.getElementById(id).getAttribute('src')"
+    frame = page.get_attribute("#timeline-app", "data-frame-id")
+    page.wait_for_function(f"() => ({src})('layer-image').startsWith('/api/frames/{frame}/')"
+                           " && document.getElementById('layer-image').complete")
     fitted = page.evaluate(src, "layer-image")
     assert fitted.endswith("?size=1024")  # fitted into the view, the 1024 preview is sharp enough
     assert "size=1024" in page.evaluate(src, "layer-risk")
+    shot(page, "timeline.png")
+    if os.environ.get("GROUNDRISK_UPDATE_DOCS"):  # the README's timeline screenshot, refreshed on request only
+        page.screenshot(path=str(ROOT / "docs" / "screenshot-timeline.png"))
     x, y = view_point(page, 0.5, 0.5)
     page.mouse.move(x, y)
     page.mouse.wheel(0, -600)  # x2.5: the view now needs more than 1024 pixels across
