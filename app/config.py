@@ -34,6 +34,10 @@ SETTINGS_HELP = {
              "(`groundrisk worker` processes fed through GROUNDRISK_BROKER_URL; see app/tasks.py)",
     "broker_url": "GROUNDRISK_BROKER_URL: Celery broker of GROUNDRISK_QUEUE=celery (default redis://127.0.0.1:6379/0)",
     "worker_concurrency": "GROUNDRISK_WORKER_CONCURRENCY: jobs one `groundrisk worker` runs at once (default 1)",
+    "sweep_s": "GROUNDRISK_SWEEP_S: seconds between a `groundrisk worker`'s sweeps for lost messages and dead "
+               "workers' jobs (default 60)",
+    "stale_s": "GROUNDRISK_STALE_S: seconds without a heartbeat (one per image job stage, one per video frame) "
+               "after which a running job's worker counts as dead and the sweep re-queues it (default 300)",
 }
 
 
@@ -63,6 +67,8 @@ class Settings:
     queue: str = "embedded"
     broker_url: str = "redis://127.0.0.1:6379/0"
     worker_concurrency: int = 1
+    sweep_s: float = 60.0
+    stale_s: float = 300.0
 
     @property
     def files_dir(self) -> Path:
@@ -97,7 +103,7 @@ def _coerce(name: str, value: object) -> object:
             if number < (0 if name == "port" else 1):
                 raise ValueError("must be positive")
             return number
-        if name == "max_video_seconds":
+        if name in ("max_video_seconds", "sweep_s", "stale_s"):
             seconds = float(value)  # type: ignore[arg-type]
             if not seconds > 0:
                 raise ValueError("must be positive")

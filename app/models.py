@@ -119,7 +119,8 @@ class RiskTable(Base):
 
 
 class Job(Base):
-    """A unit of background work (``kind`` 'predict'), with progress and the error that stopped it."""
+    """A unit of background work (``kind`` 'predict' or 'video'), with progress, the error that stopped it and,
+    while running, the heartbeat of its worker (``app.services.jobs``)."""
 
     __tablename__ = "job"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -133,6 +134,7 @@ class Job(Base):
     prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"))
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(DateTime)
+    heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime)  # set by every claim and progress
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)
     media: Mapped[Media] = relationship()
     prediction: Mapped[Prediction] = relationship(back_populates="job")

@@ -9,12 +9,18 @@ taken by another worker costs nothing, and one message is enough for any number 
 sends one per new job so that idle workers start in parallel.
 
 Lost messages (a broker restarted, or down while a job was created: the job stays queued and the server logs
-it) are made good by the workers' sweep: at start, and every :data:`SWEEP_S` seconds while the broker queue is
-empty, a worker sends a message for every queued job.
+it) are made good by the workers' sweep: at start, and every ``settings.sweep_s`` seconds (GROUNDRISK_SWEEP_S,
+default 60) while the broker queue is empty, a worker sends a message for every queued job.
 
 Recovery: a worker that starts while no other worker answers a ping does what the embedded worker does at
-start (:func:`app.worker.recover`: jobs left running are re-queued, pending cancels completed); while other
-workers are alive it leaves running jobs alone, since they may be theirs. A worker told to stop (SIGTERM)
+start (:func:`app.worker.recover`: jobs left running are re-queued, pending cancels completed). While other
+workers are alive, at start and before each periodic sweep, it recovers only the jobs of dead workers: those
+whose heartbeat (``job.heartbeat_at``, refreshed by each image job stage and each video frame, see
+``app.services.jobs``) is older than ``settings.stale_s`` (GROUNDRISK_STALE_S, default 300 s, far above the
+longest gap between two heartbeats), so a live worker's job, however slow, is never taken from it; the sweep
+then sends messages for them like for any queued job. The re-queue is one ``UPDATE`` guarded by status and
+heartbeat and ``claim_next`` stays the only way to take a job, so a job still never runs on two workers at
+once (unless its worker stalls for ``stale_s`` without dying). A worker told to stop (SIGTERM)
 stops a running video before its next frame, puts it back in the queue and sends a message for it. Cancel is
 the database flag that ``video.run`` checks before each frame, whichever process runs it.
 
@@ -44,7 +50,6 @@ log = logging.getLogger(__name__)
 
 QUEUE = "groundrisk"
 TASK = "groundrisk.job_ready"
-SWEEP_S = 60.0
 PING_TIMEOUT_S = 1.0
 TEMP_GRACE_S = 600.0
 """With workers elsewhere, a start-up sweep deletes only temp files this old (younger ones may be in use)."""
@@ -166,8 +171,9 @@ def run_worker(settings: Settings) -> None:
                     handoff.append(ran)
 
     def sweep_loop() -> None:
-        while not done.wait(SWEEP_S):
+        while not done.wait(settings.sweep_s):
             try:
+                recover(session_factory, jobs.heartbeat_cutoff(settings.stale_s))  # dead workers' jobs
                 if n := sweep(app, session_factory, only_if_idle=True):
                     log.info("sent %d message(s) for queued jobs the broker had lost", n)
             except Exception as exc:  # the broker or the database is away: try again next time
@@ -178,7 +184,8 @@ def run_worker(settings: Settings) -> None:
     if _alone(app):
         recover(session_factory)
     else:
-        log.info("other workers are alive: jobs marked running are left to them")
+        log.info("other workers are alive: only jobs without a heartbeat for %g s are re-queued", settings.stale_s)
+        recover(session_factory, jobs.heartbeat_cutoff(settings.stale_s))
     sweep(app, session_factory, only_if_idle=False)
     threading.Thread(target=sweep_loop, name="groundrisk-sweep", daemon=True).start()
     try:

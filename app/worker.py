@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
+from datetime import datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -53,13 +54,14 @@ class Worker:
         return run_job(self.session_factory, self.storage, self.model, self._stop.is_set) is not None
 
 
-def recover(session_factory: sessionmaker[Session]) -> None:
+def recover(session_factory: sessionmaker[Session], stale_before: datetime | None = None) -> None:
     """At a worker's start: jobs a stopped process left running go back to the queue, and a cancel it left
-    pending is completed."""
+    pending is completed; with ``stale_before`` (a Celery worker while others are alive, at start and in its
+    sweep), only jobs whose heartbeat is older."""
     with session_factory() as session:
-        if n := jobs.requeue_interrupted(session):
+        if n := jobs.requeue_interrupted(session, stale_before):
             log.info("re-queued %d interrupted job(s)", n)
-        if n := video.recover(session):
+        if n := video.recover(session, stale_before):
             log.info("cancelled %d video job(s) whose cancel was pending", n)
 
 

@@ -11,8 +11,9 @@ its previews, class mask, confidence, remembered-risk levels), so the image laye
 (``/api/frames/{id}/...``) and a run's frames appear while it is still going.
 
 Cancel: a queued job is cancelled at once; a running one is marked ``cancelling`` and the pipeline stops
-before its next frame (its finished frames stay). Resume: a job left running by a stopped server is
-re-queued at start-up (``jobs.requeue_interrupted``); the run then continues with ``resume_from`` = the
+before its next frame (its finished frames stay); one whose worker died is cancelled by :func:`recover`.
+Resume: a job left running by a stopped server is re-queued at start-up, one whose worker died by a live
+worker's sweep (``jobs.requeue_interrupted``, app/tasks.py); the run then continues with ``resume_from`` = the
 frames already in the database, and the pipeline reuses its committed segments. A server shutdown while a
 video runs stops it before the next frame and puts it back in the queue the same way.
 """
@@ -24,12 +25,13 @@ import tempfile
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import fields
+from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
@@ -185,14 +187,19 @@ def cancel(session: Session, job_id: int, actor: str | None = None) -> models.Jo
     return job
 
 
-def recover(session: Session) -> int:
-    """At start-up: a cancel requested before the server stopped is completed (its job is cancelled)."""
-    rows = list(session.scalars(select(models.Job).where(models.Job.status == "cancelling")))
-    for job in rows:
-        job.status, job.stage, job.finished_at = "cancelled", "cancelled", utcnow()
-        job.prediction.status, job.prediction.finished_at = "cancelled", job.finished_at
+def recover(session: Session, stale_before: datetime | None = None) -> int:
+    """A cancel left pending by a stopped server or a dead worker is completed (its job is cancelled); with
+    ``stale_before``, only where the job's heartbeat is older (``jobs.abandoned``). One guarded ``UPDATE``, like
+    ``jobs.requeue_interrupted``: a video whose worker is still alive stops at its next frame itself."""
+    now = utcnow()
+    ids = list(session.scalars(
+        update(models.Job).where(jobs.abandoned("cancelling", stale_before))
+        .values(status="cancelled", stage="cancelled", finished_at=now)
+        .returning(models.Job.prediction_id).execution_options(synchronize_session=False)))
+    session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids))
+                    .values(status="cancelled", finished_at=now))
     session.commit()
-    return len(rows)
+    return len(ids)
 
 
 def run_dir(storage: Storage, prediction_id: int) -> Path:

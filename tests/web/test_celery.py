@@ -2,7 +2,8 @@
 and the server both started through docker/entrypoint.sh (migrate, then serve or work) on one data dir and
 database. Image jobs run on the worker; a video is cancelled there, and one stopped by the worker's shutdown
 resumes on the next worker; jobs created with no worker, or whose message never reached the broker, or left
-running by a worker that died, run once a worker starts. The embedded server never imports Celery, and
+running by a worker that died, run once a worker starts, and one left by a dead worker while another is running
+runs after the live one's sweep. The embedded server never imports Celery, and
 docker/compose.yaml wires app, worker, PostgreSQL and Redis around one data volume."""
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import replace
+from datetime import timedelta
 from pathlib import Path
 
 import httpx
@@ -24,6 +26,7 @@ import yaml
 from sqlalchemy import text
 
 from app.config import Settings, SettingsError
+from app.models import utcnow
 from app.tasks import QUEUE
 from tests.web.conftest import bearer, connect, encode, free_port, synthetic_rgb, wait_job
 from tests.web.test_video_api import make_video
@@ -66,6 +69,7 @@ class Stack:
         self.url = f"http://127.0.0.1:{self.port}"
         self.procs: list[subprocess.Popen] = []
         self.workers = itertools.count(1)
+        self.extra_env: dict[str, str] = {}  # more GROUNDRISK_* settings for the processes started next
 
     def env(self, broker_url: str) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith("GROUNDRISK_")}
@@ -74,7 +78,7 @@ class Stack:
                       "GROUNDRISK_DATABASE_URL": self.settings.database_url,
                       "GROUNDRISK_MODEL": str(self.settings.model), "GROUNDRISK_THREADS": "1",
                       "GROUNDRISK_QUEUE": "celery", "GROUNDRISK_BROKER_URL": broker_url,
-                      "GROUNDRISK_HOST": "127.0.0.1", "GROUNDRISK_PORT": str(self.port)}
+                      "GROUNDRISK_HOST": "127.0.0.1", "GROUNDRISK_PORT": str(self.port)} | self.extra_env
 
     def _start(self, args: list[str], log: Path, broker_url: str) -> subprocess.Popen:
         with log.open("ab") as out:  # the child keeps its own copy of the descriptor
@@ -193,6 +197,35 @@ def test_lost_messages_and_a_dead_workers_job_run_when_a_worker_starts(stack):
     assert "re-queued 1 interrupted job(s)" in log.read_text()
 
 
+def test_a_dead_workers_job_is_run_by_a_live_worker_after_its_sweep(stack):
+    """With a worker already running (it re-queued what there was at its start), a job left running by a worker
+    that died is re-queued by the live worker's sweep once its heartbeat is older than GROUNDRISK_STALE_S."""
+    stack.extra_env = {"GROUNDRISK_SWEEP_S": "0.5", "GROUNDRISK_STALE_S": "3"}
+    proc, log = stack.worker()
+    stack.serve(broker_url=f"redis://127.0.0.1:{free_port()}/0")  # no message from the server: only the sweep's
+    proc.send_signal(signal.SIGSTOP)  # so that its sweep cannot send a message for the job before it is marked
+    try:
+        with stack.client() as c:
+            (item,) = upload(c, image())
+            job_id = item["prediction"]["job"]["id"]
+            with connect(stack.settings) as conn:  # as a worker killed mid-job leaves it, its last heartbeat old
+                conn.execute(text("update job set status = 'running', attempts = 1, started_at = :t, "
+                                  "heartbeat_at = :t where id = :id"),
+                             {"id": job_id, "t": utcnow() - timedelta(hours=1)})
+                conn.execute(text("update prediction set status = 'running' where id = :id"),
+                             {"id": item["prediction"]["id"]})
+                conn.commit()
+    finally:
+        proc.send_signal(signal.SIGCONT)
+    with stack.client() as c:
+        job = wait_job(c.get, job_id)
+        assert c.get(f"/api/media/{item['id']}").json()["prediction"]["status"] == "done"
+    assert job["status"] == "done" and job["attempts"] == 2, job
+    worker_log = log.read_text()
+    assert worker_log.count("re-queued 1 interrupted job(s)") == 1, worker_log  # by the sweep, not at the start
+    assert "sent 1 message(s)" in worker_log and f"ran job {job_id} (message for job {job_id})" in worker_log
+
+
 def test_the_periodic_sweep_resends_only_what_the_broker_lost(settings, redis_url):
     """In-process: the server's side sends one message per new job; the sweep adds none while they wait."""
     from fastapi.testclient import TestClient
@@ -299,3 +332,7 @@ def test_queue_setting_is_checked():
         .worker_concurrency == 3
     with pytest.raises(SettingsError, match="GROUNDRISK_QUEUE='rabbit': must be one of embedded, celery"):
         Settings.from_env(env={"GROUNDRISK_QUEUE": "rabbit"})
+    assert (Settings.from_env(env={}).sweep_s, Settings.from_env(env={}).stale_s) == (60.0, 300.0)
+    assert Settings.from_env(env={"GROUNDRISK_STALE_S": "2.5"}).stale_s == 2.5
+    with pytest.raises(SettingsError, match="GROUNDRISK_SWEEP_S='0': must be positive"):
+        Settings.from_env(env={"GROUNDRISK_SWEEP_S": "0"})

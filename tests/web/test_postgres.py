@@ -1,7 +1,8 @@
 """PostgreSQL as the database, on a real server (``tests.pg_server``): the same Alembic migrations go up to
 every head and back to base and match the ORM tables, the audit trail and risk-table versions are guarded by
-triggers, concurrent workers never claim the same job (checked on SQLite too), and an upload goes through
-prediction via the app; the CLI migrates and creates users there, and ``backup`` points to pg_dump.
+triggers, concurrent workers never claim the same job and the sweep recovers only jobs whose heartbeat is
+stale (both checked on SQLite too), and an upload goes through prediction via the app; the CLI migrates and
+creates users there, and ``backup`` points to pg_dump.
 
 Skipped without PostgreSQL's server binaries on a developer machine; in CI (``CI`` set) they are required.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 import io
 import itertools
 import threading
+from datetime import timedelta
 
 import pytest
 from alembic import command
@@ -18,9 +20,10 @@ from alembic.autogenerate import compare_metadata
 from alembic.config import Config
 from alembic.migration import MigrationContext
 from fastapi.testclient import TestClient
-from sqlalchemy import inspect, select, text
+from sqlalchemy import Engine, inspect, select, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.cli import main
@@ -28,6 +31,7 @@ from app.config import Settings
 from app.db import MIGRATIONS_DIR, Base, make_engine, make_session_factory, upgrade
 from app.main import create_app
 from app.services import accounts, jobs
+from app.worker import recover
 from tests.web.conftest import encode, synthetic_rgb, wait_job
 
 NAMES = itertools.count()
@@ -89,9 +93,8 @@ def test_audit_trail_is_append_only_and_table_versions_immutable(engine):
         assert conn.scalar(text("SELECT count(*) FROM audit_events")) == 1
 
 
-@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
-def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path):
-    url = request.getfixturevalue("pg_url") if backend == "postgresql" else f"sqlite:///{tmp_path / 'q.sqlite3'}"
+def _queue(url: str, n: int) -> tuple[Engine, sessionmaker[Session]]:
+    """A migrated database at ``url`` with ``n`` queued jobs; its engine and session factory."""
     upgrade(url)
     engine = make_engine(url)
     factory = make_session_factory(engine)
@@ -99,10 +102,21 @@ def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path)
         flight = models.Flight(name="queue")
         media = models.Media(flight=flight, filename="a.png", mime="image/png", width=1, height=1, size_bytes=1,
                              sha256="0" * 64)
-        for _ in range(40):
+        for _ in range(n):
             prediction = models.Prediction(media=media)
             session.add(models.Job(media=media, prediction=prediction))
         session.commit()
+    return engine, factory
+
+
+def _url(backend: str, request, tmp_path) -> str:
+    return request.getfixturevalue("pg_url") if backend == "postgresql" else f"sqlite:///{tmp_path / 'q.sqlite3'}"
+
+
+@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path):
+    url = _url(backend, request, tmp_path)
+    engine, factory = _queue(url, 40)
     claimed: list[list[int]] = [[] for _ in range(4)]
     start = threading.Barrier(len(claimed))
 
@@ -122,6 +136,44 @@ def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path)
     with factory() as session:
         assert set(session.scalars(select(models.Job.status))) == {"running"}
         assert set(session.scalars(select(models.Prediction.status))) == {"running"}
+    engine.dispose()
+
+
+@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+def test_the_sweep_recovers_only_jobs_whose_heartbeat_is_stale(backend, request, tmp_path):
+    """A claim sets the heartbeat and progress refreshes it; with other workers alive (``stale_before``) only
+    the running or cancelling jobs of dead workers are recovered, at a lone worker's start all of them."""
+    engine, factory = _queue(_url(backend, request, tmp_path), 5)
+    long_ago = models.utcnow() - timedelta(hours=1)
+    with factory() as session:
+        dead, live, slow, dead_cancel, live_cancel = claimed = [jobs.claim_next(session) for _ in range(5)]
+        assert all(j.heartbeat_at is not None and j.heartbeat_at == j.started_at for j in claimed)
+        for job in claimed:
+            job.heartbeat_at = long_ago
+        live.heartbeat_at = live_cancel.heartbeat_at = models.utcnow()
+        for job in (dead_cancel, live_cancel):
+            job.status = job.prediction.status = "cancelling"
+        session.commit()
+        jobs.progress(session, slow, 0.5, "frame 1/2")  # a live worker's next frame
+        assert slow.heartbeat_at > long_ago + timedelta(minutes=59)
+        ids = {j.id: name for j, name in zip(claimed, ["dead", "live", "slow", "dead_cancel", "live_cancel"],
+                                              strict=True)}
+        dead_id = dead.id
+
+    def states() -> dict[str, tuple[str, str]]:
+        with factory() as session:
+            return {ids[j.id]: (j.status, j.prediction.status) for j in session.scalars(select(models.Job))}
+
+    recover(factory, jobs.heartbeat_cutoff(300))  # the periodic sweep while other workers are alive
+    assert states() == {"dead": ("queued", "queued"), "live": ("running", "running"), "slow": ("running", "running"),
+                        "dead_cancel": ("cancelled", "cancelled"), "live_cancel": ("cancelling", "cancelling")}
+    recover(factory, jobs.heartbeat_cutoff(300))  # nothing more is stale
+    assert states()["live"] == ("running", "running")
+    with factory() as session:
+        assert jobs.claim_next(session).id == dead_id  # back in the queue, claimed afresh
+    recover(factory)  # a lone worker's start: every running job and pending cancel
+    assert states() == {"dead": ("queued", "queued"), "live": ("queued", "queued"), "slow": ("queued", "queued"),
+                        "dead_cancel": ("cancelled", "cancelled"), "live_cancel": ("cancelled", "cancelled")}
     engine.dispose()
 
 
