@@ -115,7 +115,7 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
     image = tmp_path / "field.png"
     image.write_bytes(encode(scene(), "PNG"))
     page.goto("/")
-    page.fill("#new-flight [name=name]", "Browser flight <i>1</i>")
+    page.fill("#new-flight [name=name]", "Depot survey <north> & yard")  # markup in a name stays text
     page.click("#new-flight button[type=submit]")
     page.wait_for_url("**/flights/*")
     page.set_input_files("#file-input", str(image))
@@ -125,7 +125,7 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
     page.wait_for_selector(".thumb.done:has-text('dropped.jpg')", timeout=60_000)
     page.set_input_files("#file-input", files=[{"name": "notes.jpg", "mimeType": "image/jpeg", "buffer": b"text"}])
     page.wait_for_selector("#upload-messages .error:has-text('notes.jpg: not an image')")
-    assert "<i>1</i>" in page.inner_text("h1") and page.locator(".thumb").count() == 2
+    assert "Depot survey <north> & yard" in page.inner_text("h1") and page.locator(".thumb").count() == 2
     shot(page, "gallery.png")
 
     page.click(".thumb.done:has-text('field.png') a")
