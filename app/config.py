@@ -27,6 +27,10 @@ SETTINGS_HELP = {
                                  "per minute, sustained (default 30)",
     "inference_burst": "GROUNDRISK_INFERENCE_BURST: inference requests a user may make at once (default 10)",
     "session_hours": "GROUNDRISK_SESSION_HOURS: how long a browser login lasts (default 12)",
+    "login_max_failures": "GROUNDRISK_LOGIN_MAX_FAILURES: failed logins for one username from one address after "
+                          "which further attempts are refused with 429 (default 5)",
+    "login_window_s": "GROUNDRISK_LOGIN_WINDOW_S: seconds a failed login counts towards "
+                      "GROUNDRISK_LOGIN_MAX_FAILURES (default 900)",
     "admin_password": "GROUNDRISK_ADMIN_PASSWORD: on first start with no users, create user 'admin' with this "
                       "password (default: none; the console says how to create one)",
     "max_video_seconds": "GROUNDRISK_MAX_VIDEO_SECONDS: longest accepted video in seconds (default 600)",
@@ -62,6 +66,8 @@ class Settings:
     inference_rate_per_minute: int = 30
     inference_burst: int = 10
     session_hours: int = 12
+    login_max_failures: int = 5
+    login_window_s: float = 900.0
     admin_password: str = field(default="", repr=False)
     max_video_seconds: float = 600.0
     queue: str = "embedded"
@@ -98,12 +104,13 @@ def _coerce(name: str, value: object) -> object:
     """Turn an env string (or a CLI value) into the field's type, with a message naming the variable."""
     try:
         if name in ("port", "threads", "max_upload_bytes", "max_pixels", "max_request_bytes",
-                    "inference_rate_per_minute", "inference_burst", "session_hours", "worker_concurrency"):
+                    "inference_rate_per_minute", "inference_burst", "session_hours", "worker_concurrency",
+                    "login_max_failures"):
             number = int(value)  # type: ignore[arg-type]
             if number < (0 if name == "port" else 1):
                 raise ValueError("must be positive")
             return number
-        if name in ("max_video_seconds", "sweep_s", "stale_s"):
+        if name in ("max_video_seconds", "sweep_s", "stale_s", "login_window_s"):
             seconds = float(value)  # type: ignore[arg-type]
             if not seconds > 0:
                 raise ValueError("must be positive")

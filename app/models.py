@@ -178,6 +178,16 @@ class UserSession(Base):
     user: Mapped[User] = relationship()
 
 
+class LoginFailure(Base):
+    """One failed login (app/services/logins.py): the username as lower case, the client address, when."""
+
+    __tablename__ = "login_failures"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    username: Mapped[str] = mapped_column(String(64), index=True)
+    address: Mapped[str] = mapped_column(String(64))
+    at: Mapped[datetime] = mapped_column(DateTime, default=utcnow, index=True)
+
+
 class AuditEvent(Base):
     """One change (append-only; SQLite triggers refuse UPDATE and DELETE): who, when, what, versions."""
 

@@ -10,7 +10,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import TokenCreate, TokenCreated, UserCreate, UserPublic
 from app.security import SESSION_COOKIE
-from app.services import accounts
+from app.services import accounts, logins
 
 router = APIRouter(tags=["accounts"])
 
@@ -35,7 +35,14 @@ def login_page(request: Request, next: str = "/") -> HTMLResponse:  # noqa: A002
 @router.post("/login", include_in_schema=False)
 def login(request: Request, state: StateDep, session: SessionDep, username: Annotated[str, Form(max_length=64)],
           password: Annotated[str, Form(max_length=1000)], next: Annotated[str, Form(max_length=2000)] = "/"):  # noqa: A002
-    user = accounts.authenticate(session, username, password)
+    address = request.client.host if request.client else "unknown"
+    try:
+        user = logins.log_in(session, username, password, address, max_failures=state.settings.login_max_failures,
+                             window_s=state.settings.login_window_s)
+    except logins.Throttled as exc:
+        page = _login_page(request, next, exc.detail, exc.status_code)
+        page.headers["Retry-After"] = str(exc.retry_after)
+        return page
     if user is None:
         return _login_page(request, next, "Wrong username or password.", 401)
     secret, _ = accounts.start_session(session, user=user, hours=state.settings.session_hours)

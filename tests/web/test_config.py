@@ -25,6 +25,9 @@ def test_precedence_and_default_database(tmp_path):
 def test_bad_values_name_the_variable():
     with pytest.raises(SettingsError, match="GROUNDRISK_PORT"):
         Settings.from_env(env={"GROUNDRISK_PORT": "eighty"})
+    for name in ("LOGIN_MAX_FAILURES", "LOGIN_WINDOW_S"):
+        with pytest.raises(SettingsError, match=f"GROUNDRISK_{name}=.*must be positive"):
+            Settings.from_env(env={f"GROUNDRISK_{name}": "0"})
     with pytest.raises(SettingsError, match="unknown settings: colour"):
         Settings.from_env(env={}, colour="red")
 

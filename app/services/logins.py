@@ -1,0 +1,61 @@
+"""Password login with throttling: after ``max_failures`` failed logins for one username (case-insensitive)
+from one client address within ``window_s`` seconds, further attempts for that pair are refused
+(:class:`Throttled`, HTTP 429 with Retry-After) without checking the password, until the oldest of those
+failures leaves the window; a successful login clears that username's failures.
+
+The failures live in a small table (``login_failures``, migration 0008) rather than in memory, so every
+process serving the same database (several ``groundrisk serve`` workers, a restart) sees the same counts;
+rows older than the window are swept on each attempt. Counting per (username, address) pair means a
+guesser cannot lock a user out from elsewhere. Two simultaneous attempts may both pass the check, so a
+burst can overshoot ``max_failures`` by the number of concurrent requests. Failed and throttled attempts
+are audited (``session.login_failed`` / ``session.login_throttled``, with the address; never the password).
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import timedelta
+
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
+
+from app import models
+from app.models import utcnow
+from app.services import accounts, audit
+from app.services.errors import ServiceError
+
+
+class Throttled(ServiceError):
+    """Too many recent failures for this username and address; ``retry_after`` in whole seconds."""
+
+    status_code = 429
+
+    def __init__(self, retry_after: int):
+        super().__init__(f"Too many failed logins: try again in {retry_after} s.", retry_after=retry_after)
+        self.retry_after = retry_after
+
+
+def log_in(session: Session, username: str, password: str, address: str, *, max_failures: int,
+           window_s: float) -> models.User | None:
+    """The user for a correct password, None for a wrong one; raises :class:`Throttled` while locked out."""
+    now, key, address = utcnow(), username.lower(), address[:64]
+    window = timedelta(seconds=window_s)
+    failure = models.LoginFailure
+    session.execute(delete(failure).where(failure.at < now - window))
+    recent = list(session.scalars(select(failure.at).where(failure.username == key, failure.address == address)
+                                  .order_by(failure.at.desc()).limit(max_failures)))
+    if len(recent) >= max_failures:
+        retry_after = max(1, math.ceil((recent[-1] + window - now).total_seconds()))
+        audit.record(session, actor=username, action="session.login_throttled", object_type="login",
+                     object_id=key, after=address)
+        session.commit()
+        raise Throttled(retry_after)
+    user = accounts.authenticate(session, username, password)
+    if user is None:
+        session.add(failure(username=key, address=address, at=now))
+        audit.record(session, actor=username, action="session.login_failed", object_type="login",
+                     object_id=key, after=address)
+    else:
+        session.execute(delete(failure).where(failure.username == key))
+    session.commit()
+    return user
