@@ -233,26 +233,13 @@ def cmd_db(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from app.config import Settings
-    from app.db import make_engine, make_session_factory, upgrade
     from app.reporting import write_report
     from app.services import reports
-    from app.services.errors import ServiceError
     from app.storage import Storage
 
-    settings = Settings.from_env(data_dir=args.data_dir, model=args.model)
-    upgrade(settings.database_url)
-    engine = make_engine(settings.database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            try:
-                report = reports.gather(session, Storage(settings.files_dir), args.flight, media_ids=args.media,
-                                        table_id=args.table, model_card=reports.installed_card(settings))
-            except ServiceError as exc:
-                _err(exc.detail)
-                return EXIT_INPUT_ERROR
-    finally:
-        engine.dispose()
+    with _db_session(args, model=args.model) as (session, settings):
+        report = reports.gather(session, Storage(settings.files_dir), args.flight, media_ids=args.media,
+                                table_id=args.table, model_card=reports.installed_card(settings))
     paths = write_report(report, Path(args.out))
     print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
@@ -271,31 +258,34 @@ def _read_password(prompt: str = "password: ") -> str:
 
 
 @contextmanager
-def _web_session(args):
+def _db_session(args, **overrides):
+    """(session, settings) on the migrated database of ``--data-dir``/``$GROUNDRISK_*`` (settings ``overrides``
+    from other flags); a service error (a bad id, a conflict) becomes an :class:`InputError`: one line, exit 2."""
     from app.config import Settings
     from app.db import make_engine, make_session_factory, upgrade
+    from app.services.errors import ServiceError
 
-    settings = Settings.from_env(data_dir=args.data_dir)
+    settings = Settings.from_env(data_dir=args.data_dir, **overrides)
     upgrade(settings.database_url)
     engine = make_engine(settings.database_url)
     try:
         with make_session_factory(engine)() as session:
-            yield session
+            yield session, settings
+    except ServiceError as exc:
+        raise InputError(exc.detail) from exc
     finally:
         engine.dispose()
 
 
 def cmd_user(args) -> int:
     from app.services import accounts
-    from app.services.errors import ServiceError
 
     try:
         password = _read_password()
-        with _web_session(args) as session:
-            user = accounts.create_user(session, username=args.name, role=args.role, password=password)
-    except (ServiceError, ValueError) as exc:
-        _err(getattr(exc, "detail", str(exc)))
-        return EXIT_INPUT_ERROR
+    except ValueError as exc:
+        raise InputError(str(exc)) from exc
+    with _db_session(args) as (session, _):
+        user = accounts.create_user(session, username=args.name, role=args.role, password=password)
     print(f"created user {user.username} ({user.role})")
     return 0
 
@@ -303,7 +293,7 @@ def cmd_user(args) -> int:
 def cmd_token(args) -> int:
     from app.services import accounts
 
-    with _web_session(args) as session:
+    with _db_session(args) as (session, _):
         user = accounts.get_user(session, args.name)
         if user is None:
             _err(f"no user {args.name!r} (create it with `groundrisk user create {args.name} --role ROLE`)")
@@ -340,30 +330,12 @@ def cmd_restore(args) -> int:
     return 0
 
 
-def _storage_session(args):
-    from app.config import Settings
-    from app.db import make_engine, make_session_factory, upgrade
-    from app.storage import Storage
-
-    settings = Settings.from_env(data_dir=args.data_dir)
-    upgrade(settings.database_url)
-    engine = make_engine(settings.database_url)
-    return engine, make_session_factory(engine)(), Storage(settings.files_dir), settings
-
-
 def cmd_export_labels(args) -> int:
     from app.services import exports
-    from app.services.errors import ServiceError
+    from app.storage import Storage
 
-    engine, session, storage, _ = _storage_session(args)
-    try:
-        data, manifest = exports.build_zip(session, storage, args.flight)
-    except ServiceError as exc:
-        _err(exc.detail)
-        return EXIT_INPUT_ERROR
-    finally:
-        session.close()
-        engine.dispose()
+    with _db_session(args) as (session, settings):
+        data, manifest = exports.build_zip(session, Storage(settings.files_dir), args.flight)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(data)
@@ -373,25 +345,18 @@ def cmd_export_labels(args) -> int:
 
 def cmd_retrain(args) -> int:
     from app.services import model_versions
-    from app.services.errors import ServiceError
     from app.services.predictions import ModelHandle
+    from app.storage import Storage
     from app.training.retrain import RetrainOptions, format_comparison, retrain
 
-    engine, session, storage, settings = _storage_session(args)
-    try:
+    with _db_session(args) as (session, settings):
         model_versions.sync(session, ModelHandle.load(settings))
         opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
                               max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
                               batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight)
-        result = retrain(session, storage, opts, actor=args.actor)
+        result = retrain(session, Storage(settings.files_dir), opts, actor=args.actor)
         if args.activate:
             model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)
-    except ServiceError as exc:
-        _err(exc.detail)
-        return EXIT_INPUT_ERROR
-    finally:
-        session.close()
-        engine.dispose()
     print(format_comparison(result["metrics"]), file=sys.stderr)
     print(json.dumps({k: result[k] for k in ("model_version", "onnx", "sha256")} | {"activated": args.activate}))
     return 0
