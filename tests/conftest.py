@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -84,3 +85,13 @@ def rgb_image() -> np.ndarray:
     y, x = np.mgrid[0:200, 0:300]
     img = np.stack([(x * 0.8) % 256, (y * 1.2) % 256, ((x + y) * 0.5) % 256], axis=2)
     return img.astype(np.uint8)
+
+
+def texture(w: int, h: int, seed: int = 0) -> np.ndarray:
+    """Grey texture with structure at several scales (good ORB corners)."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w), np.float32)
+    for cell in (4, 12, 40):
+        small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
+        img += cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_NEAREST)[:h, :w]
+    return cv2.GaussianBlur((img / 3 * 200 + 20).astype(np.uint8), (3, 3), 0)

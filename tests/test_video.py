@@ -19,21 +19,12 @@ from app.video.pipeline import process_video
 from app.video.probe import VideoError, is_video_name, probe_video
 from app.video.sampling import iter_frames, sample_times
 from app.video.writer import AnnotatedVideoWriter, compose_frame
-from tests.conftest import SHARED, need_shared
+from tests.conftest import SHARED, need_shared, texture
 
 W, H, N, FPS = 320, 240, 64, 16
 PAN = (2, 1)  # camera pan per frame (x, y) in pixels
 SAMPLE = SHARED / "data" / "video" / "nadir_junction.mp4"
 
-
-def texture(w: int, h: int, seed: int = 0) -> np.ndarray:
-    """Grey texture with structure at several scales (good ORB corners)."""
-    rng = np.random.default_rng(seed)
-    img = np.zeros((h, w), np.float32)
-    for cell in (4, 12, 40):
-        small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
-        img += cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_NEAREST)[:h, :w]
-    return cv2.GaussianBlur((img / 3 * 200 + 20).astype(np.uint8), (3, 3), 0)
 
 
 def synthetic_frame(k: int, world: np.ndarray) -> np.ndarray:

@@ -23,20 +23,12 @@ from app.main import create_app
 from app.services import jobs, video
 from app.storage import Storage
 from app.worker import Worker
-from tests.conftest import SHARED, need_shared
+from tests.conftest import SHARED, need_shared, texture
 from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job
 
 W, H, FPS = 160, 120, 8
 SAMPLE = SHARED / "data" / "video" / "nadir_junction.mp4"
 
-
-def texture(w: int, h: int, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    img = np.zeros((h, w), np.float32)
-    for cell in (4, 12, 40):
-        small = rng.random((h // cell + 2, w // cell + 2)).astype(np.float32)
-        img += cv2.resize(small, (w + 2 * cell, h + 2 * cell), interpolation=cv2.INTER_NEAREST)[:h, :w]
-    return cv2.GaussianBlur((img / 3 * 200 + 20).astype(np.uint8), (3, 3), 0)
 
 
 def make_video(path: Path, frames: int = 24) -> Path:
