@@ -162,6 +162,7 @@ def main() -> int:
     # int8 may be the default only within 0.5 class-mIoU points of fp32 (reported below)
     default = int8 if int8_path == model else fp32
     default_card = load_card(model)
+    default_segmenter = Segmenter(OnnxBackend(model, args.threads), default_card)
     out = {
         "model": {"name": default_card.name, "sha256": default_card.sha256, "float_source": card.name},
         "threads": args.threads,
@@ -172,10 +173,8 @@ def main() -> int:
         "speedup_vs_eager_torch": default["img_per_s_768x512"] / eager,
         "int8_within_half_point_of_fp32": int8["class_miou"] >= fp32["class_miou"] - 0.005,
         "variants": results,
-        "processing_1500x1000": profile_processing(sample, Segmenter(OnnxBackend(model, args.threads),
-                                                                     default_card)),
-        "processing_768x512": profile_processing(resize_image(sample, 768, 512),
-                                                 Segmenter(OnnxBackend(model, args.threads), default_card)),
+        "processing_1500x1000": profile_processing(sample, default_segmenter),
+        "processing_768x512": profile_processing(resize_image(sample, 768, 512), default_segmenter),
         "big_image": [big_image_run(model, args.threads, "downscale", 1.0),
                       big_image_run(model, args.threads, "tile", 0.512)],
     }

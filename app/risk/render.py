@@ -13,8 +13,9 @@ _LEVEL_PAL = level_palette()
 
 
 def _colorize(ids: np.ndarray, palette: np.ndarray) -> np.ndarray:
-    """``palette[ids]``; for uint8 ids through OpenCV's table lookup, several times faster than indexing."""
-    if ids.dtype != np.uint8 or palette.shape[0] != 256:
+    """``palette[ids]`` (a 256-entry palette); for uint8 ids through OpenCV's table lookup, several times
+    faster than indexing."""
+    if ids.dtype != np.uint8:
         return palette[ids]
     return cv2.LUT(cv2.merge([ids, ids, ids]), palette[:, None, :])
 
