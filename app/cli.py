@@ -164,6 +164,7 @@ def cmd_train(args) -> int:
         epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
         seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
         dice_weight=args.dice_weight, rare_prob=args.rare_prob, class_weight_power=args.class_weight_power,
+        mosaic_prob=args.mosaic_prob, init_from=args.init_from,
     )
     result = train(cfg)
     best = result["best"] or {}
@@ -461,6 +462,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rare-prob", type=float, default=0.6, help="share of crops centred on rare classes")
     p.add_argument("--class-weight-power", type=float, default=0.5,
                    help="loss weights (median freq / freq) ** P; 0 gives plain cross-entropy")
+    p.add_argument("--mosaic-prob", type=float, default=0.0,
+                   help="share of crops from k x k mosaics of images shrunk by k (altitude augmentation)")
+    p.add_argument("--init-from", help="start from an exported ONNX model's weights (its card's arch must match)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("export", help="checkpoint -> ONNX + model card, with a torch/ORT parity check")

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from app.imaging import ImageError, read_image, read_label
+from app.ml.cpu import cpu_info
 from app.ml.segmenter import Segmenter
 from app.risk.maps import risk_map
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
@@ -144,6 +145,7 @@ def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
         "model": {"name": segmenter.card.name, "version": segmenter.card.version, "sha256": segmenter.card.sha256,
                   "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version},
+        "cpu": cpu_info(),
         **({"landing_zones": zones} if (zones := zone_report(state)) is not None else {}),
     }
 

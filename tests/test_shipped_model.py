@@ -7,6 +7,7 @@ import json
 import pytest
 
 from app.cli import main
+from app.ml.cpu import cpu_info
 from app.ml.model_card import load_card, sha256_file
 from app.ml.shipped import resolve_model
 from app.risk.taxonomy import CLASS_NAMES
@@ -63,4 +64,7 @@ def test_torch_backend_on_the_default_runs_its_float_source():
     img = read_image(sdd / "images" / f"{(sdd / 'val.txt').read_text().split()[0]}.jpg")
     int8 = Segmenter.from_path(resolve_model(), threads=2).predict(img).class_ids
     eager = Segmenter.from_path(resolve_model(), threads=2, backend="torch").predict(img).class_ids
-    assert (int8 == eager).mean() > 0.97  # quantisation moves few pixels
+    agreement = (int8 == eager).mean()
+    # quantisation moves few pixels on every int8 kernel path (7-bit weights cannot saturate AVX2's
+    # VPMADDUBSW; measured 0.99 on AVX2, see the README's model card)
+    assert agreement > 0.98, f"int8 vs float agreement {agreement:.4f} on the {cpu_info()['int8_path']} path"

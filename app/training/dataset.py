@@ -4,6 +4,11 @@ Augmentation follows the paper (brightness/contrast, rotations, flips, random cr
 scale; one affine warp per sample maps the output crop straight from the full-resolution image, so
 rotation, scale, flip and crop cost a single resample. Labels are warped with nearest neighbour and
 areas outside the image become 255 (ignored by the loss).
+
+Altitude augmentation (``mosaic_prob``): a sample is drawn from a k x k mosaic of training images each
+shrunk by k (k = 2..``mosaic_max_k``, area-averaged like inference resizing), which is the same ground
+seen from k times higher; with the random scale this covers down to ``scale_range[0] / mosaic_max_k``
+of SDD's own scale. :func:`mosaic` is shared with ``bench/altitude.py``.
 """
 
 from __future__ import annotations
@@ -37,6 +42,26 @@ def load_pairs(root: Path, stems: list[str]) -> tuple[list[np.ndarray], list[np.
     return images, labels
 
 
+def mosaic(images: list[np.ndarray], labels: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k x k mosaic of ``k * k`` same-size (image, label) pairs, each shrunk by k, row by row.
+
+    Images are area-averaged (as :func:`app.ml.processing.resize_image` shrinks), labels take the
+    nearest id; the result has the first image's size rounded down to a multiple of k.
+    """
+    if len(images) != k * k or len(labels) != k * k:
+        raise ValueError(f"a {k}x{k} mosaic needs {k * k} pairs, got {len(images)}")
+    h, w = labels[0].shape
+    ch, cw = h // k, w // k
+    img_rows, lab_rows = [], []
+    for r in range(k):
+        cells = range(r * k, (r + 1) * k)
+        img_rows.append(np.concatenate([cv2.resize(images[i], (cw, ch), interpolation=cv2.INTER_AREA)
+                                        for i in cells], axis=1))
+        lab_rows.append(np.concatenate([cv2.resize(labels[i], (cw, ch), interpolation=cv2.INTER_NEAREST)
+                                        for i in cells], axis=1))
+    return np.concatenate(img_rows), np.concatenate(lab_rows)
+
+
 def class_frequencies(labels: list[np.ndarray]) -> np.ndarray:
     """Pixel share of each class over a set of labels (ignore pixels excluded)."""
     counts = np.zeros(NUM_CLASSES, dtype=np.int64)
@@ -62,6 +87,8 @@ class AugmentConfig:
     free_rotation_prob: float = 0.3  # else a multiple of 90 degrees
     brightness: float = 25.0
     contrast: tuple[float, float] = (0.75, 1.25)
+    mosaic_prob: float = 0.0  # share of samples drawn from a k x k mosaic (altitude augmentation)
+    mosaic_max_k: int = 4
 
 
 class CropSampler:
@@ -96,10 +123,24 @@ class CropSampler:
         h, w = self.labels[i].shape
         return i, float(self.rng.uniform(0, h)), float(self.rng.uniform(0, w))
 
+    def _mosaic_around(self, i: int, cy: float, cx: float) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """A k x k mosaic holding image ``i`` in a random cell, and where (cy, cx) of image ``i`` lands."""
+        rng, shape = self.rng, self.labels[i].shape
+        k = int(rng.integers(2, self.cfg.mosaic_max_k + 1))
+        same = [j for j in range(len(self.images)) if self.labels[j].shape == shape]
+        picks = [int(j) for j in rng.choice(same, size=k * k)]
+        cell = int(rng.integers(k * k))
+        picks[cell] = i
+        img, lab = mosaic([self.images[j] for j in picks], [self.labels[j] for j in picks], k)
+        ch, cw = shape[0] // k, shape[1] // k
+        return img, lab, (cell // k) * ch + cy * ch / shape[0], (cell % k) * cw + cx * cw / shape[1]
+
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
         cfg, rng = self.cfg, self.rng
         i, cy, cx = self._centre()
         img, lab = self.images[i], self.labels[i]
+        if cfg.mosaic_prob and rng.random() < cfg.mosaic_prob:
+            img, lab, cy, cx = self._mosaic_around(i, cy, cx)
         h, w = lab.shape
         s = cfg.base_scale * rng.uniform(*cfg.scale_range)
         half_src = cfg.crop / 2 / s

@@ -1,8 +1,11 @@
 """Static int8 quantisation of an exported model (ONNX Runtime QDQ, per-channel weights).
 
 Calibration runs the float model on training images preprocessed exactly like inference (fit into the
-working size, normalised, padded to a multiple of 32). Activations are QUInt8, weights QInt8. The
-quantised file gets its own card (same classes and input) so it loads like any other model.
+working size, normalised, padded to a multiple of 32). Activations are QUInt8, weights QInt8 in a 7-bit
+range (``reduce_range``): ONNX Runtime's U8S8 kernels on AVX2 CPUs without VNNI multiply with
+VPMADDUBSW, whose pairwise int16 sums saturate with full 8-bit weights (there the unreduced model lost
+about 4 class-mIoU points); with 7-bit weights they cannot, so AVX2 and AVX-512-VNNI paths compute the
+same sums. The quantised file gets its own card (same classes and input) so it loads like any other model.
 """
 
 from __future__ import annotations
@@ -51,12 +54,12 @@ def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_image
         quantize_static(
             str(pre), str(out_path), _Reader(batches, "pixel_values"), quant_format=QuantFormat.QDQ,
             per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-            calibrate_method=CalibrationMethod.MinMax,
+            calibrate_method=CalibrationMethod.MinMax, reduce_range=True,
         )
     source = Path(onnx_path)
     qcard = replace(card, name=f"{card.name}-int8", onnx_file=out_path.name, sha256=sha256_file(out_path),
                     extra={**card.extra, "metrics": metrics or {},
-                           "quantization": {"kind": "static int8 QDQ, per-channel",
+                           "quantization": {"kind": "static int8 QDQ, per-channel, 7-bit weights (reduce_range)",
                                             "calibration_images": len(batches),
                                             "source": {"file": source.name, "sha256": card.sha256}}})
     write_card(qcard, out_path)

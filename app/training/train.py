@@ -51,6 +51,7 @@ class TrainConfig:
     dice_weight: float = 0.5
     class_weight_power: float = 0.5
     rare_prob: float = 0.6
+    mosaic_prob: float = 0.0  # altitude augmentation: share of crops from k x k mosaics (dataset.py)
     threads: int | None = None
     bf16: bool = True
     seed: int = 0
@@ -189,7 +190,8 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
 
     freq = class_frequencies(labels)
     weights = torch.from_numpy(class_weights(freq, cfg.class_weight_power))
-    aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob)
+    aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob,
+                        mosaic_prob=cfg.mosaic_prob)
     sampler = CropSampler(images, labels, aug, seed=cfg.seed)
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
     if cfg.init_from:

@@ -1,0 +1,55 @@
+"""Altitude augmentation: k x k mosaics of shrunk images, and the sampler that draws crops from them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.ml.cpu import cpu_info, int8_path
+from app.training.dataset import AugmentConfig, CropSampler, mosaic
+
+
+def _constant_pairs(n: int, h: int = 60, w: int = 90) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    images = [np.full((h, w, 3), 10 * i, dtype=np.uint8) for i in range(n)]
+    labels = [np.full((h, w), i, dtype=np.uint8) for i in range(n)]
+    return images, labels
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_mosaic_places_each_pair_in_its_cell_shrunk_by_k(k):
+    images, labels = _constant_pairs(k * k)
+    img, lab = mosaic(images, labels, k)
+    assert lab.shape == (60 // k * k, 90 // k * k) and img.shape == (*lab.shape, 3)
+    ch, cw = 60 // k, 90 // k
+    for i in range(k * k):
+        r, c = divmod(i, k)
+        assert (lab[r * ch:(r + 1) * ch, c * cw:(c + 1) * cw] == i).all()
+        assert (img[r * ch:(r + 1) * ch, c * cw:(c + 1) * cw] == 10 * i).all()
+
+
+def test_mosaic_needs_k_squared_pairs():
+    images, labels = _constant_pairs(3)
+    with pytest.raises(ValueError, match="2x2 mosaic needs 4"):
+        mosaic(images, labels, 2)
+
+
+def test_sampler_draws_mosaic_crops_that_mix_images():
+    images, labels = _constant_pairs(6, 200, 300)
+    cfg = AugmentConfig(crop=64, base_scale=1.0, scale_range=(1.0, 1.0), rare_prob=0.0, mosaic_prob=1.0,
+                        free_rotation_prob=0.0)
+    sampler = CropSampler(images, labels, cfg, seed=3)
+    mixed = [len(set(np.unique(sampler.sample()[1])) - {255}) > 1 for _ in range(40)]
+    assert any(mixed)  # crops across a cell border show several source images
+    plain = CropSampler(images, labels, AugmentConfig(crop=64, base_scale=1.0, scale_range=(1.0, 1.0),
+                                                      rare_prob=0.0, free_rotation_prob=0.0), seed=3)
+    assert not any(len(set(np.unique(plain.sample()[1])) - {255}) > 1 for _ in range(40))
+
+
+def test_int8_path_names_the_best_instruction_set():
+    assert int8_path({"avx2", "avx512_vnni", "amx_int8"}) == "amx"
+    assert int8_path({"avx2", "avx512_vnni"}) == "avx512-vnni"
+    assert int8_path({"avx2", "avx_vnni"}) == "avx-vnni"
+    assert int8_path({"avx2", "fma"}) == "avx2"
+    assert int8_path(set()) == "other"
+    info = cpu_info()
+    assert info["int8_path"] in {"amx", "avx512-vnni", "avx-vnni", "avx2", "other"} and info["cores"] >= 1
