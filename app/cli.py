@@ -30,11 +30,12 @@ def _progress(i: int, n: int, name: str, error: str | None, extra: str = "") -> 
 
 
 def _segmenter(args):
+    from app.ml.scale_policy import Budget
     from app.ml.segmenter import Segmenter
     from app.ml.shipped import resolve_model
 
     return Segmenter.from_path(resolve_model(args.model), threads=args.threads, backend=args.backend,
-                               policy=args.policy, tile_scale=args.tile_scale)
+                               policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles))
 
 
 def _table(args):
@@ -66,7 +67,7 @@ def _parse_zone_params(args):
 
 
 def _scale_for(args, path: Path, width: int, height: int):
-    """Ground scale of one image: --altitude-m/--focal-mm/--sensor-width-mm override the file's EXIF."""
+    """Ground scale of one image: --gsd-cm, else --altitude-m/--focal-mm/--sensor-width-mm over the file's EXIF."""
     from app.imaging import read_exif
     from app.risk.scale import scale_from_metadata
 
@@ -75,7 +76,8 @@ def _scale_for(args, path: Path, width: int, height: int):
     except OSError:
         exif = {}
     manual = {"altitude_agl_m": args.altitude_m, "focal_length_mm": args.focal_mm,
-              "sensor_width_mm": args.sensor_width_mm}
+              "sensor_width_mm": args.sensor_width_mm,
+              "metres_per_pixel": args.gsd_cm / 100 if args.gsd_cm is not None else None}
     return scale_from_metadata(exif, {k: v for k, v in manual.items() if v is not None},
                                image_width_px=width, image_height_px=height)
 
@@ -104,9 +106,9 @@ def cmd_predict(args) -> int:
             continue
         stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
         stems.add(stem)
-        result = assess(image, segmenter, table, dilation)
-        info = summary(result, segmenter, table, str(path), dilation)
         scale = _scale_for(args, path, image.shape[1], image.shape[0])
+        result = assess(image, segmenter, table, dilation, scale)
+        info = summary(result, segmenter, table, str(path), dilation)
         try:
             info.update(landing_zones(result, zone_params, scale))
         except ValueError as exc:  # e.g. --zone-radius-m without any ground scale
@@ -180,7 +182,8 @@ def cmd_export(args) -> int:
 
     samples = [read_image(p) for p in args.sample] if args.sample else []
     metrics = json.loads(Path(args.metrics).read_text()) if args.metrics else None
-    card, check = export_checkpoint(args.checkpoint, args.out, args.name, args.version, samples, metrics)
+    gsd = json.loads(Path(args.gsd_estimate).read_text()) if args.gsd_estimate else None
+    card, check = export_checkpoint(args.checkpoint, args.out, args.name, args.version, samples, metrics, gsd)
     print(json.dumps({"onnx": str(args.out), "sha256": card.sha256, "parity": check}))
     if samples and check["argmax_agreement"] < 0.999:
         _err(f"ONNX Runtime and torch disagree on {1 - check['argmax_agreement']:.2%} of pixels")
@@ -364,13 +367,19 @@ def cmd_retrain(args) -> int:
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
+    from app.ml.scale_policy import DEFAULT_MAX_TILES
+
     p.add_argument("--model", help="ONNX model file (default: $GROUNDRISK_MODEL, else the shipped model)")
     p.add_argument("--risk-table", help="class-to-risk table JSON (default: the paper's)")
     p.add_argument("--threads", type=int, help="inference threads (default: all cores, at most 8)")
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
-    p.add_argument("--policy", choices=("downscale", "tile"), default="downscale",
-                   help="large images: fit into the model's working size, or overlapping tiles")
+    p.add_argument("--policy", choices=("auto", "downscale", "tile"), default="auto",
+                   help="auto (default): with a ground scale, objects at training scale (tiled when needed), else "
+                        "downscale; downscale: fit into the model's working size; tile: overlapping tiles at "
+                        "--tile-scale")
     p.add_argument("--tile-scale", type=float, default=1.0, help="with --policy tile: resize factor before tiling")
+    p.add_argument("--max-tiles", type=int, default=DEFAULT_MAX_TILES,
+                   help=f"with --policy auto: most tiles per image (default {DEFAULT_MAX_TILES})")
 
 
 def _zone_args(p: argparse.ArgumentParser) -> None:
@@ -383,6 +392,8 @@ def _zone_args(p: argparse.ArgumentParser) -> None:
     size.add_argument("--zone-radius-m", type=float, metavar="M",
                       help="zone radius in metres on the ground (needs a ground scale: EXIF or the flags below)")
     g.add_argument("--zone-top", type=int, default=5, metavar="N", help="at most N zones per image (default 5)")
+    g.add_argument("--gsd-cm", type=float, help="ground sampling distance of the images (cm per pixel); "
+                   "overrides altitude and camera")
     g.add_argument("--altitude-m", type=float, help="height above ground (m); overrides EXIF GPS altitude")
     g.add_argument("--focal-mm", type=float, help="lens focal length (mm); overrides EXIF")
     g.add_argument("--sensor-width-mm", type=float, help="sensor width (mm, long side)")
@@ -474,6 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", default="1")
     p.add_argument("--sample", nargs="*", help="images for the parity check")
     p.add_argument("--metrics", help="metrics JSON (from evaluate) to put in the card")
+    p.add_argument("--gsd-estimate", help="SDD ground-scale estimate JSON (python -m app.training.sdd_scale) for the "
+                                          "card's gsd section (docs/model/sdd_gsd.json)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("quantize", help="static int8 (QDQ, per-channel) copy of an exported model, for speed")

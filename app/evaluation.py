@@ -23,8 +23,10 @@ import numpy as np
 from app.imaging import ImageError, read_image, read_label
 from app.ml.cpu import cpu_info
 from app.ml.segmenter import Segmenter
+from app.prediction import plan_for
 from app.risk.maps import risk_map
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
+from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_CLASSES, NUM_LEVELS
 from app.risk.zones import ZoneParams, find_zones, search_info, zone_hits
@@ -40,6 +42,7 @@ class EvalState:
     errors: list[str] = field(default_factory=list)
     zone_images: list[dict] = field(default_factory=list)  # per image: name, zone_hits(...) and search info
     zone_params: ZoneParams | None = None
+    plans: list[dict] = field(default_factory=list)  # per image: the ScalePlan it ran with
 
 
 def find_pairs(images_dir: Path, labels_dir: Path, stems: Iterable[str] | None = None) -> list[tuple[Path, Path]]:
@@ -70,13 +73,15 @@ def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
         try:
             image = read_image(img_path)
             label = read_label(lab_path, image.shape[:2])
+            scale = scale_for(img_path, image.shape[1], image.shape[0]) if scale_for else None
             t0 = time.perf_counter()
-            seg = segmenter.predict(image)
+            seg = segmenter.predict(image, plan_for(segmenter, image.shape[1], image.shape[0], scale))
+            state.plans.append(seg.plan.to_dict())
             state.seconds += time.perf_counter() - t0
             state.confusion += confusion_matrix(label, seg.class_ids, NUM_CLASSES)
             state.images += 1
             if state.zone_params is not None:
-                _evaluate_zones(state, img_path, label, seg, table, scale_for)
+                _evaluate_zones(state, img_path, label, seg, table, scale)
         except ImageError as exc:
             error = str(exc)
             state.errors.append(error)
@@ -86,9 +91,7 @@ def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
 
 
 def _evaluate_zones(state: EvalState, img_path: Path, label: np.ndarray, seg, table: RiskTable,
-                    scale_for: Callable | None) -> None:
-    h, w = label.shape
-    scale = scale_for(img_path, w, h) if scale_for else None
+                    scale: GroundScale | None) -> None:
     params = state.zone_params
     try:
         zones = find_zones(risk_map(seg.class_ids, table), params, scale, confidence=seg.confidence)
@@ -97,7 +100,7 @@ def _evaluate_zones(state: EvalState, img_path: Path, label: np.ndarray, seg, ta
         return
     hits = zone_hits(zones, risk_map(label, table), params.max_level, class_map=label)
     state.zone_images.append({"image": img_path.name, "zones": [z.to_dict() for z in zones], "hits": hits,
-                              "search": search_info(params, (h, w), scale)})
+                              "search": search_info(params, label.shape, scale)})
 
 
 def zone_report(state: EvalState) -> dict | None:
@@ -128,6 +131,16 @@ def zone_report(state: EvalState) -> dict | None:
     return out
 
 
+def scale_summary(plans: list[dict]) -> dict:
+    """How the images were run: counts by plan status, capped plans, tiles in all, the working GSD range."""
+    working = [p["working_gsd_cm"] for p in plans if p.get("working_gsd_cm") is not None]
+    return {"status": {s: sum(p["status"] == s for p in plans) for s in sorted({p["status"] for p in plans})},
+            "capped": sum(bool(p.get("capped")) for p in plans),
+            "outside_validated_range": sum(p.get("in_validated_range") is False for p in plans),
+            "tiles": sum(p["tiles"] for p in plans),
+            "working_gsd_cm": [min(working), max(working)] if working else None}
+
+
 def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
     """The metrics JSON: ``classes``, ``risk`` (with ``confusion``), ``images``, ``images_per_s``, ..."""
     risk_cm = fold_confusion(state.confusion, table.levels, NUM_LEVELS)
@@ -145,6 +158,7 @@ def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
         "model": {"name": segmenter.card.name, "version": segmenter.card.version, "sha256": segmenter.card.sha256,
                   "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version},
+        "scale": scale_summary(state.plans),
         "cpu": cpu_info(),
         **({"landing_zones": zones} if (zones := zone_report(state)) is not None else {}),
     }

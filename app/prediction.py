@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.ml.scale_policy import ScalePlan
 from app.ml.segmenter import Segmenter
 from app.risk.maps import class_shares, dilate_levels, level_shares, risk_map
 from app.risk.render import (
@@ -46,17 +47,25 @@ class RiskResult:
     confidence: np.ndarray
     risk: np.ndarray
     timings_ms: dict[str, float]
+    plan: ScalePlan | None = None
 
 
-def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: Dilation | None = None) -> RiskResult:
-    """Segment ``image`` and map it to risk levels (optionally with a safety-margin dilation)."""
-    seg = segmenter.predict(image)
+def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
+    """The segmenter's scale plan for an image of (width, height) with ground ``scale`` (or None)."""
+    return segmenter.plan(width, height, scale.metres_per_pixel if scale else None, scale.source if scale else None)
+
+
+def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: Dilation | None = None,
+           scale: GroundScale | None = None) -> RiskResult:
+    """Segment ``image`` (at the working scale its ground ``scale`` calls for, when known) and map it to risk
+    levels (optionally with a safety-margin dilation)."""
+    seg = segmenter.predict(image, plan_for(segmenter, image.shape[1], image.shape[0], scale))
     t0 = time.perf_counter()
     risk = risk_map(seg.class_ids, table)
     if dilation and dilation.radius_px > 0:
         risk = dilate_levels(risk, dilation.min_level, dilation.radius_px)
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
-    return RiskResult(seg.class_ids, seg.confidence, risk, timings)
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan)
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
@@ -85,6 +94,7 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
         "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "backend": segmenter.backend.name,
                   "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version},
+        "scale": result.plan.to_dict() if result.plan else None,
         "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
         "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
         "level_shares": {str(lv.level): s for lv, s in zip(LEVELS, level_shares(result.risk), strict=True)},

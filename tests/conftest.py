@@ -58,7 +58,9 @@ def make_tiny_model(path: Path, seed: int = 0) -> Path:
     card = ModelCard(
         name="tiny-test", version="0", architecture="tiny-conv", classes=CLASS_NAMES, input_width=256,
         input_height=192, mean=tuple(IMAGENET_MEAN.tolist()), std=tuple(IMAGENET_STD.tolist()),
-        onnx_file=path.name, sha256=sha256_file(path), extra={"metrics": {}, "training": {"data": "none"}},
+        onnx_file=path.name, sha256=sha256_file(path),
+        extra={"metrics": {}, "training": {"data": "none"},
+               "gsd": {"reference_cm_per_px": 2.0, "trained_cm_per_px": [0.5, 4.0], "validated_cm_per_px": [0.5, 8.0]}},
     )
     write_card(card, path)
     return path

@@ -16,7 +16,8 @@ from app.ml.processing import (
     pad_to_stride,
     resize_image,
 )
-from app.ml.segmenter import POLICIES, Segmentation, Segmenter, _tile_starts, _window, upsample_argmax
+from app.ml.scale_policy import tile_starts
+from app.ml.segmenter import POLICIES, Segmentation, Segmenter, _window, upsample_argmax
 from app.risk.taxonomy import NUM_CLASSES
 
 
@@ -217,13 +218,13 @@ def test_upsample_argmax_constant_regions_by_hand():
 
 
 def test_tile_starts_by_hand():
-    assert _tile_starts(200, 256, 0.25) == [0]  # shorter than a tile
-    assert _tile_starts(256, 256, 0.25) == [0]
+    assert tile_starts(200, 256, 0.25) == [0]  # shorter than a tile
+    assert tile_starts(256, 256, 0.25) == [0]
     # step = int(256 * 0.75) // 32 * 32 = 192: range(0, 344, 192) = [0, 192], then the last tile at 344
-    assert _tile_starts(600, 256, 0.25) == [0, 192, 344]
+    assert tile_starts(600, 256, 0.25) == [0, 192, 344]
     # tiles cover the whole length
     for length in (257, 300, 511, 1000, 1501):
-        s = _tile_starts(length, 256, 0.25)
+        s = tile_starts(length, 256, 0.25)
         assert s[0] == 0 and s[-1] + 256 >= length
         assert all(b - a <= 256 for a, b in zip(s, s[1:]))
 
@@ -252,7 +253,7 @@ def seg_tile(tiny_model):
 def test_card_loaded(seg):
     assert seg.card.input_width == 256 and seg.card.input_height == 192
     assert seg.num_classes == NUM_CLASSES
-    assert seg.policy == "downscale"
+    assert seg.policy == "auto"
 
 
 def _check(res: Segmentation, h: int, w: int):
@@ -342,7 +343,7 @@ def test_downscale_inside_box_equals_direct_forward(seg, rgb_image):
 def test_unknown_policy_raises(tiny_model):
     with pytest.raises(ValueError, match="unknown size policy 'crop'"):
         Segmenter.from_path(tiny_model, policy="crop")
-    assert POLICIES == ("downscale", "tile")
+    assert POLICIES == ("auto", "downscale", "tile")
 
 
 def test_unknown_backend_raises(tiny_model):

@@ -2,7 +2,11 @@
 
 Size policy for images larger than the model's working size (``input`` in the model card):
 
-- ``downscale`` (default): the image is fitted into the working box (either orientation), padded to a
+- ``auto`` (default): scale-aware (:mod:`app.ml.scale_policy`): with a known ground sampling distance the
+  image is scaled so objects appear at training scale and tiled when that exceeds one tile, within a
+  budget; without one, ``downscale``. The :class:`~app.ml.scale_policy.ScalePlan` used comes back with
+  every :class:`Segmentation`.
+- ``downscale``: the image is fitted into the working box (either orientation), padded to a
   multiple of 32, run once; the 1/4-resolution logits are upsampled to the full image.
 - ``tile``: the image is first scaled by ``tile_scale`` (1.0 = native pixels), then covered by
   working-size tiles overlapping by ``overlap``; each tile's logits are weighted by a window that
@@ -23,9 +27,19 @@ import numpy as np
 
 from app.ml.backends import Backend, OnnxBackend
 from app.ml.model_card import ModelCard, load_card
-from app.ml.processing import STRIDE, fit_size, normalize, pad_to_stride, resize_image
+from app.ml.processing import normalize, pad_to_stride, resize_image
+from app.ml.scale_policy import (
+    Budget,
+    GsdRange,
+    ScalePlan,
+    fixed_plan,
+    plan_scale,
+    scaled_size,
+    tile_box,
+    tile_starts,
+)
 
-POLICIES = ("downscale", "tile")
+POLICIES = ("auto", "downscale", "tile")
 EXP_SAFE = 80.0
 """Logits within +-EXP_SAFE have float32 exponentials whose sum over the classes neither overflows nor vanishes."""
 
@@ -35,6 +49,7 @@ class Segmentation:
     class_ids: np.ndarray  # (H, W) uint8, SDD ids
     confidence: np.ndarray  # (H, W) float32, softmax probability of the chosen class
     timings_ms: dict[str, float] = field(default_factory=dict)
+    plan: ScalePlan | None = None
 
 
 def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -85,25 +100,17 @@ def _window(h: int, w: int) -> np.ndarray:
     return ramp(h)[:, None] * ramp(w)[None, :]
 
 
-def _tile_starts(length: int, tile: int, overlap: float) -> list[int]:
-    if length <= tile:
-        return [0]
-    step = max(STRIDE, int(tile * (1 - overlap)) // STRIDE * STRIDE)
-    starts = list(range(0, length - tile, step))
-    # the last tile is aligned to the logit grid (a multiple of 4); it may run past the edge and is padded
-    return starts + [-(-(length - tile) // 4) * 4]
-
-
 class Segmenter:
     """Runs a model (through a backend) on whole images with a documented size policy."""
 
-    def __init__(self, backend: Backend, card: ModelCard, policy: str = "downscale", tile_scale: float = 1.0,
-                 overlap: float = 0.25, model_path: Path | None = None):
+    def __init__(self, backend: Backend, card: ModelCard, policy: str = "auto", tile_scale: float = 1.0,
+                 overlap: float = 0.25, model_path: Path | None = None, budget: Budget = Budget()):
         if policy not in POLICIES:
             raise ValueError(f"unknown size policy {policy!r}; choose one of {', '.join(POLICIES)}")
         self.backend, self.card, self.policy = backend, card, policy
-        self.tile_scale, self.overlap, self.model_path = tile_scale, overlap, model_path
+        self.tile_scale, self.overlap, self.model_path, self.budget = tile_scale, overlap, model_path, budget
         self.num_classes = len(card.classes)
+        self.gsd_range = GsdRange.from_card_extra(card.extra)
 
     @classmethod
     def from_path(cls, onnx_path: str | Path, threads: int | None = None, backend: str = "onnxruntime",
@@ -126,22 +133,27 @@ class Segmenter:
         logits = self.backend.run(chw[None])
         return logits[:, : -(-h // 4), : -(-w // 4)]
 
-    def logits(self, image: np.ndarray) -> np.ndarray:
-        """1/4-resolution logits of the whole (policy-resized) image: (C, h', w')."""
+    def plan(self, width: int, height: int, gsd_m: float | None = None, gsd_source: str | None = None) -> ScalePlan:
+        """How an image of (width, height) with ground scale ``gsd_m`` (m/px, or None) is run."""
+        iw, ih = self.card.input_width, self.card.input_height
+        if self.policy == "auto":
+            return plan_scale(width, height, iw, ih, gsd_m, gsd_source, self.gsd_range, self.overlap, self.budget)
+        return fixed_plan(width, height, iw, ih, self.policy, self.tile_scale, self.overlap)
+
+    def logits(self, image: np.ndarray, plan: ScalePlan | None = None) -> np.ndarray:
+        """1/4-resolution logits of the whole (plan-resized) image: (C, h', w')."""
         height, width = image.shape[:2]
-        if self.policy == "downscale":
-            w, h = fit_size(width, height, self.card.input_width, self.card.input_height)
+        plan = plan or self.plan(width, height)
+        w, h = scaled_size(width, height, plan.working_scale)
+        if plan.policy == "downscale":
             return self._forward(resize_image(image, w, h))
-        w, h = max(1, round(width * self.tile_scale)), max(1, round(height * self.tile_scale))
         scaled = resize_image(image, w, h)
-        tw, th = (self.card.input_width, self.card.input_height) if w >= h else (self.card.input_height,
-                                                                                 self.card.input_width)
-        tw, th = min(tw, w), min(th, h)
+        tw, th = tile_box(w, h, self.card.input_width, self.card.input_height)
         lh, lw = -(-h // 4), -(-w // 4)
         acc = np.zeros((self.num_classes, lh, lw), dtype=np.float32)
         weight = np.zeros((lh, lw), dtype=np.float32)
-        for y in _tile_starts(h, th, self.overlap):
-            for x in _tile_starts(w, tw, self.overlap):
+        for y in tile_starts(h, th, self.overlap):
+            for x in tile_starts(w, tw, self.overlap):
                 out = self._forward(scaled[y : y + th, x : x + tw])  # (C, th/4, tw/4)
                 win = _window(*out.shape[1:])
                 ys, xs = y // 4, x // 4
@@ -150,13 +162,15 @@ class Segmenter:
                 weight[ys : ys + oh, xs : xs + ow] += win[:oh, :ow]
         return acc / np.maximum(weight, 1e-6)
 
-    def predict(self, image: np.ndarray) -> Segmentation:
-        """Class ids and confidence for an (H, W, 3) uint8 RGB image, at (H, W)."""
+    def predict(self, image: np.ndarray, plan: ScalePlan | None = None) -> Segmentation:
+        """Class ids and confidence for an (H, W, 3) uint8 RGB image, at (H, W), run as ``plan`` says
+        (default: :meth:`plan` without a ground scale)."""
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+        plan = plan or self.plan(image.shape[1], image.shape[0])
         t0 = time.perf_counter()
-        logits = self.logits(image)
+        logits = self.logits(image, plan)
         t1 = time.perf_counter()
         ids, conf = upsample_argmax(logits, image.shape[1], image.shape[0])
         t2 = time.perf_counter()
-        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3})
+        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3}, plan)

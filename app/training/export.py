@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import platform
 import warnings
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -22,6 +23,8 @@ from app.ml.model_card import ModelCard, sha256_file, write_card
 from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES
 from app.training.architectures import build_model
+from app.training.dataset import AugmentConfig
+from app.training.sdd_scale import card_section
 
 LICENCE = ("Trained on the Semantic Drone Dataset (Graz University of Technology, "
            "www.dronedataset.icg.tugraz.at): non-commercial use only; cite the Semantic Drone Dataset.")
@@ -90,8 +93,13 @@ def build_card(onnx_path: Path, arch: str, name: str, version: str, input_w: int
 
 
 def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, version: str,
-                      sample_images: list[np.ndarray], metrics: dict | None = None) -> tuple[ModelCard, dict]:
-    """Export a checkpoint, check parity on ``sample_images`` and write the card; returns (card, parity)."""
+                      sample_images: list[np.ndarray], metrics: dict | None = None,
+                      gsd_estimate: dict | None = None) -> tuple[ModelCard, dict]:
+    """Export a checkpoint, check parity on ``sample_images`` and write the card; returns (card, parity).
+
+    ``gsd_estimate`` (:func:`app.training.sdd_scale.estimate`) becomes the card's ``gsd`` section, its
+    trained range widened by the mosaics the run trained on.
+    """
     model, ck = load_checkpoint(checkpoint)
     cfg, state = ck["config"], ck["state"]
     out_path = export_onnx(model, out_path, cfg["input_h"], cfg["input_w"])
@@ -104,9 +112,13 @@ def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, v
         "minutes": round(state["elapsed_s"] / 60, 1), "history": state["history"],
         "config": {k: cfg[k] for k in ("arch", "input_w", "input_h", "crop", "batch", "lr", "weight_decay",
                                        "dice_weight", "class_weight_power", "rare_prob", "bf16", "seed")},
+        "mosaic_prob": cfg.get("mosaic_prob", 0.0),
         "parity_torch_vs_onnxruntime": check,
     }
     card = build_card(out_path, cfg["arch"], name, version, cfg["input_w"], cfg["input_h"], training,
                       metrics if metrics is not None else state.get("best_metrics"))
+    if gsd_estimate is not None:
+        zoom_out = AugmentConfig.mosaic_max_k if cfg.get("mosaic_prob") else 1
+        card = replace(card, extra={**card.extra, "gsd": card_section(gsd_estimate, zoom_out)})
     write_card(card, out_path)
     return card, check
