@@ -38,6 +38,14 @@ def _segmenter(args):
                                policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles))
 
 
+def _rule(args):
+    from app.risk.decision import ARGMAX, default_rule, parse_rule
+
+    if args.rule == "argmax":
+        return ARGMAX
+    return parse_rule(json.loads(Path(args.rule).read_text())) if args.rule else default_rule()
+
+
 def _table(args):
     from app.risk.tables import default_table, load_table
 
@@ -91,7 +99,7 @@ def cmd_predict(args) -> int:
         return EXIT_INPUT_ERROR
     dilation = Dilation(args.dilate_level, args.dilate_px) if args.dilate_px is not None else None
     zone_params = _zone_params(args)
-    segmenter, table = _segmenter(args), _table(args)
+    segmenter, table, rule = _segmenter(args), _table(args), _rule(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     failed = 0
@@ -107,7 +115,7 @@ def cmd_predict(args) -> int:
         stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
         stems.add(stem)
         scale = _scale_for(args, path, image.shape[1], image.shape[0])
-        result = assess(image, segmenter, table, dilation, scale)
+        result = assess(image, segmenter, table, dilation, scale, rule)
         info = summary(result, segmenter, table, str(path), dilation)
         try:
             info.update(landing_zones(result, zone_params, scale))
@@ -122,7 +130,15 @@ def cmd_predict(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from app.evaluation import evaluate, find_pairs, format_summary, report, write_plots
+    from app.evaluation import (
+        decision_curve_rules,
+        evaluate,
+        find_pairs,
+        format_summary,
+        report,
+        rule_report,
+        write_plots,
+    )
 
     images, labels = Path(args.images), Path(args.labels)
     for d in (images, labels):
@@ -139,14 +155,18 @@ def cmd_evaluate(args) -> int:
         _err(f"no image in {images} has a label of the same stem in {labels}")
         return EXIT_INPUT_ERROR
     zone_params = _zone_params(args)
-    segmenter, table = _segmenter(args), _table(args)
+    segmenter, table, rule = _segmenter(args), _table(args), _rule(args)
+    curve = decision_curve_rules() if args.decision_curve else []
     state = evaluate(pairs, segmenter, on_progress=lambda i, n, name, e: _progress(i, n, name, e),
                      table=table, zone_params=zone_params,
-                     scale_for=lambda path, w, h: _scale_for(args, path, w, h))
+                     scale_for=lambda path, w, h: _scale_for(args, path, w, h), rules=[rule, *curve])
     if not state.images:
         _err("no image could be evaluated")
         return EXIT_INPUT_ERROR
     result = report(state, table, segmenter)
+    result["decision"] = rule_report(state, [rule])[0]
+    if curve:
+        result["decision_curve"] = rule_report(state, curve)
     print(format_summary(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -173,6 +193,35 @@ def cmd_train(args) -> int:
     print(json.dumps({"epochs": result["epochs"], "minutes": result["minutes"],
                       "best_class_miou": best.get("classes", {}).get("miou"),
                       "best_risk_miou": best.get("risk", {}).get("miou"), "out": args.out}))
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from dataclasses import replace
+
+    from app.evaluation import calibrate, find_pairs
+    from app.ml.model_card import load_card, write_card
+    from app.ml.segmenter import Segmenter
+    from app.risk.plots import plot_reliability
+
+    data = Path(args.data)
+    split = data / args.split
+    if not split.is_file():
+        raise InputError(f"{split}: no split to calibrate on")
+    pairs = find_pairs(data / "images", data / "labels", split.read_text().split())
+    if not pairs:
+        raise InputError(f"no labelled images of {split} under {data}")
+    segmenter = Segmenter.from_path(args.model, threads=args.threads)
+    result = calibrate(pairs, segmenter, args.pixels, on_progress=lambda i, n, name, e: _progress(i, n, name, e))
+    result["split"] = split.name
+    card = load_card(args.model)
+    write_card(replace(card, extra={**card.extra, "calibration": result}), args.model)
+    if args.plot:
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_reliability({"ece": result["ece_before"], "bins": result["bins_before"]},
+                         {"ece": result["ece_after"], "bins": result["bins_after"]}, args.plot,
+                         f"{card.name}: {result['pixels']} {split.name} pixels, T = {result['temperature']:g}")
+    print(json.dumps({k: result[k] for k in ("temperature", "ece_before", "ece_after", "pixels")}))
     return 0
 
 
@@ -371,6 +420,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--model", help="ONNX model file (default: $GROUNDRISK_MODEL, else the shipped model)")
     p.add_argument("--risk-table", help="class-to-risk table JSON (default: the paper's)")
+    p.add_argument("--rule", help="decision rule JSON, or 'argmax' (default: the shipped conservative rule, "
+                                  "app/risk/data/decision_rule.json)")
     p.add_argument("--threads", type=int, help="inference threads (default: all cores, at most 8)")
     p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
     p.add_argument("--policy", choices=("auto", "downscale", "tile"), default="auto",
@@ -436,6 +487,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, help="only the first N pairs")
     p.add_argument("--json", help="write the metrics JSON here")
     p.add_argument("--plots", help="write confusion-matrix and IoU plots into this directory")
+    p.add_argument("--decision-curve", action="store_true",
+                   help="also sweep the decision rule's level-4/5 threshold (trade-off curve in the JSON and plots)")
     _model_args(p)
     _zone_args(p)
     p.set_defaults(func=cmd_evaluate)
@@ -488,6 +541,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gsd-estimate", help="SDD ground-scale estimate JSON (python -m app.training.sdd_scale) for the "
                                           "card's gsd section (docs/model/sdd_gsd.json)")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("calibrate", help="fit the confidence temperature on val and store it in the model card")
+    p.add_argument("model", help="ONNX model with its card (the card is rewritten with a calibration section)")
+    p.add_argument("--data", default="../shared/data/sdd", help="SDD root with images/, labels/ and the split")
+    p.add_argument("--split", default="val.txt")
+    p.add_argument("--pixels", type=int, default=20000, help="random labelled pixels per image")
+    p.add_argument("--threads", type=int)
+    p.add_argument("--plot", help="write the reliability diagram (PNG) here")
+    p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("quantize", help="static int8 (QDQ, per-channel) copy of an exported model, for speed")
     p.add_argument("model", help="float ONNX model with its card")

@@ -21,11 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from app.imaging import ImageError, read_image, read_label
+from app.ml.calibration import calibration_error, fit_temperature, nll, sample_pixels
 from app.ml.cpu import cpu_info
 from app.ml.segmenter import Segmenter
 from app.prediction import plan_for
+from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
 from app.risk.maps import risk_map
-from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
+from app.risk.metrics import confusion_matrix, fold_confusion, over_predicted_share, summarize, under_predicted_share
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_CLASSES, NUM_LEVELS
@@ -43,6 +45,7 @@ class EvalState:
     zone_images: list[dict] = field(default_factory=list)  # per image: name, zone_hits(...) and search info
     zone_params: ZoneParams | None = None
     plans: list[dict] = field(default_factory=list)  # per image: the ScalePlan it ran with
+    rule_confusions: dict[str, np.ndarray] = field(default_factory=dict)  # decision rule label -> level confusion
 
 
 def find_pairs(images_dir: Path, labels_dir: Path, stems: Iterable[str] | None = None) -> list[tuple[Path, Path]]:
@@ -61,13 +64,16 @@ def find_pairs(images_dir: Path, labels_dir: Path, stems: Iterable[str] | None =
 def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
              on_progress: Callable[[int, int, str, str | None], None] | None = None,
              table: RiskTable | None = None, zone_params: ZoneParams | None = None,
-             scale_for: Callable[[Path, int, int], object] | None = None) -> EvalState:
+             scale_for: Callable[[Path, int, int], object] | None = None,
+             rules: Iterable[DecisionRule] = ()) -> EvalState:
     """Accumulate the confusion matrix; a bad image or label is recorded in ``errors`` and skipped.
 
     With ``table`` and ``zone_params`` landing zones are proposed on each prediction and checked
     against the label (``scale_for(path, width, height)`` gives the image's ground scale, or None).
+    With ``table`` and ``rules``, a risk-level confusion matrix per decision rule (``rule_confusions``).
     """
     state = EvalState(zone_params=zone_params if table is not None else None)
+    rules = list(rules) if table is not None else []
     for i, (img_path, lab_path) in enumerate(pairs, 1):
         error = None
         try:
@@ -80,6 +86,8 @@ def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
             state.seconds += time.perf_counter() - t0
             state.confusion += confusion_matrix(label, seg.class_ids, NUM_CLASSES)
             state.images += 1
+            if rules:
+                _evaluate_rules(state, label, seg, table, rules)
             if state.zone_params is not None:
                 _evaluate_zones(state, img_path, label, seg, table, scale)
         except ImageError as exc:
@@ -88,6 +96,37 @@ def evaluate(pairs: list[tuple[Path, Path]], segmenter: Segmenter,
         if on_progress:
             on_progress(i, len(pairs), img_path.name, error)
     return state
+
+
+def _evaluate_rules(state: EvalState, label: np.ndarray, seg, table: RiskTable, rules: list[DecisionRule]) -> None:
+    truth, argmax = risk_map(label, table), risk_map(seg.class_ids, table)
+    tails = tail_probabilities(seg.probs, table)
+    for rule in rules:
+        cm = state.rule_confusions.setdefault(rule.label(), np.zeros((NUM_LEVELS, NUM_LEVELS), dtype=np.int64))
+        cm += confusion_matrix(truth, apply_rule(argmax, tails, rule), NUM_LEVELS)
+
+
+CURVE_THRESHOLDS = (0.9, 0.7, 0.5, 0.4, 0.3, 0.25, 0.2, 0.15, 0.1, 0.05)
+
+
+def decision_curve_rules() -> list[DecisionRule]:
+    """The trade-off sweep: argmax, then one threshold t for levels 4 and 5 together, from cautious to bold."""
+    return [ARGMAX] + [DecisionRule("sweep", 1, {4: t, 5: t}) for t in CURVE_THRESHOLDS]
+
+
+def rule_report(state: EvalState, rules: Iterable[DecisionRule]) -> list[dict]:
+    """Per rule: risk metrics, the safety figures and the cost in risk pixel accuracy against argmax."""
+    rows = []
+    for rule in rules:
+        cm = state.rule_confusions.get(rule.label())
+        if cm is None:
+            continue
+        risk = summarize(cm)
+        rows.append({"rule": rule.to_dict(), "risk_acc": risk["acc"], "risk_miou": risk["miou"],
+                     "high_risk_called_safe": under_predicted_share(cm, (4, 5), 1),
+                     "people_called_safe": under_predicted_share(cm, (5,), 1),
+                     "safe_called_high_risk": over_predicted_share(cm), "confusion": cm.tolist()})
+    return rows
 
 
 def _evaluate_zones(state: EvalState, img_path: Path, label: np.ndarray, seg, table: RiskTable,
@@ -164,12 +203,39 @@ def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
     }
 
 
+def calibrate(pairs: list[tuple[Path, Path]], segmenter: Segmenter, per_image: int = 20000, seed: int = 0,
+              on_progress: Callable[[int, int, str, str | None], None] | None = None) -> dict:
+    """Fit the temperature on labelled pixels of ``pairs`` (raw logits at 1/4 resolution, ``per_image``
+    random pixels each); the card's ``calibration`` section: temperature, ECE before and after, bins."""
+    rng = np.random.default_rng(seed)
+    xs, ys = [], []
+    for i, (img_path, lab_path) in enumerate(pairs, 1):
+        image = read_image(img_path)
+        label = read_label(lab_path, image.shape[:2])
+        x, y = sample_pixels(segmenter.logits(image), label, per_image, rng)
+        xs.append(x)
+        ys.append(y)
+        if on_progress:
+            on_progress(i, len(pairs), img_path.name, None)
+    logits, labels = np.concatenate(xs), np.concatenate(ys)
+    t = fit_temperature(logits, labels)
+    before, after = calibration_error(logits, labels, 1.0), calibration_error(logits, labels, t)
+    return {"temperature": round(t, 4), "ece_before": before["ece"], "ece_after": after["ece"],
+            "nll_before": nll(logits, labels, 1.0), "nll_after": nll(logits, labels, t),
+            "pixels": int(labels.size), "images": len(pairs), "model_sha256": segmenter.card.sha256,
+            "method": "temperature scaling, NLL minimised over pixels sampled at the logits' 1/4 resolution",
+            "bins_before": before["bins"], "bins_after": after["bins"]}
+
+
 def write_plots(result: dict, out_dir: Path) -> list[Path]:
-    from app.risk.plots import plot_confusion, plot_iou_bars
+    from app.risk.plots import plot_confusion, plot_decision_curve, plot_iou_bars
 
     out_dir.mkdir(parents=True, exist_ok=True)
     level_names = [f"{lv.level} {lv.name}" for lv in LEVELS]
-    return [
+    curve = [plot_decision_curve(result["decision_curve"], out_dir / "decision_curve.png",
+                                 f"Decision rule sweep ({result['model']['name']}, {result['images']} images)",
+                                 result.get("decision"))] if result.get("decision_curve") else []
+    return curve + [
         plot_confusion(np.array(result["risk"]["confusion"]), level_names, out_dir / "risk_confusion.png",
                        "Risk levels (row-normalised)"),
         plot_confusion(np.array(result["classes"]["confusion"]), list(CLASS_NAMES), out_dir / "class_confusion.png",
@@ -194,6 +260,9 @@ def format_summary(result: dict) -> str:
         f"{'risk':8s} {f(r['acc']):>8s} {f(r['miou']):>8s} {f(r['f1']):>8s} {f(r['bal_acc']):>8s}",
         f"person IoU: {f(result['person_iou'])}   true level 4/5 pixels predicted at level <= 1: "
         f"{f(result['high_risk_called_safe'])}",
+        *([f"decision rule {d['rule']['label']}: risk acc {f(d['risk_acc'])}, level 4/5 called <= 1 "
+           f"{f(d['high_risk_called_safe'])}, people {f(d['people_called_safe'])}"]
+          if (d := result.get("decision")) else []),
     ]
     lz = result.get("landing_zones")
     if lz:

@@ -92,6 +92,7 @@ class Prediction(Base):
     confidence_sha256: Mapped[str | None] = mapped_column(String(64))
     class_shares: Mapped[list[float] | None] = mapped_column(JSON)
     timings_ms: Mapped[dict | None] = mapped_column(JSON)
+    scale: Mapped[dict | None] = mapped_column(JSON)  # ScalePlan.to_dict() it ran with (0009)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)

@@ -1,6 +1,7 @@
 """One image through the whole pipeline (segment, risk, render) and the files ``groundrisk predict`` writes.
 
-Per input ``NAME``: ``NAME.class.png`` (ids), ``NAME.class.color.png``, ``NAME.risk.png`` (levels),
+Per input ``NAME``: ``NAME.class.png`` (ids), ``NAME.class.color.png``, ``NAME.risk.png`` (levels under the
+decision rule, :mod:`app.risk.decision`),
 ``NAME.risk.color.png``, ``NAME.overlay.jpg``, ``NAME.confidence.png`` (0..255 = softmax 0..1),
 ``NAME.confidence.color.png`` (heat map) and ``NAME.json`` (provenance, shares, timings, landing zones).
 With landing zones in the JSON (``landing_zones``, best first, input-image pixels) they are drawn on the overlay.
@@ -18,6 +19,7 @@ import numpy as np
 
 from app.ml.scale_policy import ScalePlan
 from app.ml.segmenter import Segmenter
+from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
 from app.risk.maps import class_shares, dilate_levels, level_shares, risk_map
 from app.risk.render import (
     colorize_classes,
@@ -48,6 +50,8 @@ class RiskResult:
     risk: np.ndarray
     timings_ms: dict[str, float]
     plan: ScalePlan | None = None
+    rule: DecisionRule = ARGMAX
+    argmax_level_shares: list[float] | None = None  # before the rule (and dilation)
 
 
 def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
@@ -56,16 +60,17 @@ def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale |
 
 
 def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: Dilation | None = None,
-           scale: GroundScale | None = None) -> RiskResult:
+           scale: GroundScale | None = None, rule: DecisionRule = ARGMAX) -> RiskResult:
     """Segment ``image`` (at the working scale its ground ``scale`` calls for, when known) and map it to risk
-    levels (optionally with a safety-margin dilation)."""
+    levels under the decision ``rule`` (optionally with a safety-margin dilation after it)."""
     seg = segmenter.predict(image, plan_for(segmenter, image.shape[1], image.shape[0], scale))
     t0 = time.perf_counter()
-    risk = risk_map(seg.class_ids, table)
+    argmax = risk_map(seg.class_ids, table)
+    risk = apply_rule(argmax, tail_probabilities(seg.probs, table), rule)
     if dilation and dilation.radius_px > 0:
         risk = dilate_levels(risk, dilation.min_level, dilation.radius_px)
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
-    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan)
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax))
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
@@ -97,7 +102,10 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
         "scale": result.plan.to_dict() if result.plan else None,
         "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
         "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
+        "decision_rule": result.rule.to_dict(),
         "level_shares": {str(lv.level): s for lv, s in zip(LEVELS, level_shares(result.risk), strict=True)},
+        "argmax_level_shares": {str(lv.level): s for lv, s in zip(LEVELS, result.argmax_level_shares, strict=True)}
+        if result.argmax_level_shares is not None else None,
         "max_level": int(result.risk[result.risk < len(LEVELS)].max(initial=0)),
         "mean_confidence": float(result.confidence.mean()),
         "timings_ms": {k: round(v, 1) for k, v in result.timings_ms.items()},

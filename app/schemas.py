@@ -61,6 +61,7 @@ class PredictionPublic(_Out):
     model_version_id: int | None = None  # the model_version row (issue 6)
     class_shares: list[float] | None
     timings_ms: dict | None
+    scale: dict | None = None  # the scale plan it ran with: status known/unknown/fixed, gsd_cm, working_scale, tiles
     error: str | None
     created_at: datetime
     finished_at: datetime | None

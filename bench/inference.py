@@ -1,12 +1,13 @@
 """Inference speed and accuracy of each runtime variant, as ratios against eager torch in the same run.
 
 Variants: eager torch fp32 (the baseline a user would write: SegFormer's own decode head), torch bf16
-autocast, ONNX Runtime fp32 (the exported graph with the factorized head, full graph optimisation, tuned
-threads) and ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped
-default's own file when the default is quantised, else quantised here). For each: images/s of the
-network at 768x512 and 1500x1000 and the class/risk mIoU on the validation split. Also: the
-pre/post-processing profile of one image at 1500x1000 and at the working size 768x512, and the
-end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak is its own).
+autocast (only where the CPU has native bf16; elsewhere it is emulated, far slower, and skipped), ONNX
+Runtime fp32 (the exported graph with the factorized head, full graph optimisation, tuned threads) and
+ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped default's own
+file when the default is quantised, else quantised here). For each: images/s of the network at 768x512
+and 1500x1000 and the class/risk mIoU on the validation split. Also: the pre/post-processing profile of
+one image at 1500x1000 and at the working size 768x512, and the end-to-end time and peak memory of a
+tiled 6000x4000 image (in a subprocess, so its peak is its own). The JSON records the CPU (``cpu``).
 
     .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--json OUT]
 """
@@ -29,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.evaluation import evaluate, find_pairs, report  # noqa: E402
 from app.imaging import read_image  # noqa: E402
 from app.ml.backends import OnnxBackend, TorchBackend  # noqa: E402
+from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.model_card import float_weights_file, load_card  # noqa: E402
 from app.ml.processing import normalize, pad_to_stride, resize_image  # noqa: E402
 from app.ml.segmenter import Segmenter, upsample_argmax  # noqa: E402
@@ -133,12 +135,17 @@ def main() -> int:
     def torch_backend(bf16: bool):
         return TorchBackend(float_model, card.architecture, len(card.classes), args.threads, bf16=bf16)
 
+    cpu = cpu_info()
     variants = {
         "torch-eager-fp32": (lambda: torch_backend(False), card),
         "torch-bf16": (lambda: torch_backend(True), card),
         "onnxruntime-fp32": (lambda: OnnxBackend(float_model, args.threads), card),
         "onnxruntime-int8-qdq": (lambda: OnnxBackend(int8_path, args.threads), load_card(int8_path)),
     }
+    skipped = {}
+    if not cpu["bf16_native"]:  # emulated bf16 autocast is many times slower than fp32 (did not finish in 20 min)
+        skipped["torch-bf16"] = "this CPU has no native bf16 (avx512_bf16/amx_bf16): autocast would be emulated"
+        del variants["torch-bf16"]
     results = []
     for name, (make, vcard) in variants.items():
         backend = make()
@@ -166,7 +173,8 @@ def main() -> int:
     out = {
         "model": {"name": default_card.name, "sha256": default_card.sha256, "float_source": card.name},
         "threads": args.threads,
-        "cpu": os.cpu_count(),
+        "cpu": cpu,
+        "skipped": skipped,
         "val_images": len(pairs),
         "default_variant": default["name"],
         "default_img_per_s": default["img_per_s_768x512"],

@@ -39,7 +39,8 @@ def test_predict_writes_every_output_and_continues_after_bad_files(tmp_path, tin
     ids = cv2.imread(str(out / "a.class.png"), cv2.IMREAD_UNCHANGED)
     risk = cv2.imread(str(out / "a.risk.png"), cv2.IMREAD_UNCHANGED)
     assert ids.shape == risk.shape == rgb_image.shape[:2]
-    assert np.array_equal(risk, default_table().lut()[ids])  # risk file is exactly the table applied to classes
+    # the shipped decision rule only raises levels above the table applied to the classes (tests/test_decision.py)
+    assert (risk >= default_table().lut()[ids]).all()
     info = json.loads((out / "a.json").read_text())
     assert info["model"]["name"] == "tiny-test" and info["risk_table"] == {"name": "paper-default", "version": 1}
     assert abs(sum(info["level_shares"].values()) - 1) < 1e-9
@@ -54,7 +55,7 @@ def test_predict_dilation_and_custom_table(tmp_path, tiny_model, rgb_image):
         e["level"] = 5 if e["name"] == "grass" else 0
     (tmp_path / "t.json").write_text(json.dumps({**table, "name": "grass-is-lava", "version": 3}))
     plain, grown = tmp_path / "plain", tmp_path / "grown"
-    args = [str(img), "--model", str(tiny_model), "--risk-table", str(tmp_path / "t.json")]
+    args = [str(img), "--model", str(tiny_model), "--risk-table", str(tmp_path / "t.json"), "--rule", "argmax"]
     assert main(["predict", *args, "--out", str(plain)]) == 0
     assert main(["predict", *args, "--out", str(grown), "--dilate-level", "5", "--dilate-px", "4"]) == 0
     a = cv2.imread(str(plain / "a.risk.png"), cv2.IMREAD_UNCHANGED)

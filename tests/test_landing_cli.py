@@ -39,7 +39,7 @@ def _free_table(tmp_path: Path) -> Path:
 def test_predict_landing_zones_in_image_coordinates(tmp_path, tiny_model, rgb_image, k):
     img = _jpeg(tmp_path / "a.jpg", rgb_image)
     out = tmp_path / "out"
-    rc = main(["predict", str(img), "--out", str(out), "--model", str(tiny_model), "--risk-table",
+    rc = main(["predict", str(img), "--out", str(out), "--model", str(tiny_model), "--rule", "argmax", "--risk-table",
                str(_free_table(tmp_path)), "--zone-level", str(k), "--zone-radius-px", "6"])
     assert rc == 0
     info = json.loads((out / "a.json").read_text())
@@ -64,7 +64,7 @@ def test_metric_radius_from_altitude_and_camera(tmp_path, tiny_model, rgb_image,
     img = _jpeg(tmp_path / "a.jpg", rgb_image)  # 300 px wide, no EXIF
     out = tmp_path / "out"
     # GSD = 30 m * 13.2 mm / (8.8 mm * 300 px) = 0.15 m/px, so 0.9 m = 6 px
-    rc = main(["predict", str(img), "--out", str(out), "--model", str(tiny_model), "--risk-table",
+    rc = main(["predict", str(img), "--out", str(out), "--model", str(tiny_model), "--rule", "argmax", "--risk-table",
                str(_free_table(tmp_path)), "--zone-radius-m", "0.9", "--altitude-m", "30", "--focal-mm", "8.8",
                "--sensor-width-mm", "13.2"])
     assert rc == 0
@@ -87,7 +87,8 @@ def test_metric_radius_from_altitude_and_camera(tmp_path, tiny_model, rgb_image,
 
 def test_zones_are_drawn_on_the_overlay(tmp_path, tiny_model, rgb_image):
     img = _jpeg(tmp_path / "a.jpg", rgb_image)
-    args = [str(img), "--model", str(tiny_model), "--risk-table", str(_free_table(tmp_path)), "--zone-radius-px", "8"]
+    args = [str(img), "--model", str(tiny_model), "--rule", "argmax", "--risk-table", str(_free_table(tmp_path)),
+            "--zone-radius-px", "8"]
     assert main(["predict", *args, "--out", str(tmp_path / "z")]) == 0
     assert main(["predict", *args, "--out", str(tmp_path / "n"), "--zone-top", "0"]) == 0
     a = cv2.imread(str(tmp_path / "z" / "a.overlay.jpg")).astype(int)

@@ -64,8 +64,25 @@ class ScalePlan:
     in_validated_range: bool | None = None
     note: str = ""
 
+    @property
+    def warning(self) -> bool:
+        """Whether a reader should be warned: the scale is unknown, capped or outside the validated range."""
+        return self.status == "unknown" or bool(self.capped) or self.in_validated_range is False
+
+    def summary(self) -> str:
+        """One line for people (viewer, reports), e.g. ``GSD 2 cm/px (flight) -> network at 3.5 cm/px ...``."""
+        tiles = f"{self.tiles} tile{'' if self.tiles == 1 else 's'}"
+        if self.status == "unknown":
+            return f"scale: unknown ({self.note}) · {tiles}"
+        if self.status == "fixed":
+            return f"scale: fixed {self.policy} x{self.working_scale:.3g} · {tiles}"
+        text = (f"scale: GSD {self.gsd_cm:.3g} cm/px ({self.gsd_source}) → network at {self.working_gsd_cm:.3g} cm/px, "
+                f"x{self.working_scale:.3g} · {tiles}")
+        return f"{text} · {self.note}" if self.note else text
+
     def to_dict(self) -> dict:
-        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+        out = {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+        return out | {"warning": self.warning, "summary": self.summary()}
 
 
 def tile_starts(length: int, tile: int, overlap: float) -> list[int]:

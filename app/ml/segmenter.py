@@ -50,6 +50,7 @@ class Segmentation:
     confidence: np.ndarray  # (H, W) float32, softmax probability of the chosen class
     timings_ms: dict[str, float] = field(default_factory=dict)
     plan: ScalePlan | None = None
+    probs: np.ndarray | None = None  # (C, h, w) float32 class probabilities at the logits' 1/4 resolution
 
 
 def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -92,6 +93,12 @@ def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.nda
     return ids, np.reciprocal(total, out=total)
 
 
+def softmax(logits: np.ndarray) -> np.ndarray:
+    """(C, h, w) logits -> float32 probabilities over axis 0 (shifted by the maximum: stable)."""
+    e = np.exp(logits - logits.max(axis=0, keepdims=True), dtype=np.float32)
+    return e / e.sum(axis=0, keepdims=True)
+
+
 def _window(h: int, w: int) -> np.ndarray:
     """(h, w) blending weights: 1 in the middle, linear ramps to a small floor at the tile's edges."""
     def ramp(n: int) -> np.ndarray:
@@ -111,6 +118,8 @@ class Segmenter:
         self.tile_scale, self.overlap, self.model_path, self.budget = tile_scale, overlap, model_path, budget
         self.num_classes = len(card.classes)
         self.gsd_range = GsdRange.from_card_extra(card.extra)
+        # temperature scaling fitted on val (groundrisk calibrate); 1.0 for an uncalibrated card
+        self.temperature = float(card.extra.get("calibration", {}).get("temperature", 1.0))
 
     @classmethod
     def from_path(cls, onnx_path: str | Path, threads: int | None = None, backend: str = "onnxruntime",
@@ -170,7 +179,10 @@ class Segmenter:
         plan = plan or self.plan(image.shape[1], image.shape[0])
         t0 = time.perf_counter()
         logits = self.logits(image, plan)
+        if self.temperature != 1.0:
+            logits = logits / np.float32(self.temperature)
         t1 = time.perf_counter()
         ids, conf = upsample_argmax(logits, image.shape[1], image.shape[0])
+        probs = softmax(logits)
         t2 = time.perf_counter()
-        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3}, plan)
+        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3}, plan, probs)

@@ -82,3 +82,12 @@ def under_predicted_share(
     rows = level_confusion[list(high)]
     n = rows.sum()
     return float(rows[:, : at_most + 1].sum() / n) if n else None
+
+
+def over_predicted_share(level_confusion: np.ndarray, safe: tuple[int, ...] = (0, 1),
+                         at_least: int = 4) -> float | None:
+    """Share of true pixels at the ``safe`` levels predicted at a level >= ``at_least``: the price of caution
+    (landing ground lost to a conservative rule). ``None`` when no such true pixel exists."""
+    rows = level_confusion[list(safe)]
+    n = rows.sum()
+    return float(rows[:, at_least:].sum() / n) if n else None

@@ -62,3 +62,49 @@ def plot_iou_bars(per_class_iou: list[float | None], names: list[str], path: str
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_decision_curve(rows: list[dict], path: str | Path, title: str, chosen: dict | None = None) -> Path:
+    """Safety against cost of the decision-rule sweep: level-4/5 (and people) called safe vs risk accuracy."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    acc = [100 * r["risk_acc"] for r in rows]
+    ax.plot(acc, [100 * r["high_risk_called_safe"] for r in rows], "o-", label="level 4/5 called level <= 1")
+    ax.plot(acc, [100 * (r["people_called_safe"] or 0) for r in rows], "s--", label="people called level <= 1")
+    for r, x in zip(rows, acc):
+        t = r["rule"]["thresholds"].get("5")
+        ax.annotate("argmax" if t is None else f"t={t:g}", (x, 100 * r["high_risk_called_safe"]), fontsize=7,
+                    textcoords="offset points", xytext=(3, 4))
+    if chosen is not None:
+        ax.plot([100 * chosen["risk_acc"]], [100 * chosen["high_risk_called_safe"]], "r*", ms=14, label="shipped rule")
+    ax.axhline(1.0, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("risk pixel accuracy (%)")
+    ax.set_ylabel("true pixels called safe (%)")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_reliability(before: dict, after: dict, path: str | Path, title: str) -> Path:
+    """Reliability diagram: per-bin accuracy against confidence before and after temperature scaling."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
+    for cal, style, name in ((before, "o--", "before"), (after, "s-", "after")):
+        pts = [(b["confidence"], b["accuracy"]) for b in cal["bins"] if b["count"]]
+        ax.plot(*zip(*pts), style, label=f"{name} (ECE {cal['ece']:.3f})")
+    ax.set_xlabel("confidence (top-1 probability)")
+    ax.set_ylabel("accuracy")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

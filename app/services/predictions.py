@@ -15,10 +15,12 @@ from app.imaging import decode_image
 from app.ml.model_card import ModelCardError
 from app.ml.segmenter import Segmenter
 from app.ml.shipped import ModelNotInstalled, resolve_model
+from app.prediction import plan_for
 from app.risk.maps import class_shares
 from app.risk.render import encode_png, quantize_confidence
 from app.services import jobs
 from app.services.uploads import EXTENSIONS
+from app.services.zones import media_scale
 from app.storage import Storage
 
 
@@ -49,13 +51,15 @@ def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job)
     jobs.progress(session, job, 0.05, "decoding image")
     data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
     rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1))
-    jobs.progress(session, job, 0.15, "segmenting")
-    out = seg.predict(rgb)
+    plan = plan_for(seg, rgb.shape[1], rgb.shape[0], media_scale(media))
+    jobs.progress(session, job, 0.15, f"segmenting ({plan.tiles} tile{'s' if plan.tiles > 1 else ''})")
+    out = seg.predict(rgb, plan)
     jobs.progress(session, job, 0.85, "saving masks")
     pred.mask_sha256 = storage.put("mask", encode_png(out.class_ids.astype(np.uint8), compression=6))
     pred.confidence_sha256 = storage.put("confidence", encode_png(quantize_confidence(out.confidence), 6))
     pred.class_shares = class_shares(out.class_ids)
     pred.timings_ms = {k: round(v, 1) for k, v in out.timings_ms.items()}
+    pred.scale = plan.to_dict()
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.model_version_id = session.scalar(select(models.ModelVersion.id)  # the registry row (issue 6)
                                            .where(models.ModelVersion.sha256 == seg.card.sha256))

@@ -93,7 +93,7 @@ def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
     extra = card.extra
     return {"name": card.name, "version": card.version, "sha256": card.sha256, "architecture": card.architecture,
             "training": extra.get("training"), "licence": extra.get("licence") or extra.get("license"),
-            "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")),
+            "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")), "gsd": extra.get("gsd"),
             "matches_predictions": bool(used) and all(m["sha256"] == card.sha256 for m in used)}
 
 
@@ -206,7 +206,8 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["prediction"] = {"id": pred.id, "status": pred.status, "model_name": pred.model_name,
                                   "model_version": pred.model_version, "model_sha256": pred.model_sha256,
                                   "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
-                                  "finished_at": _iso(pred.finished_at), "error": pred.error}
+                                  "finished_at": _iso(pred.finished_at), "error": pred.error,
+                                  "scale": pred.scale}
         if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}

@@ -43,6 +43,7 @@ from app.schemas import VideoOptions
 from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
 from app.services.layers import LayerKey, snap_size
+from app.services.zones import media_scale
 from app.storage import Storage
 from app.video.memory import RiskMemory
 from app.video.pipeline import CSV_NAME, JSON_NAME, VIDEO_NAME, process_video
@@ -271,8 +272,10 @@ def run(session: Session, storage: Storage, model, job: models.Job,
     memory = RiskMemory(vr.window, vr.decay) if vr.window > 0 else None
     summary = process_video(video_path(storage, media), seg, table, run_dir(storage, pred.id), rate_fps=vr.rate_fps,
                             start_s=vr.start_s, end_s=vr.end_s, memory=memory, on_frame=on_frame,
-                            should_cancel=should_cancel, resume_from=resume_from, info=video_info(storage, media))
+                            should_cancel=should_cancel, resume_from=resume_from, info=video_info(storage, media),
+                            scale=media_scale(media))
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
+    pred.scale = summary["settings"]["scale"]
     if summary["status"] == "cancelled":
         session.refresh(job)
         if stopped["shutdown"] and job.status == "running":  # picked up again at the next start

@@ -38,8 +38,9 @@ import cv2
 import numpy as np
 
 from app.ml.segmenter import Segmenter
-from app.prediction import Dilation, assess
+from app.prediction import Dilation, assess, plan_for
 from app.risk.maps import level_shares
+from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import NUM_LEVELS
 from app.video.memory import RiskMemory
@@ -235,11 +236,13 @@ def process_video(
     max_width: int = 1920,
     chunk_frames: int = 16,
     info: VideoInfo | None = None,
+    scale: GroundScale | None = None,
 ) -> dict:
     """Analyse the sampled frames of ``path`` and write ``annotated.mp4``, ``shares.csv``, ``shares.json``.
 
     ``rate_fps``: frames per second of video to analyse (``None``: every frame); ``start_s``/``end_s``: the
-    time range. ``memory``: a :class:`RiskMemory` (reset here; default ``RiskMemory(DEFAULT_WINDOW)``) or
+    time range. ``scale``: the frames' ground scale, for the segmenter's scale-aware plan (recorded as
+    ``scale`` in the summary). ``memory``: a :class:`RiskMemory` (reset here; default ``RiskMemory(DEFAULT_WINDOW)``) or
     ``None`` for raw risk only. Raises :class:`VideoError` for an unusable video. Returns the summary (also in
     ``shares.json``) with ``status`` ``"done"`` or ``"cancelled"`` and ``done``/``total`` frame counts.
     """
@@ -260,6 +263,7 @@ def process_video(
         "rate_fps": rate_fps, "start_s": start_s, "end_s": end_s,
         "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "size_policy": segmenter.policy},
         "risk_table": table.to_dict(),
+        "scale": plan_for(segmenter, info.width, info.height, scale).to_dict(),
         "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
         "memory": memory.settings() if memory is not None else None, "alpha": alpha, "max_width": max_width,
     }
@@ -300,7 +304,7 @@ def process_video(
                     cancelled = True
                     break
                 t0 = time.perf_counter()
-                res = assess(rgb, segmenter, table, dilation)
+                res = assess(rgb, segmenter, table, dilation, scale)
                 timings = dict(res.timings_ms)
                 remembered = None
                 if memory is not None:

@@ -121,10 +121,16 @@ function renderJob() {
   if (p.model_name) {
     rows.push(el("p", { class: "meta" }, `model ${p.model_name} ${p.model_version} · sha256 ${p.model_sha256.slice(0, 12)}`));
   }
+  if (p.scale) rows.push(scaleLine(p.scale));
   if (p.timings_ms) {
     rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
   }
   byId("job").replaceChildren(...rows);
+}
+
+/** What scale the prediction ran at (the server's summary of app/ml/scale_policy.py's plan). */
+function scaleLine(sc) {
+  return el("p", { class: sc.warning ? "warn" : "meta", id: "scale-info" }, sc.summary);
 }
 
 async function retry() {

@@ -1,0 +1,53 @@
+"""The server runs each image at the scale its flight's altitude and camera call for, stores the plan and
+shows it in the viewer (a warning when the scale is unknown)."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
+
+
+def _upload(client, **flight) -> dict:
+    fid = client.post("/api/flights", json={"name": "Scale flight", **flight}).json()["id"]
+    item = client.post(f"/api/flights/{fid}/media",
+                       files=[("files", ("a.jpg", encode(synthetic_rgb(450, 300)), "image/jpeg"))]).json()[0]
+    assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
+    return client.get(f"/api/media/{item['id']}").json()
+
+
+def test_prediction_stores_the_scale_plan(client):
+    # 6 m above ground, 13.2 mm sensor, 8.8 mm lens, 450 px wide: 2.0 cm/px; the tiny model's reference is
+    # 2 cm/px, so the image runs at native scale, tiled into 256x192 tiles
+    known = _upload(client, altitude_m=6, sensor_width_mm=13.2, focal_length_mm=8.8)["prediction"]["scale"]
+    assert known["status"] == "known" and known["gsd_cm"] == pytest.approx(2.0)
+    assert known["working_scale"] == pytest.approx(1.0) and known["tiles"] > 1 and known["in_validated_range"]
+    assert known["gsd_source"] == "flight"
+    unknown = _upload(client)["prediction"]["scale"]
+    assert unknown["status"] == "unknown" and unknown["tiles"] == 1 and "no ground scale" in unknown["note"]
+    far = _upload(client, altitude_m=60, sensor_width_mm=13.2, focal_length_mm=8.8)["prediction"]["scale"]
+    assert far["in_validated_range"] is False and far["capped"]
+
+
+def test_viewer_says_which_scale_was_used(page, client):  # noqa: F811
+    known = _upload(client, altitude_m=6, sensor_width_mm=13.2, focal_length_mm=8.8)
+    page.goto(f"/media/{known['id']}")
+    page.wait_for_selector("#scale-info")
+    text = page.inner_text("#scale-info")
+    assert "GSD 2 cm/px (flight)" in text and "tiles" in text
+    unknown = _upload(client)
+    page.goto(f"/media/{unknown['id']}")
+    page.wait_for_selector("#scale-info.warn")
+    assert "scale: unknown" in page.inner_text("#scale-info")
+
+
+def test_report_states_each_inputs_scale_and_the_models_range(client):
+    media = _upload(client, altitude_m=60, sensor_width_mm=13.2, focal_length_mm=8.8)
+    fid = media["flight_id"]
+    report = client.get(f"/api/flights/{fid}/report.json").json()
+    scale = report["media"][0]["prediction"]["scale"]
+    assert scale["warning"] and "outside the validated" in scale["summary"]
+    assert report["model_card"]["gsd"]["validated_cm_per_px"] == [0.5, 8.0]
+    html = client.get(f"/api/flights/{fid}/report.html").text
+    assert "outside the validated 0.5-8 cm/px" in html and 'id="model-gsd"' in html
