@@ -16,6 +16,21 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: str | Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def _finish(plt, fig, ax, title: str, path: str | Path) -> Path:
+    """Title, legend and grid of a line plot, then :func:`_save`."""
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(plt, fig, path)
+
+
 def plot_confusion(confusion: np.ndarray, names: list[str], path: str | Path, title: str) -> Path:
     """Row-normalised confusion matrix (each true class sums to 1) with the shares printed in cells."""
     plt = _plt()
@@ -37,10 +52,7 @@ def plot_confusion(confusion: np.ndarray, names: list[str], path: str | Path, ti
                 ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=8,
                         color="white" if norm[i, j] > 0.5 else "black")
     fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def plot_iou_bars(per_class_iou: list[float | None], names: list[str], path: str | Path, title: str,
@@ -58,10 +70,7 @@ def plot_iou_bars(per_class_iou: list[float | None], names: list[str], path: str
     ax.set_xlim(0, 1.1)
     ax.set_xlabel("IoU")
     ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(plt, fig, path)
 
 
 def plot_decision_curve(rows: list[dict], path: str | Path, title: str, chosen: dict | None = None) -> Path:
@@ -80,13 +89,7 @@ def plot_decision_curve(rows: list[dict], path: str | Path, title: str, chosen: 
     ax.axhline(1.0, color="grey", lw=0.8, ls=":")
     ax.set_xlabel("risk pixel accuracy (%)")
     ax.set_ylabel("true pixels called safe (%)")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, ax, title, path)
 
 
 def plot_reliability(before: dict, after: dict, path: str | Path, title: str) -> Path:
@@ -101,10 +104,4 @@ def plot_reliability(before: dict, after: dict, path: str | Path, title: str) ->
     ax.set_ylabel("accuracy")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _finish(plt, fig, ax, title, path)
