@@ -34,7 +34,7 @@ from app.routes import (
     risk_tables,
     video,
 )
-from app.security import SecurityMiddleware
+from app.security import SecurityMiddleware, warm_routes
 from app.services import accounts
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
@@ -148,6 +148,7 @@ def create_app(settings: Settings) -> FastAPI:
                    pages):
         api.include_router(module.router)
     _install_error_handlers(api)
+    warm_routes(api)
     return api
 
 

@@ -90,9 +90,11 @@ class Prediction(Base):
     model_version_id: Mapped[int | None] = mapped_column(ForeignKey("model_version.id"), index=True)  # 0003
     mask_sha256: Mapped[str | None] = mapped_column(String(64))
     confidence_sha256: Mapped[str | None] = mapped_column(String(64))
+    probs_sha256: Mapped[str | None] = mapped_column(String(64))  # (C, h, w) uint8 class probabilities (0009)
     class_shares: Mapped[list[float] | None] = mapped_column(JSON)
     timings_ms: Mapped[dict | None] = mapped_column(JSON)
     scale: Mapped[dict | None] = mapped_column(JSON)  # ScalePlan.to_dict() it ran with (0009)
+    domain: Mapped[dict | None] = mapped_column(JSON)  # DomainCheck.to_dict(); a video's: frames outside (0009)
     error: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from app.ml.domain import DomainCheck
 from app.ml.scale_policy import ScalePlan
 from app.ml.segmenter import Segmenter
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
@@ -52,6 +53,7 @@ class RiskResult:
     plan: ScalePlan | None = None
     rule: DecisionRule = ARGMAX
     argmax_level_shares: list[float] | None = None  # before the rule (and dilation)
+    domain: DomainCheck | None = None
 
 
 def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
@@ -70,7 +72,7 @@ def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: 
     if dilation and dilation.radius_px > 0:
         risk = dilate_levels(risk, dilation.min_level, dilation.radius_px)
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
-    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax))
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain)
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
@@ -100,6 +102,7 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
                   "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version},
         "scale": result.plan.to_dict() if result.plan else None,
+        "domain": result.domain.to_dict() if result.domain else None,
         "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
         "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
         "decision_rule": result.rule.to_dict(),

@@ -62,6 +62,7 @@ class PredictionPublic(_Out):
     class_shares: list[float] | None
     timings_ms: dict | None
     scale: dict | None = None  # the scale plan it ran with: status known/unknown/fixed, gsd_cm, working_scale, tiles
+    domain: dict | None = None  # validated-domain check: in_domain, score, threshold, reasons, summary
     error: str | None
     created_at: datetime
     finished_at: datetime | None

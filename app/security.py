@@ -57,6 +57,13 @@ class Caller:
     csrf_token: str | None  # None for bearer-token calls (CSRF exempt)
 
 
+def warm_routes(app) -> None:
+    """Build FastAPI's per-route contexts once, while the app is made: the first request would otherwise
+    build them (and their parameter models) lazily in a server thread."""
+    for _ in iter_route_contexts(app.router.routes):
+        pass
+
+
 def match_route(app, scope) -> tuple[str | None, bool]:
     """(path template of the route matching ``scope``, whether the match was full)."""
     partial = None

@@ -13,7 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
-KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "video": "", "superpixels": ".png"}
+KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "probs": ".npy", "video": "",
+         "superpixels": ".png"}
 
 
 class Storage:

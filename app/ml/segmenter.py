@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 
 from app.ml.backends import Backend, OnnxBackend
+from app.ml.domain import DomainCheck, check_domain
 from app.ml.model_card import ModelCard, load_card
 from app.ml.processing import normalize, pad_to_stride, resize_image
 from app.ml.scale_policy import (
@@ -51,6 +52,7 @@ class Segmentation:
     timings_ms: dict[str, float] = field(default_factory=dict)
     plan: ScalePlan | None = None
     probs: np.ndarray | None = None  # (C, h, w) float32 class probabilities at the logits' 1/4 resolution
+    domain: DomainCheck | None = None
 
 
 def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -185,4 +187,5 @@ class Segmenter:
         ids, conf = upsample_argmax(logits, image.shape[1], image.shape[0])
         probs = softmax(logits)
         t2 = time.perf_counter()
-        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3}, plan, probs)
+        return Segmentation(ids, conf, {"inference": (t1 - t0) * 1e3, "postprocess": (t2 - t1) * 1e3}, plan, probs,
+                            check_domain(probs, plan, self.card.extra.get("domain")))

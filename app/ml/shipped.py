@@ -29,3 +29,8 @@ def resolve_model(path: str | Path | None = None) -> Path:
             "with 'groundrisk train' and 'groundrisk export'"
         )
     return shipped
+
+
+def shipped_models() -> list[Path]:
+    """Every shipped model version's default (int8) file, so older versions stay selectable in the server."""
+    return sorted(p.resolve() for p in WEIGHTS_DIR.glob("*-int8.onnx") if p.with_suffix(".card.json").is_file())

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from importlib import resources
+from typing import Literal, get_args
 
 import cv2
 import numpy as np
@@ -39,6 +40,9 @@ class DecisionRule:
     version: int
     thresholds: dict[int, float] = field(default_factory=dict)  # level -> t_L in (0, 1]
     note: str = ""
+
+    def __hash__(self) -> int:  # thresholds is a dict: hash its items (rules key layer caches)
+        return hash((self.name, self.version, tuple(sorted(self.thresholds.items()))))
 
     @property
     def is_argmax(self) -> bool:
@@ -79,6 +83,17 @@ def default_rule() -> DecisionRule:
     return parse_rule(json.loads(text))
 
 
+RuleName = Literal["conservative", "argmax"]
+RULE_NAMES: tuple[str, ...] = get_args(RuleName)
+
+
+def rule_by_name(name: str) -> DecisionRule:
+    """``conservative`` (the shipped rule) or ``argmax``."""
+    if name not in RULE_NAMES:
+        raise DecisionRuleError(f"unknown decision rule {name!r}; choose one of {', '.join(RULE_NAMES)}")
+    return ARGMAX if name == "argmax" else default_rule()
+
+
 def tail_probabilities(class_probs: np.ndarray, table: RiskTable) -> np.ndarray:
     """(C, h, w) class probabilities -> (L, h, w) float32 ``P(level >= L)`` under ``table``."""
     levels = np.asarray(table.levels)
@@ -101,3 +116,12 @@ def apply_rule(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule)
         raise_to = (plane >= rule.thresholds[level]) & valid & (out < level)
         out[raise_to] = level
     return out
+
+
+def quantize_probs(probs: np.ndarray) -> np.ndarray:
+    """(C, h, w) float probabilities -> uint8 (1/255 steps) for storage; :func:`dequantize_probs` inverts it."""
+    return np.clip(np.rint(probs * 255.0), 0, 255).astype(np.uint8)
+
+
+def dequantize_probs(q: np.ndarray) -> np.ndarray:
+    return q.astype(np.float32) / 255.0

@@ -34,11 +34,13 @@ def list_media(flight_id: int, session: SessionDep, table: int | None = None, so
                desc: bool = False, status: str | None = None,
                min_level: Annotated[int | None, Query(ge=0, le=5)] = None,
                label_status: Literal["none", "draft", "submitted", "accepted", "rejected"] | None = None,
+               domain: Literal["inside", "outside", "unchecked"] | None = None,
                ) -> list[MediaPublic]:
-    """The gallery: filter by prediction status, max risk level present and label review state; sort by a key."""
+    """The gallery: filter by prediction status, max risk level present, label review state and validated-domain
+    check; sort by a key."""
     flight = flights.get(session, flight_id)
     return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level,
-                         label_status)
+                         label_status, domain)
 
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],

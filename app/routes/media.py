@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
 
 from app.deps import SessionDep, StateDep
+from app.risk.decision import RuleName, rule_by_name
 from app.schemas import MediaPublic
 from app.services import layers, media, risk_tables
 
@@ -42,19 +43,22 @@ def _png(request: Request, key: layers.LayerKey, state: StateDep, immutable: boo
 @router.get("/{media_id}/layers/{layer}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, 409: {"description": "no finished prediction"}})
 def get_layer(media_id: int, layer: layers.Layer, request: Request, session: SessionDep, state: StateDep,
-              table: int | None = None, size: Size = None) -> Response:
-    """A layer of the latest prediction: class, risk, confidence or overlay; risk/overlay use ``table``."""
+              table: int | None = None, size: Size = None, rule: RuleName = "conservative") -> Response:
+    """A layer of the latest prediction: class, risk, confidence or overlay; risk/overlay use ``table`` and the
+    decision ``rule`` (conservative: the shipped rule, where the prediction stored its probabilities)."""
     row = media.get(session, media_id)
     levels = risk_tables.resolve(session, table).levels
-    key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size)
+    key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size, rule_by_name(rule))
     return _png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
 
 
 @router.get("/{media_id}/data/{kind}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, 409: {"description": "no finished prediction"}})
 def get_data(media_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
-             size: Size = None) -> Response:
-    """Grey PNG of raw values for the hover readout: class ids, or confidence x 255."""
+             size: Size = None, table: int | None = None, rule: RuleName = "conservative") -> Response:
+    """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
+    ``table`` and ``rule``)."""
     row = media.get(session, media_id)
-    key = layers.layer_key(row, media.latest_prediction(row), [], f"{kind}-data", size)
-    return _png(request, key, state, immutable=True)
+    levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
+    key = layers.layer_key(row, media.latest_prediction(row), levels, f"{kind}-data", size, rule_by_name(rule))
+    return _png(request, key, state, immutable=kind != "risk" or table is not None)

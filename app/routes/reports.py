@@ -10,6 +10,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.deps import SessionDep, StateDep
 from app.reporting import render_html, render_pdf
+from app.risk.decision import RuleName, rule_by_name
 from app.services import media, reports, risk_tables, zones
 
 router = APIRouter(tags=["landing zones and reports"])
@@ -22,8 +23,10 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
                   radius_px: Annotated[float | None, Query(ge=0, le=100_000)] = None,
                   radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
                   buffer_3: Buffer = None, buffer_4: Buffer = None, buffer_5: Buffer = None,
-                  top_n: Annotated[int, Query(ge=0, le=50)] = 5, table: int | None = None) -> dict:
-    """Ranked landing zones of the latest prediction (from the stored mask and confidence; no re-inference).
+                  top_n: Annotated[int, Query(ge=0, le=50)] = 5, table: int | None = None,
+                  rule: RuleName = "conservative") -> dict:
+    """Ranked landing zones of the latest prediction (from the stored mask, probabilities and confidence; no
+    re-inference), searched on its risk map under the decision ``rule``.
 
     Radius in metres (``radius_m``, needs the flight's altitude/camera or EXIF) or pixels (``radius_px``);
     ``buffer_L`` keeps a zone that far from level L and up, in the radius' unit. The ground scale used is
@@ -33,7 +36,8 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
     scale = zones.media_scale(row)
     params = zones.make_params(max_level, radius_px, radius_m, {3: buffer_3, 4: buffer_4, 5: buffer_5}, top_n,
                                scale)
-    return zones.media_zones(state.storage, row, risk_tables.resolve(session, table), params, scale)
+    return zones.media_zones(state.storage, row, risk_tables.resolve(session, table), params, scale,
+                             rule_by_name(rule))
 
 
 def _report(session, state, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:
@@ -49,11 +53,13 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
                   table: int | None = None,
                   max_level: Annotated[int, Query(ge=1, le=6)] = 2,
                   radius_px: Annotated[float | None, Query(ge=0, le=100_000)] = None,
-                  radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None) -> Response:
+                  radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
+                  rule: RuleName = "conservative") -> Response:
     """The flight's evidence report (``media=ID`` repeated: only those images) as HTML, PDF or JSON;
-    landing zones with ``max_level``/``radius_m``/``radius_px`` (default 2.5 m with a scale, else 16 px)."""
+    landing zones with ``max_level``/``radius_m``/``radius_px`` (default 2.5 m with a scale, else 16 px);
+    overlays and zones under the decision ``rule``."""
     report = _report(session, state, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
-                     radius_m=radius_m)
+                     radius_m=radius_m, rule=rule_by_name(rule))
     name = f"groundrisk-flight-{flight_id}-report.{fmt}"
     if fmt == "json":
         return JSONResponse(report, headers={"Content-Disposition": f'inline; filename="{name}"'})

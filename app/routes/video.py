@@ -152,8 +152,10 @@ def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: Ses
 @router.get("/api/frames/{frame_id}/data/{kind}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}})
 def frame_data(frame_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
-               size: Size = None) -> Response:
-    """Grey PNG of raw values for the hover readout: class ids, or confidence x 255."""
-    key = video.frame_key(video.get_frame(session, frame_id), [], f"{kind}-data", size)
+               size: Size = None, table: int | None = None) -> Response:
+    """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
+    ``table``; frames are shown under argmax)."""
+    levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
+    key = video.frame_key(video.get_frame(session, frame_id), levels, f"{kind}-data", size)
     return _png(request, key, state, immutable=True)
 

@@ -1,11 +1,15 @@
 """Derived images of a media: preview levels, colourised layers and raw data PNGs for the hover readout.
 
-Risk layers are computed on request from the stored class mask and a table version (never stored);
-results are cached in memory by content (mask sha, table levels, layer, size), which never goes stale.
+Risk layers are computed on request from the stored class mask and a table version (never stored), under
+a decision rule (:mod:`app.risk.decision`): the conservative rule raises levels where the stored class
+probabilities (1/4 resolution, uint8) say so; predictions made before probabilities were stored are shown
+under argmax (``LayerKey.rule`` says which). Results are cached in memory by content (mask and probability
+sha, table levels, rule, layer, size), which never goes stale.
 """
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -17,6 +21,7 @@ import numpy as np
 from app import models
 from app.imaging import decode_image
 from app.risk import render
+from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
 from app.risk.maps import risk_map
 from app.risk.tables import RiskTable
 from app.services.errors import Conflict
@@ -24,7 +29,8 @@ from app.services.uploads import BROWSER_MIMES, EXTENSIONS, PREVIEW_SIZES
 from app.storage import Storage
 
 Layer = Literal["class", "risk", "confidence", "overlay"]
-DataKind = Literal["classes", "confidence"]
+DataKind = Literal["classes", "confidence", "risk"]
+RULED = ("risk", "overlay", "risk-data")  # the layers a decision rule changes
 OVERLAY_ALPHA = 0.5
 
 
@@ -60,14 +66,38 @@ class LayerKey:
     levels: tuple[int, ...]
     layer: str
     size: int | None
+    probs_sha: str | None = None
+    rule: DecisionRule = ARGMAX  # the rule the risk layers are drawn with (argmax without stored probabilities)
 
 
 def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
-              size: int | None) -> LayerKey:
+              size: int | None, rule: DecisionRule = ARGMAX) -> LayerKey:
     if pred is None or pred.status != "done":
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
+    used = rule if pred.probs_sha256 and layer in RULED else ARGMAX
     return LayerKey(pred.mask_sha256, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
-                    media.width, media.height, tuple(levels), layer, snap_size(media, size))
+                    media.width, media.height, tuple(levels), layer, snap_size(media, size),
+                    pred.probs_sha256 if not used.is_argmax else None, used)
+
+
+def encode_probs(probs: np.ndarray) -> bytes:
+    """(C, h, w) float probabilities as uint8 ``.npy`` bytes (the stored form)."""
+    buf = io.BytesIO()
+    np.save(buf, quantize_probs(probs), allow_pickle=False)
+    return buf.getvalue()
+
+
+def decode_probs(data: bytes) -> np.ndarray:
+    return dequantize_probs(np.load(io.BytesIO(data), allow_pickle=False))
+
+
+def risk_levels(storage: Storage, key: LayerKey, ids: np.ndarray) -> np.ndarray:
+    """Levels of class map ``ids`` (any size of the media) under the key's table and rule."""
+    table = RiskTable("", 1, key.levels)
+    argmax = risk_map(ids, table)
+    if key.rule.is_argmax or key.probs_sha is None:
+        return argmax
+    return apply_rule(argmax, tail_probabilities(decode_probs(storage.read("probs", key.probs_sha)), table), key.rule)
 
 
 def _fit(key: LayerKey) -> tuple[int, int]:
@@ -104,7 +134,10 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
         return render.encode_png(ids)
     if key.layer == "class":
         return render.encode_png(render.colorize_classes(ids))
-    risk = render.colorize_levels(risk_map(ids, RiskTable("", 1, key.levels)))
+    levels = risk_levels(storage, key, ids)
+    if key.layer == "risk-data":
+        return render.encode_png(levels)
+    risk = render.colorize_levels(levels)
     if key.layer == "risk":
         return render.encode_png(risk)
     return render.encode_png(render.overlay(_base_image(storage, key), risk, OVERLAY_ALPHA), flat=False)

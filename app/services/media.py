@@ -75,11 +75,20 @@ def _add_label_states(session: Session, flight: models.Flight, items: list[Media
             m.label_status, m.label_version = newest[m.id].status, newest[m.id].version
 
 
+def domain_state(m: MediaPublic) -> str:
+    """``inside``, ``outside`` or ``unchecked`` (no finished prediction, or nothing to check it against)."""
+    check = m.prediction.domain if m.prediction else None
+    if not check or check.get("in_domain") is None:
+        return "unchecked"
+    return "inside" if check["in_domain"] else "outside"
+
+
 def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
             descending: bool = False, status: str | None = None, min_level: int | None = None,
-            label_status: str | None = None) -> list[MediaPublic]:
+            label_status: str | None = None, domain: str | None = None) -> list[MediaPublic]:
     """A flight's media, filtered by prediction status / max level present / newest label's review state
-    (``label_status``: draft, submitted, accepted, rejected, or 'none'), sorted by ``sort``."""
+    (``label_status``: draft, submitted, accepted, rejected, or 'none') / validated-domain check of the latest
+    prediction (``domain``: inside, outside, unchecked), sorted by ``sort``."""
     rows = session.scalars(
         select(models.Media).where(models.Media.flight_id == flight.id, LISTED).order_by(models.Media.id)
         .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
@@ -90,6 +99,8 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
         items = [m for m in items if (m.label_status or "none") == label_status]
     if status:
         items = [m for m in items if m.prediction and m.prediction.status == status]
+    if domain:
+        items = [m for m in items if domain_state(m) == domain]
     if min_level is not None:
         items = [m for m in items if m.risk and m.risk.max_level is not None and m.risk.max_level >= min_level]
     keys = {

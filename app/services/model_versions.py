@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.ml.model_card import ModelCard, load_card
+from app.ml.shipped import shipped_models
 from app.services import audit
 from app.services.errors import Conflict, NotFound
 from app.services.predictions import ModelHandle
@@ -83,7 +84,12 @@ def activate(session: Session, handle: ModelHandle, version_id: int, *, actor: s
 
 def sync(session: Session, handle: ModelHandle, threads: int | None = None) -> None:
     """At start-up: run the active version if there is one (and its file is there); else register the
-    configured model and make it active."""
+    configured model and make it active. When the configured model is a shipped one, every shipped version
+    is registered too (not activated), so an older shipped model can be chosen again."""
+    seg, shipped = handle.segmenter, shipped_models()
+    if seg is not None and seg.model_path is not None and seg.model_path.resolve() in shipped:
+        for path in shipped:
+            register(session, load_card(path, verify=False), path, source="shipped")
     current = active(session)
     if current is not None and Path(current.path).is_file():
         if handle.segmenter is None or handle.segmenter.card.sha256 != current.sha256:
@@ -92,7 +98,6 @@ def sync(session: Session, handle: ModelHandle, threads: int | None = None) -> N
             except Exception as exc:  # keep the configured model; the registry says which one is active
                 handle.status += f" (active version {current.id} failed to load: {exc})"
         return
-    seg = handle.segmenter
     if seg is None or seg.model_path is None:
         return
     row = register(session, seg.card, seg.model_path)

@@ -19,6 +19,7 @@ from app.prediction import plan_for
 from app.risk.maps import class_shares
 from app.risk.render import encode_png, quantize_confidence
 from app.services import jobs
+from app.services.layers import encode_probs
 from app.services.uploads import EXTENSIONS
 from app.services.zones import media_scale
 from app.storage import Storage
@@ -57,9 +58,11 @@ def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job)
     jobs.progress(session, job, 0.85, "saving masks")
     pred.mask_sha256 = storage.put("mask", encode_png(out.class_ids.astype(np.uint8), compression=6))
     pred.confidence_sha256 = storage.put("confidence", encode_png(quantize_confidence(out.confidence), 6))
+    pred.probs_sha256 = storage.put("probs", encode_probs(out.probs))
     pred.class_shares = class_shares(out.class_ids)
     pred.timings_ms = {k: round(v, 1) for k, v in out.timings_ms.items()}
     pred.scale = plan.to_dict()
+    pred.domain = out.domain.to_dict() if out.domain else None
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.model_version_id = session.scalar(select(models.ModelVersion.id)  # the registry row (issue 6)
                                            .where(models.ModelVersion.sha256 == seg.card.sha256))

@@ -23,6 +23,7 @@ import app
 from app import models
 from app.ml.model_card import ModelCard
 from app.risk import render
+from app.risk.decision import DecisionRule, default_rule
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import layers, risk_tables, zones
@@ -94,7 +95,14 @@ def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
     return {"name": card.name, "version": card.version, "sha256": card.sha256, "architecture": card.architecture,
             "training": extra.get("training"), "licence": extra.get("licence") or extra.get("license"),
             "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")), "gsd": extra.get("gsd"),
+            "decision": (extra.get("metrics") or {}).get("decision"), "calibration": _calibration(extra),
+            "domain": extra.get("domain"),
             "matches_predictions": bool(used) and all(m["sha256"] == card.sha256 for m in used)}
+
+
+def _calibration(extra: dict) -> dict | None:
+    cal = extra.get("calibration")
+    return None if not cal else {k: cal.get(k) for k in ("temperature", "ece_before", "ece_after", "split")}
 
 
 def table_section(row: models.RiskTable) -> dict:
@@ -105,10 +113,10 @@ def table_section(row: models.RiskTable) -> dict:
 
 
 def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
-                 zone_list: list[dict]) -> str | None:
+                 zone_list: list[dict], rule: DecisionRule) -> str | None:
     """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
     try:
-        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)))
+        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)), rule)
         rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
                                         cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     except (OSError, ValueError, KeyError, cv2.error):
@@ -177,8 +185,10 @@ def _scale_text(scale: dict | None) -> str:
 def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[int] | None = None,
            table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
            radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
-           now: datetime | None = None) -> dict:
-    """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default)."""
+           now: datetime | None = None, rule: DecisionRule | None = None) -> dict:
+    """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default) and
+    decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones."""
+    rule = rule if rule is not None else default_rule()
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
     chosen = [m for m in flight.media if m.kind != FRAME_KIND]  # uploads; corrected frames below
@@ -207,7 +217,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "model_version": pred.model_version, "model_sha256": pred.model_sha256,
                                   "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
                                   "finished_at": _iso(pred.finished_at), "error": pred.error,
-                                  "scale": pred.scale}
+                                  "scale": pred.scale, "domain": pred.domain}
         if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}
@@ -218,11 +228,11 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["max_level"], item["person_share"] = summ.max_level, summ.person_share
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
-                z = zones.media_zones(storage, m, table, params, scale)
+                z = zones.media_zones(storage, m, table, params, scale, rule)
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
-            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"])
+            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule)
         items.append(item)
     ids = [m.id for m in chosen]
     used = list(used_models.values())
@@ -250,6 +260,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                    "created_at": _iso(flight.created_at)},
         "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
         "risk_table": table_section(table),
+        "decision_rule": rule.to_dict(),
         "models_used": used,
         "model_card": model_section(model_card, used),
         "zone_settings": {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,

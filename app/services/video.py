@@ -292,6 +292,7 @@ def run(session: Session, storage: Storage, model, job: models.Job,
     pred.timings_ms = {"frames": float(summary["done"]), "seconds": proc.get("total_seconds"),
                        "frames_per_s": proc.get("frames_per_s")}
     vr.summary, vr.total_frames = summary, summary["total"]
+    pred.domain = summary.get("domain")
     jobs.finish(session, job)
 
 

@@ -16,11 +16,13 @@ import cv2
 import numpy as np
 
 from app import models
+from app.risk.decision import ARGMAX, DecisionRule, apply_rule, default_rule, tail_probabilities
 from app.risk.maps import risk_map
 from app.risk.scale import GroundScale, scale_from_metadata
 from app.risk.tables import RiskTable
 from app.risk.zones import ZoneParams, find_zones, search_info
 from app.services.errors import Conflict, Invalid
+from app.services.layers import decode_probs
 from app.storage import Storage
 
 DEFAULT_RADIUS_PX = 16.0
@@ -76,13 +78,13 @@ _LOCK = threading.Lock()
 
 
 def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
-            scale: GroundScale | None) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale)  # ZoneParams holds dicts
+            scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule) -> tuple[tuple[dict, ...], dict]:
+    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale, probs_sha, rule)  # params hold dicts
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    value = _compute(storage, mask_sha, conf_sha, levels, params, scale)
+    value = _compute(storage, mask_sha, conf_sha, levels, params, scale, probs_sha, rule)
     with _LOCK:
         _CACHE[key] = value
         while len(_CACHE) > _CACHE_SIZE:
@@ -91,26 +93,37 @@ def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, .
 
 
 def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
-             scale: GroundScale | None) -> tuple[tuple[dict, ...], dict]:
+             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule) -> tuple[tuple[dict, ...], dict]:
     ids = _decode(storage.read("mask", mask_sha))
     conf = _decode(storage.read("confidence", conf_sha))
-    risk = risk_map(ids, RiskTable("", 1, levels))
+    table = RiskTable("", 1, levels)
+    risk = risk_map(ids, table)
+    if probs_sha is not None:
+        risk = apply_rule(risk, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
     zones = find_zones(risk, params, scale, confidence=conf)
     return tuple(z.to_dict() for z in zones), search_info(params, risk.shape, scale)
 
 
 def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,
-                scale: GroundScale | None) -> dict:
-    """``{"media_id", "table", "landing_zones", "landing_zone_search", "scale"}`` of the latest prediction."""
+                scale: GroundScale | None, rule: DecisionRule | None = None) -> dict:
+    """``{"media_id", "table", "rule", "landing_zones", "landing_zone_search", "scale"}`` of the latest prediction,
+    searched on its risk map under ``rule`` (default: the shipped conservative rule; argmax for predictions
+    that stored no probabilities)."""
     pred = media.predictions[-1] if media.predictions else None
     if pred is None or pred.status != "done" or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
+    rule = rule if rule is not None else default_rule()
+    if rule.is_argmax or not pred.probs_sha256:
+        rule, probs_sha = ARGMAX, None
+    else:
+        probs_sha = pred.probs_sha256
     try:
-        zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale)
+        zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale,
+                              probs_sha, rule)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc
     return {"media_id": media.id, "prediction_id": pred.id,
-            "table": {"id": table.id, "name": table.name, "version": table.version},
+            "table": {"id": table.id, "name": table.name, "version": table.version}, "rule": rule.to_dict(),
             "width": media.width, "height": media.height,
             "landing_zones": [dict(z) for z in zones], "landing_zone_search": info,
             "scale": None if scale is None else scale.to_dict()}

@@ -66,6 +66,7 @@ class FrameResult:
     aligned: bool | None = None  # None: no memory, or nothing to align to yet
     inliers: int | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    domain: dict | None = None  # the frame's validated-domain check (app/ml/domain.py)
     # in-memory only (not in the CSV/JSON): for live previews
     risk: np.ndarray | None = field(default=None, repr=False)
     remembered: np.ndarray | None = field(default=None, repr=False)
@@ -83,6 +84,7 @@ class FrameResult:
             else [round(s, 6) for s in self.remembered_shares],
             "aligned": self.aligned, "inliers": self.inliers,
             "timings_ms": {k: round(v, 1) for k, v in self.timings_ms.items()},
+            "domain": self.domain,
         }
 
 
@@ -216,6 +218,18 @@ def _aggregate(frames: list[dict], key: str) -> dict | None:
             "frames_at_level": {str(lv): int(sum(p == lv for p in peaks)) for lv in range(NUM_LEVELS)}}
 
 
+def domain_summary(frames: list[dict]) -> dict | None:
+    """The video's validated-domain check: frames checked, frames outside and their first reasons."""
+    checks = [f["domain"] for f in frames if f.get("domain")]
+    if not checks:
+        return None
+    outside = [c for c in checks if c["in_domain"] is False]
+    text = (f"{len(outside)} of {len(checks)} frames outside the validated domain"
+            + (f" (e.g. {outside[0]['reasons'][0]})" if outside else ""))
+    return {"frames": len(checks), "frames_outside": len(outside), "in_domain": not outside,
+            "max_score": max(c["score"] for c in checks), "summary": text}
+
+
 # --- the run ------------------------------------------------------------------------------------------------
 
 def process_video(
@@ -327,8 +341,8 @@ def process_video(
                     level_shares(remembered) if remembered is not None else None,
                     _max_level(remembered) if remembered is not None else None,
                     None if last is None else last.homography is not None, None if last is None else last.inliers,
-                    timings, res.risk, remembered, canvas, rgb=rgb, class_ids=res.class_ids,
-                    confidence=res.confidence,
+                    timings, res.domain.to_dict() if res.domain else None, res.risk, remembered, canvas, rgb=rgb,
+                    class_ids=res.class_ids, confidence=res.confidence,
                 )
                 pending.append(fr.to_dict())
                 done = pos + 1
@@ -356,6 +370,7 @@ def process_video(
     _write_atomic(out_dir / CSV_NAME, _csv(frames))
     summary |= {
         "raw": _aggregate(frames, "raw"), "remembered": _aggregate(frames, "remembered"),
+        "domain": domain_summary(frames),
         "files": {"video": VIDEO_NAME, "csv": CSV_NAME, "json": JSON_NAME},
     }
     summary["processing"]["total_seconds"] = round(time.perf_counter() - t_start, 3)

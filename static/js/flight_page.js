@@ -8,15 +8,17 @@ const flightId = root.dataset.flightId;
 const { levels } = taxonomy();
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
-const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter"].map((id) => document.getElementById(id));
+const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter", "domain-filter"]
+  .map((id) => document.getElementById(id));
 let timer = null;
 
 function query() {
-  const [sort, desc, status, level, label] = controls;
+  const [sort, desc, status, level, label, domain] = controls;
   const q = new URLSearchParams({ sort: sort.value, desc: desc.checked });
   if (status.value) q.set("status", status.value);
   if (level.value) q.set("min_level", level.value);
   if (label.value) q.set("label_status", label.value);
+  if (domain.value) q.set("domain", domain.value);
   return q;
 }
 
@@ -36,8 +38,15 @@ function card(m) {
     el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
       el("span", { class: `badge ${status}` }, statusText(p)),
       m.label_status ? el("span", { class: `badge label ${m.label_status}` }, `label v${m.label_version} ${m.label_status}`) : null,
-      progress, ...risk,
+      domainBadge(p), progress, ...risk,
       p && p.error ? el("span", { class: "error" }, p.error) : null, retry));
+}
+
+/** "outside validated domain" with the reasons on hover, for a prediction whose check failed. */
+function domainBadge(p) {
+  const check = p && p.domain;
+  if (!check || check.in_domain !== false) return null;
+  return el("span", { class: "badge domain-outside", title: check.summary }, "outside validated domain");
 }
 
 async function refresh() {

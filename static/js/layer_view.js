@@ -100,11 +100,13 @@ async function loadGrid(url) {
   return ctx.getImageData(0, 0, bitmap.width, bitmap.height);
 }
 
-/** The readout's {classGrid, confGrid} as ImageData (null where missing) from `url("classes")` and
- * `url("confidence")`. */
-export async function readoutGrids(url) {
-  const [classGrid, confGrid] = await Promise.all([loadGrid(url("classes")), loadGrid(url("confidence"))]);
-  return { classGrid, confGrid };
+const GRID_NAMES = { classes: "classGrid", confidence: "confGrid", risk: "riskGrid" };
+
+/** The readout's grids as ImageData (null where missing) from `url(kind)` for each of `kinds`:
+ * {classGrid, confGrid} by default, riskGrid for "risk" (levels as the server draws them). */
+export async function readoutGrids(url, kinds = ["classes", "confidence"]) {
+  const grids = await Promise.all(kinds.map((k) => loadGrid(url(k))));
+  return Object.fromEntries(kinds.map((k, i) => [GRID_NAMES[k], grids[i]]));
 }
 
 /** Decode `url` off-screen, then swap it into `img` and copy `data` into its dataset (no flash of an empty

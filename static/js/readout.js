@@ -7,12 +7,14 @@ export function sample(grid, x, y, W, H) {
   return grid.data[(py * grid.width + px) * 4];
 }
 
-/** {classId, className, level, levelName, confidence} at (x, y), or null outside the image / without data. */
-export function readout({ classGrid, confGrid, tableLevels, classes, levels }, x, y, W, H) {
+/** {classId, className, level, levelName, confidence} at (x, y), or null outside the image / without data.
+ * The level is the risk grid's (the server's map under its decision rule) when given, else the table's. */
+export function readout({ classGrid, confGrid, riskGrid, tableLevels, classes, levels }, x, y, W, H) {
   if (!classGrid || x < 0 || y < 0 || x >= W || y >= H) return null;
   const classId = sample(classGrid, x, y, W, H);
   const cls = classes[classId];
-  const level = cls ? tableLevels[classId] : undefined;
+  const gridLevel = riskGrid ? sample(riskGrid, x, y, W, H) : undefined;
+  const level = riskGrid ? (gridLevel < levels.length ? gridLevel : undefined) : (cls ? tableLevels[classId] : undefined);
   return {
     x: Math.floor(x),
     y: Math.floor(y),

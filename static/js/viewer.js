@@ -13,7 +13,8 @@ const H = Number(app.dataset.height);
 const view = document.getElementById("viewport");
 const layersBox = document.getElementById("layers");
 const vp = new Viewport(W, H);
-const state = { media: null, tables: [], table: null, swipe: false, swipeAt: 0.5, grids: {}, shown: {} };
+const state = { media: null, tables: [], table: null, rule: "conservative", swipe: false, swipeAt: 0.5, grids: {},
+  shown: {}, riskGridFor: null };
 const byId = (id) => document.getElementById(id);
 
 // ---- transform and pyramid levels -------------------------------------------------------------------------
@@ -51,7 +52,7 @@ function want(img, base, level) {
 
 function layerBase(layer) {
   const p = state.media.prediction;
-  const table = layer === "risk" ? `&table=${state.table.id}` : "";
+  const table = layer === "risk" ? `&table=${state.table.id}&rule=${state.rule}` : "";
   return `/api/media/${mediaId}/layers/${layer}.png?p=${p.id}${table}`;
 }
 
@@ -122,6 +123,9 @@ function renderJob() {
     rows.push(el("p", { class: "meta" }, `model ${p.model_name} ${p.model_version} · sha256 ${p.model_sha256.slice(0, 12)}`));
   }
   if (p.scale) rows.push(scaleLine(p.scale));
+  if (p.domain) {
+    rows.push(el("p", { class: p.domain.in_domain === false ? "warn" : "meta", id: "domain-info" }, p.domain.summary));
+  }
   if (p.timings_ms) {
     rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
   }
@@ -157,7 +161,18 @@ async function loadMedia() {
       `/api/media/${mediaId}/data/${kind}.png?size=2048&p=${state.media.prediction.id}`);
     app.dataset.ready = "true";
   }
+  if (done()) await loadRiskGrid();
   upgradeLevels();
+}
+
+/** The readout's risk levels as the server draws them (table and decision rule), reloaded when either changes. */
+async function loadRiskGrid() {
+  const url = `/api/media/${mediaId}/data/risk.png?size=2048&p=${state.media.prediction.id}`
+    + `&table=${state.table.id}&rule=${state.rule}`;
+  if (state.riskGridFor === url) return;
+  state.riskGridFor = url;
+  const { riskGrid } = await readoutGrids(() => url, ["risk"]);
+  if (state.riskGridFor === url) state.grids = { ...state.grids, riskGrid };
 }
 
 async function poll() {
@@ -181,6 +196,16 @@ async function loadTables() {
     await loadMedia();
   }));
   showTable();
+  const rule = byId("rule-select");
+  rule.value = new URLSearchParams(location.search).get("rule") === "argmax" ? "argmax" : "conservative";
+  state.rule = rule.value;
+  rule.addEventListener("change", async () => {
+    state.rule = rule.value;
+    const q = new URLSearchParams(location.search);
+    q.set("rule", state.rule);
+    history.replaceState(null, "", `?${q}`);
+    await loadMedia();
+  });
 }
 
 // ---- input ------------------------------------------------------------------------------------------------

@@ -44,6 +44,8 @@ function query() {
     if (v !== "") q.set(`buffer_${lv}`, v);
   }
   if (app.dataset.tableId) q.set("table", app.dataset.tableId);
+  const rule = byId("rule-select");
+  if (rule) q.set("rule", rule.value);
   return q;
 }
 
@@ -127,6 +129,7 @@ for (const id of ["zones-k", "zones-unit", "zones-radius", "zones-top", "zones-b
   byId(id).addEventListener(id.startsWith("zones-k") || id === "zones-unit" ? "change" : "input", later);
 }
 byId("zones-show").addEventListener("change", draw);
+byId("rule-select")?.addEventListener("change", later);
 document.addEventListener("keydown", (e) => {
   if (e.target.closest("input, select, textarea") || e.ctrlKey || e.metaKey || e.altKey) return;
   if (e.key.toLowerCase() !== "z") return;

@@ -73,8 +73,8 @@ def test_sigkill_mid_job_then_restart_recovers(settings, tmp_path):
     assert not [p for p in files if p.name.endswith(".tmp")]
     with connect(settings) as db:
         refs = set(db.scalars(text("select sha256 from media")))
-        refs |= {r for row in db.execute(text("select mask_sha256, confidence_sha256 from prediction")) for r in row
-                 if r}
+        refs |= {r for row in db.execute(text("select mask_sha256, confidence_sha256, probs_sha256 from prediction"))
+                 for r in row if r}
         assert db.scalar(text("select count(*) from prediction where status = 'done' and mask_sha256 is null")) == 0
     for p in files:
         assert p.name.split(".")[0].split("_")[0] in refs, f"orphan file {p}"

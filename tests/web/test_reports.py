@@ -48,7 +48,8 @@ def _disc(shape, x, y, r):
 def test_landing_zones_api_from_stored_mask(client):
     table = _free_table(client)
     fid, (mid, _) = _flight_with_images(client)
-    r = client.get(f"/api/media/{mid}/landing-zones", params={"table": table["id"], "radius_px": 6, "max_level": 2})
+    r = client.get(f"/api/media/{mid}/landing-zones", params={"table": table["id"], "radius_px": 6, "max_level": 2,
+                                                                 "rule": "argmax"})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["scale"] is None and body["table"]["version"] == table["version"]
@@ -74,7 +75,8 @@ def test_landing_zones_metric_with_flight_camera(client):
     fid, (mid, _) = _flight_with_images(client, altitude_m=30, sensor_width_mm=13.2, focal_length_mm=8.8)
     flight = client.get(f"/api/flights/{fid}").json()
     assert flight["sensor_width_mm"] == 13.2 and flight["focal_length_mm"] == 8.8
-    body = client.get(f"/api/media/{mid}/landing-zones", params={"table": table["id"], "radius_m": 0.9}).json()
+    body = client.get(f"/api/media/{mid}/landing-zones",
+                      params={"table": table["id"], "radius_m": 0.9, "rule": "argmax"}).json()
     assert body["scale"]["metres_per_pixel"] == pytest.approx(0.15) and body["scale"]["source"] == "flight"
     assert body["landing_zone_search"]["radius_px"] == pytest.approx(6)
     assert all(z["radius_m"] == pytest.approx(0.9) for z in body["landing_zones"])
@@ -97,8 +99,9 @@ def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
     pytest.importorskip("weasyprint")
     table = _free_table(client)
     fid, mids = _flight_with_images(client, n=3, altitude_m=30, sensor_width_mm=13.2, focal_length_mm=8.8)
-    params = {"table": table["id"], "media": mids[:2], "radius_m": 0.9}
+    params = {"table": table["id"], "media": mids[:2], "radius_m": 0.9, "rule": "argmax"}  # the tiny model is unsure
     rep = client.get(f"/api/flights/{fid}/report.json", params=params).json()
+    assert rep["decision_rule"]["name"] == "argmax"
     sha = sha256_file(tiny_model)
     assert "not a GRC or SAIL determination" in rep["scope"]
     assert rep["model_card"]["sha256"] == sha and rep["model_card"]["matches_predictions"]
@@ -207,10 +210,11 @@ def test_viewer_shows_ranked_zone_markers(browser, live_server, http):
     page.on("console", lambda m: problems.append(f"{m.text} {m.location}") if m.type == "error" else None)
     page.goto(f"/media/{mid}")
     page.wait_for_selector("#viewer-app[data-zones-ready]", timeout=20_000)
+    page.select_option("#rule-select", "argmax")  # the tiny model is unsure everywhere: no zone survives caution
     page.select_option("#zones-unit", "px")
     page.fill("#zones-radius", "6")
     page.select_option("#zones-k", "4")
-    page.wait_for_function("document.querySelector('#zones-scale').textContent.includes('6 px')", timeout=10_000)
+    page.wait_for_selector("#zones-scale:has-text('radius 6 px')", timeout=10_000)  # not the default '16 px'
     n = int(page.get_attribute("#viewer-app", "data-zone-count"))
     assert n >= 1 and page.locator("#zones-layer g.zone").count() == n
     assert page.locator("#zones-list > li").count() == n

@@ -51,3 +51,41 @@ def test_report_states_each_inputs_scale_and_the_models_range(client):
     assert report["model_card"]["gsd"]["validated_cm_per_px"] == [0.5, 8.0]
     html = client.get(f"/api/flights/{fid}/report.html").text
     assert "outside the validated 0.5-8 cm/px" in html and 'id="model-gsd"' in html
+
+
+def test_domain_check_stored_filtered_and_shown(page, client):  # noqa: F811
+    far = _upload(client, altitude_m=60, sensor_width_mm=13.2, focal_length_mm=8.8)
+    check = far["prediction"]["domain"]
+    assert check["in_domain"] is False and "outside the validated range" in check["summary"]
+    fid = far["flight_id"]
+    outside = client.get(f"/api/flights/{fid}/media", params={"domain": "outside"}).json()
+    assert [m["id"] for m in outside] == [far["id"]]
+    assert client.get(f"/api/flights/{fid}/media", params={"domain": "inside"}).json() == []
+    assert client.get(f"/api/flights/{fid}/media", params={"domain": "bogus"}).status_code == 422
+    page.goto(f"/flights/{fid}")
+    page.wait_for_selector(".badge.domain-outside")
+    page.select_option("#domain-filter", "inside")
+    page.wait_for_selector("#gallery figure", state="detached")
+    page.goto(f"/media/{far['id']}")
+    page.wait_for_selector("#domain-info.warn")
+    assert "outside the validated domain" in page.inner_text("#domain-info")
+    html = client.get(f"/api/flights/{fid}/report.html").text
+    assert "outside the validated domain: GSD" in html
+
+
+def test_a_server_on_the_shipped_model_offers_every_shipped_version(settings):
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.ml.shipped import resolve_model, shipped_models
+    from tests.web.conftest import login
+
+    with TestClient(create_app(replace(settings, model=resolve_model()))) as c:
+        versions = login(c, "analyst").get("/api/models").json()
+    from app.ml.model_card import load_card
+
+    shas = {v["sha256"] for v in versions}
+    assert shas >= {load_card(p, verify=False).sha256 for p in shipped_models()}, versions
+    assert [v["sha256"] for v in versions if v["is_active"]] == [load_card(resolve_model(), verify=False).sha256]

@@ -21,3 +21,13 @@ test("readout names class, level and confidence; null outside", () => {
   assert.match(formatReadout(r), /c15 · risk 3 l3 · confidence 100%/);
   assert.equal(readout(ctx, -1, 5, 10, 10), null);
 });
+
+test("a risk grid (the server's map under its decision rule) gives the level instead of the table", () => {
+  const classes = Array.from({ length: 24 }, (_, i) => ({ name: `c${i}` }));
+  const levels = Array.from({ length: 6 }, (_, i) => ({ name: `l${i}` }));
+  const tableLevels = Array.from({ length: 24 }, () => 0);
+  const ctx = { classGrid: grid(1, 1, [3]), confGrid: null, riskGrid: grid(1, 1, [5]), tableLevels, classes, levels };
+  assert.deepEqual([readout(ctx, 0, 0, 1, 1).level, readout(ctx, 0, 0, 1, 1).levelName], [5, "l5"]);
+  const ignored = { ...ctx, riskGrid: grid(1, 1, [255]) };
+  assert.equal(readout(ignored, 0, 0, 1, 1).level, undefined);
+});

@@ -1,0 +1,48 @@
+"""The server draws risk layers under the decision rule from the probabilities each prediction stores."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from PIL import Image
+
+from app.risk.tables import default_table
+from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
+
+
+def _png(client, url: str) -> np.ndarray:
+    r = client.get(url)
+    assert r.status_code == 200, r.text
+    return np.asarray(Image.open(io.BytesIO(r.content)))
+
+
+def _upload(client) -> dict:
+    fid = client.post("/api/flights", json={"name": "Rule flight"}).json()["id"]
+    item = client.post(f"/api/flights/{fid}/media",
+                       files=[("files", ("a.jpg", encode(synthetic_rgb(300, 200)), "image/jpeg"))]).json()[0]
+    assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
+    return item
+
+
+def test_risk_data_under_argmax_and_the_conservative_rule(client):
+    mid = _upload(client)["id"]
+    ids = _png(client, f"/api/media/{mid}/data/classes.png")
+    argmax = _png(client, f"/api/media/{mid}/data/risk.png?rule=argmax")
+    assert np.array_equal(argmax, default_table().lut()[ids])  # argmax is the table applied to the classes
+    cautious = _png(client, f"/api/media/{mid}/data/risk.png")  # default: the shipped conservative rule
+    assert (cautious >= argmax).all() and (cautious > argmax).any()
+    layer_a = _png(client, f"/api/media/{mid}/layers/risk.png?rule=argmax")
+    layer_c = _png(client, f"/api/media/{mid}/layers/risk.png?rule=conservative")
+    assert not np.array_equal(layer_a, layer_c)
+    assert client.get(f"/api/media/{mid}/layers/risk.png?rule=bold").status_code == 422
+
+
+def test_viewer_switches_the_decision_rule(page, client):  # noqa: F811
+    mid = _upload(client)["id"]
+    page.goto(f"/media/{mid}")
+    page.wait_for_selector("#viewer-app[data-ready=true]")
+    page.select_option("#rule-select", "argmax")
+    page.wait_for_url("**rule=argmax**")
+    page.wait_for_selector("#layer-risk[data-loaded-url*='rule=argmax']", state="attached")
