@@ -613,13 +613,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from sqlalchemy.exc import OperationalError
 
+    from app.config import SettingsError
     from app.ml.model_card import ModelCardError
     from app.ml.shipped import ModelNotInstalled
+    from app.risk.decision import DecisionRuleError
     from app.risk.tables import RiskTableError
 
     try:
         return args.func(args)
-    except (InputError, ModelNotInstalled, ModelCardError, RiskTableError) as exc:
+    except (InputError, ModelNotInstalled, ModelCardError, RiskTableError, DecisionRuleError, SettingsError) as exc:
         _err(str(exc))
         return EXIT_INPUT_ERROR
     except OperationalError as exc:  # e.g. no such database, the server is down, the login is refused

@@ -121,3 +121,16 @@ def test_evaluate_on_shared_val_images(tmp_path, tiny_model):
     assert sum(map(sum, m["classes"]["confusion"])) == 2 * 1500 * 1000
 
 
+
+
+def test_bad_settings_and_rules_are_one_line_errors(tmp_path, tiny_model, rgb_image, capsys, monkeypatch):
+    monkeypatch.setenv("GROUNDRISK_THREADS", "abc")
+    assert main(["db", "upgrade", "--data-dir", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "GROUNDRISK_THREADS='abc'" in err and "Traceback" not in err
+    monkeypatch.delenv("GROUNDRISK_THREADS")
+    img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    (tmp_path / "r.json").write_text(json.dumps({"name": "x", "version": 1, "thresholds": {"5": 2}}))
+    assert main(["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tiny_model), "--rule",
+                 str(tmp_path / "r.json")]) == 2
+    assert "threshold for level 5 must be in (0, 1]" in capsys.readouterr().err
