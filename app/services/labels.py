@@ -10,6 +10,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app import models
+from app.imaging import ImageError, image_format
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 from app.schemas import LabelPublic
@@ -36,8 +37,19 @@ def head(session: Session, media_id: int) -> models.Label | None:
 
 
 def decode_mask(data: bytes, width: int, height: int) -> np.ndarray:
-    """uint8 (H, W) SDD ids from PNG bytes (grey, or RGB/RGBA with equal channels); Invalid otherwise."""
-    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    """uint8 (H, W) SDD ids from PNG bytes (grey, or RGB/RGBA with equal channels); Invalid otherwise.
+
+    The header is checked first (format and dimensions), so a small file declaring a huge image is refused
+    before anything is decoded."""
+    try:
+        mime, w, h = image_format(data, "mask")
+    except ImageError as exc:
+        raise Invalid(str(exc) if "Mpx" in str(exc) else "mask: not a PNG image") from None
+    if mime != "image/png":
+        raise Invalid("mask: not a PNG image")
+    if (w, h) != (width, height):
+        raise Invalid(f"mask: {w}x{h}, the image is {width}x{height}")
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise Invalid("mask: not a PNG image")
     if arr.ndim == 3:
