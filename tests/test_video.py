@@ -68,6 +68,10 @@ def test_probe_synthetic(synthetic_video):
     assert info.duration_s == pytest.approx(N / FPS)
     with pytest.raises(VideoError, match="longer than"):
         probe_video(synthetic_video, max_duration_s=2.0)
+    # frames over the pixel limit are refused from the stream header (images stop at 64 Mpx the same way)
+    with pytest.raises(VideoError, match=r"frames of 320x240 have 76,800 pixels, over the limit of 76,799"):
+        probe_video(synthetic_video, max_pixels=W * H - 1)
+    assert probe_video(synthetic_video, max_pixels=W * H).width == W
 
 
 def test_probe_mkv_without_frame_count(tmp_path):

@@ -102,7 +102,7 @@ def store_upload(session: Session, storage: Storage, settings: Settings, flight:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         try:
-            info = probe_video(tmp, settings.max_video_seconds)
+            info = probe_video(tmp, settings.max_video_seconds, max_pixels=settings.max_pixels)
             with closing(iter_frames(tmp, [0])) as it:
                 _, _, poster = next(it)
         except VideoError as exc:  # messages name the temp file: name the upload instead

@@ -77,8 +77,18 @@ def _count_decoded(path: Path) -> tuple[int, str | None]:
     return n, None
 
 
-def probe_video(path: str | Path, max_duration_s: float | None = None, allow_truncated: bool = False) -> VideoInfo:
+def _check_pixels(name: str, width: int | None, height: int | None, max_pixels: int | None) -> None:
+    if max_pixels is not None and width and height and width * height > max_pixels:
+        raise VideoError(f"{name}: frames of {width}x{height} have {width * height:,} pixels, over the limit of "
+                         f"{max_pixels:,}")
+
+
+def probe_video(path: str | Path, max_duration_s: float | None = None, allow_truncated: bool = False,
+                max_pixels: int | None = None) -> VideoInfo:
     """Probe ``path``; raise :class:`VideoError` when it is not a usable video.
+
+    ``max_pixels``: refuse frames larger than this many pixels, from the stream header before any frame is
+    decoded (like images, :data:`app.imaging.DEFAULT_MAX_PIXELS` by default in the server).
 
     ``allow_truncated``: accept a file whose container claims more frames than it holds, counting only the
     frames that decode (by default such a file is refused as truncated).
@@ -99,6 +109,7 @@ def probe_video(path: str | Path, max_duration_s: float | None = None, allow_tru
         stream = container.streams.video[0]
         codec = stream.codec_context.name
         width, height = stream.codec_context.width, stream.codec_context.height
+        _check_pixels(name, width, height, max_pixels)
         rate = _rate(stream)
         try:
             first = next(container.decode(stream), None)
@@ -109,6 +120,7 @@ def probe_video(path: str | Path, max_duration_s: float | None = None, allow_tru
         width, height = width or first.width, height or first.height
         if not width or not height:
             raise VideoError(f"{name}: the video has no frame size")
+        _check_pixels(name, width, height, max_pixels)
         if rate is None:
             raise VideoError(f"{name}: the video has no frame rate")
         claimed = int(stream.frames or 0)
