@@ -73,7 +73,7 @@ def read_mask(storage: Storage, sha: str) -> np.ndarray:
 
 def _parse_parent(parent: str) -> tuple[str, int]:
     kind, _, ident = parent.partition(":")
-    if kind not in ("prediction", "label") or not ident.isdigit():
+    if kind not in ("prediction", "label") or not (ident.isascii() and ident.isdigit()):  # "²".isdigit() too
         raise Invalid("parent: expected 'prediction:ID' or 'label:ID'")
     return kind, int(ident)
 

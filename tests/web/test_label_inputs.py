@@ -1,4 +1,5 @@
-"""A mask PNG that declares a huge image is refused from its header, before any decoding (issue: mask bombs)."""
+"""Hostile label inputs: a mask PNG declaring a huge image is refused from its header, before any decoding;
+odd parent references are a 422, not a 500."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import zlib
 import pytest
 
 from app.services.errors import Invalid
-from app.services.labels import decode_mask
+from app.services.labels import _parse_parent, decode_mask
 
 
 def _png_header_only(width: int, height: int) -> bytes:
@@ -36,3 +37,9 @@ def test_a_mask_of_the_wrong_size_is_refused_from_its_header():
         decode_mask(_png_header_only(301, 200), 300, 200)
     with pytest.raises(Invalid, match="not a PNG"):
         decode_mask(b"GIF89a....", 300, 200)
+
+
+@pytest.mark.parametrize("parent", ["label:²", "label:١٢", "prediction:", "label:-1", "mask:3", "label"])
+def test_odd_parent_references_are_invalid(parent):
+    with pytest.raises(Invalid, match="expected 'prediction:ID' or 'label:ID'"):
+        _parse_parent(parent)
