@@ -173,6 +173,10 @@ def cmd_evaluate(args) -> int:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     if args.plots:
         write_plots(result, Path(args.plots))
+    if args.write_card:
+        from app.ml.model_card import write_card_section
+
+        write_card_section(segmenter.model_path, "metrics", result)
     return EXIT_INPUT_ERROR if state.errors else 0
 
 
@@ -197,10 +201,8 @@ def cmd_train(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    from dataclasses import replace
-
     from app.evaluation import calibrate, find_pairs
-    from app.ml.model_card import load_card, write_card
+    from app.ml.model_card import load_card, write_card_section
     from app.ml.segmenter import Segmenter
     from app.risk.plots import plot_reliability
 
@@ -214,8 +216,8 @@ def cmd_calibrate(args) -> int:
     segmenter = Segmenter.from_path(args.model, threads=args.threads)
     result = calibrate(pairs, segmenter, args.pixels, on_progress=lambda i, n, name, e: _progress(i, n, name, e))
     result["split"] = split.name
+    write_card_section(args.model, "calibration", result)
     card = load_card(args.model)
-    write_card(replace(card, extra={**card.extra, "calibration": result}), args.model)
     if args.plot:
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
         plot_reliability({"ece": result["ece_before"], "bins": result["bins_before"]},
@@ -487,6 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, help="only the first N pairs")
     p.add_argument("--json", help="write the metrics JSON here")
     p.add_argument("--plots", help="write confusion-matrix and IoU plots into this directory")
+    p.add_argument("--write-card", action="store_true", help="store the metrics in the evaluated model's card")
     p.add_argument("--decision-curve", action="store_true",
                    help="also sweep the decision rule's level-4/5 threshold (trade-off curve in the JSON and plots)")
     _model_args(p)

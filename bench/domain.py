@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -26,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.imaging import read_image, read_label  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.domain import uncertainty  # noqa: E402
-from app.ml.model_card import load_card, write_card  # noqa: E402
+from app.ml.model_card import write_card_section  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.training.dataset import mosaic  # noqa: E402
@@ -90,10 +89,9 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     if args.write_card:
-        card = load_card(model)
         section = {k: result[k] for k in ("score", "threshold", "threshold_rule")} | {
             "auroc": {n: r["auroc"] for n, r in result["sets"].items() if "auroc" in r}, "bench": "bench/domain.py"}
-        write_card(replace(card, extra={**card.extra, "domain": section}), model)
+        write_card_section(model, "domain", section)
     return 0
 
 

@@ -31,8 +31,11 @@ def calibration_set(tmp_path, rgb_image):
 
 
 def test_quantize_cli_writes_int8_model_linked_to_its_float_source(tmp_path, calibration_set, rgb_image, capsys):
+    from app.ml.model_card import write_card_section
+
     (tmp_path / "m").mkdir()
     float_path = make_tiny_model(tmp_path / "m" / "tiny.onnx")
+    write_card_section(float_path, "calibration", {"temperature": 1.5})  # the float model's own measurement
     out = tmp_path / "m" / "tiny-int8.onnx"
     assert main(["quantize", str(float_path), "--out", str(out), "--data", str(calibration_set),
                  "--calibration", "3"]) == 0
@@ -40,6 +43,7 @@ def test_quantize_cli_writes_int8_model_linked_to_its_float_source(tmp_path, cal
     assert printed["calibration_images"] == 3
     card = load_card(out)  # sha256 verified
     assert card.name == "tiny-test-int8" and card.extra["metrics"] == {}  # the float model's metrics are not its own
+    assert "calibration" not in card.extra and "gsd" in card.extra  # measured again for int8; facts carried over
     source = card.extra["quantization"]["source"]
     assert source == {"file": "tiny.onnx", "sha256": load_card(float_path).sha256}
     assert float_weights_file(out) == float_path and float_weights_file(float_path) == float_path

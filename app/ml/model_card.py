@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -117,6 +117,13 @@ def write_card(card: ModelCard, onnx_path: str | Path) -> Path:
     tmp.write_text(json.dumps(card.to_dict(), indent=1) + "\n", encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+def write_card_section(onnx_path: str | Path, key: str, value: dict) -> Path:
+    """Rewrite the card of ``onnx_path`` with ``extra[key] = value`` (a measurement of that very file:
+    ``metrics``, ``calibration``, ``domain``); the sha256 is checked first."""
+    card = load_card(onnx_path)
+    return write_card(replace(card, extra={**card.extra, key: value}), onnx_path)
 
 
 def float_weights_file(onnx_path: str | Path) -> Path:

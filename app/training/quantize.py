@@ -19,6 +19,9 @@ import numpy as np
 from app.ml.model_card import load_card, sha256_file, write_card
 from app.ml.processing import fit_size, normalize, pad_to_stride, resize_image
 
+MEASURED = ("metrics", "calibration", "domain")
+"""Card sections measured on a model's own outputs: the int8 copy gets its own (evaluate/calibrate/bench)."""
+
 
 class _Reader:
     """CalibrationDataReader over preprocessed images."""
@@ -34,8 +37,8 @@ def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_image
                   metrics: dict | None = None) -> Path:
     """Write a QDQ int8 copy of ``onnx_path`` calibrated on ``calibration_images`` (RGB uint8).
 
-    Its card keeps the float card's fields but not its metrics (``metrics``, when given, are the
-    quantised model's own, from ``evaluate``), and names the float model as its ``source``, which
+    Its card keeps the float card's fields but not its measurements (:data:`MEASURED`; ``metrics``, when
+    given, are the quantised model's own, from ``evaluate``), and names the float model as its ``source``, which
     must stay next to it for the torch backend and fine-tuning.
     """
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -57,8 +60,9 @@ def quantize_int8(onnx_path: str | Path, out_path: str | Path, calibration_image
             calibrate_method=CalibrationMethod.MinMax, reduce_range=True,
         )
     source = Path(onnx_path)
+    own = {k: v for k, v in card.extra.items() if k not in MEASURED}  # measurements belong to the float model
     qcard = replace(card, name=f"{card.name}-int8", onnx_file=out_path.name, sha256=sha256_file(out_path),
-                    extra={**card.extra, "metrics": metrics or {},
+                    extra={**own, "metrics": metrics or {},
                            "quantization": {"kind": "static int8 QDQ, per-channel, 7-bit weights (reduce_range)",
                                             "calibration_images": len(batches),
                                             "source": {"file": source.name, "sha256": card.sha256}}})
