@@ -40,6 +40,9 @@ SETTINGS_HELP = {
     "worker_concurrency": "GROUNDRISK_WORKER_CONCURRENCY: jobs one `groundrisk worker` runs at once (default 1)",
     "sweep_s": "GROUNDRISK_SWEEP_S: seconds between a `groundrisk worker`'s sweeps for lost messages and dead "
                "workers' jobs (default 60)",
+    "trusted_proxies": "GROUNDRISK_TRUSTED_PROXIES: comma-separated addresses of reverse proxies whose "
+                       "X-Forwarded-For/-Proto headers are believed (default: none, so clients cannot choose the "
+                       "address the login throttle and the audit trail see)",
     "stale_s": "GROUNDRISK_STALE_S: seconds without a heartbeat (one per image job stage, one per video frame) "
                "after which a running job's worker counts as dead and the sweep re-queues it (default 300)",
 }
@@ -75,6 +78,7 @@ class Settings:
     worker_concurrency: int = 1
     sweep_s: float = 60.0
     stale_s: float = 300.0
+    trusted_proxies: str = ""
 
     @property
     def files_dir(self) -> Path:

@@ -158,4 +158,12 @@ def run_server(settings: Settings) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("alembic.runtime.plugins").setLevel(logging.WARNING)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info",
+                **proxy_options(settings))
+
+
+def proxy_options(settings: Settings) -> dict:
+    """uvicorn's proxy-header options: forwarded headers only from ``GROUNDRISK_TRUSTED_PROXIES`` (uvicorn's own
+    default would trust them from loopback, letting any local client pick its address)."""
+    trusted = settings.trusted_proxies.strip()
+    return {"proxy_headers": bool(trusted), "forwarded_allow_ips": trusted or ""}

@@ -29,7 +29,7 @@ from sqlalchemy.engine import make_url
 
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
-from app.main import create_app
+from app.main import create_app, proxy_options
 from tests.pg_server import WEB_TESTS_ON_POSTGRES, Databases
 
 DB_NAME = "groundrisk.sqlite3"
@@ -166,7 +166,8 @@ class LiveServer:
 
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning")
+        config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=self.port, log_level="warning",
+                                **proxy_options(settings))
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
