@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "probs": ".npy", "video": "",
+KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "probs": ".npz", "video": "",
          "superpixels": ".png"}
 
 

@@ -80,15 +80,26 @@ def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[
                     pred.probs_sha256 if not used.is_argmax else None, used)
 
 
+PROBS_MAX_SIDE = 512
+"""Stored probabilities are area-averaged to at most this many cells on the long side (a whole-image run at
+768x512 gives 192x128 logits, stored as they are; a tiled scale-aware run can give far more)."""
+
+
 def encode_probs(probs: np.ndarray) -> bytes:
-    """(C, h, w) float probabilities as uint8 ``.npy`` bytes (the stored form)."""
+    """(C, h, w) float probabilities as compressed uint8 ``.npz`` bytes (the stored form)."""
+    c, h, w = probs.shape
+    if max(h, w) > PROBS_MAX_SIDE:
+        f = PROBS_MAX_SIDE / max(h, w)
+        size = (max(1, round(w * f)), max(1, round(h * f)))
+        probs = np.stack([cv2.resize(np.ascontiguousarray(p), size, interpolation=cv2.INTER_AREA) for p in probs])
     buf = io.BytesIO()
-    np.save(buf, quantize_probs(probs), allow_pickle=False)
+    np.savez_compressed(buf, probs=quantize_probs(probs))
     return buf.getvalue()
 
 
 def decode_probs(data: bytes) -> np.ndarray:
-    return dequantize_probs(np.load(io.BytesIO(data), allow_pickle=False))
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return dequantize_probs(z["probs"])
 
 
 def risk_levels(storage: Storage, key: LayerKey, ids: np.ndarray) -> np.ndarray:

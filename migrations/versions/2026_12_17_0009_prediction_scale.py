@@ -1,7 +1,7 @@
 """prediction.scale: the scale plan a prediction ran with (ground sampling distance used, working scale, tile
 count, whether it was capped or outside the model's validated GSD range; app/ml/scale_policy.py), and
 prediction.domain: its validated-domain check (app/ml/domain.py), and prediction.probs_sha256: its class
-probabilities at the logits' 1/4 resolution (uint8 .npy), from which the decision rule's risk layers are made
+probabilities at the logits' 1/4 resolution (uint8, compressed .npz), from which the decision rule's risk layers are made
 
 Revision ID: 0009
 Revises: 0001
