@@ -15,7 +15,7 @@ from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
 from app.services.errors import NotFound
 
-SortKey = Literal["uploaded", "name", "max_level", "person_share", "status"]
+SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
 FRAME_KIND = "frame"
 LISTED = models.Media.kind != FRAME_KIND
 """The media a flight lists: its uploads (images and videos), not the frames opened for correction."""
@@ -109,5 +109,7 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
         "max_level": lambda m: -1 if not m.risk or m.risk.max_level is None else m.risk.max_level,
         "person_share": lambda m: m.risk.person_share if m.risk else -1.0,
         "status": lambda m: m.prediction.status if m.prediction else "",
+        # the domain check's mean uncertainty (1 - top-1 calibrated probability); unscored last when descending
+        "uncertainty": lambda m: (m.prediction.domain or {}).get("score", -1.0) if m.prediction else -1.0,
     }
     return sorted(items, key=keys[sort], reverse=descending)

@@ -46,3 +46,14 @@ def test_viewer_switches_the_decision_rule(page, client):  # noqa: F811
     page.select_option("#rule-select", "argmax")
     page.wait_for_url("**rule=argmax**")
     page.wait_for_selector("#layer-risk[data-loaded-url*='rule=argmax']", state="attached")
+
+
+def test_gallery_sorts_by_model_uncertainty(client):
+    fid = client.post("/api/flights", json={"name": "Queue"}).json()["id"]
+    files = [("files", (f"{i}.jpg", encode(img), "image/jpeg"))
+             for i, img in enumerate([synthetic_rgb(300, 200), np.full((200, 300, 3), 128, np.uint8)])]
+    for item in client.post(f"/api/flights/{fid}/media", files=files).json():
+        assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
+    items = client.get(f"/api/flights/{fid}/media", params={"sort": "uncertainty", "desc": True}).json()
+    scores = [m["prediction"]["domain"]["score"] for m in items]
+    assert scores == sorted(scores, reverse=True) and len(set(scores)) == 2
