@@ -72,7 +72,9 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         assert len(m["before"]["level_iou"]) == 6 and len(m["after"]["class_iou"]) == 24
         assert m["after"]["pixels"] == m["before"]["pixels"] == 2 * (W * 2) * (H * 2)
         assert c.post(f"/api/models/{new['id']}/activate", headers=bearer("admin")).json()["is_active"]
-        assert [v["is_active"] for v in c.get("/api/models", headers=analyst).json()] == [False, True]
+        # (the retrain CLI ran on the shipped default, so the shipped versions are registered too)
+        own = [v for v in c.get("/api/models", headers=analyst).json() if v["source"] != "shipped"]
+        assert [v["is_active"] for v in own] == [False, True]
         (item,) = c.post(f"/api/flights/{flight}/media", headers=analyst,
                          files=[("files", ("new.png", encode(synthetic_rgb(W, H), "PNG"), "image/png"))]).json()
         assert wait_job(lambda p: c.get(p, headers=analyst), item["prediction"]["job"]["id"])["status"] == "done"
@@ -85,5 +87,5 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         c.app.state.retrain_worker.join(120)
         status = c.get("/api/models/retrain", headers=analyst).json()
         assert status["state"] == "done", status
-        assert len(c.get("/api/models", headers=analyst).json()) == 3
+        assert len([v for v in c.get("/api/models", headers=analyst).json() if v["source"] != "shipped"]) == 3
     assert cv2.imread(str(out / "corrections" / "labels" / "1.png"), cv2.IMREAD_UNCHANGED) is not None
