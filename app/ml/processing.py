@@ -28,14 +28,19 @@ def pad_to_stride(chw: np.ndarray, stride: int = STRIDE) -> tuple[np.ndarray, tu
     return chw, (h, w)
 
 
-def fit_size(width: int, height: int, max_side_w: int, max_side_h: int) -> tuple[int, int]:
-    """Largest (w, h) with the image's aspect that fits in (max_side_w, max_side_h) in either orientation.
+def fit_scale(width: int, height: int, max_side_w: int, max_side_h: int) -> float:
+    """The factor (at most 1) that fits (width, height) into (max_side_w, max_side_h) in either orientation.
 
     A portrait image is fitted to the transposed working box, so 1000x1500 uses 512x768 like 1500x1000
     uses 768x512. Images already inside the box keep their size.
     """
     box_w, box_h = (max_side_w, max_side_h) if width >= height else (max_side_h, max_side_w)
-    scale = min(box_w / width, box_h / height, 1.0)
+    return min(box_w / width, box_h / height, 1.0)
+
+
+def fit_size(width: int, height: int, max_side_w: int, max_side_h: int) -> tuple[int, int]:
+    """Largest (w, h) with the image's aspect that fits the working box (:func:`fit_scale`)."""
+    scale = fit_scale(width, height, max_side_w, max_side_h)
     return max(1, round(width * scale)), max(1, round(height * scale))
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-from app.ml.processing import STRIDE, fit_size
+from app.ml.processing import STRIDE, fit_scale
 
 DEFAULT_MAX_TILES = 96
 """About 5 s of int8 network time on 2 AMD EPYC (AVX2) cores and ~130 MB of 1/4-resolution logits."""
@@ -109,11 +109,6 @@ def tile_count(width: int, height: int, scale: float, input_w: int, input_h: int
     w, h = scaled_size(width, height, scale)
     tw, th = tile_box(w, h, input_w, input_h)
     return len(tile_starts(w, tw, overlap)) * len(tile_starts(h, th, overlap))
-
-
-def fit_scale(width: int, height: int, input_w: int, input_h: int) -> float:
-    """The factor :func:`~app.ml.processing.fit_size` applies (never above 1)."""
-    return fit_size(width, height, input_w, input_h)[0] / width
 
 
 def plan_scale(width: int, height: int, input_w: int, input_h: int, gsd_m: float | None,
