@@ -8,7 +8,8 @@ as a flight k times higher with the same camera would. For k = 1..4 this runs th
   plan scales and tiles the image so objects appear at training scale (app/ml/scale_policy.py).
 
 Per k and policy: class and risk mIoU, person and car IoU, the share of true level-4/5 pixels predicted at
-level <= 1 (``high_risk_called_safe``), tiles and seconds; a plot of person IoU and called-safe against k.
+level <= 1 under argmax (``high_risk_called_safe``) and under the shipped decision rule
+(``high_risk_called_safe_rule``), tiles and seconds; a plot of person IoU and called-safe against k.
 
     .venv/bin/python bench/altitude.py [--model M.onnx] [--data ../shared/data/sdd] [--mosaics 10]
                                        [--json docs/bench/altitude.json] [--plot docs/bench/altitude.png]
@@ -30,6 +31,8 @@ from app.imaging import read_image, read_label  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
+from app.risk.decision import apply_rule, default_rule, tail_probabilities  # noqa: E402
+from app.risk.maps import risk_map  # noqa: E402
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES, NUM_LEVELS  # noqa: E402
@@ -58,11 +61,12 @@ def run(model: Path, data: Path, ks: list[int], count: int, threads: int | None,
     stems = (data / "val.txt").read_text().split()[:limit]
     images = [read_image(data / "images" / f"{s}.jpg") for s in stems]
     labels = [read_label(data / "labels" / f"{s}.png", im.shape[:2]) for s, im in zip(stems, images)]
-    table = default_table()
+    table, rule = default_table(), default_rule()
     rows = []
     for k in ks:
         n = min(count, len(images)) if k == 1 else count
         cms = {p: np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64) for p in POLICIES}
+        rule_cms = {p: np.zeros((NUM_LEVELS, NUM_LEVELS), dtype=np.int64) for p in POLICIES}
         stats = {p: {"seconds": 0.0, "tiles": 0} for p in POLICIES}
         for img, lab in mosaics(images, labels, k, n, seed):
             h, w = lab.shape
@@ -74,6 +78,8 @@ def run(model: Path, data: Path, ks: list[int], count: int, threads: int | None,
                 stats[policy]["seconds"] += time.perf_counter() - t0
                 stats[policy]["tiles"] += plan.tiles
                 cms[policy] += confusion_matrix(lab, out.class_ids, NUM_CLASSES)
+                levels = apply_rule(risk_map(out.class_ids, table), tail_probabilities(out.probs, table), rule)
+                rule_cms[policy] += confusion_matrix(risk_map(lab, table), levels, NUM_LEVELS)
         for policy in POLICIES:
             classes = summarize(cms[policy])
             risk_cm = fold_confusion(cms[policy], table.levels, NUM_LEVELS)
@@ -82,14 +88,17 @@ def run(model: Path, data: Path, ks: list[int], count: int, threads: int | None,
                          "class_miou": classes["miou"], "risk_miou": summarize(risk_cm)["miou"],
                          "person_iou": iou[CLASS_NAMES.index("person")], "car_iou": iou[CLASS_NAMES.index("car")],
                          "high_risk_called_safe": under_predicted_share(risk_cm, (4, 5), 1),
+                         "high_risk_called_safe_rule": under_predicted_share(rule_cms[policy], (4, 5), 1),
                          "seconds_per_image": stats[policy]["seconds"] / n,
                          "tiles_per_image": stats[policy]["tiles"] / n})
             r = rows[-1]
             print(f"k={k} {policy:11s} class mIoU {r['class_miou']:.3f} risk mIoU {r['risk_miou']:.3f} "
                   f"person IoU {r['person_iou'] or 0:.3f} car IoU {r['car_iou'] or 0:.3f} "
-                  f"4/5 called safe {r['high_risk_called_safe']:.3f}  {r['seconds_per_image']:.2f} s/img "
+                  f"4/5 called safe {r['high_risk_called_safe']:.3f} (rule {r['high_risk_called_safe_rule']:.3f})  "
+                  f"{r['seconds_per_image']:.2f} s/img "
                   f"{r['tiles_per_image']:.1f} tiles", flush=True)
     return {"model": {"name": seg.card.name, "version": seg.card.version, "sha256": seg.card.sha256},
+            "rule": rule.to_dict(),
             "median_sdd_gsd_cm": median_cm, "mosaics_per_k": count, "seed": seed, "cpu": cpu_info(),
             "threads": threads, "rows": rows}
 
@@ -106,14 +115,18 @@ def plot(result: dict, path: Path) -> Path:
         ks = [r["k"] for r in rows]
         axes[0].plot(ks, [r["person_iou"] or 0 for r in rows], style, label=policy)
         axes[1].plot(ks, [r["car_iou"] or 0 for r in rows], style, label=policy)
-        axes[2].plot(ks, [100 * r["high_risk_called_safe"] for r in rows], style, label=policy)
+        axes[2].plot(ks, [100 * r["high_risk_called_safe"] for r in rows], style, label=f"{policy}, argmax")
+        axes[2].plot(ks, [100 * r["high_risk_called_safe_rule"] for r in rows], style, alpha=0.5,
+                     label=f"{policy}, decision rule")
     for ax, title in zip(axes, ("person IoU", "car IoU", "level 4/5 called level <= 1 (%)")):
         ax.set_title(title)
         ax.set_xlabel("k (altitude x SDD's)")
         ax.set_xticks(sorted({r["k"] for r in result["rows"]}))
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.suptitle(f"{result['model']['name']}: k x k mosaics of val images ({result['cpu']['model']})", fontsize=9)
+    axes[2].legend(fontsize=7)
+    m = result["model"]
+    fig.suptitle(f"{m['name']} v{m['version']}: k x k mosaics of val images ({result['cpu']['model']})", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -6,8 +6,9 @@ import os
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED_NAME = "groundrisk-lite0-int8.onnx"
-"""The default: the int8 copy of ``groundrisk-lite0.onnx`` (its float source, which stays beside it)."""
+SHIPPED_NAME = "groundrisk-lite0-v2-int8.onnx"
+"""The default: model v2's int8 copy of ``groundrisk-lite0-v2.onnx`` (its float source, which stays beside it).
+Version 1 (``groundrisk-lite0-int8.onnx`` and its float source) stays shipped and selectable."""
 
 
 class ModelNotInstalled(RuntimeError):
