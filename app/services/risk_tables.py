@@ -10,7 +10,7 @@ from app.risk import tables
 from app.risk.taxonomy import CLASSES
 from app.schemas import LevelChange, RiskEntry, RiskTableCreate, RiskTablePublic
 from app.services import audit
-from app.services.errors import Invalid, NotFound
+from app.services.errors import Conflict, Invalid, NotFound
 
 
 def seed_default(session: Session) -> None:
@@ -51,14 +51,19 @@ def list_all(session: Session) -> list[models.RiskTable]:
 
 
 def create_version(session: Session, data: RiskTableCreate, *, actor: str = "system") -> models.RiskTable:
-    """Validate the entries and store them as the next version of ``data.name``."""
+    """Validate the entries and store them as the next version of ``data.name``; the same levels as its latest
+    version are refused (Conflict naming that version): a version should record a change."""
     try:
         levels = tables.parse_entries([e.model_dump(exclude_none=True) for e in data.entries])
     except tables.RiskTableError as exc:
         raise Invalid(str(exc)) from exc
     latest = session.scalar(select(func.max(models.RiskTable.version)).where(models.RiskTable.name == data.name))
-    previous = session.scalar(select(models.RiskTable.id).where(models.RiskTable.name == data.name,
-                                                                models.RiskTable.version == latest))
+    prev_row = session.scalar(select(models.RiskTable).where(models.RiskTable.name == data.name,
+                                                             models.RiskTable.version == latest))
+    if prev_row is not None and list(prev_row.levels) == list(levels):
+        raise Conflict(f"no change: the levels are those of {data.name} version {prev_row.version} "
+                       f"(id {prev_row.id}); change a level to save a new version")
+    previous = prev_row.id if prev_row is not None else None
     row = models.RiskTable(name=data.name, version=(latest or 0) + 1, note=data.note, levels=list(levels),
                            author=actor if actor != "system" else data.author)
     session.add(row)

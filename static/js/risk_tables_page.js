@@ -57,8 +57,12 @@ async function refresh(selectId) {
 }
 
 async function makeDefault(id) {
-  await api(`/api/risk-tables/${id}/default`, { method: "POST" });
-  await refresh(base.id);
+  try {
+    await api(`/api/risk-tables/${id}/default`, { method: "POST" });
+    await refresh(base.id);
+  } catch (err) { // e.g. a role that may not change the default: say so instead of failing silently
+    message(false, err.message);
+  }
 }
 
 function message(ok, text) {

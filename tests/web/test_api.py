@@ -172,6 +172,8 @@ def test_table_versions_default_export_import(client):
     v2 = client.post("/api/risk-tables", json={**body, "note": "imported"}).json()
     old = seeded["entries"][0]["level"]
     assert v2["version"] == 2 and v2["diff"] == [{"class_id": 0, "name": "unlabeled", "old": old, "new": 3}]
+    same = client.post("/api/risk-tables", json={**body, "note": "saved again without a change"})
+    assert same.status_code == 409 and "no change" in same.json()["detail"] and "version 2" in same.json()["detail"]
     assert client.post(f"/api/risk-tables/{v2['id']}/default").json()["is_default"]
     defaults = [t["id"] for t in client.get("/api/risk-tables").json() if t["is_default"]]
     assert defaults == [v2["id"]]

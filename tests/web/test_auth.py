@@ -121,6 +121,7 @@ def test_audit_trail_records_changes_and_is_append_only(client):
     client.post(f"/api/flights/{flight}/media", files=[("files", ("a.jpg", encode(synthetic_rgb()), "image/jpeg"))])
     (table,) = client.get("/api/risk-tables").json()
     entries = [{"class_id": e["class_id"], "level": e["level"]} for e in table["entries"]]
+    entries[0]["level"] = (entries[0]["level"] + 1) % 6  # a version records a change
     v2 = client.post("/api/risk-tables", json={"name": table["name"], "entries": entries}).json()
     client.post(f"/api/risk-tables/{v2['id']}/default")
     assert client.get("/api/audit").status_code == 403  # analysts do not read the audit trail
