@@ -76,6 +76,7 @@ class RiskSummary(BaseModel):
     level_shares: list[float]
     max_level: int | None
     person_share: float
+    rule: str = "argmax"  # the decision rule the level shares are under (its label)
 
 
 class MediaPublic(_Out):
@@ -97,7 +98,8 @@ class MediaPublic(_Out):
     # frame (video_media_id, video_filename, prediction_id, frame_id, position, index, t_s; app.services.frames)
     created_at: datetime
     prediction: PredictionPublic | None = None
-    risk: RiskSummary | None = None
+    risk: RiskSummary | None = None  # from the class shares: argmax (gallery)
+    risk_rule: RiskSummary | None = None  # from the stored map under a decision rule (one media's detail)
     prev_id: int | None = None
     next_id: int | None = None
     label_status: str | None = None  # the newest label version's review state (issue 6); None: no label

@@ -19,10 +19,14 @@ IMMUTABLE = "public, max-age=31536000, immutable"
 
 
 @router.get("/{media_id}", response_model=MediaPublic)
-def get_media(media_id: int, session: SessionDep, table: int | None = None) -> MediaPublic:
-    """The media, its latest prediction (status, job, provenance) and risk shares under ``table``."""
+def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | None = None,
+              rule: RuleName = "conservative") -> MediaPublic:
+    """The media, its latest prediction (status, job, provenance) and risk shares under ``table``: ``risk`` from
+    the class shares (argmax), ``risk_rule`` of the map under the decision ``rule`` (what the viewer draws)."""
     row = media.get(session, media_id)
-    return media.public(row, risk_tables.resolve(session, table), media.neighbours(session, row))
+    table_row = risk_tables.resolve(session, table)
+    out = media.public(row, table_row, media.neighbours(session, row))
+    return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule))
 
 
 @router.get("/{media_id}/image", response_class=FileResponse)

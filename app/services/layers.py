@@ -22,7 +22,7 @@ from app import models
 from app.imaging import decode_image
 from app.risk import render
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
-from app.risk.maps import risk_map
+from app.risk.maps import level_shares, risk_map
 from app.risk.tables import RiskTable
 from app.services.errors import Conflict
 from app.services.uploads import BROWSER_MIMES, EXTENSIONS, PREVIEW_SIZES
@@ -132,6 +132,18 @@ def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
     rgb = decode_image(data, key.image_sha, max_pixels=key.width * key.height + 1)
     w, h = _fit(key)
     return rgb if rgb.shape[:2] == (h, w) else cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+
+
+SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this size (long side)
+
+
+def rule_level_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
+                      rule: DecisionRule) -> tuple[list[float], DecisionRule]:
+    """Level shares of the risk map under ``levels`` and ``rule`` (argmax without stored probabilities), counted
+    on the map at :data:`SHARES_SIZE`; returns (shares, the rule used)."""
+    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule)
+    level_map = risk_levels(storage, key, _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST))
+    return level_shares(level_map), key.rule
 
 
 @lru_cache(maxsize=48)

@@ -11,9 +11,12 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from app import models
+from app.risk.decision import DecisionRule
 from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
+from app.services import layers
 from app.services.errors import NotFound
+from app.storage import Storage
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
 FRAME_KIND = "frame"
@@ -52,6 +55,19 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
         if pred.status == "done" and pred.class_shares:
             out.risk = risk_summary(pred.class_shares, table)
     out.prev_id, out.next_id = neighbours
+    return out
+
+
+def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, table: models.RiskTable,
+                     rule: DecisionRule) -> MediaPublic:
+    """``out`` with ``risk_rule``: the level shares of the map the viewer shows (table and decision rule)."""
+    pred = latest_prediction(media)
+    if out.risk is None or pred is None or not pred.mask_sha256:
+        return out
+    shares, used = layers.rule_level_shares(storage, media, pred, list(table.levels), rule)
+    present = [lv for lv, s in enumerate(shares) if s > 0]
+    out.risk_rule = RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
+                                person_share=out.risk.person_share, rule=used.label())
     return out
 
 

@@ -99,13 +99,14 @@ function setSwipe(on) {
 // ---- data: media, tables, readout grids, shares, job -------------------------------------------------------
 function renderShares() {
   const box = byId("shares");
-  const risk = state.media.risk;
+  const risk = state.media.risk_rule || state.media.risk; // the shares of the map shown (table + decision rule)
   if (!risk) {
     box.replaceChildren(el("p", { class: "meta" }, "available once the prediction is done"));
     return;
   }
   box.replaceChildren(...shareRows(risk.level_shares),
-    el("p", { class: "meta" }, `person share ${pct(risk.person_share, 2)}`));
+    el("p", { class: "meta" }, `person share ${pct(risk.person_share, 2)}`),
+    el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`));
 }
 
 function renderJob() {
@@ -150,7 +151,7 @@ function setNav(id, target) {
 
 async function loadMedia() {
   const wasDone = done();
-  state.media = await api(`/api/media/${mediaId}?table=${state.table.id}`);
+  state.media = await api(`/api/media/${mediaId}?table=${state.table.id}&rule=${state.rule}`);
   setNav("prev", state.media.prev_id);
   setNav("next", state.media.next_id);
   renderJob();

@@ -43,8 +43,10 @@ def test_viewer_switches_the_decision_rule(page, client):  # noqa: F811
     mid = _upload(client)["id"]
     page.goto(f"/media/{mid}")
     page.wait_for_selector("#viewer-app[data-ready=true]")
+    page.wait_for_selector("#shares-rule:has-text('conservative')")
     page.select_option("#rule-select", "argmax")
     page.wait_for_url("**rule=argmax**")
+    page.wait_for_selector("#shares-rule:has-text('argmax')")
     page.wait_for_selector("#layer-risk[data-loaded-url*='rule=argmax']", state="attached")
 
 
@@ -57,3 +59,15 @@ def test_gallery_sorts_by_model_uncertainty(client):
     items = client.get(f"/api/flights/{fid}/media", params={"sort": "uncertainty", "desc": True}).json()
     scores = [m["prediction"]["domain"]["score"] for m in items]
     assert scores == sorted(scores, reverse=True) and len(set(scores)) == 2
+
+
+def test_media_detail_gives_the_shares_of_the_map_it_draws(client):
+    mid = _upload(client)["id"]
+    argmax = client.get(f"/api/media/{mid}", params={"rule": "argmax"}).json()
+    assert argmax["risk_rule"]["rule"].startswith("argmax")
+    assert np.allclose(argmax["risk_rule"]["level_shares"], argmax["risk"]["level_shares"], atol=1e-6)
+    cautious = client.get(f"/api/media/{mid}").json()["risk_rule"]
+    assert cautious["rule"].startswith("conservative")
+    assert sum(cautious["level_shares"][4:]) > sum(argmax["risk_rule"]["level_shares"][4:])
+    levels = _png(client, f"/api/media/{mid}/data/risk.png")
+    assert np.allclose(cautious["level_shares"], np.bincount(levels.ravel(), minlength=6)[:6] / levels.size)
