@@ -70,6 +70,7 @@ def _metrics(metrics: dict | None) -> dict | None:
         out["classes"] = {k: cls.get(k) for k in ("acc", "miou", "f1", "bal_acc")}
         out["classes"]["per_class_iou"] = [{"class_id": i, "name": names[i] if i < len(names) else str(i),
                                             "iou": v} for i, v in enumerate(ious)]
+        out["validated_limits"] = _limits(cls.get("confusion"), ious)
     risk = metrics.get("risk") or {}
     if risk:
         ious = risk.get("per_class_iou") or []
@@ -84,6 +85,24 @@ def _metrics(metrics: dict | None) -> dict | None:
         lz = metrics["landing_zones"]
         out["landing_zones"] = {k: lz.get(k) for k in ("k", "images", "top1", "top5", "offending_classes")}
     return out
+
+
+LIMIT_CLASSES = ("person", "dog", "car", "bicycle")
+"""The classes whose validated recall and IoU a regulator needs to see: what the model misses is called safe."""
+
+
+def _limits(confusion: list | None, ious: list) -> list[dict] | None:
+    """Recall (true pixels found) and IoU on the validation set for :data:`LIMIT_CLASSES`."""
+    if not confusion:
+        return None
+    cm = np.asarray(confusion)
+    rows = []
+    for name in LIMIT_CLASSES:
+        c = CLASS_NAMES.index(name)
+        truth = int(cm[c].sum())
+        rows.append({"name": name, "recall": float(cm[c, c] / truth) if truth else None,
+                     "iou": ious[c] if c < len(ious) else None, "pixels": truth})
+    return rows
 
 
 def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:

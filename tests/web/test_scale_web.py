@@ -89,3 +89,29 @@ def test_a_server_on_the_shipped_model_offers_every_shipped_version(settings):
     shas = {v["sha256"] for v in versions}
     assert shas >= {load_card(p, verify=False).sha256 for p in shipped_models()}, versions
     assert [v["sha256"] for v in versions if v["is_active"]] == [load_card(resolve_model(), verify=False).sha256]
+
+
+def test_report_states_the_validated_limits_of_the_shipped_model(settings):
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.ml.model_card import load_card
+    from app.ml.shipped import resolve_model
+    from app.risk.taxonomy import CLASS_NAMES
+    from tests.web.conftest import login
+
+    card = load_card(resolve_model())
+    cm = card.extra["metrics"]["classes"]["confusion"]
+    person = CLASS_NAMES.index("person")
+    with TestClient(create_app(replace(settings, model=resolve_model()))) as c:
+        client = login(c, "analyst")
+        fid = client.post("/api/flights", json={"name": "limits"}).json()["id"]
+        limits = client.get(f"/api/flights/{fid}/report.json").json()["model_card"]["metrics"]["validated_limits"]
+        html = client.get(f"/api/flights/{fid}/report.html").text
+    rows = {r["name"]: r for r in limits}
+    assert set(rows) == {"person", "dog", "car", "bicycle"}
+    assert rows["person"]["recall"] == pytest.approx(cm[person][person] / sum(cm[person]))
+    assert 0.5 < rows["person"]["recall"] <= 1 and rows["person"]["pixels"] == sum(cm[person])
+    assert 'id="validated-limits"' in html and "Recall (true pixels found)" in html
