@@ -74,10 +74,28 @@ def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[
               size: int | None, rule: DecisionRule = ARGMAX) -> LayerKey:
     if pred is None or pred.status != "done":
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
-    used = rule if pred.probs_sha256 and layer in RULED else ARGMAX
+    used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
     return LayerKey(pred.mask_sha256, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
-                    media.width, media.height, tuple(levels), layer, snap_size(media, size),
-                    pred.probs_sha256 if not used.is_argmax else None, used)
+                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used)
+
+
+def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
+    """(the rule a prediction's risk maps are drawn with, the probabilities it needs): ``rule`` with the stored
+    probabilities, or argmax and none for argmax itself and for predictions that stored none."""
+    if rule.is_argmax or not pred.probs_sha256:
+        return ARGMAX, None
+    return rule, pred.probs_sha256
+
+
+def levels_under_rule(storage: Storage, ids: np.ndarray, levels: tuple[int, ...], probs_sha: str | None,
+                      rule: DecisionRule) -> np.ndarray:
+    """Risk levels of class map ``ids`` (any size of the media) under ``levels`` and ``rule`` (with the stored
+    probabilities ``probs_sha``; argmax when None)."""
+    table = RiskTable("", 1, levels)
+    argmax = risk_map(ids, table)
+    if rule.is_argmax or probs_sha is None:
+        return argmax
+    return apply_rule(argmax, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
 
 
 PROBS_MAX_SIDE = 512
@@ -100,15 +118,6 @@ def encode_probs(probs: np.ndarray) -> bytes:
 def decode_probs(data: bytes) -> np.ndarray:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         return dequantize_probs(z["probs"])
-
-
-def risk_levels(storage: Storage, key: LayerKey, ids: np.ndarray) -> np.ndarray:
-    """Levels of class map ``ids`` (any size of the media) under the key's table and rule."""
-    table = RiskTable("", 1, key.levels)
-    argmax = risk_map(ids, table)
-    if key.rule.is_argmax or key.probs_sha is None:
-        return argmax
-    return apply_rule(argmax, tail_probabilities(decode_probs(storage.read("probs", key.probs_sha)), table), key.rule)
 
 
 def _fit(key: LayerKey) -> tuple[int, int]:
@@ -142,7 +151,8 @@ def rule_level_shares(storage: Storage, media: models.Media, pred: models.Predic
     """Level shares of the risk map under ``levels`` and ``rule`` (argmax without stored probabilities), counted
     on the map at :data:`SHARES_SIZE`; returns (shares, the rule used)."""
     key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule)
-    level_map = risk_levels(storage, key, _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST))
+    level_map = levels_under_rule(storage, _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST), key.levels,
+                                  key.probs_sha, key.rule)
     return level_shares(level_map), key.rule
 
 
@@ -157,7 +167,7 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
         return render.encode_png(ids)
     if key.layer == "class":
         return render.encode_png(render.colorize_classes(ids))
-    levels = risk_levels(storage, key, ids)
+    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule)
     if key.layer == "risk-data":
         return render.encode_png(levels)
     risk = render.colorize_levels(levels)

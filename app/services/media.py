@@ -40,9 +40,13 @@ def risk_summary(class_shares: list[float], table: models.RiskTable) -> RiskSumm
     shares = [0.0] * NUM_LEVELS
     for share, level in zip(class_shares, table.levels):
         shares[level] += share
+    return _summary(table, shares, class_shares[PERSON_CLASS_ID])
+
+
+def _summary(table: models.RiskTable, shares: list[float], person_share: float, rule: str = "argmax") -> RiskSummary:
     present = [lv for lv, s in enumerate(shares) if s > 0]
     return RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
-                       person_share=class_shares[PERSON_CLASS_ID])
+                       person_share=person_share, rule=rule)
 
 
 def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
@@ -65,9 +69,7 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
     shares, used = layers.rule_level_shares(storage, media, pred, list(table.levels), rule)
-    present = [lv for lv, s in enumerate(shares) if s > 0]
-    out.risk_rule = RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
-                                person_share=out.risk.person_share, rule=used.label())
+    out.risk_rule = _summary(table, shares, out.risk.person_share, used.label())
     return out
 
 

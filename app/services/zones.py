@@ -16,13 +16,11 @@ import cv2
 import numpy as np
 
 from app import models
-from app.risk.decision import ARGMAX, DecisionRule, apply_rule, default_rule, tail_probabilities
-from app.risk.maps import risk_map
+from app.risk.decision import DecisionRule, default_rule
 from app.risk.scale import GroundScale, scale_from_metadata
-from app.risk.tables import RiskTable
 from app.risk.zones import ZoneParams, find_zones, search_info
 from app.services.errors import Conflict, Invalid
-from app.services.layers import decode_probs
+from app.services.layers import applied_rule, levels_under_rule
 from app.storage import Storage
 
 DEFAULT_RADIUS_PX = 16.0
@@ -96,10 +94,7 @@ def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, 
              scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule) -> tuple[tuple[dict, ...], dict]:
     ids = _decode(storage.read("mask", mask_sha))
     conf = _decode(storage.read("confidence", conf_sha))
-    table = RiskTable("", 1, levels)
-    risk = risk_map(ids, table)
-    if probs_sha is not None:
-        risk = apply_rule(risk, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
+    risk = levels_under_rule(storage, ids, levels, probs_sha, rule)
     zones = find_zones(risk, params, scale, confidence=conf)
     return tuple(z.to_dict() for z in zones), search_info(params, risk.shape, scale)
 
@@ -112,11 +107,7 @@ def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, 
     pred = media.predictions[-1] if media.predictions else None
     if pred is None or pred.status != "done" or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
-    rule = rule if rule is not None else default_rule()
-    if rule.is_argmax or not pred.probs_sha256:
-        rule, probs_sha = ARGMAX, None
-    else:
-        probs_sha = pred.probs_sha256
+    rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
     try:
         zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale,
                               probs_sha, rule)
