@@ -335,25 +335,57 @@ def _db_session(args, **overrides):
 def cmd_user(args) -> int:
     from app.services import accounts
 
-    try:
-        password = _read_password()
-    except ValueError as exc:
-        raise InputError(str(exc)) from exc
+    if args.action == "create":
+        try:
+            password = _read_password()
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
     with _db_session(args) as (session, _):
-        user = accounts.create_user(session, username=args.name, role=args.role, password=password)
-    print(f"created user {user.username} ({user.role})")
+        if args.action == "list":
+            for u in accounts.list_users(session):
+                print(f"{u.username}\t{u.role}\t{'disabled' if u.disabled else 'enabled'}")
+            return 0
+        if args.action == "create":
+            if not args.name or not args.role:
+                raise InputError("user create NAME --role ROLE")
+            user = accounts.create_user(session, username=args.name, role=args.role, password=password)
+            print(f"created user {user.username} ({user.role})")
+            return 0
+        user = _user(session, args.name)
+        accounts.set_disabled(session, user, args.action == "disable", actor="cli")
+        print(f"{args.action}d user {user.username}" + (": its sessions ended, its tokens revoked"
+                                                        if args.action == "disable" else ""))
     return 0
+
+
+def _user(session, name: str | None):
+    from app.services import accounts
+
+    user = accounts.get_user(session, name or "")
+    if user is None:
+        raise InputError(f"no user {name!r} (create it with `groundrisk user create {name} --role ROLE`)")
+    return user
 
 
 def cmd_token(args) -> int:
     from app.services import accounts
 
     with _db_session(args) as (session, _):
-        user = accounts.get_user(session, args.name)
-        if user is None:
-            _err(f"no user {args.name!r} (create it with `groundrisk user create {args.name} --role ROLE`)")
-            return EXIT_INPUT_ERROR
-        print(accounts.create_token(session, user=user, name=args.label or "cli", actor="cli"))
+        if args.action == "create":
+            print(accounts.create_token(session, user=_user(session, args.name), name=args.label or "cli",
+                                        days=args.days, actor="cli"))
+        elif args.action == "list":
+            user = _user(session, args.name) if args.name else None
+            for t in accounts.list_tokens(session, user):
+                p = accounts.public_token(t)
+                state = "active" if p.active else ("revoked" if p.revoked_at else "expired")
+                until = p.expires_at.isoformat(timespec="minutes") if p.expires_at else "never"
+                print(f"{p.id}\t{p.username}\t{p.name}\t{state}\texpires {until}")
+        else:
+            if not (args.name or "").isdigit():
+                raise InputError("token revoke ID (the id from `groundrisk token list`)")
+            row = accounts.revoke_token(session, int(args.name), by=None)
+            print(f"revoked token {row.id} of {row.user.username}")
     return 0
 
 
@@ -381,7 +413,13 @@ def cmd_restore(args) -> int:
     except BackupError as exc:
         _err(str(exc))
         return EXIT_INPUT_ERROR
-    print(f"restored {args.file} ({manifest.get('files', '?')} files, made {manifest.get('created', '?')})")
+    print(f"restored {args.file} ({manifest.get('files', '?')} files, {manifest.get('models', 0)} model files, made "
+          f"{manifest.get('created', '?')})")
+    if manifest["missing"]:
+        _err(f"{len(manifest['missing'])} files the database names are missing: "
+             + "; ".join(manifest["missing"][:10]) + (" ..." if len(manifest["missing"]) > 10 else ""))
+        return 1
+    print("check: every file the database names is present")
     return 0
 
 
@@ -389,12 +427,16 @@ def cmd_export_labels(args) -> int:
     from app.services import exports
     from app.storage import Storage
 
-    with _db_session(args) as (session, settings):
-        data, manifest = exports.build_zip(session, Storage(settings.files_dir), args.flight)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_bytes(data)
-    print(json.dumps({"out": str(out), "labels": manifest["count"], "bytes": len(data)}))
+    partial = out.with_name(out.name + ".partial")
+    try:
+        with _db_session(args) as (session, settings), partial.open("wb") as f:
+            manifest = exports.write_zip(f, session, Storage(settings.files_dir), args.flight)
+        partial.replace(out)
+    finally:
+        partial.unlink(missing_ok=True)
+    print(json.dumps({"out": str(out), "labels": manifest["count"], "bytes": out.stat().st_size}))
     return 0
 
 
@@ -562,17 +604,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--metrics", help="the quantised model's own metrics JSON (from evaluate) for its card")
     p.set_defaults(func=cmd_quantize)
 
-    p = sub.add_parser("user", help="accounts: user create NAME --role ROLE (password from stdin or prompt)")
-    p.add_argument("action", choices=("create",))
-    p.add_argument("name")
-    p.add_argument("--role", required=True, choices=("admin", "analyst", "annotator", "regulator"))
+    p = sub.add_parser("user", help="accounts: user create NAME --role ROLE (password from stdin or prompt), "
+                                    "user list, user disable|enable NAME (disable ends sessions, revokes tokens)")
+    p.add_argument("action", choices=("create", "list", "disable", "enable"))
+    p.add_argument("name", nargs="?")
+    p.add_argument("--role", choices=("admin", "analyst", "annotator", "regulator"), help="for create")
     p.add_argument("--data-dir")
     p.set_defaults(func=cmd_user)
 
-    p = sub.add_parser("token", help="token create NAME: print a new API token (Authorization: Bearer TOKEN)")
-    p.add_argument("action", choices=("create",))
-    p.add_argument("name", help="the user the token acts as")
+    p = sub.add_parser("token", help="token create NAME [--days N]: print a new API token (Authorization: Bearer "
+                                     "TOKEN); token list [NAME]; token revoke ID")
+    p.add_argument("action", choices=("create", "list", "revoke"))
+    p.add_argument("name", nargs="?", help="create/list: the user; revoke: the token id")
     p.add_argument("--label", help="what the token is for")
+    p.add_argument("--days", type=int, default=90, help="lifetime in days (default 90, at most 365)")
     p.add_argument("--data-dir")
     p.set_defaults(func=cmd_token)
 

@@ -23,6 +23,10 @@ SETTINGS_HELP = {
     "max_upload_bytes": "GROUNDRISK_MAX_UPLOAD_BYTES: largest accepted file (default 100 MB)",
     "max_pixels": f"GROUNDRISK_MAX_PIXELS: largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
     "max_request_bytes": "GROUNDRISK_MAX_REQUEST_BYTES: largest request body, all files together (default 512 MB)",
+    "max_json_bytes": "GROUNDRISK_MAX_JSON_BYTES: largest body of a route that takes JSON (default 1 MiB; url-encoded "
+                      "forms such as the login take 64 KiB, label masks 64 MiB)",
+    "body_timeout_s": "GROUNDRISK_BODY_TIMEOUT_S: seconds a request body may pause before the request is ended with "
+                      "408 (default 20)",
     "inference_rate_per_minute": "GROUNDRISK_INFERENCE_RATE_PER_MINUTE: inference requests a user may make "
                                  "per minute, sustained (default 30)",
     "inference_burst": "GROUNDRISK_INFERENCE_BURST: inference requests a user may make at once (default 10)",
@@ -43,6 +47,8 @@ SETTINGS_HELP = {
     "trusted_proxies": "GROUNDRISK_TRUSTED_PROXIES: comma-separated addresses of reverse proxies whose "
                        "X-Forwarded-For/-Proto headers are believed (default: none, so clients cannot choose the "
                        "address the login throttle and the audit trail see)",
+    "training_data": "GROUNDRISK_TRAINING_DATA: SDD-layout base set (images/, labels/, train.txt) that retraining "
+                     "mixes with the accepted labels (default ../shared/data/sdd; without train.txt: labels only)",
     "stale_s": "GROUNDRISK_STALE_S: seconds without a heartbeat (one per image job stage, one per video frame) "
                "after which a running job's worker counts as dead and the sweep re-queues it (default 300)",
 }
@@ -66,6 +72,8 @@ class Settings:
     max_upload_bytes: int = 100 * 1024 * 1024
     max_pixels: int = DEFAULT_MAX_PIXELS
     max_request_bytes: int = 512 * 1024 * 1024
+    max_json_bytes: int = 1024 * 1024
+    body_timeout_s: float = 20.0
     inference_rate_per_minute: int = 30
     inference_burst: int = 10
     session_hours: int = 12
@@ -79,10 +87,16 @@ class Settings:
     sweep_s: float = 60.0
     stale_s: float = 300.0
     trusted_proxies: str = ""
+    training_data: Path = Path("../shared/data/sdd")
 
     @property
     def files_dir(self) -> Path:
         return self.data_dir / "files"
+
+    @property
+    def temp_dir(self) -> Path:
+        """Where request bodies spool (unnamed temp files: nothing stays behind)."""
+        return self.data_dir / "tmp"
 
     @classmethod
     def from_env(cls, env: dict[str, str] | None = None, **overrides: object) -> Settings:
@@ -108,20 +122,21 @@ def _coerce(name: str, value: object) -> object:
     """Turn an env string (or a CLI value) into the field's type, with a message naming the variable."""
     try:
         if name in ("port", "threads", "max_upload_bytes", "max_pixels", "max_request_bytes",
-                    "inference_rate_per_minute", "inference_burst", "session_hours", "worker_concurrency",
+                    "max_json_bytes", "inference_rate_per_minute", "inference_burst", "session_hours",
+                    "worker_concurrency",
                     "login_max_failures"):
             number = int(value)  # type: ignore[arg-type]
             if number < (0 if name == "port" else 1):
                 raise ValueError("must be positive")
             return number
-        if name in ("max_video_seconds", "sweep_s", "stale_s", "login_window_s"):
+        if name in ("max_video_seconds", "sweep_s", "stale_s", "login_window_s", "body_timeout_s"):
             seconds = float(value)  # type: ignore[arg-type]
             if not seconds > 0:
                 raise ValueError("must be positive")
             return seconds
         if name == "queue" and value not in QUEUES:
             raise ValueError(f"must be one of {', '.join(QUEUES)}")
-        if name in ("data_dir", "model"):
+        if name in ("data_dir", "model", "training_data"):
             return Path(value).expanduser()  # type: ignore[arg-type]
         return str(value)
     except (TypeError, ValueError) as exc:

@@ -59,3 +59,14 @@ def upgrade(database_url: str, revision: str = "heads") -> None:
         command.upgrade(cfg, revision)
     finally:
         cfg.attributes["engine"].dispose()
+    _owner_only(database_url)
+
+
+def _owner_only(database_url: str) -> None:
+    """A SQLite database (password hashes, tokens' hashes, the audit trail) readable by its owner only."""
+    url = make_url(database_url)
+    if url.get_backend_name() == "sqlite" and url.database and url.database != ":memory:":
+        for suffix in ("", "-wal", "-shm"):
+            path = Path(url.database + suffix)
+            if path.exists():
+                path.chmod(0o600)

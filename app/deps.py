@@ -6,7 +6,7 @@ Typed aliases keep route signatures short; missing rows are the services' NotFou
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass
 from typing import Annotated
 
@@ -15,6 +15,8 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
+from app.request_body import MASK_BYTES, MultipartForm, read_multipart
+from app.services.denials import DenialLog
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.tasks import JobQueue
@@ -29,6 +31,7 @@ class AppState:
     storage: Storage
     model: ModelHandle
     worker: JobQueue  # app.tasks: the embedded Worker, or the sender of Celery messages
+    denials: DenialLog  # aggregated audit of refused attempts
 
 
 def get_state(request: Request) -> AppState:
@@ -55,3 +58,26 @@ def get_current_user(request: Request, session: SessionDep) -> models.User:
 
 CurrentUser = Annotated[models.User, Depends(get_current_user)]
 """The ``User`` row of the caller; ``user.username`` is the ``actor`` of audit events."""
+
+
+def _multipart(file_cap: Callable[[Settings], int]):
+    async def form(request: Request, state: StateDep) -> AsyncIterator[MultipartForm]:
+        parsed = await read_multipart(request, state.settings.temp_dir, file_cap(state.settings))
+        try:
+            yield parsed
+        finally:
+            parsed.close()
+
+    return form
+
+
+UploadForm = Annotated[MultipartForm, Depends(_multipart(lambda settings: settings.max_upload_bytes))]
+"""The upload's multipart body, streamed to the data dir (files over ``max_upload_bytes`` marked, not kept)."""
+MaskForm = Annotated[MultipartForm, Depends(_multipart(lambda settings: MASK_BYTES))]
+"""A label save's multipart body (the mask PNG up to ``MASK_BYTES``)."""
+
+
+def multipart_body(fields: dict[str, dict], required: list[str]) -> dict:
+    """``openapi_extra`` describing a multipart body read by :data:`UploadForm` / :data:`MaskForm`."""
+    return {"requestBody": {"required": True, "content": {"multipart/form-data": {"schema": {
+        "type": "object", "properties": fields, "required": required}}}}}

@@ -23,6 +23,7 @@ from app.deps import AppState
 from app.routes import (
     audit,
     auth,
+    docs,
     flights,
     health,
     jobs,
@@ -38,6 +39,7 @@ from app.security import SecurityMiddleware, warm_routes
 from app.services import accounts
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
+from app.services.denials import DenialLog
 from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
 from app.storage import Storage
@@ -130,21 +132,24 @@ def create_app(settings: Settings) -> FastAPI:
             model_version_service.sync(session, model, settings.threads)
         log.info("model: %s", model.status)
         worker = make_queue(settings, session_factory, storage, model)  # the embedded worker, or Celery's side
-        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker)
+        denials = DenialLog(session_factory)
+        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker, denials)
         worker.start()
         try:
             yield
         finally:
             worker.stop()
+            denials.flush()
             engine.dispose()
 
-    api = FastAPI(title="groundrisk", version=app.__version__, lifespan=lifespan,
+    api = FastAPI(title="groundrisk", version=app.__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Per-pixel ground-risk maps from nadir aerial images: upload, review, tune risk tables.")
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(ROOT / "templates"), autoescape=True)
     api.state.templates = Jinja2Templates(env=env, context_processors=[pages.base_context])
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
+    api.mount(docs.ASSETS, docs.assets(), name="docs-assets")
     api.add_middleware(SecurityMiddleware)  # login, app.policy roles, CSRF, rate limits, security headers
-    for module in (health, auth, audit, flights, media, jobs, risk_tables, video, reports, labels, model_versions,
+    for module in (docs, health, auth, audit, flights, media, jobs, risk_tables, video, reports, labels, model_versions,
                    pages):
         api.include_router(module.router)
     _install_error_handlers(api)

@@ -156,7 +156,8 @@ class User(Base):
 
 
 class ApiToken(Base):
-    """A script's bearer token; only its sha256 is stored (the token is shown once, at creation)."""
+    """A script's bearer token; only its sha256 is stored (the token is shown once, at creation). It ends when
+    revoked, when it expires, when its user is disabled and, if made from a browser session, at that logout."""
 
     __tablename__ = "api_tokens"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -165,7 +166,12 @@ class ApiToken(Base):
     token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
+    expires_at: Mapped[datetime | None] = mapped_column(DateTime)  # None only on tokens from before expiry existed
+    session_id: Mapped[int | None] = mapped_column(Integer, index=True)  # made from this browser session
     user: Mapped[User] = relationship()
+
+    def active(self, now: datetime) -> bool:
+        return self.revoked_at is None and (self.expires_at is None or self.expires_at > now)
 
 
 class UserSession(Base):
@@ -203,6 +209,7 @@ class AuditEvent(Base):
     object_id: Mapped[str] = mapped_column(String(64))
     before: Mapped[str | None] = mapped_column(String(200))
     after: Mapped[str | None] = mapped_column(String(200))
+    detail: Mapped[dict | None] = mapped_column(JSON)  # facts beyond before/after (counts, a claimed name)
 
 
 class VideoRun(Base):

@@ -25,8 +25,7 @@ PUBLIC: set[tuple[str, str]] = {
     ("GET", "/login"),
     ("POST", "/login"),
     ("GET", "/docs"),
-    ("GET", "/docs/oauth2-redirect"),
-    ("GET", "/redoc"),
+    ("GET", "/docs/assets"),  # the Swagger UI files (app/routes/docs.py)
     ("GET", "/openapi.json"),
     ("GET", "/static"),  # the StaticFiles mount (every file under /static)
 }
@@ -37,6 +36,10 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/logout"): EVERYONE,
     ("GET", "/api/me"): EVERYONE,
     ("POST", "/api/tokens"): EVERYONE,  # a token for oneself
+    ("GET", "/api/tokens"): EVERYONE,  # one's own tokens (admins: ?everyone=true)
+    ("DELETE", "/api/tokens/{token_id}"): EVERYONE,  # one's own (admins: any); others' are 404
+    ("POST", "/api/users/{user_id}/disable"): ADMINS,
+    ("POST", "/api/users/{user_id}/enable"): ADMINS,
     ("GET", "/api/users"): ADMINS,
     ("POST", "/api/users"): ADMINS,
     # --- audit (issue 5)
@@ -67,6 +70,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/flights/{flight_id}"): EVERYONE,
     ("GET", "/media/{media_id}"): EVERYONE,
     ("GET", "/risk-tables"): EVERYONE,
+    ("GET", "/account"): EVERYONE,  # one's tokens (admins: users and everyone's tokens)
     # --- annotation / labels (issue 6): add lines here
     ("POST", "/api/media/{media_id}/labels"): LABELLERS,
     ("GET", "/api/media/{media_id}/labels"): EVERYONE,
@@ -74,7 +78,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/api/labels/{label_id}/submit"): LABELLERS,
     ("POST", "/api/labels/{label_id}/review"): ANALYSTS,
     ("GET", "/api/media/{media_id}/superpixels.png"): EVERYONE,
-    ("GET", "/api/exports/labels.zip"): EVERYONE,
+    ("GET", "/api/exports/labels.zip"): LABELLERS,  # the training data: images + labels of every flight
     ("GET", "/api/models"): EVERYONE,
     ("POST", "/api/models/{version_id}/activate"): ADMINS,
     ("POST", "/api/models/retrain"): ADMINS,

@@ -220,11 +220,27 @@ class UserCreate(BaseModel):
 class TokenCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(default="", max_length=100)
+    expires_days: int = Field(default=90, ge=1, le=365, description="lifetime; a token made from a browser "
+                              "session also ends with that session (its expiry or logout)")
 
 
 class TokenCreated(BaseModel):
     token: str = Field(description="send as 'Authorization: Bearer TOKEN'; shown only once")
     name: str
+    expires_at: datetime
+
+
+class TokenPublic(_Out):
+    """A token without its secret: whose, when made, until when, whether revoked."""
+
+    id: int
+    name: str
+    username: str
+    created_at: datetime
+    expires_at: datetime | None
+    revoked_at: datetime | None
+    from_session: bool
+    active: bool
 
 
 class AuditEventPublic(_Out):
@@ -236,6 +252,7 @@ class AuditEventPublic(_Out):
     object_id: str
     before: str | None
     after: str | None
+    detail: dict | None = None
 
 
 class LabelPublic(_Out):

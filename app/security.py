@@ -9,10 +9,12 @@ from validation errors). For each request it finds the matched route's path temp
    list the caller's role (else 403).
 3. cookie sessions on POST/PUT/PATCH/DELETE must echo the session's CSRF token in ``X-CSRF-Token``
    (or, for url-encoded forms, a ``csrf_token`` field). Bearer calls are exempt (no ambient credential).
-4. routes in ``app.policy.RATE_LIMITED`` draw from the caller's token bucket (429 with a message).
-5. every response gets the security headers (CSP without inline scripts, nosniff, frame-ancestors).
+4. the body is read within its route class's limit (``app.request_body``: 413 while reading, 408 when it
+   stops arriving), chunked or not.
+5. routes in ``app.policy.RATE_LIMITED`` draw from the caller's token bucket (429 with a message).
+6. every response gets the security headers (CSP without inline scripts, nosniff, frame-ancestors).
 
-The caller lands in ``request.state``: ``user_id``, ``username``, ``role``, ``csrf_token``.
+The caller lands in ``request.state``: ``user_id``, ``username``, ``role``, ``csrf_token``, ``session_id``.
 """
 
 from __future__ import annotations
@@ -30,17 +32,15 @@ import anyio
 from fastapi.routing import iter_route_contexts
 from starlette.routing import Match
 
-from app import policy
+from app import policy, request_body
 from app.services import accounts
 
 SESSION_COOKIE = "groundrisk_session"
 CSRF_HEADER = "x-csrf-token"
 UNSAFE = {"POST", "PUT", "PATCH", "DELETE"}
-MAX_FORM_BYTES = 64 * 1024
 CSP = ("default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
        "connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
-DOCS_PATHS = ("/docs", "/redoc")
-DOCS_CDN = "https://cdn.jsdelivr.net"
+DOCS_PATHS = ("/docs",)
 HEADERS = [
     (b"x-content-type-options", b"nosniff"),
     (b"x-frame-options", b"DENY"),
@@ -55,6 +55,7 @@ class Caller:
     username: str
     role: str
     csrf_token: str | None  # None for bearer-token calls (CSRF exempt)
+    session_id: int | None = None  # the browser session (None for bearer-token calls)
 
 
 def warm_routes(app) -> None:
@@ -119,15 +120,24 @@ def _identify(state, scope) -> Caller | None:
             return Caller(user.id, user.username, user.role, None) if user else None
         secret = _cookie(scope, SESSION_COOKIE)
         row = accounts.find_session(session, secret) if secret else None
-        return Caller(row.user.id, row.user.username, row.user.role, row.csrf_token) if row else None
+        return Caller(row.user.id, row.user.username, row.user.role, row.csrf_token, row.id) if row else None
+
+
+async def _audit_denial(state, scope, caller: Caller | None, template: str, status: int, reason: str) -> None:
+    """One refused request into the aggregated audit (``app.services.denials``)."""
+    client = scope.get("client")
+    await anyio.to_thread.run_sync(lambda: state.denials.note(
+        action="request.denied", address=client[0] if client else "unknown",
+        actor=caller.username if caller else None, subject=f"{scope['method']} {template}", status=status,
+        detail={"reason": reason}))
 
 
 def _wants_html(scope) -> bool:
     return not scope["path"].startswith("/api") and "text/html" in (_header(scope, b"accept") or "")
 
 
-async def _read_body(receive, limit: int) -> bytes | None:
-    """The whole request body, or None when it exceeds ``limit``."""
+async def _read_body(receive) -> bytes:
+    """The whole request body (``receive`` is a :class:`request_body.LimitedReceive`: it bounds the size)."""
     body, more = b"", True
     while more:
         message = await receive()
@@ -135,17 +145,15 @@ async def _read_body(receive, limit: int) -> bytes | None:
             return body
         body += message.get("body", b"")
         more = message.get("more_body", False)
-        if len(body) > limit:
-            return None
     return body
 
 
 def _docs_csp(body: bytes) -> str:
-    """CSP for the Swagger/ReDoc pages: their CDN plus the hash of each inline script they carry."""
+    """CSP for the Swagger UI page (its files are local): the hash of each inline script it carries."""
     hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(s).digest()).decode() + "'"
                       for s in re.findall(rb"<script>(.*?)</script>", body, re.S))
-    return (f"default-src 'self'; script-src 'self' {DOCS_CDN} {hashes}; style-src 'self' {DOCS_CDN} 'unsafe-inline'; "
-            f"img-src 'self' data: https://fastapi.tiangolo.com; worker-src blob:; frame-ancestors 'none'")
+    return (f"default-src 'self'; script-src 'self' {hashes}; style-src 'self' 'unsafe-inline'; "
+            f"img-src 'self' data:; worker-src blob:; frame-ancestors 'none'")
 
 
 class SecurityMiddleware:
@@ -165,30 +173,40 @@ class SecurityMiddleware:
             return await self.app(scope, receive, send)  # 404 / 405 from the router
         if state is None:  # before the lifespan ran: nothing to check against, so refuse
             return await self._deny(scope, send, 503, "server starting")
+        limit = request_body.body_limit(state.settings, method, template, _header(scope, b"content-type") or "")
         length = _header(scope, b"content-length")
-        if length and length.isdigit() and int(length) > state.settings.max_request_bytes:
-            limit = state.settings.max_request_bytes / 1e6
-            return await self._deny(scope, send, 413, f"request body larger than {limit:.0f} MB")
+        if length and length.isdigit() and int(length) > limit:
+            refusal = request_body.too_large(limit)
+            return await self._deny(scope, send, refusal.status_code, refusal.detail)
+        receive = request_body.LimitedReceive(receive, limit, state.settings.body_timeout_s)
         caller = await anyio.to_thread.run_sync(_identify, state, scope)
         if caller is not None:
             scope.setdefault("state", {}).update(user_id=caller.user_id, username=caller.username,
-                                                  role=caller.role, csrf_token=caller.csrf_token)
+                                                  role=caller.role, csrf_token=caller.csrf_token,
+                                                  session_id=caller.session_id)
         if policy.is_public(method, template):
             return await self.app(scope, receive, send)
         if caller is None:
             if method == "GET" and _wants_html(scope):
                 return await self._redirect(send, "/login?next=" + quote(scope["path"], safe="/"))
+            await _audit_denial(state, scope, None, template, 401, "no valid credential")
             return await self._deny(scope, send, 401, "login required (session cookie or Authorization: Bearer)")
         roles = policy.allowed_roles(method, template)
         if roles is None:
+            await _audit_denial(state, scope, caller, template, 403, "no policy entry")
             return await self._deny(scope, send, 403, f"no policy entry for ({method!r}, {template!r}): "
                                                       "add it to app.policy.POLICY")
         if caller.role not in roles:
+            await _audit_denial(state, scope, caller, template, 403, f"role {caller.role}")
             return await self._deny(scope, send, 403, f"role {caller.role} may not {method} {template} "
                                                       f"(allowed: {', '.join(roles)})")
         if method in UNSAFE and caller.csrf_token is not None:
-            receive, ok = await self._check_csrf(scope, receive, caller.csrf_token)
+            try:
+                receive, ok = await self._check_csrf(scope, receive, caller.csrf_token)
+            except request_body.BodyRefused as exc:
+                return await self._deny(scope, send, exc.status_code, exc.detail)
             if not ok:
+                await _audit_denial(state, scope, caller, template, 403, "CSRF token")
                 return await self._deny(scope, send, 403, "CSRF token missing or wrong (send X-CSRF-Token)")
         if (method, template) in policy.RATE_LIMITED:
             wait = self.buckets.take(caller.user_id, state.settings.inference_rate_per_minute,
@@ -206,9 +224,7 @@ class SecurityMiddleware:
         ctype = _header(scope, b"content-type") or ""
         if not ctype.startswith("application/x-www-form-urlencoded"):
             return receive, False
-        body = await _read_body(receive, MAX_FORM_BYTES)
-        if body is None:
-            return receive, False
+        body = await _read_body(receive)
         field = parse_qs(body.decode("latin-1")).get("csrf_token", [""])[0]
         sent = False
 

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from typing import Annotated
+from urllib.parse import urlsplit
 
-from fastapi import APIRouter, Form, Request, status
+from fastapi import APIRouter, Form, HTTPException, Request, status
 from fastapi.responses import HTMLResponse, RedirectResponse
 
+from app import models
 from app.deps import CurrentUser, SessionDep, StateDep
-from app.schemas import TokenCreate, TokenCreated, UserCreate, UserPublic
+from app.schemas import TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic
 from app.security import SESSION_COOKIE
 from app.services import accounts, logins
 
@@ -20,6 +22,18 @@ def _safe_next(target: str | None) -> str:
     if not target or not target.startswith("/") or target.startswith(("//", "/\\")):
         return "/"
     return target
+
+
+def _cross_site(request: Request) -> bool:
+    """A login POSTed by another site's page (login CSRF: it would log the victim's browser into the attacker's
+    account). Browsers name the sending page's origin (``Origin``; ``Sec-Fetch-Site``); scripts send neither."""
+    fetch_site = request.headers.get("sec-fetch-site")
+    if fetch_site is not None:  # every current browser sends it; it survives proxies that rewrite Host
+        return fetch_site not in ("same-origin", "none")
+    origin = request.headers.get("origin")
+    if origin is None:
+        return False
+    return origin == "null" or urlsplit(origin).netloc != request.headers.get("host", "")
 
 
 def _login_page(request: Request, next_: str, error: str = "", code: int = 200) -> HTMLResponse:
@@ -36,9 +50,11 @@ def login_page(request: Request, next: str = "/") -> HTMLResponse:  # noqa: A002
 def login(request: Request, state: StateDep, session: SessionDep, username: Annotated[str, Form(max_length=64)],
           password: Annotated[str, Form(max_length=1000)], next: Annotated[str, Form(max_length=2000)] = "/"):  # noqa: A002
     address = request.client.host if request.client else "unknown"
+    if _cross_site(request):
+        return _login_page(request, next, "This login form was sent from another site; log in here.", 403)
     try:
         user = logins.log_in(session, username, password, address, max_failures=state.settings.login_max_failures,
-                             window_s=state.settings.login_window_s)
+                             window_s=state.settings.login_window_s, denials=state.denials)
     except logins.Throttled as exc:
         page = _login_page(request, next, exc.detail, exc.status_code)
         page.headers["Retry-After"] = str(exc.retry_after)
@@ -68,9 +84,29 @@ def me(user: CurrentUser) -> UserPublic:
 
 
 @router.post("/api/tokens", response_model=TokenCreated, status_code=status.HTTP_201_CREATED)
-def create_token(data: TokenCreate, user: CurrentUser, session: SessionDep) -> TokenCreated:
-    """A bearer token for the caller (for scripts); only its hash is kept, so save it now."""
-    return TokenCreated(token=accounts.create_token(session, user=user, name=data.name), name=data.name)
+def create_token(data: TokenCreate, request: Request, user: CurrentUser, session: SessionDep) -> TokenCreated:
+    """A bearer token for the caller (for scripts); only its hash is kept, so save it now. It expires after
+    ``expires_days``; one made from a browser session also ends with that session."""
+    session_id = getattr(request.state, "session_id", None)
+    from_session = session.get(models.UserSession, session_id) if session_id is not None else None
+    secret = accounts.create_token(session, user=user, name=data.name, days=data.expires_days,
+                                   from_session=from_session)
+    row = accounts.token_for_secret(session, secret)
+    return TokenCreated(token=secret, name=row.name, expires_at=row.expires_at)
+
+
+@router.get("/api/tokens", response_model=list[TokenPublic])
+def list_tokens(user: CurrentUser, session: SessionDep, everyone: bool = False) -> list[TokenPublic]:
+    """The caller's tokens, newest first (``everyone=true``: all users' tokens, admins only)."""
+    if everyone and user.role != "admin":
+        raise HTTPException(403, "only an admin may list everyone's tokens")
+    return [accounts.public_token(t) for t in accounts.list_tokens(session, None if everyone else user)]
+
+
+@router.delete("/api/tokens/{token_id}", response_model=TokenPublic)
+def revoke_token(token_id: int, user: CurrentUser, session: SessionDep) -> TokenPublic:
+    """Revoke one of the caller's tokens (an admin: anyone's); it stops working at once."""
+    return accounts.public_token(accounts.revoke_token(session, token_id, by=user))
 
 
 @router.get("/api/users", response_model=list[UserPublic])
@@ -83,3 +119,17 @@ def create_user(data: UserCreate, user: CurrentUser, session: SessionDep) -> Use
     row = accounts.create_user(session, username=data.username, role=data.role, password=data.password,
                                actor=user.username)
     return UserPublic.model_validate(row)
+
+
+@router.post("/api/users/{user_id}/disable", response_model=UserPublic)
+def disable_user(user_id: int, user: CurrentUser, session: SessionDep) -> UserPublic:
+    """Disable an account: its sessions end and its tokens are revoked at once (not the last enabled admin)."""
+    return UserPublic.model_validate(accounts.set_disabled(session, accounts.get_user_by_id(session, user_id), True,
+                                                           actor=user.username))
+
+
+@router.post("/api/users/{user_id}/enable", response_model=UserPublic)
+def enable_user(user_id: int, user: CurrentUser, session: SessionDep) -> UserPublic:
+    """Enable an account again (its old tokens stay revoked)."""
+    return UserPublic.model_validate(accounts.set_disabled(session, accounts.get_user_by_id(session, user_id), False,
+                                                           actor=user.username))

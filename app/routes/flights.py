@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Query, Response, UploadFile, status
+from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import JSONResponse
 
-from app.deps import CurrentUser, SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
 from app.services import flights, media, risk_tables, uploads
+from app.services.errors import Invalid
 
 router = APIRouter(prefix="/api/flights", tags=["flights"])
 
@@ -45,19 +46,25 @@ def list_media(flight_id: int, session: SessionDep, table: int | None = None, so
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],
              responses={207: {"description": "some files were refused"},
-                        422: {"description": "every file was refused"}})
-def upload(flight_id: int, files: Annotated[list[UploadFile], File()], state: StateDep, session: SessionDep,
-           response: Response, user: CurrentUser, video: Annotated[str | None, Form(
-               description='videos: JSON sampling options, e.g. {"rate_fps": 2, "window": 6}')] = None):
-    """Upload images and videos (multipart field ``files``); one item per file: a media, or {filename, error}."""
+                        422: {"description": "every file was refused"}},
+             openapi_extra=multipart_body({
+                 "files": {"type": "array", "items": {"type": "string", "format": "binary"}},
+                 "video": {"type": "string", "description": 'videos: JSON sampling options, e.g. '
+                                                           '{"rate_fps": 2, "window": 6}'}}, ["files"]))
+def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDep, response: Response,
+           user: CurrentUser):
+    """Upload images and videos (multipart field ``files``); one item per file: a media, or {filename, error}.
+
+    Files are read one at a time; one over the upload limit is refused by name and the others still go in."""
     from app.routes.video import parse_options
 
     flight = flights.get(session, flight_id)
-    limit = state.settings.max_upload_bytes
-    options = parse_options(video)
+    files = form.files_named("files")
+    if not files:
+        raise Invalid("files: send at least one file (multipart field 'files')")
+    options = parse_options(form.fields.get("video"))
     results = uploads.add_files(session, state.storage, state.settings, flight,
-                                [(f.filename, f.file.read(limit + 1)) for f in files], options,
-                                actor=user.username)
+                                ((f.filename, f.read) for f in files), options, actor=user.username)
     table = risk_tables.default(session)
     items = [r if isinstance(r, UploadRefused) else media.public(r, table) for r in results]
     refused = [r for r in items if isinstance(r, UploadRefused)]

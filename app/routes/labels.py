@@ -2,29 +2,39 @@
 
 from __future__ import annotations
 
+import tempfile
+from functools import partial
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Query, Response, UploadFile
+from fastapi import APIRouter, Query, Response
+from fastapi.responses import StreamingResponse
+from starlette.background import BackgroundTask
 
-from app.deps import CurrentUser, SessionDep, StateDep
+from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
+from app.request_body import MASK_BYTES
 from app.schemas import LabelPublic, ReviewCreate
 from app.services import exports, labels, media, superpixels
 from app.services.errors import Invalid
 
 router = APIRouter(tags=["labels"])
 IMMUTABLE = "public, max-age=31536000, immutable"
-MAX_MASK_BYTES = 64 * 1024 * 1024
 
 
 @router.post("/api/media/{media_id}/labels", response_model=LabelPublic, status_code=201,
-             responses={409: {"description": "the parent is not the newest version; `latest` is"}})
-async def save_label(media_id: int, session: SessionDep, state: StateDep, user: CurrentUser,
-                     mask: Annotated[UploadFile, File(description="PNG of SDD class ids, 255 = unlabelled")],
-                     parent: Annotated[str, Form(description="'prediction:ID' (first version) or 'label:ID'")]):
+             responses={409: {"description": "the parent is not the newest version; `latest` is"}},
+             openapi_extra=multipart_body({
+                 "mask": {"type": "string", "format": "binary",
+                          "description": "PNG of SDD class ids, 255 = unlabelled"},
+                 "parent": {"type": "string", "description": "'prediction:ID' (first version) or 'label:ID'"}},
+                 ["mask", "parent"]))
+def save_label(media_id: int, session: SessionDep, state: StateDep, user: CurrentUser, form: MaskForm):
     """Save a corrected mask as a new version over ``parent``; 409 with ``latest`` if someone saved first."""
-    data = await mask.read(MAX_MASK_BYTES + 1)
-    if len(data) > MAX_MASK_BYTES:
-        raise Invalid("mask: file too large")
+    masks, parent = form.files_named("mask"), form.fields.get("parent")
+    if not masks or parent is None:
+        raise Invalid("send the fields 'mask' (a PNG file) and 'parent'")
+    data = masks[0].read()
+    if data is None:
+        raise Invalid(f"mask: file larger than {MASK_BYTES // 2**20} MiB")
     row = labels.save(session, state.storage, media.get(session, media_id), mask_png=data, parent=parent,
                       author=user.username)
     return labels.public(row)
@@ -47,12 +57,15 @@ def label_png(label_id: int, session: SessionDep, state: StateDep) -> Response:
 
 @router.post("/api/labels/{label_id}/submit", response_model=LabelPublic)
 def submit_label(label_id: int, session: SessionDep, user: CurrentUser) -> LabelPublic:
-    return labels.public(labels.submit(session, labels.get(session, label_id), actor=user.username))
+    """Submit one's own draft for review (an admin may submit anyone's)."""
+    return labels.public(labels.submit(session, labels.get(session, label_id), actor=user.username,
+                                       actor_role=user.role))
 
 
 @router.post("/api/labels/{label_id}/review", response_model=LabelPublic)
 def review_label(label_id: int, body: ReviewCreate, session: SessionDep, user: CurrentUser) -> LabelPublic:
-    """Accept or reject a submitted label (with a comment; required to reject)."""
+    """Accept or reject a submitted label (with a comment; required to reject); only the newest version of a
+    media's labels can be reviewed (409 with ``latest`` otherwise)."""
     row = labels.review(session, labels.get(session, label_id), decision=body.decision, comment=body.comment,
                         actor=user.username)
     return labels.public(row)
@@ -66,11 +79,25 @@ def superpixels_png(media_id: int, session: SessionDep, state: StateDep) -> Resp
     return Response(data, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
 
 
-@router.get("/api/exports/labels.zip", response_class=Response, responses={200: {"content": {"application/zip": {}}}})
+@router.get("/api/exports/labels.zip", response_class=StreamingResponse,
+            responses={200: {"content": {"application/zip": {}}}})
 def export_labels(session: SessionDep, state: StateDep,
-                  flight: Annotated[int | None, Query(description="one flight (default: all)")] = None) -> Response:
-    """Accepted labels as a deterministic zip: images/, labels/, class_dict.csv, manifest.json, coco.json."""
-    data, _ = exports.build_zip(session, state.storage, flight)
+                  flight: Annotated[int | None, Query(description="one flight (default: all)")] = None
+                  ) -> StreamingResponse:
+    """Accepted labels as a deterministic zip: images/, labels/, class_dict.csv, manifest.json, coco.json.
+
+    Built in an unnamed temp file of the data dir and streamed from there (one image in memory at a time)."""
+    state.settings.temp_dir.mkdir(parents=True, exist_ok=True)
+    out = tempfile.TemporaryFile(dir=state.settings.temp_dir)
+    try:
+        exports.write_zip(out, session, state.storage, flight)
+        size = out.tell()
+        out.seek(0)
+    except BaseException:
+        out.close()
+        raise
     name = f"labels-flight{flight}.zip" if flight is not None else "labels.zip"
-    return Response(data, media_type="application/zip",
-                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+    return StreamingResponse(iter(partial(out.read, 1 << 20), b""), media_type="application/zip",
+                             background=BackgroundTask(out.close),
+                             headers={"Content-Disposition": f'attachment; filename="{name}"',
+                                      "Content-Length": str(size)})

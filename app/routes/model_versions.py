@@ -30,7 +30,6 @@ class RetrainRequest(BaseModel):
     epochs: int = Field(default=2, ge=1, le=1000)
     max_minutes: float = Field(default=30.0, gt=0, le=24 * 60)
     flight: int | None = None
-    data_root: str = "../shared/data/sdd"
 
 
 def _runner(request: Request, state: StateDep):
@@ -44,9 +43,10 @@ def _runner(request: Request, state: StateDep):
 
 @router.post("/retrain", status_code=202)
 def start_retrain(body: RetrainRequest, request: Request, state: StateDep, user: CurrentUser) -> dict:
-    """Fine-tune the active model on accepted labels in the background (one run at a time); poll GET."""
+    """Fine-tune the active model on accepted labels in the background (one run at a time); poll GET. The base
+    training set is the server's ``GROUNDRISK_TRAINING_DATA`` (a request cannot name a server path)."""
     return _runner(request, state).start(actor=user.username, epochs=body.epochs, max_minutes=body.max_minutes,
-                                         flight_id=body.flight, data_root=body.data_root)
+                                         flight_id=body.flight, data_root=str(state.settings.training_data))
 
 
 @router.get("/retrain")

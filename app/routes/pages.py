@@ -53,3 +53,9 @@ def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLRes
 @router.get("/risk-tables", response_class=HTMLResponse)
 def risk_tables_page(request: Request, session: SessionDep) -> HTMLResponse:
     return _page(request, "risk_tables.html", default=risk_tables.default(session))
+
+
+@router.get("/account", response_class=HTMLResponse)
+def account_page(request: Request) -> HTMLResponse:
+    """One's API tokens; for admins also everyone's tokens and the users."""
+    return _page(request, "account.html")

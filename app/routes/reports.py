@@ -8,7 +8,8 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep
+from app.policy import AUDITORS
 from app.reporting import render_html, render_pdf
 from app.risk.decision import RuleName, rule_by_name
 from app.services import media, reports, risk_tables, zones
@@ -40,15 +41,16 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
                              rule_by_name(rule))
 
 
-def _report(session, state, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:
+def _report(session, state, user, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:
     card = state.model.segmenter.card if state.model.segmenter is not None else None
     return reports.gather(session, state.storage, flight_id, media_ids=media_ids or None, table_id=table,
-                          model_card=card, **zone)
+                          model_card=card, with_audit=user.role in AUDITORS, **zone)
 
 
 @router.get("/api/flights/{flight_id}/report.{fmt}", response_class=Response,
             responses={200: {"content": {"text/html": {}, "application/pdf": {}, "application/json": {}}}})
 def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: SessionDep, state: StateDep,
+                  user: CurrentUser,
                   media_id: Annotated[list[int] | None, Query(alias="media")] = None,
                   table: int | None = None,
                   max_level: Annotated[int, Query(ge=1, le=6)] = 2,
@@ -57,8 +59,8 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
                   rule: RuleName = "conservative") -> Response:
     """The flight's evidence report (``media=ID`` repeated: only those images) as HTML, PDF or JSON;
     landing zones with ``max_level``/``radius_m``/``radius_px`` (default 2.5 m with a scale, else 16 px);
-    overlays and zones under the decision ``rule``."""
-    report = _report(session, state, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
+    overlays and zones under the decision ``rule``; the audit trail for the roles allowed to read it."""
+    report = _report(session, state, user, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
                      radius_m=radius_m, rule=rule_by_name(rule))
     name = f"groundrisk-flight-{flight_id}-report.{fmt}"
     if fmt == "json":

@@ -1,4 +1,5 @@
-"""Accounts: users (argon2 password hashes), API tokens and browser sessions (only sha256 of secrets stored).
+"""Accounts: users (argon2 password hashes, disable/enable), API tokens (expiring, listable, revocable) and
+browser sessions (only sha256 of secrets stored).
 
 Secrets are 32 random bytes (``secrets.token_urlsafe``); a token looks like ``grk_<...>``. Lookups hash
 the presented secret and compare by index, so timing reveals nothing useful.
@@ -13,14 +14,15 @@ from datetime import timedelta
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app import models
 from app.models import utcnow
 from app.policy import ROLES
+from app.schemas import TokenPublic
 from app.services import audit
-from app.services.errors import Conflict, Invalid
+from app.services.errors import Conflict, Invalid, NotFound
 
 TOKEN_PREFIX = "grk_"
 USERNAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -74,26 +76,103 @@ def authenticate(session: Session, username: str, password: str) -> models.User 
     return user
 
 
-def create_token(session: Session, *, user: models.User, name: str = "", actor: str | None = None) -> str:
-    """A new bearer token for ``user``; returns the secret (shown once; only its hash is stored)."""
+TOKEN_DAYS = 90
+"""Default lifetime of a new API token; at most ``MAX_TOKEN_DAYS``."""
+MAX_TOKEN_DAYS = 365
+
+
+def create_token(session: Session, *, user: models.User, name: str = "", days: int = TOKEN_DAYS,
+                 actor: str | None = None, from_session: models.UserSession | None = None) -> str:
+    """A new bearer token for ``user`` that expires after ``days`` (and, when made from a browser session,
+    no later than that session and at its logout); returns the secret (shown once; only its hash is stored)."""
+    if not 1 <= days <= MAX_TOKEN_DAYS:
+        raise Invalid(f"expires_days: 1 to {MAX_TOKEN_DAYS}")
+    expires = utcnow() + timedelta(days=days)
+    if from_session is not None:
+        expires = min(expires, from_session.expires_at)
     secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
-    row = models.ApiToken(user_id=user.id, name=name[:100], token_sha256=sha256(secret))
+    row = models.ApiToken(user_id=user.id, name=name[:100], token_sha256=sha256(secret), expires_at=expires,
+                          session_id=from_session.id if from_session is not None else None)
     session.add(row)
     session.flush()
     audit.record(session, actor=actor or user.username, action="token.create", object_type="api_token",
-                 object_id=row.id, after=user.username)
+                 object_id=row.id, after=user.username, detail={"expires_at": expires.isoformat(timespec="seconds"),
+                                                                "from_session": from_session is not None})
     session.commit()
     return secret
 
 
 def user_for_token(session: Session, secret: str) -> models.User | None:
-    row = session.scalar(select(models.ApiToken).where(models.ApiToken.token_sha256 == sha256(secret),
-                                                       models.ApiToken.revoked_at.is_(None)))
-    return row.user if row is not None and not row.user.disabled else None
+    row = token_for_secret(session, secret)
+    return row.user if row is not None and row.active(utcnow()) and not row.user.disabled else None
+
+
+def list_tokens(session: Session, user: models.User | None = None) -> list[models.ApiToken]:
+    """``user``'s tokens (None: everyone's), newest first, revoked and expired ones included."""
+    query = select(models.ApiToken).order_by(models.ApiToken.id.desc())
+    if user is not None:
+        query = query.where(models.ApiToken.user_id == user.id)
+    return list(session.scalars(query))
+
+
+def public_token(row: models.ApiToken) -> TokenPublic:
+    return TokenPublic(id=row.id, name=row.name, username=row.user.username, created_at=row.created_at,
+                       expires_at=row.expires_at, revoked_at=row.revoked_at, from_session=row.session_id is not None,
+                       active=row.active(utcnow()))
+
+
+def revoke_token(session: Session, token_id: int, *, by: models.User | None) -> models.ApiToken:
+    """Revoke a token of ``by`` (an admin, or the operator's CLI when None: anyone's); someone else's token is
+    NotFound, as if absent."""
+    row = session.get(models.ApiToken, token_id)
+    if row is None or (by is not None and row.user_id != by.id and by.role != "admin"):
+        raise NotFound(f"no token {token_id}")
+    if row.revoked_at is None:
+        row.revoked_at = utcnow()
+        audit.record(session, actor=by.username if by else "cli", action="token.revoke", object_type="api_token",
+                     object_id=row.id, after=row.user.username)
+        session.commit()
+    return row
+
+
+def set_disabled(session: Session, user: models.User, disabled: bool, *, actor: str) -> models.User:
+    """Disable (ending its sessions and revoking its tokens) or enable an account; the last enabled admin
+    cannot be disabled."""
+    if disabled and user.role == "admin" and not user.disabled:
+        admins = session.scalar(select(func.count()).select_from(models.User).where(
+            models.User.role == "admin", models.User.disabled.is_(False))) or 0
+        if admins <= 1:
+            raise Conflict("the last enabled admin cannot be disabled")
+    if user.disabled == disabled:
+        return user
+    user.disabled = disabled
+    if disabled:
+        ended = session.execute(delete(models.UserSession).where(models.UserSession.user_id == user.id)).rowcount
+        revoked = session.execute(update(models.ApiToken).where(
+            models.ApiToken.user_id == user.id, models.ApiToken.revoked_at.is_(None)).values(revoked_at=utcnow())
+        ).rowcount
+        detail = {"sessions_ended": ended, "tokens_revoked": revoked}
+    else:
+        detail = None
+    audit.record(session, actor=actor, action="user.disable" if disabled else "user.enable", object_type="user",
+                 object_id=user.id, after=user.username, detail=detail)
+    session.commit()
+    return user
 
 
 def get_user(session: Session, username: str) -> models.User | None:
     return session.scalar(select(models.User).where(models.User.username == username))
+
+
+def get_user_by_id(session: Session, user_id: int) -> models.User:
+    user = session.get(models.User, user_id)
+    if user is None:
+        raise NotFound(f"no user {user_id}")
+    return user
+
+
+def token_for_secret(session: Session, secret: str) -> models.ApiToken | None:
+    return session.scalar(select(models.ApiToken).where(models.ApiToken.token_sha256 == sha256(secret)))
 
 
 def start_session(session: Session, *, user: models.User, hours: float) -> tuple[str, str]:
@@ -118,7 +197,10 @@ def find_session(session: Session, secret: str) -> models.UserSession | None:
 def end_session(session: Session, secret: str) -> None:
     row = session.scalar(select(models.UserSession).where(models.UserSession.token_sha256 == sha256(secret)))
     if row is not None:
+        revoked = session.execute(update(models.ApiToken).where(
+            models.ApiToken.session_id == row.id, models.ApiToken.revoked_at.is_(None)).values(revoked_at=utcnow())
+        ).rowcount
         audit.record(session, actor=row.user.username, action="session.logout", object_type="user",
-                     object_id=row.user_id)
+                     object_id=row.user_id, detail={"tokens_revoked": revoked} if revoked else None)
         session.delete(row)
         session.commit()

@@ -20,10 +20,10 @@ def _text(value: object) -> str | None:
 
 
 def record(session: Session, *, actor: str, action: str, object_type: str, object_id: object,
-           before: object = None, after: object = None) -> models.AuditEvent:
+           before: object = None, after: object = None, detail: dict | None = None) -> models.AuditEvent:
     """Add one event (not committed: the calling service commits it with its change)."""
     event = models.AuditEvent(actor=actor, action=action, object_type=object_type, object_id=str(object_id),
-                              before=_text(before), after=_text(after))
+                              before=_text(before), after=_text(after), detail=detail)
     session.add(event)
     return event
 

@@ -1,9 +1,12 @@
 """Backup and restore of one installation: the SQLite database (online backup API, consistent while the
-server runs) and the files dir, in one ``.tar.gz`` with a manifest. A PostgreSQL installation is refused
-with a message pointing to ``pg_dump``.
+server runs), the files dir and the model versions kept in the data dir (retrained models: ONNX + card),
+in one ``.tar.gz`` with a manifest. A PostgreSQL installation is refused with a message pointing to
+``pg_dump``.
 
 Restore refuses a non-empty data dir unless ``force``; archive members are checked (no absolute paths,
-no '..', no links) before anything is written.
+no '..', no links) before anything is written. Model versions that lived in the backed-up data dir are
+re-pointed at the restored data dir, and the restore ends with a check that every file the database
+names (media, predictions, frames, labels, model versions) is present: :func:`missing_files`.
 """
 
 from __future__ import annotations
@@ -15,13 +18,29 @@ import sqlite3
 import tarfile
 import tempfile
 import time
+from contextlib import closing
 from pathlib import Path, PurePosixPath
 
 from sqlalchemy.engine import make_url
 
+from app.ml.model_card import card_path_for
+
 DB_MEMBER = "groundrisk.sqlite3"
 FILES_MEMBER = "files"
+MODELS_MEMBER = "models"
 MANIFEST = "manifest.json"
+FILE_REFERENCES = (
+    ("media", "sha256", ("image", "video")),
+    ("prediction", "mask_sha256", ("mask",)),
+    ("prediction", "confidence_sha256", ("confidence",)),
+    ("prediction", "probs_sha256", ("probs",)),
+    ("frame", "image_sha256", ("image",)),
+    ("frame", "mask_sha256", ("mask",)),
+    ("frame", "confidence_sha256", ("confidence",)),
+    ("frame", "remembered_sha256", ("mask",)),
+    ("label", "mask_sha256", ("mask",)),
+)
+"""(table, column, storage kinds): every stored file a row names, by its sha256 (``app.storage`` layout)."""
 
 
 class BackupError(Exception):
@@ -54,9 +73,14 @@ def backup(database_url: str, files_dir: Path, out: Path) -> dict:
             src.close()
         files = sorted(p for p in files_dir.rglob("*") if p.is_file() and not p.name.endswith(".tmp")) \
             if files_dir.is_dir() else []
+        data_dir = files_dir.parent.resolve()
+        models = _model_files(copy, data_dir)
         manifest = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "files": len(files),
-                    "bytes": sum(p.stat().st_size for p in files)}
+                    "models": len(models), "bytes": sum(p.stat().st_size for p in files + models),
+                    "data_dir": str(data_dir)}
         partial = out.with_name(out.name + ".partial")
+        partial.touch(mode=0o600)  # the archive holds password hashes and every file: owner only
+        partial.chmod(0o600)
         with tarfile.open(partial, "w:gz") as tar:
             data = json.dumps(manifest).encode()
             info = tarfile.TarInfo(MANIFEST)
@@ -65,6 +89,8 @@ def backup(database_url: str, files_dir: Path, out: Path) -> dict:
             tar.add(copy, DB_MEMBER)
             for p in files:
                 tar.add(p, f"{FILES_MEMBER}/{p.relative_to(files_dir).as_posix()}")
+            for p in models:
+                tar.add(p, f"{MODELS_MEMBER}/{p.relative_to(data_dir / MODELS_MEMBER).as_posix()}")
         partial.replace(out)
     return manifest
 
@@ -75,7 +101,7 @@ def _check_members(tar: tarfile.TarFile) -> list[tarfile.TarInfo]:
         parts = PurePosixPath(m.name).parts
         if m.name.startswith("/") or ".." in parts or not (m.isfile() or m.isdir()):
             raise BackupError(f"refusing archive member {m.name!r}")
-        if parts[0] not in (DB_MEMBER, FILES_MEMBER, MANIFEST):
+        if parts[0] not in (DB_MEMBER, FILES_MEMBER, MODELS_MEMBER, MANIFEST):
             raise BackupError(f"unexpected archive member {m.name!r}")
     if DB_MEMBER not in {m.name for m in members}:
         raise BackupError("archive has no database")
@@ -103,6 +129,59 @@ def restore(archive: Path, database_url: str, data_dir: Path, files_dir: Path, f
                 if (Path(tmp) / FILES_MEMBER).is_dir():
                     files_dir.parent.mkdir(parents=True, exist_ok=True)
                     shutil.move(str(Path(tmp) / FILES_MEMBER), files_dir)
-    except (tarfile.TarError, OSError, json.JSONDecodeError) as exc:
+                if (Path(tmp) / MODELS_MEMBER).is_dir():
+                    shutil.rmtree(data_dir / MODELS_MEMBER, ignore_errors=True)
+                    data_dir.mkdir(parents=True, exist_ok=True)
+                    shutil.move(str(Path(tmp) / MODELS_MEMBER), data_dir / MODELS_MEMBER)
+        if manifest.get("data_dir"):
+            _repoint_models(db, Path(manifest["data_dir"]), data_dir.resolve())
+    except (tarfile.TarError, OSError, json.JSONDecodeError, sqlite3.Error) as exc:
         raise BackupError(f"{archive}: {exc}") from exc
+    manifest["missing"] = missing_files(db, files_dir)
     return manifest
+
+
+def _model_files(db: Path, data_dir: Path) -> list[Path]:
+    """The ONNX files and cards of the model versions stored under ``data_dir/models``."""
+    out = []
+    with closing(sqlite3.connect(db)) as conn:
+        for (path,) in _rows(conn, "SELECT path FROM model_version"):
+            onnx = Path(path)
+            if onnx.is_relative_to(data_dir / MODELS_MEMBER):
+                out += [p for p in (onnx, card_path_for(onnx)) if p.is_file()]
+    return sorted(set(out))
+
+
+def _repoint_models(db: Path, old: Path, new: Path) -> None:
+    """Model versions that lived in the backed-up data dir now live in the restored one."""
+    if old == new:
+        return
+    with closing(sqlite3.connect(db)) as conn, conn:
+        for row_id, path in _rows(conn, "SELECT id, path FROM model_version"):
+            if Path(path).is_relative_to(old / MODELS_MEMBER):
+                conn.execute("UPDATE model_version SET path = ? WHERE id = ?",
+                             (str(new / Path(path).relative_to(old)), row_id))
+
+
+def missing_files(db: Path, files_dir: Path) -> list[str]:
+    """Every file the database names that is not there (``table.column = sha`` or a model path); [] when whole."""
+    missing = []
+    with closing(sqlite3.connect(db)) as conn:
+        for table, column, kinds in FILE_REFERENCES:
+            for (sha,) in _rows(conn, f"SELECT DISTINCT {column} FROM {table} WHERE {column} IS NOT NULL"):
+                if not any(next((files_dir / kind / sha[:2]).glob(f"{sha}.*"), None) for kind in kinds):
+                    missing.append(f"{table}.{column} = {sha}")
+        for (path,) in _rows(conn, "SELECT path FROM model_version"):
+            if not Path(path).is_file():
+                missing.append(f"model_version.path = {path}")
+    return missing
+
+
+def _rows(conn: sqlite3.Connection, sql: str, params: tuple = ()) -> list[tuple]:
+    """The rows of ``sql``, or none when its table does not exist (a database from before that table)."""
+    try:
+        return conn.execute(sql, params).fetchall()
+    except sqlite3.OperationalError as exc:
+        if "no such table" in str(exc):
+            return []
+        raise

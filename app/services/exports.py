@@ -10,11 +10,13 @@ manifest item a ``frame`` entry (video media id, run, position, index, ``t_s``).
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import re
 import zipfile
+from collections.abc import Callable
+from functools import partial
 from pathlib import PurePosixPath
+from typing import BinaryIO
 
 import numpy as np
 from sqlalchemy.orm import Session
@@ -69,22 +71,23 @@ def _json(obj) -> bytes:
     return (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode()
 
 
-def build_zip(session: Session, storage: Storage, flight_id: int | None = None) -> tuple[bytes, dict]:
-    """(zip bytes, manifest) of the newest accepted label of every media of ``flight_id`` (or all flights)."""
+def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int | None = None) -> dict:
+    """Write the zip of the newest accepted label of every media of ``flight_id`` (or all flights) to ``out``;
+    returns the manifest. One image is in memory at a time: a first pass reads the masks (hashes, COCO RLE),
+    then the entries are written in name order, each read from storage as it is written."""
     if flight_id is not None and session.get(models.Flight, flight_id) is None:
         raise NotFound(f"flight {flight_id} not found")
     rows = label_service.accepted(session, flight_id)
     table = risk_tables.default(session)
-    files: dict[str, bytes] = {}
+    entries: dict[str, Callable[[], bytes]] = {}
     items, images, annotations = [], [], []
     for n, label in enumerate(rows, 1):
         media = label.media
         stem = _stem(media)
         ext = EXTENSIONS[media.mime]
-        image = storage.read("image", media.sha256, ext)
         mask_png = storage.read("mask", label.mask_sha256)
-        files[f"images/{stem}{ext}"] = image
-        files[f"labels/{stem}.png"] = mask_png
+        entries[f"images/{stem}{ext}"] = partial(storage.read, "image", media.sha256, ext)
+        entries[f"labels/{stem}.png"] = partial(storage.read, "mask", label.mask_sha256)
         pred = label.prediction
         items.append({
             "image": f"images/{stem}{ext}", "label": f"labels/{stem}.png", "media_id": media.id,
@@ -111,11 +114,10 @@ def build_zip(session: Session, storage: Storage, flight_id: int | None = None) 
     }
     coco = {"images": images, "annotations": annotations,
             "categories": [{"id": c.id, "name": c.name} for c in CLASSES]}
-    files["class_dict.csv"] = class_dict_csv().encode()
-    files["manifest.json"] = _json(manifest)
-    files["coco.json"] = _json(coco)
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w") as zf:
-        for name in sorted(files):
-            _entry(zf, name, files[name])
-    return buf.getvalue(), manifest
+    entries["class_dict.csv"] = class_dict_csv().encode
+    entries["manifest.json"] = partial(_json, manifest)
+    entries["coco.json"] = partial(_json, coco)
+    with zipfile.ZipFile(out, "w") as zf:
+        for name in sorted(entries):
+            _entry(zf, name, entries[name]())
+    return manifest

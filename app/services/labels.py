@@ -117,9 +117,12 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
     return row
 
 
-def submit(session: Session, label: models.Label, *, actor: str) -> models.Label:
+def submit(session: Session, label: models.Label, *, actor: str, actor_role: str) -> models.Label:
+    """Submit a draft (or rejected) label for review: by its author, or an admin."""
     if label.status not in ("draft", "rejected"):
         raise Conflict(f"label {label.id} is {label.status}; only a draft or rejected label can be submitted")
+    if actor != label.author and actor_role != "admin":
+        raise Conflict(f"label {label.id} is {label.author}'s draft: only its author (or an admin) submits it")
     before, label.status, label.submitted_at = label.status, "submitted", models.utcnow()
     audit.record(session, actor=actor, action="label.submit", object_type="label", object_id=label.id,
                  before=before, after=label.status)
@@ -133,6 +136,10 @@ def review(session: Session, label: models.Label, *, decision: str, comment: str
         raise Conflict(f"label {label.id} is {label.status}; only a submitted label can be reviewed")
     if actor == label.author:
         raise Conflict("a label is reviewed by someone other than its author")
+    newest = head(session, label.media_id)
+    if newest is not None and newest.id != label.id:
+        raise Conflict(f"label {label.id} is version {label.version}; version {newest.version} (label {newest.id}) "
+                       "is newer: review the newest version", latest=newest.id)
     if decision == "reject" and not comment:
         raise Invalid("comment: say why the label is rejected")
     label.status = "accepted" if decision == "accept" else "rejected"

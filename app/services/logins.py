@@ -8,7 +8,9 @@ process serving the same database (several ``groundrisk serve`` workers, a resta
 rows older than the window are swept on each attempt. Counting per (username, address) pair means a
 guesser cannot lock a user out from elsewhere. Two simultaneous attempts may both pass the check, so a
 burst can overshoot ``max_failures`` by the number of concurrent requests. Failed and throttled attempts
-are audited (``session.login_failed`` / ``session.login_throttled``, with the address; never the password).
+are audited through :class:`app.services.denials.DenialLog` (``session.login_failed`` /
+``session.login_throttled``: actor ``anonymous``, the address as object, the claimed name in the detail,
+floods aggregated per window; never the password).
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.models import utcnow
-from app.services import accounts, audit
+from app.services import accounts
+from app.services.denials import DenialLog
 from app.services.errors import ServiceError
 
 
@@ -36,8 +39,9 @@ class Throttled(ServiceError):
 
 
 def log_in(session: Session, username: str, password: str, address: str, *, max_failures: int,
-           window_s: float) -> models.User | None:
-    """The user for a correct password, None for a wrong one; raises :class:`Throttled` while locked out."""
+           window_s: float, denials: DenialLog) -> models.User | None:
+    """The user for a correct password, None for a wrong one; raises :class:`Throttled` while locked out.
+    Failed and throttled attempts go to ``denials`` (aggregated audit, actor ``anonymous``)."""
     now, key, address = utcnow(), username.lower(), address[:64]
     window = timedelta(seconds=window_s)
     failure = models.LoginFailure
@@ -46,16 +50,17 @@ def log_in(session: Session, username: str, password: str, address: str, *, max_
                                   .order_by(failure.at.desc()).limit(max_failures)))
     if len(recent) >= max_failures:
         retry_after = max(1, math.ceil((recent[-1] + window - now).total_seconds()))
-        audit.record(session, actor=username, action="session.login_throttled", object_type="login",
-                     object_id=key, after=address)
         session.commit()
+        denials.note(action="session.login_throttled", address=address, actor=None, subject=username[:64],
+                     status=429, detail={"claimed": username[:64]})
         raise Throttled(retry_after)
     user = accounts.authenticate(session, username, password)
     if user is None:
         session.add(failure(username=key, address=address, at=now))
-        audit.record(session, actor=username, action="session.login_failed", object_type="login",
-                     object_id=key, after=address)
     else:
         session.execute(delete(failure).where(failure.username == key))
     session.commit()
+    if user is None:
+        denials.note(action="session.login_failed", address=address, actor=None, subject=username[:64], status=401,
+                     detail={"claimed": username[:64]})
     return user

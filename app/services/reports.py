@@ -181,13 +181,9 @@ def corrections_for(session: Session, media_ids: list[int]) -> list[dict]:
             for lab in _labels(session, media_ids)]
 
 
-def audit_for(session: Session, objects: set[tuple[str, str]], limit: int = 1000) -> list[dict] | None:
-    """Audit events about ``objects`` ((object_type, id) pairs: the flight, its media, jobs, labels, the
-    table); None when this installation keeps no audit trail."""
-    cls = getattr(models, "AuditEvent", None)
-    if cls is None:
-        return None
-    out = []
+def audit_for(session: Session, objects: set[tuple[str, str]], limit: int = 1000) -> list[dict]:
+    """Audit events about ``objects`` ((object_type, id) pairs: the flight, its media, jobs, labels, the table)."""
+    cls, out = models.AuditEvent, []
     for ev in session.scalars(select(cls).where(cls.object_id.in_({i for _, i in objects})).order_by(cls.id)):
         if (str(ev.object_type), str(ev.object_id)) in objects:
             out.append({"at": _iso(ev.at), "actor": ev.actor, "action": ev.action, "object_type": ev.object_type,
@@ -204,9 +200,10 @@ def _scale_text(scale: dict | None) -> str:
 def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[int] | None = None,
            table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
            radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
-           now: datetime | None = None, rule: DecisionRule | None = None) -> dict:
+           now: datetime | None = None, rule: DecisionRule | None = None, with_audit: bool = True) -> dict:
     """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default) and
-    decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones."""
+    decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones; the audit
+    trail only ``with_audit`` (readers the policy lets see it), else ``audit`` is None."""
     rule = rule if rule is not None else default_rule()
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
@@ -265,7 +262,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in labelled}
     objects |= {("prediction", str(i)) for i in pred_ids} | {("job", str(i)) for i in job_ids}
     objects |= {("label", str(r["label_id"])) for r in corrections}
-    audit = audit_for(session, objects)
+    audit = audit_for(session, objects) if with_audit else None
     generated = (now or datetime.now(UTC)).replace(microsecond=0)
     return {
         "report_format": REPORT_FORMAT,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from sqlalchemy import func, select, update
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from app import models
@@ -50,6 +51,10 @@ def list_all(session: Session) -> list[models.RiskTable]:
     return list(session.scalars(select(models.RiskTable).order_by(models.RiskTable.name, models.RiskTable.version)))
 
 
+SAVE_ATTEMPTS = 8
+"""Version numbers tried when concurrent saves of one table race for the next number."""
+
+
 def create_version(session: Session, data: RiskTableCreate, *, actor: str = "system") -> models.RiskTable:
     """Validate the entries and store them as the next version of ``data.name``; the same levels as its latest
     version are refused (Conflict naming that version): a version should record a change."""
@@ -57,21 +62,28 @@ def create_version(session: Session, data: RiskTableCreate, *, actor: str = "sys
         levels = tables.parse_entries([e.model_dump(exclude_none=True) for e in data.entries])
     except tables.RiskTableError as exc:
         raise Invalid(str(exc)) from exc
-    latest = session.scalar(select(func.max(models.RiskTable.version)).where(models.RiskTable.name == data.name))
-    prev_row = session.scalar(select(models.RiskTable).where(models.RiskTable.name == data.name,
-                                                             models.RiskTable.version == latest))
-    if prev_row is not None and list(prev_row.levels) == list(levels):
-        raise Conflict(f"no change: the levels are those of {data.name} version {prev_row.version} "
-                       f"(id {prev_row.id}); change a level to save a new version")
-    previous = prev_row.id if prev_row is not None else None
-    row = models.RiskTable(name=data.name, version=(latest or 0) + 1, note=data.note, levels=list(levels),
-                           author=actor if actor != "system" else data.author)
-    session.add(row)
-    session.flush()
-    audit.record(session, actor=actor, action="risk_table.create", object_type="risk_table", object_id=row.id,
-                 before=previous, after=row.id)
-    session.commit()
-    return row
+    for _ in range(SAVE_ATTEMPTS):
+        latest = session.scalar(select(func.max(models.RiskTable.version)).where(models.RiskTable.name == data.name))
+        prev_row = session.scalar(select(models.RiskTable).where(models.RiskTable.name == data.name,
+                                                                 models.RiskTable.version == latest))
+        if prev_row is not None and list(prev_row.levels) == list(levels):
+            raise Conflict(f"no change: the levels are those of {data.name} version {prev_row.version} "
+                           f"(id {prev_row.id}); change a level to save a new version")
+        previous = prev_row.id if prev_row is not None else None
+        row = models.RiskTable(name=data.name, version=(latest or 0) + 1, note=data.note, levels=list(levels),
+                               author=actor if actor != "system" else data.author)
+        session.add(row)
+        try:
+            session.flush()
+        except (IntegrityError, OperationalError):  # a concurrent save took this number (PostgreSQL: unique
+            # violation; SQLite: its write lock, or a snapshot gone stale under WAL): number it after that one
+            session.rollback()
+            continue
+        audit.record(session, actor=actor, action="risk_table.create", object_type="risk_table", object_id=row.id,
+                     before=previous, after=row.id)
+        session.commit()
+        return row
+    raise Conflict(f"{data.name}: other versions were being saved at the same time; reload and save again")
 
 
 def set_default(session: Session, table_id: int, *, actor: str = "system") -> models.RiskTable:

@@ -6,6 +6,7 @@ JPEG/PNG/TIFF, or truncated; refused files leave nothing behind, and the other f
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import PurePosixPath
 
@@ -42,9 +43,13 @@ def clean_filename(name: str | None) -> str:
     return (base or "unnamed")[:255]
 
 
+def _too_large(filename: str, settings: Settings) -> ImageError:
+    return ImageError(f"{filename}: larger than the upload limit of {settings.max_upload_bytes / 1e6:.1f} MB")
+
+
 def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
     if len(data) > settings.max_upload_bytes:
-        raise ImageError(f"{filename}: larger than the upload limit of {settings.max_upload_bytes / 1e6:.1f} MB")
+        raise _too_large(filename, settings)
     mime, _, _ = image_format(data, filename, settings.max_pixels)  # header first: bombs never decode
     return _Checked(filename, data, mime, decode_image(data, filename, settings.max_pixels))
 
@@ -76,17 +81,22 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
 
 
 def add_files(session: Session, storage: Storage, settings: Settings, flight: models.Flight,
-              files: list[tuple[str | None, bytes]], video_options=None, *, actor: str = "system"
-              ) -> list[models.Media | UploadRefused]:
+              files: Iterable[tuple[str | None, Callable[[], bytes | None]]], video_options=None, *,
+              actor: str = "system") -> list[models.Media | UploadRefused]:
     """Store every valid file of one upload into ``flight``; one result per file, in order.
 
-    Videos (by extension) go to :func:`app.services.video.store_upload` with ``video_options``."""
+    ``files`` are (client file name, read) pairs, read one at a time; ``read()`` gives None for a file that
+    was over the upload limit (the request reader stopped keeping it). Videos (by extension) go to
+    :func:`app.services.video.store_upload` with ``video_options``."""
     from app.services import video
 
     results: list[models.Media | UploadRefused] = []
-    for raw_name, data in files:
+    for raw_name, read in files:
         name = clean_filename(raw_name)
         try:
+            data = read()
+            if data is None:
+                raise _too_large(name, settings)
             if video.is_video_name(name):
                 results.append(video.store_upload(session, storage, settings, flight, name, data, video_options,
                                                   actor=actor))

@@ -15,7 +15,8 @@ from app import policy
 from app.main import create_app
 from tests.web.conftest import PASSWORDS, ROLES, bearer, connect, encode, login, synthetic_rgb
 
-SAMPLE_PARAMS = {"layer": "risk", "kind": "classes"}
+SAMPLE_PARAMS = {"layer": "risk", "kind": "classes", "token_id": "999999", "user_id": "999999"}  # ids that do not
+# exist: the matrix must not revoke the tokens or disable the users it calls with
 
 
 def api_routes(app) -> list[tuple[str, str]]:
@@ -156,8 +157,13 @@ def test_security_headers_and_escaping(client):
         csp = h["content-security-policy"]
         assert "frame-ancestors 'none'" in csp and "script-src 'self'" in csp and "unsafe-inline'; img" in csp
         assert "script-src 'self';" in csp and "referrer-policy" in h
-    docs = client.get("/docs").headers["content-security-policy"]
-    assert "'sha256-" in docs and "script-src 'self' https://cdn.jsdelivr.net 'sha256-" in docs
+    docs = client.get("/docs")
+    assert "script-src 'self' 'sha256-" in docs.headers["content-security-policy"]
+    assert "http" not in docs.headers["content-security-policy"]
+    assert not re.findall(r'(?:src|href)="https?://', docs.text), "the docs page loads nothing from the internet"
+    for asset in re.findall(r'(?:src|href)="(/docs/assets/[^"]+)"', docs.text):
+        assert client.get(asset).status_code == 200, asset
+    assert len(re.findall(r'(?:src|href)="/docs/assets/', docs.text)) >= 2
     flight = client.post("/api/flights", json={"name": "<script>alert(1)</script>", "notes": "<img src=x>"}).json()
     page = client.get(f"/flights/{flight['id']}").text + client.get("/").text
     assert "<script>alert(1)</script>" not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page

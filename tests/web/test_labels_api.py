@@ -87,7 +87,7 @@ def test_save_lineage_conflict_review_and_export(api):
     assert save(api, media_id, ids, f"label:{v3['id']}", role="regulator").status_code == 403
 
     # review: only accepted labels are exported
-    assert api.get(f"/api/exports/labels.zip?flight={flight}", **as_("regulator")).status_code == 200
+    assert api.get(f"/api/exports/labels.zip?flight={flight}", **as_("regulator")).status_code == 403  # training data
     empty = zipfile.ZipFile(io.BytesIO(api.get(f"/api/exports/labels.zip?flight={flight}", **as_("analyst")).content))
     assert not [n for n in empty.namelist() if n.startswith("labels/")]
     assert api.post(f"/api/labels/{v3['id']}/review", json={"decision": "accept"}, **as_("analyst")).status_code == 409

@@ -4,6 +4,7 @@ is registered with before/after metrics, activated explicitly, and new predictio
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -38,7 +39,7 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
     settings = make_settings(tmp_path / "data", template_db, lite0_model)
     monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)  # for the CLI below
     analyst, annotator = bearer("analyst"), bearer("annotator")
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(replace(settings, training_data=tmp_path / "no-base-set"))) as c:
         flight = c.post("/api/flights", json={"name": "retrain"}, headers=analyst).json()["id"]
         for seed in (0, 1):
             rgb = np.roll(synthetic_rgb(W * 2, H * 2), 17 * seed, axis=0)
@@ -81,7 +82,9 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         pred = c.get(f"/api/media/{item['id']}", headers=analyst).json()["prediction"]
         assert pred["model_version_id"] == new["id"] and pred["model_sha256"] == new["sha256"]
         # the same as a background job from the UI: admin only, one at a time, polled
-        body = {"epochs": 1, "data_root": str(tmp_path / "no-base-set")}
+        body = {"epochs": 1}
+        assert c.post("/api/models/retrain", json={**body, "data_root": "/etc"},
+                      headers=bearer("admin")).status_code == 422  # a request cannot name a server path
         assert c.post("/api/models/retrain", json=body, headers=analyst).status_code == 403
         assert c.post("/api/models/retrain", json=body, headers=bearer("admin")).json()["state"] == "running"
         c.app.state.retrain_worker.join(120)

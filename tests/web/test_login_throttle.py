@@ -1,6 +1,7 @@
 """Login throttling (app/services/logins.py) through POST /login: locked after N failures per (username,
 address) with 429 + Retry-After even for the right password, unlocked once the window passes, reset by a
-success, other usernames and addresses unaffected, every failed and throttled attempt in the audit trail,
+success, other usernames and addresses unaffected, every failed and throttled attempt in the audit trail
+(aggregated, actor 'anonymous'),
 and the counts shared by two app instances on one database."""
 
 from __future__ import annotations
@@ -84,10 +85,16 @@ def test_failures_are_shared_across_app_instances_and_audited(throttled):
         fail(one, "analyst", MAX - 1)
         fail(two, "analyst", 1)
         assert attempt(one, "analyst", PASSWORDS["analyst"]).status_code == 429
-        events = one.get("/api/audit", headers=bearer("regulator")).json()
-    actions = [(e["actor"], e["action"], e["object_id"], e["after"]) for e in events]
-    assert actions.count(("analyst", "session.login_failed", "analyst", "testclient")) == MAX
-    assert ("analyst", "session.login_throttled", "analyst", "testclient") in actions
+    with TestClient(create_app(throttled)) as three:  # the first two wrote their summaries when they stopped
+        events = three.get("/api/audit?actor=anonymous", headers=bearer("regulator")).json()
+    failed = [e for e in events if e["action"] == "session.login_failed"]
+    assert all(e["object_id"] == "testclient" and e["after"] is None for e in failed)
+    assert {e["detail"].get("claimed") for e in failed if not e["detail"].get("aggregated")} == {"analyst"}
+    attempts = sum(e["detail"]["count"] if e["detail"].get("aggregated") else 1 for e in failed)
+    assert attempts == MAX and len(failed) == 3  # one row per instance, one summary of the repeat
+    summary = next(e for e in failed if e["detail"].get("aggregated"))
+    assert summary["detail"]["subjects"] == ["analyst"] and summary["detail"]["statuses"] == {"401": 1}
+    assert any(e["action"] == "session.login_throttled" and e["detail"]["claimed"] == "analyst" for e in events)
     with connect(throttled) as conn:
         dump = str(conn.execute(text("SELECT * FROM audit_events")).all())
         dump += str(conn.execute(text("SELECT * FROM login_failures")).all())

@@ -113,7 +113,9 @@ def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
         assert m["scale"]["metres_per_pixel"] == pytest.approx(0.15)
         assert abs(sum(s["share"] for s in m["level_shares"]) - 1) < 1e-6
         assert m["landing_zones"], "zones expected on the free-ground table"
-    assert rep["audit"] is not None and any(e["action"] == "flight.create" for e in rep["audit"])
+    assert rep["audit"] is None  # an analyst: the policy gives the audit trail to admin and regulator only
+    audited = client.get(f"/api/flights/{fid}/report.json", params=params, headers=bearer("regulator")).json()
+    assert any(e["action"] == "flight.create" for e in audited["audit"])
     assert rep["reviews"] == [] and rep["corrections"] == []
 
     pdf = client.get(f"/api/flights/{fid}/report.pdf", params=params)
