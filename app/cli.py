@@ -443,8 +443,8 @@ def cmd_export_labels(args) -> int:
 def cmd_retrain(args) -> int:
     from app.services import model_versions
     from app.services.predictions import ModelHandle
+    from app.services.retraining import RetrainOptions, format_comparison, retrain
     from app.storage import Storage
-    from app.training.retrain import RetrainOptions, format_comparison, retrain
 
     with _db_session(args) as (session, settings):
         model_versions.sync(session, ModelHandle.load(settings))

@@ -11,7 +11,6 @@ import jinja2
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
 from sqlalchemy.exc import DataError
@@ -20,6 +19,7 @@ import app
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.deps import AppState
+from app.error_pages import error_response
 from app.routes import (
     audit,
     auth,
@@ -36,7 +36,7 @@ from app.routes import (
     video,
 )
 from app.security import SecurityMiddleware, warm_routes
-from app.services import accounts
+from app.services import accounts, stored_files
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
 from app.services.denials import DenialLog
@@ -47,24 +47,6 @@ from app.tasks import make_queue, temp_grace_s
 
 ROOT = Path(__file__).resolve().parent.parent
 log = logging.getLogger(__name__)
-
-
-def _wants_html(request: Request) -> bool:
-    return not request.url.path.startswith("/api") and "text/html" in request.headers.get("accept", "")
-
-
-def _error(request: Request, status: int, detail: str, **extra) -> JSONResponse | HTMLResponse:
-    if _wants_html(request):
-        return request.app.state.templates.TemplateResponse(
-            request, "error.html", {"status": status, "detail": detail}, status_code=status)
-    return JSONResponse({"detail": detail, **extra}, status_code=status)
-
-
-def render_error_page(scope, status: int, detail: str) -> bytes:
-    """The HTML error page for a refusal made outside FastAPI (``app.security``)."""
-    request = Request(scope)
-    return request.app.state.templates.TemplateResponse(
-        request, "error.html", {"status": status, "detail": detail}, status_code=status).body
 
 
 def _first_admin(session_factory, settings: Settings) -> None:
@@ -94,25 +76,25 @@ def _validation_message(errors: list[dict]) -> str:
 def _install_error_handlers(api: FastAPI) -> None:
     @api.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
-        return _error(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
+        return error_response(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
 
     @api.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):
         errors = jsonable_encoder(exc.errors(), custom_encoder={bytes: lambda b: b[:80].decode("latin-1")})
         for e in errors:
             e.pop("input", None)  # never echo (possibly huge or binary) input back
-        return _error(request, 422, _validation_message(errors), errors=errors)
+        return error_response(request, 422, _validation_message(errors), errors=errors)
 
     @api.exception_handler(OverflowError)  # e.g. an id beyond SQLite's 64-bit INTEGER
     @api.exception_handler(DataError)  # PostgreSQL: an id beyond its 32-bit INTEGER, a NUL character in text
     async def out_of_range(request: Request, exc: Exception):
-        return _error(request, 422, "a value in the request does not fit the database (a number out of range "
+        return error_response(request, 422, "a value in the request does not fit the database (a number out of range "
                                     "or a NUL character)")
 
     @api.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception):
         log.exception("unhandled error on %s", request.url.path)
-        return _error(request, 500, "internal server error")
+        return error_response(request, 500, "internal server error")
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -127,6 +109,8 @@ def create_app(settings: Settings) -> FastAPI:
         _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
         storage.sweep_temp(temp_grace_s(settings))  # a crash mid-write leaves a hidden temp file, no row
+        with session_factory() as session:  # a crash between a file's write and its row's commit: a file, no row
+            stored_files.sweep_orphans(session, storage)
         model = ModelHandle.load(settings)
         with session_factory() as session:
             model_version_service.sync(session, model, settings.threads)

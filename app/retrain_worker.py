@@ -33,7 +33,7 @@ class RetrainWorker:
 
     def _run(self, *, actor, epochs, max_minutes, flight_id, data_root, out) -> None:
         from app.services.errors import ServiceError
-        from app.training.retrain import RetrainOptions, retrain
+        from app.services.retraining import RetrainOptions, retrain
 
         try:
             with self.session_factory() as session:

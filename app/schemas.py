@@ -50,6 +50,7 @@ class JobPublic(_Out):
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
+    queue_position: int | None = Field(default=None, description="queued: how many jobs its lane runs first")
 
 
 class PredictionPublic(_Out):
@@ -77,6 +78,7 @@ class RiskSummary(BaseModel):
     max_level: int | None
     person_share: float
     rule: str = "argmax"  # the decision rule the level shares are under (its label)
+    buffers: dict | None = None  # the safety buffers they are under (app.risk.buffers: radii, summary)
 
 
 class MediaPublic(_Out):

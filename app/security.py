@@ -33,6 +33,7 @@ from fastapi.routing import iter_route_contexts
 from starlette.routing import Match
 
 from app import policy, request_body
+from app.error_pages import render_error_page, wants_html
 from app.services import accounts
 
 SESSION_COOKIE = "groundrisk_session"
@@ -133,7 +134,7 @@ async def _audit_denial(state, scope, caller: Caller | None, template: str, stat
 
 
 def _wants_html(scope) -> bool:
-    return not scope["path"].startswith("/api") and "text/html" in (_header(scope, b"accept") or "")
+    return wants_html(scope["path"], _header(scope, b"accept") or "")
 
 
 async def _read_body(receive) -> bytes:
@@ -261,8 +262,6 @@ class SecurityMiddleware:
 
     async def _deny(self, scope, send, status: int, detail: str, extra: dict | None = None):
         if _wants_html(scope):
-            from app.main import render_error_page
-
             body, ctype = render_error_page(scope, status, detail), b"text/html; charset=utf-8"
         else:
             body, ctype = json.dumps({"detail": detail}).encode(), b"application/json"

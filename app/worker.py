@@ -1,5 +1,6 @@
-"""Background jobs: :func:`run_job` (claim the oldest queued job, run it, record a failure) and the embedded
-:class:`Worker`, one thread in the server that runs it, woken on new jobs, polling as a fallback.
+"""Background jobs: :func:`run_job` (claim the next queued job, run it, record a failure) and the embedded
+:class:`Worker`: two threads in the server (an image lane and a lane for any job, so an image never waits
+behind a video), woken on new jobs, polling as a fallback.
 
 Inference runs here, never on a request. onnxruntime and the numpy/OpenCV post-processing release
 the GIL for their heavy parts, so a thread keeps the event loop responsive (tests/web measure it).
@@ -23,35 +24,46 @@ from app.storage import Storage
 log = logging.getLogger(__name__)
 
 
+LANES: tuple[tuple[str, tuple[str, ...] | None], ...] = (("images", jobs.IMAGE_KINDS), ("any", None))
+"""The embedded worker's threads: one for image jobs only, one for any job (videos, and images when free)."""
+
+
 class Worker:
+    """The embedded worker: one thread per lane of :data:`LANES`, each taking jobs in ``jobs.queue_order``."""
+
     def __init__(self, session_factory: sessionmaker[Session], storage: Storage, model: ModelHandle,
-                 poll_s: float = 2.0):
+                 poll_s: float = 2.0, lanes=LANES):
         self.session_factory, self.storage, self.model, self.poll_s = session_factory, storage, model, poll_s
-        self._wake, self._stop = threading.Event(), threading.Event()
-        self._thread = threading.Thread(target=self._loop, name="groundrisk-worker", daemon=True)
+        self._stop = threading.Event()
+        self._wakes = [threading.Event() for _ in lanes]
+        self._threads = [threading.Thread(target=self._loop, args=(kinds, wake), name=f"groundrisk-worker-{name}",
+                                          daemon=True) for (name, kinds), wake in zip(lanes, self._wakes, strict=True)]
 
     def start(self) -> None:
         recover(self.session_factory)
-        self._thread.start()
+        for thread in self._threads:
+            thread.start()
 
     def wake(self, *job_ids: int) -> None:
-        """Tell the worker that jobs ``job_ids`` are queued (it runs the oldest queued job first anyway)."""
-        self._wake.set()
+        """Tell the lanes that jobs ``job_ids`` are queued (each takes the next job of its kinds anyway)."""
+        for wake in self._wakes:
+            wake.set()
 
     def stop(self, timeout: float = 30.0) -> None:
         self._stop.set()
-        self._wake.set()
-        self._thread.join(timeout)
+        self.wake()
+        for thread in self._threads:
+            thread.join(timeout)
 
-    def _loop(self) -> None:
+    def _loop(self, kinds: tuple[str, ...] | None, wake: threading.Event) -> None:
         while not self._stop.is_set():
-            if not self.run_one():
-                self._wake.wait(self.poll_s)
-                self._wake.clear()
+            if not self.run_one(kinds):
+                wake.wait(self.poll_s)
+                wake.clear()
 
-    def run_one(self) -> bool:
-        """Run the oldest queued job, if any; returns whether there was one."""
-        return run_job(self.session_factory, self.storage, self.model, self._stop.is_set) is not None
+    def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
+        """Run the next queued job (of ``kinds``), if any; returns whether there was one."""
+        return run_job(self.session_factory, self.storage, self.model, self._stop.is_set, kinds) is not None
 
 
 def recover(session_factory: sessionmaker[Session], stale_before: datetime | None = None) -> None:
@@ -66,12 +78,12 @@ def recover(session_factory: sessionmaker[Session], stale_before: datetime | Non
 
 
 def run_job(session_factory: sessionmaker[Session], storage: Storage, model: ModelHandle,
-            stopping: Callable[[], bool] | None = None) -> int | None:
-    """Claim the oldest queued job (``jobs.claim_next``: concurrent workers never get the same one) and run it;
-    a failure is recorded on the job. ``stopping`` tells a video job that the process is shutting down (it
-    goes back to the queue before its next frame). Returns the job's id, or None when nothing was queued."""
+            stopping: Callable[[], bool] | None = None, kinds: tuple[str, ...] | None = None) -> int | None:
+    """Claim the next queued job of ``kinds`` (``jobs.claim_next``: concurrent workers never get the same one) and
+    run it; a failure is recorded on the job. ``stopping`` tells a video job that the process is shutting down
+    (it goes back to the queue before its next frame). Returns the job's id, or None when nothing was queued."""
     with session_factory() as session:
-        job = jobs.claim_next(session)
+        job = jobs.claim_next(session, kinds)
         if job is None:
             return None
         try:

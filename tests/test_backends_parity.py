@@ -34,7 +34,7 @@ def _scene(w: int = 384, h: int = 256) -> np.ndarray:
 
 
 def _export(tmp_path_factory, randomise_bn: bool):
-    from app.training.architectures import build_model
+    from app.ml.architectures import build_model
     from app.training.export import build_card, export_onnx
 
     torch.manual_seed(0)

@@ -220,3 +220,23 @@ def test_shares_sum_to_one_random():
     levels = default_table().levels
     for lv in range(NUM_LEVELS):
         assert ls[lv] == pytest.approx(sum(s for s, L in zip(cs, levels) if L == lv))
+
+
+def test_buffer_levels_grows_each_level_by_its_own_radius_and_higher_wins():
+    from app.risk.buffers import DEFAULT, NONE
+    from app.risk.maps import buffer_levels
+
+    risk = np.zeros((61, 61), np.uint8)
+    risk[30, 30] = 5  # a person
+    risk[30, 40] = 4  # a car 10 px away
+    risk[0, :] = IGNORE_INDEX
+    out = buffer_levels(risk, {5: 6, 4: 3})
+    yy, xx = np.mgrid[0:61, 0:61]
+    person_disc = (yy - 30) ** 2 + (xx - 30) ** 2 <= 36
+    assert (out[person_disc] == 5).all() and (out[~person_disc] != 5).all()
+    car_disc = ((yy - 30) ** 2 + (xx - 40) ** 2 <= 9) & ~person_disc
+    assert (out[car_disc] == 4).all() and int((out == 4).sum()) == int(car_disc.sum())
+    assert (out[0] == IGNORE_INDEX).all() and (out >= risk).all()
+    assert np.array_equal(buffer_levels(risk, {}), risk)
+    assert DEFAULT.radii_px(0.05) == {5: 40.0, 4: 20.0} and DEFAULT.radii_px(None) == {5: 16.0, 4: 8.0}
+    assert NONE.radii_px(0.05) == {} and NONE.describe(None) == "no safety buffers"

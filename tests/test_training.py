@@ -62,7 +62,7 @@ def test_export_parity_and_card(tmp_path):
 
 def test_factorized_head_equals_standard_head():
     """The export's reordered decode head computes the same logits as SegFormer's (BatchNorm folded in)."""
-    from app.training.architectures import Lite0SegFormer
+    from app.ml.architectures import Lite0SegFormer
 
     torch.manual_seed(0)
     model = Lite0SegFormer(24, pretrained=False).eval()
@@ -83,7 +83,7 @@ def test_export_traces_the_factorized_head(tmp_path):
     """The exported graph has no 4D->D fusion convolution, yet keeps every trained parameter by name."""
     import onnx
 
-    from app.training.architectures import Lite0SegFormer
+    from app.ml.architectures import Lite0SegFormer
     from app.training.export import export_onnx
 
     model = Lite0SegFormer(24, pretrained=False).eval()

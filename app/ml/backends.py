@@ -67,7 +67,7 @@ class TorchBackend:
                  bf16: bool = False):
         import torch
 
-        from app.training.architectures import build_model
+        from app.ml.architectures import build_model
 
         if threads:
             torch.set_num_threads(threads)

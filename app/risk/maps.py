@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import cv2
 import numpy as np
 
@@ -15,26 +17,32 @@ def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
 
 
 def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarray:
-    """Grow every level >= ``min_level`` by a disc of ``radius_px`` pixels (the paper's safety margin).
-
-    Where grown areas overlap, the higher level wins; a pixel never ends below its own level.
-    Levels are processed from the top down, so each dilation sees the original areas of its level.
-    """
+    """Grow every level >= ``min_level`` by a disc of ``radius_px`` pixels (the paper's safety margin)."""
     if not 0 <= min_level < NUM_LEVELS:
         raise ValueError(f"min_level must be in 0..{NUM_LEVELS - 1}")
-    if radius_px <= 0:
-        return risk.copy()
-    yy, xx = np.ogrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
-    disc = (xx * xx + yy * yy <= radius_px * radius_px).astype(np.uint8)  # exact Euclidean disc
+    return buffer_levels(risk, {level: radius_px for level in range(min_level, NUM_LEVELS)})
+
+
+def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
+    """Grow each level ``L`` of ``radii`` by a disc of ``radii[L]`` pixels (rounded; 0 or less: not grown).
+
+    Where grown areas overlap, the higher level wins; a pixel never ends below its own level and unlabelled
+    pixels stay unlabelled. Levels are processed from the top down, so each dilation sees the original areas
+    of its level.
+    """
     valid = risk != IGNORE_INDEX
     out = risk.copy()
-    for level in range(NUM_LEVELS - 1, min_level - 1, -1):
+    for level in sorted(radii, reverse=True):
+        radius = int(round(radii[level]))
+        if radius <= 0:
+            continue
         mask = (risk == level).astype(np.uint8)
         if not mask.any():
             continue
+        yy, xx = np.ogrid[-radius : radius + 1, -radius : radius + 1]
+        disc = (xx * xx + yy * yy <= radius * radius).astype(np.uint8)  # exact Euclidean disc
         grown = cv2.dilate(mask, disc).astype(bool)
-        raise_to = grown & valid & ((out < level) | ~valid)
-        out[raise_to] = level
+        out[grown & valid & (out < level)] = level
     return out
 
 

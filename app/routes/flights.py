@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import JSONResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
+from app.routes.common import parse_options
 from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
 from app.services import flights, media, risk_tables, uploads
 from app.services.errors import Invalid
@@ -56,8 +57,6 @@ def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDe
     """Upload images and videos (multipart field ``files``); one item per file: a media, or {filename, error}.
 
     Files are read one at a time; one over the upload limit is refused by name and the others still go in."""
-    from app.routes.video import parse_options
-
     flight = flights.get(session, flight_id)
     files = form.files_named("files")
     if not files:

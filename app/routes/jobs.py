@@ -13,7 +13,8 @@ router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 
 @router.get("/{job_id}", response_model=JobPublic)
 def get_job(job_id: int, session: SessionDep) -> JobPublic:
-    return JobPublic.model_validate(jobs.get(session, job_id))
+    """The job; a queued one says how many jobs its lane runs first (``queue_position``)."""
+    return jobs.public(session, jobs.get(session, job_id))
 
 
 @router.post("/{job_id}/retry", response_model=JobPublic)

@@ -12,12 +12,12 @@ from starlette.background import BackgroundTask
 
 from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
 from app.request_body import MASK_BYTES
+from app.routes.common import IMMUTABLE
 from app.schemas import LabelPublic, ReviewCreate
 from app.services import exports, labels, media, superpixels
 from app.services.errors import Invalid
 
 router = APIRouter(tags=["labels"])
-IMMUTABLE = "public, max-age=31536000, immutable"
 
 
 @router.post("/api/media/{media_id}/labels", response_model=LabelPublic, status_code=201,

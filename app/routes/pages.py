@@ -6,6 +6,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
 
+from app import policy
 from app.deps import SessionDep
 from app.risk.taxonomy import CLASSES, LEVELS
 from app.services import flights, media, risk_tables
@@ -19,12 +20,16 @@ TAXONOMY = {
 
 
 def base_context(request: Request) -> dict:
-    """What every template (error pages included) sees: model status, the taxonomy, the caller + CSRF token."""
+    """What every template (error pages included) sees: model status, the taxonomy, the caller + CSRF token, and
+    ``can(METHOD, path template)``: whether the caller's role may call a route (``app.policy``), so a page shows
+    only the controls its reader can use."""
     model = request.app.state.groundrisk.model
     who = request.state  # set by app.security for a logged-in caller
+    role = getattr(who, "role", None)
     return {"model_status": model.status, "model_ok": model.segmenter is not None, "classes": CLASSES,
             "levels": LEVELS, "taxonomy": TAXONOMY, "username": getattr(who, "username", None),
-            "role": getattr(who, "role", None), "csrf_token": getattr(who, "csrf_token", None)}
+            "role": role, "csrf_token": getattr(who, "csrf_token", None),
+            "can": lambda method, path: role in (policy.allowed_roles(method, path) or ())}
 
 
 def _page(request: Request, name: str, **context) -> HTMLResponse:

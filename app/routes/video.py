@@ -4,18 +4,16 @@ layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); a f
 
 from __future__ import annotations
 
-import json
 from typing import Literal
 
 from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import FileResponse
-from pydantic import ValidationError
 
 from app.deps import CurrentUser, SessionDep, StateDep
-from app.routes.media import IMMUTABLE, Size, _png
+from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import FramePublic, JobPublic, MediaPublic, VideoOptions, VideoRunPublic
-from app.services import frames, layers, media, risk_tables, video
-from app.services.errors import Conflict, Invalid
+from app.services import frames, layers, media, previews, risk_tables, video
+from app.services.errors import Conflict
 
 router = APIRouter(tags=["video"])
 FrameLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
@@ -24,16 +22,6 @@ FrameLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
 def actor(request: Request) -> str | None:
     """The logged-in user's name for the audit trail (set by the security middleware, issue 5)."""
     return getattr(request.state, "username", None)
-
-
-def parse_options(raw: str | None) -> VideoOptions | None:
-    """The upload form's ``video`` field: JSON sampling options (422 naming the problem when invalid)."""
-    if raw is None or not raw.strip():
-        return None
-    try:
-        return VideoOptions.model_validate(json.loads(raw))
-    except (ValueError, ValidationError) as exc:
-        raise Invalid(f"video options: {exc}") from None
 
 
 @router.post("/api/media/{media_id}/process", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
@@ -142,11 +130,11 @@ def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: Ses
         if frame.remembered_sha256 is None:
             raise Conflict(f"frame {frame_id} has no remembered risk (its run had no memory)")
         png = video.remembered_png(state.storage, frame.remembered_sha256, frame.width, frame.height,
-                                   layers.snap_size(frame, size))
+                                   previews.snap_size(frame, size))
         return Response(png, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
     levels = risk_tables.resolve(session, table).levels
     key = video.frame_key(frame, levels, layer, size)
-    return _png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
+    return layer_png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
 
 
 @router.get("/api/frames/{frame_id}/data/{kind}.png", response_class=Response,
@@ -157,5 +145,5 @@ def frame_data(frame_id: int, kind: layers.DataKind, request: Request, session: 
     ``table``; frames are shown under argmax)."""
     levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
     key = video.frame_key(video.get_frame(session, frame_id), levels, f"{kind}-data", size)
-    return _png(request, key, state, immutable=True)
+    return layer_png(request, key, state, immutable=True)
 

@@ -24,23 +24,12 @@ from pathlib import Path, PurePosixPath
 from sqlalchemy.engine import make_url
 
 from app.ml.model_card import card_path_for
+from app.services.stored_files import referenced
 
 DB_MEMBER = "groundrisk.sqlite3"
 FILES_MEMBER = "files"
 MODELS_MEMBER = "models"
 MANIFEST = "manifest.json"
-FILE_REFERENCES = (
-    ("media", "sha256", ("image", "video")),
-    ("prediction", "mask_sha256", ("mask",)),
-    ("prediction", "confidence_sha256", ("confidence",)),
-    ("prediction", "probs_sha256", ("probs",)),
-    ("frame", "image_sha256", ("image",)),
-    ("frame", "mask_sha256", ("mask",)),
-    ("frame", "confidence_sha256", ("confidence",)),
-    ("frame", "remembered_sha256", ("mask",)),
-    ("label", "mask_sha256", ("mask",)),
-)
-"""(table, column, storage kinds): every stored file a row names, by its sha256 (``app.storage`` layout)."""
 
 
 class BackupError(Exception):
@@ -167,10 +156,9 @@ def missing_files(db: Path, files_dir: Path) -> list[str]:
     """Every file the database names that is not there (``table.column = sha`` or a model path); [] when whole."""
     missing = []
     with closing(sqlite3.connect(db)) as conn:
-        for table, column, kinds in FILE_REFERENCES:
-            for (sha,) in _rows(conn, f"SELECT DISTINCT {column} FROM {table} WHERE {column} IS NOT NULL"):
-                if not any(next((files_dir / kind / sha[:2]).glob(f"{sha}.*"), None) for kind in kinds):
-                    missing.append(f"{table}.{column} = {sha}")
+        for table, column, kinds, sha in referenced(lambda sql: _rows(conn, sql)):
+            if not any(next((files_dir / kind / sha[:2]).glob(f"{sha}.*"), None) for kind in kinds):
+                missing.append(f"{table}.{column} = {sha}")
         for (path,) in _rows(conn, "SELECT path FROM model_version"):
             if not Path(path).is_file():
                 missing.append(f"model_version.path = {path}")

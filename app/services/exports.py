@@ -27,7 +27,7 @@ from app.services import labels as label_service
 from app.services import risk_tables
 from app.services.errors import NotFound
 from app.services.media import FRAME_KIND
-from app.services.uploads import EXTENSIONS
+from app.services.previews import EXTENSIONS
 from app.storage import Storage
 
 ZIP_TIME = (1980, 1, 1, 0, 0, 0)

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta
 
-from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy import ColumnElement, case, func, select, update
 from sqlalchemy.orm import Session
 
 from app import models
 from app.models import utcnow
+from app.schemas import JobPublic
 from app.services import audit
 from app.services.errors import Conflict, NotFound
 
@@ -61,27 +62,70 @@ def queued_ids(session: Session) -> list[int]:
     return list(session.scalars(select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id)))
 
 
-def claim_next(session: Session) -> models.Job | None:
-    """Mark the oldest queued job running and return it; concurrent workers never get the same job.
+IMAGE_KINDS = ("predict",)
+"""The kinds of the image lane: an embedded worker keeps one thread for them, so a video never holds up images."""
 
-    The claim is one ``UPDATE ... RETURNING``: SQLite runs it under its write lock, PostgreSQL picks the row
-    with ``FOR UPDATE SKIP LOCKED`` so workers pass over each other's rows instead of waiting or doubling up.
+
+def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: int | None = None) -> list[int]:
+    """Queued job ids (of ``kinds``; None: all) in the order workers take them: round robin over flights (the
+    n-th queued job of every flight before the (n+1)-th of any), oldest first within a round. So one flight's
+    300 images do not hold up another flight's one."""
+    rank = func.row_number().over(partition_by=models.Media.flight_id, order_by=models.Job.id).label("rank")
+    ranked = select(models.Job.id, rank).join(models.Media, models.Media.id == models.Job.media_id) \
+        .where(models.Job.status == "queued")
+    if kinds is not None:
+        ranked = ranked.where(models.Job.kind.in_(kinds))
+    sub = ranked.subquery()
+    return list(session.scalars(select(sub.c.id).order_by(sub.c.rank, sub.c.id).limit(limit)))
+
+
+def queue_positions(session: Session) -> dict[int, int]:
+    """For every queued job, how many queued jobs its lane takes before it (images: the image lane)."""
+    images = {job_id: i for i, job_id in enumerate(queue_order(session, IMAGE_KINDS))}
+    anything = {job_id: i for i, job_id in enumerate(queue_order(session))}
+    return {job_id: images.get(job_id, pos) for job_id, pos in anything.items()}
+
+
+def public(session: Session, job: models.Job) -> JobPublic:
+    """The job as the API shows it; a queued one with its place in its lane."""
+    out = JobPublic.model_validate(job)
+    if job.status == "queued":
+        out.queue_position = queue_positions(session).get(job.id)
+    return out
+
+
+def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models.Job | None:
+    """Mark the next queued job (of ``kinds``, in :func:`queue_order`) running and return it; concurrent
+    workers never get the same job.
+
+    The claim is one ``UPDATE ... RETURNING`` over the first few candidates in queue order: SQLite runs it under
+    its write lock, PostgreSQL picks the row with ``FOR UPDATE SKIP LOCKED`` (not allowed beside the window
+    function, hence the two steps) so workers pass over each other's rows instead of waiting or doubling up.
     """
-    oldest = (select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id).limit(1)
-              .with_for_update(skip_locked=True).scalar_subquery())
-    now = utcnow()
-    job_id = session.scalar(
-        update(models.Job).where(models.Job.id == oldest, models.Job.status == "queued")
-        .values(status="running", progress=0.0, stage="starting", error=None, attempts=models.Job.attempts + 1,
-                started_at=now, heartbeat_at=now, finished_at=None)
-        .returning(models.Job.id).execution_options(synchronize_session=False))
-    if job_id is None:
-        session.commit()
-        return None
-    job = session.get(models.Job, job_id, populate_existing=True)
-    job.prediction.status = "running"
-    session.commit()
-    return job
+    for _ in range(3):
+        candidates = queue_order(session, kinds, limit=CLAIM_CANDIDATES)
+        if not candidates:
+            session.commit()
+            return None
+        in_order = case({job_id: i for i, job_id in enumerate(candidates)}, value=models.Job.id)
+        pick = (select(models.Job.id).where(models.Job.id.in_(candidates), models.Job.status == "queued")
+                .order_by(in_order).limit(1).with_for_update(skip_locked=True).scalar_subquery())
+        now = utcnow()
+        job_id = session.scalar(
+            update(models.Job).where(models.Job.id == pick, models.Job.status == "queued")
+            .values(status="running", progress=0.0, stage="starting", error=None, attempts=models.Job.attempts + 1,
+                    started_at=now, heartbeat_at=now, finished_at=None)
+            .returning(models.Job.id).execution_options(synchronize_session=False))
+        if job_id is not None:
+            job = session.get(models.Job, job_id, populate_existing=True)
+            job.prediction.status = "running"
+            session.commit()
+            return job
+        session.commit()  # every candidate was taken meanwhile: look again
+    return None
+
+
+CLAIM_CANDIDATES = 8
 
 
 def progress(session: Session, job: models.Job, fraction: float, stage: str) -> None:

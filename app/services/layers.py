@@ -12,7 +12,6 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -21,35 +20,20 @@ import numpy as np
 from app import models
 from app.imaging import decode_image
 from app.risk import render
+from app.risk.buffers import NONE as NO_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
-from app.risk.maps import level_shares, risk_map
+from app.risk.maps import buffer_levels, level_shares, risk_map
 from app.risk.tables import RiskTable
 from app.services.errors import Conflict
-from app.services.uploads import BROWSER_MIMES, EXTENSIONS, PREVIEW_SIZES
+from app.services.ground import buffer_radii
+from app.services.previews import EXTENSIONS, snap_size
 from app.storage import Storage
 
 Layer = Literal["class", "risk", "confidence", "overlay"]
 DataKind = Literal["classes", "confidence", "risk"]
 RULED = ("risk", "overlay", "risk-data")  # the layers a decision rule changes
 OVERLAY_ALPHA = 0.5
-
-
-def snap_size(media: models.Media, size: int | None) -> int | None:
-    """The pyramid level serving a request for ``size`` px (longest side); None = full resolution."""
-    if size is None:
-        return None
-    level = next((s for s in PREVIEW_SIZES if s >= size), None)
-    return None if level is None or level >= max(media.width, media.height) else level
-
-
-def image_file(storage: Storage, media: models.Media, size: int | None) -> tuple[Path, str]:
-    """(path, MIME) of the stored image level closest above ``size``; the original at full size."""
-    level = snap_size(media, size)
-    if level is not None:
-        return storage.path("preview", f"{media.sha256}_{level}"), "image/jpeg"
-    if media.mime in BROWSER_MIMES:
-        return storage.path("image", media.sha256, EXTENSIONS[media.mime]), media.mime
-    return storage.path("preview", f"{media.sha256}_{max(media.width, media.height)}"), "image/jpeg"
 
 
 @dataclass(frozen=True)
@@ -68,15 +52,17 @@ class LayerKey:
     size: int | None
     probs_sha: str | None = None
     rule: DecisionRule = ARGMAX  # the rule the risk layers are drawn with (argmax without stored probabilities)
+    buffers: tuple[tuple[int, float], ...] = ()  # safety buffers: (level, radius in full-resolution px)
 
 
 def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
-              size: int | None, rule: DecisionRule = ARGMAX) -> LayerKey:
+              size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS) -> LayerKey:
     if pred is None or pred.status != "done":
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
+    radii = buffer_radii(media, buffers) if layer in RULED else ()
     return LayerKey(pred.mask_sha256, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
-                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used)
+                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used, radii)
 
 
 def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
@@ -88,14 +74,19 @@ def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionR
 
 
 def levels_under_rule(storage: Storage, ids: np.ndarray, levels: tuple[int, ...], probs_sha: str | None,
-                      rule: DecisionRule) -> np.ndarray:
+                      rule: DecisionRule, buffers: tuple[tuple[int, float], ...] = (),
+                      full_width: int | None = None) -> np.ndarray:
     """Risk levels of class map ``ids`` (any size of the media) under ``levels`` and ``rule`` (with the stored
-    probabilities ``probs_sha``; argmax when None)."""
+    probabilities ``probs_sha``; argmax when None), then grown by the safety ``buffers`` ((level, radius in
+    pixels of the media at ``full_width``), scaled to this map's width)."""
     table = RiskTable("", 1, levels)
-    argmax = risk_map(ids, table)
-    if rule.is_argmax or probs_sha is None:
-        return argmax
-    return apply_rule(argmax, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
+    out = risk_map(ids, table)
+    if not (rule.is_argmax or probs_sha is None):
+        out = apply_rule(out, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
+    if buffers:
+        f = ids.shape[1] / full_width if full_width else 1.0
+        out = buffer_levels(out, {level: radius * f for level, radius in buffers})
+    return out
 
 
 PROBS_MAX_SIDE = 512
@@ -147,12 +138,12 @@ SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this s
 
 
 def rule_level_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
-                      rule: DecisionRule) -> tuple[list[float], DecisionRule]:
-    """Level shares of the risk map under ``levels`` and ``rule`` (argmax without stored probabilities), counted
-    on the map at :data:`SHARES_SIZE`; returns (shares, the rule used)."""
-    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule)
+                      rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS) -> tuple[list[float], DecisionRule]:
+    """Level shares of the risk map under ``levels``, ``rule`` (argmax without stored probabilities) and safety
+    ``buffers``, counted on the map at :data:`SHARES_SIZE`; returns (shares, the rule used)."""
+    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers)
     level_map = levels_under_rule(storage, _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST), key.levels,
-                                  key.probs_sha, key.rule)
+                                  key.probs_sha, key.rule, key.buffers, key.width)
     return level_shares(level_map), key.rule
 
 
@@ -167,7 +158,7 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
         return render.encode_png(ids)
     if key.layer == "class":
         return render.encode_png(render.colorize_classes(ids))
-    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule)
+    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width)
     if key.layer == "risk-data":
         return render.encode_png(levels)
     risk = render.colorize_levels(levels)

@@ -11,11 +11,14 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from app import models
+from app.risk.buffers import NONE as NO_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule
 from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
-from app.services import layers
+from app.services import jobs, layers
 from app.services.errors import NotFound
+from app.services.ground import media_scale
 from app.storage import Storage
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
@@ -63,13 +66,16 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
 
 
 def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, table: models.RiskTable,
-                     rule: DecisionRule) -> MediaPublic:
-    """``out`` with ``risk_rule``: the level shares of the map the viewer shows (table and decision rule)."""
+                     rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS) -> MediaPublic:
+    """``out`` with ``risk_rule``: the level shares of the map the viewer shows (table, decision rule, safety
+    buffers)."""
     pred = latest_prediction(media)
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
-    shares, used = layers.rule_level_shares(storage, media, pred, list(table.levels), rule)
+    shares, used = layers.rule_level_shares(storage, media, pred, list(table.levels), rule, buffers)
     out.risk_rule = _summary(table, shares, out.risk.person_share, used.label())
+    scale = media_scale(media)
+    out.risk_rule.buffers = buffers.to_dict(scale.metres_per_pixel if scale else None)
     return out
 
 
@@ -113,6 +119,11 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
     )
     items = [public(m, table) for m in rows]
     _add_label_states(session, flight, items)
+    if any(m.prediction and m.prediction.job and m.prediction.job.status == "queued" for m in items):
+        positions = jobs.queue_positions(session)
+        for m in items:
+            if m.prediction and m.prediction.job and m.prediction.job.status == "queued":
+                m.prediction.job.queue_position = positions.get(m.prediction.job.id)
     if label_status:
         items = [m for m in items if (m.label_status or "none") == label_status]
     if status:

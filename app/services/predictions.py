@@ -19,9 +19,9 @@ from app.prediction import plan_for
 from app.risk.maps import class_shares
 from app.risk.render import encode_png, quantize_confidence
 from app.services import jobs
+from app.services.ground import media_scale
 from app.services.layers import encode_probs
-from app.services.uploads import EXTENSIONS
-from app.services.zones import media_scale
+from app.services.previews import EXTENSIONS
 from app.storage import Storage
 
 

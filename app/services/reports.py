@@ -23,10 +23,12 @@ import app
 from app import models
 from app.ml.model_card import ModelCard
 from app.risk import render
+from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
-from app.services import layers, risk_tables, zones
+from app.services import ground, layers, risk_tables, zones
 from app.services.errors import Invalid
 from app.services.media import FRAME_KIND, risk_summary
 from app.storage import Storage
@@ -132,10 +134,11 @@ def table_section(row: models.RiskTable) -> dict:
 
 
 def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
-                 zone_list: list[dict], rule: DecisionRule) -> str | None:
+                 zone_list: list[dict], rule: DecisionRule, buffers: SafetyBuffers) -> str | None:
     """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
     try:
-        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)), rule)
+        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)), rule,
+                               buffers)
         rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
                                         cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     except (OSError, ValueError, KeyError, cv2.error):
@@ -200,7 +203,8 @@ def _scale_text(scale: dict | None) -> str:
 def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[int] | None = None,
            table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
            radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
-           now: datetime | None = None, rule: DecisionRule | None = None, with_audit: bool = True) -> dict:
+           now: datetime | None = None, rule: DecisionRule | None = None, with_audit: bool = True,
+           buffers: SafetyBuffers = DEFAULT_BUFFERS) -> dict:
     """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default) and
     decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones; the audit
     trail only ``with_audit`` (readers the policy lets see it), else ``audit`` is None."""
@@ -217,7 +221,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     items, used_models, pred_ids, job_ids = [], {}, [], []
     for m in chosen:
         pred = m.predictions[-1] if m.predictions else None
-        scale = zones.media_scale(m, flight)
+        scale = ground.media_scale(m, flight)
         item = {"id": m.id, "kind": m.kind, "filename": m.filename, "mime": m.mime, "width": m.width,
                 "height": m.height, "size_bytes": m.size_bytes, "sha256": m.sha256, "taken_at": m.taken_at,
                 "uploaded_at": _iso(m.created_at),
@@ -244,11 +248,12 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["max_level"], item["person_share"] = summ.max_level, summ.person_share
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
-                z = zones.media_zones(storage, m, table, params, scale, rule)
+                z = zones.media_zones(storage, m, table, params, scale, rule, buffers)
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
-            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule)
+            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers)
+            item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
     ids = [m.id for m in chosen]
     used = list(used_models.values())
@@ -277,6 +282,8 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
         "risk_table": table_section(table),
         "decision_rule": rule.to_dict(),
+        "safety_buffers": {"name": buffers.name, "metres": {str(k): v for k, v in buffers.metres.items()},
+                           "fallback_px": {str(k): v for k, v in buffers.fallback_px.items()}},
         "models_used": used,
         "model_card": model_section(model_card, used),
         "zone_settings": {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,

@@ -10,23 +10,16 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import PurePosixPath
 
-import cv2
 import numpy as np
 from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
-from app.risk.render import encode_jpeg
 from app.schemas import UploadRefused
-from app.services import audit
+from app.services import audit, video
+from app.services.previews import EXTENSIONS, make_previews
 from app.storage import Storage
-
-PREVIEW_SIZES = (256, 1024, 2048)
-"""Longest side of the stored preview levels (only those smaller than the image are made)."""
-EXTENSIONS = {"image/jpeg": ".jpg", "image/png": ".png", "image/tiff": ".tif"}
-BROWSER_MIMES = ("image/jpeg", "image/png")
-"""Originals browsers can show; others (TIFF) also get a full-size JPEG preview."""
 
 
 @dataclass
@@ -54,25 +47,13 @@ def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
     return _Checked(filename, data, mime, decode_image(data, filename, settings.max_pixels))
 
 
-def _previews(storage: Storage, sha: str, rgb: np.ndarray, mime: str) -> list[int]:
-    h, w = rgb.shape[:2]
-    sizes = [s for s in PREVIEW_SIZES if s < max(w, h)]
-    if mime not in BROWSER_MIMES:
-        sizes.append(max(w, h))
-    for size in sizes:
-        scale = size / max(w, h)
-        small = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-        storage.put("preview", encode_jpeg(small, 85), name=f"{sha}_{size}")
-    return sizes
-
-
 def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked) -> models.Media:
     sha = storage.put("image", item.data, ext=EXTENSIONS[item.mime])
     exif = read_exif(item.data)
     h, w = item.rgb.shape[:2]
     media = models.Media(
         flight=flight, filename=item.filename, mime=item.mime, width=w, height=h, size_bytes=len(item.data),
-        sha256=sha, preview_sizes=_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
+        sha256=sha, preview_sizes=make_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
     )
     prediction = models.Prediction(media=media, status="queued")
@@ -88,8 +69,6 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
     ``files`` are (client file name, read) pairs, read one at a time; ``read()`` gives None for a file that
     was over the upload limit (the request reader stopped keeping it). Videos (by extension) go to
     :func:`app.services.video.store_upload` with ``video_options``."""
-    from app.services import video
-
     results: list[models.Media | UploadRefused] = []
     for raw_name, read in files:
         name = clean_filename(raw_name)

@@ -42,8 +42,9 @@ from app.risk.maps import class_shares
 from app.schemas import VideoOptions
 from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
-from app.services.layers import LayerKey, snap_size
-from app.services.zones import media_scale
+from app.services.ground import media_scale
+from app.services.layers import LayerKey
+from app.services.previews import make_previews, snap_size
 from app.storage import Storage
 from app.video.memory import RiskMemory
 from app.video.pipeline import CSV_NAME, JSON_NAME, VIDEO_NAME, process_video
@@ -88,7 +89,6 @@ def store_upload(session: Session, storage: Storage, settings: Settings, flight:
                  data: bytes, options: VideoOptions | None = None, actor: str | None = None) -> models.Media:
     """Probe ``data`` (raises :class:`VideoError` naming the problem; nothing is stored then), store the file
     and its poster, add the Media row and a queued analysis run (not committed: the upload commits)."""
-    from app.services.uploads import _previews  # uploads imports this module
 
     ext = Path(filename).suffix.lower()
     if len(data) > settings.max_upload_bytes:
@@ -118,7 +118,7 @@ def store_upload(session: Session, storage: Storage, settings: Settings, flight:
     probe = {k: v for k, v in info.to_dict().items() if k != "path"} | {"ext": ext}
     media = models.Media(
         flight=flight, kind="video", filename=filename, mime=mime, width=info.width, height=info.height,
-        size_bytes=len(data), sha256=sha, preview_sizes=_previews(storage, sha, poster, mime), video=probe,
+        size_bytes=len(data), sha256=sha, preview_sizes=make_previews(storage, sha, poster, mime), video=probe,
     )
     session.add(media)
     session.flush()
@@ -220,14 +220,13 @@ def frames_done(session: Session, prediction_id: int) -> int:
 
 
 def _store_frame(session: Session, storage: Storage, job: models.Job, fr) -> None:
-    from app.services.uploads import _previews
 
     h, w = fr.rgb.shape[:2]
     image_sha = storage.put("image", render.encode_jpeg(fr.rgb, FRAME_JPEG_QUALITY), ext=".jpg")
     frame = models.Frame(
         media_id=job.media_id, prediction_id=job.prediction_id, position=fr.position, index=fr.index,
         t_s=round(fr.t_s, 4), width=w, height=h, image_sha256=image_sha,
-        preview_sizes=_previews(storage, image_sha, fr.rgb, "image/jpeg"),
+        preview_sizes=make_previews(storage, image_sha, fr.rgb, "image/jpeg"),
         mask_sha256=storage.put("mask", render.encode_png(fr.class_ids.astype(np.uint8), compression=6)),
         confidence_sha256=storage.put("confidence", render.encode_png(render.quantize_confidence(fr.confidence), 6)),
         remembered_sha256=None if fr.remembered is None else storage.put("mask", render.encode_png(fr.remembered, 6)),

@@ -16,8 +16,10 @@ import cv2
 import numpy as np
 
 from app import models
+from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule
-from app.risk.scale import GroundScale, scale_from_metadata
+from app.risk.scale import GroundScale
 from app.risk.zones import ZoneParams, find_zones, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
@@ -25,19 +27,6 @@ from app.storage import Storage
 
 DEFAULT_RADIUS_PX = 16.0
 DEFAULT_RADIUS_M = 2.5
-
-
-def media_scale(media: models.Media, flight: models.Flight | None = None) -> GroundScale | None:
-    """Ground scale of a media: the flight's height above ground, sensor width and focal length override
-    the media's EXIF (whose GPS altitude is usually above sea level)."""
-    flight = flight if flight is not None else media.flight
-    exif = {"altitude_m": media.altitude_m, "focal_length_mm": media.focal_length_mm}
-    fl = {"altitude_agl_m": getattr(flight, "altitude_m", None),
-          "sensor_width_mm": getattr(flight, "sensor_width_mm", None),
-          "focal_length_mm": getattr(flight, "focal_length_mm", None)}
-    return scale_from_metadata({k: v for k, v in exif.items() if v is not None},
-                               {k: v for k, v in fl.items() if v is not None},
-                               image_width_px=media.width, image_height_px=media.height)
 
 
 def make_params(max_level: int = 2, radius_px: float | None = None, radius_m: float | None = None,
@@ -76,13 +65,14 @@ _LOCK = threading.Lock()
 
 
 def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
-            scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale, probs_sha, rule)  # params hold dicts
+            scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
+            radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
+    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale, probs_sha, rule, radii)  # params: dicts
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    value = _compute(storage, mask_sha, conf_sha, levels, params, scale, probs_sha, rule)
+    value = _compute(storage, mask_sha, conf_sha, levels, params, scale, probs_sha, rule, radii)
     with _LOCK:
         _CACHE[key] = value
         while len(_CACHE) > _CACHE_SIZE:
@@ -91,30 +81,35 @@ def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, .
 
 
 def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
-             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule) -> tuple[tuple[dict, ...], dict]:
-    ids = _decode(storage.read("mask", mask_sha))
+             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
+             radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
+    ids = _decode(storage.read("mask", mask_sha))  # full resolution: the radii apply as they are
     conf = _decode(storage.read("confidence", conf_sha))
-    risk = levels_under_rule(storage, ids, levels, probs_sha, rule)
+    risk = levels_under_rule(storage, ids, levels, probs_sha, rule, radii)
     zones = find_zones(risk, params, scale, confidence=conf)
     return tuple(z.to_dict() for z in zones), search_info(params, risk.shape, scale)
 
 
 def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,
-                scale: GroundScale | None, rule: DecisionRule | None = None) -> dict:
-    """``{"media_id", "table", "rule", "landing_zones", "landing_zone_search", "scale"}`` of the latest prediction,
-    searched on its risk map under ``rule`` (default: the shipped conservative rule; argmax for predictions
-    that stored no probabilities)."""
+                scale: GroundScale | None, rule: DecisionRule | None = None,
+                buffers: SafetyBuffers = DEFAULT_BUFFERS) -> dict:
+    """``{"media_id", "table", "rule", "buffers", "landing_zones", "landing_zone_search", "scale"}`` of the
+    latest prediction, searched on its risk map under ``rule`` (default: the shipped conservative rule; argmax
+    for predictions that stored no probabilities) grown by the safety ``buffers``."""
     pred = media.predictions[-1] if media.predictions else None
     if pred is None or pred.status != "done" or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
+    mpp = scale.metres_per_pixel if scale else None
+    radii = tuple(sorted(buffers.radii_px(mpp).items()))
     try:
         zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale,
-                              probs_sha, rule)
+                              probs_sha, rule, radii)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc
     return {"media_id": media.id, "prediction_id": pred.id,
             "table": {"id": table.id, "name": table.name, "version": table.version}, "rule": rule.to_dict(),
+            "buffers": buffers.to_dict(mpp),
             "width": media.width, "height": media.height,
             "landing_zones": [dict(z) for z in zones], "landing_zone_search": info,
             "scale": None if scale is None else scale.to_dict()}

@@ -19,10 +19,10 @@ import numpy as np
 import torch
 
 from app import __version__
+from app.ml.architectures import build_model
 from app.ml.model_card import ModelCard, sha256_file, write_card
 from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES
-from app.training.architectures import build_model
 from app.training.dataset import AugmentConfig
 from app.training.sdd_scale import card_section
 

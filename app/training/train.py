@@ -20,11 +20,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from app.ml.architectures import build_model
 from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD, fit_size, resize_image
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
 from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
-from app.training.architectures import build_model
 from app.training.dataset import AugmentConfig, CropSampler, class_frequencies, class_weights, load_pairs, read_split
 
 log = logging.getLogger("groundrisk.train")

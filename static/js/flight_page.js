@@ -5,6 +5,7 @@ import { needsPolling, pct, shareSegments, statusText, taxonomy } from "./format
 
 const root = document.getElementById("flight");
 const flightId = root.dataset.flightId;
+const canRetry = root.dataset.canRetry === "true";
 const { levels } = taxonomy();
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
@@ -26,7 +27,7 @@ function card(m) {
   const p = m.prediction;
   const status = p ? p.status : "none";
   const progress = p && p.job && status !== "done" ? el("progress", { max: 1, value: p.job.progress }) : null;
-  const retry = p && status === "failed" && p.job
+  const retry = p && status === "failed" && p.job && canRetry
     ? el("button", { type: "button", class: "retry", onclick: () => retryJob(p.job.id) }, "Retry") : null;
   const risk = m.risk
     ? [shareBar(shareSegments(m.risk.level_shares, levels)),
@@ -54,11 +55,29 @@ async function refresh() {
   try {
     const items = await api(`/api/flights/${flightId}/media?${query()}`);
     gallery.replaceChildren(...items.map(card));
-    document.getElementById("gallery-count").textContent = `${items.length} image(s)`;
+    if (!items.length) gallery.append(emptyState());
+    document.getElementById("gallery-count").textContent = countText(items);
     if (needsPolling(items)) timer = setTimeout(refresh, 1000);
   } catch (err) {
     gallery.replaceChildren(el("p", { class: "error" }, err.message));
   }
+}
+
+/** "3 images, 1 video" (what the gallery lists). */
+function countText(items) {
+  const videos = items.filter((m) => m.kind === "video").length;
+  const images = items.length - videos;
+  const part = (n, word) => `${n} ${word}${n === 1 ? "" : "s"}`;
+  return videos ? `${part(images, "image")}, ${part(videos, "video")}` : part(images, "image");
+}
+
+/** Why the gallery is empty: no uploads yet, or nothing matching the filters (named). */
+function emptyState() {
+  const active = controls.filter((c) => c.tagName === "SELECT" && c.id !== "sort" && c.value)
+    .map((c) => `${c.closest("label").firstChild.textContent.trim()} ${c.selectedOptions[0].textContent}`);
+  return el("p", { class: "empty", id: "gallery-empty" }, active.length
+    ? `Nothing matches these filters (${active.join(", ")}).`
+    : "No images or videos in this flight yet.");
 }
 
 async function retryJob(jobId) {
@@ -90,13 +109,15 @@ async function upload(files) {
 
 const input = document.getElementById("file-input");
 const zone = document.getElementById("dropzone");
-input.addEventListener("change", () => { upload([...input.files]); input.value = ""; });
-zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
-zone.addEventListener("dragleave", () => zone.classList.remove("over"));
-zone.addEventListener("drop", (e) => {
-  e.preventDefault();
-  zone.classList.remove("over");
-  upload([...e.dataTransfer.files]);
-});
+if (zone) { // only for roles that may upload (the page leaves it out for the others)
+  input.addEventListener("change", () => { upload([...input.files]); input.value = ""; });
+  zone.addEventListener("dragover", (e) => { e.preventDefault(); zone.classList.add("over"); });
+  zone.addEventListener("dragleave", () => zone.classList.remove("over"));
+  zone.addEventListener("drop", (e) => {
+    e.preventDefault();
+    zone.classList.remove("over");
+    upload([...e.dataTransfer.files]);
+  });
+}
 for (const c of controls) c.addEventListener("change", refresh);
 refresh();

@@ -26,6 +26,9 @@ export function statusText(prediction) {
   if (!prediction) return "no prediction";
   const job = prediction.job;
   if (prediction.status === "running" && job) return `running ${Math.round(100 * job.progress)}% (${job.stage})`;
+  if (prediction.status === "queued" && job && job.queue_position != null) {
+    return job.queue_position ? `queued (${job.queue_position} ahead)` : "queued (next)";
+  }
   return prediction.status;
 }
 

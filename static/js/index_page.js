@@ -1,8 +1,8 @@
 // Flights page: create a flight, then go to it.
 import { api } from "./api.js";
 
-const form = document.getElementById("new-flight");
-form.addEventListener("submit", async (event) => {
+const form = document.getElementById("new-flight"); // absent for roles that may not create flights
+form?.addEventListener("submit", async (event) => {
   event.preventDefault();
   const data = new FormData(form);
   const body = { name: data.get("name"), camera: data.get("camera") || null, notes: data.get("notes") || "" };

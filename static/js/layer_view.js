@@ -25,16 +25,44 @@ export function bindLayerRows(shown, setShown) {
 }
 
 /** Keys pressed outside `skip` (a selector) without Ctrl/Meta/Alt: 1/2/3 and c/r/f toggle a layer with
- * `setShown`, any other key runs `actions[key]` (lower-case `e.key`); an action returning false leaves the
- * key to the browser. */
-export function bindKeys(skip, shown, setShown, actions) {
+ * `setShown`, `?` shows the page's keys (`help`: [[keys, what], ...] and any section added with
+ * addKeyHelp), any other key runs `actions[key]` (lower-case `e.key`); an action returning false leaves the
+ * key to the browser. A focused button keeps only Space and Enter (its own activation): after clicking a
+ * button, the arrows and letters still work. */
+export function bindKeys(skip, shown, setShown, actions, help = []) {
+  addKeyHelp("This page", [["1 2 3 · c r f", "show or hide the class, risk and confidence layers"], ...help,
+    ["?", "this help (Esc closes it)"]]);
   document.addEventListener("keydown", (e) => {
     if (e.target.closest(skip) || e.ctrlKey || e.metaKey || e.altKey) return;
+    if (e.target.closest("button, a[href]") && (e.key === " " || e.key === "Enter")) return;
     const key = e.key.toLowerCase();
-    if (LAYER_KEYS[key]) setShown(LAYER_KEYS[key], !shown[LAYER_KEYS[key]]);
+    if (key === "?") toggleKeyHelp();
+    else if (key === "escape" && byId("key-help")?.open) byId("key-help").close();
+    else if (LAYER_KEYS[key]) setShown(LAYER_KEYS[key], !shown[LAYER_KEYS[key]]);
     else if (!actions[key] || actions[key]() === false) return;
     e.preventDefault();
   });
+}
+
+const keyHelp = new Map();
+
+/** A titled section of the `?` overlay (the editor adds its keys, which apply while it is open). */
+export function addKeyHelp(title, entries) {
+  keyHelp.set(title, entries);
+}
+
+function toggleKeyHelp() {
+  let dialog = byId("key-help");
+  if (dialog?.open) return dialog.close();
+  if (!dialog) {
+    dialog = el("dialog", { id: "key-help", class: "key-help", "aria-label": "keyboard shortcuts" });
+    document.body.append(dialog);
+  }
+  dialog.replaceChildren(el("h2", {}, "Keyboard shortcuts"),
+    ...[...keyHelp].map(([title, entries]) => el("section", {}, el("h3", {}, title),
+      el("table", {}, entries.map(([keys, what]) => el("tr", {}, el("td", {}, el("kbd", {}, keys)), el("td", {}, what)))))),
+    el("button", { type: "button", onclick: () => dialog.close() }, "Close"));
+  dialog.showModal();
 }
 
 /** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted

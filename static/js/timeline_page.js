@@ -316,14 +316,16 @@ for (const input of document.querySelectorAll("input[name=risk-mode]")) {
   input.addEventListener("change", () => setMode(input.value));
 }
 bindLayerRows(state.shown, setShown);
-bindKeys("input, select, textarea, button, video", state.shown, setShown, {
+bindKeys("input, select, textarea, video", state.shown, setShown, {
   arrowleft: () => step(-1),
   arrowright: () => step(1),
   " ": () => (state.playing ? stop() : play()),
   m: () => setMode(state.mode === "raw" ? "remembered" : "raw"),
   e: correctFrame,
   0: fit,
-});
+  home: fit,
+}, [["← →", "previous / next frame"], ["Space", "play / pause"], ["m", "raw or remembered risk"],
+  ["e", "correct this frame in the mask editor"], ["0 · Home", "fit the frame"]]);
 
 // ---- tables and start ---------------------------------------------------------------------------------------
 function showTable() {

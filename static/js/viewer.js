@@ -13,7 +13,7 @@ const H = Number(app.dataset.height);
 const view = document.getElementById("viewport");
 const layersBox = document.getElementById("layers");
 const vp = new Viewport(W, H);
-const state = { media: null, tables: [], table: null, rule: "conservative", swipe: false, swipeAt: 0.5, grids: {},
+const state = { media: null, tables: [], table: null, rule: "conservative", buffers: "default", swipe: false, swipeAt: 0.5, grids: {},
   shown: {}, riskGridFor: null };
 const byId = (id) => document.getElementById(id);
 
@@ -50,9 +50,14 @@ function want(img, base, level) {
   swap(img, url, { level, loadedUrl: url });
 }
 
+/** The query of everything the server's risk map depends on: table version, decision rule, safety buffers. */
+function riskQuery() {
+  return `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}`;
+}
+
 function layerBase(layer) {
   const p = state.media.prediction;
-  const table = layer === "risk" ? `&table=${state.table.id}&rule=${state.rule}` : "";
+  const table = layer === "risk" ? `&${riskQuery()}` : "";
   return `/api/media/${mediaId}/layers/${layer}.png?p=${p.id}${table}`;
 }
 
@@ -106,7 +111,8 @@ function renderShares() {
   }
   box.replaceChildren(...shareRows(risk.level_shares),
     el("p", { class: "meta" }, `person share ${pct(risk.person_share, 2)}`),
-    el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`));
+    el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`),
+    risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null);
 }
 
 function renderJob() {
@@ -151,7 +157,7 @@ function setNav(id, target) {
 
 async function loadMedia() {
   const wasDone = done();
-  state.media = await api(`/api/media/${mediaId}?table=${state.table.id}&rule=${state.rule}`);
+  state.media = await api(`/api/media/${mediaId}?${riskQuery()}`);
   setNav("prev", state.media.prev_id);
   setNav("next", state.media.next_id);
   renderJob();
@@ -168,8 +174,7 @@ async function loadMedia() {
 
 /** The readout's risk levels as the server draws them (table and decision rule), reloaded when either changes. */
 async function loadRiskGrid() {
-  const url = `/api/media/${mediaId}/data/risk.png?size=2048&p=${state.media.prediction.id}`
-    + `&table=${state.table.id}&rule=${state.rule}`;
+  const url = `/api/media/${mediaId}/data/risk.png?size=2048&p=${state.media.prediction.id}&${riskQuery()}`;
   if (state.riskGridFor === url) return;
   state.riskGridFor = url;
   const { riskGrid } = await readoutGrids(() => url, ["risk"]);
@@ -197,13 +202,19 @@ async function loadTables() {
     await loadMedia();
   }));
   showTable();
-  const rule = byId("rule-select");
-  rule.value = new URLSearchParams(location.search).get("rule") === "argmax" ? "argmax" : "conservative";
-  state.rule = rule.value;
-  rule.addEventListener("change", async () => {
-    state.rule = rule.value;
+  bindQuerySelect("rule-select", "rule", "argmax", "conservative");
+  bindQuerySelect("buffers-select", "buffers", "none", "default");
+}
+
+/** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */
+function bindQuerySelect(id, name, other, fallback) {
+  const select = byId(id);
+  select.value = new URLSearchParams(location.search).get(name) === other ? other : fallback;
+  state[name] = select.value;
+  select.addEventListener("change", async () => {
+    state[name] = select.value;
     const q = new URLSearchParams(location.search);
-    q.set("rule", state.rule);
+    q.set(name, state[name]);
     history.replaceState(null, "", `?${q}`);
     await loadMedia();
   });
@@ -218,12 +229,15 @@ function zoomBy(factor) {
 bindKeys("input, select, textarea", state.shown, setShown, {
   s: () => setSwipe(!state.swipe),
   0: fit,
+  home: fit,
   "+": () => zoomBy(1.25),
   "=": () => zoomBy(1.25),
   "-": () => zoomBy(0.8),
   arrowleft: () => (state.media && state.media.prev_id ? byId("prev").click() : false),
   arrowright: () => (state.media && state.media.next_id ? byId("next").click() : false),
-});
+}, [["s", "swipe compare"], ["0 · Home", "fit the image (in the editor 0 is a class digit: use Home)"],
+  ["+ −", "zoom"], ["← →", "previous / next image (asks first if an edit is unsaved)"],
+  ["z", "landing zones"], ["e", "open / close the mask editor"]]);
 bindLayerRows(state.shown, setShown);
 byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
 window.groundriskViewer = { viewport: vp, render, state };

@@ -187,3 +187,38 @@ def test_stroke_latency(browser, live_server, capsys, width, height, size):  # n
     assert m["edited"] > 0
     limit = 50 if width <= 1500 else 150
     assert statistics.median([m["frame_median"], m["paint_median"] + m["flush_median"]]) < limit
+
+
+def test_leaving_with_unsaved_edits_asks_and_nothing_is_lost(browser, live_server):  # noqa: F811
+    _, first = _upload(live_server, scene(600, 400, seed=3), "first.png")
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        flight = http.get(f"/api/media/{first}").json()["flight_id"]
+        files = [("files", ("second.png", encode(scene(600, 400, seed=4), "PNG"), "image/png"))]
+        (second,) = http.post(f"/api/flights/{flight}/media", files=files).json()
+        assert wait_job(http.get, second["prediction"]["job"]["id"], timeout=240)["status"] == "done"
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, first)
+    page.keyboard.press("b")
+    _drag(page, [(150, 150), (400, 300), (250, 350)])
+    edited = int(page.get_attribute("#viewer-app", "data-edited"))
+    assert edited > 500
+    prompts: list[str] = []
+
+    def refuse(dialog):
+        prompts.append(dialog.type)
+        dialog.dismiss()
+
+    page.once("dialog", refuse)
+    page.keyboard.press("ArrowRight")  # to the next image: the browser asks, the annotator stays
+    page.wait_for_timeout(500)
+    assert prompts == ["beforeunload"]
+    assert page.url.endswith(f"/media/{first}")
+    assert int(page.get_attribute("#viewer-app", "data-edited")) == edited  # nothing lost
+    page.keyboard.press("Control+s")
+    page.wait_for_selector("#viewer-app[data-saved-label]")
+    page.wait_for_function("() => document.querySelector('#viewer-app').dataset.edited === '0'")
+    page.keyboard.press("ArrowRight")  # saved: leaves without a prompt
+    page.wait_for_url(f"**/media/{second['id']}*")
+    assert prompts == ["beforeunload"]
+    context.close()
+    assert not problems, problems

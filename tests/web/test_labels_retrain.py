@@ -24,8 +24,8 @@ W, H = 96, 64
 def lite0_model(tmp_path_factory):
     import torch
 
+    from app.ml.architectures import build_model
     from app.ml.model_card import write_card
-    from app.training.architectures import build_model
     from app.training.export import build_card, export_onnx
 
     torch.manual_seed(0)

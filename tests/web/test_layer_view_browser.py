@@ -204,10 +204,10 @@ def test_timeline_layer_keys_and_opacity_sliders(page, media):  # noqa: F811
 def test_timeline_keys_ignored_while_a_control_has_focus(page, media):  # noqa: F811
     open_timeline(page, media)
     position = "#timeline-app"
-    # (arrows on a select or radio button would pick another table or mode: the browser's own doing)
-    for target, *keys in (("#step-forward", "1", "ArrowRight"), ("#play", "c", "ArrowRight"), ("#opt-window", "3"),
-                         ("#table-select", "f", "2"), ("#mode-raw", "1", "3"), ("#annotated", "c", "ArrowRight"),
-                         ("#toggle-risk", "3", "ArrowRight", "r")):
+    # (arrows on a select or radio button would pick another table or mode: the browser's own doing; a focused
+    # button keeps only Space/Enter, so the keys work after clicking step or play: tests/web/test_keys_browser.py)
+    for target, *keys in (("#opt-window", "3"), ("#table-select", "f", "2"), ("#mode-raw", "1", "3"),
+                         ("#annotated", "c", "ArrowRight"), ("#toggle-risk", "3", "ArrowRight", "r")):
         page.focus(target)
         for key in keys:
             page.keyboard.press(key)

@@ -113,6 +113,8 @@ def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
         assert m["scale"]["metres_per_pixel"] == pytest.approx(0.15)
         assert abs(sum(s["share"] for s in m["level_shares"]) - 1) < 1e-6
         assert m["landing_zones"], "zones expected on the free-ground table"
+    assert rep["safety_buffers"]["metres"] == {"5": 2.0, "4": 1.0}
+    assert all(m["buffers"]["summary"].startswith("safety buffers: people 2 m (13 px)") for m in rep["media"])
     assert rep["audit"] is None  # an analyst: the policy gives the audit trail to admin and regulator only
     audited = client.get(f"/api/flights/{fid}/report.json", params=params, headers=bearer("regulator")).json()
     assert any(e["action"] == "flight.create" for e in audited["audit"])

@@ -8,6 +8,7 @@ import { pct, rgb, taxonomy } from "../format.js";
 import { CanvasView, decodeRgba, paletteU32 } from "./canvas_view.js";
 import { History } from "./history.js";
 import { LabelMap, UNLABELLED } from "./label_map.js";
+import { addKeyHelp } from "../layer_view.js";
 import { encodeGrayPng } from "./png.js";
 import { capsule, floodFill, polygon, redChannel, superpixelIds } from "./tools.js";
 
@@ -369,6 +370,24 @@ window.addEventListener("keydown", (e) => {
   e.stopImmediatePropagation();
 }, { capture: true });
 window.addEventListener("keyup", (e) => { if (e.key === " ") ed.space = false; });
+
+addKeyHelp("Mask editor (while open)", [
+  ["b x p g w", "brush, eraser, polygon, flood fill, superpixel wand"],
+  ["0-9 (two digits)", "pick a class by its id (e.g. 1 then 5: person)"], [", .", "previous / next class"],
+  ["[ ]", "smaller / larger brush"], ["t", "show the prediction / the correction"],
+  ["Enter · Esc", "close / drop the polygon"], ["Space + drag", "pan"],
+  ["Ctrl+Z · Ctrl+Shift+Z", "undo / redo"], ["Ctrl+S", "save a new label version"],
+  ["Home", "fit the image (0 is a class digit here)"]]);
+
+/** Unsaved corrections: leaving the page (next/previous image, a link, reload, closing the tab) asks first. */
+function unsaved() {
+  return Boolean(ed.map && ed.map.edited > 0);
+}
+window.addEventListener("beforeunload", (e) => {
+  if (!unsaved()) return;
+  e.preventDefault();
+  e.returnValue = ""; // the browser shows its own "leave page?" prompt
+});
 
 byId("edit-toggle").addEventListener("click", toggle);
 byId("undo").addEventListener("click", undo);

@@ -17,6 +17,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.imaging import decode_image
+from app.ml.architectures import ARCHITECTURES
 from app.ml.model_card import load_card, write_card
 from app.ml.segmenter import Segmenter
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
@@ -25,9 +26,8 @@ from app.risk.taxonomy import NUM_CLASSES, NUM_LEVELS
 from app.services import labels as label_service
 from app.services import model_versions
 from app.services.errors import Invalid
-from app.services.uploads import EXTENSIONS
+from app.services.previews import EXTENSIONS
 from app.storage import Storage
-from app.training.architectures import ARCHITECTURES
 
 
 @dataclass

@@ -1,0 +1,54 @@
+"""Stored image levels: the file extension per MIME type, the preview pyramid (longest sides
+:data:`PREVIEW_SIZES`, JPEG, named ``<image sha>_<size>``), making it at upload and choosing the level that
+serves a request."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app import models
+from app.risk.render import encode_jpeg
+from app.storage import Storage
+
+PREVIEW_SIZES = (256, 1024, 2048)
+"""Longest side of the stored preview levels (only those smaller than the image are made)."""
+EXTENSIONS = {"image/jpeg": ".jpg", "image/png": ".png", "image/tiff": ".tif"}
+BROWSER_MIMES = ("image/jpeg", "image/png")
+"""Originals browsers can show; others (TIFF) also get a full-size JPEG preview."""
+
+
+def make_previews(storage: Storage, sha: str, rgb: np.ndarray, mime: str) -> list[int]:
+    """Store the preview levels of an image (those smaller than it; a non-browser format also at full size);
+    returns their sizes."""
+    h, w = rgb.shape[:2]
+    sizes = [s for s in PREVIEW_SIZES if s < max(w, h)]
+    if mime not in BROWSER_MIMES:
+        sizes.append(max(w, h))
+    for size in sizes:
+        scale = size / max(w, h)
+        small = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        storage.put("preview", encode_jpeg(small, 85), name=f"{sha}_{size}")
+    return sizes
+
+
+def snap_size(media: models.Media, size: int | None) -> int | None:
+    """The pyramid level serving a request for ``size`` px (longest side); None = full resolution."""
+    if size is None:
+        return None
+    level = next((s for s in PREVIEW_SIZES if s >= size), None)
+    return None if level is None or level >= max(media.width, media.height) else level
+
+
+def image_file(storage: Storage, media: models.Media, size: int | None) -> tuple[Path, str]:
+    """(path, MIME) of the stored image level closest above ``size``; the original at full size."""
+    level = snap_size(media, size)
+    if level is not None:
+        return storage.path("preview", f"{media.sha256}_{level}"), "image/jpeg"
+    if media.mime in BROWSER_MIMES:
+        return storage.path("image", media.sha256, EXTENSIONS[media.mime]), media.mime
+    return storage.path("preview", f"{media.sha256}_{max(media.width, media.height)}"), "image/jpeg"
+
+

@@ -1,0 +1,60 @@
+"""Jobs are not starved: the embedded worker's image lane runs an image while a video job runs, a queued job
+says how many jobs run before it, and one flight's many images do not hold up another flight's image
+(round robin over flights, app.services.jobs.queue_order)."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi.testclient import TestClient
+
+from app.db import make_engine, make_session_factory
+from app.main import create_app
+from app.services import jobs
+from tests.web.conftest import bearer, encode, synthetic_rgb, wait_job
+from tests.web.test_video_api import make_video
+
+
+def _upload(c, flight, name, data, mime, options=None):
+    r = c.post(f"/api/flights/{flight}/media", headers=bearer("analyst"), files=[("files", (name, data, mime))],
+               data={"video": options} if options else None)
+    assert r.status_code == 200, r.text
+    return r.json()[0]
+
+
+def test_an_image_finishes_while_a_video_runs(settings, tmp_path):
+    video = make_video(tmp_path / "long.mp4", frames=240).read_bytes()
+    with TestClient(create_app(settings)) as c:
+        flight = c.post("/api/flights", json={"name": "lanes"}, headers=bearer("analyst")).json()["id"]
+        v = _upload(c, flight, "long.mp4", video, "video/mp4", '{"rate_fps": null, "window": 6}')
+        video_job = v["prediction"]["job"]["id"]
+        deadline = time.monotonic() + 30
+        while c.get(f"/api/jobs/{video_job}", headers=bearer("analyst")).json()["status"] != "running":
+            assert time.monotonic() < deadline, "the video job did not start"
+            time.sleep(0.02)
+        img = _upload(c, flight, "a.jpg", encode(synthetic_rgb()), "image/jpeg")
+        done = wait_job(lambda p: c.get(p, headers=bearer("analyst")), img["prediction"]["job"]["id"])
+        assert done["status"] == "done"
+        assert c.get(f"/api/jobs/{video_job}", headers=bearer("analyst")).json()["status"] == "running", \
+            "the image waited for the whole video"
+        c.post(f"/api/jobs/{video_job}/cancel", headers=bearer("analyst"))
+
+
+def test_queue_order_is_round_robin_over_flights_and_positions_are_shown(settings):
+    with TestClient(create_app(settings)) as c:
+        c.app.state.groundrisk.worker.stop()  # nothing runs: the queue stays as uploaded
+        big = c.post("/api/flights", json={"name": "survey"}, headers=bearer("analyst")).json()["id"]
+        small = c.post("/api/flights", json={"name": "other user"}, headers=bearer("analyst")).json()["id"]
+        many = [_upload(c, big, f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg") for i in range(5)]
+        one = _upload(c, small, "x.jpg", encode(synthetic_rgb()), "image/jpeg")
+        ids = [m["prediction"]["job"]["id"] for m in many]
+        mine = one["prediction"]["job"]["id"]
+        engine = make_engine(settings.database_url)
+        with make_session_factory(engine)() as session:
+            order = jobs.queue_order(session)
+        engine.dispose()
+        assert order == [ids[0], mine, *ids[1:]]
+        assert c.get(f"/api/jobs/{mine}", headers=bearer("analyst")).json()["queue_position"] == 1
+        assert c.get(f"/api/jobs/{ids[4]}", headers=bearer("analyst")).json()["queue_position"] == 5
+        gallery = c.get(f"/api/flights/{big}/media", headers=bearer("analyst")).json()
+        assert [m["prediction"]["job"]["queue_position"] for m in gallery] == [0, 2, 3, 4, 5]

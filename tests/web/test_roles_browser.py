@@ -1,0 +1,50 @@
+"""Role-aware pages in Chromium: each role sees the controls it can use (the rest are left out with a reason
+in words), finds the evidence report from the flight page and the navigation, and an empty gallery says why."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from tests.web.conftest import bearer
+from tests.web.test_browser import browser, log_in  # noqa: F401 (the module-scoped browser fixture)
+
+
+@pytest.fixture
+def flight_id(live_server):
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+        return c.post("/api/flights", json={"name": "roles"}).json()["id"]
+
+
+@pytest.mark.parametrize("role, upload, report, export, create", [
+    ("analyst", True, True, True, True),
+    ("annotator", False, False, True, False),
+    ("regulator", False, True, False, False),
+])
+def test_each_role_sees_the_controls_it_can_use(browser, live_server, flight_id, role, upload, report,  # noqa: F811
+                                                export, create):
+    context = browser.new_context(base_url=live_server.url)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    log_in(page, role)
+    assert (page.locator("#new-flight").count() == 1) == create
+    assert (page.locator("#new-flight-note").count() == 1) == (not create)
+    assert (page.locator("#nav-regulator").count() == 1) == report
+    page.goto(f"/flights/{flight_id}")
+    page.wait_for_selector("#gallery-empty")
+    assert page.inner_text("#gallery-empty") == "No images or videos in this flight yet."
+    assert (page.locator("#dropzone").count() == 1) == upload
+    assert (page.locator("#upload-note").count() == 1) == (not upload)
+    assert (page.locator("#report-links").count() == 1) == report
+    assert (page.locator("#export-labels").count() == 1) == export
+    if report:
+        with page.expect_popup() as popup:
+            page.click("#report-links >> text=HTML")
+        popup.value.wait_for_load_state()
+        assert "Ground-risk evidence report" in popup.value.content()
+    page.select_option("#status-filter", "failed")
+    page.wait_for_function("() => document.querySelector('#gallery-empty')?.textContent.includes('failed')")
+    assert page.inner_text("#gallery-empty") == "Nothing matches these filters (Status failed)."
+    context.close()
+    assert not errors, errors
