@@ -287,15 +287,29 @@ def cmd_db(args) -> int:
     return 0
 
 
+def cmd_audit(args) -> int:
+    from app.services import audit
+
+    with _db_session(args) as (session, _):
+        result = audit.verify_chain(session)
+    if not result["ok"]:
+        _err(f"audit trail broken at event {result['broken_at']}: {result['reason']}")
+        return 1
+    print(f"audit trail intact: {result['chained']} chained events verified"
+          + (f" ({result['legacy']} older events from before the chain)" if result["legacy"] else ""))
+    return 0
+
+
 def cmd_report(args) -> int:
     from app.reporting import write_report
     from app.services import reports
+    from app.services.signing import Signer
     from app.storage import Storage
 
     with _db_session(args, model=args.model) as (session, settings):
         report = reports.gather(session, Storage(settings.files_dir), args.flight, media_ids=args.media,
                                 table_id=args.table, model_card=reports.installed_card(settings))
-    paths = write_report(report, Path(args.out))
+    paths = write_report(Signer(settings.data_dir / "signing").sign(report), Path(args.out))
     print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
 
@@ -508,6 +522,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--concurrency", type=int, help="jobs at once (default $GROUNDRISK_WORKER_CONCURRENCY or 1)")
     p.add_argument("--data-dir", help="the server's data dir, shared (default $GROUNDRISK_DATA_DIR or ./data)")
     p.set_defaults(func=cmd_worker)
+
+    p = sub.add_parser("audit", help="audit verify: check the audit trail's hash chain (exit 1 when broken)")
+    p.add_argument("action", choices=("verify",))
+    p.add_argument("--data-dir")
+    p.set_defaults(func=cmd_audit)
 
     p = sub.add_parser("db", help="database maintenance")
     p.add_argument("action", choices=("upgrade",))

@@ -18,6 +18,7 @@ from app.config import Settings
 from app.request_body import MASK_BYTES, MultipartForm, read_multipart
 from app.services.denials import DenialLog
 from app.services.predictions import ModelHandle
+from app.services.signing import Signer
 from app.storage import Storage
 from app.tasks import JobQueue
 
@@ -32,6 +33,8 @@ class AppState:
     model: ModelHandle
     worker: JobQueue  # app.tasks: the embedded Worker, or the sender of Celery messages
     denials: DenialLog  # aggregated audit of refused attempts
+    signer: Signer  # the installation's report-signing key
+    audit_chain: dict  # the start-up check of the audit hash chain (app.services.audit.verify_chain)
 
 
 def get_state(request: Request) -> AppState:

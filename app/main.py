@@ -37,15 +37,19 @@ from app.routes import (
 )
 from app.security import SecurityMiddleware, warm_routes
 from app.services import accounts, stored_files
+from app.services import audit as audit_service
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
 from app.services.denials import DenialLog
 from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
+from app.services.signing import Signer
 from app.storage import Storage
 from app.tasks import make_queue, temp_grace_s
 
 ROOT = Path(__file__).resolve().parent.parent
+START_CHECK_EVENTS = 5000
+"""The newest audit events whose hash chain is checked at every start (`groundrisk audit verify`: all)."""
 log = logging.getLogger(__name__)
 
 
@@ -111,13 +115,19 @@ def create_app(settings: Settings) -> FastAPI:
         storage.sweep_temp(temp_grace_s(settings))  # a crash mid-write leaves a hidden temp file, no row
         with session_factory() as session:  # a crash between a file's write and its row's commit: a file, no row
             stored_files.sweep_orphans(session, storage)
+        with session_factory() as session:
+            chain = audit_service.verify_chain(session, newest=START_CHECK_EVENTS)
+        if not chain["ok"]:
+            log.error("AUDIT TRAIL BROKEN at event %s: %s (run `groundrisk audit verify`)", chain["broken_at"],
+                      chain["reason"])
         model = ModelHandle.load(settings)
         with session_factory() as session:
             model_version_service.sync(session, model, settings.threads)
         log.info("model: %s", model.status)
         worker = make_queue(settings, session_factory, storage, model)  # the embedded worker, or Celery's side
         denials = DenialLog(session_factory)
-        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker, denials)
+        signer = Signer(settings.data_dir / "signing")  # made at first start; reports are signed with it
+        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker, denials, signer, chain)
         worker.start()
         try:
             yield

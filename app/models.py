@@ -210,6 +210,17 @@ class AuditEvent(Base):
     before: Mapped[str | None] = mapped_column(String(200))
     after: Mapped[str | None] = mapped_column(String(200))
     detail: Mapped[dict | None] = mapped_column(JSON)  # facts beyond before/after (counts, a claimed name)
+    prev_sha256: Mapped[str | None] = mapped_column(String(64))  # the hash chain (app/services/audit.py)
+    sha256: Mapped[str | None] = mapped_column(String(64))
+
+
+class AuditChain(Base):
+    """The head of the audit hash chain (one row, id 1): locked by each event's writer, so events chain in order."""
+
+    __tablename__ = "audit_chain"
+    id: Mapped[int] = mapped_column(primary_key=True)
+    head_id: Mapped[int | None] = mapped_column(Integer)
+    head_sha256: Mapped[str | None] = mapped_column(String(64))
 
 
 class VideoRun(Base):

@@ -1,7 +1,8 @@
 """Request bodies read within limits, whatever the client declares.
 
 * :func:`body_limit`: the largest body of a route class: uploads (all files together:
-  ``max_request_bytes``), label masks (``MASK_BYTES`` plus form fields), url-encoded forms such as
+  ``max_request_bytes``), label masks (``MASK_BYTES`` plus form fields), reports sent back for checking
+  (``REPORT_BYTES``), url-encoded forms such as
   ``POST /login`` (``FORM_BYTES``) and everything else, JSON (``max_json_bytes``).
 * :class:`LimitedReceive`: wraps the ASGI ``receive`` so that the limit holds while the body is read, for
   chunked and sized bodies alike, and a client that stops sending is dropped after ``body_timeout_s``.
@@ -38,6 +39,9 @@ MAX_PARTS = 1000
 
 UPLOAD_ROUTES = {("POST", "/api/flights/{flight_id}/media")}
 MASK_ROUTES = {("POST", "/api/media/{media_id}/labels")}
+REPORT_ROUTES = {("POST", "/api/reports/verify")}
+"""A signed report sent back for checking: its overlays make it larger than other JSON."""
+REPORT_BYTES = 64 * 1024 * 1024
 
 
 class BodyRefused(HTTPException):
@@ -50,6 +54,8 @@ def body_limit(settings: Settings, method: str, template: str, content_type: str
         return settings.max_request_bytes
     if (method, template) in MASK_ROUTES:
         return MASK_BYTES + FORM_BYTES
+    if (method, template) in REPORT_ROUTES:
+        return REPORT_BYTES
     if content_type.startswith("application/x-www-form-urlencoded"):
         return FORM_BYTES
     return settings.max_json_bytes

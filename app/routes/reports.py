@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.deps import CurrentUser, SessionDep, StateDep
@@ -13,7 +13,7 @@ from app.policy import AUDITORS
 from app.reporting import render_html, render_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
-from app.services import ground, media, reports, risk_tables, zones
+from app.services import ground, media, reports, risk_tables, signing, zones
 
 router = APIRouter(tags=["landing zones and reports"])
 Buffer = Annotated[float | None, Query(ge=0, le=100_000)]
@@ -64,6 +64,7 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
     report = _report(session, state, user, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
                      radius_m=radius_m, rule=rule_by_name(rule))
     name = f"groundrisk-flight-{flight_id}-report.{fmt}"
+    report = state.signer.sign(report)
     if fmt == "json":
         return JSONResponse(report, headers={"Content-Disposition": f'inline; filename="{name}"'})
     html = render_html(report)
@@ -74,7 +75,28 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
 
 
 @router.get("/regulator", response_class=HTMLResponse, include_in_schema=False)
-def regulator_page(request: Request, session: SessionDep) -> HTMLResponse:
-    """Read-only view: flights, their evidence (reports) and provenance (model, table, reviewers)."""
+def regulator_page(request: Request, session: SessionDep, state: StateDep) -> HTMLResponse:
+    """Read-only view: flights, their evidence (reports) and provenance (model, table, reviewers), the public
+    key reports are signed with, and a check of a report file."""
     return request.app.state.templates.TemplateResponse(
-        request, "regulator.html", {"flights": reports.provenance_overview(session)})
+        request, "regulator.html", {"flights": reports.provenance_overview(session), "signer": state.signer,
+                                    "audit_chain": state.audit_chain})
+
+
+@router.get("/api/signing-key")
+def signing_key(state: StateDep) -> dict:
+    """The Ed25519 public key (base64, raw 32 bytes) this installation signs its reports with."""
+    return {"algorithm": signing.ALGORITHM, "public_key": state.signer.public_key,
+            "fingerprint": state.signer.fingerprint}
+
+
+@router.post("/api/reports/verify")
+def verify_report(report: Annotated[dict, Body(description="a report.json as downloaded")], session: SessionDep,
+                  state: StateDep) -> dict:
+    """Check a downloaded report: its signature (unchanged since it was made, made by this installation), then
+    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule)."""
+    problem = signing.check_signature(report, state.signer.public_key)
+    mismatches, checked = reports.verify_hashes(session, report)
+    return {"signature_valid": problem is None, "signature_problem": problem, "hashes_checked": checked,
+            "hash_mismatches": mismatches, "valid": problem is None and not mismatches,
+            "signed_sha256": (report.get("signature") or {}).get("signed_sha256")}

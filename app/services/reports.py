@@ -22,15 +22,17 @@ from sqlalchemy.orm import Session
 import app
 from app import models
 from app.ml.model_card import ModelCard
-from app.risk import render
+from app.risk import density, render
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import DecisionRule, default_rule
+from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import ground, layers, risk_tables, zones
+from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.media import FRAME_KIND, risk_summary
+from app.services.signing import digest
 from app.storage import Storage
 
 REPORT_FORMAT = 1
@@ -107,6 +109,24 @@ def _limits(confusion: list | None, ious: list) -> list[dict] | None:
     return rows
 
 
+def _people(storage: Storage, pred: models.Prediction, scale) -> dict:
+    """People counted on a prediction's class mask (with its image's ground scale; else left out, saying why)."""
+    if scale is None:
+        return {"people": None, "excluded": "no ground scale (flight altitude and camera, or EXIF): no area"}
+    try:
+        count = density.count_people(label_service.read_mask(storage, pred.mask_sha256), scale.metres_per_pixel)
+    except (OSError, ValueError, cv2.error) as exc:
+        return {"people": None, "excluded": f"mask unreadable: {exc}"}
+    return {"people": count.people, "area_km2": count.area_km2, "density_per_km2": count.density_per_km2,
+            "band": density.band(count.density_per_km2), "min_region_px": count.min_region_px, "_count": count}
+
+
+def _person_recall(card_part: dict | None) -> float | None:
+    """The model's person recall on val (its card's validated limits), or None."""
+    limits = ((card_part or {}).get("metrics") or {}).get("validated_limits") or []
+    return next((row["recall"] for row in limits if row["name"] == "person"), None)
+
+
 def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
     """Model card (version, sha256, training data and licence, metrics); ``matches`` tells whether the
     predictions in the report were made by this very file."""
@@ -130,7 +150,7 @@ def table_section(row: models.RiskTable) -> dict:
     return {"id": row.id, "name": row.name, "version": row.version, "note": row.note, "author": row.author,
             "created_at": _iso(row.created_at), "is_default": row.is_default,
             "entries": [{"class_id": c.id, "name": c.name, "level": lv, "level_name": LEVELS[lv].name}
-                        for c, lv in zip(CLASSES, row.levels)]}
+                        for c, lv in zip(CLASSES, row.levels)], "levels_sha256": digest(list(row.levels))}
 
 
 def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
@@ -218,7 +238,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         if missing:
             raise Invalid(f"media {', '.join(map(str, missing))} not in flight {flight_id}")
         chosen = [m for m in chosen if m.id in set(media_ids)]
-    items, used_models, pred_ids, job_ids = [], {}, [], []
+    items, used_models, pred_ids, job_ids, people_counts = [], {}, [], [], []
     for m in chosen:
         pred = m.predictions[-1] if m.predictions else None
         scale = ground.media_scale(m, flight)
@@ -237,7 +257,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "model_version": pred.model_version, "model_sha256": pred.model_sha256,
                                   "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
                                   "finished_at": _iso(pred.finished_at), "error": pred.error,
-                                  "scale": pred.scale, "domain": pred.domain}
+                                  "probs_sha256": pred.probs_sha256, "scale": pred.scale, "domain": pred.domain}
         if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}
@@ -252,6 +272,9 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
+            item["people"] = _people(storage, pred, scale)
+            if item["people"].get("people") is not None:
+                people_counts.append(item["people"].pop("_count"))
             item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
@@ -281,11 +304,12 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                    "created_at": _iso(flight.created_at)},
         "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
         "risk_table": table_section(table),
-        "decision_rule": rule.to_dict(),
+        "decision_rule": {**rule.to_dict(), "sha256": digest(rule.to_dict())},
         "safety_buffers": {"name": buffers.name, "metres": {str(k): v for k, v in buffers.metres.items()},
                            "fallback_px": {str(k): v for k, v in buffers.fallback_px.items()}},
         "models_used": used,
-        "model_card": model_section(model_card, used),
+        "model_card": (card_part := model_section(model_card, used)),
+        "people_density": density.summary(people_counts, _person_recall(card_part)),
         "zone_settings": {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,
                           "default_radius": f"{zones.DEFAULT_RADIUS_M:g} m with a ground scale, else "
                                             f"{zones.DEFAULT_RADIUS_PX:g} px"},
@@ -318,3 +342,36 @@ def provenance_overview(session: Session) -> list[dict]:
                     "table": {"id": default.id, "name": default.name, "version": default.version},
                     "reviewers": reviewers, "altitude_m": f.altitude_m, "camera": f.camera})
     return out
+
+
+def verify_hashes(session: Session, report: dict) -> tuple[list[str], int]:
+    """(what no longer matches the database, how many hashes were checked) for a report's inputs, output
+    maps, models, risk table and decision rule."""
+    problems, checked = [], 0
+
+    def check(what: str, named: object, actual: object) -> None:
+        nonlocal checked
+        if named is None:
+            return
+        checked += 1
+        if named != actual:
+            problems.append(f"{what}: the report names {str(named)[:16]}…, the database has "
+                            f"{str(actual)[:16] + '…' if actual else 'nothing'}")
+
+    for item in report.get("media") or []:
+        media = session.get(models.Media, item.get("id")) if isinstance(item.get("id"), int) else None
+        check(f"media {item.get('id')} ({item.get('filename')})", item.get("sha256"), media.sha256 if media else None)
+        named = item.get("prediction") or {}
+        pred = session.get(models.Prediction, named.get("id")) if isinstance(named.get("id"), int) else None
+        for key in ("mask_sha256", "confidence_sha256", "probs_sha256", "model_sha256"):
+            check(f"prediction {named.get('id')} {key}", named.get(key), getattr(pred, key, None) if pred else None)
+    table = report.get("risk_table") or {}
+    row = session.get(models.RiskTable, table.get("id")) if isinstance(table.get("id"), int) else None
+    check(f"risk table {table.get('id')}", table.get("levels_sha256"), digest(list(row.levels)) if row else None)
+    rule = report.get("decision_rule") or {}
+    try:
+        known = rule_by_name(rule.get("name", "")).to_dict()
+    except (KeyError, ValueError):
+        known = None
+    check(f"decision rule {rule.get('name')}", rule.get("sha256"), digest(known) if known else None)
+    return problems, checked

@@ -1,0 +1,69 @@
+"""Observed people density from a class mask: people counted as connected regions of the person class,
+ground area from the ground scale, mapped to the SORA 2.5 population-density bands.
+
+An observation, not SORA's figure: SORA's density is the maximum over the operational area from an
+authoritative source; a snapshot of one flight can only support or question it. Images without a ground
+scale are left out (no area). The count is of what the model found: its person recall on val says how many
+person pixels it misses, so the estimate divided by that recall is given beside the raw one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.risk.taxonomy import PERSON_CLASS_ID
+
+MIN_PERSON_M2 = 0.05
+"""Smallest region counted as a person (m²): a person seen from above covers ~0.1-0.3 m²; less is noise."""
+BANDS = ((5, "< 5"), (50, "< 50"), (500, "< 500"), (5_000, "< 5 000"), (50_000, "< 50 000"))
+"""SORA 2.5 population-density bands (people/km², upper bounds, exclusive); above the last: "> 50 000"."""
+WARNING = ("observed in these images only: SORA's population density is the maximum over the operational area "
+           "from an authoritative source, not a snapshot of one flight")
+
+
+def band(density_per_km2: float) -> str:
+    """The SORA 2.5 band of a density (people/km²): "< 5" up to 4.99..., "< 50" from 5, ..., "> 50 000"."""
+    for upper, label in BANDS:
+        if density_per_km2 < upper:
+            return label
+    return "> 50 000"
+
+
+@dataclass(frozen=True)
+class PeopleCount:
+    people: int
+    area_km2: float
+    min_region_px: int
+
+    @property
+    def density_per_km2(self) -> float:
+        return self.people / self.area_km2 if self.area_km2 > 0 else 0.0
+
+
+def count_people(class_ids: np.ndarray, metres_per_pixel: float, min_person_m2: float = MIN_PERSON_M2
+                 ) -> PeopleCount:
+    """People in a (H, W) class-id mask whose pixels are ``metres_per_pixel`` on the ground: 8-connected
+    regions of the person class of at least ``min_person_m2``; the area is the whole image's."""
+    if not metres_per_pixel > 0:
+        raise ValueError("metres_per_pixel must be positive")
+    min_px = max(1, int(np.ceil(min_person_m2 / metres_per_pixel ** 2)))
+    n, _, stats, _ = cv2.connectedComponentsWithStats((class_ids == PERSON_CLASS_ID).astype(np.uint8), connectivity=8)
+    people = int((stats[1:, cv2.CC_STAT_AREA] >= min_px).sum()) if n > 1 else 0
+    area_km2 = class_ids.shape[0] * class_ids.shape[1] * metres_per_pixel ** 2 / 1e6
+    return PeopleCount(people, area_km2, min_px)
+
+
+def summary(counts: list[PeopleCount], recall: float | None) -> dict:
+    """People, area, density and band over ``counts`` (a flight's images with a scale), with the estimate
+    corrected by the model's person ``recall`` on val (None: unknown) and the SORA warning."""
+    people = sum(c.people for c in counts)
+    area = sum(c.area_km2 for c in counts)
+    density = people / area if area > 0 else None
+    corrected = density / recall if density is not None and recall else None
+    return {"images": len(counts), "people": people, "area_km2": area, "density_per_km2": density,
+            "band": band(density) if density is not None else None, "person_recall": recall,
+            "density_recall_corrected": corrected,
+            "band_recall_corrected": band(corrected) if corrected is not None else None, "warning": WARNING}
