@@ -79,6 +79,7 @@ class RiskSummary(BaseModel):
     person_share: float
     rule: str = "argmax"  # the decision rule the level shares are under (its label)
     buffers: dict | None = None  # the safety buffers they are under (app.risk.buffers: radii, summary)
+    record: dict | None = None  # the map they count: the prediction, or an accepted label (labels.provenance)
 
 
 class MediaPublic(_Out):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
@@ -10,21 +12,31 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import MediaPublic
-from app.services import layers, media, previews, risk_tables
+from app.services import labels, layers, media, previews, risk_tables
 
 router = APIRouter(prefix="/api/media", tags=["media"])
+Source = Literal["record", "prediction"]
+"""Which map a layer shows: the map of record (the newest accepted label, else the prediction) or the prediction."""
+
+
+def record_label(session, media_id: int, source: Source):
+    return labels.record_label(session, media_id) if source == "record" else None
 
 
 @router.get("/{media_id}", response_model=MediaPublic)
 def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | None = None,
-              rule: RuleName = "conservative", buffers: BufferName = "default") -> MediaPublic:
+              rule: RuleName = "conservative", buffers: BufferName = "default",
+              order: media.WalkOrder = "uploaded", source: Source = "record") -> MediaPublic:
     """The media, its latest prediction (status, job, provenance) and risk shares under ``table``: ``risk`` from
     the class shares (argmax), ``risk_rule`` of the map under the decision ``rule`` and safety ``buffers``
-    (what the viewer draws; ``risk_rule.buffers`` says which)."""
+    (what the viewer draws; ``risk_rule.buffers`` says which). ``prev_id``/``next_id`` walk the flight in
+    ``order``: upload order, or most uncertain first (a review walk). ``source``: the map of record (an accepted
+    label when there is one, ``risk_rule.record`` says which) or the model's prediction."""
     row = media.get(session, media_id)
     table_row = risk_tables.resolve(session, table)
-    out = media.public(row, table_row, media.neighbours(session, row))
-    return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers))
+    out = media.public(row, table_row, media.neighbours(session, row, order))
+    return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers),
+                                  record_label(session, media_id, source))
 
 
 @router.get("/{media_id}/image", response_class=FileResponse)
@@ -38,14 +50,15 @@ def get_image(media_id: int, session: SessionDep, state: StateDep, size: Size = 
             responses={200: {"content": {"image/png": {}}}, 409: {"description": "no finished prediction"}})
 def get_layer(media_id: int, layer: layers.Layer, request: Request, session: SessionDep, state: StateDep,
               table: int | None = None, size: Size = None, rule: RuleName = "conservative",
-              buffers: BufferName = "default") -> Response:
-    """A layer of the latest prediction: class, risk, confidence or overlay; risk/overlay use ``table``, the
+              buffers: BufferName = "default", source: Source = "record") -> Response:
+    """A layer of the map of record (``source=prediction``: of the latest prediction): class, risk, confidence
+    or overlay; risk/overlay use ``table``, the
     decision ``rule`` (conservative: the shipped rule, where the prediction stored its probabilities) and the
     safety ``buffers`` (default: people 2 m, very high 1 m where the ground scale is known, else pixels)."""
     row = media.get(session, media_id)
     levels = risk_tables.resolve(session, table).levels
     key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size, rule_by_name(rule),
-                           buffers_by_name(buffers))
+                           buffers_by_name(buffers), record_label(session, media_id, source))
     return layer_png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
 
 
@@ -53,11 +66,11 @@ def get_layer(media_id: int, layer: layers.Layer, request: Request, session: Ses
             responses={200: {"content": {"image/png": {}}}, 409: {"description": "no finished prediction"}})
 def get_data(media_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
              size: Size = None, table: int | None = None, rule: RuleName = "conservative",
-             buffers: BufferName = "default") -> Response:
+             buffers: BufferName = "default", source: Source = "record") -> Response:
     """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
-    ``table``, ``rule`` and ``buffers``)."""
+    ``table``, ``rule`` and ``buffers``), of the map of record or (``source=prediction``) the prediction."""
     row = media.get(session, media_id)
     levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
     key = layers.layer_key(row, media.latest_prediction(row), levels, f"{kind}-data", size, rule_by_name(rule),
-                           buffers_by_name(buffers))
+                           buffers_by_name(buffers), record_label(session, media_id, source))
     return layer_png(request, key, state, immutable=kind != "risk" or table is not None)

@@ -13,7 +13,7 @@ from app.policy import AUDITORS
 from app.reporting import render_html, render_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
-from app.services import ground, media, reports, risk_tables, signing, zones
+from app.services import ground, labels, media, reports, risk_tables, signing, zones
 
 router = APIRouter(tags=["landing zones and reports"])
 Buffer = Annotated[float | None, Query(ge=0, le=100_000)]
@@ -26,7 +26,8 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
                   radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
                   buffer_3: Buffer = None, buffer_4: Buffer = None, buffer_5: Buffer = None,
                   top_n: Annotated[int, Query(ge=0, le=50)] = 5, table: int | None = None,
-                  rule: RuleName = "conservative", buffers: BufferName = "default") -> dict:
+                  rule: RuleName = "conservative", buffers: BufferName = "default",
+                  source: Literal["record", "prediction"] = "record") -> dict:
     """Ranked landing zones of the latest prediction (from the stored mask, probabilities and confidence; no
     re-inference), searched on its risk map under the decision ``rule`` grown by the safety ``buffers``.
 
@@ -38,8 +39,9 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
     scale = ground.media_scale(row)
     params = zones.make_params(max_level, radius_px, radius_m, {3: buffer_3, 4: buffer_4, 5: buffer_5}, top_n,
                                scale)
+    label = labels.record_label(session, media_id) if source == "record" else None
     return zones.media_zones(state.storage, row, risk_tables.resolve(session, table), params, scale,
-                             rule_by_name(rule), buffers_by_name(buffers))
+                             rule_by_name(rule), buffers_by_name(buffers), label)
 
 
 def _report(session, state, user, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:

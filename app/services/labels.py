@@ -150,6 +150,24 @@ def review(session: Session, label: models.Label, *, decision: str, comment: str
     return label
 
 
+def record_label(session: Session, media_id: int) -> models.Label | None:
+    """The media's map of record: its newest accepted label (None: the model's prediction is the record)."""
+    return session.scalars(select(models.Label).where(models.Label.media_id == media_id,
+                                                      models.Label.status == "accepted")
+                           .order_by(models.Label.version.desc()).limit(1)).first()
+
+
+def provenance(label: models.Label | None) -> dict:
+    """Where a map of record comes from: the model's prediction, or an accepted label (who corrected it, who
+    reviewed it, which version)."""
+    if label is None:
+        return {"source": "prediction", "summary": "the model's prediction (no accepted correction)"}
+    return {"source": "label", "label_id": label.id, "version": label.version, "author": label.author,
+            "reviewer": label.reviewer, "reviewed_at": label.reviewed_at.isoformat() if label.reviewed_at else None,
+            "changed_share": label.changed_share,
+            "summary": f"accepted correction v{label.version} by {label.author}, reviewed by {label.reviewer}"}
+
+
 def accepted(session: Session, flight_id: int | None = None) -> list[models.Label]:
     """The newest accepted label of each media (of one flight, or all), ordered by media id."""
     q = select(models.Label).where(models.Label.status == "accepted")

@@ -25,6 +25,7 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
 from app.risk.maps import buffer_levels, level_shares, risk_map
 from app.risk.tables import RiskTable
+from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.services.errors import Conflict
 from app.services.ground import buffer_radii
 from app.services.previews import EXTENSIONS, snap_size
@@ -53,16 +54,33 @@ class LayerKey:
     probs_sha: str | None = None
     rule: DecisionRule = ARGMAX  # the rule the risk layers are drawn with (argmax without stored probabilities)
     buffers: tuple[tuple[int, float], ...] = ()  # safety buffers: (level, radius in full-resolution px)
+    fill_sha: str | None = None  # the map of record is a label: its unlabelled pixels take this (prediction) mask
 
 
 def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
-              size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS) -> LayerKey:
+              size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS,
+              label: models.Label | None = None) -> LayerKey:
+    """What a layer of ``media`` is drawn from: the prediction, or the map of record ``label`` (an accepted
+    correction: its classes, where it left pixels unlabelled the prediction's; no decision rule, a reviewed
+    label is not a probability) for the class and risk layers; confidence is always the model's."""
     if pred is None or pred.status != "done":
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
     radii = buffer_radii(media, buffers) if layer in RULED else ()
-    return LayerKey(pred.mask_sha256, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
-                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used, radii)
+    mask, fill = pred.mask_sha256, None
+    if label is not None and not layer.startswith("confidence"):
+        mask, fill, used, probs_sha = label.mask_sha256, pred.mask_sha256, ARGMAX, None
+    return LayerKey(mask, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
+                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used, radii,
+                    fill)
+
+
+def class_ids(storage: Storage, key: LayerKey) -> np.ndarray:
+    """The class ids a key's layers are drawn from, at its size (a label's unlabelled pixels filled in)."""
+    ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
+    if key.fill_sha is not None:
+        ids = np.where(ids == IGNORE_INDEX, _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST), ids)
+    return ids
 
 
 def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
@@ -138,13 +156,17 @@ SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this s
 
 
 def rule_level_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
-                      rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS) -> tuple[list[float], DecisionRule]:
-    """Level shares of the risk map under ``levels``, ``rule`` (argmax without stored probabilities) and safety
-    ``buffers``, counted on the map at :data:`SHARES_SIZE`; returns (shares, the rule used)."""
-    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers)
-    level_map = levels_under_rule(storage, _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST), key.levels,
-                                  key.probs_sha, key.rule, key.buffers, key.width)
-    return level_shares(level_map), key.rule
+                      rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
+                      ) -> tuple[list[float], DecisionRule, float]:
+    """Level shares of the risk map (of ``label`` when it is the map of record) under ``levels``, ``rule``
+    (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`;
+    returns (shares, the rule used, the share of person pixels of that map's classes)."""
+    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers, label)
+    ids = class_ids(storage, key)
+    level_map = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width)
+    labelled = int(np.count_nonzero(ids != IGNORE_INDEX))
+    return level_shares(level_map), key.rule, (int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled
+                                                if labelled else 0.0)
 
 
 @lru_cache(maxsize=48)
@@ -153,7 +175,7 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
     if key.layer in ("confidence", "confidence-data"):
         conf = _gray(storage, "confidence", key.confidence_sha, key, cv2.INTER_AREA)
         return render.encode_png(conf if key.layer == "confidence-data" else render.confidence_heatmap(conf / 255.0))
-    ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
+    ids = class_ids(storage, key)
     if key.layer == "classes-data":
         return render.encode_png(ids)
     if key.layer == "class":

@@ -17,6 +17,7 @@ from app.risk.decision import DecisionRule
 from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
 from app.services import jobs, layers
+from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.ground import media_scale
 from app.storage import Storage
@@ -66,25 +67,42 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
 
 
 def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, table: models.RiskTable,
-                     rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS) -> MediaPublic:
-    """``out`` with ``risk_rule``: the level shares of the map the viewer shows (table, decision rule, safety
-    buffers)."""
+                     rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
+                     ) -> MediaPublic:
+    """``out`` with ``risk_rule``: the level shares of the map the viewer shows (the map of record ``label``
+    when given, else the prediction; table, decision rule, safety buffers)."""
     pred = latest_prediction(media)
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
-    shares, used = layers.rule_level_shares(storage, media, pred, list(table.levels), rule, buffers)
-    out.risk_rule = _summary(table, shares, out.risk.person_share, used.label())
+    shares, used, person = layers.rule_level_shares(storage, media, pred, list(table.levels), rule, buffers, label)
+    out.risk_rule = _summary(table, shares, person, used.label())
+    out.risk_rule.record = label_service.provenance(label)
     scale = media_scale(media)
     out.risk_rule.buffers = buffers.to_dict(scale.metres_per_pixel if scale else None)
     return out
 
 
-def neighbours(session: Session, media: models.Media) -> tuple[int | None, int | None]:
-    """Previous and next media ids in the same flight (upload order); none for a video frame."""
+WalkOrder = Literal["uploaded", "uncertainty"]
+
+
+def uncertainty(media: models.Media) -> float:
+    """The latest prediction's mean uncertainty (its domain check's score); -1 when it has none."""
+    pred = latest_prediction(media)
+    return (pred.domain or {}).get("score", -1.0) if pred is not None else -1.0
+
+
+def neighbours(session: Session, media: models.Media, order: WalkOrder = "uploaded"
+               ) -> tuple[int | None, int | None]:
+    """Previous and next media ids in the same flight, in upload order or, for a review walk, most uncertain
+    first (the validated-domain check's mean uncertainty; unscored media last, in upload order); none for a
+    video frame."""
     if media.kind == FRAME_KIND:
         return None, None
-    ids = list(session.scalars(select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED)
-                               .order_by(models.Media.id)))
+    rows = list(session.scalars(select(models.Media).where(models.Media.flight_id == media.flight_id, LISTED)
+                                .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
+    if order == "uncertainty":
+        rows.sort(key=lambda m: -uncertainty(m))  # stable: ties keep upload order
+    ids = [m.id for m in rows]
     i = ids.index(media.id)
     return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
 

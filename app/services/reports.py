@@ -26,7 +26,7 @@ from app.risk import density, render
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
-from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
+from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import ground, layers, risk_tables, zones
 from app.services import labels as label_service
@@ -109,12 +109,17 @@ def _limits(confusion: list | None, ious: list) -> list[dict] | None:
     return rows
 
 
-def _people(storage: Storage, pred: models.Prediction, scale) -> dict:
-    """People counted on a prediction's class mask (with its image's ground scale; else left out, saying why)."""
+def _people(storage: Storage, pred: models.Prediction, record: models.Label | None, scale) -> dict:
+    """People counted on the map of record's classes (an accepted label filled in by the prediction, else the
+    prediction) with the image's ground scale; else left out, saying why."""
     if scale is None:
         return {"people": None, "excluded": "no ground scale (flight altitude and camera, or EXIF): no area"}
     try:
-        count = density.count_people(label_service.read_mask(storage, pred.mask_sha256), scale.metres_per_pixel)
+        ids = label_service.read_mask(storage, pred.mask_sha256)
+        if record is not None:
+            own = label_service.read_mask(storage, record.mask_sha256)
+            ids = np.where(own == IGNORE_INDEX, ids, own)
+        count = density.count_people(ids, scale.metres_per_pixel)
     except (OSError, ValueError, cv2.error) as exc:
         return {"people": None, "excluded": f"mask unreadable: {exc}"}
     return {"people": count.people, "area_km2": count.area_km2, "density_per_km2": count.density_per_km2,
@@ -154,11 +159,12 @@ def table_section(row: models.RiskTable) -> dict:
 
 
 def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
-                 zone_list: list[dict], rule: DecisionRule, buffers: SafetyBuffers) -> str | None:
+                 zone_list: list[dict], rule: DecisionRule, buffers: SafetyBuffers,
+                 record: models.Label | None) -> str | None:
     """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
     try:
         key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)), rule,
-                               buffers)
+                               buffers, record)
         rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
                                         cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     except (OSError, ValueError, KeyError, cv2.error):
@@ -262,20 +268,27 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}
                                    )["media_ids"].append(m.id)
-            summ = risk_summary(pred.class_shares, table)
-            item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": summ.level_shares[lv.level]}
-                                    for lv in LEVELS]
-            item["max_level"], item["person_share"] = summ.max_level, summ.person_share
+            record = label_service.record_label(session, m.id)
+            item["record"] = label_service.provenance(record)
+            try:  # the shares of the map the overlay shows: the record, under the rule and the buffers
+                shares, _, person = layers.rule_level_shares(storage, m, pred, list(table.levels), rule, buffers,
+                                                             record)
+            except (OSError, ValueError, cv2.error):
+                summ = risk_summary(pred.class_shares, table)
+                shares, person = summ.level_shares, summ.person_share
+            item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": shares[lv.level]} for lv in LEVELS]
+            present = [lv for lv, share in enumerate(shares) if share > 0]
+            item["max_level"], item["person_share"] = (max(present) if present else None), person
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
-                z = zones.media_zones(storage, m, table, params, scale, rule, buffers)
+                z = zones.media_zones(storage, m, table, params, scale, rule, buffers, record)
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
-            item["people"] = _people(storage, pred, scale)
+            item["people"] = _people(storage, pred, record, scale)
             if item["people"].get("people") is not None:
                 people_counts.append(item["people"].pop("_count"))
-            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers)
+            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers, record)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
     ids = [m.id for m in chosen]

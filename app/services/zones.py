@@ -18,8 +18,9 @@ import numpy as np
 from app import models
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import DecisionRule, default_rule
+from app.risk.decision import ARGMAX, DecisionRule, default_rule
 from app.risk.scale import GroundScale
+from app.risk.taxonomy import IGNORE_INDEX
 from app.risk.zones import ZoneParams, find_zones, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
@@ -64,15 +65,15 @@ _CACHE_SIZE = 64
 _LOCK = threading.Lock()
 
 
-def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
+def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
             radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), mask_sha, conf_sha, levels, repr(params), scale, probs_sha, rule, radii)  # params: dicts
+    key = (str(storage.root), masks, conf_sha, levels, repr(params), scale, probs_sha, rule, radii)  # params: dicts
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    value = _compute(storage, mask_sha, conf_sha, levels, params, scale, probs_sha, rule, radii)
+    value = _compute(storage, masks, conf_sha, levels, params, scale, probs_sha, rule, radii)
     with _LOCK:
         _CACHE[key] = value
         while len(_CACHE) > _CACHE_SIZE:
@@ -80,10 +81,12 @@ def _cached(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, .
     return value
 
 
-def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
-             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
+def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...],
+             params: ZoneParams, scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
              radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
-    ids = _decode(storage.read("mask", mask_sha))  # full resolution: the radii apply as they are
+    ids = _decode(storage.read("mask", masks[0]))  # full resolution: the radii apply as they are
+    if masks[1] is not None:  # a label's unlabelled pixels: the prediction's classes
+        ids = np.where(ids == IGNORE_INDEX, _decode(storage.read("mask", masks[1])), ids)
     conf = _decode(storage.read("confidence", conf_sha))
     risk = levels_under_rule(storage, ids, levels, probs_sha, rule, radii)
     zones = find_zones(risk, params, scale, confidence=conf)
@@ -92,18 +95,22 @@ def _compute(storage: Storage, mask_sha: str, conf_sha: str, levels: tuple[int, 
 
 def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,
                 scale: GroundScale | None, rule: DecisionRule | None = None,
-                buffers: SafetyBuffers = DEFAULT_BUFFERS) -> dict:
+                buffers: SafetyBuffers = DEFAULT_BUFFERS, label: models.Label | None = None) -> dict:
     """``{"media_id", "table", "rule", "buffers", "landing_zones", "landing_zone_search", "scale"}`` of the
     latest prediction, searched on its risk map under ``rule`` (default: the shipped conservative rule; argmax
-    for predictions that stored no probabilities) grown by the safety ``buffers``."""
+    for predictions that stored no probabilities) grown by the safety ``buffers``; on the map of record
+    ``label`` (an accepted correction, filled in by the prediction where it left pixels unlabelled) when given."""
     pred = media.predictions[-1] if media.predictions else None
     if pred is None or pred.status != "done" or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
+    masks = (pred.mask_sha256, None)
+    if label is not None:  # a reviewed label is the record: its classes, no probabilities
+        masks, rule, probs_sha = (label.mask_sha256, pred.mask_sha256), ARGMAX, None
     mpp = scale.metres_per_pixel if scale else None
     radii = tuple(sorted(buffers.radii_px(mpp).items()))
     try:
-        zones, info = _cached(storage, pred.mask_sha256, pred.confidence_sha256, tuple(table.levels), params, scale,
+        zones, info = _cached(storage, masks, pred.confidence_sha256, tuple(table.levels), params, scale,
                               probs_sha, rule, radii)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc

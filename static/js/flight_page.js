@@ -56,11 +56,22 @@ async function refresh() {
     const items = await api(`/api/flights/${flightId}/media?${query()}`);
     gallery.replaceChildren(...items.map(card));
     if (!items.length) gallery.append(emptyState());
+    showReviewWalk(items);
     document.getElementById("gallery-count").textContent = countText(items);
     if (needsPolling(items)) timer = setTimeout(refresh, 1000);
   } catch (err) {
     gallery.replaceChildren(el("p", { class: "error" }, err.message));
   }
+}
+
+/** The review walk starts at the listed media the model is least sure of (its domain check's score). */
+function showReviewWalk(items) {
+  const scored = items.filter((m) => m.prediction && m.prediction.domain && m.prediction.domain.score != null);
+  const link = document.getElementById("review-walk");
+  link.hidden = !scored.length;
+  if (!scored.length) return;
+  const first = scored.reduce((a, b) => (b.prediction.domain.score > a.prediction.domain.score ? b : a));
+  link.href = `/media/${first.id}?order=uncertainty`;
 }
 
 /** "3 images, 1 video" (what the gallery lists). */

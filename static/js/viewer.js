@@ -13,7 +13,8 @@ const H = Number(app.dataset.height);
 const view = document.getElementById("viewport");
 const layersBox = document.getElementById("layers");
 const vp = new Viewport(W, H);
-const state = { media: null, tables: [], table: null, rule: "conservative", buffers: "default", swipe: false, swipeAt: 0.5, grids: {},
+const state = { media: null, tables: [], table: null, rule: "conservative", buffers: "default", source: "record",
+  swipe: false, swipeAt: 0.5, grids: {},
   shown: {}, riskGridFor: null };
 const byId = (id) => document.getElementById(id);
 
@@ -50,14 +51,18 @@ function want(img, base, level) {
   swap(img, url, { level, loadedUrl: url });
 }
 
+/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first. */
+const walkOrder = new URLSearchParams(location.search).get("order") === "uncertainty" ? "uncertainty" : "uploaded";
+if (walkOrder === "uncertainty") byId("walk-order").hidden = false;
+
 /** The query of everything the server's risk map depends on: table version, decision rule, safety buffers. */
 function riskQuery() {
-  return `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}`;
+  return `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}&source=${state.source}`;
 }
 
 function layerBase(layer) {
   const p = state.media.prediction;
-  const table = layer === "risk" ? `&${riskQuery()}` : "";
+  const table = layer === "risk" ? `&${riskQuery()}` : layer === "class" ? `&source=${state.source}` : "";
   return `/api/media/${mediaId}/layers/${layer}.png?p=${p.id}${table}`;
 }
 
@@ -112,7 +117,9 @@ function renderShares() {
   box.replaceChildren(...shareRows(risk.level_shares),
     el("p", { class: "meta" }, `person share ${pct(risk.person_share, 2)}`),
     el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`),
-    risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null);
+    risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null,
+    risk.record ? el("p", { class: risk.record.source === "label" ? "ok" : "meta", id: "shares-record" },
+      `map: ${risk.record.summary}`) : null);
 }
 
 function renderJob() {
@@ -157,15 +164,16 @@ function setNav(id, target) {
 
 async function loadMedia() {
   const wasDone = done();
-  state.media = await api(`/api/media/${mediaId}?${riskQuery()}`);
+  state.media = await api(`/api/media/${mediaId}?${riskQuery()}&order=${walkOrder}`);
   setNav("prev", state.media.prev_id);
   setNav("next", state.media.next_id);
   renderJob();
   renderShares();
-  if (done() && !wasDone) {
+  if (done() && (!wasDone || state.gridsFor !== state.source)) {
     for (const layer of LAYERS) setShown(layer, state.shown[layer]);
+    state.gridsFor = state.source;
     state.grids = await readoutGrids((kind) =>
-      `/api/media/${mediaId}/data/${kind}.png?size=2048&p=${state.media.prediction.id}`);
+      `/api/media/${mediaId}/data/${kind}.png?size=2048&p=${state.media.prediction.id}&source=${state.source}`);
     app.dataset.ready = "true";
   }
   if (done()) await loadRiskGrid();
@@ -204,6 +212,7 @@ async function loadTables() {
   showTable();
   bindQuerySelect("rule-select", "rule", "argmax", "conservative");
   bindQuerySelect("buffers-select", "buffers", "none", "default");
+  bindQuerySelect("source-select", "source", "prediction", "record");
 }
 
 /** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */

@@ -44,7 +44,7 @@ function query() {
     if (v !== "") q.set(`buffer_${lv}`, v);
   }
   if (app.dataset.tableId) q.set("table", app.dataset.tableId);
-  for (const [id, name] of [["rule-select", "rule"], ["buffers-select", "buffers"]]) {
+  for (const [id, name] of [["rule-select", "rule"], ["buffers-select", "buffers"], ["source-select", "source"]]) {
     const select = byId(id);
     if (select) q.set(name, select.value);
   }
@@ -133,6 +133,7 @@ for (const id of ["zones-k", "zones-unit", "zones-radius", "zones-top", "zones-b
 byId("zones-show").addEventListener("change", draw);
 byId("rule-select")?.addEventListener("change", later);
 byId("buffers-select")?.addEventListener("change", later);
+byId("source-select")?.addEventListener("change", later);
 document.addEventListener("keydown", (e) => {
   if (e.target.closest("input, select, textarea") || e.ctrlKey || e.metaKey || e.altKey) return;
   if (e.key.toLowerCase() !== "z") return;
