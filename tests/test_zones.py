@@ -254,3 +254,22 @@ def test_zone_hits_on_crafted_truth():
     # proposals from find_zones on the truth itself never hit
     found = find_zones(truth, ZoneParams(radius_px=5, max_level=3))
     assert zone_hits(found, truth, k=3, margin_px=0)["top5"]["hits"] == 0
+
+
+def test_no_zone_reason_names_the_limit_that_rules_zones_out():
+    from app.risk.scale import GroundScale
+    from app.risk.zones import no_zone_reason
+
+    risk = np.zeros((300, 450), np.uint8)  # 0.1 m/px: a 45 m x 30 m image of open ground
+    scale = GroundScale(0.1, "test")
+    assert no_zone_reason(risk, ZoneParams(radius_m=5), scale) is None
+    why = no_zone_reason(risk, ZoneParams(radius_m=500), scale)
+    assert why.startswith("the radius 5000 px (500.0 m) does not fit inside the image (450 x 300 px)")
+    crowded = risk.copy()
+    crowded[::40, :] = 3  # level-3 lines every 4 m: open strips ~3.9 m wide
+    why = no_zone_reason(crowded, ZoneParams(radius_m=3, max_level=2, buffers_px={}), scale)
+    assert why.startswith("no place is 30 px (3.0 m) from every pixel of level 2 or higher")
+    person = risk.copy()
+    person[150, 225] = 5
+    why = no_zone_reason(person, ZoneParams(radius_m=2, buffers_m={5: 40}), scale)
+    assert why.startswith("the buffer of 400 px (40.0 m) around level 5 and higher")

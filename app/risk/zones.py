@@ -306,6 +306,78 @@ def _disc_mean(values: np.ndarray, gh: int, gw: int, radius_cells: float) -> np.
     return total / np.maximum(count, 1e-6)
 
 
+@dataclass
+class _Grid:
+    """The centre grid of a search and which centres are feasible; ``reason`` says why none is (else None)."""
+
+    feasible: np.ndarray
+    gy: np.ndarray
+    gx: np.ndarray
+    ys: np.ndarray
+    xs: np.ndarray
+    s: int
+    d_level: dict[int, np.ndarray]
+    reason: str | None
+
+
+def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) -> _Grid:
+    """Feasible centres of the grid (module docstring), checked in order: inside the image, clear of levels
+    >= k by the radius, clear of each buffered level by radius + buffer; the first check that leaves none is
+    the reason no zone fits, said in words (metres too, with a scale)."""
+    params, (h, w) = rp.params, lv.shape
+    r, k = rp.radius_px, params.max_level
+
+    def size(px: float) -> str:
+        return f"{px:.0f} px" + (f" ({scale.to_metres(px):.1f} m)" if scale is not None else "")
+
+    s = rp.stride_for((h, w))
+    oy, ox = min(s // 2, (h - 1) // 2), min(s // 2, (w - 1) // 2)
+    ys, xs = np.arange(oy, h, s), np.arange(ox, w, s)
+    gy, gx = np.meshgrid(ys, xs, indexing="ij")
+    grid = _Grid(np.ones(gy.shape, dtype=bool), gy, gx, ys, xs, s, {}, None)
+    if params.border_forbidden:
+        edge = np.minimum(np.minimum(gx + 1, gy + 1), np.minimum(w - gx, h - gy))
+        grid.feasible &= edge > r + EPS_PX
+        if not grid.feasible.any():
+            grid.reason = (f"the radius {size(r)} does not fit inside the image ({w} x {h} px): the disc needs "
+                           f"{size(2 * r)} of ground across")
+            return grid
+    d_base = _grid_distance(lv >= k, oy, ox, s)
+    if d_base is not None:
+        widest = float(d_base[grid.feasible].max()) if grid.feasible.any() else 0.0
+        grid.feasible &= d_base > r + EPS_PX
+        if not grid.feasible.any():
+            grid.reason = (f"no place is {size(r)} from every pixel of level {k} or higher: the widest open ground "
+                           f"leaves {size(widest)}; lower the radius or raise the zone level")
+            return grid
+    del d_base
+    counts = np.bincount(lv.ravel(), minlength=256)
+    for L in range(HAZARD_LEVEL, NUM_LEVELS):  # distance to the nearest pixel of each hazard level, exactly
+        if counts[L]:
+            grid.d_level[L] = _grid_distance(lv == L, oy, ox, s)
+    for L, b in rp.buffers_px.items():
+        if L >= HAZARD_LEVEL:
+            ds = [grid.d_level[m] for m in range(L, NUM_LEVELS) if m in grid.d_level]
+            d = np.minimum.reduce(ds) if ds else None
+        else:
+            d = _grid_distance((lv >= L) & (lv < NUM_LEVELS), oy, ox, s) if counts[L:NUM_LEVELS].any() else None
+        if d is not None:
+            grid.feasible &= d > r + b + EPS_PX
+            if not grid.feasible.any():
+                grid.reason = (f"the buffer of {size(b)} around level {L} and higher (plus the radius {size(r)}) "
+                               "leaves no place; lower that buffer or the radius")
+                return grid
+    return grid
+
+
+def no_zone_reason(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None) -> str | None:
+    """Why :func:`find_zones` finds no zone on ``risk`` with ``params`` (None when some centre is feasible)."""
+    lv = _levels(risk)
+    if lv.shape[0] == 0 or lv.shape[1] == 0:
+        return "the image is empty"
+    return _feasibility(lv, params.resolve(scale), scale).reason
+
+
 def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None,
                confidence: np.ndarray | None = None) -> list[Zone]:
     """Ranked landing zones (best first, at most ``params.top_n``) on an (H, W) risk map; [] when none fit.
@@ -323,39 +395,10 @@ def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None =
     if h == 0 or w == 0 or params.top_n == 0:
         return []
     r, k = rp.radius_px, params.max_level
-    s = rp.stride_for(shape)
-    oy, ox = min(s // 2, (h - 1) // 2), min(s // 2, (w - 1) // 2)
-    ys, xs = np.arange(oy, h, s), np.arange(ox, w, s)
-    gy, gx = np.meshgrid(ys, xs, indexing="ij")
-
-    feasible = np.ones(gy.shape, dtype=bool)
-    if params.border_forbidden:
-        edge = np.minimum(np.minimum(gx + 1, gy + 1), np.minimum(w - gx, h - gy))
-        feasible &= edge > r + EPS_PX
-    if not feasible.any():
+    grid = _feasibility(lv, rp, scale)
+    if grid.reason is not None:
         return []
-    d_base = _grid_distance(lv >= k, oy, ox, s)
-    if d_base is not None:
-        feasible &= d_base > r + EPS_PX
-    del d_base
-    # distance to the nearest pixel of each hazard level (exactly that level), at the grid points
-    counts = np.bincount(lv.ravel(), minlength=256)
-    d_level: dict[int, np.ndarray] = {}
-    for L in range(HAZARD_LEVEL, NUM_LEVELS):
-        if counts[L] and feasible.any():
-            d_level[L] = _grid_distance(lv == L, oy, ox, s)
-    for L, b in rp.buffers_px.items():
-        if not feasible.any():
-            break
-        if L >= HAZARD_LEVEL:
-            ds = [d_level[m] for m in range(L, NUM_LEVELS) if m in d_level]
-            d = np.minimum.reduce(ds) if ds else None
-        else:
-            d = _grid_distance((lv >= L) & (lv < NUM_LEVELS), oy, ox, s) if counts[L:NUM_LEVELS].any() else None
-        if d is not None:
-            feasible &= d > r + b + EPS_PX
-    if not feasible.any():
-        return []
+    feasible, gy, gx, ys, xs, s, d_level = grid.feasible, grid.gy, grid.gx, grid.ys, grid.xs, grid.s, grid.d_level
 
     # score terms on the grid, read at the feasible points
     fy, fx = np.nonzero(feasible)

@@ -21,7 +21,7 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule
 from app.risk.scale import GroundScale
 from app.risk.taxonomy import IGNORE_INDEX
-from app.risk.zones import ZoneParams, find_zones, search_info
+from app.risk.zones import ZoneParams, find_zones, no_zone_reason, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
 from app.storage import Storage
@@ -90,7 +90,10 @@ def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, lev
     conf = _decode(storage.read("confidence", conf_sha))
     risk = levels_under_rule(storage, ids, levels, probs_sha, rule, radii)
     zones = find_zones(risk, params, scale, confidence=conf)
-    return tuple(z.to_dict() for z in zones), search_info(params, risk.shape, scale)
+    info = search_info(params, risk.shape, scale)
+    if not zones and params.top_n:
+        info["no_zone_reason"] = no_zone_reason(risk, params, scale)
+    return tuple(z.to_dict() for z in zones), info
 
 
 def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,

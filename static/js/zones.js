@@ -87,7 +87,9 @@ function draw() {
     onmouseenter: () => select(i) },
   el("strong", {}, `#${i + 1}`), ` (${z.x}, ${z.y}) score ${z.score.toFixed(3)} · radius ${metric(z.radius_px, z.radius_m, scale)}`,
   el("ul", { class: "zone-reasons" }, z.reasons.map((r) => el("li", {}, reasonText(r, scale))))));
-  byId("zones-list").replaceChildren(...(list.length ? list : [el("li", { class: "meta" }, "no zone fits these settings")]));
+  const why = state.info && state.info.no_zone_reason;
+  byId("zones-list").replaceChildren(...(list.length ? list
+    : [el("li", { class: "meta zones-empty", id: "zones-empty" }, `No zone fits: ${why || "these settings rule every place out"}.`)]));
   select(Math.min(state.selected, Math.max(0, state.zones.length - 1)));
 }
 

@@ -115,3 +115,17 @@ def test_report_states_the_validated_limits_of_the_shipped_model(settings):
     assert rows["person"]["recall"] == pytest.approx(cm[person][person] / sum(cm[person]))
     assert 0.5 < rows["person"]["recall"] <= 1 and rows["person"]["pixels"] == sum(cm[person])
     assert 'id="validated-limits"' in html and "Recall (true pixels found)" in html
+
+
+def test_the_zone_search_says_which_limit_left_no_zone(page, client):  # noqa: F811
+    media = _upload(client, altitude_m=30, sensor_width_mm=13.2, focal_length_mm=8.8)  # 10 cm/px: 45 m wide
+    search = client.get(f"/api/media/{media['id']}/landing-zones", params={"radius_m": 500}).json()
+    assert search["landing_zones"] == []
+    assert "does not fit inside the image (450 x 300 px)" in search["landing_zone_search"]["no_zone_reason"]
+    page.goto(f"/media/{media['id']}")
+    page.wait_for_selector("#viewer-app[data-ready=true]")
+    page.keyboard.press("z")
+    page.fill("#zones-radius", "500")
+    page.wait_for_function("() => (document.getElementById('zones-empty')?.textContent || '')"
+                           ".startsWith('No zone fits: the radius')")
+    assert "does not fit inside the image" in page.inner_text("#zones-empty")
