@@ -37,12 +37,13 @@ def list_media(flight_id: int, session: SessionDep, table: int | None = None, so
                min_level: Annotated[int | None, Query(ge=0, le=5)] = None,
                label_status: Literal["none", "draft", "submitted", "accepted", "rejected"] | None = None,
                domain: Literal["inside", "outside", "unchecked"] | None = None,
+               name: Annotated[str | None, Query(max_length=255, description="file name contains (any case)")] = None,
                ) -> list[MediaPublic]:
-    """The gallery: filter by prediction status, max risk level present, label review state and validated-domain
-    check; sort by a key."""
+    """The gallery: filter by prediction status, max risk level present, label review state, validated-domain
+    check and file name; sort by a key."""
     flight = flights.get(session, flight_id)
     return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level,
-                         label_status, domain)
+                         label_status, domain, name)
 
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],

@@ -127,15 +127,17 @@ def domain_state(m: MediaPublic) -> str:
 
 def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
             descending: bool = False, status: str | None = None, min_level: int | None = None,
-            label_status: str | None = None, domain: str | None = None) -> list[MediaPublic]:
+            label_status: str | None = None, domain: str | None = None, name: str | None = None
+            ) -> list[MediaPublic]:
     """A flight's media, filtered by prediction status / max level present / newest label's review state
     (``label_status``: draft, submitted, accepted, rejected, or 'none') / validated-domain check of the latest
-    prediction (``domain``: inside, outside, unchecked), sorted by ``sort``."""
+    prediction (``domain``: inside, outside, unchecked) / file name containing ``name`` (any case), sorted by
+    ``sort``."""
     rows = session.scalars(
         select(models.Media).where(models.Media.flight_id == flight.id, LISTED).order_by(models.Media.id)
         .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
     )
-    items = [public(m, table) for m in rows]
+    items = [public(m, table) for m in rows if not name or name.casefold() in m.filename.casefold()]
     _add_label_states(session, flight, items)
     if any(m.prediction and m.prediction.job and m.prediction.job.status == "queued" for m in items):
         positions = jobs.queue_positions(session)

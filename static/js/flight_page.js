@@ -9,17 +9,18 @@ const canRetry = root.dataset.canRetry === "true";
 const { levels } = taxonomy();
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
-const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter", "domain-filter"]
+const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter", "domain-filter", "name-filter"]
   .map((id) => document.getElementById(id));
 let timer = null;
 
 function query() {
-  const [sort, desc, status, level, label, domain] = controls;
+  const [sort, desc, status, level, label, domain, name] = controls;
   const q = new URLSearchParams({ sort: sort.value, desc: desc.checked });
   if (status.value) q.set("status", status.value);
   if (level.value) q.set("min_level", level.value);
   if (label.value) q.set("label_status", label.value);
   if (domain.value) q.set("domain", domain.value);
+  if (name.value.trim()) q.set("name", name.value.trim());
   return q;
 }
 
@@ -86,6 +87,8 @@ function countText(items) {
 function emptyState() {
   const active = controls.filter((c) => c.tagName === "SELECT" && c.id !== "sort" && c.value)
     .map((c) => `${c.closest("label").firstChild.textContent.trim()} ${c.selectedOptions[0].textContent}`);
+  const name = controls.at(-1).value.trim();
+  if (name) active.push(`name contains "${name}"`);
   return el("p", { class: "empty", id: "gallery-empty" }, active.length
     ? `Nothing matches these filters (${active.join(", ")}).`
     : "No images or videos in this flight yet.");
@@ -131,4 +134,5 @@ if (zone) { // only for roles that may upload (the page leaves it out for the ot
   });
 }
 for (const c of controls) c.addEventListener("change", refresh);
+controls.at(-1).addEventListener("input", () => { clearTimeout(timer); timer = setTimeout(refresh, 250); });
 refresh();

@@ -48,3 +48,25 @@ def test_each_role_sees_the_controls_it_can_use(browser, live_server, flight_id,
     assert page.inner_text("#gallery-empty") == "Nothing matches these filters (Status failed)."
     context.close()
     assert not errors, errors
+
+
+def test_gallery_search_by_file_name(browser, live_server, flight_id):  # noqa: F811
+    from tests.web.conftest import encode, synthetic_rgb
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+        files = [("files", (name, encode(synthetic_rgb()), "image/jpeg")) for name in ("DJI_0001.jpg", "dji_0002.JPG",
+                                                                                        "roof.jpg")]
+        assert c.post(f"/api/flights/{flight_id}/media", files=files).status_code == 200
+        assert [m["filename"] for m in c.get(f"/api/flights/{flight_id}/media", params={"name": "dji"}).json()] \
+            == ["DJI_0001.jpg", "dji_0002.JPG"]
+    context = browser.new_context(base_url=live_server.url)
+    page = context.new_page()
+    log_in(page, "analyst")
+    page.goto(f"/flights/{flight_id}")
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 3")
+    page.fill("#name-filter", "roof")
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 1")
+    page.fill("#name-filter", "nothing-like-this")
+    page.wait_for_selector("#gallery-empty")
+    assert 'name contains "nothing-like-this"' in page.inner_text("#gallery-empty")
+    context.close()
