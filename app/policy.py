@@ -49,10 +49,12 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/flights"): EVERYONE,
     ("POST", "/api/flights"): ANALYSTS,
     ("GET", "/api/flights/{flight_id}"): EVERYONE,
+    ("DELETE", "/api/flights/{flight_id}"): ANALYSTS,
     ("GET", "/api/flights/{flight_id}/media"): EVERYONE,
     ("POST", "/api/flights/{flight_id}/media"): ANALYSTS,
     # --- media and layers
     ("GET", "/api/media/{media_id}"): EVERYONE,
+    ("DELETE", "/api/media/{media_id}"): ANALYSTS,
     ("GET", "/api/media/{media_id}/image"): EVERYONE,
     ("GET", "/api/media/{media_id}/layers/{layer}.png"): EVERYONE,
     ("GET", "/api/media/{media_id}/data/{kind}.png"): EVERYONE,

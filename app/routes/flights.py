@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.routes.common import parse_options
 from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
-from app.services import flights, media, risk_tables, uploads
+from app.services import deletion, flights, media, risk_tables, uploads
 from app.services.errors import Invalid
 
 router = APIRouter(prefix="/api/flights", tags=["flights"])
@@ -29,6 +29,12 @@ def list_flights(session: SessionDep) -> list[FlightPublic]:
 @router.get("/{flight_id}", response_model=FlightPublic)
 def get_flight(flight_id: int, session: SessionDep) -> FlightPublic:
     return flights.public(session, flights.get(session, flight_id))
+
+
+@router.delete("/{flight_id}")
+def delete_flight(flight_id: int, session: SessionDep, user: CurrentUser) -> dict:
+    """Delete a flight and all its media (audited; 409 while one of its jobs runs)."""
+    return deletion.delete_flight(session, flights.get(session, flight_id), actor=user.username)
 
 
 @router.get("/{flight_id}/media", response_model=list[MediaPublic])

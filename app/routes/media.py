@@ -7,12 +7,12 @@ from typing import Literal
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import MediaPublic
-from app.services import labels, layers, media, previews, risk_tables
+from app.services import deletion, labels, layers, media, previews, risk_tables
 
 router = APIRouter(prefix="/api/media", tags=["media"])
 Source = Literal["record", "prediction"]
@@ -37,6 +37,13 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     out = media.public(row, table_row, media.neighbours(session, row, order))
     return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers),
                                   record_label(session, media_id, source))
+
+
+@router.delete("/{media_id}")
+def delete_media(media_id: int, session: SessionDep, user: CurrentUser) -> dict:
+    """Delete a media with its predictions, labels and (a video) its runs and corrected frames (audited; 409
+    while its job runs)."""
+    return deletion.delete_media(session, media.get(session, media_id), actor=user.username)
 
 
 @router.get("/{media_id}/image", response_class=FileResponse)

@@ -6,6 +6,7 @@ import { needsPolling, pct, shareSegments, statusText, taxonomy } from "./format
 const root = document.getElementById("flight");
 const flightId = root.dataset.flightId;
 const canRetry = root.dataset.canRetry === "true";
+const canDelete = root.dataset.canDelete === "true";
 const { levels } = taxonomy();
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
@@ -41,7 +42,9 @@ function card(m) {
       el("span", { class: `badge ${status}` }, statusText(p)),
       m.label_status ? el("span", { class: `badge label ${m.label_status}` }, `label v${m.label_version} ${m.label_status}`) : null,
       domainBadge(p), progress, ...risk,
-      p && p.error ? el("span", { class: "error" }, p.error) : null, retry));
+      p && p.error ? el("span", { class: "error" }, p.error) : null, retry,
+      canDelete ? el("button", { type: "button", class: "delete", title: "delete this file with its predictions "
+        + "and corrections", onclick: () => deleteMedia(m) }, "Delete") : null));
 }
 
 /** "outside validated domain" with the reasons on hover, for a prediction whose check failed. */
@@ -93,6 +96,27 @@ function emptyState() {
     ? `Nothing matches these filters (${active.join(", ")}).`
     : "No images or videos in this flight yet.");
 }
+
+async function deleteMedia(m) {
+  if (!window.confirm(`Delete ${m.filename} with its predictions and corrections? This cannot be undone.`)) return;
+  try {
+    await api(`/api/media/${m.id}`, { method: "DELETE" });
+  } catch (err) {
+    messages.append(el("li", { class: "error" }, err.message));
+  }
+  refresh();
+}
+
+document.getElementById("delete-flight")?.addEventListener("click", async () => {
+  if (!window.confirm("Delete this flight with all its images, videos, predictions and corrections? "
+    + "This cannot be undone.")) return;
+  try {
+    await api(`/api/flights/${flightId}`, { method: "DELETE" });
+    location.href = "/";
+  } catch (err) {
+    messages.append(el("li", { class: "error" }, err.message));
+  }
+});
 
 async function retryJob(jobId) {
   try {

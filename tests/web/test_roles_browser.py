@@ -70,3 +70,34 @@ def test_gallery_search_by_file_name(browser, live_server, flight_id):  # noqa: 
     page.wait_for_selector("#gallery-empty")
     assert 'name contains "nothing-like-this"' in page.inner_text("#gallery-empty")
     context.close()
+
+
+def test_an_analyst_deletes_a_file_and_the_flight(browser, live_server, flight_id):  # noqa: F811
+    from tests.web.conftest import encode, synthetic_rgb
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+        files = [("files", (f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg")) for i in range(2)]
+        assert c.post(f"/api/flights/{flight_id}/media", files=files).status_code == 200
+    context = browser.new_context(base_url=live_server.url)
+    page = context.new_page()
+    log_in(page, "analyst")
+    page.on("dialog", lambda d: d.accept())
+    page.goto(f"/flights/{flight_id}")
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 2")
+    page.wait_for_function("() => !document.querySelector('#gallery .badge.queued, #gallery .badge.running')")
+    page.locator("#gallery figure", has_text="0.jpg").locator("button.delete").click()
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 1")
+    page.click("#delete-flight")
+    page.wait_for_url(f"{live_server.url}/")
+    assert page.locator(f"a[href='/flights/{flight_id}']").count() == 0
+    context.close()
+    for role in ("annotator", "regulator"):
+        ctx = browser.new_context(base_url=live_server.url)
+        pg = ctx.new_page()
+        log_in(pg, role)
+        with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+            other = c.post("/api/flights", json={"name": f"kept for {role}"}).json()["id"]
+        pg.goto(f"/flights/{other}")
+        pg.wait_for_selector("#gallery-empty")
+        assert pg.locator("#delete-flight").count() == 0
+        ctx.close()
