@@ -101,3 +101,40 @@ def test_an_analyst_deletes_a_file_and_the_flight(browser, live_server, flight_i
         pg.wait_for_selector("#gallery-empty")
         assert pg.locator("#delete-flight").count() == 0
         ctx.close()
+
+
+def test_viewer_controls_per_role(browser, live_server, flight_id):  # noqa: F811
+    import numpy as np
+
+    from app.risk.render import encode_png
+    from tests.web.conftest import encode, synthetic_rgb, wait_job
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst"), timeout=60) as c:
+        (item,) = c.post(f"/api/flights/{flight_id}/media",
+                         files=[("files", ("v.png", encode(synthetic_rgb(), "PNG"), "image/png"))]).json()
+        wait_job(c.get, item["prediction"]["job"]["id"])
+    with httpx.Client(base_url=live_server.url, headers=bearer("annotator"), timeout=60) as c:
+        label = c.post(f"/api/media/{item['id']}/labels", data={"parent": f"prediction:{item['prediction']['id']}"},
+                       files={"mask": ("m.png", encode_png(np.full((200, 300), 3, np.uint8)), "image/png")}).json()
+        c.post(f"/api/labels/{label['id']}/submit")
+    seen = {}
+    for role in ("regulator", "annotator", "analyst"):
+        context = browser.new_context(base_url=live_server.url)
+        page = context.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))  # noqa: B023
+        log_in(page, role)
+        page.goto(f"/media/{item['id']}")
+        page.wait_for_selector("#viewer-app[data-ready=true]")
+        page.wait_for_selector(".label-version")
+        seen[role] = {"edit": page.locator("#edit-toggle").count(), "accept": page.locator("button.accept").count(),
+                      "retrain": page.locator("#retrain").count(), "note": page.locator("#edit-note").count()}
+        page.keyboard.press("e")  # no editor for a role that cannot label
+        page.wait_for_timeout(200)
+        if role == "regulator":
+            assert page.get_attribute("#viewer-app", "data-editor-ready") is None
+        context.close()
+        assert not errors, (role, errors)
+    assert seen["regulator"] == {"edit": 0, "accept": 0, "retrain": 0, "note": 1}
+    assert seen["annotator"] == {"edit": 1, "accept": 0, "retrain": 0, "note": 0}
+    assert seen["analyst"] == {"edit": 1, "accept": 1, "retrain": 0, "note": 0}

@@ -29,6 +29,11 @@ const ed = {
   stats: { moveMs: [], fillMs: [] },
 };
 
+/** Who reads the page: which buttons a version gets (the server refuses the rest anyway). */
+const who = { username: byId("editor-card").dataset.username, role: byId("editor-card").dataset.role,
+  canReview: byId("editor-card").dataset.canReview === "true",
+  canLabel: byId("editor-card").dataset.canLabel === "true" };
+
 const canvas = el("canvas", { id: "edit-canvas", class: "layer pixelated", hidden: true });
 const svgNS = "http://www.w3.org/2000/svg";
 const overlay = document.createElementNS(svgNS, "svg");
@@ -51,7 +56,7 @@ function message(text, cls = "meta", ...extra) {
 }
 
 function refreshUi() {
-  byId("edit-toggle").textContent = ed.on ? "Stop editing (e)" : "Edit mask (e)";
+  if (byId("edit-toggle")) byId("edit-toggle").textContent = ed.on ? "Stop editing (e)" : "Edit mask (e)";
   byId("editor-tools").hidden = !ed.on;
   canvas.hidden = !ed.on;
   overlay.toggleAttribute("hidden", !ed.on);
@@ -133,6 +138,7 @@ async function superpixels() {
 }
 
 async function toggle() {
+  if (!who.canLabel) return; // the page offers no editor to this role
   ed.on = !ed.on;
   if (ed.on && !ed.loading) {
     ed.loading = load().catch((err) => {
@@ -327,9 +333,9 @@ function renderVersions() {
     el("span", { class: `badge ${l.status}` }, l.status),
     ` v${l.version} · ${l.author} · ${pct(l.changed_share, 2)} changed`,
     l.review_comment ? el("span", { class: "meta" }, ` · “${l.review_comment}”`) : null,
-    ["draft", "rejected"].includes(l.status)
+    ["draft", "rejected"].includes(l.status) && (l.author === who.username || who.role === "admin")
       ? el("button", { type: "button", class: "submit", onclick: () => act(`/api/labels/${l.id}/submit`) }, "Submit") : null,
-    l.status === "submitted" ? [
+    l.status === "submitted" && who.canReview && l.author !== who.username ? [
       el("button", { type: "button", class: "accept", onclick: () => act(`/api/labels/${l.id}/review`,
         { decision: "accept", comment: byId("review-comment").value }) }, "Accept"),
       el("button", { type: "button", class: "reject", onclick: () => act(`/api/labels/${l.id}/review`,
@@ -389,7 +395,7 @@ window.addEventListener("beforeunload", (e) => {
   e.returnValue = ""; // the browser shows its own "leave page?" prompt
 });
 
-byId("edit-toggle").addEventListener("click", toggle);
+byId("edit-toggle")?.addEventListener("click", toggle);
 byId("undo").addEventListener("click", undo);
 byId("redo").addEventListener("click", redo);
 byId("save").addEventListener("click", save);

@@ -5,6 +5,7 @@ import { el } from "../dom.js";
 import { taxonomy } from "../format.js";
 
 const box = document.getElementById("model-versions");
+const isAdmin = document.getElementById("models-card").dataset.admin === "true";
 const msg = document.getElementById("retrain-msg");
 const { classes } = taxonomy();
 const f = (x) => (x === null || x === undefined ? "–" : x.toFixed(3));
@@ -32,7 +33,8 @@ async function refresh() {
     box.replaceChildren(...versions.map((v) => el("div", { class: "model-version", "data-model-id": v.id },
       el("span", { class: `badge ${v.is_active ? "accepted" : ""}` }, v.is_active ? "active" : v.source),
       ` ${v.name} ${v.version} · ${v.sha256.slice(0, 10)}`,
-      v.is_active ? null : el("button", { type: "button", class: "activate", onclick: () => activate(v.id) }, "Activate"),
+      v.is_active || !isAdmin ? null
+        : el("button", { type: "button", class: "activate", onclick: () => activate(v.id) }, "Activate"),
       comparison(v.metrics))));
   } catch (err) {
     box.replaceChildren(el("p", { class: "error" }, err.message));
@@ -56,7 +58,7 @@ async function poll() {
   else refresh();
 }
 
-document.getElementById("retrain").addEventListener("click", async () => {
+document.getElementById("retrain")?.addEventListener("click", async () => {
   try {
     await api("/api/models/retrain", { method: "POST", json: {} });
   } catch (err) {
