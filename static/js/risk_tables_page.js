@@ -7,6 +7,7 @@ import { diffLevels, parseImport, tableBody } from "./table_logic.js";
 
 const { classes, levels } = taxonomy();
 const byId = (id) => document.getElementById(id);
+const canSave = byId("risk-tables-app").dataset.canSave === "true";
 const selects = classes.map((c) => byId(`level-${c.id}`));
 let tables = [];
 let base = null; // the version being edited
@@ -42,7 +43,7 @@ function versionItem(t) {
     el("span", { class: "meta" }, `${t.created_at.slice(0, 16).replace("T", " ")}${t.author ? ` · ${t.author}` : ""}`),
     t.note ? el("p", {}, t.note) : null, diff,
     el("button", { type: "button", onclick: () => load(t) }, "Edit from this"), " ",
-    t.is_default ? null : el("button", { type: "button", class: "make-default", onclick: () => makeDefault(t.id) },
+    t.is_default || !canSave ? null : el("button", { type: "button", class: "make-default", onclick: () => makeDefault(t.id) },
       "Make default"));
 }
 

@@ -221,8 +221,8 @@ async function cancel(jobId) {
   loadTimeline();
 }
 
-byId("opt-every").addEventListener("change", (e) => { byId("opt-rate").disabled = e.target.checked; });
-byId("process-form").addEventListener("submit", async (e) => {
+byId("opt-every")?.addEventListener("change", (e) => { byId("opt-rate").disabled = e.target.checked; });
+byId("process-form")?.addEventListener("submit", async (e) => { // the form is only there for analysts
   e.preventDefault();
   const num = (id) => (byId(id).value === "" ? null : Number(byId(id).value));
   const body = { rate_fps: byId("opt-every").checked ? null : num("opt-rate"), start_s: num("opt-start"),
@@ -238,7 +238,7 @@ byId("process-form").addEventListener("submit", async (e) => {
 });
 
 function fillForm(run) {
-  if (!run) return;
+  if (!run || !byId("process-form")) return;
   byId("opt-every").checked = run.rate_fps === null;
   byId("opt-rate").disabled = run.rate_fps === null;
   if (run.rate_fps !== null) byId("opt-rate").value = run.rate_fps;
@@ -255,7 +255,7 @@ function correction(pos) {
 
 async function correctFrame() {
   const f = current();
-  if (!f) return;
+  if (!f || !byId("correct-frame")) return; // no correcting for this role
   stop();
   byId("correct-error").textContent = "";
   try {
@@ -311,7 +311,7 @@ function setShown(layer, on) {
 byId("play").addEventListener("click", () => (state.playing ? stop() : play()));
 byId("step-back").addEventListener("click", () => step(-1));
 byId("step-forward").addEventListener("click", () => step(1));
-byId("correct-frame").addEventListener("click", correctFrame);
+byId("correct-frame")?.addEventListener("click", correctFrame);
 for (const input of document.querySelectorAll("input[name=risk-mode]")) {
   input.addEventListener("change", () => setMode(input.value));
 }

@@ -138,3 +138,32 @@ def test_viewer_controls_per_role(browser, live_server, flight_id):  # noqa: F81
     assert seen["regulator"] == {"edit": 0, "accept": 0, "retrain": 0, "note": 1}
     assert seen["annotator"] == {"edit": 1, "accept": 0, "retrain": 0, "note": 0}
     assert seen["analyst"] == {"edit": 1, "accept": 1, "retrain": 0, "note": 0}
+
+
+def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path):  # noqa: F811
+    import json
+
+    from tests.web.conftest import wait_job
+    from tests.web.test_video_api import make_video
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst"), timeout=60) as c:
+        fid = c.post("/api/flights", json={"name": "video roles"}).json()["id"]
+        clip = make_video(tmp_path / "r.mp4", frames=16).read_bytes()
+        (item,) = c.post(f"/api/flights/{fid}/media", files=[("files", ("r.mp4", clip, "video/mp4"))],
+                         data={"video": json.dumps({"rate_fps": 4, "window": 2})}).json()
+        wait_job(c.get, item["prediction"]["job"]["id"])
+    for role, allowed in (("regulator", False), ("analyst", True)):
+        context = browser.new_context(base_url=live_server.url)
+        page = context.new_page()
+        errors: list[str] = []
+        page.on("pageerror", lambda exc: errors.append(str(exc)))  # noqa: B023
+        log_in(page, role)
+        page.goto("/risk-tables")
+        page.wait_for_selector("#versions li")
+        assert (page.locator("#save").count() == 1) == allowed and (page.locator("#save-note").count() == 1) != allowed
+        page.goto(f"/media/{item['id']}")
+        page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
+        assert (page.locator("#process-form").count() == 1) == allowed
+        assert (page.locator("#correct-frame").count() == 1) == allowed
+        context.close()
+        assert not errors, (role, errors)

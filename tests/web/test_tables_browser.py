@@ -1,5 +1,5 @@
-"""Risk tables in the browser: a refused 'Make default' says why (no uncaught promise), and saving a table
-without a change is refused with a message naming the version it equals."""
+"""Risk tables in the browser: a role that may not save or choose the default gets no such buttons but a sentence
+saying who does, and saving a table without a change is refused with a message naming the version it equals."""
 
 from __future__ import annotations
 
@@ -7,25 +7,26 @@ from app.risk.tables import default_table
 from tests.web.test_browser import browser, log_in  # noqa: F401  (fixture)
 
 
-def _page(browser, live_server, role: str):  # noqa: F811
+def _page(browser, live_server, role: str, ready: str = "#save"):  # noqa: F811
     context = browser.new_context(viewport={"width": 1400, "height": 900}, base_url=live_server.url)
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     log_in(page, role)
     page.goto("/risk-tables")
-    page.wait_for_selector("#save")
+    page.wait_for_selector(ready)
     return context, page, errors
 
 
-def test_refused_make_default_says_why(browser, live_server, http):  # noqa: F811
+def test_a_reader_gets_no_save_or_default_buttons(browser, live_server, http):  # noqa: F811
     entries = [{"class_id": e["class_id"], "level": 0 if e["name"] == "grass" else e["level"]}
                for e in default_table().to_dict()["entries"]]
     r = http.post("/api/risk-tables", json={"name": "grass-free", "note": "t", "entries": entries})
     assert r.status_code == 201
-    context, page, errors = _page(browser, live_server, "annotator")  # may read tables, not choose the default
-    page.locator("button.make-default").first.click()
-    page.wait_for_selector("#editor-error:has-text('may not')")
+    context, page, errors = _page(browser, live_server, "annotator", "#save-note")  # reads tables, saves none
+    page.wait_for_selector("#versions li:has-text('grass-free')")
+    assert page.locator("button.make-default").count() == 0 and page.locator("#save").count() == 0
+    assert "analysts save versions" in page.inner_text("#save-note")
     context.close()
     assert not errors, errors
 
