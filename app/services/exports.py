@@ -12,10 +12,11 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
 import zipfile
 from collections.abc import Callable
 from functools import partial
-from pathlib import PurePosixPath
+from pathlib import Path, PurePosixPath
 from typing import BinaryIO
 
 import numpy as np
@@ -45,8 +46,8 @@ def class_dict_csv() -> str:
 
 def rle(mask: np.ndarray) -> dict:
     """COCO uncompressed RLE of a boolean (H, W) mask (column-major runs, starting with a 0-run)."""
-    flat = np.asfortranarray(mask).ravel(order="F").astype(np.int8)
-    change = np.flatnonzero(np.diff(flat)) + 1
+    flat = np.asarray(mask, dtype=bool).ravel(order="F")
+    change = np.flatnonzero(flat[1:] != flat[:-1]) + 1  # bool compare: no int copies of the whole mask
     bounds = np.concatenate([[0], change, [flat.size]])
     counts = np.diff(bounds).tolist()
     if flat.size and flat[0]:
@@ -55,16 +56,23 @@ def rle(mask: np.ndarray) -> dict:
 
 
 def _bbox(mask: np.ndarray) -> list[int]:
-    ys, xs = np.nonzero(mask)
-    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+    """[x, y, w, h] of a non-empty mask, from its row and column projections (no per-pixel index arrays)."""
+    ys, xs = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return [int(xs[0]), int(ys[0]), int(xs[-1] - xs[0] + 1), int(ys[-1] - ys[0] + 1)]
 
 
-def _entry(zf: zipfile.ZipFile, name: str, data: bytes) -> None:
+def _entry(zf: zipfile.ZipFile, name: str, source: bytes | Path) -> None:
+    """One deterministic entry; a stored file (``Path``) is copied in 1 MiB chunks, never read whole."""
     info = zipfile.ZipInfo(name, date_time=ZIP_TIME)
     info.compress_type = zipfile.ZIP_DEFLATED
     info.external_attr = 0o644 << 16
     info.create_system = 3
-    zf.writestr(info, data, compresslevel=6)
+    if isinstance(source, bytes):
+        zf.writestr(info, source, compresslevel=6)
+        return
+    info.file_size = source.stat().st_size  # known up front: no data descriptor, the same bytes as writestr
+    with source.open("rb") as f, zf.open(info, "w") as out:  # at the ZipFile's compresslevel (6)
+        shutil.copyfileobj(f, out, 1 << 20)
 
 
 def _json(obj) -> bytes:
@@ -79,15 +87,15 @@ def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int 
         raise NotFound(f"flight {flight_id} not found")
     rows = label_service.accepted(session, flight_id)
     table = risk_tables.default(session)
-    entries: dict[str, Callable[[], bytes]] = {}
+    entries: dict[str, Callable[[], bytes] | Path] = {}
     items, images, annotations = [], [], []
     for n, label in enumerate(rows, 1):
         media = label.media
         stem = _stem(media)
         ext = EXTENSIONS[media.mime]
         mask_png = storage.read("mask", label.mask_sha256)
-        entries[f"images/{stem}{ext}"] = partial(storage.read, "image", media.sha256, ext)
-        entries[f"labels/{stem}.png"] = partial(storage.read, "mask", label.mask_sha256)
+        entries[f"images/{stem}{ext}"] = storage.path("image", media.sha256, ext)
+        entries[f"labels/{stem}.png"] = storage.path("mask", label.mask_sha256)
         pred = label.prediction
         items.append({
             "image": f"images/{stem}{ext}", "label": f"labels/{stem}.png", "media_id": media.id,
@@ -117,7 +125,8 @@ def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int 
     entries["class_dict.csv"] = class_dict_csv().encode
     entries["manifest.json"] = partial(_json, manifest)
     entries["coco.json"] = partial(_json, coco)
-    with zipfile.ZipFile(out, "w") as zf:
+    with zipfile.ZipFile(out, "w", compresslevel=6) as zf:
         for name in sorted(entries):
-            _entry(zf, name, entries[name]())
+            source = entries[name]
+            _entry(zf, name, source if isinstance(source, Path) else source())
     return manifest
