@@ -224,6 +224,10 @@ async function cancel(jobId) {
 byId("opt-every")?.addEventListener("change", (e) => { byId("opt-rate").disabled = e.target.checked; });
 byId("process-form")?.addEventListener("submit", async (e) => { // the form is only there for analysts
   e.preventDefault();
+  const corrected = ((state.tl && state.tl.corrections) || []).length;
+  const frames = state.frames ? state.frames.length : 0;
+  if (frames && !window.confirm(`Reprocess replaces this run's ${frames} analysed frames${corrected
+    ? ` and takes ${corrected} frame correction(s) off the timeline (their labels stay saved)` : ""}. Go on?`)) return;
   const num = (id) => (byId(id).value === "" ? null : Number(byId(id).value));
   const body = { rate_fps: byId("opt-every").checked ? null : num("opt-rate"), start_s: num("opt-start"),
     end_s: num("opt-end"), window: num("opt-window") ?? 0, decay: num("opt-decay") ?? 0, table: state.table.id };

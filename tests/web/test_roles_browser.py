@@ -165,5 +165,13 @@ def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path): 
         page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
         assert (page.locator("#process-form").count() == 1) == allowed
         assert (page.locator("#correct-frame").count() == 1) == allowed
+        if allowed:  # reprocess asks first; declined, nothing is queued
+            asked: list[str] = []
+            page.once("dialog", lambda d: (asked.append(d.message), d.dismiss()))  # noqa: B023
+            page.click("#reprocess")
+            page.wait_for_timeout(300)
+            assert asked and "replaces this run's" in asked[0]
+            with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+                assert len(c.get(f"/api/media/{item['id']}/frames").json()) > 0
         context.close()
         assert not errors, (role, errors)
