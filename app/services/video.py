@@ -38,12 +38,14 @@ from app import models
 from app.config import Settings
 from app.models import utcnow
 from app.risk import render
+from app.risk.buffers import NONE as NO_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.maps import class_shares
 from app.schemas import VideoOptions
 from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
-from app.services.ground import media_scale
-from app.services.layers import LayerKey
+from app.services.ground import buffer_radii, media_scale
+from app.services.layers import RULED, LayerKey
 from app.services.previews import make_previews, snap_size
 from app.storage import Storage
 from app.video.memory import RiskMemory
@@ -337,10 +339,13 @@ def frame_image(storage: Storage, frame: models.Frame, size: int | None) -> Path
     return storage.path("image", frame.image_sha256, ".jpg")
 
 
-def frame_key(frame: models.Frame, levels: list[int], layer: str, size: int | None) -> LayerKey:
-    """The layers.LayerKey of one frame's layer (rendered and cached by app.services.layers.render_png)."""
+def frame_key(session: Session, frame: models.Frame, levels: list[int], layer: str, size: int | None,
+              buffers: SafetyBuffers = NO_BUFFERS) -> LayerKey:
+    """The layers.LayerKey of one frame's layer (rendered and cached by app.services.layers.render_png); the risk
+    layers grown by the safety ``buffers`` at the video's ground scale (its flight's)."""
+    radii = buffer_radii(session.get(models.Media, frame.media_id), buffers) if layer in RULED else ()
     return LayerKey(frame.mask_sha256, frame.confidence_sha256, frame.image_sha256, ".jpg", "image/jpeg",
-                    frame.width, frame.height, tuple(levels), layer, snap_size(frame, size))
+                    frame.width, frame.height, tuple(levels), layer, snap_size(frame, size), buffers=radii)
 
 
 @lru_cache(maxsize=48)

@@ -287,3 +287,18 @@ def test_video_that_lies_about_its_length_is_refused(vclient, settings, tmp_path
     assert item["filename"] == "liar.mp4" and "truncated" in item["error"]
     assert Storage(settings.files_dir).files() == []
     assert vclient.get(f"/api/flights/{flight}/media").json() == []
+
+
+def test_frame_risk_layers_carry_the_safety_buffers(vclient, clip):
+    fid = new_flight(vclient)
+    (item,) = upload(vclient, fid, [("b.mp4", clip, "video/mp4")], {"rate_fps": 4, "window": 0}).json()
+    assert wait_job(vclient.get, item["prediction"]["job"]["id"])["status"] == "done"
+    frame = vclient.get(f"/api/media/{item['id']}/frames").json()[0]
+
+    def levels(query: str) -> np.ndarray:
+        r = vclient.get(f"/api/frames/{frame['id']}/data/risk.png?{query}")
+        return cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
+
+    plain, buffered = levels("buffers=none"), levels("")
+    assert (plain >= 4).any(), "the tiny model marks some level-4/5 pixels"
+    assert (buffered >= plain).all() and (buffered >= 4).sum() > (plain >= 4).sum()
