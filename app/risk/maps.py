@@ -16,6 +16,11 @@ def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
     return table.lut()[class_ids]
 
 
+def fill_unlabelled(label_ids: np.ndarray, prediction_ids: np.ndarray) -> np.ndarray:
+    """A correction as a map of record: its classes, and the prediction's where it left pixels unlabelled (255)."""
+    return np.where(label_ids == IGNORE_INDEX, prediction_ids, label_ids)
+
+
 def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarray:
     """Grow every level >= ``min_level`` by a disc of ``radius_px`` pixels (the paper's safety margin)."""
     if not 0 <= min_level < NUM_LEVELS:

@@ -23,7 +23,7 @@ from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
-from app.risk.maps import buffer_levels, level_shares, risk_map
+from app.risk.maps import buffer_levels, fill_unlabelled, level_shares, risk_map
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.services.errors import Conflict
@@ -79,7 +79,7 @@ def class_ids(storage: Storage, key: LayerKey) -> np.ndarray:
     """The class ids a key's layers are drawn from, at its size (a label's unlabelled pixels filled in)."""
     ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
     if key.fill_sha is not None:
-        ids = np.where(ids == IGNORE_INDEX, _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST), ids)
+        ids = fill_unlabelled(ids, _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST))
     return ids
 
 

@@ -26,7 +26,8 @@ from app.risk import density, render
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
-from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS
+from app.risk.maps import fill_unlabelled
+from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import ground, layers, risk_tables, zones
 from app.services import labels as label_service
@@ -117,8 +118,7 @@ def _people(storage: Storage, pred: models.Prediction, record: models.Label | No
     try:
         ids = label_service.read_mask(storage, pred.mask_sha256)
         if record is not None:
-            own = label_service.read_mask(storage, record.mask_sha256)
-            ids = np.where(own == IGNORE_INDEX, ids, own)
+            ids = fill_unlabelled(label_service.read_mask(storage, record.mask_sha256), ids)
         count = density.count_people(ids, scale.metres_per_pixel)
     except (OSError, ValueError, cv2.error) as exc:
         return {"people": None, "excluded": f"mask unreadable: {exc}"}

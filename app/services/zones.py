@@ -19,8 +19,8 @@ from app import models
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule
+from app.risk.maps import fill_unlabelled
 from app.risk.scale import GroundScale
-from app.risk.taxonomy import IGNORE_INDEX
 from app.risk.zones import ZoneParams, find_zones, no_zone_reason, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
@@ -86,7 +86,7 @@ def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, lev
              radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
     ids = _decode(storage.read("mask", masks[0]))  # full resolution: the radii apply as they are
     if masks[1] is not None:  # a label's unlabelled pixels: the prediction's classes
-        ids = np.where(ids == IGNORE_INDEX, _decode(storage.read("mask", masks[1])), ids)
+        ids = fill_unlabelled(ids, _decode(storage.read("mask", masks[1])))
     conf = _decode(storage.read("confidence", conf_sha))
     risk = levels_under_rule(storage, ids, levels, probs_sha, rule, radii)
     zones = find_zones(risk, params, scale, confidence=conf)
