@@ -98,11 +98,13 @@ def neighbours(session: Session, media: models.Media, order: WalkOrder = "upload
     video frame."""
     if media.kind == FRAME_KIND:
         return None, None
-    rows = list(session.scalars(select(models.Media).where(models.Media.flight_id == media.flight_id, LISTED)
-                                .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
-    if order == "uncertainty":
-        rows.sort(key=lambda m: -uncertainty(m))  # stable: ties keep upload order
-    ids = [m.id for m in rows]
+    listed = select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED).order_by(models.Media.id)
+    if order == "uncertainty":  # only this walk needs the predictions
+        rows = list(session.scalars(select(models.Media).where(models.Media.id.in_(listed.scalar_subquery()))
+                                    .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
+        ids = [m.id for m in sorted(rows, key=lambda m: -uncertainty(m))]  # stable: ties keep upload order
+    else:
+        ids = list(session.scalars(listed))
     i = ids.index(media.id)
     return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
 
