@@ -13,6 +13,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
+from app.ml.model_card import ARCHITECTURES, LITE_ARCHITECTURES
+
 EXIT_INPUT_ERROR = 2
 
 
@@ -185,7 +187,7 @@ def cmd_train(args) -> int:
 
     cfg = TrainConfig(
         data_root=args.data, train_split=args.train_split, val_split=args.val_split, out_dir=args.out,
-        arch=args.arch, pretrained=args.pretrained if args.pretrained else args.arch == "lite0-segformer",
+        arch=args.arch, pretrained=args.pretrained if args.pretrained else args.arch in LITE_ARCHITECTURES,
         input_w=args.width, input_h=args.height, crop=args.crop, batch=args.batch, lr=args.lr,
         epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
         seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
@@ -571,7 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-split")
     p.add_argument("--val-split")
     p.add_argument("--out", default="runs/train", help="checkpoints, log and summary go here")
-    p.add_argument("--arch", default="lite0-segformer", choices=("lite0-segformer", "mit-b0", "mit-b1"))
+    p.add_argument("--arch", default="lite0-segformer", choices=ARCHITECTURES)
     p.add_argument("--pretrained", help="local HF SegFormer checkpoint directory (mit-* only)")
     p.add_argument("--width", type=int, default=768, help="working width of a whole landscape image")
     p.add_argument("--height", type=int, default=512)

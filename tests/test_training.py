@@ -62,10 +62,10 @@ def test_export_parity_and_card(tmp_path):
 
 def test_factorized_head_equals_standard_head():
     """The export's reordered decode head computes the same logits as SegFormer's (BatchNorm folded in)."""
-    from app.ml.architectures import Lite0SegFormer
+    from app.ml.architectures import LiteSegFormer
 
     torch.manual_seed(0)
-    model = Lite0SegFormer(24, pretrained=False).eval()
+    model = LiteSegFormer(24, pretrained=False).eval()
     bn = model.head.batch_norm
     with torch.no_grad():  # non-trivial statistics, so the fold of BatchNorm into the projections matters
         bn.running_mean.uniform_(-1, 1), bn.running_var.uniform_(0.5, 2), bn.weight.uniform_(0.5, 2)
@@ -83,13 +83,32 @@ def test_export_traces_the_factorized_head(tmp_path):
     """The exported graph has no 4D->D fusion convolution, yet keeps every trained parameter by name."""
     import onnx
 
-    from app.ml.architectures import Lite0SegFormer
+    from app.ml.architectures import LiteSegFormer
     from app.training.export import export_onnx
 
-    model = Lite0SegFormer(24, pretrained=False).eval()
+    model = LiteSegFormer(24, pretrained=False).eval()
     graph = onnx.load(export_onnx(model, tmp_path / "m.onnx", 128, 192)).graph
     assert not model.factorized_head  # restored for eager use
     inits = {i.name: i for i in graph.initializer}
     assert "head.linear_fuse.weight" in inits and tuple(inits["head.linear_fuse.weight"].dims) == (256, 1024, 1, 1)
     conv_weights = {n.input[1] for n in graph.node if n.op_type == "Conv"}
     assert "head.linear_fuse.weight" not in conv_weights  # it is only multiplied into the stage projections
+
+
+@pytest.mark.parametrize("arch, channels", [("lite0-segformer", (24, 40, 112, 320)),
+                                            ("lite1-segformer", (24, 40, 112, 320)),
+                                            ("lite2-segformer", (24, 48, 120, 352))])
+def test_lite_encoders_tap_strides_4_to_32(arch, channels):
+    """Each EfficientNet-Lite variant feeds the head its stride 4/8/16/32 features, whatever its depth."""
+    from app.ml.architectures import build_model
+
+    model = build_model(arch, 24, pretrained=False).eval()
+    assert model.stage_channels == channels
+    feats, x = [], model.stem(torch.zeros(1, 3, 64, 96))
+    for i, block in enumerate(model.blocks):
+        x = block(x)
+        if i in model.taps:
+            feats.append(tuple(x.shape[1:]))
+    assert feats == [(c, 64 // s, 96 // s) for c, s in zip(channels, (4, 8, 16, 32))]
+    with torch.inference_mode():
+        assert model(torch.zeros(1, 3, 64, 96)).shape == (1, 24, 16, 24)

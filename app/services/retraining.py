@@ -17,8 +17,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.imaging import decode_image
-from app.ml.architectures import ARCHITECTURES
-from app.ml.model_card import load_card, write_card
+from app.ml.model_card import ARCHITECTURES, load_card, write_card
 from app.ml.segmenter import Segmenter
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
 from app.risk.tables import default_table

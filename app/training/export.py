@@ -3,7 +3,7 @@
 The export keeps parameter names as ONNX initializer names (no constant folding, BatchNorm kept), so
 the torch backend can reload exactly these weights from the ONNX file; ONNX Runtime fuses BatchNorm
 into the convolutions itself when it builds its session. Models with a ``factorized_head`` switch
-(``Lite0SegFormer``) are traced with it on: the same function at a fraction of the cost, and the parity
+(``LiteSegFormer``) are traced with it on: the same function at a fraction of the cost, and the parity
 check then compares the exported graph with the eager model's standard head.
 """
 
