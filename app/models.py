@@ -46,6 +46,10 @@ class Flight(Base):
     # camera geometry for the ground scale (0005); altitude_m is the height above ground
     sensor_width_mm: Mapped[float | None] = mapped_column(Float)
     focal_length_mm: Mapped[float | None] = mapped_column(Float)
+    # the UA for its critical area (0012; app.risk.critical_area): characteristic dimension, max speed, mass
+    ua_dimension_m: Mapped[float | None] = mapped_column(Float)
+    ua_speed_ms: Mapped[float | None] = mapped_column(Float)
+    ua_mass_kg: Mapped[float | None] = mapped_column(Float)
     notes: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     media: Mapped[list[Media]] = relationship(back_populates="flight", order_by="Media.id")

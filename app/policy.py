@@ -49,6 +49,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/flights"): EVERYONE,
     ("POST", "/api/flights"): ANALYSTS,
     ("GET", "/api/flights/{flight_id}"): EVERYONE,
+    ("PATCH", "/api/flights/{flight_id}"): ANALYSTS,
     ("DELETE", "/api/flights/{flight_id}"): ANALYSTS,
     ("GET", "/api/flights/{flight_id}/media"): EVERYONE,
     ("POST", "/api/flights/{flight_id}/media"): ANALYSTS,
@@ -80,6 +81,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/api/labels/{label_id}/submit"): LABELLERS,
     ("POST", "/api/labels/{label_id}/review"): ANALYSTS,
     ("GET", "/api/media/{media_id}/superpixels.png"): EVERYONE,
+    ("POST", "/api/media/{media_id}/assist/grabcut"): LABELLERS,  # the editor's GrabCut box (issue 17)
     ("GET", "/api/exports/labels.zip"): LABELLERS,  # the training data: images + labels of every flight
     ("GET", "/api/models"): EVERYONE,
     ("POST", "/api/models/{version_id}/activate"): ADMINS,

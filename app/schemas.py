@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
+from app.risk.critical_area import LIMITS as UA_LIMITS
+
 Status = Literal["queued", "running", "done", "failed", "cancelling", "cancelled"]  # the last two: video jobs
 
 
@@ -21,7 +23,28 @@ class FlightCreate(BaseModel):
     camera: str | None = Field(default=None, max_length=200)
     sensor_width_mm: float | None = Field(default=None, gt=0, le=100)
     focal_length_mm: float | None = Field(default=None, gt=0, le=2000)
+    ua_dimension_m: float | None = Field(default=None, ge=UA_LIMITS["dimension_m"][0], le=UA_LIMITS["dimension_m"][1],
+                                         description="UA characteristic dimension (wingspan, rotor diameter)")
+    ua_speed_ms: float | None = Field(default=None, ge=UA_LIMITS["speed_ms"][0], le=UA_LIMITS["speed_ms"][1],
+                                      description="UA maximum speed, m/s")
+    ua_mass_kg: float | None = Field(default=None, ge=UA_LIMITS["mass_kg"][0], le=UA_LIMITS["mass_kg"][1],
+                                     description="UA take-off mass, kg")
     notes: str = Field(default="", max_length=5000)
+
+
+class FlightUpdate(BaseModel):
+    """PATCH /api/flights/{id}: the fields given are set (null clears one); the name cannot be emptied."""
+
+    model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
+    name: str | None = Field(default=None, min_length=1, max_length=200)
+    altitude_m: float | None = FlightCreate.model_fields["altitude_m"]
+    camera: str | None = FlightCreate.model_fields["camera"]
+    sensor_width_mm: float | None = FlightCreate.model_fields["sensor_width_mm"]
+    focal_length_mm: float | None = FlightCreate.model_fields["focal_length_mm"]
+    ua_dimension_m: float | None = FlightCreate.model_fields["ua_dimension_m"]
+    ua_speed_ms: float | None = FlightCreate.model_fields["ua_speed_ms"]
+    ua_mass_kg: float | None = FlightCreate.model_fields["ua_mass_kg"]
+    notes: str | None = Field(default=None, max_length=5000)
 
 
 class FlightPublic(_Out):
@@ -31,6 +54,11 @@ class FlightPublic(_Out):
     camera: str | None
     sensor_width_mm: float | None = None
     focal_length_mm: float | None = None
+    ua_dimension_m: float | None = None
+    ua_speed_ms: float | None = None
+    ua_mass_kg: float | None = None
+    critical_area: dict | None = Field(default=None, description="JARUS Annex F critical area of the UA "
+                                       "(app.risk.critical_area), when its dimension, speed and mass are given")
     notes: str
     created_at: datetime
     media_count: int = 0

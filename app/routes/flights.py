@@ -9,7 +9,7 @@ from fastapi.responses import JSONResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.routes.common import parse_options
-from app.schemas import FlightCreate, FlightPublic, MediaPublic, UploadRefused
+from app.schemas import FlightCreate, FlightPublic, FlightUpdate, MediaPublic, UploadRefused
 from app.services import deletion, flights, media, risk_tables, uploads
 from app.services.errors import Invalid
 
@@ -29,6 +29,13 @@ def list_flights(session: SessionDep) -> list[FlightPublic]:
 @router.get("/{flight_id}", response_model=FlightPublic)
 def get_flight(flight_id: int, session: SessionDep) -> FlightPublic:
     return flights.public(session, flights.get(session, flight_id))
+
+
+@router.patch("/{flight_id}", response_model=FlightPublic)
+def update_flight(flight_id: int, data: FlightUpdate, session: SessionDep, user: CurrentUser) -> FlightPublic:
+    """Change a flight's fields (scale, camera, UA for the critical area, notes); audited with old and new."""
+    flight = flights.update(session, flights.get(session, flight_id), data, actor=user.username)
+    return flights.public(session, flight)
 
 
 @router.delete("/{flight_id}")

@@ -44,7 +44,8 @@ def index(request: Request, session: SessionDep) -> HTMLResponse:
 
 @router.get("/flights/{flight_id}", response_class=HTMLResponse)
 def flight_page(flight_id: int, request: Request, session: SessionDep) -> HTMLResponse:
-    return _page(request, "flight.html", flight=flights.get(session, flight_id))
+    flight = flights.get(session, flight_id)
+    return _page(request, "flight.html", flight=flight, critical_area=flights.ua_critical_area(flight))
 
 
 @router.get("/media/{media_id}", response_class=HTMLResponse)

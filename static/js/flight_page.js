@@ -1,6 +1,7 @@
 // Flight page: drag-and-drop / picker upload, gallery with per-image progress, sort/filter, retry.
 import { api } from "./api.js";
 import { el, shareBar } from "./dom.js";
+import { bindFlightForm } from "./flight_details.js";
 import { needsPolling, pct, shareSegments, statusText, taxonomy } from "./format.js";
 
 const root = document.getElementById("flight");
@@ -8,6 +9,7 @@ const flightId = root.dataset.flightId;
 const canRetry = root.dataset.canRetry === "true";
 const canDelete = root.dataset.canDelete === "true";
 const { levels } = taxonomy();
+bindFlightForm(flightId);
 const gallery = document.getElementById("gallery");
 const messages = document.getElementById("upload-messages");
 const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter", "domain-filter", "name-filter"]

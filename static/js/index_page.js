@@ -1,12 +1,13 @@
 // Flights page: create a flight, then go to it.
 import { api } from "./api.js";
+import { FLIGHT_NUMBER_FIELDS } from "./flight_details.js";
 
 const form = document.getElementById("new-flight"); // absent for roles that may not create flights
 form?.addEventListener("submit", async (event) => {
   event.preventDefault();
   const data = new FormData(form);
   const body = { name: data.get("name"), camera: data.get("camera") || null, notes: data.get("notes") || "" };
-  for (const key of ["altitude_m", "sensor_width_mm", "focal_length_mm"]) {
+  for (const key of FLIGHT_NUMBER_FIELDS) {
     if (data.get(key)) body[key] = Number(data.get(key));
   }
   try {
