@@ -94,12 +94,10 @@ def _scale_for(args, path: Path, width: int, height: int):
 
 def cmd_predict(args) -> int:
     from app.imaging import ImageError, read_image
-    from app.prediction import Dilation, assess, landing_zones, summary, write_outputs
+    from app.prediction import assess, landing_zones, summary, write_outputs
+    from app.risk.buffers import buffers_by_name
 
-    if (args.dilate_level is None) != (args.dilate_px is None):
-        _err("--dilate-level and --dilate-px go together")
-        return EXIT_INPUT_ERROR
-    dilation = Dilation(args.dilate_level, args.dilate_px) if args.dilate_px is not None else None
+    buffers = buffers_by_name(args.buffers)
     zone_params = _zone_params(args)
     segmenter, table, rule = _segmenter(args), _table(args), _rule(args)
     out = Path(args.out)
@@ -117,8 +115,8 @@ def cmd_predict(args) -> int:
         stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
         stems.add(stem)
         scale = _scale_for(args, path, image.shape[1], image.shape[0])
-        result = assess(image, segmenter, table, dilation, scale, rule)
-        info = summary(result, segmenter, table, str(path), dilation)
+        result = assess(image, segmenter, table, scale, rule, buffers)
+        info = summary(result, segmenter, table, str(path))
         try:
             info.update(landing_zones(result, zone_params, scale))
         except ValueError as exc:  # e.g. --zone-radius-m without any ground scale
@@ -539,8 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("images", nargs="+")
     p.add_argument("--out", required=True)
     _model_args(p)
-    p.add_argument("--dilate-level", type=int, help="dilate levels >= K ...")
-    p.add_argument("--dilate-px", type=int, help="... by R pixels (safety margin)")
+    p.add_argument("--buffers", choices=("default", "none"), default="default",
+                   help="safety buffers after the decision rule: default grows people by 2 m and level 4 by 1 m "
+                        "where the ground scale is known (else 16 / 8 px); none: the bare map")
     p.add_argument("--alpha", type=float, default=0.5, help="overlay opacity of the risk colours")
     _zone_args(p)
     p.set_defaults(func=cmd_predict)

@@ -20,8 +20,10 @@ import numpy as np
 from app.ml.domain import DomainCheck
 from app.ml.scale_policy import ScalePlan
 from app.ml.segmenter import Segmenter
+from app.risk.buffers import NONE as NO_BUFFERS
+from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
-from app.risk.maps import class_shares, dilate_levels, level_shares, risk_map
+from app.risk.maps import buffer_levels, class_shares, level_shares, risk_map
 from app.risk.render import (
     colorize_classes,
     colorize_levels,
@@ -38,12 +40,6 @@ from app.risk.taxonomy import CLASS_NAMES, LEVELS
 from app.risk.zones import ZoneParams, find_zones, search_info
 
 
-@dataclass(frozen=True)
-class Dilation:
-    min_level: int
-    radius_px: int
-
-
 @dataclass
 class RiskResult:
     class_ids: np.ndarray
@@ -52,8 +48,9 @@ class RiskResult:
     timings_ms: dict[str, float]
     plan: ScalePlan | None = None
     rule: DecisionRule = ARGMAX
-    argmax_level_shares: list[float] | None = None  # before the rule (and dilation)
+    argmax_level_shares: list[float] | None = None  # before the rule (and the buffers)
     domain: DomainCheck | None = None
+    buffers: dict | None = None  # SafetyBuffers.to_dict() at this image's scale
 
 
 def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
@@ -61,24 +58,27 @@ def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale |
     return segmenter.plan(width, height, scale.metres_per_pixel if scale else None, scale.source if scale else None)
 
 
-def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, dilation: Dilation | None = None,
-           scale: GroundScale | None = None, rule: DecisionRule = ARGMAX) -> RiskResult:
+def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, scale: GroundScale | None = None,
+           rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS) -> RiskResult:
     """Segment ``image`` (at the working scale its ground ``scale`` calls for, when known) and map it to risk
-    levels under the decision ``rule`` (optionally with a safety-margin dilation after it)."""
+    levels under the decision ``rule``, then grow them by the safety ``buffers`` (metres at a known scale,
+    else their pixel fallback)."""
     seg = segmenter.predict(image, plan_for(segmenter, image.shape[1], image.shape[0], scale))
     t0 = time.perf_counter()
     argmax = risk_map(seg.class_ids, table)
     risk = apply_rule(argmax, tail_probabilities(seg.probs, table), rule)
-    if dilation and dilation.radius_px > 0:
-        risk = dilate_levels(risk, dilation.min_level, dilation.radius_px)
+    mpp = scale.metres_per_pixel if scale else None
+    if radii := buffers.radii_px(mpp):
+        risk = buffer_levels(risk, radii)
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
-    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain)
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain,
+                      buffers.to_dict(mpp))
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
     """``{"landing_zones": [...best first...], "landing_zone_search": search_info}`` for one result.
 
-    Zones are searched on the written risk map (dilation included) with the confidence map; their
+    Zones are searched on the written risk map (buffers included) with the confidence map; their
     coordinates are the input image's pixels (the maps have the image's size).
     """
     zones = find_zones(result.risk, params, scale, confidence=result.confidence)
@@ -92,8 +92,7 @@ def _write(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: str,
-            dilation: Dilation | None) -> dict:
+def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: str) -> dict:
     card = segmenter.card
     return {
         "source": source,
@@ -103,7 +102,7 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
         "risk_table": {"name": table.name, "version": table.version},
         "scale": result.plan.to_dict() if result.plan else None,
         "domain": result.domain.to_dict() if result.domain else None,
-        "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
+        "buffers": result.buffers,
         "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
         "decision_rule": result.rule.to_dict(),
         "level_shares": {str(lv.level): s for lv, s in zip(LEVELS, level_shares(result.risk), strict=True)},

@@ -48,23 +48,27 @@ def test_predict_writes_every_output_and_continues_after_bad_files(tmp_path, tin
     assert np.allclose([info["level_shares"][str(k)] for k in range(6)], shares)
 
 
-def test_predict_dilation_and_custom_table(tmp_path, tiny_model, rgb_image):
+def test_predict_buffers_and_custom_table(tmp_path, tiny_model, rgb_image):
     img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
     table = default_table().to_dict()
     for e in table["entries"]:
         e["level"] = 5 if e["name"] == "grass" else 0
     (tmp_path / "t.json").write_text(json.dumps({**table, "name": "grass-is-lava", "version": 3}))
-    plain, grown = tmp_path / "plain", tmp_path / "grown"
+    plain, grown, metric = tmp_path / "plain", tmp_path / "grown", tmp_path / "metric"
     args = [str(img), "--model", str(tiny_model), "--risk-table", str(tmp_path / "t.json"), "--rule", "argmax"]
-    assert main(["predict", *args, "--out", str(plain)]) == 0
-    assert main(["predict", *args, "--out", str(grown), "--dilate-level", "5", "--dilate-px", "4"]) == 0
-    a = cv2.imread(str(plain / "a.risk.png"), cv2.IMREAD_UNCHANGED)
-    b = cv2.imread(str(grown / "a.risk.png"), cv2.IMREAD_UNCHANGED)
+    assert main(["predict", *args, "--out", str(plain), "--buffers", "none"]) == 0
+    assert main(["predict", *args, "--out", str(grown)]) == 0  # default buffers, no ground scale: 16 px for people
+    assert main(["predict", *args, "--out", str(metric), "--gsd-cm", "50"]) == 0  # 2 m at 0.5 m/px: 4 px
+    a, b, m = (cv2.imread(str(d / "a.risk.png"), cv2.IMREAD_UNCHANGED) for d in (plain, grown, metric))
     ids = cv2.imread(str(plain / "a.class.png"), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(a == 5, ids == 3)
-    assert 0 < (a == 5).sum() < (b == 5).sum()  # the margin grows the level-5 area
-    assert np.all(b >= a)
-    assert json.loads((grown / "a.json").read_text())["risk_table"] == {"name": "grass-is-lava", "version": 3}
+    assert 0 < (a == 5).sum() < (m == 5).sum() < (b == 5).sum()  # the buffer grows the level-5 area, by its radius
+    assert np.all(b >= a) and np.all(m >= a)
+    info = json.loads((grown / "a.json").read_text())
+    assert info["risk_table"] == {"name": "grass-is-lava", "version": 3}
+    assert info["buffers"]["radii_px"]["5"] == 16 and "no ground scale" in info["buffers"]["summary"]
+    assert json.loads((metric / "a.json").read_text())["buffers"]["radii_px"]["5"] == 4
+    assert json.loads((plain / "a.json").read_text())["buffers"]["summary"] == "no safety buffers"
 
 
 def test_bad_risk_table_and_missing_model_are_one_line_errors(tmp_path, tiny_model, rgb_image, capsys):

@@ -5,9 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.risk.maps import class_shares, dilate_levels, level_shares, risk_map
+from app.risk.maps import buffer_levels, class_shares, level_shares, risk_map
 from app.risk.tables import RiskTable, default_table
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
+
+
+def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarray:
+    """The paper's margin: every level >= ``min_level`` grown by the same disc (one radius for all)."""
+    return buffer_levels(risk, {level: radius_px for level in range(min_level, NUM_LEVELS)})
 
 
 def _euclidean_disc(radius: int) -> np.ndarray:
@@ -159,12 +164,6 @@ def test_ignore_pixels_are_not_raised_but_margin_passes_them():
     # 5 at col 0, 255 at col 1, 0 at col 2; radius 2 -> col 1 stays 255, col 2 becomes 5
     risk = np.array([[5, 255, 0, 0]], dtype=np.uint8)
     np.testing.assert_array_equal(dilate_levels(risk, 0, 2), [[5, 255, 5, 0]])
-
-
-@pytest.mark.parametrize("bad", [-1, 6])
-def test_bad_min_level_raises(bad):
-    with pytest.raises(ValueError, match="min_level"):
-        dilate_levels(np.zeros((3, 3), dtype=np.uint8), bad, 1)
 
 
 def test_dilate_does_not_modify_input():

@@ -1,4 +1,4 @@
-"""Risk maps from class maps: table lookup, safety-margin dilation, per-level and per-class shares."""
+"""Risk maps from class maps: table lookup, safety buffers (per-level dilation), per-level and per-class shares."""
 
 from __future__ import annotations
 
@@ -19,13 +19,6 @@ def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
 def fill_unlabelled(label_ids: np.ndarray, prediction_ids: np.ndarray) -> np.ndarray:
     """A correction as a map of record: its classes, and the prediction's where it left pixels unlabelled (255)."""
     return np.where(label_ids == IGNORE_INDEX, prediction_ids, label_ids)
-
-
-def dilate_levels(risk: np.ndarray, min_level: int, radius_px: int) -> np.ndarray:
-    """Grow every level >= ``min_level`` by a disc of ``radius_px`` pixels (the paper's safety margin)."""
-    if not 0 <= min_level < NUM_LEVELS:
-        raise ValueError(f"min_level must be in 0..{NUM_LEVELS - 1}")
-    return buffer_levels(risk, {level: radius_px for level in range(min_level, NUM_LEVELS)})
 
 
 def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from app.ml.segmenter import Segmenter
-from app.prediction import Dilation, assess, plan_for
+from app.prediction import assess, plan_for
 from app.risk.maps import level_shares
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
@@ -244,7 +244,6 @@ def process_video(
     on_frame: Callable[[int, int, FrameResult], None] | None = None,
     should_cancel: Callable[[], bool] | None = None,
     resume_from: int = 0,
-    dilation: Dilation | None = None,
     max_duration_s: float | None = None,
     alpha: float = 0.45,
     max_width: int = 1920,
@@ -278,7 +277,6 @@ def process_video(
         "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "size_policy": segmenter.policy},
         "risk_table": table.to_dict(),
         "scale": plan_for(segmenter, info.width, info.height, scale).to_dict(),
-        "dilation": {"min_level": dilation.min_level, "radius_px": dilation.radius_px} if dilation else None,
         "memory": memory.settings() if memory is not None else None, "alpha": alpha, "max_width": max_width,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -318,7 +316,7 @@ def process_video(
                     cancelled = True
                     break
                 t0 = time.perf_counter()
-                res = assess(rgb, segmenter, table, dilation, scale)
+                res = assess(rgb, segmenter, table, scale)
                 timings = dict(res.timings_ms)
                 remembered = None
                 if memory is not None:

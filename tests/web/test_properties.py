@@ -49,7 +49,8 @@ masks = arrays(np.uint8, st.tuples(st.integers(1, 24), st.integers(1, 24)),
 def test_masks_lut_dilation_and_shares(ids, min_level, radius):
     risk = maps.risk_map(ids, tables.default_table())
     assert risk.shape == ids.shape and ((risk < NUM_LEVELS) | (ids == 255)).all() and (risk[ids == 255] == 255).all()
-    grown = maps.dilate_levels(np.where(risk == 255, 0, risk).astype(np.uint8), min_level, radius)
+    grown = maps.buffer_levels(np.where(risk == 255, 0, risk).astype(np.uint8),
+                               {level: radius for level in range(min_level, NUM_LEVELS)})
     assert grown.shape == risk.shape and (grown >= np.where(risk == 255, 0, risk)).all()
     shares = maps.class_shares(ids)
     assert len(shares) == N and (abs(sum(shares) - 1) < 1e-6 or (ids == 255).all())
