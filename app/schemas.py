@@ -324,3 +324,11 @@ class ModelVersionPublic(_Out):
     is_active: bool
     created_by: str
     created_at: datetime
+
+
+class GrabCutRequest(BaseModel):
+    """A box (and optional scribbles) in image pixels of the media (full resolution)."""
+
+    box: list[float] = Field(description="[x0, y0, x1, y1], x1/y1 exclusive, inside the image")
+    fg: list[list[float]] = Field(default=[], description="[[x, y], ...] certainly the object (inside the box)")
+    bg: list[list[float]] = Field(default=[], description="[[x, y], ...] certainly not the object")

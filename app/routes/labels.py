@@ -1,4 +1,5 @@
-"""Label versions (save over a parent, list, PNG, submit, review), superpixels for the wand, dataset export."""
+"""Label versions (save over a parent, list, PNG, submit, review), superpixels for the wand, the editor's
+model-assisted GrabCut, dataset export."""
 
 from __future__ import annotations
 
@@ -13,8 +14,8 @@ from starlette.background import BackgroundTask
 from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
 from app.request_body import MASK_BYTES
 from app.routes.common import IMMUTABLE
-from app.schemas import LabelPublic, ReviewCreate
-from app.services import exports, labels, media, superpixels
+from app.schemas import GrabCutRequest, LabelPublic, ReviewCreate
+from app.services import assist, exports, labels, media, superpixels
 from app.services.errors import Invalid
 
 router = APIRouter(tags=["labels"])
@@ -77,6 +78,19 @@ def superpixels_png(media_id: int, session: SessionDep, state: StateDep) -> Resp
     """SLIC superpixels at a working size (<= 1024 px): RGB PNG, id = R + 256 G (computed once, cached)."""
     data = superpixels.png(state.storage, media.get(session, media_id))
     return Response(data, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
+
+
+@router.post("/api/media/{media_id}/assist/grabcut", response_class=Response,
+             responses={200: {"content": {"image/png": {}}, "description": "grey PNG of the image's size, 255 = "
+                              "selected; X-Assist-Seed says how it was seeded, X-Assist-Pixels how many"},
+                        409: {"description": "no finished prediction"}, 422: {"description": "a bad box or point"}})
+def grabcut(media_id: int, body: GrabCutRequest, session: SessionDep, state: StateDep) -> Response:
+    """GrabCut (OpenCV) of the object in ``box``, seeded by the latest prediction's class probabilities and the
+    ``fg``/``bg`` scribbles: the editor's box tool (it paints the mask as one undoable command)."""
+    row = media.get(session, media_id)
+    png, cut = assist.grabcut_png(state.storage, row, media.latest_prediction(row), body.box, body.fg, body.bg)
+    return Response(png, media_type="image/png", headers={"Cache-Control": "no-store", "X-Assist-Seed": cut.seed,
+                                                          "X-Assist-Pixels": str(int(cut.mask.sum()))})
 
 
 @router.get("/api/exports/labels.zip", response_class=StreamingResponse,

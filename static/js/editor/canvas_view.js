@@ -70,11 +70,16 @@ export class CanvasView {
   }
 }
 
-/** Decode a PNG (class ids, or superpixel ids as RGB) into its RGBA bytes without colour management. */
-export async function decodeRgba(url) {
-  const res = await fetch(url);
-  if (!res.ok) throw new Error(`${url}: ${res.status}`);
-  const bitmap = await createImageBitmap(await res.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });
+/** Decode a PNG (class ids, or superpixel ids as RGB; a URL, or a Blob already fetched) into its RGBA bytes
+ * without colour management. */
+export async function decodeRgba(source) {
+  let blob = source;
+  if (typeof source === "string") {
+    const res = await fetch(source);
+    if (!res.ok) throw new Error(`${source}: ${res.status}`);
+    blob = await res.blob();
+  }
+  const bitmap = await createImageBitmap(blob, { colorSpaceConversion: "none", premultiplyAlpha: "none" });
   const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
   const ctx = canvas.getContext("2d", { willReadFrequently: true });
   ctx.drawImage(bitmap, 0, 0);

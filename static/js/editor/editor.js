@@ -1,14 +1,17 @@
 // Mask correction editor of the viewer ('e'): brush, eraser, polygon, flood fill and superpixel wand over a
-// label map, per-stroke undo/redo, save as a new label version (409 -> merge onto the newer one), submit
-// and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans). A video frame
+// label map; model-assisted tools (take the predicted segment, accept the prediction in a polygon, GrabCut in
+// a box seeded by the model's probabilities, jump to the next most uncertain region); per-stroke undo/redo,
+// save as a new label version (409 -> merge onto the newer one), submit and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans). A video frame
 // opened from its timeline is a media like an image (kind "frame"); "#edit" in the URL starts editing.
-import { api, ApiError } from "../api.js";
+import { api, ApiError, csrfToken } from "../api.js";
 import { el } from "../dom.js";
 import { pct, rgb, taxonomy } from "../format.js";
 import { CanvasView, decodeRgba, paletteU32 } from "./canvas_view.js";
 import { History } from "./history.js";
 import { LabelMap, UNLABELLED } from "./label_map.js";
 import { addKeyHelp } from "../layer_view.js";
+import { MAX_SCALE } from "../viewport.js";
+import { idCounts, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "./assist.js";
 import { encodeGrayPng } from "./png.js";
 import { capsule, floodFill, polygon, redChannel, superpixelIds } from "./tools.js";
 
@@ -20,12 +23,14 @@ const { classes } = taxonomy();
 const byId = (id) => document.getElementById(id);
 const view = byId("viewport");
 const stage = byId("stage");
-const TOOLS = { b: "brush", x: "eraser", p: "polygon", g: "fill", w: "wand" };
+const TOOLS = { b: "brush", x: "eraser", p: "polygon", g: "fill", w: "wand", m: "segment", a: "accept", k: "grabcut" };
+const POLYGON_TOOLS = ["polygon", "accept"]; // accept: the polygon's pixels take the model's classes
 
 const ed = {
   on: false, loading: null, tool: "brush", size: 12, cls: 3, eraseTo: "prediction", showing: "correction",
   map: null, history: new History(), view: null, parent: null, head: null, labels: [], sp: null,
   stroke: null, poly: [], space: false, digits: "", digitTimer: 0,
+  spCounts: null, drag: null, cut: null, cutBusy: false, uncertain: null, uncertainAt: -1, outlineTimer: 0,
   stats: { moveMs: [], fillMs: [] },
 };
 
@@ -42,12 +47,19 @@ overlay.setAttribute("viewBox", `0 0 ${W} ${H}`);
 overlay.setAttribute("hidden", "");
 const polyline = document.createElementNS(svgNS, "polyline");
 const cursor = document.createElementNS(svgNS, "circle");
-for (const node of [polyline, cursor]) {
+const cutBox = document.createElementNS(svgNS, "rect"); // the GrabCut box being dragged / refined
+const scribble = document.createElementNS(svgNS, "polyline"); // a GrabCut scribble being drawn
+const outline = document.createElementNS(svgNS, "rect"); // the uncertain region jumped to ('n'), briefly
+cutBox.setAttribute("class", "cut-box");
+scribble.setAttribute("class", "scribble");
+outline.setAttribute("class", "uncertain-outline");
+for (const node of [polyline, cursor, cutBox, scribble, outline]) {
   node.setAttribute("fill", "none");
   node.setAttribute("stroke", "#fff");
   node.setAttribute("vector-effect", "non-scaling-stroke");
   overlay.append(node);
 }
+for (const node of [cutBox, scribble, outline]) node.setAttribute("visibility", "hidden");
 stage.append(canvas, overlay);
 
 // ---- UI -----------------------------------------------------------------------------------------------------
@@ -86,6 +98,7 @@ function setTool(tool) {
   ed.tool = tool;
   ed.poly = [];
   drawPoly();
+  endCut();
   refreshUi();
 }
 
@@ -108,7 +121,8 @@ async function load() {
   const pred = viewer.state.media.prediction;
   const t0 = performance.now();
   message("loading the full-resolution prediction…");
-  const prediction = await idsOf(`/api/media/${mediaId}/data/classes.png?p=${pred.id}`);
+  // the model's classes (not the map of record): erase-to-prediction and the assisted tools use them
+  const prediction = await idsOf(`/api/media/${mediaId}/data/classes.png?p=${pred.id}&source=prediction`);
   const head = await loadLabels();
   const base = head ? await idsOf(`/api/labels/${head.id}.png`) : prediction;
   ed.map = new LabelMap(W, H, prediction, base);
@@ -135,6 +149,13 @@ async function superpixels() {
     })();
   }
   return ed.sp;
+}
+
+/** Superpixel ids with their pixel counts (the predicted segment grows to them). */
+async function superpixelsCounted() {
+  const ids = await superpixels();
+  ed.spCounts ||= idCounts(ids);
+  return { ids, counts: ed.spCounts };
 }
 
 async function toggle() {
@@ -189,6 +210,154 @@ async function regionFill(x, y, tool) {
   ed.stats.fillMs.push(performance.now() - t);
 }
 
+/** 'm': the model's connected segment under (x, y), optionally grown to superpixels, takes the current class. */
+async function takeSegment(x, y) {
+  const t = performance.now();
+  const grow = byId("segment-grow").checked ? await superpixelsCounted() : null;
+  ed.map.begin();
+  ed.map.paint(predictedSegment(ed.map.prediction, W, H, x, y, grow), ed.cls);
+  commit();
+  ed.stats.fillMs.push(performance.now() - t);
+}
+
+// ---- GrabCut ('k'): drag a box; Shift+drag marks the object, Alt+drag the background, and cuts again -----------
+const clampX = (v) => Math.max(0, Math.min(W, v)), clampY = (v) => Math.max(0, Math.min(H, v));
+
+function boxOf(a, b) {
+  return [clampX(Math.min(a[0], b[0])), clampY(Math.min(a[1], b[1])), clampX(Math.max(a[0], b[0])), clampY(Math.max(a[1], b[1]))];
+}
+
+function drawCutBox(box) {
+  cutBox.setAttribute("visibility", box ? "visible" : "hidden");
+  if (!box) return;
+  cutBox.setAttribute("x", box[0]);
+  cutBox.setAttribute("y", box[1]);
+  cutBox.setAttribute("width", box[2] - box[0]);
+  cutBox.setAttribute("height", box[3] - box[1]);
+}
+
+function endCut() {
+  ed.cut = null;
+  ed.drag = null;
+  drawCutBox(null);
+  scribble.setAttribute("visibility", "hidden");
+}
+
+function startDrag(e, x, y) {
+  view.setPointerCapture(e.pointerId);
+  const kind = ed.cut && (e.shiftKey || e.altKey) ? (e.shiftKey ? "fg" : "bg") : "box";
+  ed.drag = { kind, start: [x, y], points: [[x, y]] };
+  scribble.setAttribute("class", `scribble ${kind}`);
+}
+
+function moveDrag(x, y) {
+  const d = ed.drag;
+  if (d.kind === "box") return drawCutBox(boxOf(d.start, [x, y]));
+  const [px, py] = d.points[d.points.length - 1];
+  const steps = Math.ceil(Math.hypot(x - px, y - py) / 2); // a point every 2 image px along the drag
+  for (let k = 1; k <= steps; k++) d.points.push([px + ((x - px) * k) / steps, py + ((y - py) * k) / steps]);
+  scribble.setAttribute("visibility", "visible");
+  scribble.setAttribute("points", d.points.map((p) => p.join(",")).join(" "));
+}
+
+function endDrag(x, y) {
+  const d = ed.drag;
+  ed.drag = null;
+  if (d.kind === "box") {
+    const box = boxOf(d.start, [x, y]);
+    if (box[2] - box[0] < 4 || box[3] - box[1] < 4) return drawCutBox(ed.cut ? ed.cut.box : null);
+    ed.cut = { box, fg: [], bg: [], cmd: null };
+  } else {
+    const [x0, y0, x1, y1] = ed.cut.box;
+    const inImage = d.points.filter(([px, py]) => px >= 0 && py >= 0 && px < W && py < H);
+    const keep = d.kind === "fg" ? inImage.filter(([px, py]) => px >= x0 && py >= y0 && px < x1 && py < y1) : inImage;
+    ed.cut[d.kind] = [...ed.cut[d.kind], ...keep].slice(-4096);
+  }
+  drawCutBox(ed.cut.box);
+  runCut();
+}
+
+/** Ask the server for the GrabCut of the current box and scribbles; paint it in the current class as one
+ * command, replacing the previous cut of the same box when that is still the last command. */
+async function runCut() {
+  if (ed.cutBusy || !ed.cut) return;
+  ed.cutBusy = true;
+  const cut = ed.cut;
+  const t = performance.now();
+  message("GrabCut…");
+  try {
+    const res = await fetch(`/api/media/${mediaId}/assist/grabcut`, { method: "POST", body: JSON.stringify(
+      { box: cut.box, fg: cut.fg, bg: cut.bg }),
+    headers: { "Content-Type": "application/json", Accept: "image/png", "X-CSRF-Token": csrfToken() } });
+    if (!res.ok) {
+      const body = await res.json().catch(() => null);
+      throw new Error(body && typeof body.detail === "string" ? body.detail : `GrabCut: ${res.status}`);
+    }
+    const seed = res.headers.get("X-Assist-Seed") || "box";
+    const img = await decodeRgba(await res.blob());
+    if (img.width !== W || img.height !== H) throw new Error(`GrabCut mask ${img.width}x${img.height}, expected ${W}x${H}`);
+    const done = ed.history.done;
+    if (cut.cmd && done[done.length - 1] === cut.cmd) ed.history.undo(ed.map); // a refinement replaces its cut
+    ed.map.begin();
+    ed.map.paint(maskIndices(img.data), ed.cls);
+    cut.cmd = ed.map.end();
+    ed.history.push(cut.cmd);
+    refreshUi();
+    ed.stats.cutMs = performance.now() - t;
+    message(`GrabCut (${seed}): Shift+drag marks more of the object, Alt+drag background`);
+  } catch (err) {
+    message(err.message, "error");
+  } finally {
+    ed.cutBusy = false;
+  }
+}
+
+// ---- the next most uncertain region ('n', Shift+N back) ------------------------------------------------------
+async function uncertainList() {
+  if (!ed.uncertain) {
+    ed.uncertain = (async () => {
+      const v = window.groundriskViewer.state;
+      const q = `size=1024&p=${v.media.prediction.id}&source=prediction`;
+      const [conf, risk] = await Promise.all([decodeRgba(`/api/media/${mediaId}/data/confidence.png?${q}`),
+        decodeRgba(`/api/media/${mediaId}/data/risk.png?${q}&table=${v.table.id}&rule=${v.rule}&buffers=none`)]);
+      const same = risk.width === conf.width && risk.height === conf.height;
+      const regions = uncertainRegions(redChannel(conf.data), same ? redChannel(risk.data) : null, conf.width, conf.height);
+      const fx = W / conf.width, fy = H / conf.height;
+      return regions.map((r) => ({ ...r, box: [r.box[0] * fx, r.box[1] * fy, r.box[2] * fx, r.box[3] * fy] }));
+    })().catch((err) => {
+      ed.uncertain = null;
+      throw err;
+    });
+  }
+  return ed.uncertain;
+}
+
+async function nextUncertain(step) {
+  let regions;
+  try {
+    regions = await uncertainList();
+  } catch (err) {
+    return message(err.message, "error");
+  }
+  if (!regions.length) return message("no low-confidence region in this image");
+  ed.uncertainAt = (ed.uncertainAt + step + regions.length) % regions.length;
+  const r = regions[ed.uncertainAt];
+  const viewer = window.groundriskViewer;
+  Object.assign(viewer.viewport, viewForBox(r.box, view.clientWidth, view.clientHeight,
+    { maxScale: MAX_SCALE, minScale: viewer.viewport.minScale }));
+  viewer.render();
+  outline.setAttribute("x", r.box[0]);
+  outline.setAttribute("y", r.box[1]);
+  outline.setAttribute("width", r.box[2] - r.box[0]);
+  outline.setAttribute("height", r.box[3] - r.box[1]);
+  outline.setAttribute("visibility", "visible");
+  clearTimeout(ed.outlineTimer);
+  ed.outlineTimer = setTimeout(() => outline.setAttribute("visibility", "hidden"), 1500);
+  app.dataset.uncertain = `${ed.uncertainAt + 1}/${regions.length}`;
+  message(`uncertain region ${ed.uncertainAt + 1} of ${regions.length}: mean confidence ${pct(r.confidence)}`
+    + (r.highRisk ? `, ${pct(r.highRisk)} at risk level 4-5` : ""));
+}
+
 function drawPoly(hover) {
   const pts = hover ? [...ed.poly, hover] : ed.poly;
   polyline.setAttribute("points", pts.map((p) => p.join(",")).join(" "));
@@ -197,7 +366,7 @@ function drawPoly(hover) {
 function closePoly() {
   if (ed.poly.length >= 3) {
     ed.map.begin();
-    ed.map.paint(polygon(ed.poly, W, H), ed.cls);
+    ed.map.paint(polygon(ed.poly, W, H), ed.tool === "accept" ? ed.map.prediction : ed.cls);
     commit();
   }
   ed.poly = [];
@@ -217,7 +386,11 @@ view.addEventListener("pointerdown", (e) => {
     strokeTo(x, y, x, y);
   } else if (ed.tool === "fill" || ed.tool === "wand") {
     regionFill(x, y, ed.tool);
-  } else if (ed.tool === "polygon") {
+  } else if (ed.tool === "segment") {
+    takeSegment(x, y);
+  } else if (ed.tool === "grabcut") {
+    startDrag(e, x, y);
+  } else if (POLYGON_TOOLS.includes(ed.tool)) {
     const first = ed.poly[0];
     const scale = window.groundriskViewer.viewport.scale;
     if (first && ed.poly.length >= 3 && Math.hypot(first[0] - x, first[1] - y) * scale < 8) closePoly();
@@ -232,7 +405,8 @@ view.addEventListener("pointermove", (e) => {
   cursor.setAttribute("cx", x);
   cursor.setAttribute("cy", y);
   cursor.setAttribute("r", ["brush", "eraser"].includes(ed.tool) ? ed.size / 2 : 0);
-  if (ed.tool === "polygon" && ed.poly.length) drawPoly([x, y]);
+  if (POLYGON_TOOLS.includes(ed.tool) && ed.poly.length) drawPoly([x, y]);
+  if (ed.drag) moveDrag(x, y);
   if (!ed.stroke) return;
   strokeTo(ed.stroke.x, ed.stroke.y, x, y);
   ed.stroke.x = x;
@@ -244,10 +418,16 @@ function endStroke() {
   ed.stroke = null;
   commit();
 }
-view.addEventListener("pointerup", endStroke);
-view.addEventListener("pointercancel", endStroke);
+view.addEventListener("pointerup", (e) => {
+  if (ed.drag) endDrag(...imagePoint(e));
+  endStroke();
+});
+view.addEventListener("pointercancel", () => {
+  if (ed.drag) endCut();
+  endStroke();
+});
 view.addEventListener("dblclick", (e) => {
-  if (ed.on && ed.tool === "polygon") {
+  if (ed.on && POLYGON_TOOLS.includes(ed.tool)) {
     e.stopPropagation();
     ed.poly.pop(); // the second click of the double click added a duplicate vertex
     closePoly();
@@ -368,8 +548,9 @@ window.addEventListener("keydown", (e) => {
   } else if (/^[0-9]$/.test(key)) classDigit(key);
   else if (key === "," || key === ".") setClass((ed.cls + (key === "." ? 1 : classes.length - 1)) % classes.length);
   else if (key === "t") toggleShowing();
-  else if (key === "enter" && ed.tool === "polygon") closePoly();
-  else if (key === "escape") { ed.poly = []; drawPoly(); }
+  else if (key === "enter" && POLYGON_TOOLS.includes(ed.tool)) closePoly();
+  else if (key === "escape") { ed.poly = []; drawPoly(); endCut(); }
+  else if (key === "n") nextUncertain(e.shiftKey ? -1 : 1);
   else if (key === " ") ed.space = true;
   else return;
   e.preventDefault();
@@ -379,9 +560,13 @@ window.addEventListener("keyup", (e) => { if (e.key === " ") ed.space = false; }
 
 addKeyHelp("Mask editor (while open)", [
   ["b x p g w", "brush, eraser, polygon, flood fill, superpixel wand"],
+  ["m", "take the model's segment under the click (grown to superpixels when ticked)"],
+  ["a", "accept the prediction inside a polygon (click vertices, Enter closes)"],
+  ["k", "GrabCut: drag a box; then Shift+drag marks the object, Alt+drag the background"],
+  ["n · Shift+N", "next / previous most uncertain region (low confidence, risk 4-5 first)"],
   ["0-9 (two digits)", "pick a class by its id (e.g. 1 then 5: person)"], [", .", "previous / next class"],
   ["[ ]", "smaller / larger brush"], ["t", "show the prediction / the correction"],
-  ["Enter · Esc", "close / drop the polygon"], ["Space + drag", "pan"],
+  ["Enter · Esc", "close / drop the polygon (Esc also ends a GrabCut)"], ["Space + drag", "pan"],
   ["Ctrl+Z · Ctrl+Shift+Z", "undo / redo"], ["Ctrl+S", "save a new label version"],
   ["Home", "fit the image (0 is a class digit here)"]]);
 
@@ -401,6 +586,8 @@ byId("redo").addEventListener("click", redo);
 byId("save").addEventListener("click", save);
 byId("show-toggle").addEventListener("click", toggleShowing);
 byId("erase-to").addEventListener("change", (e) => { ed.eraseTo = e.target.value; });
+byId("next-uncertain").addEventListener("click", () => nextUncertain(1));
+byId("segment-grow").addEventListener("change", (e) => e.target.blur()); // the shortcut keys keep working
 byId("edit-opacity").addEventListener("input", (e) => { canvas.style.opacity = e.target.value / 100; });
 for (const b of document.querySelectorAll("#editor-tools [data-tool]")) b.addEventListener("click", () => setTool(b.dataset.tool));
 canvas.style.opacity = byId("edit-opacity").value / 100;
@@ -408,4 +595,4 @@ buildPicker();
 refreshUi();
 loadLabels().catch(() => {});
 if (location.hash === "#edit") toggle(); // opened to correct (a video frame from its timeline)
-window.groundriskEditor = { ed, toggle, save, undo, redo, strokeTo, commit, setTool, setClass };
+window.groundriskEditor = { ed, toggle, save, undo, redo, strokeTo, commit, setTool, setClass, nextUncertain };

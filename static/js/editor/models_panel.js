@@ -1,5 +1,5 @@
 // Model versions card of the viewer: which model is active, before/after IoU of retrained versions,
-// activate (admin), retrain from accepted labels in the background (admin) with polling.
+// activate (admin), retrain from accepted labels as a background job (admin), polled with its progress.
 import { api } from "../api.js";
 import { el } from "../dom.js";
 import { taxonomy } from "../format.js";
@@ -51,10 +51,22 @@ async function activate(id) {
   refresh();
 }
 
+const ACTIVE = ["queued", "running", "cancelling"];
+
+// "retrain running 42% (training: epoch 1 iter 12/40 loss 0.532)"; the job's progress and stage while active
+function retrainText(s) {
+  if (s.state === "idle") return "";
+  const job = s.job || {};
+  const pct = ACTIVE.includes(s.state) && job.progress ? ` ${Math.round(job.progress * 100)}%` : "";
+  const stage = ACTIVE.includes(s.state) && job.stage ? ` (${job.stage})` : "";
+  const done = s.state === "done" && s.model_version ? `: model version ${s.model_version}` : "";
+  return `retrain ${s.state}${pct}${stage}${done}${s.error ? `: ${s.error}` : ""}`;
+}
+
 async function poll() {
   const s = await api("/api/models/retrain");
-  msg.textContent = s.state === "idle" ? "" : `retrain ${s.state}${s.error ? `: ${s.error}` : ""}`;
-  if (s.state === "running") setTimeout(poll, 2000);
+  msg.textContent = retrainText(s);
+  if (ACTIVE.includes(s.state)) setTimeout(poll, 2000);
   else refresh();
 }
 

@@ -49,15 +49,15 @@ export function polygon(points, width, height) {
 }
 
 /**
- * The 4-connected region around (x, y) of pixels equal in `values` (a label map, or superpixel ids), optionally
- * limited to pixels where `within(i)` holds. Scanline fill: linear in the region's size.
+ * The 4-connected region around (x, y) of pixels equal in `values` (a label map, or superpixel ids). Scanline
+ * fill: linear in the region's size. `seen` (one byte per pixel, marked for the region's pixels) may be shared
+ * by calls that label several regions of one map; pixels already marked are not taken again.
  */
-export function floodFill(values, width, height, x, y) {
+export function floodFill(values, width, height, x, y, seen = new Uint8Array(width * height)) {
   x = Math.floor(x);
   y = Math.floor(y);
   if (x < 0 || y < 0 || x >= width || y >= height) return new Uint32Array(0);
   const target = values[y * width + x];
-  const seen = new Uint8Array(width * height);
   const out = [];
   const stack = [x, y];
   while (stack.length) {

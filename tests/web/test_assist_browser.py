@@ -1,0 +1,175 @@
+"""The editor's model-assisted tools in a real browser (tiny model, real server): taking the predicted segment
+under a click (plain, then grown to superpixels), accepting the prediction inside a polygon, a GrabCut box and
+the jump to the next most uncertain region; each tool is one command that one undo restores exactly."""
+
+from __future__ import annotations
+
+import cv2
+import httpx
+import numpy as np
+
+from tests.web.conftest import bearer
+from tests.web.test_assist_api import CX, CY, R, disc_scene
+from tests.web.test_browser import browser, scene, shot  # noqa: F401  (the module-scoped fixture)
+from tests.web.test_labels_browser import _context, _drag, _open_editor, _upload
+
+LABELS = "() => Array.from(window.groundriskEditor.ed.map.labels)"
+DONE = "() => window.groundriskEditor.ed.history.done.length"
+
+
+def _labels(page, width: int, height: int) -> np.ndarray:
+    return np.array(page.evaluate(LABELS), np.uint8).reshape(height, width)
+
+
+def _prediction(live_server, media_id: int) -> np.ndarray:
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        png = http.get(f"/api/media/{media_id}/data/classes.png", params={"source": "prediction"}).content
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def _to_image(page, x: float, y: float) -> tuple[float, float]:
+    """The image point under view point (x, y) (CSS px from the viewport's corner)."""
+    return tuple(page.evaluate("([x, y]) => window.groundriskViewer.viewport.toImage(x, y)", [x, y]))
+
+
+def _to_view(page, x: float, y: float) -> tuple[float, float]:
+    return tuple(page.evaluate("([x, y]) => { const v = window.groundriskViewer.viewport;"
+                               " return [x * v.scale + v.tx, y * v.scale + v.ty]; }", [x, y]))
+
+
+def _click(page, x: float, y: float) -> None:
+    box = page.locator("#viewport").bounding_box()
+    page.mouse.click(box["x"] + x, box["y"] + y)
+
+
+def test_take_the_predicted_segment_and_undo_it(browser, live_server):  # noqa: F811
+    _, media_id = _upload(live_server, scene(450, 300), "segment.png")
+    pred = _prediction(live_server, media_id)
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    ix, iy = (int(v) for v in _to_image(page, 420, 380))
+    cls = 9 if pred[iy, ix] != 9 else 10
+    page.keyboard.press(str(cls)[0])
+    if cls >= 10:
+        page.keyboard.press(str(cls)[1])
+    page.keyboard.press("m")
+    page.uncheck("#segment-grow")
+    page.evaluate("() => window.scrollTo(0, 0)")  # the checkbox scrolled the page
+    assert page.evaluate("() => window.groundriskEditor.ed.tool") == "segment"
+    before = _labels(page, 450, 300)
+    assert (before == pred).all()  # the editor starts from the model's classes
+    _click(page, 420, 380)
+    page.wait_for_function(f"() => ({DONE})() === 1")
+    n, comp = cv2.connectedComponents((pred == pred[iy, ix]).astype(np.uint8), connectivity=4)
+    region = comp == comp[iy, ix]
+    expected = before.copy()
+    expected[region] = cls
+    after = _labels(page, 450, 300)
+    assert (after == expected).all() and region.sum() > 1, (int(region.sum()), int((after != expected).sum()))
+    assert int(page.get_attribute("#viewer-app", "data-edited")) == int(region.sum())
+    page.keyboard.press("Control+z")
+    assert (_labels(page, 450, 300) == before).all()
+
+    page.check("#segment-grow")  # grown to superpixels: the same segment and whole superpixels around it
+    page.evaluate("() => window.scrollTo(0, 0)")
+    _click(page, 420, 380)
+    page.wait_for_function(f"() => ({DONE})() === 1", timeout=60_000)
+    grown = _labels(page, 450, 300) != before
+    assert grown[region].all() and grown.sum() >= region.sum()
+    assert (_labels(page, 450, 300)[grown] == cls).all()
+    page.keyboard.press("Control+z")
+    assert (_labels(page, 450, 300) == before).all()
+    context.close()
+    assert not problems, problems
+
+
+def test_accept_the_prediction_inside_a_polygon_and_undo_it(browser, live_server):  # noqa: F811
+    _, media_id = _upload(live_server, scene(450, 300, seed=2), "accept.png")
+    pred = _prediction(live_server, media_id)
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    page.keyboard.press("1")  # class 17 (a class the tiny model never predicts): two digits
+    page.keyboard.press("7")
+    for _ in range(8):
+        page.keyboard.press("]")  # a broad brush
+    _drag(page, [(250, 250), (900, 300), (900, 600), (250, 650)])
+    painted = _labels(page, 450, 300)
+    assert (painted == 17).sum() > 5000
+    page.keyboard.press("a")
+    view_pts = [(300, 220), (800, 260), (850, 560), (320, 600)]
+    for x, y in view_pts:
+        _click(page, x, y)
+    page.keyboard.press("Enter")
+    page.wait_for_function(f"() => ({DONE})() === 2")
+    after = _labels(page, 450, 300)
+    poly = np.array([_to_image(page, x, y) for x, y in view_pts], np.float32)
+    yy, xx = np.mgrid[0:300, 0:450]
+    dist = np.array([cv2.pointPolygonTest(poly, (float(x) + 0.5, float(y) + 0.5), True)
+                     for x, y in zip(xx.ravel(), yy.ravel())]).reshape(300, 450)
+    inside, outside = dist > 1, dist < -1
+    assert (after[inside] == pred[inside]).all()  # the model's classes inside
+    assert (after[outside] == painted[outside]).all()  # untouched outside
+    changed = after != painted
+    assert changed.sum() > 2000 and (after[changed] == pred[changed]).all()
+    page.keyboard.press("Control+z")
+    assert (_labels(page, 450, 300) == painted).all()
+    context.close()
+    assert not problems, problems
+
+
+def test_grabcut_box_paints_the_object_and_undo_restores(browser, live_server):  # noqa: F811
+    rgb, disc = disc_scene()
+    _, media_id = _upload(live_server, rgb, "disc.png")
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    page.keyboard.press("9")  # roof
+    page.keyboard.press("k")
+    before = _labels(page, 320, 240)
+    a, b = _to_view(page, CX - R - 12, CY - R - 12), _to_view(page, CX + R + 12, CY + R + 12)
+    _drag(page, [a, b])
+    page.wait_for_function(f"() => ({DONE})() === 1", timeout=60_000)
+    after = _labels(page, 320, 240)
+    got = after == 9
+    iou = (got & disc).sum() / (got | disc).sum()
+    assert iou > 0.8, iou
+    assert (after[~got] == before[~got]).all()
+    page.keyboard.press("Control+z")
+    assert (_labels(page, 320, 240) == before).all()
+    context.close()
+    assert not problems, problems
+
+
+def test_next_uncertain_region_moves_the_view(browser, live_server):  # noqa: F811
+    _, media_id = _upload(live_server, scene(600, 400, seed=5), "uncertain.png")
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    view_js = "() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }"
+    start = page.evaluate(view_js)
+    stage = "() => document.getElementById('stage').style.transform"
+    start_transform = page.evaluate(stage)
+    page.keyboard.press("n")
+    page.wait_for_selector("#viewer-app[data-uncertain]")
+    first = page.evaluate(view_js)
+    assert first != start
+    assert page.get_attribute(".uncertain-outline", "visibility") == "visible"
+    count = int(page.get_attribute("#viewer-app", "data-uncertain").split("/")[1])
+    page.wait_for_function(f"(t) => ({stage})() !== t", arg=start_transform)  # the stage moved
+    centre = page.evaluate("""() => {
+      const o = document.querySelector('.uncertain-outline'), v = window.groundriskViewer.viewport;
+      const x = +o.getAttribute('x') + o.getAttribute('width') / 2;
+      const y = +o.getAttribute('y') + o.getAttribute('height') / 2;
+      const view = document.getElementById('viewport');
+      return [x * v.scale + v.tx - view.clientWidth / 2, y * v.scale + v.ty - view.clientHeight / 2]; }""")
+    assert max(abs(c) for c in centre) < 1, centre  # the outlined region is centred in the view
+    shot(page, "editor_uncertain.png")
+    if count > 1:
+        page.keyboard.press("n")
+        page.wait_for_selector(f"#viewer-app[data-uncertain='2/{count}']")
+        assert page.evaluate(view_js) != first
+        page.keyboard.press("Shift+N")
+        page.wait_for_selector(f"#viewer-app[data-uncertain='1/{count}']")
+        assert page.evaluate(view_js) == first
+    page.wait_for_function("() => document.querySelector('.uncertain-outline').getAttribute('visibility') === 'hidden'")
+    print(f"\nnext-uncertain: {count} regions")
+    context.close()
+    assert not problems, problems
