@@ -1,7 +1,9 @@
 """Rendering of evidence reports (:func:`app.services.reports.gather` dicts): HTML from
 ``templates/report.html``, PDF from that same HTML with WeasyPrint, and the three files on disk.
 
-The HTML is self-contained (inline CSS, overlays as data: URIs), so it opens offline and prints as is.
+The HTML is self-contained (inline CSS, overlays and plots as data: URIs), so it opens offline and prints as
+is. Numbers and field names are formatted here (Jinja filters :func:`fmt`, ``pct``, ``num``, ``label``), never
+in the report dict: the JSON keeps the raw values.
 """
 
 from __future__ import annotations
@@ -23,6 +25,41 @@ class PdfUnavailable(ServiceError):
 
 _env: jinja2.Environment | None = None
 
+LABELS = {
+    "epochs": "epochs", "iterations": "iterations", "minutes": "minutes", "epoch": "epoch", "iter": "iteration",
+    "loss": "loss", "class_miou": "class mIoU", "risk_miou": "risk mIoU", "acc": "pixel accuracy",
+    "arch": "architecture", "input_w": "input width", "input_h": "input height", "crop": "crop", "batch": "batch",
+    "lr": "learning rate", "weight_decay": "weight decay", "bf16": "bfloat16", "train": "train", "val": "val",
+    "max_abs_logit_diff": "max |logit difference|", "argmax_agreement": "argmax agreement", "images": "images",
+    "people": "people", "cars": "cars", "bicycles": "bicycles", "person": "person", "car": "car",
+    "bicycle": "bicycle", "accepted": "accepted", "submitted": "submitted", "rejected": "rejected",
+    "draft": "draft", "image": "image", "video": "video", "frame": "video frame",
+}
+"""Human labels of the field names the report shows (others: underscores become spaces)."""
+
+
+def label(key: object) -> str:
+    """The human label of a report field name."""
+    return LABELS.get(str(key), str(key).replace("_", " "))
+
+
+def fmt(value: object, digits: int = 3) -> str:
+    """A report value for reading: None ``n/a``, booleans yes/no, floats with ``digits`` decimals (tiny or huge
+    ones in 3 significant digits), dicts as ``label value`` pairs, lists joined."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        if value != 0 and (abs(value) < 10 ** -digits or abs(value) >= 1e6):
+            return f"{value:.3g}"
+        return f"{value:.{digits}f}".rstrip("0").rstrip(".") if "." in f"{value:.{digits}f}" else f"{value}"
+    if isinstance(value, dict):
+        return " · ".join(f"{label(k)} {fmt(v, digits)}" for k, v in value.items())
+    if isinstance(value, (list, tuple)):
+        return ", ".join(fmt(v, digits) for v in value)
+    return str(value)
+
 
 def _environment() -> jinja2.Environment:
     global _env
@@ -30,6 +67,12 @@ def _environment() -> jinja2.Environment:
         _env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True)
         _env.filters["pct"] = lambda x, d=1: "" if x is None else f"{100 * x:.{d}f}%"
         _env.filters["num"] = lambda x, d=3: "n/a" if x is None else f"{x:.{d}f}"
+        _env.filters["fmt"] = fmt
+        _env.filters["label"] = label
+        _env.filters["area"] = lambda m2: "n/a" if m2 is None else f"{m2:,.0f} m²".replace(",", " ")
+        _env.filters["sec"] = lambda s: "n/a" if s is None else f"{s:.2f} s"
+        _env.filters["when"] = lambda iso: "" if not iso else str(iso).replace("T", " ").removesuffix("+00:00")
+        _env.filters["count"] = lambda n: "n/a" if n is None else str(n)
     return _env
 
 

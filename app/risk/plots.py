@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display; imported on first use)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -33,7 +34,7 @@ def _finish(plt, fig, ax, title: str, path: str | Path) -> Path:
 
 def plot_confusion(confusion: np.ndarray, names: list[str], path: str | Path, title: str) -> Path:
     """Row-normalised confusion matrix (each true class sums to 1) with the shares printed in cells."""
-    plt = _plt()
+    plt = pyplot()
     cm = np.asarray(confusion, dtype=np.float64)
     rows = cm.sum(axis=1, keepdims=True)
     norm = np.divide(cm, rows, out=np.zeros_like(cm), where=rows > 0)
@@ -58,7 +59,7 @@ def plot_confusion(confusion: np.ndarray, names: list[str], path: str | Path, ti
 def plot_iou_bars(per_class_iou: list[float | None], names: list[str], path: str | Path, title: str,
                   colors: list[tuple[int, int, int]] | None = None) -> Path:
     """Horizontal bars of per-class IoU; classes without a value (absent) are marked 'n/a'."""
-    plt = _plt()
+    plt = pyplot()
     vals = [v if v is not None else 0.0 for v in per_class_iou]
     fig, ax = plt.subplots(figsize=(6, 0.28 * len(names) + 1.2))
     col = [tuple(c / 255 for c in rgb) for rgb in colors] if colors else None
@@ -75,7 +76,7 @@ def plot_iou_bars(per_class_iou: list[float | None], names: list[str], path: str
 
 def plot_decision_curve(rows: list[dict], path: str | Path, title: str, chosen: dict | None = None) -> Path:
     """Safety against cost of the decision-rule sweep: level-4/5 (and people) called safe vs risk accuracy."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     acc = [100 * r["risk_acc"] for r in rows]
     ax.plot(acc, [100 * r["high_risk_called_safe"] for r in rows], "o-", label="level 4/5 called level <= 1")
@@ -94,7 +95,7 @@ def plot_decision_curve(rows: list[dict], path: str | Path, title: str, chosen: 
 
 def plot_reliability(before: dict, after: dict, path: str | Path, title: str) -> Path:
     """Reliability diagram: per-bin accuracy against confidence before and after temperature scaling."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
     ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
     for cal, style, name in ((before, "o--", "before"), (after, "s-", "after")):

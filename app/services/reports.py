@@ -4,6 +4,13 @@
 (:mod:`app.reporting`) and the JSON download show exactly this dict, so the three never disagree. No HTTP
 here: the CLI (``groundrisk report``) and the API both call :func:`gather`.
 
+Beside the inputs, model, risk table and per-image maps, the dict holds ``sora`` (:func:`sora_sections`): the
+SORA 2.5-structured mitigation evidence, M1(A) sheltering (structure vs open ground, the open-air assembly
+check), M1(B)/M1(C) people and vehicles observed per image and over time, and emergency landing (ranked zones
+and the decision rule), each with its integrity figures and assurance (method, data, validation, reviewer
+sign-off); and, per video, ``video`` (:func:`video_section`): its sampled frames' max risk level, level shares
+and people over time with a timeline plot. Supporting evidence only, never a GRC or SAIL determination.
+
 Review states and corrections come from the annotation/review tables when this installation has them
 (:func:`reviews_for`, :func:`corrections_for` are the only places that know about them); the audit trail
 from ``AuditEvent`` when present.
@@ -12,6 +19,7 @@ from ``AuditEvent`` when present.
 from __future__ import annotations
 
 import base64
+from dataclasses import dataclass
 from datetime import UTC, datetime
 
 import cv2
@@ -22,7 +30,7 @@ from sqlalchemy.orm import Session
 import app
 from app import models
 from app.ml.model_card import ModelCard
-from app.risk import density, render
+from app.risk import density, observation, render, sheltering
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
@@ -31,6 +39,7 @@ from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import flights as flight_service
 from app.services import ground, layers, risk_tables, zones
 from app.services import labels as label_service
+from app.services import video as video_service
 from app.services.errors import Invalid
 from app.services.media import FRAME_KIND, risk_summary
 from app.services.signing import digest
@@ -110,18 +119,22 @@ def _limits(confusion: list | None, ious: list) -> list[dict] | None:
     return rows
 
 
-def _people(storage: Storage, pred: models.Prediction, record: models.Label | None, scale) -> dict:
-    """People counted on the map of record's classes (an accepted label filled in by the prediction, else the
-    prediction) with the image's ground scale; else left out, saying why."""
+def _record_ids(storage: Storage, pred: models.Prediction, record: models.Label | None) -> np.ndarray:
+    """The class map of record: an accepted label filled in by the prediction, else the prediction."""
+    ids = label_service.read_mask(storage, pred.mask_sha256)
+    if record is not None:
+        ids = fill_unlabelled(label_service.read_mask(storage, record.mask_sha256), ids)
+    return ids
+
+
+def _people(ids: np.ndarray | None, problem: str | None, scale) -> dict:
+    """People counted on the map of record's classes ``ids`` with the image's ground scale; else left out,
+    saying why (``problem``: the map could not be read)."""
     if scale is None:
         return {"people": None, "excluded": "no ground scale (flight altitude and camera, or EXIF): no area"}
-    try:
-        ids = label_service.read_mask(storage, pred.mask_sha256)
-        if record is not None:
-            ids = fill_unlabelled(label_service.read_mask(storage, record.mask_sha256), ids)
-        count = density.count_people(ids, scale.metres_per_pixel)
-    except (OSError, ValueError, cv2.error) as exc:
-        return {"people": None, "excluded": f"mask unreadable: {exc}"}
+    if ids is None:
+        return {"people": None, "excluded": problem}
+    count = density.count_people(ids, scale.metres_per_pixel)
     return {"people": count.people, "area_km2": count.area_km2, "density_per_km2": count.density_per_km2,
             "band": density.band(count.density_per_km2), "min_region_px": count.min_region_px, "_count": count}
 
@@ -139,11 +152,52 @@ def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
         return None
     extra = card.extra
     return {"name": card.name, "version": card.version, "sha256": card.sha256, "architecture": card.architecture,
-            "training": extra.get("training"), "licence": extra.get("licence") or extra.get("license"),
+            "training": extra.get("training"), "training_summary": training_summary(extra.get("training")),
+            "licence": extra.get("licence") or extra.get("license"),
             "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")), "gsd": extra.get("gsd"),
             "decision": (extra.get("metrics") or {}).get("decision"), "calibration": _calibration(extra),
             "domain": extra.get("domain"),
             "matches_predictions": bool(used) and all(m["sha256"] == card.sha256 for m in used)}
+
+
+TRAINING_CONFIG_KEYS = ("arch", "input_w", "input_h", "crop", "batch", "lr", "weight_decay", "bf16")
+"""The training configuration entries the report's model card shows (the JSON keeps all of ``training``)."""
+
+
+def training_summary(training: object) -> list[dict]:
+    """A card's ``training`` record as a few ``{"label", "value"}`` rows for the report: data, split, schedule,
+    the last epoch's metrics (not the whole history), the main configuration, initialisation and export parity;
+    other entries as they are when they are short. Values are scalars or flat dicts (the template formats them)."""
+    if not training:
+        return []
+    if not isinstance(training, dict):
+        return [{"label": "Training", "value": str(training)}]
+    t, rows = dict(training), []
+
+    def take(label: str, value: object) -> None:
+        if value not in (None, "", [], {}):
+            rows.append({"label": label, "value": value})
+
+    take("Data", t.pop("data", None))
+    split = t.pop("split", None)
+    take("Split", split if not isinstance(split, dict) else {k: v for k, v in split.items()})
+    take("Schedule", {k: t.pop(k) for k in ("epochs", "iterations", "minutes") if k in t})
+    history = t.pop("history", None)
+    if isinstance(history, list) and history and isinstance(history[-1], dict):
+        last = {k: v for k, v in history[-1].items() if not isinstance(v, (dict, list))}
+        take(f"Last of {len(history)} evaluations", last)
+    config = t.pop("config", None)
+    if isinstance(config, dict):
+        take("Configuration", {k: config[k] for k in TRAINING_CONFIG_KEYS if k in config})
+    take("Initialised from", t.pop("init_from", None))
+    parity = t.pop("parity_torch_vs_onnxruntime", None)
+    take("Export parity (PyTorch vs ONNX Runtime)", parity if isinstance(parity, dict) else None)
+    scalar = (str, int, float, bool, type(None))
+    for key, value in t.items():
+        short = isinstance(value, scalar) and len(str(value)) <= 200
+        if short or (isinstance(value, dict) and all(isinstance(v, scalar) for v in value.values())):
+            take(key.replace("_", " ").capitalize(), value)
+    return rows
 
 
 def _calibration(extra: dict) -> dict | None:
@@ -222,6 +276,247 @@ def audit_for(session: Session, objects: set[tuple[str, str]], limit: int = 1000
     return out
 
 
+# --- SORA 2.5 mitigation evidence and videos ---------------------------------------------------------------
+
+SORA_NOTE = (
+    "Supporting evidence for the operator's SORA 2.5 ground-risk mitigations M1(A) sheltering, M1(B) operational "
+    "restrictions and M1(C) ground observation, and for emergency-landing planning, measured on these images "
+    "only. Each section gives its integrity figures and their assurance (method, data, validation, reviewer "
+    "sign-off). It is not a GRC or SAIL determination and claims no mitigation or robustness level: the operator "
+    "makes those in its SORA assessment.")
+M1A_METHOD = ("share of the labelled pixels of the map of record (an accepted correction filled in by the "
+              "model's prediction, else the prediction) that are structure (SDD class roof) and open ground "
+              "(every other labelled class); people from the same map (connected person regions); the risk "
+              "table and decision rule do not enter")
+M1BC_METHOD = ("people, cars and bicycles counted as connected regions of their SDD class on the map of record "
+               "(at least {people} m², {cars} m² and {bicycles} m² of ground with a ground scale, else "
+               "{px} px); video frames on the model's class map of each sampled frame, at its time in the video")
+LANDING_METHOD = ("landing-zone search on the risk map (class map of record, risk table, decision rule, safety "
+                  "buffers), ranked by score")
+
+
+@dataclass(frozen=True)
+class _MapEvidence:
+    """One analysed image's class map of record, reduced to what the SORA sections show."""
+
+    media: models.Media
+    shelter: sheltering.Shelter
+    observed: dict
+    metres_per_pixel: float | None  # of the map's pixels
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class _Method:
+    """What every SORA section's assurance names as its method and validation."""
+
+    app_version: str
+    models_used: list[dict]
+    table: dict
+    rule: dict
+    buffers: str
+    card: dict | None
+    zone_settings: dict
+
+
+def _frame_observed(storage: Storage, frame: models.Frame, mpp: float | None) -> dict:
+    """People/cars/bicycles on a frame's class map; the mask is read only where its class shares show any."""
+    shares = frame.class_shares or []
+    zero = {k: 0 for k in observation.OBSERVED}
+    if not any(shares[c] > 0 for c in observation.OBSERVED_IDS.values() if c < len(shares)):
+        return zero
+    try:
+        seen = observation.observe(label_service.read_mask(storage, frame.mask_sha256), mpp)
+    except (OSError, ValueError, cv2.error):
+        return {k: None for k in observation.OBSERVED}
+    return {k: seen[k] for k in observation.OBSERVED}
+
+
+def video_section(session: Session, storage: Storage, media: models.Media, scale) -> dict | None:
+    """A video's latest analysis run for the report: per sampled frame its time, max risk level (raw and
+    remembered) and level shares under the run's risk table, structure share and the people and vehicles
+    counted on its class map; the summary over time and the timeline plot (a PNG data: URI). None without run."""
+    found = video_service.latest_run(session, media)
+    if found is None:
+        return None
+    pred, run = found
+    rows = []
+    for fr in video_service.frames(session, pred.id):
+        mpp = scale.metres_per_pixel * media.width / fr.width if scale is not None and fr.width else None
+        rows.append({"frame_id": fr.id, "position": fr.position, "index": fr.index, "t_s": fr.t_s,
+                     "max_level": fr.raw_max, "remembered_max": fr.remembered_max,
+                     "level_shares": [float(v) for v in fr.raw_shares],
+                     "structure_share": sheltering.structure_share_of(fr.class_shares) if fr.class_shares else None,
+                     "area_m2": fr.width * fr.height * mpp ** 2 if mpp else None,
+                     **_frame_observed(storage, fr, mpp)})
+    plot = None
+    if rows:
+        png = observation.timeline_png([r["t_s"] for r in rows], [r["max_level"] for r in rows],
+                                       [r["level_shares"] for r in rows], [lv.color for lv in LEVELS],
+                                       [r["people"] for r in rows], title=f"{media.filename}: sampled frames")
+        plot = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+    settings = (run.summary or {}).get("settings") or {}
+    table = settings.get("risk_table")
+    if table is None:
+        row = session.get(models.RiskTable, run.risk_table_id)
+        table = {"name": row.name, "version": row.version} if row is not None else None
+    info = media.video or {}
+    return {"prediction_id": pred.id, "status": pred.status, "model_name": pred.model_name,
+            "model_version": pred.model_version, "risk_table": table, "rate_fps": run.rate_fps,
+            "start_s": run.start_s, "end_s": run.end_s,
+            "memory": {"window": run.window, "decay": run.decay} if run.window else None,
+            "total_frames": run.total_frames, "frames_done": len(rows), "duration_s": info.get("duration_s"),
+            "fps": info.get("fps"), "frames": rows, "summary": observation.timeline_summary(rows), "plot": plot}
+
+
+def _validation(card: dict | None, focus: tuple[str, ...]) -> dict | None:
+    """The model's validation figures a section relies on: overall metrics, and IoU (and recall where the card
+    has it) of the ``focus`` classes on val."""
+    if card is None:
+        return None
+    mt = card.get("metrics") or {}
+    limits = {row["name"]: row for row in mt.get("validated_limits") or []}
+    ious = {row["name"]: row["iou"] for row in (mt.get("classes") or {}).get("per_class_iou") or []}
+    return {"model": f"{card['name']} {card['version']}", "matches_predictions": card["matches_predictions"],
+            "class_miou": (mt.get("classes") or {}).get("miou"), "risk_miou": (mt.get("risk") or {}).get("miou"),
+            "images": mt.get("images"), "high_risk_called_safe": mt.get("high_risk_called_safe"),
+            "classes": [{"name": n, "iou": ious.get(n), "recall": (limits.get(n) or {}).get("recall")}
+                        for n in focus]}
+
+
+def _assurance(method: _Method, summary: str, media: list[models.Media], reviews: list[dict],
+               frame_of: dict[int, int], focus: tuple[str, ...]) -> dict:
+    """Method, data, validation and reviewer sign-off of one SORA section over ``media``."""
+    ids = {m.id for m in media}
+    accepted = [r for r in reviews if r["status"] == "accepted"
+                and (r["media_id"] in ids or frame_of.get(r["media_id"]) in ids)]
+    signed = {r["media_id"] for r in accepted} | {frame_of.get(r["media_id"]) for r in accepted}
+    return {
+        "method": {"summary": summary, "app": f"groundrisk {method.app_version}",
+                   "models": [{"name": u["name"], "version": u["version"], "sha256": u["sha256"]}
+                              for u in method.models_used],
+                   "risk_table": {k: method.table[k] for k in ("id", "name", "version", "levels_sha256")},
+                   "decision_rule": {k: method.rule.get(k) for k in ("name", "label", "sha256")},
+                   "safety_buffers": method.buffers},
+        "data": [{"media_id": m.id, "filename": m.filename, "kind": m.kind, "sha256": m.sha256,
+                  "taken_at": m.taken_at} for m in media],
+        "validation": _validation(method.card, focus),
+        "sign_off": {"accepted": [{k: r.get(k) for k in ("media_id", "filename", "label_version", "author",
+                                                         "reviewer", "reviewed_at", "comment")} for r in accepted],
+                     "unreviewed": [m.filename for m in media if m.id not in signed]}}
+
+
+def _sheltering(method: _Method, items: list[dict], evidence: list[_MapEvidence], reviews: list[dict],
+                frame_of: dict[int, int], media_rows: dict[int, models.Media], people_density: dict) -> dict:
+    """M1(A): structure and open-ground shares per map and for the flight, and the open-air assembly check."""
+    by_id, recall = {i["id"]: i for i in items}, people_density.get("person_recall")
+    rows = []
+    for e in evidence:
+        people = by_id[e.media.id].get("people") or {}
+        rows.append({"media_id": e.media.id, "filename": e.media.filename, "kind": "image",
+                     "structure_share": e.shelter.structure_share, "open_share": e.shelter.open_share,
+                     "ground_m2": e.width * e.height * e.metres_per_pixel ** 2 if e.metres_per_pixel else None,
+                     "people": e.observed["people"], "density_per_km2": people.get("density_per_km2"),
+                     "assembly": sheltering.assembly(e.observed["people"], people.get("density_per_km2"), recall)})
+    videos = [i for i in items if (i.get("video") or {}).get("frames")]
+    for i in videos:
+        frames = i["video"]["frames"]
+        share = [f["structure_share"] for f in frames if f["structure_share"] is not None]
+        top = max(frames, key=lambda f: f["people"] or 0)  # the frame with the most people
+        dens = top["people"] / (top["area_m2"] / 1e6) if top["area_m2"] and top["people"] is not None else None
+        rows.append({"media_id": i["id"], "filename": i["filename"], "kind": "video", "frames": len(frames),
+                     "structure_share": float(np.mean(share)) if share else None,
+                     "open_share": 1.0 - float(np.mean(share)) if share else None,
+                     "ground_m2": top["area_m2"], "people": top["people"], "density_per_km2": dens,
+                     "assembly": sheltering.assembly(top["people"], dens, recall)})
+    media = [media_rows[r["media_id"]] for r in rows]
+    return {"integrity": {"structure_classes": list(sheltering.STRUCTURE_CLASSES), "maps": rows,
+                          "flight": sheltering.pool([e.shelter for e in evidence],
+                                                    [e.metres_per_pixel for e in evidence]),
+                          "flight_density_per_km2": people_density.get("density_per_km2"),
+                          "flight_band": people_density.get("band"), "assembly_rule": sheltering.ASSEMBLY_RULE,
+                          "assembly_flagged": [r["filename"] for r in rows if r["assembly"]["flagged"]]},
+            "assurance": _assurance(method, M1A_METHOD, media, reviews, frame_of, ("roof", "person"))}
+
+
+def _observation(method: _Method, items: list[dict], evidence: list[_MapEvidence], reviews: list[dict],
+                 frame_of: dict[int, int], media_rows: dict[int, models.Media]) -> dict:
+    """M1(B)/M1(C): people and vehicles per image (when it was taken, the ground it covers) and over each
+    video's sampled frames (the times they were seen)."""
+    keys = tuple(observation.OBSERVED)
+    images = []
+    for e in evidence:
+        mpp = e.metres_per_pixel
+        images.append({"media_id": e.media.id, "filename": e.media.filename, "taken_at": e.media.taken_at,
+                       "footprint_m": [e.width * mpp, e.height * mpp] if mpp else None,
+                       "area_m2": e.width * e.height * mpp ** 2 if mpp else None,
+                       **{k: e.observed[k] for k in keys}, **{f"{k}_share": e.observed[f"{k}_share"] for k in keys},
+                       "min_region_px": e.observed["min_region_px"]})
+    videos = []
+    for i in items:
+        v = i.get("video") or {}
+        if not v.get("frames"):
+            continue
+        frames, summ = v["frames"], v["summary"]
+        seen = [{"t_s": f["t_s"], "index": f["index"], **{k: f[k] for k in keys}} for f in frames
+                if any(f[k] for k in keys)]
+        videos.append({"media_id": i["id"], "filename": i["filename"], "taken_at": i["taken_at"],
+                       "frames": len(frames), "t_first": summ["t_first"], "t_last": summ["t_last"],
+                       "people_frames": summ["people_frames"], "people_max": summ["people_max"],
+                       "t_first_people": summ["t_first_people"], "t_last_people": summ["t_last_people"],
+                       **{f"{k}_max": max((f[k] or 0 for f in frames), default=0) for k in keys},
+                       "vehicle_frames": sum(1 for f in frames if f["cars"] or f["bicycles"]), "sightings": seen})
+    areas = [r["area_m2"] for r in images]
+    totals = {**{k: sum(r[k] for r in images) for k in keys},
+              "area_m2": sum(areas) if areas and all(a is not None for a in areas) else None}
+    min_m2 = {k: f"{v:g}" for k, v in observation.MIN_REGION_M2.items()}
+    media = [media_rows[r["media_id"]] for r in (*images, *videos)]
+    return {"integrity": {"classes": dict(observation.OBSERVED), "images": images, "videos": videos,
+                          "totals": totals},
+            "assurance": _assurance(method, M1BC_METHOD.format(**min_m2, px=observation.MIN_REGION_PX), media,
+                                    reviews, frame_of, tuple(observation.OBSERVED.values()))}
+
+
+def _landing(method: _Method, items: list[dict], reviews: list[dict], frame_of: dict[int, int],
+             media_rows: dict[int, models.Media]) -> dict:
+    """Emergency landing: each image's ranked zones (radius and clearances in metres when the scale is known)
+    and the decision rule they were found under; the image sections hold the overlays and every reason."""
+    k, rows = method.zone_settings["max_level"], []
+    for i in items:
+        info = i.get("landing_zone_search")
+        if info is None:
+            continue
+        zones_out = []
+        for rank, z in enumerate(i["landing_zones"], 1):
+            hazard = next((r for r in z.get("reasons") or [] if r.get("kind") == "hazard"), None)
+            zones_out.append({"rank": rank, "x": z["x"], "y": z["y"], "radius_px": z["radius_px"],
+                              "radius_m": z.get("radius_m"), "score": z["score"],
+                              "hazard": None if hazard is None else {key: hazard.get(key) for key in (
+                                  "name", "level", "distance_px", "distance_m")}})
+        rows.append({"media_id": i["id"], "filename": i["filename"], "scale_label": i["scale_label"],
+                     "error": info.get("error"), "radius_px": info.get("radius_px"), "radius_m": info.get("radius_m"),
+                     "buffers_px": info.get("buffers_px"), "buffers_m": info.get("buffers_m"), "zones": zones_out})
+    rule = (f"a zone is a disc of the given radius holding no pixel of level ≥ {k} (unknown pixels count as "
+            f"level ≥ {k}) on the risk map under the decision rule '{method.rule.get('label')}' grown by the "
+            f"'{method.buffers}' safety buffers, kept clear of higher levels by a buffer per level and inside the "
+            "image; ranked by score (0 best: mean risk, distance to hazards, uncertain pixels, distance from the "
+            "image centre)")
+    media = [media_rows[r["media_id"]] for r in rows]
+    return {"integrity": {"max_level": k, "decision_rule": rule, "images": rows},
+            "assurance": _assurance(method, LANDING_METHOD, media, reviews, frame_of, ("person", "car"))}
+
+
+def sora_sections(method: _Method, items: list[dict], evidence: list[_MapEvidence], reviews: list[dict],
+                  frame_of: dict[int, int], media_rows: dict[int, models.Media], people_density: dict) -> dict:
+    """``report["sora"]``: the SORA 2.5-structured mitigation evidence (M1(A), M1(B)/M1(C), emergency landing),
+    each as ``integrity`` (the figures) and ``assurance`` (method, data, validation, reviewer sign-off)."""
+    return {"note": SORA_NOTE,
+            "m1a": _sheltering(method, items, evidence, reviews, frame_of, media_rows, people_density),
+            "m1bc": _observation(method, items, evidence, reviews, frame_of, media_rows),
+            "landing": _landing(method, items, reviews, frame_of, media_rows)}
+
+
 def _scale_text(scale: dict | None) -> str:
     return scale["label"] if scale else "no ground scale (pixels only)"
 
@@ -244,7 +539,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         if missing:
             raise Invalid(f"media {', '.join(map(str, missing))} not in flight {flight_id}")
         chosen = [m for m in chosen if m.id in set(media_ids)]
-    items, used_models, pred_ids, job_ids, people_counts = [], {}, [], [], []
+    items, used_models, pred_ids, job_ids, people_counts, evidence = [], {}, [], [], [], []
     for m in chosen:
         pred = m.predictions[-1] if m.predictions else None
         scale = ground.media_scale(m, flight)
@@ -264,6 +559,12 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
                                   "finished_at": _iso(pred.finished_at), "error": pred.error,
                                   "probs_sha256": pred.probs_sha256, "scale": pred.scale, "domain": pred.domain}
+        if m.kind == "video" and pred is not None:
+            item["video"] = video_section(session, storage, m, scale)
+            if pred.status == "done" and pred.model_sha256:
+                used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
+                                                          "sha256": pred.model_sha256, "media_ids": []}
+                                       )["media_ids"].append(m.id)
         if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}
@@ -285,9 +586,17 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
-            item["people"] = _people(storage, pred, record, scale)
+            try:
+                ids, problem = _record_ids(storage, pred, record), None
+            except (OSError, ValueError, cv2.error) as exc:
+                ids, problem = None, f"mask unreadable: {exc}"
+            item["people"] = _people(ids, problem, scale)
             if item["people"].get("people") is not None:
                 people_counts.append(item["people"].pop("_count"))
+            if ids is not None:
+                mpp = scale.metres_per_pixel * m.width / ids.shape[1] if scale else None
+                evidence.append(_MapEvidence(m, sheltering.shelter(ids), observation.observe(ids, mpp), mpp,
+                                                 ids.shape[1], ids.shape[0]))
             item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers, record)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
@@ -298,6 +607,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     labelled = ids + [m.id for m in frames]
     reviews, corrections = reviews_for(session, labelled), corrections_for(session, labelled)
     names = {m.id: m.filename for m in (*chosen, *frames)}
+    frame_of = {m.id: m.video["video_media_id"] for m in frames}
     for r in (*reviews, *corrections):
         r.setdefault("filename", names.get(r.get("media_id")))
     objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in labelled}
@@ -305,6 +615,14 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     objects |= {("label", str(r["label_id"])) for r in corrections}
     audit = audit_for(session, objects) if with_audit else None
     generated = (now or datetime.now(UTC)).replace(microsecond=0)
+    card_part = model_section(model_card, used)
+    people_density = density.summary(people_counts, _person_recall(card_part))
+    rule_part = {**rule.to_dict(), "sha256": digest(rule.to_dict())}
+    table_part = table_section(table)
+    zone_settings = {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,
+                     "default_radius": f"{zones.DEFAULT_RADIUS_M:g} m with a ground scale, else "
+                                       f"{zones.DEFAULT_RADIUS_PX:g} px"}
+    method = _Method(app.__version__, used, table_part, rule_part, buffers.name, card_part, zone_settings)
     return {
         "report_format": REPORT_FORMAT,
         "title": f"Ground-risk evidence report: flight {flight.name}",
@@ -315,17 +633,18 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                    "sensor_width_mm": getattr(flight, "sensor_width_mm", None),
                    "focal_length_mm": getattr(flight, "focal_length_mm", None), "notes": flight.notes,
                    "created_at": _iso(flight.created_at)},
+        "critical_area": flight_service.ua_critical_area(flight),
         "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
-        "risk_table": table_section(table),
-        "decision_rule": {**rule.to_dict(), "sha256": digest(rule.to_dict())},
+        "sora": sora_sections(method, items, evidence, reviews, frame_of, {m.id: m for m in chosen},
+                              people_density),
+        "risk_table": table_part,
+        "decision_rule": rule_part,
         "safety_buffers": {"name": buffers.name, "metres": {str(k): v for k, v in buffers.metres.items()},
                            "fallback_px": {str(k): v for k, v in buffers.fallback_px.items()}},
         "models_used": used,
-        "model_card": (card_part := model_section(model_card, used)),
-        "people_density": density.summary(people_counts, _person_recall(card_part)),
-        "zone_settings": {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,
-                          "default_radius": f"{zones.DEFAULT_RADIUS_M:g} m with a ground scale, else "
-                                            f"{zones.DEFAULT_RADIUS_PX:g} px"},
+        "model_card": card_part,
+        "people_density": people_density,
+        "zone_settings": zone_settings,
         "media": items,
         "reviews": reviews,
         "corrections": corrections,
