@@ -20,6 +20,7 @@ from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.deps import AppState
 from app.error_pages import error_response
+from app.reporting import install_filters
 from app.routes import (
     audit,
     auth,
@@ -138,7 +139,7 @@ def create_app(settings: Settings) -> FastAPI:
 
     api = FastAPI(title="groundrisk", version=app.__version__, lifespan=lifespan, docs_url=None, redoc_url=None,
                   description="Per-pixel ground-risk maps from nadir aerial images: upload, review, tune risk tables.")
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(ROOT / "templates"), autoescape=True)
+    env = install_filters(jinja2.Environment(loader=jinja2.FileSystemLoader(ROOT / "templates"), autoescape=True))
     api.state.templates = Jinja2Templates(env=env, context_processors=[pages.base_context])
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
     api.mount(docs.ASSETS, docs.assets(), name="docs-assets")

@@ -91,6 +91,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/media/{media_id}/landing-zones"): EVERYONE,  # drawn in the viewer
     ("GET", "/api/flights/{flight_id}/report.{fmt}"): ("admin", "analyst", "regulator"),
     ("GET", "/regulator"): ("admin", "analyst", "regulator"),
+    ("GET", "/regulator/flights/{flight_id}"): ("admin", "analyst", "regulator"),
     ("GET", "/api/signing-key"): EVERYONE,
     ("POST", "/api/reports/verify"): ("admin", "analyst", "regulator"),  # a read: checks, changes nothing
     # --- video (issue 8)

@@ -61,18 +61,29 @@ def fmt(value: object, digits: int = 3) -> str:
     return str(value)
 
 
+FILTERS = {
+    "pct": lambda x, d=1: "" if x is None else f"{100 * x:.{d}f}%",
+    "num": lambda x, d=3: "n/a" if x is None else f"{x:.{d}f}",
+    "fmt": fmt,
+    "label": label,
+    "area": lambda m2: "n/a" if m2 is None else f"{m2:,.0f} m²".replace(",", " "),
+    "sec": lambda s: "n/a" if s is None else f"{s:.2f} s",
+    "when": lambda iso: "" if not iso else str(iso).replace("T", " ").removesuffix("+00:00"),
+    "count": lambda n: "n/a" if n is None else str(n),
+}
+"""The Jinja filters of the report's templates; the web app installs them too, for the pages that include the
+report's sections (the regulator's flight page)."""
+
+
+def install_filters(env: jinja2.Environment) -> jinja2.Environment:
+    env.filters.update(FILTERS)
+    return env
+
+
 def _environment() -> jinja2.Environment:
     global _env
     if _env is None:
-        _env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True)
-        _env.filters["pct"] = lambda x, d=1: "" if x is None else f"{100 * x:.{d}f}%"
-        _env.filters["num"] = lambda x, d=3: "n/a" if x is None else f"{x:.{d}f}"
-        _env.filters["fmt"] = fmt
-        _env.filters["label"] = label
-        _env.filters["area"] = lambda m2: "n/a" if m2 is None else f"{m2:,.0f} m²".replace(",", " ")
-        _env.filters["sec"] = lambda s: "n/a" if s is None else f"{s:.2f} s"
-        _env.filters["when"] = lambda iso: "" if not iso else str(iso).replace("T", " ").removesuffix("+00:00")
-        _env.filters["count"] = lambda n: "n/a" if n is None else str(n)
+        _env = install_filters(jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True))
     return _env
 
 

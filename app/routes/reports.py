@@ -85,6 +85,16 @@ def regulator_page(request: Request, session: SessionDep, state: StateDep) -> HT
                                     "audit_chain": state.audit_chain})
 
 
+@router.get("/regulator/flights/{flight_id}", response_class=HTMLResponse, include_in_schema=False)
+def regulator_flight_page(flight_id: int, request: Request, session: SessionDep, state: StateDep,
+                          user: CurrentUser) -> HTMLResponse:
+    """One flight for a regulator: the SORA mitigation sections, the UA critical area, the model's validated
+    limits, open corrections and reviews, and the signed report downloads (the report's own data)."""
+    report = _report(session, state, user, flight_id, None, None)
+    return request.app.state.templates.TemplateResponse(
+        request, "regulator_flight.html", {"r": report, "open_work": reports.open_work(report)})
+
+
 @router.get("/api/signing-key")
 def signing_key(state: StateDep) -> dict:
     """The Ed25519 public key (base64, raw 32 bytes) this installation signs its reports with."""

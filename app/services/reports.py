@@ -655,6 +655,19 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     }
 
 
+def open_work(report: dict) -> list[dict]:
+    """The report's media whose newest label version is still open (draft or submitted, not yet reviewed): the
+    corrections a regulator should know are pending. From ``report["corrections"]``, newest version first."""
+    newest: dict[int, dict] = {}
+    for c in report.get("corrections") or []:
+        if c["media_id"] not in newest or c["label_version"] > newest[c["media_id"]]["label_version"]:
+            newest[c["media_id"]] = c
+    names = {m["id"]: m["filename"] for m in report.get("media") or []}
+    return [{**c, "filename": names.get(c["media_id"], f"media {c['media_id']}")}
+            for c in sorted(newest.values(), key=lambda c: c["created_at"] or "", reverse=True)
+            if c["status"] in ("draft", "submitted")]
+
+
 def provenance_overview(session: Session) -> list[dict]:
     """Per flight, for the regulator page: media counts, models used, default table, reviewers."""
     default = risk_tables.default(session)
