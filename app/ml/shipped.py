@@ -6,9 +6,10 @@ import os
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED_NAME = "groundrisk-lite0-v2-int8.onnx"
-"""The default: model v2's int8 copy of ``groundrisk-lite0-v2.onnx`` (its float source, which stays beside it).
-Version 1 (``groundrisk-lite0-int8.onnx`` and its float source) stays shipped and selectable."""
+SHIPPED_NAME = "groundrisk-lite0-v3-int8.onnx"
+"""The default: model v3's int8 copy of ``groundrisk-lite0-v3.onnx`` (its float source, which stays beside it).
+Versions 1 and 2 (``groundrisk-lite0-int8.onnx``, ``groundrisk-lite0-v2-int8.onnx`` and their float sources)
+stay shipped and selectable."""
 
 
 class ModelNotInstalled(RuntimeError):
