@@ -28,6 +28,8 @@ from sqlalchemy.orm import Mapped, mapped_column, relationship
 from app.db import Base
 
 STATUSES = ("queued", "running", "done", "failed")
+ACTIVE_RETRAIN = "kind = 'retrain' AND status IN ('queued', 'running', 'cancelling')"
+"""The rows ``ix_job_one_active_retrain`` keeps to one (migration 0013 has the same condition)."""
 
 
 def utcnow() -> datetime:
@@ -126,10 +128,16 @@ class RiskTable(Base):
 
 
 class Job(Base):
-    """A unit of background work (``kind`` 'predict' or 'video'), with progress, the error that stopped it and,
-    while running, the heartbeat of its worker (``app.services.jobs``)."""
+    """A unit of background work, with progress, the error that stopped it and, while running, the heartbeat of
+    its worker (``app.services.jobs``). ``kind`` 'predict' and 'video' work on a media and its prediction;
+    'retrain' has neither: its options are ``params`` and what it made is ``result`` (0013); at most one retrain
+    is queued, running or cancelling at a time."""
 
     __tablename__ = "job"
+    __table_args__ = (
+        Index("ix_job_one_active_retrain", "kind", unique=True, sqlite_where=text(ACTIVE_RETRAIN),
+              postgresql_where=text(ACTIVE_RETRAIN)),
+    )
     id: Mapped[int] = mapped_column(primary_key=True)
     kind: Mapped[str] = mapped_column(String(32), default="predict")
     status: Mapped[str] = mapped_column(String(16), default="queued", index=True)
@@ -137,14 +145,16 @@ class Job(Base):
     stage: Mapped[str] = mapped_column(String(64), default="")
     error: Mapped[str | None] = mapped_column(Text)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
-    media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
-    prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"))
+    media_id: Mapped[int | None] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
+    prediction_id: Mapped[int | None] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"))
+    params: Mapped[dict | None] = mapped_column(JSON)  # the job's options and who asked (0013)
+    result: Mapped[dict | None] = mapped_column(JSON)  # what it made, e.g. a retrain's model version (0013)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     started_at: Mapped[datetime | None] = mapped_column(DateTime)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime)  # set by every claim and progress
     finished_at: Mapped[datetime | None] = mapped_column(DateTime)
-    media: Mapped[Media] = relationship()
-    prediction: Mapped[Prediction] = relationship(back_populates="job")
+    media: Mapped[Media | None] = relationship()
+    prediction: Mapped[Prediction | None] = relationship(back_populates="job")
 
 
 class User(Base):

@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
 from app.risk.critical_area import LIMITS as UA_LIMITS
 
-Status = Literal["queued", "running", "done", "failed", "cancelling", "cancelled"]  # the last two: video jobs
+Status = Literal["queued", "running", "done", "failed", "cancelling", "cancelled"]  # the last two: video, retrain
 
 
 class _Out(BaseModel):
@@ -73,8 +73,11 @@ class JobPublic(_Out):
     stage: str
     error: str | None
     attempts: int
-    media_id: int
-    prediction_id: int
+    media_id: int | None  # None: a job of no media (kind 'retrain')
+    prediction_id: int | None
+    params: dict | None = Field(default=None, description="the job's options and who asked (retrain: epochs, "
+                                "max_minutes, flight, actor)")
+    result: dict | None = Field(default=None, description="what it made (retrain: model_version, metrics summary)")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

@@ -1,12 +1,14 @@
 """Where background jobs run: the embedded thread worker (``GROUNDRISK_QUEUE=embedded``, the default) or
 ``groundrisk worker`` processes fed by Celery through a Redis broker (``GROUNDRISK_QUEUE=celery``).
 
-Both run :func:`app.worker.run_job`. The database row is the job's state and ``jobs.claim_next`` the only
-way to take a job, so a job never runs twice, however many workers there are. A Celery message only says
-"a job is ready" (it carries the new job's id, for the logs): the worker that takes it runs the oldest queued
-job, then the next, until none is left, like the embedded worker. So a message whose job was cancelled or
-taken by another worker costs nothing, and one message is enough for any number of queued jobs; the server
-sends one per new job so that idle workers start in parallel.
+Both run :func:`app.worker.run_job`. A worker runs media jobs (images, videos) in its Celery pool and retrain
+jobs in a training lane of its own (a thread beside the pool, woken by every message and the sweep), so a retrain
+of hours never holds up the pool, as in the embedded worker. The database row is the job's state and
+``jobs.claim_next`` the only way to take a job, so a job never runs twice, however many workers there are. A
+Celery message only says "a job is ready" (it carries the new job's id, for the logs): the worker that takes it
+runs the oldest queued job, then the next, until none is left, like the embedded worker. So a message whose job
+was cancelled or taken by another worker costs nothing, and one message is enough for any number of queued jobs;
+the server sends one per new job so that idle workers start in parallel.
 
 Lost messages (a broker restarted, or down while a job was created: the job stays queued and the server logs
 it) are made good by the workers' sweep: at start, and every ``settings.sweep_s`` seconds (GROUNDRISK_SWEEP_S,
@@ -15,14 +17,16 @@ default 60) while the broker queue is empty, a worker sends a message for every 
 Recovery: a worker that starts while no other worker answers a ping does what the embedded worker does at
 start (:func:`app.worker.recover`: jobs left running are re-queued, pending cancels completed). While other
 workers are alive, at start and before each periodic sweep, it recovers only the jobs of dead workers: those
-whose heartbeat (``job.heartbeat_at``, refreshed by each image job stage and each video frame, see
+whose heartbeat (``job.heartbeat_at``, refreshed by each image job stage, each video frame and each retrain
+progress report, see
 ``app.services.jobs``) is older than ``settings.stale_s`` (GROUNDRISK_STALE_S, default 300 s, far above the
 longest gap between two heartbeats), so a live worker's job, however slow, is never taken from it; the sweep
 then sends messages for them like for any queued job. The re-queue is one ``UPDATE`` guarded by status and
 heartbeat and ``claim_next`` stays the only way to take a job, so a job still never runs on two workers at
 once (unless its worker stalls for ``stale_s`` without dying). A worker told to stop (SIGTERM)
-stops a running video before its next frame, puts it back in the queue and sends a message for it. Cancel is
-the database flag that ``video.run`` checks before each frame, whichever process runs it.
+stops a running video before its next frame (a retrain at its next progress report), puts it back in the queue
+and sends a message for it. Cancel is the database flag that ``video.run`` checks before each frame and a
+retrain at each progress report, whichever process runs it.
 
 Celery is imported only in this module's functions: a server with the embedded worker never imports it.
 """
@@ -41,7 +45,7 @@ from app.config import Settings
 from app.services import jobs
 from app.services.predictions import ModelHandle
 from app.storage import Storage
-from app.worker import Worker, recover, run_job
+from app.worker import Runtime, Worker, recover, run_job
 
 if TYPE_CHECKING:
     from celery import Celery
@@ -70,7 +74,7 @@ def make_queue(settings: Settings, session_factory: sessionmaker[Session], stora
     """The server's job queue for ``settings.queue``."""
     if settings.queue == "celery":
         return CeleryQueue(settings.broker_url)
-    return Worker(session_factory, storage, model)
+    return Worker(Runtime(settings, session_factory, storage, model))
 
 
 def temp_grace_s(settings: Settings) -> float:
@@ -151,24 +155,38 @@ def run_worker(settings: Settings) -> None:
     with session_factory() as session:
         model_versions.sync(session, model, settings.threads)
     log.info("model: %s", model.status)
+    runtime = Runtime(settings, session_factory, storage, model)
     app = celery_app(settings.broker_url)
-    stopping, done = threading.Event(), threading.Event()
+    stopping, done, training = threading.Event(), threading.Event(), threading.Event()
     handoff: list[int | None] = []  # messages for other workers, sent once this one has stopped consuming
+
+    def ran_job(ran: int, lane: str, job_id: int | None) -> None:
+        log.info("ran job %d (%s)", ran, f"message for job {job_id}" if lane == "pool" else "training lane")
+        with session_factory() as session:
+            job = session.get(models.Job, ran)
+            if job is not None and job.status == "queued":  # a video or retrain stopped by the shutdown
+                handoff.append(ran)
 
     @app.task(name=TASK)
     def job_ready(job_id: int | None) -> None:
-        """Run queued jobs, oldest first, until none is left or the worker is stopping."""
+        """Run queued media jobs, oldest first, until none is left or the worker is stopping (and tell the
+        training lane: the message may be a retrain's)."""
         if stopping.is_set():  # taken while shutting down: pass it on
             handoff.append(job_id)
             return
+        training.set()
         with session_factory() as session:
             model_versions.sync(session, model, settings.threads)  # an admin may have activated another version
-        while not stopping.is_set() and (ran := run_job(session_factory, storage, model, stopping.is_set)):
-            log.info("ran job %d (message for job %s)", ran, job_id)
-            with session_factory() as session:
-                job = session.get(models.Job, ran)
-                if job is not None and job.status == "queued":  # a video stopped by the shutdown
-                    handoff.append(ran)
+        while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, jobs.MEDIA_KINDS)):
+            ran_job(ran, "pool", job_id)
+
+    def training_lane() -> None:
+        """Retrain jobs, one at a time, beside the pool (woken by messages, else every ``sweep_s``)."""
+        while not stopping.is_set():
+            while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, jobs.TRAINING_KINDS)):
+                ran_job(ran, "training", None)
+            training.wait(settings.sweep_s)
+            training.clear()
 
     def sweep_loop() -> None:
         while not done.wait(settings.sweep_s):
@@ -179,7 +197,11 @@ def run_worker(settings: Settings) -> None:
             except Exception as exc:  # the broker or the database is away: try again next time
                 log.warning("sweep failed: %s", exc)
 
-    signals.worker_shutting_down.connect(lambda **_: stopping.set(), weak=False)
+    def shutting_down(**_) -> None:
+        stopping.set()
+        training.set()
+
+    signals.worker_shutting_down.connect(shutting_down, weak=False)
     storage.sweep_temp(TEMP_GRACE_S)
     if _alone(app):
         recover(session_factory)
@@ -188,12 +210,17 @@ def run_worker(settings: Settings) -> None:
         recover(session_factory, jobs.heartbeat_cutoff(settings.stale_s))
     sweep(app, session_factory, only_if_idle=False)
     threading.Thread(target=sweep_loop, name="groundrisk-sweep", daemon=True).start()
+    lane = threading.Thread(target=training_lane, name="groundrisk-training", daemon=True)
+    lane.start()
     try:
         app.worker_main(["worker", "--pool", "threads", "--concurrency", str(settings.worker_concurrency),
                          "--queues", QUEUE, "--hostname", f"groundrisk-{os.getpid()}@%h", "--loglevel", "INFO",
                          "--without-mingle", "--without-gossip"])
     finally:
         done.set()
+        stopping.set()
+        training.set()
+        lane.join(60)  # a running retrain stops at its next progress report and goes back to the queue
         for job_id in handoff:
             send(app, job_id)
         engine.dispose()

@@ -1,11 +1,14 @@
-"""Background jobs: :func:`run_job` (claim the next queued job, run it, record a failure) and the embedded
-:class:`Worker`: two threads in the server (an image lane and a lane for any job, so an image never waits
-behind a video), woken on new jobs, polling as a fallback.
+"""Background jobs: :data:`RUNNERS` (one function per job kind), :func:`run_job` (claim the next queued job, run
+it, record a failure) and the embedded :class:`Worker`: one thread per lane of :data:`LANES` in the server (an
+image lane, a media lane for videos and images, a training lane for retraining), so an image never waits behind
+a video and neither waits behind a retrain; woken on new jobs, polling as a fallback.
 
-Inference runs here, never on a request. onnxruntime and the numpy/OpenCV post-processing release
-the GIL for their heavy parts, so a thread keeps the event loop responsive (tests/web measure it).
+Inference and training run here, never on a request. onnxruntime, torch and the numpy/OpenCV post-processing
+release the GIL for their heavy parts, so a thread keeps the event loop responsive (tests/web measure it).
 Jobs left running by a previous process are re-queued when the worker starts. ``groundrisk worker``
 processes (``app.tasks``, GROUNDRISK_QUEUE=celery) run the same :func:`run_job`.
+
+A new job kind: a runner in :data:`RUNNERS` and its kind in a lane (``app.services.jobs.LANE_KINDS``).
 """
 
 from __future__ import annotations
@@ -13,34 +16,68 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.services import jobs, predictions, video
+from app import models
+from app.config import Settings
+from app.services import jobs, predictions, retraining, video
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 
 log = logging.getLogger(__name__)
 
 
-LANES: tuple[tuple[str, tuple[str, ...] | None], ...] = (("images", jobs.IMAGE_KINDS), ("any", None))
-"""The embedded worker's threads: one for image jobs only, one for any job (videos, and images when free)."""
+@dataclass(frozen=True)
+class Runtime:
+    """What job runners use besides their job: the server's settings, database, files and loaded model."""
+
+    settings: Settings
+    session_factory: sessionmaker[Session]
+    storage: Storage
+    model: ModelHandle
+
+
+Runner = Callable[[Session, models.Job, Runtime, Callable[[], bool]], None]
+"""``runner(session, claimed job, runtime, stopping)``: does the job and finishes it (``jobs.finish``), or stops it
+(``jobs.stop``: a cancel, or ``stopping()`` true: the process shuts down); raises on failure."""
+
+
+def _predict(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
+    predictions.run(session, rt.storage, rt.model, job)
+
+
+def _video(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
+    video.run(session, rt.storage, rt.model, job, rt.session_factory, stopping)
+
+
+def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
+    retraining.run(session, rt.storage, rt.settings, job, stopping)
+
+
+RUNNERS: dict[str, Runner] = {"predict": _predict, "video": _video, "retrain": _retrain}
+"""Job kind -> its runner."""
+
+LANES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("images", jobs.IMAGE_KINDS), ("media", jobs.MEDIA_KINDS), ("training", jobs.TRAINING_KINDS))
+"""The embedded worker's threads: one for image jobs only, one for videos (and images when free), one for
+retraining (minutes to hours: it never holds up the others)."""
 
 
 class Worker:
     """The embedded worker: one thread per lane of :data:`LANES`, each taking jobs in ``jobs.queue_order``."""
 
-    def __init__(self, session_factory: sessionmaker[Session], storage: Storage, model: ModelHandle,
-                 poll_s: float = 2.0, lanes=LANES):
-        self.session_factory, self.storage, self.model, self.poll_s = session_factory, storage, model, poll_s
+    def __init__(self, runtime: Runtime, poll_s: float = 2.0, lanes=LANES):
+        self.runtime, self.poll_s = runtime, poll_s
         self._stop = threading.Event()
         self._wakes = [threading.Event() for _ in lanes]
         self._threads = [threading.Thread(target=self._loop, args=(kinds, wake), name=f"groundrisk-worker-{name}",
                                           daemon=True) for (name, kinds), wake in zip(lanes, self._wakes, strict=True)]
 
     def start(self) -> None:
-        recover(self.session_factory)
+        recover(self.runtime.session_factory)
         for thread in self._threads:
             thread.start()
 
@@ -50,6 +87,8 @@ class Worker:
             wake.set()
 
     def stop(self, timeout: float = 30.0) -> None:
+        """Stop the lanes: a running video stops before its next frame, a retrain at its next progress report
+        (both go back to the queue); an image job finishes."""
         self._stop.set()
         self.wake()
         for thread in self._threads:
@@ -63,7 +102,7 @@ class Worker:
 
     def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``), if any; returns whether there was one."""
-        return run_job(self.session_factory, self.storage, self.model, self._stop.is_set, kinds) is not None
+        return run_job(self.runtime, self._stop.is_set, kinds) is not None
 
 
 def recover(session_factory: sessionmaker[Session], stale_before: datetime | None = None) -> None:
@@ -73,24 +112,25 @@ def recover(session_factory: sessionmaker[Session], stale_before: datetime | Non
     with session_factory() as session:
         if n := jobs.requeue_interrupted(session, stale_before):
             log.info("re-queued %d interrupted job(s)", n)
-        if n := video.recover(session, stale_before):
-            log.info("cancelled %d video job(s) whose cancel was pending", n)
+        if n := jobs.cancel_abandoned(session, stale_before):
+            log.info("cancelled %d job(s) whose cancel was pending", n)
 
 
-def run_job(session_factory: sessionmaker[Session], storage: Storage, model: ModelHandle,
-            stopping: Callable[[], bool] | None = None, kinds: tuple[str, ...] | None = None) -> int | None:
+def run_job(runtime: Runtime, stopping: Callable[[], bool] | None = None,
+            kinds: tuple[str, ...] | None = None) -> int | None:
     """Claim the next queued job of ``kinds`` (``jobs.claim_next``: concurrent workers never get the same one) and
-    run it; a failure is recorded on the job. ``stopping`` tells a video job that the process is shutting down
-    (it goes back to the queue before its next frame). Returns the job's id, or None when nothing was queued."""
-    with session_factory() as session:
+    run it with its kind's runner; a failure is recorded on the job. ``stopping`` tells a long job (a video, a
+    retrain) that the process is shutting down (it goes back to the queue at its next step). Returns the job's
+    id, or None when nothing was queued."""
+    with runtime.session_factory() as session:
         job = jobs.claim_next(session, kinds)
         if job is None:
             return None
         try:
-            if job.kind == "video":
-                video.run(session, storage, model, job, session_factory, stopping)
-            else:
-                predictions.run(session, storage, model, job)
+            runner = RUNNERS.get(job.kind)
+            if runner is None:
+                raise RuntimeError(f"no runner for job kind {job.kind!r}")
+            runner(session, job, runtime, stopping or (lambda: False))
         except Exception as exc:  # every failure is recorded on the job, shown and retryable
             session.rollback()
             log.warning("job %d failed: %s", job.id, exc)

@@ -1,13 +1,13 @@
-"""Model versions: list, activate (admin), retrain from accepted labels in the background (admin)."""
+"""Model versions: list, activate (admin), retrain from accepted labels as a background job (admin)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import ModelVersionPublic
-from app.services import model_versions
+from app.services import model_versions, retraining
 
 router = APIRouter(prefix="/api/models", tags=["models"])
 
@@ -32,24 +32,21 @@ class RetrainRequest(BaseModel):
     flight: int | None = None
 
 
-def _runner(request: Request, state: StateDep):
-    from app.retrain_worker import RetrainWorker
-
-    if not hasattr(request.app.state, "retrain_worker"):
-        request.app.state.retrain_worker = RetrainWorker(state.session_factory, state.storage, state.settings.data_dir,
-                                                         state.settings.threads)
-    return request.app.state.retrain_worker
-
-
 @router.post("/retrain", status_code=202)
-def start_retrain(body: RetrainRequest, request: Request, state: StateDep, user: CurrentUser) -> dict:
-    """Fine-tune the active model on accepted labels in the background (one run at a time); poll GET. The base
-    training set is the server's ``GROUNDRISK_TRAINING_DATA`` (a request cannot name a server path)."""
-    return _runner(request, state).start(actor=user.username, epochs=body.epochs, max_minutes=body.max_minutes,
-                                         flight_id=body.flight, data_root=str(state.settings.training_data))
+def start_retrain(body: RetrainRequest, session: SessionDep, state: StateDep, user: CurrentUser) -> dict:
+    """Queue a job that fine-tunes the active model on accepted labels (one at a time: while one is queued or
+    running, that one is answered); poll GET, or the job (``job.progress``, ``job.stage``); cancel it with POST
+    /api/jobs/{id}/cancel. The base training set is the server's ``GROUNDRISK_TRAINING_DATA`` (a request cannot
+    name a server path)."""
+    job, new = retraining.enqueue(session, epochs=body.epochs, max_minutes=body.max_minutes, flight_id=body.flight,
+                                  actor=user.username)
+    if new:
+        state.worker.wake(job.id)
+    return retraining.job_state(session, job)
 
 
 @router.get("/retrain")
-def retrain_status(request: Request, state: StateDep) -> dict:
-    """The background retraining's state: idle, running, done (with model_version) or failed (with error)."""
-    return _runner(request, state).status
+def retrain_status(session: SessionDep) -> dict:
+    """The newest retrain job: ``state`` idle (none yet), queued, running, cancelling, cancelled, done (with
+    ``model_version``) or failed (with ``error``), and the ``job``."""
+    return retraining.job_state(session, retraining.latest_job(session))

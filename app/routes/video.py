@@ -1,6 +1,6 @@
 """Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; frame
 layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); a frame opened for correction
-(an image-like media the editor and label endpoints work on); cancel a video job."""
+(an image-like media the editor and label endpoints work on). Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
 
 from __future__ import annotations
 
@@ -35,12 +35,6 @@ def process(media_id: int, options: VideoOptions, request: Request, session: Ses
     return JobPublic.model_validate(job)
 
 
-@router.post("/api/jobs/{job_id}/cancel", response_model=JobPublic)
-def cancel_job(job_id: int, request: Request, session: SessionDep) -> JobPublic:
-    """Cancel a video job: a queued one at once, a running one before its next frame (finished frames stay)."""
-    return JobPublic.model_validate(video.cancel(session, job_id, actor=actor(request)))
-
-
 @router.get("/api/media/{media_id}/frames", response_model=list[FramePublic])
 def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
     """The sampled frames of the latest analysis (while it runs: those finished so far)."""
@@ -52,7 +46,8 @@ def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
 def timeline(media_id: int, session: SessionDep) -> dict:
     """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
     and remembered level shares, the run summary, the output URLs (null until the run is done) and the frames
-    opened for correction (``corrections``: position, media id, newest label version and state)."""
+    opened for correction in this or an earlier run (``corrections``: media id, frame index and time, newest label
+    version and state, ``position`` in this run or null when detached: this run does not sample that frame)."""
     row = video.get_video(session, media_id)
     table = risk_tables.default(session)
     out = {"media": media.public(row, table).model_dump(mode="json"),
@@ -64,9 +59,10 @@ def timeline(media_id: int, session: SessionDep) -> dict:
     out["run"] = VideoRunPublic.model_validate(run).model_dump(mode="json") | {
         "status": pred.status, "job": JobPublic.model_validate(pred.job).model_dump(mode="json") if pred.job else None,
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
-    out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in video.frames(session, pred.id)]
+    run_frames = video.frames(session, pred.id)
+    out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in run_frames]
     out["summary"] = run.summary
-    out["corrections"] = frames.corrections(session, pred.id)
+    out["corrections"] = frames.corrections(session, row.id, run_frames)
     if pred.status == "done":
         out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video.OUTPUTS}
     return out

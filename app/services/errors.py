@@ -14,6 +14,12 @@ class NotFound(ServiceError):
     status_code = 404
 
 
+class Forbidden(ServiceError):
+    """The caller's role may use the route but not on this object (e.g. cancel an admin's retrain)."""
+
+    status_code = 403
+
+
 class Invalid(ServiceError):
     status_code = 422
 

@@ -5,8 +5,11 @@ the mask editor and every label endpoint (versions with lineage, 409 merge, subm
 and retraining then treat the frame like an uploaded image, with the same code.
 
 ``media.video`` of a frame media says which frame it is: the video (``video_media_id``, ``video_filename``),
-its analysis run (``prediction_id``), the frame's ``position`` among the run's sampled frames, its ``index``
-in the video and its time ``t_s``. Its file name carries the video's media id, the frame index and the time
+the analysis run it was opened in (``prediction_id``), the frame's ``position`` among that run's sampled
+frames, its ``index`` in the video and its time ``t_s``. A frame media belongs to the video frame (video and
+index), not to the run: when the video is reprocessed, a run that samples the same frame again shows the same
+correction at its new position, and corrections of frames the new run does not sample stay listed, detached.
+Its file name carries the video's media id, the frame index and the time
 (``<video>_media<ID>_frame<INDEX>_t<SECONDS>s.jpg``), and so does its name in the label export.
 """
 
@@ -29,16 +32,16 @@ FRAME_MIME = "image/jpeg"
 _lock = threading.Lock()  # one get-or-create at a time, so two clicks on a frame give one media
 
 
-def _of_run(prediction_id: int):
+def _of_video(video_media_id: int):
     return (models.Media.kind == FRAME_KIND,
-            models.Media.video["prediction_id"].as_integer() == prediction_id)
+            models.Media.video["video_media_id"].as_integer() == video_media_id)
 
 
 def find(session: Session, frame: models.Frame) -> models.Media | None:
-    """The frame's media, if it was opened for correction (keyed by run and position, which a resumed run
-    keeps when it redoes a frame)."""
+    """The frame's media, if it was opened for correction in this run or an earlier one (keyed by video and
+    frame index: the same image, whichever run sampled it)."""
     return session.scalars(select(models.Media).where(
-        *_of_run(frame.prediction_id), models.Media.video["position"].as_integer() == frame.position)
+        *_of_video(frame.media_id), models.Media.video["index"].as_integer() == frame.index)
         .order_by(models.Media.id).limit(1)).first()
 
 
@@ -80,11 +83,18 @@ def open_for_correction(session: Session, storage: Storage, frame: models.Frame,
         return row
 
 
-def corrections(session: Session, prediction_id: int) -> list[dict]:
-    """The frames of a run opened for correction: position, media id, newest label version and state."""
-    out = []
-    for row in session.scalars(select(models.Media).where(*_of_run(prediction_id)).order_by(models.Media.id)):
+def corrections(session: Session, video_media_id: int, run_frames: list[models.Frame]) -> list[dict]:
+    """Every frame of the video opened for correction, in any run: media id, frame index and time, newest label
+    version and state, and ``position`` among ``run_frames`` (the shown run's frames) where that run sampled
+    the same frame, else None (``detached``: a frame an earlier run sampled; its labels stay)."""
+    positions = {f.index: f.position for f in run_frames}
+    out, seen = [], set()
+    for row in session.scalars(select(models.Media).where(*_of_video(video_media_id)).order_by(models.Media.id)):
         head = labels.head(session, row.id)
-        out.append({"position": row.video["position"], "media_id": row.id,
+        index = row.video["index"]
+        position = positions.get(index) if index not in seen else None  # a second media of one frame: detached
+        seen.add(index)
+        out.append({"position": position, "detached": position is None, "media_id": row.id, "index": index,
+                    "t_s": row.video["t_s"], "filename": row.filename,
                     "label_version": head.version if head else None, "label_status": head.status if head else None})
     return out

@@ -1,5 +1,8 @@
-"""Job queue in the database: claim, progress, finish, fail, retry, and recovery after a restart or a
+"""Job queue in the database: claim, progress, finish, fail, retry, cancel, and recovery after a restart or a
 worker's death.
+
+Jobs of kind 'predict' and 'video' work on a media and mirror their status on its prediction; a 'retrain' job
+has neither (``job.params`` holds its options, ``job.result`` what it made): every function here works on both.
 
 A running job's ``heartbeat_at`` is set when it is claimed and refreshed by every :func:`progress` (each stage
 of an image job, each video frame), so a job whose heartbeat is older than :func:`heartbeat_cutoff` has lost its
@@ -8,16 +11,22 @@ worker: ``groundrisk worker`` processes re-queue such jobs while other workers a
 
 from __future__ import annotations
 
+import logging
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timedelta
 
 from sqlalchemy import ColumnElement, case, func, select, update
+from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from app import models
 from app.models import utcnow
+from app.policy import POLICY
 from app.schemas import JobPublic
 from app.services import audit
-from app.services.errors import Conflict, NotFound
+from app.services.errors import Conflict, Forbidden, NotFound
 
 
 def get(session: Session, job_id: int) -> models.Job:
@@ -48,13 +57,41 @@ def requeue_interrupted(session: Session, stale_before: datetime | None = None) 
     One ``UPDATE ... RETURNING`` guarded by status and heartbeat: a job that a live worker refreshed meanwhile
     (PostgreSQL re-checks the condition on the locked row, SQLite runs it under its write lock) is left alone.
     """
-    ids = list(session.scalars(
+    rows = session.execute(
         update(models.Job).where(abandoned("running", stale_before))
         .values(status="queued", progress=0.0, stage="requeued after its worker stopped")
-        .returning(models.Job.prediction_id).execution_options(synchronize_session=False)))
-    session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids)).values(status="queued"))
+        .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
+    _mirror_on_predictions(session, rows, status="queued")
     session.commit()
-    return len(ids)
+    return len(rows)
+
+
+def cancel_abandoned(session: Session, stale_before: datetime | None = None) -> int:
+    """A cancel left pending by a stopped server or a dead worker is completed (its job is cancelled); with
+    ``stale_before``, only where the job's heartbeat is older (:func:`abandoned`). One guarded ``UPDATE``, like
+    :func:`requeue_interrupted`: a job whose worker is still alive stops at its next step itself."""
+    now = utcnow()
+    rows = session.execute(
+        update(models.Job).where(abandoned("cancelling", stale_before))
+        .values(status="cancelled", stage="cancelled", finished_at=now)
+        .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
+    _mirror_on_predictions(session, rows, status="cancelled", finished_at=now)
+    session.commit()
+    return len(rows)
+
+
+def _mirror_on_predictions(session: Session, rows, **values) -> None:
+    """Set ``values`` on the predictions of the (job id, prediction id) ``rows`` that have one."""
+    ids = [prediction_id for _, prediction_id in rows if prediction_id is not None]
+    if ids:
+        session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids)).values(**values))
+
+
+def _mirror(job: models.Job, **values) -> None:
+    """Set ``values`` on the job's prediction, if it has one (a retrain job has none)."""
+    if job.prediction is not None:
+        for name, value in values.items():
+            setattr(job.prediction, name, value)
 
 
 def queued_ids(session: Session) -> list[int]:
@@ -64,14 +101,25 @@ def queued_ids(session: Session) -> list[int]:
 
 IMAGE_KINDS = ("predict",)
 """The kinds of the image lane: an embedded worker keeps one thread for them, so a video never holds up images."""
+MEDIA_KINDS = ("predict", "video")
+"""The kinds of the media lane (videos, and images when it is free)."""
+TRAINING_KINDS = ("retrain",)
+"""The kinds of the training lane: a retrain (minutes to hours) never holds up media jobs."""
+LANE_KINDS = (IMAGE_KINDS, MEDIA_KINDS, TRAINING_KINDS)
+"""The kinds of each lane, the narrowest first (:func:`queue_positions`; app/worker.py LANES)."""
+ACTIVE = ("queued", "running", "cancelling")
+"""The statuses of a job that is not over yet."""
+CANCELLABLE = ("video", "retrain")
+"""The kinds whose runner stops at its next step when its job is 'cancelling'."""
 
 
 def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: int | None = None) -> list[int]:
     """Queued job ids (of ``kinds``; None: all) in the order workers take them: round robin over flights (the
     n-th queued job of every flight before the (n+1)-th of any), oldest first within a round. So one flight's
-    300 images do not hold up another flight's one."""
-    rank = func.row_number().over(partition_by=models.Media.flight_id, order_by=models.Job.id).label("rank")
-    ranked = select(models.Job.id, rank).join(models.Media, models.Media.id == models.Job.media_id) \
+    300 images do not hold up another flight's one. A job of no media (a retrain) is a flight of its own."""
+    flight = func.coalesce(models.Media.flight_id, -models.Job.id)  # flight ids are positive
+    rank = func.row_number().over(partition_by=flight, order_by=models.Job.id).label("rank")
+    ranked = select(models.Job.id, rank).outerjoin(models.Media, models.Media.id == models.Job.media_id) \
         .where(models.Job.status == "queued")
     if kinds is not None:
         ranked = ranked.where(models.Job.kind.in_(kinds))
@@ -80,10 +128,12 @@ def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: i
 
 
 def queue_positions(session: Session) -> dict[int, int]:
-    """For every queued job, how many queued jobs its lane takes before it (images: the image lane)."""
-    images = {job_id: i for i, job_id in enumerate(queue_order(session, IMAGE_KINDS))}
-    anything = {job_id: i for i, job_id in enumerate(queue_order(session))}
-    return {job_id: images.get(job_id, pos) for job_id, pos in anything.items()}
+    """For every queued job, how many queued jobs its lane takes before it (the narrowest lane of its kind:
+    images the image lane, videos the media lane, retrains the training lane)."""
+    positions: dict[int, int] = {}
+    for kinds in reversed(LANE_KINDS):  # the narrower lanes last: theirs count
+        positions |= {job_id: i for i, job_id in enumerate(queue_order(session, kinds))}
+    return positions
 
 
 def public(session: Session, job: models.Job) -> JobPublic:
@@ -118,7 +168,7 @@ def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models
             .returning(models.Job.id).execution_options(synchronize_session=False))
         if job_id is not None:
             job = session.get(models.Job, job_id, populate_existing=True)
-            job.prediction.status = "running"
+            _mirror(job, status="running")
             session.commit()
             return job
         session.commit()  # every candidate was taken meanwhile: look again
@@ -126,34 +176,122 @@ def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models
 
 
 CLAIM_CANDIDATES = 8
+STAGE_CHARS = 64
+"""The width of ``job.stage``."""
+
+
+@contextmanager
+def keep_alive(session: Session, job: models.Job, every_s: float = 60.0) -> Iterator[None]:
+    """Refresh a running job's heartbeat from a side thread (its own connection) every ``every_s`` seconds while
+    the block runs, for long steps that report no progress (a retrain's validation, export and evaluation), so
+    other workers' sweeps do not take the job for abandoned."""
+    stop, bind, job_id = threading.Event(), session.get_bind(), job.id
+
+    def beat() -> None:
+        while not stop.wait(every_s):
+            try:
+                with Session(bind) as s:
+                    s.execute(update(models.Job).where(models.Job.id == job_id, models.Job.status == "running")
+                              .values(heartbeat_at=utcnow()))
+                    s.commit()
+            except OperationalError as exc:  # the database was busy: the next beat tries again
+                logging.getLogger(__name__).warning("heartbeat of job %d skipped: %s", job_id, exc)
+
+    thread = threading.Thread(target=beat, name=f"groundrisk-heartbeat-{job_id}", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(every_s + 5)
 
 
 def progress(session: Session, job: models.Job, fraction: float, stage: str) -> None:
     """Record how far a running job is; also its heartbeat (the worker is alive)."""
-    job.progress, job.stage, job.heartbeat_at = round(fraction, 3), stage, utcnow()
+    job.progress, job.stage, job.heartbeat_at = round(fraction, 3), stage[:STAGE_CHARS], utcnow()
     session.commit()
 
 
-def finish(session: Session, job: models.Job) -> None:
+def finish(session: Session, job: models.Job, result: dict | None = None) -> None:
+    """The job is done (``result``: what it made, kept on the job)."""
     job.status, job.progress, job.stage, job.finished_at = "done", 1.0, "done", utcnow()
-    job.prediction.status, job.prediction.error, job.prediction.finished_at = "done", None, job.finished_at
+    if result is not None:
+        job.result = result
+    _mirror(job, status="done", error=None, finished_at=job.finished_at)
     session.commit()
 
 
 def fail(session: Session, job: models.Job, error: str) -> None:
     job.status, job.error, job.stage, job.finished_at = "failed", error, "failed", utcnow()
-    job.prediction.status, job.prediction.error, job.prediction.finished_at = "failed", error, job.finished_at
+    _mirror(job, status="failed", error=error, finished_at=job.finished_at)
     session.commit()
 
 
-def retry(session: Session, job_id: int, *, actor: str = "system") -> models.Job:
-    """Put a failed job back in the queue (its prediction too)."""
+def stop(session: Session, job: models.Job, stage: str, *, shutdown: bool) -> None:
+    """A runner stopped ``job`` before its end: back to the queue when its process is shutting down (and the job
+    still running: the next start goes on with it), else (a cancel) cancelled."""
+    session.refresh(job)
+    if shutdown and job.status == "running":
+        job.status, job.stage = "queued", f"interrupted {stage}"
+        _mirror(job, status="queued")
+    else:
+        job.status, job.stage, job.finished_at = "cancelled", f"cancelled {stage}", utcnow()
+        _mirror(job, status="cancelled", finished_at=job.finished_at)
+    session.commit()
+
+
+def cancelling(session: Session, job: models.Job) -> bool:
+    """Whether a cancel of the running ``job`` was asked for (read from the database, not the session's copy)."""
+    return session.scalar(select(models.Job.status).where(models.Job.id == job.id)) == "cancelling"
+
+
+STARTED_BY = {"retrain": POLICY[("POST", "/api/models/retrain")]}
+"""Kinds only some roles may start; only those roles may cancel or retry a job of that kind."""
+
+
+def _may_steer(job: models.Job, role: str | None, what: str) -> None:
+    allowed = STARTED_BY.get(job.kind)
+    if role is not None and allowed is not None and role not in allowed:
+        raise Forbidden(f"a {job.kind} job is {what} by {' or '.join(allowed)} only (the roles that start one)")
+
+
+def cancel(session: Session, job_id: int, *, actor: str = "system", role: str | None = None) -> models.Job:
+    """Cancel a job of a :data:`CANCELLABLE` kind: a queued one at once, a running one at its runner's next step
+    (a video's next frame, a retrain's next iteration), which then ends it 'cancelled'. ``role``: the caller's,
+    checked against :data:`STARTED_BY`."""
     job = get(session, job_id)
+    _may_steer(job, role, "cancelled")
+    if job.kind not in CANCELLABLE:
+        raise Conflict(f"job {job_id} is a {job.kind} job; only {' and '.join(CANCELLABLE)} jobs can be cancelled")
+    before = job.status
+    if job.status == "queued":
+        job.status, job.stage, job.finished_at = "cancelled", "cancelled", utcnow()
+        _mirror(job, status="cancelled", finished_at=job.finished_at)
+    elif job.status == "running":
+        job.status, job.stage = "cancelling", "cancel requested"
+        _mirror(job, status="cancelling")
+    elif job.status != "cancelling":
+        raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can be cancelled")
+    audit.record(session, actor=actor, action="job.cancel", object_type="job", object_id=job.id,
+                 before=before, after=job.status)
+    session.commit()
+    return job
+
+
+def retry(session: Session, job_id: int, *, actor: str = "system", role: str | None = None) -> models.Job:
+    """Put a failed job back in the queue (its prediction too); a retrain only while no other is active, and
+    only by the roles of :data:`STARTED_BY`."""
+    job = get(session, job_id)
+    _may_steer(job, role, "retried")
     if job.status != "failed":
         raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
     job.status, job.progress, job.stage, job.error, job.finished_at = "queued", 0.0, "queued for retry", None, None
-    job.prediction.status, job.prediction.error = "queued", None
+    _mirror(job, status="queued", error=None)
     audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
                  before="failed", after="queued")
-    session.commit()
+    try:
+        session.commit()
+    except IntegrityError:  # ix_job_one_active_retrain: another retrain is queued or running
+        session.rollback()
+        raise Conflict(f"job {job_id}: another {job.kind} job is queued or running") from None
     return job

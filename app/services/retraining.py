@@ -3,27 +3,39 @@ it is there), evaluate old and new on the same images, register the new model as
 
 Accepted labels are written as lossless PNG pairs under ``out_dir/corrections``; training starts from the
 active model's ONNX weights (``TrainConfig.init_from``); the result is exported to ONNX with a card.
+
+From the UI (POST /api/models/retrain) it is a Job of kind ``retrain`` (:func:`enqueue`, one queued or running at
+a time) that a worker runs with :func:`run`: its options and actor are ``job.params``, its files go to
+``<data dir>/models/retrain-<job id>``, its progress is the job's; a cancel stops the training at its next
+iteration (nothing is registered), a worker's shutdown puts it back in the queue and the next run resumes from
+the last checkpoint; ``job.result`` is the model version and a metrics summary.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app import models
+from app.config import Settings
 from app.imaging import decode_image
 from app.ml.model_card import ARCHITECTURES, load_card, write_card
 from app.ml.segmenter import Segmenter
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
 from app.risk.tables import default_table
 from app.risk.taxonomy import NUM_CLASSES, NUM_LEVELS
+from app.services import audit, jobs, model_versions
 from app.services import labels as label_service
-from app.services import model_versions
 from app.services.errors import Invalid
 from app.services.previews import EXTENSIONS
 from app.storage import Storage
@@ -42,6 +54,11 @@ class RetrainOptions:
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
+    resume: bool = False  # go on from out_dir/run/last.pt (a job interrupted by a shutdown)
+
+
+Progress = Callable[[float, str], bool | None]
+"""``progress(fraction_done, stage)`` of :func:`retrain`; a true answer stops it (``app.training.train.Stopped``)."""
 
 
 def _metrics(seg: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict:
@@ -63,10 +80,17 @@ def _base_val(opts: RetrainOptions) -> list[tuple[np.ndarray, np.ndarray]]:
     return list(zip(images, labels))
 
 
-def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: str) -> dict:
-    """Run the whole retraining; returns {"model_version": id, "metrics": before/after, ...}."""
+def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: str,
+            progress: Progress | None = None) -> dict:
+    """Run the whole retraining; returns {"model_version": id, "metrics": before/after, ...}. ``progress`` is
+    told each stage (the training's at most every few seconds); when it answers true, ``Stopped`` is raised
+    before anything is registered."""
     from app.training.export import build_card, export_onnx, load_checkpoint
-    from app.training.train import TrainConfig, train
+    from app.training.train import Stopped, TrainConfig, train
+
+    def report(fraction: float, stage: str) -> None:
+        if progress is not None and progress(fraction, stage):
+            raise Stopped(f"stopped while {stage}")
 
     base = model_versions.active(session)
     if base is None:
@@ -78,6 +102,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     rows = label_service.accepted(session, opts.flight_id)
     if not rows:
         raise Invalid("no accepted labels to train on")
+    report(0.01, "writing corrections")
     out = Path(opts.out_dir)
     corr = out / "corrections"
     (corr / "images").mkdir(parents=True, exist_ok=True)
@@ -97,9 +122,13 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     cfg = TrainConfig(data_root=opts.data_root, out_dir=str(out / "run"), arch=card.architecture, pretrained=False,
                       input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, epochs=opts.epochs,
                       max_minutes=opts.max_minutes, threads=opts.threads, bf16=False, limit_train=opts.limit_base,
-                      limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5)
+                      limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5,
+                      resume=opts.resume)
     t0 = time.monotonic()
-    summary = train(cfg)
+    training_share = 0.9  # of the whole run: the rest is corrections, export and evaluation
+    summary = train(cfg, None if progress is None else
+                    lambda f, stage: progress(0.02 + (training_share - 0.02) * f, f"training: {stage}"))
+    report(training_share, "exporting")
     model, _ = load_checkpoint(out / "run" / "best.pt")
     version = f"{card.version}+ft{len(model_versions.list_all(session))}"
     onnx_path = export_onnx(model, out / f"{card.name}-{version}.onnx", h, w)
@@ -110,6 +139,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                 "train_images": summary["train_images"], "val_images": summary["val_images"]}
     new_card = build_card(onnx_path, card.architecture, card.name, version, w, h, training=training)
     write_card(new_card, onnx_path)
+    report(training_share + 0.03, "evaluating before / after")
     old_seg = Segmenter.from_path(base.path, threads=opts.threads)
     new_seg = Segmenter.from_path(onnx_path, threads=opts.threads)
     val = _base_val(opts)
@@ -117,10 +147,111 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                "validation": ({"before": _metrics(old_seg, val), "after": _metrics(new_seg, val), "images": len(val)}
                               if val else None),
                "training": training, "minutes": round((time.monotonic() - t0) / 60, 2)}
+    report(0.99, "registering")
     row = model_versions.register(session, new_card, onnx_path, source="retrain", parent_id=base.id, metrics=metrics,
                                   actor=actor)
     (out / "retrain.json").write_text(json.dumps({"model_version": row.id, **metrics}, indent=1))
     return {"model_version": row.id, "onnx": str(onnx_path), "sha256": new_card.sha256, "metrics": metrics}
+
+
+def active_job(session: Session) -> models.Job | None:
+    """The retrain job queued, running or being cancelled, if any (there is at most one)."""
+    return session.scalars(select(models.Job).where(models.Job.kind == "retrain",
+                                                    models.Job.status.in_(jobs.ACTIVE))
+                           .order_by(models.Job.id.desc())).first()
+
+
+def latest_job(session: Session) -> models.Job | None:
+    """The newest retrain job, whatever its status."""
+    return session.scalars(select(models.Job).where(models.Job.kind == "retrain")
+                           .order_by(models.Job.id.desc())).first()
+
+
+def enqueue(session: Session, *, epochs: int, max_minutes: float, flight_id: int | None,
+            actor: str) -> tuple[models.Job, bool]:
+    """Queue a retrain job (audited); while one is queued or running, that one. Returns (job, whether it is new).
+    The database's ix_job_one_active_retrain settles two requests at once: the second gets the first's job."""
+    if (job := active_job(session)) is not None:
+        return job, False
+    job = models.Job(kind="retrain", stage="queued", params={"epochs": epochs, "max_minutes": max_minutes,
+                                                            "flight": flight_id, "actor": actor})
+    try:
+        session.add(job)
+        session.flush()
+        audit.record(session, actor=actor, action="model.retrain", object_type="job", object_id=job.id,
+                     after="queued", detail={"epochs": epochs, "max_minutes": max_minutes, "flight": flight_id})
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        if (job := active_job(session)) is None:
+            raise
+        return job, False
+    return job, True
+
+
+def job_state(session: Session, job: models.Job | None) -> dict:
+    """A retrain job as GET/POST /api/models/retrain show it: ``state`` (its status; ``idle`` without a job),
+    ``model_version`` when done, ``error`` when failed, and the ``job`` itself (progress, stage, result)."""
+    if job is None:
+        return {"state": "idle"}
+    out: dict = {"state": job.status, "job": jobs.public(session, job).model_dump(mode="json")}
+    if job.status == "done":
+        out["model_version"] = (job.result or {}).get("model_version")
+    elif job.status == "failed":
+        out["error"] = job.error
+    return out
+
+
+def job_dir(settings: Settings, job: models.Job) -> Path:
+    """Where a retrain job writes its corrections, checkpoints and model."""
+    return settings.data_dir / "models" / f"retrain-{job.id}"
+
+
+def run(session: Session, storage: Storage, settings: Settings, job: models.Job,
+        stopping: Callable[[], bool] | None = None) -> None:
+    """Do a claimed ``retrain`` job (its options in ``job.params``, the base set and threads from ``settings``);
+    raise on failure (the worker records it). A cancel ends it 'cancelled' with nothing registered (its files are
+    removed); ``stopping`` (the process shuts down) puts it back in the queue, to resume from its checkpoint."""
+    from app.training.train import Stopped
+
+    params = job.params or {}
+    out = job_dir(settings, job)
+    opts = RetrainOptions(out_dir=out, data_root=str(settings.training_data), epochs=params.get("epochs", 2),
+                          max_minutes=params.get("max_minutes", 30.0), flight_id=params.get("flight"),
+                          threads=settings.threads, resume=(out / "run" / "last.pt").exists())
+    shutdown = {"asked": False, "at": 0.0}
+
+    def report(fraction: float, stage: str) -> bool:
+        jobs.progress(session, job, fraction, stage)
+        shutdown["at"] = fraction
+        if stopping is not None and stopping():
+            shutdown["asked"] = True
+            return True
+        return jobs.cancelling(session, job)
+
+    jobs.progress(session, job, job.progress, "resuming" if opts.resume else "starting")
+    try:
+        with jobs.keep_alive(session, job, every_s=min(60.0, settings.stale_s / 4)):
+            result = retrain(session, storage, opts, actor=params.get("actor") or "system", progress=report)
+    except Stopped:
+        session.rollback()
+        cancelled = not shutdown["asked"] or jobs.cancelling(session, job)
+        if cancelled:  # its files go before it is shown cancelled
+            shutil.rmtree(out, ignore_errors=True)
+        jobs.stop(session, job, f"at {shutdown['at']:.0%}", shutdown=not cancelled)
+        return
+    jobs.finish(session, job, result={"model_version": result["model_version"], "sha256": result["sha256"],
+                                      "metrics": metrics_summary(result["metrics"])})
+
+
+def metrics_summary(metrics: dict) -> dict:
+    """The headline of a retrain's metrics (the model version has them all): class and risk mIoU before and
+    after on the corrected images (and the base validation set, if used), training size and minutes."""
+    out: dict = {name: {when: {k: m[when][k] for k in ("class_miou", "risk_miou")} for when in ("before", "after")}
+                 for name in ("corrected", "validation") if (m := metrics.get(name))}
+    training = metrics.get("training", {})
+    return out | {k: training.get(k) for k in ("epochs", "iterations", "train_images")} | \
+        {"minutes": metrics.get("minutes")}
 
 
 def format_comparison(metrics: dict) -> str:

@@ -10,8 +10,9 @@ as each sampled frame finishes, stores it as a Frame row with content-addressed 
 its previews, class mask, confidence, remembered-risk levels), so the image layer endpoints work per frame
 (``/api/frames/{id}/...``) and a run's frames appear while it is still going.
 
-Cancel: a queued job is cancelled at once; a running one is marked ``cancelling`` and the pipeline stops
-before its next frame (its finished frames stay); one whose worker died is cancelled by :func:`recover`.
+Cancel (``jobs.cancel``): a queued job is cancelled at once; a running one is marked ``cancelling`` and the
+pipeline stops before its next frame (its finished frames stay); one whose worker died is cancelled by
+``jobs.cancel_abandoned``.
 Resume: a job left running by a stopped server is re-queued at start-up, one whose worker died by a live
 worker's sweep (``jobs.requeue_interrupted``, app/tasks.py); the run then continues with ``resume_from`` = the
 frames already in the database, and the pipeline reuses its committed segments. A server shutdown while a
@@ -25,18 +26,16 @@ import tempfile
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import fields
-from datetime import datetime
 from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
-from app.models import utcnow
 from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
@@ -60,7 +59,7 @@ MIMES = {".mp4": "video/mp4", ".m4v": "video/mp4", ".mov": "video/quicktime", ".
 RUNS_DIR = "video_runs"
 OUTPUTS = {"annotated.mp4": (VIDEO_NAME, "video/mp4"), "shares.csv": (CSV_NAME, "text/csv"),
            "shares.json": (JSON_NAME, "application/json")}
-ACTIVE = ("queued", "running", "cancelling")
+ACTIVE = jobs.ACTIVE
 FRAME_JPEG_QUALITY = 88
 
 
@@ -171,40 +170,6 @@ def enqueue(session: Session, storage: Storage, media: models.Media, options: Vi
     return job
 
 
-def cancel(session: Session, job_id: int, actor: str | None = None) -> models.Job:
-    """Cancel a video job: at once when queued, before the next frame when running."""
-    job = jobs.get(session, job_id)
-    if job.kind != "video":
-        raise Conflict(f"job {job_id} is a {job.kind} job; only video jobs can be cancelled")
-    before = job.status
-    if job.status == "queued":
-        job.status, job.stage, job.finished_at = "cancelled", "cancelled", utcnow()
-        job.prediction.status, job.prediction.finished_at = "cancelled", job.finished_at
-    elif job.status == "running":
-        job.status, job.stage = "cancelling", "cancel requested"
-        job.prediction.status = "cancelling"
-    elif job.status != "cancelling":
-        raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can be cancelled")
-    _audit(session, actor, "job.cancel", "job", job.id, before=before, after=job.status)
-    session.commit()
-    return job
-
-
-def recover(session: Session, stale_before: datetime | None = None) -> int:
-    """A cancel left pending by a stopped server or a dead worker is completed (its job is cancelled); with
-    ``stale_before``, only where the job's heartbeat is older (``jobs.abandoned``). One guarded ``UPDATE``, like
-    ``jobs.requeue_interrupted``: a video whose worker is still alive stops at its next frame itself."""
-    now = utcnow()
-    ids = list(session.scalars(
-        update(models.Job).where(jobs.abandoned("cancelling", stale_before))
-        .values(status="cancelled", stage="cancelled", finished_at=now)
-        .returning(models.Job.prediction_id).execution_options(synchronize_session=False)))
-    session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids))
-                    .values(status="cancelled", finished_at=now))
-    session.commit()
-    return len(ids)
-
-
 def run_dir(storage: Storage, prediction_id: int) -> Path:
     return storage.root / RUNS_DIR / str(int(prediction_id))
 
@@ -264,7 +229,7 @@ def run(session: Session, storage: Storage, model, job: models.Job,
         if session_factory is None:
             return False
         with session_factory() as s:
-            return s.scalar(select(models.Job.status).where(models.Job.id == job.id)) == "cancelling"
+            return jobs.cancelling(s, job)
 
     def on_frame(done: int, total: int, fr) -> None:
         _store_frame(session, storage, job, fr)
@@ -277,15 +242,9 @@ def run(session: Session, storage: Storage, model, job: models.Job,
                             scale=media_scale(media))
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.scale = summary["settings"]["scale"]
-    if summary["status"] == "cancelled":
-        session.refresh(job)
-        if stopped["shutdown"] and job.status == "running":  # picked up again at the next start
-            job.status, job.stage, pred.status = "queued", f"interrupted at frame {summary['done']}", "queued"
-        else:
-            job.status, job.stage, job.finished_at = "cancelled", f"cancelled at frame {summary['done']}", utcnow()
-            pred.status, pred.finished_at = "cancelled", job.finished_at
+    if summary["status"] == "cancelled":  # a shutdown's is picked up again at the next start
         vr.summary = summary
-        session.commit()
+        jobs.stop(session, job, f"at frame {summary['done']}", shutdown=stopped["shutdown"])
         return
     shares = session.scalars(select(models.Frame.class_shares).where(models.Frame.prediction_id == pred.id)).all()
     pred.class_shares = [float(v) for v in np.mean(np.array(shares), axis=0)] if shares else None

@@ -4,6 +4,10 @@ weighted cross-entropy + Dice, per-epoch validation, resumable checkpoints and a
 Checkpoints in ``out_dir``: ``last.pt`` (written every epoch and every few minutes, atomically) and
 ``best.pt`` (best validation class mIoU). ``resume=True`` continues from ``last.pt`` with the same
 optimiser state, sampler RNG and elapsed time, so a killed run loses at most a few minutes.
+
+``train(cfg, progress=...)`` reports to a caller (a retrain job): the callback gets the fraction done and a short
+stage text after the first iteration and then at most every :data:`PROGRESS_EVERY_S` seconds; when it returns
+true the run writes ``last.pt`` and raises :class:`Stopped` (a cancel, or a shutdown to resume from later).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,6 +33,15 @@ from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
 from app.training.dataset import AugmentConfig, CropSampler, class_frequencies, class_weights, load_pairs, read_split
 
 log = logging.getLogger("groundrisk.train")
+
+PROGRESS_EVERY_S = 2.0
+"""Seconds between two calls of ``train``'s progress callback."""
+Progress = Callable[[float, str], bool | None]
+"""``progress(fraction_done, stage)``; a true answer stops the run (:class:`Stopped`)."""
+
+
+class Stopped(Exception):
+    """:func:`train` stopped because its progress callback asked it to; ``last.pt`` holds the run so far."""
 
 
 @dataclass
@@ -154,8 +168,9 @@ def _progress(it: int, total: int | None, loss: float, ips: float, eta_s: float 
     sys.stderr.flush()
 
 
-def train(cfg: TrainConfig) -> dict:
-    """Run (or resume) a training run; returns the summary also written to ``out_dir/summary.json``."""
+def train(cfg: TrainConfig, progress: Progress | None = None) -> dict:
+    """Run (or resume) a training run; returns the summary also written to ``out_dir/summary.json``.
+    ``progress``: called with the fraction done and a stage text (module docstring); true: stop."""
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "train.log")
@@ -166,13 +181,13 @@ def train(cfg: TrainConfig) -> dict:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     try:
-        return _train(cfg, out)
+        return _train(cfg, out, progress)
     finally:
         log.removeHandler(handler)
         handler.close()
 
 
-def _train(cfg: TrainConfig, out: Path) -> dict:
+def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     train_file, val_file = cfg.splits()
     root = Path(cfg.data_root)
     optional = bool(cfg.extra_train)
@@ -224,7 +239,7 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
         return max(p)
 
     model.train()
-    t_last, t_ckpt, loss_ema = time.monotonic(), time.monotonic(), None
+    t_last, t_ckpt, loss_ema, t_report = time.monotonic(), time.monotonic(), None, None
     while progress() < 1.0:
         frac = progress()
         lr = cfg.lr * min(1.0, (state["iter"] + 1) / cfg.warmup_iters) * (1 - frac) ** 0.9
@@ -250,6 +265,13 @@ def _train(cfg: TrainConfig, out: Path) -> dict:
         rem = 1 - progress()
         eta = state["elapsed_s"] / max(progress(), 1e-9) * rem if state["iter"] > 5 else None
         _progress(state["iter"], total_iters, loss_ema, cfg.batch / max(step_s, 1e-9), eta, state["epoch"])
+        if report is not None and (t_report is None or now - t_report >= PROGRESS_EVERY_S):
+            t_report = now
+            of = f"/{total_iters}" if total_iters else ""
+            if report(min(progress(), 1.0), f"epoch {state['epoch'] + 1} iter {state['iter']}{of} loss {loss_ema:.3f}"):
+                checkpoint(last)
+                log.info("stopped at iter %d by the caller", state["iter"])
+                raise Stopped(f"stopped at iteration {state['iter']}")
         if state["iter"] % 25 == 0:
             log.info("iter %d loss %.4f lr %.2e %.2f img/s elapsed %.1f min", state["iter"], loss_ema, lr,
                      cfg.batch / max(step_s, 1e-9), state["elapsed_s"] / 60)

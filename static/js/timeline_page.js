@@ -174,6 +174,21 @@ function renderRun() {
   byId("mode-remembered").disabled = !hasMemory();
 }
 
+// every frame opened for correction, in this run or an earlier one: attached ones jump to their frame,
+// detached ones (frames this run does not sample) open in the editor, so no correction is out of reach
+function renderCorrections() {
+  const items = (state.tl && state.tl.corrections) || [];
+  byId("corrections-card").hidden = !items.length;
+  byId("corrections").replaceChildren(...items.map((c) => {
+    const what = `t = ${c.t_s.toFixed(2)} s (video frame ${c.index})`
+      + (c.label_version ? ` · v${c.label_version} ${c.label_status}` : " · no label yet");
+    const link = c.detached
+      ? el("a", { href: `/media/${c.media_id}`, class: "detached", title: "a frame of an earlier analysis that this run does not sample; its labels stay" }, `${what} · earlier run`)
+      : el("a", { href: "#", onclick: (e) => { e.preventDefault(); showFrame(c.position); } }, what);
+    return el("li", { "data-media-id": c.media_id, "data-detached": c.detached ? "true" : "false" }, link);
+  }));
+}
+
 function renderOutputs() {
   const files = state.tl.files;
   const video = byId("annotated");
@@ -199,6 +214,7 @@ async function loadTimeline() {
   state.frames = state.tl.frames;
   renderRun();
   renderOutputs();
+  renderCorrections();
   drawPlot();
   if (state.frames.length && (state.pos < 0 || !samePrediction || state.pos >= state.frames.length)) {
     const start = state.startT === null ? 0 : nearestFrame(state.frames, Number(state.startT));
@@ -227,7 +243,8 @@ byId("process-form")?.addEventListener("submit", async (e) => { // the form is o
   const corrected = ((state.tl && state.tl.corrections) || []).length;
   const frames = state.frames ? state.frames.length : 0;
   if (frames && !window.confirm(`Reprocess replaces this run's ${frames} analysed frames${corrected
-    ? ` and takes ${corrected} frame correction(s) off the timeline (their labels stay saved)` : ""}. Go on?`)) return;
+    ? `. The ${corrected} frame correction(s) stay: on the timeline where the new run samples the same frames,`
+      + " else listed under Frame corrections" : ""}. Go on?`)) return;
   const num = (id) => (byId(id).value === "" ? null : Number(byId(id).value));
   const body = { rate_fps: byId("opt-every").checked ? null : num("opt-rate"), start_s: num("opt-start"),
     end_s: num("opt-end"), window: num("opt-window") ?? 0, decay: num("opt-decay") ?? 0, table: state.table.id };

@@ -196,3 +196,48 @@ def http(live_server):
     """httpx on the live server as an analyst (API token)."""
     with httpx.Client(base_url=live_server.url, timeout=30, headers=bearer("analyst")) as c:
         yield c
+
+
+LITE0_W, LITE0_H = 96, 64
+"""The input size of :func:`lite0_model` (retraining tests)."""
+
+
+@pytest.fixture(scope="session")
+def lite0_model(tmp_path_factory) -> Path:
+    """A fine-tunable model (untrained lite0-segformer, LITE0_W x LITE0_H) exported to ONNX with its card."""
+    torch = pytest.importorskip("torch")
+
+    from app.ml.architectures import build_model
+    from app.ml.model_card import write_card
+    from app.training.export import build_card, export_onnx
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("lite0") / "lite0.onnx"
+    export_onnx(build_model("lite0-segformer", 24, pretrained=False).eval(), path, LITE0_H, LITE0_W)
+    write_card(build_card(path, "lite0-segformer", "lite0-test", "1", LITE0_W, LITE0_H), path)
+    return path
+
+
+def accepted_labels(c, n: int = 2) -> int:
+    """On client ``c`` (TestClient or httpx.Client): a flight of ``n`` images, each predicted, corrected (grass,
+    a paved band, a person) by the annotator and accepted by the analyst; returns the flight id."""
+    from app.risk.render import encode_png
+
+    analyst, annotator = bearer("analyst"), bearer("annotator")
+    w, h = LITE0_W * 2, LITE0_H * 2
+    flight = c.post("/api/flights", json={"name": "retrain"}, headers=analyst).json()["id"]
+    for seed in range(n):
+        rgb = np.roll(synthetic_rgb(w, h), 17 * seed, axis=0)
+        (item,) = c.post(f"/api/flights/{flight}/media", headers=analyst,
+                         files=[("files", (f"{seed}.png", encode(rgb, "PNG"), "image/png"))]).json()
+        assert wait_job(lambda p: c.get(p, headers=analyst), item["prediction"]["job"]["id"])["status"] == "done"
+        ids = np.full((h, w), 3, np.uint8)
+        ids[40:70, :] = 1
+        ids[10:20, 10:20] = 15
+        r = c.post(f"/api/media/{item['id']}/labels", data={"parent": f"prediction:{item['prediction']['id']}"},
+                   files={"mask": ("m.png", encode_png(ids), "image/png")}, headers=annotator)
+        assert r.status_code == 201, r.text
+        c.post(f"/api/labels/{r.json()['id']}/submit", headers=annotator)
+        assert c.post(f"/api/labels/{r.json()['id']}/review", json={"decision": "accept"},
+                      headers=analyst).json()["status"] == "accepted"
+    return flight

@@ -3,8 +3,8 @@ and the server both started through docker/entrypoint.sh (migrate, then serve or
 database. Image jobs run on the worker; a video is cancelled there, and one stopped by the worker's shutdown
 resumes on the next worker; jobs created with no worker, or whose message never reached the broker, or left
 running by a worker that died, run once a worker starts, and one left by a dead worker while another is running
-runs after the live one's sweep. The embedded server never imports Celery, and
-docker/compose.yaml wires app, worker, PostgreSQL and Redis around one data volume."""
+runs after the live one's sweep. A retrain job runs in a worker's training lane. The embedded server never
+imports Celery, and docker/compose.yaml wires app, worker, PostgreSQL and Redis around one data volume."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from sqlalchemy import text
 from app.config import Settings, SettingsError
 from app.models import utcnow
 from app.tasks import QUEUE
-from tests.web.conftest import bearer, connect, encode, free_port, synthetic_rgb, wait_job
+from tests.web.conftest import accepted_labels, bearer, connect, encode, free_port, synthetic_rgb, wait_job
 from tests.web.test_video_api import make_video
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -224,6 +224,26 @@ def test_a_dead_workers_job_is_run_by_a_live_worker_after_its_sweep(stack):
     worker_log = log.read_text()
     assert worker_log.count("re-queued 1 interrupted job(s)") == 1, worker_log  # by the sweep, not at the start
     assert "sent 1 message(s)" in worker_log and f"ran job {job_id} (message for job {job_id})" in worker_log
+
+
+def test_retrain_job_runs_in_the_workers_training_lane(stack, lite0_model, tmp_path):
+    """POST /api/models/retrain on a celery server: the job runs on the worker (its training lane, beside the
+    pool), not in the server, and registers a model version."""
+    stack.settings = replace(stack.settings, model=lite0_model)
+    stack.extra_env = {"GROUNDRISK_TRAINING_DATA": str(tmp_path / "no-base-set")}  # tiny: accepted labels only
+    _, log = stack.worker()
+    stack.serve()
+    with stack.client() as c:
+        accepted_labels(c)
+        r = c.post("/api/models/retrain", json={"epochs": 1}, headers=bearer("admin"))
+        assert r.status_code == 202, r.text
+        job_id = r.json()["job"]["id"]
+        job = wait_job(c.get, job_id, timeout=180)
+        assert job["status"] == "done", job
+        assert c.get("/api/models/retrain").json()["model_version"] == job["result"]["model_version"]
+        assert any(v["id"] == job["result"]["model_version"] for v in c.get("/api/models").json())
+    assert f"ran job {job_id} (training lane)" in log.read_text()
+    assert "ran job" not in (stack.logs / "server.log").read_text()
 
 
 def test_the_periodic_sweep_resends_only_what_the_broker_lost(settings, redis_url):

@@ -92,8 +92,8 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
                  **as_("analyst"))
     assert r.status_code == 200 and r.json()["status"] == "accepted", r.text
     tl = get(f"/api/media/{video_id}/timeline.json").json()
-    assert tl["corrections"] == [{"position": 3, "media_id": fm["id"], "label_version": 2,
-                                  "label_status": "accepted"}]
+    assert tl["corrections"] == [{"position": 3, "detached": False, "media_id": fm["id"], "index": 6, "t_s": 0.75,
+                                  "filename": fm["filename"], "label_version": 2, "label_status": "accepted"}]
 
     # the export holds the frame, named by media ids, frame index and time; deterministic
     one = get(f"/api/exports/labels.zip?flight={flight}").content
@@ -114,6 +114,40 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
     assert {(c["media_id"], c["label_version"]) for c in report["corrections"]} == {(fm["id"], 1), (fm["id"], 2)}
     assert [(r["media_id"], r["status"], r["filename"]) for r in report["reviews"]] == [
         (fm["id"], "accepted", fm["filename"])]
+
+
+def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
+    """A correction belongs to its video frame: a run that samples the frame again shows it at its new place
+    (the same media and labels), a run that does not lists it detached; it is never lost."""
+    get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
+    post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
+    _, video_id, frames = processed_video(get, post, tmp_path)
+    fm = post(f"/api/frames/{frames[3]['id']}/correction").json()  # video frame 6 at 0.75 s
+    mask = ids_of(get(f"/api/media/{fm['id']}/data/classes.png").content)
+    mask[:20] = 15
+    r = api.post(f"/api/media/{fm['id']}/labels", data={"parent": f"prediction:{fm['prediction']['id']}"},
+                 files={"mask": ("mask.png", encode_png(mask), "image/png")}, **as_("annotator"))
+    assert r.status_code == 201, r.text
+
+    def reprocess(options: dict) -> dict:
+        r = post(f"/api/media/{video_id}/process", json=options)
+        assert r.status_code == 202, r.text
+        assert wait_job(get, r.json()["id"], timeout=120)["status"] == "done"
+        return get(f"/api/media/{video_id}/timeline.json").json()
+
+    tl = reprocess({"rate_fps": 2, "window": 0})  # frames 0, 4, 8, ...: frame 6 is not sampled
+    assert 6 not in [f["index"] for f in tl["frames"]]
+    (c,) = tl["corrections"]
+    assert (c["media_id"], c["position"], c["detached"], c["label_version"]) == (fm["id"], None, True, 1)
+
+    tl = reprocess({"rate_fps": 8, "start_s": 0.5, "window": 0})  # frames 4, 5, 6, ...: frame 6 is third
+    (c,) = tl["corrections"]
+    assert (c["media_id"], c["position"], c["detached"]) == (fm["id"], 2, False)
+    assert tl["frames"][2]["index"] == 6
+    again = post(f"/api/frames/{tl['frames'][2]['id']}/correction").json()
+    assert again["id"] == fm["id"]  # the new run's frame 6 opens the same media, with its label
+    (label,) = get(f"/api/media/{fm['id']}/labels").json()
+    assert np.array_equal(ids_of(get(f"/api/labels/{label['id']}.png").content), mask)
 
 
 def test_correct_a_frame_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811

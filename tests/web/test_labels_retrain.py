@@ -7,54 +7,24 @@ import json
 from dataclasses import replace
 
 import cv2
-import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
 from app.cli import main
 from app.main import create_app
-from app.risk.render import encode_png
-from tests.web.conftest import bearer, encode, make_settings, synthetic_rgb, wait_job
+from tests.web.conftest import LITE0_H as H
+from tests.web.conftest import LITE0_W as W
+from tests.web.conftest import accepted_labels, bearer, encode, make_settings, synthetic_rgb, wait_job
 
 pytest.importorskip("torch")
-W, H = 96, 64
-
-
-@pytest.fixture(scope="module")
-def lite0_model(tmp_path_factory):
-    import torch
-
-    from app.ml.architectures import build_model
-    from app.ml.model_card import write_card
-    from app.training.export import build_card, export_onnx
-
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("lite0") / "lite0.onnx"
-    export_onnx(build_model("lite0-segformer", 24, pretrained=False).eval(), path, H, W)
-    write_card(build_card(path, "lite0-segformer", "lite0-test", "1", W, H), path)
-    return path
 
 
 def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, capsys, monkeypatch):
     settings = make_settings(tmp_path / "data", template_db, lite0_model)
     monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)  # for the CLI below
-    analyst, annotator = bearer("analyst"), bearer("annotator")
-    with TestClient(create_app(replace(settings, training_data=tmp_path / "no-base-set"))) as c:
-        flight = c.post("/api/flights", json={"name": "retrain"}, headers=analyst).json()["id"]
-        for seed in (0, 1):
-            rgb = np.roll(synthetic_rgb(W * 2, H * 2), 17 * seed, axis=0)
-            (item,) = c.post(f"/api/flights/{flight}/media", headers=analyst,
-                             files=[("files", (f"{seed}.png", encode(rgb, "PNG"), "image/png"))]).json()
-            assert wait_job(lambda p: c.get(p, headers=analyst), item["prediction"]["job"]["id"])["status"] == "done"
-            ids = np.full((H * 2, W * 2), 3, np.uint8)  # grass, with a paved band and a person
-            ids[40:70, :] = 1
-            ids[10:20, 10:20] = 15
-            r = c.post(f"/api/media/{item['id']}/labels", data={"parent": f"prediction:{item['prediction']['id']}"},
-                       files={"mask": ("m.png", encode_png(ids), "image/png")}, headers=annotator)
-            assert r.status_code == 201, r.text
-            c.post(f"/api/labels/{r.json()['id']}/submit", headers=annotator)
-            assert c.post(f"/api/labels/{r.json()['id']}/review", json={"decision": "accept"},
-                          headers=analyst).json()["status"] == "accepted"
+    analyst = bearer("analyst")
+    with TestClient(create_app(settings)) as c:
+        flight = accepted_labels(c)
         (base,) = c.get("/api/models", headers=analyst).json()
         assert base["is_active"] and base["architecture"] == "lite0-segformer"
 
@@ -65,6 +35,7 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert result["activated"] is False
 
+    settings = replace(settings, training_data=tmp_path / "no-base-set")  # the UI's retrain: accepted labels only
     with TestClient(create_app(settings)) as c:
         versions = c.get("/api/models", headers=analyst).json()
         new = next(v for v in versions if v["id"] == result["model_version"])
@@ -86,9 +57,11 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         assert c.post("/api/models/retrain", json={**body, "data_root": "/etc"},
                       headers=bearer("admin")).status_code == 422  # a request cannot name a server path
         assert c.post("/api/models/retrain", json=body, headers=analyst).status_code == 403
-        assert c.post("/api/models/retrain", json=body, headers=bearer("admin")).json()["state"] == "running"
-        c.app.state.retrain_worker.join(120)
+        started = c.post("/api/models/retrain", json=body, headers=bearer("admin"))
+        assert started.status_code == 202 and started.json()["state"] in ("queued", "running"), started.text
+        job = wait_job(lambda p: c.get(p, headers=analyst), started.json()["job"]["id"], timeout=180)
         status = c.get("/api/models/retrain", headers=analyst).json()
-        assert status["state"] == "done", status
+        assert job["status"] == status["state"] == "done", status
+        assert status["model_version"] == job["result"]["model_version"]
         assert len([v for v in c.get("/api/models", headers=analyst).json() if v["source"] != "shipped"]) == 3
     assert cv2.imread(str(out / "corrections" / "labels" / "1.png"), cv2.IMREAD_UNCHANGED) is not None

@@ -26,7 +26,7 @@ def test_no_model_installed(tmp_path, template_db, tiny_model):
         assert media["prediction"]["status"] == "failed" and "missing.onnx" in media["prediction"]["error"]
 
         state = client.app.state.groundrisk  # install a model, then retry the failed job
-        state.worker.model.segmenter = ModelHandle.load(Settings(model=tiny_model)).segmenter
+        state.worker.runtime.model.segmenter = ModelHandle.load(Settings(model=tiny_model)).segmenter
         retried = client.post(f"/api/jobs/{job['id']}/retry")
         assert retried.status_code == 200 and retried.json()["status"] == "queued"
         done = wait_job(client.get, job["id"])

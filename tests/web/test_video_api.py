@@ -22,7 +22,7 @@ from app import models
 from app.main import create_app
 from app.services import jobs, video
 from app.storage import Storage
-from app.worker import Worker
+from app.worker import Runtime, Worker
 from tests.conftest import SHARED, need_shared, texture
 from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job
 
@@ -235,7 +235,7 @@ def test_resume_after_restart(vclient, clip):
         before = {f.position: f.id for f in s.scalars(select(models.Frame).where(models.Frame.media_id == item["id"]))}
     assert sorted(before) == [0, 1, 2, 3, 4]
 
-    worker = Worker(st.session_factory, st.storage, st.model, poll_s=0.05)
+    worker = Worker(Runtime(st.settings, st.session_factory, st.storage, st.model), poll_s=0.05)
     worker.start()  # re-queues the interrupted job, then runs it with resume_from=5
     try:
         job = wait_job(c.get, job_id)
