@@ -114,11 +114,13 @@ CANCELLABLE = ("video", "retrain")
 
 
 def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: int | None = None) -> list[int]:
-    """Queued job ids (of ``kinds``; None: all) in the order workers take them: round robin over flights (the
-    n-th queued job of every flight before the (n+1)-th of any), oldest first within a round. So one flight's
-    300 images do not hold up another flight's one. A job of no media (a retrain) is a flight of its own."""
+    """Queued job ids (of ``kinds``; None: all) in the order workers take them: round robin over who asked and
+    flights (the n-th queued job of every (user, flight) before the (n+1)-th of any), oldest first within a
+    round. So one user's 300 images do not hold up another user's one, in the same flight or another, and one
+    flight's do not hold up another flight's. A job of no media (a retrain) is a flight of its own."""
     flight = func.coalesce(models.Media.flight_id, -models.Job.id)  # flight ids are positive
-    rank = func.row_number().over(partition_by=flight, order_by=models.Job.id).label("rank")
+    asked_by = func.coalesce(models.Job.params["actor"].as_string(), "")
+    rank = func.row_number().over(partition_by=(asked_by, flight), order_by=models.Job.id).label("rank")
     ranked = select(models.Job.id, rank).outerjoin(models.Media, models.Media.id == models.Job.media_id) \
         .where(models.Job.status == "queued")
     if kinds is not None:

@@ -47,7 +47,7 @@ def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
     return _Checked(filename, data, mime, decode_image(data, filename, settings.max_pixels))
 
 
-def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked) -> models.Media:
+def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked, actor: str) -> models.Media:
     sha = storage.put("image", item.data, ext=EXTENSIONS[item.mime])
     exif = read_exif(item.data)
     h, w = item.rgb.shape[:2]
@@ -57,7 +57,8 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
     )
     prediction = models.Prediction(media=media, status="queued")
-    session.add_all([media, prediction, models.Job(kind="predict", media=media, prediction=prediction)])
+    job = models.Job(kind="predict", media=media, prediction=prediction, params={"actor": actor})
+    session.add_all([media, prediction, job])
     return media
 
 
@@ -80,7 +81,7 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
                 results.append(video.store_upload(session, storage, settings, flight, name, data, video_options,
                                                   actor=actor))
             else:
-                results.append(_store(session, storage, flight, _check(name, data, settings)))
+                results.append(_store(session, storage, flight, _check(name, data, settings), actor))
         except (ImageError, video.VideoError) as exc:
             results.append(UploadRefused(filename=name, error=str(exc)))
     session.flush()

@@ -161,7 +161,7 @@ def enqueue(session: Session, storage: Storage, media: models.Media, options: Vi
     run = models.VideoRun(prediction=pred, media_id=media.id, risk_table_id=table.id, rate_fps=options.rate_fps,
                           start_s=options.start_s, end_s=options.end_s, window=options.window, decay=options.decay,
                           total_frames=total)
-    job = models.Job(kind="video", media=media, prediction=pred, stage="queued")
+    job = models.Job(kind="video", media=media, prediction=pred, stage="queued", params={"actor": actor})
     session.add_all([pred, run, job])
     session.flush()
     _audit(session, actor, "video.process", "media", media.id, after=f"prediction {pred.id}")

@@ -8,6 +8,7 @@ import time
 
 from fastapi.testclient import TestClient
 
+from app import models
 from app.db import make_engine, make_session_factory
 from app.main import create_app
 from app.services import jobs
@@ -58,3 +59,24 @@ def test_queue_order_is_round_robin_over_flights_and_positions_are_shown(setting
         assert c.get(f"/api/jobs/{ids[4]}", headers=bearer("analyst")).json()["queue_position"] == 5
         gallery = c.get(f"/api/flights/{big}/media", headers=bearer("analyst")).json()
         assert [m["prediction"]["job"]["queue_position"] for m in gallery] == [0, 2, 3, 4, 5]
+
+
+def test_queue_order_is_round_robin_over_users_within_one_flight(settings):
+    """Another user's image in the same flight waits for one of the first user's 5, not for all of them."""
+    with TestClient(create_app(settings)) as c:
+        c.app.state.groundrisk.worker.stop()
+        flight = c.post("/api/flights", json={"name": "shared"}, headers=bearer("analyst")).json()["id"]
+        batch = [_upload(c, flight, f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg") for i in range(5)]
+        r = c.post(f"/api/flights/{flight}/media", headers=bearer("admin"),
+                   files=[("files", ("theirs.jpg", encode(synthetic_rgb()), "image/jpeg"))])
+        (theirs,) = r.json()
+        ids = [m["prediction"]["job"]["id"] for m in batch]
+        other = theirs["prediction"]["job"]["id"]
+        engine = make_engine(settings.database_url)
+        with make_session_factory(engine)() as session:
+            order = jobs.queue_order(session)
+            asked = {j.id: (j.params or {}).get("actor") for j in session.query(models.Job)}
+        engine.dispose()
+        assert order == [ids[0], other, *ids[1:]]
+        assert asked[other] == "admin" and {asked[i] for i in ids} == {"analyst"}
+        assert c.get(f"/api/jobs/{other}", headers=bearer("admin")).json()["queue_position"] == 1
