@@ -309,7 +309,9 @@ def cmd_report(args) -> int:
     with _db_session(args, model=args.model) as (session, settings):
         report = reports.gather(session, Storage(settings.files_dir), args.flight, media_ids=args.media,
                                 table_id=args.table, model_card=reports.installed_card(settings))
-    paths = write_report(Signer(settings.data_dir / "signing").sign(report), Path(args.out))
+        report = Signer(settings.data_dir / "signing").sign(report)
+        paths = write_report(report, Path(args.out))
+        reports.record_issued_pdf(session, report, paths["pdf"].read_bytes(), actor="cli")
     print(json.dumps({k: str(v) for k, v in paths.items()}))
     return 0
 

@@ -80,6 +80,9 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/labels/{label_id}.png"): EVERYONE,
     ("POST", "/api/labels/{label_id}/submit"): LABELLERS,
     ("POST", "/api/labels/{label_id}/review"): ANALYSTS,
+    ("GET", "/api/labels/{label_id}/diff.png"): EVERYONE,  # the reviewer's compare layer (issue 18)
+    ("GET", "/api/review-inbox"): ANALYSTS,  # submitted labels awaiting review (issue 18)
+    ("GET", "/review"): ANALYSTS,  # the review inbox page (issue 18)
     ("GET", "/api/media/{media_id}/superpixels.png"): EVERYONE,
     ("POST", "/api/media/{media_id}/assist/grabcut"): LABELLERS,  # the editor's GrabCut box (issue 17)
     ("GET", "/api/exports/labels.zip"): LABELLERS,  # the training data: images + labels of every flight
@@ -94,6 +97,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/regulator/flights/{flight_id}"): ("admin", "analyst", "regulator"),
     ("GET", "/api/signing-key"): EVERYONE,
     ("POST", "/api/reports/verify"): ("admin", "analyst", "regulator"),  # a read: checks, changes nothing
+    ("POST", "/api/reports/verify-pdf"): ("admin", "analyst", "regulator"),
     # --- video (issue 8)
     ("POST", "/api/media/{media_id}/process"): ANALYSTS,
     ("POST", "/api/jobs/{job_id}/cancel"): ANALYSTS,
@@ -107,6 +111,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/frames/{frame_id}/layers/{layer}.png"): EVERYONE,
     ("GET", "/api/frames/{frame_id}/data/{kind}.png"): EVERYONE,
     ("POST", "/api/frames/{frame_id}/correction"): LABELLERS,  # the frame as a media for the mask editor
+    ("POST", "/api/media/{media_id}/propagate"): LABELLERS,  # a frame's correction carried to its neighbours
 }
 
 RATE_LIMITED: set[tuple[str, str]] = {

@@ -39,8 +39,8 @@ MAX_PARTS = 1000
 
 UPLOAD_ROUTES = {("POST", "/api/flights/{flight_id}/media")}
 MASK_ROUTES = {("POST", "/api/media/{media_id}/labels")}
-REPORT_ROUTES = {("POST", "/api/reports/verify")}
-"""A signed report sent back for checking: its overlays make it larger than other JSON."""
+REPORT_ROUTES = {("POST", "/api/reports/verify"), ("POST", "/api/reports/verify-pdf")}
+"""A signed report (JSON, or its PDF) sent back for checking: its overlays make it larger than other JSON."""
 REPORT_BYTES = 64 * 1024 * 1024
 
 

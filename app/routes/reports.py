@@ -3,6 +3,7 @@ GET /api/flights/{id}/report.{html,pdf,json}, and the read-only regulator page /
 
 from __future__ import annotations
 
+import hashlib
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Body, Query, Request
@@ -10,7 +11,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.policy import AUDITORS
-from app.reporting import render_html, render_pdf
+from app.reporting import embedded_report, render_html, render_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.services import ground, labels, media, reports, risk_tables, signing, zones
@@ -72,7 +73,9 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
     html = render_html(report)
     if fmt == "html":
         return HTMLResponse(html)
-    return Response(render_pdf(html), media_type="application/pdf",
+    pdf = render_pdf(html, report)
+    reports.record_issued_pdf(session, report, pdf, actor=user.username)
+    return Response(pdf, media_type="application/pdf",
                     headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
 
@@ -102,13 +105,32 @@ def signing_key(state: StateDep) -> dict:
             "fingerprint": state.signer.fingerprint}
 
 
-@router.post("/api/reports/verify")
-def verify_report(report: Annotated[dict, Body(description="a report.json as downloaded")], session: SessionDep,
-                  state: StateDep) -> dict:
-    """Check a downloaded report: its signature (unchanged since it was made, made by this installation), then
-    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule)."""
+def _verdict(session, state, report: dict) -> dict:
     problem = signing.check_signature(report, state.signer.public_key)
     mismatches, checked = reports.verify_hashes(session, report)
     return {"signature_valid": problem is None, "signature_problem": problem, "hashes_checked": checked,
             "hash_mismatches": mismatches, "valid": problem is None and not mismatches,
             "signed_sha256": (report.get("signature") or {}).get("signed_sha256")}
+
+
+@router.post("/api/reports/verify")
+def verify_report(report: Annotated[dict, Body(description="a report.json as downloaded")], session: SessionDep,
+                  state: StateDep) -> dict:
+    """Check a downloaded report: its signature (unchanged since it was made, made by this installation), then
+    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule)."""
+    return _verdict(session, state, report)
+
+
+@router.post("/api/reports/verify-pdf")
+def verify_report_pdf(pdf: Annotated[bytes, Body(media_type="application/pdf", description="a report PDF as "
+                                                 "downloaded, the raw file")], session: SessionDep,
+                      state: StateDep) -> dict:
+    """Check a downloaded report PDF (the raw file as the body): the signed report JSON it embeds (signature and
+    hashes, as ``/api/reports/verify``), and whether this exact file was issued here (its sha256 in the audit
+    trail: any changed byte of the PDF, its pages included, makes it unknown)."""
+    report = embedded_report(pdf)
+    out = _verdict(session, state, report)
+    issued = reports.issued_pdf(session, hashlib.sha256(pdf).hexdigest())
+    matches = issued is not None and issued["signed_sha256"] == out["signed_sha256"]
+    return {**out, "pdf_sha256": hashlib.sha256(pdf).hexdigest(), "issued": issued,
+            "valid": out["valid"] and matches, "flight": report.get("flight", {}).get("id")}

@@ -19,6 +19,7 @@ from ``AuditEvent`` when present.
 from __future__ import annotations
 
 import base64
+import hashlib
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
@@ -36,8 +37,8 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
+from app.services import audit, ground, layers, risk_tables, zones
 from app.services import flights as flight_service
-from app.services import ground, layers, risk_tables, zones
 from app.services import labels as label_service
 from app.services import video as video_service
 from app.services.errors import Invalid
@@ -653,6 +654,30 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         "levels": [{"level": lv.level, "name": lv.name, "color": list(lv.color), "definition": lv.definition}
                    for lv in LEVELS],
     }
+
+
+def record_issued_pdf(session: Session, report: dict, pdf: bytes, *, actor: str) -> str:
+    """Audit the issue of a report PDF (its sha256 and the signed report's digest) so that the exact file can be
+    recognised later (:func:`issued_pdf`); the audit trail's hash chain keeps the record unchanged. Returns the
+    PDF's sha256."""
+    sha = hashlib.sha256(pdf).hexdigest()
+    audit.record(session, actor=actor, action="report.issue", object_type="flight", object_id=report["flight"]["id"],
+                 detail={"format": "pdf", "pdf_sha256": sha,
+                         "signed_sha256": (report.get("signature") or {}).get("signed_sha256"),
+                         "media_count": report["selection"]["media_count"]})
+    session.commit()
+    return sha
+
+
+def issued_pdf(session: Session, pdf_sha256: str) -> dict | None:
+    """When, by whom and for which flight this installation issued the PDF of ``pdf_sha256``, or None."""
+    event = session.scalars(select(models.AuditEvent).where(
+        models.AuditEvent.action == "report.issue",
+        models.AuditEvent.detail["pdf_sha256"].as_string() == pdf_sha256).order_by(models.AuditEvent.id)).first()
+    if event is None:
+        return None
+    return {"at": _iso(event.at), "actor": event.actor, "flight_id": int(event.object_id), "event_id": event.id,
+            "signed_sha256": event.detail.get("signed_sha256")}
 
 
 def open_work(report: dict) -> list[dict]:

@@ -1,28 +1,53 @@
-// Regulator page: check a downloaded report.json (signature, then its sha256 values against the database).
-import { api } from "./api.js";
+// Regulator page: check a downloaded report.json (signature, then its sha256 values against the database) or
+// report PDF (the signed JSON it embeds, checked the same way, and whether this exact file was issued here).
+import { api, csrfToken } from "./api.js";
 import { el } from "./dom.js";
 
 const result = document.getElementById("verify-result");
+
+function show(ok, ...lines) {
+  result.replaceChildren(el("p", { class: ok ? "ok" : "error", id: "verify-verdict" }, lines[0]), ...lines.slice(1));
+}
+
+async function checkPdf(file) {
+  const res = await fetch("/api/reports/verify-pdf", {
+    method: "POST", body: file,
+    headers: { "Content-Type": "application/pdf", Accept: "application/json", "X-CSRF-Token": csrfToken() },
+  });
+  const r = await res.json();
+  if (!res.ok) throw new Error(typeof r.detail === "string" ? r.detail : `${res.status} ${res.statusText}`);
+  return r;
+}
 
 document.getElementById("verify-file").addEventListener("change", async (event) => {
   const file = event.target.files[0];
   event.target.value = "";
   if (!file) return;
-  let report;
+  const isPdf = file.type === "application/pdf" || file.name.toLowerCase().endsWith(".pdf");
   try {
-    report = JSON.parse(await file.text());
-  } catch {
-    result.replaceChildren(el("p", { class: "error", id: "verify-verdict" }, `${file.name} is not JSON.`));
-    return;
-  }
-  try {
-    const r = await api("/api/reports/verify", { method: "POST", json: report });
-    const verdict = r.valid ? `${file.name}: valid. The signature holds and all ${r.hashes_checked} sha256 values match.`
-      : `${file.name}: NOT valid.`;
-    result.replaceChildren(el("p", { class: r.valid ? "ok" : "error", id: "verify-verdict" }, verdict),
+    let r;
+    if (isPdf) {
+      r = await checkPdf(file);
+    } else {
+      let report;
+      try {
+        report = JSON.parse(await file.text());
+      } catch {
+        show(false, `${file.name} is neither JSON nor a PDF.`);
+        return;
+      }
+      r = await api("/api/reports/verify", { method: "POST", json: report });
+    }
+    const issued = isPdf ? (r.issued
+      ? ` This exact PDF was issued here on ${r.issued.at.replace("T", " ")} to ${r.issued.actor}.`
+      : " This exact PDF was NOT issued by this installation (changed, or made elsewhere).") : "";
+    const verdict = r.valid
+      ? `${file.name}: valid. The signature holds and all ${r.hashes_checked} sha256 values match.${issued}`
+      : `${file.name}: NOT valid.${issued}`;
+    show(r.valid, verdict,
       r.signature_problem ? el("p", { class: "error" }, `Signature: ${r.signature_problem}.`) : null,
       r.hash_mismatches.length ? el("ul", { class: "error" }, r.hash_mismatches.map((m) => el("li", {}, m))) : null);
   } catch (err) {
-    result.replaceChildren(el("p", { class: "error", id: "verify-verdict" }, err.message));
+    show(false, err.message);
   }
 });

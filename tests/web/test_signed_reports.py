@@ -62,7 +62,9 @@ def test_the_regulator_page_checks_a_report(browser, live_server, tmp_path):  # 
     import httpx
 
     with httpx.Client(base_url=live_server.url, timeout=60) as c:
-        _, report = _report(c)
+        fid, report = _report(c)
+        pdf = c.get(f"/api/flights/{fid}/report.pdf", headers=bearer("regulator")).content
+        (tmp_path / "report.pdf").write_bytes(pdf)
     good, bad = tmp_path / "report.json", tmp_path / "changed.json"
     good.write_text(json.dumps(report))
     report["flight"]["name"] = "renamed afterwards"
@@ -80,6 +82,9 @@ def test_the_regulator_page_checks_a_report(browser, live_server, tmp_path):  # 
     page.set_input_files("#verify-file", str(bad))
     page.wait_for_selector("#verify-verdict.error")
     assert "changed after signing" in page.inner_text("#verify-result")
+    page.set_input_files("#verify-file", str(tmp_path / "report.pdf"))  # a PDF: its embedded report and its issue
+    page.wait_for_selector("#verify-verdict.ok:has-text('report.pdf')")
+    assert "This exact PDF was issued here" in page.inner_text("#verify-verdict")
     context.close()
 
 
@@ -89,3 +94,35 @@ def test_the_html_report_names_its_signature(settings, fmt):
         fid, report = _report(c)
         html = c.get(f"/api/flights/{fid}/report.{fmt}", headers=bearer("regulator")).text
         assert report["signature"]["key_fingerprint"] in html and "Ed25519" in html
+
+
+def test_a_report_pdf_is_checked_by_its_embedded_signed_json_and_its_issue_record(settings):
+    from app.reporting import embedded_report
+
+    with TestClient(create_app(settings)) as c:
+        fid, _ = _report(c)
+        pdf = c.get(f"/api/flights/{fid}/report.pdf", headers=bearer("regulator")).content
+        inner = embedded_report(pdf)
+        assert inner["flight"]["id"] == fid and check_signature(
+            inner, c.get("/api/signing-key", headers=bearer("regulator")).json()["public_key"]) is None
+        verify = lambda body: c.post("/api/reports/verify-pdf", content=body,  # noqa: E731
+                                     headers=bearer("regulator") | {"content-type": "application/pdf"})
+        ok = verify(pdf).json()
+        assert ok["valid"] and ok["signature_valid"] and ok["issued"]["actor"] == "regulator", ok
+        assert ok["issued"]["flight_id"] == fid and ok["hashes_checked"] >= 6
+        # one changed byte in the page content (not the embedded JSON): the file was not issued here
+        at = pdf.index(b"stream") + 40
+        changed = pdf[:at] + bytes([pdf[at] ^ 0x01]) + pdf[at + 1:]
+        r = verify(changed)
+        if r.status_code == 200:  # still readable: its embedded report holds, the file is unknown
+            bad = r.json()
+            assert not bad["valid"] and bad["issued"] is None
+        else:
+            assert r.status_code == 422
+        r = verify(b"%PDF-1.4 not really")
+        assert r.status_code == 422 and "PDF" in r.json()["detail"]
+        html_pdf = verify(b"<html></html>")
+        assert html_pdf.status_code == 422
+        assert verify(pdf).status_code == 200 and c.post(
+            "/api/reports/verify-pdf", content=pdf, headers=bearer("annotator") | {"content-type": "application/pdf"}
+        ).status_code == 403
