@@ -514,7 +514,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="groundrisk", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("serve", help="run the web app")
+    from app.config import SETTINGS_HELP
+
+    p = sub.add_parser("serve", help="run the web app", formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="settings (environment variables; flags win):\n"
+                              + "\n".join(f"  {line}" for line in SETTINGS_HELP.values()))
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--data-dir", help="where the database and files live (default $GROUNDRISK_DATA_DIR or ./data)")

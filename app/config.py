@@ -1,7 +1,9 @@
 """One Settings object for the web app, built from keyword overrides (CLI flags) and ``GROUNDRISK_*`` env.
 
-Every field is documented in :data:`SETTINGS_HELP` (a test holds that); :meth:`Settings.from_env` is
-the only constructor the CLI and ``create_app`` use. Nothing is read at import time.
+Each setting is declared once, as a field with its default, help text and checks (:func:`setting`);
+:data:`SETTINGS_HELP` and the coercion of environment strings are derived from those fields.
+:meth:`Settings.from_env` is the only constructor the CLI and ``create_app`` use. Nothing is read at import
+time.
 """
 
 from __future__ import annotations
@@ -9,50 +11,9 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import get_args, get_type_hints
 
 from app.imaging import DEFAULT_MAX_PIXELS
-
-SETTINGS_HELP = {
-    "host": "GROUNDRISK_HOST: address the server binds to (default 127.0.0.1)",
-    "port": "GROUNDRISK_PORT: TCP port (default 8000)",
-    "data_dir": "GROUNDRISK_DATA_DIR: folder for the database and all stored files (default ./data)",
-    "database_url": "GROUNDRISK_DATABASE_URL: SQLAlchemy URL (default sqlite:///DATA_DIR/groundrisk.sqlite3; "
-                    "or postgresql+psycopg://USER:PASSWORD@HOST/DB)",
-    "model": "GROUNDRISK_MODEL: ONNX model file (default: the shipped model, if installed)",
-    "threads": "GROUNDRISK_THREADS: inference threads (default: min(CPU cores, 8))",
-    "max_upload_bytes": "GROUNDRISK_MAX_UPLOAD_BYTES: largest accepted file (default 100 MB)",
-    "max_pixels": f"GROUNDRISK_MAX_PIXELS: largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
-    "max_request_bytes": "GROUNDRISK_MAX_REQUEST_BYTES: largest request body, all files together (default 512 MB)",
-    "max_json_bytes": "GROUNDRISK_MAX_JSON_BYTES: largest body of a route that takes JSON (default 1 MiB; url-encoded "
-                      "forms such as the login take 64 KiB, label masks 64 MiB)",
-    "body_timeout_s": "GROUNDRISK_BODY_TIMEOUT_S: seconds a request body may pause before the request is ended with "
-                      "408 (default 20)",
-    "inference_rate_per_minute": "GROUNDRISK_INFERENCE_RATE_PER_MINUTE: inference requests a user may make "
-                                 "per minute, sustained (default 30)",
-    "inference_burst": "GROUNDRISK_INFERENCE_BURST: inference requests a user may make at once (default 10)",
-    "session_hours": "GROUNDRISK_SESSION_HOURS: how long a browser login lasts (default 12)",
-    "login_max_failures": "GROUNDRISK_LOGIN_MAX_FAILURES: failed logins for one username from one address after "
-                          "which further attempts are refused with 429 (default 5)",
-    "login_window_s": "GROUNDRISK_LOGIN_WINDOW_S: seconds a failed login counts towards "
-                      "GROUNDRISK_LOGIN_MAX_FAILURES (default 900)",
-    "admin_password": "GROUNDRISK_ADMIN_PASSWORD: on first start with no users, create user 'admin' with this "
-                      "password (default: none; the console says how to create one)",
-    "max_video_seconds": "GROUNDRISK_MAX_VIDEO_SECONDS: longest accepted video in seconds (default 600)",
-    "queue": "GROUNDRISK_QUEUE: who runs background jobs: 'embedded' (a thread in the server, default) or 'celery' "
-             "(`groundrisk worker` processes fed through GROUNDRISK_BROKER_URL; see app/tasks.py)",
-    "broker_url": "GROUNDRISK_BROKER_URL: Celery broker of GROUNDRISK_QUEUE=celery (default redis://127.0.0.1:6379/0)",
-    "worker_concurrency": "GROUNDRISK_WORKER_CONCURRENCY: jobs one `groundrisk worker` runs at once (default 1)",
-    "sweep_s": "GROUNDRISK_SWEEP_S: seconds between a `groundrisk worker`'s sweeps for lost messages and dead "
-               "workers' jobs (default 60)",
-    "trusted_proxies": "GROUNDRISK_TRUSTED_PROXIES: comma-separated addresses of reverse proxies whose "
-                       "X-Forwarded-For/-Proto headers are believed (default: none, so clients cannot choose the "
-                       "address the login throttle and the audit trail see)",
-    "training_data": "GROUNDRISK_TRAINING_DATA: SDD-layout base set (images/, labels/, train.txt) that retraining "
-                     "mixes with the accepted labels (default ../shared/data/sdd; without train.txt: labels only)",
-    "stale_s": "GROUNDRISK_STALE_S: seconds without a heartbeat (one per image job stage, one per video frame) "
-               "after which a running job's worker counts as dead and the sweep re-queues it (default 300)",
-}
-
 
 QUEUES = ("embedded", "celery")
 
@@ -61,33 +22,60 @@ class SettingsError(ValueError):
     """A setting with a value that cannot be used; the message names the variable."""
 
 
+def setting(default: object, help: str, *, minimum: int | None = None, positive: bool = False,
+            choices: tuple[str, ...] = (), secret: bool = False):
+    """A Settings field, declared once: its default, its help text (``GROUNDRISK_<NAME>: help``), and the checks
+    :func:`_coerce` applies (an integer's inclusive ``minimum``, a ``positive`` number, a string's ``choices``)."""
+    return field(default=default, repr=not secret,
+                 metadata={"help": help, "minimum": minimum, "positive": positive, "choices": choices})
+
+
 @dataclass(frozen=True)
 class Settings:
-    host: str = "127.0.0.1"
-    port: int = 8000
-    data_dir: Path = Path("data")
-    database_url: str = ""
-    model: Path | None = None
-    threads: int | None = None
-    max_upload_bytes: int = 100 * 1024 * 1024
-    max_pixels: int = DEFAULT_MAX_PIXELS
-    max_request_bytes: int = 512 * 1024 * 1024
-    max_json_bytes: int = 1024 * 1024
-    body_timeout_s: float = 20.0
-    inference_rate_per_minute: int = 30
-    inference_burst: int = 10
-    session_hours: int = 12
-    login_max_failures: int = 5
-    login_window_s: float = 900.0
-    admin_password: str = field(default="", repr=False)
-    max_video_seconds: float = 600.0
-    queue: str = "embedded"
-    broker_url: str = "redis://127.0.0.1:6379/0"
-    worker_concurrency: int = 1
-    sweep_s: float = 60.0
-    stale_s: float = 300.0
-    trusted_proxies: str = ""
-    training_data: Path = Path("../shared/data/sdd")
+    host: str = setting("127.0.0.1", "address the server binds to (default 127.0.0.1)")
+    port: int = setting(8000, "TCP port (default 8000)", minimum=0)
+    data_dir: Path = setting(Path("data"), "folder for the database and all stored files (default ./data)")
+    database_url: str = setting("", "SQLAlchemy URL (default sqlite:///DATA_DIR/groundrisk.sqlite3; or "
+                                    "postgresql+psycopg://USER:PASSWORD@HOST/DB)")
+    model: Path | None = setting(None, "ONNX model file (default: the shipped model, if installed)")
+    threads: int | None = setting(None, "inference threads (default: min(CPU cores, 8))", minimum=1)
+    max_upload_bytes: int = setting(100 * 1024 * 1024, "largest accepted file (default 100 MB)", minimum=1)
+    max_pixels: int = setting(DEFAULT_MAX_PIXELS, f"largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
+                              minimum=1)
+    max_request_bytes: int = setting(512 * 1024 * 1024, "largest request body, all files together (default 512 MB)",
+                                     minimum=1)
+    max_json_bytes: int = setting(1024 * 1024, "largest body of a route that takes JSON (default 1 MiB; url-encoded "
+                                               "forms such as the login take 64 KiB, label masks 64 MiB)", minimum=1)
+    body_timeout_s: float = setting(20.0, "seconds a request body may pause before the request is ended with 408 "
+                                          "(default 20)", positive=True)
+    inference_rate_per_minute: int = setting(30, "inference requests a user may make per minute, sustained "
+                                                 "(default 30)", minimum=1)
+    inference_burst: int = setting(10, "inference requests a user may make at once (default 10)", minimum=1)
+    session_hours: int = setting(12, "how long a browser login lasts (default 12)", minimum=1)
+    login_max_failures: int = setting(5, "failed logins for one username from one address after which further "
+                                         "attempts are refused with 429 (default 5)", minimum=1)
+    login_window_s: float = setting(900.0, "seconds a failed login counts towards GROUNDRISK_LOGIN_MAX_FAILURES "
+                                           "(default 900)", positive=True)
+    admin_password: str = setting("", "on first start with no users, create user 'admin' with this password "
+                                      "(default: none; the console says how to create one)", secret=True)
+    max_video_seconds: float = setting(600.0, "longest accepted video in seconds (default 600)", positive=True)
+    queue: str = setting("embedded", "who runs background jobs: 'embedded' (threads in the server, default) or "
+                                     "'celery' (`groundrisk worker` processes fed through GROUNDRISK_BROKER_URL; "
+                                     "see app/tasks.py)", choices=QUEUES)
+    broker_url: str = setting("redis://127.0.0.1:6379/0", "Celery broker of GROUNDRISK_QUEUE=celery "
+                                                           "(default redis://127.0.0.1:6379/0)")
+    worker_concurrency: int = setting(1, "jobs one `groundrisk worker` runs at once (default 1)", minimum=1)
+    sweep_s: float = setting(60.0, "seconds between a `groundrisk worker`'s sweeps for lost messages and dead "
+                                   "workers' jobs (default 60)", positive=True)
+    stale_s: float = setting(300.0, "seconds without a heartbeat (one per image job stage, one per video frame, "
+                                    "at least one a minute for a retrain) after which a running job's worker counts "
+                                    "as dead and the sweep re-queues it (default 300)", positive=True)
+    trusted_proxies: str = setting("", "comma-separated addresses of reverse proxies whose X-Forwarded-For/-Proto "
+                                       "headers are believed (default: none, so clients cannot choose the address "
+                                       "the login throttle and the audit trail see)")
+    training_data: Path = setting(Path("../shared/data/sdd"), "SDD-layout base set (images/, labels/, train.txt) "
+                                  "that retraining mixes with the accepted labels (default ../shared/data/sdd; "
+                                  "without train.txt: labels only)")
 
     @property
     def files_dir(self) -> Path:
@@ -119,25 +107,32 @@ class Settings:
 
 
 def _coerce(name: str, value: object) -> object:
-    """Turn an env string (or a CLI value) into the field's type, with a message naming the variable."""
+    """Turn an env string (or a CLI value) into the field's declared type and check it against the field's
+    ``minimum`` / ``choices``, with a message naming the variable."""
+    f = _FIELDS[name]
+    kind, checks = _TYPES[name], f.metadata
     try:
-        if name in ("port", "threads", "max_upload_bytes", "max_pixels", "max_request_bytes",
-                    "max_json_bytes", "inference_rate_per_minute", "inference_burst", "session_hours",
-                    "worker_concurrency",
-                    "login_max_failures"):
-            number = int(value)  # type: ignore[arg-type]
-            if number < (0 if name == "port" else 1):
+        if kind in (int, float):
+            number = kind(value)  # type: ignore[call-arg]
+            if checks["positive"] and not number > 0:
                 raise ValueError("must be positive")
+            if checks["minimum"] is not None and number < checks["minimum"]:
+                raise ValueError("must be positive" if checks["minimum"] == 1 else
+                                 f"must be at least {checks['minimum']}")
             return number
-        if name in ("max_video_seconds", "sweep_s", "stale_s", "login_window_s", "body_timeout_s"):
-            seconds = float(value)  # type: ignore[arg-type]
-            if not seconds > 0:
-                raise ValueError("must be positive")
-            return seconds
-        if name == "queue" and value not in QUEUES:
-            raise ValueError(f"must be one of {', '.join(QUEUES)}")
-        if name in ("data_dir", "model", "training_data"):
+        if kind is Path:
             return Path(value).expanduser()  # type: ignore[arg-type]
+        if checks["choices"] and value not in checks["choices"]:
+            raise ValueError(f"must be one of {', '.join(checks['choices'])}")
         return str(value)
     except (TypeError, ValueError) as exc:
         raise SettingsError(f"GROUNDRISK_{name.upper()}={value!r}: {exc}") from exc
+
+
+_FIELDS = {f.name: f for f in fields(Settings)}
+_TYPES = {name: next(t for t in (int, float, Path, str) if t in get_args(hint) or t is hint)
+          for name, hint in get_type_hints(Settings).items()}
+"""Each field's value type (``int | None`` is int, ``Path | None`` is Path)."""
+
+SETTINGS_HELP = {f.name: f"GROUNDRISK_{f.name.upper()}: {f.metadata['help']}" for f in fields(Settings)}
+"""Every setting's help line, from its one declaration (the CLI prints them)."""

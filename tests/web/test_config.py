@@ -35,3 +35,12 @@ def test_bad_values_name_the_variable():
 def test_every_setting_is_documented():
     assert set(SETTINGS_HELP) == {f.name for f in fields(Settings)}
     assert all(SETTINGS_HELP[name].startswith(f"GROUNDRISK_{name.upper()}:") for name in SETTINGS_HELP)
+
+
+def test_serve_help_lists_every_setting(capsys):
+    from app.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["serve", "--help"])
+    out = capsys.readouterr().out
+    assert all(f"GROUNDRISK_{name.upper()}:" in out for name in SETTINGS_HELP)
