@@ -1,6 +1,7 @@
 """Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; frame
 layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); a frame opened for correction
-(an image-like media the editor and label endpoints work on). Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
+(an image-like media the editor and label endpoints work on) and its correction carried to the neighbouring
+sampled frames as drafts. Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Literal
 
 from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import FileResponse
+from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.buffers import BufferName, buffers_by_name
@@ -108,6 +110,26 @@ def correct_frame(frame_id: int, session: SessionDep, state: StateDep, user: Cur
     mask editor; its labels are saved, submitted, reviewed and exported with the image endpoints."""
     row = frames.open_for_correction(session, state.storage, video.get_frame(session, frame_id), actor=user.username)
     return media.public(row, risk_tables.default(session))
+
+
+class PropagateOptions(BaseModel):
+    """Body of POST /api/media/{id}/propagate (one field, kept beside its route)."""
+
+    model_config = ConfigDict(extra="forbid")
+    span: int = Field(default=2, ge=1, le=frames.MAX_SPAN,
+                      description="sampled frames before and after the frame to carry the correction to")
+
+
+@router.post("/api/media/{media_id}/propagate",
+             responses={409: {"description": "no label to carry, or the video's analysis is still going"},
+                        422: {"description": "not a video frame opened for correction"}})
+def propagate(media_id: int, session: SessionDep, state: StateDep, user: CurrentUser,
+              options: PropagateOptions | None = None) -> dict:
+    """Carry the newest label of a frame media to up to ``span`` sampled frames before and after it, each
+    warped by the homography from this frame to it, as draft labels by the caller where the alignment is good
+    enough; per neighbour ``status`` saved or skipped with the ``reason`` (poor alignment, already labelled)."""
+    span = (options or PropagateOptions()).span
+    return frames.propagate(session, state.storage, media_id, span=span, actor=user.username)
 
 
 @router.get("/api/frames/{frame_id}/image", response_class=FileResponse)

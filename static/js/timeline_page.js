@@ -1,7 +1,9 @@
 // Video timeline page: per-frame stacked risk-level shares as an SVG plot over time (click to jump), the
 // current frame with the image viewer's class/risk/confidence layers (zoom/pan, opacity, hover readout),
 // play/step, raw vs remembered risk, reprocess with other sampling/memory options, the annotated video;
-// "Correct this frame" ('e') opens the current frame in the viewer's mask editor; ?t=SECONDS starts there.
+// "Correct this frame" ('e') opens the current frame in the viewer's mask editor; "Carry this correction to
+// neighbouring frames" warps a corrected frame's label onto its aligned neighbours as drafts (per-neighbour result
+// shown, carried drafts marked in the corrections list); ?t=SECONDS starts there.
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { rgb, tableLabel, taxonomy } from "./format.js";
@@ -72,10 +74,7 @@ async function showFrame(pos, { grids = true } = {}) {
     img.hidden = !state.shown[layer];
     if (state.shown[layer]) loads.push(swap(img, layerUrl(f, layer, size)));
   }
-  const fix = correction(state.pos);
-  byId("frame-label").textContent = `frame ${state.pos + 1}/${state.frames.length} · video frame ${f.index}`
-    + ` · t = ${f.t_s.toFixed(2)} s`
-    + (fix && fix.label_version ? ` · correction v${fix.label_version} ${fix.label_status}` : "");
+  renderFix();
   renderShares();
   drawCursor();
   await Promise.all(loads);
@@ -178,14 +177,15 @@ function renderRun() {
 // detached ones (frames this run does not sample) open in the editor, so no correction is out of reach
 function renderCorrections() {
   const items = (state.tl && state.tl.corrections) || [];
-  byId("corrections-card").hidden = !items.length;
+  byId("corrections-card").hidden = !items.length && byId("propagate-result").hidden;
   byId("corrections").replaceChildren(...items.map((c) => {
     const what = `t = ${c.t_s.toFixed(2)} s (video frame ${c.index})`
-      + (c.label_version ? ` · v${c.label_version} ${c.label_status}` : " · no label yet");
+      + (c.label_version ? ` · v${c.label_version} ${c.label_status}` : " · no label yet") + carriedNote(c);
     const link = c.detached
       ? el("a", { href: `/media/${c.media_id}`, class: "detached", title: "a frame of an earlier analysis that this run does not sample; its labels stay" }, `${what} · earlier run`)
       : el("a", { href: "#", onclick: (e) => { e.preventDefault(); showFrame(c.position); } }, what);
-    return el("li", { "data-media-id": c.media_id, "data-detached": c.detached ? "true" : "false" }, link);
+    return el("li", { "data-media-id": c.media_id, "data-detached": c.detached ? "true" : "false",
+      "data-propagated": c.propagated_from ? "true" : "false", class: c.propagated_from ? "propagated" : null }, link);
   }));
 }
 
@@ -215,6 +215,7 @@ async function loadTimeline() {
   renderRun();
   renderOutputs();
   renderCorrections();
+  renderFix();
   drawPlot();
   if (state.frames.length && (state.pos < 0 || !samePrediction || state.pos >= state.frames.length)) {
     const start = state.startT === null ? 0 : nearestFrame(state.frames, Number(state.startT));
@@ -288,6 +289,54 @@ async function correctFrame() {
   }
 }
 
+// ---- carrying the current frame's correction to its neighbours (drafts where the frames align) ---------------
+const carriedNote = (c) => (c.propagated_from ? ` · carried from t = ${c.propagated_from.from_t_s.toFixed(2)} s` : "");
+
+function renderFix() {  // the frame label's correction state and the carry control (shown for a corrected frame)
+  const f = current();
+  if (!f) return;
+  const fix = correction(state.pos);
+  byId("frame-label").textContent = `frame ${state.pos + 1}/${state.frames.length} · video frame ${f.index}`
+    + ` · t = ${f.t_s.toFixed(2)} s`
+    + (fix && fix.label_version ? ` · correction v${fix.label_version} ${fix.label_status}${carriedNote(fix)}` : "");
+  const controls = byId("propagate-controls");
+  if (controls) controls.hidden = !(fix && fix.label_version) || active();
+}
+
+function renderPropagation(res) {
+  const box = byId("propagate-result");
+  const src = res.source;
+  const rows = res.neighbours.map((n) => el("li", { class: n.status, "data-index": n.index, "data-status": n.status },
+    `t = ${n.t_s.toFixed(2)} s (video frame ${n.index}): `
+    + (n.status === "saved" ? `draft v${n.label_version} saved` : `skipped, ${n.reason}`)
+    + (n.inliers !== null ? ` · ${n.inliers} inliers` : "")));
+  const saved = res.neighbours.filter((n) => n.status === "saved").length;
+  box.replaceChildren(el("p", { class: "meta" }, `v${src.version} of t = ${src.t_s.toFixed(2)} s carried to ${saved}`
+    + ` of ${res.neighbours.length} neighbouring frame(s) (at least ${res.min_inliers} inliers):`),
+  el("ul", { id: "propagate-list" }, rows),
+  el("p", { class: "meta" }, "Open a carried draft from the list below to accept (submit) or edit it."));
+  box.hidden = false;
+  byId("corrections-card").hidden = false;
+}
+
+async function propagateFrame() {
+  const fix = correction(state.pos);
+  const button = byId("propagate-frame");
+  if (!button || !fix || !fix.label_version) return;
+  stop();
+  byId("correct-error").textContent = "";
+  button.disabled = true;
+  try {
+    const span = Math.max(1, Math.min(5, Number(byId("propagate-span").value) || 2));
+    renderPropagation(await api(`/api/media/${fix.media_id}/propagate`, { method: "POST", json: { span } }));
+    await loadTimeline();
+  } catch (err) {
+    byId("correct-error").textContent = err.message;
+  } finally {
+    button.disabled = false;
+  }
+}
+
 // ---- play / step / mode -------------------------------------------------------------------------------------
 async function play() {
   if (!state.frames.length) return;
@@ -333,6 +382,7 @@ byId("play").addEventListener("click", () => (state.playing ? stop() : play()));
 byId("step-back").addEventListener("click", () => step(-1));
 byId("step-forward").addEventListener("click", () => step(1));
 byId("correct-frame")?.addEventListener("click", correctFrame);
+byId("propagate-frame")?.addEventListener("click", propagateFrame);
 for (const input of document.querySelectorAll("input[name=risk-mode]")) {
   input.addEventListener("change", () => setMode(input.value));
 }
