@@ -272,6 +272,7 @@ class Frame(Base):
     mask_sha256: Mapped[str] = mapped_column(String(64))
     confidence_sha256: Mapped[str] = mapped_column(String(64))
     remembered_sha256: Mapped[str | None] = mapped_column(String(64))  # mask/<sha>.png of risk levels
+    probs_sha256: Mapped[str | None] = mapped_column(String(64))  # (C, h, w) uint8 class probabilities (0014)
     class_shares: Mapped[list[float]] = mapped_column(JSON)
     raw_shares: Mapped[list[float]] = mapped_column(JSON)
     raw_max: Mapped[int] = mapped_column(Integer)

@@ -51,6 +51,7 @@ class RiskResult:
     argmax_level_shares: list[float] | None = None  # before the rule (and the buffers)
     domain: DomainCheck | None = None
     buffers: dict | None = None  # SafetyBuffers.to_dict() at this image's scale
+    probs: np.ndarray | None = None  # (C, h, w) class probabilities at the network's resolution
 
 
 def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
@@ -72,7 +73,7 @@ def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, scale: Gro
         risk = buffer_levels(risk, radii)
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
     return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain,
-                      buffers.to_dict(mpp))
+                      buffers.to_dict(mpp), seg.probs)
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:

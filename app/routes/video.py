@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.buffers import BufferName, buffers_by_name
+from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import FramePublic, JobPublic, MediaPublic, VideoOptions, VideoRunPublic
 from app.services import frames, layers, media, previews, risk_tables, video
@@ -142,9 +143,10 @@ def frame_image(frame_id: int, session: SessionDep, state: StateDep, size: Size 
 @router.get("/api/frames/{frame_id}/layers/{layer}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}, 409: {"description": "no remembered risk"}})
 def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: SessionDep, state: StateDep,
-                table: int | None = None, size: Size = None, buffers: BufferName = "default") -> Response:
-    """class, risk (under ``table``, grown by the safety ``buffers``), confidence, overlay, or ``remembered``
-    (the run's temporal memory)."""
+                table: int | None = None, size: Size = None, buffers: BufferName = "default",
+                rule: RuleName = "conservative") -> Response:
+    """class, risk (under ``table`` and the decision ``rule``, grown by the safety ``buffers``), confidence,
+    overlay, or ``remembered`` (the run's temporal memory, decided by the rule of its run)."""
     frame = video.get_frame(session, frame_id)
     if layer == "remembered":
         if frame.remembered_sha256 is None:
@@ -153,18 +155,19 @@ def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: Ses
                                    previews.snap_size(frame, size))
         return Response(png, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
     levels = risk_tables.resolve(session, table).levels
-    key = video.frame_key(session, frame, levels, layer, size, buffers_by_name(buffers))
+    key = video.frame_key(session, frame, levels, layer, size, buffers_by_name(buffers), rule_by_name(rule))
     return layer_png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
 
 
 @router.get("/api/frames/{frame_id}/data/{kind}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}}})
 def frame_data(frame_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
-               size: Size = None, table: int | None = None, buffers: BufferName = "default") -> Response:
+               size: Size = None, table: int | None = None, buffers: BufferName = "default",
+               rule: RuleName = "conservative") -> Response:
     """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
-    ``table`` and the safety ``buffers``; frames are shown under argmax)."""
+    ``table``, the decision ``rule`` and the safety ``buffers``)."""
     levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
     key = video.frame_key(session, video.get_frame(session, frame_id), levels, f"{kind}-data", size,
-                          buffers_by_name(buffers))
+                          buffers_by_name(buffers), rule_by_name(rule))
     return layer_png(request, key, state, immutable=True)
 

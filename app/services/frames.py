@@ -83,7 +83,7 @@ def open_for_correction(session: Session, storage: Storage, frame: models.Frame,
         pred = models.Prediction(
             media=row, status="done", model_name=run.model_name, model_version=run.model_version,
             model_sha256=run.model_sha256, model_version_id=run.model_version_id, mask_sha256=frame.mask_sha256,
-            confidence_sha256=frame.confidence_sha256, class_shares=frame.class_shares,
+            confidence_sha256=frame.confidence_sha256, probs_sha256=frame.probs_sha256, class_shares=frame.class_shares,
             timings_ms=frame.timings_ms, finished_at=run.finished_at or frame.created_at,
         )
         session.add_all([row, pred])

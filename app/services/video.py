@@ -39,12 +39,13 @@ from app.config import Settings
 from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
+from app.risk.decision import ARGMAX, DecisionRule, default_rule
 from app.risk.maps import class_shares
 from app.schemas import VideoOptions
 from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
 from app.services.ground import buffer_radii, media_scale
-from app.services.layers import RULED, LayerKey
+from app.services.layers import RULED, LayerKey, encode_probs
 from app.services.previews import make_previews, snap_size
 from app.storage import Storage
 from app.video.memory import RiskMemory
@@ -197,6 +198,7 @@ def _store_frame(session: Session, storage: Storage, job: models.Job, fr) -> Non
         mask_sha256=storage.put("mask", render.encode_png(fr.class_ids.astype(np.uint8), compression=6)),
         confidence_sha256=storage.put("confidence", render.encode_png(render.quantize_confidence(fr.confidence), 6)),
         remembered_sha256=None if fr.remembered is None else storage.put("mask", render.encode_png(fr.remembered, 6)),
+        probs_sha256=None if fr.probs is None else storage.put("probs", encode_probs(fr.probs)),
         class_shares=class_shares(fr.class_ids), raw_shares=[round(s, 6) for s in fr.raw_shares],
         raw_max=fr.raw_max, remembered_shares=None if fr.remembered_shares is None
         else [round(s, 6) for s in fr.remembered_shares], remembered_max=fr.remembered_max,
@@ -239,7 +241,7 @@ def run(session: Session, storage: Storage, model, job: models.Job,
     summary = process_video(video_path(storage, media), seg, table, run_dir(storage, pred.id), rate_fps=vr.rate_fps,
                             start_s=vr.start_s, end_s=vr.end_s, memory=memory, on_frame=on_frame,
                             should_cancel=should_cancel, resume_from=resume_from, info=video_info(storage, media),
-                            scale=media_scale(media))
+                            scale=media_scale(media), rule=default_rule())
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.scale = summary["settings"]["scale"]
     if summary["status"] == "cancelled":  # a shutdown's is picked up again at the next start
@@ -299,12 +301,16 @@ def frame_image(storage: Storage, frame: models.Frame, size: int | None) -> Path
 
 
 def frame_key(session: Session, frame: models.Frame, levels: list[int], layer: str, size: int | None,
-              buffers: SafetyBuffers = NO_BUFFERS) -> LayerKey:
+              buffers: SafetyBuffers = NO_BUFFERS, rule: DecisionRule = ARGMAX) -> LayerKey:
     """The layers.LayerKey of one frame's layer (rendered and cached by app.services.layers.render_png); the risk
-    layers grown by the safety ``buffers`` at the video's ground scale (its flight's)."""
-    radii = buffer_radii(session.get(models.Media, frame.media_id), buffers) if layer in RULED else ()
+    layers drawn under the decision ``rule`` (with the frame's stored probabilities; argmax for frames of runs
+    that stored none) and grown by the safety ``buffers`` at the video's ground scale (its flight's)."""
+    ruled = layer in RULED
+    radii = buffer_radii(session.get(models.Media, frame.media_id), buffers) if ruled else ()
+    probs_sha = frame.probs_sha256 if ruled and not rule.is_argmax else None
     return LayerKey(frame.mask_sha256, frame.confidence_sha256, frame.image_sha256, ".jpg", "image/jpeg",
-                    frame.width, frame.height, tuple(levels), layer, snap_size(frame, size), buffers=radii)
+                    frame.width, frame.height, tuple(levels), layer, snap_size(frame, size), probs_sha,
+                    rule if probs_sha else ARGMAX, radii)
 
 
 @lru_cache(maxsize=48)

@@ -39,6 +39,7 @@ import numpy as np
 
 from app.ml.segmenter import Segmenter
 from app.prediction import assess, plan_for
+from app.risk.decision import ARGMAX, DecisionRule
 from app.risk.maps import level_shares
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
@@ -74,6 +75,7 @@ class FrameResult:
     rgb: np.ndarray | None = field(default=None, repr=False)  # the decoded frame
     class_ids: np.ndarray | None = field(default=None, repr=False)
     confidence: np.ndarray | None = field(default=None, repr=False)
+    probs: np.ndarray | None = field(default=None, repr=False)  # (C, h, w) class probabilities
 
     def to_dict(self) -> dict:
         return {
@@ -250,12 +252,15 @@ def process_video(
     chunk_frames: int = 16,
     info: VideoInfo | None = None,
     scale: GroundScale | None = None,
+    rule: DecisionRule = ARGMAX,
 ) -> dict:
     """Analyse the sampled frames of ``path`` and write ``annotated.mp4``, ``shares.csv``, ``shares.json``.
 
     ``rate_fps``: frames per second of video to analyse (``None``: every frame); ``start_s``/``end_s``: the
     time range. ``scale``: the frames' ground scale, for the segmenter's scale-aware plan (recorded as
-    ``scale`` in the summary). ``memory``: a :class:`RiskMemory` (reset here; default ``RiskMemory(DEFAULT_WINDOW)``) or
+    ``scale`` in the summary). ``rule``: the decision rule the frames' risk levels (shares, memory, annotated
+    video) are decided by (recorded as ``decision_rule``). ``memory``: a :class:`RiskMemory` (reset here;
+    default ``RiskMemory(DEFAULT_WINDOW)``) or
     ``None`` for raw risk only. Raises :class:`VideoError` for an unusable video. Returns the summary (also in
     ``shares.json``) with ``status`` ``"done"`` or ``"cancelled"`` and ``done``/``total`` frame counts.
     """
@@ -277,6 +282,7 @@ def process_video(
         "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "size_policy": segmenter.policy},
         "risk_table": table.to_dict(),
         "scale": plan_for(segmenter, info.width, info.height, scale).to_dict(),
+        "decision_rule": rule.to_dict(),
         "memory": memory.settings() if memory is not None else None, "alpha": alpha, "max_width": max_width,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -316,7 +322,7 @@ def process_video(
                     cancelled = True
                     break
                 t0 = time.perf_counter()
-                res = assess(rgb, segmenter, table, scale)
+                res = assess(rgb, segmenter, table, scale, rule)
                 timings = dict(res.timings_ms)
                 remembered = None
                 if memory is not None:
@@ -340,7 +346,7 @@ def process_video(
                     _max_level(remembered) if remembered is not None else None,
                     None if last is None else last.homography is not None, None if last is None else last.inliers,
                     timings, res.domain.to_dict() if res.domain else None, res.risk, remembered, canvas, rgb=rgb,
-                    class_ids=res.class_ids, confidence=res.confidence,
+                    class_ids=res.class_ids, confidence=res.confidence, probs=res.probs,
                 )
                 pending.append(fr.to_dict())
                 done = pos + 1

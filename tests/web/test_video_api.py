@@ -302,3 +302,28 @@ def test_frame_risk_layers_carry_the_safety_buffers(vclient, clip):
     plain, buffered = levels("buffers=none"), levels("")
     assert (plain >= 4).any(), "the tiny model marks some level-4/5 pixels"
     assert (buffered >= plain).all() and (buffered >= 4).sum() > (plain >= 4).sum()
+
+
+def test_frames_are_decided_by_the_shipped_rule_like_images(vclient, clip):
+    """A video run decides its frames' levels (shares, memory, annotated video) by the shipped conservative rule
+    and stores each frame's probabilities, so its layers can show either rule; ``?rule=argmax`` is the plain map."""
+    from app.risk.decision import default_rule
+    from app.risk.maps import level_shares
+
+    fid = new_flight(vclient)
+    (item,) = upload(vclient, fid, [("r.mp4", clip, "video/mp4")], {"rate_fps": 2, "window": 0}).json()
+    assert wait_job(vclient.get, item["prediction"]["job"]["id"])["status"] == "done"
+    tl = vclient.get(f"/api/media/{item['id']}/timeline.json").json()
+    assert tl["summary"]["settings"]["decision_rule"]["label"] == default_rule().label()
+    frame = tl["frames"][0]
+
+    def levels(query: str) -> np.ndarray:
+        r = vclient.get(f"/api/frames/{frame['id']}/data/risk.png?buffers=none&{query}")
+        return cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
+
+    ruled, plain = levels(""), levels("rule=argmax")
+    assert (ruled >= plain).all() and (ruled != plain).any(), "the rule raises some pixels of the tiny model"
+    assert level_shares(ruled) == pytest.approx(frame["raw_shares"], abs=0.02)  # stored shares: under the rule
+    opened = vclient.post(f"/api/frames/{frame['id']}/correction").json()  # the frame as a media keeps them
+    as_media = vclient.get(f"/api/media/{opened['id']}/data/risk.png?buffers=none")
+    assert np.array_equal(cv2.imdecode(np.frombuffer(as_media.content, np.uint8), cv2.IMREAD_UNCHANGED), ruled)
