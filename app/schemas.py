@@ -335,3 +335,23 @@ class GrabCutRequest(BaseModel):
     box: list[float] = Field(description="[x0, y0, x1, y1], x1/y1 exclusive, inside the image")
     fg: list[list[float]] = Field(default=[], description="[[x, y], ...] certainly the object (inside the box)")
     bg: list[list[float]] = Field(default=[], description="[[x, y], ...] certainly not the object")
+
+
+class ReviewInboxItem(BaseModel):
+    """A submitted label awaiting review (issue 18): the review inbox's row; ``frame`` for a video frame."""
+
+    label_id: int
+    version: int
+    media_id: int
+    kind: str
+    filename: str
+    taken_at: str | None
+    frame: dict | None = Field(description="video_media_id, video_filename, index, t_s of a video frame")
+    flight_id: int
+    flight_name: str
+    author: str
+    submitted_at: datetime | None
+    changed_share: float
+    width: int
+    height: int
+    url: str = Field(description="the viewer on the media, comparing the label with the prediction")

@@ -14,7 +14,7 @@ from starlette.background import BackgroundTask
 from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
 from app.request_body import MASK_BYTES
 from app.routes.common import IMMUTABLE
-from app.schemas import GrabCutRequest, LabelPublic, ReviewCreate
+from app.schemas import GrabCutRequest, LabelPublic, ReviewCreate, ReviewInboxItem
 from app.services import assist, exports, labels, media, superpixels
 from app.services.errors import Invalid
 
@@ -54,6 +54,24 @@ def label_png(label_id: int, session: SessionDep, state: StateDep) -> Response:
     row = labels.get(session, label_id)
     return Response(state.storage.read("mask", row.mask_sha256), media_type="image/png",
                     headers={"Cache-Control": IMMUTABLE, "ETag": f'"{row.mask_sha256[:24]}"'})
+
+
+@router.get("/api/labels/{label_id}/diff.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}, "description": "RGBA, transparent where the label agrees "
+                             "with its prediction; elsewhere R = predicted class, G = label class, B = A = 255. "
+                             "X-Changed-Pixels: how many differ"}})
+def label_diff_png(label_id: int, session: SessionDep, state: StateDep) -> Response:
+    """The reviewer's compare layer: where the label differs from the prediction it corrects, and from what to
+    what (the viewer's Compare mode draws it over the image and reads it under the pointer)."""
+    png, changed = labels.diff_png(state.storage, labels.get(session, label_id))
+    return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache",
+                                                          "X-Changed-Pixels": str(changed)})
+
+
+@router.get("/api/review-inbox", response_model=list[ReviewInboxItem])
+def review_inbox(session: SessionDep) -> list[dict]:
+    """Submitted labels awaiting review across flights (video frames included), newest first."""
+    return labels.review_inbox(session)
 
 
 @router.post("/api/labels/{label_id}/submit", response_model=LabelPublic)

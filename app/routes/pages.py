@@ -9,7 +9,7 @@ from fastapi.templating import Jinja2Templates
 from app import policy
 from app.deps import SessionDep
 from app.risk.taxonomy import CLASSES, LEVELS
-from app.services import flights, media, risk_tables
+from app.services import flights, labels, media, risk_tables
 
 router = APIRouter(include_in_schema=False)
 TAXONOMY = {
@@ -59,6 +59,12 @@ def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLRes
 @router.get("/risk-tables", response_class=HTMLResponse)
 def risk_tables_page(request: Request, session: SessionDep) -> HTMLResponse:
     return _page(request, "risk_tables.html", default=risk_tables.default(session))
+
+
+@router.get("/review", response_class=HTMLResponse)
+def review_page(request: Request, session: SessionDep) -> HTMLResponse:
+    """The review inbox: every submitted label awaiting review, video frames included (issue 18)."""
+    return _page(request, "review.html", items=labels.review_inbox(session))
 
 
 @router.get("/account", response_class=HTMLResponse)

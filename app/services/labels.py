@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -181,3 +181,46 @@ def accepted(session: Session, flight_id: int | None = None) -> list[models.Labe
 
 def public(row: models.Label) -> LabelPublic:
     return LabelPublic.model_validate(row)
+
+
+def diff_png(storage: Storage, label: models.Label) -> tuple[bytes, int]:
+    """The reviewer's compare layer of a label against the prediction it corrects (issue 18): an RGBA PNG of
+    the image's size, transparent where they agree and, where they differ, R = the prediction's class,
+    G = the label's class (255 = unlabelled), B = A = 255 (a blue highlight the viewer's readout decodes).
+    Also the number of changed pixels (``changed_share`` x pixels; every pixel without a prediction)."""
+    after = read_mask(storage, label.mask_sha256)
+    pred = label.prediction
+    before = (read_mask(storage, pred.mask_sha256) if pred is not None and pred.mask_sha256
+              else np.full_like(after, IGNORE_INDEX))
+    changed = before != after
+    bgra = np.zeros((*after.shape, 4), np.uint8)  # OpenCV's channel order
+    bgra[changed, 0], bgra[changed, 1], bgra[changed, 2], bgra[changed, 3] = 255, after[changed], before[changed], 255
+    ok, buf = cv2.imencode(".png", bgra, [cv2.IMWRITE_PNG_COMPRESSION, 3, cv2.IMWRITE_PNG_STRATEGY,
+                                          cv2.IMWRITE_PNG_STRATEGY_RLE])
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return buf.tobytes(), int(np.count_nonzero(changed))
+
+
+def review_inbox(session: Session) -> list[dict]:
+    """Every submitted label awaiting review across flights (the newest version of its media, which is the one
+    a review may decide), video frames (kind ``frame``) included, newest submission first."""
+    newest = (select(models.Label.media_id, func.max(models.Label.version).label("version"))
+              .group_by(models.Label.media_id).subquery())
+    q = (select(models.Label, models.Media, models.Flight)
+         .join(newest, (newest.c.media_id == models.Label.media_id) & (newest.c.version == models.Label.version))
+         .join(models.Media, models.Media.id == models.Label.media_id)
+         .join(models.Flight, models.Flight.id == models.Media.flight_id)
+         .where(models.Label.status == "submitted")
+         .order_by(models.Label.submitted_at.desc(), models.Label.id.desc()))
+    items = []
+    for label, media, flight in session.execute(q):
+        video = media.video if media.kind == "frame" and media.video else None
+        frame = ({k: video.get(k) for k in ("video_media_id", "video_filename", "index", "t_s")} if video else None)
+        items.append({"label_id": label.id, "version": label.version, "media_id": media.id, "kind": media.kind,
+                      "filename": media.filename, "taken_at": media.taken_at, "frame": frame,
+                      "flight_id": flight.id, "flight_name": flight.name, "author": label.author,
+                      "submitted_at": label.submitted_at, "changed_share": label.changed_share,
+                      "width": media.width, "height": media.height,
+                      "url": f"/media/{media.id}?compare={label.id}"})
+    return items

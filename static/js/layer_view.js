@@ -67,9 +67,10 @@ function toggleKeyHelp() {
 
 /** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted
  * when the view resizes; #readout shows what `state.grids` and `state.table` say under the pointer. A drag
- * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view). Returns {render, fit}:
- * render() applies `vp` to #stage, then calls `draw()`, once per animation frame. */
-export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe } = {}) {
+ * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view); `readoutExtra(x, y)` adds
+ * text to the readout (the viewer's compare mode). Returns {render, fit}: render() applies `vp` to #stage,
+ * then calls `draw()`, once per animation frame. */
+export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readoutExtra } = {}) {
   const view = byId("viewport");
   const stage = byId("stage");
   let raf = 0;
@@ -108,7 +109,8 @@ export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe } = {})
     }
     const [x, y] = vp.toImage(e.clientX - r.left, e.clientY - r.top);
     byId("readout").textContent = formatReadout(readout({ ...state.grids, tableLevels: state.table
-      ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H));
+      ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H))
+      + (readoutExtra ? readoutExtra(x, y) : "");
   });
   view.addEventListener("pointerup", () => { drag = null; });
   view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });
@@ -118,7 +120,8 @@ export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe } = {})
   return { render, fit };
 }
 
-async function loadGrid(url) {
+/** `url`'s PNG as ImageData (its raw values: no colour conversion, no premultiplied alpha); null on an error. */
+export async function loadGrid(url) {
   const res = await fetch(url);
   if (!res.ok) return null;
   const bitmap = await createImageBitmap(await res.blob(), { colorSpaceConversion: "none", premultiplyAlpha: "none" });

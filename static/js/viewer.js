@@ -1,9 +1,11 @@
 // Viewer page: image + class/risk/confidence layers, opacity, keyboard toggles, zoom/pan over a preview
-// pyramid (full resolution once zoomed in), swipe compare, hover readout, share bars, prev/next, table choice.
+// pyramid (full resolution once zoomed in), swipe compare, a label's changes against the prediction (compare.js),
+// hover readout, share bars, prev/next, table choice.
 import { api } from "./api.js";
+import { bindCompare } from "./compare.js";
 import { el } from "./dom.js";
-import { pct, statusText, tableLabel } from "./format.js";
-import { bindKeys, bindLayerRows, bindViewport, LAYERS, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
+import { pct, statusText, tableLabel, taxonomy } from "./format.js";
+import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { chooseLevel, Viewport } from "./viewport.js";
 
 const app = document.getElementById("viewer-app");
@@ -18,9 +20,12 @@ const state = { media: null, tables: [], table: null, rule: "conservative", buff
   shown: {}, riskGridFor: null };
 const byId = (id) => document.getElementById(id);
 
+const compare = bindCompare({ mediaId, W, H, classes: taxonomy().classes, loadGrid });
+
 // ---- transform and pyramid levels -------------------------------------------------------------------------
 let upgradeTimer = 0;
 const { render, fit } = bindViewport(vp, W, H, state, {
+  readoutExtra: compare.readout,
   draw() {
     byId("zoom-level").textContent = `zoom ${(100 * vp.scale).toFixed(0)}%`;
     applySwipe();
@@ -237,6 +242,7 @@ function zoomBy(factor) {
 
 bindKeys("input, select, textarea", state.shown, setShown, {
   s: () => setSwipe(!state.swipe),
+  d: () => { compare.toggle(); },
   0: fit,
   home: fit,
   "+": () => zoomBy(1.25),
@@ -246,10 +252,13 @@ bindKeys("input, select, textarea", state.shown, setShown, {
   arrowright: () => (state.media && state.media.next_id ? byId("next").click() : false),
 }, [["s", "swipe compare"], ["0 · Home", "fit the image (in the editor 0 is a class digit: use Home)"],
   ["+ −", "zoom"], ["← →", "previous / next image (asks first if an edit is unsaved)"],
+  ["d", "compare a label version with the prediction (changed pixels; the readout says from / to)"],
   ["z", "landing zones"], ["e", "open / close the mask editor"]]);
 bindLayerRows(state.shown, setShown);
 byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
-window.groundriskViewer = { viewport: vp, render, state };
+window.groundriskViewer = { viewport: vp, render, state, compare };
 await loadTables();
 fit();
 poll();
+const compareId = Number(new URLSearchParams(location.search).get("compare")); // from the review inbox
+compare.refresh().then(() => (compareId ? compare.show(compareId) : null)).catch(() => {});

@@ -3,6 +3,7 @@
 // a box seeded by the model's probabilities, jump to the next most uncertain region); per-stroke undo/redo,
 // save as a new label version (409 -> merge onto the newer one), submit and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans). A video frame
 // opened from its timeline is a media like an image (kind "frame"); "#edit" in the URL starts editing.
+// Unsaved edits are autosaved in the browser (drafts.js) and offered back when the editor opens the media again.
 import { api, ApiError, csrfToken } from "../api.js";
 import { el } from "../dom.js";
 import { pct, rgb, taxonomy } from "../format.js";
@@ -12,6 +13,7 @@ import { LabelMap, UNLABELLED } from "./label_map.js";
 import { addKeyHelp } from "../layer_view.js";
 import { MAX_SCALE } from "../viewport.js";
 import { idCounts, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "./assist.js";
+import { Autosave, carryOver, changedIndices, DraftStore, idbBackend, offerFor } from "./drafts.js";
 import { encodeGrayPng } from "./png.js";
 import { capsule, floodFill, polygon, redChannel, superpixelIds } from "./tools.js";
 
@@ -112,6 +114,7 @@ async function idsOf(url) {
 async function loadLabels() {
   ed.labels = await api(`/api/media/${mediaId}/labels`);
   renderVersions();
+  window.groundriskViewer?.compare?.refresh().catch(() => {});
   return ed.labels.length ? ed.labels[ed.labels.length - 1] : null;
 }
 
@@ -132,11 +135,101 @@ async function load() {
   ed.view.show(ed.map.labels);
   ed.map.listeners.push((indices) => {
     if (ed.showing === "correction") ed.view.update(indices);
+    autosave.changed();
     refreshUi();
   });
   message(head ? `editing v${head.version} (${head.status})` : "editing the prediction");
   ed.stats.loadMs = performance.now() - t0;
+  await offerDraft();
   app.dataset.editorReady = "true";
+}
+
+// ---- drafts: the unsaved edit autosaved in the browser, offered back (never applied silently) --------------
+const drafts = new DraftStore(idbBackend(), { username: who.username, mediaId, width: W, height: H,
+  encode: encodeGrayPng });
+const autosave = new Autosave({
+  async save() {
+    if (!unsaved()) return autosave.discard();
+    const d = await drafts.save(ed.map.labels, ed.parent, { parentVersion: ed.head ? ed.head.version : null,
+      edited: ed.map.edited });
+    app.dataset.draftSaved = d.savedAt;
+  },
+  async discard() {
+    await drafts.clear();
+    delete app.dataset.draftSaved;
+  },
+});
+
+const when = (t) => new Date(t).toLocaleString();
+const versionName = (draft) => (draft.parentVersion ? `v${draft.parentVersion}` : "the prediction");
+
+async function offerDraft() {
+  let draft;
+  try {
+    draft = await drafts.load();
+  } catch {
+    return; // no browser storage: nothing to offer
+  }
+  const kind = offerFor(draft, mediaId, ed.parent);
+  if (!kind) return;
+  autosave.hold(); // the stored draft stays as it is until restored or discarded
+  ed.draft = { draft, kind };
+  byId("draft-text").textContent = kind === "same"
+    ? `Unsaved edits from ${when(draft.savedAt)} (${draft.edited.toLocaleString()} px over ${versionName(draft)}) were kept in this browser.`
+    : `Unsaved edits from ${when(draft.savedAt)} are based on an older version (${versionName(draft)}); `
+      + `${ed.head ? `v${ed.head.version}` : "the prediction"} is current. Restore them onto it?`;
+  byId("draft-restore").textContent = kind === "same" ? `Restore unsaved edits from ${when(draft.savedAt)}`
+    : "Restore onto the current version";
+  byId("draft-offer").hidden = false;
+  app.dataset.draftOffer = kind;
+}
+
+function closeOffer() {
+  ed.draft = null;
+  byId("draft-offer").hidden = true;
+  delete app.dataset.draftOffer;
+}
+
+/** The map the draft's parent was (for a draft over an older version), or null when it cannot be had. */
+async function draftParentIds(parent) {
+  const [kind, id] = parent.split(":");
+  if (kind === "label") return idsOf(`/api/labels/${id}.png`);
+  const pred = window.groundriskViewer.state.media.prediction;
+  return pred && String(pred.id) === id ? ed.map.prediction : null;
+}
+
+/** Restore the offered draft as one undoable command (the editor is then dirty). */
+async function restoreDraft() {
+  if (!ed.draft) return;
+  const { draft, kind } = ed.draft;
+  try {
+    const labels = redChannel((await decodeRgba(new Blob([draft.png], { type: "image/png" }))).data);
+    let target = labels;
+    let note = "";
+    if (kind === "older") {
+      const parentIds = await draftParentIds(draft.parent);
+      if (parentIds) target = carryOver(ed.map.labels, labels, parentIds);
+      else note = " (its version is gone: the whole draft replaces the map)";
+    }
+    ensureCorrectionShown();
+    ed.map.begin();
+    ed.map.paint(changedIndices(ed.map.labels, target), target);
+    commit();
+    closeOffer();
+    autosave.release();
+    autosave.changed(); // stored again over the current parent
+    message(`restored the unsaved edits from ${when(draft.savedAt)}${note}; Ctrl+Z undoes them`, "ok");
+  } catch (err) {
+    message(`the draft could not be restored: ${err.message}`, "error");
+  }
+}
+
+async function discardDraft() {
+  closeOffer();
+  await autosave.clear();
+  autosave.release();
+  if (unsaved()) autosave.changed(); // edits made while the offer was open are stored as usual
+  message("discarded the unsaved edits");
 }
 
 async function superpixels() {
@@ -469,6 +562,9 @@ async function save() {
     ed.parent = `label:${label.id}`;
     ed.map.base = Uint8Array.from(ed.map.labels);
     ed.map.edited = 0;
+    if (ed.draft) closeOffer(); // saved over: the offered draft is no longer the unsaved work
+    autosave.release();
+    await autosave.clear(); // saved: no draft left behind
     await loadLabels();
     message(`saved v${label.version} (${pct(label.changed_share, 2)} changed from the prediction)`, "ok");
     app.dataset.savedLabel = label.id;
@@ -513,6 +609,8 @@ function renderVersions() {
     el("span", { class: `badge ${l.status}` }, l.status),
     ` v${l.version} · ${l.author} · ${pct(l.changed_share, 2)} changed`,
     l.review_comment ? el("span", { class: "meta" }, ` · “${l.review_comment}”`) : null,
+    el("button", { type: "button", class: "compare", title: "highlight what this version changed from the prediction (d)",
+      onclick: () => window.groundriskViewer.compare.show(l.id) }, "Compare"),
     ["draft", "rejected"].includes(l.status) && (l.author === who.username || who.role === "admin")
       ? el("button", { type: "button", class: "submit", onclick: () => act(`/api/labels/${l.id}/submit`) }, "Submit") : null,
     l.status === "submitted" && who.canReview && l.author !== who.username ? [
@@ -576,11 +674,16 @@ function unsaved() {
 }
 window.addEventListener("beforeunload", (e) => {
   if (!unsaved()) return;
+  autosave.flush();
   e.preventDefault();
   e.returnValue = ""; // the browser shows its own "leave page?" prompt
 });
 
+document.addEventListener("visibilitychange", () => { if (document.visibilityState === "hidden") autosave.flush(); });
+window.addEventListener("pagehide", () => autosave.flush());
 byId("edit-toggle")?.addEventListener("click", toggle);
+byId("draft-restore").addEventListener("click", restoreDraft);
+byId("draft-discard").addEventListener("click", discardDraft);
 byId("undo").addEventListener("click", undo);
 byId("redo").addEventListener("click", redo);
 byId("save").addEventListener("click", save);
@@ -595,4 +698,5 @@ buildPicker();
 refreshUi();
 loadLabels().catch(() => {});
 if (location.hash === "#edit") toggle(); // opened to correct (a video frame from its timeline)
-window.groundriskEditor = { ed, toggle, save, undo, redo, strokeTo, commit, setTool, setClass, nextUncertain };
+window.groundriskEditor = { ed, toggle, save, undo, redo, strokeTo, commit, setTool, setClass, nextUncertain, drafts,
+  autosave };
