@@ -15,6 +15,8 @@ const messages = document.getElementById("upload-messages");
 const controls = ["sort", "desc", "status-filter", "level-filter", "label-filter", "domain-filter", "name-filter"]
   .map((id) => document.getElementById(id));
 let timer = null;
+const selected = new Set(); // media ids ticked in the gallery (kept across refreshes while listed)
+let listed = [];
 
 function query() {
   const [sort, desc, status, level, label, domain, name] = controls;
@@ -37,7 +39,10 @@ function card(m) {
     ? [shareBar(shareSegments(m.risk.level_shares, levels)),
       el("span", { class: "meta" }, `max level ${m.risk.max_level ?? "–"} · person ${pct(m.risk.person_share, 2)}`)]
     : [];
-  return el("figure", { class: `thumb ${status}`, "data-media-id": m.id },
+  const tick = el("input", { type: "checkbox", class: "select", title: "select for the bulk actions",
+    "aria-label": `select ${m.filename}`, checked: selected.has(m.id),
+    onchange: (e) => { if (e.target.checked) selected.add(m.id); else selected.delete(m.id); showBulk(); } });
+  return el("figure", { class: `thumb ${status}`, "data-media-id": m.id }, tick,
     el("a", { href: `/media/${m.id}` }, el("img", { src: `/api/media/${m.id}/image?size=256`, alt: m.filename,
       loading: "lazy" })),
     el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
@@ -60,7 +65,10 @@ async function refresh() {
   clearTimeout(timer);
   try {
     const items = await api(`/api/flights/${flightId}/media?${query()}`);
+    listed = items;
+    for (const id of [...selected]) if (!items.some((m) => m.id === id)) selected.delete(id);
     gallery.replaceChildren(...items.map(card));
+    showBulk();
     if (!items.length) gallery.append(emptyState());
     showReviewWalk(items);
     document.getElementById("gallery-count").textContent = countText(items);
@@ -128,6 +136,60 @@ async function retryJob(jobId) {
   }
   refresh();
 }
+
+// ---- bulk actions over the ticked media (one request per item; failures listed by name) --------------------
+function chosen() {
+  return listed.filter((m) => selected.has(m.id));
+}
+
+function showBulk() {
+  const items = chosen();
+  const failed = items.filter((m) => m.prediction && m.prediction.status === "failed" && m.prediction.job);
+  const bar = document.getElementById("bulk-actions");
+  bar.hidden = !listed.length;
+  document.getElementById("bulk-count").textContent = `${items.length} selected`;
+  const retry = document.getElementById("bulk-retry");
+  if (retry) { retry.disabled = !failed.length; retry.textContent = `Retry failed (${failed.length})`; }
+  const del = document.getElementById("bulk-delete");
+  if (del) { del.disabled = !items.length; del.textContent = `Delete (${items.length})`; }
+  const report = document.getElementById("bulk-report");
+  if (report) {
+    report.toggleAttribute("aria-disabled", !items.length);
+    report.href = items.length
+      ? `/api/flights/${flightId}/report.html?${items.map((m) => `media=${m.id}`).join("&")}` : "#";
+  }
+}
+
+async function each(items, what, fn) {
+  const errors = [];
+  for (const [i, m] of items.entries()) {
+    messages.replaceChildren(el("li", {}, `${what} ${i + 1}/${items.length}: ${m.filename}…`));
+    try {
+      await fn(m);
+    } catch (err) {
+      errors.push(el("li", { class: "error" }, `${m.filename}: ${err.message}`));
+    }
+  }
+  messages.replaceChildren(el("li", { class: errors.length ? "error" : "ok" },
+    `${what}: ${items.length - errors.length} of ${items.length} done`), ...errors);
+  refresh();
+}
+
+document.getElementById("bulk-all")?.addEventListener("click", () => {
+  const all = listed.every((m) => selected.has(m.id));
+  for (const m of listed) { if (all) selected.delete(m.id); else selected.add(m.id); }
+  for (const box of gallery.querySelectorAll("input.select")) box.checked = !all;
+  showBulk();
+});
+document.getElementById("bulk-retry")?.addEventListener("click", () => each(
+  chosen().filter((m) => m.prediction && m.prediction.status === "failed" && m.prediction.job), "Retry",
+  (m) => api(`/api/jobs/${m.prediction.job.id}/retry`, { method: "POST" })));
+document.getElementById("bulk-delete")?.addEventListener("click", () => {
+  const items = chosen();
+  if (!items.length || !window.confirm(`Delete ${items.length} file(s) with their predictions and corrections? `
+    + "This cannot be undone.")) return;
+  each(items, "Delete", async (m) => { await api(`/api/media/${m.id}`, { method: "DELETE" }); selected.delete(m.id); });
+});
 
 async function upload(files) {
   if (!files.length) return;

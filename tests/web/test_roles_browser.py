@@ -175,3 +175,42 @@ def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path): 
                 assert len(c.get(f"/api/media/{item['id']}/frames").json()) > 0
         context.close()
         assert not errors, (role, errors)
+
+
+def test_bulk_actions_on_selected_files(browser, live_server, flight_id):  # noqa: F811
+    """Tick files, open the report of the selected only, delete them in one go; a regulator has no bulk writes."""
+    from tests.web.conftest import encode, synthetic_rgb
+
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+        files = [("files", (f"b{i}.jpg", encode(synthetic_rgb()), "image/jpeg")) for i in range(3)]
+        ids = [m["id"] for m in c.post(f"/api/flights/{flight_id}/media", files=files).json()]
+    context = browser.new_context(base_url=live_server.url)
+    page = context.new_page()
+    log_in(page, "analyst")
+    page.on("dialog", lambda d: d.accept())
+    page.goto(f"/flights/{flight_id}")
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 3")
+    page.wait_for_function("() => !document.querySelector('#gallery .badge.queued, #gallery .badge.running')")
+    page.click("#bulk-all")
+    assert page.inner_text("#bulk-count") == "3 selected" and page.inner_text("#bulk-delete") == "Delete (3)"
+    page.locator("#gallery figure", has_text="b2.jpg").locator("input.select").uncheck()
+    assert page.inner_text("#bulk-count") == "2 selected"
+    href = page.get_attribute("#bulk-report", "href")
+    assert href == f"/api/flights/{flight_id}/report.html?media={ids[0]}&media={ids[1]}"
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
+        report = c.get(href.replace("report.html", "report.json")).json()
+    assert [m["id"] for m in report["media"]] == ids[:2]
+    assert page.inner_text("#bulk-retry") == "Retry failed (0)" and page.is_disabled("#bulk-retry")
+    page.click("#bulk-delete")
+    page.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 1")
+    page.wait_for_selector("#upload-messages .ok:has-text('Delete: 2 of 2 done')")
+    assert page.inner_text("#bulk-count") == "0 selected"
+    context.close()
+    ctx = browser.new_context(base_url=live_server.url)
+    pg = ctx.new_page()
+    log_in(pg, "regulator")
+    pg.goto(f"/flights/{flight_id}")
+    pg.wait_for_function("() => document.querySelectorAll('#gallery figure').length === 1")
+    assert pg.locator("#bulk-delete").count() == 0 and pg.locator("#bulk-retry").count() == 0
+    assert pg.locator("#bulk-report").count() == 1
+    ctx.close()
