@@ -27,7 +27,6 @@ from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from app.db import Base
 
-STATUSES = ("queued", "running", "done", "failed")
 ACTIVE_RETRAIN = "kind = 'retrain' AND status IN ('queued', 'running', 'cancelling')"
 """The rows ``ix_job_one_active_retrain`` keeps to one (migration 0013 has the same condition)."""
 
@@ -282,9 +281,6 @@ class Frame(Base):
     inliers: Mapped[int | None] = mapped_column(Integer)
     timings_ms: Mapped[dict | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
-
-
-LABEL_STATES = ("draft", "submitted", "accepted", "rejected")
 
 
 class Label(Base):

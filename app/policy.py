@@ -12,7 +12,9 @@ audit). Without a login a protected route answers 401; with the wrong role 403.
 
 from __future__ import annotations
 
-ROLES = ("admin", "analyst", "annotator", "regulator")
+from app.vocabulary import Role
+
+ROLES = tuple(Role)  # admin, analyst, annotator, regulator (app.vocabulary)
 
 EVERYONE = ROLES  # any logged-in user (read-only views)
 ANALYSTS = ("admin", "analyst")  # flights, uploads, inference, risk tables, review

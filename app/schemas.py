@@ -8,8 +8,9 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, StrictInt
 
 from app.risk.critical_area import LIMITS as UA_LIMITS
+from app.vocabulary import JobStatus, LabelStatus, Role
 
-Status = Literal["queued", "running", "done", "failed", "cancelling", "cancelled"]  # the last two: video, retrain
+Status = JobStatus  # cancelling / cancelled: cancellable kinds (video, retrain)
 
 
 class _Out(BaseModel):
@@ -247,7 +248,7 @@ class UserPublic(_Out):
 class UserCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     username: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
-    role: Literal["admin", "analyst", "annotator", "regulator"]
+    role: Role
     password: str = Field(min_length=8, max_length=1000)
 
 
@@ -302,7 +303,7 @@ class LabelPublic(_Out):
     created_at: datetime
     changed_share: float
     labelled_share: float
-    status: Literal["draft", "submitted", "accepted", "rejected"]
+    status: LabelStatus
     submitted_at: datetime | None
     reviewer: str | None
     reviewed_at: datetime | None

@@ -45,6 +45,7 @@ from app.config import Settings
 from app.services import jobs
 from app.services.predictions import ModelHandle
 from app.storage import Storage
+from app.vocabulary import JobStatus
 from app.worker import Runtime, Worker, recover, run_job
 
 if TYPE_CHECKING:
@@ -164,7 +165,7 @@ def run_worker(settings: Settings) -> None:
         log.info("ran job %d (%s)", ran, f"message for job {job_id}" if lane == "pool" else "training lane")
         with session_factory() as session:
             job = session.get(models.Job, ran)
-            if job is not None and job.status == "queued":  # a video or retrain stopped by the shutdown
+            if job is not None and job.status == JobStatus.QUEUED:  # a video or retrain stopped by the shutdown
                 handoff.append(ran)
 
     @app.task(name=TASK)

@@ -26,6 +26,7 @@ from app.config import Settings
 from app.services import jobs, predictions, retraining, video
 from app.services.predictions import ModelHandle
 from app.storage import Storage
+from app.vocabulary import JobKind
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +58,7 @@ def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[
     retraining.run(session, rt.storage, rt.settings, job, stopping)
 
 
-RUNNERS: dict[str, Runner] = {"predict": _predict, "video": _video, "retrain": _retrain}
+RUNNERS: dict[str, Runner] = {JobKind.PREDICT: _predict, JobKind.VIDEO: _video, JobKind.RETRAIN: _retrain}
 """Job kind -> its runner."""
 
 LANES: tuple[tuple[str, tuple[str, ...]], ...] = (

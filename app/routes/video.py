@@ -18,6 +18,7 @@ from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import FramePublic, JobPublic, MediaPublic, VideoOptions, VideoRunPublic
 from app.services import frames, layers, media, previews, risk_tables, video
 from app.services.errors import Conflict
+from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])
 FrameLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
@@ -66,7 +67,7 @@ def timeline(media_id: int, session: SessionDep) -> dict:
     out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in run_frames]
     out["summary"] = run.summary
     out["corrections"] = frames.corrections(session, row.id, run_frames)
-    if pred.status == "done":
+    if pred.status == JobStatus.DONE:
         out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video.OUTPUTS}
     return out
 

@@ -24,6 +24,7 @@ from app.services.errors import Conflict, Invalid
 from app.services.layers import decode_probs
 from app.services.previews import EXTENSIONS
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 WORK_SIDE = 512
 """GrabCut runs on the box and its margin resized to at most this many px on the long side."""
@@ -168,7 +169,7 @@ def grabcut_png(storage: Storage, media: models.Media, pred: models.Prediction |
     """The GrabCut mask of ``box`` on ``media`` as a grey PNG of the image's size (255 = selected), seeded by
     the finished prediction ``pred``'s stored probabilities (the plain box for one that stored none)."""
     check_request(media.width, media.height, box, fg, bg)  # refuse before decoding anything
-    if pred is None or pred.status != "done":
+    if pred is None or pred.status != JobStatus.DONE:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
     rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)

@@ -14,6 +14,7 @@ from app import models
 from app.services import audit
 from app.services.errors import Conflict
 from app.services.media import FRAME_KIND
+from app.vocabulary import JobStatus
 
 
 def _frames_of(session: Session, video: models.Media) -> list[int]:
@@ -25,7 +26,7 @@ def _frames_of(session: Session, video: models.Media) -> list[int]:
 
 def _refuse_if_running(session: Session, media_ids: list[int], what: str) -> None:
     running = session.scalar(select(func.count()).select_from(models.Job).where(
-        models.Job.media_id.in_(media_ids), models.Job.status.in_(("running", "cancelling")))) or 0
+        models.Job.media_id.in_(media_ids), models.Job.status.in_((JobStatus.RUNNING, JobStatus.CANCELLING)))) or 0
     if running:
         raise Conflict(f"{what} has {running} running job(s): cancel them or let them finish, then delete")
 

@@ -35,9 +35,9 @@ from app.services import audit, labels, video
 from app.services.errors import Conflict, Invalid
 from app.services.media import FRAME_KIND, latest_prediction
 from app.services.media import get as get_media
-from app.services.video import ACTIVE
 from app.storage import Storage
 from app.video.propagation import MIN_INLIER_SHARE, MIN_INLIERS, carry_label
+from app.vocabulary import ACTIVE, JobStatus
 
 FRAME_MIME = "image/jpeg"
 _lock = threading.Lock()  # one get-or-create at a time, so two clicks on a frame give one media
@@ -81,7 +81,7 @@ def open_for_correction(session: Session, storage: Storage, frame: models.Frame,
                    "frame_id": frame.id, "position": frame.position, "index": frame.index, "t_s": frame.t_s},
         )
         pred = models.Prediction(
-            media=row, status="done", model_name=run.model_name, model_version=run.model_version,
+            media=row, status=JobStatus.DONE, model_name=run.model_name, model_version=run.model_version,
             model_sha256=run.model_sha256, model_version_id=run.model_version_id, mask_sha256=frame.mask_sha256,
             confidence_sha256=frame.confidence_sha256, probs_sha256=frame.probs_sha256, class_shares=frame.class_shares,
             timings_ms=frame.timings_ms, finished_at=run.finished_at or frame.created_at,

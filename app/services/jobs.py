@@ -27,6 +27,7 @@ from app.policy import POLICY
 from app.schemas import JobPublic
 from app.services import audit
 from app.services.errors import Conflict, Forbidden, NotFound
+from app.vocabulary import JobKind, JobStatus
 
 
 def get(session: Session, job_id: int) -> models.Job:
@@ -58,10 +59,10 @@ def requeue_interrupted(session: Session, stale_before: datetime | None = None) 
     (PostgreSQL re-checks the condition on the locked row, SQLite runs it under its write lock) is left alone.
     """
     rows = session.execute(
-        update(models.Job).where(abandoned("running", stale_before))
-        .values(status="queued", progress=0.0, stage="requeued after its worker stopped")
+        update(models.Job).where(abandoned(JobStatus.RUNNING, stale_before))
+        .values(status=JobStatus.QUEUED, progress=0.0, stage="requeued after its worker stopped")
         .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
-    _mirror_on_predictions(session, rows, status="queued")
+    _mirror_on_predictions(session, rows, status=JobStatus.QUEUED)
     session.commit()
     return len(rows)
 
@@ -72,10 +73,10 @@ def cancel_abandoned(session: Session, stale_before: datetime | None = None) -> 
     :func:`requeue_interrupted`: a job whose worker is still alive stops at its next step itself."""
     now = utcnow()
     rows = session.execute(
-        update(models.Job).where(abandoned("cancelling", stale_before))
-        .values(status="cancelled", stage="cancelled", finished_at=now)
+        update(models.Job).where(abandoned(JobStatus.CANCELLING, stale_before))
+        .values(status=JobStatus.CANCELLED, stage=JobStatus.CANCELLED, finished_at=now)
         .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
-    _mirror_on_predictions(session, rows, status="cancelled", finished_at=now)
+    _mirror_on_predictions(session, rows, status=JobStatus.CANCELLED, finished_at=now)
     session.commit()
     return len(rows)
 
@@ -96,20 +97,19 @@ def _mirror(job: models.Job, **values) -> None:
 
 def queued_ids(session: Session) -> list[int]:
     """Ids of the queued jobs, oldest first."""
-    return list(session.scalars(select(models.Job.id).where(models.Job.status == "queued").order_by(models.Job.id)))
+    return list(session.scalars(select(models.Job.id).where(models.Job.status == JobStatus.QUEUED)
+                                .order_by(models.Job.id)))
 
 
-IMAGE_KINDS = ("predict",)
+IMAGE_KINDS = (JobKind.PREDICT,)
 """The kinds of the image lane: an embedded worker keeps one thread for them, so a video never holds up images."""
-MEDIA_KINDS = ("predict", "video")
+MEDIA_KINDS = (JobKind.PREDICT, JobKind.VIDEO)
 """The kinds of the media lane (videos, and images when it is free)."""
-TRAINING_KINDS = ("retrain",)
+TRAINING_KINDS = (JobKind.RETRAIN,)
 """The kinds of the training lane: a retrain (minutes to hours) never holds up media jobs."""
 LANE_KINDS = (IMAGE_KINDS, MEDIA_KINDS, TRAINING_KINDS)
 """The kinds of each lane, the narrowest first (:func:`queue_positions`; app/worker.py LANES)."""
-ACTIVE = ("queued", "running", "cancelling")
-"""The statuses of a job that is not over yet."""
-CANCELLABLE = ("video", "retrain")
+CANCELLABLE = (JobKind.VIDEO, JobKind.RETRAIN)
 """The kinds whose runner stops at its next step when its job is 'cancelling'."""
 
 
@@ -122,7 +122,7 @@ def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: i
     asked_by = func.coalesce(models.Job.params["actor"].as_string(), "")
     rank = func.row_number().over(partition_by=(asked_by, flight), order_by=models.Job.id).label("rank")
     ranked = select(models.Job.id, rank).outerjoin(models.Media, models.Media.id == models.Job.media_id) \
-        .where(models.Job.status == "queued")
+        .where(models.Job.status == JobStatus.QUEUED)
     if kinds is not None:
         ranked = ranked.where(models.Job.kind.in_(kinds))
     sub = ranked.subquery()
@@ -141,7 +141,7 @@ def queue_positions(session: Session) -> dict[int, int]:
 def public(session: Session, job: models.Job) -> JobPublic:
     """The job as the API shows it; a queued one with its place in its lane."""
     out = JobPublic.model_validate(job)
-    if job.status == "queued":
+    if job.status == JobStatus.QUEUED:
         out.queue_position = queue_positions(session).get(job.id)
     return out
 
@@ -160,17 +160,18 @@ def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models
             session.commit()
             return None
         in_order = case({job_id: i for i, job_id in enumerate(candidates)}, value=models.Job.id)
-        pick = (select(models.Job.id).where(models.Job.id.in_(candidates), models.Job.status == "queued")
+        pick = (select(models.Job.id).where(models.Job.id.in_(candidates), models.Job.status == JobStatus.QUEUED)
                 .order_by(in_order).limit(1).with_for_update(skip_locked=True).scalar_subquery())
         now = utcnow()
         job_id = session.scalar(
-            update(models.Job).where(models.Job.id == pick, models.Job.status == "queued")
-            .values(status="running", progress=0.0, stage="starting", error=None, attempts=models.Job.attempts + 1,
+            update(models.Job).where(models.Job.id == pick, models.Job.status == JobStatus.QUEUED)
+            .values(status=JobStatus.RUNNING, progress=0.0, stage="starting", error=None,
+                    attempts=models.Job.attempts + 1,
                     started_at=now, heartbeat_at=now, finished_at=None)
             .returning(models.Job.id).execution_options(synchronize_session=False))
         if job_id is not None:
             job = session.get(models.Job, job_id, populate_existing=True)
-            _mirror(job, status="running")
+            _mirror(job, status=JobStatus.RUNNING)
             session.commit()
             return job
         session.commit()  # every candidate was taken meanwhile: look again
@@ -193,7 +194,7 @@ def keep_alive(session: Session, job: models.Job, every_s: float = 60.0) -> Iter
         while not stop.wait(every_s):
             try:
                 with Session(bind) as s:
-                    s.execute(update(models.Job).where(models.Job.id == job_id, models.Job.status == "running")
+                    s.execute(update(models.Job).where(models.Job.id == job_id, models.Job.status == JobStatus.RUNNING)
                               .values(heartbeat_at=utcnow()))
                     s.commit()
             except OperationalError as exc:  # the database was busy: the next beat tries again
@@ -216,16 +217,16 @@ def progress(session: Session, job: models.Job, fraction: float, stage: str) -> 
 
 def finish(session: Session, job: models.Job, result: dict | None = None) -> None:
     """The job is done (``result``: what it made, kept on the job)."""
-    job.status, job.progress, job.stage, job.finished_at = "done", 1.0, "done", utcnow()
+    job.status, job.progress, job.stage, job.finished_at = JobStatus.DONE, 1.0, JobStatus.DONE, utcnow()
     if result is not None:
         job.result = result
-    _mirror(job, status="done", error=None, finished_at=job.finished_at)
+    _mirror(job, status=JobStatus.DONE, error=None, finished_at=job.finished_at)
     session.commit()
 
 
 def fail(session: Session, job: models.Job, error: str) -> None:
-    job.status, job.error, job.stage, job.finished_at = "failed", error, "failed", utcnow()
-    _mirror(job, status="failed", error=error, finished_at=job.finished_at)
+    job.status, job.error, job.stage, job.finished_at = JobStatus.FAILED, error, JobStatus.FAILED, utcnow()
+    _mirror(job, status=JobStatus.FAILED, error=error, finished_at=job.finished_at)
     session.commit()
 
 
@@ -233,21 +234,21 @@ def stop(session: Session, job: models.Job, stage: str, *, shutdown: bool) -> No
     """A runner stopped ``job`` before its end: back to the queue when its process is shutting down (and the job
     still running: the next start goes on with it), else (a cancel) cancelled."""
     session.refresh(job)
-    if shutdown and job.status == "running":
-        job.status, job.stage = "queued", f"interrupted {stage}"
-        _mirror(job, status="queued")
+    if shutdown and job.status == JobStatus.RUNNING:
+        job.status, job.stage = JobStatus.QUEUED, f"interrupted {stage}"
+        _mirror(job, status=JobStatus.QUEUED)
     else:
-        job.status, job.stage, job.finished_at = "cancelled", f"cancelled {stage}", utcnow()
-        _mirror(job, status="cancelled", finished_at=job.finished_at)
+        job.status, job.stage, job.finished_at = JobStatus.CANCELLED, f"cancelled {stage}", utcnow()
+        _mirror(job, status=JobStatus.CANCELLED, finished_at=job.finished_at)
     session.commit()
 
 
 def cancelling(session: Session, job: models.Job) -> bool:
     """Whether a cancel of the running ``job`` was asked for (read from the database, not the session's copy)."""
-    return session.scalar(select(models.Job.status).where(models.Job.id == job.id)) == "cancelling"
+    return session.scalar(select(models.Job.status).where(models.Job.id == job.id)) == JobStatus.CANCELLING
 
 
-STARTED_BY = {"retrain": POLICY[("POST", "/api/models/retrain")]}
+STARTED_BY = {JobKind.RETRAIN: POLICY[("POST", "/api/models/retrain")]}
 """Kinds only some roles may start; only those roles may cancel or retry a job of that kind."""
 
 
@@ -262,17 +263,17 @@ def cancel(session: Session, job_id: int, *, actor: str = "system", role: str | 
     (a video's next frame, a retrain's next iteration), which then ends it 'cancelled'. ``role``: the caller's,
     checked against :data:`STARTED_BY`."""
     job = get(session, job_id)
-    _may_steer(job, role, "cancelled")
+    _may_steer(job, role, JobStatus.CANCELLED)
     if job.kind not in CANCELLABLE:
         raise Conflict(f"job {job_id} is a {job.kind} job; only {' and '.join(CANCELLABLE)} jobs can be cancelled")
     before = job.status
-    if job.status == "queued":
-        job.status, job.stage, job.finished_at = "cancelled", "cancelled", utcnow()
-        _mirror(job, status="cancelled", finished_at=job.finished_at)
-    elif job.status == "running":
-        job.status, job.stage = "cancelling", "cancel requested"
-        _mirror(job, status="cancelling")
-    elif job.status != "cancelling":
+    if job.status == JobStatus.QUEUED:
+        job.status, job.stage, job.finished_at = JobStatus.CANCELLED, JobStatus.CANCELLED, utcnow()
+        _mirror(job, status=JobStatus.CANCELLED, finished_at=job.finished_at)
+    elif job.status == JobStatus.RUNNING:
+        job.status, job.stage = JobStatus.CANCELLING, "cancel requested"
+        _mirror(job, status=JobStatus.CANCELLING)
+    elif job.status != JobStatus.CANCELLING:
         raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can be cancelled")
     audit.record(session, actor=actor, action="job.cancel", object_type="job", object_id=job.id,
                  before=before, after=job.status)
@@ -285,12 +286,13 @@ def retry(session: Session, job_id: int, *, actor: str = "system", role: str | N
     only by the roles of :data:`STARTED_BY`."""
     job = get(session, job_id)
     _may_steer(job, role, "retried")
-    if job.status != "failed":
+    if job.status != JobStatus.FAILED:
         raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
-    job.status, job.progress, job.stage, job.error, job.finished_at = "queued", 0.0, "queued for retry", None, None
-    _mirror(job, status="queued", error=None)
+    job.status, job.progress, job.stage, job.error = JobStatus.QUEUED, 0.0, "queued for retry", None
+    job.finished_at = None
+    _mirror(job, status=JobStatus.QUEUED, error=None)
     audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
-                 before="failed", after="queued")
+                 before=JobStatus.FAILED, after=JobStatus.QUEUED)
     try:
         session.commit()
     except IntegrityError:  # ix_job_one_active_retrain: another retrain is queued or running

@@ -17,6 +17,7 @@ from app.schemas import LabelPublic
 from app.services import audit
 from app.services.errors import Conflict, Invalid, NotFound
 from app.storage import Storage
+from app.vocabulary import JobStatus, LabelStatus
 
 
 def get(session: Session, label_id: int) -> models.Label:
@@ -92,7 +93,7 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
         raise _stale(session, latest)
     if latest is None:
         pred = session.get(models.Prediction, ident) if kind == "prediction" else None
-        if pred is None or pred.media_id != media.id or pred.status != "done" or not pred.mask_sha256:
+        if pred is None or pred.media_id != media.id or pred.status != JobStatus.DONE or not pred.mask_sha256:
             raise Invalid(f"parent: {parent} is not a finished prediction of media {media.id}")
     else:
         pred = latest.prediction
@@ -104,7 +105,7 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
                        parent_label_id=latest.id if latest else None, prediction_id=pred.id if pred else None,
                        mask_sha256=storage.put("mask", encode_png(ids, compression=6)), author=author,
                        changed_share=changed, labelled_share=float(np.count_nonzero(ids != IGNORE_INDEX)) / ids.size,
-                       status="draft")
+                       status=LabelStatus.DRAFT)
     session.add(row)
     try:
         session.flush()
@@ -119,11 +120,11 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
 
 def submit(session: Session, label: models.Label, *, actor: str, actor_role: str) -> models.Label:
     """Submit a draft (or rejected) label for review: by its author, or an admin."""
-    if label.status not in ("draft", "rejected"):
+    if label.status not in (LabelStatus.DRAFT, LabelStatus.REJECTED):
         raise Conflict(f"label {label.id} is {label.status}; only a draft or rejected label can be submitted")
     if actor != label.author and actor_role != "admin":
         raise Conflict(f"label {label.id} is {label.author}'s draft: only its author (or an admin) submits it")
-    before, label.status, label.submitted_at = label.status, "submitted", models.utcnow()
+    before, label.status, label.submitted_at = label.status, LabelStatus.SUBMITTED, models.utcnow()
     audit.record(session, actor=actor, action="label.submit", object_type="label", object_id=label.id,
                  before=before, after=label.status)
     session.commit()
@@ -132,7 +133,7 @@ def submit(session: Session, label: models.Label, *, actor: str, actor_role: str
 
 def review(session: Session, label: models.Label, *, decision: str, comment: str, actor: str) -> models.Label:
     """Accept or reject a submitted label (by someone other than its author); a rejection needs a comment."""
-    if label.status != "submitted":
+    if label.status != LabelStatus.SUBMITTED:
         raise Conflict(f"label {label.id} is {label.status}; only a submitted label can be reviewed")
     if actor == label.author:
         raise Conflict("a label is reviewed by someone other than its author")
@@ -142,10 +143,10 @@ def review(session: Session, label: models.Label, *, decision: str, comment: str
                        "is newer: review the newest version", latest=newest.id)
     if decision == "reject" and not comment:
         raise Invalid("comment: say why the label is rejected")
-    label.status = "accepted" if decision == "accept" else "rejected"
+    label.status = LabelStatus.ACCEPTED if decision == "accept" else LabelStatus.REJECTED
     label.reviewer, label.reviewed_at, label.review_comment = actor, models.utcnow(), comment or None
     audit.record(session, actor=actor, action=f"label.{label.status}", object_type="label", object_id=label.id,
-                 before="submitted", after=label.status)
+                 before=LabelStatus.SUBMITTED, after=label.status)
     session.commit()
     return label
 
@@ -153,7 +154,7 @@ def review(session: Session, label: models.Label, *, decision: str, comment: str
 def record_label(session: Session, media_id: int) -> models.Label | None:
     """The media's map of record: its newest accepted label (None: the model's prediction is the record)."""
     return session.scalars(select(models.Label).where(models.Label.media_id == media_id,
-                                                      models.Label.status == "accepted")
+                                                      models.Label.status == LabelStatus.ACCEPTED)
                            .order_by(models.Label.version.desc()).limit(1)).first()
 
 
@@ -170,7 +171,7 @@ def provenance(label: models.Label | None) -> dict:
 
 def accepted(session: Session, flight_id: int | None = None) -> list[models.Label]:
     """The newest accepted label of each media (of one flight, or all), ordered by media id."""
-    q = select(models.Label).where(models.Label.status == "accepted")
+    q = select(models.Label).where(models.Label.status == LabelStatus.ACCEPTED)
     if flight_id is not None:
         q = q.join(models.Media).where(models.Media.flight_id == flight_id)
     best: dict[int, models.Label] = {}
@@ -211,7 +212,7 @@ def review_inbox(session: Session) -> list[dict]:
          .join(newest, (newest.c.media_id == models.Label.media_id) & (newest.c.version == models.Label.version))
          .join(models.Media, models.Media.id == models.Label.media_id)
          .join(models.Flight, models.Flight.id == models.Media.flight_id)
-         .where(models.Label.status == "submitted")
+         .where(models.Label.status == LabelStatus.SUBMITTED)
          .order_by(models.Label.submitted_at.desc(), models.Label.id.desc()))
     items = []
     for label, media, flight in session.execute(q):

@@ -30,6 +30,7 @@ from app.services.errors import Conflict
 from app.services.ground import buffer_radii
 from app.services.previews import EXTENSIONS, snap_size
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 Layer = Literal["class", "risk", "confidence", "overlay"]
 DataKind = Literal["classes", "confidence", "risk"]
@@ -63,7 +64,7 @@ def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[
     """What a layer of ``media`` is drawn from: the prediction, or the map of record ``label`` (an accepted
     correction: its classes, where it left pixels unlabelled the prediction's; no decision rule, a reviewed
     label is not a probability) for the class and risk layers; confidence is always the model's."""
-    if pred is None or pred.status != "done":
+    if pred is None or pred.status != JobStatus.DONE:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
     radii = buffer_radii(media, buffers) if layer in RULED else ()

@@ -21,6 +21,7 @@ from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.ground import media_scale
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
 FRAME_KIND = "frame"
@@ -60,7 +61,7 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
     if pred is not None:
         job = JobPublic.model_validate(pred.job) if pred.job else None
         out.prediction = PredictionPublic.model_validate(pred).model_copy(update={"job": job})
-        if pred.status == "done" and pred.class_shares:
+        if pred.status == JobStatus.DONE and pred.class_shares:
             out.risk = risk_summary(pred.class_shares, table)
     out.prev_id, out.next_id = neighbours
     return out
@@ -141,10 +142,10 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
     )
     items = [public(m, table) for m in rows if not name or name.casefold() in m.filename.casefold()]
     _add_label_states(session, flight, items)
-    if any(m.prediction and m.prediction.job and m.prediction.job.status == "queued" for m in items):
+    if any(m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED for m in items):
         positions = jobs.queue_positions(session)
         for m in items:
-            if m.prediction and m.prediction.job and m.prediction.job.status == "queued":
+            if m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED:
                 m.prediction.job.queue_position = positions.get(m.prediction.job.id)
     if label_status:
         items = [m for m in items if (m.label_status or "none") == label_status]

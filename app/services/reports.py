@@ -45,6 +45,7 @@ from app.services.errors import Invalid
 from app.services.media import FRAME_KIND, risk_summary
 from app.services.signing import digest
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 REPORT_FORMAT = 1
 OVERLAY_SIDE = 640
@@ -562,11 +563,11 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "probs_sha256": pred.probs_sha256, "scale": pred.scale, "domain": pred.domain}
         if m.kind == "video" and pred is not None:
             item["video"] = video_section(session, storage, m, scale)
-            if pred.status == "done" and pred.model_sha256:
+            if pred.status == JobStatus.DONE and pred.model_sha256:
                 used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                           "sha256": pred.model_sha256, "media_ids": []}
                                        )["media_ids"].append(m.id)
-        if pred is not None and pred.status == "done" and pred.class_shares and m.kind == "image":
+        if pred is not None and pred.status == JobStatus.DONE and pred.class_shares and m.kind == "image":
             used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                       "sha256": pred.model_sha256, "media_ids": []}
                                    )["media_ids"].append(m.id)
@@ -703,12 +704,12 @@ def provenance_overview(session: Session) -> list[dict]:
         preds = [m.predictions[-1] for m in uploads if m.predictions]
         used: dict[str, dict] = {}
         for p in preds:
-            if p.status == "done" and p.model_sha256:
+            if p.status == JobStatus.DONE and p.model_sha256:
                 used.setdefault(p.model_sha256, {"name": p.model_name, "version": p.model_version,
                                                  "sha256": p.model_sha256, "count": 0})["count"] += 1
         reviewers = sorted({r["reviewer"] for r in reviews_for(session, ids) if r.get("reviewer")})
         out.append({"id": f.id, "name": f.name, "created_at": _iso(f.created_at), "media_count": len(ids),
-                    "done": sum(p.status == "done" for p in preds), "models": list(used.values()),
+                    JobStatus.DONE: sum(p.status == JobStatus.DONE for p in preds), "models": list(used.values()),
                     "table": {"id": default.id, "name": default.name, "version": default.version},
                     "reviewers": reviewers, "altitude_m": f.altitude_m, "camera": f.camera})
     return out

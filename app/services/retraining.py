@@ -39,6 +39,7 @@ from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.previews import EXTENSIONS
 from app.storage import Storage
+from app.vocabulary import ACTIVE, JobKind, JobStatus
 
 
 @dataclass
@@ -156,14 +157,14 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
 
 def active_job(session: Session) -> models.Job | None:
     """The retrain job queued, running or being cancelled, if any (there is at most one)."""
-    return session.scalars(select(models.Job).where(models.Job.kind == "retrain",
-                                                    models.Job.status.in_(jobs.ACTIVE))
+    return session.scalars(select(models.Job).where(models.Job.kind == JobKind.RETRAIN,
+                                                    models.Job.status.in_(ACTIVE))
                            .order_by(models.Job.id.desc())).first()
 
 
 def latest_job(session: Session) -> models.Job | None:
     """The newest retrain job, whatever its status."""
-    return session.scalars(select(models.Job).where(models.Job.kind == "retrain")
+    return session.scalars(select(models.Job).where(models.Job.kind == JobKind.RETRAIN)
                            .order_by(models.Job.id.desc())).first()
 
 
@@ -173,13 +174,13 @@ def enqueue(session: Session, *, epochs: int, max_minutes: float, flight_id: int
     The database's ix_job_one_active_retrain settles two requests at once: the second gets the first's job."""
     if (job := active_job(session)) is not None:
         return job, False
-    job = models.Job(kind="retrain", stage="queued", params={"epochs": epochs, "max_minutes": max_minutes,
+    job = models.Job(kind=JobKind.RETRAIN, stage=JobStatus.QUEUED, params={"epochs": epochs, "max_minutes": max_minutes,
                                                             "flight": flight_id, "actor": actor})
     try:
         session.add(job)
         session.flush()
         audit.record(session, actor=actor, action="model.retrain", object_type="job", object_id=job.id,
-                     after="queued", detail={"epochs": epochs, "max_minutes": max_minutes, "flight": flight_id})
+                     after=JobStatus.QUEUED, detail={"epochs": epochs, "max_minutes": max_minutes, "flight": flight_id})
         session.commit()
     except IntegrityError:
         session.rollback()
@@ -195,9 +196,9 @@ def job_state(session: Session, job: models.Job | None) -> dict:
     if job is None:
         return {"state": "idle"}
     out: dict = {"state": job.status, "job": jobs.public(session, job).model_dump(mode="json")}
-    if job.status == "done":
+    if job.status == JobStatus.DONE:
         out["model_version"] = (job.result or {}).get("model_version")
-    elif job.status == "failed":
+    elif job.status == JobStatus.FAILED:
         out["error"] = job.error
     return out
 

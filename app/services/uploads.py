@@ -20,6 +20,7 @@ from app.schemas import UploadRefused
 from app.services import audit, video
 from app.services.previews import EXTENSIONS, make_previews
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 
 @dataclass
@@ -56,7 +57,7 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
         sha256=sha, preview_sizes=make_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
     )
-    prediction = models.Prediction(media=media, status="queued")
+    prediction = models.Prediction(media=media, status=JobStatus.QUEUED)
     job = models.Job(kind="predict", media=media, prediction=prediction, params={"actor": actor})
     session.add_all([media, prediction, job])
     return media

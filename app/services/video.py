@@ -52,6 +52,7 @@ from app.video.memory import RiskMemory
 from app.video.pipeline import CSV_NAME, JSON_NAME, VIDEO_NAME, process_video
 from app.video.probe import VideoError, VideoInfo, is_video_name, probe_video
 from app.video.sampling import iter_frames, sample_times
+from app.vocabulary import ACTIVE, JobStatus
 
 __all__ = ["VideoError", "is_video_name"]
 
@@ -60,7 +61,7 @@ MIMES = {".mp4": "video/mp4", ".m4v": "video/mp4", ".mov": "video/quicktime", ".
 RUNS_DIR = "video_runs"
 OUTPUTS = {"annotated.mp4": (VIDEO_NAME, "video/mp4"), "shares.csv": (CSV_NAME, "text/csv"),
            "shares.json": (JSON_NAME, "application/json")}
-ACTIVE = jobs.ACTIVE
+
 FRAME_JPEG_QUALITY = 88
 
 
@@ -158,11 +159,11 @@ def enqueue(session: Session, storage: Storage, media: models.Media, options: Vi
     except VideoError as exc:
         raise Invalid(str(exc)) from None
     table = risk_tables.resolve(session, options.table)
-    pred = models.Prediction(media=media, status="queued")
+    pred = models.Prediction(media=media, status=JobStatus.QUEUED)
     run = models.VideoRun(prediction=pred, media_id=media.id, risk_table_id=table.id, rate_fps=options.rate_fps,
                           start_s=options.start_s, end_s=options.end_s, window=options.window, decay=options.decay,
                           total_frames=total)
-    job = models.Job(kind="video", media=media, prediction=pred, stage="queued", params={"actor": actor})
+    job = models.Job(kind="video", media=media, prediction=pred, stage=JobStatus.QUEUED, params={"actor": actor})
     session.add_all([pred, run, job])
     session.flush()
     _audit(session, actor, "video.process", "media", media.id, after=f"prediction {pred.id}")
@@ -244,14 +245,14 @@ def run(session: Session, storage: Storage, model, job: models.Job,
                             scale=media_scale(media), rule=default_rule())
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.scale = summary["settings"]["scale"]
-    if summary["status"] == "cancelled":  # a shutdown's is picked up again at the next start
+    if summary["status"] == JobStatus.CANCELLED:  # a shutdown's is picked up again at the next start
         vr.summary = summary
         jobs.stop(session, job, f"at frame {summary['done']}", shutdown=stopped["shutdown"])
         return
     shares = session.scalars(select(models.Frame.class_shares).where(models.Frame.prediction_id == pred.id)).all()
     pred.class_shares = [float(v) for v in np.mean(np.array(shares), axis=0)] if shares else None
     proc = summary.get("processing", {})
-    pred.timings_ms = {"frames": float(summary["done"]), "seconds": proc.get("total_seconds"),
+    pred.timings_ms = {"frames": float(summary[JobStatus.DONE]), "seconds": proc.get("total_seconds"),
                        "frames_per_s": proc.get("frames_per_s")}
     vr.summary, vr.total_frames = summary, summary["total"]
     pred.domain = summary.get("domain")
@@ -283,7 +284,7 @@ def get_frame(session: Session, frame_id: int) -> models.Frame:
 def output_file(storage: Storage, session: Session, media: models.Media, name: str) -> tuple[Path, str]:
     """(path, MIME) of an output of the latest finished run (annotated.mp4, shares.csv, shares.json)."""
     found = latest_run(session, media)
-    if found is None or found[0].status != "done":
+    if found is None or found[0].status != JobStatus.DONE:
         state = found[0].status if found else "none"
         raise Conflict(f"media {media.id} has no finished video analysis ({state})")
     file_name, mime = OUTPUTS[name]

@@ -25,6 +25,7 @@ from app.risk.zones import ZoneParams, find_zones, no_zone_reason, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
 from app.storage import Storage
+from app.vocabulary import JobStatus
 
 DEFAULT_RADIUS_PX = 16.0
 DEFAULT_RADIUS_M = 2.5
@@ -104,7 +105,7 @@ def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, 
     for predictions that stored no probabilities) grown by the safety ``buffers``; on the map of record
     ``label`` (an accepted correction, filled in by the prediction where it left pixels unlabelled) when given."""
     pred = media.predictions[-1] if media.predictions else None
-    if pred is None or pred.status != "done" or not pred.mask_sha256:
+    if pred is None or pred.status != JobStatus.DONE or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
     masks = (pred.mask_sha256, None)

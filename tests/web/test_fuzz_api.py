@@ -28,7 +28,9 @@ def _schema():
     from app.main import create_app
 
     loaded = schemathesis.openapi.from_dict(create_app(Settings.from_env(env={})).openapi())
-    return loaded.exclude(path_regex=r"^/api/models/(retrain|\{version_id\}/activate)$", method="POST")
+    # a raw application/pdf body has no schemathesis serializer: tests/web/test_signed_reports.py sends it bad files
+    return loaded.exclude(path_regex=r"^/api/models/(retrain|\{version_id\}/activate)$", method="POST") \
+        .exclude(path="/api/reports/verify-pdf", method="POST")
 
 
 schema = _schema()
