@@ -5,6 +5,8 @@ with the classes under the pointer) and the review inbox of submitted labels, vi
 
 from __future__ import annotations
 
+import time
+
 import cv2
 import httpx
 import numpy as np
@@ -18,6 +20,15 @@ from tests.web.test_labels_browser import LABELS_SHA, _context, _drag, _hash, _o
 
 DRAFT_EDITED = """async (n) => { const d = await window.groundriskEditor.drafts.load();
   return n === null ? d === null : Boolean(d && d.edited === n); }"""
+
+
+def _wait_for_draft(page, edited: int | None, timeout_s: float = 15) -> None:
+    """Until the stored draft has `edited` pixels (None: until none is stored). Polled with evaluate, which awaits
+    DRAFT_EDITED's promise: wait_for_function takes the promise itself for a truthy answer and returns at once."""
+    deadline = time.monotonic() + timeout_s
+    while not page.evaluate(DRAFT_EDITED, edited):
+        assert time.monotonic() < deadline, f"no stored draft with edited={edited} after {timeout_s} s"
+        page.wait_for_timeout(100)
 
 
 def _edited(page) -> int:
@@ -45,7 +56,7 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     _drag(page, [(300, 300), (600, 320), (500, 450)])
     painted, edited = page.evaluate(LABELS_SHA), _edited(page)
     assert edited > 0 and painted != original
-    page.wait_for_function(DRAFT_EDITED, arg=edited, polling=100, timeout=15_000)  # autosaved, not saved
+    _wait_for_draft(page, edited)  # autosaved, not saved
 
     _reload_into_editor(page, media_id)
     page.wait_for_selector("#draft-offer:not([hidden])")
@@ -60,7 +71,7 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     assert page.evaluate("() => window.groundriskEditor.ed.history.done.length") == 1  # one undoable step
     page.keyboard.press("Control+z")
     assert page.evaluate(LABELS_SHA) == original and _edited(page) == 0
-    page.wait_for_function(DRAFT_EDITED, arg=None, polling=100, timeout=15_000)  # nothing unsaved: no draft
+    _wait_for_draft(page, None)  # nothing unsaved: no draft
     page.keyboard.press("Control+Shift+z")
     assert page.evaluate(LABELS_SHA) == painted
     page.click("#save")
@@ -73,7 +84,7 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     page.keyboard.press("9")  # roof
     _drag(page, [(250, 550), (450, 560)])
     stroke = page.evaluate(LABELS_SHA)
-    page.wait_for_function(DRAFT_EDITED, arg=_edited(page), polling=100, timeout=15_000)
+    _wait_for_draft(page, _edited(page))
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as http:
         (v1,) = http.get(f"/api/media/{media_id}/labels").json()
         ids = ids_of(http.get(f"/api/labels/{v1['id']}.png").content)
@@ -93,6 +104,34 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     assert (labels[:10] == 2).all()  # v2's change is kept
     assert np.count_nonzero(labels != ids) == _edited(page) > 0  # and the draft's own stroke is carried onto it
     assert page.evaluate(LABELS_SHA) != stroke
+    context.close()
+    assert not problems, problems
+
+
+def test_a_draft_edited_just_before_leaving_is_kept(browser, live_server):  # noqa: F811
+    """Reloading before the throttled autosave stored the edit, with an encode slower than the page's unload: page
+    hide stores the map raw, the write issued within the event (an unloading page runs no later task)."""
+    _, media_id = _upload(live_server, scene(450, 300, seed=7), "leaving.png")
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    original = page.evaluate(LABELS_SHA)
+    page.evaluate("() => { const a = window.groundriskEditor.autosave; a.delay = a.interval = 3_600_000; }")
+    page.evaluate("""() => { const d = window.groundriskEditor.drafts, encode = d.encode;  // a big map, a busy CPU
+      d.encode = (...args) => new Promise((r) => setTimeout(() => r(encode(...args)), 10_000)); }""")
+    page.keyboard.press("1")  # class 15 (person)
+    page.keyboard.press("5")
+    _drag(page, [(300, 300), (600, 320), (500, 450)])
+    painted, edited = page.evaluate(LABELS_SHA), _edited(page)
+    assert edited > 0 and painted != original
+    assert page.evaluate(DRAFT_EDITED, None)  # the throttled autosave has stored nothing
+    _reload_into_editor(page, media_id)
+    page.wait_for_selector("#draft-offer:not([hidden])")
+    assert page.get_attribute("#viewer-app", "data-draft-offer") == "same"
+    assert page.evaluate(LABELS_SHA) == original and _edited(page) == 0
+    page.click("#draft-restore")
+    page.wait_for_selector("#editor-msg .ok:has-text('restored the unsaved edits')")
+    assert page.evaluate(LABELS_SHA) == painted and _edited(page) == edited  # every painted pixel
+    assert page.evaluate("() => window.groundriskEditor.ed.history.done.length") == 1
     context.close()
     assert not problems, problems
 

@@ -1,6 +1,8 @@
 // Autosaved drafts of the mask editor (issue 18): the unsaved label map, PNG-encoded (png.js), kept in the
 // browser (IndexedDB) under the user and media with the parent version it was based on, at most every few
-// seconds after a change and on page hide; a save or an explicit discard deletes it. When the editor opens
+// seconds after a change; on page hide (leaving, reloading, switching tabs) at once, raw (not encoded), the
+// write issued within the event itself: an unloading page may run no later task, so an encode or a write
+// still to start then would be lost. A save or an explicit discard deletes it. When the editor opens
 // the media again the stored draft is offered, never applied silently: "same" when its parent is still the
 // head, "older" when a newer version was saved since (restoring then carries the draft's own edits onto the
 // head). No DOM here: the storage backend, the PNG codec, timers and the clock are passed in.
@@ -35,6 +37,11 @@ export function carryOver(current, draft, draftParent) {
   return out;
 }
 
+/** The label map of a stored draft: its raw ids (stored on page hide) or its PNG decoded by `decodePng`. */
+export async function draftLabels(draft, decodePng) {
+  return draft.labels ? Uint8Array.from(draft.labels) : decodePng(draft.png);
+}
+
 /** A backend in memory (tests; a browser without IndexedDB keeps drafts for the page's life only). */
 export function memoryBackend() {
   const m = new Map();
@@ -46,24 +53,34 @@ export function memoryBackend() {
   };
 }
 
-/** The browser's backend: one IndexedDB object store (binary PNGs are stored as they are). */
+/** The browser's backend: one IndexedDB object store (binary PNGs are stored as they are). Once the database
+ * is open, every call issues its request before it returns (a write on page hide must not wait a task). */
 export function idbBackend(idb = globalThis.indexedDB, name = "groundrisk-drafts") {
   if (!idb) return memoryBackend();
   let db = null;
+  let conn = null; // the open database, once it is
   const open = () => (db ||= new Promise((resolve, reject) => {
     const req = idb.open(name, 1);
     req.onupgradeneeded = () => req.result.createObjectStore("drafts");
-    req.onsuccess = () => resolve(req.result);
+    req.onsuccess = () => resolve((conn = req.result));
     req.onerror = () => reject(req.error);
   }));
-  const run = async (mode, fn) => {
-    const tx = (await open()).transaction("drafts", mode);
+  const start = (c, mode, fn) => {
+    const tx = c.transaction("drafts", mode);
     const req = fn(tx.objectStore("drafts"));
     return new Promise((resolve, reject) => {
       tx.oncomplete = () => resolve(req.result ?? null);
       tx.onerror = () => reject(tx.error);
       tx.onabort = () => reject(tx.error);
     });
+  };
+  const run = (mode, fn) => {
+    if (!conn) return open().then((c) => start(c, mode, fn));
+    try {
+      return start(conn, mode, fn);
+    } catch (err) {
+      return Promise.reject(err);
+    }
   };
   return {
     get: (key) => run("readonly", (s) => s.get(key)),
@@ -85,16 +102,32 @@ export class DraftStore {
   async load() {
     const d = await this.backend.get(this.key);
     if (!d || d.width !== this.width || d.height !== this.height || String(d.mediaId) !== String(this.mediaId)) return null;
+    if (d.labels ? d.labels.length !== this.width * this.height : !d.png) return null;
     return d;
   }
 
-  /** Store `labels` as the draft over `parent` (`parentVersion`: the head's version number, for the offer). */
-  async save(labels, parent, { parentVersion = null, edited = 0 } = {}) {
-    const record = { mediaId: this.mediaId, username: this.username, parent, parentVersion, edited,
-      savedAt: this.now(), width: this.width, height: this.height,
-      png: await this.encode(this.width, this.height, labels) };
+  _record(parent, parentVersion, edited) {
+    return { mediaId: this.mediaId, username: this.username, parent, parentVersion, edited, savedAt: this.now(),
+      width: this.width, height: this.height };
+  }
+
+  /** Store `labels` as the draft over `parent` (`parentVersion`: the head's version number, for the offer),
+   * PNG-encoded; resolves to the record, or to null without storing when `stale()` says, once encoded, that a
+   * newer store was made meanwhile. */
+  async save(labels, parent, { parentVersion = null, edited = 0, stale = () => false } = {}) {
+    const record = this._record(parent, parentVersion, edited);
+    record.png = await this.encode(this.width, this.height, labels);
+    if (stale()) return null;
     await this.backend.put(this.key, record);
     return record;
+  }
+
+  /** Store `labels` now (page hide): a copy of the raw ids, the write issued before this returns; resolves to
+   * the record once stored. */
+  saveNow(labels, parent, { parentVersion = null, edited = 0 } = {}) {
+    const record = this._record(parent, parentVersion, edited);
+    record.labels = Uint8Array.from(labels);
+    return this.backend.put(this.key, record).then(() => record);
   }
 
   async clear() {
@@ -102,22 +135,29 @@ export class DraftStore {
   }
 }
 
-/** Throttled autosave: `changed()` after every edit stores (through `save()`) once `delay` ms have passed and
- * at most every `interval` ms; `flush()` stores a pending change now (page hide); `clear()` drops the pending
+/** Throttled autosave: `changed()` after every edit stores (through `save({ stale })`) once `delay` ms have
+ * passed and at most every `interval` ms; `flush()` stores a pending change soon; `flushNow()` (page hide)
+ * stores, through `saveNow()` and before it returns, every change not yet stored (a pending one, or one whose
+ * store is still under way) and makes the stores and discards queued before it stale: they are skipped, and
+ * a `save` still encoding sees `stale()` and must not overwrite the newer draft. `clear()` drops the pending
  * change and runs `discard()` after any store in flight (a save or a discard must win); while `held` (a draft
- * is being offered) nothing is stored. Every store and discard runs in order, one at a time. */
+ * is being offered) nothing is stored. Every queued store and discard runs in order, one at a time. */
 export class Autosave {
-  constructor({ save, discard, delay = DRAFT_DELAY_MS, interval = DRAFT_INTERVAL_MS, now = Date.now,
-    setTimer = (fn, ms) => setTimeout(fn, ms), clearTimer = (t) => clearTimeout(t) }) {
-    Object.assign(this, { save, discard, delay, interval, now, setTimer, clearTimer });
+  constructor({ save, discard, saveNow = null, delay = DRAFT_DELAY_MS, interval = DRAFT_INTERVAL_MS,
+    now = Date.now, setTimer = (fn, ms) => setTimeout(fn, ms), clearTimer = (t) => clearTimeout(t) }) {
+    Object.assign(this, { save, discard, saveNow, delay, interval, now, setTimer, clearTimer });
     this.pending = false;
     this.held = false;
     this.timer = null;
     this.last = -Infinity;
     this.queue = Promise.resolve();
+    this.version = 0; // bumped by every change
+    this.stored = 0; // the version the stored draft (or its absence) is known to match
+    this.generation = 0; // bumped by flushNow: what was queued before it is stale
   }
 
   changed() {
+    this.version++;
     this.pending = true;
     if (this.held || this.timer !== null) return;
     const wait = Math.max(this.delay, this.last + this.interval - this.now());
@@ -130,13 +170,32 @@ export class Autosave {
     if (!this.pending || this.held) return this.queue;
     this.pending = false;
     this.last = this.now();
-    return this._enqueue(this.save);
+    const version = this.version;
+    return this._enqueue(this.save, () => { this.stored = Math.max(this.stored, version); });
+  }
+
+  /** Page hide: store what is not stored yet through `saveNow()`, whose write is issued before this returns
+   * (the page may run no other task); returns its promise, or null when there was nothing to store. */
+  flushNow() {
+    this._cancel();
+    if (!this.saveNow || this.held || this.stored === this.version) return null;
+    this.pending = false;
+    this.generation++;
+    this.stored = this.version;
+    this.last = this.now();
+    try {
+      return Promise.resolve(this.saveNow()).catch((err) => { this.error = err; });
+    } catch (err) {
+      this.error = err;
+      return null;
+    }
   }
 
   /** Forget the pending change and delete the stored draft. */
   clear() {
     this._cancel();
     this.pending = false;
+    this.stored = this.version;
     return this._enqueue(this.discard);
   }
 
@@ -156,8 +215,14 @@ export class Autosave {
     this.timer = null;
   }
 
-  _enqueue(fn) {
-    this.queue = this.queue.then(() => fn()).catch((err) => { this.error = err; });
+  _enqueue(fn, done = () => {}) {
+    const generation = this.generation;
+    const stale = () => this.generation !== generation;
+    this.queue = this.queue.then(async () => {
+      if (stale()) return; // a store on page hide came after it
+      await fn({ stale });
+      if (!stale()) done();
+    }).catch((err) => { this.error = err; });
     return this.queue;
   }
 }

@@ -13,7 +13,7 @@ import { LabelMap, UNLABELLED } from "./label_map.js";
 import { addKeyHelp } from "../layer_view.js";
 import { MAX_SCALE } from "../viewport.js";
 import { idCounts, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "./assist.js";
-import { Autosave, carryOver, changedIndices, DraftStore, idbBackend, offerFor } from "./drafts.js";
+import { Autosave, carryOver, changedIndices, draftLabels, DraftStore, idbBackend, offerFor } from "./drafts.js";
 import { encodeGrayPng } from "./png.js";
 import { capsule, floodFill, polygon, redChannel, superpixelIds } from "./tools.js";
 
@@ -147,16 +147,20 @@ async function load() {
 // ---- drafts: the unsaved edit autosaved in the browser, offered back (never applied silently) --------------
 const drafts = new DraftStore(idbBackend(), { username: who.username, mediaId, width: W, height: H,
   encode: encodeGrayPng });
+const draftMeta = () => ({ parentVersion: ed.head ? ed.head.version : null, edited: ed.map.edited });
 const autosave = new Autosave({
-  async save() {
+  async save({ stale }) {
     if (!unsaved()) return autosave.discard();
-    const d = await drafts.save(ed.map.labels, ed.parent, { parentVersion: ed.head ? ed.head.version : null,
-      edited: ed.map.edited });
-    app.dataset.draftSaved = d.savedAt;
+    const d = await drafts.save(ed.map.labels, ed.parent, { ...draftMeta(), stale });
+    if (d) app.dataset.draftSaved = d.savedAt;
   },
   async discard() {
     await drafts.clear();
     delete app.dataset.draftSaved;
+  },
+  saveNow() { // page hide: the write is issued before this returns (no encoding, no waiting on a store)
+    if (!unsaved()) return autosave.discard();
+    return drafts.saveNow(ed.map.labels, ed.parent, draftMeta()).then((d) => { app.dataset.draftSaved = d.savedAt; });
   },
 });
 
@@ -203,7 +207,8 @@ async function restoreDraft() {
   if (!ed.draft) return;
   const { draft, kind } = ed.draft;
   try {
-    const labels = redChannel((await decodeRgba(new Blob([draft.png], { type: "image/png" }))).data);
+    const decodePng = async (png) => redChannel((await decodeRgba(new Blob([png], { type: "image/png" }))).data);
+    const labels = await draftLabels(draft, decodePng); // raw when stored on page hide
     let target = labels;
     let note = "";
     if (kind === "older") {
@@ -672,15 +677,17 @@ addKeyHelp("Mask editor (while open)", [
 function unsaved() {
   return Boolean(ed.map && ed.map.edited > 0);
 }
+// leaving (or hidden, and perhaps never shown again): every change not stored yet is stored now, the write
+// issued within the event (an unloading page may run no later task: an encode or a queued store would be lost)
 window.addEventListener("beforeunload", (e) => {
+  autosave.flushNow();
   if (!unsaved()) return;
-  autosave.flush();
   e.preventDefault();
   e.returnValue = ""; // the browser shows its own "leave page?" prompt
 });
 
-document.addEventListener("visibilitychange", () => { if (document.visibilityState === "hidden") autosave.flush(); });
-window.addEventListener("pagehide", () => autosave.flush());
+document.addEventListener("visibilitychange", () => { if (document.visibilityState === "hidden") autosave.flushNow(); });
+window.addEventListener("pagehide", () => autosave.flushNow());
 byId("edit-toggle")?.addEventListener("click", toggle);
 byId("draft-restore").addEventListener("click", restoreDraft);
 byId("draft-discard").addEventListener("click", discardDraft);

@@ -2,7 +2,8 @@ import assert from "node:assert/strict";
 import { inflateSync } from "node:zlib";
 import { test } from "node:test";
 
-import { Autosave, carryOver, changedIndices, draftKey, DraftStore, memoryBackend, offerFor } from "../../../static/js/editor/drafts.js";
+import { Autosave, carryOver, changedIndices, draftKey, draftLabels, DraftStore, memoryBackend, offerFor }
+  from "../../../static/js/editor/drafts.js";
 import { encodeGrayPng } from "../../../static/js/editor/png.js";
 import { countChanged, diffAt, formatDiff } from "../../../static/js/compare.js";
 
@@ -117,4 +118,83 @@ test("compare: the diff grid's changed pixels and the readout's from / to classe
   assert.equal(diffAt(grid, 2, 0, 2, 1), null);
   assert.equal(formatDiff({ before: 0, after: 255 }, classes), " · changed: 0 paved → unlabelled");
   assert.equal(formatDiff(null, classes), " · unchanged");
+});
+
+test("a draft stored on page hide: raw, written before saveNow returns, restored as the same map", async () => {
+  const backend = memoryBackend();
+  const s = store(backend);
+  const labels = new Uint8Array(W * H).fill(3);
+  labels[7] = 15;
+  const writing = s.saveNow(labels, "label:4", { parentVersion: 2, edited: 1 });
+  labels[7] = 9; // the map goes on changing: the draft keeps what it was at page hide
+  assert.ok((await backend.keys()).length === 1); // issued at once, no encoding awaited
+  const record = await writing;
+  const draft = await s.load();
+  assert.equal(draft.png, undefined);
+  assert.equal(offerFor(draft, 7, "label:4"), "same");
+  assert.equal(draft.edited, record.edited);
+  const expected = new Uint8Array(W * H).fill(3);
+  expected[7] = 15;
+  assert.deepEqual(await draftLabels(draft, () => assert.fail("a raw draft needs no decoding")), expected);
+  await s.save(expected, "label:4"); // the throttled store: PNG-encoded
+  assert.deepEqual(await draftLabels(await s.load(), decodeGray), expected);
+  await backend.put(draftKey("annotator", 7), { ...record, labels: new Uint8Array(3) });
+  assert.equal(await s.load(), null); // not a map of this media's size
+});
+
+test("autosave on page hide: every change not stored yet, at once; what was queued before it is dropped", async () => {
+  const c = clock();
+  const log = [];
+  let finishEncode;
+  const a = new Autosave({
+    save: async ({ stale }) => {
+      log.push(`encode@${c.t}`);
+      await new Promise((r) => { finishEncode = r; });
+      log.push(stale() ? "stale" : `save@${c.t}`);
+    },
+    discard: async () => log.push(`discard@${c.t}`),
+    saveNow: () => { log.push(`now@${c.t}`); return Promise.resolve(); },
+    delay: 1000, interval: 3000, now: c.now, setTimer: c.setTimer, clearTimer: c.clearTimer });
+  assert.equal(a.flushNow(), null); // nothing changed: nothing stored
+  a.changed();
+  a.flushNow(); // left within the delay: stored before flushNow returns
+  assert.deepEqual(log, ["now@0"]);
+  await c.advance(10_000);
+  assert.deepEqual(log, ["now@0"]); // the timer is gone
+  assert.equal(a.flushNow(), null); // and it stays stored
+  assert.equal(log.length, 1);
+
+  a.changed();
+  await c.advance(3000); // the throttled store starts encoding...
+  assert.deepEqual(log.slice(1), ["encode@13000"]);
+  a.flushNow(); // ...and the page is left before it is written: stored now, the late one must not overwrite it
+  assert.deepEqual(log.slice(1), ["encode@13000", "now@13000"]);
+  finishEncode();
+  await c.advance(0);
+  assert.deepEqual(log.slice(1), ["encode@13000", "now@13000", "stale"]);
+
+  a.changed();
+  await c.advance(3000);
+  finishEncode();
+  await c.advance(0);
+  assert.deepEqual(log.slice(4), ["encode@16000", "save@16000"]);
+  assert.equal(a.flushNow(), null); // stored by the throttled store: nothing left for page hide
+  assert.equal(log.length, 6);
+
+  a.changed();
+  a.changed();
+  await c.advance(3000);
+  a.changed(); // a change during the encode...
+  a.clear(); // ...then a save (server): the discard is queued behind the encode
+  a.changed(); // edited again before it ran
+  a.flushNow(); // left: the newest map is stored; the queued discard must not delete it
+  finishEncode();
+  await c.advance(0);
+  await c.advance(0);
+  assert.deepEqual(log.slice(6), ["encode@19000", "now@19000", "stale"]);
+
+  a.hold(); // a draft is offered: page hide leaves the stored one as it is
+  a.changed();
+  assert.equal(a.flushNow(), null);
+  assert.equal(log.length, 9);
 });
