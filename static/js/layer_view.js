@@ -68,9 +68,10 @@ function toggleKeyHelp() {
 /** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted
  * when the view resizes; #readout shows what `state.grids` and `state.table` say under the pointer. A drag
  * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view); `readoutExtra(x, y)` adds
- * text to the readout (the viewer's compare mode). Returns {render, fit}: render() applies `vp` to #stage,
+ * text to the readout (the viewer's compare mode); `readoutAdjust(r)` may replace the readout's object before
+ * it is written (the mask editor's corrected class). Returns {render, fit}: render() applies `vp` to #stage,
  * then calls `draw()`, once per animation frame. */
-export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readoutExtra } = {}) {
+export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readoutExtra, readoutAdjust } = {}) {
   const view = byId("viewport");
   const stage = byId("stage");
   let raf = 0;
@@ -108,9 +109,10 @@ export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readou
       render();
     }
     const [x, y] = vp.toImage(e.clientX - r.left, e.clientY - r.top);
-    byId("readout").textContent = formatReadout(readout({ ...state.grids, tableLevels: state.table
-      ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H))
-      + (readoutExtra ? readoutExtra(x, y) : "");
+    let at = readout({ ...state.grids, tableLevels: state.table
+      ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H);
+    if (at && readoutAdjust) at = readoutAdjust(at);
+    byId("readout").textContent = formatReadout(at) + (readoutExtra ? readoutExtra(x, y) : "");
   });
   view.addEventListener("pointerup", () => { drag = null; });
   view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });

@@ -26,8 +26,10 @@ export function readout({ classGrid, confGrid, riskGrid, tableLevels, classes, l
   };
 }
 
+/** The readout's line; `r.edited` (the editor's correction differs from the prediction) marks the class. */
 export function formatReadout(r) {
   if (!r) return "";
   const conf = r.confidence === null ? "" : ` · confidence ${(100 * r.confidence).toFixed(0)}%`;
-  return `(${r.x}, ${r.y}) ${r.className} · risk ${r.level ?? "–"} ${r.levelName}${conf}`;
+  const edited = r.edited ? " (edited)" : ""; // the mask editor's corrected class, not the prediction's
+  return `(${r.x}, ${r.y}) ${r.className}${edited} · risk ${r.level ?? "–"} ${r.levelName}${conf}`;
 }

@@ -4,7 +4,7 @@
 import { api } from "./api.js";
 import { bindCompare } from "./compare.js";
 import { el } from "./dom.js";
-import { pct, statusText, tableLabel, taxonomy } from "./format.js";
+import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { chooseLevel, Viewport } from "./viewport.js";
 
@@ -20,12 +20,14 @@ const state = { media: null, tables: [], table: null, rule: "conservative", buff
   shown: {}, riskGridFor: null };
 const byId = (id) => document.getElementById(id);
 
-const compare = bindCompare({ mediaId, W, H, classes: taxonomy().classes, loadGrid });
+const { classes, levels } = taxonomy();
+const compare = bindCompare({ mediaId, W, H, classes, loadGrid });
 
 // ---- transform and pyramid levels -------------------------------------------------------------------------
 let upgradeTimer = 0;
 const { render, fit } = bindViewport(vp, W, H, state, {
   readoutExtra: compare.readout,
+  readoutAdjust: editedReadout,
   draw() {
     byId("zoom-level").textContent = `zoom ${(100 * vp.scale).toFixed(0)}%`;
     applySwipe();
@@ -234,6 +236,58 @@ function bindQuerySelect(id, name, other, fallback) {
   });
 }
 
+// ---- the mask editor's view (static/js/editor/editor.js, read only) -----------------------------------------
+const TOOL_NAMES = { brush: "Brush", eraser: "Eraser", polygon: "Polygon", fill: "Fill", wand: "Wand",
+  segment: "Segment", accept: "Accept prediction", grabcut: "GrabCut" };
+
+/** The open editor's state, or null (the editor sets window.groundriskEditor; its `ed.on` says it is open). */
+function openEditor() {
+  const ed = window.groundriskEditor && window.groundriskEditor.ed;
+  return ed && ed.on ? ed : null;
+}
+
+/** While editing, the readout's class is the editor's corrected one (its label map), marked "edited" where it
+ * differs from the model's prediction; a changed class takes the risk table's level. */
+function editedReadout(r) {
+  const ed = openEditor();
+  if (!ed || !ed.map) return r;
+  const i = r.y * W + r.x;
+  const id = ed.map.labels[i];
+  const edited = id !== ed.map.prediction[i];
+  if (id === r.classId) return edited ? { ...r, edited } : r;
+  const cls = classes[id];
+  const entry = cls && state.table ? state.table.entries[id] : undefined;
+  const level = entry ? entry.level : undefined;
+  return { ...r, classId: id, className: cls ? cls.name : "unlabelled", edited,
+    level, levelName: level === undefined || !levels[level] ? "–" : levels[level].name };
+}
+
+/** The on-image badge of the editor's tool and class, the page's `editing` class (zone markers off, the
+ * editor's card first), both following the editor's buttons, which it marks on every change. */
+function bindEditorView() {
+  const badge = byId("edit-badge");
+  let last = "";
+  const update = () => {
+    const ed = openEditor();
+    app.classList.toggle("editing", Boolean(ed));
+    badge.hidden = !ed;
+    if (!ed) return;
+    const key = `${ed.tool}/${ed.cls}`;
+    if (key === last && badge.childElementCount) return;
+    last = key;
+    const cls = classes[ed.cls];
+    badge.dataset.tool = ed.tool;
+    badge.dataset.cls = ed.cls;
+    badge.replaceChildren(el("span", { class: "edit-badge-tool" }, TOOL_NAMES[ed.tool] || ed.tool), "·",
+      el("span", { class: "swatch", style: { background: cls ? rgb(cls.color) : "transparent" } }),
+      el("span", { class: "edit-badge-class" }, cls ? `${cls.id} ${cls.name}` : String(ed.cls)));
+  };
+  const watch = new MutationObserver(update);
+  watch.observe(view, { attributes: true, attributeFilter: ["class"] });
+  watch.observe(byId("editor-tools"), { attributes: true, attributeFilter: ["class", "hidden"], subtree: true });
+  update();
+}
+
 // ---- input ------------------------------------------------------------------------------------------------
 function zoomBy(factor) {
   vp.zoomAt(factor, view.clientWidth / 2, view.clientHeight / 2);
@@ -257,6 +311,7 @@ bindKeys("input, select, textarea", state.shown, setShown, {
 bindLayerRows(state.shown, setShown);
 byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
 window.groundriskViewer = { viewport: vp, render, state, compare };
+bindEditorView();
 await loadTables();
 fit();
 poll();
