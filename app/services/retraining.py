@@ -52,6 +52,7 @@ class RetrainOptions:
     input_h: int | None = None
     crop: int = 384
     batch: int = 4
+    lr: float = 1.5e-4  # a fine-tune from a converged model: v3's own (bench/corrections.py lost IoU at 6e-4)
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
@@ -121,7 +122,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
         corrected.append((rgb, ids))
     w, h = opts.input_w or card.input_width, opts.input_h or card.input_height
     cfg = TrainConfig(data_root=opts.data_root, out_dir=str(out / "run"), arch=card.architecture, pretrained=False,
-                      input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, epochs=opts.epochs,
+                      input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, lr=opts.lr, epochs=opts.epochs,
                       max_minutes=opts.max_minutes, threads=opts.threads, bf16=False, limit_train=opts.limit_base,
                       limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5,
                       resume=opts.resume)

@@ -1,0 +1,271 @@
+"""The correction -> retrain loop, measured: does fine-tuning on N corrected images help, and does choosing them
+by the gallery's "most uncertain first" order beat choosing them at random?
+
+Protocol (SDD; every stem list goes into the JSON):
+
+- **Start**: the shipped model's float source (``groundrisk-lite0-v3.onnx``, the ONNX that a retrain fine-tunes
+  from; the int8 file is its quantized copy and cannot be trained from).
+- **New flight (pool)**: the last ``--pool`` stems of train.txt (default 40), as if a new flight had been
+  uploaded. They are disjoint from val.txt (the split files are) and from the base and selection sets below,
+  which are taken from the front of train.txt.
+- **Uncertainty ranking**: each pool image is predicted by the shipped int8 model as the app does for an image
+  without a ground scale (``Segmenter.predict`` with its default plan), and scored with the domain check's mean
+  uncertainty (``1 - top-1 calibrated p``, app/ml/domain.py) -- the ``prediction.domain.score`` that the
+  gallery's "most uncertain first" sort and review walk use (app/services/media.py). Strategy ``uncertainty``
+  takes the N highest scores (a stable sort, ties in pool order, as media.py does); strategy ``random`` takes N
+  pool images with ``numpy.random.default_rng(seed)`` for each seed of ``--random-seeds``.
+- **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
+- **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
+  pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
+  crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False)`` with the base set "limited": retraining trains on
+  accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
+  first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
+  same wall budget ``--max-minutes`` (default 3; ``epochs`` unset, so the time budget alone ends it, and the
+  poly schedule runs over it) and the same training seed, so runs differ only in which images were corrected.
+  One deviation from retraining: retraining validates on base val.txt images, and ``train`` keeps the
+  checkpoint (``best.pt``) with the best validation class mIoU; here val.txt is the test set, so that
+  selection is done on ``--select`` further train stems (default 4, disjoint from everything else; 0 = on the
+  corrections, as retraining does without a base set). ``best.pt`` is exported with
+  ``app.training.export.export_onnx`` and given a card (``build_card``/``write_card``) as retraining does.
+- **Evaluation**: ``app.evaluation.evaluate`` + ``report`` on val.txt (default plan, no ground scale) for the
+  start model and every fine-tuned one, the same way: class mIoU, risk mIoU, person IoU and the share of true
+  level-4/5 pixels predicted at level <= 1 (``high_risk_called_safe``, argmax). Per run: those, the gain over
+  the start, iterations, and CPU (``time.process_time``, all threads) and wall minutes of the fine-tune + export.
+
+Run-to-run noise: the training seed is fixed, so the spread between random seeds at the same N is the noise
+floor against which uncertainty vs random should be read.
+
+    .venv/bin/python bench/corrections.py [--n 5 10 20] [--random-seeds 0] [--max-minutes 3] [--pool 40]
+        [--base 16] [--select 4] [--json docs/bench/corrections.json] [--plot docs/bench/corrections.png]
+
+Smoke test (2 val images, a pool of 4, N = 1, one short epoch instead of the time budget):
+
+    .venv/bin/python bench/corrections.py --limit-val 2 --pool 4 --n 1 --base 1 --select 1 --epochs 1 --batch 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.evaluation import evaluate, find_pairs, report  # noqa: E402
+from app.imaging import read_image  # noqa: E402
+from app.ml.cpu import cpu_info  # noqa: E402
+from app.ml.model_card import load_card, write_card  # noqa: E402
+from app.ml.segmenter import Segmenter  # noqa: E402
+from app.ml.shipped import WEIGHTS_DIR, resolve_model  # noqa: E402
+from app.risk.tables import default_table  # noqa: E402
+from app.services.retraining import RetrainOptions  # noqa: E402
+from app.training.dataset import read_split  # noqa: E402
+from app.training.export import build_card, export_onnx, load_checkpoint  # noqa: E402
+from app.training.train import TrainConfig, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+START = WEIGHTS_DIR / "groundrisk-lite0-v3.onnx"
+METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
+
+
+def choose(strategy: str, stems: list[str], scores: list[float], n: int, seed: int | None = None) -> list[str]:
+    """The N pool stems an annotator corrects: the most uncertain first (stable: ties keep pool order), or a
+    seeded random draw without replacement (returned in pool order)."""
+    n = min(n, len(stems))
+    if strategy == "uncertainty":
+        order = sorted(range(len(stems)), key=lambda i: -scores[i])
+        return [stems[i] for i in order[:n]]
+    if strategy == "random":
+        picks = np.random.default_rng(seed).choice(len(stems), size=n, replace=False)
+        return [stems[i] for i in sorted(int(i) for i in picks)]
+    raise ValueError(f"unknown strategy {strategy!r}")
+
+
+def val_metrics(seg: Segmenter, pairs) -> dict:
+    """Class/risk mIoU, person IoU and level-4/5-called-safe of ``seg`` on ``pairs`` (app.evaluation)."""
+    state = evaluate(pairs, seg)
+    if state.errors:
+        raise RuntimeError(f"evaluation errors: {state.errors}")
+    r = report(state, default_table(), seg)
+    return {"class_miou": r["classes"]["miou"], "risk_miou": r["risk"]["miou"], "person_iou": r["person_iou"],
+            "high_risk_called_safe": r["high_risk_called_safe"], "images": r["images"]}
+
+
+def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, out: Path, args) -> dict:
+    """One retrain-style fine-tune from ``start`` on the ``corrected`` stems (+ the base split); the exported
+    ONNX path, the training summary's headline and CPU/wall minutes."""
+    card = load_card(start)
+    w, h = card.input_width, card.input_height
+    pairs = [(str(data / "images" / f"{s}.jpg"), str(data / "labels" / f"{s}.png")) for s in corrected]
+    cfg = TrainConfig(data_root=str(data), train_split=str(split_dir / "base.txt"),
+                      val_split=str(split_dir / "select.txt"), out_dir=str(out / "run"), arch=card.architecture,
+                      pretrained=False, input_w=w, input_h=h, crop=min(args.crop, w, h), batch=args.batch,
+                      epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
+                      threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
+                      seed=args.train_seed, lr=args.lr)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    summary = train(cfg)
+    model, _ = load_checkpoint(out / "run" / "best.pt")
+    onnx_path = export_onnx(model, out / "model.onnx", h, w)
+    write_card(build_card(onnx_path, card.architecture, card.name, f"{card.version}+bench", w, h,
+                          training={"data": f"{len(corrected)} corrections + base split"}), onnx_path)
+    cpu_min, wall_min = (time.process_time() - cpu0) / 60, (time.perf_counter() - wall0) / 60
+    return {"onnx": onnx_path, "card": card, "iterations": summary["iterations"], "epochs": summary["epochs"],
+            "train_minutes": summary["minutes"], "train_images": summary["train_images"],
+            "select_images": summary["val_images"], "cpu_minutes": cpu_min, "wall_minutes": wall_min,
+            "best_select_class_miou": (summary["best"] or {}).get("classes", {}).get("miou")}
+
+
+def run(args) -> dict:
+    data = Path(args.data)
+    start = Path(args.start)
+    train_stems = read_split(data, data / "train.txt")
+    val_stems = read_split(data, data / "val.txt")[: args.limit_val]
+    pool = train_stems[-args.pool:]
+    base = train_stems[: args.base]
+    select = train_stems[args.base: args.base + args.select]
+    if len(base) + len(select) + len(pool) > len(train_stems) or set(pool) & set(val_stems):
+        raise SystemExit("pool, base and selection sets must be disjoint parts of train.txt (and pool not in val)")
+
+    ranker = Segmenter.from_path(resolve_model(args.ranker), threads=args.threads)
+    scores = []
+    for s in pool:
+        scores.append(ranker.predict(read_image(data / "images" / f"{s}.jpg")).domain.score)
+    print(f"pool of {len(pool)}: uncertainty {min(scores):.3f} .. {max(scores):.3f} (median "
+          f"{float(np.median(scores)):.3f}) by {ranker.card.name} v{ranker.card.version}", flush=True)
+
+    val_pairs = find_pairs(data / "images", data / "labels", val_stems)
+    start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
+    print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
+
+    plan = [("uncertainty", None)] + [("random", s) for s in args.random_seeds]
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
+        work = Path(args.work_dir) if args.work_dir else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
+        (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
+        for n in args.n:
+            for strategy, seed in plan:
+                chosen = choose(strategy, pool, scores, n, seed)
+                tag = f"{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
+                ft = fine_tune(start, data, chosen, work, work / tag, args)
+                after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
+                ft.pop("card")
+                row = {"strategy": strategy, "seed": seed, "n": len(chosen), "chosen": chosen,
+                       "chosen_mean_uncertainty": float(np.mean([scores[pool.index(s)] for s in chosen])),
+                       "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
+                rows.append(row)
+                print(_line(row), flush=True)
+    result = {"protocol": "bench/corrections.py docstring", "data": str(data), "cpu": cpu_info(),
+              "start_model": {"path": str(start.relative_to(ROOT) if start.is_relative_to(ROOT) else start),
+                              "sha256": load_card(start).sha256},
+              "ranker_model": {"name": ranker.card.name, "version": ranker.card.version,
+                               "sha256": ranker.card.sha256},
+              "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
+              "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
+                           "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
+                           "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
+                           "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
+                           "lr": args.lr},
+              "seeds": {"random": args.random_seeds, "train": args.train_seed},
+              "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "base_stems": base,
+              "select_stems": select, "start": start_metrics, "rows": rows}
+    print_table(result)
+    return result
+
+
+def _diff(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else a - b
+
+
+def _f(x: float | None, signed: bool = False) -> str:
+    if x is None or math.isnan(x):
+        return "  -    "
+    return f"{x:+.4f}" if signed else f"{x:.4f}"
+
+
+def _line(r: dict) -> str:
+    who = r["strategy"] + ("" if r["seed"] is None else f" s{r['seed']}")
+    return (f"N={r['n']:<3d} {who:12s} " + " ".join(_f(r["gain"][k], True) for k in METRICS)
+            + f"  it {r['iterations']:4d}  cpu {r['cpu_minutes']:5.1f} min  wall {r['wall_minutes']:4.1f} min")
+
+
+def print_table(result: dict) -> None:
+    s = result["start"]
+    print(f"\nval ({s['images']} images); gains over the start model (class mIoU {_f(s['class_miou'])}, risk mIoU "
+          f"{_f(s['risk_miou'])}, person IoU {_f(s['person_iou'])}, 4/5 called safe {_f(s['high_risk_called_safe'])})")
+    print("N    strategy     dclass  drisk   dperson d4/5safe  iters  cpu/wall")
+    for r in result["rows"]:
+        print(_line(r))
+
+
+def plot(result: dict, path: Path) -> Path:
+    from app.risk.plots import pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    series = {}
+    for r in result["rows"]:
+        series.setdefault((r["strategy"], r["seed"]), []).append(r)
+    for (strategy, seed), rows in series.items():
+        label = strategy + ("" if seed is None else f" (seed {seed})")
+        style = "o-" if strategy == "uncertainty" else "s--"
+        for ax, key in zip(axes, ("class_miou", "risk_miou", "person_iou")):
+            ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
+    for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain")):
+        ax.axhline(0, color="grey", lw=0.8)
+        ax.set_title(title)
+        ax.set_xlabel("corrected images N")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    st = result["settings"]
+    fig.suptitle(f"fine-tune from v3 float, {st['max_minutes']} min each, base {st['base']} + N corrections; "
+                 f"val {st['val_images']} images ({result['cpu']['model']})", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "sdd"))
+    ap.add_argument("--start", default=str(START), help="float ONNX to fine-tune from (default: shipped v3 float)")
+    ap.add_argument("--ranker", help="model whose uncertainty ranks the pool (default: the shipped int8 model)")
+    ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20], help="corrected images per run")
+    ap.add_argument("--random-seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--train-seed", type=int, default=0)
+    ap.add_argument("--pool", type=int, default=40, help="the last P train stems are the new flight")
+    ap.add_argument("--base", type=int, default=16, help="the first B train stems are the base set (0: none)")
+    ap.add_argument("--select", type=int, default=4, help="next S train stems choose best.pt (0: the corrections)")
+    ap.add_argument("--max-minutes", type=float, default=3.0, help="training budget of every run")
+    ap.add_argument("--epochs", type=int, help="instead of the time budget (smoke tests)")
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--lr", type=float, default=RetrainOptions.lr,
+                    help="fine-tune learning rate (default: retraining's; docs/bench/corrections.json ran at 6e-4)")
+    ap.add_argument("--crop", type=int, default=384)
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--limit-val", type=int, help="only the first N val images (smoke tests)")
+    ap.add_argument("--work-dir", help="keep each run's checkpoints and ONNX here (default: a temporary folder)")
+    ap.add_argument("--json")
+    ap.add_argument("--plot")
+    args = ap.parse_args(argv)
+    result = run(args)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    if args.plot:
+        plot(result, Path(args.plot))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
