@@ -263,7 +263,7 @@ def cancel(session: Session, job_id: int, *, actor: str = "system", role: str | 
     (a video's next frame, a retrain's next iteration), which then ends it 'cancelled'. ``role``: the caller's,
     checked against :data:`STARTED_BY`."""
     job = get(session, job_id)
-    _may_steer(job, role, JobStatus.CANCELLED)
+    _may_steer(job, role, "cancelled")
     if job.kind not in CANCELLABLE:
         raise Conflict(f"job {job_id} is a {job.kind} job; only {' and '.join(CANCELLABLE)} jobs can be cancelled")
     before = job.status
