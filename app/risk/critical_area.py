@@ -14,7 +14,9 @@ ground is not open (the imagery's sheltering share says how open it is).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
+from functools import lru_cache
 from importlib import metadata
 
 IMPACT_ANGLE_DEG = 35  # Annex F's scenario angle for a glide impact (casex AnnexFParms.scenario_angles[1])
@@ -50,10 +52,15 @@ def casex_version() -> str:
 
 def critical_area(spec: UaSpec) -> dict:
     """Critical area of ``spec`` (m^2) with casex's JARUS model, with and without obstacle reduction, and the
-    inputs and scenario that produced it (JSON-ready)."""
+    inputs and scenario that produced it (JSON-ready; a fresh copy each call). Computed once per UA: every flight
+    listing shows it, and casex (with matplotlib) is imported on first use only."""
+    return copy.deepcopy(_critical_area(spec.validate()))
+
+
+@lru_cache(maxsize=256)
+def _critical_area(spec: UaSpec) -> dict:
     import casex
 
-    spec.validate()
     afp = casex.AnnexFParms()
     aircraft = casex.AircraftSpecs(casex.enums.AircraftType.GENERIC, float(spec.dimension_m), float(spec.mass_kg))
     aircraft.set_friction_coefficient(afp.friction_coefficient)
