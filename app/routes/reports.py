@@ -45,10 +45,10 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
                              rule_by_name(rule), buffers_by_name(buffers), label)
 
 
-def _report(session, state, user, flight_id: int, media_ids: list[int] | None, table: int | None, **zone) -> dict:
+def _report(session, state, user, flight_id: int, media_ids: list[int] | None, table: int | None, **options) -> dict:
     card = state.model.segmenter.card if state.model.segmenter is not None else None
     return reports.gather(session, state.storage, flight_id, media_ids=media_ids or None, table_id=table,
-                          model_card=card, with_audit=user.role in AUDITORS, **zone)
+                          model_card=card, with_audit=user.role in AUDITORS, **options)
 
 
 @router.get("/api/flights/{flight_id}/report.{fmt}", response_class=Response,
@@ -93,7 +93,7 @@ def regulator_flight_page(flight_id: int, request: Request, session: SessionDep,
                           user: CurrentUser) -> HTMLResponse:
     """One flight for a regulator: the SORA mitigation sections, the UA critical area, the model's validated
     limits, open corrections and reviews, and the signed report downloads (the report's own data)."""
-    report = _report(session, state, user, flight_id, None, None)
+    report = _report(session, state, user, flight_id, None, None, with_overlays=False)  # the page shows no images
     return request.app.state.templates.TemplateResponse(
         request, "regulator_flight.html", {"r": report, "open_work": reports.open_work(report)})
 

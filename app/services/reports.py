@@ -527,10 +527,11 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
            table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
            radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
            now: datetime | None = None, rule: DecisionRule | None = None, with_audit: bool = True,
-           buffers: SafetyBuffers = DEFAULT_BUFFERS) -> dict:
+           buffers: SafetyBuffers = DEFAULT_BUFFERS, with_overlays: bool = True) -> dict:
     """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default) and
     decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones; the audit
-    trail only ``with_audit`` (readers the policy lets see it), else ``audit`` is None."""
+    trail only ``with_audit`` (readers the policy lets see it), else ``audit`` is None; the overlay images only
+    ``with_overlays`` (a page that shows the figures alone skips encoding them; ``overlay`` is then None)."""
     rule = rule if rule is not None else default_rule()
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
@@ -599,7 +600,9 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 mpp = scale.metres_per_pixel * m.width / ids.shape[1] if scale else None
                 evidence.append(_MapEvidence(m, sheltering.shelter(ids), observation.observe(ids, mpp), mpp,
                                                  ids.shape[1], ids.shape[0]))
-            item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers, record)
+            if with_overlays:
+                item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers,
+                                               record)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
     ids = [m.id for m in chosen]

@@ -36,7 +36,9 @@ def test_flight_evidence_page(app_client):
                  "Validated limits of the model", 'id="open-work"', "a.jpg", "submitted",
                  f"/api/flights/{fid}/report.pdf"):
         assert part in html, part
+    assert "data:image/jpeg" not in html  # the page shows the figures, not the overlays (none are encoded)
     report = c.get(f"/api/flights/{fid}/report.json", headers=bearer("regulator")).json()
+    assert report["media"][0]["overlay"].startswith("data:image/jpeg")  # the report keeps them
     assert f"{report['critical_area']['critical_area_m2']:.1f} m²" in html
     assert c.get(f"/regulator/flights/{fid}", headers=bearer("annotator")).status_code == 403
     assert c.get("/regulator/flights/999", headers=bearer("regulator")).status_code == 404
