@@ -51,3 +51,4 @@ document.getElementById("verify-file").addEventListener("change", async (event) 
     show(false, err.message);
   }
 });
+document.getElementById("verify-app").dataset.ready = "true"; // the file input is bound

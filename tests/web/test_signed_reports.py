@@ -73,7 +73,7 @@ def test_the_regulator_page_checks_a_report(browser, live_server, tmp_path):  # 
     page = context.new_page()
     log_in(page, "regulator")
     page.click("#nav-regulator")
-    page.wait_for_selector("#verify-app")
+    page.wait_for_selector("#verify-app[data-ready=true]")  # its script has bound the file input
     assert len(page.inner_text("#public-key")) == 44
     page.set_input_files("#verify-file", str(good))
     page.wait_for_selector("#verify-verdict")
