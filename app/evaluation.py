@@ -5,8 +5,8 @@ computed at the label's resolution from one confusion matrix accumulated over al
 classes and, folded through the risk table, for the 6 levels (see :mod:`app.risk.metrics` for the
 rule on absent classes).
 
-With a risk table and :class:`~app.risk.zones.ZoneParams`, landing zones are also proposed on each
-predicted risk map and checked against the true one (:func:`app.risk.zones.zone_hits`): ``landing_zones``
+With a risk table and :class:`~app.risk.zone_params.ZoneParams`, landing zones are also proposed on each
+predicted risk map and checked against the true one (:func:`app.risk.metrics.zone_hits`): ``landing_zones``
 in the JSON gives the share of top-1 and top-5 zones that contain or touch a true pixel of level >= k,
 with the offending classes.
 """
@@ -27,11 +27,19 @@ from app.ml.segmenter import Segmenter
 from app.prediction import plan_for
 from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
 from app.risk.maps import risk_map
-from app.risk.metrics import confusion_matrix, fold_confusion, over_predicted_share, summarize, under_predicted_share
+from app.risk.metrics import (
+    confusion_matrix,
+    fold_confusion,
+    over_predicted_share,
+    summarize,
+    under_predicted_share,
+    zone_hits,
+)
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_CLASSES, NUM_LEVELS
-from app.risk.zones import ZoneParams, find_zones, search_info, zone_hits
+from app.risk.zone_params import ZoneParams
+from app.risk.zones import find_zones, search_info
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 

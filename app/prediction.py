@@ -37,7 +37,8 @@ from app.risk.render import (
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, LEVELS
-from app.risk.zones import ZoneParams, find_zones, search_info
+from app.risk.zone_params import ZoneParams
+from app.risk.zones import find_zones, search_info
 
 
 @dataclass

@@ -113,6 +113,24 @@ def test_console_script_help_runs_without_torch_import():
     assert out.strip() == "False"
 
 
+def test_an_expected_error_is_one_line_and_exit_2(tmp_path, tiny_model, rgb_image, capsys):
+    img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    args = ["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tiny_model)]
+    assert main([*args, "--zone-top", "-1"]) == 2  # a bad value, refused by the zone parameters
+    assert capsys.readouterr().err == "groundrisk: error: landing zones: top_n must be >= 0, got -1\n"
+    missing = tmp_path / "no-rule.json"
+    assert main([*args, "--rule", str(missing)]) == 2  # a missing input file
+    assert capsys.readouterr().err == f"groundrisk: error: {missing}: No such file or directory\n"
+    (tmp_path / "r.json").write_text("{")
+    assert main([*args, "--rule", str(tmp_path / "r.json")]) == 2
+    assert capsys.readouterr().err.startswith(f"groundrisk: error: {tmp_path / 'r.json'}: not JSON")
+    # the console entry, in its own process: the same single line, no traceback
+    run = subprocess.run([sys.executable, "-m", "app.cli", "evaluate", "--images", str(tmp_path / "none"),
+                          "--labels", str(tmp_path)], capture_output=True, text=True)
+    assert run.returncode == 2 and run.stdout == ""
+    assert run.stderr == f"groundrisk: error: {tmp_path / 'none'}: not a directory\n"
+
+
 def test_evaluate_on_shared_val_images(tmp_path, tiny_model):
     sdd = need_shared(SDD)
     stems = (sdd / "val.txt").read_text().split()[:2]

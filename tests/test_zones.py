@@ -4,8 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
+from app.risk.metrics import zone_hits
 from app.risk.scale import GroundScale
-from app.risk.zones import ScoreWeights, Zone, ZoneParams, find_zones, search_info, zone_hits
+from app.risk.zone_params import ScoreWeights, ZoneParams
+from app.risk.zones import Zone, find_zones, search_info
 
 H, W = 400, 600
 

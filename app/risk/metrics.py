@@ -1,4 +1,5 @@
-"""Segmentation metrics from a confusion matrix, for classes and for risk levels.
+"""Segmentation metrics from a confusion matrix, for classes and for risk levels, and :func:`zone_hits`: proposed
+landing zones checked against a true risk map.
 
 ``confusion[t, p]`` counts pixels of true class ``t`` predicted as ``p`` (ignore-index pixels are never
 counted). Rule for means: a class that is absent from both truth and prediction (its row and column are
@@ -8,9 +9,14 @@ class. Balanced accuracy is the mean recall over classes present in the truth.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterable, Mapping
+
 import numpy as np
 
-from app.risk.taxonomy import IGNORE_INDEX
+from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS
+from app.risk.zone_params import check_integer, check_number
+from app.risk.zones import Zone, level_map
 
 
 def confusion_matrix(truth: np.ndarray, pred: np.ndarray, num_classes: int) -> np.ndarray:
@@ -91,3 +97,55 @@ def over_predicted_share(level_confusion: np.ndarray, safe: tuple[int, ...] = (0
     rows = level_confusion[list(safe)]
     n = rows.sum()
     return float(rows[:, at_least:].sum() / n) if n else None
+
+
+def _zone_xyr(z: object) -> tuple[float, float, float]:
+    if isinstance(z, Mapping):
+        return float(z["x"]), float(z["y"]), float(z["radius_px"])
+    return float(z.x), float(z.y), float(z.radius_px)  # type: ignore[attr-defined]
+
+
+def zone_hits(zones: Iterable[Zone | Mapping], true_risk: np.ndarray, k: int = 2,
+              class_map: np.ndarray | None = None, margin_px: float = 1.0) -> dict:
+    """How many proposed zones contain or touch true ground of level >= ``k`` (evaluation against labels).
+
+    A zone *hits* when a true pixel of level ``k..5`` lies within ``radius_px + margin_px`` of its centre
+    (``margin_px = 1`` makes a 4-neighbour of the disc count as touching); unknown truth (255) never hits.
+    Returns ``{"k", "top1": {"zones", "hits", "share"}, "top5": {...}, "zones": [{"rank", "x", "y", "hit",
+    "levels", "class_ids"}]}``; ``share`` is None without zones; ``class_ids`` (offending SDD ids) only with
+    a ``class_map``. Zones may be :class:`Zone` objects or their ``to_dict()`` form.
+    """
+    k = check_integer("k", k, 0, NUM_LEVELS)
+    margin = check_number("margin_px", margin_px)
+    truth = level_map(true_risk)
+    if class_map is not None:
+        class_map = np.asarray(class_map)
+        if class_map.shape != truth.shape:
+            raise ValueError(f"class map shape {class_map.shape} differs from the risk map's {truth.shape}")
+    h, w = truth.shape
+    bad = (truth >= k) & (truth < NUM_LEVELS)
+    rows = []
+    for rank, z in enumerate(zones, start=1):
+        x, y, r = _zone_xyr(z)
+        rr = r + margin
+        x0, x1 = max(0, math.floor(x - rr)), min(w, math.floor(x + rr) + 1)
+        y0, y1 = max(0, math.floor(y - rr)), min(h, math.floor(y + rr) + 1)
+        row = {"rank": rank, "x": x, "y": y, "hit": False, "levels": []}
+        if class_map is not None:
+            row["class_ids"] = []
+        if x0 < x1 and y0 < y1:
+            yy, xx = np.mgrid[y0:y1, x0:x1]
+            inside = ((xx - x) ** 2 + (yy - y) ** 2 <= rr * rr) & bad[y0:y1, x0:x1]
+            if inside.any():
+                row["hit"] = True
+                row["levels"] = sorted(int(v) for v in np.unique(truth[y0:y1, x0:x1][inside]))
+                if class_map is not None:
+                    row["class_ids"] = sorted(int(v) for v in np.unique(class_map[y0:y1, x0:x1][inside]))
+        rows.append(row)
+
+    def summary(n: int) -> dict:
+        top = rows[:n]
+        hits = sum(r["hit"] for r in top)
+        return {"zones": len(top), "hits": hits, "share": hits / len(top) if top else None}
+
+    return {"k": k, "top1": summary(1), "top5": summary(5), "zones": rows}

@@ -1,5 +1,8 @@
 """Landing-zone finder: ranked, explained candidate discs on a risk map (numpy + OpenCV only, pure).
 
+The search (:func:`find_zones`, :func:`no_zone_reason`, :func:`search_info`) takes its rules and weights from
+:class:`app.risk.zone_params.ZoneParams`; :func:`app.risk.metrics.zone_hits` checks proposals against a true map.
+
 A *zone* is a disc of radius ``r`` pixels (the rasterised disc: pixels ``q`` with ``|q - c| <= r``)
 around an integer centre ``c = (x, y)``. With ``k = ZoneParams.max_level`` a centre is **feasible** iff
 
@@ -44,7 +47,6 @@ The ``top_n`` zones are picked greedily, best first, with centres at least ``min
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import cv2
@@ -52,167 +54,13 @@ import numpy as np
 
 from app.risk.scale import GroundScale
 from app.risk.taxonomy import IGNORE_INDEX, LEVELS, NUM_LEVELS
+from app.risk.zone_params import SCORE_FORMULA, ResolvedParams, ZoneParams
 
 HAZARD_LEVEL = 3
 """Levels from here up are *hazards*: distances to them are scored and given as reasons."""
 
-DEFAULT_BUFFER_FACTORS = {3: 1.0, 4: 2.0, 5: 4.0}
-"""Default buffers as multiples of the zone radius (people get the widest)."""
-
 EPS_PX = 1e-3
 """Safety margin (px) on every distance comparison."""
-
-SCORE_FORMULA = ("score = (w_risk*mean_level/max(k-1,1) + w_hazard*exp(-clearance/hazard_scale_px) "
-                 "+ w_uncertain*uncertain_share + w_centre*centre_distance/(diagonal/2)) / sum(w); lower is better")
-
-
-def _number(name: str, value: object, *, minimum: float = 0.0, allow_none: bool = False,
-            strict: bool = False) -> float | None:
-    """``value`` as a finite float >= ``minimum`` (> when ``strict``), or ValueError naming ``name``."""
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or v < minimum or (strict and v == minimum):
-        rel = ">" if strict else ">="
-        raise ValueError(f"{name} must be a finite number {rel} {minimum:g}, got {value!r}")
-    return v
-
-
-def _integer(name: str, value: object, lo: int, hi: int | None = None, *, allow_none: bool = False) -> int | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    v = int(value)
-    if v < lo or (hi is not None and v > hi):
-        span = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
-        raise ValueError(f"{name} must be {span}, got {v}")
-    return v
-
-
-def _buffers(name: str, value: object) -> dict[int, float] | None:
-    if value is None:
-        return None
-    if not isinstance(value, Mapping):
-        raise ValueError(f"{name} must be a mapping level -> distance, got {type(value).__name__}")
-    out: dict[int, float] = {}
-    for lv, dist in value.items():
-        if isinstance(lv, str) and lv.strip().isdigit():  # JSON object keys
-            lv = int(lv)
-        lv = _integer(f"{name} level", lv, 0, NUM_LEVELS - 1)
-        out[lv] = _number(f"{name}[{lv}]", dist)
-    return out
-
-
-@dataclass(frozen=True)
-class ScoreWeights:
-    """Weights of the score terms (see the module docstring); non-negative, finite."""
-
-    risk: float = 1.0
-    hazard: float = 1.0
-    uncertain: float = 1.0
-    centre: float = 0.25
-
-    def __post_init__(self) -> None:
-        for f in ("risk", "hazard", "uncertain", "centre"):
-            object.__setattr__(self, f, _number(f"weights.{f}", getattr(self, f)))
-
-    def to_dict(self) -> dict:
-        return {"risk": self.risk, "hazard": self.hazard, "uncertain": self.uncertain, "centre": self.centre}
-
-
-@dataclass(frozen=True)
-class ZoneParams:
-    """What a landing zone must satisfy and how zones are ranked.
-
-    * ``max_level`` (k, 1..6): zones contain no pixel of level >= k (default 2: only levels 0 and 1);
-    * ``radius_m`` is used when a ground scale is known, else ``radius_px``; at least one is required;
-    * ``buffers_m`` (with a scale) or ``buffers_px``: level -> clearance around pixels of that level and up;
-      when neither applies, :data:`DEFAULT_BUFFER_FACTORS` times the radius;
-    * ``top_n`` zones at most; ``min_separation_px`` between centres (default 2 * radius);
-    * ``border_forbidden``: the disc must lie inside the image;
-    * ``confidence_threshold``: pixels below it are *uncertain* (confidence in 0..1; uint8 maps are / 255);
-    * ``hazard_scale_px``: decay length of the hazard term (default in the module docstring);
-    * ``stride`` (px) of the centre grid, or None for ``ceil(sqrt(H*W / max_candidates))``.
-    """
-
-    max_level: int = 2
-    radius_px: float | None = None
-    radius_m: float | None = None
-    buffers_px: Mapping[int, float] | None = None
-    buffers_m: Mapping[int, float] | None = None
-    top_n: int = 5
-    min_separation_px: float | None = None
-    border_forbidden: bool = True
-    confidence_threshold: float = 0.5
-    weights: ScoreWeights = field(default_factory=ScoreWeights)
-    hazard_scale_px: float | None = None
-    stride: int | None = None
-    max_candidates: int = 250_000
-
-    def __post_init__(self) -> None:
-        s = object.__setattr__
-        s(self, "max_level", _integer("max_level", self.max_level, 1, NUM_LEVELS))
-        s(self, "radius_px", _number("radius_px", self.radius_px, allow_none=True))
-        s(self, "radius_m", _number("radius_m", self.radius_m, allow_none=True))
-        if self.radius_px is None and self.radius_m is None:
-            raise ValueError("give radius_px and/or radius_m (radius_m is used when a ground scale is known)")
-        s(self, "buffers_px", _buffers("buffers_px", self.buffers_px))
-        s(self, "buffers_m", _buffers("buffers_m", self.buffers_m))
-        s(self, "top_n", _integer("top_n", self.top_n, 0))
-        s(self, "min_separation_px", _number("min_separation_px", self.min_separation_px, allow_none=True))
-        if not isinstance(self.border_forbidden, bool):
-            raise ValueError(f"border_forbidden must be true or false, got {self.border_forbidden!r}")
-        thr = _number("confidence_threshold", self.confidence_threshold)
-        if thr > 1:
-            raise ValueError(f"confidence_threshold must be in 0..1, got {thr:g}")
-        s(self, "confidence_threshold", thr)
-        if isinstance(self.weights, Mapping):
-            unknown = set(self.weights) - {"risk", "hazard", "uncertain", "centre"}
-            if unknown:
-                raise ValueError(f"unknown score weights: {', '.join(sorted(map(str, unknown)))}")
-            s(self, "weights", ScoreWeights(**self.weights))
-        elif not isinstance(self.weights, ScoreWeights):
-            raise ValueError(f"weights must be ScoreWeights or a mapping, got {type(self.weights).__name__}")
-        s(self, "hazard_scale_px", _number("hazard_scale_px", self.hazard_scale_px, allow_none=True, strict=True))
-        s(self, "stride", _integer("stride", self.stride, 1, allow_none=True))
-        s(self, "max_candidates", _integer("max_candidates", self.max_candidates, 1))
-
-    def resolve(self, scale: GroundScale | None = None) -> ResolvedParams:
-        """All lengths in pixels for ``scale`` (ValueError when only metres are given and there is no scale)."""
-        if scale is not None and not isinstance(scale, GroundScale):
-            raise ValueError(f"scale must be a GroundScale or None, got {type(scale).__name__}")
-        if scale is not None and self.radius_m is not None:
-            radius = scale.to_pixels(self.radius_m)
-        elif self.radius_px is not None:
-            radius = self.radius_px
-        else:
-            raise ValueError("radius_m needs a ground scale (altitude and camera); give radius_px as a fallback")
-        if scale is not None and self.buffers_m is not None:
-            buffers, source = {lv: scale.to_pixels(m) for lv, m in self.buffers_m.items()}, "buffers_m"
-        elif self.buffers_px is not None:
-            buffers, source = dict(self.buffers_px), "buffers_px"
-        else:
-            buffers, source = {lv: f * radius for lv, f in DEFAULT_BUFFER_FACTORS.items()}, "default multiples"
-        sep = 2 * radius if self.min_separation_px is None else self.min_separation_px
-        return ResolvedParams(self, float(radius), dict(sorted(buffers.items())), source, float(sep), scale)
-
-
-@dataclass(frozen=True)
-class ResolvedParams:
-    params: ZoneParams
-    radius_px: float
-    buffers_px: dict[int, float]
-    buffers_source: str
-    min_separation_px: float
-    scale: GroundScale | None
-
-    def stride_for(self, shape: tuple[int, int]) -> int:
-        if self.params.stride is not None:
-            return self.params.stride
-        return max(1, math.ceil(math.sqrt(shape[0] * shape[1] / self.params.max_candidates)))
 
 
 @dataclass(frozen=True)
@@ -261,7 +109,7 @@ class Zone:
                 "score": round(self.score, 5), "reasons": self.reasons}
 
 
-def _levels(risk: object) -> np.ndarray:
+def level_map(risk: object) -> np.ndarray:
     """(H, W) uint8 levels with every value outside 0..5 as 255 (unknown); ValueError for non-integer maps."""
     a = np.asarray(risk)
     if a.ndim != 2:
@@ -372,7 +220,7 @@ def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) 
 
 def no_zone_reason(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None) -> str | None:
     """Why :func:`find_zones` finds no zone on ``risk`` with ``params`` (None when some centre is feasible)."""
-    lv = _levels(risk)
+    lv = level_map(risk)
     if lv.shape[0] == 0 or lv.shape[1] == 0:
         return "the image is empty"
     return _feasibility(lv, params.resolve(scale), scale).reason
@@ -388,7 +236,7 @@ def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None =
     if not isinstance(params, ZoneParams):
         raise ValueError(f"params must be ZoneParams, got {type(params).__name__}")
     rp = params.resolve(scale)
-    lv = _levels(risk)
+    lv = level_map(risk)
     shape = (int(lv.shape[0]), int(lv.shape[1]))
     unc_full = _confidence(confidence, shape, params.confidence_threshold) if confidence is not None else None
     h, w = shape
@@ -472,55 +320,3 @@ def search_info(params: ZoneParams, shape: tuple[int, int], scale: GroundScale |
         "score": SCORE_FORMULA,
         "scale": None if scale is None else scale.to_dict(),
     }
-
-
-def _zone_xyr(z: object) -> tuple[float, float, float]:
-    if isinstance(z, Mapping):
-        return float(z["x"]), float(z["y"]), float(z["radius_px"])
-    return float(z.x), float(z.y), float(z.radius_px)  # type: ignore[attr-defined]
-
-
-def zone_hits(zones: Iterable[Zone | Mapping], true_risk: np.ndarray, k: int = 2,
-              class_map: np.ndarray | None = None, margin_px: float = 1.0) -> dict:
-    """How many proposed zones contain or touch true ground of level >= ``k`` (evaluation against labels).
-
-    A zone *hits* when a true pixel of level ``k..5`` lies within ``radius_px + margin_px`` of its centre
-    (``margin_px = 1`` makes a 4-neighbour of the disc count as touching); unknown truth (255) never hits.
-    Returns ``{"k", "top1": {"zones", "hits", "share"}, "top5": {...}, "zones": [{"rank", "x", "y", "hit",
-    "levels", "class_ids"}]}``; ``share`` is None without zones; ``class_ids`` (offending SDD ids) only with
-    a ``class_map``. Zones may be :class:`Zone` objects or their ``to_dict()`` form.
-    """
-    k = _integer("k", k, 0, NUM_LEVELS)
-    margin = _number("margin_px", margin_px)
-    truth = _levels(true_risk)
-    if class_map is not None:
-        class_map = np.asarray(class_map)
-        if class_map.shape != truth.shape:
-            raise ValueError(f"class map shape {class_map.shape} differs from the risk map's {truth.shape}")
-    h, w = truth.shape
-    bad = (truth >= k) & (truth < NUM_LEVELS)
-    rows = []
-    for rank, z in enumerate(zones, start=1):
-        x, y, r = _zone_xyr(z)
-        rr = r + margin
-        x0, x1 = max(0, math.floor(x - rr)), min(w, math.floor(x + rr) + 1)
-        y0, y1 = max(0, math.floor(y - rr)), min(h, math.floor(y + rr) + 1)
-        row = {"rank": rank, "x": x, "y": y, "hit": False, "levels": []}
-        if class_map is not None:
-            row["class_ids"] = []
-        if x0 < x1 and y0 < y1:
-            yy, xx = np.mgrid[y0:y1, x0:x1]
-            inside = ((xx - x) ** 2 + (yy - y) ** 2 <= rr * rr) & bad[y0:y1, x0:x1]
-            if inside.any():
-                row["hit"] = True
-                row["levels"] = sorted(int(v) for v in np.unique(truth[y0:y1, x0:x1][inside]))
-                if class_map is not None:
-                    row["class_ids"] = sorted(int(v) for v in np.unique(class_map[y0:y1, x0:x1][inside]))
-        rows.append(row)
-
-    def summary(n: int) -> dict:
-        top = rows[:n]
-        hits = sum(r["hit"] for r in top)
-        return {"zones": len(top), "hits": hits, "share": hits / len(top) if top else None}
-
-    return {"k": k, "top1": summary(1), "top5": summary(5), "zones": rows}

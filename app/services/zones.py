@@ -3,7 +3,7 @@
 
 Buffers in a request are in the unit of its radius: metres when ``radius_m`` is given (and a scale is
 known), pixels otherwise; a level without a buffer gets none unless no buffer at all is given, in which
-case the engine's default multiples of the radius apply (``app.risk.zones.DEFAULT_BUFFER_FACTORS``).
+case the engine's default multiples of the radius apply (``app.risk.zone_params.DEFAULT_BUFFER_FACTORS``).
 Results are cached in memory by content (mask sha, table levels, parameters, scale).
 """
 
@@ -21,7 +21,8 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule
 from app.risk.maps import fill_unlabelled
 from app.risk.scale import GroundScale
-from app.risk.zones import ZoneParams, find_zones, no_zone_reason, search_info
+from app.risk.zone_params import ZoneParams
+from app.risk.zones import find_zones, no_zone_reason, search_info
 from app.services.errors import Conflict, Invalid
 from app.services.layers import applied_rule, levels_under_rule
 from app.storage import Storage

@@ -204,7 +204,7 @@ def test_cli_on_postgres(pg_url, tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("GROUNDRISK_DATABASE_URL", missing.render_as_string(hide_password=False))
     assert main(["db", "upgrade", "--data-dir", str(tmp_path)]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("error: database:") and "no_such_db" in err and "Traceback" not in err
+    assert err.startswith("groundrisk: error: database:") and "no_such_db" in err and "Traceback" not in err
     monkeypatch.setenv("GROUNDRISK_DATABASE_URL", pg_url.replace("postgresql+psycopg://", "postgresql://"))
     assert main(["db", "upgrade", "--data-dir", str(tmp_path)]) == 0
     monkeypatch.setattr("sys.stdin", io.StringIO("a-long-password\n"))

@@ -1,0 +1,214 @@
+"""A model over image files, no database: ``predict`` (maps and landing zones) and ``evaluate`` (metrics against
+id labels).
+
+A bad input file prints one progress line naming it, the other files are still processed, and the exit code
+is 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from app.cli.common import EXIT_INPUT_ERROR, CommandError, CommandGroup, opt, progress, read_json
+from app.ml.scale_policy import DEFAULT_MAX_TILES
+
+DEFAULT_ZONE_RADIUS_PX = 16.0
+
+commands = CommandGroup()
+
+
+def model_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", help="ONNX model file (default: $GROUNDRISK_MODEL, else the shipped model)")
+    p.add_argument("--risk-table", help="class-to-risk table JSON (default: the paper's)")
+    p.add_argument("--rule", help="decision rule JSON, or 'argmax' (default: the shipped conservative rule, "
+                                  "app/risk/data/decision_rule.json)")
+    p.add_argument("--threads", type=int, help="inference threads (default: all cores, at most 8)")
+    p.add_argument("--backend", choices=("onnxruntime", "torch"), default="onnxruntime")
+    p.add_argument("--policy", choices=("auto", "downscale", "tile"), default="auto",
+                   help="auto (default): with a ground scale, objects at training scale (tiled when needed), else "
+                        "downscale; downscale: fit into the model's working size; tile: overlapping tiles at "
+                        "--tile-scale")
+    p.add_argument("--tile-scale", type=float, default=1.0, help="with --policy tile: resize factor before tiling")
+    p.add_argument("--max-tiles", type=int, default=DEFAULT_MAX_TILES,
+                   help=f"with --policy auto: most tiles per image (default {DEFAULT_MAX_TILES})")
+
+
+def zone_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("landing zones")
+    g.add_argument("--zone-level", type=int, default=2, metavar="K",
+                   help="zones hold no pixel of level >= K (default 2: only levels 0 and 1)")
+    size = g.add_mutually_exclusive_group()
+    size.add_argument("--zone-radius-px", type=float, metavar="R",
+                      help=f"zone radius in pixels (default {DEFAULT_ZONE_RADIUS_PX:g})")
+    size.add_argument("--zone-radius-m", type=float, metavar="M",
+                      help="zone radius in metres on the ground (needs a ground scale: EXIF or the flags below)")
+    g.add_argument("--zone-top", type=int, default=5, metavar="N", help="at most N zones per image (default 5)")
+    g.add_argument("--gsd-cm", type=float, help="ground sampling distance of the images (cm per pixel); "
+                   "overrides altitude and camera")
+    g.add_argument("--altitude-m", type=float, help="height above ground (m); overrides EXIF GPS altitude")
+    g.add_argument("--focal-mm", type=float, help="lens focal length (mm); overrides EXIF")
+    g.add_argument("--sensor-width-mm", type=float, help="sensor width (mm, long side)")
+
+
+def _segmenter(args):
+    from app.ml.scale_policy import Budget
+    from app.ml.segmenter import Segmenter
+    from app.ml.shipped import resolve_model
+
+    return Segmenter.from_path(resolve_model(args.model), threads=args.threads, backend=args.backend,
+                               policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles))
+
+
+def _rule(args):
+    from app.risk.decision import ARGMAX, default_rule, parse_rule
+
+    if args.rule == "argmax":
+        return ARGMAX
+    return parse_rule(read_json(args.rule)) if args.rule else default_rule()
+
+
+def _table(args):
+    from app.risk.tables import default_table, load_table
+
+    return load_table(args.risk_table) if args.risk_table else default_table()
+
+
+def _zone_params(args):
+    """ZoneParams from the --zone-* flags (radius in metres needs a ground scale, else pixels are used)."""
+    from app.risk.zone_params import ZoneParams
+
+    radius_px = args.zone_radius_px
+    if radius_px is None and args.zone_radius_m is None:
+        radius_px = DEFAULT_ZONE_RADIUS_PX
+    try:
+        return ZoneParams(max_level=args.zone_level, radius_px=radius_px, radius_m=args.zone_radius_m,
+                          top_n=args.zone_top)
+    except ValueError as exc:
+        raise CommandError(f"landing zones: {exc}") from exc
+
+
+def _scale_for(args, path: Path, width: int, height: int):
+    """Ground scale of one image: --gsd-cm, else --altitude-m/--focal-mm/--sensor-width-mm over the file's EXIF."""
+    from app.imaging import read_exif
+    from app.risk.scale import scale_from_metadata
+
+    try:
+        exif = read_exif(path.read_bytes())
+    except OSError:
+        exif = {}
+    manual = {"altitude_agl_m": args.altitude_m, "focal_length_mm": args.focal_mm,
+              "sensor_width_mm": args.sensor_width_mm,
+              "metres_per_pixel": args.gsd_cm / 100 if args.gsd_cm is not None else None}
+    return scale_from_metadata(exif, {k: v for k, v in manual.items() if v is not None},
+                               image_width_px=width, image_height_px=height)
+
+
+@commands.command(
+    "predict", "class, risk and confidence maps for images",
+    opt("images", nargs="+"),
+    opt("--out", required=True),
+    model_options,
+    opt("--buffers", choices=("default", "none"), default="default",
+        help="safety buffers after the decision rule: default grows people by 2 m and level 4 by 1 m "
+             "where the ground scale is known (else 16 / 8 px); none: the bare map"),
+    opt("--alpha", type=float, default=0.5, help="overlay opacity of the risk colours"),
+    zone_options,
+)
+def cmd_predict(args) -> int:
+    from app.imaging import ImageError, read_image
+    from app.prediction import assess, landing_zones, summary, write_outputs
+    from app.risk.buffers import buffers_by_name
+
+    buffers = buffers_by_name(args.buffers)
+    zone_params = _zone_params(args)
+    segmenter, table, rule = _segmenter(args), _table(args), _rule(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    stems: set[str] = set()
+    for i, name in enumerate(args.images, 1):
+        path = Path(name)
+        try:
+            image = read_image(path)
+        except ImageError as exc:
+            failed += 1
+            progress(i, len(args.images), path.name, str(exc))
+            continue
+        stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
+        stems.add(stem)
+        scale = _scale_for(args, path, image.shape[1], image.shape[0])
+        result = assess(image, segmenter, table, scale, rule, buffers)
+        info = summary(result, segmenter, table, str(path))
+        try:
+            info.update(landing_zones(result, zone_params, scale))
+        except ValueError as exc:  # e.g. --zone-radius-m without any ground scale
+            failed += 1
+            progress(i, len(args.images), path.name, f"landing zones: {exc}")
+            info.update({"landing_zones": [], "landing_zone_search": {"error": str(exc)}})
+        write_outputs(image, result, out, stem, info, alpha=args.alpha)
+        total = sum(result.timings_ms.values())
+        progress(i, len(args.images), path.name, None, f"ok {total:.0f} ms, max level {info['max_level']}")
+    return EXIT_INPUT_ERROR if failed else 0
+
+
+@commands.command(
+    "evaluate", "metrics against id labels",
+    opt("--images", required=True),
+    opt("--labels", required=True),
+    opt("--split", help="file of stems to evaluate (e.g. val.txt)"),
+    opt("--limit", type=int, help="only the first N pairs"),
+    opt("--json", help="write the metrics JSON here"),
+    opt("--plots", help="write confusion-matrix and IoU plots into this directory"),
+    opt("--write-card", action="store_true", help="store the metrics in the evaluated model's card"),
+    opt("--decision-curve", action="store_true",
+        help="also sweep the decision rule's level-4/5 threshold (trade-off curve in the JSON and plots)"),
+    model_options,
+    zone_options,
+)
+def cmd_evaluate(args) -> int:
+    from app.evaluation import (
+        decision_curve_rules,
+        evaluate,
+        find_pairs,
+        format_summary,
+        report,
+        rule_report,
+        write_plots,
+    )
+
+    images, labels = Path(args.images), Path(args.labels)
+    for d in (images, labels):
+        if not d.is_dir():
+            raise CommandError(f"{d}: not a directory")
+    stems = None
+    if args.split:
+        stems = [s.strip() for s in Path(args.split).read_text().splitlines() if s.strip()]
+    pairs = find_pairs(images, labels, stems)
+    if args.limit:
+        pairs = pairs[: args.limit]
+    if not pairs:
+        raise CommandError(f"no image in {images} has a label of the same stem in {labels}")
+    zone_params = _zone_params(args)
+    segmenter, table, rule = _segmenter(args), _table(args), _rule(args)
+    curve = decision_curve_rules() if args.decision_curve else []
+    state = evaluate(pairs, segmenter, on_progress=progress, table=table, zone_params=zone_params,
+                     scale_for=lambda path, w, h: _scale_for(args, path, w, h), rules=[rule, *curve])
+    if not state.images:
+        raise CommandError("no image could be evaluated")
+    result = report(state, table, segmenter)
+    result["decision"] = rule_report(state, [rule])[0]
+    if curve:
+        result["decision_curve"] = rule_report(state, curve)
+    print(format_summary(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    if args.plots:
+        write_plots(result, Path(args.plots))
+    if args.write_card:
+        from app.ml.model_card import write_card_section
+
+        write_card_section(segmenter.model_path, "metrics", result)
+    return EXIT_INPUT_ERROR if state.errors else 0
