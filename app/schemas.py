@@ -110,6 +110,7 @@ class RiskSummary(BaseModel):
     max_level: int | None
     person_share: float
     rule: str = "argmax"  # the decision rule the level shares are under (its label)
+    rule_name: str = ""  # that rule in short for listings (``conservative v2``; an argmax stand-in's own words)
     buffers: dict | None = None  # the safety buffers they are under (app.risk.buffers: radii, summary)
     record: dict | None = None  # the map they count: the prediction, or an accepted label (labels.provenance)
 
@@ -133,7 +134,8 @@ class MediaPublic(_Out):
     # frame (video_media_id, video_filename, prediction_id, frame_id, position, index, t_s; app.services.frames)
     created_at: datetime
     prediction: PredictionPublic | None = None
-    risk: RiskSummary | None = None  # from the class shares: argmax (gallery)
+    risk: RiskSummary | None = None  # gallery: the map of record's, else under the shipped rule from the stored
+    # probabilities (its resolution), else argmax; elsewhere argmax from the class shares (``rule`` says which)
     risk_rule: RiskSummary | None = None  # from the stored map under a decision rule (one media's detail)
     prev_id: int | None = None
     next_id: int | None = None

@@ -54,6 +54,10 @@ class DecisionRule:
         ts = ", ".join(f"P(level>={lv})>={t:g}" for lv, t in sorted(self.thresholds.items(), reverse=True))
         return f"{self.name} v{self.version}: argmax raised where {ts}"
 
+    def short(self) -> str:
+        """The rule in short, for listings: ``conservative v2``."""
+        return f"{self.name} v{self.version}"
+
     def to_dict(self) -> dict:
         return {"name": self.name, "version": self.version, "note": self.note,
                 "thresholds": {str(k): v for k, v in sorted(self.thresholds.items())}, "label": self.label()}
@@ -125,3 +129,20 @@ def quantize_probs(probs: np.ndarray) -> np.ndarray:
 
 def dequantize_probs(q: np.ndarray) -> np.ndarray:
     return q.astype(np.float32) / 255.0
+
+
+def probs_levels(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) -> np.ndarray:
+    """(C, h, w) class probabilities -> (h, w) uint8 levels under ``table`` and ``rule`` at the probabilities' own
+    resolution: the most probable class's level, raised where ``P(level >= L) >= t_L`` (the risk layer's rule
+    without upsampling: the cheap form for summaries such as a gallery's level shares)."""
+    argmax = table.lut()[np.argmax(class_probs, axis=0)]
+    return apply_rule(argmax, tail_probabilities(class_probs, table), rule)
+
+
+def called_class(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule, class_id: int) -> np.ndarray:
+    """(h, w) bool: the cells ``rule`` calls ``class_id``: where it is the most probable class, or where its own
+    probability reaches the rule's threshold for its table level (``P(person) >= t_5`` raises a cell to level 5
+    for the person alone). Under argmax: the most probable class only."""
+    out = np.argmax(class_probs, axis=0) == class_id
+    t = rule.thresholds.get(table.levels[class_id])
+    return out if t is None else out | (class_probs[class_id] >= t)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -56,3 +56,14 @@ def class_shares(class_ids: np.ndarray) -> list[float]:
     counts = np.bincount(class_ids.ravel(), minlength=256)[:NUM_CLASSES].astype(np.float64)
     total = counts.sum()
     return (counts / total).tolist() if total else [0.0] * NUM_CLASSES
+
+
+def fold_class_shares(class_shares: Sequence[float], levels: Sequence[int]) -> list[float]:
+    """Level shares 0..5 from per-class shares under a table's ``levels`` (class id -> level): argmax's shares
+    without the map. The timeline page folds frames the same way (``static/js/timeline_logic.js``
+    ``levelShares``, kept in step by ``tests/test_parity.py``)."""
+    out = [0.0] * NUM_LEVELS
+    for share, level in zip(class_shares, levels):
+        if 0 <= level < NUM_LEVELS:
+            out[level] += share
+    return out

@@ -45,7 +45,8 @@ def delete_flight(flight_id: int, session: SessionDep, user: CurrentUser) -> dic
 
 
 @router.get("/{flight_id}/media", response_model=list[MediaPublic])
-def list_media(flight_id: int, session: SessionDep, table: int | None = None, sort: media.SortKey = "uploaded",
+def list_media(flight_id: int, session: SessionDep, state: StateDep, table: int | None = None,
+               sort: media.SortKey = "uploaded",
                desc: bool = False, status: str | None = None,
                min_level: Annotated[int | None, Query(ge=0, le=5)] = None,
                label_status: Literal["none", "draft", "submitted", "accepted", "rejected"] | None = None,
@@ -53,10 +54,11 @@ def list_media(flight_id: int, session: SessionDep, table: int | None = None, so
                name: Annotated[str | None, Query(max_length=255, description="file name contains (any case)")] = None,
                ) -> list[MediaPublic]:
     """The gallery: filter by prediction status, max risk level present, label review state, validated-domain
-    check and file name; sort by a key."""
+    check and file name; sort by a key. Level shares are the map of record's, else under the shipped decision
+    rule (``risk.rule`` says which)."""
     flight = flights.get(session, flight_id)
     return media.gallery(session, flight, risk_tables.resolve(session, table), sort, desc, status, min_level,
-                         label_status, domain, name)
+                         label_status, domain, name, storage=state.storage)
 
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],

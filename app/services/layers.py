@@ -10,6 +10,7 @@ sha, table levels, rule, layer, size), which never goes stale.
 from __future__ import annotations
 
 import io
+import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Literal
@@ -22,8 +23,17 @@ from app.imaging import decode_image
 from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import ARGMAX, DecisionRule, apply_rule, dequantize_probs, quantize_probs, tail_probabilities
-from app.risk.maps import buffer_levels, fill_unlabelled, level_shares, risk_map
+from app.risk.decision import (
+    ARGMAX,
+    DecisionRule,
+    apply_rule,
+    called_class,
+    dequantize_probs,
+    probs_levels,
+    quantize_probs,
+    tail_probabilities,
+)
+from app.risk.maps import buffer_levels, class_shares, fill_unlabelled, fold_class_shares, level_shares, risk_map
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.services.errors import Conflict
@@ -163,11 +173,106 @@ def rule_level_shares(storage: Storage, media: models.Media, pred: models.Predic
     (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`;
     returns (shares, the rule used, the share of person pixels of that map's classes)."""
     key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers, label)
+    shares, person = _key_shares(storage, key)
+    return list(shares), key.rule, person
+
+
+@lru_cache(maxsize=256)
+def _key_shares(storage: Storage, key: LayerKey) -> tuple[tuple[float, ...], float]:
+    """(level shares, person share) of one risk map; cached by its content key (a report or a viewer asks again)."""
     ids = class_ids(storage, key)
     level_map = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width)
     labelled = int(np.count_nonzero(ids != IGNORE_INDEX))
-    return level_shares(level_map), key.rule, (int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled
-                                                if labelled else 0.0)
+    return tuple(level_shares(level_map)), (int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled
+                                            if labelled else 0.0)
+
+
+NO_PROBS = "argmax (no probabilities stored)"
+UNREADABLE_PROBS = "argmax (stored probabilities unreadable)"
+LABEL_RULE = "accepted label (the reviewed classes, no decision rule)"
+
+
+def rule_text(pred: models.Prediction, rule: DecisionRule, label: models.Label | None = None) -> str:
+    """What the level shares of ``pred`` (or of the map of record ``label``) under ``rule`` are under, in words:
+    the rule's label, or which argmax stands in for it and why."""
+    if label is not None:
+        return LABEL_RULE
+    if rule.is_argmax:
+        return rule.label()
+    return rule.label() if pred.probs_sha256 else NO_PROBS
+
+
+def rule_name(text: str, rule: DecisionRule) -> str:
+    """:func:`rule_text` in short, for listings: ``conservative v2`` for ``rule``'s label, a stand-in's own words."""
+    return rule.short() if text == rule.label() else text
+
+
+@dataclass(frozen=True)
+class Shares:
+    """A summary's level shares (0..5), person share and the rule they are under (:func:`rule_text`; in short
+    :func:`rule_name`)."""
+
+    level_shares: tuple[float, ...]
+    person_share: float
+    rule: str
+    rule_name: str
+
+
+def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int, ...], rule: DecisionRule,
+                   label: models.Label | None = None) -> Shares:
+    """Level and person shares of a done prediction for listings (the gallery): of the map of record ``label``
+    when given (its classes, unlabelled pixels filled by the prediction; no rule), else under ``rule`` from
+    the stored probabilities at their own resolution (:func:`app.risk.decision.probs_levels`; person share:
+    the cells the rule calls person), else argmax from the stored class shares. No safety buffers. Each is
+    cached by content (probabilities or masks sha256, table levels, rule), so a listing decodes each file once
+    per process; a file that cannot be read falls back to the class shares and says so in ``rule``."""
+    if label is not None:
+        try:
+            cls = record_class_shares(storage, label.mask_sha256, pred.mask_sha256)
+            return Shares(tuple(fold_class_shares(cls, levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE)
+        except (OSError, ValueError, cv2.error):
+            pass  # the prediction's shares below (their rule says which)
+    if not rule.is_argmax and pred.probs_sha256:
+        try:
+            shares, person = probs_rule_shares(storage, pred.probs_sha256, levels, rule)
+            return Shares(shares, person, rule.label(), rule.short())
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            return _argmax_shares(pred, levels, UNREADABLE_PROBS)
+    return _argmax_shares(pred, levels, rule.label() if rule.is_argmax else NO_PROBS)
+
+
+def _argmax_shares(pred: models.Prediction, levels: tuple[int, ...], why: str) -> Shares:
+    cls = pred.class_shares or []
+    person = cls[PERSON_CLASS_ID] if len(cls) > PERSON_CLASS_ID else 0.0
+    return Shares(tuple(fold_class_shares(cls, levels)), person, why, ARGMAX.short() if why == ARGMAX.label() else why)
+
+
+@lru_cache(maxsize=4096)
+def probs_rule_shares(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule
+                      ) -> tuple[tuple[float, ...], float]:
+    """(level shares, person share) of stored probabilities under ``levels`` and ``rule`` at their resolution;
+    cached by (probabilities sha256, table levels, rule name/version/thresholds)."""
+    probs = decode_probs(storage.read("probs", probs_sha))
+    table = RiskTable("", 1, levels)
+    person = called_class(probs, table, rule, PERSON_CLASS_ID)
+    return tuple(level_shares(probs_levels(probs, table, rule))), float(np.count_nonzero(person)) / person.size
+
+
+@lru_cache(maxsize=1024)
+def record_class_shares(storage: Storage, label_sha: str, fill_sha: str | None) -> tuple[float, ...]:
+    """Class shares of a label's mask with its unlabelled pixels filled from the mask ``fill_sha``; cached."""
+    ids = _mask(storage, label_sha)
+    if fill_sha is not None:
+        fill = _mask(storage, fill_sha)
+        ids = fill_unlabelled(ids, fill) if fill.shape == ids.shape else ids
+    return tuple(class_shares(ids))
+
+
+def _mask(storage: Storage, sha: str) -> np.ndarray:
+    arr = cv2.imdecode(np.frombuffer(storage.read("mask", sha), np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None or arr.ndim != 2:
+        raise ValueError(f"mask {sha} is not a single-channel PNG")
+    return arr
 
 
 @lru_cache(maxsize=48)

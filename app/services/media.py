@@ -13,8 +13,9 @@ from sqlalchemy.orm import Session, selectinload
 from app import models
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import DecisionRule
-from app.risk.taxonomy import NUM_LEVELS, PERSON_CLASS_ID
+from app.risk.decision import DecisionRule, default_rule
+from app.risk.maps import fold_class_shares
+from app.risk.taxonomy import PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
 from app.services import jobs, layers
 from app.services import labels as label_service
@@ -40,18 +41,20 @@ def latest_prediction(media: models.Media) -> models.Prediction | None:
     return media.predictions[-1] if media.predictions else None
 
 
-def risk_summary(class_shares: list[float], table: models.RiskTable) -> RiskSummary:
-    """Level shares of a prediction under ``table``, from its stored class shares (no mask needed)."""
-    shares = [0.0] * NUM_LEVELS
-    for share, level in zip(class_shares, table.levels):
-        shares[level] += share
-    return _summary(table, shares, class_shares[PERSON_CLASS_ID])
+CLASS_SHARES_RULE = "argmax (from the stored class shares)"
+VIDEO_RULE = "argmax (a video: the mean class shares of its sampled frames)"
 
 
-def _summary(table: models.RiskTable, shares: list[float], person_share: float, rule: str = "argmax") -> RiskSummary:
+def risk_summary(class_shares: list[float], table: models.RiskTable, rule: str = CLASS_SHARES_RULE) -> RiskSummary:
+    """Level shares of a prediction under ``table``, from its stored class shares (no mask needed): argmax."""
+    return _summary(table, fold_class_shares(class_shares, table.levels), class_shares[PERSON_CLASS_ID], rule)
+
+
+def _summary(table: models.RiskTable, shares: list[float], person_share: float, rule: str,
+             rule_name: str | None = None) -> RiskSummary:
     present = [lv for lv, s in enumerate(shares) if s > 0]
     return RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
-                       person_share=person_share, rule=rule)
+                       person_share=person_share, rule=rule, rule_name=rule_name or rule)
 
 
 def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
@@ -76,7 +79,8 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
     shares, used, person = layers.rule_level_shares(storage, media, pred, list(table.levels), rule, buffers, label)
-    out.risk_rule = _summary(table, shares, person, used.label())
+    text = layers.rule_text(pred, used, label)
+    out.risk_rule = _summary(table, shares, person, text, layers.rule_name(text, used))
     out.risk_rule.record = label_service.provenance(label)
     scale = media_scale(media)
     out.risk_rule.buffers = buffers.to_dict(scale.metres_per_pixel if scale else None)
@@ -128,19 +132,45 @@ def domain_state(m: MediaPublic) -> str:
     return "inside" if check["in_domain"] else "outside"
 
 
+def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media, table: models.RiskTable,
+                  rule: DecisionRule, record: models.Label | None) -> None:
+    """``out.risk`` as the gallery shows it: the map of record's shares (an accepted label), else the
+    prediction's under ``rule`` from its stored probabilities (cached, at their resolution), else argmax from
+    the class shares; ``risk.rule`` says which (layers.summary_shares), ``risk.record`` whose map."""
+    pred = latest_prediction(media)
+    if out.risk is None or pred is None:
+        return
+    if media.kind == "video":
+        out.risk.rule = out.risk.rule_name = VIDEO_RULE
+        return
+    if storage is None:  # a caller without the stored files: argmax from the class shares (public's)
+        return
+    got = layers.summary_shares(storage, pred, tuple(table.levels), rule, record)
+    out.risk = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name)
+    out.risk.record = label_service.provenance(record if got.rule == layers.LABEL_RULE else None)
+
+
 def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
             descending: bool = False, status: str | None = None, min_level: int | None = None,
-            label_status: str | None = None, domain: str | None = None, name: str | None = None
-            ) -> list[MediaPublic]:
+            label_status: str | None = None, domain: str | None = None, name: str | None = None,
+            storage: Storage | None = None, rule: DecisionRule | None = None) -> list[MediaPublic]:
     """A flight's media, filtered by prediction status / max level present / newest label's review state
     (``label_status``: draft, submitted, accepted, rejected, or 'none') / validated-domain check of the latest
     prediction (``domain``: inside, outside, unchecked) / file name containing ``name`` (any case), sorted by
-    ``sort``."""
+    ``sort``. Level shares, max level and person share (``risk``; its filter and sorts) are the map of record's
+    (an accepted label), else under the decision ``rule`` (default: the shipped rule) from the stored
+    probabilities, else argmax (``risk.rule`` says which); without ``storage``, argmax from the class shares."""
+    rule = rule if rule is not None else default_rule()
     rows = session.scalars(
         select(models.Media).where(models.Media.flight_id == flight.id, LISTED).order_by(models.Media.id)
         .options(selectinload(models.Media.predictions).selectinload(models.Prediction.job))
     )
-    items = [public(m, table) for m in rows if not name or name.casefold() in m.filename.casefold()]
+    media = [m for m in rows if not name or name.casefold() in m.filename.casefold()]
+    records = {lab.media_id: lab for lab in label_service.accepted(session, flight.id)}
+    items = []
+    for m in media:
+        items.append(public(m, table))
+        _gallery_risk(items[-1], storage, m, table, rule, records.get(m.id))
     _add_label_states(session, flight, items)
     if any(m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED for m in items):
         positions = jobs.queue_positions(session)

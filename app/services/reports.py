@@ -48,6 +48,7 @@ from app.storage import Storage
 from app.vocabulary import JobStatus
 
 REPORT_FORMAT = 1
+UNREADABLE_MAP = "argmax (from the stored class shares: the stored map could not be read)"
 OVERLAY_SIDE = 640
 SCOPE = (
     "This report is image-based, SORA-informed evidence for ground-risk mitigation and emergency-landing "
@@ -552,7 +553,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 "exif": {"altitude_m": m.altitude_m, "camera": m.camera, "focal_length_mm": m.focal_length_mm},
                 "scale": None if scale is None else scale.to_dict(), "scale_label": _scale_text(
                     None if scale is None else scale.to_dict()),
-                "prediction": None, "level_shares": None, "max_level": None, "person_share": None,
+                "prediction": None, "level_shares": None, "shares_rule": None, "max_level": None, "person_share": None,
                 "landing_zones": [], "landing_zone_search": None, "overlay": None}
         if pred is not None:
             pred_ids.append(pred.id)
@@ -577,9 +578,10 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             try:  # the shares of the map the overlay shows: the record, under the rule and the buffers
                 shares, _, person = layers.rule_level_shares(storage, m, pred, list(table.levels), rule, buffers,
                                                              record)
+                item["shares_rule"] = layers.rule_text(pred, rule, record)
             except (OSError, ValueError, cv2.error):
-                summ = risk_summary(pred.class_shares, table)
-                shares, person = summ.level_shares, summ.person_share
+                summ = risk_summary(pred.class_shares, table, UNREADABLE_MAP)
+                shares, person, item["shares_rule"] = summ.level_shares, summ.person_share, summ.rule
             item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": shares[lv.level]} for lv in LEVELS]
             present = [lv for lv, share in enumerate(shares) if share > 0]
             item["max_level"], item["person_share"] = (max(present) if present else None), person

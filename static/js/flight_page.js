@@ -2,7 +2,7 @@
 import { api } from "./api.js";
 import { el, shareBar } from "./dom.js";
 import { bindFlightForm } from "./flight_details.js";
-import { needsPolling, pct, shareSegments, statusText, taxonomy } from "./format.js";
+import { needsPolling, pct, rulesText, shareSegments, statusText, taxonomy } from "./format.js";
 
 const root = document.getElementById("flight");
 const flightId = root.dataset.flightId;
@@ -35,9 +35,11 @@ function card(m) {
   const progress = p && p.job && status !== "done" ? el("progress", { max: 1, value: p.job.progress }) : null;
   const retry = p && status === "failed" && p.job && canRetry
     ? el("button", { type: "button", class: "retry", onclick: () => retryJob(p.job.id) }, "Retry") : null;
-  const risk = m.risk
+  const risk = m.risk // the map of record's shares, else under the decision rule, else argmax (risk.rule says)
     ? [shareBar(shareSegments(m.risk.level_shares, levels)),
-      el("span", { class: "meta" }, `max level ${m.risk.max_level ?? "–"} · person ${pct(m.risk.person_share, 2)}`)]
+      el("span", { class: "meta" }, `max level ${m.risk.max_level ?? "–"} · person ${pct(m.risk.person_share, 2)}`),
+      el("span", { class: "meta shares-rule", title: `level shares under ${m.risk.rule}`, "data-rule": m.risk.rule },
+        m.risk.rule_name || m.risk.rule)]
     : [];
   const tick = el("input", { type: "checkbox", class: "select", title: "select for the bulk actions",
     "aria-label": `select ${m.filename}`, checked: selected.has(m.id),
@@ -72,6 +74,7 @@ async function refresh() {
     if (!items.length) gallery.append(emptyState());
     showReviewWalk(items);
     document.getElementById("gallery-count").textContent = countText(items);
+    document.getElementById("gallery-rule").textContent = rulesText(items);
     if (needsPolling(items)) timer = setTimeout(refresh, 1000);
   } catch (err) {
     gallery.replaceChildren(el("p", { class: "error" }, err.message));

@@ -35,3 +35,12 @@ export function statusText(prediction) {
 export function tableLabel(table) {
   return `${table.name} v${table.version}${table.is_default ? " (default)" : ""}`;
 }
+
+/** "level shares under conservative v2: …" for a gallery: each rule the listed shares are under, with its count. */
+export function rulesText(items) {
+  const counts = new Map();
+  for (const m of items) if (m.risk && m.risk.rule) counts.set(m.risk.rule, (counts.get(m.risk.rule) || 0) + 1);
+  if (!counts.size) return "";
+  const parts = [...counts].map(([rule, n]) => (counts.size > 1 ? `${rule} (${n})` : rule));
+  return `level shares under ${parts.join("; ")}`;
+}

@@ -116,13 +116,6 @@ export class LabelMap {
     for (const fn of this.listeners) fn(indices);
   }
 
-  /** Pixels differing from the model's prediction (the share the server records). */
-  changedFromPrediction() {
-    let n = 0;
-    for (let i = 0; i < this.labels.length; i++) n += this.labels[i] !== this.prediction[i];
-    return n;
-  }
-
   /**
    * Rebase onto a newer parent (after a 409): pixels this session changed keep their value, all others take
    * the newer version's. Nothing is lost; history is kept (its commands stay valid for edited pixels).

@@ -48,7 +48,7 @@ test("erase returns pixels to the prediction or to unlabelled", () => {
   assert.equal(map.edited, 0);
   const { command } = map.paint(idx, UNLABELLED);
   assert.deepEqual([...command.after], [255, 255, 255]);
-  assert.equal(map.changedFromPrediction(), 3);
+  assert.equal(map.edited, 3); // differing from the base (the prediction); the server counts changed_share
 });
 
 test("a stroke that paints pixels back to their old value yields no command", () => {

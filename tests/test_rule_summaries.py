@@ -1,0 +1,50 @@
+"""Summaries under the decision rule at the probabilities' resolution (the gallery's shares), on arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.risk.decision import ARGMAX, apply_rule, called_class, default_rule, probs_levels, tail_probabilities
+from app.risk.maps import class_shares, fold_class_shares, level_shares, risk_map
+from app.risk.tables import default_table
+from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
+
+GRASS = 3
+
+
+def _probs(seed: int = 0, h: int = 12, w: int = 16) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    p = rng.dirichlet(np.full(NUM_CLASSES, 0.2), (h, w)).astype(np.float32)
+    return np.moveaxis(p, -1, 0)
+
+
+def test_argmax_rule_is_the_most_probable_class_level():
+    p, table = _probs(), default_table()
+    assert np.array_equal(probs_levels(p, table, ARGMAX), table.lut()[np.argmax(p, axis=0)])
+    assert np.array_equal(called_class(p, table, ARGMAX, PERSON_CLASS_ID), np.argmax(p, axis=0) == PERSON_CLASS_ID)
+
+
+def test_the_rule_raises_at_the_probabilities_resolution_and_never_lowers():
+    p, table, rule = _probs(1), default_table(), default_rule()
+    argmax = probs_levels(p, table, ARGMAX)
+    ruled = probs_levels(p, table, rule)
+    assert (ruled >= argmax).all() and (ruled > argmax).any()
+    assert np.array_equal(ruled, apply_rule(argmax, tail_probabilities(p, table), rule))  # same size: no resampling
+
+
+def test_people_the_rule_calls():
+    p = np.zeros((NUM_CLASSES, 2, 2), np.float32)
+    p[GRASS] = 1.0
+    p[GRASS, 0, 0], p[PERSON_CLASS_ID, 0, 0] = 0.9, 0.1  # argmax grass, but 10 % person
+    p[GRASS, 1, 1], p[PERSON_CLASS_ID, 1, 1] = 0.99, 0.01  # under the shipped threshold (0.05)
+    table, rule = default_table(), default_rule()
+    assert probs_levels(p, table, ARGMAX).max() == 0
+    assert probs_levels(p, table, rule).tolist() == [[5, 0], [0, 0]]
+    assert called_class(p, table, rule, PERSON_CLASS_ID).tolist() == [[True, False], [False, False]]
+    assert level_shares(probs_levels(p, table, rule))[5] == 0.25
+
+
+def test_folding_class_shares_is_counting_the_risk_map():
+    ids = np.random.default_rng(2).integers(0, NUM_CLASSES, (30, 40)).astype(np.uint8)
+    table = default_table()
+    assert np.allclose(fold_class_shares(class_shares(ids), table.levels), level_shares(risk_map(ids, table)))
