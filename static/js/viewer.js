@@ -1,9 +1,10 @@
 // Viewer page: image + class/risk/confidence layers, opacity, keyboard toggles, zoom/pan over a preview
 // pyramid (full resolution once zoomed in), swipe compare, a label's changes against the prediction (compare.js),
-// hover readout, share bars, prev/next, table choice.
+// side by side prediction | label (side_by_side.js), hover readout, share bars, prev/next, table choice.
 import { api } from "./api.js";
 import { bindCompare } from "./compare.js";
 import { el } from "./dom.js";
+import { bindSideBySide } from "./side_by_side.js";
 import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { chooseLevel, Viewport } from "./viewport.js";
@@ -222,6 +223,14 @@ async function loadTables() {
   bindQuerySelect("source-select", "source", "prediction", "record");
 }
 
+/** Show the map of record or the prediction, as if picked in the Map select. */
+function setSource(source) {
+  const select = byId("source-select");
+  if (select.value === source) return;
+  select.value = source;
+  select.dispatchEvent(new Event("change"));
+}
+
 /** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */
 function bindQuerySelect(id, name, other, fallback) {
   const select = byId(id);
@@ -297,6 +306,7 @@ function zoomBy(factor) {
 bindKeys("input, select, textarea", state.shown, setShown, {
   s: () => setSwipe(!state.swipe),
   d: () => { compare.toggle(); },
+  v: () => { sideBySide.toggle(); },
   0: fit,
   home: fit,
   "+": () => zoomBy(1.25),
@@ -307,10 +317,28 @@ bindKeys("input, select, textarea", state.shown, setShown, {
 }, [["s", "swipe compare"], ["0 · Home", "fit the image (in the editor 0 is a class digit: use Home)"],
   ["+ −", "zoom"], ["← →", "previous / next image (asks first if an edit is unsaved)"],
   ["d", "compare a label version with the prediction (changed pixels; the readout says from / to)"],
+  ["v", "side by side: the prediction's classes | the label version's, panned and zoomed together"],
   ["z", "landing zones"], ["e", "open / close the mask editor"]]);
 bindLayerRows(state.shown, setShown);
+/** Side by side shows the prediction's classes alone on the left; leaving it puts the map and layers back. */
+const beforeSide = { source: null, shown: {} };
+const sideBySide = bindSideBySide({
+  classes, loadGrid,
+  labels: async () => (compare.state.labels.length ? compare.state.labels : (await compare.refresh(), compare.state.labels)),
+  chosen: () => Number(byId("compare-select").value) || null,
+  enter() {
+    Object.assign(beforeSide, { source: state.source, shown: { ...state.shown } });
+    setSource("prediction");
+    for (const layer of LAYERS) setShown(layer, layer === "class");
+  },
+  leave() {
+    setSource(beforeSide.source || "record");
+    for (const layer of LAYERS) setShown(layer, Boolean(beforeSide.shown[layer]));
+  },
+  relayout: fit,
+});
 byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
-window.groundriskViewer = { viewport: vp, render, state, compare };
+window.groundriskViewer = { viewport: vp, render, state, compare, sideBySide };
 bindEditorView();
 await loadTables();
 fit();

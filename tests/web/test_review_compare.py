@@ -201,6 +201,51 @@ def test_compare_shows_the_changed_pixels_at_the_viewers_zoom(browser, live_serv
     assert not problems, problems
 
 
+TWIN_PIXEL_JS = """([x, y]) => { const c = document.getElementById('twin-label');
+  return Array.from(c.getContext('2d').getImageData(x, y, 1, 1).data); }"""
+
+
+def test_side_by_side_shows_prediction_and_label_panned_together(browser, live_server):  # noqa: F811
+    _, media_id = _upload(live_server, scene(450, 300, seed=7), "side.png")
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        media = http.get(f"/api/media/{media_id}").json()
+        pred = ids_of(http.get(f"/api/media/{media_id}/data/classes.png").content)
+        label = _submitted_image(http, media_id, pred, media["prediction"]["id"])
+    context, page, problems = _context(browser, live_server, "analyst")
+    page.goto(f"/media/{media_id}")
+    page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
+    page.wait_for_selector("#compare-row:not([hidden])")
+    wide = page.locator("#viewport").bounding_box()["width"]
+    page.focus("#viewport")
+    page.keyboard.press("v")
+    page.wait_for_selector(f"#twin[data-label-id='{label['id']}']", timeout=30_000)
+    left, right = page.locator("#viewport").bounding_box(), page.locator("#twin").bounding_box()
+    assert right["x"] >= left["x"] + left["width"] and abs(right["width"] - left["width"]) < 2
+    assert left["width"] < 0.6 * wide  # the image column is shared
+    assert page.is_visible("#left-caption") and f"v{label['version']} submitted" in page.inner_text("#twin-caption")
+    page.wait_for_function("() => document.getElementById('layer-class').src.includes('source=prediction')")
+    assert page.is_visible("#layer-class") and page.input_value("#source-select") == "prediction"
+    assert page.is_hidden("#layer-risk") and page.is_hidden("#layer-confidence")  # the classes alone
+    person = page.evaluate("() => JSON.parse(document.getElementById('taxonomy').textContent).classes[15].color")
+    assert page.evaluate(TWIN_PIXEL_JS, [150, 60]) == [*person, 255]  # the people the label added
+    assert page.evaluate(TWIN_PIXEL_JS, [10, 210])[3] == 0  # its unlabelled strip stays clear
+    x, y = 300, 150  # elsewhere the label kept the prediction's class
+    assert page.evaluate(TWIN_PIXEL_JS, [x, y])[:3] == page.evaluate(
+        "(id) => JSON.parse(document.getElementById('taxonomy').textContent).classes[id].color", int(pred[y, x]))
+    page.keyboard.press("+")  # zoom on the left: the twin follows
+    page.wait_for_timeout(200)
+    assert page.evaluate("() => document.getElementById('twin-stage').style.transform"
+                         " === document.getElementById('stage').style.transform")
+    assert "scale(" in page.evaluate("() => document.getElementById('twin-stage').style.transform")
+    shot(page, "review_side_by_side.png")
+    page.keyboard.press("v")  # off: the map of record again, one pane
+    page.wait_for_selector("#twin", state="hidden")
+    assert page.input_value("#source-select") == "record" and not page.is_visible("#layer-class")
+    assert page.is_visible("#layer-risk")  # the layers shown before
+    context.close()
+    assert not problems, problems
+
+
 def test_inbox_lists_submitted_images_and_frames_and_is_for_reviewers(api, tmp_path):  # noqa: F811
     get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
     post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
