@@ -61,7 +61,7 @@ class Settings:
     max_video_seconds: float = setting(600.0, "longest accepted video in seconds (default 600)", positive=True)
     queue: str = setting("embedded", "who runs background jobs: 'embedded' (threads in the server, default) or "
                                      "'celery' (`groundrisk worker` processes fed through GROUNDRISK_BROKER_URL; "
-                                     "see app/tasks.py)", choices=QUEUES)
+                                     "see app/jobs/celery_tasks.py)", choices=QUEUES)
     broker_url: str = setting("redis://127.0.0.1:6379/0", "Celery broker of GROUNDRISK_QUEUE=celery "
                                                            "(default redis://127.0.0.1:6379/0)")
     worker_concurrency: int = setting(1, "jobs one `groundrisk worker` runs at once (default 1)", minimum=1)

@@ -15,12 +15,12 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
+from app.jobs.queue import JobQueue
 from app.request_body import MASK_BYTES, MultipartForm, read_multipart
 from app.services.denials import DenialLog
 from app.services.predictions import ModelHandle
 from app.services.signing import Signer
 from app.storage import Storage
-from app.tasks import JobQueue
 
 
 @dataclass
@@ -31,7 +31,7 @@ class AppState:
     session_factory: sessionmaker[Session]
     storage: Storage
     model: ModelHandle
-    worker: JobQueue  # app.tasks: the embedded Worker, or the sender of Celery messages
+    worker: JobQueue  # app.jobs.queue: the embedded Worker, or the sender of Celery messages
     denials: DenialLog  # aggregated audit of refused attempts
     signer: Signer  # the installation's report-signing key
     audit_chain: dict  # the start-up check of the audit hash chain (app.services.audit.verify_chain)

@@ -20,6 +20,7 @@ from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.deps import AppState
 from app.error_pages import error_response
+from app.jobs.queue import make_queue, temp_grace_s
 from app.reporting import install_filters
 from app.routes import (
     audit,
@@ -46,7 +47,6 @@ from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
 from app.services.signing import Signer
 from app.storage import Storage
-from app.tasks import make_queue, temp_grace_s
 
 ROOT = Path(__file__).resolve().parent.parent
 START_CHECK_EVENTS = 5000

@@ -16,7 +16,7 @@ LAYERS = [
     ("training", ("app.training",)),
     ("data", ("app.db", "app.models", "app.schemas", "app.policy")),
     ("services", ("app.services", "app.reporting")),
-    ("jobs", ("app.worker", "app.tasks")),
+    ("jobs", ("app.jobs",)),
     ("web", ("app.deps", "app.security", "app.request_body", "app.error_pages", "app.routes")),
     ("entry", ("app.main", "app.cli")),
 ]

@@ -33,7 +33,7 @@ def cmd_serve(args) -> int:
 )
 def cmd_worker(args) -> int:
     from app.config import Settings
-    from app.tasks import run_worker
+    from app.jobs.celery_tasks import run_worker
 
     run_worker(Settings.from_env(data_dir=args.data_dir, worker_concurrency=args.concurrency))
     return 0

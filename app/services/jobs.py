@@ -1,12 +1,17 @@
 """Job queue in the database: claim, progress, finish, fail, retry, cancel, and recovery after a restart or a
 worker's death.
 
+The Job owns its status: every change goes through :func:`transition_where` (one job: :func:`transition`), which
+allows only the moves of :data:`TRANSITIONS`, writes them as one guarded ``UPDATE`` (so a concurrent change, a
+cancel or another worker's sweep, is never overwritten) and mirrors the status on the job's prediction.
+
 Jobs of kind 'predict' and 'video' work on a media and mirror their status on its prediction; a 'retrain' job
 has neither (``job.params`` holds its options, ``job.result`` what it made): every function here works on both.
 
 A running job's ``heartbeat_at`` is set when it is claimed and refreshed by every :func:`progress` (each stage
 of an image job, each video frame), so a job whose heartbeat is older than :func:`heartbeat_cutoff` has lost its
-worker: ``groundrisk worker`` processes re-queue such jobs while other workers are alive (app/tasks.py).
+worker: ``groundrisk worker`` processes re-queue such jobs while other workers are alive
+(app/jobs/celery_tasks.py).
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ from datetime import datetime, timedelta
 from sqlalchemy import ColumnElement, case, func, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
+from sqlalchemy.orm.util import identity_key
+from sqlalchemy.sql import ClauseElement
 
 from app import models
 from app.models import utcnow
@@ -35,6 +43,97 @@ def get(session: Session, job_id: int) -> models.Job:
     if job is None:
         raise NotFound(f"job {job_id} not found")
     return job
+
+
+TRANSITIONS: dict[JobStatus, frozenset[JobStatus]] = {
+    JobStatus.QUEUED: frozenset({JobStatus.RUNNING, JobStatus.CANCELLED}),
+    JobStatus.RUNNING: frozenset({JobStatus.DONE, JobStatus.FAILED, JobStatus.CANCELLING, JobStatus.CANCELLED,
+                                  JobStatus.QUEUED}),
+    JobStatus.CANCELLING: frozenset({JobStatus.CANCELLED, JobStatus.DONE, JobStatus.FAILED}),
+    JobStatus.FAILED: frozenset({JobStatus.QUEUED}),
+    JobStatus.DONE: frozenset(),
+    JobStatus.CANCELLED: frozenset(),
+}
+"""Status -> the statuses a job may move to. queued: claimed (running) or cancelled; running: done, failed, a
+cancel asked (cancelling), stopped on a cancel (cancelled), or back to the queue (its process shut down, or its
+worker died); cancelling: cancelled by its runner's next step (or, its worker dead, by the recovery), or done or
+failed when its runner got there first; failed: back to the queue (retry); done and cancelled are final."""
+
+ENDED = (JobStatus.DONE, JobStatus.FAILED, JobStatus.CANCELLED)
+"""The statuses that end a job (they set ``finished_at``)."""
+
+
+class InvalidTransition(Conflict):
+    """A status change that :data:`TRANSITIONS` does not allow, or a job that another process moved meanwhile."""
+
+
+def sources(to: JobStatus) -> tuple[JobStatus, ...]:
+    """The statuses a job may reach ``to`` from."""
+    return tuple(status for status in JobStatus if to in TRANSITIONS[status])
+
+
+def transition_where(session: Session, to: JobStatus, where: ColumnElement[bool], *,
+                     frm: JobStatus | tuple[JobStatus, ...] | None = None, stage: str | None = None,
+                     error: str | None = None, **values) -> list[tuple[int, int | None]]:
+    """The one writer of job statuses: the jobs matching ``where`` whose status is one of ``frm`` (default: every
+    status :data:`TRANSITIONS` lets move to ``to``) move to ``to`` in one guarded ``UPDATE ... RETURNING``, so a job
+    that another session moved meanwhile is left alone. Sets ``stage`` (default: the status word), ``error``
+    (required for 'failed', cleared otherwise), ``finished_at`` (now for :data:`ENDED`, cleared for 'queued' and
+    'running') and the other columns in ``values``; their predictions get the same status, error and finished_at;
+    the session's copies of the rows are updated. Returns the (job id, prediction id) of the jobs moved; the
+    caller commits. Raises :class:`InvalidTransition` when a status of ``frm`` may not move to ``to``."""
+    frm = sources(to) if frm is None else (frm,) if isinstance(frm, str) else frm
+    if refused := [status for status in frm if to not in TRANSITIONS[status]]:
+        raise InvalidTransition(f"a {refused[0]} job cannot become {to}")
+    if to == JobStatus.FAILED and not error:
+        raise ValueError("a failed job needs its error")
+    values |= {"status": to, "stage": (stage or to)[:STAGE_CHARS], "error": error}
+    if to in ENDED:
+        values["finished_at"] = utcnow()
+    elif to in (JobStatus.QUEUED, JobStatus.RUNNING):
+        values["finished_at"] = None
+    rows = [tuple(row) for row in session.execute(
+        update(models.Job).where(where, models.Job.status.in_(frm)).values(**values)
+        .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False))]
+    mirrored = {k: v for k, v in values.items() if k in ("status", "error", "finished_at")}
+    predictions = [prediction_id for _, prediction_id in rows if prediction_id is not None]
+    if predictions:
+        session.execute(update(models.Prediction).where(models.Prediction.id.in_(predictions)).values(**mirrored)
+                        .execution_options(synchronize_session=False))
+    _sync(session, models.Job, [job_id for job_id, _ in rows], values)
+    _sync(session, models.Prediction, predictions, mirrored)
+    return rows
+
+
+def transition(session: Session, job: models.Job, to: JobStatus, *,
+               frm: JobStatus | tuple[JobStatus, ...] | None = None, stage: str | None = None,
+               error: str | None = None, **values) -> None:
+    """Move ``job`` to ``to`` (:func:`transition_where` on its row; the caller commits). Raises
+    :class:`InvalidTransition` when its status, as the database has it now, may not move there (or is not
+    ``frm``)."""
+    if transition_where(session, to, models.Job.id == job.id, frm=frm, stage=stage, error=error, **values):
+        return
+    now = session.scalar(select(models.Job.status).where(models.Job.id == job.id))
+    if now is None:
+        raise InvalidTransition(f"job {job.id} no longer exists; it cannot become {to}")
+    set_committed_value(job, "status", now)
+    if frm is not None and to in TRANSITIONS.get(now, ()):  # allowed, but not from ``frm``: it changed meanwhile
+        raise InvalidTransition(f"job {job.id} is {now}, not {' or '.join((frm,) if isinstance(frm, str) else frm)}; "
+                                f"it was not made {to}")
+    raise InvalidTransition(f"job {job.id} is {now}; a {now} job cannot become {to}")
+
+
+def _sync(session: Session, model: type, ids: list[int], values: dict) -> None:
+    """The session's copies of rows ``ids`` take ``values`` (as loaded, not as changes to write; a SQL expression's
+    column is reloaded on its next read)."""
+    for row_id in ids:
+        if (row := session.identity_map.get(identity_key(model, row_id))) is None:
+            continue
+        for name, value in values.items():
+            if isinstance(value, ClauseElement):
+                session.expire(row, [name])
+            else:
+                set_committed_value(row, name, value)
 
 
 def heartbeat_cutoff(stale_s: float) -> datetime:
@@ -58,11 +157,8 @@ def requeue_interrupted(session: Session, stale_before: datetime | None = None) 
     One ``UPDATE ... RETURNING`` guarded by status and heartbeat: a job that a live worker refreshed meanwhile
     (PostgreSQL re-checks the condition on the locked row, SQLite runs it under its write lock) is left alone.
     """
-    rows = session.execute(
-        update(models.Job).where(abandoned(JobStatus.RUNNING, stale_before))
-        .values(status=JobStatus.QUEUED, progress=0.0, stage="requeued after its worker stopped")
-        .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
-    _mirror_on_predictions(session, rows, status=JobStatus.QUEUED)
+    rows = transition_where(session, JobStatus.QUEUED, abandoned(JobStatus.RUNNING, stale_before),
+                            frm=JobStatus.RUNNING, progress=0.0, stage="requeued after its worker stopped")
     session.commit()
     return len(rows)
 
@@ -71,28 +167,10 @@ def cancel_abandoned(session: Session, stale_before: datetime | None = None) -> 
     """A cancel left pending by a stopped server or a dead worker is completed (its job is cancelled); with
     ``stale_before``, only where the job's heartbeat is older (:func:`abandoned`). One guarded ``UPDATE``, like
     :func:`requeue_interrupted`: a job whose worker is still alive stops at its next step itself."""
-    now = utcnow()
-    rows = session.execute(
-        update(models.Job).where(abandoned(JobStatus.CANCELLING, stale_before))
-        .values(status=JobStatus.CANCELLED, stage=JobStatus.CANCELLED, finished_at=now)
-        .returning(models.Job.id, models.Job.prediction_id).execution_options(synchronize_session=False)).all()
-    _mirror_on_predictions(session, rows, status=JobStatus.CANCELLED, finished_at=now)
+    rows = transition_where(session, JobStatus.CANCELLED, abandoned(JobStatus.CANCELLING, stale_before),
+                            frm=JobStatus.CANCELLING)
     session.commit()
     return len(rows)
-
-
-def _mirror_on_predictions(session: Session, rows, **values) -> None:
-    """Set ``values`` on the predictions of the (job id, prediction id) ``rows`` that have one."""
-    ids = [prediction_id for _, prediction_id in rows if prediction_id is not None]
-    if ids:
-        session.execute(update(models.Prediction).where(models.Prediction.id.in_(ids)).values(**values))
-
-
-def _mirror(job: models.Job, **values) -> None:
-    """Set ``values`` on the job's prediction, if it has one (a retrain job has none)."""
-    if job.prediction is not None:
-        for name, value in values.items():
-            setattr(job.prediction, name, value)
 
 
 def queued_ids(session: Session) -> list[int]:
@@ -108,7 +186,7 @@ MEDIA_KINDS = (JobKind.PREDICT, JobKind.VIDEO)
 TRAINING_KINDS = (JobKind.RETRAIN,)
 """The kinds of the training lane: a retrain (minutes to hours) never holds up media jobs."""
 LANE_KINDS = (IMAGE_KINDS, MEDIA_KINDS, TRAINING_KINDS)
-"""The kinds of each lane, the narrowest first (:func:`queue_positions`; app/worker.py LANES)."""
+"""The kinds of each lane, the narrowest first (:func:`queue_positions`; app/jobs/worker.py LANES)."""
 CANCELLABLE = (JobKind.VIDEO, JobKind.RETRAIN)
 """The kinds whose runner stops at its next step when its job is 'cancelling'."""
 
@@ -163,15 +241,11 @@ def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models
         pick = (select(models.Job.id).where(models.Job.id.in_(candidates), models.Job.status == JobStatus.QUEUED)
                 .order_by(in_order).limit(1).with_for_update(skip_locked=True).scalar_subquery())
         now = utcnow()
-        job_id = session.scalar(
-            update(models.Job).where(models.Job.id == pick, models.Job.status == JobStatus.QUEUED)
-            .values(status=JobStatus.RUNNING, progress=0.0, stage="starting", error=None,
-                    attempts=models.Job.attempts + 1,
-                    started_at=now, heartbeat_at=now, finished_at=None)
-            .returning(models.Job.id).execution_options(synchronize_session=False))
-        if job_id is not None:
-            job = session.get(models.Job, job_id, populate_existing=True)
-            _mirror(job, status=JobStatus.RUNNING)
+        moved = transition_where(session, JobStatus.RUNNING, models.Job.id == pick, frm=JobStatus.QUEUED,
+                                 progress=0.0, stage="starting", attempts=models.Job.attempts + 1, started_at=now,
+                                 heartbeat_at=now)
+        if moved:
+            job = session.get(models.Job, moved[0][0], populate_existing=True)
             session.commit()
             return job
         session.commit()  # every candidate was taken meanwhile: look again
@@ -217,29 +291,26 @@ def progress(session: Session, job: models.Job, fraction: float, stage: str) -> 
 
 def finish(session: Session, job: models.Job, result: dict | None = None) -> None:
     """The job is done (``result``: what it made, kept on the job)."""
-    job.status, job.progress, job.stage, job.finished_at = JobStatus.DONE, 1.0, JobStatus.DONE, utcnow()
-    if result is not None:
-        job.result = result
-    _mirror(job, status=JobStatus.DONE, error=None, finished_at=job.finished_at)
+    transition(session, job, JobStatus.DONE, progress=1.0, **({"result": result} if result is not None else {}))
     session.commit()
 
 
 def fail(session: Session, job: models.Job, error: str) -> None:
-    job.status, job.error, job.stage, job.finished_at = JobStatus.FAILED, error, JobStatus.FAILED, utcnow()
-    _mirror(job, status=JobStatus.FAILED, error=error, finished_at=job.finished_at)
+    transition(session, job, JobStatus.FAILED, error=error)
     session.commit()
 
 
 def stop(session: Session, job: models.Job, stage: str, *, shutdown: bool) -> None:
     """A runner stopped ``job`` before its end: back to the queue when its process is shutting down (and the job
     still running: the next start goes on with it), else (a cancel) cancelled."""
-    session.refresh(job)
-    if shutdown and job.status == JobStatus.RUNNING:
-        job.status, job.stage = JobStatus.QUEUED, f"interrupted {stage}"
-        _mirror(job, status=JobStatus.QUEUED)
-    else:
-        job.status, job.stage, job.finished_at = JobStatus.CANCELLED, f"cancelled {stage}", utcnow()
-        _mirror(job, status=JobStatus.CANCELLED, finished_at=job.finished_at)
+    if shutdown:
+        try:
+            transition(session, job, JobStatus.QUEUED, frm=JobStatus.RUNNING, stage=f"interrupted {stage}")
+            session.commit()
+            return
+        except InvalidTransition:  # a cancel was asked meanwhile: it ends cancelled
+            pass
+    transition(session, job, JobStatus.CANCELLED, stage=f"cancelled {stage}")
     session.commit()
 
 
@@ -268,11 +339,9 @@ def cancel(session: Session, job_id: int, *, actor: str = "system", role: str | 
         raise Conflict(f"job {job_id} is a {job.kind} job; only {' and '.join(CANCELLABLE)} jobs can be cancelled")
     before = job.status
     if job.status == JobStatus.QUEUED:
-        job.status, job.stage, job.finished_at = JobStatus.CANCELLED, JobStatus.CANCELLED, utcnow()
-        _mirror(job, status=JobStatus.CANCELLED, finished_at=job.finished_at)
+        transition(session, job, JobStatus.CANCELLED, frm=JobStatus.QUEUED)
     elif job.status == JobStatus.RUNNING:
-        job.status, job.stage = JobStatus.CANCELLING, "cancel requested"
-        _mirror(job, status=JobStatus.CANCELLING)
+        transition(session, job, JobStatus.CANCELLING, frm=JobStatus.RUNNING, stage="cancel requested")
     elif job.status != JobStatus.CANCELLING:
         raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can be cancelled")
     audit.record(session, actor=actor, action="job.cancel", object_type="job", object_id=job.id,
@@ -288,12 +357,10 @@ def retry(session: Session, job_id: int, *, actor: str = "system", role: str | N
     _may_steer(job, role, "retried")
     if job.status != JobStatus.FAILED:
         raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
-    job.status, job.progress, job.stage, job.error = JobStatus.QUEUED, 0.0, "queued for retry", None
-    job.finished_at = None
-    _mirror(job, status=JobStatus.QUEUED, error=None)
-    audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
-                 before=JobStatus.FAILED, after=JobStatus.QUEUED)
     try:
+        transition(session, job, JobStatus.QUEUED, frm=JobStatus.FAILED, progress=0.0, stage="queued for retry")
+        audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
+                     before=JobStatus.FAILED, after=JobStatus.QUEUED)
         session.commit()
     except IntegrityError:  # ix_job_one_active_retrain: another retrain is queued or running
         session.rollback()

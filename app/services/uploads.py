@@ -20,7 +20,7 @@ from app.schemas import UploadRefused
 from app.services import audit, video
 from app.services.previews import EXTENSIONS, make_previews
 from app.storage import Storage
-from app.vocabulary import JobStatus
+from app.vocabulary import JobKind, JobStatus
 
 
 @dataclass
@@ -58,7 +58,7 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
     )
     prediction = models.Prediction(media=media, status=JobStatus.QUEUED)
-    job = models.Job(kind="predict", media=media, prediction=prediction, params={"actor": actor})
+    job = models.Job(kind=JobKind.PREDICT, media=media, prediction=prediction, params={"actor": actor})
     session.add_all([media, prediction, job])
     return media
 

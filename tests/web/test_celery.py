@@ -26,8 +26,8 @@ import yaml
 from sqlalchemy import text
 
 from app.config import Settings, SettingsError
+from app.jobs.celery_tasks import QUEUE
 from app.models import utcnow
-from app.tasks import QUEUE
 from tests.web.conftest import accepted_labels, bearer, connect, encode, free_port, synthetic_rgb, wait_job
 from tests.web.test_video_api import make_video
 
@@ -250,8 +250,8 @@ def test_the_periodic_sweep_resends_only_what_the_broker_lost(settings, redis_ur
     """In-process: the server's side sends one message per new job; the sweep adds none while they wait."""
     from fastapi.testclient import TestClient
 
+    from app.jobs.celery_tasks import sweep
     from app.main import create_app
-    from app.tasks import sweep
 
     broker_url = f"{redis_url}/{next(databases) % 16}"
     broker = redis.Redis.from_url(broker_url)

@@ -29,9 +29,9 @@ from app import models
 from app.cli import main
 from app.config import Settings
 from app.db import MIGRATIONS_DIR, Base, make_engine, make_session_factory, upgrade
+from app.jobs.worker import recover
 from app.main import create_app
 from app.services import accounts, jobs
-from app.worker import recover
 from tests.web.conftest import encode, synthetic_rgb, wait_job
 
 NAMES = itertools.count()

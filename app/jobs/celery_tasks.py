@@ -1,7 +1,8 @@
-"""Where background jobs run: the embedded thread worker (``GROUNDRISK_QUEUE=embedded``, the default) or
-``groundrisk worker`` processes fed by Celery through a Redis broker (``GROUNDRISK_QUEUE=celery``).
+"""Jobs on Celery (``GROUNDRISK_QUEUE=celery``): ``groundrisk worker`` processes fed through a Redis broker
+(:func:`run_worker`) and the server's side that sends them messages (:class:`CeleryQueue`); the other way is the
+embedded thread worker (``app.jobs.worker``, ``GROUNDRISK_QUEUE=embedded``, the default).
 
-Both run :func:`app.worker.run_job`. A worker runs media jobs (images, videos) in its Celery pool and retrain
+Both run :func:`app.jobs.worker.run_job`. A worker runs media jobs (images, videos) in its Celery pool and retrain
 jobs in a training lane of its own (a thread beside the pool, woken by every message and the sweep), so a retrain
 of hours never holds up the pool, as in the embedded worker. The database row is the job's state and
 ``jobs.claim_next`` the only way to take a job, so a job never runs twice, however many workers there are. A
@@ -15,7 +16,7 @@ it) are made good by the workers' sweep: at start, and every ``settings.sweep_s`
 default 60) while the broker queue is empty, a worker sends a message for every queued job.
 
 Recovery: a worker that starts while no other worker answers a ping does what the embedded worker does at
-start (:func:`app.worker.recover`: jobs left running are re-queued, pending cancels completed). While other
+start (:func:`app.jobs.worker.recover`: jobs left running are re-queued, pending cancels completed). While other
 workers are alive, at start and before each periodic sweep, it recovers only the jobs of dead workers: those
 whose heartbeat (``job.heartbeat_at``, refreshed by each image job stage, each video frame and each retrain
 progress report, see
@@ -36,17 +37,18 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING
 
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
+from app.jobs.registry import Runtime
+from app.jobs.worker import recover, run_job
 from app.services import jobs
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.vocabulary import JobStatus
-from app.worker import Runtime, Worker, recover, run_job
 
 if TYPE_CHECKING:
     from celery import Celery
@@ -57,30 +59,8 @@ QUEUE = "groundrisk"
 TASK = "groundrisk.job_ready"
 PING_TIMEOUT_S = 1.0
 TEMP_GRACE_S = 600.0
-"""With workers elsewhere, a start-up sweep deletes only temp files this old (younger ones may be in use)."""
-
-
-class JobQueue(Protocol):
-    """What the server holds as ``AppState.worker``: told when jobs are queued."""
-
-    def start(self) -> None: ...
-
-    def wake(self, *job_ids: int) -> None: ...
-
-    def stop(self, timeout: float = 30.0) -> None: ...
-
-
-def make_queue(settings: Settings, session_factory: sessionmaker[Session], storage: Storage,
-               model: ModelHandle) -> JobQueue:
-    """The server's job queue for ``settings.queue``."""
-    if settings.queue == "celery":
-        return CeleryQueue(settings.broker_url)
-    return Worker(Runtime(settings, session_factory, storage, model))
-
-
-def temp_grace_s(settings: Settings) -> float:
-    """How old a temp file must be for the server's start-up sweep to delete it."""
-    return TEMP_GRACE_S if settings.queue == "celery" else 0.0
+"""With workers elsewhere, a start-up sweep deletes only temp files this old (younger ones may be in use;
+``app.jobs.queue.temp_grace_s``)."""
 
 
 class CeleryQueue:

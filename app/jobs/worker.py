@@ -1,14 +1,12 @@
-"""Background jobs: :data:`RUNNERS` (one function per job kind), :func:`run_job` (claim the next queued job, run
-it, record a failure) and the embedded :class:`Worker`: one thread per lane of :data:`LANES` in the server (an
-image lane, a media lane for videos and images, a training lane for retraining), so an image never waits behind
-a video and neither waits behind a retrain; woken on new jobs, polling as a fallback.
+"""The embedded worker and the loop every worker runs: :func:`run_job` (claim the next queued job, run it with
+its kind's runner from the registry, record a failure) and :class:`Worker`: one thread per lane of :data:`LANES`
+in the server (an image lane, a media lane for videos and images, a training lane for retraining), so an image
+never waits behind a video and neither waits behind a retrain; woken on new jobs, polling as a fallback.
 
 Inference and training run here, never on a request. onnxruntime, torch and the numpy/OpenCV post-processing
 release the GIL for their heavy parts, so a thread keeps the event loop responsive (tests/web measure it).
 Jobs left running by a previous process are re-queued when the worker starts. ``groundrisk worker``
-processes (``app.tasks``, GROUNDRISK_QUEUE=celery) run the same :func:`run_job`.
-
-A new job kind: a runner in :data:`RUNNERS` and its kind in a lane (``app.services.jobs.LANE_KINDS``).
+processes (``app.jobs.celery_tasks``, GROUNDRISK_QUEUE=celery) run the same :func:`run_job`.
 """
 
 from __future__ import annotations
@@ -16,50 +14,14 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from app import models
-from app.config import Settings
-from app.services import jobs, predictions, retraining, video
-from app.services.predictions import ModelHandle
-from app.storage import Storage
-from app.vocabulary import JobKind
+from app.jobs.registry import Runtime, runner_for
+from app.services import jobs
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class Runtime:
-    """What job runners use besides their job: the server's settings, database, files and loaded model."""
-
-    settings: Settings
-    session_factory: sessionmaker[Session]
-    storage: Storage
-    model: ModelHandle
-
-
-Runner = Callable[[Session, models.Job, Runtime, Callable[[], bool]], None]
-"""``runner(session, claimed job, runtime, stopping)``: does the job and finishes it (``jobs.finish``), or stops it
-(``jobs.stop``: a cancel, or ``stopping()`` true: the process shuts down); raises on failure."""
-
-
-def _predict(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    predictions.run(session, rt.storage, rt.model, job)
-
-
-def _video(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    video.run(session, rt.storage, rt.model, job, rt.session_factory, stopping)
-
-
-def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    retraining.run(session, rt.storage, rt.settings, job, stopping)
-
-
-RUNNERS: dict[str, Runner] = {JobKind.PREDICT: _predict, JobKind.VIDEO: _video, JobKind.RETRAIN: _retrain}
-"""Job kind -> its runner."""
 
 LANES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("images", jobs.IMAGE_KINDS), ("media", jobs.MEDIA_KINDS), ("training", jobs.TRAINING_KINDS))
@@ -120,20 +82,22 @@ def recover(session_factory: sessionmaker[Session], stale_before: datetime | Non
 def run_job(runtime: Runtime, stopping: Callable[[], bool] | None = None,
             kinds: tuple[str, ...] | None = None) -> int | None:
     """Claim the next queued job of ``kinds`` (``jobs.claim_next``: concurrent workers never get the same one) and
-    run it with its kind's runner; a failure is recorded on the job. ``stopping`` tells a long job (a video, a
-    retrain) that the process is shutting down (it goes back to the queue at its next step). Returns the job's
-    id, or None when nothing was queued."""
+    run it with its kind's runner (``registry.runner_for``; a kind without one fails its job); a failure is recorded
+    on the job, unless the job was taken from this worker meanwhile (re-queued by another's sweep: its status may
+    no longer become failed). ``stopping`` tells a long job (a video, a retrain) that the process is shutting down
+    (it goes back to the queue at its next step). Returns the job's id, or None when nothing was queued."""
     with runtime.session_factory() as session:
         job = jobs.claim_next(session, kinds)
         if job is None:
             return None
         try:
-            runner = RUNNERS.get(job.kind)
-            if runner is None:
-                raise RuntimeError(f"no runner for job kind {job.kind!r}")
-            runner(session, job, runtime, stopping or (lambda: False))
+            runner_for(job.kind)(session, job, runtime, stopping or (lambda: False))
         except Exception as exc:  # every failure is recorded on the job, shown and retryable
             session.rollback()
             log.warning("job %d failed: %s", job.id, exc)
-            jobs.fail(session, job, str(exc) or type(exc).__name__)
+            try:
+                jobs.fail(session, job, str(exc) or type(exc).__name__)
+            except jobs.InvalidTransition as refused:
+                session.rollback()
+                log.warning("job %d left as it is: %s", job.id, refused)
         return job.id
