@@ -13,12 +13,13 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_args, get_type_hints
 
+from app.errors import DomainError
 from app.imaging import DEFAULT_MAX_PIXELS
 
 QUEUES = ("embedded", "celery")
 
 
-class SettingsError(ValueError):
+class SettingsError(DomainError, ValueError):
     """A setting with a value that cannot be used; the message names the variable."""
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import ExifTags, Image, ImageFile, ImageOps, UnidentifiedImageError
 
+from app.errors import DomainError
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 
 FORMATS = {"JPEG": "image/jpeg", "MPO": "image/jpeg", "PNG": "image/png", "TIFF": "image/tiff"}
@@ -23,7 +24,7 @@ DEFAULT_MAX_PIXELS = 64_000_000  # a little over 6000x4000 x 2: SDD originals pa
 Image.MAX_IMAGE_PIXELS = None  # we check the pixel count ourselves, with a clear message
 
 
-class ImageError(ValueError):
+class ImageError(DomainError, ValueError):
     """An input that is not a usable image or label; the message names the file and the problem."""
 
 

@@ -10,8 +10,8 @@ from pathlib import Path
 APP = Path(__file__).resolve().parents[1] / "app"
 
 LAYERS = [
-    ("core", ("app.vocabulary", "app.risk", "app.imaging", "app.storage", "app.ml", "app.weights", "app.config",
-              "app.video",
+    ("core", ("app.errors", "app.vocabulary", "app.risk", "app.imaging", "app.storage", "app.ml", "app.weights",
+              "app.config", "app.video",
               "app.prediction", "app.evaluation")),
     ("training", ("app.training",)),
     ("data", ("app.db", "app.models", "app.schemas", "app.policy")),

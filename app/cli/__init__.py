@@ -4,8 +4,9 @@ their handlers (:class:`app.cli.common.CommandGroup`): :mod:`~app.cli.server` (s
 retrain), :mod:`~app.cli.accounts` (user, token), :mod:`~app.cli.records` (report, backup, restore,
 export-labels).
 
-One error path, :func:`main`: an expected failure (:class:`~app.cli.common.CommandError`, a service's refusal,
-a bad setting, model, risk table, decision rule, image or backup, a file that cannot be read) prints one line,
+One error path, :func:`main`: an expected failure (an :class:`app.errors.DomainError`: a command's own
+:class:`~app.cli.common.CommandError`, a service's refusal, a bad setting, model, risk table, decision rule,
+image, video or backup; or a file that cannot be read) prints one line,
 ``groundrisk: error: <message>``, and exits with 2; a database that cannot be reached exits with 1; anything
 else is a bug and shows its traceback. Heavy imports (torch, the web stack) happen inside the handler that
 needs them.
@@ -16,7 +17,8 @@ from __future__ import annotations
 import argparse
 
 from app.cli import accounts, inference, model, records, server
-from app.cli.common import EXIT_INPUT_ERROR, CommandError, print_error
+from app.cli.common import EXIT_INPUT_ERROR, print_error
+from app.errors import DomainError
 
 GROUPS = (server.commands, inference.commands, model.commands, accounts.commands, records.commands)
 
@@ -34,18 +36,7 @@ def _failure(exc: Exception) -> tuple[str, int] | None:
     """(one-line message, exit code) of an expected failure; None for anything else."""
     from sqlalchemy.exc import OperationalError
 
-    from app.config import SettingsError
-    from app.imaging import ImageError
-    from app.ml.model_card import ModelCardError
-    from app.ml.shipped import ModelNotInstalled
-    from app.risk.decision import DecisionRuleError
-    from app.risk.tables import RiskTableError
-    from app.services.backup import BackupError
-    from app.services.errors import ServiceError
-
-    expected = (CommandError, ServiceError, SettingsError, ModelNotInstalled, ModelCardError, RiskTableError,
-                DecisionRuleError, ImageError, BackupError)
-    if isinstance(exc, expected):
+    if isinstance(exc, DomainError):
         return str(exc), EXIT_INPUT_ERROR
     if isinstance(exc, OSError) and exc.filename is not None:  # a missing or unreadable input file
         return f"{exc.filename}: {exc.strerror}", EXIT_INPUT_ERROR

@@ -11,6 +11,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from app.errors import DomainError
+
 EXIT_INPUT_ERROR = 2
 
 Option = Callable[[argparse.ArgumentParser], object]
@@ -19,7 +21,7 @@ Option = Callable[[argparse.ArgumentParser], object]
 Handler = Callable[[argparse.Namespace], int]
 
 
-class CommandError(Exception):
+class CommandError(DomainError):
     """An expected failure of a command (a bad value, a missing input, a refused operation): ``main`` prints
     its message as one line and exits with :data:`EXIT_INPUT_ERROR`."""
 

@@ -16,13 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
+from app.errors import DomainError
+
 # Values of a card's ``architecture`` that app.ml.architectures.build_model can construct (kept here, free of
 # torch, so the CLI and services can name them without the training extra installed).
 LITE_ARCHITECTURES = ("lite0-segformer", "lite1-segformer", "lite2-segformer")
 ARCHITECTURES = (*LITE_ARCHITECTURES, "mit-b0", "mit-b1")
 
 
-class ModelCardError(ValueError):
+class ModelCardError(DomainError, ValueError):
     """A model card that is missing, malformed or does not match its ONNX file."""
 
 

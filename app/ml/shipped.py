@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from app.errors import DomainError
+
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 SHIPPED_NAME = "groundrisk-lite0-v3-int8.onnx"
 """The default: model v3's int8 copy of ``groundrisk-lite0-v3.onnx`` (its float source, which stays beside it).
@@ -12,7 +14,7 @@ Versions 1 and 2 (``groundrisk-lite0-int8.onnx``, ``groundrisk-lite0-v2-int8.onn
 stay shipped and selectable."""
 
 
-class ModelNotInstalled(RuntimeError):
+class ModelNotInstalled(DomainError, RuntimeError):
     """No model file was given and none is shipped in this installation."""
 
 

@@ -19,12 +19,14 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import metadata
 
+from app.errors import DomainError
+
 IMPACT_ANGLE_DEG = 35  # Annex F's scenario angle for a glide impact (casex AnnexFParms.scenario_angles[1])
 LIMITS = {"dimension_m": (0.05, 40.0), "speed_ms": (0.5, 250.0), "mass_kg": (0.01, 25_000.0)}
 """Accepted input ranges: Annex F's table spans 1-40 m characteristic dimension and up to 200 m/s."""
 
 
-class CriticalAreaError(ValueError):
+class CriticalAreaError(DomainError, ValueError):
     """UA figures that the critical-area model cannot use; the message says which and why."""
 
 

@@ -26,11 +26,12 @@ from typing import Literal, get_args
 import cv2
 import numpy as np
 
+from app.errors import DomainError
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS
 
 
-class DecisionRuleError(ValueError):
+class DecisionRuleError(DomainError, ValueError):
     """A decision rule that cannot be used; the message says why."""
 
 

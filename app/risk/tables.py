@@ -14,10 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
+from app.errors import DomainError
 from app.risk.taxonomy import CLASSES, IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
 
 
-class RiskTableError(ValueError):
+class RiskTableError(DomainError, ValueError):
     """A risk table that cannot be used; the message says why."""
 
 

@@ -23,6 +23,7 @@ from pathlib import Path, PurePosixPath
 
 from sqlalchemy.engine import make_url
 
+from app.errors import DomainError
 from app.ml.model_card import card_path_for
 from app.services.stored_files import referenced
 
@@ -32,7 +33,7 @@ MODELS_MEMBER = "models"
 MANIFEST = "manifest.json"
 
 
-class BackupError(Exception):
+class BackupError(DomainError):
     """A backup or restore that cannot be done; the message says why."""
 
 

@@ -1,7 +1,9 @@
 """Domain errors raised by services; ``app.main`` turns them into JSON ``{"detail": ...}`` responses."""
 
+from app.errors import DomainError
 
-class ServiceError(Exception):
+
+class ServiceError(DomainError):
     status_code = 400
 
     def __init__(self, detail: str, **extra):

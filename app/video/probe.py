@@ -17,6 +17,8 @@ from pathlib import Path
 
 import av
 
+from app.errors import DomainError
+
 EXTENSIONS = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
 
 
@@ -25,7 +27,7 @@ def is_video_name(filename: str) -> bool:
     return Path(filename).suffix.lower() in EXTENSIONS
 
 
-class VideoError(ValueError):
+class VideoError(DomainError, ValueError):
     """A video that cannot be used; the message names the file and says why."""
 
 
