@@ -5,15 +5,21 @@ Protocol (SDD; every stem list goes into the JSON):
 
 - **Start**: the shipped model's float source (``groundrisk-lite0-v3.onnx``, the ONNX that a retrain fine-tunes
   from; the int8 file is its quantized copy and cannot be trained from).
-- **New flight (pool)**: the last ``--pool`` stems of train.txt (default 40), as if a new flight had been
-  uploaded. They are disjoint from val.txt (the split files are) and from the base and selection sets below,
-  which are taken from the front of train.txt.
-- **Uncertainty ranking**: each pool image is predicted by the shipped int8 model as the app does for an image
-  without a ground scale (``Segmenter.predict`` with its default plan), and scored with the domain check's mean
-  uncertainty (``1 - top-1 calibrated p``, app/ml/domain.py) -- the ``prediction.domain.score`` that the
-  gallery's "most uncertain first" sort and review walk use (app/services/media.py). Strategy ``uncertainty``
-  takes the N highest scores (a stable sort, ties in pool order, as media.py does); strategy ``random`` takes N
-  pool images with ``numpy.random.default_rng(seed)`` for each seed of ``--random-seeds``.
+- **New flight (pool)** and **test set**, by ``--pool-from``:
+  ``val`` (default): the first ``--pool`` stems of val.txt (default 20) are the new flight and the rest of
+  val.txt the test set: images the start model never trained on, so a correction carries new information;
+  ``train``: the last ``--pool`` stems of train.txt, tested on val.txt (the first protocol: the start model
+  was trained on those very labels, so a correction adds nothing and a fine-tune on a few of them mostly
+  forgets; docs/bench/corrections.json). Either way the pool is disjoint from the test set and from the base
+  and selection sets below, which are taken from the front of train.txt.
+- **Ranking**: each pool image is predicted by the shipped int8 model as the app does for an image without a
+  ground scale (``Segmenter.predict`` with its default plan) and scored twice: the domain check's mean
+  uncertainty (``1 - top-1 calibrated p``, app/ml/domain.py; strategy ``uncertainty``) and the review priority
+  (app/risk/review.py: that uncertainty weighted towards level 4-5 pixels and pixels whose level the decision
+  rule changes, under the paper's table and the shipped rule; strategy ``review``, the gallery's "most
+  uncertain first" sort and review walk, app/services/media.py). Each takes the N highest scores (a stable
+  sort, ties in pool order); strategy ``random`` takes N pool images with ``numpy.random.default_rng(seed)``
+  for each seed of ``--random-seeds``.
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
@@ -27,7 +33,7 @@ Protocol (SDD; every stem list goes into the JSON):
   selection is done on ``--select`` further train stems (default 4, disjoint from everything else; 0 = on the
   corrections, as retraining does without a base set). ``best.pt`` is exported with
   ``app.training.export.export_onnx`` and given a card (``build_card``/``write_card``) as retraining does.
-- **Evaluation**: ``app.evaluation.evaluate`` + ``report`` on val.txt (default plan, no ground scale) for the
+- **Evaluation**: ``app.evaluation.evaluate`` + ``report`` on the test set (default plan, no ground scale) for the
   start model and every fine-tuned one, the same way: class mIoU, risk mIoU, person IoU and the share of true
   level-4/5 pixels predicted at level <= 1 (``high_risk_called_safe``, argmax). Per run: those, the gain over
   the start, iterations, and CPU (``time.process_time``, all threads) and wall minutes of the fine-tune + export.
@@ -35,10 +41,10 @@ Protocol (SDD; every stem list goes into the JSON):
 Run-to-run noise: the training seed is fixed, so the spread between random seeds at the same N is the noise
 floor against which uncertainty vs random should be read.
 
-    .venv/bin/python bench/corrections.py [--n 5 10 20] [--random-seeds 0] [--max-minutes 3] [--pool 40]
-        [--base 16] [--select 4] [--json docs/bench/corrections.json] [--plot docs/bench/corrections.png]
+    .venv/bin/python bench/corrections.py [--pool-from val] [--n 5 10] [--random-seeds 0 1] [--max-minutes 3]
+        [--pool 20] [--base 16] [--select 4] [--json docs/bench/corrections_val_pool.json] [--plot ...png]
 
-Smoke test (2 val images, a pool of 4, N = 1, one short epoch instead of the time budget):
+Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instead of the time budget):
 
     .venv/bin/python bench/corrections.py --limit-val 2 --pool 4 --n 1 --base 1 --select 1 --epochs 1 --batch 2
 """
@@ -63,6 +69,8 @@ from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.model_card import load_card, write_card  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import WEIGHTS_DIR, resolve_model  # noqa: E402
+from app.risk.decision import default_rule  # noqa: E402
+from app.risk.review import review_score  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
 from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
@@ -72,13 +80,14 @@ from app.training.train import TrainConfig, train  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 START = WEIGHTS_DIR / "groundrisk-lite0-v3.onnx"
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
+RANKED = ("uncertainty", "review")  # strategies that take the N highest scores
 
 
 def choose(strategy: str, stems: list[str], scores: list[float], n: int, seed: int | None = None) -> list[str]:
-    """The N pool stems an annotator corrects: the most uncertain first (stable: ties keep pool order), or a
-    seeded random draw without replacement (returned in pool order)."""
+    """The N pool stems an annotator corrects: the highest ``scores`` first (stable: ties keep pool order), or
+    a seeded random draw without replacement (returned in pool order)."""
     n = min(n, len(stems))
-    if strategy == "uncertainty":
+    if strategy in RANKED:
         order = sorted(range(len(stems)), key=lambda i: -scores[i])
         return [stems[i] for i in order[:n]]
     if strategy == "random":
@@ -126,25 +135,34 @@ def run(args) -> dict:
     data = Path(args.data)
     start = Path(args.start)
     train_stems = read_split(data, data / "train.txt")
-    val_stems = read_split(data, data / "val.txt")[: args.limit_val]
-    pool = train_stems[-args.pool:]
+    val_all = read_split(data, data / "val.txt")
+    pool_size = args.pool or (20 if args.pool_from == "val" else 40)
+    if args.pool_from == "val":
+        pool, val_stems = val_all[:pool_size], val_all[pool_size:][: args.limit_val]
+    else:
+        pool, val_stems = train_stems[-pool_size:], val_all[: args.limit_val]
     base = train_stems[: args.base]
     select = train_stems[args.base: args.base + args.select]
-    if len(base) + len(select) + len(pool) > len(train_stems) or set(pool) & set(val_stems):
-        raise SystemExit("pool, base and selection sets must be disjoint parts of train.txt (and pool not in val)")
+    if set(pool) & set(val_stems + base + select) or (args.pool_from == "train"
+                                                        and len(base) + len(select) + len(pool) > len(train_stems)):
+        raise SystemExit("pool, test, base and selection sets must be disjoint")
 
     ranker = Segmenter.from_path(resolve_model(args.ranker), threads=args.threads)
-    scores = []
+    table, rule = default_table(), default_rule()
+    scores, review = [], []
     for s in pool:
-        scores.append(ranker.predict(read_image(data / "images" / f"{s}.jpg")).domain.score)
-    print(f"pool of {len(pool)}: uncertainty {min(scores):.3f} .. {max(scores):.3f} (median "
-          f"{float(np.median(scores)):.3f}) by {ranker.card.name} v{ranker.card.version}", flush=True)
+        seg = ranker.predict(read_image(data / "images" / f"{s}.jpg"))
+        scores.append(seg.domain.score)
+        review.append(review_score(seg.probs, table, rule).score)
+    ranking = {"uncertainty": scores, "review": review}
+    print(f"pool of {len(pool)} ({args.pool_from}): uncertainty {min(scores):.3f} .. {max(scores):.3f}, review "
+          f"{min(review):.3f} .. {max(review):.3f} by {ranker.card.name} v{ranker.card.version}", flush=True)
 
     val_pairs = find_pairs(data / "images", data / "labels", val_stems)
     start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
     print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
 
-    plan = [("uncertainty", None)] + [("random", s) for s in args.random_seeds]
+    plan = [(s, None) for s in RANKED] + [("random", s) for s in args.random_seeds]
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
         work = Path(args.work_dir) if args.work_dir else Path(tmp)
@@ -153,13 +171,14 @@ def run(args) -> dict:
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
         for n in args.n:
             for strategy, seed in plan:
-                chosen = choose(strategy, pool, scores, n, seed)
+                chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed)
                 tag = f"{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
                 ft = fine_tune(start, data, chosen, work, work / tag, args)
                 after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
                 ft.pop("card")
                 row = {"strategy": strategy, "seed": seed, "n": len(chosen), "chosen": chosen,
                        "chosen_mean_uncertainty": float(np.mean([scores[pool.index(s)] for s in chosen])),
+                       "chosen_mean_review": float(np.mean([review[pool.index(s)] for s in chosen])),
                        "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
                 rows.append(row)
                 print(_line(row), flush=True)
@@ -169,13 +188,16 @@ def run(args) -> dict:
               "ranker_model": {"name": ranker.card.name, "version": ranker.card.version,
                                "sha256": ranker.card.sha256},
               "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
+              "review_score": "app.risk.review.review_score under the paper's table and the shipped rule",
+              "pool_from": args.pool_from,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
                            "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
                            "lr": args.lr},
               "seeds": {"random": args.random_seeds, "train": args.train_seed},
-              "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "base_stems": base,
+              "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
+              "base_stems": base,
               "select_stems": select, "start": start_metrics, "rows": rows}
     print_table(result)
     return result
@@ -199,7 +221,7 @@ def _line(r: dict) -> str:
 
 def print_table(result: dict) -> None:
     s = result["start"]
-    print(f"\nval ({s['images']} images); gains over the start model (class mIoU {_f(s['class_miou'])}, risk mIoU "
+    print(f"\ntest ({s['images']} images); gains over the start model (class mIoU {_f(s['class_miou'])}, risk mIoU "
           f"{_f(s['risk_miou'])}, person IoU {_f(s['person_iou'])}, 4/5 called safe {_f(s['high_risk_called_safe'])})")
     print("N    strategy     dclass  drisk   dperson d4/5safe  iters  cpu/wall")
     for r in result["rows"]:
@@ -216,7 +238,7 @@ def plot(result: dict, path: Path) -> Path:
         series.setdefault((r["strategy"], r["seed"]), []).append(r)
     for (strategy, seed), rows in series.items():
         label = strategy + ("" if seed is None else f" (seed {seed})")
-        style = "o-" if strategy == "uncertainty" else "s--"
+        style = {"uncertainty": "o-", "review": "^-"}.get(strategy, "s--")
         for ax, key in zip(axes, ("class_miou", "risk_miou", "person_iou")):
             ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
     for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain")):
@@ -227,7 +249,8 @@ def plot(result: dict, path: Path) -> Path:
     axes[0].legend(fontsize=8)
     st = result["settings"]
     fig.suptitle(f"fine-tune from v3 float, {st['max_minutes']} min each, base {st['base']} + N corrections; "
-                 f"val {st['val_images']} images ({result['cpu']['model']})", fontsize=9)
+                 f"pool from {result.get('pool_from', 'train')}, test {st['val_images']} images "
+                 f"({result['cpu']['model']})", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -243,7 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20], help="corrected images per run")
     ap.add_argument("--random-seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--train-seed", type=int, default=0)
-    ap.add_argument("--pool", type=int, default=40, help="the last P train stems are the new flight")
+    ap.add_argument("--pool-from", choices=("val", "train"), default="val",
+                    help="the new flight: the first P val stems (the rest of val tests), or the last P train stems")
+    ap.add_argument("--pool", type=int, help="P: its size (default 20 from val, 40 from train)")
     ap.add_argument("--base", type=int, default=16, help="the first B train stems are the base set (0: none)")
     ap.add_argument("--select", type=int, default=4, help="next S train stems choose best.pt (0: the corrections)")
     ap.add_argument("--max-minutes", type=float, default=3.0, help="training budget of every run")
@@ -253,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="fine-tune learning rate (default: retraining's; docs/bench/corrections.json ran at 6e-4)")
     ap.add_argument("--crop", type=int, default=384)
     ap.add_argument("--threads", type=int)
-    ap.add_argument("--limit-val", type=int, help="only the first N val images (smoke tests)")
+    ap.add_argument("--limit-val", type=int, help="only the first N test images (smoke tests)")
     ap.add_argument("--work-dir", help="keep each run's checkpoints and ONNX here (default: a temporary folder)")
     ap.add_argument("--json")
     ap.add_argument("--plot")

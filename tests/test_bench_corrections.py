@@ -1,6 +1,6 @@
-"""Smoke test of bench/corrections.py: 2 val images, a pool of 4, N = 1, one 4-iteration epoch per fine-tune.
-It writes its JSON, the uncertainty strategy corrects the pool's most uncertain image, the random one is seeded
-and reproducible, and every figure is finite."""
+"""Smoke test of bench/corrections.py: a pool of 4 val images, 2 other val images to test on, N = 1, one
+4-iteration epoch per fine-tune. It writes its JSON, the uncertainty and review strategies correct the pool's
+highest-scored image, the random one is seeded and reproducible, and every figure is finite."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ def test_choose_is_stable_and_seeded():
     bench = _bench()
     stems, scores = ["a", "b", "c", "d", "e"], [0.1, 0.3, 0.2, 0.3, 0.05]
     assert bench.choose("uncertainty", stems, scores, 3) == ["b", "d", "c"]  # ties keep pool order
+    assert bench.choose("review", stems, scores, 3) == ["b", "d", "c"]
     draws = [bench.choose("random", stems, scores, 3, seed) for seed in (0, 0, 1)]
     assert draws[0] == draws[1] and len(set(draws[0])) == 3
     assert any(bench.choose("random", stems, scores, 3, s) != draws[0] for s in range(1, 20))  # seed matters
@@ -38,21 +39,23 @@ def test_corrections_bench_smoke(tmp_path):
                        "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2", "--random-seeds", "3",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
-    pool, scores = result["pool_stems"], result["pool_scores"]
-    train = (sdd / "train.txt").read_text().split()
-    assert pool == train[-4:] and len(scores) == 4 and not set(pool) & set(result["val_stems"])
+    pool, scores, review = result["pool_stems"], result["pool_scores"], result["pool_review_scores"]
+    val = (sdd / "val.txt").read_text().split()
+    assert result["pool_from"] == "val" and pool == val[:4] and result["val_stems"] == val[4:6]
+    assert len(scores) == len(review) == 4 and all(0 <= r < 1 for r in review)
     assert not set(pool) & set(result["base_stems"] + result["select_stems"])
     assert result["settings"]["val_images"] == 2 and result["seeds"]["random"] == [3]
     assert result["cpu"]["model"] and result["start"]["images"] == 2
     rows = {r["strategy"]: r for r in result["rows"]}
-    assert set(rows) == {"uncertainty", "random"}
+    assert set(rows) == {"uncertainty", "review", "random"}
     assert rows["uncertainty"]["chosen"] == [pool[max(range(4), key=lambda i: scores[i])]]
+    assert rows["review"]["chosen"] == [pool[max(range(4), key=lambda i: review[i])]]
     assert rows["random"]["seed"] == 3
     assert rows["random"]["chosen"] == bench.choose("random", pool, scores, 1, 3)
     for r in rows.values():
         assert r["n"] == 1 and r["iterations"] == 4 and r["val"]["images"] == 2
         figures = [*r["val"].values(), *r["gain"].values(), r["cpu_minutes"], r["wall_minutes"],
-                   r["chosen_mean_uncertainty"]]
+                   r["chosen_mean_uncertainty"], r["chosen_mean_review"]]
         assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in figures if x is not None)
         assert r["val"]["class_miou"] is not None and r["gain"]["class_miou"] is not None
         assert r["cpu_minutes"] > 0

@@ -1,0 +1,84 @@
+"""Review priority of a prediction (issue 17): where an annotator's look is worth most.
+
+From the class probabilities at their stored resolution, per pixel:
+
+- ``u = 1 - max_c p_c``: how unsure the model is (the domain check's uncertainty, :mod:`app.ml.domain`);
+- ``w = 1 + HIGH_WEIGHT * high + FLIP_WEIGHT * flip``: ``high`` where the argmax or the decision rule puts the
+  pixel at level 4-5 (people, vehicles: the errors that matter most), ``flip`` where the decision rule changes
+  the argmax level (the model's own doubt decides the map there).
+
+``score = mean(u * w) / (1 + HIGH_WEIGHT + FLIP_WEIGHT)`` lies in [0, 1). Ignoring ``w`` it is the domain
+score; with it, an image whose doubt sits on people and vehicles ranks above one unsure about grass and
+trees. The **regions** that drive it are the connected parts of the pixels whose ``u * w`` is in the top
+decile (and at least ``MIN_CELL``), largest contribution first, as boxes in relative image coordinates with
+their share of the image's total ``u * w``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from app.risk.decision import DecisionRule, apply_rule, tail_probabilities
+from app.risk.tables import RiskTable
+
+HIGH_WEIGHT = 1.0
+FLIP_WEIGHT = 1.0
+HIGH_LEVEL = 4
+MIN_CELL = 0.1  # a region's cells carry at least this u * w (e.g. u = 0.1 at level 0-3, no flip)
+MAX_REGIONS = 5
+
+
+@dataclass(frozen=True)
+class ReviewScore:
+    score: float
+    uncertainty: float  # the unweighted mean u
+    high_share: float  # share of pixels at level 4-5 (argmax or rule)
+    flip_share: float  # share of pixels whose level the rule changes
+    regions: list[dict] = field(default_factory=list)  # {x, y, w, h} in [0, 1], share of the total u*w
+
+    def to_dict(self) -> dict:
+        return {"score": round(self.score, 4), "uncertainty": round(self.uncertainty, 4),
+                "high_share": round(self.high_share, 4), "flip_share": round(self.flip_share, 4),
+                "regions": self.regions, "weights": {"high": HIGH_WEIGHT, "flip": FLIP_WEIGHT}}
+
+
+def cell_scores(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(u * w, u, high, flip) per cell of (C, h, w) class probabilities under ``table`` and ``rule``."""
+    u = (1.0 - class_probs.max(axis=0)).astype(np.float32)
+    argmax = table.lut()[np.argmax(class_probs, axis=0)]
+    ruled = apply_rule(argmax, tail_probabilities(class_probs, table), rule)
+    high = (argmax >= HIGH_LEVEL) | (ruled >= HIGH_LEVEL)
+    flip = ruled != argmax
+    w = 1.0 + HIGH_WEIGHT * high + FLIP_WEIGHT * flip
+    return u * w, u, high, flip
+
+
+def review_score(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) -> ReviewScore:
+    """The review priority of one prediction's (C, h, w) class probabilities (module docstring)."""
+    cells, u, high, flip = cell_scores(class_probs, table, rule)
+    return ReviewScore(float(cells.mean() / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT)), float(u.mean()),
+                       float(high.mean()), float(flip.mean()), regions(cells))
+
+
+def regions(cells: np.ndarray, limit: int = MAX_REGIONS) -> list[dict]:
+    """Boxes (relative x, y, w, h) of the connected top-decile cells of ``cells`` (u * w), by contribution."""
+    total = float(cells.sum())
+    if total <= 0:
+        return []
+    cut = max(float(np.quantile(cells, 0.9)), MIN_CELL)
+    hot = (cells >= cut).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(hot, connectivity=8)
+    if n <= 1:
+        return []
+    sums = np.bincount(lab.ravel(), weights=cells.ravel(), minlength=n)[1:]
+    h, w = cells.shape
+    out = []
+    for k in np.argsort(-sums, kind="stable")[:limit]:
+        x, y, bw, bh, _ = stats[k + 1]
+        out.append({"x": round(x / w, 4), "y": round(y / h, 4), "w": round(bw / w, 4), "h": round(bh / h, 4),
+                    "share": round(float(sums[k]) / total, 4)})
+    return out

@@ -1,0 +1,85 @@
+"""The review priority (app/risk/review.py) on synthetic class probabilities: doubt on people outranks the same
+doubt on grass, a corrupted prediction ranks first, and the regions name where the doubt is."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.risk.decision import ARGMAX, default_rule
+from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, regions, review_score
+from app.risk.tables import default_table
+
+C, H, W = 24, 40, 60
+GRASS, PERSON, ROOF = 3, 15, 9  # levels 0, 5, 2 in the paper's table
+TABLE = default_table()
+
+
+def confident(cls_map: np.ndarray, p: float = 0.96) -> np.ndarray:
+    probs = np.full((C, H, W), (1 - p) / (C - 1), np.float32)
+    np.put_along_axis(probs, cls_map[None], p, axis=0)
+    return probs
+
+
+def blur(probs: np.ndarray, box: tuple[slice, slice], a: int, b: int) -> np.ndarray:
+    """Inside ``box``, split the mass between classes a and b (0.5 / 0.45): the model cannot tell them apart."""
+    out = probs.copy()
+    out[:, box[0], box[1]] = 0.05 / (C - 2)
+    out[a, box[0], box[1]] = 0.5
+    out[b, box[0], box[1]] = 0.45
+    return out
+
+
+def scene() -> np.ndarray:
+    m = np.full((H, W), GRASS, np.int64)
+    m[5:15, 40:55] = ROOF
+    m[25:30, 10:14] = PERSON
+    return m
+
+
+def test_doubt_on_people_outranks_the_same_doubt_on_grass():
+    base = confident(scene())
+    person_doubt = blur(base, (slice(24, 31), slice(9, 15)), PERSON, GRASS)
+    grass_doubt = blur(base, (slice(30, 37), slice(30, 36)), GRASS, ROOF)
+    rule = default_rule()
+    s_base, s_person, s_grass = (review_score(p, TABLE, rule) for p in (base, person_doubt, grass_doubt))
+    assert s_person.uncertainty == pytest.approx(s_grass.uncertainty, rel=1e-5)  # the same doubt, elsewhere
+    assert s_person.score > s_grass.score > s_base.score
+    assert s_person.high_share > s_grass.high_share
+
+
+def test_a_corrupted_prediction_ranks_first():
+    rule = default_rule()
+    clean = [confident(np.roll(scene(), k, axis=1)) for k in range(4)]
+    corrupted = clean[2].copy()
+    corrupted[:, 20:35, 5:25] = 1.0 / C  # no idea at all over a region holding a person
+    scores = [review_score(p, TABLE, rule).score for p in clean[:2] + [corrupted] + clean[3:]]
+    assert int(np.argmax(scores)) == 2
+
+
+def test_neutral_weights_give_the_mean_uncertainty_share():
+    probs = confident(np.full((H, W), GRASS, np.int64), p=0.7)  # level 0 everywhere, never raised
+    s = review_score(probs, TABLE, ARGMAX)
+    assert s.high_share == 0 and s.flip_share == 0
+    assert s.score == pytest.approx(s.uncertainty / (1 + HIGH_WEIGHT + FLIP_WEIGHT), rel=1e-6)
+
+
+def test_the_rule_flipping_a_level_adds_weight():
+    probs = confident(np.full((H, W), GRASS, np.int64))
+    probs[PERSON, 10:20, 10:20] = 0.2  # below argmax, above the conservative threshold: the rule raises it
+    probs[GRASS, 10:20, 10:20] = 0.6
+    conservative, argmax = review_score(probs, TABLE, default_rule()), review_score(probs, TABLE, ARGMAX)
+    assert conservative.flip_share == pytest.approx(100 / (H * W)) and argmax.flip_share == 0
+    assert conservative.score > argmax.score
+
+
+def test_regions_are_the_hot_parts_biggest_contribution_first():
+    cells = np.zeros((H, W), np.float32)
+    cells[2:6, 3:7] = 0.5  # 16 cells x 0.5
+    cells[20:30, 40:50] = 0.9  # 100 cells x 0.9: the first region
+    out = regions(cells)
+    assert [r["share"] for r in out] == pytest.approx([90 / 98, 8 / 98], abs=1e-3)
+    assert out[0] == {"x": pytest.approx(40 / W, abs=1e-3), "y": pytest.approx(20 / H, abs=1e-3),
+                      "w": pytest.approx(10 / W, abs=1e-3), "h": pytest.approx(10 / H, abs=1e-3),
+                      "share": pytest.approx(90 / 98, abs=1e-3)}
+    assert regions(np.zeros((H, W), np.float32)) == []
