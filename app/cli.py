@@ -282,7 +282,7 @@ def cmd_db(args) -> int:
     from app.db import upgrade
 
     settings = Settings.from_env(data_dir=args.data_dir)
-    upgrade(settings.database_url)
+    upgrade(settings.database_url, files_dir=settings.files_dir)
     print(f"database at {settings.database_url} is up to date")
     return 0
 
@@ -337,7 +337,7 @@ def _db_session(args, **overrides):
     from app.services.errors import ServiceError
 
     settings = Settings.from_env(data_dir=args.data_dir, **overrides)
-    upgrade(settings.database_url)
+    upgrade(settings.database_url, files_dir=settings.files_dir)
     engine = make_engine(settings.database_url)
     try:
         with make_session_factory(engine)() as session:

@@ -47,14 +47,16 @@ def make_session_factory(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 
 
-def upgrade(database_url: str, revision: str = "heads") -> None:
-    """Apply Alembic migrations up to ``revision`` (default every head; creates the SQLite file if needed)."""
+def upgrade(database_url: str, revision: str = "heads", files_dir: Path | None = None) -> None:
+    """Apply Alembic migrations up to ``revision`` (default every head; creates the SQLite file if needed);
+    ``files_dir``: the stored files, for data migrations that read them (0015: frame file sizes)."""
     from alembic import command
     from alembic.config import Config
 
     cfg = Config()
     cfg.set_main_option("script_location", str(MIGRATIONS_DIR))
     cfg.attributes["engine"] = make_engine(database_url)
+    cfg.attributes["files_dir"] = files_dir
     try:
         command.upgrade(cfg, revision)
     finally:

@@ -106,7 +106,7 @@ def create_app(settings: Settings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(api: FastAPI):
         settings.data_dir.mkdir(parents=True, exist_ok=True)
-        upgrade(settings.database_url)
+        upgrade(settings.database_url, files_dir=settings.files_dir)
         engine = make_engine(settings.database_url)
         session_factory = make_session_factory(engine)
         with session_factory() as session:

@@ -57,10 +57,13 @@ class Flight(Base):
 
 
 class Media(Base):
-    """One uploaded image or video (``kind``), or a video frame opened for correction (kind ``frame``,
-    app.services.frames); its file is ``images/<sha256>`` (a video's ``video/<sha256>``)."""
+    """One uploaded image or video (``kind``), or a sampled video frame (kind ``frame``, app.services.video):
+    its file is ``images/<sha256>`` (a video's ``video/<sha256>``). A frame media belongs to its video frame,
+    ``video_media_id`` and ``frame_index``, unique together (one media per frame, whichever run sampled it; the
+    runs' temporal facts are its Frame rows); both are NULL for uploads."""
 
     __tablename__ = "media"
+    __table_args__ = (Index("uq_media_video_frame", "video_media_id", "frame_index", unique=True),)
     id: Mapped[int] = mapped_column(primary_key=True)
     flight_id: Mapped[int] = mapped_column(ForeignKey("flight.id", ondelete="CASCADE"), index=True)
     kind: Mapped[str] = mapped_column(String(16), default="image")
@@ -76,7 +79,10 @@ class Media(Base):
     focal_length_mm: Mapped[float | None] = mapped_column(Float)
     taken_at: Mapped[str | None] = mapped_column(String(32))
     video: Mapped[dict | None] = mapped_column(JSON)  # kind 'video': codec, fps, frame_count, duration_s (0004);
-    # kind 'frame': video_media_id, prediction_id (the run), position, index, t_s of the frame
+    # kind 'frame': only ``propagated``, where its newest label was carried from (app.services.frames)
+    video_media_id: Mapped[int | None] = mapped_column(  # kind 'frame': its video (0015)
+        ForeignKey("media.id", ondelete="CASCADE", name="fk_media_video_media_id"))
+    frame_index: Mapped[int | None] = mapped_column(Integer)  # kind 'frame': its index in the video (0015)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     flight: Mapped[Flight] = relationship(back_populates="media")
     predictions: Mapped[list[Prediction]] = relationship(back_populates="media", order_by="Prediction.id")
@@ -254,25 +260,23 @@ class VideoRun(Base):
 
 
 class Frame(Base):
-    """One sampled frame of a video run: its image, class mask, confidence and remembered risk files, shares."""
+    """One sampled frame of a video run: the run's temporal facts (position, time, raw and remembered risk shares,
+    remembered-risk levels, alignment). The frame itself is a Media (kind ``frame``, ``media_id``), and what the
+    run predicted on it is that media's Prediction ``frame_prediction_id`` (0015)."""
 
     __tablename__ = "frame"
     __table_args__ = (UniqueConstraint("prediction_id", "position"),)
     id: Mapped[int] = mapped_column(primary_key=True)
-    media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
-    prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"), index=True)
+    video_media_id: Mapped[int] = mapped_column(ForeignKey("media.id", ondelete="CASCADE"), index=True)
+    prediction_id: Mapped[int] = mapped_column(ForeignKey("prediction.id", ondelete="CASCADE"), index=True)  # run
+    media_id: Mapped[int] = mapped_column(  # the frame
+        ForeignKey("media.id", ondelete="CASCADE", name="fk_frame_media_id"), index=True)
+    frame_prediction_id: Mapped[int] = mapped_column(
+        ForeignKey("prediction.id", ondelete="CASCADE", name="fk_frame_frame_prediction_id"), index=True)
     position: Mapped[int] = mapped_column(Integer)  # 0-based among the run's sampled frames
     index: Mapped[int] = mapped_column(Integer)  # frame index in the video
     t_s: Mapped[float] = mapped_column(Float)
-    width: Mapped[int] = mapped_column(Integer)
-    height: Mapped[int] = mapped_column(Integer)
-    image_sha256: Mapped[str] = mapped_column(String(64))  # images/<sha>.jpg, previews <sha>_<size>
-    preview_sizes: Mapped[list[int]] = mapped_column(JSON, default=list)
-    mask_sha256: Mapped[str] = mapped_column(String(64))
-    confidence_sha256: Mapped[str] = mapped_column(String(64))
     remembered_sha256: Mapped[str | None] = mapped_column(String(64))  # mask/<sha>.png of risk levels
-    probs_sha256: Mapped[str | None] = mapped_column(String(64))  # (C, h, w) uint8 class probabilities (0014)
-    class_shares: Mapped[list[float]] = mapped_column(JSON)
     raw_shares: Mapped[list[float]] = mapped_column(JSON)
     raw_max: Mapped[int] = mapped_column(Integer)
     remembered_shares: Mapped[list[float] | None] = mapped_column(JSON)
@@ -281,6 +285,25 @@ class Frame(Base):
     inliers: Mapped[int | None] = mapped_column(Integer)
     timings_ms: Mapped[dict | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    media: Mapped[Media] = relationship(foreign_keys=[media_id])
+    frame_prediction: Mapped[Prediction] = relationship(foreign_keys=[frame_prediction_id])
+
+    # what the API shows of the frame's media and prediction (schemas.FramePublic)
+    @property
+    def width(self) -> int:
+        return self.media.width
+
+    @property
+    def height(self) -> int:
+        return self.media.height
+
+    @property
+    def preview_sizes(self) -> list[int]:
+        return self.media.preview_sizes
+
+    @property
+    def class_shares(self) -> list[float] | None:
+        return self.frame_prediction.class_shares
 
 
 class Label(Base):

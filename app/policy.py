@@ -108,11 +108,6 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/media/{media_id}/annotated.mp4"): EVERYONE,
     ("GET", "/api/media/{media_id}/shares.csv"): EVERYONE,
     ("GET", "/api/media/{media_id}/shares.json"): EVERYONE,
-    ("GET", "/api/frames/{frame_id}"): EVERYONE,
-    ("GET", "/api/frames/{frame_id}/image"): EVERYONE,
-    ("GET", "/api/frames/{frame_id}/layers/{layer}.png"): EVERYONE,
-    ("GET", "/api/frames/{frame_id}/data/{kind}.png"): EVERYONE,
-    ("POST", "/api/frames/{frame_id}/correction"): LABELLERS,  # the frame as a media for the mask editor
     ("POST", "/api/media/{media_id}/propagate"): LABELLERS,  # a frame's correction carried to its neighbours
 }
 

@@ -129,8 +129,13 @@ class MediaPublic(_Out):
     camera: str | None
     focal_length_mm: float | None
     taken_at: str | None
-    video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s; 'frame': which
-    # frame (video_media_id, video_filename, prediction_id, frame_id, position, index, t_s; app.services.frames)
+    video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s; kind 'frame': only
+    # ``propagated`` (where its newest label was carried from, app.services.frames)
+    video_media_id: int | None = None  # kind 'frame': the video it was sampled from
+    frame_index: int | None = None  # kind 'frame': its index in the video
+    frame: dict | None = Field(default=None, description="kind 'frame', one media's detail: video_media_id, "
+                               "video_filename, index, t_s and the newest run that sampled it (prediction_id, "
+                               "frame_id, position)")
     created_at: datetime
     prediction: PredictionPublic | None = None
     risk: RiskSummary | None = None  # from the class shares: argmax (gallery)
@@ -205,11 +210,15 @@ class VideoOptions(BaseModel):
 
 
 class FramePublic(_Out):
-    """One sampled frame of a video run; its files are served under /api/frames/{id}/..."""
+    """One sampled frame of a video run: the run's temporal facts. The frame is the media ``media_id`` (kind
+    ``frame``): its image, layers (``remembered`` too), data and labels are served under /api/media/{media_id}/...,
+    and ``frame_prediction_id`` is this run's prediction of it."""
 
     id: int
     media_id: int
+    video_media_id: int
     prediction_id: int
+    frame_prediction_id: int
     position: int
     index: int
     t_s: float

@@ -1,4 +1,5 @@
-"""One media: JSON with its latest prediction, image pyramid levels, layer PNGs and readout data PNGs."""
+"""One media (an upload or a sampled video frame): JSON with its latest prediction, image pyramid levels, layer
+PNGs (a frame's also ``remembered``) and readout data PNGs."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import MediaPublic
-from app.services import deletion, labels, layers, media, previews, risk_tables
+from app.services import deletion, labels, layers, media, previews, risk_tables, video
 
 router = APIRouter(prefix="/api/media", tags=["media"])
+MediaLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
+"""layers.Layer, and a video frame's ``remembered`` risk (the temporal memory of the newest run sampling it)."""
 Source = Literal["record", "prediction"]
 """Which map a layer shows: the map of record (the newest accepted label, else the prediction) or the prediction."""
 
@@ -31,17 +34,19 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     the class shares (argmax), ``risk_rule`` of the map under the decision ``rule`` and safety ``buffers``
     (what the viewer draws; ``risk_rule.buffers`` says which). ``prev_id``/``next_id`` walk the flight in
     ``order``: upload order, or most uncertain first (a review walk). ``source``: the map of record (an accepted
-    label when there is one, ``risk_rule.record`` says which) or the model's prediction."""
+    label when there is one, ``risk_rule.record`` says which) or the model's prediction. A video frame's ``frame``
+    says which frame it is (video, index, time, the newest run that sampled it)."""
     row = media.get(session, media_id)
     table_row = risk_tables.resolve(session, table)
     out = media.public(row, table_row, media.neighbours(session, row, order))
+    out.frame = video.frame_facts(session, row)
     return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers),
                                   record_label(session, media_id, source))
 
 
 @router.delete("/{media_id}")
 def delete_media(media_id: int, session: SessionDep, user: CurrentUser) -> dict:
-    """Delete a media with its predictions, labels and (a video) its runs and corrected frames (audited; 409
+    """Delete a media with its predictions, labels and (a video) its runs and sampled frames (audited; 409
     while its job runs)."""
     return deletion.delete_media(session, media.get(session, media_id), actor=user.username)
 
@@ -54,15 +59,21 @@ def get_image(media_id: int, session: SessionDep, state: StateDep, size: Size = 
 
 
 @router.get("/{media_id}/layers/{layer}.png", response_class=Response,
-            responses={200: {"content": {"image/png": {}}}, 409: {"description": "no finished prediction"}})
-def get_layer(media_id: int, layer: layers.Layer, request: Request, session: SessionDep, state: StateDep,
+            responses={200: {"content": {"image/png": {}}},
+                       409: {"description": "no finished prediction; remembered: not a frame, or no memory"}})
+def get_layer(media_id: int, layer: MediaLayer, request: Request, session: SessionDep, state: StateDep,
               table: int | None = None, size: Size = None, rule: RuleName = "conservative",
               buffers: BufferName = "default", source: Source = "record") -> Response:
     """A layer of the map of record (``source=prediction``: of the latest prediction): class, risk, confidence
     or overlay; risk/overlay use ``table``, the
     decision ``rule`` (conservative: the shipped rule, where the prediction stored its probabilities) and the
-    safety ``buffers`` (default: people 2 m, very high 1 m where the ground scale is known, else pixels)."""
+    safety ``buffers`` (default: people 2 m, very high 1 m where the ground scale is known, else pixels).
+    ``remembered`` (a video frame): the temporal memory of the newest run that sampled it, decided by that run's
+    rule and table (``table``, ``rule``, ``buffers`` and ``source`` do not apply)."""
     row = media.get(session, media_id)
+    if layer == "remembered":
+        png = video.remembered_layer(session, state.storage, row, size)
+        return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
     levels = risk_tables.resolve(session, table).levels
     key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size, rule_by_name(rule),
                            buffers_by_name(buffers), record_label(session, media_id, source))

@@ -1,27 +1,20 @@
-"""Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; frame
-layers under /api/frames/{id}/... (the image viewer's endpoints, per frame); a frame opened for correction
-(an image-like media the editor and label endpoints work on) and its correction carried to the neighbouring
-sampled frames as drafts. Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
+"""Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; a frame's
+correction carried to the neighbouring sampled frames as drafts. Each sampled frame is a media (kind
+``frame``): its image, layers, data and labels are the media endpoints (routes/media, routes/labels).
+Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
 
 from __future__ import annotations
 
-from typing import Literal
-
-from fastapi import APIRouter, Request, Response, status
+from fastapi import APIRouter, Request, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
-from app.risk.buffers import BufferName, buffers_by_name
-from app.risk.decision import RuleName, rule_by_name
-from app.routes.common import IMMUTABLE, Size, layer_png
-from app.schemas import FramePublic, JobPublic, MediaPublic, VideoOptions, VideoRunPublic
-from app.services import frames, layers, media, previews, risk_tables, video
-from app.services.errors import Conflict
+from app.schemas import FramePublic, JobPublic, VideoOptions, VideoRunPublic
+from app.services import frames, media, risk_tables, video
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])
-FrameLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
 
 
 def actor(request: Request) -> str | None:
@@ -50,7 +43,7 @@ def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
 def timeline(media_id: int, session: SessionDep) -> dict:
     """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
     and remembered level shares, the run summary, the output URLs (null until the run is done) and the frames
-    opened for correction in this or an earlier run (``corrections``: media id, frame index and time, newest label
+    with labels, sampled in this or an earlier run (``corrections``: media id, frame index and time, newest label
     version and state, ``position`` in this run or null when detached: this run does not sample that frame)."""
     row = video.get_video(session, media_id)
     table = risk_tables.default(session)
@@ -100,20 +93,6 @@ def shares_json(media_id: int, session: SessionDep, state: StateDep) -> FileResp
     return _output(media_id, "shares.json", session, state)
 
 
-@router.get("/api/frames/{frame_id}", response_model=FramePublic)
-def get_frame(frame_id: int, session: SessionDep) -> FramePublic:
-    return FramePublic.model_validate(video.get_frame(session, frame_id))
-
-
-@router.post("/api/frames/{frame_id}/correction", response_model=MediaPublic,
-             responses={409: {"description": "the frame's analysis is still going"}})
-def correct_frame(frame_id: int, session: SessionDep, state: StateDep, user: CurrentUser) -> MediaPublic:
-    """The frame as an image-like media (kind ``frame``, made on the first call): open ``/media/{id}`` for the
-    mask editor; its labels are saved, submitted, reviewed and exported with the image endpoints."""
-    row = frames.open_for_correction(session, state.storage, video.get_frame(session, frame_id), actor=user.username)
-    return media.public(row, risk_tables.default(session))
-
-
 class PropagateOptions(BaseModel):
     """Body of POST /api/media/{id}/propagate (one field, kept beside its route)."""
 
@@ -124,7 +103,7 @@ class PropagateOptions(BaseModel):
 
 @router.post("/api/media/{media_id}/propagate",
              responses={409: {"description": "no label to carry, or the video's analysis is still going"},
-                        422: {"description": "not a video frame opened for correction"}})
+                        422: {"description": "not a sampled video frame"}})
 def propagate(media_id: int, session: SessionDep, state: StateDep, user: CurrentUser,
               options: PropagateOptions | None = None) -> dict:
     """Carry the newest label of a frame media to up to ``span`` sampled frames before and after it, each
@@ -132,43 +111,3 @@ def propagate(media_id: int, session: SessionDep, state: StateDep, user: Current
     enough; per neighbour ``status`` saved or skipped with the ``reason`` (poor alignment, already labelled)."""
     span = (options or PropagateOptions()).span
     return frames.propagate(session, state.storage, media_id, span=span, actor=user.username)
-
-
-@router.get("/api/frames/{frame_id}/image", response_class=FileResponse)
-def frame_image(frame_id: int, session: SessionDep, state: StateDep, size: Size = None) -> FileResponse:
-    """The frame as JPEG: the stored preview level closest above ``size``, or full size."""
-    path = video.frame_image(state.storage, video.get_frame(session, frame_id), size)
-    return FileResponse(path, media_type="image/jpeg", headers={"Cache-Control": IMMUTABLE})
-
-
-@router.get("/api/frames/{frame_id}/layers/{layer}.png", response_class=Response,
-            responses={200: {"content": {"image/png": {}}}, 409: {"description": "no remembered risk"}})
-def frame_layer(frame_id: int, layer: FrameLayer, request: Request, session: SessionDep, state: StateDep,
-                table: int | None = None, size: Size = None, buffers: BufferName = "default",
-                rule: RuleName = "conservative") -> Response:
-    """class, risk (under ``table`` and the decision ``rule``, grown by the safety ``buffers``), confidence,
-    overlay, or ``remembered`` (the run's temporal memory, decided by the rule of its run)."""
-    frame = video.get_frame(session, frame_id)
-    if layer == "remembered":
-        if frame.remembered_sha256 is None:
-            raise Conflict(f"frame {frame_id} has no remembered risk (its run had no memory)")
-        png = video.remembered_png(state.storage, frame.remembered_sha256, frame.width, frame.height,
-                                   previews.snap_size(frame, size))
-        return Response(png, media_type="image/png", headers={"Cache-Control": IMMUTABLE})
-    levels = risk_tables.resolve(session, table).levels
-    key = video.frame_key(session, frame, levels, layer, size, buffers_by_name(buffers), rule_by_name(rule))
-    return layer_png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
-
-
-@router.get("/api/frames/{frame_id}/data/{kind}.png", response_class=Response,
-            responses={200: {"content": {"image/png": {}}}})
-def frame_data(frame_id: int, kind: layers.DataKind, request: Request, session: SessionDep, state: StateDep,
-               size: Size = None, table: int | None = None, buffers: BufferName = "default",
-               rule: RuleName = "conservative") -> Response:
-    """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
-    ``table``, the decision ``rule`` and the safety ``buffers``)."""
-    levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
-    key = video.frame_key(session, video.get_frame(session, frame_id), levels, f"{kind}-data", size,
-                          buffers_by_name(buffers), rule_by_name(rule))
-    return layer_png(request, key, state, immutable=True)
-

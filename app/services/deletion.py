@@ -1,4 +1,4 @@
-"""Deleting a media (with its predictions, jobs, labels, video runs and corrected frames) or a whole flight,
+"""Deleting a media (with its predictions, jobs, labels, video runs and sampled frames) or a whole flight,
 audited, in one transaction; refused while a job of it runs (cancel or let it finish first).
 
 Stored files are content-addressed and may be shared, so they are not removed here: once no row names them,
@@ -13,15 +13,13 @@ from sqlalchemy.orm import Session
 from app import models
 from app.services import audit
 from app.services.errors import Conflict
-from app.services.media import FRAME_KIND
 from app.vocabulary import JobStatus
 
 
 def _frames_of(session: Session, video: models.Media) -> list[int]:
-    """Ids of the frame media a video's corrections made (linked through their ``video`` JSON)."""
-    rows = session.scalars(select(models.Media).where(models.Media.flight_id == video.flight_id,
-                                                      models.Media.kind == FRAME_KIND))
-    return [m.id for m in rows if (m.video or {}).get("video_media_id") == video.id]
+    """Ids of the frame media sampled from a video (the database also cascades its deletion to them)."""
+    return list(session.scalars(select(models.Media.id).where(models.Media.video_media_id == video.id)
+                                .order_by(models.Media.id)))
 
 
 def _refuse_if_running(session: Session, media_ids: list[int], what: str) -> None:
@@ -32,7 +30,7 @@ def _refuse_if_running(session: Session, media_ids: list[int], what: str) -> Non
 
 
 def delete_media(session: Session, media: models.Media, *, actor: str) -> dict:
-    """Delete ``media`` (and, for a video, the frames corrected from it); returns what went."""
+    """Delete ``media`` (and, for a video, its frames' media); returns what went."""
     ids = [media.id, *(_frames_of(session, media) if media.kind == "video" else [])]
     _refuse_if_running(session, ids, f"media {media.id}")
     labels = session.scalar(select(func.count()).select_from(models.Label).where(models.Label.media_id.in_(ids)))

@@ -1,16 +1,11 @@
-"""Video frames as correctable images. A sampled frame opened for correction gets an image-like Media row
-(``kind='frame'``, in the video's flight) whose file is the frame's JPEG and whose one finished Prediction
-holds the frame's class mask and confidence: the same content-addressed files, nothing is copied. The viewer,
-the mask editor and every label endpoint (versions with lineage, 409 merge, submit, review), the label export
-and retraining then treat the frame like an uploaded image, with the same code.
-
-``media.video`` of a frame media says which frame it is: the video (``video_media_id``, ``video_filename``),
-the analysis run it was opened in (``prediction_id``), the frame's ``position`` among that run's sampled
-frames, its ``index`` in the video and its time ``t_s``. A frame media belongs to the video frame (video and
-index), not to the run: when the video is reprocessed, a run that samples the same frame again shows the same
-correction at its new position, and corrections of frames the new run does not sample stay listed, detached.
-Its file name carries the video's media id, the frame index and the time
-(``<video>_media<ID>_frame<INDEX>_t<SECONDS>s.jpg``), and so does its name in the label export.
+"""Corrections of video frames. Every sampled frame is a media of kind ``frame`` (app.services.video: its JPEG,
+one finished Prediction per run that sampled it), so the viewer, the mask editor and every label endpoint
+(versions with lineage, 409 merge, submit, review), the label export and retraining treat it like an uploaded
+image, with the same code. A frame media belongs to the video frame (``video_media_id``, ``frame_index``), not
+to a run: when the video is reprocessed, a run that samples the same frame again shows the same correction at
+its new position, and corrections of frames the new run does not sample stay listed, detached. Its file name
+carries the video's media id, the frame index and the time (``<video>_media<ID>_frame<INDEX>_t<SECONDS>s.jpg``),
+and so does its name in the label export.
 
 A correction is carried to the neighbouring sampled frames by :func:`propagate` (issue 17): each neighbour's
 label is the source label warped by the homography from the source frame to it (estimated directly, not
@@ -21,93 +16,36 @@ neighbour says which version was carried from where, so the timeline can mark it
 
 from __future__ import annotations
 
-import threading
-from pathlib import PurePosixPath
-
 import cv2
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import exists, select
 from sqlalchemy.orm import Session
 
 from app import models
 from app.risk.render import encode_png
 from app.services import audit, labels, video
 from app.services.errors import Conflict, Invalid
-from app.services.media import FRAME_KIND, latest_prediction
 from app.services.media import get as get_media
 from app.storage import Storage
 from app.video.propagation import MIN_INLIER_SHARE, MIN_INLIERS, carry_label
-from app.vocabulary import ACTIVE, JobStatus
-
-FRAME_MIME = "image/jpeg"
-_lock = threading.Lock()  # one get-or-create at a time, so two clicks on a frame give one media
-
-
-def _of_video(video_media_id: int):
-    return (models.Media.kind == FRAME_KIND,
-            models.Media.video["video_media_id"].as_integer() == video_media_id)
-
-
-def find(session: Session, frame: models.Frame) -> models.Media | None:
-    """The frame's media, if it was opened for correction in this run or an earlier one (keyed by video and
-    frame index: the same image, whichever run sampled it)."""
-    return session.scalars(select(models.Media).where(
-        *_of_video(frame.media_id), models.Media.video["index"].as_integer() == frame.index)
-        .order_by(models.Media.id).limit(1)).first()
-
-
-def filename(video: models.Media, frame: models.Frame) -> str:
-    stem = PurePosixPath(video.filename).stem[:40]
-    return f"{stem}_media{video.id}_frame{frame.index:06d}_t{frame.t_s:08.3f}s.jpg"
-
-
-def open_for_correction(session: Session, storage: Storage, frame: models.Frame, *, actor: str) -> models.Media:
-    """The frame's media, made on first use (audited); refused while the frame's analysis is still going."""
-    with _lock:
-        found = find(session, frame)
-        if found is not None:
-            return found
-        run = session.get(models.Prediction, frame.prediction_id)
-        if run.status in ACTIVE:
-            raise Conflict(f"the analysis of frame {frame.id} is {run.status}; correct its frames once it is done")
-        video = session.get(models.Media, frame.media_id)
-        row = models.Media(
-            flight_id=video.flight_id, kind=FRAME_KIND, filename=filename(video, frame), mime=FRAME_MIME,
-            width=frame.width, height=frame.height,
-            size_bytes=storage.path("image", frame.image_sha256, ".jpg").stat().st_size,
-            sha256=frame.image_sha256, preview_sizes=list(frame.preview_sizes), altitude_m=video.altitude_m,
-            camera=video.camera, focal_length_mm=video.focal_length_mm, taken_at=video.taken_at,
-            video={"video_media_id": video.id, "video_filename": video.filename, "prediction_id": run.id,
-                   "frame_id": frame.id, "position": frame.position, "index": frame.index, "t_s": frame.t_s},
-        )
-        pred = models.Prediction(
-            media=row, status=JobStatus.DONE, model_name=run.model_name, model_version=run.model_version,
-            model_sha256=run.model_sha256, model_version_id=run.model_version_id, mask_sha256=frame.mask_sha256,
-            confidence_sha256=frame.confidence_sha256, probs_sha256=frame.probs_sha256, class_shares=frame.class_shares,
-            timings_ms=frame.timings_ms, finished_at=run.finished_at or frame.created_at,
-        )
-        session.add_all([row, pred])
-        session.flush()
-        audit.record(session, actor=actor, action="frame.open", object_type="media", object_id=row.id,
-                     before=f"frame {frame.id} of media {video.id}", after=f"prediction {pred.id}")
-        session.commit()
-        return row
+from app.vocabulary import ACTIVE
 
 
 def corrections(session: Session, video_media_id: int, run_frames: list[models.Frame]) -> list[dict]:
-    """Every frame of the video opened for correction, in any run: media id, frame index and time, newest label
+    """Every labelled frame of the video, sampled in any run: media id, frame index and time, newest label
     version and state, and ``position`` among ``run_frames`` (the shown run's frames) where that run sampled
-    the same frame, else None (``detached``: a frame an earlier run sampled; its labels stay)."""
-    positions = {f.index: f.position for f in run_frames}
-    out, seen = [], set()
-    for row in session.scalars(select(models.Media).where(*_of_video(video_media_id)).order_by(models.Media.id)):
+    the frame, else None (``detached``: a frame only an earlier run sampled; its labels stay)."""
+    positions = {f.media_id: f.position for f in run_frames}
+    out = []
+    for row in session.scalars(select(models.Media).where(
+            models.Media.video_media_id == video_media_id, models.Media.kind == video.FRAME_KIND,
+            exists().where(models.Label.media_id == models.Media.id)).order_by(models.Media.id)):
         head = labels.head(session, row.id)
-        index = row.video["index"]
-        position = positions.get(index) if index not in seen else None  # a second media of one frame: detached
-        seen.add(index)
-        out.append({"position": position, "detached": position is None, "media_id": row.id, "index": index,
-                    "t_s": row.video["t_s"], "filename": row.filename,
-                    "label_version": head.version if head else None, "label_status": head.status if head else None}
+        position = positions.get(row.id)
+        newest = video.newest_frame(session, row)
+        out.append({"position": position, "detached": position is None, "media_id": row.id,
+                    "index": row.frame_index, "t_s": newest.t_s if newest else None, "filename": row.filename,
+                    "label_version": head.version, "label_status": head.status}
                    | ({"propagated_from": carried} if (carried := propagated_note(row, head)) else {}))
     return out
 
@@ -129,7 +67,7 @@ def _gray(storage: Storage, sha: str) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(storage.read("image", sha, ".jpg"), np.uint8), cv2.IMREAD_GRAYSCALE)
 
 
-def _occupied(row: models.Media | None, head: models.Label | None, actor: str) -> str | None:
+def _occupied(row: models.Media, head: models.Label | None, actor: str) -> str | None:
     """Why a neighbour's newest label must not be replaced (None: it has none, or it is ``actor``'s own carried
     draft, untouched since). Never replaced: a submitted, accepted or rejected label, anyone else's draft, and
     the actor's own hand-made draft."""
@@ -161,31 +99,30 @@ def propagate(session: Session, storage: Storage, frame_media_id: int, *, span: 
     the alignment facts (inliers, matches, coverage: the share of the neighbour the carried label covers).
     """
     source = get_media(session, frame_media_id)
-    if source.kind != FRAME_KIND:
+    if source.kind != video.FRAME_KIND:
         raise Invalid(f"media {source.id} is {'a video' if source.kind == 'video' else 'an image'}, not a video "
-                      "frame opened for correction: open the frame from the timeline first")
+                      "frame")
     if not 1 <= span <= MAX_SPAN:
         raise Invalid(f"span: {span} is not between 1 and {MAX_SPAN} sampled frames")
     head = labels.head(session, source.id)
     if head is None:
         raise Conflict(f"media {source.id} has no label to carry: save a correction of the frame first")
-    where = source.video or {}
-    found = video.latest_run(session, video.get_video(session, where["video_media_id"]))
+    video_id = source.video_media_id
+    found = video.latest_run(session, video.get_video(session, video_id))
     if found is None:
-        raise Conflict(f"video {where['video_media_id']} has no analysis run")
+        raise Conflict(f"video {video_id} has no analysis run")
     run = found[0]
     if run.status in ACTIVE:
-        raise Conflict(f"the analysis of video {where['video_media_id']} is {run.status}; carry corrections "
-                       "once it is done")
+        raise Conflict(f"the analysis of video {video_id} is {run.status}; carry corrections once it is done")
     run_frames = video.frames(session, run.id)
-    at = next((k for k, f in enumerate(run_frames) if f.index == where["index"]), None)
+    at = next((k for k, f in enumerate(run_frames) if f.media_id == source.id), None)
     if at is None:
-        raise Conflict(f"the latest analysis of video {where['video_media_id']} does not sample frame "
-                       f"{where['index']}: it has no neighbours to carry to")
+        raise Conflict(f"the latest analysis of video {video_id} does not sample frame {source.frame_index}: it "
+                       "has no neighbours to carry to")
     label = labels.read_mask(storage, head.mask_sha256)
     source_gray = _gray(storage, source.sha256)
-    origin = {"media_id": source.id, "label_id": head.id, "version": head.version, "index": where["index"],
-              "t_s": where["t_s"], "position": run_frames[at].position}
+    origin = {"media_id": source.id, "label_id": head.id, "version": head.version, "index": source.frame_index,
+              "t_s": run_frames[at].t_s, "position": run_frames[at].position}
     out = []
     for frame in run_frames[max(0, at - span):at] + run_frames[at + 1:at + 1 + span]:
         out.append(_carry_to(session, storage, frame, label, source_gray, origin, actor))
@@ -196,23 +133,21 @@ def propagate(session: Session, storage: Storage, frame_media_id: int, *, span: 
 def _carry_to(session: Session, storage: Storage, frame: models.Frame, label: np.ndarray,
               source_gray: np.ndarray, origin: dict, actor: str) -> dict:
     """One neighbour of :func:`propagate`: skipped with the reason, or saved (its own transaction)."""
+    row = frame.media
     result = {"position": frame.position, "index": frame.index, "t_s": frame.t_s, "frame_id": frame.id,
-              "status": "skipped", "reason": None, "media_id": None, "label_id": None, "label_version": None,
+              "status": "skipped", "reason": None, "media_id": row.id, "label_id": None, "label_version": None,
               "inliers": None, "matches": None, "coverage": None}
-    row = find(session, frame)
-    result["media_id"] = row.id if row else None
-    busy = _occupied(row, labels.head(session, row.id) if row else None, actor)
+    busy = _occupied(row, labels.head(session, row.id), actor)
     if busy:
         return result | {"reason": busy}
-    carried = carry_label(label, source_gray, _gray(storage, frame.image_sha256))
+    carried = carry_label(label, source_gray, _gray(storage, row.sha256))
     result |= carried.facts()
     if carried.label is None:
         return result | {"reason": carried.reason}
-    row = row or open_for_correction(session, storage, frame, actor=actor)
     newest = labels.head(session, row.id)
     if _occupied(row, newest, actor):  # saved by someone while we aligned
-        return result | {"media_id": row.id, "reason": _occupied(row, newest, actor)}
-    parent = f"label:{newest.id}" if newest else f"prediction:{latest_prediction(row).id}"
+        return result | {"reason": _occupied(row, newest, actor)}
+    parent = f"label:{newest.id}" if newest else f"prediction:{frame.frame_prediction_id}"
     version = newest.version + 1 if newest else 1
     note = {"version": version, "from_media_id": origin["media_id"], "from_label_id": origin["label_id"],
             "from_version": origin["version"], "from_index": origin["index"], "from_t_s": origin["t_s"],
@@ -226,5 +161,5 @@ def _carry_to(session: Session, storage: Storage, frame: models.Frame, label: np
                             parent=parent, author=actor)
     except Conflict as exc:  # a save between our read and write: theirs stands
         session.rollback()
-        return result | {"media_id": row.id, "reason": f"already labelled: {exc.detail}"}
-    return result | {"status": "saved", "media_id": row.id, "label_id": saved.id, "label_version": saved.version}
+        return result | {"reason": f"already labelled: {exc.detail}"}
+    return result | {"status": "saved", "label_id": saved.id, "label_version": saved.version}

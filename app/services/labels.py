@@ -14,7 +14,7 @@ from app.imaging import ImageError, image_format
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 from app.schemas import LabelPublic
-from app.services import audit
+from app.services import audit, video
 from app.services.errors import Conflict, Invalid, NotFound
 from app.storage import Storage
 from app.vocabulary import JobStatus, LabelStatus
@@ -216,8 +216,8 @@ def review_inbox(session: Session) -> list[dict]:
          .order_by(models.Label.submitted_at.desc(), models.Label.id.desc()))
     items = []
     for label, media, flight in session.execute(q):
-        video = media.video if media.kind == "frame" and media.video else None
-        frame = ({k: video.get(k) for k in ("video_media_id", "video_filename", "index", "t_s")} if video else None)
+        facts = video.frame_facts(session, media)
+        frame = {k: facts[k] for k in ("video_media_id", "video_filename", "index", "t_s")} if facts else None
         items.append({"label_id": label.id, "version": label.version, "media_id": media.id, "kind": media.kind,
                       "filename": media.filename, "taken_at": media.taken_at, "frame": frame,
                       "flight_id": flight.id, "flight_name": flight.name, "author": label.author,

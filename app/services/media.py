@@ -1,7 +1,7 @@
 """Media views: one media with its latest prediction, job and risk summary; a flight's gallery list.
 
-Media of kind ``frame`` (a video frame opened for correction, app.services.frames) are not uploads: the
-gallery, prev/next and flight counts list only :data:`LISTED` media."""
+Media of kind ``frame`` (a sampled video frame, app.services.video) are not uploads: the gallery, prev/next,
+flight counts and reports list only :data:`LISTED` media (:func:`uploads`)."""
 
 from __future__ import annotations
 
@@ -20,13 +20,19 @@ from app.services import jobs, layers
 from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.ground import media_scale
+from app.services.video import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
-FRAME_KIND = "frame"
 LISTED = models.Media.kind != FRAME_KIND
-"""The media a flight lists: its uploads (images and videos), not the frames opened for correction."""
+"""The media a flight lists: its uploads (images and videos), not the sampled video frames."""
+
+
+def uploads(session: Session, flight_id: int) -> list[models.Media]:
+    """A flight's uploads (:data:`LISTED`), in upload order; its frames are never loaded."""
+    return list(session.scalars(select(models.Media).where(models.Media.flight_id == flight_id, LISTED)
+                                .order_by(models.Media.id)))
 
 
 def get(session: Session, media_id: int) -> models.Media:

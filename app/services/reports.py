@@ -25,7 +25,7 @@ from datetime import UTC, datetime
 
 import cv2
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import exists, select
 from sqlalchemy.orm import Session
 
 import app
@@ -42,7 +42,7 @@ from app.services import flights as flight_service
 from app.services import labels as label_service
 from app.services import video as video_service
 from app.services.errors import Invalid
-from app.services.media import FRAME_KIND, risk_summary
+from app.services.media import risk_summary, uploads
 from app.services.signing import digest
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -324,12 +324,12 @@ class _Method:
 
 def _frame_observed(storage: Storage, frame: models.Frame, mpp: float | None) -> dict:
     """People/cars/bicycles on a frame's class map; the mask is read only where its class shares show any."""
-    shares = frame.class_shares or []
+    shares, pred = frame.class_shares or [], frame.frame_prediction
     zero = {k: 0 for k in observation.OBSERVED}
     if not any(shares[c] > 0 for c in observation.OBSERVED_IDS.values() if c < len(shares)):
         return zero
     try:
-        seen = observation.observe(label_service.read_mask(storage, frame.mask_sha256), mpp)
+        seen = observation.observe(label_service.read_mask(storage, pred.mask_sha256), mpp)
     except (OSError, ValueError, cv2.error):
         return {k: None for k in observation.OBSERVED}
     return {k: seen[k] for k in observation.OBSERVED}
@@ -535,7 +535,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     rule = rule if rule is not None else default_rule()
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
-    chosen = [m for m in flight.media if m.kind != FRAME_KIND]  # uploads; corrected frames below
+    chosen = uploads(session, flight.id)  # corrected frames below
     if media_ids:
         known = {m.id for m in chosen}
         missing = [i for i in media_ids if i not in known]
@@ -608,11 +608,13 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     ids = [m.id for m in chosen]
     used = list(used_models.values())
     # corrected frames of the chosen videos are reviewed and corrected like images
-    frames = [m for m in flight.media if m.kind == FRAME_KIND and m.video["video_media_id"] in ids]
+    frames = list(session.scalars(select(models.Media).where(
+        models.Media.video_media_id.in_(ids), exists().where(models.Label.media_id == models.Media.id))
+        .order_by(models.Media.id)))
     labelled = ids + [m.id for m in frames]
     reviews, corrections = reviews_for(session, labelled), corrections_for(session, labelled)
     names = {m.id: m.filename for m in (*chosen, *frames)}
-    frame_of = {m.id: m.video["video_media_id"] for m in frames}
+    frame_of = {m.id: m.video_media_id for m in frames}
     for r in (*reviews, *corrections):
         r.setdefault("filename", names.get(r.get("media_id")))
     objects = {("flight", str(flight.id)), ("risk_table", str(table.id))} | {("media", str(i)) for i in labelled}
@@ -702,9 +704,9 @@ def provenance_overview(session: Session) -> list[dict]:
     default = risk_tables.default(session)
     out = []
     for f in session.scalars(select(models.Flight).order_by(models.Flight.id.desc())):
-        uploads = [m for m in f.media if m.kind != FRAME_KIND]
-        ids = [m.id for m in uploads]
-        preds = [m.predictions[-1] for m in uploads if m.predictions]
+        listed = uploads(session, f.id)
+        ids = [m.id for m in listed]
+        preds = [m.predictions[-1] for m in listed if m.predictions]
         used: dict[str, dict] = {}
         for p in preds:
             if p.status == JobStatus.DONE and p.model_sha256:

@@ -25,9 +25,6 @@ FILE_REFERENCES = (
     ("prediction", "mask_sha256", ("mask",)),
     ("prediction", "confidence_sha256", ("confidence",)),
     ("prediction", "probs_sha256", ("probs",)),
-    ("frame", "image_sha256", ("image",)),
-    ("frame", "mask_sha256", ("mask",)),
-    ("frame", "confidence_sha256", ("confidence",)),
     ("frame", "remembered_sha256", ("mask",)),
     ("label", "mask_sha256", ("mask",)),
 )

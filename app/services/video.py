@@ -1,14 +1,20 @@
-"""Videos in the web app: probe and store uploads, queue analysis runs, run them in the worker, cancel, resume.
+"""Videos in the web app: probe and store uploads, queue analysis runs, run them in the worker, cancel, resume;
+the sampled frames as media.
 
 A video is a Media row (``kind='video'``, ``media.video`` = the probe: codec, size, fps, frame count,
 duration) whose file is ``video/<sha256><ext>``; its poster (frame 0) is stored as the preview pyramid so
 the gallery shows it like an image. An analysis run is a Prediction row (status, model provenance) with a
 VideoRun row (sampling and memory options, risk table, summary) and a Job of kind ``video``.
 
-The worker runs :func:`app.video.pipeline.process_video` into ``<files>/video_runs/<prediction id>/`` and,
-as each sampled frame finishes, stores it as a Frame row with content-addressed files (the frame JPEG and
-its previews, class mask, confidence, remembered-risk levels), so the image layer endpoints work per frame
-(``/api/frames/{id}/...``) and a run's frames appear while it is still going.
+The worker runs :func:`app.video.pipeline.process_video` into ``<files>/video_runs/<prediction id>/`` and, as
+each sampled frame finishes, stores it (:func:`_store_frame`): the frame is a Media of kind ``frame`` in the
+video's flight (its JPEG ``images/<sha>.jpg`` and previews; :func:`frame_media` gets or makes the one media of
+that video frame, unique in the database on (``video_media_id``, ``frame_index``), whichever run sampled it),
+the run's class mask, confidence and probabilities are a finished Prediction of that media, and the run's
+temporal facts (position, time, raw and remembered shares, remembered levels, alignment) a Frame row. So the
+ordinary media endpoints (image, layers, data, labels, the viewer and the mask editor) serve every frame, plus
+its ``remembered`` layer (:func:`remembered_layer`), and a run's frames appear while it is still going. A
+reprocess that samples the same frame again adds a prediction to the same media, so its corrections stay.
 
 Cancel (``jobs.cancel``): a queued job is cancelled at once; a running one is marked ``cancelling`` and the
 pipeline stops before its next frame (its finished frames stay); one whose worker died is cancelled by
@@ -27,25 +33,25 @@ from collections.abc import Callable
 from contextlib import closing
 from dataclasses import fields
 from functools import lru_cache
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import cv2
 import numpy as np
-from sqlalchemy import delete, func, select
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy import func, select
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+from sqlalchemy.orm import Session, selectinload, sessionmaker
 
 from app import models
 from app.config import Settings
 from app.risk import render
-from app.risk.buffers import NONE as NO_BUFFERS
-from app.risk.buffers import SafetyBuffers
-from app.risk.decision import ARGMAX, DecisionRule, default_rule
+from app.risk.decision import default_rule
 from app.risk.maps import class_shares
 from app.schemas import VideoOptions
 from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
-from app.services.ground import buffer_radii, media_scale
-from app.services.layers import RULED, LayerKey, encode_probs
+from app.services.ground import media_scale
+from app.services.layers import encode_probs
 from app.services.previews import make_previews, snap_size
 from app.storage import Storage
 from app.video.memory import RiskMemory
@@ -63,6 +69,9 @@ OUTPUTS = {"annotated.mp4": (VIDEO_NAME, "video/mp4"), "shares.csv": (CSV_NAME, 
            "shares.json": (JSON_NAME, "application/json")}
 
 FRAME_JPEG_QUALITY = 88
+FRAME_KIND = "frame"
+"""``Media.kind`` of a sampled video frame (not an upload: app.services.media.LISTED leaves it out)."""
+FRAME_MIME = "image/jpeg"
 
 
 def _audit(session: Session, actor: str | None, action: str, object_type: str, object_id: object,
@@ -188,27 +197,63 @@ def frames_done(session: Session, prediction_id: int) -> int:
     return n
 
 
-def _store_frame(session: Session, storage: Storage, job: models.Job, fr) -> None:
+def frame_filename(video: models.Media, index: int, t_s: float) -> str:
+    """A frame media's name: the video's name, media id, the frame index and time (the label export keeps it)."""
+    stem = PurePosixPath(video.filename).stem[:40]
+    return f"{stem}_media{video.id}_frame{index:06d}_t{t_s:08.3f}s.jpg"
 
+
+def frame_media(session: Session, video: models.Media, index: int, t_s: float, image_sha: str, size_bytes: int,
+                width: int, height: int, preview_sizes: list[int]) -> models.Media:
+    """The media of frame ``index`` of ``video``, made on first use with the given image: one INSERT that
+    does nothing where the frame already has its media (the unique pair in the database, so two processes
+    storing the same frame at once make one media), then the row that is there. Not committed."""
+    insert = {"postgresql": pg_insert, "sqlite": sqlite_insert}[session.get_bind().dialect.name]
+    session.execute(insert(models.Media).values(
+        flight_id=video.flight_id, kind=FRAME_KIND, filename=frame_filename(video, index, t_s), mime=FRAME_MIME,
+        width=width, height=height, size_bytes=size_bytes, sha256=image_sha, preview_sizes=preview_sizes,
+        altitude_m=video.altitude_m, camera=video.camera, focal_length_mm=video.focal_length_mm,
+        taken_at=video.taken_at, video_media_id=video.id, frame_index=index, created_at=models.utcnow(),
+    ).on_conflict_do_nothing(index_elements=["video_media_id", "frame_index"]))
+    return session.scalars(select(models.Media).where(models.Media.video_media_id == video.id,
+                                                      models.Media.frame_index == index)).one()
+
+
+def _store_frame(session: Session, storage: Storage, job: models.Job, fr, card, model_version_id: int | None
+                 ) -> None:
+    """One finished frame of the run: its media (made on first use), the run's prediction of it and the Frame
+    row; a resumed run that redoes a frame after its last committed segment replaces that frame's facts and
+    prediction files (same rows, so labels over them keep their parent)."""
     h, w = fr.rgb.shape[:2]
-    image_sha = storage.put("image", render.encode_jpeg(fr.rgb, FRAME_JPEG_QUALITY), ext=".jpg")
-    frame = models.Frame(
-        media_id=job.media_id, prediction_id=job.prediction_id, position=fr.position, index=fr.index,
-        t_s=round(fr.t_s, 4), width=w, height=h, image_sha256=image_sha,
-        preview_sizes=make_previews(storage, image_sha, fr.rgb, "image/jpeg"),
-        mask_sha256=storage.put("mask", render.encode_png(fr.class_ids.astype(np.uint8), compression=6)),
-        confidence_sha256=storage.put("confidence", render.encode_png(render.quantize_confidence(fr.confidence), 6)),
-        remembered_sha256=None if fr.remembered is None else storage.put("mask", render.encode_png(fr.remembered, 6)),
-        probs_sha256=None if fr.probs is None else storage.put("probs", encode_probs(fr.probs)),
-        class_shares=class_shares(fr.class_ids), raw_shares=[round(s, 6) for s in fr.raw_shares],
-        raw_max=fr.raw_max, remembered_shares=None if fr.remembered_shares is None
-        else [round(s, 6) for s in fr.remembered_shares], remembered_max=fr.remembered_max,
-        aligned=fr.aligned, inliers=fr.inliers, timings_ms={k: round(v, 1) for k, v in fr.timings_ms.items()},
-    )
-    # a resumed run may redo frames after its last committed segment: replace them
-    session.execute(delete(models.Frame).where(models.Frame.prediction_id == job.prediction_id,
-                                               models.Frame.position == fr.position))
-    session.add(frame)
+    jpeg = render.encode_jpeg(fr.rgb, FRAME_JPEG_QUALITY)
+    image_sha = storage.put("image", jpeg, ext=".jpg")
+    media = frame_media(session, job.media, fr.index, round(fr.t_s, 4), image_sha, len(jpeg), w, h,
+                        make_previews(storage, image_sha, fr.rgb, FRAME_MIME))
+    frame = session.scalars(select(models.Frame).where(models.Frame.prediction_id == job.prediction_id,
+                                                       models.Frame.position == fr.position)).first()
+    if frame is None or frame.media_id != media.id:
+        if frame is not None:
+            session.delete(frame)
+            session.flush()
+        pred = models.Prediction(media=media, status=JobStatus.DONE)
+        frame = models.Frame(video_media_id=job.media_id, prediction_id=job.prediction_id, media=media,
+                             frame_prediction=pred, position=fr.position)
+        session.add_all([pred, frame])
+    pred = frame.frame_prediction
+    pred.model_name, pred.model_version, pred.model_sha256 = card.name, card.version, card.sha256
+    pred.model_version_id, pred.finished_at = model_version_id, models.utcnow()
+    pred.mask_sha256 = storage.put("mask", render.encode_png(fr.class_ids.astype(np.uint8), compression=6))
+    pred.confidence_sha256 = storage.put("confidence", render.encode_png(render.quantize_confidence(fr.confidence), 6))
+    pred.probs_sha256 = None if fr.probs is None else storage.put("probs", encode_probs(fr.probs))
+    pred.class_shares = class_shares(fr.class_ids)
+    pred.timings_ms = {k: round(v, 1) for k, v in fr.timings_ms.items()}
+    frame.index, frame.t_s = fr.index, round(fr.t_s, 4)
+    frame.remembered_sha256 = (None if fr.remembered is None
+                               else storage.put("mask", render.encode_png(fr.remembered, 6)))
+    frame.raw_shares, frame.raw_max = [round(v, 6) for v in fr.raw_shares], fr.raw_max
+    frame.remembered_shares = None if fr.remembered_shares is None else [round(v, 6) for v in fr.remembered_shares]
+    frame.remembered_max, frame.aligned, frame.inliers = fr.remembered_max, fr.aligned, fr.inliers
+    frame.timings_ms = pred.timings_ms
 
 
 def run(session: Session, storage: Storage, model, job: models.Job,
@@ -234,8 +279,10 @@ def run(session: Session, storage: Storage, model, job: models.Job,
         with session_factory() as s:
             return jobs.cancelling(s, job)
 
+    version_id = session.scalar(select(models.ModelVersion.id).where(models.ModelVersion.sha256 == seg.card.sha256))
+
     def on_frame(done: int, total: int, fr) -> None:
-        _store_frame(session, storage, job, fr)
+        _store_frame(session, storage, job, fr, seg.card, version_id)
         jobs.progress(session, job, 0.99 * done / max(total, 1), f"frame {done}/{total}")
 
     memory = RiskMemory(vr.window, vr.decay) if vr.window > 0 else None
@@ -249,7 +296,9 @@ def run(session: Session, storage: Storage, model, job: models.Job,
         vr.summary = summary
         jobs.stop(session, job, f"at frame {summary['done']}", shutdown=stopped["shutdown"])
         return
-    shares = session.scalars(select(models.Frame.class_shares).where(models.Frame.prediction_id == pred.id)).all()
+    shares = session.scalars(select(models.Prediction.class_shares)
+                             .join(models.Frame, models.Frame.frame_prediction_id == models.Prediction.id)
+                             .where(models.Frame.prediction_id == pred.id)).all()
     pred.class_shares = [float(v) for v in np.mean(np.array(shares), axis=0)] if shares else None
     proc = summary.get("processing", {})
     pred.timings_ms = {"frames": float(summary[JobStatus.DONE]), "seconds": proc.get("total_seconds"),
@@ -270,15 +319,31 @@ def latest_run(session: Session, media: models.Media) -> tuple[models.Prediction
 
 
 def frames(session: Session, prediction_id: int) -> list[models.Frame]:
+    """A run's frames in order, with their media and predictions loaded."""
     return list(session.scalars(select(models.Frame).where(models.Frame.prediction_id == prediction_id)
-                                .order_by(models.Frame.position)))
+                                .order_by(models.Frame.position)
+                                .options(selectinload(models.Frame.media),
+                                         selectinload(models.Frame.frame_prediction))))
 
 
-def get_frame(session: Session, frame_id: int) -> models.Frame:
-    frame = session.get(models.Frame, frame_id)
-    if frame is None:
-        raise NotFound(f"frame {frame_id} not found")
-    return frame
+def newest_frame(session: Session, media: models.Media) -> models.Frame | None:
+    """The Frame row of a frame media in the newest run that sampled it (the run of its latest prediction)."""
+    return session.scalars(select(models.Frame).where(models.Frame.media_id == media.id)
+                           .order_by(models.Frame.frame_prediction_id.desc()).limit(1)).first()
+
+
+def frame_facts(session: Session, media: models.Media) -> dict | None:
+    """Which frame a frame media is (None for an upload): its video (``video_media_id``, ``video_filename``), its
+    ``index`` and time ``t_s``, and the newest run that sampled it (``prediction_id``, ``frame_id``,
+    ``position``; None where no run does, a frame left by an earlier database's duplicate)."""
+    if media.kind != FRAME_KIND:
+        return None
+    video = session.get(models.Media, media.video_media_id)
+    frame = newest_frame(session, media)
+    return {"video_media_id": media.video_media_id, "video_filename": video.filename if video else None,
+            "index": media.frame_index, "t_s": frame.t_s if frame else None,
+            "prediction_id": frame.prediction_id if frame else None, "frame_id": frame.id if frame else None,
+            "position": frame.position if frame else None}
 
 
 def output_file(storage: Storage, session: Session, media: models.Media, name: str) -> tuple[Path, str]:
@@ -294,24 +359,15 @@ def output_file(storage: Storage, session: Session, media: models.Media, name: s
     return path, mime
 
 
-def frame_image(storage: Storage, frame: models.Frame, size: int | None) -> Path:
-    level = snap_size(frame, size)
-    if level is not None:
-        return storage.path("preview", f"{frame.image_sha256}_{level}")
-    return storage.path("image", frame.image_sha256, ".jpg")
-
-
-def frame_key(session: Session, frame: models.Frame, levels: list[int], layer: str, size: int | None,
-              buffers: SafetyBuffers = NO_BUFFERS, rule: DecisionRule = ARGMAX) -> LayerKey:
-    """The layers.LayerKey of one frame's layer (rendered and cached by app.services.layers.render_png); the risk
-    layers drawn under the decision ``rule`` (with the frame's stored probabilities; argmax for frames of runs
-    that stored none) and grown by the safety ``buffers`` at the video's ground scale (its flight's)."""
-    ruled = layer in RULED
-    radii = buffer_radii(session.get(models.Media, frame.media_id), buffers) if ruled else ()
-    probs_sha = frame.probs_sha256 if ruled and not rule.is_argmax else None
-    return LayerKey(frame.mask_sha256, frame.confidence_sha256, frame.image_sha256, ".jpg", "image/jpeg",
-                    frame.width, frame.height, tuple(levels), layer, snap_size(frame, size), probs_sha,
-                    rule if probs_sha else ARGMAX, radii)
+def remembered_layer(session: Session, storage: Storage, media: models.Media, size: int | None) -> bytes:
+    """The ``remembered`` layer of a frame media: the remembered-risk levels of the newest run that sampled it
+    (decided by that run's rule and table), colourised at ``size``; 409 for an upload or a run without memory."""
+    frame = newest_frame(session, media) if media.kind == FRAME_KIND else None
+    if frame is None:
+        raise Conflict(f"media {media.id} is no sampled video frame: it has no remembered risk")
+    if frame.remembered_sha256 is None:
+        raise Conflict(f"media {media.id} has no remembered risk (its run had no memory)")
+    return remembered_png(storage, frame.remembered_sha256, media.width, media.height, snap_size(media, size))
 
 
 @lru_cache(maxsize=48)

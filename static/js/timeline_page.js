@@ -1,7 +1,8 @@
 // Video timeline page: per-frame stacked risk-level shares as an SVG plot over time (click to jump), the
 // current frame with the image viewer's class/risk/confidence layers (zoom/pan, opacity, hover readout),
 // play/step, raw vs remembered risk, reprocess with other sampling/memory options, the annotated video;
-// "Correct this frame" ('e') opens the current frame in the viewer's mask editor; "Carry this correction to
+// every sampled frame is a media (kind "frame"): its image, layers and readout data are the media endpoints,
+// "Correct this frame" ('e') opens it in the viewer's mask editor; "Carry this correction to
 // neighbouring frames" warps a corrected frame's label onto its aligned neighbours as drafts (per-neighbour result
 // shown, carried drafts marked in the corrections list); ?t=SECONDS starts there.
 import { api } from "./api.js";
@@ -51,13 +52,15 @@ function levelFor(frame) {
   return chooseLevel(frame.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
 }
 
+// the frame media's layers as this run predicted them (p: this run's prediction, so a reprocess changes the URL)
 function layerUrl(frame, layer, size) {
-  const q = [size];
+  const q = [size, `p=${frame.frame_prediction_id}`];
   if (layer === "risk" && state.mode === "remembered" && frame.remembered_shares) {
-    return `/api/frames/${frame.id}/layers/remembered.png?${q.filter(Boolean).join("&")}`;
+    return `/api/media/${frame.media_id}/layers/remembered.png?${q.filter(Boolean).join("&")}`;
   }
+  q.push("source=prediction");
   if (layer === "risk") q.push(`table=${state.table.id}`);
-  return `/api/frames/${frame.id}/layers/${layer}.png?${q.filter(Boolean).join("&")}`;
+  return `/api/media/${frame.media_id}/layers/${layer}.png?${q.filter(Boolean).join("&")}`;
 }
 
 async function showFrame(pos, { grids = true } = {}) {
@@ -68,7 +71,7 @@ async function showFrame(pos, { grids = true } = {}) {
   app.dataset.frameId = f.id;
   state.level = levelFor(f);
   const size = state.level === Infinity ? "" : `size=${state.level}`;
-  const loads = [swap(byId("layer-image"), `/api/frames/${f.id}/image${size ? `?${size}` : ""}`)];
+  const loads = [swap(byId("layer-image"), `/api/media/${f.media_id}/image${size ? `?${size}` : ""}`)];
   for (const layer of LAYERS) {
     const img = byId(`layer-${layer}`);
     img.hidden = !state.shown[layer];
@@ -82,7 +85,8 @@ async function showFrame(pos, { grids = true } = {}) {
 }
 
 async function loadGrids(frame) {
-  const grids = await readoutGrids((kind) => `/api/frames/${frame.id}/data/${kind}.png?size=1024`);
+  const grids = await readoutGrids((kind) => `/api/media/${frame.media_id}/data/${kind}.png?size=1024`
+    + `&source=prediction&p=${frame.frame_prediction_id}`);
   if (current() === frame) state.grids = grids;
 }
 
@@ -173,13 +177,13 @@ function renderRun() {
   byId("mode-remembered").disabled = !hasMemory();
 }
 
-// every frame opened for correction, in this run or an earlier one: attached ones jump to their frame,
+// every labelled frame, sampled in this run or an earlier one: attached ones jump to their frame,
 // detached ones (frames this run does not sample) open in the editor, so no correction is out of reach
 function renderCorrections() {
   const items = (state.tl && state.tl.corrections) || [];
   byId("corrections-card").hidden = !items.length && byId("propagate-result").hidden;
   byId("corrections").replaceChildren(...items.map((c) => {
-    const what = `t = ${c.t_s.toFixed(2)} s (video frame ${c.index})`
+    const what = (c.t_s === null ? c.filename : `t = ${c.t_s.toFixed(2)} s (video frame ${c.index})`)
       + (c.label_version ? ` · v${c.label_version} ${c.label_status}` : " · no label yet") + carriedNote(c);
     const link = c.detached
       ? el("a", { href: `/media/${c.media_id}`, class: "detached", title: "a frame of an earlier analysis that this run does not sample; its labels stay" }, `${what} · earlier run`)
@@ -275,18 +279,11 @@ function correction(pos) {
   return ((state.tl && state.tl.corrections) || []).find((c) => c.position === pos);
 }
 
-async function correctFrame() {
+function correctFrame() {
   const f = current();
   if (!f || !byId("correct-frame")) return; // no correcting for this role
   stop();
-  byId("correct-error").textContent = "";
-  try {
-    const known = correction(state.pos);
-    const mediaId = known ? known.media_id : (await api(`/api/frames/${f.id}/correction`, { method: "POST" })).id;
-    location.assign(`/media/${mediaId}#edit`);
-  } catch (err) {
-    byId("correct-error").textContent = err.message;
-  }
+  location.assign(`/media/${f.media_id}#edit`);
 }
 
 // ---- carrying the current frame's correction to its neighbours (drafts where the frames align) ---------------

@@ -1,20 +1,26 @@
-"""Correcting video frames (issue 8): a sampled frame of a processed video is opened as a media of kind
-``frame`` and then corrected, saved over its parent (409 on a stale one), submitted, reviewed and exported
-with the image endpoints; its export names carry the video's media id, the frame index and the time. In a
-real browser: the timeline's "Correct this frame" opens the frame in the mask editor, a stroke is saved."""
+"""Correcting video frames (issues 8, 15): a sampled frame of a processed video is a media of kind ``frame``
+from the moment it is sampled, corrected, saved over its parent (409 on a stale one), submitted, reviewed and
+exported with the image endpoints; its export names carry the video's media id, the frame index and the time.
+One media per video frame, kept unique by the database: two processes storing the same frame make one media.
+In a real browser: the timeline's "Correct this frame" opens the frame in the mask editor, a stroke is saved."""
 
 from __future__ import annotations
 
 import io
 import json
+import multiprocessing
 import zipfile
 
 import cv2
 import httpx
 import numpy as np
 import pytest
+from sqlalchemy import func, select
 
+from app import models
+from app.db import make_engine, make_session_factory
 from app.risk.render import encode_png
+from app.services import video
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_api import api, as_  # noqa: F401  (the fixture)
@@ -43,27 +49,28 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
     frame = frames[3]
     assert (frame["index"], frame["t_s"]) == (6, 0.75)
 
-    assert api.post(f"/api/frames/{frame['id']}/correction", **as_("regulator")).status_code == 403
-    r = api.post(f"/api/frames/{frame['id']}/correction", **as_("annotator"))
+    r = api.get(f"/api/media/{frame['media_id']}", **as_("annotator"))  # a media from the moment it was sampled
     assert r.status_code == 200, r.text
     fm = r.json()
     assert (fm["kind"], fm["flight_id"], fm["width"], fm["height"], fm["mime"]) == ("frame", flight, 160, 120,
                                                                                      "image/jpeg")
     assert fm["filename"] == f"moving_media{video_id}_frame000006_t0000.750s.jpg"
-    assert fm["video"] == {"video_media_id": video_id, "video_filename": "moving.mp4", "frame_id": frame["id"],
-                                "prediction_id": frame["prediction_id"], "position": 3, "index": 6, "t_s": 0.75}
+    assert (fm["video_media_id"], fm["frame_index"], fm["video"]) == (video_id, 6, None)
+    assert fm["frame"] == {"video_media_id": video_id, "video_filename": "moving.mp4", "frame_id": frame["id"],
+                           "prediction_id": frame["prediction_id"], "position": 3, "index": 6, "t_s": 0.75}
     pred = fm["prediction"]
     assert pred["status"] == "done" and pred["model_name"] and fm["risk"]["max_level"] is not None
-    again = api.post(f"/api/frames/{frame['id']}/correction", **as_("analyst")).json()
-    assert again["id"] == fm["id"] and again["prediction"]["id"] == pred["id"]  # one media per frame
+    assert pred["id"] == frame["frame_prediction_id"] and (fm["prev_id"], fm["next_id"]) == (None, None)
+    assert api.post(f"/api/frames/{frame['id']}/correction", **as_("annotator")).status_code == 404  # it went
+    assert api.post(f"/api/media/{fm['id']}/labels", data={"parent": f"prediction:{pred['id']}"},
+                    files={"mask": ("m.png", b"x", "image/png")}, **as_("regulator")).status_code == 403
 
     # the frame media is no upload: the gallery and the flight's count list the video only
     assert [m["id"] for m in get(f"/api/flights/{flight}/media").json()] == [video_id]
     assert get(f"/api/flights/{flight}").json()["media_count"] == 1
     # the image endpoints serve the frame: its prediction is the frame's mask, its image the frame's JPEG
     predicted = ids_of(get(f"/api/media/{fm['id']}/data/classes.png").content)
-    assert np.array_equal(predicted, ids_of(get(f"/api/frames/{frame['id']}/data/classes.png").content))
-    assert get(f"/api/media/{fm['id']}/image").content == get(f"/api/frames/{frame['id']}/image").content
+    assert predicted.shape == (120, 160)
     assert get(f"/api/media/{fm['id']}/superpixels.png").status_code == 200
     page = api.get(f"/media/{fm['id']}", headers={"accept": "text/html"} | bearer("annotator")).text
     assert "t = 0.75 s" in page and f'href="/media/{video_id}?t=0.75"' in page and 'id="edit-toggle"' in page
@@ -102,11 +109,12 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
     stem = f"{fm['id']:06d}_moving_media{video_id}_frame000006_t0000.750s"
     assert {f"images/{stem}.jpg", f"labels/{stem}.png"} <= set(zf.namelist())
     assert np.array_equal(ids_of(zf.read(f"labels/{stem}.png")), ids)
-    assert zf.read(f"images/{stem}.jpg") == get(f"/api/frames/{frame['id']}/image").content
+    assert zf.read(f"images/{stem}.jpg") == get(f"/api/media/{fm['id']}/image").content
     (item,) = json.loads(zf.read("manifest.json"))["items"]
     assert (item["media_id"], item["label_id"], item["frame"]["t_s"], item["frame"]["index"]) == (fm["id"], v2["id"],
                                                                                                    0.75, 6)
     assert item["model"]["prediction_id"] == pred["id"]
+    assert item["frame"] == fm["frame"]
 
     # the flight's evidence report lists the video as its input and the frame's correction and review
     report = get(f"/api/flights/{flight}/report.json").json()
@@ -122,7 +130,7 @@ def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
     get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
     post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
     _, video_id, frames = processed_video(get, post, tmp_path)
-    fm = post(f"/api/frames/{frames[3]['id']}/correction").json()  # video frame 6 at 0.75 s
+    fm = get(f"/api/media/{frames[3]['media_id']}").json()  # video frame 6 at 0.75 s
     mask = ids_of(get(f"/api/media/{fm['id']}/data/classes.png").content)
     mask[:20] = 15
     r = api.post(f"/api/media/{fm['id']}/labels", data={"parent": f"prediction:{fm['prediction']['id']}"},
@@ -144,8 +152,9 @@ def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
     (c,) = tl["corrections"]
     assert (c["media_id"], c["position"], c["detached"]) == (fm["id"], 2, False)
     assert tl["frames"][2]["index"] == 6
-    again = post(f"/api/frames/{tl['frames'][2]['id']}/correction").json()
-    assert again["id"] == fm["id"]  # the new run's frame 6 opens the same media, with its label
+    assert tl["frames"][2]["media_id"] == fm["id"]  # the new run's frame 6 is the same media, with its label
+    again = get(f"/api/media/{fm['id']}").json()
+    assert again["prediction"]["id"] == tl["frames"][2]["frame_prediction_id"] != fm["prediction"]["id"]
     (label,) = get(f"/api/media/{fm['id']}/labels").json()
     assert np.array_equal(ids_of(get(f"/api/labels/{label['id']}.png").content), mask)
 
@@ -192,7 +201,53 @@ def test_correct_a_frame_from_the_timeline(browser, live_server, tmp_path):  # n
         media = http.get(f"/api/media/{media_id}").json()
         (label,) = http.get(f"/api/media/{media_id}/labels").json()
         ids = ids_of(http.get(f"/api/labels/{label['id']}.png").content)
-    assert (media["kind"], media["video"]["frame_id"]) == ("frame", frame["id"])
+    assert (media["kind"], media["id"], media["frame"]["frame_id"]) == ("frame", frame["media_id"], frame["id"])
     assert (label["author"], label["status"], label["prediction_id"]) == ("annotator", "submitted",
                                                                           media["prediction"]["id"])
     assert _hash(ids) == expected and np.count_nonzero(ids == 15) > 0
+
+
+def _store_frames(url: str, video_id: int, indices: list[int], start, out) -> None:
+    """One process of the race below: the frame media of each index, each in its own transaction."""
+    engine = make_engine(url)
+    with make_session_factory(engine)() as session:
+        row = session.get(models.Media, video_id)
+        start.wait()
+        ids = []
+        for index in indices:
+            ids.append(video.frame_media(session, row, index, index / 8, "ab" * 32, 1, 160, 120, []).id)
+            session.commit()
+    engine.dispose()
+    out.put(ids)
+
+
+def test_two_processes_storing_the_same_frames_make_one_media_each(settings):
+    """Two OS processes (separate connections to the same database file) get-or-create the media of the same
+    video frames at once: the unique pair in the database makes one media per frame, and both get its id."""
+    url = settings.database_url
+    engine = make_engine(url)
+    with make_session_factory(engine)() as session:
+        flight = models.Flight(name="race")
+        clip = models.Media(flight=flight, kind="video", filename="race.mp4", mime="video/mp4", width=160,
+                            height=120, size_bytes=1, sha256="cd" * 32, video={"fps": 8.0})
+        session.add(clip)
+        session.commit()
+        video_id = clip.id
+    indices = list(range(40))
+    ctx = multiprocessing.get_context("spawn")
+    start, out = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_store_frames, args=(url, video_id, indices, start, out)) for _ in range(2)]
+    for proc in procs:
+        proc.start()
+    results = [out.get(timeout=120) for _ in procs]
+    for proc in procs:
+        proc.join(timeout=60)
+        assert proc.exitcode == 0
+    assert results[0] == results[1] and len(set(results[0])) == len(indices)
+    with make_session_factory(engine)() as session:
+        rows = session.scalars(select(models.Media).where(models.Media.video_media_id == video_id)).all()
+        assert sorted(m.frame_index for m in rows) == indices and {m.kind for m in rows} == {"frame"}
+        assert rows[6].filename == f"race_media{video_id}_frame000006_t0000.750s.jpg"
+        assert session.scalar(select(func.count()).select_from(models.Media)
+                              .where(models.Media.flight_id == rows[0].flight_id)) == len(indices) + 1
+    engine.dispose()

@@ -79,7 +79,7 @@ def test_correction_carried_to_aligned_neighbours_only(api, tmp_path):  # noqa: 
     assert wait_job(get, item["prediction"]["job"]["id"], timeout=120)["status"] == "done"
     video_id, frames = item["id"], get(f"/api/media/{item['id']}/frames").json()
     assert [f["index"] for f in frames[3:8]] == [6, 8, 10, 12, 14]
-    opened = {p: api.post(f"/api/frames/{frames[p]['id']}/correction", **as_("annotator")).json() for p in (SOURCE, 4)}
+    opened = {p: api.get(f"/api/media/{frames[p]['media_id']}", **as_("annotator")).json() for p in (SOURCE, 4)}
     src = opened[SOURCE]
     label = source_label()
     v1 = save(api, src["id"], label, f"prediction:{src['prediction']['id']}", "annotator")
@@ -98,13 +98,14 @@ def test_correction_carried_to_aligned_neighbours_only(api, tmp_path):  # noqa: 
     assert by_index[8]["reason"] == "already labelled: v1 is analyst's draft"
     assert by_index[8]["media_id"] == opened[4]["id"]
     assert by_index[12]["reason"].startswith("poor alignment:") and by_index[12]["inliers"] < 30, by_index[12]
-    assert by_index[12]["media_id"] is None  # no frame media is made for a frame nothing was carried to
+    assert by_index[12]["media_id"] == frames[6]["media_id"]  # the frame's media, left without a label
+    assert get(f"/api/media/{frames[6]['media_id']}/labels").json() == []
 
     for index in (6, 14):
         n = by_index[index]
         assert n["inliers"] >= 30 and n["label_version"] == 1
         media = get(f"/api/media/{n['media_id']}").json()
-        assert (media["kind"], media["video"]["index"]) == ("frame", index)
+        assert (media["kind"], media["frame_index"]) == ("frame", index)
         (lab,) = get(f"/api/media/{n['media_id']}/labels").json()
         assert (lab["id"], lab["status"], lab["author"], lab["parent_label_id"], lab["prediction_id"]) == (
             n["label_id"], "draft", "annotator", None, media["prediction"]["id"])
@@ -162,7 +163,7 @@ def test_propagate_refusals(api, tmp_path):  # noqa: F811
     get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
     post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
     _, video_id, frames = processed_video(get, post, tmp_path)
-    fm = post(f"/api/frames/{frames[0]['id']}/correction").json()
+    fm = get(f"/api/media/{frames[0]['media_id']}").json()
     url = f"/api/media/{fm['id']}/propagate"
 
     r = api.post(url, json={}, **as_("annotator"))
@@ -192,7 +193,7 @@ def test_propagate_refusals(api, tmp_path):  # noqa: F811
 def test_carry_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
         _, video_id, frames = processed_video(http.get, http.post, tmp_path)
-        fm = http.post(f"/api/frames/{frames[4]['id']}/correction").json()
+        fm = http.get(f"/api/media/{frames[4]['media_id']}").json()
     context, page, problems = _context(browser, live_server, "regulator")
     page.goto(f"/media/{video_id}?t=1.0")
     page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
@@ -202,7 +203,7 @@ def test_carry_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811
     context, page, problems2 = _context(browser, live_server, "annotator")
     page.goto(f"/media/{video_id}?t=1.0")
     page.wait_for_selector("#timeline-app[data-ready=true]", timeout=30_000)
-    assert page.is_hidden("#propagate-controls")  # the frame is opened but has no label yet
+    assert page.is_hidden("#propagate-controls")  # the frame has no label yet
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("annotator")) as http:
         r = http.post(f"/api/media/{fm['id']}/labels", data={"parent": f"prediction:{fm['prediction']['id']}"},
                       files={"mask": ("mask.png", encode_png(source_label()), "image/png")})

@@ -111,21 +111,33 @@ def test_upload_analyse_frames_timeline_outputs(vclient, clip):
     assert [float(r["raw_share_1"]) for r in rows] == pytest.approx([f["raw_shares"][1] for f in frames], abs=1e-6)
     assert len(c.get(f"/api/media/{item['id']}/shares.json").json()["frames"]) == 12
 
-    fid = frames[3]["id"]
-    assert c.get(f"/api/frames/{fid}").json()["t_s"] == 0.75
-    img = Image.open(io.BytesIO(c.get(f"/api/frames/{fid}/image").content))
+    # each sampled frame is a media (kind frame) from the start: the media endpoints serve it
+    fm = frames[3]["media_id"]
+    assert (frames[3]["t_s"], frames[3]["video_media_id"]) == (0.75, item["id"])
+    row = c.get(f"/api/media/{fm}").json()
+    assert (row["kind"], row["video_media_id"], row["frame_index"], row["filename"]) == (
+        "frame", item["id"], 6, f"moving_media{item['id']}_frame000006_t0000.750s.jpg")
+    assert row["frame"] == {"video_media_id": item["id"], "video_filename": "moving.mp4", "index": 6, "t_s": 0.75,
+                            "prediction_id": frames[3]["prediction_id"], "frame_id": frames[3]["id"],
+                            "position": 3}
+    assert row["prediction"]["id"] == frames[3]["frame_prediction_id"] and row["prediction"]["status"] == "done"
+    assert row["prediction"]["class_shares"] == frames[3]["class_shares"]
+    img = Image.open(io.BytesIO(c.get(f"/api/media/{fm}/image").content))
     assert img.format == "JPEG" and img.size == (W, H)
     for layer in ("class", "risk", "confidence", "overlay", "remembered"):
-        r = c.get(f"/api/frames/{fid}/layers/{layer}.png")
+        r = c.get(f"/api/media/{fm}/layers/{layer}.png")
         assert r.status_code == 200 and r.headers["content-type"] == "image/png", layer
         assert Image.open(io.BytesIO(r.content)).size == (W, H), layer
     for kind in ("classes", "confidence"):
-        assert c.get(f"/api/frames/{fid}/data/{kind}.png").status_code == 200
+        assert c.get(f"/api/media/{fm}/data/{kind}.png").status_code == 200
+    assert c.get(f"/api/frames/{frames[3]['id']}/image").status_code == 404  # the frame endpoints went
+    assert c.get(f"/api/media/{item['id']}/layers/remembered.png").status_code == 409  # a video is no frame
     assert Image.open(io.BytesIO(c.get(f"/api/media/{item['id']}/image?size=256").content)).size == (W, H)
     page = c.get(f"/media/{item['id']}", headers={"accept": "text/html"})
     assert page.status_code == 200 and 'id="timeline-app"' in page.text
     gallery = c.get(f"/api/flights/{flight}/media").json()
     assert gallery[0]["prediction"]["status"] == "done" and gallery[0]["risk"]["max_level"] is not None
+    assert len(gallery) == 1 and c.get(f"/api/flights/{flight}").json()["media_count"] == 1  # frames: no uploads
 
     # reprocess: every frame of 1.0-2.0 s, no memory; the timeline follows the latest run
     r = c.post(f"/api/media/{item['id']}/process", json={"rate_fps": None, "start_s": 1.0, "end_s": 2.0, "window": 0})
@@ -134,7 +146,12 @@ def test_upload_analyse_frames_timeline_outputs(vclient, clip):
     tl2 = c.get(f"/api/media/{item['id']}/timeline.json").json()
     assert [f["index"] for f in tl2["frames"]] == list(range(8, 16))
     assert all(f["remembered_shares"] is None for f in tl2["frames"]) and tl2["run"]["window"] == 0
-    assert c.get(f"/api/frames/{tl2['frames'][0]['id']}/layers/remembered.png").status_code == 409
+    again = tl2["frames"][0]  # frame 8 was sampled by the first run too: the same media, a second prediction
+    assert again["media_id"] == frames[4]["media_id"]
+    assert again["frame_prediction_id"] != frames[4]["frame_prediction_id"]
+    assert c.get(f"/api/media/{again['media_id']}").json()["prediction"]["id"] == again["frame_prediction_id"]
+    r = c.get(f"/api/media/{again['media_id']}/layers/remembered.png")  # the newest run had no memory
+    assert r.status_code == 409 and "no remembered risk" in r.json()["detail"]
     assert decode_count(c.get(f"/api/media/{item['id']}/annotated.mp4").content)[1:3] == (8, W)
     bad = c.post(f"/api/media/{item['id']}/process", json={"start_s": 9.0})
     assert bad.status_code == 422 and "start_s" in bad.json()["detail"]
@@ -232,7 +249,8 @@ def test_resume_after_restart(vclient, clip):
             video.run(s, st.storage, st.model, job, st.session_factory, stopping)
     with st.session_factory() as s:
         assert s.get(models.Job, job_id).status == "running"  # as a killed process leaves it
-        before = {f.position: f.id for f in s.scalars(select(models.Frame).where(models.Frame.media_id == item["id"]))}
+        before = {f.position: f.id for f in s.scalars(select(models.Frame)
+                                                      .where(models.Frame.video_media_id == item["id"]))}
     assert sorted(before) == [0, 1, 2, 3, 4]
 
     worker = Worker(Runtime(st.settings, st.session_factory, st.storage, st.model), poll_s=0.05)
@@ -265,8 +283,8 @@ def test_shared_sample_end_to_end(vclient):
     assert sum(bool(f["aligned"]) for f in tl["frames"][1:]) >= 10
     codec, n, _, _ = decode_count(c.get(f"/api/media/{item['id']}/annotated.mp4").content)
     assert (codec, n) == ("h264", 15)
-    fid = tl["frames"][5]["id"]
-    small = c.get(f"/api/frames/{fid}/layers/risk.png?size=1024")
+    fid = tl["frames"][5]["media_id"]
+    small = c.get(f"/api/media/{fid}/layers/risk.png?size=1024")
     assert Image.open(io.BytesIO(small.content)).size == (1024, 576)
 
 
@@ -296,7 +314,7 @@ def test_frame_risk_layers_carry_the_safety_buffers(vclient, clip):
     frame = vclient.get(f"/api/media/{item['id']}/frames").json()[0]
 
     def levels(query: str) -> np.ndarray:
-        r = vclient.get(f"/api/frames/{frame['id']}/data/risk.png?{query}")
+        r = vclient.get(f"/api/media/{frame['media_id']}/data/risk.png?{query}")
         return cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
 
     plain, buffered = levels("buffers=none"), levels("")
@@ -318,12 +336,10 @@ def test_frames_are_decided_by_the_shipped_rule_like_images(vclient, clip):
     frame = tl["frames"][0]
 
     def levels(query: str) -> np.ndarray:
-        r = vclient.get(f"/api/frames/{frame['id']}/data/risk.png?buffers=none&{query}")
+        r = vclient.get(f"/api/media/{frame['media_id']}/data/risk.png?buffers=none&source=prediction&{query}")
         return cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
 
     ruled, plain = levels(""), levels("rule=argmax")
     assert (ruled >= plain).all() and (ruled != plain).any(), "the rule raises some pixels of the tiny model"
     assert level_shares(ruled) == pytest.approx(frame["raw_shares"], abs=0.02)  # stored shares: under the rule
-    opened = vclient.post(f"/api/frames/{frame['id']}/correction").json()  # the frame as a media keeps them
-    as_media = vclient.get(f"/api/media/{opened['id']}/data/risk.png?buffers=none")
-    assert np.array_equal(cv2.imdecode(np.frombuffer(as_media.content, np.uint8), cv2.IMREAD_UNCHANGED), ruled)
+    assert vclient.get(f"/api/media/{frame['media_id']}").json()["prediction"]["model_name"]  # its provenance
