@@ -133,7 +133,7 @@ def _move_frames() -> None:
                 size_bytes=_size(storage, fr["image_sha256"]), sha256=fr["image_sha256"],
                 preview_sizes=fr["preview_sizes"] or [], altitude_m=v["altitude_m"], camera=v["camera"],
                 focal_length_mm=v["focal_length_mm"], taken_at=v["taken_at"], video_media_id=vid,
-                frame_index=fr["index"], created_at=fr["created_at"])).inserted_primary_key[0]
+                frame_index=fr["index"], created_at=fr["created_at"]).returning(MEDIA.c.id)).scalar_one()
             by_frame[(vid, fr["index"])] = mid
         run = bind.execute(sa.select(PREDICTION).where(PREDICTION.c.id == fr["prediction_id"])).mappings().one()
         pid = bind.execute(PREDICTION.insert().values(
@@ -141,7 +141,8 @@ def _move_frames() -> None:
             model_sha256=run["model_sha256"], model_version_id=run["model_version_id"],
             mask_sha256=fr["mask_sha256"], confidence_sha256=fr["confidence_sha256"],
             probs_sha256=fr["probs_sha256"], class_shares=fr["class_shares"], timings_ms=fr["timings_ms"],
-            created_at=fr["created_at"], finished_at=run["finished_at"] or fr["created_at"])).inserted_primary_key[0]
+            created_at=fr["created_at"], finished_at=run["finished_at"] or fr["created_at"])
+            .returning(PREDICTION.c.id)).scalar_one()
         bind.execute(FRAME.update().where(FRAME.c.id == fr["id"]).values(media_id=mid, frame_prediction_id=pid))
         new_preds[fr["id"]], newest[mid] = (mid, pid), pid
     for mid, frame_id in opened.items():  # its labels' parent: the prediction of the frame it was opened from

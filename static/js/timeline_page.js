@@ -69,6 +69,7 @@ async function showFrame(pos, { grids = true } = {}) {
   const f = current();
   app.dataset.position = state.pos;
   app.dataset.frameId = f.id;
+  app.dataset.frameMediaId = f.media_id;
   state.level = levelFor(f);
   const size = state.level === Infinity ? "" : `size=${state.level}`;
   const loads = [swap(byId("layer-image"), `/api/media/${f.media_id}/image${size ? `?${size}` : ""}`)];

@@ -158,6 +158,12 @@ def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
     (label,) = get(f"/api/media/{fm['id']}/labels").json()
     assert np.array_equal(ids_of(get(f"/api/labels/{label['id']}.png").content), mask)
 
+    # deleting the video deletes its frames' media (every run's), with their labels
+    sampled = {f["media_id"] for f in frames} | {f["media_id"] for f in tl["frames"]}
+    gone = api.delete(f"/api/media/{video_id}", **as_("analyst")).json()
+    assert set(gone["media_ids"]) == {video_id} | sampled and gone["labels"] == 1
+    assert all(get(f"/api/media/{m}").status_code == 404 for m in sampled)
+
 
 def test_correct_a_frame_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:

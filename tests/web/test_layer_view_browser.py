@@ -131,8 +131,8 @@ def test_timeline_hover_readout(page, media, live_server):  # noqa: F811  (page 
     ix, iy = to_image(page, x - 3, y + 2)
     assert (int(m[1]), int(m[2])) == (math.floor(ix), math.floor(iy))
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as http:
-        classes = png(http.get, f"/api/frames/{frame['id']}/data/classes.png?size=1024")
-        confidence = png(http.get, f"/api/frames/{frame['id']}/data/confidence.png?size=1024")
+        classes = png(http.get, f"/api/media/{frame['media_id']}/data/classes.png?size=1024")
+        confidence = png(http.get, f"/api/media/{frame['media_id']}/data/confidence.png?size=1024")
     gh, gw = classes.shape[:2]
     class_id = int(classes[min(gh - 1, int(iy * gh / VIDEO_H)), min(gw - 1, int(ix * gw / VIDEO_W))])
     level = media["levels"][class_id]
@@ -182,7 +182,7 @@ def test_timeline_layer_keys_and_opacity_sliders(page, media):  # noqa: F811
         page.keyboard.press(on)
         assert shown(page, layer)
         page.wait_for_function(f"() => document.getElementById('layer-{layer}').src.includes("
-                               f"'/frames/{frame['id']}/layers/{layer}.png')")
+                               f"'/media/{frame['media_id']}/layers/{layer}.png')")
         page.keyboard.press(off)
         assert not shown(page, layer)
     page.keyboard.press("2")
@@ -339,8 +339,8 @@ def test_timeline_zooming_in_loads_the_sharper_frame(page, wide_video):  # noqa:
         page.keyboard.press("ArrowRight")
     page.wait_for_selector("#timeline-app[data-position='7']")
     src = "(id) => document.getElementById(id).getAttribute('src')"
-    frame = page.get_attribute("#timeline-app", "data-frame-id")
-    page.wait_for_function(f"() => ({src})('layer-image').startsWith('/api/frames/{frame}/')"
+    frame = page.get_attribute("#timeline-app", "data-frame-media-id")  # the frame is a media
+    page.wait_for_function(f"() => ({src})('layer-image').startsWith('/api/media/{frame}/')"
                            " && document.getElementById('layer-image').complete")
     fitted = page.evaluate(src, "layer-image")
     assert fitted.endswith("?size=1024")  # fitted into the view, the 1024 preview is sharp enough

@@ -210,7 +210,7 @@ def test_inbox_lists_submitted_images_and_frames_and_is_for_reviewers(api, tmp_p
     ids[10:30, 10:50] = 15
     image_label = save(api, image_id, ids, f"prediction:{pred_id}").json()
     _, video_id, frames = processed_video(get, post, tmp_path)
-    fm = api.post(f"/api/frames/{frames[2]['id']}/correction", **as_("annotator")).json()
+    fm = get(f"/api/media/{frames[2]['media_id']}").json()
     fpred = ids_of(get(f"/api/media/{fm['id']}/data/classes.png").content)
     fids = fpred.copy()
     fids[:30] = 9

@@ -32,7 +32,7 @@ def test_timeline_page(page, http, tmp_path):  # noqa: F811  (page is logged in 
     assert expected not in (0, len(frames) - 1)
     position = "() => document.getElementById('timeline-app').dataset.position"
     page.wait_for_function(f"() => ({position})() === '{expected}'")
-    shown = f"/frames/{frames[expected]['id']}/"
+    shown = f"/media/{frames[expected]['media_id']}/"
     page.wait_for_function(f"() => document.getElementById('layer-risk').src.includes('{shown}')")
     page.click("#step-back")
     page.wait_for_function(f"() => ({position})() === '{expected - 1}'")
