@@ -16,7 +16,7 @@ from app.schemas import MediaPublic
 from app.services import deletion, labels, layers, media, previews, risk_tables, video
 
 router = APIRouter(prefix="/api/media", tags=["media"])
-MediaLayer = Literal["class", "risk", "confidence", "overlay", "remembered"]
+MediaLayer = layers.Layer | Literal["remembered"]
 """layers.Layer, and a video frame's ``remembered`` risk (the temporal memory of the newest run sampling it)."""
 Source = Literal["record", "prediction"]
 """Which map a layer shows: the map of record (the newest accepted label, else the prediction) or the prediction."""

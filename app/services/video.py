@@ -231,10 +231,7 @@ def _store_frame(session: Session, storage: Storage, job: models.Job, fr, card, 
                         make_previews(storage, image_sha, fr.rgb, FRAME_MIME))
     frame = session.scalars(select(models.Frame).where(models.Frame.prediction_id == job.prediction_id,
                                                        models.Frame.position == fr.position)).first()
-    if frame is None or frame.media_id != media.id:
-        if frame is not None:
-            session.delete(frame)
-            session.flush()
+    if frame is None:  # else a redone frame: the same position samples the same video frame, the same media
         pred = models.Prediction(media=media, status=JobStatus.DONE)
         frame = models.Frame(video_media_id=job.media_id, prediction_id=job.prediction_id, media=media,
                              frame_prediction=pred, position=fr.position)
