@@ -1,4 +1,5 @@
-"""The project's one vocabulary: job and prediction statuses, job kinds, label states and roles, as StrEnums.
+"""The project's one vocabulary: job and prediction statuses, job kinds, media kinds, label states, roles and the
+rendered layers, as StrEnums.
 
 Members are strings (``JobStatus.DONE == "done"``), so the database, JSON and templates keep the plain words;
 code names them from here instead of spelling literals. ``app.policy`` builds its role groups from
@@ -29,6 +30,33 @@ class JobKind(StrEnum):
     PREDICT = "predict"
     VIDEO = "video"
     RETRAIN = "retrain"
+
+
+class MediaKind(StrEnum):
+    """An upload (image, video) or a sampled video frame (a media from the moment it is sampled)."""
+
+    IMAGE = "image"
+    VIDEO = "video"
+    FRAME = "frame"
+
+
+class Layer(StrEnum):
+    """A map the server renders for a media (``/api/media/{id}/layers/{layer}.png``): its classes, risk levels,
+    confidence, the risk drawn over the image, and a video frame's remembered risk (the temporal memory)."""
+
+    CLASS = "class"
+    RISK = "risk"
+    CONFIDENCE = "confidence"
+    OVERLAY = "overlay"
+    REMEMBERED = "remembered"
+
+
+class DataKind(StrEnum):
+    """A grey data PNG of raw values for the hover readout (``/api/media/{id}/data/{kind}.png``)."""
+
+    CLASSES = "classes"
+    CONFIDENCE = "confidence"
+    RISK = "risk"
 
 
 class LabelStatus(StrEnum):

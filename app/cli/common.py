@@ -98,7 +98,7 @@ def db_session(args, **overrides):
     from app.db import make_engine, make_session_factory, upgrade
 
     settings = Settings.from_env(data_dir=args.data_dir, **overrides)
-    upgrade(settings.database_url)
+    upgrade(settings.database_url, files_dir=settings.files_dir)
     engine = make_engine(settings.database_url)
     try:
         with make_session_factory(engine)() as session:

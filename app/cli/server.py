@@ -60,6 +60,6 @@ def cmd_db(args) -> int:
     from app.db import upgrade
 
     settings = Settings.from_env(data_dir=args.data_dir)
-    upgrade(settings.database_url)
+    upgrade(settings.database_url, files_dir=settings.files_dir)
     print(f"database at {settings.database_url} is up to date")
     return 0

@@ -13,7 +13,6 @@ import io
 import zipfile
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
 
 import cv2
 import numpy as np
@@ -42,8 +41,6 @@ from app.services.previews import EXTENSIONS, snap_size
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
-Layer = Literal["class", "risk", "confidence", "overlay"]
-DataKind = Literal["classes", "confidence", "risk"]
 RULED = ("risk", "overlay", "risk-data")  # the layers a decision rule changes
 OVERLAY_ALPHA = 0.5
 
