@@ -1,11 +1,21 @@
 """Errors as the caller wants them: an HTML page for a browser asking for a page, else JSON ``{"detail": ...}``
-(always under /api). Used by the app's exception handlers (``app.main``) and by ``app.security``'s
-refusals, which are made before FastAPI runs."""
+(always under /api). Used by the app's exception handlers (:func:`install_handlers`, called by ``app.main``:
+a service's refusal, an invalid request, a value the database cannot hold, an unexpected error) and by
+``app.security``'s refusals, which are made before FastAPI runs."""
 
 from __future__ import annotations
 
-from fastapi import Request
+import logging
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse
+from sqlalchemy.exc import DataError
+
+from app.services.errors import ServiceError
+
+log = logging.getLogger(__name__)
 
 
 def wants_html(path: str, accept: str) -> bool:
@@ -24,3 +34,37 @@ def render_error_page(scope, status: int, detail: str) -> bytes:
     request = Request(scope)
     return request.app.state.templates.TemplateResponse(
         request, "error.html", {"status": status, "detail": detail}, status_code=status).body
+
+
+def _validation_message(errors: list[dict]) -> str:
+    parts = []
+    for e in errors:
+        loc = ".".join(str(p) for p in e.get("loc", ()) if p not in ("body", "query", "path"))
+        parts.append(f"{loc}: {e.get('msg')}" if loc else str(e.get("msg")))
+    return "; ".join(parts) or "invalid request"
+
+
+def install_handlers(api: FastAPI) -> None:
+    """The app's exception handlers: every error answered by :func:`error_response`."""
+
+    @api.exception_handler(ServiceError)
+    async def service_error(request: Request, exc: ServiceError):
+        return error_response(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
+
+    @api.exception_handler(RequestValidationError)
+    async def validation_error(request: Request, exc: RequestValidationError):
+        errors = jsonable_encoder(exc.errors(), custom_encoder={bytes: lambda b: b[:80].decode("latin-1")})
+        for e in errors:
+            e.pop("input", None)  # never echo (possibly huge or binary) input back
+        return error_response(request, 422, _validation_message(errors), errors=errors)
+
+    @api.exception_handler(OverflowError)  # e.g. an id beyond SQLite's 64-bit INTEGER
+    @api.exception_handler(DataError)  # PostgreSQL: an id beyond its 32-bit INTEGER, a NUL character in text
+    async def out_of_range(request: Request, exc: Exception):
+        return error_response(request, 422, "a value in the request does not fit the database (a number out of range "
+                                    "or a NUL character)")
+
+    @api.exception_handler(Exception)
+    async def unexpected(request: Request, exc: Exception):
+        log.exception("unhandled error on %s", request.url.path)
+        return error_response(request, 500, "internal server error")

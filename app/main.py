@@ -8,18 +8,15 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 import jinja2
-from fastapi import FastAPI, Request
-from fastapi.encoders import jsonable_encoder
-from fastapi.exceptions import RequestValidationError
+from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 from fastapi.templating import Jinja2Templates
-from sqlalchemy.exc import DataError
 
 import app
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.deps import AppState
-from app.error_pages import error_response
+from app.error_pages import install_handlers
 from app.jobs.queue import make_queue, temp_grace_s
 from app.reporting import install_filters
 from app.routes import (
@@ -43,7 +40,6 @@ from app.services import audit as audit_service
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
 from app.services.denials import DenialLog
-from app.services.errors import ServiceError
 from app.services.predictions import ModelHandle
 from app.services.signing import Signer
 from app.storage import Storage
@@ -68,38 +64,6 @@ def _first_admin(session_factory, settings: Settings) -> None:
            "or prompt), or start with GROUNDRISK_ADMIN_PASSWORD set")
     log.warning(msg)
     print(msg, flush=True)
-
-
-def _validation_message(errors: list[dict]) -> str:
-    parts = []
-    for e in errors:
-        loc = ".".join(str(p) for p in e.get("loc", ()) if p not in ("body", "query", "path"))
-        parts.append(f"{loc}: {e.get('msg')}" if loc else str(e.get("msg")))
-    return "; ".join(parts) or "invalid request"
-
-
-def _install_error_handlers(api: FastAPI) -> None:
-    @api.exception_handler(ServiceError)
-    async def service_error(request: Request, exc: ServiceError):
-        return error_response(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
-
-    @api.exception_handler(RequestValidationError)
-    async def validation_error(request: Request, exc: RequestValidationError):
-        errors = jsonable_encoder(exc.errors(), custom_encoder={bytes: lambda b: b[:80].decode("latin-1")})
-        for e in errors:
-            e.pop("input", None)  # never echo (possibly huge or binary) input back
-        return error_response(request, 422, _validation_message(errors), errors=errors)
-
-    @api.exception_handler(OverflowError)  # e.g. an id beyond SQLite's 64-bit INTEGER
-    @api.exception_handler(DataError)  # PostgreSQL: an id beyond its 32-bit INTEGER, a NUL character in text
-    async def out_of_range(request: Request, exc: Exception):
-        return error_response(request, 422, "a value in the request does not fit the database (a number out of range "
-                                    "or a NUL character)")
-
-    @api.exception_handler(Exception)
-    async def unexpected(request: Request, exc: Exception):
-        log.exception("unhandled error on %s", request.url.path)
-        return error_response(request, 500, "internal server error")
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -147,7 +111,7 @@ def create_app(settings: Settings) -> FastAPI:
     for module in (docs, health, auth, audit, flights, media, jobs, risk_tables, video, reports, labels, model_versions,
                    pages):
         api.include_router(module.router)
-    _install_error_handlers(api)
+    install_handlers(api)
     warm_routes(api)
     return api
 

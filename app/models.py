@@ -57,7 +57,7 @@ class Flight(Base):
 
 
 class Media(Base):
-    """One uploaded image or video (``kind``), or a sampled video frame (kind ``frame``, app.services.video):
+    """One uploaded image or video (``kind``), or a sampled video frame (kind ``frame``, app.services.video_runs):
     its file is ``images/<sha256>`` (a video's ``video/<sha256>``). A frame media belongs to its video frame,
     ``video_media_id`` and ``frame_index``, unique together (one media per frame, whichever run sampled it; the
     runs' temporal facts are its Frame rows); both are NULL for uploads."""

@@ -22,7 +22,6 @@ from PIL import Image
 
 from app import models
 from app.ml.superpixels import encode_ids
-from app.risk.maps import fold_class_shares
 from app.risk.render import encode_png
 from app.risk.tables import RiskTableError, default_table, parse_entries
 from app.risk.taxonomy import CLASSES, IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
@@ -97,19 +96,6 @@ def _tables() -> list[tuple[str, list[int]]]:
             ("random", [int(v) for v in rng.integers(0, NUM_LEVELS, NUM_CLASSES)])]
 
 
-def level_shares() -> dict:
-    """Class shares folded into level shares under a table (``app.risk.maps.fold_class_shares``, the argmax
-    summary of ``app.services.media.risk_summary``; ``static/js/timeline_logic.js`` ``levelShares``)."""
-    rng = np.random.default_rng(15)
-    shares = {"one class": [1.0 if c == 3 else 0.0 for c in range(NUM_CLASSES)], "none": [0.0] * NUM_CLASSES,
-              "even": [round(1 / NUM_CLASSES, 6)] * NUM_CLASSES}
-    for k in range(3):
-        shares[f"random {k}"] = [round(float(v), 6) for v in rng.dirichlet(np.full(NUM_CLASSES, 0.3))]
-    cases = [{"what": f"{s} under {t}", "class_shares": cs, "levels": lv, "level_shares": fold_class_shares(cs, lv)}
-             for s, cs in shares.items() for t, lv in _tables()]
-    return {"rule": "level shares from class shares under a table", "num_levels": NUM_LEVELS, "cases": cases}
-
-
 def table_diff() -> dict:
     """The level changes between two versions of a table (``app.services.risk_tables.public``'s ``diff``;
     ``static/js/table_logic.js`` ``diffLevels``, the risk-table page's changed rows)."""
@@ -170,7 +156,7 @@ def data_pngs() -> dict:
     return {"rule": "data PNGs decoded by the browser", "cases": cases}
 
 
-BUILDERS: dict[str, Callable[[], dict]] = {"risk_table_entries": risk_table_entries, "level_shares": level_shares,
+BUILDERS: dict[str, Callable[[], dict]] = {"risk_table_entries": risk_table_entries,
                                            "table_diff": table_diff, "data_pngs": data_pngs}
 
 

@@ -26,7 +26,7 @@ then sends messages for them like for any queued job. The re-queue is one ``UPDA
 heartbeat and ``claim_next`` stays the only way to take a job, so a job still never runs on two workers at
 once (unless its worker stalls for ``stale_s`` without dying). A worker told to stop (SIGTERM)
 stops a running video before its next frame (a retrain at its next progress report), puts it back in the queue
-and sends a message for it. Cancel is the database flag that ``video.run`` checks before each frame and a
+and sends a message for it. Cancel is the database flag that ``video_execution.run`` checks before each frame and a
 retrain at each progress report, whichever process runs it.
 
 Celery is imported only in this module's functions: a server with the embedded worker never imports it.

@@ -1,4 +1,5 @@
-"""The ``video`` job kind: analyse a video frame by frame, cancellable and resumable (``app.services.video.run``)."""
+"""The ``video`` job kind: analyse a video frame by frame, cancellable and resumable
+(``app.services.video_execution.run``)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,10 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.jobs.registry import Runtime, register
-from app.services import video
+from app.services import video_execution
 from app.vocabulary import JobKind
 
 
 @register(JobKind.VIDEO)
 def run(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    video.run(session, rt.storage, rt.model, job, rt.session_factory, stopping)
+    video_execution.run(session, rt.storage, rt.model, job, rt.session_factory, stopping)

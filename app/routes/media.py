@@ -13,7 +13,7 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import MediaPublic
-from app.services import deletion, labels, layers, media, previews, risk_tables, video
+from app.services import deletion, labels, layers, media, previews, risk_tables, video_outputs, video_runs
 from app.vocabulary import DataKind, Layer
 
 router = APIRouter(prefix="/api/media", tags=["media"])
@@ -38,7 +38,7 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     row = media.get(session, media_id)
     table_row = risk_tables.resolve(session, table)
     out = media.public(row, table_row, media.neighbours(session, row, order))
-    out.frame = video.frame_facts(session, row)
+    out.frame = video_runs.frame_facts(session, row)
     return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers),
                                   record_label(session, media_id, source))
 
@@ -71,7 +71,7 @@ def get_layer(media_id: int, layer: Layer, request: Request, session: SessionDep
     rule and table (``table``, ``rule``, ``buffers`` and ``source`` do not apply)."""
     row = media.get(session, media_id)
     if layer == Layer.REMEMBERED:
-        png = video.remembered_layer(session, state.storage, row, size)
+        png = video_outputs.remembered_layer(session, state.storage, row, size)
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
     levels = risk_tables.resolve(session, table).levels
     key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size, rule_by_name(rule),

@@ -9,7 +9,7 @@ from fastapi.templating import Jinja2Templates
 from app import policy
 from app.deps import SessionDep
 from app.risk.taxonomy import CLASSES, LEVELS
-from app.services import flights, labels, media, risk_tables, video
+from app.services import flights, labels, media, risk_tables, video_runs
 
 router = APIRouter(include_in_schema=False)
 TAXONOMY = {
@@ -53,7 +53,7 @@ def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLRes
     row = media.get(session, media_id)
     if row.kind == "video":  # the timeline page (issue 8): frames, plot, annotated video
         return _page(request, "timeline.html", media=row, flight=row.flight)
-    return _page(request, "viewer.html", media=row, flight=row.flight, frame=video.frame_facts(session, row))
+    return _page(request, "viewer.html", media=row, flight=row.flight, frame=video_runs.frame_facts(session, row))
 
 
 @router.get("/risk-tables", response_class=HTMLResponse)

@@ -10,8 +10,9 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
+from app.risk.decision import default_rule
 from app.schemas import FramePublic, JobPublic, VideoOptions, VideoRunPublic
-from app.services import frames, media, risk_tables, video
+from app.services import frames, layers, media, risk_tables, video_outputs, video_runs
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])
@@ -26,8 +27,8 @@ def actor(request: Request) -> str | None:
 def process(media_id: int, options: VideoOptions, request: Request, session: SessionDep, state: StateDep) -> JobPublic:
     """Queue a new analysis of a video: ``rate_fps`` (null: every frame), ``start_s``/``end_s``, memory
     ``window`` (past frames, 0: none) and ``decay`` (levels lost per frame), ``table``."""
-    row = video.get_video(session, media_id)
-    job = video.enqueue(session, state.storage, row, options, actor=actor(request))
+    row = video_runs.get_video(session, media_id)
+    job = video_runs.enqueue(session, state.storage, row, options, actor=actor(request))
     state.worker.wake()
     return JobPublic.model_validate(job)
 
@@ -35,38 +36,46 @@ def process(media_id: int, options: VideoOptions, request: Request, session: Ses
 @router.get("/api/media/{media_id}/frames", response_model=list[FramePublic])
 def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
     """The sampled frames of the latest analysis (while it runs: those finished so far)."""
-    found = video.latest_run(session, video.get_video(session, media_id))
-    return [] if found is None else [FramePublic.model_validate(f) for f in video.frames(session, found[0].id)]
+    found = video_runs.latest_run(session, video_runs.get_video(session, media_id))
+    return [] if found is None else [FramePublic.model_validate(f) for f in video_runs.frames(session, found[0].id)]
 
 
 @router.get("/api/media/{media_id}/timeline.json")
-def timeline(media_id: int, session: SessionDep) -> dict:
+def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | None = None) -> dict:
     """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
     and remembered level shares, the run summary, the output URLs (null until the run is done) and the frames
     with labels, sampled in this or an earlier run (``corrections``: media id, frame index and time, newest label
-    version and state, ``position`` in this run or null when detached: this run does not sample that frame)."""
-    row = video.get_video(session, media_id)
-    table = risk_tables.default(session)
+    version and state, ``position`` in this run or null when detached: this run does not sample that frame).
+
+    Each frame's ``raw_shares`` are the run's (its table, its rule); ``level_shares`` are the model's map of the
+    frame under the risk table version ``table`` (default: the default table) and the shipped decision rule,
+    and ``shares_rule`` says which rule they are under (argmax where the frame stored no probabilities)."""
+    row = video_runs.get_video(session, media_id)
+    table = risk_tables.resolve(session, table)
     out = {"media": media.public(row, table).model_dump(mode="json"),
            "run": None, "frames": [], "summary": None, "files": None, "corrections": []}
-    found = video.latest_run(session, row)
+    found = video_runs.latest_run(session, row)
     if found is None:
         return out
     pred, run = found
     out["run"] = VideoRunPublic.model_validate(run).model_dump(mode="json") | {
         "status": pred.status, "job": JobPublic.model_validate(pred.job).model_dump(mode="json") if pred.job else None,
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
-    run_frames = video.frames(session, pred.id)
-    out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json") for f in run_frames]
+    run_frames = video_runs.frames(session, pred.id)
+    shares = layers.frame_shares(state.storage, run_frames, tuple(table.levels), default_rule())
+    out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json")
+                     | {"level_shares": list(s.level_shares), "shares_rule": s.rule_name}
+                     for f, s in zip(run_frames, shares, strict=True)]
+    out["table_id"] = table.id
     out["summary"] = run.summary
     out["corrections"] = frames.corrections(session, row.id, run_frames)
     if pred.status == JobStatus.DONE:
-        out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video.OUTPUTS}
+        out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video_outputs.OUTPUTS}
     return out
 
 
 def _output(media_id: int, name: str, session: SessionDep, state: StateDep) -> FileResponse:
-    path, mime = video.output_file(state.storage, session, video.get_video(session, media_id), name)
+    path, mime = video_outputs.output_file(state.storage, session, video_runs.get_video(session, media_id), name)
     stem = media.get(session, media_id).filename.rsplit(".", 1)[0]
     return FileResponse(path, media_type=mime, filename=f"{stem}.{name}", content_disposition_type="inline",
                         headers={"Cache-Control": "no-cache"})

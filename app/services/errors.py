@@ -1,4 +1,4 @@
-"""Domain errors raised by services; ``app.main`` turns them into JSON ``{"detail": ...}`` responses."""
+"""Domain errors raised by services; ``app.error_pages`` turns them into JSON ``{"detail": ...}`` responses."""
 
 from app.errors import DomainError
 

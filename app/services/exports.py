@@ -4,7 +4,7 @@
 Deterministic: entries sorted, fixed timestamps and permissions, no export time, JSON with sorted keys,
 so the same accepted labels give the same bytes. A corrected video frame (a media of kind ``frame``) is
 exported like an image: its names carry the video's media id, the frame index and the time, and its
-manifest item a ``frame`` entry (``app.services.video.frame_facts``: video media id and file name, index,
+manifest item a ``frame`` entry (``app.services.video_runs.frame_facts``: video media id and file name, index,
 ``t_s``, the newest run that sampled it and the frame's position there).
 """
 
@@ -26,7 +26,7 @@ from sqlalchemy.orm import Session
 from app import models
 from app.risk.taxonomy import CLASSES, IGNORE_INDEX
 from app.services import labels as label_service
-from app.services import risk_tables, video
+from app.services import risk_tables, video_runs
 from app.services.errors import NotFound
 from app.services.previews import EXTENSIONS
 from app.storage import Storage
@@ -107,7 +107,7 @@ def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int 
             "model": None if pred is None else {"prediction_id": pred.id, "name": pred.model_name,
                                                 "version": pred.model_version, "sha256": pred.model_sha256,
                                                 "model_version_id": pred.model_version_id},
-        } | ({"frame": video.frame_facts(session, media)} if media.kind == video.FRAME_KIND else {}))
+        } | ({"frame": video_runs.frame_facts(session, media)} if media.kind == video_runs.FRAME_KIND else {}))
         images.append({"id": n, "file_name": f"images/{stem}{ext}", "width": media.width, "height": media.height})
         ids = label_service.read_mask(storage, label.mask_sha256)
         for cid in sorted(int(v) for v in np.unique(ids) if v != IGNORE_INDEX):

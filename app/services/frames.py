@@ -1,4 +1,4 @@
-"""Corrections of video frames. Every sampled frame is a media of kind ``frame`` (app.services.video: its JPEG,
+"""Corrections of video frames. Every sampled frame is a media of kind ``frame`` (app.services.video_runs: its JPEG,
 one finished Prediction per run that sampled it), so the viewer, the mask editor and every label endpoint
 (versions with lineage, 409 merge, submit, review), the label export and retraining treat it like an uploaded
 image, with the same code. A frame media belongs to the video frame (``video_media_id``, ``frame_index``), not
@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.risk.render import encode_png
-from app.services import audit, labels, video
+from app.services import audit, labels, video_runs
 from app.services.errors import Conflict, Invalid
 from app.services.media import get as get_media
 from app.storage import Storage
@@ -38,11 +38,11 @@ def corrections(session: Session, video_media_id: int, run_frames: list[models.F
     positions = {f.media_id: f.position for f in run_frames}
     out = []
     for row in session.scalars(select(models.Media).where(
-            models.Media.video_media_id == video_media_id, models.Media.kind == video.FRAME_KIND,
+            models.Media.video_media_id == video_media_id, models.Media.kind == video_runs.FRAME_KIND,
             exists().where(models.Label.media_id == models.Media.id)).order_by(models.Media.id)):
         head = labels.head(session, row.id)
         position = positions.get(row.id)
-        newest = video.newest_frame(session, row)
+        newest = video_runs.newest_frame(session, row)
         out.append({"position": position, "detached": position is None, "media_id": row.id,
                     "index": row.frame_index, "t_s": newest.t_s if newest else None, "filename": row.filename,
                     "label_version": head.version, "label_status": head.status}
@@ -99,7 +99,7 @@ def propagate(session: Session, storage: Storage, frame_media_id: int, *, span: 
     the alignment facts (inliers, matches, coverage: the share of the neighbour the carried label covers).
     """
     source = get_media(session, frame_media_id)
-    if source.kind != video.FRAME_KIND:
+    if source.kind != video_runs.FRAME_KIND:
         raise Invalid(f"media {source.id} is {'a video' if source.kind == 'video' else 'an image'}, not a video "
                       "frame")
     if not 1 <= span <= MAX_SPAN:
@@ -108,13 +108,13 @@ def propagate(session: Session, storage: Storage, frame_media_id: int, *, span: 
     if head is None:
         raise Conflict(f"media {source.id} has no label to carry: save a correction of the frame first")
     video_id = source.video_media_id
-    found = video.latest_run(session, video.get_video(session, video_id))
+    found = video_runs.latest_run(session, video_runs.get_video(session, video_id))
     if found is None:
         raise Conflict(f"video {video_id} has no analysis run")
     run = found[0]
     if run.status in ACTIVE:
         raise Conflict(f"the analysis of video {video_id} is {run.status}; carry corrections once it is done")
-    run_frames = video.frames(session, run.id)
+    run_frames = video_runs.frames(session, run.id)
     at = next((k for k, f in enumerate(run_frames) if f.media_id == source.id), None)
     if at is None:
         raise Conflict(f"the latest analysis of video {video_id} does not sample frame {source.frame_index}: it "

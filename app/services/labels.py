@@ -14,7 +14,7 @@ from app.imaging import ImageError, image_format
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 from app.schemas import LabelPublic
-from app.services import audit, video
+from app.services import audit, video_runs
 from app.services.errors import Conflict, Invalid, NotFound
 from app.storage import Storage
 from app.vocabulary import JobStatus, LabelStatus
@@ -216,7 +216,7 @@ def review_inbox(session: Session) -> list[dict]:
          .order_by(models.Label.submitted_at.desc(), models.Label.id.desc()))
     items = []
     for label, media, flight in session.execute(q):
-        facts = video.frame_facts(session, media)
+        facts = video_runs.frame_facts(session, media)
         frame = {k: facts[k] for k in ("video_media_id", "video_filename", "index", "t_s")} if facts else None
         items.append({"label_id": label.id, "version": label.version, "media_id": media.id, "kind": media.kind,
                       "filename": media.filename, "taken_at": media.taken_at, "frame": frame,

@@ -33,6 +33,7 @@ from app.risk.decision import (
     tail_probabilities,
 )
 from app.risk.maps import buffer_levels, class_shares, fill_unlabelled, fold_class_shares, level_shares, risk_map
+from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, review_score
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.services.errors import Conflict
@@ -236,6 +237,41 @@ def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int,
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return _argmax_shares(pred, levels, UNREADABLE_PROBS)
     return _argmax_shares(pred, levels, rule.label() if rule.is_argmax else NO_PROBS)
+
+
+def review_priority(storage: Storage, pred: models.Prediction | None, levels: tuple[int, ...], rule: DecisionRule
+                    ) -> dict | None:
+    """The review priority of a done prediction (app/risk/review.py: its uncertainty weighted towards level 4-5
+    and rule-flipped pixels, with the regions that drive it) from its stored probabilities under ``levels`` and
+    ``rule``; without probabilities, the domain check's mean uncertainty at neutral weight (``u / 3``: what the
+    score is where no pixel is high or flipped; ``regions`` empty, ``basis`` says so). None: nothing to score."""
+    if pred is None or pred.status != JobStatus.DONE:
+        return None
+    if pred.probs_sha256:
+        try:
+            return {**_probs_review(storage, pred.probs_sha256, levels, rule), "basis": "probabilities"}
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # the domain score below
+    u = (pred.domain or {}).get("score")
+    if u is None:
+        return None
+    return {"score": round(u / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT), 4), "uncertainty": round(u, 4),
+            "high_share": None, "flip_share": None, "regions": [], "basis": "mean uncertainty (no probabilities)"}
+
+
+@lru_cache(maxsize=4096)
+def _probs_review(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule) -> dict:
+    """:func:`app.risk.review.review_score` of stored probabilities; cached by (sha256, table levels, rule)."""
+    probs = decode_probs(storage.read("probs", probs_sha))
+    return review_score(probs, RiskTable("", 1, levels), rule).to_dict()
+
+
+def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple[int, ...], rule: DecisionRule
+                 ) -> list[Shares]:
+    """:func:`summary_shares` of each sampled frame's prediction in that run (the model's map, no label): the
+    timeline's raw level shares under any table version, decided by ``rule`` where the frame stored its
+    probabilities (cached per frame, so a table what-if decodes each file once)."""
+    return [summary_shares(storage, f.frame_prediction, levels, rule) for f in run_frames]
 
 
 def _argmax_shares(pred: models.Prediction, levels: tuple[int, ...], why: str) -> Shares:

@@ -1,6 +1,6 @@
 """Media views: one media with its latest prediction, job and risk summary; a flight's gallery list.
 
-Media of kind ``frame`` (a sampled video frame, app.services.video) are not uploads: the gallery, prev/next,
+Media of kind ``frame`` (a sampled video frame, app.services.video_runs) are not uploads: the gallery, prev/next,
 flight counts and reports list only :data:`LISTED` media (:func:`uploads`)."""
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from app.services import jobs, layers
 from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.ground import media_scale
-from app.services.video import FRAME_KIND
+from app.services.video_runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus
 

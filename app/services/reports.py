@@ -37,10 +37,9 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
-from app.services import audit, ground, layers, risk_tables, zones
+from app.services import audit, ground, layers, risk_tables, video_runs, zones
 from app.services import flights as flight_service
 from app.services import labels as label_service
-from app.services import video as video_service
 from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
 from app.services.signing import digest
@@ -340,12 +339,12 @@ def video_section(session: Session, storage: Storage, media: models.Media, scale
     """A video's latest analysis run for the report: per sampled frame its time, max risk level (raw and
     remembered) and level shares under the run's risk table, structure share and the people and vehicles
     counted on its class map; the summary over time and the timeline plot (a PNG data: URI). None without run."""
-    found = video_service.latest_run(session, media)
+    found = video_runs.latest_run(session, media)
     if found is None:
         return None
     pred, run = found
     rows = []
-    for fr in video_service.frames(session, pred.id):
+    for fr in video_runs.frames(session, pred.id):
         mpp = scale.metres_per_pixel * media.width / fr.width if scale is not None and fr.width else None
         rows.append({"frame_id": fr.id, "position": fr.position, "index": fr.index, "t_s": fr.t_s,
                      "max_level": fr.raw_max, "remembered_max": fr.remembered_max,

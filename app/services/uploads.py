@@ -17,9 +17,10 @@ from app import models
 from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
 from app.schemas import UploadRefused
-from app.services import audit, video
+from app.services import audit, video_uploads
 from app.services.previews import EXTENSIONS, make_previews
 from app.storage import Storage
+from app.video.probe import VideoError, is_video_name
 from app.vocabulary import JobKind, JobStatus
 
 
@@ -70,7 +71,7 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
 
     ``files`` are (client file name, read) pairs, read one at a time; ``read()`` gives None for a file that
     was over the upload limit (the request reader stopped keeping it). Videos (by extension) go to
-    :func:`app.services.video.store_upload` with ``video_options``."""
+    :func:`app.services.video_uploads.store_upload` with ``video_options``."""
     results: list[models.Media | UploadRefused] = []
     for raw_name, read in files:
         name = clean_filename(raw_name)
@@ -78,12 +79,12 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
             data = read()
             if data is None:
                 raise _too_large(name, settings)
-            if video.is_video_name(name):
-                results.append(video.store_upload(session, storage, settings, flight, name, data, video_options,
+            if is_video_name(name):
+                results.append(video_uploads.store_upload(session, storage, settings, flight, name, data, video_options,
                                                   actor=actor))
             else:
                 results.append(_store(session, storage, flight, _check(name, data, settings), actor))
-        except (ImageError, video.VideoError) as exc:
+        except (ImageError, VideoError) as exc:
             results.append(UploadRefused(filename=name, error=str(exc)))
     session.flush()
     for r in results:

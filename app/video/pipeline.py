@@ -1,4 +1,4 @@
-"""A whole video through the risk pipeline: probe, sample, segment, remember, annotate, write.
+"""A whole video through the risk pipeline, the frame loop: probe, sample, segment, remember, annotate, write.
 
 :func:`process_video` is made for a background job:
 
@@ -7,9 +7,8 @@
   summary with ``status == "cancelled"``;
 - ``resume_from=k`` continues a cancelled or crashed run in the same ``out_dir`` after its first ``k`` frames.
 
-Durability: annotated frames are encoded in short MP4 segments (``chunk_frames`` each) under
-``out_dir/.video-work``; a segment and its per-frame results (a JSON file, the commit marker) are written
-atomically when it fills, when the run is cancelled and when it stops on an error. A resumed run starts at
+Durability (:mod:`app.video.segments`): annotated frames are encoded in short MP4 segments (``chunk_frames``
+each) under ``out_dir/.video-work``, committed atomically with their per-frame results. A resumed run starts at
 ``min(resume_from, frames committed)`` (rounded down to a segment start) and first replays the previous
 ``memory.window`` frames through the risk memory, so its output is what an uninterrupted run gives. If the
 settings differ from the interrupted run's (another model, rate, range, table, memory ...) it starts over.
@@ -21,19 +20,14 @@ Finished outputs in ``out_dir`` (each written to a temporary name, then ``os.rep
 
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import json
-import os
-import shutil
 import time
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import av
 import cv2
 import numpy as np
 
@@ -47,10 +41,9 @@ from app.risk.taxonomy import NUM_LEVELS
 from app.video.memory import RiskMemory
 from app.video.probe import VideoError, VideoInfo, probe_video
 from app.video.sampling import DEFAULT_RATE_FPS, iter_frames, sample_times
-from app.video.writer import AnnotatedVideoWriter, compose_frame
+from app.video.segments import CSV_NAME, JSON_NAME, VIDEO_NAME, SegmentStore, file_id, shares_csv, write_atomic
+from app.video.writer import compose_frame
 
-WORK_DIR = ".video-work"
-VIDEO_NAME, CSV_NAME, JSON_NAME = "annotated.mp4", "shares.csv", "shares.json"
 DEFAULT_WINDOW = 6  # sampled frames: 3 s at the default 2 frames/s
 _DEFAULT = object()
 
@@ -92,120 +85,6 @@ class FrameResult:
 
 def _max_level(risk: np.ndarray) -> int:
     return int(risk[risk < NUM_LEVELS].max(initial=0))
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _file_id(path: Path) -> dict:
-    st = path.stat()
-    return {"name": path.name, "size": st.st_size, "mtime_ns": st.st_mtime_ns}
-
-
-# --- segments -----------------------------------------------------------------------------------------------
-
-def _segments(work: Path) -> list[tuple[int, list[dict], Path]]:
-    """Committed segments forming a contiguous run from position 0: (start, frame dicts, mp4 path)."""
-    found = []
-    for meta in sorted(work.glob("seg_*.json")):
-        try:
-            frames = json.loads(meta.read_text())["frames"]
-        except (OSError, ValueError, KeyError):
-            continue
-        mp4 = meta.with_suffix(".mp4")
-        if frames and mp4.is_file():
-            found.append((frames[0]["position"], frames, mp4))
-    run, expected = [], 0
-    for start, frames, mp4 in sorted(found, key=lambda s: s[0]):
-        if start != expected:
-            break
-        run.append((start, frames, mp4))
-        expected += len(frames)
-    return run
-
-
-def _prepare(work: Path, settings: dict, resume_from: int) -> list[tuple[int, list[dict], Path]]:
-    """Segments to keep (possibly none); everything else in ``work`` is removed."""
-    keep: list[tuple[int, list[dict], Path]] = []
-    if resume_from > 0 and (work / "settings.json").is_file():
-        try:
-            same = json.loads((work / "settings.json").read_text()) == settings
-        except ValueError:
-            same = False
-        if same:
-            for seg in _segments(work):
-                if seg[0] + len(seg[1]) > resume_from:
-                    break
-                keep.append(seg)
-    kept = {p for _, _, mp4 in keep for p in (mp4, mp4.with_suffix(".json"))}
-    if work.is_dir():
-        for p in work.iterdir():
-            if p not in kept:
-                shutil.rmtree(p) if p.is_dir() else p.unlink()
-    work.mkdir(parents=True, exist_ok=True)
-    _write_atomic(work / "settings.json", json.dumps(settings, sort_keys=True).encode())
-    return keep
-
-
-def _concat(parts: list[Path], dest: Path, fps: float) -> None:
-    """Join H.264 MP4 segments by remuxing (no re-encoding); re-encode if their parameters differ."""
-    tmp = dest.with_name(dest.name + ".tmp")
-    if len(parts) == 1:
-        shutil.copyfile(parts[0], tmp)
-        os.replace(tmp, dest)
-        return
-    inputs = [av.open(str(p)) for p in parts]
-    try:
-        extra = {c.streams.video[0].codec_context.extradata for c in inputs}
-        if len(extra) == 1:
-            with av.open(str(tmp), "w", format="mp4", options={"movflags": "+faststart"}) as out:
-                ostream = out.add_stream_from_template(inputs[0].streams.video[0])
-                offset_s, last_dts = 0.0, None
-                for c in inputs:
-                    s = c.streams.video[0]
-                    off = round(offset_s / s.time_base)
-                    for pkt in c.demux(s):
-                        if pkt.dts is None:
-                            continue
-                        pkt.pts, pkt.dts = pkt.pts + off, pkt.dts + off
-                        if last_dts is not None and pkt.dts <= last_dts:
-                            # a segment with B-frames starts decoding before its first frame is shown; after a
-                            # short one without (a resumed run's first part) that overlaps: decode just later
-                            pkt.dts = last_dts + 1
-                        last_dts = pkt.dts
-                        pkt.stream = ostream
-                        out.mux(pkt)
-                    offset_s += s.frames / fps
-        else:
-            first = inputs[0].streams.video[0]
-            with AnnotatedVideoWriter(tmp, first.width, first.height, fps) as w:
-                for c in inputs:
-                    for frame in c.decode(c.streams.video[0]):
-                        w.write(frame.to_ndarray(format="rgb24"))
-    finally:
-        for c in inputs:
-            c.close()
-    os.replace(tmp, dest)
-
-
-# --- outputs ------------------------------------------------------------------------------------------------
-
-def _csv(frames: list[dict]) -> bytes:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    levels = range(NUM_LEVELS)
-    w.writerow(["position", "frame_index", "t_s", "raw_max_level", "remembered_max_level", "aligned", "inliers",
-                *[f"raw_share_{lv}" for lv in levels], *[f"remembered_share_{lv}" for lv in levels]])
-    for f in frames:
-        mem = f["remembered_shares"] or [""] * NUM_LEVELS
-        w.writerow([f["position"], f["index"], f"{f['t_s']:.4f}", f["raw_max"],
-                    "" if f["remembered_max"] is None else f["remembered_max"],
-                    "" if f["aligned"] is None else int(f["aligned"]), "" if f["inliers"] is None else f["inliers"],
-                    *[f"{s:.6f}" for s in f["raw_shares"]], *[s if s == "" else f"{s:.6f}" for s in mem]])
-    return buf.getvalue().encode()
 
 
 def _aggregate(frames: list[dict], key: str) -> dict | None:
@@ -277,7 +156,7 @@ def process_video(
     out_fps = info.fps if rate_fps is None or rate_fps >= info.fps else float(rate_fps)
     card = segmenter.card
     settings = {
-        "source": _file_id(path), "samples": hashlib.sha256(json.dumps(samples).encode()).hexdigest(),
+        "source": file_id(path), "samples": hashlib.sha256(json.dumps(samples).encode()).hexdigest(),
         "rate_fps": rate_fps, "start_s": start_s, "end_s": end_s,
         "model": {"name": card.name, "version": card.version, "sha256": card.sha256, "size_policy": segmenter.policy},
         "risk_table": table.to_dict(),
@@ -286,31 +165,12 @@ def process_video(
         "memory": memory.settings() if memory is not None else None, "alpha": alpha, "max_width": max_width,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
-    work = out_dir / WORK_DIR
-    segments = _prepare(work, settings, int(resume_from))
-    start = sum(len(f) for _, f, _ in segments)
+    store = SegmentStore(out_dir, settings, int(resume_from), out_fps, chunk_frames)
+    start = store.committed
     replay_from = max(0, start - memory.window) if memory is not None else start
     if memory is not None:
         memory.reset()
     label = f"remembered ({memory.window} frames, decay {memory.decay:g})" if memory is not None else ""
-
-    writer: AnnotatedVideoWriter | None = None
-    pending: list[dict] = []
-
-    def commit() -> None:
-        nonlocal writer, pending
-        if writer is None:
-            return
-        writer.close()
-        part = writer.path
-        if pending and writer.frames == len(pending):
-            name = f"seg_{pending[0]['position']:06d}"
-            os.replace(part, work / f"{name}.mp4")
-            _write_atomic(work / f"{name}.json", json.dumps({"frames": pending}).encode())
-            segments.append((pending[0]["position"], pending, work / f"{name}.mp4"))
-        else:
-            part.unlink(missing_ok=True)
-        writer, pending = None, []
 
     cancelled, done = False, start
     t_frames = time.perf_counter()
@@ -333,10 +193,7 @@ def process_video(
                     continue  # replay: only the memory needed this frame
                 t2 = time.perf_counter()
                 canvas = compose_frame(rgb, res.risk, t_s, index, remembered, max_width, alpha, label)
-                if writer is None:
-                    writer = AnnotatedVideoWriter(work / f"part_{pos:06d}.mp4", canvas.shape[1], canvas.shape[0],
-                                                  out_fps)
-                writer.write(canvas)
+                store.write(pos, canvas)
                 timings["annotate"] = (time.perf_counter() - t2) * 1e3
                 timings["total"] = (time.perf_counter() - t0) * 1e3
                 last = memory.last if memory is not None else None
@@ -348,14 +205,12 @@ def process_video(
                     timings, res.domain.to_dict() if res.domain else None, res.risk, remembered, canvas, rgb=rgb,
                     class_ids=res.class_ids, confidence=res.confidence, probs=res.probs,
                 )
-                pending.append(fr.to_dict())
                 done = pos + 1
-                if len(pending) >= chunk_frames:
-                    commit()
+                store.add(fr.to_dict())
                 if on_frame is not None:
                     on_frame(done, total, fr)
     finally:
-        commit()
+        store.commit()
     elapsed = time.perf_counter() - t_frames
     summary = {
         "status": "cancelled" if cancelled else "done", "done": done, "total": total, "resumed_from": start,
@@ -369,15 +224,15 @@ def process_video(
         return summary
     if done < total:
         raise VideoError(f"{path.name}: decoding ended after {done} of {total} sampled frames")
-    frames = [f for _, fs, _ in segments for f in fs]
-    _concat([mp4 for _, _, mp4 in segments], out_dir / VIDEO_NAME, out_fps)
-    _write_atomic(out_dir / CSV_NAME, _csv(frames))
+    frames = store.frames()
+    store.concat(out_dir / VIDEO_NAME)
+    write_atomic(out_dir / CSV_NAME, shares_csv(frames))
     summary |= {
         "raw": _aggregate(frames, "raw"), "remembered": _aggregate(frames, "remembered"),
         "domain": domain_summary(frames),
         "files": {"video": VIDEO_NAME, "csv": CSV_NAME, "json": JSON_NAME},
     }
     summary["processing"]["total_seconds"] = round(time.perf_counter() - t_start, 3)
-    _write_atomic(out_dir / JSON_NAME, (json.dumps({**summary, "frames": frames}, indent=1) + "\n").encode())
-    shutil.rmtree(work, ignore_errors=True)
+    write_atomic(out_dir / JSON_NAME, (json.dumps({**summary, "frames": frames}, indent=1) + "\n").encode())
+    store.remove()
     return summary

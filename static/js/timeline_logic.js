@@ -71,15 +71,3 @@ export function stackedAreas(frames, mode, nLevels, width, height, tspan) {
 export function clampPosition(p, n) {
   return Math.max(0, Math.min(n - 1, p));
 }
-
-/** Level shares from class shares under a table (class id -> level): app/risk/maps.py fold_class_shares (argmax,
- * the server's class-share summary), kept in step by tests/fixtures/parity/level_shares.json. */
-export function levelShares(classShares, tableLevels, nLevels) {
-  const out = new Array(nLevels).fill(0);
-  const n = Math.min(classShares.length, tableLevels.length);
-  for (let c = 0; c < n; c++) {
-    const lv = tableLevels[c];
-    if (Number.isInteger(lv) && lv >= 0 && lv < nLevels) out[lv] += classShares[c];
-  }
-  return out;
-}

@@ -9,7 +9,7 @@ import { api } from "./api.js";
 import { el } from "./dom.js";
 import { rgb, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
-import { clampPosition, levelShares, nearestFrame, span, stackedAreas, timeToX, xToTime } from "./timeline_logic.js";
+import { clampPosition, nearestFrame, span, stackedAreas, timeToX, xToTime } from "./timeline_logic.js";
 import { chooseLevel, Viewport } from "./viewport.js";
 
 const app = document.getElementById("timeline-app");
@@ -92,9 +92,18 @@ async function loadGrids(frame) {
 }
 
 // ---- plot ---------------------------------------------------------------------------------------------------
+/** The rules the frames' raw shares are under, in words ("conservative v2", or "… · argmax (no probabilities
+ * stored) for 3 frames" where some stored none). */
+function rulesOf(frames) {
+  const counts = new Map();
+  for (const f of frames) counts.set(f.shares_rule, (counts.get(f.shares_rule) || 0) + 1);
+  return [...counts].map(([rule, n]) => (counts.size > 1 ? `${rule} for ${n} frames` : rule)).join(" · ");
+}
+
+/** The frames with their raw shares under the table shown: the server's (timeline.json?table=), decided by the
+ * shipped rule where the frame stored its probabilities. */
 function plotFrames() {
-  const tableLevels = state.table.entries.map((e) => e.level);
-  return state.frames.map((f) => ({ ...f, raw_shares: levelShares(f.class_shares, tableLevels, levels.length) }));
+  return state.frames.map((f) => ({ ...f, raw_shares: f.level_shares }));
 }
 
 function drawPlot() {
@@ -114,7 +123,7 @@ function drawPlot() {
   const run = state.tl && state.tl.run;
   byId("plot-caption").textContent = state.frames.length
     ? `${shown} risk level shares of ${state.frames.length} sampled frame(s), 0–${tspan[1].toFixed(1)} s`
-      + (shown === "raw" ? ` · ${tableLabel(state.table)}` : ` · memory ${run.window} frames, decay ${run.decay}`
+      + (shown === "raw" ? ` · ${tableLabel(state.table)} · ${rulesOf(state.frames)}` : ` · memory ${run.window} frames, decay ${run.decay}`
         + " (computed with the run's table)") + " · click to jump"
     : "no analysed frames yet";
   drawCursor();
@@ -141,9 +150,8 @@ function renderShares() {
   const f = current();
   const box = byId("shares");
   if (!f) return box.replaceChildren(el("p", { class: "meta" }, "no frame yet"));
-  const raw = levelShares(f.class_shares, state.table.entries.map((e) => e.level), levels.length);
   const rows = (shares, label) => [el("p", { class: "meta" }, label), ...shareRows(shares)];
-  box.replaceChildren(...rows(raw, `raw (max level ${f.raw_max})`),
+  box.replaceChildren(...rows(f.level_shares, `raw under ${f.shares_rule} (run: max level ${f.raw_max})`),
     ...(f.remembered_shares ? rows(f.remembered_shares, `remembered (max level ${f.remembered_max}`
       + `${f.aligned === false ? ", alignment lost: memory cleared" : ""})`) : []));
 }
@@ -213,7 +221,7 @@ function renderOutputs() {
 async function loadTimeline() {
   clearTimeout(state.pollTimer);
   const before = state.frames.length;
-  state.tl = await api(`/api/media/${mediaId}/timeline.json`);
+  state.tl = await api(`/api/media/${mediaId}/timeline.json?table=${state.table.id}`);
   const samePrediction = state.frames.length && state.tl.frames.length
     && state.frames[0].prediction_id === state.tl.frames[0].prediction_id;
   state.frames = state.tl.frames;
@@ -402,10 +410,10 @@ function showTable() {
 }
 
 async function loadTables() {
-  Object.assign(state, await tablePicker((table) => {
+  Object.assign(state, await tablePicker(async (table) => {
     state.table = table;
     showTable();
-    drawPlot();
+    await loadTimeline(); // the frames' shares under this table
     if (current()) showFrame(state.pos, { grids: false });
   }));
   showTable();

@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from app import models
 from app.db import make_engine, make_session_factory
 from app.risk.render import encode_png
-from app.services import video
+from app.services import video_runs
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_api import api, as_  # noqa: F401  (the fixture)
@@ -221,7 +221,7 @@ def _store_frames(url: str, video_id: int, indices: list[int], start, out) -> No
         start.wait()
         ids = []
         for index in indices:
-            ids.append(video.frame_media(session, row, index, index / 8, "ab" * 32, 1, 160, 120, []).id)
+            ids.append(video_runs.frame_media(session, row, index, index / 8, "ab" * 32, 1, 160, 120, []).id)
             session.commit()
     engine.dispose()
     out.put(ids)

@@ -47,6 +47,16 @@ def test_every_kind_has_a_runner_and_a_lane_and_retraining_has_its_own():
     assert all("retrain" not in kinds for name, kinds in lanes.items() if name != "training")
 
 
+def test_a_retrain_request_cannot_name_a_server_path(settings):
+    """The base set is the server's GROUNDRISK_TRAINING_DATA and the output its data dir: a request naming a path
+    is refused and queues nothing."""
+    with TestClient(create_app(settings)) as c:
+        for key in ("data_root", "training_data", "out_dir"):
+            r = c.post("/api/models/retrain", json={"epochs": 1, key: "/etc"}, headers=bearer("admin"))
+            assert r.status_code == 422 and key in r.json()["detail"], r.text
+        assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
+
+
 def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings):
     with TestClient(create_app(settings)) as c:
         assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}

@@ -22,7 +22,7 @@ from app import models
 from app.jobs.registry import Runtime
 from app.jobs.worker import Worker
 from app.main import create_app
-from app.services import jobs, video
+from app.services import jobs, video_execution
 from app.storage import Storage
 from tests.conftest import SHARED, need_shared, texture
 from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job
@@ -96,7 +96,20 @@ def test_upload_analyse_frames_timeline_outputs(vclient, clip):
         assert sum(f["remembered_shares"]) == pytest.approx(1, abs=1e-4)
         assert f["remembered_max"] >= f["raw_max"]
     tl = c.get(f"/api/media/{item['id']}/timeline.json").json()
-    assert tl["frames"] == frames and tl["run"]["status"] == "done" and tl["run"]["total_frames"] == 12
+    extra = ("level_shares", "shares_rule")  # the frames' shares under the table asked for (default: default)
+    assert [{k: v for k, v in f.items() if k not in extra} for f in tl["frames"]] == frames
+    assert tl["run"]["status"] == "done" and tl["run"]["total_frames"] == 12
+    for f, run_f in zip(tl["frames"], frames, strict=True):
+        assert f["shares_rule"] == "conservative v2"  # each frame stored its probabilities
+        assert sum(f["level_shares"]) == pytest.approx(1, abs=1e-4)
+        assert max(k for k, s in enumerate(f["level_shares"]) if s > 0) <= run_f["raw_max"]  # no buffers here
+    default = c.get("/api/risk-tables").json()[0]
+    entries = [{"class_id": e["class_id"], "level": 0} for e in default["entries"]]  # a what-if: all ideal
+    flat = c.post("/api/risk-tables", json={"name": "all ideal", "note": "what-if", "entries": entries}).json()
+    what_if = c.get(f"/api/media/{item['id']}/timeline.json?table={flat['id']}").json()
+    assert what_if["table_id"] == flat["id"] and tl["table_id"] == default["id"]
+    assert all(f["level_shares"][0] == pytest.approx(1) for f in what_if["frames"])
+    assert [f["raw_shares"] for f in what_if["frames"]] == [f["raw_shares"] for f in frames]  # the run's own
     assert (tl["run"]["rate_fps"], tl["run"]["window"], tl["run"]["decay"]) == (4, 3, 0.5)
     assert tl["summary"]["done"] == 12 and tl["media"]["video"]["frame_count"] == 24
     assert set(tl["files"]) == {"annotated.mp4", "shares.csv", "shares.json"}
@@ -247,7 +260,7 @@ def test_resume_after_restart(vclient, clip):
             return False
 
         with pytest.raises(Crash):
-            video.run(s, st.storage, st.model, job, st.session_factory, stopping)
+            video_execution.run(s, st.storage, st.model, job, st.session_factory, stopping)
     with st.session_factory() as s:
         assert s.get(models.Job, job_id).status == "running"  # as a killed process leaves it
         before = {f.position: f.id for f in s.scalars(select(models.Frame)

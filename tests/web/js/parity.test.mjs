@@ -10,7 +10,6 @@ import { maskIndices } from "../../../static/js/editor/assist.js";
 import { redChannel, superpixelIds } from "../../../static/js/editor/tools.js";
 import { sample } from "../../../static/js/readout.js";
 import { diffLevels, parseEntries, parseImport } from "../../../static/js/table_logic.js";
-import { levelShares } from "../../../static/js/timeline_logic.js";
 
 const fixture = (name) => JSON.parse(readFileSync(new URL(`../../fixtures/parity/${name}.json`, import.meta.url), "utf8"));
 
@@ -27,15 +26,6 @@ test("risk-table entries: the same levels or the same refusal as app/risk/tables
       assert.throws(() => parseImport(JSON.stringify({ entries: c.entries }), classes, numLevels),
         { message: c.error }, c.what);
     }
-  }
-});
-
-test("level shares from class shares: app/risk/maps.py fold_class_shares", () => {
-  const { num_levels: numLevels, cases } = fixture("level_shares");
-  for (const c of cases) {
-    const got = levelShares(c.class_shares, c.levels, numLevels);
-    assert.equal(got.length, c.level_shares.length, c.what);
-    got.forEach((s, i) => assert.ok(Math.abs(s - c.level_shares[i]) < 1e-12, `${c.what}: level ${i} ${s} != ${c.level_shares[i]}`));
   }
 });
 

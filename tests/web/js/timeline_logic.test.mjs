@@ -32,8 +32,3 @@ test("stacked areas: one polygon per level, stacked to the top, remembered falls
   assert.ok(mem[2].includes("50,0") && mem[2].includes("50,50"));
   assert.deepEqual(stackedAreas([], "raw", 2, 10, 10, [0, 1]), ["", ""]);
 });
-
-test("level shares from class shares under a table", async () => {
-  const { levelShares } = await import("../../../static/js/timeline_logic.js");
-  assert.deepEqual(levelShares([0.5, 0.25, 0.25], [2, 0, 2], 3), [0.25, 0, 0.75]);
-});
