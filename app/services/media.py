@@ -96,24 +96,31 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
 WalkOrder = Literal["uploaded", "uncertainty"]
 
 
-def uncertainty(media: models.Media) -> float:
-    """The latest prediction's mean uncertainty (its domain check's score); -1 when it has none."""
-    pred = latest_prediction(media)
-    return (pred.domain or {}).get("score", -1.0) if pred is not None else -1.0
+def review(storage: Storage, media: models.Media, table: models.RiskTable, rule: DecisionRule | None = None
+           ) -> dict | None:
+    """The latest prediction's review priority under ``table`` and ``rule`` (default: the shipped rule):
+    app/risk/review.py from the stored probabilities, else the mean uncertainty at neutral weight; None
+    without a finished prediction."""
+    return layers.review_priority(storage, latest_prediction(media), tuple(table.levels),
+                                  rule if rule is not None else default_rule())
 
 
-def neighbours(session: Session, media: models.Media, order: WalkOrder = "uploaded"
+def _review_key(item: dict | None) -> float:
+    return item["score"] if item else -1.0
+
+
+def neighbours(session: Session, media: models.Media, order: WalkOrder, storage: Storage, table: models.RiskTable
                ) -> tuple[int | None, int | None]:
     """Previous and next media ids in the same flight, in upload order or, for a review walk, most uncertain
-    first (the validated-domain check's mean uncertainty; unscored media last, in upload order); none for a
-    video frame."""
+    first (:func:`review` priority under ``table``; unscored media last, in upload order); none for a video
+    frame."""
     if media.kind == FRAME_KIND:
         return None, None
     listed = select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED).order_by(models.Media.id)
     if order == "uncertainty":  # only this walk needs the predictions
         rows = list(session.scalars(select(models.Media).where(models.Media.id.in_(listed.scalar_subquery()))
                                     .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
-        ids = [m.id for m in sorted(rows, key=lambda m: -uncertainty(m))]  # stable: ties keep upload order
+        ids = [m.id for m in sorted(rows, key=lambda m: -_review_key(review(storage, m, table)))]  # stable
     else:
         ids = list(session.scalars(listed))
     i = ids.index(media.id)
@@ -177,6 +184,8 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
     for m in media:
         items.append(public(m, table))
         _gallery_risk(items[-1], storage, m, table, rule, records.get(m.id))
+        if storage is not None:
+            items[-1].review = review(storage, m, table, rule)
     _add_label_states(session, flight, items)
     if any(m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED for m in items):
         positions = jobs.queue_positions(session)
@@ -197,7 +206,8 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
         "max_level": lambda m: -1 if not m.risk or m.risk.max_level is None else m.risk.max_level,
         "person_share": lambda m: m.risk.person_share if m.risk else -1.0,
         "status": lambda m: m.prediction.status if m.prediction else "",
-        # the domain check's mean uncertainty (1 - top-1 calibrated probability); unscored last when descending
-        "uncertainty": lambda m: (m.prediction.domain or {}).get("score", -1.0) if m.prediction else -1.0,
+        # the review priority (uncertainty weighted towards level 4-5 and rule-flipped pixels; needs ``storage``);
+        # unscored last when descending
+        "uncertainty": lambda m: _review_key(m.review),
     }
     return sorted(items, key=keys[sort], reverse=descending)

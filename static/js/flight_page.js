@@ -50,10 +50,19 @@ function card(m) {
     el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
       el("span", { class: `badge ${status}` }, statusText(p)),
       m.label_status ? el("span", { class: `badge label ${m.label_status}` }, `label v${m.label_version} ${m.label_status}`) : null,
-      domainBadge(p), progress, ...risk,
+      domainBadge(p), progress, ...risk, reviewLine(m.review),
       p && p.error ? el("span", { class: "error" }, p.error) : null, retry,
       canDelete ? el("button", { type: "button", class: "delete", title: "delete this file with its predictions "
         + "and corrections", onclick: () => deleteMedia(m) }, "Delete") : null));
+}
+
+/** The review priority (how much the model's doubt sits on level 4-5 and on pixels the decision rule decides). */
+function reviewLine(r) {
+  if (!r) return null;
+  const parts = r.high_share == null ? r.basis
+    : `uncertainty ${pct(r.uncertainty, 1)}, level 4-5 ${pct(r.high_share, 1)}, decided by the rule ${pct(r.flip_share, 1)}`;
+  return el("span", { class: "meta review-score", title: `review priority: ${parts}`, "data-score": r.score },
+    `review ${r.score.toFixed(3)}`);
 }
 
 /** "outside validated domain" with the reasons on hover, for a prediction whose check failed. */
@@ -81,13 +90,13 @@ async function refresh() {
   }
 }
 
-/** The review walk starts at the listed media the model is least sure of (its domain check's score). */
+/** The review walk starts at the listed media of the highest review priority (the server's `review.score`). */
 function showReviewWalk(items) {
-  const scored = items.filter((m) => m.prediction && m.prediction.domain && m.prediction.domain.score != null);
+  const scored = items.filter((m) => m.review);
   const link = document.getElementById("review-walk");
   link.hidden = !scored.length;
   if (!scored.length) return;
-  const first = scored.reduce((a, b) => (b.prediction.domain.score > a.prediction.domain.score ? b : a));
+  const first = scored.reduce((a, b) => (b.review.score > a.review.score ? b : a));
   link.href = `/media/${first.id}?order=uncertainty`;
 }
 

@@ -7,7 +7,8 @@ import { el } from "./dom.js";
 import { bindSideBySide } from "./side_by_side.js";
 import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
-import { chooseLevel, Viewport } from "./viewport.js";
+import { viewForBox } from "./editor/assist.js";
+import { chooseLevel, MAX_SCALE, Viewport } from "./viewport.js";
 
 const app = document.getElementById("viewer-app");
 const mediaId = app.dataset.mediaId;
@@ -148,10 +149,27 @@ function renderJob() {
   if (p.domain) {
     rows.push(el("p", { class: p.domain.in_domain === false ? "warn" : "meta", id: "domain-info" }, p.domain.summary));
   }
+  if (state.media.review) rows.push(reviewInfo(state.media.review));
   if (p.timings_ms) {
     rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
   }
   byId("job").replaceChildren(...rows);
+}
+
+/** The review priority and a button per region that drives it (zooms the view onto it). */
+function reviewInfo(r) {
+  const parts = r.high_share == null ? r.basis
+    : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`;
+  const zoomTo = (g) => {
+    Object.assign(vp, viewForBox([g.x * W, g.y * H, (g.x + g.w) * W, (g.y + g.h) * H], view.clientWidth,
+      view.clientHeight, { maxScale: MAX_SCALE, minScale: vp.minScale }));
+    render();
+  };
+  return el("p", { class: "meta", id: "review-info", "data-score": r.score },
+    `review priority ${r.score.toFixed(3)} (${parts})`,
+    ...r.regions.map((g, i) => el("button", { type: "button", class: "review-region", "data-region": i,
+      title: `zoom to the part of the image that carries ${pct(g.share, 0)} of the priority`,
+      onclick: () => zoomTo(g) }, `region ${i + 1} · ${pct(g.share, 0)}`)));
 }
 
 /** What scale the prediction ran at (the server's summary of app/ml/scale_policy.py's plan). */

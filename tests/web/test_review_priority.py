@@ -1,0 +1,91 @@
+"""The review priority (issue 17) in the app: the gallery's "review priority" sort and the review walk rank an
+image whose doubt sits on people above one with the same doubt on grass, above a sure one; the media JSON says
+why (its parts and the regions that drive it), the gallery card shows it and the viewer zooms to a region.
+Real SQLite and stored files: the predictions' probabilities are replaced by known ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sqlalchemy import update
+
+from app import models
+from app.db import make_engine, make_session_factory
+from app.risk.render import encode_png
+from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
+from app.services import layers
+from app.storage import Storage
+from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
+
+GRASS, GRAVEL = 3, 4  # both level 0 in the shipped table
+H, W = 200, 300
+PH, PW = 50, 75  # the probabilities' grid (1/4 resolution)
+DOUBT = (slice(10, 20), slice(20, 40))
+
+
+def _set_probs(settings, pred_id: int, other: int | None) -> None:
+    """Grass everywhere by argmax; on DOUBT 55 % grass / 45 % ``other`` (None: sure grass everywhere)."""
+    storage = Storage(settings.files_dir)
+    p = np.zeros((NUM_CLASSES, PH, PW), np.float32)
+    p[GRASS] = 1.0
+    if other is not None:
+        p[GRASS][DOUBT], p[other][DOUBT] = 0.55, 0.45
+    values = {"mask_sha256": storage.put("mask", encode_png(np.full((H, W), GRASS, np.uint8))),
+              "class_shares": [1.0 if c == GRASS else 0.0 for c in range(NUM_CLASSES)],
+              "probs_sha256": storage.put("probs", layers.encode_probs(p))}
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            session.execute(update(models.Prediction).where(models.Prediction.id == pred_id).values(**values))
+            session.commit()
+    finally:
+        engine.dispose()
+
+
+def _flight(client, settings) -> tuple[int, dict[str, int]]:
+    fid = client.post("/api/flights", json={"name": "Review priority"}).json()["id"]
+    files = [("files", (n, encode(synthetic_rgb(W, H)), "image/jpeg")) for n in ("sure.jpg", "grass.jpg", "people.jpg")]
+    items = client.post(f"/api/flights/{fid}/media", files=files).json()
+    for item, other in zip(items, (None, GRAVEL, PERSON_CLASS_ID), strict=True):
+        assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
+        _set_probs(settings, item["prediction"]["id"], other)
+    return fid, {m["filename"]: m["id"] for m in items}
+
+
+def test_doubt_on_people_ranks_first_in_the_gallery_and_the_walk(client, settings):
+    fid, ids = _flight(client, settings)
+    ranked = client.get(f"/api/flights/{fid}/media", params={"sort": "uncertainty", "desc": True}).json()
+    assert [m["filename"] for m in ranked] == ["people.jpg", "grass.jpg", "sure.jpg"]
+    people, grass, sure = (m["review"] for m in ranked)
+    assert people["uncertainty"] == pytest.approx(grass["uncertainty"], abs=1e-4)  # the same doubt, on people
+    assert people["score"] > grass["score"] > sure["score"] == 0
+    assert people["high_share"] == pytest.approx(200 / (PH * PW), abs=1e-4) and grass["high_share"] == 0
+    assert people["flip_share"] == pytest.approx(200 / (PH * PW), abs=1e-4)  # the rule calls them people
+    assert people["basis"] == "probabilities"
+    box = people["regions"][0]
+    assert (box["x"], box["y"], box["w"], box["h"]) == pytest.approx((20 / PW, 10 / PH, 20 / PW, 10 / PH), abs=1e-3)
+    assert box["share"] == pytest.approx(1.0)
+    walk = client.get(f"/api/media/{ids['grass.jpg']}", params={"order": "uncertainty"}).json()
+    assert (walk["prev_id"], walk["next_id"]) == (ids["people.jpg"], ids["sure.jpg"])
+    assert walk["review"] == grass
+
+
+def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, client, settings):  # noqa: F811
+    fid, ids = _flight(client, settings)
+    page.goto(f"/flights/{fid}")
+    card = page.locator(f"figure.thumb[data-media-id='{ids['people.jpg']}'] .review-score")
+    card.wait_for()
+    assert card.inner_text().startswith("review 0.") and "level 4-5" in card.get_attribute("title")
+    assert page.get_attribute("#review-walk", "href") == f"/media/{ids['people.jpg']}?order=uncertainty"
+    page.click("#review-walk")
+    page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
+    page.wait_for_selector("#review-info .review-region")
+    assert "review priority" in page.inner_text("#review-info")
+    fit = page.evaluate("() => window.groundriskViewer.viewport.scale")
+    page.click("#review-info .review-region[data-region='0']")
+    v = page.evaluate("() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }")
+    assert v[0] > 2 * fit  # zoomed onto the 80 x 40 px region
+    box = page.locator("#viewport").bounding_box()
+    cx, cy = (W * 30 / PW) * v[0] + v[1], (H * 15 / PH) * v[0] + v[2]  # the region's centre on screen
+    assert abs(cx - box["width"] / 2) < 2 and abs(cy - box["height"] / 2) < 2
