@@ -128,6 +128,31 @@ def client(app_client):
     return login(app_client, "analyst")
 
 
+def grass_prediction(settings: Settings, pred_id: int, probs: np.ndarray | None, shape: tuple[int, int],
+                     grass: int = 3) -> None:
+    """Replace a finished prediction's stored maps (a real write to its database and files): class ``grass``
+    everywhere by argmax at ``shape`` (H, W), and the (C, h, w) probabilities ``probs`` (None: none stored)."""
+    from sqlalchemy import update
+
+    from app import models
+    from app.risk.render import encode_png
+    from app.services import layers
+    from app.storage import Storage
+
+    storage = Storage(settings.files_dir)
+    n = probs.shape[0] if probs is not None else 24
+    values = {"mask_sha256": storage.put("mask", encode_png(np.full(shape, grass, np.uint8))),
+              "class_shares": [1.0 if c == grass else 0.0 for c in range(n)],
+              "probs_sha256": storage.put("probs", layers.encode_probs(probs)) if probs is not None else None}
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            session.execute(update(models.Prediction).where(models.Prediction.id == pred_id).values(**values))
+            session.commit()
+    finally:
+        engine.dispose()
+
+
 def synthetic_rgb(width: int = 300, height: int = 200) -> np.ndarray:
     """Smooth structured test image (not noise)."""
     y, x = np.mgrid[0:height, 0:width]

@@ -7,15 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sqlalchemy import update
 
-from app import models
-from app.db import make_engine, make_session_factory
-from app.risk.render import encode_png
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
-from app.services import layers
-from app.storage import Storage
-from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.conftest import encode, grass_prediction, synthetic_rgb, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 
 GRASS, GRAVEL = 3, 4  # both level 0 in the shipped table
@@ -26,21 +20,11 @@ DOUBT = (slice(10, 20), slice(20, 40))
 
 def _set_probs(settings, pred_id: int, other: int | None) -> None:
     """Grass everywhere by argmax; on DOUBT 55 % grass / 45 % ``other`` (None: sure grass everywhere)."""
-    storage = Storage(settings.files_dir)
     p = np.zeros((NUM_CLASSES, PH, PW), np.float32)
     p[GRASS] = 1.0
     if other is not None:
         p[GRASS][DOUBT], p[other][DOUBT] = 0.55, 0.45
-    values = {"mask_sha256": storage.put("mask", encode_png(np.full((H, W), GRASS, np.uint8))),
-              "class_shares": [1.0 if c == GRASS else 0.0 for c in range(NUM_CLASSES)],
-              "probs_sha256": storage.put("probs", layers.encode_probs(p))}
-    engine = make_engine(settings.database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            session.execute(update(models.Prediction).where(models.Prediction.id == pred_id).values(**values))
-            session.commit()
-    finally:
-        engine.dispose()
+    grass_prediction(settings, pred_id, p, (H, W), GRASS)
 
 
 def _flight(client, settings) -> tuple[int, dict[str, int]]:

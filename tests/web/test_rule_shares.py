@@ -6,15 +6,10 @@ but whose probabilities give people 10 % somewhere."""
 from __future__ import annotations
 
 import numpy as np
-from sqlalchemy import update
 
-from app import models
-from app.db import make_engine, make_session_factory
-from app.risk.render import encode_png
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
 from app.services import layers
-from app.storage import Storage
-from tests.web.conftest import encode, synthetic_rgb, wait_job
+from tests.web.conftest import encode, grass_prediction, synthetic_rgb, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_map_of_record import _accepted
 
@@ -35,21 +30,11 @@ def _upload(client, fid: int, names: list[str]) -> list[dict]:
 def _argmax_says_grass(settings, pred_id: int, *, people: bool, probs: bool = True) -> None:
     """Replace a finished prediction's stored maps: grass everywhere by argmax; the probabilities (when
     ``probs``) 90 % grass / 10 % person on PEOPLE (``people``), else all grass."""
-    storage = Storage(settings.files_dir)
     p = np.zeros((NUM_CLASSES, PH, PW), np.float32)
     p[GRASS] = 1.0
     if people:
         p[GRASS][PEOPLE], p[PERSON_CLASS_ID][PEOPLE] = 0.9, 0.1
-    values = {"mask_sha256": storage.put("mask", encode_png(np.full((H, W), GRASS, np.uint8))),
-              "class_shares": [1.0 if c == GRASS else 0.0 for c in range(NUM_CLASSES)],
-              "probs_sha256": storage.put("probs", layers.encode_probs(p)) if probs else None}
-    engine = make_engine(settings.database_url)
-    try:
-        with make_session_factory(engine)() as session:
-            session.execute(update(models.Prediction).where(models.Prediction.id == pred_id).values(**values))
-            session.commit()
-    finally:
-        engine.dispose()
+    grass_prediction(settings, pred_id, p if probs else None, (H, W), GRASS)
 
 
 def _flight(client, settings) -> tuple[int, dict[str, int]]:
