@@ -23,7 +23,8 @@ Protocol (SDD; every stem list goes into the JSON):
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
-  crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False)`` with the base set "limited": retraining trains on
+  crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False, freeze_bn=<retraining's: True>)`` with the base set
+  "limited": retraining trains on
   accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
   first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
   same wall budget ``--max-minutes`` (default 3; ``epochs`` unset, so the time budget alone ends it, and the
@@ -117,7 +118,7 @@ def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, ou
                       pretrained=False, input_w=w, input_h=h, crop=min(args.crop, w, h), batch=args.batch,
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
-                      seed=args.train_seed, lr=args.lr)
+                      seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
@@ -162,7 +163,8 @@ def run(args) -> dict:
     start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
     print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
 
-    plan = [(s, None) for s in RANKED] + [("random", s) for s in args.random_seeds]
+    plan = [(s, None) for s in RANKED if s in args.strategies]
+    plan += [("random", s) for s in args.random_seeds] if "random" in args.strategies else []
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
         work = Path(args.work_dir) if args.work_dir else Path(tmp)
@@ -194,7 +196,7 @@ def run(args) -> dict:
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
                            "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
-                           "lr": args.lr},
+                           "lr": args.lr, "freeze_bn": args.freeze_bn},
               "seeds": {"random": args.random_seeds, "train": args.train_seed},
               "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
               "base_stems": base,
@@ -277,6 +279,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr", type=float, default=RetrainOptions.lr,
                     help="fine-tune learning rate (default: retraining's; docs/bench/corrections.json ran at 6e-4)")
     ap.add_argument("--crop", type=int, default=384)
+    ap.add_argument("--freeze-bn", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_bn,
+                    help="keep the start model's BatchNorm statistics (TrainConfig.freeze_bn; default: retraining's)")
+    ap.add_argument("--strategies", nargs="+", choices=("uncertainty", "review", "random"),
+                    default=["uncertainty", "review", "random"], help="which rankings to run")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--limit-val", type=int, help="only the first N test images (smoke tests)")
     ap.add_argument("--work-dir", help="keep each run's checkpoints and ONNX here (default: a temporary folder)")

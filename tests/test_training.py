@@ -112,3 +112,19 @@ def test_lite_encoders_tap_strides_4_to_32(arch, channels):
     assert feats == [(c, 64 // s, 96 // s) for c, s in zip(channels, (4, 8, 16, 32))]
     with torch.inference_mode():
         assert model(torch.zeros(1, 3, 64, 96)).shape == (1, 24, 16, 24)
+
+
+def test_freeze_bn_keeps_the_running_statistics_and_still_learns(tmp_path):
+    from app.ml.architectures import build_model
+    from app.training.train import train_mode
+
+    model = train_mode(build_model("lite0-segformer", 24, False), freeze_bn=True)
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    assert bns and not any(m.training for m in bns) and model.head.training  # the rest trains
+    before = [m.running_mean.clone() for m in bns]
+    model(torch.randn(2, 3, 64, 64) * 3 + 1)
+    assert all(torch.equal(a, m.running_mean) for a, m in zip(before, bns, strict=True))
+    train_mode(model)  # plain train mode: every layer trains
+    assert all(m.training for m in bns)
+    frozen = train(_cfg(tmp_path, epochs=2, freeze_bn=True))
+    assert frozen["iterations"] == 8 and all(np.isfinite(frozen["losses"]))

@@ -53,6 +53,8 @@ class RetrainOptions:
     crop: int = 384
     batch: int = 4
     lr: float = 1.5e-4  # a fine-tune from a converged model: v3's own (bench/corrections.py lost IoU at 6e-4)
+    freeze_bn: bool = True  # keep the model's BatchNorm statistics: re-estimating them from a few corrections in
+    # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn, README)
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
@@ -125,7 +127,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                       input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, lr=opts.lr, epochs=opts.epochs,
                       max_minutes=opts.max_minutes, threads=opts.threads, bf16=False, limit_train=opts.limit_base,
                       limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5,
-                      resume=opts.resume)
+                      resume=opts.resume, freeze_bn=opts.freeze_bn)
     t0 = time.monotonic()
     training_share = 0.9  # of the whole run: the rest is corrections, export and evaluation
     summary = train(cfg, None if progress is None else

@@ -77,6 +77,9 @@ class TrainConfig:
     # ONNX file's initializers (a model card's architecture must equal ``arch``)
     extra_train: list[tuple[str, str]] = field(default_factory=list)
     init_from: str | None = None
+    # keep every BatchNorm layer's running statistics as loaded (its layers in eval mode while the rest trains):
+    # a fine-tune on a few images in batches of 4 would otherwise re-estimate them from those batches
+    freeze_bn: bool = False
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -111,6 +114,17 @@ def predict_logits(model: torch.nn.Module, image: np.ndarray, width: int, height
     return F.interpolate(out.float(), size=(height, width), mode="bilinear", align_corners=False)[0]
 
 
+def train_mode(model: torch.nn.Module, freeze_bn: bool = False) -> torch.nn.Module:
+    """``model.train()``; with ``freeze_bn`` its BatchNorm layers stay in eval mode (running statistics kept,
+    normalised with them), while their scale and shift still learn."""
+    model.train()
+    if freeze_bn:
+        for m in model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
+    return model
+
+
 def validate(model, images, labels, cfg: TrainConfig) -> dict:
     """Class and risk metrics at the working resolution (labels resized with nearest neighbour)."""
     import cv2
@@ -121,7 +135,7 @@ def validate(model, images, labels, cfg: TrainConfig) -> dict:
         w, h = fit_size(img.shape[1], img.shape[0], cfg.input_w, cfg.input_h)
         pred = predict_logits(model, img, w, h, cfg.bf16).argmax(0).numpy()
         cm += confusion_matrix(cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST), pred, NUM_CLASSES)
-    model.train()
+    train_mode(model, cfg.freeze_bn)
     risk = fold_confusion(cm, default_table().levels, NUM_LEVELS)
     return {"classes": summarize(cm), "risk": {**summarize(risk), "confusion": risk.tolist()}, "confusion": cm.tolist()}
 
@@ -238,7 +252,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
             p.append(state["elapsed_s"] / budget_s)
         return max(p)
 
-    model.train()
+    train_mode(model, cfg.freeze_bn)
     t_last, t_ckpt, loss_ema, t_report = time.monotonic(), time.monotonic(), None, None
     while progress() < 1.0:
         frac = progress()
