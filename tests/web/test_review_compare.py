@@ -154,13 +154,18 @@ def _submitted_image(http, media_id: int, pred: np.ndarray, pred_id: int) -> dic
     return http.post(f"/api/labels/{r.json()['id']}/submit", headers=bearer("annotator")).json()
 
 
-def test_compare_shows_the_changed_pixels_at_the_viewers_zoom(browser, live_server):  # noqa: F811
-    _, media_id = _upload(live_server, scene(450, 300, seed=6), "compare.png")
+def _with_submitted_label(live_server, seed: int, name: str) -> tuple[int, np.ndarray, dict]:
+    """A 450 x 300 scene uploaded and predicted, and a submitted label over it: (media id, predicted ids, label)."""
+    _, media_id = _upload(live_server, scene(450, 300, seed=seed), name)
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
         media = http.get(f"/api/media/{media_id}").json()
         pred = ids_of(http.get(f"/api/media/{media_id}/data/classes.png").content)
-        label = _submitted_image(http, media_id, pred, media["prediction"]["id"])
-        diff = http.get(f"/api/labels/{label['id']}/diff.png")
+        return media_id, pred, _submitted_image(http, media_id, pred, media["prediction"]["id"])
+
+
+def test_compare_shows_the_changed_pixels_at_the_viewers_zoom(browser, live_server):  # noqa: F811
+    media_id, pred, label = _with_submitted_label(live_server, 6, "compare.png")
+    diff = httpx.get(f"{live_server.url}/api/labels/{label['id']}/diff.png", headers=bearer("analyst"), timeout=60)
     changed = round(label["changed_share"] * 450 * 300)
     assert int(diff.headers["x-changed-pixels"]) == changed > 0
     context, page, problems = _context(browser, live_server, "analyst")
@@ -206,11 +211,7 @@ TWIN_PIXEL_JS = """([x, y]) => { const c = document.getElementById('twin-label')
 
 
 def test_side_by_side_shows_prediction_and_label_panned_together(browser, live_server):  # noqa: F811
-    _, media_id = _upload(live_server, scene(450, 300, seed=7), "side.png")
-    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
-        media = http.get(f"/api/media/{media_id}").json()
-        pred = ids_of(http.get(f"/api/media/{media_id}/data/classes.png").content)
-        label = _submitted_image(http, media_id, pred, media["prediction"]["id"])
+    media_id, pred, label = _with_submitted_label(live_server, 7, "side.png")
     context, page, problems = _context(browser, live_server, "analyst")
     page.goto(f"/media/{media_id}")
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
