@@ -232,8 +232,8 @@ def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int,
             pass  # the prediction's shares below (their rule says which)
     if not rule.is_argmax and pred.probs_sha256:
         try:
-            shares, person = probs_rule_shares(storage, pred.probs_sha256, levels, rule)
-            return Shares(shares, person, rule.label(), rule.short())
+            got = probs_summary(storage, pred.probs_sha256, levels, rule)
+            return Shares(got.level_shares, got.person_share, rule.label(), rule.short())
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return _argmax_shares(pred, levels, UNREADABLE_PROBS)
     return _argmax_shares(pred, levels, rule.label() if rule.is_argmax else NO_PROBS)
@@ -249,7 +249,7 @@ def review_priority(storage: Storage, pred: models.Prediction | None, levels: tu
         return None
     if pred.probs_sha256:
         try:
-            return {**_probs_review(storage, pred.probs_sha256, levels, rule), "basis": "probabilities"}
+            return {**probs_summary(storage, pred.probs_sha256, levels, rule).review, "basis": "probabilities"}
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             pass  # the domain score below
     u = (pred.domain or {}).get("score")
@@ -257,13 +257,6 @@ def review_priority(storage: Storage, pred: models.Prediction | None, levels: tu
         return None
     return {"score": round(u / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT), 4), "uncertainty": round(u, 4),
             "high_share": None, "flip_share": None, "regions": [], "basis": "mean uncertainty (no probabilities)"}
-
-
-@lru_cache(maxsize=4096)
-def _probs_review(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule) -> dict:
-    """:func:`app.risk.review.review_score` of stored probabilities; cached by (sha256, table levels, rule)."""
-    probs = decode_probs(storage.read("probs", probs_sha))
-    return review_score(probs, RiskTable("", 1, levels), rule).to_dict()
 
 
 def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple[int, ...], rule: DecisionRule
@@ -280,15 +273,25 @@ def _argmax_shares(pred: models.Prediction, levels: tuple[int, ...], why: str) -
     return Shares(tuple(fold_class_shares(cls, levels)), person, why, ARGMAX.short() if why == ARGMAX.label() else why)
 
 
+@dataclass(frozen=True)
+class ProbsSummary:
+    """What listings need of one prediction's stored probabilities: level shares and person share under a table
+    and rule at the probabilities' resolution, and the review priority (``ReviewScore.to_dict()``)."""
+
+    level_shares: tuple[float, ...]
+    person_share: float
+    review: dict
+
+
 @lru_cache(maxsize=4096)
-def probs_rule_shares(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule
-                      ) -> tuple[tuple[float, ...], float]:
-    """(level shares, person share) of stored probabilities under ``levels`` and ``rule`` at their resolution;
-    cached by (probabilities sha256, table levels, rule name/version/thresholds)."""
+def probs_summary(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule) -> ProbsSummary:
+    """:class:`ProbsSummary` of stored probabilities under ``levels`` and ``rule``, from one decode; cached by
+    (probabilities sha256, table levels, rule name/version/thresholds), so a gallery reads each file once."""
     probs = decode_probs(storage.read("probs", probs_sha))
     table = RiskTable("", 1, levels)
     person = called_class(probs, table, rule, PERSON_CLASS_ID)
-    return tuple(level_shares(probs_levels(probs, table, rule))), float(np.count_nonzero(person)) / person.size
+    return ProbsSummary(tuple(level_shares(probs_levels(probs, table, rule))),
+                        float(np.count_nonzero(person)) / person.size, review_score(probs, table, rule).to_dict())
 
 
 @lru_cache(maxsize=1024)

@@ -69,11 +69,12 @@ def test_gallery_shares_max_level_and_person_sort_are_under_the_rule(client, set
 def test_gallery_decodes_each_probability_file_once(client, settings):
     fid, _ = _flight(client, settings)
     client.get(f"/api/flights/{fid}/media")
-    before = layers.probs_rule_shares.cache_info()
+    before = layers.probs_summary.cache_info()
     client.get(f"/api/flights/{fid}/media")
     client.get(f"/api/flights/{fid}/media", params={"sort": "person_share"})
-    after = layers.probs_rule_shares.cache_info()
-    assert after.misses == before.misses and after.hits == before.hits + 4  # 2 images with probabilities x 2
+    after = layers.probs_summary.cache_info()
+    # 2 images with probabilities x 2 listings x (shares, review priority): all from the first listing's decode
+    assert after.misses == before.misses and after.hits == before.hits + 8
 
 
 def test_report_shares_are_under_the_rule_and_say_so(client, settings):
