@@ -118,7 +118,8 @@ def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, ou
                       pretrained=False, input_w=w, input_h=h, crop=min(args.crop, w, h), batch=args.batch,
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
-                      seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn)
+                      seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
+                      freeze_encoder=args.freeze_encoder)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
@@ -196,7 +197,8 @@ def run(args) -> dict:
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
                            "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
-                           "lr": args.lr, "freeze_bn": args.freeze_bn},
+                           "lr": args.lr, "freeze_bn": args.freeze_bn,
+                           "freeze_encoder": args.freeze_encoder},
               "seeds": {"random": args.random_seeds, "train": args.train_seed},
               "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
               "base_stems": base,
@@ -281,6 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crop", type=int, default=384)
     ap.add_argument("--freeze-bn", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_bn,
                     help="keep the start model's BatchNorm statistics (TrainConfig.freeze_bn; default: retraining's)")
+    ap.add_argument("--freeze-encoder", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_encoder,
+                    help="train the decode head only (TrainConfig.freeze_encoder; default: retraining's)")
     ap.add_argument("--strategies", nargs="+", choices=("uncertainty", "review", "random"),
                     default=["uncertainty", "review", "random"], help="which rankings to run")
     ap.add_argument("--threads", type=int)

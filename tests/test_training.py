@@ -60,6 +60,28 @@ def test_export_parity_and_card(tmp_path):
     assert (a.class_ids == b.class_ids).mean() > 0.999
 
 
+def test_a_fine_tune_keeps_the_start_models_class_weights(tmp_path):
+    from app.training.dataset import class_frequencies, class_weights, load_pairs
+    from app.training.export import export_checkpoint
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = train(_cfg(tmp_path / "a", epochs=1))
+    sample = read_image(SDD / "images" / f"{(SDD / 'val.txt').read_text().split()[0]}.jpg")[:256, :384]
+    onnx_path = tmp_path / "m.onnx"
+    card, _ = export_checkpoint(tmp_path / "a" / "run" / "best.pt", onnx_path, "smoke", "0", [sample])
+    assert card.extra["training"]["class_weights"] == first["class_weights"]  # the card records the loss weights
+    # a fine-tune on other images: recomputed weights would differ, the start model's are kept
+    stems = (SDD / "train.txt").read_text().split()[5:7]
+    own = class_weights(class_frequencies(load_pairs(SDD, stems)[1])).tolist()
+    assert own != first["class_weights"]
+    (tmp_path / "b" / "train.txt").write_text("\n".join(stems))
+    tuned = train(_cfg(tmp_path / "b", epochs=1, init_from=str(onnx_path), pretrained=False,
+                       train_split=str(tmp_path / "b" / "train.txt")))
+    assert tuned["class_weights"] == first["class_weights"]
+    assert "the start model's" in (tmp_path / "b" / "run" / "train.log").read_text()
+
+
 def test_factorized_head_equals_standard_head():
     """The export's reordered decode head computes the same logits as SegFormer's (BatchNorm folded in)."""
     from app.ml.architectures import LiteSegFormer
@@ -128,3 +150,17 @@ def test_freeze_bn_keeps_the_running_statistics_and_still_learns(tmp_path):
     assert all(m.training for m in bns)
     frozen = train(_cfg(tmp_path, epochs=2, freeze_bn=True))
     assert frozen["iterations"] == 8 and all(np.isfinite(frozen["losses"]))
+
+
+def test_freeze_encoder_trains_the_decode_head_only(tmp_path):
+    from app.ml.architectures import build_model
+
+    torch.manual_seed(0)  # train() seeds torch the same way before it builds the model
+    start = build_model("lite0-segformer", 24, True).state_dict()
+    run = train(_cfg(tmp_path, epochs=1, freeze_encoder=True))
+    assert run["iterations"] == 4 and all(np.isfinite(run["losses"]))
+    end = torch.load(tmp_path / "run" / "last.pt", weights_only=False)["model"]
+    encoder = [k for k in start if not k.startswith("head.")]
+    assert encoder and all(torch.equal(start[k], end[k]) for k in encoder)  # weights and BatchNorm statistics
+    head = [k for k in start if k.startswith("head.") and start[k].is_floating_point()]
+    assert any(not torch.equal(start[k], end[k]) for k in head)  # the head learnt

@@ -67,6 +67,10 @@ class LiteSegFormer(nn.Module):
         self.head = SegformerDecodeHead(cfg)
         self.factorized_head = False
 
+    def decoder(self) -> nn.Module:
+        """The decode head: all that a frozen-encoder fine-tune trains."""
+        return self.head
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.stem(x)  # (B, 32, H/2, W/2)
         feats = []
@@ -133,6 +137,10 @@ class HFSegFormer(nn.Module):
             hidden, depths, dec = sizes[variant]
             cfg = SegformerConfig(num_labels=num_classes, hidden_sizes=hidden, depths=depths, decoder_hidden_size=dec)
             self.net = SegformerForSemanticSegmentation(cfg)
+
+    def decoder(self) -> nn.Module:
+        """The decode head: all that a frozen-encoder fine-tune trains."""
+        return self.net.decode_head
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.net(pixel_values=x).logits

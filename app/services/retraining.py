@@ -55,6 +55,7 @@ class RetrainOptions:
     lr: float = 1.5e-4  # a fine-tune from a converged model: v3's own (bench/corrections.py lost IoU at 6e-4)
     freeze_bn: bool = True  # keep the model's BatchNorm statistics: re-estimating them from a few corrections in
     # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn, README)
+    freeze_encoder: bool = False  # train the decode head only (TrainConfig.freeze_encoder)
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
@@ -127,7 +128,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                       input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, lr=opts.lr, epochs=opts.epochs,
                       max_minutes=opts.max_minutes, threads=opts.threads, bf16=False, limit_train=opts.limit_base,
                       limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5,
-                      resume=opts.resume, freeze_bn=opts.freeze_bn)
+                      resume=opts.resume, freeze_bn=opts.freeze_bn,
+                      freeze_encoder=opts.freeze_encoder)
     t0 = time.monotonic()
     training_share = 0.9  # of the whole run: the rest is corrections, export and evaluation
     summary = train(cfg, None if progress is None else
@@ -140,7 +142,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     training = {"data": "accepted labels" + (f" + base set {opts.data_root}" if with_base else ""),
                 "labels": [{"label_id": r.id, "media_id": r.media_id, "version": r.version} for r in rows],
                 "parent_sha256": base.sha256, "epochs": summary["epochs"], "iterations": summary["iterations"],
-                "train_images": summary["train_images"], "val_images": summary["val_images"]}
+                "train_images": summary["train_images"], "val_images": summary["val_images"],
+                "class_weights": summary["class_weights"]}
     new_card = build_card(onnx_path, card.architecture, card.name, version, w, h, training=training)
     write_card(new_card, onnx_path)
     report(training_share + 0.03, "evaluating before / after")

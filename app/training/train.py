@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from app.ml.architectures import build_model
+from app.ml.model_card import card_path_for, load_card
 from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD, fit_size, resize_image
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
 from app.risk.tables import default_table
@@ -80,6 +81,10 @@ class TrainConfig:
     # keep every BatchNorm layer's running statistics as loaded (its layers in eval mode while the rest trains):
     # a fine-tune on a few images in batches of 4 would otherwise re-estimate them from those batches
     freeze_bn: bool = False
+    # train the decode head only: the encoder's weights and BatchNorm statistics stay as loaded (a fine-tune on a
+    # few corrections then cannot drift the features every class depends on; each step also skips the
+    # encoder's backward pass)
+    freeze_encoder: bool = False
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -114,10 +119,14 @@ def predict_logits(model: torch.nn.Module, image: np.ndarray, width: int, height
     return F.interpolate(out.float(), size=(height, width), mode="bilinear", align_corners=False)[0]
 
 
-def train_mode(model: torch.nn.Module, freeze_bn: bool = False) -> torch.nn.Module:
+def train_mode(model: torch.nn.Module, freeze_bn: bool = False, freeze_encoder: bool = False) -> torch.nn.Module:
     """``model.train()``; with ``freeze_bn`` its BatchNorm layers stay in eval mode (running statistics kept,
-    normalised with them), while their scale and shift still learn."""
-    model.train()
+    normalised with them), while their scale and shift still learn; with ``freeze_encoder`` only the decode
+    head is in train mode and has trainable parameters (the encoder is in eval mode, its parameters frozen)."""
+    model.train(not freeze_encoder)
+    if freeze_encoder:
+        model.requires_grad_(False)
+        model.decoder().train().requires_grad_(True)
     if freeze_bn:
         for m in model.modules():
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
@@ -135,7 +144,7 @@ def validate(model, images, labels, cfg: TrainConfig) -> dict:
         w, h = fit_size(img.shape[1], img.shape[0], cfg.input_w, cfg.input_h)
         pred = predict_logits(model, img, w, h, cfg.bf16).argmax(0).numpy()
         cm += confusion_matrix(cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST), pred, NUM_CLASSES)
-    train_mode(model, cfg.freeze_bn)
+    train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
     risk = fold_confusion(cm, default_table().levels, NUM_LEVELS)
     return {"classes": summarize(cm), "risk": {**summarize(risk), "confusion": risk.tolist()}, "confusion": cm.tolist()}
 
@@ -165,6 +174,18 @@ def init_from_onnx(model: torch.nn.Module, onnx_path: str) -> None:
     if missing:
         raise ValueError(f"{onnx_path}: ONNX initializers lack {len(missing)} parameters, e.g. {missing[0]}")
     model.load_state_dict({k: torch.from_numpy(weights[k].copy()) if k in weights else v for k, v in own.items()})
+
+
+def start_class_weights(init_from: str | None) -> list[float] | None:
+    """The loss weights the model in ``init_from`` was trained with (its card's ``training.class_weights``).
+
+    A fine-tune keeps them: weights recomputed from a few corrections and a small base set would move the
+    loss towards the classes those images happen to lack (on 16 base + 5 corrected SDD images, person 1.0 ->
+    1.7, car 1.1 -> 1.7), and the model with it, away from what it was trained to balance."""
+    if not init_from or not card_path_for(init_from).is_file():
+        return None
+    weights = load_card(init_from, verify=False).extra.get("training", {}).get("class_weights")
+    return [float(w) for w in weights] if weights and len(weights) == NUM_CLASSES else None
 
 
 def _save(obj: dict, path: Path) -> None:
@@ -217,29 +238,35 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         raise ValueError("no training images")
     log.info("train %d images, val %d images, arch %s", len(images), len(val_images), cfg.arch)
 
-    freq = class_frequencies(labels)
-    weights = torch.from_numpy(class_weights(freq, cfg.class_weight_power))
+    kept = start_class_weights(cfg.init_from)
+    weight_list = kept or class_weights(class_frequencies(labels), cfg.class_weight_power).tolist()
+    log.info("class weights: %s", "the start model's (its card)" if kept else "from the training labels")
+    weights = torch.tensor(weight_list, dtype=torch.float32)
     aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob,
                         mosaic_prob=cfg.mosaic_prob)
     sampler = CropSampler(images, labels, aug, seed=cfg.seed)
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
     if cfg.init_from:
         init_from_onnx(model, cfg.init_from)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     iters_per_epoch = max(1, cfg.samples_per_image * len(images) // cfg.batch)
     total_iters = cfg.epochs * iters_per_epoch if cfg.epochs else None
     budget_s = cfg.max_minutes * 60 if cfg.max_minutes else None
     if total_iters is None and budget_s is None:
         raise ValueError("give epochs or max_minutes")
-    state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": [], "losses": []}
+    state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": [], "losses": [],
+             "class_weights": weight_list}
     last = out / "last.pt"
     if cfg.resume and last.exists():
         ck = torch.load(last, weights_only=False)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sampler.rng.bit_generator.state = ck["rng"]
-        state = {"losses": [], **ck["state"]}  # checkpoints from before per-iteration losses lack the key
+        # checkpoints from before per-iteration losses / recorded class weights lack the keys
+        state = {"losses": [], "class_weights": weight_list, **ck["state"]}
         log.info("resumed at iter %d (epoch %d, %.1f min)", state["iter"], state["epoch"], state["elapsed_s"] / 60)
 
     def checkpoint(path: Path) -> None:
@@ -252,7 +279,6 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
             p.append(state["elapsed_s"] / budget_s)
         return max(p)
 
-    train_mode(model, cfg.freeze_bn)
     t_last, t_ckpt, loss_ema, t_report = time.monotonic(), time.monotonic(), None, None
     while progress() < 1.0:
         frac = progress()
@@ -312,6 +338,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         sys.stderr.write("\n")
     summary = {"config": asdict(cfg), "iterations": state["iter"], "epochs": state["epoch"],
                "minutes": round(state["elapsed_s"] / 60, 2), "history": state["history"], "losses": state["losses"],
-               "best": state.get("best_metrics"), "train_images": len(images), "val_images": len(val_images)}
+               "best": state.get("best_metrics"), "train_images": len(images), "val_images": len(val_images),
+               "class_weights": state["class_weights"]}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
