@@ -83,3 +83,13 @@ def test_regions_are_the_hot_parts_biggest_contribution_first():
                       "w": pytest.approx(10 / W, abs=1e-3), "h": pytest.approx(10 / H, abs=1e-3),
                       "share": pytest.approx(90 / 98, abs=1e-3)}
     assert regions(np.zeros((H, W), np.float32)) == []
+
+
+def test_regions_say_how_sure_the_model_is_there_and_how_much_is_level_4_5():
+    probs = blur(confident(scene()), (slice(24, 31), slice(9, 15)), PERSON, GRASS)  # doubt about the person
+    s = review_score(probs, TABLE, default_rule())
+    first = s.regions[0]
+    assert (first["x"], first["y"], first["w"], first["h"]) == pytest.approx((9 / W, 24 / H, 6 / W, 7 / H), abs=1e-3)
+    assert first["confidence"] == pytest.approx(0.5, abs=1e-3)  # 50 % person / 45 % grass on every cell
+    assert first["high_share"] == 1.0  # argmax (or the rule) says person: level 5
+    assert set(regions(np.ones((H, W), np.float32))[0]) == {"x", "y", "w", "h", "share"}  # the box alone

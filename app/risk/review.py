@@ -11,7 +11,9 @@ From the class probabilities at their stored resolution, per pixel:
 score; with it, an image whose doubt sits on people and vehicles ranks above one unsure about grass and
 trees. The **regions** that drive it are the connected parts of the pixels whose ``u * w`` is in the top
 decile (and at least ``MIN_CELL``), largest contribution first, as boxes in relative image coordinates with
-their share of the image's total ``u * w``.
+their share of the image's total ``u * w``, and what they hold: the mean top-1 probability (``confidence``) and
+the share at level 4-5 (``high_share``) of their cells. The viewer's region buttons and the mask editor's ``n``
+walk them in this order.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ class ReviewScore:
     uncertainty: float  # the unweighted mean u
     high_share: float  # share of pixels at level 4-5 (argmax or rule)
     flip_share: float  # share of pixels whose level the rule changes
-    regions: list[dict] = field(default_factory=list)  # {x, y, w, h} in [0, 1], share of the total u*w
+    regions: list[dict] = field(default_factory=list)  # {x, y, w, h} in [0, 1], share, confidence, high_share
 
     def to_dict(self) -> dict:
         return {"score": round(self.score, 4), "uncertainty": round(self.uncertainty, 4),
@@ -61,11 +63,14 @@ def review_score(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) 
     """The review priority of one prediction's (C, h, w) class probabilities (module docstring)."""
     cells, u, high, flip = cell_scores(class_probs, table, rule)
     return ReviewScore(float(cells.mean() / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT)), float(u.mean()),
-                       float(high.mean()), float(flip.mean()), regions(cells))
+                       float(high.mean()), float(flip.mean()), regions(cells, u=u, high=high))
 
 
-def regions(cells: np.ndarray, limit: int = MAX_REGIONS) -> list[dict]:
-    """Boxes (relative x, y, w, h) of the connected top-decile cells of ``cells`` (u * w), by contribution."""
+def regions(cells: np.ndarray, limit: int = MAX_REGIONS, *, u: np.ndarray | None = None,
+            high: np.ndarray | None = None) -> list[dict]:
+    """Boxes (relative x, y, w, h) of the connected top-decile cells of ``cells`` (u * w), by contribution, with
+    their ``share`` of the total u * w; given the same grid's ``u`` and ``high`` (:func:`cell_scores`), also the
+    mean confidence ``1 - u`` and the level 4-5 share of each region's cells (not of its whole box)."""
     total = float(cells.sum())
     if total <= 0:
         return []
@@ -74,11 +79,20 @@ def regions(cells: np.ndarray, limit: int = MAX_REGIONS) -> list[dict]:
     n, lab, stats, _ = cv2.connectedComponentsWithStats(hot, connectivity=8)
     if n <= 1:
         return []
-    sums = np.bincount(lab.ravel(), weights=cells.ravel(), minlength=n)[1:]
+    labels = lab.ravel()
+    sums = np.bincount(labels, weights=cells.ravel(), minlength=n)[1:]
+    area = stats[1:, cv2.CC_STAT_AREA]
+    u_sums = None if u is None else np.bincount(labels, weights=u.ravel(), minlength=n)[1:]
+    high_counts = None if high is None else np.bincount(labels, weights=high.ravel(), minlength=n)[1:]
     h, w = cells.shape
     out = []
     for k in np.argsort(-sums, kind="stable")[:limit]:
         x, y, bw, bh, _ = stats[k + 1]
-        out.append({"x": round(x / w, 4), "y": round(y / h, 4), "w": round(bw / w, 4), "h": round(bh / h, 4),
-                    "share": round(float(sums[k]) / total, 4)})
+        region = {"x": round(x / w, 4), "y": round(y / h, 4), "w": round(bw / w, 4), "h": round(bh / h, 4),
+                  "share": round(float(sums[k]) / total, 4)}
+        if u_sums is not None:
+            region["confidence"] = round(1.0 - float(u_sums[k]) / area[k], 4)
+        if high_counts is not None:
+            region["high_share"] = round(float(high_counts[k]) / area[k], 4)
+        out.append(region)
     return out

@@ -7,7 +7,7 @@ import { el } from "./dom.js";
 import { bindSideBySide } from "./side_by_side.js";
 import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
-import { viewForBox } from "./editor/assist.js";
+import { imageBox, viewForBox } from "./editor/assist.js";
 import { chooseLevel, MAX_SCALE, Viewport } from "./viewport.js";
 
 const app = document.getElementById("viewer-app");
@@ -161,8 +161,8 @@ function reviewInfo(r) {
   const parts = r.high_share == null ? r.basis
     : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`;
   const zoomTo = (g) => {
-    Object.assign(vp, viewForBox([g.x * W, g.y * H, (g.x + g.w) * W, (g.y + g.h) * H], view.clientWidth,
-      view.clientHeight, { maxScale: MAX_SCALE, minScale: vp.minScale }));
+    Object.assign(vp, viewForBox(imageBox(g, W, H), view.clientWidth, view.clientHeight,
+      { maxScale: MAX_SCALE, minScale: vp.minScale }));
     render();
   };
   return el("p", { class: "meta", id: "review-info", "data-score": r.score },

@@ -1,20 +1,24 @@
 """The editor's model-assisted tools in a real browser (tiny model, real server): taking the predicted segment
 under a click (plain, then grown to superpixels), accepting the prediction inside a polygon, a GrabCut box and
-the jump to the next most uncertain region; each tool is one command that one undo restores exactly."""
+the jump to the next region of the review priority (the server's review regions; without stored probabilities,
+the confidence map's); each tool is one command that one undo restores exactly."""
 
 from __future__ import annotations
 
 import cv2
 import httpx
 import numpy as np
+import pytest
 
-from tests.web.conftest import bearer
+from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
+from tests.web.conftest import bearer, grass_prediction
 from tests.web.test_assist_api import CX, CY, R, disc_scene
 from tests.web.test_browser import browser, scene, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_browser import _context, _drag, _open_editor, _upload
 
 LABELS = "() => Array.from(window.groundriskEditor.ed.map.labels)"
 DONE = "() => window.groundriskEditor.ed.history.done.length"
+GRASS, GRAVEL = 3, 4  # both level 0 in the shipped table
 
 
 def _labels(page, width: int, height: int) -> np.ndarray:
@@ -139,37 +143,88 @@ def test_grabcut_box_paints_the_object_and_undo_restores(browser, live_server): 
     assert not problems, problems
 
 
-def test_next_uncertain_region_moves_the_view(browser, live_server):  # noqa: F811
-    _, media_id = _upload(live_server, scene(600, 400, seed=5), "uncertain.png")
-    context, page, problems = _context(browser, live_server, "annotator")
-    _open_editor(page, media_id)
-    view_js = "() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }"
-    start = page.evaluate(view_js)
-    stage = "() => document.getElementById('stage').style.transform"
-    start_transform = page.evaluate(stage)
-    page.keyboard.press("n")
-    page.wait_for_selector("#viewer-app[data-uncertain]")
-    first = page.evaluate(view_js)
-    assert first != start
-    assert page.get_attribute(".uncertain-outline", "visibility") == "visible"
-    count = int(page.get_attribute("#viewer-app", "data-uncertain").split("/")[1])
-    page.wait_for_function(f"(t) => ({stage})() !== t", arg=start_transform)  # the stage moved
+def _media(live_server, media_id: int) -> dict:
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
+        return http.get(f"/api/media/{media_id}").json()
+
+
+OUTLINE = """() => { const o = document.querySelector('.uncertain-outline');
+  return ['x', 'y', 'width', 'height'].map((k) => +o.getAttribute(k)); }"""
+VIEW = "() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }"
+
+
+def _outline_centred(page) -> None:
+    """The outlined region is centred in the view."""
     centre = page.evaluate("""() => {
       const o = document.querySelector('.uncertain-outline'), v = window.groundriskViewer.viewport;
       const x = +o.getAttribute('x') + o.getAttribute('width') / 2;
       const y = +o.getAttribute('y') + o.getAttribute('height') / 2;
       const view = document.getElementById('viewport');
       return [x * v.scale + v.tx - view.clientWidth / 2, y * v.scale + v.ty - view.clientHeight / 2]; }""")
-    assert max(abs(c) for c in centre) < 1, centre  # the outlined region is centred in the view
+    assert max(abs(c) for c in centre) < 1, centre
+
+
+def test_next_uncertain_region_moves_the_view(browser, live_server, settings):  # noqa: F811
+    """'n' walks the server's review regions (the media JSON's review.regions, the viewer's region buttons) in
+    their order: doubt about people first, the same doubt about gravel second; Shift+N goes back."""
+    w, h = 600, 400
+    _, media_id = _upload(live_server, scene(w, h, seed=5), "uncertain.png")
+    probs = np.zeros((NUM_CLASSES, h // 4, w // 4), np.float32)  # grass, sure, but for two doubts
+    probs[GRASS] = 1.0
+    probs[GRASS, 20:40, 30:60], probs[PERSON_CLASS_ID, 20:40, 30:60] = 0.55, 0.45  # the rule says person: x3
+    probs[GRASS, 60:80, 90:130], probs[GRAVEL, 60:80, 90:130] = 0.55, 0.45  # level 0 either way: x1
+    grass_prediction(settings, _media(live_server, media_id)["prediction"]["id"], probs, (h, w), GRASS)
+    review = _media(live_server, media_id)["review"]
+    assert review["basis"] == "probabilities" and len(review["regions"]) == 2
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    start = page.evaluate(VIEW)
+    stage = "() => document.getElementById('stage').style.transform"
+    start_transform = page.evaluate(stage)
+    page.keyboard.press("n")
+    page.wait_for_selector("#viewer-app[data-uncertain='1/2'][data-uncertain-source=review]")
+    first = page.evaluate(VIEW)
+    assert first != start
+    assert page.get_attribute(".uncertain-outline", "visibility") == "visible"
+    top = review["regions"][0]  # the server's first: the doubt about people
+    assert page.evaluate(OUTLINE) == pytest.approx([top["x"] * w, top["y"] * h, top["w"] * w, top["h"] * h], abs=1e-6)
+    assert top["x"] * w == pytest.approx(120, abs=1) and top["high_share"] == 1.0
+    text = page.inner_text("#editor-msg")
+    assert text.startswith("review region 1 of 2: ") and f"{round(100 * top['share'])}% of the review priority" in text
+    assert f"mean confidence {round(100 * top['confidence'])}%" in text and "100% at risk level 4-5" in text
+    page.wait_for_function(f"(t) => ({stage})() !== t", arg=start_transform)  # the stage moved
+    _outline_centred(page)
     shot(page, "editor_uncertain.png")
-    if count > 1:
-        page.keyboard.press("n")
-        page.wait_for_selector(f"#viewer-app[data-uncertain='2/{count}']")
-        assert page.evaluate(view_js) != first
-        page.keyboard.press("Shift+N")
-        page.wait_for_selector(f"#viewer-app[data-uncertain='1/{count}']")
-        assert page.evaluate(view_js) == first
+    page.keyboard.press("n")
+    page.wait_for_selector("#viewer-app[data-uncertain='2/2']")
+    second = review["regions"][1]
+    assert page.evaluate(OUTLINE) == pytest.approx([second["x"] * w, second["y"] * h, second["w"] * w,
+                                                    second["h"] * h], abs=1e-6)
+    assert page.evaluate(VIEW) != first
+    page.keyboard.press("Shift+N")
+    page.wait_for_selector("#viewer-app[data-uncertain='1/2']")
+    assert page.evaluate(VIEW) == first
     page.wait_for_function("() => document.querySelector('.uncertain-outline').getAttribute('visibility') === 'hidden'")
-    print(f"\nnext-uncertain: {count} regions")
+    context.close()
+    assert not problems, problems
+
+
+def test_next_uncertain_region_without_probabilities_reads_the_confidence_map(browser, live_server,  # noqa: F811
+                                                                              settings):
+    """No stored probabilities, no review regions: 'n' falls back to the low-confidence areas of the model's
+    confidence map, and says so."""
+    w, h = 600, 400
+    _, media_id = _upload(live_server, scene(w, h, seed=5), "unscored.png")
+    grass_prediction(settings, _media(live_server, media_id)["prediction"]["id"], None, (h, w), GRASS)
+    review = _media(live_server, media_id)["review"]  # the mean uncertainty alone (None: no domain check)
+    assert review is None or (review["basis"] != "probabilities" and review["regions"] == [])
+    context, page, problems = _context(browser, live_server, "annotator")
+    _open_editor(page, media_id)
+    page.keyboard.press("n")
+    page.wait_for_selector("#viewer-app[data-uncertain-source=confidence]")
+    count = int(page.get_attribute("#viewer-app", "data-uncertain").split("/")[1])
+    assert page.inner_text("#editor-msg").startswith(f"low-confidence region 1 of {count}: mean confidence ")
+    _outline_centred(page)
+    print(f"\nnext-uncertain fallback: {count} regions")
     context.close()
     assert not problems, problems

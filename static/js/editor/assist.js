@@ -1,7 +1,8 @@
 // Model-assisted tools of the mask editor, as pure functions over typed arrays (no DOM; node --test covers
 // them): the model's connected segment under a pixel (optionally grown to superpixel boundaries), the pixels a
-// server mask (GrabCut) selects, the low-confidence regions of an image ranked for review, and the zoom/pan
-// that shows one of them. The editor paints what they return as one undoable command.
+// server mask (GrabCut) selects, the low-confidence regions of a confidence grid (the editor's 'n' where the
+// server has no review regions: no stored probabilities), the image box of a server review region and the
+// zoom/pan that shows a box. The editor paints what they return as one undoable command.
 import { floodFill } from "./tools.js";
 
 /** How many pixels each id of `ids` (superpixel ids, < 65536) covers. */
@@ -55,7 +56,9 @@ export const UNCERTAIN = {
 };
 
 /**
- * The low-confidence regions of a confidence grid, most deserving of review first.
+ * The low-confidence regions of a confidence grid, most deserving of review first: the fallback of the editor's
+ * 'n' for a prediction without stored probabilities, where the server's review (app/risk/review.py) has no
+ * regions.
  *
  * `conf`: confidence x 255 per cell (gw x gh); `levels`: the prediction's risk level per cell (same grid;
  * null: unweighted). A region is a 4-connected component of cells below the threshold (UNCERTAIN); its score
@@ -98,6 +101,11 @@ export function uncertainRegions(conf, levels, gw, gh, options = {}) {
       score: area * (1 - confidence) * (sumWeight / area) });
   }
   return out.sort((a, b) => b.score - a.score);
+}
+
+/** The box [x0, y0, x1, y1] (image px) of a region {x, y, w, h} given in fractions of a width x height image. */
+export function imageBox(region, width, height) {
+  return [region.x * width, region.y * height, (region.x + region.w) * width, (region.y + region.h) * height];
 }
 
 /**

@@ -1,6 +1,6 @@
 // Mask correction editor of the viewer ('e'): brush, eraser, polygon, flood fill and superpixel wand over a
 // label map; model-assisted tools (take the predicted segment, accept the prediction in a polygon, GrabCut in
-// a box seeded by the model's probabilities, jump to the next most uncertain region); per-stroke undo/redo,
+// a box seeded by the model's probabilities, jump to the next review region); per-stroke undo/redo,
 // save as a new label version (409 -> merge onto the newer one), submit and review. Reuses the viewer's viewport (wheel zooms; right/middle drag or space+drag pans). A video frame
 // opened from its timeline is a media like an image (kind "frame"); "#edit" in the URL starts editing.
 // Unsaved edits are autosaved in the browser (drafts.js) and offered back when the editor opens the media again.
@@ -12,7 +12,7 @@ import { History } from "./history.js";
 import { LabelMap, UNLABELLED } from "./label_map.js";
 import { addKeyHelp } from "../layer_view.js";
 import { MAX_SCALE } from "../viewport.js";
-import { idCounts, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "./assist.js";
+import { idCounts, imageBox, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "./assist.js";
 import { Autosave, carryOver, changedIndices, draftLabels, DraftStore, idbBackend, offerFor } from "./drafts.js";
 import { encodeGrayPng } from "./png.js";
 import { capsule, floodFill, polygon, redChannel, superpixelIds } from "./tools.js";
@@ -30,7 +30,7 @@ const POLYGON_TOOLS = ["polygon", "accept"]; // accept: the polygon's pixels tak
 
 const ed = {
   on: false, loading: null, tool: "brush", size: 12, cls: 3, eraseTo: "prediction", showing: "correction",
-  map: null, history: new History(), view: null, parent: null, head: null, labels: [], sp: null,
+  map: null, history: new History(), view: null, parent: null, head: null, labels: [], sp: null, predictionId: null,
   stroke: null, poly: [], space: false, digits: "", digitTimer: 0,
   spCounts: null, drag: null, cut: null, cutBusy: false, uncertain: null, uncertainAt: -1, outlineTimer: 0,
   stats: { moveMs: [], fillMs: [] },
@@ -51,7 +51,7 @@ const polyline = document.createElementNS(svgNS, "polyline");
 const cursor = document.createElementNS(svgNS, "circle");
 const cutBox = document.createElementNS(svgNS, "rect"); // the GrabCut box being dragged / refined
 const scribble = document.createElementNS(svgNS, "polyline"); // a GrabCut scribble being drawn
-const outline = document.createElementNS(svgNS, "rect"); // the uncertain region jumped to ('n'), briefly
+const outline = document.createElementNS(svgNS, "rect"); // the review region jumped to ('n'), briefly
 cutBox.setAttribute("class", "cut-box");
 scribble.setAttribute("class", "scribble");
 outline.setAttribute("class", "uncertain-outline");
@@ -129,6 +129,7 @@ async function load() {
   const head = await loadLabels();
   const base = head ? await idsOf(`/api/labels/${head.id}.png`) : prediction;
   ed.map = new LabelMap(W, H, prediction, base);
+  ed.predictionId = pred.id;
   ed.head = head;
   ed.parent = head ? `label:${head.id}` : `prediction:${pred.id}`;
   ed.view = new CanvasView(canvas, W, H, paletteU32(classes));
@@ -410,12 +411,16 @@ async function runCut() {
   }
 }
 
-// ---- the next most uncertain region ('n', Shift+N back) ------------------------------------------------------
-async function uncertainList() {
+// ---- the next region to review ('n', Shift+N back) --------------------------------------------------------
+/**
+ * The low-confidence regions of the prediction's confidence map, weighted by its risk levels (assist.js
+ * uncertainRegions), as image-px boxes; fetched once. Only the fallback of reviewRegions.
+ */
+async function confidenceRegions() {
   if (!ed.uncertain) {
     ed.uncertain = (async () => {
       const v = window.groundriskViewer.state;
-      const q = `size=1024&p=${v.media.prediction.id}&source=prediction`;
+      const q = `size=1024&p=${ed.predictionId}&source=prediction`;
       const [conf, risk] = await Promise.all([decodeRgba(`/api/media/${mediaId}/data/confidence.png?${q}`),
         decodeRgba(`/api/media/${mediaId}/data/risk.png?${q}&table=${v.table.id}&rule=${v.rule}&buffers=none`)]);
       const same = risk.width === conf.width && risk.height === conf.height;
@@ -430,14 +435,42 @@ async function uncertainList() {
   return ed.uncertain;
 }
 
+/**
+ * What 'n' walks, most worth a look first: {source, regions: [{box (image px), summary}]}. The server's review
+ * regions (the media JSON's `review`, app/risk/review.py), in its order: one ranking with the gallery's review
+ * priority and the viewer's region buttons. `review` scores the media's latest prediction, the one `load` read
+ * (a video frame may get a newer one from another run while the editor is open: then null, there being no
+ * review of an older prediction to fetch). Where the server scored no probabilities (none stored), the
+ * client-side low-confidence regions of the confidence map.
+ */
+async function reviewRegions() {
+  const media = window.groundriskViewer.state.media;
+  if (media.prediction.id !== ed.predictionId) return null;
+  const review = media.review;
+  if (review?.basis === "probabilities") {
+    return { source: "review", regions: review.regions.map((g) => ({ box: imageBox(g, W, H),
+      summary: `${pct(g.share, 0)} of the review priority`
+        + (g.confidence != null ? `, mean confidence ${pct(g.confidence, 0)}` : "")
+        + (g.high_share ? `, ${pct(g.high_share, 0)} at risk level 4-5` : "") })) };
+  }
+  return { source: "confidence", regions: (await confidenceRegions()).map((r) => ({ box: r.box,
+    summary: `mean confidence ${pct(r.confidence)}` + (r.highRisk ? `, ${pct(r.highRisk)} at risk level 4-5` : "")
+      + " (the confidence map: no stored probabilities for a review priority)" })) };
+}
+
 async function nextUncertain(step) {
-  let regions;
+  let found;
   try {
-    regions = await uncertainList();
+    found = await reviewRegions();
   } catch (err) {
     return message(err.message, "error");
   }
-  if (!regions.length) return message("no low-confidence region in this image");
+  if (!found) return message("a newer prediction of this media arrived: reload the page to review it", "error");
+  const { source, regions } = found;
+  if (!regions.length) {
+    return message(source === "review" ? "no region of high review priority in this image"
+      : "no low-confidence region in this image");
+  }
   ed.uncertainAt = (ed.uncertainAt + step + regions.length) % regions.length;
   const r = regions[ed.uncertainAt];
   const viewer = window.groundriskViewer;
@@ -452,8 +485,9 @@ async function nextUncertain(step) {
   clearTimeout(ed.outlineTimer);
   ed.outlineTimer = setTimeout(() => outline.setAttribute("visibility", "hidden"), 1500);
   app.dataset.uncertain = `${ed.uncertainAt + 1}/${regions.length}`;
-  message(`uncertain region ${ed.uncertainAt + 1} of ${regions.length}: mean confidence ${pct(r.confidence)}`
-    + (r.highRisk ? `, ${pct(r.highRisk)} at risk level 4-5` : ""));
+  app.dataset.uncertainSource = source;
+  message(`${source === "review" ? "review region" : "low-confidence region"} ${ed.uncertainAt + 1} of `
+    + `${regions.length}: ${r.summary}`);
 }
 
 function drawPoly(hover) {
@@ -666,7 +700,7 @@ addKeyHelp("Mask editor (while open)", [
   ["m", "take the model's segment under the click (grown to superpixels when ticked)"],
   ["a", "accept the prediction inside a polygon (click vertices, Enter closes)"],
   ["k", "GrabCut: drag a box; then Shift+drag marks the object, Alt+drag the background"],
-  ["n · Shift+N", "next / previous most uncertain region (low confidence, risk 4-5 first)"],
+  ["n · Shift+N", "next / previous region of the review priority, as the viewer ranks them (else low confidence)"],
   ["0-9 (two digits)", "pick a class by its id (e.g. 1 then 5: person)"], [", .", "previous / next class"],
   ["[ ]", "smaller / larger brush"], ["t", "show the prediction / the correction"],
   ["Enter · Esc", "close / drop the polygon (Esc also ends a GrabCut)"], ["Space + drag", "pan"],

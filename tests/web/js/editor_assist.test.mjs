@@ -1,10 +1,11 @@
 // The editor's model-assisted tools (static/js/editor/assist.js) on small hand-made maps: the predicted
 // segment under a pixel (and grown to superpixels), accepting the prediction inside a polygon as one undoable
-// command, GrabCut mask pixels, the ranking of uncertain regions and the view that shows one.
+// command, GrabCut mask pixels, the ranking of uncertain regions ('n' without stored probabilities), a server
+// review region's box and the view that shows one.
 import assert from "node:assert/strict";
 import { test } from "node:test";
 
-import { idCounts, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "../../../static/js/editor/assist.js";
+import { idCounts, imageBox, maskIndices, predictedSegment, uncertainRegions, viewForBox } from "../../../static/js/editor/assist.js";
 import { History } from "../../../static/js/editor/history.js";
 import { LabelMap } from "../../../static/js/editor/label_map.js";
 import { polygon } from "../../../static/js/editor/tools.js";
@@ -118,4 +119,8 @@ test("the view of a box: centred, padded, within the zoom limits", () => {
   assert.ok(Math.abs(wide.scale - 800 / 1250) < 1e-12);
   assert.equal(viewForBox([0, 0, 1, 1], 800, 600, { maxScale: 4 }).scale, 4);
   assert.equal(viewForBox([0, 0, 10000, 10000], 800, 600, { minScale: 0.2 }).scale, 0.2);
+});
+
+test("a server review region (fractions of the image) as an image-px box", () => {
+  assert.deepEqual(imageBox({ x: 0.25, y: 0.5, w: 0.5, h: 0.25, share: 0.9 }, 600, 400), [150, 200, 450, 300]);
 });
