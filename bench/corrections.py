@@ -23,7 +23,9 @@ Protocol (SDD; every stem list goes into the JSON):
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
-  crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False, freeze_bn=<retraining's: True>)`` with the base set
+  crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False, freeze_bn=<retraining's: True>)``; the loss keeps
+  the start model's class weights (its card's ``training.class_weights``, as every fine-tune does:
+  ``app.training.train.start_class_weights``); ``--freeze-encoder`` trains the decode head only; the base set
   "limited": retraining trains on
   accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
   first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
