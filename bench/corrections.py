@@ -238,23 +238,25 @@ def plot(result: dict, path: Path) -> Path:
     from app.risk.plots import pyplot
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
     series = {}
     for r in result["rows"]:
         series.setdefault((r["strategy"], r["seed"]), []).append(r)
     for (strategy, seed), rows in series.items():
         label = strategy + ("" if seed is None else f" (seed {seed})")
         style = {"uncertainty": "o-", "review": "^-"}.get(strategy, "s--")
-        for ax, key in zip(axes, ("class_miou", "risk_miou", "person_iou")):
+        for ax, key in zip(axes, METRICS):
             ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
-    for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain")):
+    for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain",
+                                "4/5 called safe change (lower: safer)")):
         ax.axhline(0, color="grey", lw=0.8)
         ax.set_title(title)
         ax.set_xlabel("corrected images N")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     st = result["settings"]
-    fig.suptitle(f"fine-tune from v3 float, {st['max_minutes']} min each, base {st['base']} + N corrections; "
+    budget = f"{st['epochs']} epochs" if st.get("epochs") else f"{st['max_minutes']} min"
+    fig.suptitle(f"fine-tune from v3 float, {budget} each, base {st['base']} + N corrections; "
                  f"pool from {result.get('pool_from', 'train')}, test {st['val_images']} images "
                  f"({result['cpu']['model']})", fontsize=9)
     fig.tight_layout()
