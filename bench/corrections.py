@@ -25,7 +25,8 @@ Protocol (SDD; every stem list goes into the JSON):
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
   crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False, freeze_bn=<retraining's: True>)``; the loss keeps
   the start model's class weights (its card's ``training.class_weights``, as every fine-tune does:
-  ``app.training.train.start_class_weights``); ``--freeze-encoder`` trains the decode head only; the base set
+  ``app.training.train.start_class_weights``); ``--freeze-encoder`` trains the decode head only, ``--rare-prob``
+  sets the share of crops centred on a rare class (default 0.6, as in the start model's training); the base set
   "limited": retraining trains on
   accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
   first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
@@ -121,7 +122,7 @@ def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, ou
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
                       seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
-                      freeze_encoder=args.freeze_encoder)
+                      freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
@@ -200,7 +201,7 @@ def run(args) -> dict:
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
                            "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
                            "lr": args.lr, "freeze_bn": args.freeze_bn,
-                           "freeze_encoder": args.freeze_encoder},
+                           "freeze_encoder": args.freeze_encoder, "rare_prob": args.rare_prob},
               "seeds": {"random": args.random_seeds, "train": args.train_seed},
               "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
               "base_stems": base,
@@ -287,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crop", type=int, default=384)
     ap.add_argument("--freeze-bn", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_bn,
                     help="keep the start model's BatchNorm statistics (TrainConfig.freeze_bn; default: retraining's)")
+    ap.add_argument("--rare-prob", type=float, default=TrainConfig.rare_prob,
+                    help="share of crops centred on a rarity-sampled class (TrainConfig.rare_prob)")
     ap.add_argument("--freeze-encoder", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_encoder,
                     help="train the decode head only (TrainConfig.freeze_encoder; default: retraining's)")
     ap.add_argument("--strategies", nargs="+", choices=("uncertainty", "review", "random"),
