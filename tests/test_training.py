@@ -164,3 +164,44 @@ def test_freeze_encoder_trains_the_decode_head_only(tmp_path):
     assert encoder and all(torch.equal(start[k], end[k]) for k in encoder)  # weights and BatchNorm statistics
     head = [k for k in start if k.startswith("head.") and start[k].is_floating_point()]
     assert any(not torch.equal(start[k], end[k]) for k in head)  # the head learnt
+
+
+def test_weight_average_ramps_its_decay_and_copies_integer_buffers():
+    from app.training.train import WeightAverage
+
+    model = torch.nn.Sequential(torch.nn.Conv2d(1, 1, 1), torch.nn.BatchNorm2d(1))
+    with torch.no_grad():
+        model[0].weight.fill_(0.0)
+    average = WeightAverage(model, decay=0.9)
+    with torch.no_grad():
+        model[0].weight.fill_(1.0)
+    model[1].num_batches_tracked.fill_(7)
+    average.update(model)  # first update: decay min(0.9, 2/11)
+    assert average.model[0].weight.item() == pytest.approx(1 - 2 / 11)
+    assert average.model[1].num_batches_tracked.item() == 7
+    for _ in range(200):
+        average.update(model)
+    assert average.model[0].weight.item() == pytest.approx(1.0, abs=1e-6)
+    assert not any(p.requires_grad for p in average.model.parameters())
+
+
+def test_ema_run_keeps_the_averaged_weights_in_best_and_resumes(tmp_path):
+    first = train(_cfg(tmp_path, epochs=2, ema=0.9))
+    assert all("raw_class_miou" in rec for rec in first["history"])
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
+    last = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert last["ema"]["updates"] == 8
+    key = next(k for k, v in last["model"].items() if v.dtype.is_floating_point and v.ndim == 4)
+    assert not torch.equal(last["model"][key], last["ema"]["model"][key])  # the average is not the raw weights
+    assert torch.equal(best["model"][key], best["ema"]["model"][key])  # best.pt holds the validated average
+    resumed = train(_cfg(tmp_path, epochs=3, ema=0.9, resume=True))
+    assert resumed["iterations"] == 12
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=False)["ema"]["updates"] == 12
+    with pytest.raises(ValueError, match="without a weight average"):
+        train(_cfg(tmp_path, epochs=4, resume=True, ema=0.9, out_dir=str(_plain_run(tmp_path))))
+
+
+def _plain_run(tmp_path):
+    out = tmp_path / "plain"
+    train(_cfg(tmp_path, epochs=1, out_dir=str(out)))
+    return out

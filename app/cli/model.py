@@ -44,6 +44,9 @@ commands = CommandGroup()
     opt("--mosaic-prob", type=float, default=0.0,
         help="share of crops from k x k mosaics of images shrunk by k (altitude augmentation)"),
     opt("--init-from", help="start from an exported ONNX model's weights (its card's arch must match)"),
+    opt("--ema", type=float, default=0.0,
+        help="validate and keep an exponential moving average of the weights with this decay per iteration "
+             "(e.g. 0.995); 0: off"),
 )
 def cmd_train(args) -> int:
     from app.training.train import TrainConfig, train
@@ -55,7 +58,7 @@ def cmd_train(args) -> int:
         epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
         seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
         dice_weight=args.dice_weight, rare_prob=args.rare_prob, class_weight_power=args.class_weight_power,
-        mosaic_prob=args.mosaic_prob, init_from=args.init_from,
+        mosaic_prob=args.mosaic_prob, init_from=args.init_from, ema=args.ema,
     )
     result = train(cfg)
     best = result["best"] or {}

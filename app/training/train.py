@@ -1,8 +1,10 @@
 """The training loop behind ``groundrisk train``: bf16 autocast, time-budgeted poly schedule,
-weighted cross-entropy + Dice, per-epoch validation, resumable checkpoints and a log file.
+weighted cross-entropy + Dice, optional exponential moving average of the weights, per-epoch validation,
+resumable checkpoints and a log file. Tensors run channels-last (the same arithmetic; oneDNN's convolutions
+are ~1.25x faster that way on a 2-core AVX2 CPU, measured per training step of batch 8).
 
 Checkpoints in ``out_dir``: ``last.pt`` (written every epoch and every few minutes, atomically) and
-``best.pt`` (best validation class mIoU). ``resume=True`` continues from ``last.pt`` with the same
+``best.pt`` (best validation class mIoU; with ``ema`` the averaged weights are the ones validated and kept). ``resume=True`` continues from ``last.pt`` with the same
 optimiser state, sampler RNG and elapsed time, so a killed run loses at most a few minutes.
 
 ``train(cfg, progress=...)`` reports to a caller (a retrain job): the callback gets the fraction done and a short
@@ -85,6 +87,9 @@ class TrainConfig:
     # few corrections then cannot drift the features every class depends on; each step also skips the
     # encoder's backward pass)
     freeze_encoder: bool = False
+    # exponential moving average of the weights (and BatchNorm statistics), decay per iteration; 0: off. The
+    # average is what validation measures and best.pt holds; the raw weights are validated beside it (logged)
+    ema: float = 0.0
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -96,7 +101,7 @@ def _to_tensor(batch: np.ndarray) -> torch.Tensor:
     x = torch.from_numpy(batch).permute(0, 3, 1, 2).float()
     mean = torch.from_numpy(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.from_numpy(IMAGENET_STD).view(1, 3, 1, 1)
-    return (x - mean) / std
+    return ((x - mean) / std).contiguous(memory_format=torch.channels_last)
 
 
 def dice_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -135,7 +140,8 @@ def train_mode(model: torch.nn.Module, freeze_bn: bool = False, freeze_encoder: 
 
 
 def validate(model, images, labels, cfg: TrainConfig) -> dict:
-    """Class and risk metrics at the working resolution (labels resized with nearest neighbour)."""
+    """Class and risk metrics at the working resolution (labels resized with nearest neighbour); leaves
+    ``model`` in eval mode."""
     import cv2
 
     model.eval()
@@ -144,9 +150,38 @@ def validate(model, images, labels, cfg: TrainConfig) -> dict:
         w, h = fit_size(img.shape[1], img.shape[0], cfg.input_w, cfg.input_h)
         pred = predict_logits(model, img, w, h, cfg.bf16).argmax(0).numpy()
         cm += confusion_matrix(cv2.resize(lab, (w, h), interpolation=cv2.INTER_NEAREST), pred, NUM_CLASSES)
-    train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
     risk = fold_confusion(cm, default_table().levels, NUM_LEVELS)
     return {"classes": summarize(cm), "risk": {**summarize(risk), "confusion": risk.tolist()}, "confusion": cm.tolist()}
+
+
+class WeightAverage:
+    """An exponential moving average of a model's state (parameters and BatchNorm buffers).
+
+    The effective decay ramps up as ``min(decay, (1 + n) / (10 + n))`` over the first updates, so an average
+    started from a fresh decode head is not dominated by its random start."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        import copy
+
+        self.decay, self.updates = decay, 0
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        self.updates += 1
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        for avg, cur in zip(self.model.state_dict().values(), model.state_dict().values()):
+            if avg.dtype.is_floating_point:
+                avg.mul_(d).add_(cur.detach(), alpha=1 - d)
+            else:
+                avg.copy_(cur)
+
+    def state(self) -> dict:
+        return {"model": self.model.state_dict(), "updates": self.updates}
+
+    def load(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.updates = state["updates"]
 
 
 def load_pair_files(pairs: list[tuple[str, str]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -248,7 +283,9 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
     if cfg.init_from:
         init_from_onnx(model, cfg.init_from)
+    model = model.to(memory_format=torch.channels_last)
     train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
+    average = WeightAverage(model, cfg.ema) if cfg.ema else None
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
@@ -267,11 +304,19 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         sampler.rng.bit_generator.state = ck["rng"]
         # checkpoints from before per-iteration losses / recorded class weights lack the keys
         state = {"losses": [], "class_weights": weight_list, **ck["state"]}
+        if average is not None:
+            if "ema" not in ck:
+                raise ValueError(f"{last} was written without a weight average: resume without --ema")
+            average.load(ck["ema"])
         log.info("resumed at iter %d (epoch %d, %.1f min)", state["iter"], state["epoch"], state["elapsed_s"] / 60)
 
-    def checkpoint(path: Path) -> None:
-        _save({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": sampler.rng.bit_generator.state,
-               "state": state, "config": asdict(cfg)}, path)
+    def checkpoint(path: Path, weights: torch.nn.Module | None = None) -> None:
+        """``weights``: the model whose state goes under "model" (best.pt keeps the validated one)."""
+        ck = {"model": (weights or model).state_dict(), "optimizer": opt.state_dict(),
+              "rng": sampler.rng.bit_generator.state, "state": state, "config": asdict(cfg)}
+        if average is not None:
+            ck["ema"] = average.state()
+        _save(ck, path)
 
     def progress() -> float:
         p = [state["iter"] / total_iters] if total_iters else []
@@ -296,6 +341,8 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if average is not None:
+            average.update(model)
         now = time.monotonic()
         state["elapsed_s"] += now - t_last
         step_s, t_last = now - t_last, now
@@ -318,16 +365,21 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         epoch_done = state["iter"] % iters_per_epoch == 0
         if epoch_done or progress() >= 1.0:
             state["epoch"] += int(epoch_done)
-            metrics = validate(model, val_images, val_labels, cfg)
+            kept = average.model if average is not None else model
+            metrics = validate(kept, val_images, val_labels, cfg)
             rec = {"epoch": state["epoch"], "iter": state["iter"], "minutes": round(state["elapsed_s"] / 60, 2),
                    "loss": loss_ema, "class_miou": metrics["classes"]["miou"], "risk_miou": metrics["risk"]["miou"],
                    "acc": metrics["classes"]["acc"]}
+            if average is not None:
+                raw = validate(model, val_images, val_labels, cfg)
+                rec.update(raw_class_miou=raw["classes"]["miou"], raw_risk_miou=raw["risk"]["miou"])
+            train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
             state["history"].append(rec)
             log.info("validation %s", json.dumps(rec))
             if metrics["classes"]["miou"] > state["best_miou"]:
                 state["best_miou"] = metrics["classes"]["miou"]
                 state["best_metrics"] = metrics
-                checkpoint(out / "best.pt")
+                checkpoint(out / "best.pt", kept)
             checkpoint(last)
             t_ckpt = time.monotonic()
             t_last = time.monotonic()  # validation time is not training time
