@@ -26,7 +26,8 @@ Protocol (SDD; every stem list goes into the JSON):
   crop=min(384, w, h), batch=4, warmup_iters=5, bf16=False, freeze_bn=<retraining's: True>)``; the loss keeps
   the start model's class weights (its card's ``training.class_weights``, as every fine-tune does:
   ``app.training.train.start_class_weights``); ``--freeze-encoder`` trains the decode head only, ``--rare-prob``
-  sets the share of crops centred on a rare class (default 0.6, as in the start model's training); the base set
+  sets the share of crops centred on a rare class (default 0.6, as in the start model's training), ``--ema`` exports
+  an exponential moving average of the weights instead of the last ones (TrainConfig.ema); the base set
   "limited": retraining trains on
   accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
   first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
@@ -122,7 +123,7 @@ def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, ou
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
                       seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
-                      freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob)
+                      freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob, ema=args.ema)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
@@ -201,7 +202,8 @@ def run(args) -> dict:
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
                            "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
                            "lr": args.lr, "freeze_bn": args.freeze_bn,
-                           "freeze_encoder": args.freeze_encoder, "rare_prob": args.rare_prob},
+                           "freeze_encoder": args.freeze_encoder, "rare_prob": args.rare_prob,
+                           "ema": args.ema},
               "seeds": {"random": args.random_seeds, "train": args.train_seed},
               "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
               "base_stems": base,
@@ -292,6 +294,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="share of crops centred on a rarity-sampled class (TrainConfig.rare_prob)")
     ap.add_argument("--freeze-encoder", action=argparse.BooleanOptionalAction, default=RetrainOptions.freeze_encoder,
                     help="train the decode head only (TrainConfig.freeze_encoder; default: retraining's)")
+    ap.add_argument("--ema", type=float, default=TrainConfig.ema,
+                    help="keep and export an exponential moving average of the weights (TrainConfig.ema; 0: off)")
     ap.add_argument("--strategies", nargs="+", choices=("uncertainty", "review", "random"),
                     default=["uncertainty", "review", "random"], help="which rankings to run")
     ap.add_argument("--threads", type=int)
