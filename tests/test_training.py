@@ -194,6 +194,11 @@ def test_ema_run_keeps_the_averaged_weights_in_best_and_resumes(tmp_path):
     key = next(k for k, v in last["model"].items() if v.dtype.is_floating_point and v.ndim == 4)
     assert not torch.equal(last["model"][key], last["ema"]["model"][key])  # the average is not the raw weights
     assert torch.equal(best["model"][key], best["ema"]["model"][key])  # best.pt holds the validated average
+    from app.training.export import export_checkpoint
+
+    sample = read_image(SDD / "images" / f"{(SDD / 'val.txt').read_text().split()[0]}.jpg")[:128, :192]
+    card, check = export_checkpoint(tmp_path / "run" / "best.pt", tmp_path / "m.onnx", "smoke", "0", [sample])
+    assert card.extra["training"]["ema"] == 0.9 and check["argmax_agreement"] > 0.999
     resumed = train(_cfg(tmp_path, epochs=3, ema=0.9, resume=True))
     assert resumed["iterations"] == 12
     assert torch.load(tmp_path / "run" / "last.pt", weights_only=False)["ema"]["updates"] == 12

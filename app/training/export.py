@@ -113,6 +113,7 @@ def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, v
         "config": {k: cfg[k] for k in ("arch", "input_w", "input_h", "crop", "batch", "lr", "weight_decay",
                                        "dice_weight", "class_weight_power", "rare_prob", "bf16", "seed")},
         "mosaic_prob": cfg.get("mosaic_prob", 0.0),
+        "ema": cfg.get("ema", 0.0),  # > 0: the exported weights are that exponential moving average
         "class_weights": state.get("class_weights"),  # the loss weights; a fine-tune from this model keeps them
         "init_from": Path(cfg["init_from"]).name if cfg.get("init_from") else None,  # a fine-tuning stage
         "parity_torch_vs_onnxruntime": check,
