@@ -3,8 +3,10 @@ by the gallery's "most uncertain first" order beat choosing them at random?
 
 Protocol (SDD; every stem list goes into the JSON):
 
-- **Start**: the shipped model's float source (``groundrisk-lite0-v3.onnx``, the ONNX that a retrain fine-tunes
-  from; the int8 file is its quantized copy and cannot be trained from).
+- **Start**: the shipped model's float source (``app.ml.model_card.float_weights_file`` of the default: the ONNX
+  that a retrain fine-tunes from; the int8 file is its quantized copy and cannot be trained from). The runs
+  recorded in docs/bench/corrections_*.json were made when the default was v3 (``groundrisk-lite0-v3.onnx``,
+  ranked by its int8 copy); each JSON names its start and ranker.
 - **New flight (pool)** and **test set**, by ``--pool-from``:
   ``val`` (default): the first ``--pool`` stems of val.txt (default 20) are the new flight and the rest of
   val.txt the test set: images the start model never trained on, so a correction carries new information;
@@ -71,9 +73,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from app.evaluation import evaluate, find_pairs, report  # noqa: E402
 from app.imaging import read_image  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
-from app.ml.model_card import load_card, write_card  # noqa: E402
+from app.ml.model_card import float_weights_file, load_card, write_card  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
-from app.ml.shipped import WEIGHTS_DIR, resolve_model  # noqa: E402
+from app.ml.shipped import resolve_model  # noqa: E402
 from app.risk.decision import default_rule  # noqa: E402
 from app.risk.review import review_score  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
@@ -83,7 +85,6 @@ from app.training.export import build_card, export_onnx, load_checkpoint  # noqa
 from app.training.train import TrainConfig, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-START = WEIGHTS_DIR / "groundrisk-lite0-v3.onnx"
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
 RANKED = ("uncertainty", "review")  # strategies that take the N highest scores
 
@@ -139,7 +140,7 @@ def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, ou
 
 def run(args) -> dict:
     data = Path(args.data)
-    start = Path(args.start)
+    start = Path(args.start) if args.start else float_weights_file(resolve_model())
     train_stems = read_split(data, data / "train.txt")
     val_all = read_split(data, data / "val.txt")
     pool_size = args.pool or (20 if args.pool_from == "val" else 40)
@@ -272,7 +273,7 @@ def plot(result: dict, path: Path) -> Path:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "sdd"))
-    ap.add_argument("--start", default=str(START), help="float ONNX to fine-tune from (default: shipped v3 float)")
+    ap.add_argument("--start", help="float ONNX to fine-tune from (default: the shipped model's float source)")
     ap.add_argument("--ranker", help="model whose uncertainty ranks the pool (default: the shipped int8 model)")
     ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20], help="corrected images per run")
     ap.add_argument("--random-seeds", type=int, nargs="+", default=[0])

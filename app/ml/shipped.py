@@ -8,10 +8,10 @@ from pathlib import Path
 from app.errors import DomainError
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-SHIPPED_NAME = "groundrisk-lite0-v3-int8.onnx"
-"""The default: model v3's int8 copy of ``groundrisk-lite0-v3.onnx`` (its float source, which stays beside it).
-Versions 1 and 2 (``groundrisk-lite0-int8.onnx``, ``groundrisk-lite0-v2-int8.onnx`` and their float sources)
-stay shipped and selectable."""
+SHIPPED_NAME = "groundrisk-lite0-v4-int8.onnx"
+"""The default: model v4's int8 copy of ``groundrisk-lite0-v4.onnx`` (its float source, which stays beside it).
+Versions 1-3 (``groundrisk-lite0-int8.onnx``, ``groundrisk-lite0-v2-int8.onnx``, ``groundrisk-lite0-v3-int8.onnx``
+and their float sources) stay shipped and selectable."""
 
 
 class ModelNotInstalled(DomainError, RuntimeError):
