@@ -4,8 +4,9 @@ resumable checkpoints and a log file. Tensors run channels-last (the same arithm
 are ~1.25x faster that way on a 2-core AVX2 CPU, measured per training step of batch 8).
 
 Checkpoints in ``out_dir``: ``last.pt`` (written every epoch and every few minutes, atomically) and
-``best.pt`` (best validation class mIoU; with ``ema`` the averaged weights are the ones validated and kept). ``resume=True`` continues from ``last.pt`` with the same
-optimiser state, sampler RNG and elapsed time, so a killed run loses at most a few minutes.
+``best.pt`` (best validation class mIoU; with ``ema`` the averaged weights are the ones validated and kept).
+``resume=True`` continues from ``last.pt`` with the same optimiser state, sampler RNG, weight average and
+elapsed time, so a killed run loses at most a few minutes.
 
 ``train(cfg, progress=...)`` reports to a caller (a retrain job): the callback gets the fraction done and a short
 stage text after the first iteration and then at most every :data:`PROGRESS_EVERY_S` seconds; when it returns
