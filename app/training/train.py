@@ -313,7 +313,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
 
     def checkpoint(path: Path, weights: torch.nn.Module | None = None) -> None:
         """``weights``: the model whose state goes under "model" (best.pt keeps the validated one)."""
-        ck = {"model": (weights or model).state_dict(), "optimizer": opt.state_dict(),
+        ck = {"model": (model if weights is None else weights).state_dict(), "optimizer": opt.state_dict(),
               "rng": sampler.rng.bit_generator.state, "state": state, "config": asdict(cfg)}
         if average is not None:
             ck["ema"] = average.state()
