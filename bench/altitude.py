@@ -18,7 +18,6 @@ level <= 1 under argmax (``high_risk_called_safe``) and under the shipped decisi
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -37,6 +36,7 @@ from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_
 from app.risk.tables import default_table  # noqa: E402
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES, NUM_LEVELS  # noqa: E402
 from app.training.dataset import mosaic  # noqa: E402
+from bench.outputs import save, save_figure  # noqa: E402
 
 POLICIES = ("downscale", "scale-aware")
 
@@ -127,11 +127,7 @@ def plot(result: dict, path: Path) -> Path:
     axes[2].legend(fontsize=7)
     m = result["model"]
     fig.suptitle(f"{m['name']} v{m['version']}: k x k mosaics of val images ({result['cpu']['model']})", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -146,11 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     result = run(resolve_model(args.model), Path(args.data), args.k, args.mosaics, args.threads, limit=args.limit)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
-    if args.plot:
-        plot(result, Path(args.plot))
+    save(result, args.json, args.plot, plot)
     return 0
 
 

@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import argparse
 import base64
-import json
 import sys
 import tempfile
 import time
@@ -82,6 +81,7 @@ sys.path.insert(0, str(ROOT))
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.risk.metrics import confusion_matrix, summarize  # noqa: E402
 from app.risk.taxonomy import NUM_CLASSES  # noqa: E402
+from bench.outputs import save  # noqa: E402
 
 C = NUM_CLASSES
 TOOL_KEYS = {"polygon": "p", "segment": "m", "grabcut": "k"}
@@ -716,18 +716,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
-    save(run(args), args.json, args.plot)
+    save(run(args), args.json, args.plot, plot)
     return 0
-
-
-def save(result: dict, json_path: str | None, plot_path: str | None) -> None:
-    """The result as indented JSON at ``json_path`` and its plot at ``plot_path`` (each where given)."""
-    for target in filter(None, (json_path, plot_path)):
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-    if json_path:
-        Path(json_path).write_text(json.dumps(result, indent=1) + "\n")
-    if plot_path:
-        plot(result, Path(plot_path))
 
 
 if __name__ == "__main__":

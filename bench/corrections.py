@@ -59,7 +59,6 @@ Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instea
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
@@ -83,6 +82,7 @@ from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
 from app.training.export import build_card, export_onnx, load_checkpoint  # noqa: E402
 from app.training.train import TrainConfig, train  # noqa: E402
+from bench.outputs import save, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
@@ -260,14 +260,11 @@ def plot(result: dict, path: Path) -> Path:
     axes[0].legend(fontsize=8)
     st = result["settings"]
     budget = f"{st['epochs']} epochs" if st.get("epochs") else f"{st['max_minutes']} min"
-    fig.suptitle(f"fine-tune from v3 float, {budget} each, base {st['base']} + N corrections; "
+    start = Path(result["start_model"]["path"]).name
+    fig.suptitle(f"fine-tune from {start}, {budget} each, base {st['base']} + N corrections; "
                  f"pool from {result.get('pool_from', 'train')}, test {st['val_images']} images "
                  f"({result['cpu']['model']})", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -306,11 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     result = run(args)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
-    if args.plot:
-        plot(result, Path(args.plot))
+    save(result, args.json, args.plot, plot)
     return 0
 
 

@@ -13,7 +13,6 @@ the val scores; ``--write-card`` stores it, with the AUROCs, as the model card's
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.training.dataset import mosaic  # noqa: E402
 from app.video.sampling import iter_frames  # noqa: E402
+from bench.outputs import save  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 VIDEO = ROOT.parent / "shared" / "data" / "video" / "nadir_junction.mp4"
@@ -85,9 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     model = resolve_model(args.model)
     result = run(model, Path(args.data), Path(args.video), args.threads, args.limit)
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    save(result, args.json)
     if args.write_card:
         section = {k: result[k] for k in ("score", "threshold", "threshold_rule")} | {
             "auroc": {n: r["auroc"] for n, r in result["sets"].items() if "auroc" in r}, "bench": "bench/domain.py"}

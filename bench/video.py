@@ -24,6 +24,7 @@ from app.risk.tables import default_table  # noqa: E402
 from app.video.memory import RiskMemory  # noqa: E402
 from app.video.pipeline import DEFAULT_WINDOW, process_video  # noqa: E402
 from app.video.probe import probe_video  # noqa: E402
+from bench.outputs import save  # noqa: E402
 
 SAMPLE = ROOT.parent / "shared" / "data" / "video" / "nadir_junction.mp4"
 
@@ -66,9 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{result['frames']} frames of {result['size']} in {wall:.2f} s: {result['frames_per_s']:.2f} frames/s "
           f"end to end ({model.name}, rate {rate or 'every frame'})")
     print(json.dumps(result, indent=1))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+    save(result, args.json)
     return 0
 
 

@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
+
+from bench import altitude
 
 from .conftest import SDD, need_shared
-
-BENCH = Path(__file__).resolve().parent.parent / "bench" / "altitude.py"
 
 
 def test_altitude_bench_on_two_val_images(tmp_path):
     sdd = need_shared(SDD)
-    spec = importlib.util.spec_from_file_location("bench_altitude", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
     out, png = tmp_path / "alt.json", tmp_path / "alt.png"
-    assert bench.main(["--data", str(sdd), "--limit", "2", "--k", "1", "2", "--mosaics", "2", "--threads", "2",
+    assert altitude.main(["--data", str(sdd), "--limit", "2", "--k", "1", "2", "--mosaics", "2", "--threads", "2",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
     rows = {(r["k"], r["policy"]): r for r in result["rows"]}

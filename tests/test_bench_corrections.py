@@ -4,38 +4,27 @@ highest-scored image, the random one is seeded and reproducible, and every figur
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
+
+from bench import corrections
 
 from .conftest import SDD, need_shared
 
-BENCH = Path(__file__).resolve().parent.parent / "bench" / "corrections.py"
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_corrections", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
-
 
 def test_choose_is_stable_and_seeded():
-    bench = _bench()
     stems, scores = ["a", "b", "c", "d", "e"], [0.1, 0.3, 0.2, 0.3, 0.05]
-    assert bench.choose("uncertainty", stems, scores, 3) == ["b", "d", "c"]  # ties keep pool order
-    assert bench.choose("review", stems, scores, 3) == ["b", "d", "c"]
-    draws = [bench.choose("random", stems, scores, 3, seed) for seed in (0, 0, 1)]
+    assert corrections.choose("uncertainty", stems, scores, 3) == ["b", "d", "c"]  # ties keep pool order
+    assert corrections.choose("review", stems, scores, 3) == ["b", "d", "c"]
+    draws = [corrections.choose("random", stems, scores, 3, seed) for seed in (0, 0, 1)]
     assert draws[0] == draws[1] and len(set(draws[0])) == 3
-    assert any(bench.choose("random", stems, scores, 3, s) != draws[0] for s in range(1, 20))  # seed matters
+    assert any(corrections.choose("random", stems, scores, 3, s) != draws[0] for s in range(1, 20))  # seed matters
 
 
 def test_corrections_bench_smoke(tmp_path):
     sdd = need_shared(SDD)
-    bench = _bench()
     out, png = tmp_path / "corr.json", tmp_path / "corr.png"
-    assert bench.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "1", "--base", "1",
+    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "1", "--base", "1",
                        "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2", "--random-seeds", "3",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
@@ -51,7 +40,7 @@ def test_corrections_bench_smoke(tmp_path):
     assert rows["uncertainty"]["chosen"] == [pool[max(range(4), key=lambda i: scores[i])]]
     assert rows["review"]["chosen"] == [pool[max(range(4), key=lambda i: review[i])]]
     assert rows["random"]["seed"] == 3
-    assert rows["random"]["chosen"] == bench.choose("random", pool, scores, 1, 3)
+    assert rows["random"]["chosen"] == corrections.choose("random", pool, scores, 1, 3)
     for r in rows.values():
         assert r["n"] == 1 and r["iterations"] == 4 and r["val"]["images"] == 2
         figures = [*r["val"].values(), *r["gain"].values(), r["cpu_minutes"], r["wall_minutes"],

@@ -1,4 +1,4 @@
-"""Smoke test of bench/assist_actions.py's core (:func:`correct`) in the real editor on a small synthetic scene
+"""Smoke test of bench/bench.py's core (:func:`correct`) in the real editor on a small synthetic scene
 (tiny model, real server, headless Chromium): the "truth" is the model's own prediction with one predicted
 segment given another class and a missed car added, so the model-assisted segment tool can fix the segment with
 one click where the polygon tool needs its outline. Both tool sets only ever raise the accuracy, and the
@@ -6,27 +6,14 @@ assisted one reaches the target in no more actions than the manual one."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import cv2
 import httpx
 import numpy as np
 
+from bench import assist_actions as bench
 from tests.web.conftest import bearer
 from tests.web.test_browser import browser, scene  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_browser import _context, _open_editor, _upload
-
-BENCH = Path(__file__).resolve().parents[2] / "bench" / "assist_actions.py"
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_assist_actions", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = bench  # its dataclasses look their module up
-    spec.loader.exec_module(bench)
-    return bench
 
 
 def _wrong_segment_truth(pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +34,6 @@ def _wrong_segment_truth(pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_assisted_tools_reach_the_target_in_fewer_actions(browser, live_server):  # noqa: F811
-    bench = _bench()
     _, media_id = _upload(live_server, scene(450, 300, seed=7), "wrong_segment.png")
     runs = {}
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("annotator")) as http:
