@@ -35,12 +35,12 @@ def test_mosaic_needs_k_squared_pairs():
 
 def test_sampler_draws_mosaic_crops_that_mix_images():
     images, labels = _constant_pairs(6, 200, 300)
-    cfg = AugmentConfig(crop=64, base_scale=1.0, scale_range=(1.0, 1.0), rare_prob=0.0, mosaic_prob=1.0,
+    cfg = AugmentConfig(crop=64, scale_range=(1.0, 1.0), rare_prob=0.0, mosaic_prob=1.0,
                         free_rotation_prob=0.0)
     sampler = CropSampler(images, labels, cfg, seed=3)
     mixed = [len(set(np.unique(sampler.sample()[1])) - {255}) > 1 for _ in range(40)]
     assert any(mixed)  # crops across a cell border show several source images
-    plain = CropSampler(images, labels, AugmentConfig(crop=64, base_scale=1.0, scale_range=(1.0, 1.0),
+    plain = CropSampler(images, labels, AugmentConfig(crop=64, scale_range=(1.0, 1.0),
                                                       rare_prob=0.0, free_rotation_prob=0.0), seed=3)
     assert not any(len(set(np.unique(plain.sample()[1])) - {255}) > 1 for _ in range(40))
 
@@ -53,3 +53,29 @@ def test_int8_path_names_the_best_instruction_set():
     assert int8_path(set()) == "other"
     info = cpu_info()
     assert info["int8_path"] in {"amx", "avx512-vnni", "avx-vnni", "avx2", "other"} and info["cores"] >= 1
+
+
+def _checkerboard(w: int, h: int, cell: int) -> tuple[np.ndarray, np.ndarray]:
+    yy, xx = np.mgrid[0:h, 0:w]
+    lab = ((yy // cell + xx // cell) % 2 + 1).astype(np.uint8)
+    return np.repeat(lab[..., None] * 100, 3, axis=2).astype(np.uint8), lab
+
+
+def _mean_run(lab: np.ndarray) -> float:
+    """Mean length of constant runs along the crop's middle row (the crop is rotated by a multiple of 90°)."""
+    row = lab[lab.shape[0] // 2]
+    row = row[row != 255]
+    return row.size / (1 + np.count_nonzero(np.diff(row.astype(int))))
+
+
+def test_every_image_is_trained_at_the_scale_it_is_predicted():
+    # The same ground photographed at 300x200 and at 600x400 (cells of 20 and 40 px): inference fits both into
+    # the 150x100 working box (x0.5 and x0.25), so both must reach the network with 10 px cells. A sampler that
+    # scaled every image by its first one's factor would show the larger image's cells at 20 px.
+    small, large = _checkerboard(300, 200, 20), _checkerboard(600, 400, 40)
+    cfg = AugmentConfig(crop=80, working_box=(150, 100), scale_range=(1.0, 1.0), rare_prob=0.0,
+                        free_rotation_prob=0.0, brightness=0.0, contrast=(1.0, 1.0))
+    for images, labels in ([small[0], large[0]], [small[1], large[1]]), ([large[0]], [large[1]]):
+        sampler = CropSampler(list(images), list(labels), cfg, seed=0)
+        runs = [_mean_run(sampler.sample()[1]) for _ in range(30)]
+        assert 7 < np.median(runs) < 12, runs

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.ml.processing import fit_scale
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 
 
@@ -81,7 +82,9 @@ def class_weights(freq: np.ndarray, power: float = 0.5, clip: tuple[float, float
 @dataclass
 class AugmentConfig:
     crop: int = 384
-    base_scale: float = 768 / 1500  # full-resolution -> working resolution
+    # each image is first fitted into the working box (either orientation), as inference without a ground
+    # scale fits it (app.ml.processing.fit_scale), so an upload of any size trains at the scale it is predicted
+    working_box: tuple[int, int] = (768, 512)
     scale_range: tuple[float, float] = (0.7, 1.4)
     rare_prob: float = 0.6  # share of crops centred on a pixel of a rarity-sampled class
     free_rotation_prob: float = 0.3  # else a multiple of 90 degrees
@@ -141,8 +144,8 @@ class CropSampler:
         img, lab = self.images[i], self.labels[i]
         if cfg.mosaic_prob and rng.random() < cfg.mosaic_prob:
             img, lab, cy, cx = self._mosaic_around(i, cy, cx)
-        h, w = lab.shape
-        s = cfg.base_scale * rng.uniform(*cfg.scale_range)
+        h, w = lab.shape  # a mosaic keeps image i's shape (its content shrunk by k)
+        s = fit_scale(w, h, *cfg.working_box) * rng.uniform(*cfg.scale_range)
         half_src = cfg.crop / 2 / s
         # keep the crop inside the image where it fits (centres near edges slide inwards)
         cx = float(np.clip(cx, min(half_src, w / 2), max(w - half_src, w / 2)))

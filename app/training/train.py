@@ -278,7 +278,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     weight_list = kept or class_weights(class_frequencies(labels), cfg.class_weight_power).tolist()
     log.info("class weights: %s", "the start model's (its card)" if kept else "from the training labels")
     weights = torch.tensor(weight_list, dtype=torch.float32)
-    aug = AugmentConfig(crop=cfg.crop, base_scale=cfg.input_w / max(images[0].shape[:2]), rare_prob=cfg.rare_prob,
+    aug = AugmentConfig(crop=cfg.crop, working_box=(cfg.input_w, cfg.input_h), rare_prob=cfg.rare_prob,
                         mosaic_prob=cfg.mosaic_prob)
     sampler = CropSampler(images, labels, aug, seed=cfg.seed)
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
