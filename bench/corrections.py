@@ -14,6 +14,12 @@ Protocol (SDD; every stem list goes into the JSON):
   was trained on those very labels, so a correction adds nothing and a fine-tune on a few of them mostly
   forgets; docs/bench/corrections.json). Either way the pool is disjoint from the test set and from the base
   and selection sets below, which are taken from the front of train.txt.
+- **Altitude** (``--altitude-factor K``, default 1): the pool and test images are shrunk by K, the same ground
+  as seen from K times higher with the same camera and no ground scale known (the default plan then runs
+  them without upscaling, so objects reach the network K times smaller than in training): a new flight that
+  differs from SDD, where a correction should teach the model more than an in-domain one does. Training
+  fits every image into the working box as inference does (``AugmentConfig.working_box``), so the corrected
+  copies train at the scale they are tested at.
 - **Ranking**: each pool image is predicted by the shipped int8 model as the app does for an image without a
   ground scale (``Segmenter.predict`` with its default plan) and scored twice: the domain check's mean
   uncertainty (``1 - top-1 calibrated p``, app/ml/domain.py; strategy ``uncertainty``) and the review priority
@@ -112,12 +118,30 @@ def val_metrics(seg: Segmenter, pairs) -> dict:
             "high_risk_called_safe": r["high_risk_called_safe"], "images": r["images"]}
 
 
-def fine_tune(start: Path, data: Path, corrected: list[str], split_dir: Path, out: Path, args) -> dict:
-    """One retrain-style fine-tune from ``start`` on the ``corrected`` stems (+ the base split); the exported
-    ONNX path, the training summary's headline and CPU/wall minutes."""
+def flown_higher(data: Path, stems: list[str], k: float, out: Path) -> Path:
+    """Copies of ``stems`` as if flown ``k`` times higher with the same camera: images area-averaged and labels
+    (nearest) shrunk by ``k``, under ``out/images`` and ``out/labels``; returns ``out``."""
+    import cv2
+
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "labels").mkdir(parents=True, exist_ok=True)
+    for s in stems:
+        img = cv2.imread(str(data / "images" / f"{s}.jpg"), cv2.IMREAD_COLOR)
+        lab = cv2.imread(str(data / "labels" / f"{s}.png"), cv2.IMREAD_UNCHANGED)
+        size = (round(img.shape[1] / k), round(img.shape[0] / k))
+        cv2.imwrite(str(out / "images" / f"{s}.jpg"), cv2.resize(img, size, interpolation=cv2.INTER_AREA),
+                    [cv2.IMWRITE_JPEG_QUALITY, 95])
+        cv2.imwrite(str(out / "labels" / f"{s}.png"), cv2.resize(lab, size, interpolation=cv2.INTER_NEAREST))
+    return out
+
+
+def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split_dir: Path, out: Path,
+              args) -> dict:
+    """One retrain-style fine-tune from ``start`` on the ``corrected`` stems of ``flight`` (+ the base split of
+    ``data``); the exported ONNX path, the training summary's headline and CPU/wall minutes."""
     card = load_card(start)
     w, h = card.input_width, card.input_height
-    pairs = [(str(data / "images" / f"{s}.jpg"), str(data / "labels" / f"{s}.png")) for s in corrected]
+    pairs = [(str(flight / "images" / f"{s}.jpg"), str(flight / "labels" / f"{s}.png")) for s in corrected]
     cfg = TrainConfig(data_root=str(data), train_split=str(split_dir / "base.txt"),
                       val_split=str(split_dir / "select.txt"), out_dir=str(out / "run"), arch=card.architecture,
                       pretrained=False, input_w=w, input_h=h, crop=min(args.crop, w, h), batch=args.batch,
@@ -156,32 +180,34 @@ def run(args) -> dict:
 
     ranker = Segmenter.from_path(resolve_model(args.ranker), threads=args.threads)
     table, rule = default_table(), default_rule()
-    scores, review = [], []
-    for s in pool:
-        seg = ranker.predict(read_image(data / "images" / f"{s}.jpg"))
-        scores.append(seg.domain.score)
-        review.append(review_score(seg.probs, table, rule).score)
-    ranking = {"uncertainty": scores, "review": review}
-    print(f"pool of {len(pool)} ({args.pool_from}): uncertainty {min(scores):.3f} .. {max(scores):.3f}, review "
-          f"{min(review):.3f} .. {max(review):.3f} by {ranker.card.name} v{ranker.card.version}", flush=True)
-
-    val_pairs = find_pairs(data / "images", data / "labels", val_stems)
-    start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
-    print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
-
     plan = [(s, None) for s in RANKED if s in args.strategies]
     plan += [("random", s) for s in args.random_seeds] if "random" in args.strategies else []
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
         work = Path(args.work_dir) if args.work_dir else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
+        flight = data if args.altitude_factor == 1 else flown_higher(data, pool + val_stems, args.altitude_factor,
+                                                                    work / "flight")
+        scores, review = [], []
+        for s in pool:
+            seg = ranker.predict(read_image(flight / "images" / f"{s}.jpg"))
+            scores.append(seg.domain.score)
+            review.append(review_score(seg.probs, table, rule).score)
+        ranking = {"uncertainty": scores, "review": review}
+        print(f"pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): uncertainty "
+              f"{min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. {max(review):.3f} by "
+              f"{ranker.card.name} v{ranker.card.version}", flush=True)
+
+        val_pairs = find_pairs(flight / "images", flight / "labels", val_stems)
+        start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
+        print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
         (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
         for n in args.n:
             for strategy, seed in plan:
                 chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed)
                 tag = f"{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
-                ft = fine_tune(start, data, chosen, work, work / tag, args)
+                ft = fine_tune(start, data, flight, chosen, work, work / tag, args)
                 after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
                 ft.pop("card")
                 row = {"strategy": strategy, "seed": seed, "n": len(chosen), "chosen": chosen,
@@ -197,7 +223,7 @@ def run(args) -> dict:
                                "sha256": ranker.card.sha256},
               "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
               "review_score": "app.risk.review.review_score under the paper's table and the shipped rule",
-              "pool_from": args.pool_from,
+              "pool_from": args.pool_from, "altitude_factor": args.altitude_factor,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
                            "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
@@ -262,7 +288,9 @@ def plot(result: dict, path: Path) -> Path:
     budget = f"{st['epochs']} epochs" if st.get("epochs") else f"{st['max_minutes']} min"
     start = Path(result["start_model"]["path"]).name
     fig.suptitle(f"fine-tune from {start}, {budget} each, base {st['base']} + N corrections; "
-                 f"pool from {result.get('pool_from', 'train')}, test {st['val_images']} images "
+                 f"pool from {result.get('pool_from', 'train')}"
+                 + (f" flown x{k:g} higher" if (k := result.get("altitude_factor", 1)) != 1 else "")
+                 + f", test {st['val_images']} images "
                  f"({result['cpu']['model']})", fontsize=9)
     return save_figure(fig, path)
 
@@ -278,6 +306,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pool-from", choices=("val", "train"), default="val",
                     help="the new flight: the first P val stems (the rest of val tests), or the last P train stems")
     ap.add_argument("--pool", type=int, help="P: its size (default 20 from val, 40 from train)")
+    ap.add_argument("--altitude-factor", type=float, default=1.0,
+                    help="K: the new flight (pool and test images) flown K times higher, i.e. shrunk by K "
+                         "(default 1: as SDD was flown); the base set stays as it is")
     ap.add_argument("--base", type=int, default=16, help="the first B train stems are the base set (0: none)")
     ap.add_argument("--select", type=int, default=4, help="next S train stems choose best.pt (0: the corrections)")
     ap.add_argument("--max-minutes", type=float, default=3.0, help="training budget of every run")

@@ -50,3 +50,19 @@ def test_corrections_bench_smoke(tmp_path):
         assert r["cpu_minutes"] > 0
     assert all(math.isfinite(v) for v in result["start"].values() if v is not None)
     assert png.stat().st_size > 1000
+
+
+def test_a_flight_flown_higher_is_the_same_ground_shrunk(tmp_path):
+    import cv2
+    import numpy as np
+
+    sdd = need_shared(SDD)
+    stems = (sdd / "val.txt").read_text().split()[:2]
+    out = corrections.flown_higher(sdd, stems, 2.0, tmp_path / "flight")
+    for s in stems:
+        img = cv2.imread(str(out / "images" / f"{s}.jpg"))
+        lab = cv2.imread(str(out / "labels" / f"{s}.png"), cv2.IMREAD_UNCHANGED)
+        full = cv2.imread(str(sdd / "labels" / f"{s}.png"), cv2.IMREAD_UNCHANGED)
+        assert img.shape == (500, 750, 3) and lab.shape == (500, 750)
+        assert set(np.unique(lab)) <= set(np.unique(full))  # nearest neighbour: no invented class ids
+        assert (lab == full[::2, ::2]).mean() > 0.95
