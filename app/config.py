@@ -15,6 +15,7 @@ from typing import get_args, get_type_hints
 
 from app.errors import DomainError
 from app.imaging import DEFAULT_MAX_PIXELS
+from app.ml.views import VIEW_NAMES
 
 QUEUES = ("embedded", "celery")
 
@@ -40,6 +41,9 @@ class Settings:
                                     "postgresql+psycopg://USER:PASSWORD@HOST/DB)")
     model: Path | None = setting(None, "ONNX model file (default: the shipped model, if installed)")
     threads: int | None = setting(None, "inference threads (default: min(CPU cores, 8))", minimum=1)
+    views: str = setting("none", "test-time views per network input: 'none' (default), 'flips' (4 passes) or 'd8' "
+                                 "(8 passes: flips and transposes, averaged); more accurate, slower in proportion "
+                                 "(README, Test-time views)", choices=VIEW_NAMES)
     max_upload_bytes: int = setting(100 * 1024 * 1024, "largest accepted file (default 100 MB)", minimum=1)
     max_pixels: int = setting(DEFAULT_MAX_PIXELS, f"largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
                               minimum=1)

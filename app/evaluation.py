@@ -203,7 +203,7 @@ def report(state: EvalState, table: RiskTable, segmenter: Segmenter) -> dict:
         "images_per_s": state.images / state.seconds if state.seconds else None,
         "errors": state.errors,
         "model": {"name": segmenter.card.name, "version": segmenter.card.version, "sha256": segmenter.card.sha256,
-                  "size_policy": segmenter.policy},
+                  "size_policy": segmenter.policy, "views": segmenter.views},
         "risk_table": {"name": table.name, "version": table.version},
         "scale": scale_summary(state.plans),
         "cpu": cpu_info(),

@@ -315,7 +315,7 @@ def test_tile_blend_reproduces_whole_image_logits(seg, seg_tile, w, h):
     # pass over the whole image, whatever the overlap weights. A tile whose start is not a multiple of 4
     # (e.g. 301 - 256 = 45) would have its cells shifted against the canvas.
     img = _smooth_image(w, h, seed=w + h)
-    whole = seg._forward(img)
+    whole = seg._forward(img, "none")
     np.testing.assert_allclose(seg_tile.logits(img), whole, rtol=1e-4, atol=1e-4)
 
 

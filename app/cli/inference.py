@@ -13,6 +13,7 @@ from pathlib import Path
 
 from app.cli.common import EXIT_INPUT_ERROR, CommandError, CommandGroup, opt, progress, read_json
 from app.ml.scale_policy import DEFAULT_MAX_TILES
+from app.ml.views import VIEW_NAMES
 
 DEFAULT_ZONE_RADIUS_PX = 16.0
 
@@ -31,6 +32,9 @@ def model_options(p: argparse.ArgumentParser) -> None:
                         "downscale; downscale: fit into the model's working size; tile: overlapping tiles at "
                         "--tile-scale")
     p.add_argument("--tile-scale", type=float, default=1.0, help="with --policy tile: resize factor before tiling")
+    p.add_argument("--views", choices=VIEW_NAMES, default="none",
+                   help="test-time views per network input: none (default), flips (4 passes) or d8 (8: flips and "
+                        "transposes); their logits are averaged")
     p.add_argument("--max-tiles", type=int, default=DEFAULT_MAX_TILES,
                    help=f"with --policy auto: most tiles per image (default {DEFAULT_MAX_TILES})")
 
@@ -58,7 +62,8 @@ def _segmenter(args):
     from app.ml.shipped import resolve_model
 
     return Segmenter.from_path(resolve_model(args.model), threads=args.threads, backend=args.backend,
-                               policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles))
+                               policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles),
+                               views=args.views)
 
 
 def _rule(args):

@@ -20,6 +20,7 @@ import math
 from dataclasses import asdict, dataclass
 
 from app.ml.processing import STRIDE, fit_scale
+from app.ml.views import view_count
 
 DEFAULT_MAX_TILES = 96
 """About 5 s of int8 network time on 2 AMD EPYC (AVX2) cores and ~130 MB of 1/4-resolution logits."""
@@ -63,6 +64,7 @@ class ScalePlan:
     capped: str | None = None  # why the scale is not the reference one
     in_validated_range: bool | None = None
     note: str = ""
+    views: str = "none"  # test-time views per tile (app.ml.views)
 
     @property
     def warning(self) -> bool:
@@ -72,6 +74,8 @@ class ScalePlan:
     def summary(self) -> str:
         """One line for people (viewer, reports), e.g. ``GSD 2 cm/px (flight) -> network at 3.5 cm/px ...``."""
         tiles = f"{self.tiles} tile{'' if self.tiles == 1 else 's'}"
+        if self.views != "none":
+            tiles += f" x {view_count(self.views)} views ({self.views})"
         if self.status == "unknown":
             return f"scale: unknown ({self.note}) · {tiles}"
         if self.status == "fixed":

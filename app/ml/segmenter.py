@@ -12,6 +12,9 @@ Size policy for images larger than the model's working size (``input`` in the mo
   working-size tiles overlapping by ``overlap``; each tile's logits are weighted by a window that
   falls off towards its edges and blended into one 1/4-resolution logit canvas.
 
+Either way every network input can be run in several test-time views (``views``, :mod:`app.ml.views`: flips
+and transposes whose logits are averaged); the plan records which.
+
 In both, upsampling + softmax + argmax runs one class plane at a time (:func:`upsample_argmax`), so
 a 6000x4000 image never materialises its full-resolution logits.
 """
@@ -19,7 +22,7 @@ a 6000x4000 image never materialises its full-resolution logits.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -39,6 +42,7 @@ from app.ml.scale_policy import (
     tile_box,
     tile_starts,
 )
+from app.ml.views import averaged_logits, view_count
 
 POLICIES = ("auto", "downscale", "tile")
 EXP_SAFE = 80.0
@@ -113,10 +117,12 @@ class Segmenter:
     """Runs a model (through a backend) on whole images with a documented size policy."""
 
     def __init__(self, backend: Backend, card: ModelCard, policy: str = "auto", tile_scale: float = 1.0,
-                 overlap: float = 0.25, model_path: Path | None = None, budget: Budget = Budget()):
+                 overlap: float = 0.25, model_path: Path | None = None, budget: Budget = Budget(),
+                 views: str = "none"):
         if policy not in POLICIES:
             raise ValueError(f"unknown size policy {policy!r}; choose one of {', '.join(POLICIES)}")
-        self.backend, self.card, self.policy = backend, card, policy
+        view_count(views)  # refuses an unknown name now rather than at the first image
+        self.backend, self.card, self.policy, self.views = backend, card, policy, views
         self.tile_scale, self.overlap, self.model_path, self.budget = tile_scale, overlap, model_path, budget
         self.num_classes = len(card.classes)
         self.gsd_range = GsdRange.from_card_extra(card.extra)
@@ -138,18 +144,20 @@ class Segmenter:
             raise ValueError(f"unknown backend {backend!r} (onnxruntime or torch)")
         return cls(be, card, model_path=Path(onnx_path), **kwargs)
 
-    def _forward(self, image: np.ndarray) -> np.ndarray:
-        """(h, w, 3) uint8 -> (C, ceil32(h)/4, ceil32(w)/4) logits cropped to the image's (h/4, w/4)."""
+    def _forward(self, image: np.ndarray, views: str) -> np.ndarray:
+        """(h, w, 3) uint8 -> (C, ceil32(h)/4, ceil32(w)/4) logits (mean over ``views``) cropped to (h/4, w/4)."""
         chw, (h, w) = pad_to_stride(normalize(image, self.card.mean_array, self.card.std_array))
-        logits = self.backend.run(chw[None])
+        logits = averaged_logits(self.backend.run, chw, views)
         return logits[:, : -(-h // 4), : -(-w // 4)]
 
     def plan(self, width: int, height: int, gsd_m: float | None = None, gsd_source: str | None = None) -> ScalePlan:
         """How an image of (width, height) with ground scale ``gsd_m`` (m/px, or None) is run."""
         iw, ih = self.card.input_width, self.card.input_height
         if self.policy == "auto":
-            return plan_scale(width, height, iw, ih, gsd_m, gsd_source, self.gsd_range, self.overlap, self.budget)
-        return fixed_plan(width, height, iw, ih, self.policy, self.tile_scale, self.overlap)
+            plan = plan_scale(width, height, iw, ih, gsd_m, gsd_source, self.gsd_range, self.overlap, self.budget)
+        else:
+            plan = fixed_plan(width, height, iw, ih, self.policy, self.tile_scale, self.overlap)
+        return replace(plan, views=self.views)
 
     def logits(self, image: np.ndarray, plan: ScalePlan | None = None) -> np.ndarray:
         """1/4-resolution logits of the whole (plan-resized) image: (C, h', w')."""
@@ -157,7 +165,7 @@ class Segmenter:
         plan = plan or self.plan(width, height)
         w, h = scaled_size(width, height, plan.working_scale)
         if plan.policy == "downscale":
-            return self._forward(resize_image(image, w, h))
+            return self._forward(resize_image(image, w, h), plan.views)
         scaled = resize_image(image, w, h)
         tw, th = tile_box(w, h, self.card.input_width, self.card.input_height)
         lh, lw = -(-h // 4), -(-w // 4)
@@ -165,7 +173,7 @@ class Segmenter:
         weight = np.zeros((lh, lw), dtype=np.float32)
         for y in tile_starts(h, th, self.overlap):
             for x in tile_starts(w, tw, self.overlap):
-                out = self._forward(scaled[y : y + th, x : x + tw])  # (C, th/4, tw/4)
+                out = self._forward(scaled[y : y + th, x : x + tw], plan.views)  # (C, th/4, tw/4)
                 win = _window(*out.shape[1:])
                 ys, xs = y // 4, x // 4
                 oh, ow = min(out.shape[1], lh - ys), min(out.shape[2], lw - xs)

@@ -58,7 +58,7 @@ def register(session: Session, card: ModelCard, path: Path, *, source: str = "fi
 def _load(handle: ModelHandle, row: models.ModelVersion, threads: int | None) -> None:
     from app.ml.segmenter import Segmenter
 
-    seg = Segmenter.from_path(row.path, threads=threads)
+    seg = Segmenter.from_path(row.path, threads=threads, views=handle.views)
     if seg.card.sha256 != row.sha256:
         raise Conflict(f"{row.path} is not model version {row.id} any more (sha256 differs)")
     handle.segmenter, handle.status = seg, f"{seg.card.name} {seg.card.version} ({seg.card.sha256[:12]})"

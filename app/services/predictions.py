@@ -31,17 +31,18 @@ class ModelHandle:
 
     segmenter: Segmenter | None
     status: str
+    views: str = "none"  # test-time views every model this handle loads runs with (Settings.views)
 
     @classmethod
     def load(cls, settings: Settings) -> ModelHandle:
         try:
             path: Path = resolve_model(settings.model)
-            seg = Segmenter.from_path(path, threads=settings.threads)
+            seg = Segmenter.from_path(path, threads=settings.threads, views=settings.views)
         except (ModelNotInstalled, ModelCardError, OSError) as exc:
-            return cls(None, f"no model installed: {exc}")
+            return cls(None, f"no model installed: {exc}", settings.views)
         except Exception as exc:  # onnxruntime refuses a corrupt file with its own error types
-            return cls(None, f"no model installed: {path} could not be loaded ({exc})")
-        return cls(seg, f"{seg.card.name} {seg.card.version} ({seg.card.sha256[:12]})")
+            return cls(None, f"no model installed: {path} could not be loaded ({exc})", settings.views)
+        return cls(seg, f"{seg.card.name} {seg.card.version} ({seg.card.sha256[:12]})", settings.views)
 
 
 def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job) -> None:

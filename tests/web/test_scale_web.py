@@ -129,3 +129,16 @@ def test_the_zone_search_says_which_limit_left_no_zone(page, client):  # noqa: F
     page.wait_for_function("() => (document.getElementById('zones-empty')?.textContent || '')"
                            ".startsWith('No zone fits: the radius')")
     assert "does not fit inside the image" in page.inner_text("#zones-empty")
+
+
+def test_a_server_with_test_time_views_records_them(settings):
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from tests.web.conftest import login
+
+    with TestClient(create_app(replace(settings, views="flips"))) as c:
+        scale = _upload(login(c, "analyst"))["prediction"]["scale"]
+    assert scale["views"] == "flips" and "x 4 views (flips)" in scale["summary"]
