@@ -36,7 +36,7 @@ from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_
 from app.risk.tables import default_table  # noqa: E402
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES, NUM_LEVELS  # noqa: E402
 from app.training.dataset import mosaic  # noqa: E402
-from bench.outputs import save, save_figure  # noqa: E402
+from bench.outputs import command_line, save, save_figure  # noqa: E402
 
 POLICIES = ("downscale", "scale-aware")
 
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     result = run(resolve_model(args.model), Path(args.data), args.k, args.mosaics, args.threads, limit=args.limit)
-    save(result, args.json, args.plot, plot)
+    save(result, args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0
 
 

@@ -81,7 +81,7 @@ sys.path.insert(0, str(ROOT))
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.risk.metrics import confusion_matrix, summarize  # noqa: E402
 from app.risk.taxonomy import NUM_CLASSES  # noqa: E402
-from bench.outputs import save  # noqa: E402
+from bench.outputs import command_line, save  # noqa: E402
 
 C = NUM_CLASSES
 TOOL_KEYS = {"polygon": "p", "segment": "m", "grabcut": "k"}
@@ -716,7 +716,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
-    save(run(args), args.json, args.plot, plot)
+    save(run(args), args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0
 
 

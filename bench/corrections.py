@@ -88,7 +88,7 @@ from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
 from app.training.export import build_card, export_onnx, load_checkpoint  # noqa: E402
 from app.training.train import TrainConfig, train  # noqa: E402
-from bench.outputs import save, save_figure  # noqa: E402
+from bench.outputs import command_line, save, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
@@ -334,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     result = run(args)
-    save(result, args.json, args.plot, plot)
+    save(result, args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0
 
 

@@ -29,7 +29,7 @@ from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.training.dataset import mosaic  # noqa: E402
 from app.video.sampling import iter_frames  # noqa: E402
-from bench.outputs import save  # noqa: E402
+from bench.outputs import command_line, save  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 VIDEO = ROOT.parent / "shared" / "data" / "video" / "nadir_junction.mp4"
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     model = resolve_model(args.model)
     result = run(model, Path(args.data), Path(args.video), args.threads, args.limit)
-    save(result, args.json)
+    save(result, args.json, command=command_line(__file__, argv))
     if args.write_card:
         section = {k: result[k] for k in ("score", "threshold", "threshold_rule")} | {
             "auroc": {n: r["auroc"] for n, r in result["sets"].items() if "auroc" in r}, "bench": "bench/domain.py"}

@@ -38,6 +38,7 @@ from app.ml.shipped import resolve_model  # noqa: E402
 from app.risk.maps import risk_map  # noqa: E402
 from app.risk.render import colorize_levels, encode_png  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
+from bench.outputs import command_line, save  # noqa: E402
 
 SIZES = ((768, 512), (1500, 1000))
 
@@ -103,7 +104,7 @@ print(json.dumps({{"seconds": dt, "peak_rss_mb": peak, "baseline_rss_mb": base}}
     return {"size": "6000x4000", "policy": policy, "tile_scale": tile_scale, **json.loads(out.stdout)}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model")
     ap.add_argument("--data", default=str(Path(__file__).resolve().parent.parent.parent / "shared/data/sdd"))
@@ -112,7 +113,7 @@ def main() -> int:
     ap.add_argument("--val-limit", type=int, default=40)
     ap.add_argument("--calibration", type=int, default=16, help="training images for int8 calibration")
     ap.add_argument("--json")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
 
     model = resolve_model(args.model)  # the default variant: the shipped model unless --model
     float_model = float_weights_file(model)
@@ -187,9 +188,7 @@ def main() -> int:
                       big_image_run(model, args.threads, "tile", 0.512)],
     }
     print(json.dumps({k: v for k, v in out.items() if k != "variants"}, indent=1))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    save(out, args.json, command=command_line(__file__, argv))
     return 0
 
 

@@ -26,6 +26,10 @@ import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bench.outputs import command_line, save  # noqa: E402
+
 CLI = [sys.executable, "-m", "app.cli"]
 
 
@@ -51,7 +55,7 @@ def _percentiles(xs: list[float]) -> dict:
             "max_ms": float(a.max())}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--images", help="folder of JPEGs to upload (default: synthetic 1500x1000 images)")
     ap.add_argument("--uploads", type=int, default=6, help="images queued for inference before the load")
@@ -59,7 +63,7 @@ def main() -> int:
     ap.add_argument("--requests", type=int, default=30, help="reads per client")
     ap.add_argument("--model")
     ap.add_argument("--json")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
 
     data = Path(tempfile.mkdtemp(prefix="groundrisk-load-"))
     env = {**os.environ, "GROUNDRISK_DATA_DIR": str(data), "GROUNDRISK_INFERENCE_RATE_PER_MINUTE": "100000",
@@ -150,8 +154,7 @@ def main() -> int:
            "statuses_after": statuses, "errors": errors[:10],
            **{k: _percentiles(v) for k, v in lat.items() if v}}
     print(json.dumps(out, indent=1))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    save(out, args.json, command=command_line(__file__, argv))
     return 0
 
 

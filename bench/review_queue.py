@@ -50,7 +50,7 @@ from app.risk.maps import risk_map  # noqa: E402
 from app.risk.review import review_score  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
 from app.risk.taxonomy import NUM_CLASSES  # noqa: E402
-from bench.outputs import save, save_figure  # noqa: E402
+from bench.outputs import command_line, save, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SCORES = ("review", "uncertainty")
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
               "rule": rule.label(), "seconds": round(time.perf_counter() - t0, 1), "rows": rows,
               "analysis": analyse(rows, args.n, args.draws), "curves": curves(rows, min(args.draws, 2000))}
     print_summary(result)
-    save(result, args.json, args.plot, plot)
+    save(result, args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0
 
 

@@ -24,7 +24,7 @@ from app.risk.tables import default_table  # noqa: E402
 from app.video.memory import RiskMemory  # noqa: E402
 from app.video.pipeline import DEFAULT_WINDOW, process_video  # noqa: E402
 from app.video.probe import probe_video  # noqa: E402
-from bench.outputs import save  # noqa: E402
+from bench.outputs import command_line, save  # noqa: E402
 
 SAMPLE = ROOT.parent / "shared" / "data" / "video" / "nadir_junction.mp4"
 
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{result['frames']} frames of {result['size']} in {wall:.2f} s: {result['frames_per_s']:.2f} frames/s "
           f"end to end ({model.name}, rate {rate or 'every frame'})")
     print(json.dumps(result, indent=1))
-    save(result, args.json)
+    save(result, args.json, command=command_line(__file__, argv))
     return 0
 
 

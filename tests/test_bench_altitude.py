@@ -1,8 +1,10 @@
-"""Smoke test of bench/altitude.py on two val images: it runs, writes its JSON and plot, and tiles at altitude."""
+"""Smoke test of bench/altitude.py on two val images: it runs, writes its JSON (led by the command that made it)
+and plot, and tiles at altitude."""
 
 from __future__ import annotations
 
 import json
+import shlex
 
 from bench import altitude
 
@@ -15,6 +17,9 @@ def test_altitude_bench_on_two_val_images(tmp_path):
     assert altitude.main(["--data", str(sdd), "--limit", "2", "--k", "1", "2", "--mosaics", "2", "--threads", "2",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
+    assert next(iter(result)) == "command"  # rerunnable from the file: the script and every argument
+    assert shlex.split(result["command"])[:5] == ["python", "bench/altitude.py", "--data", str(sdd), "--limit"]
+    assert shlex.split(result["command"])[-1] == str(png)
     rows = {(r["k"], r["policy"]): r for r in result["rows"]}
     assert set(rows) == {(k, p) for k in (1, 2) for p in ("downscale", "scale-aware")}
     assert rows[(1, "downscale")]["images"] == 2 and rows[(1, "scale-aware")]["tiles_per_image"] == 1
