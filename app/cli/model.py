@@ -169,8 +169,10 @@ def cmd_quantize(args) -> int:
     opt("--crop", type=int, default=384),
     opt("--batch", type=int, default=4),
     opt("--limit-base", type=int, help="only the first N base train/val images"),
+    opt("--holdout", type=float, default=0.2,
+        help="share of the accepted labels kept out of training to compare old and new on (0: none)"),
     opt("--threads", type=int),
-    opt("--activate", action="store_true", help="make the new version active"),
+    opt("--activate", action="store_true", help="make the new version active (even when worse on held-out labels)"),
     opt("--actor", default="cli", help="name recorded in the audit trail"),
     DATA_DIR,
 )
@@ -184,7 +186,8 @@ def cmd_retrain(args) -> int:
         model_versions.sync(session, ModelHandle.load(settings))
         opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
                               max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
-                              batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight)
+                              batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight,
+                              holdout=args.holdout)
         result = retrain(session, Storage(settings.files_dir), opts, actor=args.actor)
         if args.activate:
             model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)

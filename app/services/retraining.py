@@ -1,6 +1,14 @@
 """``groundrisk retrain``: fine-tune the active model on accepted labels (plus the base training set when
 it is there), evaluate old and new on the same images, register the new model as a (not yet active) version.
 
+The before/after comparison that matters is on **held-out corrections**: a share of the accepted labels
+(``RetrainOptions.holdout``, a fifth by default, spread over the labels' order) is kept out of training, so
+"after" there is measured on images the new model never trained on (the trained-on corrections are compared
+too, but a fine-tune always looks better on its own training images: bench/corrections.py measured losses on
+unseen images of the same flight where the trained-on ones gained). Held-out video frames next to a trained
+frame show nearly the same ground, so their figure is optimistic too. Each comparison includes the safety
+figure (true level-4/5 pixels predicted at level <= 1), and :func:`verdict` reads them for the UI.
+
 Accepted labels are written as lossless PNG pairs under ``out_dir/corrections``; training starts from the
 active model's ONNX weights (``TrainConfig.init_from``); the result is exported to ONNX with a card.
 
@@ -31,7 +39,7 @@ from app.config import Settings
 from app.imaging import decode_image
 from app.ml.model_card import ARCHITECTURES, load_card, write_card
 from app.ml.segmenter import Segmenter
-from app.risk.metrics import confusion_matrix, fold_confusion, summarize
+from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
 from app.risk.tables import default_table
 from app.risk.taxonomy import NUM_CLASSES, NUM_LEVELS
 from app.services import audit, jobs, model_versions
@@ -60,7 +68,25 @@ class RetrainOptions:
     threads: int | None = None
     flight_id: int | None = None
     resume: bool = False  # go on from out_dir/run/last.pt (a job interrupted by a shutdown)
+    holdout: float = 0.2  # share of the accepted labels kept out of training to compare before/after on
 
+
+MIN_LABELS_TO_HOLD_OUT = 3
+"""Below this many accepted labels all of them train (holding one out would take half of the training)."""
+
+
+def held_out_indices(n: int, share: float) -> list[int]:
+    """Which of ``n`` accepted labels (in their order) are kept out of training: ``round(n * share)`` of them,
+    at least one, spread evenly; none when ``share`` is 0 or there are fewer than MIN_LABELS_TO_HOLD_OUT."""
+    if share <= 0 or n < MIN_LABELS_TO_HOLD_OUT:
+        return []
+    k = min(n - 1, max(1, round(n * share)))
+    return sorted({int((j + 0.5) * n / k) for j in range(k)})
+
+
+COMPARISONS = {"held_out": "held-out corrections (not trained on)",
+               "corrected": "trained-on corrections (optimistic)", "validation": "base validation set"}
+"""The before/after comparisons a retrain records, in the order people should read them."""
 
 Progress = Callable[[float, str], bool | None]
 """``progress(fraction_done, stage)`` of :func:`retrain`; a true answer stops it (``app.training.train.Stopped``)."""
@@ -70,9 +96,36 @@ def _metrics(seg: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict
     cm = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     for image, label in pairs:
         cm += confusion_matrix(label, seg.predict(image).class_ids, NUM_CLASSES)
-    classes, risk = summarize(cm), summarize(fold_confusion(cm, default_table().levels, NUM_LEVELS))
+    levels = fold_confusion(cm, default_table().levels, NUM_LEVELS)
+    classes, risk = summarize(cm), summarize(levels)
     return {"class_miou": classes["miou"], "class_iou": classes["per_class_iou"], "risk_miou": risk["miou"],
-            "level_iou": risk["per_class_iou"], "pixels": int(cm.sum())}
+            "level_iou": risk["per_class_iou"], "high_risk_called_safe": under_predicted_share(levels),
+            "pixels": int(cm.sum())}
+
+
+def _compare(old: Segmenter, new: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]], **extra) -> dict | None:
+    return {"before": _metrics(old, pairs), "after": _metrics(new, pairs), "images": len(pairs), **extra} \
+        if pairs else None
+
+
+def verdict(metrics: dict) -> dict:
+    """What a retrain's held-out comparison says: ``status`` ``better`` (class and risk mIoU up, safety figure
+    not worse), ``worse`` (any of them worse) or ``unmeasured`` (no held-out corrections), and why."""
+    held = metrics.get("held_out")
+    if not held:
+        return {"status": "unmeasured", "reason": "no held-out corrections (fewer than "
+                f"{MIN_LABELS_TO_HOLD_OUT} accepted labels, or holdout 0): the new model is untested on unseen images"}
+    b, a = held["before"], held["after"]
+    worse = [f"{name} {_f(b[k])} -> {_f(a[k])}" for k, name in (("class_miou", "class mIoU"),
+                                                                 ("risk_miou", "risk mIoU"))
+             if b[k] is not None and a[k] is not None and a[k] < b[k]]
+    hb, ha = b.get("high_risk_called_safe"), a.get("high_risk_called_safe")
+    if hb is not None and ha is not None and ha > hb:
+        worse.append(f"level 4/5 called safe {hb:.2%} -> {ha:.2%}")
+    n = held["images"]
+    if worse:
+        return {"status": "worse", "reason": f"worse on {n} held-out correction(s): " + ", ".join(worse)}
+    return {"status": "better", "reason": f"not worse on {n} held-out correction(s)"}
 
 
 def _base_val(opts: RetrainOptions) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -97,6 +150,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
         if progress is not None and progress(fraction, stage):
             raise Stopped(f"stopped while {stage}")
 
+    if not 0 <= opts.holdout < 1:
+        raise Invalid(f"holdout must be a share in [0, 1), not {opts.holdout}")
     base = model_versions.active(session)
     if base is None:
         raise Invalid("no active model version to fine-tune")
@@ -112,12 +167,16 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     corr = out / "corrections"
     (corr / "images").mkdir(parents=True, exist_ok=True)
     (corr / "labels").mkdir(parents=True, exist_ok=True)
-    pairs, corrected = [], []
-    for row in rows:
+    held = set(held_out_indices(len(rows), opts.holdout))
+    pairs, corrected, held_pairs = [], [], []
+    for i, row in enumerate(rows):
         media = row.media
         rgb = decode_image(storage.read("image", media.sha256, EXTENSIONS[media.mime]), media.filename,
                            max_pixels=media.width * media.height + 1)
         ids = label_service.read_mask(storage, row.mask_sha256)
+        if i in held:
+            held_pairs.append((rgb, ids))
+            continue
         img_path, lab_path = corr / "images" / f"{media.id}.png", corr / "labels" / f"{media.id}.png"
         cv2.imwrite(str(img_path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         cv2.imwrite(str(lab_path), ids)
@@ -140,7 +199,10 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     onnx_path = export_onnx(model, out / f"{card.name}-{version}.onnx", h, w)
     with_base = (Path(opts.data_root) / "train.txt").exists()
     training = {"data": "accepted labels" + (f" + base set {opts.data_root}" if with_base else ""),
-                "labels": [{"label_id": r.id, "media_id": r.media_id, "version": r.version} for r in rows],
+                "labels": [{"label_id": r.id, "media_id": r.media_id, "version": r.version}
+                           for i, r in enumerate(rows) if i not in held],
+                "held_out": [{"label_id": rows[i].id, "media_id": rows[i].media_id, "version": rows[i].version}
+                             for i in sorted(held)],
                 "parent_sha256": base.sha256, "epochs": summary["epochs"], "iterations": summary["iterations"],
                 "train_images": summary["train_images"], "val_images": summary["val_images"],
                 "class_weights": summary["class_weights"]}
@@ -150,10 +212,10 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     old_seg = Segmenter.from_path(base.path, threads=opts.threads)
     new_seg = Segmenter.from_path(onnx_path, threads=opts.threads)
     val = _base_val(opts)
-    metrics = {"corrected": {"before": _metrics(old_seg, corrected), "after": _metrics(new_seg, corrected)},
-               "validation": ({"before": _metrics(old_seg, val), "after": _metrics(new_seg, val), "images": len(val)}
-                              if val else None),
-               "training": training, "minutes": round((time.monotonic() - t0) / 60, 2)}
+    metrics = {"held_out": _compare(old_seg, new_seg, held_pairs), "corrected": _compare(old_seg, new_seg, corrected),
+               "validation": _compare(old_seg, new_seg, val), "training": training,
+               "minutes": round((time.monotonic() - t0) / 60, 2)}
+    metrics["verdict"] = verdict(metrics)
     report(0.99, "registering")
     row = model_versions.register(session, new_card, onnx_path, source="retrain", parent_id=base.id, metrics=metrics,
                                   actor=actor)
@@ -252,10 +314,13 @@ def run(session: Session, storage: Storage, settings: Settings, job: models.Job,
 
 
 def metrics_summary(metrics: dict) -> dict:
-    """The headline of a retrain's metrics (the model version has them all): class and risk mIoU before and
-    after on the corrected images (and the base validation set, if used), training size and minutes."""
-    out: dict = {name: {when: {k: m[when][k] for k in ("class_miou", "risk_miou")} for when in ("before", "after")}
-                 for name in ("corrected", "validation") if (m := metrics.get(name))}
+    """The headline of a retrain's metrics (the model version has them all): class and risk mIoU and the safety
+    figure before and after on the held-out corrections, the trained-on ones (and the base validation set, if
+    used), the verdict, training size and minutes."""
+    keys = ("class_miou", "risk_miou", "high_risk_called_safe")
+    out: dict = {name: {when: {k: m[when].get(k) for k in keys} for when in ("before", "after")}
+                 for name in COMPARISONS if (m := metrics.get(name))}
+    out["verdict"] = metrics.get("verdict") or verdict(metrics)
     training = metrics.get("training", {})
     return out | {k: training.get(k) for k in ("epochs", "iterations", "train_images")} | \
         {"minutes": metrics.get("minutes")}
@@ -265,14 +330,16 @@ def format_comparison(metrics: dict) -> str:
     """Before/after per-level and per-class IoU as a text table."""
     from app.risk.taxonomy import CLASS_NAMES
 
-    lines = []
-    for name in ("corrected", "validation"):
+    lines = [f"verdict: {(metrics.get('verdict') or verdict(metrics))['reason']}"]
+    for name in COMPARISONS:
         m = metrics.get(name)
         if not m:
             continue
         b, a = m["before"], m["after"]
-        lines.append(f"{name}: class mIoU {_f(b['class_miou'])} -> {_f(a['class_miou'])}, "
-                     f"risk mIoU {_f(b['risk_miou'])} -> {_f(a['risk_miou'])}")
+        hb, ha = b.get("high_risk_called_safe"), a.get("high_risk_called_safe")
+        safe = "" if hb is None or ha is None else f", level 4/5 called safe {hb:.2%} -> {ha:.2%}"
+        lines.append(f"{COMPARISONS[name]}: class mIoU {_f(b['class_miou'])} -> {_f(a['class_miou'])}, "
+                     f"risk mIoU {_f(b['risk_miou'])} -> {_f(a['risk_miou'])}{safe}")
         lines += [f"  level {i}: {_f(x)} -> {_f(y)}" for i, (x, y) in enumerate(zip(b["level_iou"], a["level_iou"]))]
         lines += [f"  {CLASS_NAMES[i]:<14} {_f(x)} -> {_f(y)}" for i, (x, y) in
                   enumerate(zip(b["class_iou"], a["class_iou"])) if x is not None or y is not None]

@@ -43,6 +43,8 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         m = new["metrics"]["corrected"]
         assert len(m["before"]["level_iou"]) == 6 and len(m["after"]["class_iou"]) == 24
         assert m["after"]["pixels"] == m["before"]["pixels"] == 2 * (W * 2) * (H * 2)
+        # two labels both train: nothing is held out, and the version says it is untested on unseen images
+        assert new["metrics"]["held_out"] is None and new["metrics"]["verdict"]["status"] == "unmeasured"
         assert c.post(f"/api/models/{new['id']}/activate", headers=bearer("admin")).json()["is_active"]
         # (the retrain CLI ran on the shipped default, so the shipped versions are registered too)
         own = [v for v in c.get("/api/models", headers=analyst).json() if v["source"] != "shipped"]

@@ -60,7 +60,7 @@ def test_a_retrain_request_cannot_name_a_server_path(settings):
 def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings):
     with TestClient(create_app(settings)) as c:
         assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
-        accepted_labels(c)
+        accepted_labels(c, n=3)  # one of the three is held out of training to compare old and new on
         (base,) = own_versions(c)
         r = c.post("/api/models/retrain", json={"epochs": 3}, headers=bearer("admin"))
         assert r.status_code == 202 and r.json()["state"] in ("queued", "running"), r.text
@@ -81,8 +81,14 @@ def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings
         assert job["params"] == {"epochs": 3, "max_minutes": 30.0, "flight": None, "actor": "admin"}
         assert job["progress"] == 1.0 and job["result"]["model_version"] == s["model_version"]
         summary = job["result"]["metrics"]
-        assert set(summary["corrected"]) == {"before", "after"} and summary["epochs"] == 3
+        assert set(summary["corrected"]) == set(summary["held_out"]) == {"before", "after"} and summary["epochs"] == 3
+        assert summary["verdict"]["status"] in ("better", "worse") and "1 held-out" in summary["verdict"]["reason"]
         (new,) = [v for v in own_versions(c) if v["id"] != base["id"]]
+        training = new["metrics"]["training"]
+        assert len(training["labels"]) == 2 and len(training["held_out"]) == 1
+        assert training["held_out"][0]["label_id"] not in {x["label_id"] for x in training["labels"]}
+        held = new["metrics"]["held_out"]
+        assert held["images"] == 1 and held["before"]["pixels"] == held["after"]["pixels"] > 0
         assert new["id"] == s["model_version"] and new["source"] == "retrain" and not new["is_active"]
         assert new["parent_id"] == base["id"] and new["created_by"] == "admin"
         assert (settings.data_dir / "models" / f"retrain-{job_id}" / "retrain.json").is_file()

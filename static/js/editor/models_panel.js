@@ -10,21 +10,40 @@ const msg = document.getElementById("retrain-msg");
 const { classes } = taxonomy();
 const f = (x) => (x === null || x === undefined ? "–" : x.toFixed(3));
 
+// the before/after comparisons of a retrained version, in reading order (app/services/retraining.py COMPARISONS)
+const COMPARISONS = [["held_out", "held-out corrections (not trained on)"],
+  ["corrected", "trained-on corrections (optimistic)"], ["validation", "base validation set"]];
+const pct = (x) => (x === null || x === undefined ? "–" : `${(100 * x).toFixed(2)} %`);
+
 function comparison(metrics) {
   if (!metrics || !metrics.corrected) return null;
   const rows = [];
-  for (const name of ["corrected", "validation"]) {
+  for (const [name, title] of COMPARISONS) {
     const m = metrics[name];
     if (!m) continue;
-    rows.push(el("tr", {}, el("th", {}, name), el("td", {}, `class mIoU ${f(m.before.class_miou)} → ${f(m.after.class_miou)}`),
-      el("td", {}, `risk mIoU ${f(m.before.risk_miou)} → ${f(m.after.risk_miou)}`)));
-    rows.push(el("tr", {}, el("td", { colspan: 3, class: "meta" }, m.before.level_iou
+    rows.push(el("tr", {}, el("th", {}, title), el("td", {}, `class mIoU ${f(m.before.class_miou)} → ${f(m.after.class_miou)}`),
+      el("td", {}, `risk mIoU ${f(m.before.risk_miou)} → ${f(m.after.risk_miou)}`),
+      el("td", {}, `level 4/5 called safe ${pct(m.before.high_risk_called_safe)} → ${pct(m.after.high_risk_called_safe)}`)));
+    rows.push(el("tr", {}, el("td", { colspan: 4, class: "meta" }, m.before.level_iou
       .map((b, i) => `L${i} ${f(b)}→${f(m.after.level_iou[i])}`).join(" · "))));
-    rows.push(el("tr", {}, el("td", { colspan: 3, class: "meta" }, m.before.class_iou
+    rows.push(el("tr", {}, el("td", { colspan: 4, class: "meta" }, m.before.class_iou
       .map((b, i) => [b, m.after.class_iou[i], classes[i].name])
       .filter(([b, a]) => b !== null || a !== null).map(([b, a, name]) => `${name} ${f(b)}→${f(a)}`).join(" · "))));
   }
   return el("details", {}, el("summary", {}, "before / after IoU"), el("table", { class: "iou" }, rows));
+}
+
+// what the held-out comparison says (older versions have no verdict: they were never tested on unseen images)
+function verdictOf(metrics) {
+  if (!metrics || !metrics.corrected) return null;
+  return metrics.verdict || { status: "unmeasured", reason: "no held-out corrections: untested on unseen images" };
+}
+
+function verdictBadge(v) {
+  if (!v) return null;
+  const cls = { better: "done", worse: "failed", unmeasured: "queued" }[v.status];
+  return el("span", { class: `badge verdict ${cls}`, title: v.reason, "data-verdict": v.status },
+    v.status === "better" ? "held-out: not worse" : v.status === "worse" ? "held-out: worse" : "held-out: untested");
 }
 
 async function refresh() {
@@ -33,17 +52,25 @@ async function refresh() {
     box.replaceChildren(...versions.map((v) => el("div", { class: "model-version", "data-model-id": v.id },
       el("span", { class: `badge ${v.is_active ? "accepted" : ""}` }, v.is_active ? "active" : v.source),
       ` ${v.name} ${v.version} · ${v.sha256.slice(0, 10)}`,
+      " ", verdictBadge(verdictOf(v.metrics)),
       v.is_active || !isAdmin ? null
-        : el("button", { type: "button", class: "activate", onclick: () => activate(v.id) }, "Activate"),
+        : el("button", { type: "button", class: "activate", onclick: () => activate(v) }, "Activate"),
+      verdictOf(v.metrics) ? el("p", { class: "meta verdict-reason" }, verdictOf(v.metrics).reason) : null,
       comparison(v.metrics))));
   } catch (err) {
     box.replaceChildren(el("p", { class: "error" }, err.message));
   }
 }
 
-async function activate(id) {
+async function activate(v) {
+  const verdict = verdictOf(v.metrics);  // a retrained version not shown better on unseen images: ask first
+  if (verdict && verdict.status !== "better"
+      && !window.confirm(`Activate ${v.name} ${v.version}? ${verdict.reason}. New predictions would use it.`)) {
+    msg.textContent = "not activated";
+    return;
+  }
   try {
-    await api(`/api/models/${id}/activate`, { method: "POST" });
+    await api(`/api/models/${v.id}/activate`, { method: "POST" });
     msg.textContent = "activated: new predictions use it";
   } catch (err) {
     msg.textContent = err.message;
