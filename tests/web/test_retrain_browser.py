@@ -10,7 +10,7 @@ import httpx
 import pytest
 
 from tests.web.conftest import LiveServer, accepted_labels, bearer, make_settings, wait_job
-from tests.web.test_browser import browser, log_in  # noqa: F401 (the module-scoped browser fixture)
+from tests.web.test_browser import SHOTS, browser, log_in  # noqa: F401 (the module-scoped browser fixture)
 
 pytest.importorskip("torch")
 
@@ -40,6 +40,9 @@ def test_an_untested_retrained_version_is_marked_and_activating_it_asks(browser,
         version.wait_for()
         assert version.locator(".verdict").get_attribute("data-verdict") == "unmeasured"
         assert "untested on unseen images" in version.locator(".verdict-reason").inner_text()
+        version.locator("summary").click()  # the before / after table
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        page.locator("#models-card").screenshot(path=str(SHOTS / "retrain_verdict.png"))
         dialogs: list[str] = []
 
         def answer(dialog, accept: bool) -> None:
