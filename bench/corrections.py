@@ -51,6 +51,9 @@ Protocol (SDD; every stem list goes into the JSON):
   level-4/5 pixels predicted at level <= 1 (``high_risk_called_safe``, argmax). Per run: those, the gain over
   the start, iterations, and CPU (``time.process_time``, all threads) and wall minutes of the fine-tune + export.
 
+- **Control** (``--n 0``): the same fine-tune on the base set alone, no correction (strategy ``none``): what the
+  fine-tune itself does to the start model, so a run's gain *over the control* is what its corrections bought.
+
 Run-to-run noise: the training seed is fixed, so the spread between random seeds at the same N is the noise
 floor against which uncertainty vs random should be read.
 
@@ -204,15 +207,15 @@ def run(args) -> dict:
         (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
         for n in args.n:
-            for strategy, seed in plan:
-                chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed)
+            for strategy, seed in (plan if n else [("none", None)]):  # N = 0: the control, run once
+                chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed) if n else []
                 tag = f"{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
                 ft = fine_tune(start, data, flight, chosen, work, work / tag, args)
                 after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
                 ft.pop("card")
                 row = {"strategy": strategy, "seed": seed, "n": len(chosen), "chosen": chosen,
-                       "chosen_mean_uncertainty": float(np.mean([scores[pool.index(s)] for s in chosen])),
-                       "chosen_mean_review": float(np.mean([review[pool.index(s)] for s in chosen])),
+                       "chosen_mean_uncertainty": _mean([scores[pool.index(s)] for s in chosen]),
+                       "chosen_mean_review": _mean([review[pool.index(s)] for s in chosen]),
                        "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
                 rows.append(row)
                 print(_line(row), flush=True)
@@ -237,6 +240,10 @@ def run(args) -> dict:
               "select_stems": select, "start": start_metrics, "rows": rows}
     print_table(result)
     return result
+
+
+def _mean(xs: list[float]) -> float | None:
+    return float(np.mean(xs)) if xs else None
 
 
 def _diff(a: float | None, b: float | None) -> float | None:
@@ -274,7 +281,7 @@ def plot(result: dict, path: Path) -> Path:
         series.setdefault((r["strategy"], r["seed"]), []).append(r)
     for (strategy, seed), rows in series.items():
         label = strategy + ("" if seed is None else f" (seed {seed})")
-        style = {"uncertainty": "o-", "review": "^-"}.get(strategy, "s--")
+        style = {"uncertainty": "o-", "review": "^-", "none": "kx"}.get(strategy, "s--")
         for ax, key in zip(axes, METRICS):
             ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
     for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain",
@@ -300,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "sdd"))
     ap.add_argument("--start", help="float ONNX to fine-tune from (default: the shipped model's float source)")
     ap.add_argument("--ranker", help="model whose uncertainty ranks the pool (default: the shipped int8 model)")
-    ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20], help="corrected images per run")
+    ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20],
+                    help="corrected images per run (0: the control, the fine-tune without corrections)")
     ap.add_argument("--random-seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--train-seed", type=int, default=0)
     ap.add_argument("--pool-from", choices=("val", "train"), default="val",

@@ -1,6 +1,7 @@
-"""Smoke test of bench/corrections.py: a pool of 4 val images, 2 other val images to test on, N = 1, one
-4-iteration epoch per fine-tune. It writes its JSON, the uncertainty and review strategies correct the pool's
-highest-scored image, the random one is seeded and reproducible, and every figure is finite."""
+"""Smoke test of bench/corrections.py: a pool of 4 val images, 2 other val images to test on, N = 0 (the
+control) and 1, one short epoch per fine-tune. It writes its JSON, the control runs once on the base set alone,
+the uncertainty and review strategies correct the pool's highest-scored image, the random one is seeded and
+reproducible, and every figure is finite."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def test_choose_is_stable_and_seeded():
 def test_corrections_bench_smoke(tmp_path):
     sdd = need_shared(SDD)
     out, png = tmp_path / "corr.json", tmp_path / "corr.png"
-    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "1", "--base", "1",
+    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "1",
                        "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2", "--random-seeds", "3",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
@@ -35,7 +36,11 @@ def test_corrections_bench_smoke(tmp_path):
     assert not set(pool) & set(result["base_stems"] + result["select_stems"])
     assert result["settings"]["val_images"] == 2 and result["seeds"]["random"] == [3]
     assert result["cpu"]["model"] and result["start"]["images"] == 2
-    rows = {r["strategy"]: r for r in result["rows"]}
+    (control,) = [r for r in result["rows"] if r["n"] == 0]
+    assert control["strategy"] == "none" and control["chosen"] == [] and control["chosen_mean_review"] is None
+    assert control["iterations"] == 2 and control["train_images"] == 1  # 4 crops of the one base image, batch 2
+    assert all(isinstance(v, float) for v in control["gain"].values() if v is not None)
+    rows = {r["strategy"]: r for r in result["rows"] if r["n"]}
     assert set(rows) == {"uncertainty", "review", "random"}
     assert rows["uncertainty"]["chosen"] == [pool[max(range(4), key=lambda i: scores[i])]]
     assert rows["review"]["chosen"] == [pool[max(range(4), key=lambda i: review[i])]]
