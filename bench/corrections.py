@@ -6,7 +6,7 @@ Protocol (SDD; every stem list goes into the JSON):
 - **Start**: the shipped model's float source (``app.ml.model_card.float_weights_file`` of the default: the ONNX
   that a retrain fine-tunes from; the int8 file is its quantized copy and cannot be trained from). The runs
   recorded in docs/bench/corrections_*.json were made when the default was v3 (``groundrisk-lite0-v3.onnx``,
-  ranked by its int8 copy); each JSON names its start and ranker.
+  ranked by its int8 copy), from ``corrections_altitude4.json`` on with v4; each JSON names its start and ranker.
 - **New flight (pool)** and **test set**, by ``--pool-from``:
   ``val`` (default): the first ``--pool`` stems of val.txt (default 20) are the new flight and the rest of
   val.txt the test set: images the start model never trained on, so a correction carries new information;
