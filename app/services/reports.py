@@ -40,6 +40,7 @@ from app.services import flights as flight_service
 from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
+from app.services.retraining import verdict
 from app.services.signing import digest
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -416,7 +417,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         items.append(item)
     ids = [m.id for m in chosen]
-    used = list(used_models.values())
+    used = [{**u, **model_lineage(session, u["sha256"])} for u in used_models.values()]
     # corrected frames of the chosen videos are reviewed and corrected like images
     frames = list(session.scalars(select(models.Media).where(
         models.Media.video_media_id.in_(ids), exists().where(models.Label.media_id == models.Media.id))
@@ -507,6 +508,20 @@ def open_work(report: dict) -> list[dict]:
     return [{**c, "filename": names.get(c["media_id"], f"media {c['media_id']}")}
             for c in sorted(newest.values(), key=lambda c: c["created_at"] or "", reverse=True)
             if c["status"] in ("draft", "submitted")]
+
+
+def model_lineage(session: Session, sha256: str) -> dict:
+    """Where a model that made predictions came from: ``source`` (``file``, ``retrain``, or None when it is not a
+    registered version) and, for a retrained one, ``retrain``: its parent and the verdict of its held-out
+    comparison (app.services.retraining.verdict), which a reader of the evidence must see."""
+    row = session.scalars(select(models.ModelVersion).where(models.ModelVersion.sha256 == sha256)).first()
+    if row is None:
+        return {"source": None}
+    if row.source != "retrain":
+        return {"source": row.source}
+    parent = session.get(models.ModelVersion, row.parent_id) if row.parent_id else None
+    return {"source": row.source, "retrain": {"parent": f"{parent.name} {parent.version}" if parent else None,
+                                              "verdict": verdict(row.metrics or {})}}
 
 
 def provenance_overview(session: Session) -> list[dict]:

@@ -54,6 +54,15 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         assert wait_job(lambda p: c.get(p, headers=analyst), item["prediction"]["job"]["id"])["status"] == "done"
         pred = c.get(f"/api/media/{item['id']}", headers=analyst).json()["prediction"]
         assert pred["model_version_id"] == new["id"] and pred["model_sha256"] == new["sha256"]
+        # the evidence report names the retrained version's lineage and that it is untested on unseen images
+        rep = c.get(f"/api/flights/{flight}/report.json", params={"media": [item["id"]], "rule": "argmax"},
+                    headers=analyst).json()
+        (used,) = rep["models_used"]
+        assert used["source"] == "retrain" and used["retrain"]["parent"] == f"{base['name']} {base['version']}"
+        assert used["retrain"]["verdict"]["status"] == "unmeasured"
+        html = c.get(f"/api/flights/{flight}/report.html", params={"media": [item["id"]], "rule": "argmax"},
+                     headers=analyst).text
+        assert 'class="warn retrain-verdict"' in html and "untested on unseen images" in html
         # the same as a background job from the UI: admin only, one at a time, polled
         body = {"epochs": 1}
         assert c.post("/api/models/retrain", json={**body, "data_root": "/etc"},
