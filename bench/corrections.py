@@ -53,6 +53,8 @@ Protocol (SDD; every stem list goes into the JSON):
 
 - **Control** (``--n 0``): the same fine-tune on the base set alone, no correction (strategy ``none``): what the
   fine-tune itself does to the start model, so a run's gain *over the control* is what its corrections bought.
+  With ``--epochs`` the control runs fewer iterations than a run with corrections (an epoch is 4 crops per
+  training image); ``--max-minutes`` gives every run the same wall budget instead.
 
 Run-to-run noise: the training seed is fixed, so the spread between random seeds at the same N is the noise
 floor against which uncertainty vs random should be read.
