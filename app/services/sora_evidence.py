@@ -81,7 +81,7 @@ def _assurance(method: Method, summary: str, media: list[models.Media], reviews:
     signed = {r["media_id"] for r in accepted} | {frame_of.get(r["media_id"]) for r in accepted}
     return {
         "method": {"summary": summary, "app": f"groundrisk {method.app_version}",
-                   "models": [{"name": u["name"], "version": u["version"], "sha256": u["sha256"]}
+                   "models": [{k: u[k] for k in ("name", "version", "sha256", "retrain") if k in u}
                               for u in method.models_used],
                    "risk_table": {k: method.table[k] for k in ("id", "name", "version", "levels_sha256")},
                    "decision_rule": {k: method.rule.get(k) for k in ("name", "label", "sha256")},

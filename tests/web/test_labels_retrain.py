@@ -63,6 +63,9 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         html = c.get(f"/api/flights/{flight}/report.html", params={"media": [item["id"]], "rule": "argmax"},
                      headers=analyst).text
         assert 'class="warn retrain-verdict"' in html and "untested on unseen images" in html
+        assert "held-out verdict: unmeasured" in html  # in the SORA sections' method too
+        page = c.get("/regulator", headers=bearer("regulator")).text
+        assert "retrained from lite0-test 1, held-out: unmeasured" in page
         # the same as a background job from the UI: admin only, one at a time, polled
         body = {"epochs": 1}
         assert c.post("/api/models/retrain", json={**body, "data_root": "/etc"},
