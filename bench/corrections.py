@@ -282,7 +282,8 @@ def plot(result: dict, path: Path) -> Path:
     for r in result["rows"]:
         series.setdefault((r["strategy"], r["seed"]), []).append(r)
     for (strategy, seed), rows in series.items():
-        label = strategy + ("" if seed is None else f" (seed {seed})")
+        label = "no correction (control)" if strategy == "none" else \
+            strategy + ("" if seed is None else f" (seed {seed})")
         style = {"uncertainty": "o-", "review": "^-", "none": "kx"}.get(strategy, "s--")
         for ax, key in zip(axes, METRICS):
             ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
