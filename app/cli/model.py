@@ -192,5 +192,8 @@ def cmd_retrain(args) -> int:
         if args.activate:
             model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)
     print(format_comparison(result["metrics"]), file=sys.stderr)
+    if args.activate and result["metrics"]["verdict"]["status"] != "better":
+        print(f"warning: activated although it is not shown better on unseen images "
+              f"({result['metrics']['verdict']['reason']})", file=sys.stderr)
     print(json.dumps({k: result[k] for k in ("model_version", "onnx", "sha256")} | {"activated": args.activate}))
     return 0

@@ -32,8 +32,9 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
     code = main(["retrain", "--data-dir", str(settings.data_dir), "--data", str(tmp_path / "no-base-set"),
                  "--out", str(out), "--epochs", "2", "--batch", "2", "--crop", "48", "--threads", "1"])
     assert code == 0
-    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["activated"] is False
+    printed = capsys.readouterr()
+    result = json.loads(printed.out.strip().splitlines()[-1])
+    assert result["activated"] is False and "verdict: no held-out corrections" in printed.err
 
     settings = replace(settings, training_data=tmp_path / "no-base-set")  # the UI's retrain: accepted labels only
     with TestClient(create_app(settings)) as c:
