@@ -113,8 +113,9 @@ def verdict(metrics: dict) -> dict:
     not worse), ``worse`` (any of them worse) or ``unmeasured`` (no held-out corrections), and why."""
     held = metrics.get("held_out")
     if not held:
-        return {"status": "unmeasured", "reason": "no held-out corrections (fewer than "
-                f"{MIN_LABELS_TO_HOLD_OUT} accepted labels, or holdout 0): the new model is untested on unseen images"}
+        return {"status": "unmeasured", "reason": f"no held-out corrections (fewer than {MIN_LABELS_TO_HOLD_OUT} "
+                "accepted labels, holdout 0, or retrained before held-out comparisons existed): the new model is "
+                "untested on unseen images"}
     b, a = held["before"], held["after"]
     worse = [f"{name} {_f(b[k])} -> {_f(a[k])}" for k, name in (("class_miou", "class mIoU"),
                                                                  ("risk_miou", "risk mIoU"))
