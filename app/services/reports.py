@@ -535,9 +535,11 @@ def provenance_overview(session: Session) -> list[dict]:
         used: dict[str, dict] = {}
         for p in preds:
             if p.status == JobStatus.DONE and p.model_sha256:
-                used.setdefault(p.model_sha256, {"name": p.model_name, "version": p.model_version,
-                                                 "sha256": p.model_sha256, "count": 0,
-                                                 **model_lineage(session, p.model_sha256)})["count"] += 1
+                if p.model_sha256 not in used:  # one lineage lookup per model, not per prediction
+                    used[p.model_sha256] = {"name": p.model_name, "version": p.model_version,
+                                            "sha256": p.model_sha256, "count": 0,
+                                            **model_lineage(session, p.model_sha256)}
+                used[p.model_sha256]["count"] += 1
         reviewers = sorted({r["reviewer"] for r in reviews_for(session, ids) if r.get("reviewer")})
         out.append({"id": f.id, "name": f.name, "created_at": _iso(f.created_at), "media_count": len(ids),
                     JobStatus.DONE: sum(p.status == JobStatus.DONE for p in preds), "models": list(used.values()),

@@ -103,9 +103,12 @@ def _metrics(seg: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict
             "pixels": int(cm.sum())}
 
 
-def _compare(old: Segmenter, new: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]], **extra) -> dict | None:
-    return {"before": _metrics(old, pairs), "after": _metrics(new, pairs), "images": len(pairs), **extra} \
-        if pairs else None
+def _compare(old: Segmenter, new: Segmenter, pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict | None:
+    return {"before": _metrics(old, pairs), "after": _metrics(new, pairs), "images": len(pairs)} if pairs else None
+
+
+def _label_ref(row: models.Label) -> dict:
+    return {"label_id": row.id, "media_id": row.media_id, "version": row.version}
 
 
 def verdict(metrics: dict) -> dict:
@@ -200,10 +203,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     onnx_path = export_onnx(model, out / f"{card.name}-{version}.onnx", h, w)
     with_base = (Path(opts.data_root) / "train.txt").exists()
     training = {"data": "accepted labels" + (f" + base set {opts.data_root}" if with_base else ""),
-                "labels": [{"label_id": r.id, "media_id": r.media_id, "version": r.version}
-                           for i, r in enumerate(rows) if i not in held],
-                "held_out": [{"label_id": rows[i].id, "media_id": rows[i].media_id, "version": rows[i].version}
-                             for i in sorted(held)],
+                "labels": [_label_ref(r) for i, r in enumerate(rows) if i not in held],
+                "held_out": [_label_ref(rows[i]) for i in sorted(held)],
                 "parent_sha256": base.sha256, "epochs": summary["epochs"], "iterations": summary["iterations"],
                 "train_images": summary["train_images"], "val_images": summary["val_images"],
                 "class_weights": summary["class_weights"]}
@@ -321,7 +322,7 @@ def metrics_summary(metrics: dict) -> dict:
     keys = ("class_miou", "risk_miou", "high_risk_called_safe")
     out: dict = {name: {when: {k: m[when].get(k) for k in keys} for when in ("before", "after")}
                  for name in COMPARISONS if (m := metrics.get(name))}
-    out["verdict"] = metrics.get("verdict") or verdict(metrics)
+    out["verdict"] = verdict(metrics)
     training = metrics.get("training", {})
     return out | {k: training.get(k) for k in ("epochs", "iterations", "train_images")} | \
         {"minutes": metrics.get("minutes")}
@@ -331,7 +332,7 @@ def format_comparison(metrics: dict) -> str:
     """Before/after per-level and per-class IoU as a text table."""
     from app.risk.taxonomy import CLASS_NAMES
 
-    lines = [f"verdict: {(metrics.get('verdict') or verdict(metrics))['reason']}"]
+    lines = [f"verdict: {verdict(metrics)['reason']}"]
     for name in COMPARISONS:
         m = metrics.get(name)
         if not m:
