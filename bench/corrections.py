@@ -40,7 +40,8 @@ Protocol (SDD; every stem list goes into the JSON):
   accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
   first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
   same wall budget ``--max-minutes`` (default 3; ``epochs`` unset, so the time budget alone ends it, and the
-  poly schedule runs over it) and the same training seed, so runs differ only in which images were corrected.
+  poly schedule runs over it) and, within a cell (below), the same training seed, so runs differ only in which
+  images were corrected.
   One deviation from retraining: retraining validates on base val.txt images, and ``train`` keeps the
   checkpoint (``best.pt``) with the best validation class mIoU; here val.txt is the test set, so that
   selection is done on ``--select`` further train stems (default 4, disjoint from everything else; 0 = on the
@@ -56,11 +57,17 @@ Protocol (SDD; every stem list goes into the JSON):
   With ``--epochs`` the control runs fewer iterations than a run with corrections (an epoch is 4 crops per
   training image); ``--max-minutes`` gives every run the same wall budget instead.
 
-Run-to-run noise: the training seed is fixed, so the spread between random seeds at the same N is the noise
-floor against which uncertainty vs random should be read.
+- **Repeats** (``--folds F``, ``--train-seeds T..``): with ``--folds 2`` each half of val.txt is the new flight
+  once and the other half its test set; every run is repeated under each training seed (crop order and
+  positions). A fold x training seed is a *cell*; the JSON's ``summary`` gives, per N and strategy, each cell's
+  gain over the cell's control (random draws averaged within the cell) and, for the ranked strategies, the
+  paired difference to random in the same cell: mean, standard deviation, per-cell values, and in how many
+  cells the ranking beat random. That paired difference is the bench's answer to "does the queue pick better
+  training images than random?"; the spread over cells and random draws is its noise floor.
 
-    .venv/bin/python bench/corrections.py [--pool-from val] [--n 5 10] [--random-seeds 0 1] [--max-minutes 3]
-        [--pool 20] [--base 16] [--select 4] [--json docs/bench/corrections_val_pool.json] [--plot ...png]
+    .venv/bin/python bench/corrections.py [--pool-from val] [--n 0 5 10] [--random-seeds 0 1] [--max-minutes 3]
+        [--pool 20] [--folds 2] [--train-seeds 0 1] [--base 16] [--select 4]
+        [--json docs/bench/corrections_val_pool.json] [--plot ...png]
 
 Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instead of the time budget):
 
@@ -141,7 +148,7 @@ def flown_higher(data: Path, stems: list[str], k: float, out: Path) -> Path:
 
 
 def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split_dir: Path, out: Path,
-              args) -> dict:
+              args, train_seed: int) -> dict:
     """One retrain-style fine-tune from ``start`` on the ``corrected`` stems of ``flight`` (+ the base split of
     ``data``); the exported ONNX path, the training summary's headline and CPU/wall minutes."""
     card = load_card(start)
@@ -152,7 +159,7 @@ def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split
                       pretrained=False, input_w=w, input_h=h, crop=min(args.crop, w, h), batch=args.batch,
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
-                      seed=args.train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
+                      seed=train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
                       freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob, ema=args.ema)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
@@ -167,60 +174,76 @@ def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split
             "best_select_class_miou": (summary["best"] or {}).get("classes", {}).get("miou")}
 
 
+def fold_sets(args, train_stems: list[str], val_all: list[str]) -> list[tuple[list[str], list[str]]]:
+    """(pool, test) stems of each fold: from val, fold i's pool is the i-th block of ``--pool`` val stems and its
+    test set the other val stems; from train, one fold (the last ``--pool`` train stems, tested on val)."""
+    pool_size = args.pool or (20 if args.pool_from == "val" else 40)
+    if args.pool_from == "train":
+        if args.folds != 1:
+            raise SystemExit("--folds applies to --pool-from val only")
+        return [(train_stems[-pool_size:], val_all[: args.limit_val])]
+    if args.folds * pool_size > len(val_all):
+        raise SystemExit(f"{args.folds} folds of {pool_size} need {args.folds * pool_size} val stems")
+    return [(val_all[i * pool_size:(i + 1) * pool_size],
+             (val_all[: i * pool_size] + val_all[(i + 1) * pool_size:])[: args.limit_val]) for i in range(args.folds)]
+
+
 def run(args) -> dict:
     data = Path(args.data)
     start = Path(args.start) if args.start else float_weights_file(resolve_model())
     train_stems = read_split(data, data / "train.txt")
     val_all = read_split(data, data / "val.txt")
-    pool_size = args.pool or (20 if args.pool_from == "val" else 40)
-    if args.pool_from == "val":
-        pool, val_stems = val_all[:pool_size], val_all[pool_size:][: args.limit_val]
-    else:
-        pool, val_stems = train_stems[-pool_size:], val_all[: args.limit_val]
+    folds = fold_sets(args, train_stems, val_all)
     base = train_stems[: args.base]
     select = train_stems[args.base: args.base + args.select]
-    if set(pool) & set(val_stems + base + select) or (args.pool_from == "train"
-                                                        and len(base) + len(select) + len(pool) > len(train_stems)):
-        raise SystemExit("pool, test, base and selection sets must be disjoint")
+    for pool, val_stems in folds:
+        if set(pool) & set(val_stems + base + select) or (args.pool_from == "train"
+                                                            and len(base) + len(select) + len(pool) > len(train_stems)):
+            raise SystemExit("pool, test, base and selection sets must be disjoint")
 
     ranker = Segmenter.from_path(resolve_model(args.ranker), threads=args.threads)
     table, rule = default_table(), default_rule()
     plan = [(s, None) for s in RANKED if s in args.strategies]
     plan += [("random", s) for s in args.random_seeds] if "random" in args.strategies else []
-    rows = []
+    rows, fold_records = [], []
     with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
         work = Path(args.work_dir) if args.work_dir else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        flight = data if args.altitude_factor == 1 else flown_higher(data, pool + val_stems, args.altitude_factor,
+        flown = sorted({s for pool, val_stems in folds for s in pool + val_stems})
+        flight = data if args.altitude_factor == 1 else flown_higher(data, flown, args.altitude_factor,
                                                                     work / "flight")
-        scores, review = [], []
-        for s in pool:
-            seg = ranker.predict(read_image(flight / "images" / f"{s}.jpg"))
-            scores.append(seg.domain.score)
-            review.append(review_score(seg.probs, table, rule).score)
-        ranking = {"uncertainty": scores, "review": review}
-        print(f"pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): uncertainty "
-              f"{min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. {max(review):.3f} by "
-              f"{ranker.card.name} v{ranker.card.version}", flush=True)
-
-        val_pairs = find_pairs(flight / "images", flight / "labels", val_stems)
-        start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
-        print("start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
         (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
-        for n in args.n:
-            for strategy, seed in (plan if n else [("none", None)]):  # N = 0: the control, run once
-                chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed) if n else []
-                tag = f"{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
-                ft = fine_tune(start, data, flight, chosen, work, work / tag, args)
-                after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
-                ft.pop("card")
-                row = {"strategy": strategy, "seed": seed, "n": len(chosen), "chosen": chosen,
-                       "chosen_mean_uncertainty": _mean([scores[pool.index(s)] for s in chosen]),
-                       "chosen_mean_review": _mean([review[pool.index(s)] for s in chosen]),
-                       "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
-                rows.append(row)
-                print(_line(row), flush=True)
+        for fold, (pool, val_stems) in enumerate(folds):
+            scores, review = [], []
+            for s in pool:
+                seg = ranker.predict(read_image(flight / "images" / f"{s}.jpg"))
+                scores.append(seg.domain.score)
+                review.append(review_score(seg.probs, table, rule).score)
+            ranking = {"uncertainty": scores, "review": review}
+            print(f"fold {fold}: pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): "
+                  f"uncertainty {min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. "
+                  f"{max(review):.3f} by {ranker.card.name} v{ranker.card.version}", flush=True)
+            val_pairs = find_pairs(flight / "images", flight / "labels", val_stems)
+            start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
+            print(f"fold {fold} start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
+            fold_records.append({"fold": fold, "pool_stems": pool, "val_stems": val_stems, "pool_scores": scores,
+                                 "pool_review_scores": review, "start": start_metrics})
+            for train_seed in args.train_seeds:
+                for n in args.n:
+                    for strategy, seed in (plan if n else [("none", None)]):  # N = 0: the control, run once
+                        chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed) if n else []
+                        tag = f"f{fold}-t{train_seed}-{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
+                        ft = fine_tune(start, data, flight, chosen, work, work / tag, args, train_seed)
+                        after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
+                        ft.pop("card")
+                        row = {"fold": fold, "train_seed": train_seed, "strategy": strategy, "seed": seed,
+                               "n": len(chosen), "chosen": chosen,
+                               "chosen_mean_uncertainty": _mean([scores[pool.index(s)] for s in chosen]),
+                               "chosen_mean_review": _mean([review[pool.index(s)] for s in chosen]),
+                               "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
+                        rows.append(row)
+                        print(_line(row), flush=True)
     result = {"protocol": "bench/corrections.py docstring", "data": str(data), "cpu": cpu_info(),
               "start_model": {"path": str(start.relative_to(ROOT) if start.is_relative_to(ROOT) else start),
                               "sha256": load_card(start).sha256},
@@ -231,17 +254,58 @@ def run(args) -> dict:
               "pool_from": args.pool_from, "altitude_factor": args.altitude_factor,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
-                           "train_seed": args.train_seed, "pool": len(pool), "base": len(base),
-                           "select": len(select), "val_images": len(val_pairs), "warmup_iters": 5, "bf16": False,
+                           "pool": len(folds[0][0]), "folds": len(folds), "base": len(base),
+                           "select": len(select), "val_images": len(folds[0][1]), "warmup_iters": 5, "bf16": False,
                            "lr": args.lr, "freeze_bn": args.freeze_bn,
                            "freeze_encoder": args.freeze_encoder, "rare_prob": args.rare_prob,
                            "ema": args.ema},
-              "seeds": {"random": args.random_seeds, "train": args.train_seed},
-              "val_stems": val_stems, "pool_stems": pool, "pool_scores": scores, "pool_review_scores": review,
-              "base_stems": base,
-              "select_stems": select, "start": start_metrics, "rows": rows}
+              "seeds": {"random": args.random_seeds, "train": args.train_seeds},
+              "base_stems": base, "select_stems": select, "folds": fold_records, "rows": rows,
+              "summary": summarise(rows)}
     print_table(result)
     return result
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Per N and strategy, each cell's (fold x training seed) gain over that cell's control (over the start
+    where the cell has no control; random draws averaged within the cell), and for the ranked strategies the
+    paired difference to random in the same cell; mean, standard deviation and per-cell values of each, and
+    ``better``: in how many cells a ranked strategy beat random on the metric (lower is better for
+    ``high_risk_called_safe``)."""
+    control = {(r["fold"], r["train_seed"]): r["gain"] for r in rows if r["strategy"] == "none"}
+    cells: dict = {}
+    for r in rows:
+        if r["strategy"] == "none":
+            continue
+        base = control.get((r["fold"], r["train_seed"]))
+        if control and base is None:
+            continue  # a cell without its control is not compared
+        gain = {k: _diff(r["gain"][k], base[k] if base else 0.0) for k in METRICS}
+        cells.setdefault(r["n"], {}).setdefault(r["strategy"], {}).setdefault((r["fold"], r["train_seed"]), []) \
+            .append(gain)
+    out = {}
+    for n, by_strategy in sorted(cells.items()):
+        per_cell = {st: {cell: {k: _mean([g[k] for g in gains if g[k] is not None]) for k in METRICS}
+                         for cell, gains in by_cell.items()} for st, by_cell in by_strategy.items()}
+        entry = {st: {"over": "control" if control else "start", "cells": len(c),
+                      **{k: _spread([v[k] for v in c.values()]) for k in METRICS}} for st, c in per_cell.items()}
+        rand = per_cell.get("random", {})
+        for st in RANKED:
+            paired = {cell: {k: _diff(v[k], rand[cell][k]) for k in METRICS}
+                      for cell, v in per_cell.get(st, {}).items() if cell in rand}
+            if paired:
+                entry[st]["minus_random"] = {
+                    k: {**_spread([p[k] for p in paired.values()]),
+                        "better": sum(1 for p in paired.values() if p[k] is not None
+                                      and (p[k] < 0 if k == "high_risk_called_safe" else p[k] > 0))}
+                    for k in METRICS}
+        out[str(n)] = entry
+    return out
+
+
+def _spread(xs: list[float | None]) -> dict:
+    xs = [x for x in xs if x is not None]
+    return {"mean": _mean(xs), "sd": float(np.std(xs, ddof=1)) if len(xs) > 1 else None, "values": xs}
 
 
 def _mean(xs: list[float]) -> float | None:
@@ -260,48 +324,61 @@ def _f(x: float | None, signed: bool = False) -> str:
 
 def _line(r: dict) -> str:
     who = r["strategy"] + ("" if r["seed"] is None else f" s{r['seed']}")
-    return (f"N={r['n']:<3d} {who:12s} " + " ".join(_f(r["gain"][k], True) for k in METRICS)
+    return (f"f{r['fold']} t{r['train_seed']} N={r['n']:<3d} {who:12s} "
+            + " ".join(_f(r["gain"][k], True) for k in METRICS)
             + f"  it {r['iterations']:4d}  cpu {r['cpu_minutes']:5.1f} min  wall {r['wall_minutes']:4.1f} min")
 
 
 def print_table(result: dict) -> None:
-    s = result["start"]
-    print(f"\ntest ({s['images']} images); gains over the start model (class mIoU {_f(s['class_miou'])}, risk mIoU "
-          f"{_f(s['risk_miou'])}, person IoU {_f(s['person_iou'])}, 4/5 called safe {_f(s['high_risk_called_safe'])})")
-    print("N    strategy     dclass  drisk   dperson d4/5safe  iters  cpu/wall")
+    for fold in result["folds"]:
+        s = fold["start"]
+        print(f"fold {fold['fold']}: test {s['images']} images, start class mIoU {_f(s['class_miou'])}, risk mIoU "
+              f"{_f(s['risk_miou'])}, person IoU {_f(s['person_iou'])}, 4/5 called safe "
+              f"{_f(s['high_risk_called_safe'])}")
+    print("\ngains over the start (f: fold, t: training seed)\n"
+          "fold seed N    strategy     dclass  drisk   dperson d4/5safe  iters  cpu/wall")
     for r in result["rows"]:
         print(_line(r))
+    for n, entry in result["summary"].items():
+        for st, e in entry.items():
+            print(f"N={n} {st:12s} over the {e['over']}, mean of {e['cells']} cells: "
+                  + " ".join(_f(e[k]["mean"], True) for k in METRICS))
+            if "minus_random" in e:
+                m = e["minus_random"]
+                print(f"     {st} - random: " + " ".join(f"{_f(m[k]['mean'], True)} (better in {m[k]['better']})"
+                                                      for k in METRICS))
 
 
 def plot(result: dict, path: Path) -> Path:
+    """Per metric, every cell's gain (over its control where the run has one) by N and strategy, with the
+    mean of the cells as a bar."""
     from app.risk.plots import pyplot
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6))
-    series = {}
-    for r in result["rows"]:
-        series.setdefault((r["strategy"], r["seed"]), []).append(r)
-    for (strategy, seed), rows in series.items():
-        label = "no correction (control)" if strategy == "none" else \
-            strategy + ("" if seed is None else f" (seed {seed})")
-        style = {"uncertainty": "o-", "review": "^-", "none": "kx"}.get(strategy, "s--")
-        for ax, key in zip(axes, METRICS):
-            ax.plot([r["n"] for r in rows], [r["gain"][key] or 0 for r in rows], style, label=label)
-    for ax, title in zip(axes, ("class mIoU gain", "risk mIoU gain", "person IoU gain",
-                                "4/5 called safe change (lower: safer)")):
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+    groups = [(n, st, e) for n, entry in result["summary"].items() for st, e in entry.items()]
+    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "random": "tab:grey"}
+    over = groups[0][2]["over"] if groups else "start"
+    for ax, key, title in zip(axes, METRICS, ("class mIoU", "risk mIoU", "person IoU",
+                                              "4/5 called safe (lower: safer)")):
+        for x, (_, st, e) in enumerate(groups):
+            values = e[key]["values"]
+            ax.plot([x + 0.08 * (i - (len(values) - 1) / 2) for i in range(len(values))], values, "o",
+                    color=colours.get(st, "k"), alpha=0.7)
+            if e[key]["mean"] is not None:
+                ax.plot([x - 0.3, x + 0.3], [e[key]["mean"]] * 2, "-", color=colours.get(st, "k"), lw=2)
         ax.axhline(0, color="grey", lw=0.8)
-        ax.set_title(title)
-        ax.set_xlabel("corrected images N")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+        ax.set_xticks(range(len(groups)), [f"{st}\nN={n}" for n, st, _ in groups], fontsize=8)
+        ax.set_title(f"{title}: gain over the {over}", fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
     st = result["settings"]
     budget = f"{st['epochs']} epochs" if st.get("epochs") else f"{st['max_minutes']} min"
     start = Path(result["start_model"]["path"]).name
     fig.suptitle(f"fine-tune from {start}, {budget} each, base {st['base']} + N corrections; "
-                 f"pool from {result.get('pool_from', 'train')}"
-                 + (f" flown x{k:g} higher" if (k := result.get("altitude_factor", 1)) != 1 else "")
-                 + f", test {st['val_images']} images "
-                 f"({result['cpu']['model']})", fontsize=9)
+                 f"pool of {st['pool']} from {result['pool_from']}"
+                 + (f" flown x{k:g} higher" if (k := result["altitude_factor"]) != 1 else "")
+                 + f", test {st['val_images']} images; {st['folds']} fold(s) x {len(result['seeds']['train'])} "
+                 f"training seed(s), one dot per cell ({result['cpu']['model']})", fontsize=9)
     return save_figure(fig, path)
 
 
@@ -313,7 +390,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, nargs="+", default=[5, 10, 20],
                     help="corrected images per run (0: the control, the fine-tune without corrections)")
     ap.add_argument("--random-seeds", type=int, nargs="+", default=[0])
-    ap.add_argument("--train-seed", type=int, default=0)
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=[0],
+                    help="training seeds: every run is repeated under each (``--train-seed 1`` still works)")
+    ap.add_argument("--folds", type=int, default=1,
+                    help="F: with --pool-from val, fold i takes the i-th block of P val stems as the pool and tests "
+                         "on the rest (2 with P = 20: each half of val is the new flight once)")
     ap.add_argument("--pool-from", choices=("val", "train"), default="val",
                     help="the new flight: the first P val stems (the rest of val tests), or the last P train stems")
     ap.add_argument("--pool", type=int, help="P: its size (default 20 from val, 40 from train)")

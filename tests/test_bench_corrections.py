@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from bench import corrections
 
 from .conftest import SDD, need_shared
@@ -29,13 +31,14 @@ def test_corrections_bench_smoke(tmp_path):
                        "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2", "--random-seeds", "3",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
-    pool, scores, review = result["pool_stems"], result["pool_scores"], result["pool_review_scores"]
+    (fold,) = result["folds"]
+    pool, scores, review = fold["pool_stems"], fold["pool_scores"], fold["pool_review_scores"]
     val = (sdd / "val.txt").read_text().split()
-    assert result["pool_from"] == "val" and pool == val[:4] and result["val_stems"] == val[4:6]
+    assert result["pool_from"] == "val" and pool == val[:4] and fold["val_stems"] == val[4:6]
     assert len(scores) == len(review) == 4 and all(0 <= r < 1 for r in review)
     assert not set(pool) & set(result["base_stems"] + result["select_stems"])
-    assert result["settings"]["val_images"] == 2 and result["seeds"]["random"] == [3]
-    assert result["cpu"]["model"] and result["start"]["images"] == 2
+    assert result["settings"]["val_images"] == 2 and result["seeds"] == {"random": [3], "train": [0]}
+    assert result["cpu"]["model"] and fold["start"]["images"] == 2
     (control,) = [r for r in result["rows"] if r["n"] == 0]
     assert control["strategy"] == "none" and control["chosen"] == [] and control["chosen_mean_review"] is None
     assert control["iterations"] == 2 and control["train_images"] == 1  # 4 crops of the one base image, batch 2
@@ -53,8 +56,50 @@ def test_corrections_bench_smoke(tmp_path):
         assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in figures if x is not None)
         assert r["val"]["class_miou"] is not None and r["gain"]["class_miou"] is not None
         assert r["cpu_minutes"] > 0
-    assert all(math.isfinite(v) for v in result["start"].values() if v is not None)
+    assert all(math.isfinite(v) for v in fold["start"].values() if v is not None)
+    summary = result["summary"]["1"]  # one cell: gains over its control, each ranking paired with random
+    assert summary["review"]["over"] == "control" and summary["review"]["cells"] == 1
+    assert summary["review"]["class_miou"]["values"] == [
+        pytest.approx(rows["review"]["gain"]["class_miou"] - control["gain"]["class_miou"])]
+    assert summary["review"]["minus_random"]["class_miou"]["values"] == [
+        pytest.approx(rows["review"]["gain"]["class_miou"] - rows["random"]["gain"]["class_miou"])]
     assert png.stat().st_size > 1000
+
+
+def _row(fold, train_seed, strategy, seed, n, class_miou, safe):
+    gain = {"class_miou": class_miou, "risk_miou": 0.0, "person_iou": None, "high_risk_called_safe": safe}
+    return {"fold": fold, "train_seed": train_seed, "strategy": strategy, "seed": seed, "n": n, "gain": gain}
+
+
+def test_summary_pairs_each_ranking_with_random_in_its_own_cell():
+    rows = [_row(0, 0, "none", None, 0, -0.02, 0.01), _row(0, 0, "review", None, 5, 0.01, 0.00),
+            _row(0, 0, "random", 0, 5, -0.03, 0.02), _row(0, 0, "random", 1, 5, -0.01, 0.00),
+            _row(1, 0, "none", None, 0, 0.00, 0.00), _row(1, 0, "review", None, 5, -0.01, 0.02),
+            _row(1, 0, "random", 0, 5, 0.01, 0.00),
+            _row(1, 1, "review", None, 5, 0.5, 0.0)]  # a cell without its control: left out
+    s = corrections.summarise(rows)["5"]
+    assert s["review"]["cells"] == s["random"]["cells"] == 2 and s["review"]["over"] == "control"
+    assert s["review"]["class_miou"]["values"] == pytest.approx([0.03, -0.01])
+    assert s["random"]["class_miou"]["values"] == pytest.approx([0.0, 0.01])  # draws averaged in the cell
+    paired = s["review"]["minus_random"]
+    assert paired["class_miou"]["values"] == pytest.approx([0.03, -0.02])
+    assert paired["class_miou"]["mean"] == pytest.approx(0.005) and paired["class_miou"]["better"] == 1
+    assert paired["high_risk_called_safe"]["values"] == pytest.approx([-0.01, 0.02])
+    assert paired["high_risk_called_safe"]["better"] == 1  # lower is better for the safety figure
+    assert paired["person_iou"] == {"mean": None, "sd": None, "values": [], "better": 0}
+
+
+def test_folds_swap_the_new_flight_and_its_test_set():
+    class Args:
+        pool_from, pool, folds, limit_val = "val", 3, 2, None
+
+    val, train = [f"v{i}" for i in range(7)], [f"t{i}" for i in range(10)]
+    assert corrections.fold_sets(Args, train, val) == [(val[:3], val[3:]), (val[3:6], val[:3] + val[6:])]
+    Args.folds = 3
+    with pytest.raises(SystemExit, match="3 folds of 3 need 9"):
+        corrections.fold_sets(Args, train, val)
+    Args.pool_from, Args.folds = "train", 1
+    assert corrections.fold_sets(Args, train, val) == [(train[-3:], val)]
 
 
 def test_a_flight_flown_higher_is_the_same_ground_shrunk(tmp_path):
