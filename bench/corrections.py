@@ -369,7 +369,7 @@ def plot(result: dict, path: Path) -> Path:
                 ax.plot([x - 0.3, x + 0.3], [e[key]["mean"]] * 2, "-", color=colours.get(st, "k"), lw=2)
         ax.axhline(0, color="grey", lw=0.8)
         ax.set_xticks(range(len(groups)), [f"{st}\nN={n}" for n, st, _ in groups], fontsize=8)
-        ax.set_title(f"{title}: gain over the {over}", fontsize=9)
+        ax.set_title(f"{title}\ngain over the {over}", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     st = result["settings"]
     budget = f"{st['epochs']} epochs" if st.get("epochs") else f"{st['max_minutes']} min"
