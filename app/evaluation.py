@@ -235,6 +235,19 @@ def calibrate(pairs: list[tuple[Path, Path]], segmenter: Segmenter, per_image: i
             "bins_before": before["bins"], "bins_after": after["bins"]}
 
 
+def cpu_headline(result: dict) -> dict:
+    """The figures of a :func:`report` (plus its ``decision``, where measured) that may depend on the CPU's int8
+    path, for a card's ``metrics_by_cpu`` (the model card states the measured figures per CPU kind)."""
+    out = {"cpu": result["cpu"], "images": result["images"], "class_acc": result["classes"]["acc"],
+           "class_miou": result["classes"]["miou"], "risk_miou": result["risk"]["miou"],
+           "person_iou": result["person_iou"], "high_risk_called_safe": result["high_risk_called_safe"],
+           "model_sha256": result["model"]["sha256"], "size_policy": result["model"]["size_policy"],
+           "views": result["model"].get("views", "none")}  # metrics from before test-time views had none
+    if "decision" in result:
+        out["rule_high_risk_called_safe"] = result["decision"]["high_risk_called_safe"]
+    return out
+
+
 def write_plots(result: dict, out_dir: Path) -> list[Path]:
     from app.risk.plots import plot_confusion, plot_decision_curve, plot_iou_bars
 

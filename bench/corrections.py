@@ -25,7 +25,9 @@ Protocol (SDD; every stem list goes into the JSON):
   uncertainty (``1 - top-1 calibrated p``, app/ml/domain.py; strategy ``uncertainty``) and the review priority
   (app/risk/review.py: that uncertainty weighted towards level 4-5 pixels and pixels whose level the decision
   rule changes, under the paper's table and the shipped rule; strategy ``review``, the gallery's "most
-  uncertain first" sort and review walk, app/services/media.py). Each takes the N highest scores (a stable
+  uncertain first" sort and review walk, app/services/media.py), and the doubt about possible people and
+  vehicles (``ReviewScore.high_doubt``: mean over pixels of ``(1 - top-1 p) * P(level >= 4)``; strategy
+  ``safety``). Each takes the N highest scores (a stable
   sort, ties in pool order); strategy ``random`` takes N pool images with ``numpy.random.default_rng(seed)``
   for each seed of ``--random-seeds``.
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
@@ -104,7 +106,7 @@ from bench.outputs import command_line, save, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
-RANKED = ("uncertainty", "review")  # strategies that take the N highest scores
+RANKED = ("uncertainty", "review", "safety")  # strategies that take the N highest scores
 
 
 def choose(strategy: str, stems: list[str], scores: list[float], n: int, seed: int | None = None) -> list[str]:
@@ -215,12 +217,14 @@ def run(args) -> dict:
         (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
         for fold, (pool, val_stems) in enumerate(folds):
-            scores, review = [], []
+            scores, review, safety = [], [], []
             for s in pool:
                 seg = ranker.predict(read_image(flight / "images" / f"{s}.jpg"))
                 scores.append(seg.domain.score)
-                review.append(review_score(seg.probs, table, rule).score)
-            ranking = {"uncertainty": scores, "review": review}
+                priority = review_score(seg.probs, table, rule)
+                review.append(priority.score)
+                safety.append(priority.high_doubt)
+            ranking = {"uncertainty": scores, "review": review, "safety": safety}
             print(f"fold {fold}: pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): "
                   f"uncertainty {min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. "
                   f"{max(review):.3f} by {ranker.card.name} v{ranker.card.version}", flush=True)
@@ -228,7 +232,8 @@ def run(args) -> dict:
             start_metrics = val_metrics(Segmenter.from_path(start, threads=args.threads), val_pairs)
             print(f"fold {fold} start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
             fold_records.append({"fold": fold, "pool_stems": pool, "val_stems": val_stems, "pool_scores": scores,
-                                 "pool_review_scores": review, "start": start_metrics})
+                                 "pool_review_scores": review, "pool_safety_scores": safety,
+                                 "start": start_metrics})
             for train_seed in args.train_seeds:
                 for n in args.n:
                     for strategy, seed in (plan if n else [("none", None)]):  # N = 0: the control, run once
@@ -241,6 +246,7 @@ def run(args) -> dict:
                                "n": len(chosen), "chosen": chosen,
                                "chosen_mean_uncertainty": _mean([scores[pool.index(s)] for s in chosen]),
                                "chosen_mean_review": _mean([review[pool.index(s)] for s in chosen]),
+                               "chosen_mean_safety": _mean([safety[pool.index(s)] for s in chosen]),
                                "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
                         rows.append(row)
                         print(_line(row), flush=True)
@@ -251,6 +257,7 @@ def run(args) -> dict:
                                "sha256": ranker.card.sha256},
               "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
               "review_score": "app.risk.review.review_score under the paper's table and the shipped rule",
+              "safety_score": "app.risk.review.review_score(...).high_doubt: mean (1 - top-1 p) * P(level >= 4)",
               "pool_from": args.pool_from, "altitude_factor": args.altitude_factor,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
@@ -357,7 +364,7 @@ def plot(result: dict, path: Path) -> Path:
     plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
     groups = [(n, st, e) for n, entry in result["summary"].items() for st, e in entry.items()]
-    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "random": "tab:grey"}
+    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "safety": "tab:red", "random": "tab:grey"}
     over = groups[0][2]["over"] if groups else "start"
     for ax, key, title in zip(axes, METRICS, ("class mIoU", "risk mIoU", "person IoU",
                                               "4/5 called safe (lower: safer)")):
@@ -417,8 +424,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="train the decode head only (TrainConfig.freeze_encoder; default: retraining's)")
     ap.add_argument("--ema", type=float, default=TrainConfig.ema,
                     help="keep and export an exponential moving average of the weights (TrainConfig.ema; 0: off)")
-    ap.add_argument("--strategies", nargs="+", choices=("uncertainty", "review", "random"),
-                    default=["uncertainty", "review", "random"], help="which rankings to run")
+    ap.add_argument("--strategies", nargs="+", choices=(*RANKED, "random"),
+                    default=[*RANKED, "random"], help="which rankings to run")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--limit-val", type=int, help="only the first N test images (smoke tests)")
     ap.add_argument("--work-dir", help="keep each run's checkpoints and ONNX here (default: a temporary folder)")

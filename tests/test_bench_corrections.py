@@ -44,7 +44,9 @@ def test_corrections_bench_smoke(tmp_path):
     assert control["iterations"] == 2 and control["train_images"] == 1  # 4 crops of the one base image, batch 2
     assert all(isinstance(v, float) for v in control["gain"].values() if v is not None)
     rows = {r["strategy"]: r for r in result["rows"] if r["n"]}
-    assert set(rows) == {"uncertainty", "review", "random"}
+    assert set(rows) == {"uncertainty", "review", "safety", "random"}
+    safety = fold["pool_safety_scores"]
+    assert rows["safety"]["chosen"] == [pool[max(range(4), key=lambda i: safety[i])]]
     assert rows["uncertainty"]["chosen"] == [pool[max(range(4), key=lambda i: scores[i])]]
     assert rows["review"]["chosen"] == [pool[max(range(4), key=lambda i: review[i])]]
     assert rows["random"]["seed"] == 3
@@ -52,7 +54,7 @@ def test_corrections_bench_smoke(tmp_path):
     for r in rows.values():
         assert r["n"] == 1 and r["iterations"] == 4 and r["val"]["images"] == 2
         figures = [*r["val"].values(), *r["gain"].values(), r["cpu_minutes"], r["wall_minutes"],
-                   r["chosen_mean_uncertainty"], r["chosen_mean_review"]]
+                   r["chosen_mean_uncertainty"], r["chosen_mean_review"], r["chosen_mean_safety"]]
         assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in figures if x is not None)
         assert r["val"]["class_miou"] is not None and r["gain"]["class_miou"] is not None
         assert r["cpu_minutes"] > 0

@@ -13,7 +13,7 @@ import numpy as np
 from app.cli import main
 from app.risk.tables import default_table
 
-from .conftest import SDD, need_shared
+from .conftest import SDD, make_tiny_model, need_shared
 
 
 def _write_jpeg(path: Path, img: np.ndarray) -> Path:
@@ -156,3 +156,28 @@ def test_bad_settings_and_rules_are_one_line_errors(tmp_path, tiny_model, rgb_im
     assert main(["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tiny_model), "--rule",
                  str(tmp_path / "r.json")]) == 2
     assert "threshold for level 5 must be in (0, 1]" in capsys.readouterr().err
+
+
+def test_record_cpu_keeps_the_full_metrics_and_each_cpu_kinds_figures(tmp_path, rgb_image):
+    from app.ml.cpu import cpu_info
+    from app.ml.model_card import load_card, record_cpu_figures
+
+    tiny_model = make_tiny_model(tmp_path / "own.onnx")  # its card is rewritten: not the session's shared one
+    images, labels = tmp_path / "images", tmp_path / "labels"
+    images.mkdir()
+    labels.mkdir()
+    _write_jpeg(images / "x.jpg", rgb_image)
+    assert main(["predict", str(images / "x.jpg"), "--out", str(tmp_path / "p"), "--model", str(tiny_model)]) == 0
+    (labels / "x.png").write_bytes((tmp_path / "p" / "x.class.png").read_bytes())
+    record_cpu_figures(tiny_model, "elsewhere", {"class_miou": 0.5})  # as a run on another CPU kind left it
+    args = ["evaluate", "--images", str(images), "--labels", str(labels), "--model", str(tiny_model)]
+    assert main([*args, "--record-cpu"]) == 0
+    extra = load_card(tiny_model).extra
+    path = cpu_info()["int8_path"]
+    assert extra["metrics"] == {} and set(extra["metrics_by_cpu"]) == {"elsewhere", path}
+    here = extra["metrics_by_cpu"][path]
+    assert here["cpu"]["int8_path"] == path and here["images"] == 1 and here["class_miou"] == 1.0
+    assert here["model_sha256"] == load_card(tiny_model).sha256 and "rule_high_risk_called_safe" in here
+    assert main([*args, "--write-card"]) == 0  # the full metrics too, and this kind's entry again
+    extra = load_card(tiny_model).extra
+    assert extra["metrics"]["classes"]["miou"] == 1.0 and extra["metrics_by_cpu"]["elsewhere"] == {"class_miou": 0.5}

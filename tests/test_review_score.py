@@ -93,3 +93,21 @@ def test_regions_say_how_sure_the_model_is_there_and_how_much_is_level_4_5():
     assert first["confidence"] == pytest.approx(0.5, abs=1e-3)  # 50 % person / 45 % grass on every cell
     assert first["high_share"] == 1.0  # argmax (or the rule) says person: level 5
     assert set(regions(np.ones((H, W), np.float32))[0]) == {"x", "y", "w", "h", "share"}  # the box alone
+
+
+def test_high_doubt_is_the_doubt_about_possible_people_and_vehicles_alone():
+    base = confident(scene())
+    person_doubt = blur(base, (slice(24, 31), slice(9, 15)), PERSON, GRASS)
+    grass_doubt = blur(base, (slice(30, 37), slice(30, 36)), GRASS, ROOF)
+    missed = blur(base, (slice(24, 31), slice(9, 15)), GRASS, PERSON)  # the argmax says grass: a missed person
+    rule = default_rule()
+    s_base, s_person, s_grass, s_missed = (review_score(p, TABLE, rule) for p in
+                                           (base, person_doubt, grass_doubt, missed))
+    assert s_person.high_doubt > s_grass.high_doubt
+    assert s_missed.high_doubt > s_grass.high_doubt  # counted whatever the argmax calls it
+    # by hand: the blurred 7 x 6 box replaces 20 sure person and 22 sure grass cells (4 classes are at level 4-5)
+    sure_person, sure_grass = 0.04 * (0.96 + 3 * 0.04 / 23), 0.04 * (4 * 0.04 / 23)
+    in_box = 0.5 * (0.5 + 3 * 0.05 / 22)
+    assert s_person.high_doubt == pytest.approx(
+        s_base.high_doubt + (42 * in_box - 20 * sure_person - 22 * sure_grass) / (H * W), rel=1e-4)
+    assert s_grass.to_dict()["high_doubt"] == round(s_grass.high_doubt, 4)

@@ -167,6 +167,9 @@ def cmd_predict(args) -> int:
     opt("--json", help="write the metrics JSON here"),
     opt("--plots", help="write confusion-matrix and IoU plots into this directory"),
     opt("--write-card", action="store_true", help="store the metrics in the evaluated model's card"),
+    opt("--record-cpu", action="store_true",
+        help="store this CPU's headline figures in the card under metrics_by_cpu.<int8 path> (keeps the other "
+             "CPU kinds' and the full metrics); --write-card does it too"),
     opt("--decision-curve", action="store_true",
         help="also sweep the decision rule's level-4/5 threshold (trade-off curve in the JSON and plots)"),
     model_options,
@@ -174,6 +177,7 @@ def cmd_predict(args) -> int:
 )
 def cmd_evaluate(args) -> int:
     from app.evaluation import (
+        cpu_headline,
         decision_curve_rules,
         evaluate,
         find_pairs,
@@ -212,8 +216,10 @@ def cmd_evaluate(args) -> int:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     if args.plots:
         write_plots(result, Path(args.plots))
-    if args.write_card:
-        from app.ml.model_card import write_card_section
+    if args.write_card or args.record_cpu:
+        from app.ml.model_card import record_cpu_figures, write_card_section
 
-        write_card_section(segmenter.model_path, "metrics", result)
+        if args.write_card:
+            write_card_section(segmenter.model_path, "metrics", result)
+        record_cpu_figures(segmenter.model_path, result["cpu"]["int8_path"], cpu_headline(result))
     return EXIT_INPUT_ERROR if state.errors else 0

@@ -133,6 +133,15 @@ def write_card_section(onnx_path: str | Path, key: str, value: dict) -> Path:
     return write_card(replace(card, extra={**card.extra, key: value}), onnx_path)
 
 
+def record_cpu_figures(onnx_path: str | Path, int8_path: str, figures: dict) -> Path:
+    """Rewrite the card of ``onnx_path`` with ``figures`` (measured on a CPU whose int8 kernel path is
+    ``int8_path``, :func:`app.ml.cpu.int8_path`) under ``extra["metrics_by_cpu"][int8_path]``, keeping the other
+    paths' entries and the card's full ``metrics``; the sha256 is checked first."""
+    card = load_card(onnx_path)
+    by_cpu = {**card.extra.get("metrics_by_cpu", {}), int8_path: figures}
+    return write_card(replace(card, extra={**card.extra, "metrics_by_cpu": dict(sorted(by_cpu.items()))}), onnx_path)
+
+
 def float_weights_file(onnx_path: str | Path) -> Path:
     """The ONNX file that holds ``onnx_path``'s trained float weights under their torch names.
 

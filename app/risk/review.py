@@ -9,7 +9,11 @@ From the class probabilities at their stored resolution, per pixel:
 
 ``score = mean(u * w) / (1 + HIGH_WEIGHT + FLIP_WEIGHT)`` lies in [0, 1). Ignoring ``w`` it is the domain
 score; with it, an image whose doubt sits on people and vehicles ranks above one unsure about grass and
-trees. The **regions** that drive it are the connected parts of the pixels whose ``u * w`` is in the top
+trees. ``high_doubt = mean(u * P(level >= 4))`` is the doubt about ground that may hold people or vehicles
+alone; it does not depend on the argmax, so it also counts the people and vehicles a prediction may have
+missed (the corrections bench ranks by it as its ``safety`` strategy, bench/corrections.py).
+
+The **regions** that drive the score are the connected parts of the pixels whose ``u * w`` is in the top
 decile (and at least ``MIN_CELL``), largest contribution first, as boxes in relative image coordinates with
 their share of the image's total ``u * w``, and what they hold: the mean top-1 probability (``confidence``) and
 the share at level 4-5 (``high_share``) of their cells. The viewer's region buttons and the mask editor's ``n``
@@ -39,31 +43,36 @@ class ReviewScore:
     uncertainty: float  # the unweighted mean u
     high_share: float  # share of pixels at level 4-5 (argmax or rule)
     flip_share: float  # share of pixels whose level the rule changes
+    high_doubt: float  # mean of u * P(level >= 4): doubt about possible people and vehicles
     regions: list[dict] = field(default_factory=list)  # {x, y, w, h} in [0, 1], share, confidence, high_share
 
     def to_dict(self) -> dict:
         return {"score": round(self.score, 4), "uncertainty": round(self.uncertainty, 4),
                 "high_share": round(self.high_share, 4), "flip_share": round(self.flip_share, 4),
-                "regions": self.regions, "weights": {"high": HIGH_WEIGHT, "flip": FLIP_WEIGHT}}
+                "high_doubt": round(self.high_doubt, 4), "regions": self.regions,
+                "weights": {"high": HIGH_WEIGHT, "flip": FLIP_WEIGHT}}
 
 
 def cell_scores(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(u * w, u, high, flip) per cell of (C, h, w) class probabilities under ``table`` and ``rule``."""
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(u * w, u, high, flip, P(level >= 4)) per cell of (C, h, w) class probabilities under ``table`` and
+    ``rule``."""
     u = (1.0 - class_probs.max(axis=0)).astype(np.float32)
     argmax = table.lut()[np.argmax(class_probs, axis=0)]
-    ruled = apply_rule(argmax, tail_probabilities(class_probs, table), rule)
+    tails = tail_probabilities(class_probs, table)
+    ruled = apply_rule(argmax, tails, rule)
     high = (argmax >= HIGH_LEVEL) | (ruled >= HIGH_LEVEL)
     flip = ruled != argmax
     w = 1.0 + HIGH_WEIGHT * high + FLIP_WEIGHT * flip
-    return u * w, u, high, flip
+    return u * w, u, high, flip, tails[HIGH_LEVEL]
 
 
 def review_score(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) -> ReviewScore:
     """The review priority of one prediction's (C, h, w) class probabilities (module docstring)."""
-    cells, u, high, flip = cell_scores(class_probs, table, rule)
+    cells, u, high, flip, p_high = cell_scores(class_probs, table, rule)
     return ReviewScore(float(cells.mean() / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT)), float(u.mean()),
-                       float(high.mean()), float(flip.mean()), regions(cells, u=u, high=high))
+                       float(high.mean()), float(flip.mean()), float((u * p_high).mean()),
+                       regions(cells, u=u, high=high))
 
 
 def regions(cells: np.ndarray, limit: int = MAX_REGIONS, *, u: np.ndarray | None = None,

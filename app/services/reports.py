@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session
 
 import app
 from app import models
+from app.ml.cpu import cpu_info
 from app.ml.model_card import ModelCard
 from app.risk import density, observation, render, sheltering
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
@@ -157,7 +158,7 @@ def model_section(card: ModelCard | None, used: list[dict]) -> dict | None:
             "licence": extra.get("licence") or extra.get("license"),
             "created": extra.get("created"), "metrics": _metrics(extra.get("metrics")), "gsd": extra.get("gsd"),
             "decision": (extra.get("metrics") or {}).get("decision"), "calibration": _calibration(extra),
-            "domain": extra.get("domain"),
+            "domain": extra.get("domain"), "by_cpu": cpu_section(extra),
             "matches_predictions": bool(used) and all(m["sha256"] == card.sha256 for m in used)}
 
 
@@ -199,6 +200,20 @@ def training_summary(training: object) -> list[dict]:
         if short or (isinstance(value, dict) and all(isinstance(v, scalar) for v in value.values())):
             take(key.replace("_", " ").capitalize(), value)
     return rows
+
+
+def cpu_section(extra: dict, here: str | None = None) -> dict | None:
+    """The card's figures per CPU kind (``metrics_by_cpu``, one entry per int8 kernel path it was measured on)
+    and whether they include this server's path ``here`` (default: :func:`app.ml.cpu.cpu_info`'s), on which
+    the report's predictions were computed; None for a card without them."""
+    by_cpu = extra.get("metrics_by_cpu") or {}
+    if not by_cpu:
+        return None
+    here = here or cpu_info()["int8_path"]
+    keys = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
+    return {"here": here, "here_measured": here in by_cpu,
+            "measured": [{"int8_path": path, "cpu": (e.get("cpu") or {}).get("model"), "images": e.get("images"),
+                          **{k: e.get(k) for k in keys}} for path, e in sorted(by_cpu.items())]}
 
 
 def _calibration(extra: dict) -> dict | None:

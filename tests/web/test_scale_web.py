@@ -142,3 +142,32 @@ def test_a_server_with_test_time_views_records_them(settings):
     with TestClient(create_app(replace(settings, views="flips"))) as c:
         scale = _upload(login(c, "analyst"))["prediction"]["scale"]
     assert scale["views"] == "flips" and "x 4 views (flips)" in scale["summary"]
+
+
+def test_report_says_on_which_cpu_kinds_the_model_was_measured(tmp_path, template_db):
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from app.ml.cpu import cpu_info
+    from app.ml.model_card import record_cpu_figures
+    from tests.conftest import make_tiny_model
+    from tests.web.conftest import login, make_settings
+
+    model = make_tiny_model(tmp_path / "own.onnx")
+    figures = {"cpu": {"model": "Some CPU"}, "images": 40, "class_miou": 0.61, "risk_miou": 0.79,
+               "person_iou": 0.64, "high_risk_called_safe": 0.037}
+    record_cpu_figures(model, "elsewhere", figures)
+    here = cpu_info()["int8_path"]
+    for measured_here in (False, True):
+        if measured_here:
+            record_cpu_figures(model, here, {**figures, "cpu": {"model": "This CPU"}})
+        settings = make_settings(tmp_path / f"data{measured_here}", template_db, model)
+        with TestClient(create_app(settings)) as app_client:
+            client = login(app_client, "analyst")
+            fid = _upload(client)["flight_id"]
+            section = client.get(f"/api/flights/{fid}/report.json").json()["model_card"]["by_cpu"]
+            html = client.get(f"/api/flights/{fid}/report.html").text
+        assert section["here"] == here and section["here_measured"] is measured_here
+        assert [e["int8_path"] for e in section["measured"]] == sorted(["elsewhere"] + [here] * measured_here)
+        assert 'id="model-by-cpu"' in html and "int8 path elsewhere (Some CPU, 40 val images): class mIoU 0.61" in html
+        assert ("is not among them" in html) is not measured_here
