@@ -71,6 +71,9 @@ Protocol (SDD; every stem list goes into the JSON):
         [--pool 20] [--folds 2] [--train-seeds 0 1] [--base 16] [--select 4]
         [--json docs/bench/corrections_val_pool.json] [--plot ...png]
 
+More cells of the same comparison, run separately under other training seeds, are summarised together (no
+training) by ``--combine A.json B.json [--json C.json --plot C.png]``.
+
 Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instead of the time budget):
 
     .venv/bin/python bench/corrections.py --limit-val 2 --pool 4 --n 1 --base 1 --select 1 --epochs 1 --batch 2
@@ -269,7 +272,33 @@ def run(args) -> dict:
               "seeds": {"random": args.random_seeds, "train": args.train_seeds},
               "base_stems": base, "select_stems": select, "folds": fold_records, "rows": rows,
               "summary": summarise(rows)}
-    print_table(result)
+    return result
+
+
+def combine(paths: list[str]) -> dict:
+    """One result from the JSONs of runs that differ only in their training seeds (more cells of the same
+    comparison): their rows together and the summary over all cells; refuses runs whose settings, start, ranker,
+    folds or random seeds differ, or that share a cell (fold x training seed)."""
+    import json
+
+    runs = [json.loads(Path(path).read_text()) for path in paths]
+    first = runs[0]
+    same = ("settings", "start_model", "ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")
+    for path, r in zip(paths[1:], runs[1:]):
+        differs = [k for k in same if r.get(k) != first.get(k)]
+        differs += ["folds"] * ([f["pool_stems"] for f in r["folds"]] != [f["pool_stems"] for f in first["folds"]])
+        differs += ["random seeds"] * (r["seeds"]["random"] != first["seeds"]["random"])
+        if differs:
+            raise SystemExit(f"{path} is not the same comparison as {paths[0]}: {', '.join(differs)} differ")
+    train_seeds = [t for r in runs for t in r["seeds"]["train"]]
+    if len(set(train_seeds)) != len(train_seeds):
+        raise SystemExit("the runs share a training seed, hence a cell: combine runs of disjoint --train-seeds")
+    rows = [row for r in runs for row in r["rows"]]
+    result = {k: v for k, v in first.items() if k not in ("command", "rows", "summary")}
+    result.update(combined_from=[{"json": path, "command": r.get("command"), "cpu": r["cpu"]}
+                                 for path, r in zip(paths, runs)],
+                  seeds={"random": first["seeds"]["random"], "train": train_seeds}, rows=rows,
+                  summary=summarise(rows))
     return result
 
 
@@ -429,10 +458,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int)
     ap.add_argument("--limit-val", type=int, help="only the first N test images (smoke tests)")
     ap.add_argument("--work-dir", help="keep each run's checkpoints and ONNX here (default: a temporary folder)")
+    ap.add_argument("--combine", nargs="+", metavar="JSON",
+                    help="train nothing: one summary (and --json / --plot) over the cells of these runs' JSONs "
+                         "(the same comparison under disjoint --train-seeds)")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
-    result = run(args)
+    result = combine(args.combine) if args.combine else run(args)
+    print_table(result)
     save(result, args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0
 

@@ -118,3 +118,38 @@ def test_a_flight_flown_higher_is_the_same_ground_shrunk(tmp_path):
         assert img.shape == (500, 750, 3) and lab.shape == (500, 750)
         assert set(np.unique(lab)) <= set(np.unique(full))  # nearest neighbour: no invented class ids
         assert (lab == full[::2, ::2]).mean() > 0.95
+
+
+def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds(tmp_path, capsys):
+    import json
+
+    timing = {"iterations": 4, "cpu_minutes": 0.1, "wall_minutes": 0.1}
+
+    def run_json(name, train_seed, review_gain, **changed):
+        result = {"command": f"python bench/corrections.py --train-seeds {train_seed}", "cpu": {"model": "x"},
+                  "settings": {"epochs": 3, "pool": 2}, "start_model": {"path": "m.onnx", "sha256": "s"},
+                  "ranker_model": {"sha256": "r"}, "pool_from": "val", "altitude_factor": 4.0,
+                  "base_stems": ["b"], "select_stems": ["s"],
+                  "folds": [{"fold": 0, "pool_stems": ["p", "q"], "start": {"images": 2, **dict.fromkeys(
+                      ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe"), 0.5)}}],
+                  "seeds": {"random": [0], "train": [train_seed]},
+                  "rows": [{**_row(0, train_seed, "none", None, 0, 0.0, 0.0), **timing},
+                           {**_row(0, train_seed, "review", None, 1, review_gain, 0.0), **timing},
+                           {**_row(0, train_seed, "random", 0, 1, 0.0, 0.0), **timing}], **changed}
+        path = tmp_path / name
+        path.write_text(json.dumps(result))
+        return str(path)
+
+    a, b = run_json("a.json", 0, 0.02), run_json("b.json", 1, -0.01)
+    out = tmp_path / "c.json"
+    assert corrections.main(["--combine", a, b, "--json", str(out)]) == 0
+    c = json.loads(out.read_text())
+    assert c["seeds"]["train"] == [0, 1] and len(c["rows"]) == 6 and c["command"].endswith(f"{b} --json {out}")
+    assert [r["json"] for r in c["combined_from"]] == [a, b]
+    paired = c["summary"]["1"]["review"]["minus_random"]["class_miou"]
+    assert paired["values"] == pytest.approx([0.02, -0.01]) and paired["better"] == 1
+    assert "review - random" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="share a training seed"):
+        corrections.combine([a, run_json("d.json", 0, 0.0)])
+    with pytest.raises(SystemExit, match="settings differ"):
+        corrections.combine([a, run_json("e.json", 2, 0.0, settings={"epochs": 1, "pool": 2})])

@@ -256,7 +256,8 @@ def review_priority(storage: Storage, pred: models.Prediction | None, levels: tu
     if u is None:
         return None
     return {"score": round(u / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT), 4), "uncertainty": round(u, 4),
-            "high_share": None, "flip_share": None, "regions": [], "basis": "mean uncertainty (no probabilities)"}
+            "high_share": None, "flip_share": None, "high_doubt": None, "regions": [],
+            "basis": "mean uncertainty (no probabilities)"}
 
 
 def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple[int, ...], rule: DecisionRule

@@ -25,7 +25,7 @@ from app.services.video_runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
-SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty"]
+SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty", "high_doubt"]
 LISTED = models.Media.kind != FRAME_KIND
 """The media a flight lists: its uploads (images and videos), not the sampled video frames."""
 
@@ -209,5 +209,7 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
         # the review priority (uncertainty weighted towards level 4-5 and rule-flipped pixels; needs ``storage``);
         # unscored last when descending
         "uncertainty": lambda m: _review_key(m.review),
+        # the doubt about ground that may hold people or vehicles, whatever the map says (ReviewScore.high_doubt)
+        "high_doubt": lambda m: m.review["high_doubt"] if m.review and m.review.get("high_doubt") is not None else -1.0,
     }
     return sorted(items, key=keys[sort], reverse=descending)

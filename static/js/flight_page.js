@@ -60,7 +60,8 @@ function card(m) {
 function reviewLine(r) {
   if (!r) return null;
   const parts = r.high_share == null ? r.basis
-    : `uncertainty ${pct(r.uncertainty, 1)}, level 4-5 ${pct(r.high_share, 1)}, decided by the rule ${pct(r.flip_share, 1)}`;
+    : `uncertainty ${pct(r.uncertainty, 1)}, level 4-5 ${pct(r.high_share, 1)}, decided by the rule ${pct(r.flip_share, 1)}`
+      + (r.high_doubt == null ? "" : `, doubt about people/vehicles ${pct(r.high_doubt, 2)}`);
   return el("span", { class: "meta review-score", title: `review priority: ${parts}`, "data-score": r.score },
     `review ${r.score.toFixed(3)}`);
 }

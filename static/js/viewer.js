@@ -159,7 +159,8 @@ function renderJob() {
 /** The review priority and a button per region that drives it (zooms the view onto it). */
 function reviewInfo(r) {
   const parts = r.high_share == null ? r.basis
-    : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`;
+    : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`
+      + (r.high_doubt == null ? "" : ` · doubt about people/vehicles ${pct(r.high_doubt, 2)}`);
   const zoomTo = (g) => {
     Object.assign(vp, viewForBox(imageBox(g, W, H), view.clientWidth, view.clientHeight,
       { maxScale: MAX_SCALE, minScale: vp.minScale }));

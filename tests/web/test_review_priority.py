@@ -50,6 +50,10 @@ def test_doubt_on_people_ranks_first_in_the_gallery_and_the_walk(client, setting
     box = people["regions"][0]
     assert (box["x"], box["y"], box["w"], box["h"]) == pytest.approx((20 / PW, 10 / PH, 20 / PW, 10 / PH), abs=1e-3)
     assert box["share"] == pytest.approx(1.0)
+    assert people["high_doubt"] == pytest.approx(200 * 0.45 * 0.45 / (PH * PW), abs=1e-4)  # u x P(person)
+    assert grass["high_doubt"] == sure["high_doubt"] == 0  # no mass on level 4-5 classes
+    by_doubt = client.get(f"/api/flights/{fid}/media", params={"sort": "high_doubt", "desc": True}).json()
+    assert [m["filename"] for m in by_doubt] == ["people.jpg", "sure.jpg", "grass.jpg"]  # ties in upload order
     walk = client.get(f"/api/media/{ids['grass.jpg']}", params={"order": "uncertainty"}).json()
     assert (walk["prev_id"], walk["next_id"]) == (ids["people.jpg"], ids["sure.jpg"])
     assert walk["review"] == grass
@@ -61,6 +65,7 @@ def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, cl
     card = page.locator(f"figure.thumb[data-media-id='{ids['people.jpg']}'] .review-score")
     card.wait_for()
     assert card.inner_text().startswith("review 0.") and "level 4-5" in card.get_attribute("title")
+    assert "doubt about people/vehicles 1.08%" in card.get_attribute("title")
     assert page.get_attribute("#review-walk", "href") == f"/media/{ids['people.jpg']}?order=uncertainty"
     page.click("#review-walk")
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
