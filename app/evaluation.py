@@ -243,7 +243,9 @@ def cpu_headline(result: dict) -> dict:
            "person_iou": result["person_iou"], "high_risk_called_safe": result["high_risk_called_safe"],
            "model_sha256": result["model"]["sha256"], "size_policy": result["model"]["size_policy"],
            "views": result["model"].get("views", "none")}  # metrics from before test-time views had none
-    if "decision" in result:
+    if "decision" in result:  # under the rule it names (cards measured before rule v2 hold v1's)
+        rule = result["decision"]["rule"]
+        out["rule"] = f"{rule['name']} v{rule['version']}"
         out["rule_high_risk_called_safe"] = result["decision"]["high_risk_called_safe"]
     return out
 

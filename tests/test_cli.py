@@ -178,6 +178,7 @@ def test_record_cpu_keeps_the_full_metrics_and_each_cpu_kinds_figures(tmp_path, 
     here = extra["metrics_by_cpu"][path]
     assert here["cpu"]["int8_path"] == path and here["images"] == 1 and here["class_miou"] == 1.0
     assert here["model_sha256"] == load_card(tiny_model).sha256 and "rule_high_risk_called_safe" in here
+    assert here["rule"].startswith("conservative v")  # the rule that figure is under
     assert main([*args, "--write-card"]) == 0  # the full metrics too, and this kind's entry again
     extra = load_card(tiny_model).extra
     assert extra["metrics"]["classes"]["miou"] == 1.0 and extra["metrics_by_cpu"]["elsewhere"] == {"class_miou": 0.5}
