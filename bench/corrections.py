@@ -82,6 +82,7 @@ Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instea
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import tempfile
@@ -279,8 +280,6 @@ def combine(paths: list[str]) -> dict:
     """One result from the JSONs of runs that differ only in their training seeds (more cells of the same
     comparison): their rows together and the summary over all cells; refuses runs whose settings, start, ranker,
     folds or random seeds differ, or that share a cell (fold x training seed)."""
-    import json
-
     runs = [json.loads(Path(path).read_text()) for path in paths]
     first = runs[0]
     same = ("settings", "start_model", "ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")

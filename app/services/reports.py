@@ -204,8 +204,9 @@ def training_summary(training: object) -> list[dict]:
 
 def cpu_section(extra: dict, here: str | None = None) -> dict | None:
     """The card's figures per CPU kind (``metrics_by_cpu``, one entry per int8 kernel path it was measured on)
-    and whether they include this server's path ``here`` (default: :func:`app.ml.cpu.cpu_info`'s), on which
-    the report's predictions were computed; None for a card without them."""
+    and whether they include the int8 path ``here`` of the server that makes the report (default:
+    :func:`app.ml.cpu.cpu_info`'s; where a Celery worker on another machine ran the predictions, that
+    machine's path is not known here); None for a card without them."""
     by_cpu = extra.get("metrics_by_cpu") or {}
     if not by_cpu:
         return None
