@@ -53,12 +53,16 @@ def test_corrections_bench_smoke(tmp_path):
     assert rows["random"]["chosen"] == corrections.choose("random", pool, scores, 1, 3)
     for r in rows.values():
         assert r["n"] == 1 and r["iterations"] == 4 and r["val"]["images"] == 2
-        figures = [*r["val"].values(), *r["gain"].values(), r["cpu_minutes"], r["wall_minutes"],
+        figures = [*(r["val"][k] for k in corrections.METRICS), *r["gain"].values(), r["cpu_minutes"],
+                   r["wall_minutes"],
                    r["chosen_mean_uncertainty"], r["chosen_mean_review"], r["chosen_mean_safety"]]
         assert all(isinstance(x, (int, float)) and math.isfinite(x) for x in figures if x is not None)
         assert r["val"]["class_miou"] is not None and r["gain"]["class_miou"] is not None
         assert r["cpu_minutes"] > 0
-    assert all(math.isfinite(v) for v in fold["start"].values() if v is not None)
+        detail = r["val"]["detail"]  # the closer look: per class, per level, level 5 alone
+        assert len(detail["class_iou"]) == 24 and len(detail["level_iou"]) == 6
+        assert detail["people_called_safe"] is None or 0 <= detail["people_called_safe"] <= 1
+    assert all(math.isfinite(fold["start"][k]) for k in corrections.METRICS if fold["start"][k] is not None)
     summary = result["summary"]["1"]  # one cell: gains over its control, each ranking paired with random
     assert summary["review"]["over"] == "control" and summary["review"]["cells"] == 1
     assert summary["review"]["class_miou"]["values"] == [
