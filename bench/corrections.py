@@ -281,13 +281,15 @@ def run(args) -> dict:
 
 def combine(paths: list[str]) -> dict:
     """One result from the JSONs of runs that differ only in their training seeds (more cells of the same
-    comparison): their rows together and the summary over all cells; refuses runs whose settings, start, ranker,
-    folds or random seeds differ, or that share a cell (fold x training seed)."""
+    comparison): their rows together and the summary over all cells; refuses runs whose settings, start (by its
+    sha256: the same file may lie elsewhere), ranker, folds or random seeds differ, or that share a cell (fold x
+    training seed)."""
     runs = [json.loads(Path(path).read_text()) for path in paths]
     first = runs[0]
-    same = ("settings", "start_model", "ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")
+    same = ("settings", "ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")
     for path, r in zip(paths[1:], runs[1:]):
         differs = [k for k in same if r.get(k) != first.get(k)]
+        differs += ["start_model"] * (r["start_model"]["sha256"] != first["start_model"]["sha256"])  # not its path
         differs += ["folds"] * ([f["pool_stems"] for f in r["folds"]] != [f["pool_stems"] for f in first["folds"]])
         differs += ["random seeds"] * (r["seeds"]["random"] != first["seeds"]["random"])
         if differs:

@@ -157,3 +157,7 @@ def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds(tmp_
         corrections.combine([a, run_json("d.json", 0, 0.0)])
     with pytest.raises(SystemExit, match="settings differ"):
         corrections.combine([a, run_json("e.json", 2, 0.0, settings={"epochs": 1, "pool": 2})])
+    moved = run_json("f.json", 3, 0.0, start_model={"path": "elsewhere/m.onnx", "sha256": "s"})
+    assert len(corrections.combine([a, moved])["rows"]) == 6  # the same start model, from another path
+    with pytest.raises(SystemExit, match="start_model differ"):
+        corrections.combine([a, run_json("g.json", 4, 0.0, start_model={"path": "m.onnx", "sha256": "t"})])
