@@ -32,10 +32,11 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     """The media, its latest prediction (status, job, provenance) and risk shares under ``table``: ``risk`` from
     the class shares (argmax), ``risk_rule`` of the map under the decision ``rule`` and safety ``buffers``
     (what the viewer draws; ``risk_rule.buffers`` says which). ``prev_id``/``next_id`` walk the flight in
-    ``order``: upload order, or most uncertain first (a review walk, by ``review``: the review priority and the
-    regions that drive it). ``source``: the map of record (an accepted
-    label when there is one, ``risk_rule.record`` says which) or the model's prediction. A video frame's ``frame``
-    says which frame it is (video, index, time, the newest run that sampled it)."""
+    ``order``: upload order, or a review walk highest first by ``review``'s priority (``uncertainty``) or its
+    doubt about people and vehicles (``high_doubt``); ``review`` also holds the regions that drive it.
+    ``source``: the map of record (an accepted label when there is one, ``risk_rule.record`` says which) or the
+    model's prediction. A video frame's ``frame`` says which frame it is (video, index, time, the newest run that
+    sampled it)."""
     row = media.get(session, media_id)
     table_row = risk_tables.resolve(session, table)
     out = media.public(row, table_row, media.neighbours(session, row, order, state.storage, table_row))

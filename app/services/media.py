@@ -93,7 +93,9 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     return out
 
 
-WalkOrder = Literal["uploaded", "uncertainty"]
+WalkOrder = Literal["uploaded", "uncertainty", "high_doubt"]
+"""A review walk's order: upload order, the review priority (``review["score"]``) or the doubt about people and
+vehicles (``review["high_doubt"]``), highest first."""
 
 
 def review(storage: Storage, media: models.Media, table: models.RiskTable, rule: DecisionRule | None = None
@@ -105,22 +107,23 @@ def review(storage: Storage, media: models.Media, table: models.RiskTable, rule:
                                   rule if rule is not None else default_rule())
 
 
-def _review_key(item: dict | None) -> float:
-    return item["score"] if item else -1.0
+def _review_key(item: dict | None, key: str = "score") -> float:
+    return item[key] if item and item.get(key) is not None else -1.0
 
 
 def neighbours(session: Session, media: models.Media, order: WalkOrder, storage: Storage, table: models.RiskTable
                ) -> tuple[int | None, int | None]:
-    """Previous and next media ids in the same flight, in upload order or, for a review walk, most uncertain
-    first (:func:`review` priority under ``table``; unscored media last, in upload order); none for a video
-    frame."""
+    """Previous and next media ids in the same flight, in upload order or, for a review walk, highest first by
+    the :func:`review` priority under ``table`` (``uncertainty``) or by its doubt about people and vehicles
+    (``high_doubt``); unscored media last, in upload order; none for a video frame."""
     if media.kind == FRAME_KIND:
         return None, None
     listed = select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED).order_by(models.Media.id)
-    if order == "uncertainty":  # only this walk needs the predictions
+    if order != "uploaded":  # only a review walk needs the predictions
+        key = "score" if order == "uncertainty" else "high_doubt"
         rows = list(session.scalars(select(models.Media).where(models.Media.id.in_(listed.scalar_subquery()))
                                     .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
-        ids = [m.id for m in sorted(rows, key=lambda m: -_review_key(review(storage, m, table)))]  # stable
+        ids = [m.id for m in sorted(rows, key=lambda m: -_review_key(review(storage, m, table), key))]  # stable
     else:
         ids = list(session.scalars(listed))
     i = ids.index(media.id)
@@ -210,6 +213,6 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
         # unscored last when descending
         "uncertainty": lambda m: _review_key(m.review),
         # the doubt about ground that may hold people or vehicles, whatever the map says (ReviewScore.high_doubt)
-        "high_doubt": lambda m: m.review["high_doubt"] if m.review and m.review.get("high_doubt") is not None else -1.0,
+        "high_doubt": lambda m: _review_key(m.review, "high_doubt"),
     }
     return sorted(items, key=keys[sort], reverse=descending)

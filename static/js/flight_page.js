@@ -91,14 +91,19 @@ async function refresh() {
   }
 }
 
-/** The review walk starts at the listed media of the highest review priority (the server's `review.score`). */
+/** The review walks start at the listed media of the highest review priority (the server's `review.score`) or
+ * doubt about people and vehicles (`review.high_doubt`); the first of equals in upload order, as the server's. */
 function showReviewWalk(items) {
-  const scored = items.filter((m) => m.review);
-  const link = document.getElementById("review-walk");
-  link.hidden = !scored.length;
-  if (!scored.length) return;
-  const first = scored.reduce((a, b) => (b.review.score > a.review.score ? b : a));
-  link.href = `/media/${first.id}?order=uncertainty`;
+  const walks = [["review-walk", "uncertainty", "score"], ["doubt-walk", "high_doubt", "high_doubt"]];
+  for (const [id, order, key] of walks) {
+    const scored = items.filter((m) => m.review && m.review[key] != null);
+    const link = document.getElementById(id);
+    link.hidden = !scored.length;
+    if (!scored.length) continue;
+    const higher = (b, a) => b.review[key] > a.review[key] || (b.review[key] === a.review[key] && b.id < a.id);
+    const first = scored.reduce((a, b) => (higher(b, a) ? b : a));
+    link.href = `/media/${first.id}?order=${order}`;
+  }
 }
 
 /** "3 images, 1 video" (what the gallery lists). */

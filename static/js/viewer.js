@@ -60,9 +60,12 @@ function want(img, base, level) {
   swap(img, url, { level, loadedUrl: url });
 }
 
-/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first. */
-const walkOrder = new URLSearchParams(location.search).get("order") === "uncertainty" ? "uncertainty" : "uploaded";
-if (walkOrder === "uncertainty") byId("walk-order").hidden = false;
+/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first or the
+ * most doubt about people and vehicles first. */
+const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first" };
+const askedOrder = new URLSearchParams(location.search).get("order");
+const walkOrder = Object.hasOwn(WALKS, askedOrder) ? askedOrder : "uploaded";
+if (walkOrder !== "uploaded") Object.assign(byId("walk-order"), { hidden: false, textContent: WALKS[walkOrder] });
 
 /** The query of everything the server's risk map depends on: table version, decision rule, safety buffers. */
 function riskQuery() {

@@ -57,6 +57,8 @@ def test_doubt_on_people_ranks_first_in_the_gallery_and_the_walk(client, setting
     walk = client.get(f"/api/media/{ids['grass.jpg']}", params={"order": "uncertainty"}).json()
     assert (walk["prev_id"], walk["next_id"]) == (ids["people.jpg"], ids["sure.jpg"])
     assert walk["review"] == grass
+    doubt_walk = client.get(f"/api/media/{ids['sure.jpg']}", params={"order": "high_doubt"}).json()
+    assert (doubt_walk["prev_id"], doubt_walk["next_id"]) == (ids["people.jpg"], ids["grass.jpg"])  # as by_doubt
 
 
 def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, client, settings):  # noqa: F811
@@ -66,6 +68,16 @@ def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, cl
     card.wait_for()
     assert card.inner_text().startswith("review 0.") and "level 4-5" in card.get_attribute("title")
     assert "doubt about people/vehicles 1.08%" in card.get_attribute("title")
+    assert page.get_attribute("#doubt-walk", "href") == f"/media/{ids['people.jpg']}?order=high_doubt"
+    page.click("#doubt-walk")
+    page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
+    assert page.inner_text("#walk-order") == "review walk: doubt about people first"
+    page.wait_for_function("() => document.getElementById('next').getAttribute('aria-disabled') === 'false'")
+    page.focus("#viewport")
+    page.keyboard.press("ArrowRight")  # people -> sure (the next by doubt about people: sure and grass tie at 0)
+    page.wait_for_url(f"**/media/{ids['sure.jpg']}?order=high_doubt*")
+    page.goto(f"/flights/{fid}")
+    page.wait_for_selector("#review-walk:not([hidden])")
     assert page.get_attribute("#review-walk", "href") == f"/media/{ids['people.jpg']}?order=uncertainty"
     page.click("#review-walk")
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)

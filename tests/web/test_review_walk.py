@@ -45,7 +45,7 @@ def test_the_gallery_starts_a_review_walk(page, http):  # noqa: F811
     page.click("#review-walk")
     page.wait_for_url(f"**/media/{walk[0]}?order=uncertainty")
     page.wait_for_selector("#viewer-app[data-ready=true]")
-    assert page.is_visible("#walk-order")
+    assert page.inner_text("#walk-order") == "review walk: most uncertain first"
     page.wait_for_function("() => document.getElementById('next').getAttribute('aria-disabled') === 'false'")
     page.focus("#viewport")
     page.keyboard.press("ArrowRight")
