@@ -128,7 +128,8 @@ def choose(strategy: str, stems: list[str], scores: list[float], n: int, seed: i
 
 def val_metrics(seg: Segmenter, pairs) -> dict:
     """Class/risk mIoU, person IoU and level-4/5-called-safe of ``seg`` on ``pairs`` (app.evaluation), and for a
-    closer look (not summarised): level-5-only called safe and the per-class and per-level IoUs."""
+    closer look (not summarised): level-5-only called safe, the per-class and per-level IoUs and the level
+    confusion matrix (pixels, rows true level)."""
     state = evaluate(pairs, seg)
     if state.errors:
         raise RuntimeError(f"evaluation errors: {state.errors}")
@@ -136,7 +137,7 @@ def val_metrics(seg: Segmenter, pairs) -> dict:
     return {"class_miou": r["classes"]["miou"], "risk_miou": r["risk"]["miou"], "person_iou": r["person_iou"],
             "high_risk_called_safe": r["high_risk_called_safe"], "images": r["images"],
             "detail": {"people_called_safe": r["people_called_safe"], "class_iou": r["classes"]["per_class_iou"],
-                       "level_iou": r["risk"]["per_class_iou"]}}
+                       "level_iou": r["risk"]["per_class_iou"], "level_confusion": r["risk"]["confusion"]}}
 
 
 def flown_higher(data: Path, stems: list[str], k: float, out: Path) -> Path:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from bench import corrections
@@ -61,6 +62,7 @@ def test_corrections_bench_smoke(tmp_path):
         assert r["cpu_minutes"] > 0
         detail = r["val"]["detail"]  # the closer look: per class, per level, level 5 alone
         assert len(detail["class_iou"]) == 24 and len(detail["level_iou"]) == 6
+        assert np.array(detail["level_confusion"]).shape == (6, 6) and np.sum(detail["level_confusion"]) > 0
         assert detail["people_called_safe"] is None or 0 <= detail["people_called_safe"] <= 1
     assert all(math.isfinite(fold["start"][k]) for k in corrections.METRICS if fold["start"][k] is not None)
     summary = result["summary"]["1"]  # one cell: gains over its control, each ranking paired with random
@@ -110,7 +112,6 @@ def test_folds_swap_the_new_flight_and_its_test_set():
 
 def test_a_flight_flown_higher_is_the_same_ground_shrunk(tmp_path):
     import cv2
-    import numpy as np
 
     sdd = need_shared(SDD)
     stems = (sdd / "val.txt").read_text().split()[:2]
