@@ -29,7 +29,14 @@ Protocol (SDD; every stem list goes into the JSON):
   vehicles (``ReviewScore.high_doubt``: mean over pixels of ``(1 - top-1 p) * P(level >= 4)``; strategy
   ``safety``). Each takes the N highest scores (a stable
   sort, ties in pool order); strategy ``random`` takes N pool images with ``numpy.random.default_rng(seed)``
-  for each seed of ``--random-seeds``.
+  for each seed of ``--random-seeds``. Strategy ``balanced`` picks the N as a batch: the first half (N / 2
+  rounded up) by ``safety``, the rest for coverage of the classes given those (:func:`coverage_order`): each
+  pool image's doubt is split over the classes by their probabilities (``d_c = mean(u * p_c)``, which sums to
+  the uncertainty score) and scaled by the pool's total doubt of that class, and images are added greedily for
+  the largest gain in ``sum_c sqrt(share of class c's doubt taken)`` (diminishing returns per class, every
+  class counted alike as class mIoU counts them: a second image of doubtful grass adds less than the first of
+  a doubtful roof). The safety picks keep the people that a fine-tune otherwise forgets; the coverage picks
+  are meant to keep the other classes.
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
@@ -111,15 +118,41 @@ from bench.outputs import command_line, save, save_figure  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
 RANKED = ("uncertainty", "review", "safety")  # strategies that take the N highest scores
+CHOSEN = (*RANKED, "balanced")  # strategies compared with random: the ranked ones and the batch pick
 
 
-def choose(strategy: str, stems: list[str], scores: list[float], n: int, seed: int | None = None) -> list[str]:
-    """The N pool stems an annotator corrects: the highest ``scores`` first (stable: ties keep pool order), or
-    a seeded random draw without replacement (returned in pool order)."""
+def class_doubt(class_probs: np.ndarray) -> np.ndarray:
+    """(C,) doubt per class of one prediction's (C, h, w) probabilities: ``mean(u * p_c)`` with ``u = 1 - max
+    p``; sums to the mean uncertainty."""
+    u = 1.0 - class_probs.max(axis=0)
+    return (class_probs * u).reshape(class_probs.shape[0], -1).mean(axis=1)
+
+
+def coverage_order(doubts: np.ndarray, n: int, taken: list[int] | tuple = ()) -> list[int]:
+    """``taken`` and then greedily more of the rows of ``doubts`` (images x classes), up to ``n`` in all, each for
+    the largest gain in ``sum_c sqrt(share of the pool's doubt of class c taken)``; ties go to the earlier row."""
+    share = doubts / np.maximum(doubts.sum(axis=0), 1e-12)
+    taken = list(taken)
+    total = share[taken].sum(axis=0)
+    while len(taken) < min(n, len(doubts)):
+        gain = (np.sqrt(total + share) - np.sqrt(total)).sum(axis=1)
+        gain[taken] = -np.inf
+        taken.append(int(np.argmax(gain)))
+        total += share[taken[-1]]
+    return taken
+
+
+def choose(strategy: str, stems: list[str], scores, n: int, seed: int | None = None,
+           doubts=None) -> list[str]:
+    """The N pool stems an annotator corrects: the highest ``scores`` first (stable: ties keep pool order); for
+    ``balanced`` the first N / 2 (rounded up) of those and the rest by :func:`coverage_order` over ``doubts`` (one
+    row of class doubts per stem); or a seeded random draw without replacement (returned in pool order)."""
     n = min(n, len(stems))
+    order = sorted(range(len(stems)), key=lambda i: -scores[i]) if scores is not None else []
     if strategy in RANKED:
-        order = sorted(range(len(stems)), key=lambda i: -scores[i])
         return [stems[i] for i in order[:n]]
+    if strategy == "balanced":
+        return [stems[i] for i in coverage_order(np.asarray(doubts, dtype=float), n, order[: (n + 1) // 2])]
     if strategy == "random":
         picks = np.random.default_rng(seed).choice(len(stems), size=n, replace=False)
         return [stems[i] for i in sorted(int(i) for i in picks)]
@@ -213,7 +246,7 @@ def run(args) -> dict:
 
     ranker = Segmenter.from_path(resolve_model(args.ranker), threads=args.threads)
     table, rule = default_table(), default_rule()
-    plan = [(s, None) for s in RANKED if s in args.strategies]
+    plan = [(s, None) for s in CHOSEN if s in args.strategies]
     plan += [("random", s) for s in args.random_seeds] if "random" in args.strategies else []
     rows, fold_records = [], []
     with tempfile.TemporaryDirectory(prefix="bench-corrections-") as tmp:
@@ -225,14 +258,15 @@ def run(args) -> dict:
         (work / "base.txt").write_text("".join(f"{s}\n" for s in base))
         (work / "select.txt").write_text("".join(f"{s}\n" for s in select))
         for fold, (pool, val_stems) in enumerate(folds):
-            scores, review, safety = [], [], []
+            scores, review, safety, doubts = [], [], [], []
             for s in pool:
                 seg = ranker.predict(read_image(flight / "images" / f"{s}.jpg"))
                 scores.append(seg.domain.score)
                 priority = review_score(seg.probs, table, rule)
                 review.append(priority.score)
                 safety.append(priority.high_doubt)
-            ranking = {"uncertainty": scores, "review": review, "safety": safety}
+                doubts.append([round(float(d), 6) for d in class_doubt(seg.probs)])
+            ranking = {"uncertainty": scores, "review": review, "safety": safety, "balanced": safety}
             print(f"fold {fold}: pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): "
                   f"uncertainty {min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. "
                   f"{max(review):.3f} by {ranker.card.name} v{ranker.card.version}", flush=True)
@@ -241,11 +275,13 @@ def run(args) -> dict:
             print(f"fold {fold} start: " + "  ".join(f"{k} {_f(start_metrics[k])}" for k in METRICS), flush=True)
             fold_records.append({"fold": fold, "pool_stems": pool, "val_stems": val_stems, "pool_scores": scores,
                                  "pool_review_scores": review, "pool_safety_scores": safety,
+                                 "pool_class_doubts": doubts,
                                  "start": start_metrics})
             for train_seed in args.train_seeds:
                 for n in args.n:
                     for strategy, seed in (plan if n else [("none", None)]):  # N = 0: the control, run once
-                        chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed) if n else []
+                        chosen = choose(strategy, pool, ranking.get(strategy, scores), n, seed,
+                                        doubts) if n else []
                         tag = f"f{fold}-t{train_seed}-{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
                         ft = fine_tune(start, data, flight, chosen, work, work / tag, args, train_seed)
                         after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
@@ -266,6 +302,8 @@ def run(args) -> dict:
               "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
               "review_score": "app.risk.review.review_score under the paper's table and the shipped rule",
               "safety_score": "app.risk.review.review_score(...).high_doubt: mean (1 - top-1 p) * P(level >= 4)",
+              "balanced": "the first N / 2 (rounded up) by safety, the rest greedily for class coverage: class "
+                          "doubts mean(u * p_c) as shares of the pool's, gain sum_c sqrt(share taken)",
               "pool_from": args.pool_from, "altitude_factor": args.altitude_factor,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,
                            "epochs": args.epochs, "batch": args.batch, "crop": args.crop, "threads": args.threads,
@@ -331,7 +369,7 @@ def summarise(rows: list[dict]) -> dict:
         entry = {st: {"over": "control" if control else "start", "cells": len(c),
                       **{k: _spread([v[k] for v in c.values()]) for k in METRICS}} for st, c in per_cell.items()}
         rand = per_cell.get("random", {})
-        for st in RANKED:
+        for st in CHOSEN:
             paired = {cell: {k: _diff(v[k], rand[cell][k]) for k in METRICS}
                       for cell, v in per_cell.get(st, {}).items() if cell in rand}
             if paired:
@@ -398,7 +436,8 @@ def plot(result: dict, path: Path) -> Path:
     plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
     groups = [(n, st, e) for n, entry in result["summary"].items() for st, e in entry.items()]
-    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "safety": "tab:red", "random": "tab:grey"}
+    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "safety": "tab:red", "balanced": "tab:green",
+               "random": "tab:grey"}
     over = groups[0][2]["over"] if groups else "start"
     for ax, key, title in zip(axes, METRICS, ("class mIoU", "risk mIoU", "person IoU",
                                               "4/5 called safe (lower: safer)")):
@@ -458,7 +497,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="train the decode head only (TrainConfig.freeze_encoder; default: retraining's)")
     ap.add_argument("--ema", type=float, default=TrainConfig.ema,
                     help="keep and export an exponential moving average of the weights (TrainConfig.ema; 0: off)")
-    ap.add_argument("--strategies", nargs="+", choices=(*RANKED, "random"),
+    ap.add_argument("--strategies", nargs="+", choices=(*CHOSEN, "random"),
                     default=[*RANKED, "random"], help="which rankings to run")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--limit-val", type=int, help="only the first N test images (smoke tests)")

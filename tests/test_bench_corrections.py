@@ -25,11 +25,36 @@ def test_choose_is_stable_and_seeded():
     assert any(corrections.choose("random", stems, scores, 3, s) != draws[0] for s in range(1, 20))  # seed matters
 
 
+def test_class_doubt_splits_the_uncertainty_over_the_classes():
+    probs = np.zeros((24, 2, 2), np.float32)
+    probs[0], probs[1] = 0.5, 0.5  # every pixel torn between class 0 and 1: u = 0.5
+    probs[:, 0, 0] = 0.0
+    probs[15, 0, 0] = 1.0  # one sure person: u = 0
+    d = corrections.class_doubt(probs)
+    assert d.shape == (24,) and d[0] == d[1] == pytest.approx(0.75 * 0.25) and d[15] == 0
+    assert d.sum() == pytest.approx((1 - probs.max(axis=0)).mean())
+
+
+def test_coverage_takes_a_doubtful_class_not_yet_covered_before_more_of_one_already_taken():
+    grass, roof = 0, 1
+    doubts = np.zeros((4, 2))
+    doubts[0, grass], doubts[1, grass], doubts[2, roof], doubts[3, grass] = 0.30, 0.28, 0.05, 0.01
+    assert corrections.coverage_order(doubts, 1) == [2]  # all of the roof's doubt beats half of the grass's
+    assert corrections.coverage_order(doubts, 2) == [2, 0]
+    assert corrections.coverage_order(doubts, 9) == [2, 0, 1, 3]  # at most every image, each once
+    assert corrections.coverage_order(doubts, 2, [1]) == [1, 2]  # given what is taken
+    stems, safety = ["a", "b", "c", "d"], [0.1, 0.4, 0.0, 0.3]
+    assert corrections.choose("safety", stems, safety, 3) == ["b", "d", "a"]
+    assert corrections.choose("balanced", stems, safety, 3, doubts=doubts) == ["b", "d", "c"]  # 2 by safety
+    assert corrections.choose("balanced", stems, safety, 4, doubts=doubts.tolist()) == ["b", "d", "c", "a"]
+
+
 def test_corrections_bench_smoke(tmp_path):
     sdd = need_shared(SDD)
     out, png = tmp_path / "corr.json", tmp_path / "corr.png"
     assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "1",
                        "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2", "--random-seeds", "3",
+                       "--strategies", "uncertainty", "review", "safety", "balanced", "random",
                        "--json", str(out), "--plot", str(png)]) == 0
     result = json.loads(out.read_text())
     (fold,) = result["folds"]
@@ -45,8 +70,11 @@ def test_corrections_bench_smoke(tmp_path):
     assert control["iterations"] == 2 and control["train_images"] == 1  # 4 crops of the one base image, batch 2
     assert all(isinstance(v, float) for v in control["gain"].values() if v is not None)
     rows = {r["strategy"]: r for r in result["rows"] if r["n"]}
-    assert set(rows) == {"uncertainty", "review", "safety", "random"}
+    assert set(rows) == {"uncertainty", "review", "safety", "balanced", "random"}
+    doubts = np.array(fold["pool_class_doubts"])
+    assert doubts.shape == (4, 24) and np.allclose(doubts.sum(axis=1), scores, atol=1e-4)
     safety = fold["pool_safety_scores"]
+    assert rows["balanced"]["chosen"] == rows["safety"]["chosen"]  # N = 1: its one safety pick
     assert rows["safety"]["chosen"] == [pool[max(range(4), key=lambda i: safety[i])]]
     assert rows["uncertainty"]["chosen"] == [pool[max(range(4), key=lambda i: scores[i])]]
     assert rows["review"]["chosen"] == [pool[max(range(4), key=lambda i: review[i])]]
