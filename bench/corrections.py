@@ -319,29 +319,41 @@ def run(args) -> dict:
 
 
 def combine(paths: list[str]) -> dict:
-    """One result from the JSONs of runs that differ only in their training seeds (more cells of the same
-    comparison): their rows together and the summary over all cells; refuses runs whose settings, start (by its
-    sha256: the same file may lie elsewhere), ranker, folds or random seeds differ, or that share a cell (fold x
-    training seed)."""
+    """One result from the JSONs of runs of the same comparison: more cells (other training seeds) or more
+    strategies in the same cells (a run of ``--strategies balanced`` alone is paired with the random draws and
+    the control of an earlier run under the same training seeds); their rows together and the summary over all
+    cells. Refuses runs whose settings (but for the list of N), start (by its sha256: the same file may lie
+    elsewhere), ranker, folds or random seeds (where both drew) differ, or that hold the same run twice (fold,
+    training seed, strategy, random seed and N)."""
     runs = [json.loads(Path(path).read_text()) for path in paths]
     first = runs[0]
-    same = ("settings", "ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")
+    same = ("ranker_model", "pool_from", "altitude_factor", "base_stems", "select_stems")
+
+    def settings(r: dict) -> dict:
+        return {k: v for k, v in r["settings"].items() if k != "n"}
+
+    def drew(r: dict) -> bool:
+        return any(row["strategy"] == "random" for row in r["rows"])
+
     for path, r in zip(paths[1:], runs[1:]):
         differs = [k for k in same if r.get(k) != first.get(k)]
+        differs += ["settings"] * (settings(r) != settings(first))
         differs += ["start_model"] * (r["start_model"]["sha256"] != first["start_model"]["sha256"])  # not its path
         differs += ["folds"] * ([f["pool_stems"] for f in r["folds"]] != [f["pool_stems"] for f in first["folds"]])
-        differs += ["random seeds"] * (r["seeds"]["random"] != first["seeds"]["random"])
+        differs += ["random seeds"] * (drew(r) and drew(first) and r["seeds"]["random"] != first["seeds"]["random"])
         if differs:
             raise SystemExit(f"{path} is not the same comparison as {paths[0]}: {', '.join(differs)} differ")
-    train_seeds = [t for r in runs for t in r["seeds"]["train"]]
-    if len(set(train_seeds)) != len(train_seeds):
-        raise SystemExit("the runs share a training seed, hence a cell: combine runs of disjoint --train-seeds")
     rows = [row for r in runs for row in r["rows"]]
+    keys = [(row["fold"], row["train_seed"], row["strategy"], row["seed"], row["n"]) for row in rows]
+    if len(set(keys)) != len(keys):
+        raise SystemExit("the runs hold the same run twice (fold, training seed, strategy, random seed, N): "
+                         "combine runs of other training seeds or other strategies")
     result = {k: v for k, v in first.items() if k not in ("command", "rows", "summary")}
     result.update(combined_from=[{"json": path, "command": r.get("command"), "cpu": r["cpu"]}
                                  for path, r in zip(paths, runs)],
-                  seeds={"random": first["seeds"]["random"], "train": train_seeds}, rows=rows,
-                  summary=summarise(rows))
+                  seeds={"random": next((r["seeds"]["random"] for r in runs if drew(r)), first["seeds"]["random"]),
+                         "train": sorted({t for r in runs for t in r["seeds"]["train"]})},
+                  rows=rows, summary=summarise(rows))
     return result
 
 

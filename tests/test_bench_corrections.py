@@ -153,8 +153,8 @@ def test_a_flight_flown_higher_is_the_same_ground_shrunk(tmp_path):
         assert (lab == full[::2, ::2]).mean() > 0.95
 
 
-def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds(tmp_path, capsys):
-    import json
+def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds_or_of_other_strategies(tmp_path, capsys):
+    from pathlib import Path
 
     timing = {"iterations": 4, "cpu_minutes": 0.1, "wall_minutes": 0.1}
 
@@ -182,8 +182,16 @@ def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds(tmp_
     paired = c["summary"]["1"]["review"]["minus_random"]["class_miou"]
     assert paired["values"] == pytest.approx([0.02, -0.01]) and paired["better"] == 1
     assert "review - random" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="share a training seed"):
+    with pytest.raises(SystemExit, match="the same run twice"):
         corrections.combine([a, run_json("d.json", 0, 0.0)])
+    added = json.loads(Path(a).read_text())  # a later run of another strategy in a's cell
+    added.update(rows=[{**_row(0, 0, "balanced", None, 1, 0.05, -0.01), **timing}], seeds={"random": [7], "train": [0]},
+                 settings={**added["settings"], "n": [1]})
+    (tmp_path / "h.json").write_text(json.dumps(added))
+    both = corrections.combine([a, str(tmp_path / "h.json")])
+    assert both["seeds"] == {"random": [0], "train": [0]} and len(both["rows"]) == 4
+    assert both["summary"]["1"]["balanced"]["minus_random"]["class_miou"]["values"] == pytest.approx([0.05])
+    assert both["summary"]["1"]["balanced"]["class_miou"]["values"] == pytest.approx([0.05])  # over a's control
     with pytest.raises(SystemExit, match="settings differ"):
         corrections.combine([a, run_json("e.json", 2, 0.0, settings={"epochs": 1, "pool": 2})])
     moved = run_json("f.json", 3, 0.0, start_model={"path": "elsewhere/m.onnx", "sha256": "s"})
