@@ -29,14 +29,14 @@ Protocol (SDD; every stem list goes into the JSON):
   vehicles (``ReviewScore.high_doubt``: mean over pixels of ``(1 - top-1 p) * P(level >= 4)``; strategy
   ``safety``). Each takes the N highest scores (a stable
   sort, ties in pool order); strategy ``random`` takes N pool images with ``numpy.random.default_rng(seed)``
-  for each seed of ``--random-seeds``. Strategy ``balanced`` picks the N as a batch: the first half (N / 2
-  rounded up) by ``safety``, the rest for coverage of the classes given those (:func:`coverage_order`): each
-  pool image's doubt is split over the classes by their probabilities (``d_c = mean(u * p_c)``, which sums to
-  the uncertainty score) and scaled by the pool's total doubt of that class, and images are added greedily for
-  the largest gain in ``sum_c sqrt(share of class c's doubt taken)`` (diminishing returns per class, every
-  class counted alike as class mIoU counts them: a second image of doubtful grass adds less than the first of
-  a doubtful roof). The safety picks keep the people that a fine-tune otherwise forgets; the coverage picks
-  are meant to keep the other classes.
+  for each seed of ``--random-seeds``. Strategy ``balanced`` takes the N in turn by ``safety`` (the highest
+  not yet taken) and for coverage of the classes (:func:`balanced_order`), so N / 2 (rounded up) by safety:
+  each pool image's doubt is split over the classes by their probabilities (``d_c = mean(u * p_c)``, which
+  sums to the uncertainty score) and scaled by the pool's total doubt of that class, and the coverage pick is
+  the image with the largest gain in ``sum_c sqrt(share of class c's doubt taken)`` (diminishing returns per
+  class, every class counted alike as class mIoU counts them: a second image of doubtful grass adds less than
+  the first of a doubtful roof). The safety picks keep the people that a fine-tune otherwise forgets; the
+  coverage picks  are meant to keep the other classes.
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
@@ -128,16 +128,21 @@ def class_doubt(class_probs: np.ndarray) -> np.ndarray:
     return (class_probs * u).reshape(class_probs.shape[0], -1).mean(axis=1)
 
 
-def coverage_order(doubts: np.ndarray, n: int, taken: list[int] | tuple = ()) -> list[int]:
-    """``taken`` and then greedily more of the rows of ``doubts`` (images x classes), up to ``n`` in all, each for
-    the largest gain in ``sum_c sqrt(share of the pool's doubt of class c taken)``; ties go to the earlier row."""
+def balanced_order(scores, doubts: np.ndarray, n: int) -> list[int]:
+    """Up to ``n`` row indices, taking in turn the highest of ``scores`` not yet taken (ties: the earlier row) and
+    the row of ``doubts`` (images x classes) with the largest gain in ``sum_c sqrt(share of the pool's doubt of
+    class c taken so far)``; so every prefix is half (rounded up) by score and half for class coverage."""
     share = doubts / np.maximum(doubts.sum(axis=0), 1e-12)
-    taken = list(taken)
-    total = share[taken].sum(axis=0)
-    while len(taken) < min(n, len(doubts)):
-        gain = (np.sqrt(total + share) - np.sqrt(total)).sum(axis=1)
-        gain[taken] = -np.inf
-        taken.append(int(np.argmax(gain)))
+    by_score = sorted(range(len(share)), key=lambda i: -scores[i])
+    taken: list[int] = []
+    total = np.zeros(share.shape[1])
+    while len(taken) < min(n, len(share)):
+        if len(taken) % 2 == 0:
+            taken.append(next(i for i in by_score if i not in taken))
+        else:
+            gain = (np.sqrt(total + share) - np.sqrt(total)).sum(axis=1)
+            gain[taken] = -np.inf
+            taken.append(int(np.argmax(gain)))
         total += share[taken[-1]]
     return taken
 
@@ -145,14 +150,13 @@ def coverage_order(doubts: np.ndarray, n: int, taken: list[int] | tuple = ()) ->
 def choose(strategy: str, stems: list[str], scores, n: int, seed: int | None = None,
            doubts=None) -> list[str]:
     """The N pool stems an annotator corrects: the highest ``scores`` first (stable: ties keep pool order); for
-    ``balanced`` the first N / 2 (rounded up) of those and the rest by :func:`coverage_order` over ``doubts`` (one
-    row of class doubts per stem); or a seeded random draw without replacement (returned in pool order)."""
+    ``balanced`` :func:`balanced_order` of ``scores`` and ``doubts`` (one row of class doubts per stem); or a
+    seeded random draw without replacement (returned in pool order)."""
     n = min(n, len(stems))
-    order = sorted(range(len(stems)), key=lambda i: -scores[i]) if scores is not None else []
     if strategy in RANKED:
-        return [stems[i] for i in order[:n]]
+        return [stems[i] for i in sorted(range(len(stems)), key=lambda i: -scores[i])[:n]]
     if strategy == "balanced":
-        return [stems[i] for i in coverage_order(np.asarray(doubts, dtype=float), n, order[: (n + 1) // 2])]
+        return [stems[i] for i in balanced_order(scores, np.asarray(doubts, dtype=float), n)]
     if strategy == "random":
         picks = np.random.default_rng(seed).choice(len(stems), size=n, replace=False)
         return [stems[i] for i in sorted(int(i) for i in picks)]
@@ -302,7 +306,7 @@ def run(args) -> dict:
               "uncertainty_score": "prediction.domain.score: mean (1 - top-1 calibrated p), default plan",
               "review_score": "app.risk.review.review_score under the paper's table and the shipped rule",
               "safety_score": "app.risk.review.review_score(...).high_doubt: mean (1 - top-1 p) * P(level >= 4)",
-              "balanced": "the first N / 2 (rounded up) by safety, the rest greedily for class coverage: class "
+              "balanced": "in turn the highest safety score not taken and the image of most class coverage: class "
                           "doubts mean(u * p_c) as shares of the pool's, gain sum_c sqrt(share taken)",
               "pool_from": args.pool_from, "altitude_factor": args.altitude_factor,
               "settings": {"n": args.n, "max_minutes": None if args.epochs else args.max_minutes,

@@ -35,18 +35,19 @@ def test_class_doubt_splits_the_uncertainty_over_the_classes():
     assert d.sum() == pytest.approx((1 - probs.max(axis=0)).mean())
 
 
-def test_coverage_takes_a_doubtful_class_not_yet_covered_before_more_of_one_already_taken():
+def test_balanced_takes_by_score_and_for_class_coverage_in_turn():
     grass, roof = 0, 1
-    doubts = np.zeros((4, 2))
-    doubts[0, grass], doubts[1, grass], doubts[2, roof], doubts[3, grass] = 0.30, 0.28, 0.05, 0.01
-    assert corrections.coverage_order(doubts, 1) == [2]  # all of the roof's doubt beats half of the grass's
-    assert corrections.coverage_order(doubts, 2) == [2, 0]
-    assert corrections.coverage_order(doubts, 9) == [2, 0, 1, 3]  # at most every image, each once
-    assert corrections.coverage_order(doubts, 2, [1]) == [1, 2]  # given what is taken
-    stems, safety = ["a", "b", "c", "d"], [0.1, 0.4, 0.0, 0.3]
-    assert corrections.choose("safety", stems, safety, 3) == ["b", "d", "a"]
-    assert corrections.choose("balanced", stems, safety, 3, doubts=doubts) == ["b", "d", "c"]  # 2 by safety
-    assert corrections.choose("balanced", stems, safety, 4, doubts=doubts.tolist()) == ["b", "d", "c", "a"]
+    doubts = np.zeros((5, 2))
+    doubts[0, grass], doubts[1, grass], doubts[2, roof], doubts[3, grass], doubts[4, grass] = .30, .28, .05, .01, .2
+    safety = [0.1, 0.4, 0.0, 0.3, 0.2]
+    assert corrections.balanced_order(safety, doubts, 1) == [1]  # the highest score first
+    # then the coverage pick: all of the roof's doubt adds more than more grass does
+    assert corrections.balanced_order(safety, doubts, 2) == [1, 2]
+    assert corrections.balanced_order(safety, doubts, 3) == [1, 2, 3]  # the next score
+    assert corrections.balanced_order(safety, doubts, 9) == [1, 2, 3, 0, 4]  # at most every image, each once
+    stems = ["a", "b", "c", "d", "e"]
+    assert corrections.choose("safety", stems, safety, 3) == ["b", "d", "e"]  # a ranking, for contrast
+    assert corrections.choose("balanced", stems, safety, 3, doubts=doubts.tolist()) == ["b", "c", "d"]
 
 
 def test_corrections_bench_smoke(tmp_path):
