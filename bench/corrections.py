@@ -35,8 +35,8 @@ Protocol (SDD; every stem list goes into the JSON):
   sums to the uncertainty score) and scaled by the pool's total doubt of that class, and the coverage pick is
   the image with the largest gain in ``sum_c sqrt(share of class c's doubt taken)`` (diminishing returns per
   class, every class counted alike as class mIoU counts them: a second image of doubtful grass adds less than
-  the first of a doubtful roof). The safety picks keep the people that a fine-tune otherwise forgets; the
-  coverage picks  are meant to keep the other classes.
+  the first of a doubtful roof; app/risk/review.py). The safety picks keep the people that a fine-tune
+  otherwise forgets; the coverage picks are meant to keep the other classes.
 - **Annotator**: a correction is the image's ground-truth SDD label (a perfect annotator).
 - **Fine-tune** (mirrors app/services/retraining.py's ``retrain``): ``TrainConfig(init_from=<start ONNX>,
   pretrained=False, extra_train=<the N corrected pairs>, arch/input size from the start model's card,
@@ -107,7 +107,7 @@ from app.ml.model_card import float_weights_file, load_card, write_card  # noqa:
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.risk.decision import default_rule  # noqa: E402
-from app.risk.review import review_score  # noqa: E402
+from app.risk.review import balanced_order, class_doubt, review_score  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
 from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
@@ -119,32 +119,6 @@ ROOT = Path(__file__).resolve().parent.parent
 METRICS = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe")
 RANKED = ("uncertainty", "review", "safety")  # strategies that take the N highest scores
 CHOSEN = (*RANKED, "balanced")  # strategies compared with random: the ranked ones and the batch pick
-
-
-def class_doubt(class_probs: np.ndarray) -> np.ndarray:
-    """(C,) doubt per class of one prediction's (C, h, w) probabilities: ``mean(u * p_c)`` with ``u = 1 - max
-    p``; sums to the mean uncertainty."""
-    u = 1.0 - class_probs.max(axis=0)
-    return (class_probs * u).reshape(class_probs.shape[0], -1).mean(axis=1)
-
-
-def balanced_order(scores, doubts: np.ndarray, n: int) -> list[int]:
-    """Up to ``n`` row indices, taking in turn the highest of ``scores`` not yet taken (ties: the earlier row) and
-    the row of ``doubts`` (images x classes) with the largest gain in ``sum_c sqrt(share of the pool's doubt of
-    class c taken so far)``; so every prefix is half (rounded up) by score and half for class coverage."""
-    share = doubts / np.maximum(doubts.sum(axis=0), 1e-12)
-    by_score = sorted(range(len(share)), key=lambda i: -scores[i])
-    taken: list[int] = []
-    total = np.zeros(share.shape[1])
-    while len(taken) < min(n, len(share)):
-        if len(taken) % 2 == 0:
-            taken.append(next(i for i in by_score if i not in taken))
-        else:
-            gain = (np.sqrt(total + share) - np.sqrt(total)).sum(axis=1)
-            gain[taken] = -np.inf
-            taken.append(int(np.argmax(gain)))
-        total += share[taken[-1]]
-    return taken
 
 
 def choose(strategy: str, stems: list[str], scores, n: int, seed: int | None = None,

@@ -25,27 +25,11 @@ def test_choose_is_stable_and_seeded():
     assert any(corrections.choose("random", stems, scores, 3, s) != draws[0] for s in range(1, 20))  # seed matters
 
 
-def test_class_doubt_splits_the_uncertainty_over_the_classes():
-    probs = np.zeros((24, 2, 2), np.float32)
-    probs[0], probs[1] = 0.5, 0.5  # every pixel torn between class 0 and 1: u = 0.5
-    probs[:, 0, 0] = 0.0
-    probs[15, 0, 0] = 1.0  # one sure person: u = 0
-    d = corrections.class_doubt(probs)
-    assert d.shape == (24,) and d[0] == d[1] == pytest.approx(0.75 * 0.25) and d[15] == 0
-    assert d.sum() == pytest.approx((1 - probs.max(axis=0)).mean())
-
-
-def test_balanced_takes_by_score_and_for_class_coverage_in_turn():
-    grass, roof = 0, 1
+def test_balanced_is_a_batch_by_safety_and_class_coverage_in_turn():
     doubts = np.zeros((5, 2))
-    doubts[0, grass], doubts[1, grass], doubts[2, roof], doubts[3, grass], doubts[4, grass] = .30, .28, .05, .01, .2
-    safety = [0.1, 0.4, 0.0, 0.3, 0.2]
-    assert corrections.balanced_order(safety, doubts, 1) == [1]  # the highest score first
-    # then the coverage pick: all of the roof's doubt adds more than more grass does
-    assert corrections.balanced_order(safety, doubts, 2) == [1, 2]
-    assert corrections.balanced_order(safety, doubts, 3) == [1, 2, 3]  # the next score
-    assert corrections.balanced_order(safety, doubts, 9) == [1, 2, 3, 0, 4]  # at most every image, each once
-    stems = ["a", "b", "c", "d", "e"]
+    doubts[:, 0] = [.30, .28, 0, .01, .2]
+    doubts[2, 1] = .05  # the one image of a second class
+    stems, safety = ["a", "b", "c", "d", "e"], [0.1, 0.4, 0.0, 0.3, 0.2]
     assert corrections.choose("safety", stems, safety, 3) == ["b", "d", "e"]  # a ranking, for contrast
     assert corrections.choose("balanced", stems, safety, 3, doubts=doubts.tolist()) == ["b", "c", "d"]
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app.risk.decision import ARGMAX, default_rule
-from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, regions, review_score
+from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, balanced_order, class_doubt, regions, review_score
 from app.risk.tables import default_table
 
 C, H, W = 24, 40, 60
@@ -111,3 +111,30 @@ def test_high_doubt_is_the_doubt_about_possible_people_and_vehicles_alone():
     assert s_person.high_doubt == pytest.approx(
         s_base.high_doubt + (42 * in_box - 20 * sure_person - 22 * sure_grass) / (H * W), rel=1e-4)
     assert s_grass.to_dict()["high_doubt"] == round(s_grass.high_doubt, 4)
+
+
+def test_class_doubt_splits_the_uncertainty_over_the_classes():
+    probs = np.zeros((24, 2, 2), np.float32)
+    probs[0], probs[1] = 0.5, 0.5  # every pixel torn between class 0 and 1: u = 0.5
+    probs[:, 0, 0] = 0.0
+    probs[15, 0, 0] = 1.0  # one sure person: u = 0
+    d = class_doubt(probs)
+    assert d.shape == (24,) and d[0] == d[1] == pytest.approx(0.75 * 0.25) and d[15] == 0
+    assert d.sum() == pytest.approx((1 - probs.max(axis=0)).mean())
+    scored = review_score(probs, TABLE, default_rule())
+    assert scored.class_doubt == pytest.approx(tuple(d))
+    assert sum(scored.class_doubt) == pytest.approx(scored.uncertainty)
+    assert len(scored.to_dict()["class_doubt"]) == 24
+
+
+def test_balanced_takes_by_score_and_for_class_coverage_in_turn():
+    grass, roof = 0, 1
+    doubts = np.zeros((5, 2))
+    doubts[0, grass], doubts[1, grass], doubts[2, roof], doubts[3, grass], doubts[4, grass] = .30, .28, .05, .01, .2
+    safety = [0.1, 0.4, 0.0, 0.3, 0.2]
+    assert balanced_order(safety, doubts, 1) == [1]  # the highest score first
+    # then the coverage pick: all of the roof's doubt adds more than more grass does
+    assert balanced_order(safety, doubts, 2) == [1, 2]
+    assert balanced_order(safety, doubts, 3) == [1, 2, 3]  # the next score
+    assert balanced_order(safety, doubts, 9) == [1, 2, 3, 0, 4]  # at most every image, each once
+    assert balanced_order(safety, doubts) == [1, 2, 3, 0, 4]  # n: all of them

@@ -13,6 +13,11 @@ trees. ``high_doubt = mean(u * P(level >= 4))`` is the doubt about ground that m
 alone; it does not depend on the argmax, so it also counts the people and vehicles a prediction may have
 missed (the corrections bench ranks by it as its ``safety`` strategy, bench/corrections.py).
 
+``class_doubt`` splits the mean uncertainty over the classes by their probabilities (``mean(u * p_c)``, summing
+to ``uncertainty``): what a batch of images to correct covers (:func:`balanced_order`, the gallery's walk "for
+retraining": in turn the highest ``high_doubt`` and the image that adds most doubt of classes not yet covered;
+bench/corrections.py measures it as its ``balanced`` strategy).
+
 The **regions** that drive the score are the connected parts of the pixels whose ``u * w`` is in the top
 decile (and at least ``MIN_CELL``), largest contribution first, as boxes in relative image coordinates with
 their share of the image's total ``u * w``, and what they hold: the mean top-1 probability (``confidence``) and
@@ -45,11 +50,13 @@ class ReviewScore:
     flip_share: float  # share of pixels whose level the rule changes
     high_doubt: float  # mean of u * P(level >= 4): doubt about possible people and vehicles
     regions: list[dict] = field(default_factory=list)  # {x, y, w, h} in [0, 1], share, confidence, high_share
+    class_doubt: tuple[float, ...] = ()  # per class mean(u * p_c)
 
     def to_dict(self) -> dict:
         return {"score": round(self.score, 4), "uncertainty": round(self.uncertainty, 4),
                 "high_share": round(self.high_share, 4), "flip_share": round(self.flip_share, 4),
                 "high_doubt": round(self.high_doubt, 4), "regions": self.regions,
+                "class_doubt": [round(d, 6) for d in self.class_doubt],
                 "weights": {"high": HIGH_WEIGHT, "flip": FLIP_WEIGHT}}
 
 
@@ -72,7 +79,35 @@ def review_score(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) 
     cells, u, high, flip, p_high = cell_scores(class_probs, table, rule)
     return ReviewScore(float(cells.mean() / (1.0 + HIGH_WEIGHT + FLIP_WEIGHT)), float(u.mean()),
                        float(high.mean()), float(flip.mean()), float((u * p_high).mean()),
-                       regions(cells, u=u, high=high))
+                       regions(cells, u=u, high=high), tuple(float(d) for d in class_doubt(class_probs, u)))
+
+
+def class_doubt(class_probs: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+    """(C,) doubt per class of (C, h, w) probabilities: ``mean(u * p_c)`` with ``u = 1 - max p`` (or the given
+    ``u``); sums to the mean uncertainty."""
+    u = 1.0 - class_probs.max(axis=0) if u is None else u
+    return (class_probs * u).reshape(class_probs.shape[0], -1).mean(axis=1)
+
+
+def balanced_order(scores, doubts: np.ndarray, n: int | None = None) -> list[int]:
+    """Up to ``n`` (default all) row indices, taking in turn the highest of ``scores`` not yet taken (ties: the
+    earlier row) and the row of ``doubts`` (images x classes) with the largest gain in ``sum_c sqrt(share of all
+    rows' doubt of class c taken so far)`` (diminishing returns per class, every class alike); so every prefix
+    is half (rounded up) by score and half for class coverage."""
+    doubts = np.asarray(doubts, dtype=float).reshape(len(scores), -1)
+    share = doubts / np.maximum(doubts.sum(axis=0), 1e-12)
+    by_score = sorted(range(len(share)), key=lambda i: -scores[i])
+    taken: list[int] = []
+    total = np.zeros(share.shape[1])
+    while len(taken) < (len(share) if n is None else min(n, len(share))):
+        if len(taken) % 2 == 0:
+            taken.append(next(i for i in by_score if i not in taken))
+        else:
+            gain = (np.sqrt(total + share) - np.sqrt(total)).sum(axis=1)
+            gain[taken] = -np.inf
+            taken.append(int(np.argmax(gain)))
+        total += share[taken[-1]]
+    return taken
 
 
 def regions(cells: np.ndarray, limit: int = MAX_REGIONS, *, u: np.ndarray | None = None,

@@ -33,7 +33,9 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     the class shares (argmax), ``risk_rule`` of the map under the decision ``rule`` and safety ``buffers``
     (what the viewer draws; ``risk_rule.buffers`` says which). ``prev_id``/``next_id`` walk the flight in
     ``order``: upload order, or a review walk highest first by ``review``'s priority (``uncertainty``) or its
-    doubt about people and vehicles (``high_doubt``); ``review`` also holds the regions that drive it.
+    doubt about people and vehicles (``high_doubt``), or the walk for retraining (``balanced``: in turn the most
+    doubt about people and the most doubt of classes not yet covered); ``review`` also holds the regions that
+    drive it and its doubt per class.
     ``source``: the map of record (an accepted label when there is one, ``risk_rule.record`` says which) or the
     model's prediction. A video frame's ``frame`` says which frame it is (video, index, time, the newest run that
     sampled it)."""

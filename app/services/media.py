@@ -15,6 +15,7 @@ from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule
 from app.risk.maps import fold_class_shares
+from app.risk.review import balanced_order
 from app.risk.taxonomy import PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
 from app.services import jobs, layers
@@ -93,9 +94,11 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     return out
 
 
-WalkOrder = Literal["uploaded", "uncertainty", "high_doubt"]
+WalkOrder = Literal["uploaded", "uncertainty", "high_doubt", "balanced"]
 """A review walk's order: upload order, the review priority (``review["score"]``) or the doubt about people and
-vehicles (``review["high_doubt"]``), highest first."""
+vehicles (``review["high_doubt"]``), highest first, or ``balanced``, the images to correct for retraining: in turn
+the highest doubt about people and vehicles and the image that adds most doubt of classes not yet covered
+(app/risk/review.py ``balanced_order``; bench/corrections.py's ``balanced`` strategy)."""
 
 
 def review(storage: Storage, media: models.Media, table: models.RiskTable, rule: DecisionRule | None = None
@@ -115,19 +118,33 @@ def neighbours(session: Session, media: models.Media, order: WalkOrder, storage:
                ) -> tuple[int | None, int | None]:
     """Previous and next media ids in the same flight, in upload order or, for a review walk, highest first by
     the :func:`review` priority under ``table`` (``uncertainty``) or by its doubt about people and vehicles
-    (``high_doubt``); unscored media last, in upload order; none for a video frame."""
+    (``high_doubt``), or in :func:`walk_ids`'s ``balanced`` order; unscored media last, in upload order; none for
+    a video frame."""
     if media.kind == FRAME_KIND:
         return None, None
     listed = select(models.Media.id).where(models.Media.flight_id == media.flight_id, LISTED).order_by(models.Media.id)
     if order != "uploaded":  # only a review walk needs the predictions
-        key = "score" if order == "uncertainty" else "high_doubt"
         rows = list(session.scalars(select(models.Media).where(models.Media.id.in_(listed.scalar_subquery()))
                                     .order_by(models.Media.id).options(selectinload(models.Media.predictions))))
-        ids = [m.id for m in sorted(rows, key=lambda m: -_review_key(review(storage, m, table), key))]  # stable
+        ids = walk_ids([(m.id, review(storage, m, table)) for m in rows], order)
     else:
         ids = list(session.scalars(listed))
     i = ids.index(media.id)
     return (ids[i - 1] if i > 0 else None), (ids[i + 1] if i + 1 < len(ids) else None)
+
+
+def walk_ids(scored: list[tuple[int, dict | None]], order: WalkOrder) -> list[int]:
+    """The ids of ``(id, review)`` pairs (in upload order) in a review walk's ``order``: by ``review["score"]``
+    (``uncertainty``) or ``review["high_doubt"]``, highest first (ties in upload order), or ``balanced``: the
+    media whose review holds class doubts in :func:`app.risk.review.balanced_order` of their ``high_doubt``;
+    the rest (unscored, or for ``balanced`` scored without probabilities) after them in the same turn."""
+    if order == "balanced":
+        full = [(i, r) for i, r in scored if r and r.get("class_doubt") and r.get("high_doubt") is not None]
+        picked = [full[k][0] for k in balanced_order([r["high_doubt"] for _, r in full],
+                                                     [r["class_doubt"] for _, r in full])] if full else []
+        return picked + walk_ids([(i, r) for i, r in scored if i not in set(picked)], "high_doubt")
+    key = "score" if order == "uncertainty" else "high_doubt"
+    return [i for i, r in sorted(scored, key=lambda p: -_review_key(p[1], key))]  # stable
 
 
 def _add_label_states(session: Session, flight: models.Flight, items: list[MediaPublic]) -> None:

@@ -92,9 +92,11 @@ async function refresh() {
 }
 
 /** The review walks start at the listed media of the highest review priority (the server's `review.score`) or
- * doubt about people and vehicles (`review.high_doubt`); the first of equals in upload order, as the server's. */
+ * doubt about people and vehicles (`review.high_doubt`: also where the walk for retraining, `balanced`, starts);
+ * the first of equals in upload order, as the server's. */
 function showReviewWalk(items) {
-  const walks = [["review-walk", "uncertainty", "score"], ["doubt-walk", "high_doubt", "high_doubt"]];
+  const walks = [["review-walk", "uncertainty", "score"], ["doubt-walk", "high_doubt", "high_doubt"],
+    ["retrain-walk", "balanced", "high_doubt"]];
   for (const [id, order, key] of walks) {
     const scored = items.filter((m) => m.review && m.review[key] != null);
     const link = document.getElementById(id);

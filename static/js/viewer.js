@@ -62,7 +62,8 @@ function want(img, base, level) {
 
 /** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first or the
  * most doubt about people and vehicles first. */
-const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first" };
+const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first",
+  balanced: "review walk: for retraining (people and every class in turn)" };
 const askedOrder = new URLSearchParams(location.search).get("order");
 const walkOrder = Object.hasOwn(WALKS, askedOrder) ? askedOrder : "uploaded";
 if (walkOrder !== "uploaded") Object.assign(byId("walk-order"), { hidden: false, textContent: WALKS[walkOrder] });

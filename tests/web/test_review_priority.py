@@ -59,6 +59,12 @@ def test_doubt_on_people_ranks_first_in_the_gallery_and_the_walk(client, setting
     assert walk["review"] == grass
     doubt_walk = client.get(f"/api/media/{ids['sure.jpg']}", params={"order": "high_doubt"}).json()
     assert (doubt_walk["prev_id"], doubt_walk["next_id"]) == (ids["people.jpg"], ids["grass.jpg"])  # as by_doubt
+    assert sum(people["class_doubt"]) == pytest.approx(people["uncertainty"], abs=1e-4)
+    assert people["class_doubt"][PERSON_CLASS_ID] > 0 == people["class_doubt"][GRAVEL] < grass["class_doubt"][GRAVEL]
+    # for retraining: people first (the most doubt about people), then grass for the class it adds (gravel)
+    # before sure (no doubt at all), where the doubt-about-people walk has sure and grass tied in upload order
+    retrain = client.get(f"/api/media/{ids['grass.jpg']}", params={"order": "balanced"}).json()
+    assert (retrain["prev_id"], retrain["next_id"]) == (ids["people.jpg"], ids["sure.jpg"])
 
 
 def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, client, settings):  # noqa: F811
@@ -68,14 +74,21 @@ def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, cl
     card.wait_for()
     assert card.inner_text().startswith("review 0.") and "level 4-5" in card.get_attribute("title")
     assert "doubt about people/vehicles 1.08%" in card.get_attribute("title")
-    assert page.get_attribute("#doubt-walk", "href") == f"/media/{ids['people.jpg']}?order=high_doubt"
-    page.click("#doubt-walk")
-    page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
-    assert page.inner_text("#walk-order") == "review walk: doubt about people first"
-    page.wait_for_function("() => document.getElementById('next').getAttribute('aria-disabled') === 'false'")
-    page.focus("#viewport")
-    page.keyboard.press("ArrowRight")  # people -> sure (the next by doubt about people: sure and grass tie at 0)
-    page.wait_for_url(f"**/media/{ids['sure.jpg']}?order=high_doubt*")
+    # people -> sure by doubt about people (sure and grass tie at 0, upload order); people -> grass for
+    # retraining (the class grass adds)
+    for button, order, badge, then in (("#doubt-walk", "high_doubt", "doubt about people first", "sure.jpg"),
+                                       ("#retrain-walk", "balanced",
+                                        "for retraining (people and every class in turn)", "grass.jpg")):
+        page.goto(f"/flights/{fid}")
+        page.wait_for_selector(f"{button}:not([hidden])")
+        assert page.get_attribute(button, "href") == f"/media/{ids['people.jpg']}?order={order}"
+        page.click(button)
+        page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
+        assert page.inner_text("#walk-order") == f"review walk: {badge}"
+        page.wait_for_function("() => document.getElementById('next').getAttribute('aria-disabled') === 'false'")
+        page.focus("#viewport")
+        page.keyboard.press("ArrowRight")
+        page.wait_for_url(f"**/media/{ids[then]}?order={order}*")
     page.goto(f"/flights/{fid}")
     page.wait_for_selector("#review-walk:not([hidden])")
     assert page.get_attribute("#review-walk", "href") == f"/media/{ids['people.jpg']}?order=uncertainty"

@@ -50,3 +50,17 @@ def test_the_gallery_starts_a_review_walk(page, http):  # noqa: F811
     page.focus("#viewport")
     page.keyboard.press("ArrowRight")
     page.wait_for_url(f"**/media/{walk[1]}?order=uncertainty*")
+
+
+def test_the_walk_for_retraining_puts_media_without_class_doubts_after_it_by_doubt_about_people():
+    from app.services.media import walk_ids
+
+    grass = {"score": .2, "high_doubt": 0.0, "class_doubt": [0.3, 0.0]}
+    roof = {"score": .1, "high_doubt": 0.0, "class_doubt": [0.0, 0.05]}
+    people = {"score": .3, "high_doubt": 0.2, "class_doubt": [0.3, 0.0]}
+    no_probs = {"score": .5, "high_doubt": None, "class_doubt": []}  # scored from the domain check alone
+    scored = [(1, grass), (2, no_probs), (3, roof), (4, people), (5, None), (6, {**grass, "high_doubt": 0.01})]
+    assert walk_ids(scored, "high_doubt") == [4, 6, 1, 3, 2, 5]
+    assert walk_ids(scored, "uncertainty") == [2, 4, 1, 6, 3, 5]
+    # people (most doubt about people), roof (the class not yet covered), 6 (next by doubt about people), 1
+    assert walk_ids(scored, "balanced") == [4, 3, 6, 1, 2, 5]
