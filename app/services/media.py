@@ -142,7 +142,8 @@ def walk_ids(scored: list[tuple[int, dict | None]], order: WalkOrder) -> list[in
         full = [(i, r) for i, r in scored if r and r.get("class_doubt") and r.get("high_doubt") is not None]
         picked = [full[k][0] for k in balanced_order([r["high_doubt"] for _, r in full],
                                                      [r["class_doubt"] for _, r in full])] if full else []
-        return picked + walk_ids([(i, r) for i, r in scored if i not in set(picked)], "high_doubt")
+        taken = set(picked)
+        return picked + walk_ids([(i, r) for i, r in scored if i not in taken], "high_doubt")
     key = "score" if order == "uncertainty" else "high_doubt"
     return [i for i, r in sorted(scored, key=lambda p: -_review_key(p[1], key))]  # stable
 

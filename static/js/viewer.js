@@ -60,8 +60,8 @@ function want(img, base, level) {
   swap(img, url, { level, loadedUrl: url });
 }
 
-/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first or the
- * most doubt about people and vehicles first. */
+/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first, the
+ * most doubt about people and vehicles first, or the batch for retraining (people and every class in turn). */
 const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first",
   balanced: "review walk: for retraining (people and every class in turn)" };
 const askedOrder = new URLSearchParams(location.search).get("order");
