@@ -107,7 +107,7 @@ from app.ml.model_card import float_weights_file, load_card, write_card  # noqa:
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.risk.decision import default_rule  # noqa: E402
-from app.risk.review import balanced_order, class_doubt, review_score  # noqa: E402
+from app.risk.review import balanced_order, review_score  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
 from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
@@ -130,7 +130,7 @@ def choose(strategy: str, stems: list[str], scores, n: int, seed: int | None = N
     if strategy in RANKED:
         return [stems[i] for i in sorted(range(len(stems)), key=lambda i: -scores[i])[:n]]
     if strategy == "balanced":
-        return [stems[i] for i in balanced_order(scores, np.asarray(doubts, dtype=float), n)]
+        return [stems[i] for i in balanced_order(scores, doubts, n)]
     if strategy == "random":
         picks = np.random.default_rng(seed).choice(len(stems), size=n, replace=False)
         return [stems[i] for i in sorted(int(i) for i in picks)]
@@ -243,7 +243,7 @@ def run(args) -> dict:
                 priority = review_score(seg.probs, table, rule)
                 review.append(priority.score)
                 safety.append(priority.high_doubt)
-                doubts.append([round(float(d), 6) for d in class_doubt(seg.probs)])
+                doubts.append([round(d, 6) for d in priority.class_doubt])
             ranking = {"uncertainty": scores, "review": review, "safety": safety, "balanced": safety}
             print(f"fold {fold}: pool of {len(pool)} ({args.pool_from}, flown x{args.altitude_factor:g}): "
                   f"uncertainty {min(scores):.3f} .. {max(scores):.3f}, review {min(review):.3f} .. "
