@@ -61,6 +61,11 @@ Protocol (SDD; every stem list goes into the JSON):
   level-4/5 pixels predicted at level <= 1 (``high_risk_called_safe``, argmax). Per run: those, the gain over
   the start, iterations, and CPU (``time.process_time``, all threads) and wall minutes of the fine-tune + export.
 
+- **Blends** (``--blend K..``): each fine-tuned model is also tested blended with its start, every weight
+  ``K * start + (1 - K) * tuned`` (``app.training.train.blend_with_start``, a weight-space ensemble, WiSE-FT):
+  a row's ``blended[K]`` holds those test metrics and gains over the start, and ``blended_summary[K]`` their
+  summary as below (each blended run over its blended control). No training: one export and test per K.
+
 - **Control** (``--n 0``): the same fine-tune on the base set alone, no correction (strategy ``none``): what the
   fine-tune itself does to the start model, so a run's gain *over the control* is what its corrections bought.
   With ``--epochs`` the control runs fewer iterations than a run with corrections (an epoch is 4 crops per
@@ -89,6 +94,7 @@ Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instea
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import sys
@@ -112,7 +118,7 @@ from app.risk.tables import default_table  # noqa: E402
 from app.services.retraining import RetrainOptions  # noqa: E402
 from app.training.dataset import read_split  # noqa: E402
 from app.training.export import build_card, export_onnx, load_checkpoint  # noqa: E402
-from app.training.train import TrainConfig, train  # noqa: E402
+from app.training.train import TrainConfig, blend_with_start, train  # noqa: E402
 from bench.outputs import command_line, save, save_figure  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -185,14 +191,34 @@ def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
-    onnx_path = export_onnx(model, out / "model.onnx", h, w)
-    write_card(build_card(onnx_path, card.architecture, card.name, f"{card.version}+bench", w, h,
-                          training={"data": f"{len(corrected)} corrections + base split"}), onnx_path)
+    onnx_path = export_like(model, card, out / "model.onnx", f"{len(corrected)} corrections + base split")
     cpu_min, wall_min = (time.process_time() - cpu0) / 60, (time.perf_counter() - wall0) / 60
-    return {"onnx": onnx_path, "card": card, "iterations": summary["iterations"], "epochs": summary["epochs"],
+    return {"onnx": onnx_path, "model": model, "card": card, "iterations": summary["iterations"],
+            "epochs": summary["epochs"],
             "train_minutes": summary["minutes"], "train_images": summary["train_images"],
             "select_images": summary["val_images"], "cpu_minutes": cpu_min, "wall_minutes": wall_min,
             "best_select_class_miou": (summary["best"] or {}).get("classes", {}).get("miou")}
+
+
+def export_like(model, card, path: Path, data: str) -> Path:
+    """``model`` exported to ``path`` at ``card``'s input size, with a card naming its training ``data``."""
+    onnx_path = export_onnx(model, path, card.input_height, card.input_width)
+    write_card(build_card(onnx_path, card.architecture, card.name, f"{card.version}+bench", card.input_width,
+                          card.input_height, training={"data": data}), onnx_path)
+    return onnx_path
+
+
+def blended_metrics(model, start: Path, card, keeps: list[float], out: Path, val_pairs, start_metrics: dict,
+                    threads: int | None) -> dict:
+    """Per share ``k`` of ``keeps``: the test metrics of the fine-tuned ``model`` blended with its ``start``
+    (``blend_with_start``: weights ``k * start + (1 - k) * tuned``) and their gain over the start."""
+    blends = {}
+    for k in keeps:
+        blended = blend_with_start(copy.deepcopy(model), str(start), k)
+        path = export_like(blended, card, out / f"blend-{k:g}.onnx", f"blended with the start, keep {k:g}")
+        val = val_metrics(Segmenter.from_path(path, threads=threads), val_pairs)
+        blends[f"{k:g}"] = {"val": val, "gain": {m: _diff(val[m], start_metrics[m]) for m in METRICS}}
+    return blends
 
 
 def fold_sets(args, train_stems: list[str], val_all: list[str]) -> list[tuple[list[str], list[str]]]:
@@ -263,15 +289,21 @@ def run(args) -> dict:
                         tag = f"f{fold}-t{train_seed}-{strategy}-n{n}" + ("" if seed is None else f"-s{seed}")
                         ft = fine_tune(start, data, flight, chosen, work, work / tag, args, train_seed)
                         after = val_metrics(Segmenter.from_path(ft.pop("onnx"), threads=args.threads), val_pairs)
-                        ft.pop("card")
+                        model, card = ft.pop("model"), ft.pop("card")
+                        blends = blended_metrics(model, start, card, args.blend, work / tag, val_pairs,
+                                                 start_metrics, args.threads)
                         row = {"fold": fold, "train_seed": train_seed, "strategy": strategy, "seed": seed,
                                "n": len(chosen), "chosen": chosen,
                                "chosen_mean_uncertainty": _mean([scores[pool.index(s)] for s in chosen]),
                                "chosen_mean_review": _mean([review[pool.index(s)] for s in chosen]),
                                "chosen_mean_safety": _mean([safety[pool.index(s)] for s in chosen]),
                                "val": after, "gain": {k: _diff(after[k], start_metrics[k]) for k in METRICS}, **ft}
+                        if blends:
+                            row["blended"] = blends
                         rows.append(row)
                         print(_line(row), flush=True)
+                        for k, b in blends.items():
+                            print(_line({**row, "gain": b["gain"]}, f"keep {k}"), flush=True)
     result = {"protocol": "bench/corrections.py docstring", "data": str(data), "cpu": cpu_info(),
               "start_model": {"path": str(start.relative_to(ROOT) if start.is_relative_to(ROOT) else start),
                               "sha256": load_card(start).sha256},
@@ -293,6 +325,8 @@ def run(args) -> dict:
               "seeds": {"random": args.random_seeds, "train": args.train_seeds},
               "base_stems": base, "select_stems": select, "folds": fold_records, "rows": rows,
               "summary": summarise(rows)}
+    if args.blend:
+        result.update(blend=args.blend, blended_summary=blended_summary(rows))
     return result
 
 
@@ -332,6 +366,8 @@ def combine(paths: list[str]) -> dict:
                   seeds={"random": next((r["seeds"]["random"] for r in runs if drew(r)), first["seeds"]["random"]),
                          "train": sorted({t for r in runs for t in r["seeds"]["train"]})},
                   rows=rows, summary=summarise(rows))
+    if blended := blended_summary(rows):
+        result.update(blend=[float(k) for k in blended], blended_summary=blended)
     return result
 
 
@@ -372,6 +408,13 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
+def blended_summary(rows: list[dict]) -> dict:
+    """:func:`summarise` of the blended models, per share of the start kept (``--blend``): the shares every row
+    was blended at ({} where a row was not blended)."""
+    keeps = [k for k in rows[0].get("blended", {}) if all(k in r.get("blended", {}) for r in rows)] if rows else []
+    return {k: summarise([{**r, "gain": r["blended"][k]["gain"]} for r in rows]) for k in keeps}
+
+
 def _spread(xs: list[float | None]) -> dict:
     xs = [x for x in xs if x is not None]
     return {"mean": _mean(xs), "sd": float(np.std(xs, ddof=1)) if len(xs) > 1 else None, "values": xs}
@@ -391,8 +434,8 @@ def _f(x: float | None, signed: bool = False) -> str:
     return f"{x:+.4f}" if signed else f"{x:.4f}"
 
 
-def _line(r: dict) -> str:
-    who = r["strategy"] + ("" if r["seed"] is None else f" s{r['seed']}")
+def _line(r: dict, note: str = "") -> str:
+    who = r["strategy"] + ("" if r["seed"] is None else f" s{r['seed']}") + (f" {note}" if note else "")
     return (f"f{r['fold']} t{r['train_seed']} N={r['n']:<3d} {who:12s} "
             + " ".join(_f(r["gain"][k], True) for k in METRICS)
             + f"  it {r['iterations']:4d}  cpu {r['cpu_minutes']:5.1f} min  wall {r['wall_minutes']:4.1f} min")
@@ -408,7 +451,16 @@ def print_table(result: dict) -> None:
           "fold seed N    strategy     dclass  drisk   dperson d4/5safe  iters  cpu/wall")
     for r in result["rows"]:
         print(_line(r))
-    for n, entry in result["summary"].items():
+        for k, b in r.get("blended", {}).items():
+            print(_line({**r, "gain": b["gain"]}, f"keep {k}"))
+    _print_summary(result["summary"])
+    for k, summary in result.get("blended_summary", {}).items():
+        print(f"\nblended with the start, keep {k}:")
+        _print_summary(summary)
+
+
+def _print_summary(summary: dict) -> None:
+    for n, entry in summary.items():
         for st, e in entry.items():
             print(f"N={n} {st:12s} over the {e['over']}, mean of {e['cells']} cells: "
                   + " ".join(_f(e[k]["mean"], True) for k in METRICS))
@@ -495,6 +547,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--combine", nargs="+", metavar="JSON",
                     help="train nothing: one summary (and --json / --plot) over the cells of these runs' JSONs "
                          "(the same comparison under disjoint --train-seeds)")
+    ap.add_argument("--blend", type=float, nargs="+", default=[], metavar="K",
+                    help="also test each fine-tuned model blended with the start, weights K * start + (1 - K) * "
+                         "tuned (WiSE-FT), for each share K")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)

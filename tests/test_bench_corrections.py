@@ -87,6 +87,28 @@ def test_corrections_bench_smoke(tmp_path):
     assert png.stat().st_size > 1000
 
 
+def test_blended_models_run_from_the_tuned_one_to_the_start(tmp_path, capsys):
+    """--blend 0 1 tests each fine-tuned model blended with its start: keep 0 is the fine-tuned model itself,
+    keep 1 the start (its gain 0 on every figure), each summarised like the fine-tuned models."""
+    sdd = need_shared(SDD)
+    out = tmp_path / "blend.json"
+    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "1",
+                             "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2",
+                             "--strategies", "uncertainty", "--blend", "0", "1", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    control, ranked = result["rows"]
+    assert result["blend"] == [0.0, 1.0] and set(control["blended"]) == set(ranked["blended"]) == {"0", "1"}
+    for row in (control, ranked):
+        for k in corrections.METRICS:
+            if row["val"][k] is not None:
+                assert row["blended"]["0"]["val"][k] == pytest.approx(row["val"][k], abs=1e-6)
+                assert row["blended"]["1"]["gain"][k] == pytest.approx(0.0, abs=1e-6)
+    tuned, start = (result["blended_summary"][k]["1"]["uncertainty"]["class_miou"]["values"] for k in ("0", "1"))
+    assert tuned == [pytest.approx(result["summary"]["1"]["uncertainty"]["class_miou"]["values"][0])]
+    assert start == [pytest.approx(0.0, abs=1e-6)]
+    assert "blended with the start, keep 1" in capsys.readouterr().out
+
+
 def _row(fold, train_seed, strategy, seed, n, class_miou, safe):
     gain = {"class_miou": class_miou, "risk_miou": 0.0, "person_iou": None, "high_risk_called_safe": safe}
     return {"fold": fold, "train_seed": train_seed, "strategy": strategy, "seed": seed, "n": n, "gain": gain}

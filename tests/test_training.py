@@ -210,3 +210,35 @@ def _plain_run(tmp_path):
     out = tmp_path / "plain"
     train(_cfg(tmp_path, epochs=1, out_dir=str(out)))
     return out
+
+
+def test_blend_with_start_is_the_weight_space_mean_of_start_and_tuned(tmp_path):
+    """keep 1 gives the start's weights, 0 the tuned ones, 0.25 the point a quarter of the way to the start;
+    integer buffers stay the tuned model's, and a share outside [0, 1] is refused."""
+    from app.ml.architectures import LiteSegFormer
+    from app.training.export import export_onnx
+    from app.training.train import blend_with_start
+
+    torch.manual_seed(0)
+    start = LiteSegFormer(24, pretrained=False).eval()
+    start_path = export_onnx(start, tmp_path / "start.onnx", 128, 192)
+    tuned = LiteSegFormer(24, pretrained=False).eval()  # other random weights stand for a fine-tune's
+    tuned_state = {k: v.clone() for k, v in tuned.state_dict().items()}
+    start_state = start.state_dict()
+    floats = [k for k, v in tuned_state.items() if v.is_floating_point()]
+    assert any(not torch.equal(start_state[k], tuned_state[k]) for k in floats)
+
+    def blended(keep):
+        model = LiteSegFormer(24, pretrained=False).eval()
+        model.load_state_dict(tuned_state)
+        return blend_with_start(model, str(start_path), keep).state_dict()
+
+    one, zero, quarter = blended(1.0), blended(0.0), blended(0.25)
+    for k in floats:
+        torch.testing.assert_close(one[k], start_state[k])
+        torch.testing.assert_close(zero[k], tuned_state[k])
+        torch.testing.assert_close(quarter[k], 0.25 * start_state[k] + 0.75 * tuned_state[k])
+    ints = [k for k, v in tuned_state.items() if not v.is_floating_point()]
+    assert all(torch.equal(quarter[k], tuned_state[k]) for k in ints)
+    with pytest.raises(ValueError, match="within"):
+        blended(1.5)

@@ -212,6 +212,26 @@ def init_from_onnx(model: torch.nn.Module, onnx_path: str) -> None:
     model.load_state_dict({k: torch.from_numpy(weights[k].copy()) if k in weights else v for k, v in own.items()})
 
 
+def blend_with_start(model: torch.nn.Module, onnx_path: str, keep: float) -> torch.nn.Module:
+    """``model`` with each weight (and BatchNorm statistic) replaced by ``keep * start + (1 - keep) * tuned``,
+    the start being the exported model ``model`` was fine-tuned from (:func:`init_from_onnx`'s file): a
+    weight-space ensemble of the two (WiSE-FT, Wortsman et al. 2022), which keeps part of what the start knew
+    about everything the few fine-tuning images lack. ``keep`` 0 is the fine-tuned model, 1 the start. The
+    model is changed in place and returned; integer buffers (BatchNorm's batch counters) stay the tuned ones."""
+    from app.ml.backends import onnx_state_dict
+
+    if not 0.0 <= keep <= 1.0:
+        raise ValueError(f"keep must be within [0, 1], got {keep}")
+    start = onnx_state_dict(onnx_path)
+    own = model.state_dict()
+    missing = [k for k, v in own.items() if v.is_floating_point() and k not in start]
+    if missing:
+        raise ValueError(f"{onnx_path}: ONNX initializers lack {len(missing)} parameters, e.g. {missing[0]}")
+    model.load_state_dict({k: keep * torch.from_numpy(start[k].copy()).to(v.dtype) + (1 - keep) * v
+                           if v.is_floating_point() else v for k, v in own.items()})
+    return model
+
+
 def start_class_weights(init_from: str | None) -> list[float] | None:
     """The loss weights the model in ``init_from`` was trained with (its card's ``training.class_weights``).
 
