@@ -470,25 +470,31 @@ def _print_summary(summary: dict) -> None:
                                                       for k in METRICS))
 
 
+COLOURS = {"uncertainty": "tab:blue", "review": "tab:orange", "safety": "tab:red", "balanced": "tab:green",
+           "random": "tab:grey", "none": "k"}
+TITLES = ("class mIoU", "risk mIoU", "person IoU", "4/5 called safe (lower: safer)")
+
+
 def plot(result: dict, path: Path) -> Path:
     """Per metric, every cell's gain (over its control where the run has one) by N and strategy, with the
-    mean of the cells as a bar."""
+    mean of the cells as a bar; for a run with ``--blend``, below it the mean gain over the start of each
+    strategy's runs against the share of the start kept (0: the fine-tuned models, 1: the start)."""
     from app.risk.plots import pyplot
 
     plt = pyplot()
-    fig, axes = plt.subplots(1, 4, figsize=(15, 3.8))
+    blends = bool(result.get("blended_summary"))
+    fig, grid = plt.subplots(2 if blends else 1, 4, figsize=(15, 7.4 if blends else 3.8), squeeze=False)
     groups = [(n, st, e) for n, entry in result["summary"].items() for st, e in entry.items()]
-    colours = {"uncertainty": "tab:blue", "review": "tab:orange", "safety": "tab:red", "balanced": "tab:green",
-               "random": "tab:grey"}
     over = groups[0][2]["over"] if groups else "start"
-    for ax, key, title in zip(axes, METRICS, ("class mIoU", "risk mIoU", "person IoU",
-                                              "4/5 called safe (lower: safer)")):
+    if blends:
+        _plot_blends(grid[1], result)
+    for ax, key, title in zip(grid[0], METRICS, TITLES):
         for x, (_, st, e) in enumerate(groups):
             values = e[key]["values"]
             ax.plot([x + 0.08 * (i - (len(values) - 1) / 2) for i in range(len(values))], values, "o",
-                    color=colours.get(st, "k"), alpha=0.7)
+                    color=COLOURS.get(st, "k"), alpha=0.7)
             if e[key]["mean"] is not None:
-                ax.plot([x - 0.3, x + 0.3], [e[key]["mean"]] * 2, "-", color=colours.get(st, "k"), lw=2)
+                ax.plot([x - 0.3, x + 0.3], [e[key]["mean"]] * 2, "-", color=COLOURS.get(st, "k"), lw=2)
         ax.axhline(0, color="grey", lw=0.8)
         ax.set_xticks(range(len(groups)), [f"{st}\nN={n}" for n, st, _ in groups], fontsize=8)
         ax.set_title(f"{title}\ngain over the {over}", fontsize=9)
@@ -502,6 +508,24 @@ def plot(result: dict, path: Path) -> Path:
                  + f", test {st['val_images']} images; {st['folds']} fold(s) x {len(result['seeds']['train'])} "
                  f"training seed(s), one dot per cell ({result['cpu']['model']})", fontsize=9)
     return save_figure(fig, path)
+
+
+def _plot_blends(axes, result: dict) -> None:
+    """Per metric, each strategy's mean gain over the start (its runs at every N) against the share kept."""
+    keeps = [0.0, *(float(k) for k in result["blended_summary"]), 1.0]
+    by_strategy: dict = {}
+    for r in result["rows"]:
+        by_strategy.setdefault(r["strategy"], []).append(
+            [r["gain"], *(b["gain"] for b in r["blended"].values()), dict.fromkeys(METRICS, 0.0)])
+    for ax, key, title in zip(axes, METRICS, TITLES):
+        for st, runs in by_strategy.items():
+            means = [_mean([g[i][key] for g in runs if g[i][key] is not None]) for i in range(len(keeps))]
+            ax.plot(keeps, means, "o-", color=COLOURS.get(st, "k"), label=f"{st} ({len(runs)} runs)")
+        ax.axhline(0, color="grey", lw=0.8)
+        ax.set_xlabel("share of the start's weights kept (0: fine-tuned, 1: start)", fontsize=8)
+        ax.set_title(f"{title}\nmean gain over the start, blended", fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -94,7 +94,8 @@ def test_blended_models_run_from_the_tuned_one_to_the_start(tmp_path, capsys):
     out = tmp_path / "blend.json"
     assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "1",
                              "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2",
-                             "--strategies", "uncertainty", "--blend", "0", "1", "--json", str(out)]) == 0
+                             "--strategies", "uncertainty", "--blend", "0", "1", "--json", str(out),
+                             "--plot", str(tmp_path / "blend.png")]) == 0
     result = json.loads(out.read_text())
     control, ranked = result["rows"]
     assert result["blend"] == [0.0, 1.0] and set(control["blended"]) == set(ranked["blended"]) == {"0", "1"}
@@ -107,6 +108,7 @@ def test_blended_models_run_from_the_tuned_one_to_the_start(tmp_path, capsys):
     assert tuned == [pytest.approx(result["summary"]["1"]["uncertainty"]["class_miou"]["values"][0])]
     assert start == [pytest.approx(0.0, abs=1e-6)]
     assert "blended with the start, keep 1" in capsys.readouterr().out
+    assert (tmp_path / "blend.png").stat().st_size > 1000  # with the row of blends
 
 
 def _row(fold, train_seed, strategy, seed, n, class_miou, safe):

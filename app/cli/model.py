@@ -12,6 +12,7 @@ from pathlib import Path
 
 from app.cli.common import DATA_DIR, CommandError, CommandGroup, db_session, opt, print_error, progress, read_json
 from app.ml.model_card import ARCHITECTURES, LITE_ARCHITECTURES
+from app.services.retraining import KEEP_START
 
 commands = CommandGroup()
 
@@ -171,6 +172,8 @@ def cmd_quantize(args) -> int:
     opt("--limit-base", type=int, help="only the first N base train/val images"),
     opt("--holdout", type=float, default=0.2,
         help="share of the accepted labels kept out of training to compare old and new on (0: none)"),
+    opt("--keep-start", type=float, default=KEEP_START,
+        help="share of the active model's weights blended into the fine-tuned one (0: the fine-tuned weights)"),
     opt("--threads", type=int),
     opt("--activate", action="store_true", help="make the new version active (even when worse on held-out labels)"),
     opt("--actor", default="cli", help="name recorded in the audit trail"),
@@ -187,7 +190,7 @@ def cmd_retrain(args) -> int:
         opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
                               max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
                               batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight,
-                              holdout=args.holdout)
+                              holdout=args.holdout, keep_start=args.keep_start)
         result = retrain(session, Storage(settings.files_dir), opts, actor=args.actor)
         if args.activate:
             model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)

@@ -49,6 +49,12 @@ from app.services.previews import EXTENSIONS
 from app.storage import Storage
 from app.vocabulary import ACTIVE, JobKind, JobStatus
 
+KEEP_START = 0.5
+"""Share of the start model's weights blended into the fine-tuned model (``blend_with_start``, WiSE-FT):
+bench/corrections.py --blend, on 120 never-seen SDD images, measured the fine-tune's losses against its start
+(risk mIoU, person IoU) shrinking to a few tenths of theirs at 0.5, its class-mIoU gain mostly kept
+(docs/corrections.md, "Blended with the start")."""
+
 
 @dataclass
 class RetrainOptions:
@@ -64,6 +70,7 @@ class RetrainOptions:
     freeze_bn: bool = True  # keep the model's BatchNorm statistics: re-estimating them from a few corrections in
     # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn, README)
     freeze_encoder: bool = False  # train the decode head only (TrainConfig.freeze_encoder)
+    keep_start: float = KEEP_START
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
@@ -148,7 +155,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     told each stage (the training's at most every few seconds); when it answers true, ``Stopped`` is raised
     before anything is registered."""
     from app.training.export import build_card, export_onnx, load_checkpoint
-    from app.training.train import Stopped, TrainConfig, train
+    from app.training.train import Stopped, TrainConfig, blend_with_start, train
 
     def report(fraction: float, stage: str) -> None:
         if progress is not None and progress(fraction, stage):
@@ -156,6 +163,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
 
     if not 0 <= opts.holdout < 1:
         raise Invalid(f"holdout must be a share in [0, 1), not {opts.holdout}")
+    if not 0 <= opts.keep_start < 1:
+        raise Invalid(f"keep_start must be a share in [0, 1), not {opts.keep_start}")
     base = model_versions.active(session)
     if base is None:
         raise Invalid("no active model version to fine-tune")
@@ -199,6 +208,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                     lambda f, stage: progress(0.02 + (training_share - 0.02) * f, f"training: {stage}"))
     report(training_share, "exporting")
     model, _ = load_checkpoint(out / "run" / "best.pt")
+    if opts.keep_start:
+        blend_with_start(model, base.path, opts.keep_start)
     version = f"{card.version}+ft{len(model_versions.list_all(session))}"
     onnx_path = export_onnx(model, out / f"{card.name}-{version}.onnx", h, w)
     with_base = (Path(opts.data_root) / "train.txt").exists()
@@ -207,7 +218,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                 "held_out": [_label_ref(rows[i]) for i in sorted(held)],
                 "parent_sha256": base.sha256, "epochs": summary["epochs"], "iterations": summary["iterations"],
                 "train_images": summary["train_images"], "val_images": summary["val_images"],
-                "class_weights": summary["class_weights"]}
+                "class_weights": summary["class_weights"], "keep_start": opts.keep_start}
     new_card = build_card(onnx_path, card.architecture, card.name, version, w, h, training=training)
     write_card(new_card, onnx_path)
     report(training_share + 0.03, "evaluating before / after")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
@@ -16,10 +17,12 @@ from sqlalchemy import text
 from app.jobs import registry
 from app.jobs.worker import LANES
 from app.main import create_app
+from app.ml.backends import onnx_state_dict
 from app.services import jobs
+from app.services.retraining import KEEP_START
 from tests.web.conftest import accepted_labels, bearer, connect, encode, make_settings, synthetic_rgb, wait_job
 
-pytest.importorskip("torch")
+torch = pytest.importorskip("torch")
 
 
 @pytest.fixture
@@ -57,7 +60,7 @@ def test_a_retrain_request_cannot_name_a_server_path(settings):
         assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
 
 
-def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings):
+def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings, lite0_model):
     with TestClient(create_app(settings)) as c:
         assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
         accepted_labels(c, n=3)  # one of the three is held out of training to compare old and new on
@@ -91,7 +94,18 @@ def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings
         assert held["images"] == 1 and held["before"]["pixels"] == held["after"]["pixels"] > 0
         assert new["id"] == s["model_version"] and new["source"] == "retrain" and not new["is_active"]
         assert new["parent_id"] == base["id"] and new["created_by"] == "admin"
-        assert (settings.data_dir / "models" / f"retrain-{job_id}" / "retrain.json").is_file()
+        out = settings.data_dir / "models" / f"retrain-{job_id}"
+        assert (out / "retrain.json").is_file()
+        # what it registers is the trained weights blended with the active model's (KEEP_START of them)
+        assert training["keep_start"] == KEEP_START > 0
+        (onnx_path,) = out.glob("*.onnx")
+        registered, start = onnx_state_dict(onnx_path), onnx_state_dict(lite0_model)
+        trained = torch.load(out / "run" / "best.pt", weights_only=False)["model"]
+        weights = [k for k, v in trained.items() if v.is_floating_point() and k in registered]
+        assert len(weights) > 100 and any(not np.allclose(trained[k].numpy(), start[k]) for k in weights)
+        for k in weights:
+            np.testing.assert_allclose(registered[k], KEEP_START * start[k] + (1 - KEEP_START) * trained[k].numpy(),
+                                       rtol=1e-5, atol=1e-6)
         events = c.get("/api/audit", headers=bearer("admin")).json()
         events = events["events"] if isinstance(events, dict) else events
         actions = {(e["action"], e["actor"]) for e in events}
