@@ -200,16 +200,23 @@ def load_pair_files(pairs: list[tuple[str, str]]) -> tuple[list[np.ndarray], lis
     return images, labels
 
 
-def init_from_onnx(model: torch.nn.Module, onnx_path: str) -> None:
-    """Load the weights of an exported model (its ONNX initializers) into ``model``."""
+def _onnx_weights(model: torch.nn.Module, onnx_path: str) -> dict:
+    """The initializers of an exported model as numpy arrays, checked to hold every entry of ``model``'s state
+    but BatchNorm's batch counters."""
     from app.ml.backends import onnx_state_dict
 
     weights = onnx_state_dict(onnx_path)
-    own = model.state_dict()
-    missing = [k for k in own if k not in weights and not k.endswith("num_batches_tracked")]
+    missing = [k for k in model.state_dict() if k not in weights and not k.endswith("num_batches_tracked")]
     if missing:
         raise ValueError(f"{onnx_path}: ONNX initializers lack {len(missing)} parameters, e.g. {missing[0]}")
-    model.load_state_dict({k: torch.from_numpy(weights[k].copy()) if k in weights else v for k, v in own.items()})
+    return weights
+
+
+def init_from_onnx(model: torch.nn.Module, onnx_path: str) -> None:
+    """Load the weights of an exported model (its ONNX initializers) into ``model``."""
+    weights = _onnx_weights(model, onnx_path)
+    model.load_state_dict({k: torch.from_numpy(weights[k].copy()) if k in weights else v
+                           for k, v in model.state_dict().items()})
 
 
 def blend_with_start(model: torch.nn.Module, onnx_path: str, keep: float) -> torch.nn.Module:
@@ -218,17 +225,11 @@ def blend_with_start(model: torch.nn.Module, onnx_path: str, keep: float) -> tor
     weight-space ensemble of the two (WiSE-FT, Wortsman et al. 2022), which keeps part of what the start knew
     about everything the few fine-tuning images lack. ``keep`` 0 is the fine-tuned model, 1 the start. The
     model is changed in place and returned; integer buffers (BatchNorm's batch counters) stay the tuned ones."""
-    from app.ml.backends import onnx_state_dict
-
     if not 0.0 <= keep <= 1.0:
         raise ValueError(f"keep must be within [0, 1], got {keep}")
-    start = onnx_state_dict(onnx_path)
-    own = model.state_dict()
-    missing = [k for k, v in own.items() if v.is_floating_point() and k not in start]
-    if missing:
-        raise ValueError(f"{onnx_path}: ONNX initializers lack {len(missing)} parameters, e.g. {missing[0]}")
+    start = _onnx_weights(model, onnx_path)
     model.load_state_dict({k: keep * torch.from_numpy(start[k].copy()).to(v.dtype) + (1 - keep) * v
-                           if v.is_floating_point() else v for k, v in own.items()})
+                           if v.is_floating_point() else v for k, v in model.state_dict().items()})
     return model
 
 
