@@ -44,10 +44,13 @@ Protocol (SDD; every stem list goes into the JSON):
   the start model's class weights (its card's ``training.class_weights``, as every fine-tune does:
   ``app.training.train.start_class_weights``); ``--freeze-encoder`` trains the decode head only, ``--rare-prob``
   sets the share of crops centred on a rare class (default 0.6, as in the start model's training), ``--ema`` exports
-  an exponential moving average of the weights instead of the last ones (TrainConfig.ema); the base set
-  "limited": retraining trains on
-  accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems; here the base set is the
-  first ``--base`` train stems (default 16, 0 = corrections only), written to a split file. Every run has the
+  an exponential moving average of the weights instead of the last ones (TrainConfig.ema). The base set:
+  retraining trains on accepted labels + ``data_root``'s train split cut to its first ``limit_base`` stems;
+  here the base set is the first ``--base`` train stems (default 16, 0 = corrections only), written to a split
+  file; ``--base-per-epoch M`` (replay, ``TrainConfig.base_per_epoch``) makes an epoch the corrections plus M
+  base images' worth of crops drawn from all ``--base`` images, so a large base set neither dilutes the
+  corrections nor lengthens the fine-tune (``--base 196 --base-per-epoch 16`` trains as many iterations, on
+  the same share of corrected crops, as ``--base 16``). Every run has the
   same wall budget ``--max-minutes`` (default 3; ``epochs`` unset, so the time budget alone ends it, and the
   poly schedule runs over it) and, within a cell (below), the same training seed, so runs differ only in which
   images were corrected.
@@ -187,7 +190,8 @@ def fine_tune(start: Path, data: Path, flight: Path, corrected: list[str], split
                       epochs=args.epochs, max_minutes=None if args.epochs else args.max_minutes,
                       threads=args.threads, bf16=False, extra_train=pairs, init_from=str(start), warmup_iters=5,
                       seed=train_seed, lr=args.lr, freeze_bn=args.freeze_bn,
-                      freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob, ema=args.ema)
+                      freeze_encoder=args.freeze_encoder, rare_prob=args.rare_prob, ema=args.ema,
+                      base_per_epoch=args.base_per_epoch)
     cpu0, wall0 = time.process_time(), time.perf_counter()
     summary = train(cfg)
     model, _ = load_checkpoint(out / "run" / "best.pt")
@@ -321,7 +325,8 @@ def run(args) -> dict:
                            "select": len(select), "val_images": len(folds[0][1]), "warmup_iters": 5, "bf16": False,
                            "lr": args.lr, "freeze_bn": args.freeze_bn,
                            "freeze_encoder": args.freeze_encoder, "rare_prob": args.rare_prob,
-                           "ema": args.ema},
+                           "ema": args.ema, **({"base_per_epoch": args.base_per_epoch}
+                                               if args.base_per_epoch is not None else {})},
               "seeds": {"random": args.random_seeds, "train": args.train_seeds},
               "base_stems": base, "select_stems": select, "folds": fold_records, "rows": rows,
               "summary": summarise(rows)}
@@ -548,6 +553,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="K: the new flight (pool and test images) flown K times higher, i.e. shrunk by K "
                          "(default 1: as SDD was flown); the base set stays as it is")
     ap.add_argument("--base", type=int, default=16, help="the first B train stems are the base set (0: none)")
+    ap.add_argument("--base-per-epoch", type=int, metavar="M",
+                    help="replay: an epoch is the corrections plus M base images' worth of crops drawn from all "
+                         "--base images (TrainConfig.base_per_epoch; default: every base image once)")
     ap.add_argument("--select", type=int, default=4, help="next S train stems choose best.pt (0: the corrections)")
     ap.add_argument("--max-minutes", type=float, default=3.0, help="training budget of every run")
     ap.add_argument("--epochs", type=int, help="instead of the time budget (smoke tests)")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from app.ml.cpu import cpu_info, int8_path
-from app.training.dataset import AugmentConfig, CropSampler, mosaic
+from app.training.dataset import AugmentConfig, CropSampler, MixedSampler, mosaic
 
 
 def _constant_pairs(n: int, h: int = 60, w: int = 90) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -43,6 +43,32 @@ def test_sampler_draws_mosaic_crops_that_mix_images():
     plain = CropSampler(images, labels, AugmentConfig(crop=64, scale_range=(1.0, 1.0),
                                                       rare_prob=0.0, free_rotation_prob=0.0), seed=3)
     assert not any(len(set(np.unique(plain.sample()[1])) - {255}) > 1 for _ in range(40))
+
+
+def test_mixed_sampler_draws_the_extra_images_at_their_share_and_resumes_from_its_state():
+    """Base images are labelled 0-4 and extra ones 10-11: the share of crops from the extras is the one asked
+    (400 draws at 0.25: 5 standard deviations either side), 0 and 1 draw from one set only, and restoring the
+    one generator's state replays the same crops."""
+    base = _constant_pairs(5, 120, 180)
+    extra = [np.full((120, 180, 3), 200, np.uint8)] * 2, [np.full((120, 180), c, np.uint8) for c in (10, 11)]
+    cfg = AugmentConfig(crop=32, rare_prob=0.0, free_rotation_prob=0.0)
+
+    def from_extra(sampler, n=400):
+        return np.mean([sampler.sample()[1][16, 16] >= 10 for _ in range(n)])
+
+    assert 0.14 < from_extra(MixedSampler(base, extra, 0.25, cfg, seed=1)) < 0.36
+    assert from_extra(MixedSampler(base, extra, 0.0, cfg), 50) == 0.0
+    assert from_extra(MixedSampler(base, extra, 1.0, cfg), 50) == 1.0
+    assert from_extra(MixedSampler(([], []), extra, 1.0, cfg), 20) == 1.0  # corrections alone need no base
+    sampler = MixedSampler(base, extra, 0.5, cfg, seed=2)
+    state = sampler.rng.bit_generator.state
+    first = sampler.batch(6)
+    sampler.rng.bit_generator.state = state
+    again = sampler.batch(6)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    for share, pairs in ((1.5, (base, extra)), (0.5, (([], []), extra)), (0.5, (base, ([], [])))):
+        with pytest.raises(ValueError, match="extra_share"):
+            MixedSampler(*pairs, share, cfg)
 
 
 def test_int8_path_names_the_best_instruction_set():

@@ -89,15 +89,19 @@ def test_corrections_bench_smoke(tmp_path):
 
 def test_blended_models_run_from_the_tuned_one_to_the_start(tmp_path, capsys):
     """--blend 0 1 tests each fine-tuned model blended with its start: keep 0 is the fine-tuned model itself,
-    keep 1 the start (its gain 0 on every figure), each summarised like the fine-tuned models."""
+    keep 1 the start (its gain 0 on every figure), each summarised like the fine-tuned models. The fine-tunes
+    replay (--base-per-epoch 1): an epoch of one of the two base images' worth of crops, plus the correction."""
     sdd = need_shared(SDD)
     out = tmp_path / "blend.json"
-    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "1",
+    assert corrections.main(["--data", str(sdd), "--limit-val", "2", "--pool", "4", "--n", "0", "1", "--base", "2",
+                             "--base-per-epoch", "1",
                              "--select", "1", "--epochs", "1", "--batch", "2", "--threads", "2",
                              "--strategies", "uncertainty", "--blend", "0", "1", "--json", str(out),
                              "--plot", str(tmp_path / "blend.png")]) == 0
     result = json.loads(out.read_text())
     control, ranked = result["rows"]
+    assert result["settings"]["base_per_epoch"] == 1 and control["train_images"] == 2
+    assert (control["iterations"], ranked["iterations"]) == (2, 4)  # 4 crops of 1 and of 1 + 1 images, batch 2
     assert result["blend"] == [0.0, 1.0] and set(control["blended"]) == set(ranked["blended"]) == {"0", "1"}
     for row in (control, ranked):
         for k in corrections.METRICS:

@@ -82,6 +82,21 @@ def test_a_fine_tune_keeps_the_start_models_class_weights(tmp_path):
     assert "the start model's" in (tmp_path / "b" / "run" / "train.log").read_text()
 
 
+def test_base_per_epoch_sets_the_epoch_by_the_extras_and_a_share_of_the_split(tmp_path):
+    """Two split images and one extra pair, 4 crops per image in batches of 2: an epoch is 6 iterations over
+    all three images, 4 with ``base_per_epoch=1`` (the extra and one image's worth of split crops), 2 with 0
+    (the extra alone); 0 with no extras is refused."""
+    stem = (SDD / "train.txt").read_text().split()[9]
+    extra = [(str(SDD / "images" / f"{stem}.jpg"), str(SDD / "labels" / f"{stem}.png"))]
+    iterations = {}
+    for m in (None, 1, 0):
+        (tmp_path / str(m)).mkdir()
+        iterations[m] = train(_cfg(tmp_path / str(m), epochs=1, extra_train=extra, base_per_epoch=m))["iterations"]
+    assert iterations == {None: 6, 1: 4, 0: 2}
+    with pytest.raises(ValueError, match="an epoch of nothing"):
+        train(_cfg(tmp_path, epochs=1, base_per_epoch=0))
+
+
 def test_factorized_head_equals_standard_head():
     """The export's reordered decode head computes the same logits as SegFormer's (BatchNorm folded in)."""
     from app.ml.architectures import LiteSegFormer

@@ -94,12 +94,25 @@ class AugmentConfig:
     mosaic_max_k: int = 4
 
 
-class CropSampler:
-    """Draws augmented (image, label) crops; rare classes are favoured via ``rare_prob``."""
+class _Batches:
+    """``batch(n)``: ``n`` of a sampler's ``sample()`` stacked into an image and a label array."""
 
-    def __init__(self, images: list[np.ndarray], labels: list[np.ndarray], cfg: AugmentConfig, seed: int = 0):
+    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def batch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        pairs = [self.sample() for _ in range(n)]
+        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+
+class CropSampler(_Batches):
+    """Draws augmented (image, label) crops; rare classes are favoured via ``rare_prob``. ``rng``: a generator to
+    draw from instead of one seeded with ``seed`` (the sampler's own candidate points are still from ``seed``)."""
+
+    def __init__(self, images: list[np.ndarray], labels: list[np.ndarray], cfg: AugmentConfig, seed: int = 0,
+                 rng: np.random.Generator | None = None):
         self.images, self.labels, self.cfg = images, labels, cfg
-        self.rng = np.random.default_rng(seed)
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
         freq = class_frequencies(labels)
         # per class: (image index, y, x) candidates, at most 64 per image, for centred crops
         self.points: dict[int, np.ndarray] = {}
@@ -165,7 +178,24 @@ class CropSampler:
         out = np.clip((out.astype(np.float32) - mean) * c + mean + b, 0, 255).astype(np.uint8)
         return out, out_lab
 
-    def batch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        pairs = [self.sample() for _ in range(n)]
-        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+
+class MixedSampler(_Batches):
+    """Crops from two sets of images in a fixed proportion: each from the ``extra`` images with probability
+    ``extra_share``, else from the ``base`` images, each set with its own rare-class centring. A fine-tune's
+    replay (``TrainConfig.base_per_epoch``): its corrections keep their share of the batches however many base
+    images the rest is drawn from. One generator, ``rng``, drives both, so a checkpoint of its state resumes
+    the whole stream."""
+
+    def __init__(self, base: tuple[list[np.ndarray], list[np.ndarray]],
+                 extra: tuple[list[np.ndarray], list[np.ndarray]], extra_share: float, cfg: AugmentConfig,
+                 seed: int = 0):
+        if not 0.0 <= extra_share <= 1.0 or (extra_share < 1 and not base[0]) or (extra_share > 0 and not extra[0]):
+            raise ValueError(f"extra_share {extra_share} with {len(base[0])} base and {len(extra[0])} extra images")
+        self.rng, self.extra_share = np.random.default_rng(seed), extra_share
+        self.base = CropSampler(*base, cfg, seed=seed, rng=self.rng) if base[0] else None
+        self.extra = CropSampler(*extra, cfg, seed=seed, rng=self.rng) if extra[0] else None
+
+    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+        extra = self.extra_share >= 1 or (self.extra_share > 0 and self.rng.random() < self.extra_share)
+        return (self.extra if extra else self.base).sample()
 

@@ -34,7 +34,15 @@ from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD, fit_size, resize_imag
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize
 from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
-from app.training.dataset import AugmentConfig, CropSampler, class_frequencies, class_weights, load_pairs, read_split
+from app.training.dataset import (
+    AugmentConfig,
+    CropSampler,
+    MixedSampler,
+    class_frequencies,
+    class_weights,
+    load_pairs,
+    read_split,
+)
 
 log = logging.getLogger("groundrisk.train")
 
@@ -91,6 +99,11 @@ class TrainConfig:
     # exponential moving average of the weights (and BatchNorm statistics), decay per iteration; 0: off. The
     # average is what validation measures and best.pt holds; the raw weights are validated beside it (logged)
     ema: float = 0.0
+    # replay for a fine-tune: an epoch is ``samples_per_image`` crops of each extra image plus as many crops as
+    # this many split images would give, the latter drawn from all of the split's images (MixedSampler); the
+    # extras keep their share of the batches and the epoch its length however large the split. None: an epoch
+    # is every image, extras and split alike, ``samples_per_image`` times
+    base_per_epoch: int | None = None
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -287,9 +300,9 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     val_stems = read_split(root, val_file)[: cfg.limit_val] if val_file.exists() or not optional else []
     if set(train_stems) & set(val_stems):
         raise ValueError("train and validation splits overlap")
-    images, labels = load_pairs(root, train_stems)
+    split_images, split_labels = load_pairs(root, train_stems)
     extra_images, extra_labels = load_pair_files(cfg.extra_train)
-    images, labels = images + extra_images, labels + extra_labels
+    images, labels = split_images + extra_images, split_labels + extra_labels
     val_images, val_labels = load_pairs(root, val_stems) if val_stems else (extra_images, extra_labels)
     if not images:
         raise ValueError("no training images")
@@ -301,7 +314,14 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     weights = torch.tensor(weight_list, dtype=torch.float32)
     aug = AugmentConfig(crop=cfg.crop, working_box=(cfg.input_w, cfg.input_h), rare_prob=cfg.rare_prob,
                         mosaic_prob=cfg.mosaic_prob)
-    sampler = CropSampler(images, labels, aug, seed=cfg.seed)
+    if cfg.base_per_epoch is None:
+        sampler, epoch_images = CropSampler(images, labels, aug, seed=cfg.seed), len(images)
+    else:
+        epoch_images = len(extra_images) + min(cfg.base_per_epoch, len(split_images))
+        if not epoch_images:
+            raise ValueError("base_per_epoch 0 and no extra images: an epoch of nothing")
+        sampler = MixedSampler((split_images, split_labels), (extra_images, extra_labels),
+                               len(extra_images) / epoch_images, aug, seed=cfg.seed)
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
     if cfg.init_from:
         init_from_onnx(model, cfg.init_from)
@@ -311,7 +331,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     trainable = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(trainable, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
-    iters_per_epoch = max(1, cfg.samples_per_image * len(images) // cfg.batch)
+    iters_per_epoch = max(1, cfg.samples_per_image * epoch_images // cfg.batch)
     total_iters = cfg.epochs * iters_per_epoch if cfg.epochs else None
     budget_s = cfg.max_minutes * 60 if cfg.max_minutes else None
     if total_iters is None and budget_s is None:
