@@ -87,7 +87,10 @@ Protocol (SDD; every stem list goes into the JSON):
         [--json docs/bench/corrections_val_pool.json] [--plot ...png]
 
 More cells of the same comparison, run separately under other training seeds, are summarised together (no
-training) by ``--combine A.json B.json [--json C.json --plot C.png]``.
+training) by ``--combine A.json B.json [--json C.json --plot C.png]``; ``--against D.json`` pairs each run with
+the same run (cell, strategy, random seed, N) of another recipe over the same cells (e.g. ``--base 16`` against
+``--base 196 --base-per-epoch 16``): each recipe's gains over the start and their paired difference, per share
+of the start kept (:func:`against`).
 
 Smoke test (a pool of 4 val images, 2 test images, N = 1, one short epoch instead of the time budget):
 
@@ -376,6 +379,60 @@ def combine(paths: list[str]) -> dict:
     return result
 
 
+def against(result: dict, path: str) -> dict:
+    """Paired, run by run, with another recipe's JSON over the same cells (``--against``: the same start,
+    ranker, flight and random seeds, other settings): per share of the start kept (``"0"``, the fine-tuned
+    models, and every ``--blend`` share both hold), N and strategy, each recipe's mean gain over the start with
+    ``not_worse`` (its runs not worse than the start on the metric) and ``minus_other``, this run minus the
+    other's (fold, training seed, strategy, random seed and N alike), with ``better``: in how many pairs this
+    recipe was better (lower is better for ``high_risk_called_safe``)."""
+    other = json.loads(Path(path).read_text())
+    differs = [k for k in ("ranker_model", "pool_from", "altitude_factor") if other.get(k) != result.get(k)]
+    differs += ["start_model"] * (other["start_model"]["sha256"] != result["start_model"]["sha256"])
+    differs += ["folds"] * ([f["pool_stems"] for f in other["folds"]] != [f["pool_stems"] for f in result["folds"]])
+    if differs:
+        raise SystemExit(f"{path} is not run over the same cells: {', '.join(differs)} differ")
+
+    def key(r: dict) -> tuple:
+        return r["fold"], r["train_seed"], r["strategy"], r["seed"], r["n"]
+
+    def better(x: float, k: str) -> bool:
+        return x < 0 if k == "high_risk_called_safe" else x > 0
+
+    def not_worse(x: float, k: str) -> bool:
+        return x <= 0 if k == "high_risk_called_safe" else x >= 0
+
+    def compared(gains: list[tuple[dict, dict]]) -> dict:
+        """This recipe's and the other's gains over the start, paired run by run."""
+        out = {"runs": len(gains)}
+        for k in METRICS:
+            ours = [a[k] for a, b in gains if a[k] is not None and b[k] is not None]
+            theirs = [b[k] for a, b in gains if a[k] is not None and b[k] is not None]
+            diffs = [x - y for x, y in zip(ours, theirs)]
+            out[k] = {"this": _mean(ours), "other": _mean(theirs),
+                      "not_worse": [sum(1 for x in xs if not_worse(x, k)) for xs in (ours, theirs)],
+                      "minus_other": {**_spread(diffs), "better": sum(1 for d in diffs if better(d, k))}}
+        return out
+
+    theirs = {key(r): r for r in other["rows"]}
+    pairs = [(r, theirs[key(r)]) for r in result["rows"] if key(r) in theirs]
+    shares = [k for k in result.get("blended_summary", {}) if all(k in o.get("blended", {}) for _, o in pairs)]
+    by_keep = {}
+    for keep in ["0", *shares]:
+        groups: dict = {}
+        for r, o in pairs:
+            ra, oa = (r, o) if keep == "0" else (r["blended"][keep], o["blended"][keep])
+            groups.setdefault(str(r["n"]), {}).setdefault(r["strategy"], []).append((ra["gain"], oa["gain"]))
+        by_keep[keep] = {n: {st: compared(g) for st, g in by_strategy.items()} for n, by_strategy in groups.items()}
+    settings = {k: [result["settings"].get(k), other["settings"].get(k)]
+                for k in sorted(set(result["settings"]) | set(other["settings"]))
+                if result["settings"].get(k) != other["settings"].get(k)}
+    settings.update({k: [f"{len(r[k])} ({r[k][0]}..{r[k][-1]})" if r[k] else "none" for r in (result, other)]
+                     for k in ("base_stems", "select_stems") if result[k] != other[k]})
+    return {"json": path, "command": other.get("command"), "differs": settings, "pairs": len(pairs),
+            "by_keep": by_keep}
+
+
 def summarise(rows: list[dict]) -> dict:
     """Per N and strategy, each cell's (fold x training seed) gain over that cell's control (over the start
     where the cell has no control; random draws averaged within the cell), and for the ranked strategies the
@@ -462,6 +519,18 @@ def print_table(result: dict) -> None:
     for k, summary in result.get("blended_summary", {}).items():
         print(f"\nblended with the start, keep {k}:")
         _print_summary(summary)
+    if "against" in result:
+        a = result["against"]
+        print(f"\nagainst {a['json']} ({a['pairs']} runs paired; differs: "
+              + ", ".join(f"{k} {v[0]} vs {v[1]}" for k, v in a["differs"].items()) + ")")
+        for keep, by_n in a["by_keep"].items():
+            for n, entry in by_n.items():
+                for st, e in entry.items():
+                    print(f"keep {keep} N={n} {st:9s} {e['runs']:2d} runs, this / other (not worse), this - other "
+                          "(better): " + "  ".join(
+                              f"{_f(e[k]['this'], True)} ({e[k]['not_worse'][0]}) / {_f(e[k]['other'], True)} "
+                              f"({e[k]['not_worse'][1]}), {_f(e[k]['minus_other']['mean'], True)} "
+                              f"({e[k]['minus_other']['better']})" for k in METRICS))
 
 
 def _print_summary(summary: dict) -> None:
@@ -582,10 +651,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--blend", type=float, nargs="+", default=[], metavar="K",
                     help="also test each fine-tuned model blended with the start, weights K * start + (1 - K) * "
                          "tuned (WiSE-FT), for each share K")
+    ap.add_argument("--against", metavar="JSON",
+                    help="pair every run with the same run (cell, strategy, seed, N) of another recipe's JSON over "
+                         "the same cells: each recipe's gains and their difference, per share kept")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     result = combine(args.combine) if args.combine else run(args)
+    if args.against:
+        result["against"] = against(result, args.against)
     print_table(result)
     save(result, args.json, args.plot, plot, command=command_line(__file__, argv))
     return 0

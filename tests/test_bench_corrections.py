@@ -211,3 +211,52 @@ def test_combine_summarises_the_cells_of_runs_under_disjoint_training_seeds_or_o
     assert len(corrections.combine([a, moved])["rows"]) == 6  # the same start model, from another path
     with pytest.raises(SystemExit, match="start_model differ"):
         corrections.combine([a, run_json("g.json", 4, 0.0, start_model={"path": "m.onnx", "sha256": "t"})])
+
+
+def test_against_pairs_each_run_with_the_same_run_of_another_recipe(tmp_path, capsys):
+    """``--against``: runs are paired by cell, strategy, seed and N, unblended and at each share both blended at;
+    a JSON of other cells' flight is refused."""
+
+    def blended(r):
+        half = {k: v / 2 if v is not None else None for k, v in r["gain"].items()}
+        return {**r, "iterations": 4, "cpu_minutes": 0.1, "wall_minutes": 0.1, "blended": {"0.5": {"gain": half}}}
+
+    start = {"images": 2, **dict.fromkeys(("class_miou", "risk_miou", "person_iou", "high_risk_called_safe"), 0.5)}
+
+    def result(rows, base, **changed):
+        return {"command": "python bench/corrections.py", "cpu": {"model": "x"},
+                "settings": {"epochs": 3, "base": base}, "start_model": {"path": "m.onnx", "sha256": "s"},
+                "ranker_model": {"sha256": "r"}, "pool_from": "train", "altitude_factor": 1.0,
+                "base_stems": [str(i) for i in range(base)], "select_stems": ["s"],
+                "folds": [{"fold": 0, "pool_stems": ["p", "q"], "start": start}],
+                "seeds": {"random": [0], "train": [0]},
+                "rows": [blended(r) for r in rows], "blended_summary": {"0.5": {}}, **changed}
+
+    ours = result([_row(0, 0, "none", None, 0, 0.02, 0.01), _row(0, 0, "balanced", None, 2, 0.04, -0.02),
+                   _row(0, 0, "random", 0, 2, -0.01, 0.0), _row(0, 1, "random", 0, 2, 0.03, 0.0)], 8)
+    theirs = result([_row(0, 0, "none", None, 0, 0.00, 0.00), _row(0, 0, "balanced", None, 2, 0.06, 0.01),
+                     _row(0, 0, "random", 0, 2, 0.01, 0.02)], 2)  # no training seed 1: that run is not paired
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(theirs))
+    a = corrections.against(ours, str(other))
+    assert a["pairs"] == 3 and a["differs"] == {"base": [8, 2], "base_stems": ["8 (0..7)", "2 (0..1)"]}
+    unblended = a["by_keep"]["0"]
+    control, bal = unblended["0"]["none"], unblended["2"]["balanced"]
+    assert control["class_miou"]["this"] == pytest.approx(0.02) and control["class_miou"]["not_worse"] == [1, 1]
+    assert bal["class_miou"]["minus_other"]["values"] == pytest.approx([-0.02])
+    assert bal["class_miou"]["minus_other"]["better"] == 0
+    safe = bal["high_risk_called_safe"]
+    assert safe["minus_other"]["values"] == pytest.approx([-0.03]) and safe["minus_other"]["better"] == 1
+    assert safe["not_worse"] == [1, 0]  # lower is better: -0.02 is not worse than the start, +0.01 is
+    assert unblended["2"]["random"]["runs"] == 1 and bal["person_iou"]["this"] is None  # no figure: none compared
+    assert a["by_keep"]["0.5"]["2"]["balanced"]["class_miou"]["minus_other"]["values"] == pytest.approx([-0.01])
+    (tmp_path / "ours.json").write_text(json.dumps(ours))
+    out = tmp_path / "c.json"
+    assert corrections.main(["--combine", str(tmp_path / "ours.json"), "--against", str(other),
+                             "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["against"]["by_keep"] == json.loads(json.dumps(a["by_keep"]))
+    assert "keep 0.5 N=2 balanced" in capsys.readouterr().out
+    moved = tmp_path / "moved.json"
+    moved.write_text(json.dumps({**theirs, "folds": [{"fold": 0, "pool_stems": ["p", "x"], "start": {}}]}))
+    with pytest.raises(SystemExit, match="folds differ"):
+        corrections.against(ours, str(moved))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from app.cli.common import DATA_DIR, CommandError, CommandGroup, db_session, opt, print_error, progress, read_json
 from app.ml.model_card import ARCHITECTURES, LITE_ARCHITECTURES
-from app.services.retraining import KEEP_START
+from app.services.retraining import BASE_PER_EPOCH, KEEP_START
 
 commands = CommandGroup()
 
@@ -158,6 +158,11 @@ def cmd_quantize(args) -> int:
     return 0
 
 
+def _count_or_all(value: str) -> int | None:
+    """``--base-per-epoch``: a count, or ``all`` (None)."""
+    return None if value == "all" else int(value)
+
+
 @commands.command(
     "retrain", "fine-tune the active model on accepted labels; register a new version",
     opt("--out", default="runs/retrain", help="corrections, checkpoints, the ONNX model go here"),
@@ -174,6 +179,9 @@ def cmd_quantize(args) -> int:
         help="share of the accepted labels kept out of training to compare old and new on (0: none)"),
     opt("--keep-start", type=float, default=KEEP_START,
         help="share of the active model's weights blended into the fine-tuned one (0: the fine-tuned weights)"),
+    opt("--base-per-epoch", type=_count_or_all, default=BASE_PER_EPOCH, metavar="M|all",
+        help="an epoch is the corrections plus M base images' worth of crops drawn from the whole base set "
+             "(all: every base image in every epoch)"),
     opt("--threads", type=int),
     opt("--activate", action="store_true", help="make the new version active (even when worse on held-out labels)"),
     opt("--actor", default="cli", help="name recorded in the audit trail"),
@@ -190,7 +198,8 @@ def cmd_retrain(args) -> int:
         opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
                               max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
                               batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight,
-                              holdout=args.holdout, keep_start=args.keep_start)
+                              holdout=args.holdout, keep_start=args.keep_start,
+                              base_per_epoch=args.base_per_epoch)
         result = retrain(session, Storage(settings.files_dir), opts, actor=args.actor)
         if args.activate:
             model_versions.activate(session, ModelHandle(None, ""), result["model_version"], actor=args.actor)

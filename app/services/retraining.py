@@ -55,6 +55,12 @@ bench/corrections.py --blend, on 120 never-seen SDD images, measured the fine-tu
 (risk mIoU, person IoU) shrinking to a few tenths of theirs at 0.5, its class-mIoU gain mostly kept
 (docs/corrections.md, "Blended with the start")."""
 
+BASE_PER_EPOCH = 16
+"""Replay (``TrainConfig.base_per_epoch``): an epoch is the corrections plus this many base images' worth of crops,
+drawn from the whole base set, so a retrain on N corrections lasts as long as one on N + 16 images however large
+the base set, and the corrections keep their share of the batches: the recipe bench/corrections.py measures
+(``--base 196 --base-per-epoch 16``; docs/corrections.md, "Replay")."""
+
 
 @dataclass
 class RetrainOptions:
@@ -71,6 +77,7 @@ class RetrainOptions:
     # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn, README)
     freeze_encoder: bool = False  # train the decode head only (TrainConfig.freeze_encoder)
     keep_start: float = KEEP_START
+    base_per_epoch: int | None = BASE_PER_EPOCH  # None: every base image in every epoch
     limit_base: int | None = None  # only the first N base train/val images
     threads: int | None = None
     flight_id: int | None = None
@@ -200,8 +207,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                       input_w=w, input_h=h, crop=min(opts.crop, w, h), batch=opts.batch, lr=opts.lr, epochs=opts.epochs,
                       max_minutes=opts.max_minutes, threads=opts.threads, bf16=False, limit_train=opts.limit_base,
                       limit_val=opts.limit_base, extra_train=pairs, init_from=base.path, warmup_iters=5,
-                      resume=opts.resume, freeze_bn=opts.freeze_bn,
-                      freeze_encoder=opts.freeze_encoder)
+                      resume=opts.resume, freeze_bn=opts.freeze_bn, freeze_encoder=opts.freeze_encoder,
+                      base_per_epoch=opts.base_per_epoch)
     t0 = time.monotonic()
     training_share = 0.9  # of the whole run: the rest is corrections, export and evaluation
     summary = train(cfg, None if progress is None else
@@ -218,7 +225,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
                 "held_out": [_label_ref(rows[i]) for i in sorted(held)],
                 "parent_sha256": base.sha256, "epochs": summary["epochs"], "iterations": summary["iterations"],
                 "train_images": summary["train_images"], "val_images": summary["val_images"],
-                "class_weights": summary["class_weights"], "keep_start": opts.keep_start}
+                "class_weights": summary["class_weights"], "keep_start": opts.keep_start,
+                "base_per_epoch": opts.base_per_epoch}
     new_card = build_card(onnx_path, card.architecture, card.name, version, w, h, training=training)
     write_card(new_card, onnx_path)
     report(training_share + 0.03, "evaluating before / after")

@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 
 from app.cli import main
 from app.main import create_app
+from tests.conftest import SDD, need_shared
 from tests.web.conftest import LITE0_H as H
 from tests.web.conftest import LITE0_W as W
 from tests.web.conftest import accepted_labels, bearer, encode, make_settings, synthetic_rgb, wait_job
@@ -80,3 +81,23 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
         assert status["model_version"] == job["result"]["model_version"]
         assert len([v for v in c.get("/api/models", headers=analyst).json() if v["source"] != "shipped"]) == 3
     assert cv2.imread(str(out / "corrections" / "labels" / "1.png"), cv2.IMREAD_UNCHANGED) is not None
+
+
+def test_retrain_replays_the_base_set_at_base_per_epoch(tmp_path, template_db, lite0_model, capsys, monkeypatch):
+    """With a base set of 3 SDD images and 2 corrections, 4 crops per image in batches of 2: ``--base-per-epoch 1``
+    makes an epoch the corrections plus one base image's worth of crops (6 iterations), ``all`` every image (10),
+    and the card records the setting; all 5 images train either way."""
+    sdd = need_shared(SDD)
+    settings = make_settings(tmp_path / "data", template_db, lite0_model)
+    monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)
+    with TestClient(create_app(settings)) as c:
+        accepted_labels(c)
+    for m, iterations in (("1", 6), ("all", 10)):
+        out = tmp_path / f"retrain-{m}"
+        assert main(["retrain", "--data-dir", str(settings.data_dir), "--data", str(sdd), "--limit-base", "3",
+                     "--base-per-epoch", m, "--out", str(out), "--epochs", "1", "--batch", "2", "--crop", "48",
+                     "--threads", "1"]) == 0
+        capsys.readouterr()
+        training = json.loads((out / "retrain.json").read_text())["training"]
+        expected = (iterations, 5, None if m == "all" else 1)
+        assert (training["iterations"], training["train_images"], training["base_per_epoch"]) == expected

@@ -19,7 +19,7 @@ from app.jobs.worker import LANES
 from app.main import create_app
 from app.ml.backends import onnx_state_dict
 from app.services import jobs
-from app.services.retraining import KEEP_START
+from app.services.retraining import BASE_PER_EPOCH, KEEP_START
 from tests.web.conftest import accepted_labels, bearer, connect, encode, make_settings, synthetic_rgb, wait_job
 
 torch = pytest.importorskip("torch")
@@ -97,7 +97,7 @@ def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings
         out = settings.data_dir / "models" / f"retrain-{job_id}"
         assert (out / "retrain.json").is_file()
         # what it registers is the trained weights blended with the active model's (KEEP_START of them)
-        assert training["keep_start"] == KEEP_START > 0
+        assert training["keep_start"] == KEEP_START > 0 and training["base_per_epoch"] == BASE_PER_EPOCH
         (onnx_path,) = out.glob("*.onnx")
         registered, start = onnx_state_dict(onnx_path), onnx_state_dict(lite0_model)
         trained = torch.load(out / "run" / "best.pt", weights_only=False)["model"]
