@@ -396,12 +396,6 @@ def against(result: dict, path: str) -> dict:
     def key(r: dict) -> tuple:
         return r["fold"], r["train_seed"], r["strategy"], r["seed"], r["n"]
 
-    def better(x: float, k: str) -> bool:
-        return x < 0 if k == "high_risk_called_safe" else x > 0
-
-    def not_worse(x: float, k: str) -> bool:
-        return x <= 0 if k == "high_risk_called_safe" else x >= 0
-
     def compared(gains: list[tuple[dict, dict]]) -> dict:
         """This recipe's and the other's gains over the start, paired run by run."""
         out = {"runs": len(gains)}
@@ -410,8 +404,8 @@ def against(result: dict, path: str) -> dict:
             theirs = [b[k] for a, b in gains if a[k] is not None and b[k] is not None]
             diffs = [x - y for x, y in zip(ours, theirs)]
             out[k] = {"this": _mean(ours), "other": _mean(theirs),
-                      "not_worse": [sum(1 for x in xs if not_worse(x, k)) for xs in (ours, theirs)],
-                      "minus_other": {**_spread(diffs), "better": sum(1 for d in diffs if better(d, k))}}
+                      "not_worse": [sum(1 for x in xs if not _better(-x, k)) for xs in (ours, theirs)],
+                      "minus_other": {**_spread(diffs), "better": sum(1 for d in diffs if _better(d, k))}}
         return out
 
     theirs = {key(r): r for r in other["rows"]}
@@ -463,8 +457,7 @@ def summarise(rows: list[dict]) -> dict:
             if paired:
                 entry[st]["minus_random"] = {
                     k: {**_spread([p[k] for p in paired.values()]),
-                        "better": sum(1 for p in paired.values() if p[k] is not None
-                                      and (p[k] < 0 if k == "high_risk_called_safe" else p[k] > 0))}
+                        "better": sum(1 for p in paired.values() if p[k] is not None and _better(p[k], k))}
                     for k in METRICS}
         out[str(n)] = entry
     return out
@@ -480,6 +473,12 @@ def blended_summary(rows: list[dict]) -> dict:
 def _spread(xs: list[float | None]) -> dict:
     xs = [x for x in xs if x is not None]
     return {"mean": _mean(xs), "sd": float(np.std(xs, ddof=1)) if len(xs) > 1 else None, "values": xs}
+
+
+def _better(gain: float, metric: str) -> bool:
+    """Whether a gain (or a paired difference) is an improvement: lower is better for the safety figure.
+    ``not _better(-gain, metric)`` is "not worse"."""
+    return gain < 0 if metric == "high_risk_called_safe" else gain > 0
 
 
 def _mean(xs: list[float]) -> float | None:
