@@ -6,6 +6,7 @@ rest of the command line runs without them.
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -160,7 +161,12 @@ def cmd_quantize(args) -> int:
 
 def _count_or_all(value: str) -> int | None:
     """``--base-per-epoch``: a count, or ``all`` (None)."""
-    return None if value == "all" else int(value)
+    if value == "all":
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is neither a count nor all") from None
 
 
 @commands.command(

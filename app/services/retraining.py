@@ -172,6 +172,8 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
         raise Invalid(f"holdout must be a share in [0, 1), not {opts.holdout}")
     if not 0 <= opts.keep_start < 1:
         raise Invalid(f"keep_start must be a share in [0, 1), not {opts.keep_start}")
+    if opts.base_per_epoch is not None and opts.base_per_epoch < 0:
+        raise Invalid(f"base_per_epoch must be a count of base images (0 or more) or all, not {opts.base_per_epoch}")
     base = model_versions.active(session)
     if base is None:
         raise Invalid("no active model version to fine-tune")

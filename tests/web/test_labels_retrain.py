@@ -86,7 +86,8 @@ def test_retrain_on_two_corrected_images(tmp_path, template_db, lite0_model, cap
 def test_retrain_replays_the_base_set_at_base_per_epoch(tmp_path, template_db, lite0_model, capsys, monkeypatch):
     """With a base set of 3 SDD images and 2 corrections, 4 crops per image in batches of 2: ``--base-per-epoch 1``
     makes an epoch the corrections plus one base image's worth of crops (6 iterations), ``all`` every image (10),
-    and the card records the setting; all 5 images train either way."""
+    and the card records the setting; all 5 images train either way. A negative count or a word is refused with
+    a message, before anything is written."""
     sdd = need_shared(SDD)
     settings = make_settings(tmp_path / "data", template_db, lite0_model)
     monkeypatch.setenv("GROUNDRISK_DATABASE_URL", settings.database_url)
@@ -101,3 +102,9 @@ def test_retrain_replays_the_base_set_at_base_per_epoch(tmp_path, template_db, l
         training = json.loads((out / "retrain.json").read_text())["training"]
         expected = (iterations, 5, None if m == "all" else 1)
         assert (training["iterations"], training["train_images"], training["base_per_epoch"]) == expected
+    assert main(["retrain", "--data-dir", str(settings.data_dir), "--data", str(sdd), "--base-per-epoch", "-1",
+                 "--out", str(tmp_path / "refused")]) == 2
+    assert "base_per_epoch must be a count" in capsys.readouterr().err and not (tmp_path / "refused").exists()
+    with pytest.raises(SystemExit):
+        main(["retrain", "--base-per-epoch", "some"])
+    assert "'some' is neither a count nor all" in capsys.readouterr().err
