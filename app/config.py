@@ -43,7 +43,7 @@ class Settings:
     threads: int | None = setting(None, "inference threads (default: min(CPU cores, 8))", minimum=1)
     views: str = setting("none", "test-time views per network input: 'none' (default), 'flips' (4 passes) or 'd8' "
                                  "(8 passes: flips and transposes, averaged); more accurate, slower in proportion "
-                                 "(README, Test-time views)", choices=VIEW_NAMES)
+                                 "(docs/inference.md, Test-time views)", choices=VIEW_NAMES)
     max_upload_bytes: int = setting(100 * 1024 * 1024, "largest accepted file (default 100 MB)", minimum=1)
     max_pixels: int = setting(DEFAULT_MAX_PIXELS, f"largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
                               minimum=1)

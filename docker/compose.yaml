@@ -2,7 +2,7 @@
 #   docker compose -f docker/compose.yaml up --build -d            ->  http://127.0.0.1:8000
 #   docker compose -f docker/compose.yaml up -d --scale worker=3   (more workers)
 # The app migrates the database before serving (docker/entrypoint.sh) and sends each new job to Redis;
-# the workers (`groundrisk worker`) run the jobs on the same database and files. README: "Scaling out".
+# the workers (`groundrisk worker`) run the jobs on the same database and files. docs/deploy.md: "Scaling out".
 x-groundrisk: &groundrisk
   build:
     context: ..

@@ -66,5 +66,5 @@ def test_torch_backend_on_the_default_runs_its_float_source():
     eager = Segmenter.from_path(resolve_model(), threads=2, backend="torch").predict(img).class_ids
     agreement = (int8 == eager).mean()
     # quantisation moves few pixels on every int8 kernel path (7-bit weights cannot saturate AVX2's
-    # VPMADDUBSW; measured 0.990 on AVX2 and on AVX-512 VNNI, see the README's model card)
+    # VPMADDUBSW; measured 0.990 on AVX2 and on AVX-512 VNNI, see docs/model-card.md)
     assert agreement > 0.98, f"int8 vs float agreement {agreement:.4f} on the {cpu_info()['int8_path']} path"

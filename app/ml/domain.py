@@ -8,7 +8,7 @@ Two kinds of evidence, both available at prediction time:
   resolution). On SDD val it is about 0.11; on frames of a highway junction flown far higher, or on SDD
   mosaics seen from 3-4x the altitude, it is 0.3-0.5. The threshold is the 95th percentile of val images
   (``bench/domain.py --write-card`` sets it in the card's ``domain`` section and measures how well the
-  score separates val from clearly out-of-domain images: AUROC in the README).
+  score separates val from clearly out-of-domain images: AUROC in docs/bench/domain.md).
 
 An unknown GSD alone does not flag an image (the uncertainty still can), but it is said in the notes.
 """

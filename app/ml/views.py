@@ -11,7 +11,7 @@ noise at the price of one forward pass per view:
 
 The views are taken of the normalised input *after* padding it to the network's stride, so every view's
 1/4-resolution logit grid maps back onto the original's exactly (a flip of an unpadded width that is not a
-multiple of 4 would shift it by part of a logit pixel). Measured gains are in the README (*Test-time views*).
+multiple of 4 would shift it by part of a logit pixel). Measured gains are in docs/inference.md (*Test-time views*).
 """
 
 from __future__ import annotations
