@@ -11,7 +11,7 @@ APP = Path(__file__).resolve().parents[1] / "app"
 
 LAYERS = [
     ("core", ("app.errors", "app.vocabulary", "app.risk", "app.imaging", "app.storage", "app.ml", "app.weights",
-              "app.config", "app.video",
+              "app.config", "app.video", "app.geo",
               "app.prediction", "app.evaluation")),
     ("training", ("app.training",)),
     ("data", ("app.db", "app.models", "app.schemas", "app.policy")),
