@@ -198,6 +198,7 @@ class Health(BaseModel):
     model: dict | None
     model_status: str
     version: str
+    workers: dict | None = None  # the embedded worker's lanes ({"ok", "lanes": [{name, alive, restarts, ...}]})
 
 
 class VideoOptions(BaseModel):

@@ -81,6 +81,10 @@ class CeleryQueue:
     def stop(self, timeout: float = 30.0) -> None:
         self.app.close()
 
+    def health(self) -> None:
+        """None: the workers are other processes (``groundrisk worker``), not watched from here."""
+        return None
+
 
 def celery_app(broker_url: str) -> Celery:
     from celery import Celery

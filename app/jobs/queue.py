@@ -25,6 +25,8 @@ class JobQueue(Protocol):
 
     def stop(self, timeout: float = 30.0) -> None: ...
 
+    def health(self) -> dict | None: ...
+
 
 def make_queue(settings: Settings, session_factory: sessionmaker[Session], storage: Storage,
                model: ModelHandle) -> JobQueue:

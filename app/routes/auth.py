@@ -55,7 +55,7 @@ def login(request: Request, state: StateDep, session: SessionDep, username: Anno
     try:
         user = logins.log_in(session, username, password, address, max_failures=state.settings.login_max_failures,
                              window_s=state.settings.login_window_s, denials=state.denials)
-    except logins.Throttled as exc:
+    except (logins.Throttled, accounts.Busy) as exc:
         page = _login_page(request, next, exc.detail, exc.status_code)
         page.headers["Retry-After"] = str(exc.retry_after)
         return page

@@ -1,6 +1,10 @@
 """Accounts: users (argon2 password hashes, disable/enable), API tokens (expiring, listable, revocable) and
 browser sessions (only sha256 of secrets stored).
 
+Password hashing (argon2: tens of milliseconds of CPU and 64 MiB each) goes through :func:`hash_password` and
+:func:`check_password`, which let at most :data:`HASH_CONCURRENCY` hashes run at once in the process; a caller
+that waits longer than :data:`HASH_WAIT_S` for its turn gets :class:`Busy` (503 with Retry-After).
+
 Secrets are 32 random bytes (``secrets.token_urlsafe``); a token looks like ``grk_<...>``. Lookups hash
 the presented secret and compare by index, so timing reveals nothing useful.
 """
@@ -10,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import re
 import secrets
+import threading
 from datetime import timedelta
 
 from argon2 import PasswordHasher
@@ -22,12 +27,56 @@ from app.models import utcnow
 from app.policy import ROLES
 from app.schemas import TokenPublic
 from app.services import audit
-from app.services.errors import Conflict, Invalid, NotFound
+from app.services.errors import Conflict, Invalid, NotFound, ServiceError
 
 TOKEN_PREFIX = "grk_"
 USERNAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 MIN_PASSWORD = 8
+HASH_CONCURRENCY = 2
+"""Password hashes running at once in this process (each takes a core and 64 MiB)."""
+HASH_WAIT_S = 10.0
+"""How long a login waits for a hashing slot before it is refused with :class:`Busy`."""
 _hasher = PasswordHasher()
+_hash_slots = threading.BoundedSemaphore(HASH_CONCURRENCY)
+
+
+class Busy(ServiceError):
+    """Every password-hashing slot stayed taken for :data:`HASH_WAIT_S` (a login flood): try again later."""
+
+    status_code = 503
+
+    def __init__(self, retry_after: int = 5):
+        super().__init__(f"The server is busy checking passwords: try again in {retry_after} s.",
+                         retry_after=retry_after)
+        self.retry_after = retry_after
+
+
+def _hashing(work):
+    """``work()`` in one of the :data:`HASH_CONCURRENCY` hashing slots (:class:`Busy` if none frees in time)."""
+    if not _hash_slots.acquire(timeout=HASH_WAIT_S):
+        raise Busy()
+    try:
+        return work()
+    finally:
+        _hash_slots.release()
+
+
+def hash_password(password: str) -> str:
+    return _hashing(lambda: _hasher.hash(password))
+
+
+def check_password(password_hash: str, password: str) -> bool:
+    """Whether ``password`` matches ``password_hash`` (False for a malformed hash)."""
+
+    def verify() -> bool:
+        try:
+            return _hasher.verify(password_hash, password)
+        except (VerificationError, InvalidHashError):
+            return False
+
+    return _hashing(verify)
+
+
 _DUMMY_HASH = _hasher.hash("not a real password")
 
 
@@ -49,7 +98,7 @@ def create_user(session: Session, *, username: str, role: str, password: str, ac
         raise Invalid(f"password: at least {MIN_PASSWORD} characters")
     if session.scalar(select(models.User).where(models.User.username == username)):
         raise Conflict(f"user {username!r} already exists")
-    user = models.User(username=username, role=role, password_hash=_hasher.hash(password))
+    user = models.User(username=username, role=role, password_hash=hash_password(password))
     session.add(user)
     session.flush()
     audit.record(session, actor=actor, action="user.create", object_type="user", object_id=user.id, after=role)
@@ -64,14 +113,12 @@ def list_users(session: Session) -> list[models.User]:
 def authenticate(session: Session, username: str, password: str) -> models.User | None:
     """The enabled user with that password, else None (same work either way)."""
     user = session.scalar(select(models.User).where(models.User.username == username))
-    try:
-        _hasher.verify(user.password_hash if user else _DUMMY_HASH, password)
-    except (VerificationError, InvalidHashError):
+    if not check_password(user.password_hash if user else _DUMMY_HASH, password):
         return None
     if user is None or user.disabled:
         return None
     if _hasher.check_needs_rehash(user.password_hash):
-        user.password_hash = _hasher.hash(password)
+        user.password_hash = hash_password(password)
         session.commit()
     return user
 
