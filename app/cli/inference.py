@@ -110,8 +110,35 @@ def _scale_for(args, path: Path, width: int, height: int):
                                image_width_px=width, image_height_px=height)
 
 
+def _orthomosaic(path: Path) -> bool:
+    """Whether ``path`` is a georeferenced GeoTIFF (run window by window, :mod:`app.geo.orthomosaic`)."""
+    if path.suffix.lower() not in (".tif", ".tiff"):
+        return False
+    from app.geo.raster import is_georeferenced
+
+    return is_georeferenced(path)
+
+
+def _predict_orthomosaic(args, path: Path, out: Path, stem: str, run: tuple, position: tuple[int, int]) -> int:
+    """One orthomosaic through :func:`app.geo.orthomosaic.predict_orthomosaic`; 1 when it failed, else 0."""
+    from app.geo.orthomosaic import predict_orthomosaic
+    from app.geo.raster import RasterError
+
+    if args.window_px < 256:
+        raise CommandError(f"--window-px must be at least 256, got {args.window_px}")
+    try:
+        info = predict_orthomosaic(path, out, stem, *run, window=args.window_px)
+    except (RasterError, ValueError) as exc:
+        progress(*position, path.name, str(exc))
+        return 1
+    progress(*position, path.name, None, f"ok orthomosaic {info['size']['width']}x{info['size']['height']} at "
+             f"{info['georeference']['gsd_cm']:.3g} cm/px, {info['windows']} windows, "
+             f"{info['timings_ms']['total']:.0f} ms, max level {info['max_level']}")
+    return 0
+
+
 @commands.command(
-    "predict", "class, risk and confidence maps for images",
+    "predict", "class, risk and confidence maps for images (a georeferenced GeoTIFF: COGs + GeoJSON)",
     opt("images", nargs="+"),
     opt("--out", required=True),
     model_options,
@@ -119,6 +146,8 @@ def _scale_for(args, path: Path, width: int, height: int):
         help="safety buffers after the decision rule: default grows people by 2 m and level 4 by 1 m "
              "where the ground scale is known (else 16 / 8 px); none: the bare map"),
     opt("--alpha", type=float, default=0.5, help="overlay opacity of the risk colours"),
+    opt("--window-px", type=int, default=2048, help="georeferenced GeoTIFFs (orthomosaics): read and run in "
+        "windows of this many pixels (default 2048); outputs are COGs and GeoJSON (docs/geo.md)"),
     zone_options,
 )
 def cmd_predict(args) -> int:
@@ -135,14 +164,18 @@ def cmd_predict(args) -> int:
     stems: set[str] = set()
     for i, name in enumerate(args.images, 1):
         path = Path(name)
+        stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
+        stems.add(stem)
+        if _orthomosaic(path):
+            failed += _predict_orthomosaic(args, path, out, stem, (segmenter, table, rule, buffers, zone_params),
+                                           (i, len(args.images)))
+            continue
         try:
             image = read_image(path)
         except ImageError as exc:
             failed += 1
             progress(i, len(args.images), path.name, str(exc))
             continue
-        stem = path.stem if path.stem not in stems else f"{path.stem}-{i}"
-        stems.add(stem)
         scale = _scale_for(args, path, image.shape[1], image.shape[0])
         result = assess(image, segmenter, table, scale, rule, buffers)
         info = summary(result, segmenter, table, str(path))

@@ -1,0 +1,149 @@
+"""GeoTIFFs: an orthomosaic's georeference (CRS, transform, GSD from the transform, footprint) and
+Cloud-Optimized GeoTIFF outputs written window by window (never a whole raster in memory).
+
+:class:`CogWriter` writes windows into a tiled temporary GeoTIFF with the input's CRS, transform and size,
+then :func:`rio_cogeo.cogeo.cog_translate` turns it into a COG (internal tiles + overviews) moved into place
+atomically. GDAL's block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.errors import NotGeoreferencedWarning, RasterioError
+from rasterio.windows import Window
+from rio_cogeo.cogeo import cog_translate
+from rio_cogeo.profiles import cog_profiles
+
+from app.errors import DomainError
+from app.geo.footprint import WGS84, transformer, utm_crs
+
+GDAL_CACHE_MB = 64
+BLOCK = 512
+
+
+class RasterError(DomainError, ValueError):
+    """A raster that cannot be used as an orthomosaic; the message names the file."""
+
+
+def gdal_env() -> rasterio.Env:
+    """The GDAL settings every raster read and write here runs under (a bounded block cache)."""
+    return rasterio.Env(GDAL_CACHEMAX=GDAL_CACHE_MB, GDAL_NUM_THREADS=1)
+
+
+@dataclass(frozen=True)
+class RasterGeo:
+    """Where a raster lies: ``crs`` (``EPSG:n`` or WKT), ``transform`` (affine a, b, c, d, e, f: x = a col +
+    b row + c), size, ``gsd_m`` (ground metres per pixel from the transform) and the EPSG:4326 ``footprint``."""
+
+    crs: str
+    transform: tuple[float, ...]
+    width: int
+    height: int
+    gsd_m: float
+    footprint: dict
+
+    def to_dict(self) -> dict:
+        return asdict(self) | {"gsd_cm": round(self.gsd_m * 100, 4), "gsd_source": "geotransform"}
+
+    def pixel_to_wgs84(self, cols, rows) -> tuple[np.ndarray, np.ndarray]:
+        """(lon, lat) of pixel positions (col, row; pixel centres at +0.5)."""
+        a, b, c, d, e, f = self.transform
+        cols, rows = np.asarray(cols, float), np.asarray(rows, float)
+        return transformer(self.crs, WGS84).transform(a * cols + b * rows + c, d * cols + e * rows + f)
+
+
+def _crs_name(crs) -> str:
+    epsg = crs.to_epsg()
+    return f"EPSG:{epsg}" if epsg else crs.to_wkt()
+
+
+def is_georeferenced(path: str | Path) -> bool:
+    """Whether ``path`` opens as a raster with a CRS and a non-identity transform."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with gdal_env(), rasterio.open(path) as src:
+                return src.crs is not None and not src.transform.is_identity
+    except (RasterioError, OSError):
+        return False
+
+
+def georeference_of(src) -> RasterGeo:
+    """The :class:`RasterGeo` of an open rasterio dataset (RasterError when it has none)."""
+    if src.crs is None or src.transform.is_identity:
+        raise RasterError(f"{src.name}: no CRS or geotransform: not a georeferenced raster")
+    crs, t = _crs_name(src.crs), src.transform
+    geo = RasterGeo(crs, tuple(float(v) for v in t[:6]), src.width, src.height, 1.0, {})
+    w, h = src.width, src.height
+    lon, lat = geo.pixel_to_wgs84([w / 2, w / 2 + 1, w / 2], [h / 2, h / 2, h / 2 + 1])
+    east, north = transformer(WGS84, utm_crs(float(lon[0]), float(lat[0]))).transform(lon, lat)
+    gsd = (math.hypot(east[1] - east[0], north[1] - north[0]) + math.hypot(east[2] - east[0], north[2] - north[0])) / 2
+    if not (math.isfinite(gsd) and gsd > 0):
+        raise RasterError(f"{src.name}: the geotransform gives no usable ground scale")
+    lons, lats = geo.pixel_to_wgs84([0, w, w, 0, 0], [0, 0, h, h, 0])
+    ring = [[round(float(x), 8), round(float(y), 8)] for x, y in zip(lons, lats)]
+    return RasterGeo(crs, geo.transform, w, h, gsd, {"type": "Polygon", "coordinates": [ring]})
+
+
+def read_georeference(path: str | Path) -> RasterGeo:
+    try:
+        with gdal_env(), rasterio.open(path) as src:
+            return georeference_of(src)
+    except RasterioError as exc:
+        raise RasterError(f"{path}: unreadable raster ({exc})") from exc
+
+
+def windows(width: int, height: int, size: int, margin: int):
+    """(core, read) window pairs covering the raster: ``core`` tiles of ``size`` px, ``read`` the core grown by
+    ``margin`` px of context on each side (clipped to the raster)."""
+    for y in range(0, height, size):
+        for x in range(0, width, size):
+            core = Window(x, y, min(size, width - x), min(size, height - y))
+            x0, y0 = max(0, x - margin), max(0, y - margin)
+            x1, y1 = min(width, x + core.width + margin), min(height, y + core.height + margin)
+            yield core, Window(x0, y0, x1 - x0, y1 - y0)
+
+
+class CogWriter:
+    """One single-band uint8 output with a reference raster's CRS, transform and size, written window by window
+    and finished as a COG (``colormap``: optional palette {value: (r, g, b)}); open it inside :func:`gdal_env`."""
+
+    def __init__(self, path: Path, like: RasterGeo, nodata: int | None = None, colormap: dict | None = None,
+                 description: str = ""):
+        self.path, self.colormap = Path(path), colormap
+        self.tmp = self.path.with_name(self.path.name + ".part.tif")
+        self.dst = rasterio.open(
+            self.tmp, "w", driver="GTiff", width=like.width, height=like.height, count=1, dtype="uint8",
+            crs=like.crs, transform=rasterio.Affine(*like.transform), nodata=nodata, tiled=True, blockxsize=BLOCK,
+            blockysize=BLOCK, compress="deflate")
+        if description:
+            self.dst.set_band_description(1, description)
+
+    def write(self, window: Window, array: np.ndarray) -> None:
+        self.dst.write(array, 1, window=window)
+
+    def finish(self) -> None:
+        """Close the temporary file and translate it into the COG at ``path`` (atomic replace)."""
+        if self.colormap:
+            self.dst.write_colormap(1, self.colormap)
+        self.dst.close()
+        out = self.path.with_name(self.path.name + ".tmp")
+        try:
+            cog_translate(self.tmp, out, cog_profiles.get("deflate"), overview_resampling="nearest", quiet=True,
+                          in_memory=False, config={"GDAL_CACHEMAX": GDAL_CACHE_MB, "GDAL_NUM_THREADS": 1})
+            os.replace(out, self.path)
+        finally:
+            self.tmp.unlink(missing_ok=True)
+            out.unlink(missing_ok=True)
+
+    def abort(self) -> None:
+        if not self.dst.closed:
+            self.dst.close()
+        self.tmp.unlink(missing_ok=True)
