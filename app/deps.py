@@ -18,6 +18,7 @@ from app.config import Settings
 from app.jobs.queue import JobQueue
 from app.request_body import MASK_BYTES, MultipartForm, read_multipart
 from app.services.denials import DenialLog
+from app.services.first_run import FirstRun
 from app.services.predictions import ModelHandle
 from app.services.signing import Signer
 from app.storage import Storage
@@ -35,6 +36,7 @@ class AppState:
     denials: DenialLog  # aggregated audit of refused attempts
     signer: Signer  # the installation's report-signing key
     audit_chain: dict  # the start-up check of the audit hash chain (app.services.audit.verify_chain)
+    setup: FirstRun  # the first-run setup code while no account exists (app.services.first_run)
 
 
 def get_state(request: Request) -> AppState:

@@ -32,6 +32,7 @@ from app.routes import (
     pages,
     reports,
     risk_tables,
+    setup,
     video,
 )
 from app.security import SecurityMiddleware, warm_routes
@@ -40,6 +41,7 @@ from app.services import audit as audit_service
 from app.services import model_versions as model_version_service
 from app.services import risk_tables as risk_table_service
 from app.services.denials import DenialLog
+from app.services.first_run import FirstRun
 from app.services.predictions import ModelHandle
 from app.services.signing import Signer
 from app.storage import Storage
@@ -50,20 +52,23 @@ START_CHECK_EVENTS = 5000
 log = logging.getLogger(__name__)
 
 
-def _first_admin(session_factory, settings: Settings) -> None:
-    """With no users: create 'admin' from GROUNDRISK_ADMIN_PASSWORD, or say how to create one."""
+def _first_admin(session_factory, settings: Settings) -> FirstRun:
+    """With no users: create 'admin' from GROUNDRISK_ADMIN_PASSWORD, or print the one-time code of the first-run
+    setup page (/setup) and how to create an admin with the CLI instead."""
     with session_factory() as session:
-        if accounts.count_users(session):
-            return
-        if settings.admin_password:
+        if not accounts.count_users(session) and settings.admin_password:
             accounts.create_user(session, username="admin", role="admin", password=settings.admin_password,
                                  actor="GROUNDRISK_ADMIN_PASSWORD")
             log.warning("created user 'admin' from GROUNDRISK_ADMIN_PASSWORD")
-            return
-    msg = ("no users yet: create an admin with `groundrisk user create admin --role admin` (password from stdin "
-           "or prompt), or start with GROUNDRISK_ADMIN_PASSWORD set")
+        first_run = FirstRun.at_start(session)
+    if first_run.code is None:
+        return first_run
+    msg = (f"first run: no account yet. Open http://{settings.host}:{settings.port}/setup and enter the one-time "
+           f"code {first_run.code} to create the administrator (or create one with `groundrisk user create admin "
+           "--role admin`, or start with GROUNDRISK_ADMIN_PASSWORD set)")
     log.warning(msg)
     print(msg, flush=True)
+    return first_run
 
 
 def create_app(settings: Settings) -> FastAPI:
@@ -75,7 +80,7 @@ def create_app(settings: Settings) -> FastAPI:
         session_factory = make_session_factory(engine)
         with session_factory() as session:
             risk_table_service.seed_default(session)
-        _first_admin(session_factory, settings)
+        first_run = _first_admin(session_factory, settings)
         storage = Storage(settings.files_dir)
         storage.sweep_temp(temp_grace_s(settings))  # a crash mid-write leaves a hidden temp file, no row
         with session_factory() as session:  # a crash between a file's write and its row's commit: a file, no row
@@ -92,7 +97,8 @@ def create_app(settings: Settings) -> FastAPI:
         worker = make_queue(settings, session_factory, storage, model)  # the embedded worker, or Celery's side
         denials = DenialLog(session_factory)
         signer = Signer(settings.data_dir / "signing")  # made at first start; reports are signed with it
-        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker, denials, signer, chain)
+        api.state.groundrisk = AppState(settings, session_factory, storage, model, worker, denials, signer, chain,
+                                        first_run)
         worker.start()
         try:
             yield
@@ -108,8 +114,8 @@ def create_app(settings: Settings) -> FastAPI:
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
     api.mount(docs.ASSETS, docs.assets(), name="docs-assets")
     api.add_middleware(SecurityMiddleware)  # login, app.policy roles, CSRF, rate limits, security headers
-    for module in (docs, health, auth, audit, flights, media, jobs, risk_tables, video, reports, labels, model_versions,
-                   pages):
+    for module in (docs, health, auth, setup, audit, flights, media, jobs, risk_tables, video, reports, labels,
+                   model_versions, pages):
         api.include_router(module.router)
     install_handlers(api)
     warm_routes(api)

@@ -26,6 +26,8 @@ PUBLIC: set[tuple[str, str]] = {
     ("GET", "/healthz"),
     ("GET", "/login"),
     ("POST", "/login"),
+    ("GET", "/setup"),  # first run only: 404 once an account exists (app/services/first_run.py)
+    ("POST", "/setup"),  # guarded by the one-time code printed in the server's log
     ("GET", "/docs"),
     ("GET", "/docs/assets"),  # the Swagger UI files (app/routes/docs.py)
     ("GET", "/openapi.json"),
@@ -55,6 +57,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("DELETE", "/api/flights/{flight_id}"): ANALYSTS,
     ("GET", "/api/flights/{flight_id}/media"): EVERYONE,
     ("POST", "/api/flights/{flight_id}/media"): ANALYSTS,
+    ("POST", "/api/flights/{flight_id}/process"): ANALYSTS,  # re-process with the active model (issue 38)
     # --- media and layers
     ("GET", "/api/media/{media_id}"): EVERYONE,
     ("DELETE", "/api/media/{media_id}"): ANALYSTS,
@@ -115,6 +118,7 @@ RATE_LIMITED: set[tuple[str, str]] = {
     ("POST", "/api/flights/{flight_id}/media"),
     ("POST", "/api/jobs/{job_id}/retry"),
     ("POST", "/api/media/{media_id}/process"),
+    ("POST", "/api/flights/{flight_id}/process"),
 }
 """Routes that start inference: each user draws from a token bucket (settings inference_rate_per_minute)."""
 

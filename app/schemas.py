@@ -102,6 +102,20 @@ class PredictionPublic(_Out):
     job: JobPublic | None = None
 
 
+class PredictionBrief(_Out):
+    """One prediction of a media in its history (issue 38): which model made it, and which label versions
+    corrected it."""
+
+    id: int
+    status: Status
+    model_name: str | None
+    model_version: str | None
+    model_version_id: int | None = None
+    created_at: datetime
+    finished_at: datetime | None
+    label_versions: list[int] = Field(default_factory=list)  # the labels whose parent is this prediction
+
+
 class RiskSummary(BaseModel):
     """Level shares of a done prediction under one risk table version."""
 
@@ -147,6 +161,7 @@ class MediaPublic(_Out):
     next_id: int | None = None
     label_status: str | None = None  # the newest label version's review state (issue 6); None: no label
     label_version: int | None = None
+    history: list[PredictionBrief] | None = None  # one media's detail: every prediction, oldest first (issue 38)
 
 
 class UploadRefused(BaseModel):
@@ -154,6 +169,7 @@ class UploadRefused(BaseModel):
 
     filename: str
     error: str
+    media_id: int | None = None  # a duplicate: the media of the flight that already holds the same file
 
 
 class RiskEntry(BaseModel):

@@ -5,8 +5,9 @@ from __future__ import annotations
 from typing import Annotated
 from urllib.parse import urlsplit
 
-from fastapi import APIRouter, Form, HTTPException, Request, status
+from fastapi import APIRouter, Form, HTTPException, Request, Response, status
 from fastapi.responses import HTMLResponse, RedirectResponse
+from sqlalchemy.orm import Session
 
 from app import models
 from app.deps import CurrentUser, SessionDep, StateDep
@@ -42,8 +43,19 @@ def _login_page(request: Request, next_: str, error: str = "", code: int = 200) 
 
 
 @router.get("/login", response_class=HTMLResponse, include_in_schema=False)
-def login_page(request: Request, next: str = "/") -> HTMLResponse:  # noqa: A002 (the query name)
+def login_page(request: Request, state: StateDep, session: SessionDep, next: str = "/"):  # noqa: A002 (the query name)
+    """The login form; on a first run (no account yet) the one-time setup page instead (routes/setup)."""
+    if state.setup.pending(session):
+        return RedirectResponse("/setup", status_code=status.HTTP_303_SEE_OTHER)
     return _login_page(request, next)
+
+
+def set_session_cookie(request: Request, response: Response, session: Session, user: models.User,
+                       hours: float) -> None:
+    """Log ``user`` in on ``response``: a new browser session and its cookie."""
+    secret, _ = accounts.start_session(session, user=user, hours=hours)
+    response.set_cookie(SESSION_COOKIE, secret, max_age=int(hours * 3600), path="/",
+                        httponly=True, samesite="lax", secure=request.url.scheme == "https")
 
 
 @router.post("/login", include_in_schema=False)
@@ -61,10 +73,8 @@ def login(request: Request, state: StateDep, session: SessionDep, username: Anno
         return page
     if user is None:
         return _login_page(request, next, "Wrong username or password.", 401)
-    secret, _ = accounts.start_session(session, user=user, hours=state.settings.session_hours)
     response = RedirectResponse(_safe_next(next), status_code=status.HTTP_303_SEE_OTHER)
-    response.set_cookie(SESSION_COOKIE, secret, max_age=int(state.settings.session_hours * 3600), path="/",
-                        httponly=True, samesite="lax", secure=request.url.scheme == "https")
+    set_session_cookie(request, response, session, user, state.settings.session_hours)
     return response
 
 

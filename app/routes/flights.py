@@ -1,4 +1,5 @@
-"""Flights and uploads: /api/flights, /api/flights/{id}, /api/flights/{id}/media."""
+"""Flights and uploads: /api/flights, /api/flights/{id}, /api/flights/{id}/media; re-processing a flight with the
+active model: /api/flights/{id}/process."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from fastapi.responses import JSONResponse
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.routes.common import parse_options
 from app.schemas import FlightCreate, FlightPublic, FlightUpdate, MediaPublic, UploadRefused
-from app.services import deletion, flights, media, risk_tables, uploads
+from app.services import deletion, flights, media, processing, risk_tables, uploads
 from app.services.errors import Invalid
 
 router = APIRouter(prefix="/api/flights", tags=["flights"])
@@ -44,6 +45,20 @@ def delete_flight(flight_id: int, session: SessionDep, user: CurrentUser) -> dic
     return deletion.delete_flight(session, flights.get(session, flight_id), actor=user.username)
 
 
+@router.post("/{flight_id}/process", status_code=status.HTTP_202_ACCEPTED,
+             responses={409: {"description": "no model is installed"}})
+def process_flight(flight_id: int, session: SessionDep, state: StateDep, user: CurrentUser) -> dict:
+    """Re-process the flight's uploads with the active model: each image and video whose latest prediction that
+    model did not make gets a new one (a video with its latest run's options; labels stay). Answers the media ids
+    ``queued``, ``current`` (already by the active model) and ``busy`` (a job queued or running), and the
+    ``jobs``."""
+    seg = state.model.segmenter
+    out = processing.reprocess_flight(session, state.storage, flights.get(session, flight_id),
+                                      seg.card.sha256 if seg is not None else None, actor=user.username)
+    state.worker.wake(*out["jobs"])
+    return out
+
+
 @router.get("/{flight_id}/media", response_model=list[MediaPublic])
 def list_media(flight_id: int, session: SessionDep, state: StateDep, table: int | None = None,
                sort: media.SortKey = "uploaded",
@@ -63,6 +78,7 @@ def list_media(flight_id: int, session: SessionDep, state: StateDep, table: int 
 
 @router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],
              responses={207: {"description": "some files were refused"},
+                        409: {"description": "every file is already in this flight (each item names its media)"},
                         422: {"description": "every file was refused"}},
              openapi_extra=multipart_body({
                  "files": {"type": "array", "items": {"type": "string", "format": "binary"}},
@@ -85,7 +101,9 @@ def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDe
     refused = [r for r in items if isinstance(r, UploadRefused)]
     if len(refused) == len(items):
         detail = "no file was stored: " + "; ".join(r.error for r in refused)
-        return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]}, status_code=422)
+        duplicates = all(r.media_id is not None for r in refused)
+        return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]},
+                            status_code=409 if duplicates else 422)
     state.worker.wake(*(m.prediction.job.id for m in items if isinstance(m, MediaPublic) and m.prediction
                         and m.prediction.job))
     response.status_code = 207 if refused else 200

@@ -1,19 +1,19 @@
 """One media (an upload or a sampled video frame): JSON with its latest prediction, image pyramid levels, layer
-PNGs (a frame's also ``remembered``) and readout data PNGs."""
+PNGs (a frame's also ``remembered``) and readout data PNGs; (re)processing with the active model."""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import FileResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
-from app.schemas import MediaPublic
-from app.services import deletion, labels, layers, media, previews, risk_tables, video_outputs, video_runs
+from app.schemas import JobPublic, MediaPublic, VideoOptions
+from app.services import deletion, labels, layers, media, previews, processing, risk_tables, video_outputs, video_runs
 from app.vocabulary import DataKind, Layer
 
 router = APIRouter(prefix="/api/media", tags=["media"])
@@ -38,14 +38,30 @@ def get_media(media_id: int, session: SessionDep, state: StateDep, table: int | 
     drive it and its doubt per class.
     ``source``: the map of record (an accepted label when there is one, ``risk_rule.record`` says which) or the
     model's prediction. A video frame's ``frame`` says which frame it is (video, index, time, the newest run that
-    sampled it)."""
+    sampled it). ``history``: every prediction of it, oldest first, with its model and the label versions that
+    corrected it."""
     row = media.get(session, media_id)
     table_row = risk_tables.resolve(session, table)
     out = media.public(row, table_row, media.neighbours(session, row, order, state.storage, table_row))
     out.frame = video_runs.frame_facts(session, row)
     out.review = media.review(state.storage, row, table_row)
+    out.history = media.history(session, row)
     return media.with_rule_shares(out, state.storage, row, table_row, rule_by_name(rule), buffers_by_name(buffers),
                                   record_label(session, media_id, source))
+
+
+@router.post("/{media_id}/process", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED,
+             responses={409: {"description": "a prediction or analysis of it is queued or running"},
+                        422: {"description": "a sampled video frame, or sampling options for an image"}})
+def process(media_id: int, session: SessionDep, state: StateDep, user: CurrentUser,
+            options: VideoOptions | None = None) -> JobPublic:
+    """Queue a new prediction of an image by the active model, beside its earlier ones (no body; its labels stay,
+    each names the prediction it corrected), or a new analysis of a video: ``rate_fps`` (null: every frame),
+    ``start_s``/``end_s``, memory ``window`` (past frames, 0: none) and ``decay`` (levels lost per frame),
+    ``table``. A sampled frame is re-processed with its video (422)."""
+    job = processing.process(session, state.storage, media.get(session, media_id), options, actor=user.username)
+    state.worker.wake(job.id)
+    return JobPublic.model_validate(job)
 
 
 @router.delete("/{media_id}")

@@ -1,36 +1,21 @@
-"""Videos: (re)process with sampling/memory options, frames, timeline, annotated video and shares; a frame's
-correction carried to the neighbouring sampled frames as drafts. Each sampled frame is a media (kind
-``frame``): its image, layers, data and labels are the media endpoints (routes/media, routes/labels).
-Cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
+"""Videos: frames, timeline, annotated video and shares; a frame's correction carried to the neighbouring
+sampled frames as drafts. Each sampled frame is a media (kind ``frame``): its image, layers, data and labels are
+the media endpoints (routes/media, routes/labels). (Re)processing with sampling/memory options is POST
+/api/media/{id}/process (routes/media); cancel is POST /api/jobs/{id}/cancel (routes/jobs)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, status
+from fastapi import APIRouter
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.decision import default_rule
-from app.schemas import FramePublic, JobPublic, VideoOptions, VideoRunPublic
+from app.schemas import FramePublic, JobPublic, VideoRunPublic
 from app.services import frames, layers, media, risk_tables, video_outputs, video_runs
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])
-
-
-def actor(request: Request) -> str | None:
-    """The logged-in user's name for the audit trail (set by the security middleware, issue 5)."""
-    return getattr(request.state, "username", None)
-
-
-@router.post("/api/media/{media_id}/process", response_model=JobPublic, status_code=status.HTTP_202_ACCEPTED)
-def process(media_id: int, options: VideoOptions, request: Request, session: SessionDep, state: StateDep) -> JobPublic:
-    """Queue a new analysis of a video: ``rate_fps`` (null: every frame), ``start_s``/``end_s``, memory
-    ``window`` (past frames, 0: none) and ``decay`` (levels lost per frame), ``table``."""
-    row = video_runs.get_video(session, media_id)
-    job = video_runs.enqueue(session, state.storage, row, options, actor=actor(request))
-    state.worker.wake()
-    return JobPublic.model_validate(job)
 
 
 @router.get("/api/media/{media_id}/frames", response_model=list[FramePublic])

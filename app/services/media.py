@@ -17,7 +17,7 @@ from app.risk.decision import DecisionRule, default_rule
 from app.risk.maps import fold_class_shares
 from app.risk.review import balanced_order
 from app.risk.taxonomy import PERSON_CLASS_ID
-from app.schemas import JobPublic, MediaPublic, PredictionPublic, RiskSummary
+from app.schemas import JobPublic, MediaPublic, PredictionBrief, PredictionPublic, RiskSummary
 from app.services import jobs, layers
 from app.services import labels as label_service
 from app.services.errors import NotFound
@@ -46,6 +46,16 @@ def get(session: Session, media_id: int) -> models.Media:
 
 def latest_prediction(media: models.Media) -> models.Prediction | None:
     return media.predictions[-1] if media.predictions else None
+
+
+def history(session: Session, media: models.Media) -> list[PredictionBrief]:
+    """Every prediction of ``media``, oldest first, each with the versions of the labels that corrected it."""
+    corrected: dict[int, list[int]] = {}
+    for pred_id, version in session.execute(select(models.Label.prediction_id, models.Label.version)
+                                            .where(models.Label.media_id == media.id).order_by(models.Label.version)):
+        corrected.setdefault(pred_id, []).append(version)
+    return [PredictionBrief.model_validate(p).model_copy(update={"label_versions": corrected.get(p.id, [])})
+            for p in media.predictions]
 
 
 CLASS_SHARES_RULE = "argmax (from the stored class shares)"

@@ -1,16 +1,19 @@
 """Uploads: validate each file fully before storing anything, then store files + rows + a queued job.
 
 A file is refused (with a message naming it) when empty, over the byte or pixel limit, not a
-JPEG/PNG/TIFF, or truncated; refused files leave nothing behind, and the other files still go in.
+JPEG/PNG/TIFF, or truncated, or when the same bytes (sha256) are already in the flight (the refusal names that
+media, ``media_id``); refused files leave nothing behind, and the other files still go in.
 """
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import PurePosixPath
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from app import models
@@ -18,10 +21,12 @@ from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
 from app.schemas import UploadRefused
 from app.services import audit, video_uploads
+from app.services.media import LISTED
+from app.services.geo import upload_georef
 from app.services.previews import EXTENSIONS, make_previews
+from app.services.processing import queue_prediction
 from app.storage import Storage
 from app.video.probe import VideoError, is_video_name
-from app.vocabulary import JobKind, JobStatus
 
 
 @dataclass
@@ -57,11 +62,27 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
         flight=flight, filename=item.filename, mime=item.mime, width=w, height=h, size_bytes=len(item.data),
         sha256=sha, preview_sizes=make_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
+        georef=upload_georef(item.data, flight, w, h),
     )
-    prediction = models.Prediction(media=media, status=JobStatus.QUEUED)
-    job = models.Job(kind=JobKind.PREDICT, media=media, prediction=prediction, params={"actor": actor})
-    session.add_all([media, prediction, job])
+    session.add(media)
+    queue_prediction(session, media, actor)
     return media
+
+
+def _duplicate(session: Session, flight: models.Flight, name: str, data: bytes,
+               stored: list[models.Media | UploadRefused]) -> UploadRefused | None:
+    """A refusal when the flight already holds these bytes (an earlier upload, or a file before this one in the
+    same upload), naming the media that has them; else None."""
+    sha = hashlib.sha256(data).hexdigest()
+    same = next((m for m in stored if isinstance(m, models.Media) and m.sha256 == sha), None)
+    if same is None:
+        same = session.scalars(select(models.Media).where(models.Media.flight_id == flight.id, LISTED,
+                                                          models.Media.sha256 == sha).order_by(models.Media.id)).first()
+    if same is None:
+        return None
+    session.flush()  # an earlier file of this upload gets its id
+    return UploadRefused(filename=name, media_id=same.id,
+                         error=f"{name}: already in this flight as {same.filename} (media {same.id}); not stored again")
 
 
 def add_files(session: Session, storage: Storage, settings: Settings, flight: models.Flight,
@@ -79,7 +100,9 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
             data = read()
             if data is None:
                 raise _too_large(name, settings)
-            if is_video_name(name):
+            if (refused := _duplicate(session, flight, name, data, results)) is not None:
+                results.append(refused)
+            elif is_video_name(name):
                 results.append(video_uploads.store_upload(session, storage, settings, flight, name, data, video_options,
                                                   actor=actor))
             else:

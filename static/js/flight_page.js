@@ -211,6 +211,27 @@ document.getElementById("bulk-delete")?.addEventListener("click", () => {
   each(items, "Delete", async (m) => { await api(`/api/media/${m.id}`, { method: "DELETE" }); selected.delete(m.id); });
 });
 
+/** A refused file's message; a duplicate links the media of this flight that already holds it. */
+function refusal(r) {
+  return el("li", { class: "error", "data-duplicate-of": r.media_id ?? null }, r.error,
+    r.media_id ? el("a", { href: `/media/${r.media_id}`, class: "duplicate-link" }, " open it") : null);
+}
+
+document.getElementById("reprocess-flight")?.addEventListener("click", async (e) => {
+  const out = document.getElementById("reprocess-result");
+  e.target.disabled = true;
+  try {
+    const r = await api(`/api/flights/${flightId}/process`, { method: "POST" });
+    out.textContent = `${r.queued.length} queued for the active model · ${r.current.length} already by it`
+      + (r.busy.length ? ` · ${r.busy.length} still running` : "");
+  } catch (err) {
+    out.textContent = err.message;
+  } finally {
+    e.target.disabled = false;
+  }
+  refresh();
+});
+
 async function upload(files) {
   if (!files.length) return;
   const body = new FormData();
@@ -220,10 +241,10 @@ async function upload(files) {
     const items = await api(`/api/flights/${flightId}/media`, { method: "POST", body });
     const refused = items.filter((i) => i.id === undefined);
     messages.replaceChildren(el("li", { class: "ok" }, `${items.length - refused.length} stored`),
-      ...refused.map((r) => el("li", { class: "error" }, r.error)));
+      ...refused.map(refusal));
   } catch (err) {
     const refused = (err.body && err.body.items) || [];
-    messages.replaceChildren(...(refused.length ? refused.map((r) => el("li", { class: "error" }, r.error))
+    messages.replaceChildren(...(refused.length ? refused.map(refusal)
       : [el("li", { class: "error" }, err.message)]));
   }
   refresh();

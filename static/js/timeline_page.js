@@ -7,6 +7,7 @@
 // shown, carried drafts marked in the corrections list); ?t=SECONDS starts there.
 import { api } from "./api.js";
 import { el } from "./dom.js";
+import { showDomainBanner } from "./domain_banner.js";
 import { rgb, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { clampPosition, nearestFrame, span, stackedAreas, timeToX, xToTime } from "./timeline_logic.js";
@@ -225,6 +226,7 @@ async function loadTimeline() {
   const samePrediction = state.frames.length && state.tl.frames.length
     && state.frames[0].prediction_id === state.tl.frames[0].prediction_id;
   state.frames = state.tl.frames;
+  showDomainBanner(state.tl.media.prediction && state.tl.media.prediction.domain);
   renderRun();
   renderOutputs();
   renderCorrections();

@@ -8,6 +8,7 @@ import { bindSideBySide } from "./side_by_side.js";
 import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
 import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
 import { imageBox, viewForBox } from "./editor/assist.js";
+import { showDomainBanner } from "./domain_banner.js";
 import { chooseLevel, MAX_SCALE, Viewport } from "./viewport.js";
 
 const app = document.getElementById("viewer-app");
@@ -137,6 +138,7 @@ function renderShares() {
 
 function renderJob() {
   const p = state.media.prediction;
+  showDomainBanner(p && p.domain);
   byId("status").textContent = statusText(p);
   byId("status").className = `badge ${p ? p.status : ""}`;
   if (!p) return byId("job").replaceChildren(el("p", {}, "no prediction"));
@@ -153,6 +155,12 @@ function renderJob() {
   if (p.domain) {
     rows.push(el("p", { class: p.domain.in_domain === false ? "warn" : "meta", id: "domain-info" }, p.domain.summary));
   }
+  if (app.dataset.canProcess === "true" && !["queued", "running"].includes(p.status)) {
+    rows.push(el("button", { type: "button", id: "reprocess", onclick: reprocess,
+      title: "a new prediction by the model now active, beside this one; corrections stay" },
+    "Re-process with the active model"));
+  }
+  rows.push(historyList(state.media.history || [], p.id));
   if (state.media.review) rows.push(reviewInfo(state.media.review));
   if (p.timings_ms) {
     rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
@@ -180,6 +188,27 @@ function reviewInfo(r) {
 /** What scale the prediction ran at (the server's summary of app/ml/scale_policy.py's plan). */
 function scaleLine(sc) {
   return el("p", { class: sc.warning ? "warn" : "meta", id: "scale-info" }, sc.summary);
+}
+
+/** Which model made which prediction of this image, and which label versions corrected each (issue 38). */
+function historyList(history, shownId) {
+  if (history.length < 2 && !history.some((h) => h.label_versions.length)) return null;
+  return el("ol", { id: "prediction-history", class: "meta", title: "every prediction of this image, oldest first" },
+    ...history.map((h) => el("li", { "data-prediction-id": h.id, class: h.id === shownId ? "current" : null },
+      `prediction ${h.id} · ${h.model_name ? `${h.model_name} ${h.model_version}` : "model not recorded"} · ${h.status}`
+      + (h.label_versions.length ? ` · corrected by label v${h.label_versions.join(", v")}` : "")
+      + (h.id === shownId ? " · shown" : ""))));
+}
+
+async function reprocess() {
+  byId("reprocess").disabled = true;
+  try {
+    await api(`/api/media/${mediaId}/process`, { method: "POST" });
+  } catch (err) {
+    byId("job").append(el("p", { class: "error", role: "alert" }, err.message));
+    return;
+  }
+  poll();
 }
 
 async function retry() {
