@@ -83,6 +83,7 @@ class Media(Base):
     video_media_id: Mapped[int | None] = mapped_column(  # kind 'frame': its video (0015)
         ForeignKey("media.id", ondelete="CASCADE", name="fk_media_video_media_id"))
     frame_index: Mapped[int | None] = mapped_column(Integer)  # kind 'frame': its index in the video (0015)
+    georef: Mapped[dict | None] = mapped_column(JSON)  # uploads: app.geo.footprint.georeference (0016)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     flight: Mapped[Flight] = relationship(back_populates="media")
     predictions: Mapped[list[Prediction]] = relationship(back_populates="media", order_by="Prediction.id")

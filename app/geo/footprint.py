@@ -139,3 +139,13 @@ def georeference(tags: GeoTags, flight: dict, width_px: int, height_px: int) -> 
                                                                        corners)
     out["status"] = "known" if out["footprint"] else ("partial" if out["centre"] or out["gsd_cm"] else "unknown")
     return out
+
+
+def pixel_to_wgs84(georef: dict, width_px: int, height_px: int, xs, ys) -> tuple[np.ndarray, np.ndarray]:
+    """(lon, lat) of image pixel positions (column, row) inside a :func:`georeference` footprint: the nadir
+    rectangle maps pixels to its metric corners affinely (top-left + x/W along the top + y/H down the left)."""
+    ring = np.asarray(georef["footprint_metric"]["coordinates"][0], float)
+    tl, tr, bl = ring[0], ring[1], ring[3]
+    u, v = np.asarray(xs, float)[:, None] / width_px, np.asarray(ys, float)[:, None] / height_px
+    pts = tl + u * (tr - tl) + v * (bl - tl)
+    return transformer(georef["footprint_metric"]["crs"], WGS84).transform(pts[:, 0], pts[:, 1])

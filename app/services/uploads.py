@@ -21,8 +21,8 @@ from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
 from app.schemas import UploadRefused
 from app.services import audit, video_uploads
-from app.services.media import LISTED
 from app.services.geo import upload_georef
+from app.services.media import LISTED
 from app.services.previews import EXTENSIONS, make_previews
 from app.services.processing import queue_prediction
 from app.storage import Storage

@@ -1,0 +1,89 @@
+"""Flights on the map: each upload's georeference (stored at upload in ``media.georef``, recomputed with the
+flight's current fields) and a flight's GeoJSON / KML export: footprints coloured by their highest risk level
+(the gallery's: the map of record, else the shipped decision rule) and landing zones as points.
+
+Only photos with a footprint are drawn; the collection's ``properties`` count and name those without, and why.
+"""
+
+from __future__ import annotations
+
+from sqlalchemy.orm import Session
+
+from app import models
+from app.geo.features import collection, footprint_feature, zone_feature
+from app.geo.footprint import georeference, pixel_to_wgs84
+from app.geo.metadata import GeoTags, read_geotags
+from app.services import media as media_service
+from app.services import risk_tables
+from app.services.errors import Conflict, Invalid
+from app.services.ground import media_scale
+from app.services.zones import make_params, media_zones
+from app.storage import Storage
+from app.vocabulary import JobStatus
+
+NO_GEOREF = "uploaded before georeferencing was stored"
+
+
+def flight_fields(flight: models.Flight | None) -> dict:
+    """The flight's fields that override a photo's tags (height above ground, focal length, sensor width)."""
+    fields = {"altitude_agl_m": getattr(flight, "altitude_m", None),
+              "focal_length_mm": getattr(flight, "focal_length_mm", None),
+              "sensor_width_mm": getattr(flight, "sensor_width_mm", None)}
+    return {k: v for k, v in fields.items() if v is not None}
+
+
+def upload_georef(data: bytes, flight: models.Flight, width: int, height: int) -> dict:
+    """The georeference stored with a new upload (``media.georef``) from its file's tags."""
+    return georeference(read_geotags(data), flight_fields(flight), width, height)
+
+
+def media_georef(media: models.Media) -> dict | None:
+    """A media's georeference with its flight's current fields (None: uploaded before georefs were stored)."""
+    if not media.georef:
+        return None
+    return georeference(GeoTags.from_dict(media.georef.get("tags")), flight_fields(media.flight), media.width,
+                        media.height)
+
+
+def _zones(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict) -> list[dict]:
+    pred = media_service.latest_prediction(media)
+    if pred is None or pred.status != JobStatus.DONE:
+        return []
+    scale = media_scale(media)
+    try:
+        found = media_zones(storage, media, table, make_params(scale=scale), scale)["landing_zones"]
+    except (Conflict, Invalid):
+        return []
+    if not found:
+        return []
+    lons, lats = pixel_to_wgs84(georef, media.width, media.height, [z["x"] + 0.5 for z in found],
+                                [z["y"] + 0.5 for z in found])
+    return [zone_feature(lon, lat, z, rank, {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
+            for rank, (z, lon, lat) in enumerate(zip(found, lons, lats), 1)]
+
+
+def flight_collection(session: Session, storage: Storage, flight: models.Flight) -> dict:
+    """The flight as a GeoJSON FeatureCollection (module docstring)."""
+    table = risk_tables.default(session)
+    listed = {m.id: m for m in media_service.gallery(session, flight, table, storage=storage)}
+    features, zones, missing = [], [], []
+    for row in media_service.uploads(session, flight.id):
+        if row.kind != "image":
+            continue
+        georef = media_georef(row)
+        if georef is None or georef["footprint"] is None:
+            why = NO_GEOREF if georef is None else "; ".join(georef["notes"]) or "unknown: " + ", ".join(
+                georef["unknown"])
+            missing.append({"media_id": row.id, "filename": row.filename, "why": why})
+            continue
+        item = listed.get(row.id)
+        risk = item.risk if item else None
+        features.append(footprint_feature(georef["footprint"], {
+            "media_id": row.id, "name": row.filename, "url": f"/media/{row.id}",
+            "max_level": risk.max_level if risk else None, "level_shares": risk.level_shares if risk else None,
+            "rule": risk.rule if risk else None, "gsd_cm": georef["gsd_cm"], "centre": georef["centre"],
+            "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"]}))
+        zones += _zones(storage, row, table, georef)
+    return collection(f"flight {flight.id}: {flight.name}", features + zones, {
+        "flight_id": flight.id, "risk_table": {"id": table.id, "name": table.name, "version": table.version},
+        "drawn": len(features), "not_drawn": missing})
