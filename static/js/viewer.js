@@ -195,7 +195,8 @@ function historyList(history, shownId) {
   if (history.length < 2 && !history.some((h) => h.label_versions.length)) return null;
   return el("ol", { id: "prediction-history", class: "meta", title: "every prediction of this image, oldest first" },
     ...history.map((h) => el("li", { "data-prediction-id": h.id, class: h.id === shownId ? "current" : null },
-      `prediction ${h.id} · ${h.model_name ? `${h.model_name} ${h.model_version}` : "model not recorded"} · ${h.status}`
+      `prediction ${h.id} · ${h.model_name ? `${h.model_name} ${h.model_version}` : "model not recorded"}`
+      + (h.model_version_id ? ` (model version ${h.model_version_id})` : "") + ` · ${h.status}`
       + (h.label_versions.length ? ` · corrected by label v${h.label_versions.join(", v")}` : "")
       + (h.id === shownId ? " · shown" : ""))));
 }

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from app.db import make_engine, make_session_factory
 from app.ml.model_card import load_card
 from app.risk.render import encode_png
 from app.services import model_versions
@@ -30,12 +31,17 @@ def upload_done(c, flight: int, name: str, rgb: np.ndarray) -> dict:
 
 
 def activate_other_model(c, settings, seed: int = 5) -> int:
-    """Register a second real tiny model (other weights) and make it active through the API; its version id."""
+    """Register a second real tiny model (other weights) in the installation's database and make it active
+    through the API of ``c`` (TestClient or httpx.Client on the live server); its version id."""
     folder = settings.data_dir / "models" / f"other-{seed}"
     folder.mkdir(parents=True)
     path = make_tiny_model(folder / "other.onnx", seed=seed)
-    with c.app.state.groundrisk.session_factory() as session:
-        version_id = model_versions.register(session, load_card(path), path, source="retrain").id
+    engine = make_engine(settings.database_url)
+    try:
+        with make_session_factory(engine)() as session:
+            version_id = model_versions.register(session, load_card(path), path, source="retrain").id
+    finally:
+        engine.dispose()
     r = c.post(f"/api/models/{version_id}/activate", headers=bearer("admin"))
     assert r.status_code == 200, r.text
     return version_id
