@@ -26,6 +26,7 @@ from starlette.exceptions import HTTPException
 from starlette.requests import Request
 
 from app.config import Settings
+from app.reporting.received import REPORT_BYTES
 
 FORM_BYTES = 64 * 1024
 """Url-encoded forms (the login form, a logout with its CSRF field)."""
@@ -40,8 +41,8 @@ MAX_PARTS = 1000
 UPLOAD_ROUTES = {("POST", "/api/flights/{flight_id}/media")}
 MASK_ROUTES = {("POST", "/api/media/{media_id}/labels")}
 REPORT_ROUTES = {("POST", "/api/reports/verify"), ("POST", "/api/reports/verify-pdf")}
-"""A signed report (JSON, or its PDF) sent back for checking: its overlays make it larger than other JSON."""
-REPORT_BYTES = 64 * 1024 * 1024
+"""A signed report (JSON, or its PDF) sent back for checking: its overlays make it larger than other JSON
+(``REPORT_BYTES``, the largest report this server issues, ``app.reporting.received``)."""
 
 
 class BodyRefused(HTTPException):

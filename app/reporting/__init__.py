@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jinja2
 
+from app.reporting.received import EMBEDDED_NAME
 from app.services.errors import ServiceError
 
 TEMPLATES = Path(__file__).resolve().parent.parent.parent / "templates"
@@ -92,14 +93,6 @@ def render_html(report: dict) -> str:
     return _environment().get_template("report.html").render(r=report)
 
 
-EMBEDDED_NAME = "report.json"
-"""The name of the signed report JSON a report PDF carries as an embedded file."""
-
-
-class NotAReportPdf(ServiceError):
-    status_code = 422
-
-
 def render_pdf(html: str, report: dict | None = None) -> bytes:
     """PDF bytes of the report HTML (WeasyPrint), carrying ``report`` (the signed dict) as the embedded file
     ``report.json`` so the PDF alone can be checked; PdfUnavailable (503) when WeasyPrint is not installed."""
@@ -110,31 +103,6 @@ def render_pdf(html: str, report: dict | None = None) -> bytes:
     attachments = [] if report is None else [Attachment(
         string=json.dumps(report, indent=1), name=EMBEDDED_NAME, description="the signed report this PDF shows")]
     return HTML(string=html, base_url=str(TEMPLATES)).write_pdf(attachments=attachments)
-
-
-def embedded_report(pdf: bytes) -> dict:
-    """The signed report JSON a report PDF carries (:func:`render_pdf`); NotAReportPdf when ``pdf`` is not a
-    PDF or carries none."""
-    import io
-
-    from pypdf import PdfReader
-    from pypdf.errors import PdfReadError
-
-    try:
-        files = PdfReader(io.BytesIO(pdf)).attachments
-        data = files.get(EMBEDDED_NAME)
-    except (PdfReadError, ValueError, KeyError, TypeError) as exc:
-        raise NotAReportPdf(f"not a readable PDF: {exc}") from None
-    if not data:
-        raise NotAReportPdf(f"the PDF carries no embedded {EMBEDDED_NAME}: not a groundrisk report, or one made "
-                            "before reports embedded their signed JSON")
-    try:
-        report = json.loads(data[0])
-    except (ValueError, UnicodeDecodeError):
-        raise NotAReportPdf(f"the PDF's {EMBEDDED_NAME} is not JSON") from None
-    if not isinstance(report, dict):
-        raise NotAReportPdf(f"the PDF's {EMBEDDED_NAME} is not a report")
-    return report
 
 
 def _write(path: Path, data: bytes) -> None:

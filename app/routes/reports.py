@@ -6,12 +6,13 @@ from __future__ import annotations
 import hashlib
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Body, Query, Request
+from fastapi import APIRouter, Body, Depends, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.policy import AUDITORS
-from app.reporting import embedded_report, render_html, render_pdf
+from app.reporting import render_html, render_pdf
+from app.reporting.received import report_from_json, report_from_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.services import ground, labels, media, reports, risk_tables, signing, zones
@@ -110,15 +111,22 @@ def _verdict(session, state, report: dict) -> dict:
     mismatches, checked = reports.verify_hashes(session, report)
     return {"signature_valid": problem is None, "signature_problem": problem, "hashes_checked": checked,
             "hash_mismatches": mismatches, "valid": problem is None and not mismatches,
-            "signed_sha256": (report.get("signature") or {}).get("signed_sha256")}
+            "signed_sha256": report["signature"].get("signed_sha256") if problem is None else None}
 
 
-@router.post("/api/reports/verify")
-def verify_report(report: Annotated[dict, Body(description="a report.json as downloaded")], session: SessionDep,
-                  state: StateDep) -> dict:
+async def _raw_body(request: Request) -> bytes:
+    """The request body as sent (read within the route's limit by ``app.security``), parsed by the route."""
+    return await request.body()
+
+
+@router.post("/api/reports/verify", openapi_extra={"requestBody": {"required": True, "description": "a report.json "
+             "as downloaded", "content": {"application/json": {"schema": {"type": "object"}}}}})
+def verify_report(body: Annotated[bytes, Depends(_raw_body)], session: SessionDep, state: StateDep) -> dict:
     """Check a downloaded report: its signature (unchanged since it was made, made by this installation), then
-    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule)."""
-    return _verdict(session, state, report)
+    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule). The
+    JSON is bounded before it is parsed (``app.reporting.received``: 413 past the largest report this server
+    issues, 422 for duplicate keys). ``signed_sha256`` is given only for a valid signature."""
+    return _verdict(session, state, report_from_json(body))
 
 
 @router.post("/api/reports/verify-pdf")
@@ -128,7 +136,7 @@ def verify_report_pdf(pdf: Annotated[bytes, Body(media_type="application/pdf", d
     """Check a downloaded report PDF (the raw file as the body): the signed report JSON it embeds (signature and
     hashes, as ``/api/reports/verify``), and whether this exact file was issued here (its sha256 in the audit
     trail: any changed byte of the PDF, its pages included, makes it unknown)."""
-    report = embedded_report(pdf)
+    report = report_from_pdf(pdf)
     out = _verdict(session, state, report)
     issued = reports.issued_pdf(session, hashlib.sha256(pdf).hexdigest())
     matches = issued is not None and issued["signed_sha256"] == out["signed_sha256"]

@@ -97,12 +97,12 @@ def test_the_html_report_names_its_signature(settings, fmt):
 
 
 def test_a_report_pdf_is_checked_by_its_embedded_signed_json_and_its_issue_record(settings):
-    from app.reporting import embedded_report
+    from app.reporting.received import report_from_pdf
 
     with TestClient(create_app(settings)) as c:
         fid, _ = _report(c)
         pdf = c.get(f"/api/flights/{fid}/report.pdf", headers=bearer("regulator")).content
-        inner = embedded_report(pdf)
+        inner = report_from_pdf(pdf)
         assert inner["flight"]["id"] == fid and check_signature(
             inner, c.get("/api/signing-key", headers=bearer("regulator")).json()["public_key"]) is None
         verify = lambda body: c.post("/api/reports/verify-pdf", content=body,  # noqa: E731
