@@ -15,4 +15,4 @@ from app.vocabulary import JobKind
 
 @register(JobKind.VIDEO)
 def run(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    video_execution.run(session, rt.storage, rt.model, job, rt.session_factory, stopping)
+    video_execution.run(session, rt.storage, rt.model, job, rt.session_factory, stopping, rt.settings.max_pixels)

@@ -76,8 +76,10 @@ def _store_frame(session: Session, storage: Storage, job: models.Job, fr, card, 
 
 
 def run(session: Session, storage: Storage, model, job: models.Job,
-        session_factory: sessionmaker[Session] | None = None, stopping: Callable[[], bool] | None = None) -> None:
-    """Do a claimed ``video`` job; raise on failure (the worker records it)."""
+        session_factory: sessionmaker[Session] | None = None, stopping: Callable[[], bool] | None = None,
+        max_pixels: int | None = None) -> None:
+    """Do a claimed ``video`` job; raise on failure (the worker records it). ``max_pixels``: the largest frame
+    (``settings.max_pixels``), checked on every decoded frame."""
     if model.segmenter is None:
         raise RuntimeError(model.status)
     seg, media, pred = model.segmenter, job.media, job.prediction
@@ -108,7 +110,7 @@ def run(session: Session, storage: Storage, model, job: models.Job,
     summary = process_video(video_path(storage, media), seg, table, run_dir(storage, pred.id), rate_fps=vr.rate_fps,
                             start_s=vr.start_s, end_s=vr.end_s, memory=memory, on_frame=on_frame,
                             should_cancel=should_cancel, resume_from=resume_from, info=video_info(storage, media),
-                            scale=media_scale(media), rule=default_rule())
+                            scale=media_scale(media), rule=default_rule(), max_pixels=max_pixels)
     pred.model_name, pred.model_version, pred.model_sha256 = seg.card.name, seg.card.version, seg.card.sha256
     pred.scale = summary["settings"]["scale"]
     if summary["status"] == JobStatus.CANCELLED:  # a shutdown's is picked up again at the next start

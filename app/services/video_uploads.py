@@ -44,7 +44,7 @@ def store_upload(session: Session, storage: Storage, settings: Settings, flight:
             f.write(data)
         try:
             info = probe_video(tmp, settings.max_video_seconds, max_pixels=settings.max_pixels)
-            with closing(iter_frames(tmp, [0])) as it:
+            with closing(iter_frames(tmp, [0], max_pixels=settings.max_pixels)) as it:
                 _, _, poster = next(it)
         except VideoError as exc:  # messages name the temp file: name the upload instead
             raise VideoError(str(exc).replace(Path(tmp).name, filename)) from None

@@ -132,13 +132,15 @@ def process_video(
     info: VideoInfo | None = None,
     scale: GroundScale | None = None,
     rule: DecisionRule = ARGMAX,
+    max_pixels: int | None = None,
 ) -> dict:
     """Analyse the sampled frames of ``path`` and write ``annotated.mp4``, ``shares.csv``, ``shares.json``.
 
     ``rate_fps``: frames per second of video to analyse (``None``: every frame); ``start_s``/``end_s``: the
     time range. ``scale``: the frames' ground scale, for the segmenter's scale-aware plan (recorded as
     ``scale`` in the summary). ``rule``: the decision rule the frames' risk levels (shares, memory, annotated
-    video) are decided by (recorded as ``decision_rule``). ``memory``: a :class:`RiskMemory` (reset here;
+    video) are decided by (recorded as ``decision_rule``). ``max_pixels``: the largest frame (every decoded frame
+    is checked, a frame size that changes refused: :class:`VideoError`). ``memory``: a :class:`RiskMemory` (reset here;
     default ``RiskMemory(DEFAULT_WINDOW)``) or
     ``None`` for raw risk only. Raises :class:`VideoError` for an unusable video. Returns the summary (also in
     ``shares.json``) with ``status`` ``"done"`` or ``"cancelled"`` and ``done``/``total`` frame counts.
@@ -147,7 +149,7 @@ def process_video(
     path, out_dir = Path(path), Path(out_dir)
     if memory is _DEFAULT:
         memory = RiskMemory(DEFAULT_WINDOW)
-    info = info or probe_video(path, max_duration_s)
+    info = info or probe_video(path, max_duration_s, max_pixels=max_pixels)
     try:
         samples = sample_times(info, rate_fps, start_s, end_s)
     except ValueError as e:
@@ -176,7 +178,7 @@ def process_video(
     t_frames = time.perf_counter()
     try:
         wanted = [i for i, _ in samples[replay_from:]] if start < total else []
-        with closing(iter_frames(path, wanted)) as frames_in:
+        with closing(iter_frames(path, wanted, max_pixels=max_pixels)) as frames_in:
             for pos, (index, t_s, rgb) in enumerate(frames_in, start=replay_from):
                 if pos >= start and should_cancel is not None and should_cancel():
                     cancelled = True

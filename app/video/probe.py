@@ -65,14 +65,16 @@ def _count_packets(container, stream) -> int:
     return n
 
 
-def _count_decoded(path: Path) -> tuple[int, str | None]:
-    """Frames that decode from the start until the end or the first error (and that error)."""
-    n = 0
+def _count_decoded(path: Path, max_pixels: int | None) -> tuple[int, str | None]:
+    """Frames that decode from the start until the end or the first error (and that error); each frame's size is
+    checked (:class:`FrameSizes`)."""
+    n, sizes = 0, FrameSizes(path.name, max_pixels)
     try:
         with av.open(str(path)) as c:
             s = c.streams.video[0]
             s.thread_type = "AUTO"
-            for _ in c.decode(s):
+            for frame in c.decode(s):
+                sizes.check(n, frame)
                 n += 1
     except av.error.FFmpegError as e:
         return n, str(e)
@@ -85,12 +87,31 @@ def _check_pixels(name: str, width: int | None, height: int | None, max_pixels: 
                          f"{max_pixels:,}")
 
 
+class FrameSizes:
+    """Checks each decoded frame of a stream, before it is converted or kept: within ``max_pixels`` and of the
+    first frame's size (a stream whose frame size changes is refused: the header and frame 0 may be small and
+    later frames huge)."""
+
+    def __init__(self, name: str, max_pixels: int | None):
+        self.name, self.max_pixels, self.size = name, max_pixels, None
+
+    def check(self, index: int, frame) -> None:
+        size = (frame.width, frame.height)
+        _check_pixels(f"{self.name}: frame {index}", *size, self.max_pixels)
+        if self.size is None:
+            self.size = size
+        elif size != self.size:
+            raise VideoError(f"{self.name}: frame {index} is {size[0]}x{size[1]}, the frames before it "
+                             f"{self.size[0]}x{self.size[1]}: a video whose frame size changes is refused")
+
+
 def probe_video(path: str | Path, max_duration_s: float | None = None, allow_truncated: bool = False,
                 max_pixels: int | None = None) -> VideoInfo:
     """Probe ``path``; raise :class:`VideoError` when it is not a usable video.
 
     ``max_pixels``: refuse frames larger than this many pixels, from the stream header before any frame is
-    decoded (like images, :data:`app.imaging.DEFAULT_MAX_PIXELS` by default in the server).
+    decoded, then from each frame this decodes (like images, :data:`app.imaging.DEFAULT_MAX_PIXELS` by default in
+    the server); :func:`app.video.sampling.iter_frames` checks every frame it decodes later the same way.
 
     ``allow_truncated``: accept a file whose container claims more frames than it holds, counting only the
     frames that decode (by default such a file is refused as truncated).
@@ -133,7 +154,7 @@ def probe_video(path: str | Path, max_duration_s: float | None = None, allow_tru
     elif not claimed and packets:
         count, source = packets, "packets"
     else:
-        count, err = _count_decoded(path)
+        count, err = _count_decoded(path, max_pixels)
         source = "decoded"
         if claimed and count < claimed and not allow_truncated:
             why = f"; decoding stopped with: {err}" if err else ""

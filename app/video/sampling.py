@@ -15,7 +15,7 @@ from pathlib import Path
 import av
 import numpy as np
 
-from app.video.probe import VideoError, VideoInfo
+from app.video.probe import FrameSizes, VideoError, VideoInfo
 
 DEFAULT_RATE_FPS = 2.0
 _EPS = 1e-6
@@ -49,14 +49,16 @@ def sample_times(info: VideoInfo, rate_fps: float | None = DEFAULT_RATE_FPS, sta
     return [(i, i / info.fps) for i in indices if first <= i <= last]
 
 
-def iter_frames(path: str | Path, indices: Iterable[int],
-                threads: bool = True) -> Iterator[tuple[int, float, np.ndarray]]:
+def iter_frames(path: str | Path, indices: Iterable[int], threads: bool = True,
+                max_pixels: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:
     """Decode ``path`` once from the start and yield ``(index, t_s, rgb)`` for each wanted frame index.
 
     ``index`` counts decoded frames from 0 (presentation order); ``t_s`` is the frame's presentation time
     relative to the first frame (``index / fps`` when the stream has no timestamps). Frames that are not
     wanted are decoded but not converted; decoding stops after the last wanted index. No seeking is done, so
-    the result is exact whatever the keyframe spacing.
+    the result is exact whatever the keyframe spacing. Every decoded frame, wanted or not, is checked before it
+    is converted (``probe.FrameSizes``: at most ``max_pixels``, and the first frame's size): a
+    :class:`VideoError` otherwise.
     """
     wanted = sorted(set(int(i) for i in indices))
     if not wanted:
@@ -72,8 +74,9 @@ def iter_frames(path: str | Path, indices: Iterable[int],
             stream.thread_type = "AUTO"
         rate = float(stream.average_rate or stream.guessed_rate or 0) or None
         tb = float(stream.time_base) if stream.time_base else None
-        t0 = None
+        t0, sizes = None, FrameSizes(Path(path).name, max_pixels)
         for index, frame in enumerate(container.decode(stream)):
+            sizes.check(index, frame)
             if frame.pts is not None and tb is not None:
                 t0 = frame.pts if t0 is None else t0
                 t = (frame.pts - t0) * tb
