@@ -12,6 +12,7 @@ import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_args, get_type_hints
+from urllib.parse import urlsplit
 
 from app.errors import DomainError
 from app.imaging import DEFAULT_MAX_PIXELS
@@ -78,9 +79,21 @@ class Settings:
     trusted_proxies: str = setting("", "comma-separated addresses of reverse proxies whose X-Forwarded-For/-Proto "
                                        "headers are believed (default: none, so clients cannot choose the address "
                                        "the login throttle and the audit trail see)")
+    basemap_url: str = setting("", "tile URL of the flight map's basemap, e.g. "
+                                   "https://tile.example.org/{z}/{x}/{y}.png (default: none: footprints on a blank "
+                                   "ground with a scale bar); its origin is allowed to serve images by the CSP")
     training_data: Path = setting(Path("../shared/data/sdd"), "SDD-layout base set (images/, labels/, train.txt) "
                                   "that retraining mixes with the accepted labels (default ../shared/data/sdd; "
                                   "without train.txt: labels only)")
+
+    def __post_init__(self) -> None:
+        if self.basemap_url:
+            basemap_origin(self.basemap_url)
+
+    @property
+    def basemap_origin(self) -> str | None:
+        """The basemap's scheme://host[:port] (what the CSP lets serve images), None without a basemap."""
+        return basemap_origin(self.basemap_url) if self.basemap_url else None
 
     @property
     def files_dir(self) -> Path:
@@ -109,6 +122,14 @@ class Settings:
         if not settings.database_url:
             settings = replace(settings, database_url=f"sqlite:///{settings.data_dir.resolve() / 'groundrisk.sqlite3'}")
         return settings
+
+
+def basemap_origin(url: str) -> str:
+    """The origin of a basemap tile URL; SettingsError unless it is http(s) with {z}, {x} and {y}."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.netloc or not all(k in url for k in ("{z}", "{x}", "{y}")):
+        raise SettingsError(f"GROUNDRISK_BASEMAP_URL={url!r}: must be an http(s) tile URL with {{z}}, {{x}} and {{y}}")
+    return f"{parts.scheme}://{parts.netloc}"
 
 
 def _coerce(name: str, value: object) -> object:

@@ -24,6 +24,7 @@ from app.routes import (
     auth,
     docs,
     flights,
+    geo,
     health,
     jobs,
     labels,
@@ -114,7 +115,7 @@ def create_app(settings: Settings) -> FastAPI:
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
     api.mount(docs.ASSETS, docs.assets(), name="docs-assets")
     api.add_middleware(SecurityMiddleware)  # login, app.policy roles, CSRF, rate limits, security headers
-    for module in (docs, health, auth, setup, audit, flights, media, jobs, risk_tables, video, reports, labels,
+    for module in (docs, health, auth, setup, audit, flights, geo, media, jobs, risk_tables, video, reports, labels,
                    model_versions, pages):
         api.include_router(module.router)
     install_handlers(api)

@@ -58,6 +58,8 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/flights/{flight_id}/media"): EVERYONE,
     ("POST", "/api/flights/{flight_id}/media"): ANALYSTS,
     ("POST", "/api/flights/{flight_id}/process"): ANALYSTS,  # re-process with the active model (issue 38)
+    ("GET", "/api/flights/{flight_id}/export.geojson"): EVERYONE,  # footprints and zones (issue 37)
+    ("GET", "/api/flights/{flight_id}/export.kml"): EVERYONE,
     # --- media and layers
     ("GET", "/api/media/{media_id}"): EVERYONE,
     ("DELETE", "/api/media/{media_id}"): ANALYSTS,
@@ -76,6 +78,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     # --- pages
     ("GET", "/"): EVERYONE,
     ("GET", "/flights/{flight_id}"): EVERYONE,
+    ("GET", "/flights/{flight_id}/map"): EVERYONE,  # the flight map (issue 37)
     ("GET", "/media/{media_id}"): EVERYONE,
     ("GET", "/risk-tables"): EVERYONE,
     ("GET", "/account"): EVERYONE,  # one's tokens (admins: users and everyone's tokens)

@@ -149,6 +149,13 @@ async def _read_body(receive) -> bytes:
     return body
 
 
+def _csp(scope) -> str:
+    """The pages' CSP; with a basemap (GROUNDRISK_BASEMAP_URL) its origin may also serve images (map tiles)."""
+    state = getattr(scope["app"].state, "groundrisk", None)
+    origin = state.settings.basemap_origin if state is not None else None
+    return CSP.replace("img-src 'self'", f"img-src 'self' {origin}", 1) if origin else CSP
+
+
 def _docs_csp(body: bytes) -> str:
     """CSP for the Swagger UI page (its files are local): the hash of each inline script it carries."""
     hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(s).digest()).decode() + "'"
@@ -246,7 +253,7 @@ class SecurityMiddleware:
                 headers = [(k, v) for k, v in message.get("headers", []) if k != b"content-security-policy"]
                 headers += HEADERS
                 if not docs:
-                    headers.append((b"content-security-policy", CSP.encode()))
+                    headers.append((b"content-security-policy", _csp(scope).encode()))
                 message = {**message, "headers": headers}
                 if docs:
                     wrapped.start = message

@@ -1,0 +1,44 @@
+"""Flights on the map: GeoJSON and KML exports of a flight (footprints coloured by max level, landing zones)
+and the flight map page (Leaflet, offline; a basemap when GROUNDRISK_BASEMAP_URL is set)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import HTMLResponse
+
+from app.deps import SessionDep, StateDep
+from app.geo.features import geojson_bytes, to_kml
+from app.routes.pages import _page
+from app.services import flights, geo
+
+router = APIRouter(tags=["flights"])
+GEOJSON = "application/geo+json"
+KML = "application/vnd.google-earth.kml+xml"
+
+
+def _download(body: bytes, media_type: str, name: str) -> Response:
+    return Response(body, media_type=media_type, headers={"content-disposition": f'attachment; filename="{name}"'})
+
+
+@router.get("/api/flights/{flight_id}/export.geojson", response_class=Response,
+            responses={200: {"content": {GEOJSON: {}}, "description": "RFC 7946 FeatureCollection (EPSG:4326)"}})
+def export_geojson(flight_id: int, session: SessionDep, state: StateDep) -> Response:
+    """The flight's photo footprints (``max_level``: the gallery's highest risk level) and landing zones
+    (points with ``radius_m`` and reasons); ``properties.not_drawn`` names the photos without a footprint."""
+    fc = geo.flight_collection(session, state.storage, flights.get(session, flight_id))
+    return _download(geojson_bytes(fc), GEOJSON, f"flight-{flight_id}.geojson")
+
+
+@router.get("/api/flights/{flight_id}/export.kml", response_class=Response,
+            responses={200: {"content": {KML: {}}, "description": "KML 2.2 document"}})
+def export_kml(flight_id: int, session: SessionDep, state: StateDep) -> Response:
+    """The same as export.geojson as KML (Google Earth, DJI Pilot): footprints filled in their max level's
+    colour, zones as placemarks."""
+    fc = geo.flight_collection(session, state.storage, flights.get(session, flight_id))
+    return _download(to_kml(fc), KML, f"flight-{flight_id}.kml")
+
+
+@router.get("/flights/{flight_id}/map", response_class=HTMLResponse, include_in_schema=False)
+def flight_map_page(flight_id: int, request: Request, session: SessionDep, state: StateDep) -> HTMLResponse:
+    return _page(request, "flight_map.html", flight=flights.get(session, flight_id),
+                 basemap_url=state.settings.basemap_url)

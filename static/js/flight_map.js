@@ -1,0 +1,70 @@
+// The flight map (/flights/{id}/map): photo footprints from export.geojson on a Leaflet map (the vendored
+// static/vendor/leaflet), filled in the colour of their highest risk level, landing zones as circles to scale;
+// a click opens the photo's viewer. Without a basemap the map is blank ground with a scale bar and the
+// cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath.
+
+import { api } from "./api.js";
+import { el } from "./dom.js";
+import { taxonomy } from "./format.js";
+
+const UNKNOWN = "rgb(128, 128, 128)";
+
+export function levelColour(level, levels) {
+  const lv = levels.find((l) => l.level === level);
+  return lv ? `rgb(${lv.color.join(", ")})` : UNKNOWN;
+}
+
+function footprintStyle(feature, levels) {
+  const colour = levelColour(feature.properties.max_level, levels);
+  return { color: colour, weight: 2, fillColor: colour, fillOpacity: 0.45 };
+}
+
+function popup(p) {
+  const level = p.max_level === null || p.max_level === undefined ? "not predicted yet" : `max level ${p.max_level}`;
+  const gsd = p.gsd_cm ? ` · GSD ${p.gsd_cm.toFixed(2)} cm/px` : "";
+  return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`);
+}
+
+async function main() {
+  const root = document.getElementById("flight-map-page");
+  const L = globalThis.L;
+  const { levels } = taxonomy();
+  const map = L.map("flight-map", { zoomSnap: 0.25, maxZoom: 24 });
+  map.setView([0, 0], 2);
+  const basemap = root.dataset.basemapUrl;
+  if (basemap) L.tileLayer(basemap, { maxZoom: 24, maxNativeZoom: 19 }).addTo(map);
+  L.control.scale({ metric: true, imperial: false }).addTo(map);
+  const cursor = document.getElementById("map-cursor");
+  map.on("mousemove", (e) => {
+    cursor.textContent = `${e.latlng.lat.toFixed(6)}°, ${e.latlng.lng.toFixed(6)}° (WGS 84)`;
+  });
+  const fc = await api(`/api/flights/${root.dataset.flightId}/export.geojson`);
+  const footprints = fc.features.filter((f) => f.properties.kind === "footprint");
+  const zones = fc.features.filter((f) => f.properties.kind === "landing_zone");
+  const layer = L.geoJSON({ type: "FeatureCollection", features: footprints }, {
+    style: (f) => footprintStyle(f, levels),
+    onEachFeature: (f, shape) => {
+      shape.bindTooltip(popup(f.properties), { sticky: true });
+      shape.on("click", () => { globalThis.location.assign(f.properties.url); });
+    },
+  }).addTo(map);
+  layer.eachLayer((shape) => shape.getElement()?.setAttribute("data-media-id", shape.feature.properties.media_id));
+  for (const z of zones) {
+    const [lng, lat] = z.geometry.coordinates;
+    const radius = z.properties.radius_m;
+    const mark = radius ? L.circle([lat, lng], { radius, color: "#fff", weight: 2, fillOpacity: 0.2 })
+      : L.circleMarker([lat, lng], { radius: 6, color: "#fff", weight: 2 });
+    mark.bindTooltip(`${z.properties.name}${radius ? ` · radius ${radius} m` : ""}`).addTo(map);
+  }
+  if (footprints.length) map.fitBounds(layer.getBounds(), { padding: [24, 24] });
+  const missing = fc.properties.not_drawn || [];
+  document.getElementById("map-summary").textContent =
+    `${footprints.length} footprint${footprints.length === 1 ? "" : "s"}, ${zones.length} landing zone` +
+    `${zones.length === 1 ? "" : "s"}; ${missing.length} photo${missing.length === 1 ? "" : "s"} without a footprint`;
+  document.getElementById("not-drawn-count").textContent = String(missing.length);
+  document.getElementById("not-drawn-list").replaceChildren(
+    ...missing.map((m) => el("li", {}, el("a", { href: `/media/${m.media_id}` }, m.filename), `: ${m.why}`)));
+  root.dataset.ready = "true";
+}
+
+if (globalThis.document?.getElementById("flight-map-page")) main();
