@@ -49,6 +49,11 @@ commands = CommandGroup()
     opt("--ema", type=float, default=0.0,
         help="validate and keep an exponential moving average of the weights with this decay per iteration "
              "(e.g. 0.995); 0: off"),
+    opt("--soft-targets", help="distil: a soft-target cache (python -m app.training.distill) of every train image"),
+    opt("--kd-weight", type=float, default=1.0, help="weight of the distillation loss (with --soft-targets)"),
+    opt("--kd-temperature", type=float, default=1.0, help="temperature of the distillation KL divergence"),
+    opt("--negative-prob", type=float, default=0.0,
+        help="share of mosaic crops centred on trees, roofs and vegetation (hard negatives for people)"),
 )
 def cmd_train(args) -> int:
     from app.training.train import TrainConfig, train
@@ -60,7 +65,8 @@ def cmd_train(args) -> int:
         epochs=args.epochs, max_minutes=args.max_minutes, threads=args.threads, bf16=not args.fp32,
         seed=args.seed, resume=args.resume, limit_train=args.limit_train, limit_val=args.limit_val,
         dice_weight=args.dice_weight, rare_prob=args.rare_prob, class_weight_power=args.class_weight_power,
-        mosaic_prob=args.mosaic_prob, init_from=args.init_from, ema=args.ema,
+        mosaic_prob=args.mosaic_prob, init_from=args.init_from, ema=args.ema, soft_targets=args.soft_targets,
+        kd_weight=args.kd_weight, kd_temperature=args.kd_temperature, negative_prob=args.negative_prob,
     )
     result = train(cfg)
     best = result["best"] or {}

@@ -8,7 +8,13 @@ areas outside the image become 255 (ignored by the loss).
 Altitude augmentation (``mosaic_prob``): a sample is drawn from a k x k mosaic of training images each
 shrunk by k (k = 2..``mosaic_max_k``, area-averaged like inference resizing), which is the same ground
 seen from k times higher; with the random scale this covers down to ``scale_range[0] / mosaic_max_k``
-of SDD's own scale. :func:`mosaic` is shared with ``bench/altitude.py``.
+of SDD's own scale. :func:`mosaic` is shared with ``bench/altitude.py``. Hard negatives for people
+(``negative_prob``): that share of the mosaic crops is centred on a pixel of a class that, seen from 2-4x
+higher, a people head mistakes for people (tree, bald-tree, roof, vegetation: ``negative_classes``).
+
+Distillation (``soft``, :mod:`app.training.distill`): each image may come with a teacher's uint8 soft map
+(h, w, C) at a reduced resolution; a sample then also holds that map mosaicked like the image and warped with
+the crop's own affine map onto the student's 1/4-resolution logit grid (zeros where the crop leaves the image).
 """
 
 from __future__ import annotations
@@ -21,6 +27,10 @@ import numpy as np
 
 from app.ml.processing import fit_scale
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
+from app.training.distill import STRIDE, soft_warp_matrix
+
+HARD_NEGATIVES = (8, 9, 19, 20)
+"""vegetation, roof, tree, bald-tree: what the people head paints as people from high above (issue 34)."""
 
 
 def read_split(root: Path, split_file: Path) -> list[str]:
@@ -51,16 +61,23 @@ def mosaic(images: list[np.ndarray], labels: list[np.ndarray], k: int) -> tuple[
     """
     if len(images) != k * k or len(labels) != k * k:
         raise ValueError(f"a {k}x{k} mosaic needs {k * k} pairs, got {len(images)}")
-    h, w = labels[0].shape
+    return _grid(images, k, cv2.INTER_AREA), _grid(labels, k, cv2.INTER_NEAREST)
+
+
+def _resize(a: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:
+    """cv2.resize for any number of channels (its area filter takes at most 4 at a time)."""
+    if a.ndim == 2 or a.shape[2] <= 4:
+        return cv2.resize(a, size, interpolation=interpolation)
+    return np.concatenate([cv2.resize(a[..., c:c + 4], size, interpolation=interpolation)
+                           for c in range(0, a.shape[2], 4)], axis=2)
+
+
+def _grid(arrays: list[np.ndarray], k: int, interpolation: int) -> np.ndarray:
+    """k x k same-size arrays, each shrunk by k, row by row (the first one's size rounded down to k)."""
+    h, w = arrays[0].shape[:2]
     ch, cw = h // k, w // k
-    img_rows, lab_rows = [], []
-    for r in range(k):
-        cells = range(r * k, (r + 1) * k)
-        img_rows.append(np.concatenate([cv2.resize(images[i], (cw, ch), interpolation=cv2.INTER_AREA)
-                                        for i in cells], axis=1))
-        lab_rows.append(np.concatenate([cv2.resize(labels[i], (cw, ch), interpolation=cv2.INTER_NEAREST)
-                                        for i in cells], axis=1))
-    return np.concatenate(img_rows), np.concatenate(lab_rows)
+    return np.concatenate([np.concatenate([_resize(arrays[i], (cw, ch), interpolation)
+                                           for i in range(r * k, (r + 1) * k)], axis=1) for r in range(k)])
 
 
 def class_frequencies(labels: list[np.ndarray]) -> np.ndarray:
@@ -92,6 +109,8 @@ class AugmentConfig:
     contrast: tuple[float, float] = (0.75, 1.25)
     mosaic_prob: float = 0.0  # share of samples drawn from a k x k mosaic (altitude augmentation)
     mosaic_max_k: int = 4
+    negative_prob: float = 0.0  # share of mosaic samples centred on a hard-negative class (hard negatives)
+    negative_classes: tuple[int, ...] = HARD_NEGATIVES
 
 
 class _Batches:
@@ -100,18 +119,21 @@ class _Batches:
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
-    def batch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        pairs = [self.sample() for _ in range(n)]
-        return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
+    def batch(self, n: int) -> tuple[np.ndarray, ...]:
+        samples = [self.sample() for _ in range(n)]
+        return tuple(np.stack(part) for part in zip(*samples))
 
 
 class CropSampler(_Batches):
     """Draws augmented (image, label) crops; rare classes are favoured via ``rare_prob``. ``rng``: a generator to
-    draw from instead of one seeded with ``seed`` (the sampler's own candidate points are still from ``seed``)."""
+    draw from instead of one seeded with ``seed`` (the sampler's own candidate points are still from ``seed``).
+    With ``soft`` (one teacher soft map per image) a sample is (image, label, soft crop)."""
 
     def __init__(self, images: list[np.ndarray], labels: list[np.ndarray], cfg: AugmentConfig, seed: int = 0,
-                 rng: np.random.Generator | None = None):
-        self.images, self.labels, self.cfg = images, labels, cfg
+                 rng: np.random.Generator | None = None, soft: list[np.ndarray] | None = None):
+        if soft is not None and len(soft) != len(images):
+            raise ValueError(f"{len(soft)} soft maps for {len(images)} images")
+        self.images, self.labels, self.cfg, self.soft = images, labels, cfg, soft
         self.rng = rng if rng is not None else np.random.default_rng(seed)
         freq = class_frequencies(labels)
         # per class: (image index, y, x) candidates, at most 64 per image, for centred crops
@@ -139,8 +161,18 @@ class CropSampler(_Batches):
         h, w = self.labels[i].shape
         return i, float(self.rng.uniform(0, h)), float(self.rng.uniform(0, w))
 
-    def _mosaic_around(self, i: int, cy: float, cx: float) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """A k x k mosaic holding image ``i`` in a random cell, and where (cy, cx) of image ``i`` lands."""
+    def _negative_centre(self) -> tuple[int, float, float] | None:
+        """A pixel of a hard-negative class (each present class equally likely), or None if none is present."""
+        present = [c for c in self.cfg.negative_classes if c in self.points]
+        if not present:
+            return None
+        pts = self.points[present[int(self.rng.integers(len(present)))]]
+        i, y, x = pts[self.rng.integers(len(pts))]
+        return int(i), float(y), float(x)
+
+    def _mosaic_around(self, i: int, cy: float, cx: float):
+        """A k x k mosaic holding image ``i`` in a random cell (image, label, soft map or None), and where
+        (cy, cx) of image ``i`` lands."""
         rng, shape = self.rng, self.labels[i].shape
         k = int(rng.integers(2, self.cfg.mosaic_max_k + 1))
         same = [j for j in range(len(self.images)) if self.labels[j].shape == shape]
@@ -148,15 +180,19 @@ class CropSampler(_Batches):
         cell = int(rng.integers(k * k))
         picks[cell] = i
         img, lab = mosaic([self.images[j] for j in picks], [self.labels[j] for j in picks], k)
+        soft = _grid([self.soft[j] for j in picks], k, cv2.INTER_AREA) if self.soft is not None else None
         ch, cw = shape[0] // k, shape[1] // k
-        return img, lab, (cell // k) * ch + cy * ch / shape[0], (cell % k) * cw + cx * cw / shape[1]
+        return img, lab, soft, (cell // k) * ch + cy * ch / shape[0], (cell % k) * cw + cx * cw / shape[1]
 
-    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+    def sample(self) -> tuple[np.ndarray, ...]:
         cfg, rng = self.cfg, self.rng
         i, cy, cx = self._centre()
         img, lab = self.images[i], self.labels[i]
+        soft = self.soft[i] if self.soft is not None else None
         if cfg.mosaic_prob and rng.random() < cfg.mosaic_prob:
-            img, lab, cy, cx = self._mosaic_around(i, cy, cx)
+            if cfg.negative_prob and rng.random() < cfg.negative_prob:
+                i, cy, cx = self._negative_centre() or (i, cy, cx)
+            img, lab, soft, cy, cx = self._mosaic_around(i, cy, cx)
         h, w = lab.shape  # a mosaic keeps image i's shape (its content shrunk by k)
         s = fit_scale(w, h, *cfg.working_box) * rng.uniform(*cfg.scale_range)
         half_src = cfg.crop / 2 / s
@@ -176,7 +212,12 @@ class CropSampler(_Batches):
         b = rng.uniform(-cfg.brightness, cfg.brightness)
         mean = out.mean()
         out = np.clip((out.astype(np.float32) - mean) * c + mean + b, 0, 255).astype(np.uint8)
-        return out, out_lab
+        if soft is None:
+            return out, out_lab
+        cells = cfg.crop // STRIDE
+        out_soft = cv2.warpAffine(soft, soft_warp_matrix(m, lab.shape, soft.shape[:2]), (cells, cells),
+                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return out, out_lab, out_soft
 
 
 class MixedSampler(_Batches):
@@ -195,7 +236,7 @@ class MixedSampler(_Batches):
         self.base = CropSampler(*base, cfg, seed=seed, rng=self.rng) if base[0] else None
         self.extra = CropSampler(*extra, cfg, seed=seed, rng=self.rng) if extra[0] else None
 
-    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+    def sample(self) -> tuple[np.ndarray, ...]:
         extra = self.extra_share >= 1 or (self.extra_share > 0 and self.rng.random() < self.extra_share)
         return (self.extra if extra else self.base).sample()
 

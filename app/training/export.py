@@ -116,6 +116,10 @@ def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, v
         "ema": cfg.get("ema", 0.0),  # > 0: the exported weights are that exponential moving average
         "class_weights": state.get("class_weights"),  # the loss weights; a fine-tune from this model keeps them
         "init_from": Path(cfg["init_from"]).name if cfg.get("init_from") else None,  # a fine-tuning stage
+        "negative_prob": cfg.get("negative_prob", 0.0),  # share of mosaic crops centred on hard negatives
+        # the teacher whose soft targets the run distilled (app.training.distill), None: no distillation
+        "distillation": {"teacher": state["teacher"], "kd_weight": cfg["kd_weight"],
+                         "kd_temperature": cfg["kd_temperature"]} if state.get("teacher") else None,
         "parity_torch_vs_onnxruntime": check,
     }
     card = build_card(out_path, cfg["arch"], name, version, cfg["input_w"], cfg["input_h"], training,

@@ -8,6 +8,11 @@ Checkpoints in ``out_dir``: ``last.pt`` (written every epoch and every few minut
 ``resume=True`` continues from ``last.pt`` with the same optimiser state, sampler RNG, weight average and
 elapsed time, so a killed run loses at most a few minutes.
 
+Distillation (``soft_targets``: a cache of :mod:`app.training.distill`): the loss adds ``kd_weight`` x the
+KL divergence from the teacher's soft map at ``kd_temperature``, on the student's 1/4-resolution logits. A
+cache still being built may lack images: they train on the ground truth alone (an all-zero map, which the
+KD loss leaves out) until a later epoch finds their maps.
+
 ``train(cfg, progress=...)`` reports to a caller (a retrain job): the callback gets the fraction done and a short
 stage text after the first iteration and then at most every :data:`PROGRESS_EVERY_S` seconds; when it returns
 true the run writes ``last.pt`` and raises :class:`Stopped` (a cancel, or a shutdown to resume from later).
@@ -43,6 +48,7 @@ from app.training.dataset import (
     load_pairs,
     read_split,
 )
+from app.training.distill import kd_loss, load_cache
 
 log = logging.getLogger("groundrisk.train")
 
@@ -104,6 +110,12 @@ class TrainConfig:
     # extras keep their share of the batches and the epoch its length however large the split. None: an epoch
     # is every image, extras and split alike, ``samples_per_image`` times
     base_per_epoch: int | None = None
+    # distillation: a soft-target cache directory (app.training.distill) holding every training image's map
+    soft_targets: str | None = None
+    kd_weight: float = 1.0
+    kd_temperature: float = 1.0
+    # hard negatives: share of the mosaic crops centred on trees, roofs and vegetation (dataset.HARD_NEGATIVES)
+    negative_prob: float = 0.0
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -258,6 +270,16 @@ def start_class_weights(init_from: str | None) -> list[float] | None:
     return [float(w) for w in weights] if weights and len(weights) == NUM_CLASSES else None
 
 
+def _soft_maps(cache: str, stems: list[str], labels: list[np.ndarray]) -> tuple[dict, list[np.ndarray]]:
+    """A cache's teacher and soft maps of ``stems``; an image not yet cached gets an all-zero map (no KD)."""
+    teacher, maps = load_cache(cache, stems, missing_ok=True)
+    missing = sum(m is None for m in maps)
+    if missing:
+        log.info("soft targets: %d of %d images not cached yet (ground truth only until found)", missing, len(maps))
+    return teacher, [np.zeros((lab.shape[0] // 4, lab.shape[1] // 4, NUM_CLASSES), np.uint8) if m is None else m
+                     for m, lab in zip(maps, labels)]
+
+
 def _save(obj: dict, path: Path) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
@@ -307,15 +329,22 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     if not images:
         raise ValueError("no training images")
     log.info("train %d images, val %d images, arch %s", len(images), len(val_images), cfg.arch)
+    teacher, soft = None, None
+    if cfg.soft_targets:
+        if extra_images or cfg.base_per_epoch is not None:
+            raise ValueError("distillation trains on the split's images only (no extra images, no replay)")
+        teacher, soft = _soft_maps(cfg.soft_targets, train_stems, labels)
+        log.info("distilling %s (views %s, %s x%s), kd weight %g, T %g", teacher["model"], teacher["views"],
+                 teacher["policy"], teacher["tile_scale"], cfg.kd_weight, cfg.kd_temperature)
 
     kept = start_class_weights(cfg.init_from)
     weight_list = kept or class_weights(class_frequencies(labels), cfg.class_weight_power).tolist()
     log.info("class weights: %s", "the start model's (its card)" if kept else "from the training labels")
     weights = torch.tensor(weight_list, dtype=torch.float32)
     aug = AugmentConfig(crop=cfg.crop, working_box=(cfg.input_w, cfg.input_h), rare_prob=cfg.rare_prob,
-                        mosaic_prob=cfg.mosaic_prob)
+                        mosaic_prob=cfg.mosaic_prob, negative_prob=cfg.negative_prob)
     if cfg.base_per_epoch is None:
-        sampler, epoch_images = CropSampler(images, labels, aug, seed=cfg.seed), len(images)
+        sampler, epoch_images = CropSampler(images, labels, aug, seed=cfg.seed, soft=soft), len(images)
     else:
         epoch_images = len(extra_images) + min(cfg.base_per_epoch, len(split_images))
         if not epoch_images:
@@ -337,7 +366,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     if total_iters is None and budget_s is None:
         raise ValueError("give epochs or max_minutes")
     state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": [], "losses": [],
-             "class_weights": weight_list}
+             "class_weights": weight_list, "teacher": teacher, "kd_losses": []}
     last = out / "last.pt"
     if cfg.resume and last.exists():
         ck = torch.load(last, weights_only=False)
@@ -345,7 +374,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         opt.load_state_dict(ck["optimizer"])
         sampler.rng.bit_generator.state = ck["rng"]
         # checkpoints from before per-iteration losses / recorded class weights lack the keys
-        state = {"losses": [], "class_weights": weight_list, **ck["state"]}
+        state = {"losses": [], "class_weights": weight_list, "teacher": teacher, "kd_losses": [], **ck["state"]}
         if average is not None:
             if "ema" not in ck:
                 raise ValueError(f"{last} was written without a weight average: resume without --ema")
@@ -372,14 +401,18 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         lr = cfg.lr * min(1.0, (state["iter"] + 1) / cfg.warmup_iters) * (1 - frac) ** 0.9
         for g in opt.param_groups:
             g["lr"] = lr
-        xb, yb = sampler.batch(cfg.batch)
+        xb, yb, *sb = sampler.batch(cfg.batch)
         x, y = _to_tensor(xb), torch.from_numpy(yb).long()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-            logits = model(x)  # (B, C, crop/4, crop/4)
-        logits = F.interpolate(logits.float(), size=y.shape[-2:], mode="bilinear", align_corners=False)
+            quarter = model(x)  # (B, C, crop/4, crop/4)
+        logits = F.interpolate(quarter.float(), size=y.shape[-2:], mode="bilinear", align_corners=False)
         loss = F.cross_entropy(logits, y, weight=weights, ignore_index=IGNORE_INDEX)
         if cfg.dice_weight:
             loss = loss + cfg.dice_weight * dice_loss(logits, y)
+        if sb:
+            kd = kd_loss(quarter, torch.from_numpy(sb[0]), cfg.kd_temperature)
+            state["kd_losses"].append(round(kd.item(), 4))
+            loss = loss + cfg.kd_weight * kd
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -402,9 +435,12 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
                 log.info("stopped at iter %d by the caller", state["iter"])
                 raise Stopped(f"stopped at iteration {state['iter']}")
         if state["iter"] % 25 == 0:
-            log.info("iter %d loss %.4f lr %.2e %.2f img/s elapsed %.1f min", state["iter"], loss_ema, lr,
+            kd_text = f" kd {np.mean(state['kd_losses'][-25:]):.4f}" if sb else ""
+            log.info("iter %d loss %.4f%s lr %.2e %.2f img/s elapsed %.1f min", state["iter"], loss_ema, kd_text, lr,
                      cfg.batch / max(step_s, 1e-9), state["elapsed_s"] / 60)
         epoch_done = state["iter"] % iters_per_epoch == 0
+        if epoch_done and soft is not None and not all(m.any() for m in soft):
+            soft[:] = _soft_maps(cfg.soft_targets, train_stems, labels)[1]  # the sampler holds this list
         if epoch_done or progress() >= 1.0:
             state["epoch"] += int(epoch_done)
             kept = average.model if average is not None else model
