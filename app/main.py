@@ -79,6 +79,7 @@ def create_app(settings: Settings) -> FastAPI:
         upgrade(settings.database_url, files_dir=settings.files_dir)
         engine = make_engine(settings.database_url)
         session_factory = make_session_factory(engine)
+        audit_service.key_sessions(session_factory, settings.data_dir)  # the audit chain's HMAC key, outside the db
         with session_factory() as session:
             risk_table_service.seed_default(session)
         first_run = _first_admin(session_factory, settings)

@@ -96,12 +96,15 @@ def db_session(args, **overrides):
     from other flags)."""
     from app.config import Settings
     from app.db import make_engine, make_session_factory, upgrade
+    from app.services import audit
 
     settings = Settings.from_env(data_dir=args.data_dir, **overrides)
     upgrade(settings.database_url, files_dir=settings.files_dir)
     engine = make_engine(settings.database_url)
     try:
-        with make_session_factory(engine)() as session:
+        factory = make_session_factory(engine)
+        audit.key_sessions(factory, settings.data_dir)
+        with factory() as session:
             yield session, settings
     finally:
         engine.dispose()

@@ -130,11 +130,12 @@ def run_worker(settings: Settings) -> None:
     from celery import signals
 
     from app.db import make_engine, make_session_factory
-    from app.services import model_versions
+    from app.services import audit, model_versions
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")  # Celery's from its start
     engine = make_engine(settings.database_url)
     session_factory = make_session_factory(engine)
+    audit.key_sessions(session_factory, settings.data_dir)
     storage = Storage(settings.files_dir)
     model = ModelHandle.load(settings)
     with session_factory() as session:

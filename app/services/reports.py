@@ -37,6 +37,7 @@ from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
 from app.services import audit, ground, layers, risk_tables, sora_evidence, video_runs, zones
+from app.services import audit as audit_service
 from app.services import flights as flight_service
 from app.services import labels as label_service
 from app.services.errors import Invalid
@@ -484,6 +485,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         "corrections": corrections,
         "review_tables_present": hasattr(models, "Label"),
         "audit": audit,
+        "audit_chain": audit_service.chain_head(session),  # a second record of the trail's head (verify_hashes)
         "levels": [{"level": lv.level, "name": lv.name, "color": list(lv.color), "definition": lv.definition}
                    for lv in LEVELS],
     }
@@ -578,20 +580,28 @@ def verify_hashes(session: Session, report: dict) -> tuple[list[str], int]:
             problems.append(f"{what}: the report names {str(named)[:16]}…, the database has "
                             f"{str(actual)[:16] + '…' if actual else 'nothing'}")
 
-    for item in report.get("media") or []:
+    def part(value: object) -> dict:  # a part of a report sent back: whatever it holds, never a 500
+        return value if isinstance(value, dict) else {}
+
+    media_list = report.get("media")
+    for item in map(part, media_list if isinstance(media_list, list) else []):
         media = session.get(models.Media, item.get("id")) if isinstance(item.get("id"), int) else None
         check(f"media {item.get('id')} ({item.get('filename')})", item.get("sha256"), media.sha256 if media else None)
-        named = item.get("prediction") or {}
+        named = part(item.get("prediction"))
         pred = session.get(models.Prediction, named.get("id")) if isinstance(named.get("id"), int) else None
         for key in ("mask_sha256", "confidence_sha256", "probs_sha256", "model_sha256"):
             check(f"prediction {named.get('id')} {key}", named.get(key), getattr(pred, key, None) if pred else None)
-    table = report.get("risk_table") or {}
+    table = part(report.get("risk_table"))
     row = session.get(models.RiskTable, table.get("id")) if isinstance(table.get("id"), int) else None
     check(f"risk table {table.get('id')}", table.get("levels_sha256"), digest(list(row.levels)) if row else None)
-    rule = report.get("decision_rule") or {}
+    rule = part(report.get("decision_rule"))
     try:
         known = rule_by_name(rule.get("name", "")).to_dict()
-    except (KeyError, ValueError):
+    except (KeyError, ValueError, TypeError):
         known = None
     check(f"decision rule {rule.get('name')}", rule.get("sha256"), digest(known) if known else None)
+    if isinstance(part(report.get("audit_chain")).get("head_id"), int):
+        checked += 1
+        if problem := audit_service.head_problem(session, report["audit_chain"]):
+            problems.append(problem)
     return problems, checked

@@ -30,6 +30,7 @@ from sqlalchemy.engine import make_url
 from app.config import Settings
 from app.db import make_engine, make_session_factory, upgrade
 from app.main import create_app, proxy_options
+from app.services import audit
 from tests.pg_server import WEB_TESTS_ON_POSTGRES, Databases
 
 DB_NAME = "groundrisk.sqlite3"
@@ -51,7 +52,11 @@ class TemplateDB:
     def copy(self, data_dir: Path) -> str | None:
         """A copy for ``data_dir``'s installation; returns its URL (None: the default SQLite file there)."""
         if self.postgres is None:
-            shutil.copy(make_url(self.url).database, data_dir / DB_NAME)
+            template = Path(make_url(self.url).database)
+            shutil.copy(template, data_dir / DB_NAME)
+            key = template.parent / "signing" / audit.KEY_FILE  # the template's audit chain key (beside its file)
+            (data_dir / "signing").mkdir(mode=0o700, exist_ok=True)
+            shutil.copy(key, data_dir / "signing" / audit.KEY_FILE)
             return None
         return self.postgres.create(f"test_{next(self.copies)}", template=make_url(self.url).database)
 

@@ -116,6 +116,9 @@ def test_malformed_reports_get_a_4xx_or_a_plain_verdict(verify):
     assert five.status_code == 200 and not five.json()["valid"] and five.json()["signed_sha256"] is None
     claimed = verify(b'{"signature": {"algorithm": "Ed25519", "signed_sha256": "ab" }}', pdf=False).json()
     assert not claimed["signature_valid"] and claimed["signed_sha256"] is None  # an unverified claim is not echoed
+    odd = verify(b'{"media": [5, {"prediction": 3}], "risk_table": [], "decision_rule": {"name": 5}, '
+                 b'"audit_chain": {"head_id": "x"}}', pdf=False)
+    assert odd.status_code == 200 and odd.json()["hashes_checked"] == 0
     assert verify(b"[1, 2]", pdf=False).status_code == 422
     assert verify(b"{not json", pdf=False).status_code == 422
     report = b'{"flight": {"id": 1}}'
