@@ -52,6 +52,8 @@ class Flight(Base):
     ua_speed_ms: Mapped[float | None] = mapped_column(Float)
     ua_mass_kg: Mapped[float | None] = mapped_column(Float)
     notes: Mapped[str] = mapped_column(Text, default="")
+    # the operational volume (0017; app.services.geo.set_volume): geometry (GeoJSON, EPSG:4326), filename, by, at
+    operational_volume: Mapped[dict | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     media: Mapped[list[Media]] = relationship(back_populates="flight", order_by="Media.id")
 
@@ -177,7 +179,8 @@ class User(Base):
 
 class ApiToken(Base):
     """A script's bearer token; only its sha256 is stored (the token is shown once, at creation). It ends when
-    revoked, when it expires, when its user is disabled and, if made from a browser session, at that logout."""
+    revoked, when it expires, when its user is disabled and, if made from a browser session, at that logout; one
+    made with another token (by an admin) expires no later than that token and is revoked with it."""
 
     __tablename__ = "api_tokens"
     id: Mapped[int] = mapped_column(primary_key=True)
@@ -188,6 +191,7 @@ class ApiToken(Base):
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime)
     expires_at: Mapped[datetime | None] = mapped_column(DateTime)  # None only on tokens from before expiry existed
     session_id: Mapped[int | None] = mapped_column(Integer, index=True)  # made from this browser session
+    parent_id: Mapped[int | None] = mapped_column(Integer, index=True)  # made with this token (0019): ends with it
     user: Mapped[User] = relationship()
 
     def active(self, now: datetime) -> bool:

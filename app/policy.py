@@ -60,6 +60,8 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/api/flights/{flight_id}/process"): ANALYSTS,  # re-process with the active model (issue 38)
     ("GET", "/api/flights/{flight_id}/export.geojson"): EVERYONE,  # footprints and zones (issue 37)
     ("GET", "/api/flights/{flight_id}/export.kml"): EVERYONE,
+    ("PUT", "/api/flights/{flight_id}/volume"): ANALYSTS,  # the operational volume (issue 37)
+    ("DELETE", "/api/flights/{flight_id}/volume"): ANALYSTS,
     # --- media and layers
     ("GET", "/api/media/{media_id}"): EVERYONE,
     ("DELETE", "/api/media/{media_id}"): ANALYSTS,

@@ -169,7 +169,12 @@ class UploadRefused(BaseModel):
 
     filename: str
     error: str
-    media_id: int | None = None  # a duplicate: the media of the flight that already holds the same file
+
+
+class UploadDuplicate(UploadRefused):
+    """A file refused because the flight already holds the same bytes (sha256): ``media_id`` is that media."""
+
+    media_id: int
 
 
 class RiskEntry(BaseModel):

@@ -14,7 +14,8 @@ from validation errors). For each request it finds the matched route's path temp
 5. routes in ``app.policy.RATE_LIMITED`` draw from the caller's token bucket (429 with a message).
 6. every response gets the security headers (CSP without inline scripts, nosniff, frame-ancestors).
 
-The caller lands in ``request.state``: ``user_id``, ``username``, ``role``, ``csrf_token``, ``session_id``.
+The caller lands in ``request.state``: ``user_id``, ``username``, ``role``, ``csrf_token``, ``session_id``,
+``token_id``.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ class Caller:
     role: str
     csrf_token: str | None  # None for bearer-token calls (CSRF exempt)
     session_id: int | None = None  # the browser session (None for bearer-token calls)
+    token_id: int | None = None  # the API token (None for browser sessions)
 
 
 def warm_routes(app) -> None:
@@ -117,8 +119,9 @@ def _identify(state, scope) -> Caller | None:
     auth = _header(scope, b"authorization") or ""
     with state.session_factory() as session:
         if auth[:7].lower() == "bearer ":
-            user = accounts.user_for_token(session, auth[7:].strip())
-            return Caller(user.id, user.username, user.role, None) if user else None
+            token = accounts.active_token(session, auth[7:].strip())
+            return Caller(token.user.id, token.user.username, token.user.role, None, token_id=token.id) if token \
+                else None
         secret = _cookie(scope, SESSION_COOKIE)
         row = accounts.find_session(session, secret) if secret else None
         return Caller(row.user.id, row.user.username, row.user.role, row.csrf_token, row.id) if row else None
@@ -191,7 +194,7 @@ class SecurityMiddleware:
         if caller is not None:
             scope.setdefault("state", {}).update(user_id=caller.user_id, username=caller.username,
                                                   role=caller.role, csrf_token=caller.csrf_token,
-                                                  session_id=caller.session_id)
+                                                  session_id=caller.session_id, token_id=caller.token_id)
         if policy.is_public(method, template):
             return await self.app(scope, receive, send)
         if caller is None:

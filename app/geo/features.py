@@ -3,7 +3,8 @@ landing zones, and the same collection as KML for Google Earth and DJI Pilot (fo
 of their highest risk level, zones as point placemarks).
 
 A footprint feature has ``kind: "footprint"`` and ``max_level`` (None: not predicted yet); a zone feature
-``kind: "landing_zone"`` with ``radius_m`` and its ``reasons``.
+``kind: "landing_zone"`` with ``radius_m`` and its ``reasons``; an ``operational_volume`` is drawn as an outline
+and the part of it ``not_seen`` by the imagery in translucent grey.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from app.risk.taxonomy import LEVELS
 KML_NS = "http://www.opengis.net/kml/2.2"
 UNKNOWN_STYLE = "level-unknown"
 FILL_ALPHA = "80"
+AREA_STYLES = {"operational_volume": ("volume", (20, 60, 220), "00"), "not_seen": ("not-seen", (90, 90, 90), "60")}
+"""Polygon kinds other than footprints: (style id, colour, fill alpha)."""
 
 
 def footprint_feature(polygon: dict, properties: dict) -> dict:
@@ -51,10 +54,10 @@ def _sub(parent: ET.Element, tag: str, text: str | None = None, **attrib) -> ET.
     return el
 
 
-def _style(doc: ET.Element, sid: str, rgb) -> None:
+def _style(doc: ET.Element, sid: str, rgb, fill: str = FILL_ALPHA) -> None:
     style = _sub(doc, "Style", id=sid)
     _sub(_sub(style, "LineStyle"), "color", _kml_color(rgb, "ff"))
-    _sub(_sub(style, "PolyStyle"), "color", _kml_color(rgb, FILL_ALPHA))
+    _sub(_sub(style, "PolyStyle"), "color", _kml_color(rgb, fill))
 
 
 def _description(props: dict) -> str:
@@ -66,8 +69,24 @@ def _coords(ring) -> str:
     return " ".join(f"{x},{y}" for x, y in ring)
 
 
+def _polygon(parent: ET.Element, rings) -> None:
+    poly = _sub(parent, "Polygon")
+    _sub(poly, "tessellate", "1")
+    for i, ring in enumerate(rings):
+        boundary = _sub(poly, "outerBoundaryIs" if i == 0 else "innerBoundaryIs")
+        _sub(_sub(boundary, "LinearRing"), "coordinates", _coords(ring))
+
+
+def _style_url(props: dict) -> str:
+    if props.get("kind") in AREA_STYLES:
+        return f"#{AREA_STYLES[props['kind']][0]}"
+    level = props.get("max_level")
+    return f"#level-{level}" if level is not None else f"#{UNKNOWN_STYLE}"
+
+
 def to_kml(fc: dict) -> bytes:
-    """The collection as a KML 2.2 document (Polygon and Point features; other geometries are left out)."""
+    """The collection as a KML 2.2 document (Polygon, MultiPolygon and Point features; other geometries are left
+    out)."""
     ET.register_namespace("", KML_NS)
     root = ET.Element(f"{{{KML_NS}}}kml")
     doc = _sub(root, "Document")
@@ -75,17 +94,21 @@ def to_kml(fc: dict) -> bytes:
     for lv in LEVELS:
         _style(doc, f"level-{lv.level}", lv.color)
     _style(doc, UNKNOWN_STYLE, (128, 128, 128))
+    for sid, rgb, fill in AREA_STYLES.values():
+        _style(doc, sid, rgb, fill)
     for feature in fc["features"]:
         geom, props = feature["geometry"], feature.get("properties", {})
         mark = _sub(doc, "Placemark")
-        if geom["type"] == "Polygon":
-            level = props.get("max_level")
-            _sub(mark, "name", str(props.get("name", "footprint")))
+        if geom["type"] in ("Polygon", "MultiPolygon"):
+            _sub(mark, "name", str(props.get("name", props.get("kind", "area"))))
             _sub(mark, "description", _description(props))
-            _sub(mark, "styleUrl", f"#level-{level}" if level is not None else f"#{UNKNOWN_STYLE}")
-            poly = _sub(mark, "Polygon")
-            _sub(poly, "tessellate", "1")
-            _sub(_sub(_sub(poly, "outerBoundaryIs"), "LinearRing"), "coordinates", _coords(geom["coordinates"][0]))
+            _sub(mark, "styleUrl", _style_url(props))
+            if geom["type"] == "Polygon":
+                _polygon(mark, geom["coordinates"])
+            else:
+                multi = _sub(mark, "MultiGeometry")
+                for rings in geom["coordinates"]:
+                    _polygon(multi, rings)
         elif geom["type"] == "Point":
             label = f"zone {props.get('rank', '')}".strip()
             if props.get("radius_m") is not None:

@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.routes.common import parse_options
-from app.schemas import FlightCreate, FlightPublic, FlightUpdate, MediaPublic, UploadRefused
+from app.schemas import FlightCreate, FlightPublic, FlightUpdate, MediaPublic, UploadDuplicate, UploadRefused
 from app.services import deletion, flights, media, processing, risk_tables, uploads
 from app.services.errors import Invalid
 
@@ -76,7 +76,7 @@ def list_media(flight_id: int, session: SessionDep, state: StateDep, table: int 
                          label_status, domain, name, storage=state.storage)
 
 
-@router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadRefused],
+@router.post("/{flight_id}/media", response_model=list[MediaPublic | UploadDuplicate | UploadRefused],
              responses={207: {"description": "some files were refused"},
                         409: {"description": "every file is already in this flight (each item names its media)"},
                         422: {"description": "every file was refused"}},
@@ -101,7 +101,7 @@ def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDe
     refused = [r for r in items if isinstance(r, UploadRefused)]
     if len(refused) == len(items):
         detail = "no file was stored: " + "; ".join(r.error for r in refused)
-        duplicates = all(r.media_id is not None for r in refused)
+        duplicates = all(isinstance(r, UploadDuplicate) for r in refused)
         return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]},
                             status_code=409 if duplicates else 422)
     state.worker.wake(*(m.prediction.job.id for m in items if isinstance(m, MediaPublic) and m.prediction

@@ -1,15 +1,18 @@
-"""Flights on the map: GeoJSON and KML exports of a flight (footprints coloured by max level, landing zones)
-and the flight map page (Leaflet, offline; a basemap when GROUNDRISK_BASEMAP_URL is set)."""
+"""Flights on the map: GeoJSON and KML exports of a flight (footprints coloured by max level, landing zones, the
+operational volume and its coverage), the volume's upload, and the flight map page (Leaflet, offline; a basemap
+when GROUNDRISK_BASEMAP_URL is set)."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import HTMLResponse
 
-from app.deps import SessionDep, StateDep
+from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.geo.features import geojson_bytes, to_kml
 from app.routes.pages import _page
 from app.services import flights, geo
+from app.services.errors import Invalid
+from app.services.uploads import clean_filename
 
 router = APIRouter(tags=["flights"])
 GEOJSON = "application/geo+json"
@@ -36,6 +39,27 @@ def export_kml(flight_id: int, session: SessionDep, state: StateDep) -> Response
     colour, zones as placemarks."""
     fc = geo.flight_collection(session, state.storage, flights.get(session, flight_id))
     return _download(to_kml(fc), KML, f"flight-{flight_id}.kml")
+
+
+@router.put("/api/flights/{flight_id}/volume",
+            openapi_extra=multipart_body({"file": {"type": "string", "format": "binary",
+                                                   "description": "GeoJSON or KML polygon (EPSG:4326)"}}, ["file"]))
+def put_volume(flight_id: int, form: UploadForm, session: SessionDep, user: CurrentUser) -> dict:
+    """Set the flight's operational volume (flight geography + ground risk buffer) from a GeoJSON or KML polygon;
+    a file without a usable polygon is a 422 that says why. Coverage: ``export.geojson``'s properties."""
+    flight = flights.get(session, flight_id)
+    files = form.files_named("file")
+    if len(files) != 1:
+        raise Invalid("file: send one GeoJSON or KML file (multipart field 'file')")
+    volume = geo.set_volume(session, flight, clean_filename(files[0].filename), files[0].read(), user.username)
+    return {k: volume[k] for k in ("filename", "uploaded_by", "uploaded_at")}
+
+
+@router.delete("/api/flights/{flight_id}/volume")
+def delete_volume(flight_id: int, session: SessionDep, user: CurrentUser) -> dict:
+    """Remove the flight's operational volume (audited)."""
+    geo.clear_volume(session, flights.get(session, flight_id), user.username)
+    return {"deleted": True}
 
 
 @router.get("/flights/{flight_id}/map", response_class=HTMLResponse, include_in_schema=False)

@@ -1,8 +1,10 @@
 """Flights on the map: each upload's georeference (stored at upload in ``media.georef``, recomputed with the
-flight's current fields) and a flight's GeoJSON / KML export: footprints coloured by their highest risk level
-(the gallery's: the map of record, else the shipped decision rule) and landing zones as points.
+flight's current fields), the flight's operational volume (``flight.operational_volume``) and its GeoJSON / KML
+export: footprints coloured by their highest risk level (the gallery's: the map of record, else the shipped
+decision rule), landing zones as points, and the volume with the share of it the footprints cover.
 
-Only photos with a footprint are drawn; the collection's ``properties`` count and name those without, and why.
+Only photos with a footprint are drawn; the collection's ``properties`` count and name those without, and why,
+and say what share of the volume was not seen.
 """
 
 from __future__ import annotations
@@ -13,8 +15,10 @@ from app import models
 from app.geo.features import collection, footprint_feature, zone_feature
 from app.geo.footprint import georeference, pixel_to_wgs84
 from app.geo.metadata import GeoTags, read_geotags
+from app.geo.volume import VolumeError, coverage, parse_volume
+from app.models import utcnow
+from app.services import audit, risk_tables
 from app.services import media as media_service
-from app.services import risk_tables
 from app.services.errors import Conflict, Invalid
 from app.services.ground import media_scale
 from app.services.zones import make_params, media_zones
@@ -84,6 +88,46 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             "rule": risk.rule if risk else None, "gsd_cm": georef["gsd_cm"], "centre": georef["centre"],
             "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"]}))
         zones += _zones(storage, row, table, georef)
-    return collection(f"flight {flight.id}: {flight.name}", features + zones, {
-        "flight_id": flight.id, "risk_table": {"id": table.id, "name": table.name, "version": table.version},
-        "drawn": len(features), "not_drawn": missing})
+    properties = {"flight_id": flight.id, "risk_table": {"id": table.id, "name": table.name, "version": table.version},
+                  "drawn": len(features), "not_drawn": missing, "operational_volume": None}
+    volume = flight.operational_volume
+    if volume:
+        cover = coverage(volume["geometry"], [f["geometry"] for f in features],
+                         [tuple(z["geometry"]["coordinates"]) for z in zones])
+        properties["operational_volume"] = {k: volume[k] for k in ("filename", "uploaded_by", "uploaded_at")} | {
+            k: v for k, v in cover.items() if k != "not_seen"}
+        features.append({"type": "Feature", "geometry": volume["geometry"], "properties": {
+            "kind": "operational_volume", "name": volume["filename"], **properties["operational_volume"]}})
+        if cover["not_seen"]:
+            features.append({"type": "Feature", "geometry": cover["not_seen"], "properties": {
+                "kind": "not_seen", "name": "not seen by the imagery",
+                "area_m2": round(cover["area_m2"] - cover["covered_m2"], 1)}})
+    return collection(f"flight {flight.id}: {flight.name}", features + zones, properties)
+
+
+def set_volume(session: Session, flight: models.Flight, filename: str, data: bytes | None, actor: str) -> dict:
+    """Store the operational volume in ``data`` (GeoJSON or KML) on ``flight`` (audited); Invalid says why not."""
+    if data is None:
+        raise Invalid(f"{filename}: larger than the upload limit")
+    try:
+        geometry = parse_volume(data)
+    except VolumeError as exc:
+        raise Invalid(f"{filename}: {exc}") from exc
+    before = (flight.operational_volume or {}).get("filename")
+    flight.operational_volume = {"geometry": geometry, "filename": filename, "uploaded_by": actor,
+                                 "uploaded_at": utcnow().isoformat(timespec="seconds")}
+    audit.record(session, actor=actor, action="flight.volume", object_type="flight", object_id=flight.id,
+                 before=before, after=filename)
+    session.commit()
+    return flight.operational_volume
+
+
+def clear_volume(session: Session, flight: models.Flight, actor: str) -> None:
+    """Remove the flight's operational volume (audited); NotFound-free: removing none is a no-op."""
+    if flight.operational_volume is None:
+        return
+    before = flight.operational_volume.get("filename")
+    flight.operational_volume = None
+    audit.record(session, actor=actor, action="flight.volume.delete", object_type="flight", object_id=flight.id,
+                 before=before)
+    session.commit()

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.imaging import ImageError, decode_image, image_format, read_exif
-from app.schemas import UploadRefused
+from app.schemas import UploadDuplicate, UploadRefused
 from app.services import audit, video_uploads
 from app.services.geo import upload_georef
 from app.services.media import LISTED
@@ -70,7 +70,7 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
 
 
 def _duplicate(session: Session, flight: models.Flight, name: str, data: bytes,
-               stored: list[models.Media | UploadRefused]) -> UploadRefused | None:
+               stored: list[models.Media | UploadRefused]) -> UploadDuplicate | None:
     """A refusal when the flight already holds these bytes (an earlier upload, or a file before this one in the
     same upload), naming the media that has them; else None."""
     sha = hashlib.sha256(data).hexdigest()
@@ -81,7 +81,7 @@ def _duplicate(session: Session, flight: models.Flight, name: str, data: bytes,
     if same is None:
         return None
     session.flush()  # an earlier file of this upload gets its id
-    return UploadRefused(filename=name, media_id=same.id,
+    return UploadDuplicate(filename=name, media_id=same.id,
                          error=f"{name}: already in this flight as {same.filename} (media {same.id}); not stored again")
 
 

@@ -1,6 +1,7 @@
 // The flight map (/flights/{id}/map): photo footprints from export.geojson on a Leaflet map (the vendored
-// static/vendor/leaflet), filled in the colour of their highest risk level, landing zones as circles to scale;
-// a click opens the photo's viewer. Without a basemap the map is blank ground with a scale bar and the
+// static/vendor/leaflet), filled in the colour of their highest risk level, landing zones as circles to scale,
+// the operational volume's outline with the part the imagery did not see in grey; a click opens the photo's
+// viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
 // cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath.
 
 import { api } from "./api.js";
@@ -17,6 +18,31 @@ export function levelColour(level, levels) {
 function footprintStyle(feature, levels) {
   const colour = levelColour(feature.properties.max_level, levels);
   return { color: colour, weight: 2, fillColor: colour, fillOpacity: 0.45 };
+}
+
+const AREA_STYLES = {
+  operational_volume: { color: "#143cdc", weight: 3, fill: false, dashArray: "8 5" },
+  not_seen: { stroke: false, fillColor: "#5a5a5a", fillOpacity: 0.35 },
+};
+
+export function volumeText(v, zones) {
+  if (!v) return "No operational volume: upload its GeoJSON or KML polygon to see how much of it the imagery covers.";
+  const pct = (100 * v.covered_share).toFixed(1);
+  const unseen = Math.max(0, v.area_m2 - v.covered_m2);
+  return `Operational volume ${v.filename}: ${pct} % seen by the imagery (${Math.round(v.covered_m2)} of ` +
+    `${Math.round(v.area_m2)} m²); not seen: ${Math.round(unseen)} m², shown in grey. ` +
+    `${v.points_inside} of ${zones} landing zone${zones === 1 ? "" : "s"} inside.`;
+}
+
+async function uploadVolume(flightId, input, error) {
+  const body = new FormData();
+  body.append("file", input.files[0]);
+  try {
+    await api(`/api/flights/${flightId}/volume`, { method: "PUT", body });
+    globalThis.location.reload();
+  } catch (exc) {
+    error.textContent = exc.message;
+  }
 }
 
 function popup(p) {
@@ -41,6 +67,9 @@ async function main() {
   const fc = await api(`/api/flights/${root.dataset.flightId}/export.geojson`);
   const footprints = fc.features.filter((f) => f.properties.kind === "footprint");
   const zones = fc.features.filter((f) => f.properties.kind === "landing_zone");
+  const areas = fc.features.filter((f) => f.properties.kind in AREA_STYLES);
+  const areaLayer = L.geoJSON({ type: "FeatureCollection", features: areas }, {
+    style: (f) => AREA_STYLES[f.properties.kind], interactive: false }).addTo(map);
   const layer = L.geoJSON({ type: "FeatureCollection", features: footprints }, {
     style: (f) => footprintStyle(f, levels),
     onEachFeature: (f, shape) => {
@@ -56,7 +85,13 @@ async function main() {
       : L.circleMarker([lat, lng], { radius: 6, color: "#fff", weight: 2 });
     mark.bindTooltip(`${z.properties.name}${radius ? ` · radius ${radius} m` : ""}`).addTo(map);
   }
-  if (footprints.length) map.fitBounds(layer.getBounds(), { padding: [24, 24] });
+  const bounds = layer.getBounds();
+  if (areas.length) bounds.extend(areaLayer.getBounds());
+  if (bounds.isValid()) map.fitBounds(bounds, { padding: [24, 24] });
+  document.getElementById("volume-summary").textContent = volumeText(fc.properties.operational_volume, zones.length);
+  const input = document.getElementById("volume-file");
+  input?.addEventListener("change", () => uploadVolume(root.dataset.flightId, input,
+                                                       document.getElementById("volume-error")));
   const missing = fc.properties.not_drawn || [];
   document.getElementById("map-summary").textContent =
     `${footprints.length} footprint${footprints.length === 1 ? "" : "s"}, ${zones.length} landing zone` +

@@ -165,6 +165,14 @@ def synthetic_rgb(width: int = 300, height: int = 200) -> np.ndarray:
     return img.astype(np.uint8)
 
 
+def variant(rgb: np.ndarray, k: int) -> np.ndarray:
+    """``rgb`` with its top-left pixel nudged by ``k``: another file (a flight refuses the same file twice), the
+    same picture to any test that looks at it."""
+    out = rgb.copy()
+    out[0, 0] = (out[0, 0].astype(int) + k * 37) % 256
+    return out
+
+
 def encode(rgb: np.ndarray, fmt: str = "JPEG", **kw) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(rgb).save(buf, format=fmt, **kw)

@@ -1,6 +1,7 @@
 """The flight map page (/flights/{id}/map) in headless Chromium, offline with no basemap: the geotagged photos'
 footprints are drawn in their max level's colour, the scale bar and the cursor's coordinates show, a photo
-without a footprint is named, and a click on a footprint opens its viewer. Skipped without playwright or
+without a footprint is named, an operational volume uploaded on the page is outlined with its coverage said,
+and a click on a footprint opens its viewer. Skipped without playwright or
 /usr/bin/chromium unless CI is set."""
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import re
 import httpx
 import pytest
 
+from tests.test_geo_volume import kml
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_geo_exports import LAT, LON, geotagged_jpeg, plain_jpeg
@@ -18,7 +20,7 @@ from tests.web.test_geo_exports import LAT, LON, geotagged_jpeg, plain_jpeg
 pytestmark = pytest.mark.browser
 
 
-def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server):  # noqa: F811
+def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server, tmp_path):  # noqa: F811
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
         flight = http.post("/api/flights", json={"name": "mapped"}).json()["id"]
         files = [("files", ("north.jpg", geotagged_jpeg(LAT + 0.0003, LON), "image/jpeg")),
@@ -48,6 +50,22 @@ def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server):  #
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     lat, lon = map(float, re.match(r"([-\d.]+)°, ([-\d.]+)° \(WGS 84\)", page.inner_text("#map-cursor")).groups())
     assert abs(lat - (LAT + 0.00015)) < 0.0005 and abs(lon - LON) < 0.0005
+    assert "No operational volume" in page.inner_text("#volume-summary")
+    lons = [c[0] for f in fc["features"] for c in f["geometry"]["coordinates"][0]]
+    lats = [c[1] for f in fc["features"] for c in f["geometry"]["coordinates"][0]]
+    w, s, e, n = min(lons), min(lats), max(lons), max(lats)
+    ring = [(w, s), (e + (e - w), s), (e + (e - w), n), (w, n), (w, s)]  # twice the photos' box, to the east
+    path = tmp_path / "buffer.kml"
+    path.write_bytes(kml(ring))
+    with page.expect_navigation():
+        page.set_input_files("#volume-file", str(path))
+    page.wait_for_selector("#flight-map-page[data-ready='true']")
+    summary = page.inner_text("#volume-summary")
+    share = float(re.search(r"buffer.kml: ([\d.]+) % seen by the imagery", summary).group(1))
+    assert 10 < share < 50, summary
+    assert page.locator("path.leaflet-interactive").count() == 2  # the volume is drawn, not clickable
+    assert page.locator("path[stroke='#143cdc']").count() == 1
+    shapes = page.locator("path[data-media-id]")
     if shot_dir := os.environ.get("GROUNDRISK_MAP_SHOT"):
         page.screenshot(path=f"{shot_dir}/flight-map.png")
     target = int(shapes.first.get_attribute("data-media-id"))

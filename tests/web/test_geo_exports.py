@@ -1,6 +1,7 @@
 """Flights on the map through the API: each upload's georeference stored at upload (media.georef), the flight's
 export.geojson (footprints coloured by max level, zones as points inside them, photos without a footprint
-named) and export.kml (parses; one placemark per feature), the basemap setting and its CSP origin."""
+named) and export.kml (parses; one placemark per feature), the operational volume (PUT as KML or GeoJSON, its
+coverage in the export, refusals that say why, audited removal), the basemap setting and its CSP origin."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from app import models
 from app.config import Settings, SettingsError
 from app.db import make_engine, make_session_factory
 from tests.test_geo_footprint import DJI_XMP
-from tests.web.conftest import grass_prediction, synthetic_rgb, wait_job
+from tests.web.conftest import bearer, grass_prediction, synthetic_rgb, wait_job
 
 LAT, LON = 47.3977, 8.5456  # UTM zone 32N
 
@@ -173,3 +174,45 @@ def test_basemap_setting_is_checked_and_allowed_by_the_csp(tmp_path, template_db
         r = c.get(f"/flights/{flight}/map", headers={"accept": "text/html"})
         assert r.status_code == 200 and f'data-basemap-url="{url}"' in r.text
         assert "img-src 'self' https://tiles.example.org data:" in r.headers["content-security-policy"]
+
+
+def test_operational_volume_coverage_in_the_exports(client):
+    from tests.test_geo_volume import kml
+
+    flight = client.post("/api/flights", json={"name": "volume"}).json()["id"]
+    upload(client, flight, [("a.jpg", geotagged_jpeg())])
+    foot = shape(client.get(f"/api/flights/{flight}/export.geojson").json()["features"][0]["geometry"])
+    # the volume: the footprint's bounding box doubled in width to the east, so the footprint covers
+    # (its area) / (2 x box area) of it
+    minx, miny, maxx, maxy = foot.bounds
+    ring = [(minx, miny), (2 * maxx - minx, miny), (2 * maxx - minx, maxy), (minx, maxy), (minx, miny)]
+    r = client.put(f"/api/flights/{flight}/volume", files={"file": ("buffer.kml", kml(ring), "application/xml")})
+    assert r.status_code == 200 and r.json()["filename"] == "buffer.kml" and r.json()["uploaded_by"] == "analyst"
+    fc = client.get(f"/api/flights/{flight}/export.geojson").json()
+    vol = fc["properties"]["operational_volume"]
+    box = shape({"type": "Polygon", "coordinates": [ring]})
+    assert vol["covered_share"] == pytest.approx(foot.area / box.area, rel=0.01)
+    kinds = [f["properties"]["kind"] for f in fc["features"]]
+    assert kinds.count("operational_volume") == 1 and kinds.count("not_seen") == 1
+    (unseen,) = [f for f in fc["features"] if f["properties"]["kind"] == "not_seen"]
+    assert shape(unseen["geometry"]).area == pytest.approx(box.area - foot.area, rel=0.01)
+    root = ET.fromstring(client.get(f"/api/flights/{flight}/export.kml").content)
+    ns = {"k": "http://www.opengis.net/kml/2.2"}
+    urls = [m.find("k:styleUrl", ns).text for m in root.findall(".//k:Placemark", ns)]
+    assert "#volume" in urls and "#not-seen" in urls
+
+    bad = client.put(f"/api/flights/{flight}/volume", files={"file": ("p.geojson", b'{"type": "Point"}', "x/y")})
+    assert bad.status_code == 422 and "p.geojson: no polygon found" in bad.text
+    assert client.get(f"/api/flights/{flight}/export.geojson").json()["properties"]["operational_volume"]
+    assert client.delete(f"/api/flights/{flight}/volume").json() == {"deleted": True}
+    assert client.get(f"/api/flights/{flight}/export.geojson").json()["properties"]["operational_volume"] is None
+    events = client.get("/api/audit", headers=bearer("admin")).json()
+    actions = [e["action"] for e in (events["items"] if isinstance(events, dict) else events)]
+    assert "flight.volume" in actions and "flight.volume.delete" in actions
+
+
+def test_volume_is_for_analysts(app_client):
+    flight = app_client.post("/api/flights", json={"name": "v"}, headers=bearer("analyst")).json()["id"]
+    r = app_client.put(f"/api/flights/{flight}/volume", files={"file": ("v.kml", b"<kml/>", "application/xml")},
+                       headers=bearer("annotator"))
+    assert r.status_code == 403

@@ -12,7 +12,7 @@ from app import models
 from app.db import make_engine, make_session_factory
 from app.main import create_app
 from app.services import jobs
-from tests.web.conftest import bearer, encode, synthetic_rgb, wait_job
+from tests.web.conftest import bearer, encode, synthetic_rgb, variant, wait_job
 from tests.web.test_video_api import make_video
 
 
@@ -46,7 +46,7 @@ def test_queue_order_is_round_robin_over_flights_and_positions_are_shown(setting
         c.app.state.groundrisk.worker.stop()  # nothing runs: the queue stays as uploaded
         big = c.post("/api/flights", json={"name": "survey"}, headers=bearer("analyst")).json()["id"]
         small = c.post("/api/flights", json={"name": "other user"}, headers=bearer("analyst")).json()["id"]
-        many = [_upload(c, big, f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg") for i in range(5)]
+        many = [_upload(c, big, f"{i}.jpg", encode(variant(synthetic_rgb(), i)), "image/jpeg") for i in range(5)]
         one = _upload(c, small, "x.jpg", encode(synthetic_rgb()), "image/jpeg")
         ids = [m["prediction"]["job"]["id"] for m in many]
         mine = one["prediction"]["job"]["id"]
@@ -66,9 +66,9 @@ def test_queue_order_is_round_robin_over_users_within_one_flight(settings):
     with TestClient(create_app(settings)) as c:
         c.app.state.groundrisk.worker.stop()
         flight = c.post("/api/flights", json={"name": "shared"}, headers=bearer("analyst")).json()["id"]
-        batch = [_upload(c, flight, f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg") for i in range(5)]
+        batch = [_upload(c, flight, f"{i}.jpg", encode(variant(synthetic_rgb(), i)), "image/jpeg") for i in range(5)]
         r = c.post(f"/api/flights/{flight}/media", headers=bearer("admin"),
-                   files=[("files", ("theirs.jpg", encode(synthetic_rgb()), "image/jpeg"))])
+                   files=[("files", ("theirs.jpg", encode(variant(synthetic_rgb(), 9)), "image/jpeg"))])
         (theirs,) = r.json()
         ids = [m["prediction"]["job"]["id"] for m in batch]
         other = theirs["prediction"]["job"]["id"]

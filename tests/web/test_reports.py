@@ -32,8 +32,9 @@ def _flight_with_images(client, n=2, **flight) -> tuple[int, list[int]]:
     r = client.post("/api/flights", json={"name": "Report flight", **flight})
     assert r.status_code == 201, r.text
     fid = r.json()["id"]
-    files = [(f"img{i}.jpg", encode(synthetic_rgb(300, 200)[:, :: (1 if i % 2 == 0 else -1)].copy()), "image/jpeg")
-             for i in range(n)]
+    files = [(f"img{i}.jpg", encode(np.roll(synthetic_rgb(300, 200)[:, :: (1 if i % 2 == 0 else -1)], 13 * (i // 2),
+                                            axis=1)), "image/jpeg")
+             for i in range(n)]  # no two alike: the same file twice in a flight is refused
     items = client.post(f"/api/flights/{fid}/media", files=[("files", f) for f in files]).json()
     for it in items:
         assert wait_job(client.get, it["prediction"]["job"]["id"])["status"] == "done"
@@ -93,6 +94,7 @@ def _pdf_text(pdf: bytes, tmp_path) -> str:
                           check=True).stdout
 
 
+@pytest.mark.pdf
 def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
     from app.ml.model_card import sha256_file
 
@@ -155,6 +157,7 @@ def test_report_roles_and_regulator_page(app_client, client):
     assert client.get(f"/api/flights/{fid}/report.json", params={"media": 12345}).status_code == 422
 
 
+@pytest.mark.pdf
 def test_cli_report_writes_three_files(client, settings, tmp_path):
     pytest.importorskip("weasyprint")
     fid, mids = _flight_with_images(client, n=2)

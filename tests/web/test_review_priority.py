@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
-from tests.web.conftest import encode, grass_prediction, synthetic_rgb, wait_job
+from tests.web.conftest import encode, grass_prediction, synthetic_rgb, variant, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 
 GRASS, GRAVEL = 3, 4  # both level 0 in the shipped table
@@ -29,7 +29,8 @@ def _set_probs(settings, pred_id: int, other: int | None) -> None:
 
 def _flight(client, settings) -> tuple[int, dict[str, int]]:
     fid = client.post("/api/flights", json={"name": "Review priority"}).json()["id"]
-    files = [("files", (n, encode(synthetic_rgb(W, H)), "image/jpeg")) for n in ("sure.jpg", "grass.jpg", "people.jpg")]
+    files = [("files", (n, encode(variant(synthetic_rgb(W, H), i)), "image/jpeg"))
+             for i, n in enumerate(("sure.jpg", "grass.jpg", "people.jpg"))]
     items = client.post(f"/api/flights/{fid}/media", files=files).json()
     for item, other in zip(items, (None, GRAVEL, PERSON_CLASS_ID), strict=True):
         assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"

@@ -51,11 +51,11 @@ def test_each_role_sees_the_controls_it_can_use(browser, live_server, flight_id,
 
 
 def test_gallery_search_by_file_name(browser, live_server, flight_id):  # noqa: F811
-    from tests.web.conftest import encode, synthetic_rgb
+    from tests.web.conftest import encode, synthetic_rgb, variant
 
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
-        files = [("files", (name, encode(synthetic_rgb()), "image/jpeg")) for name in ("DJI_0001.jpg", "dji_0002.JPG",
-                                                                                        "roof.jpg")]
+        files = [("files", (name, encode(variant(synthetic_rgb(), i)), "image/jpeg"))
+                 for i, name in enumerate(("DJI_0001.jpg", "dji_0002.JPG", "roof.jpg"))]
         assert c.post(f"/api/flights/{flight_id}/media", files=files).status_code == 200
         assert [m["filename"] for m in c.get(f"/api/flights/{flight_id}/media", params={"name": "dji"}).json()] \
             == ["DJI_0001.jpg", "dji_0002.JPG"]
@@ -73,10 +73,10 @@ def test_gallery_search_by_file_name(browser, live_server, flight_id):  # noqa: 
 
 
 def test_an_analyst_deletes_a_file_and_the_flight(browser, live_server, flight_id):  # noqa: F811
-    from tests.web.conftest import encode, synthetic_rgb
+    from tests.web.conftest import encode, synthetic_rgb, variant
 
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
-        files = [("files", (f"{i}.jpg", encode(synthetic_rgb()), "image/jpeg")) for i in range(2)]
+        files = [("files", (f"{i}.jpg", encode(variant(synthetic_rgb(), i)), "image/jpeg")) for i in range(2)]
         assert c.post(f"/api/flights/{flight_id}/media", files=files).status_code == 200
     context = browser.new_context(base_url=live_server.url)
     page = context.new_page()
@@ -140,6 +140,7 @@ def test_viewer_controls_per_role(browser, live_server, flight_id):  # noqa: F81
     assert seen["analyst"] == {"edit": 1, "accept": 1, "retrain": 0, "note": 0}
 
 
+@pytest.mark.video
 def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path):  # noqa: F811
     import json
 
@@ -179,10 +180,10 @@ def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path): 
 
 def test_bulk_actions_on_selected_files(browser, live_server, flight_id):  # noqa: F811
     """Tick files, open the report of the selected only, delete them in one go; a regulator has no bulk writes."""
-    from tests.web.conftest import encode, synthetic_rgb
+    from tests.web.conftest import encode, synthetic_rgb, variant
 
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as c:
-        files = [("files", (f"b{i}.jpg", encode(synthetic_rgb()), "image/jpeg")) for i in range(3)]
+        files = [("files", (f"b{i}.jpg", encode(variant(synthetic_rgb(), i)), "image/jpeg")) for i in range(3)]
         ids = [m["id"] for m in c.post(f"/api/flights/{flight_id}/media", files=files).json()]
     context = browser.new_context(base_url=live_server.url)
     page = context.new_page()

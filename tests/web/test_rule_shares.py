@@ -9,7 +9,7 @@ import numpy as np
 
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
 from app.services import layers
-from tests.web.conftest import encode, grass_prediction, synthetic_rgb, wait_job
+from tests.web.conftest import encode, grass_prediction, synthetic_rgb, variant, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_map_of_record import _accepted
 
@@ -20,7 +20,7 @@ PEOPLE = (slice(10, 20), slice(20, 40))  # 200 of 3750 cells: 5.3 %
 
 
 def _upload(client, fid: int, names: list[str]) -> list[dict]:
-    files = [("files", (n, encode(synthetic_rgb(W, H)), "image/jpeg")) for n in names]
+    files = [("files", (n, encode(variant(synthetic_rgb(W, H), i)), "image/jpeg")) for i, n in enumerate(names)]
     items = client.post(f"/api/flights/{fid}/media", files=files).json()
     for item in items:
         assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"

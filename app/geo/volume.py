@@ -1,0 +1,130 @@
+"""The operational volume (flight geography and ground risk buffer, SORA): a polygon an analyst uploads as
+GeoJSON or KML, and which share of it a flight's photo footprints cover.
+
+:func:`parse_volume` accepts a GeoJSON Polygon / MultiPolygon geometry, Feature or FeatureCollection (their
+polygons together) or a KML document (its ``Polygon`` elements, holes included); anything else, a ring outside
+longitude/latitude, or a self-intersecting polygon is refused with a :class:`VolumeError` that says why.
+:func:`coverage` measures areas in the UTM zone of the volume's centre.
+"""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+from shapely import make_valid
+from shapely.geometry import MultiPolygon, Point, Polygon, mapping, shape
+from shapely.ops import transform, unary_union
+from shapely.validation import explain_validity
+
+from app.errors import DomainError
+from app.geo.footprint import WGS84, transformer, utm_crs
+
+MAX_BYTES = 5 * 1024 * 1024
+MAX_VERTICES = 100_000
+
+
+class VolumeError(DomainError, ValueError):
+    """An operational volume that cannot be used; the message says why."""
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit("}", 1)[-1]
+
+
+def _ring(text: str | None) -> list[tuple[float, float]]:
+    points = []
+    for item in (text or "").split():
+        parts = item.split(",")
+        try:
+            points.append((float(parts[0]), float(parts[1])))
+        except (ValueError, IndexError):
+            raise VolumeError(f"KML coordinates {item!r} are not lon,lat[,alt]") from None
+    return points
+
+
+def _kml_polygons(data: bytes) -> list[Polygon]:
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise VolumeError(f"neither GeoJSON nor well-formed KML ({exc})") from None
+    polygons = []
+    for poly in (el for el in root.iter() if _local(el.tag) == "Polygon"):
+        outer, holes = None, []
+        for boundary in poly:
+            rings = [_ring(c.text) for c in boundary.iter() if _local(c.tag) == "coordinates"]
+            if _local(boundary.tag) == "outerBoundaryIs" and rings:
+                outer = rings[0]
+            elif _local(boundary.tag) == "innerBoundaryIs":
+                holes += rings
+        if outer is None:
+            raise VolumeError("a KML Polygon has no outerBoundaryIs coordinates")
+        polygons.append(Polygon(outer, holes))
+    return polygons
+
+
+def _geojson_polygons(obj) -> list:
+    if not isinstance(obj, dict):
+        return []
+    kind = obj.get("type")
+    if kind == "FeatureCollection":
+        return [p for f in obj.get("features") or [] for p in _geojson_polygons(f)]
+    if kind == "Feature":
+        return _geojson_polygons(obj.get("geometry"))
+    if kind in ("Polygon", "MultiPolygon"):
+        try:
+            return [shape(obj)]
+        except (ValueError, TypeError, IndexError, AttributeError) as exc:
+            raise VolumeError(f"a GeoJSON {kind} with unusable coordinates ({exc})") from None
+    return []
+
+
+def parse_volume(data: bytes) -> dict:
+    """The volume in ``data`` (GeoJSON or KML bytes) as a GeoJSON Polygon or MultiPolygon in EPSG:4326."""
+    if len(data) > MAX_BYTES:
+        raise VolumeError(f"larger than {MAX_BYTES // (1024 * 1024)} MB")
+    text = data.lstrip()
+    if text[:1] == b"{":
+        try:
+            polygons = _geojson_polygons(json.loads(text))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise VolumeError(f"not JSON ({exc})") from None
+    else:
+        polygons = _kml_polygons(data)
+    if not polygons:
+        raise VolumeError("no polygon found (a GeoJSON Polygon/MultiPolygon or a KML Polygon is expected)")
+    geom = unary_union(polygons)
+    count = sum(len(p.exterior.coords) + sum(len(r.coords) for r in p.interiors) for p in _parts(geom))
+    if count > MAX_VERTICES:
+        raise VolumeError(f"{count} vertices, more than {MAX_VERTICES}")
+    minx, miny, maxx, maxy = geom.bounds
+    if not (-180 <= minx <= maxx <= 180 and -90 <= miny <= maxy <= 90):
+        raise VolumeError(f"coordinates outside longitude/latitude ({geom.bounds}): EPSG:4326 is expected")
+    for p in polygons:
+        if not p.is_valid:
+            raise VolumeError(f"not a valid polygon: {explain_validity(p)}")
+    if geom.is_empty or geom.area == 0:
+        raise VolumeError("the polygon has no area")
+    return mapping(geom)
+
+
+def _parts(geom) -> list[Polygon]:
+    return list(geom.geoms) if isinstance(geom, MultiPolygon) else [geom] if isinstance(geom, Polygon) else []
+
+
+def coverage(volume: dict, footprints: list[dict], points: list[tuple[float, float]] = ()) -> dict:
+    """Areas (m², in the UTM zone of the volume's centre) of the volume, of the part the ``footprints``
+    (GeoJSON polygons, EPSG:4326) cover, the covered share, the part not seen (GeoJSON, EPSG:4326) and how many
+    ``points`` (lon, lat: landing zones) lie inside."""
+    vol = make_valid(shape(volume))
+    c = vol.centroid
+    crs = utm_crs(c.x, c.y)
+    to_m, to_deg = transformer(WGS84, crs).transform, transformer(crs, WGS84).transform
+    vol_m = transform(to_m, vol)
+    seen_m = unary_union([transform(to_m, shape(f)) for f in footprints]).intersection(vol_m) if footprints \
+        else Polygon()
+    unseen = vol_m.difference(seen_m)
+    return {"crs": crs, "area_m2": round(vol_m.area, 1), "covered_m2": round(seen_m.area, 1),
+            "covered_share": round(seen_m.area / vol_m.area, 6) if vol_m.area else 0.0,
+            "not_seen": mapping(transform(to_deg, unseen)) if not unseen.is_empty else None,
+            "points_inside": sum(vol.contains(Point(p)) for p in points)}
