@@ -1,0 +1,126 @@
+"""Orthomosaic speed and memory: ``groundrisk predict ORTHO.tif`` end to end on mosaics of val images.
+
+A k x l grid of SDD val images (1500 x 1000 each) is written as a tiled RGB GeoTIFF (block by block; UTM 32N,
+north up) at ``--gsd-cm`` (default 1.79 cm/px, the median native SDD GSD of the shipped model card) for each
+``--sizes`` megapixel count (6: 2x2, 24: 4x4, 96: 8x8 images). Each runs in its own process through
+:func:`app.geo.orthomosaic.predict_orthomosaic` (windows, scale-aware tiles, risk, zones, three COGs, GeoJSON);
+per size: seconds, seconds per megapixel, the network's own time (the backend's ``run`` calls, timed around
+each) and its share of the total, the COG translation's time, and the process's peak RSS.
+
+    .venv/bin/python bench/orthomosaic.py [--sizes 6 24 96] [--model M.onnx] [--threads 2] [--window-px 2048]
+                                          [--json docs/bench/orthomosaic.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from app.ml.cpu import cpu_info  # noqa: E402
+from bench.outputs import command_line, save  # noqa: E402
+
+TILE_W, TILE_H = 1500, 1000
+GRIDS = {6: (2, 2), 24: (4, 4), 96: (8, 8)}
+
+
+def write_mosaic(path: Path, data: Path, cols: int, rows: int, gsd_m: float) -> None:
+    """``cols`` x ``rows`` val images as a tiled GeoTIFF, one image (one window) in memory at a time."""
+    import rasterio
+    from rasterio.transform import from_origin
+    from rasterio.windows import Window
+
+    from app.imaging import read_image
+    from app.ml.processing import resize_image
+
+    stems = [s.strip() for s in (data / "val.txt").read_text().split() if s.strip()]
+    with rasterio.open(path, "w", driver="GTiff", width=cols * TILE_W, height=rows * TILE_H, count=3, dtype="uint8",
+                       crs="EPSG:32632", transform=from_origin(465_000.0, 5_250_000.0, gsd_m, gsd_m), tiled=True,
+                       blockxsize=512, blockysize=512, compress="deflate", BIGTIFF="IF_SAFER") as dst:
+        for r in range(rows):
+            for c in range(cols):
+                stem = stems[(r * cols + c) % len(stems)]
+                rgb = resize_image(read_image(next((data / "images").glob(f"{stem}.*"))), TILE_W, TILE_H)
+                dst.write(rgb.transpose(2, 0, 1), window=Window(c * TILE_W, r * TILE_H, TILE_W, TILE_H))
+
+
+def run_one(path: Path, out: Path, model: str | None, threads: int, window: int) -> dict:
+    """One orthomosaic through the pipeline in this process; the network's time is summed around each call."""
+    from app.geo.orthomosaic import predict_orthomosaic
+    from app.ml.segmenter import Segmenter
+    from app.ml.shipped import resolve_model
+    from app.risk.buffers import DEFAULT
+    from app.risk.decision import default_rule
+    from app.risk.tables import default_table
+    from app.risk.zone_params import ZoneParams
+
+    segmenter = Segmenter.from_path(resolve_model(model), threads=threads)
+    network = {"s": 0.0, "calls": 0}
+    run = segmenter.backend.run
+
+    def timed(x):
+        t = time.perf_counter()
+        try:
+            return run(x)
+        finally:
+            network["s"] += time.perf_counter() - t
+            network["calls"] += 1
+
+    segmenter.backend.run = timed  # the bench's stopwatch around the network, nothing else changes
+    t0 = time.perf_counter()
+    info = predict_orthomosaic(path, out, path.stem, segmenter, default_table(), default_rule(), DEFAULT,
+                               ZoneParams(radius_m=2.5), window=window)
+    total = time.perf_counter() - t0
+    return {"total_s": total, "network_s": network["s"], "network_calls": network["calls"],
+            "cog_s": info["timings_ms"]["cog"] / 1e3, "windows": info["windows"], "scale": info["scale"]["summary"],
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[6, 24, 96], choices=sorted(GRIDS))
+    p.add_argument("--model")
+    p.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "sdd"))
+    p.add_argument("--gsd-cm", type=float, default=1.79)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--window-px", type=int, default=2048)
+    p.add_argument("--json")
+    p.add_argument("--one", nargs=2, metavar=("TIF", "OUT"), help=argparse.SUPPRESS)  # the child process
+    args = p.parse_args(argv)
+    if args.one:
+        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), args.model, args.threads, args.window_px)))
+        return 0
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in args.sizes:
+            cols, nrows = GRIDS[size]
+            tif = Path(tmp) / f"mosaic{size}.tif"
+            write_mosaic(tif, Path(args.data), cols, nrows, args.gsd_cm / 100)
+            child = [sys.executable, __file__, "--one", str(tif), tmp, "--threads", str(args.threads),
+                     "--window-px", str(args.window_px), *(["--model", args.model] if args.model else [])]
+            got = json.loads(subprocess.run(child, capture_output=True, text=True, check=True).stdout)
+            mp = cols * TILE_W * nrows * TILE_H / 1e6
+            row = {"megapixels": mp, "width": cols * TILE_W, "height": nrows * TILE_H, **got,
+                   "s_per_mp": got["total_s"] / mp, "network_share": got["network_s"] / got["total_s"],
+                   "pipeline_over_network": got["total_s"] / got["network_s"] - 1 if got["network_s"] else math.nan}
+            rows.append(row)
+            print(f"{mp:5.0f} MP {row['width']}x{row['height']}: {got['total_s']:7.1f} s, {row['s_per_mp']:.2f} s/MP, "
+                  f"network {got['network_s']:.1f} s ({100 * row['network_share']:.0f} %), COG {got['cog_s']:.1f} s, "
+                  f"peak RSS {got['peak_rss_mb']:.0f} MB", flush=True)
+            for f in Path(tmp).glob(f"mosaic{size}*"):
+                f.unlink()
+    save({"cpu": cpu_info(), "gsd_cm": args.gsd_cm, "window_px": args.window_px, "threads": args.threads,
+          "rows": rows}, args.json, command=command_line(__file__, argv))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
