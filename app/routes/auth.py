@@ -96,11 +96,14 @@ def me(user: CurrentUser) -> UserPublic:
 @router.post("/api/tokens", response_model=TokenCreated, status_code=status.HTTP_201_CREATED)
 def create_token(data: TokenCreate, request: Request, user: CurrentUser, session: SessionDep) -> TokenCreated:
     """A bearer token for the caller (for scripts); only its hash is kept, so save it now. It expires after
-    ``expires_days``; one made from a browser session also ends with that session."""
+    ``expires_days``; one made from a browser session also ends with that session. Only a browser session (or an
+    admin's token) makes tokens: a token made with a token expires no later than it and is revoked with it."""
     session_id = getattr(request.state, "session_id", None)
     from_session = session.get(models.UserSession, session_id) if session_id is not None else None
+    token_id = getattr(request.state, "token_id", None)
+    from_token = session.get(models.ApiToken, token_id) if token_id is not None else None
     secret = accounts.create_token(session, user=user, name=data.name, days=data.expires_days,
-                                   from_session=from_session)
+                                   from_session=from_session, from_token=from_token)
     row = accounts.token_for_secret(session, secret)
     return TokenCreated(token=secret, name=row.name, expires_at=row.expires_at)
 

@@ -27,7 +27,7 @@ from app.models import utcnow
 from app.policy import ROLES
 from app.schemas import TokenPublic
 from app.services import audit
-from app.services.errors import Conflict, Invalid, NotFound, ServiceError
+from app.services.errors import Conflict, Forbidden, Invalid, NotFound, ServiceError
 
 TOKEN_PREFIX = "grk_"
 USERNAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -129,29 +129,49 @@ MAX_TOKEN_DAYS = 365
 
 
 def create_token(session: Session, *, user: models.User, name: str = "", days: int = TOKEN_DAYS,
-                 actor: str | None = None, from_session: models.UserSession | None = None) -> str:
+                 actor: str | None = None, from_session: models.UserSession | None = None,
+                 from_token: models.ApiToken | None = None) -> str:
     """A new bearer token for ``user`` that expires after ``days`` (and, when made from a browser session,
-    no later than that session and at its logout); returns the secret (shown once; only its hash is stored)."""
+    no later than that session and at its logout; when made with another token, no later than that token and
+    when it is revoked); returns the secret (shown once; only its hash is stored)."""
     if not 1 <= days <= MAX_TOKEN_DAYS:
         raise Invalid(f"expires_days: 1 to {MAX_TOKEN_DAYS}")
+    if from_token is not None and user.role != "admin":
+        raise Forbidden("a token cannot make tokens: make one from a browser session (log in), or ask an admin")
     expires = utcnow() + timedelta(days=days)
-    if from_session is not None:
-        expires = min(expires, from_session.expires_at)
+    for parent in (from_session, from_token):
+        if parent is not None and parent.expires_at is not None:
+            expires = min(expires, parent.expires_at)
     secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
     row = models.ApiToken(user_id=user.id, name=name[:100], token_sha256=sha256(secret), expires_at=expires,
-                          session_id=from_session.id if from_session is not None else None)
+                          session_id=from_session.id if from_session is not None else None,
+                          parent_id=from_token.id if from_token is not None else None)
     session.add(row)
     session.flush()
+    detail = {"expires_at": expires.isoformat(timespec="seconds"), "from_session": from_session is not None}
+    if from_token is not None:
+        detail["from_token"] = from_token.id
     audit.record(session, actor=actor or user.username, action="token.create", object_type="api_token",
-                 object_id=row.id, after=user.username, detail={"expires_at": expires.isoformat(timespec="seconds"),
-                                                                "from_session": from_session is not None})
+                 object_id=row.id, after=user.username, detail=detail)
     session.commit()
     return secret
 
 
-def user_for_token(session: Session, secret: str) -> models.User | None:
+def active_token(session: Session, secret: str) -> models.ApiToken | None:
+    """The token with that secret while it works (not revoked or expired, its user enabled), else None."""
     row = token_for_secret(session, secret)
-    return row.user if row is not None and row.active(utcnow()) and not row.user.disabled else None
+    return row if row is not None and row.active(utcnow()) and not row.user.disabled else None
+
+
+def _revoke_children(session: Session, parent_ids: list[int]) -> int:
+    """Revoke the tokens made with tokens ``parent_ids``, and theirs in turn; returns how many."""
+    revoked, now = 0, utcnow()
+    while parent_ids:
+        children = list(session.scalars(select(models.ApiToken.id).where(models.ApiToken.parent_id.in_(parent_ids))))
+        revoked += session.execute(update(models.ApiToken).where(
+            models.ApiToken.id.in_(children), models.ApiToken.revoked_at.is_(None)).values(revoked_at=now)).rowcount
+        parent_ids = children
+    return revoked
 
 
 def list_tokens(session: Session, user: models.User | None = None) -> list[models.ApiToken]:
@@ -176,8 +196,10 @@ def revoke_token(session: Session, token_id: int, *, by: models.User | None) -> 
         raise NotFound(f"no token {token_id}")
     if row.revoked_at is None:
         row.revoked_at = utcnow()
+        children = _revoke_children(session, [row.id])
         audit.record(session, actor=by.username if by else "cli", action="token.revoke", object_type="api_token",
-                     object_id=row.id, after=row.user.username)
+                     object_id=row.id, after=row.user.username, detail={"children_revoked": children} if children
+                     else None)
         session.commit()
     return row
 
@@ -244,9 +266,10 @@ def find_session(session: Session, secret: str) -> models.UserSession | None:
 def end_session(session: Session, secret: str) -> None:
     row = session.scalar(select(models.UserSession).where(models.UserSession.token_sha256 == sha256(secret)))
     if row is not None:
+        made = list(session.scalars(select(models.ApiToken.id).where(models.ApiToken.session_id == row.id)))
         revoked = session.execute(update(models.ApiToken).where(
             models.ApiToken.session_id == row.id, models.ApiToken.revoked_at.is_(None)).values(revoked_at=utcnow())
-        ).rowcount
+        ).rowcount + _revoke_children(session, made)
         audit.record(session, actor=row.user.username, action="session.logout", object_type="user",
                      object_id=row.user_id, detail={"tokens_revoked": revoked} if revoked else None)
         session.delete(row)

@@ -101,10 +101,10 @@ def test_csrf_on_cookie_sessions_and_bearer_exempt(app_client):
 
 
 def test_tokens_users_and_disabled_login(app_client):
-    created = app_client.post("/api/tokens", json={"name": "script"}, headers=bearer("regulator"))
+    created = app_client.post("/api/tokens", json={"name": "script"}, headers=bearer("admin"))
     assert created.status_code == 201
     secret = created.json()["token"]
-    assert app_client.get("/api/me", headers={"Authorization": f"Bearer {secret}"}).json()["role"] == "regulator"
+    assert app_client.get("/api/me", headers={"Authorization": f"Bearer {secret}"}).json()["role"] == "admin"
     assert app_client.get("/api/me", headers={"Authorization": "Bearer grk_wrong"}).status_code == 401
     with connect(app_client.app.state.groundrisk.settings) as conn:
         assert secret not in str(conn.execute(text("SELECT * FROM api_tokens")).all())

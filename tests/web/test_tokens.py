@@ -20,13 +20,13 @@ def _me(client, token: str) -> int:
 
 def test_tokens_listed_revoked_and_only_by_their_owner_or_an_admin(app_client):
     c = app_client
-    made = c.post("/api/tokens", json={"name": "script", "expires_days": 7}, headers=bearer("annotator"))
+    made = c.post("/api/tokens", json={"name": "script", "expires_days": 7}, headers=bearer("admin"))
     assert made.status_code == 201, made.text
     token, expires = made.json()["token"], made.json()["expires_at"]
     assert _me(c, token) == 200
     assert timedelta(days=6.99) < datetime.fromisoformat(expires) - utcnow() < timedelta(days=7.01)
-    mine = c.get("/api/tokens", headers=bearer("annotator")).json()
-    assert [t["name"] for t in mine][:2] == ["script", "tests"] and all(t["username"] == "annotator" for t in mine)
+    mine = c.get("/api/tokens", headers=bearer("admin")).json()
+    assert [t["name"] for t in mine][:2] == ["script", "tests"] and all(t["username"] == "admin" for t in mine)
     assert "token" not in mine[0] and mine[0]["active"] and not mine[0]["from_session"]
     assert c.get("/api/tokens?everyone=true", headers=bearer("annotator")).status_code == 403
     everyone = c.get("/api/tokens?everyone=true", headers=bearer("admin")).json()
@@ -35,19 +35,41 @@ def test_tokens_listed_revoked_and_only_by_their_owner_or_an_admin(app_client):
     tid = mine[0]["id"]
     assert c.delete(f"/api/tokens/{tid}", headers=bearer("analyst")).status_code == 404  # not the owner
     assert _me(c, token) == 200
-    r = c.delete(f"/api/tokens/{tid}", headers=bearer("annotator"))
+    r = c.delete(f"/api/tokens/{tid}", headers=bearer("admin"))
     assert r.status_code == 200 and r.json()["revoked_at"] and not r.json()["active"]
     assert _me(c, token) == 401
-    other = c.post("/api/tokens", json={"name": "b"}, headers=bearer("regulator")).json()["token"]
+    with TestClient(c.app) as browser:  # a regulator's token, made in its browser session
+        other = login(browser, "regulator").post("/api/tokens", json={"name": "b"}).json()["token"]
     oid = c.get("/api/tokens", headers=bearer("regulator")).json()[0]["id"]
+    assert c.delete(f"/api/tokens/{oid}", headers=bearer("analyst")).status_code == 404  # not the owner
     assert c.delete(f"/api/tokens/{oid}", headers=bearer("admin")).status_code == 200 and _me(c, other) == 401
     actions = [e["action"] for e in c.get("/api/audit?object_type=api_token", headers=bearer("admin")).json()]
     assert actions.count("token.revoke") == 2
-    assert c.post("/api/tokens", json={"expires_days": 400}, headers=bearer("analyst")).status_code == 422
+    assert c.post("/api/tokens", json={"expires_days": 400}, headers=bearer("admin")).status_code == 422
+
+
+def test_a_token_cannot_mint_tokens_and_an_admins_child_never_outlives_it(app_client):
+    c = app_client
+    for role in ("analyst", "annotator", "regulator"):
+        r = c.post("/api/tokens", json={"name": "minted", "expires_days": 365}, headers=bearer(role))
+        assert r.status_code == 403 and "a token cannot make tokens" in r.json()["detail"], r.text
+    parent = c.post("/api/tokens", json={"name": "parent", "expires_days": 2}, headers=bearer("admin")).json()
+    auth = {"Authorization": f"Bearer {parent['token']}"}
+    child = c.post("/api/tokens", json={"name": "child", "expires_days": 365}, headers=auth).json()
+    grandchild = c.post("/api/tokens", json={"name": "grandchild"},
+                        headers={"Authorization": f"Bearer {child['token']}"}).json()
+    assert child["expires_at"] == parent["expires_at"] == grandchild["expires_at"]  # not 365 days
+    assert _me(c, child["token"]) == 200 and _me(c, grandchild["token"]) == 200
+    pid = next(t["id"] for t in c.get("/api/tokens", headers=bearer("admin")).json() if t["name"] == "parent")
+    assert c.delete(f"/api/tokens/{pid}", headers=bearer("admin")).status_code == 200
+    assert _me(c, parent["token"]) == _me(c, child["token"]) == _me(c, grandchild["token"]) == 401
+    revoke = [e for e in c.get("/api/audit?object_type=api_token", headers=bearer("admin")).json()
+              if e["action"] == "token.revoke"]
+    assert revoke[0]["detail"] == {"children_revoked": 2}
 
 
 def test_tokens_expire(app_client, monkeypatch):
-    token = app_client.post("/api/tokens", json={"expires_days": 1}, headers=bearer("analyst")).json()["token"]
+    token = app_client.post("/api/tokens", json={"expires_days": 1}, headers=bearer("admin")).json()["token"]
     assert _me(app_client, token) == 200
     later = utcnow() + timedelta(days=1, minutes=1)
     monkeypatch.setattr("app.services.accounts.utcnow", lambda: later)
