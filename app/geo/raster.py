@@ -100,6 +100,31 @@ def read_georeference(path: str | Path) -> RasterGeo:
         raise RasterError(f"{path}: unreadable raster ({exc})") from exc
 
 
+def raster_georef(data: bytes) -> dict | None:
+    """The georeference record of an uploaded GeoTIFF (``media.georef``, the shape of
+    :func:`app.geo.footprint.georeference`'s with ``kind: "raster"``: every number from the geotransform); None
+    when ``data`` is not a georeferenced raster."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with gdal_env(), rasterio.MemoryFile(data) as mem, mem.open() as src:
+                if src.crs is None or src.transform.is_identity:
+                    return None
+                geo = georeference_of(src)
+    except (RasterioError, RasterError, OSError):
+        return None
+    a, b, c, d, e, f = geo.transform
+    corners = [[a * x + b * y + c, d * x + e * y + f] for x, y in ((0, 0), (geo.width, 0), (geo.width, geo.height),
+                                                                    (0, geo.height), (0, 0))]
+    centre = geo.pixel_to_wgs84([geo.width / 2], [geo.height / 2])
+    return {"kind": "raster", "status": "known", "footprint": geo.footprint,
+            "footprint_metric": {"crs": geo.crs, "coordinates": [corners]}, "gsd_cm": round(geo.gsd_m * 100, 4),
+            "centre": [round(float(centre[0][0]), 8), round(float(centre[1][0]), 8)], "nadir": True,
+            "values": {"crs": geo.crs, "transform": list(geo.transform), "yaw_deg": None},
+            "sources": {"footprint": "geotransform", "gsd_cm": "geotransform"}, "unknown": [],
+            "notes": ["an orthomosaic: footprint and GSD from its geotransform"], "tags": None}
+
+
 def windows(width: int, height: int, size: int, margin: int):
     """(core, read) window pairs covering the raster: ``core`` tiles of ``size`` px, ``read`` the core grown by
     ``margin`` px of context on each side (clipped to the raster)."""

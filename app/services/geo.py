@@ -15,6 +15,7 @@ from app import models
 from app.geo.features import collection, footprint_feature, zone_feature
 from app.geo.footprint import georeference, pixel_to_wgs84
 from app.geo.metadata import GeoTags, read_geotags
+from app.geo.raster import raster_georef
 from app.geo.volume import VolumeError, coverage, parse_volume
 from app.models import utcnow
 from app.services import audit, risk_tables
@@ -36,15 +37,21 @@ def flight_fields(flight: models.Flight | None) -> dict:
     return {k: v for k, v in fields.items() if v is not None}
 
 
-def upload_georef(data: bytes, flight: models.Flight, width: int, height: int) -> dict:
-    """The georeference stored with a new upload (``media.georef``) from its file's tags."""
+def upload_georef(data: bytes, flight: models.Flight, width: int, height: int, mime: str = "") -> dict:
+    """The georeference stored with a new upload (``media.georef``): a georeferenced TIFF's from its geotransform,
+    else from the file's tags."""
+    if mime == "image/tiff" and (raster := raster_georef(data)) is not None:
+        return raster
     return georeference(read_geotags(data), flight_fields(flight), width, height)
 
 
 def media_georef(media: models.Media) -> dict | None:
-    """A media's georeference with its flight's current fields (None: uploaded before georefs were stored)."""
+    """A media's georeference with its flight's current fields (None: uploaded before georefs were stored; a
+    GeoTIFF's as stored: its geotransform does not depend on the flight)."""
     if not media.georef:
         return None
+    if media.georef.get("kind") == "raster":
+        return media.georef
     return georeference(GeoTags.from_dict(media.georef.get("tags")), flight_fields(media.flight), media.width,
                         media.height)
 

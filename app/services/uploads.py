@@ -62,7 +62,7 @@ def _store(session: Session, storage: Storage, flight: models.Flight, item: _Che
         flight=flight, filename=item.filename, mime=item.mime, width=w, height=h, size_bytes=len(item.data),
         sha256=sha, preview_sizes=make_previews(storage, sha, item.rgb, item.mime), altitude_m=exif.get("altitude_m"),
         camera=exif.get("camera"), focal_length_mm=exif.get("focal_length_mm"), taken_at=exif.get("taken_at"),
-        georef=upload_georef(item.data, flight, w, h),
+        georef=upload_georef(item.data, flight, w, h, item.mime),
     )
     session.add(media)
     queue_prediction(session, media, actor)

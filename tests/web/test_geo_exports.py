@@ -216,3 +216,19 @@ def test_volume_is_for_analysts(app_client):
     r = app_client.put(f"/api/flights/{flight}/volume", files={"file": ("v.kml", b"<kml/>", "application/xml")},
                        headers=bearer("annotator"))
     assert r.status_code == 403
+
+
+def test_uploaded_geotiff_is_drawn_from_its_geotransform(client, tmp_path):
+    from tests.test_geo_orthomosaic import write_ortho
+
+    tif = write_ortho(tmp_path / "ortho.tif", 320, 256, alpha_corner=False)
+    flight = client.post("/api/flights", json={"name": "ortho", "altitude_m": 999.0}).json()["id"]
+    (item,) = client.post(f"/api/flights/{flight}/media",
+                          files=[("files", ("ortho.tif", tif.read_bytes(), "image/tiff"))]).json()
+    assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
+    (foot,) = client.get(f"/api/flights/{flight}/export.geojson").json()["features"]
+    assert foot["properties"]["sources"] == {"footprint": "geotransform", "gsd_cm": "geotransform"}
+    assert foot["properties"]["gsd_cm"] == pytest.approx(5.0, rel=1e-3)  # the flight's altitude plays no part
+    from app.geo.raster import read_georeference
+
+    assert foot["geometry"] == read_georeference(tif).footprint
