@@ -61,10 +61,10 @@ def upgrade(database_url: str, revision: str = "heads", files_dir: Path | None =
         command.upgrade(cfg, revision)
     finally:
         cfg.attributes["engine"].dispose()
-    _owner_only(database_url)
+    owner_only(database_url)
 
 
-def _owner_only(database_url: str) -> None:
+def owner_only(database_url: str) -> None:
     """A SQLite database (password hashes, tokens' hashes, the audit trail) readable by its owner only."""
     url = make_url(database_url)
     if url.get_backend_name() == "sqlite" and url.database and url.database != ":memory:":

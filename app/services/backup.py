@@ -1,7 +1,9 @@
 """Backup and restore of one installation: the SQLite database (online backup API, consistent while the
-server runs), the files dir and the model versions kept in the data dir (retrained models: ONNX + card),
-in one ``.tar.gz`` with a manifest. A PostgreSQL installation is refused with a message pointing to
-``pg_dump``.
+server runs), the files dir, the model versions kept in the data dir (retrained models: ONNX + card) and the
+installation's keys (``signing/``: the report-signing Ed25519 key and the audit chain's HMAC key, so reports
+signed before a restore still verify and the trail stays checkable), in one ``.tar.gz`` with a manifest. The
+archive is a secret (password hashes, the private keys): it is written owner-only; keep it so. A PostgreSQL
+installation is refused with a message pointing to ``pg_dump``.
 
 Restore refuses a non-empty data dir unless ``force``; archive members are checked (no absolute paths,
 no '..', no links) before anything is written. Model versions that lived in the backed-up data dir are
@@ -23,6 +25,7 @@ from pathlib import Path, PurePosixPath
 
 from sqlalchemy.engine import make_url
 
+from app.db import owner_only
 from app.errors import DomainError
 from app.ml.model_card import card_path_for
 from app.services.stored_files import referenced
@@ -30,6 +33,7 @@ from app.services.stored_files import referenced
 DB_MEMBER = "groundrisk.sqlite3"
 FILES_MEMBER = "files"
 MODELS_MEMBER = "models"
+SIGNING_MEMBER = "signing"
 MANIFEST = "manifest.json"
 
 
@@ -65,9 +69,10 @@ def backup(database_url: str, files_dir: Path, out: Path) -> dict:
             if files_dir.is_dir() else []
         data_dir = files_dir.parent.resolve()
         models = _model_files(copy, data_dir)
+        keys = sorted(p for p in (data_dir / SIGNING_MEMBER).glob("*") if p.is_file() and not p.name.startswith("."))
         manifest = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "files": len(files),
                     "models": len(models), "bytes": sum(p.stat().st_size for p in files + models),
-                    "data_dir": str(data_dir)}
+                    "data_dir": str(data_dir), "keys": [p.name for p in keys]}
         partial = out.with_name(out.name + ".partial")
         partial.touch(mode=0o600)  # the archive holds password hashes and every file: owner only
         partial.chmod(0o600)
@@ -81,6 +86,8 @@ def backup(database_url: str, files_dir: Path, out: Path) -> dict:
                 tar.add(p, f"{FILES_MEMBER}/{p.relative_to(files_dir).as_posix()}")
             for p in models:
                 tar.add(p, f"{MODELS_MEMBER}/{p.relative_to(data_dir / MODELS_MEMBER).as_posix()}")
+            for p in keys:
+                tar.add(p, f"{SIGNING_MEMBER}/{p.name}")
         partial.replace(out)
     return manifest
 
@@ -91,7 +98,7 @@ def _check_members(tar: tarfile.TarFile) -> list[tarfile.TarInfo]:
         parts = PurePosixPath(m.name).parts
         if m.name.startswith("/") or ".." in parts or not (m.isfile() or m.isdir()):
             raise BackupError(f"refusing archive member {m.name!r}")
-        if parts[0] not in (DB_MEMBER, FILES_MEMBER, MODELS_MEMBER, MANIFEST):
+        if parts[0] not in (DB_MEMBER, FILES_MEMBER, MODELS_MEMBER, SIGNING_MEMBER, MANIFEST):
             raise BackupError(f"unexpected archive member {m.name!r}")
     if DB_MEMBER not in {m.name for m in members}:
         raise BackupError("archive has no database")
@@ -123,12 +130,25 @@ def restore(archive: Path, database_url: str, data_dir: Path, files_dir: Path, f
                     shutil.rmtree(data_dir / MODELS_MEMBER, ignore_errors=True)
                     data_dir.mkdir(parents=True, exist_ok=True)
                     shutil.move(str(Path(tmp) / MODELS_MEMBER), data_dir / MODELS_MEMBER)
+                if (Path(tmp) / SIGNING_MEMBER).is_dir():
+                    _restore_keys(Path(tmp) / SIGNING_MEMBER, data_dir / SIGNING_MEMBER)
+                owner_only(database_url)  # at once, not from the server's next start
         if manifest.get("data_dir"):
             _repoint_models(db, Path(manifest["data_dir"]), data_dir.resolve())
     except (tarfile.TarError, OSError, json.JSONDecodeError, sqlite3.Error) as exc:
         raise BackupError(f"{archive}: {exc}") from exc
     manifest["missing"] = missing_files(db, files_dir)
     return manifest
+
+
+def _restore_keys(src: Path, dest: Path) -> None:
+    """The archive's keys in place of the data dir's (owner-only: the folder 0700, each key 0600)."""
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(src), dest)
+    dest.chmod(0o700)
+    for key in dest.iterdir():
+        key.chmod(0o600)
 
 
 def _model_files(db: Path, data_dir: Path) -> list[Path]:
