@@ -88,16 +88,37 @@ def count_users(session: Session) -> int:
     return session.scalar(select(func.count()).select_from(models.User)) or 0
 
 
+COMMON_PASSWORDS = frozenset("""password password1 password12 password123 passw0rd p@ssw0rd 12345678 123456789
+1234567890 87654321 11111111 00000000 qwertyui qwertyuiop qwerty123 azertyui asdfghjk 1q2w3e4r 1qaz2wsx abcdefgh
+abcd1234 iloveyou sunshine princess football baseball superman trustno1 letmein1 welcome1 admin123 administrator
+changeme changeme1 groundrisk""".split())
+"""Passwords refused whatever their length (the most common ones of eight characters and more, and this app's name)."""
+
+
+def password_problem(password: str, username: str = "") -> str | None:
+    """Why ``password`` is too weak (short, common, all digits or one character, the username), else None."""
+    if len(password or "") < MIN_PASSWORD:
+        return f"password: at least {MIN_PASSWORD} characters"
+    if password.lower() in COMMON_PASSWORDS or password.isdigit() or len(set(password)) < 3:
+        return "password: too common or too simple (all digits, one or two characters, or a well-known password)"
+    if username and password.lower() == username.lower():
+        return "password: must not be the username"
+    return None
+
+
 def create_user(session: Session, *, username: str, role: str, password: str, actor: str = "cli") -> models.User:
-    """A new account; refuses a bad name, unknown role, short password or taken name."""
+    """A new account; refuses a bad name, unknown role, weak password or taken name (taken whatever its case:
+    'ADMIN' beside 'admin' would share its login throttle and fool a reader of the audit trail)."""
     if not USERNAME.match(username or ""):
         raise Invalid("username: 1-64 characters of letters, digits, '_', '.', '-'")
     if role not in ROLES:
         raise Invalid(f"role: must be one of {', '.join(ROLES)}")
-    if len(password or "") < MIN_PASSWORD:
-        raise Invalid(f"password: at least {MIN_PASSWORD} characters")
-    if session.scalar(select(models.User).where(models.User.username == username)):
-        raise Conflict(f"user {username!r} already exists")
+    if problem := password_problem(password, username):
+        raise Invalid(problem)
+    taken = session.scalar(select(models.User.username).where(func.lower(models.User.username) == username.lower()))
+    if taken:
+        raise Conflict(f"user {taken!r} already exists" + (f" (names differ only by case: {username!r})"
+                                                             if taken != username else ""))
     user = models.User(username=username, role=role, password_hash=hash_password(password))
     session.add(user)
     session.flush()
