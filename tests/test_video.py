@@ -222,6 +222,7 @@ def test_pipeline_synthetic_and_resume(synthetic_video, tiny_model, tmp_path):
     summary = process_video(synthetic_video, seg, table, tmp_path / "full", rate_fps=4.0,
                             on_frame=lambda d, t, fr: calls.append((d, t, fr.index)))
     assert summary["status"] == "done" and summary["done"] == summary["total"] == 16
+    assert "path" not in summary["video"] and str(synthetic_video.parent) not in json.dumps(summary)  # issue 35
     assert calls == [(k + 1, 16, 4 * k) for k in range(16)]
     out = tmp_path / "full"
     assert sorted(p.name for p in out.iterdir()) == ["annotated.mp4", "shares.csv", "shares.json"]

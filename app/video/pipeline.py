@@ -216,7 +216,8 @@ def process_video(
     elapsed = time.perf_counter() - t_frames
     summary = {
         "status": "cancelled" if cancelled else "done", "done": done, "total": total, "resumed_from": start,
-        "video": info.to_dict(), "output_fps": out_fps,
+        "video": {k: v for k, v in info.to_dict().items() if k != "path"},  # no server path in what is shown
+        "output_fps": out_fps,
         "settings": {k: v for k, v in settings.items() if k not in ("source", "samples", "risk_table")}
         | {"risk_table": {"name": table.name, "version": table.version}},
         "processing": {"frames": done - start, "seconds": round(elapsed, 3),
