@@ -20,6 +20,9 @@ from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 
 FORMATS = {"JPEG": "image/jpeg", "MPO": "image/jpeg", "PNG": "image/png", "TIFF": "image/tiff"}
 DEFAULT_MAX_PIXELS = 64_000_000  # a little over 6000x4000 x 2: SDD originals pass, bombs do not
+MAX_JPEG_SCANS = 100
+"""The most scans (SOS markers) a JPEG may have: encoders write 1 (baseline) to about 10 (progressive); a
+progressive "scan bomb" of thousands makes each full decode take a minute, and every view decodes again."""
 
 Image.MAX_IMAGE_PIXELS = None  # we check the pixel count ourselves, with a clear message
 
@@ -44,6 +47,11 @@ def _open(data: bytes, name: str, max_pixels: int) -> Image.Image:
         raise ImageError(f"{name}: image has no pixels")
     if w * h > max_pixels:
         raise ImageError(f"{name}: {w}x{h} is {w * h / 1e6:.1f} Mpx, over the limit of {max_pixels / 1e6:.1f} Mpx")
+    if img.format in ("JPEG", "MPO") and (scans := data.count(b"\xff\xda")) > MAX_JPEG_SCANS:
+        # 0xFFDA starts a scan: entropy-coded data stuffs every 0xFF with 0x00, so it occurs nowhere else (an
+        # EXIF thumbnail's scans count too: a few more, never a hundred)
+        raise ImageError(f"{name}: a JPEG of {scans} scans (at most {MAX_JPEG_SCANS}): each decode would take "
+                         "minutes")
     return img
 
 

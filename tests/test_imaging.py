@@ -296,3 +296,15 @@ def test_truncated_jpeg_is_refused_even_after_weasyprint_import():
     ImageFile.LOAD_TRUNCATED_IMAGES = True
     with pytest.raises(ImageError, match="half.jpg: corrupt or truncated"):
         decode_image(buf.getvalue()[: len(buf.getvalue()) * 2 // 3], "half.jpg")
+
+
+def test_a_jpeg_scan_bomb_is_refused_from_its_markers():
+    """Issue 35 (6): a progressive JPEG's scans are counted before any decode; an ordinary one (10) passes."""
+    from app.imaging import MAX_JPEG_SCANS, image_format
+
+    progressive = _encode(Image.fromarray(_gradient()), "JPEG", progressive=True)
+    assert decode_image(progressive).shape == (48, 64, 3)
+    last_scan = progressive[progressive.rindex(b"\xff\xda"):-2]  # the final scan, repeated as a bomb would
+    bomb = progressive[:-2] + last_scan * MAX_JPEG_SCANS + b"\xff\xd9"
+    with pytest.raises(ImageError, match=r"a JPEG of 1\d\d scans \(at most 100\)"):
+        image_format(bomb, "bomb.jpg")
