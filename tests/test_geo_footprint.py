@@ -171,3 +171,12 @@ def test_tags_round_trip_as_json():
     t = read_geotags(photo({1: "N", 2: (1.0, 2.0, 3.0), 3: "E", 4: (4.0, 5.0, 6.0)}, DJI_XMP))
     back = GeoTags.from_dict(t.to_dict())
     assert back == t and math.isfinite(back.values["latitude"])
+
+
+def test_entity_expansion_in_xmp_is_not_followed():
+    """A billion-laughs DOCTYPE before the packet is outside what is parsed; its entities stay undefined."""
+    body = ["aaaaaaaaaa"] + [f"&e{i - 1};" * 10 for i in range(1, 9)]
+    entities = "".join(f'<!ENTITY e{i} "{text}">' for i, text in enumerate(body))
+    lol = f'<?xml version="1.0"?><!DOCTYPE l [{entities}]>'.encode()
+    t = read_geotags(photo(None, lol + b'<x:xmpmeta xmlns:x="adobe:ns:meta/" RelativeAltitude="&e8;"></x:xmpmeta>'))
+    assert "relative_altitude_m" not in t.values and any("not well-formed" in p for p in t.problems)
