@@ -49,7 +49,10 @@ def install_handlers(api: FastAPI) -> None:
 
     @api.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError):
-        return error_response(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
+        response = error_response(request, exc.status_code, exc.detail, **jsonable_encoder(exc.extra))
+        if isinstance(exc.extra.get("retry_after"), int):  # a refusal that says when to come back (429, 503)
+            response.headers["Retry-After"] = str(exc.extra["retry_after"])
+        return response
 
     @api.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError):

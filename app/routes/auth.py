@@ -13,7 +13,7 @@ from app import models
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic
 from app.security import SESSION_COOKIE
-from app.services import accounts, logins
+from app.services import accounts, limits, logins
 
 router = APIRouter(tags=["accounts"])
 
@@ -67,7 +67,7 @@ def login(request: Request, state: StateDep, session: SessionDep, username: Anno
     try:
         user = logins.log_in(session, username, password, address, max_failures=state.settings.login_max_failures,
                              window_s=state.settings.login_window_s, denials=state.denials)
-    except (logins.Throttled, accounts.Busy) as exc:
+    except (logins.Throttled, limits.Busy) as exc:
         page = _login_page(request, next, exc.detail, exc.status_code)
         page.headers["Retry-After"] = str(exc.retry_after)
         return page

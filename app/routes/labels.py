@@ -102,11 +102,13 @@ def superpixels_png(media_id: int, session: SessionDep, state: StateDep) -> Resp
              responses={200: {"content": {"image/png": {}}, "description": "grey PNG of the image's size, 255 = "
                               "selected; X-Assist-Seed says how it was seeded, X-Assist-Pixels how many"},
                         409: {"description": "no finished prediction"}, 422: {"description": "a bad box or point"}})
-def grabcut(media_id: int, body: GrabCutRequest, session: SessionDep, state: StateDep) -> Response:
+def grabcut(media_id: int, body: GrabCutRequest, session: SessionDep, state: StateDep, user: CurrentUser) -> Response:
     """GrabCut (OpenCV) of the object in ``box``, seeded by the latest prediction's class probabilities and the
-    ``fg``/``bg`` scribbles: the editor's box tool (it paints the mask as one undoable command)."""
+    ``fg``/``bg`` scribbles: the editor's box tool (it paints the mask as one undoable command). One call per
+    user at a time (429), a few at once in all (503 when busy)."""
     row = media.get(session, media_id)
-    png, cut = assist.grabcut_png(state.storage, row, media.latest_prediction(row), body.box, body.fg, body.bg)
+    png, cut = assist.grabcut_png(state.storage, row, media.latest_prediction(row), body.box, body.fg, body.bg,
+                                  caller=user.id)
     return Response(png, media_type="image/png", headers={"Cache-Control": "no-store", "X-Assist-Seed": cut.seed,
                                                           "X-Assist-Pixels": str(int(cut.mask.sum()))})
 

@@ -2,8 +2,9 @@
 browser sessions (only sha256 of secrets stored).
 
 Password hashing (argon2: tens of milliseconds of CPU and 64 MiB each) goes through :func:`hash_password` and
-:func:`check_password`, which let at most :data:`HASH_CONCURRENCY` hashes run at once in the process; a caller
-that waits longer than :data:`HASH_WAIT_S` for its turn gets :class:`Busy` (503 with Retry-After).
+:func:`check_password`, which let at most :data:`HASH_CONCURRENCY` hashes run at once in the process
+(:data:`HASHING`); a caller that waits longer than :data:`HASH_WAIT_S` for its turn gets ``limits.Busy`` (503
+with Retry-After).
 
 Secrets are 32 random bytes (``secrets.token_urlsafe``); a token looks like ``grk_<...>``. Lookups hash
 the presented secret and compare by index, so timing reveals nothing useful.
@@ -14,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import re
 import secrets
-import threading
 from datetime import timedelta
 
 from argon2 import PasswordHasher
@@ -27,7 +27,8 @@ from app.models import utcnow
 from app.policy import ROLES
 from app.schemas import TokenPublic
 from app.services import audit
-from app.services.errors import Conflict, Forbidden, Invalid, NotFound, ServiceError
+from app.services.errors import Conflict, Forbidden, Invalid, NotFound
+from app.services.limits import Gate
 
 TOKEN_PREFIX = "grk_"
 USERNAME = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -35,46 +36,24 @@ MIN_PASSWORD = 8
 HASH_CONCURRENCY = 2
 """Password hashes running at once in this process (each takes a core and 64 MiB)."""
 HASH_WAIT_S = 10.0
-"""How long a login waits for a hashing slot before it is refused with :class:`Busy`."""
+"""How long a login waits for a hashing slot before it is refused with ``limits.Busy``."""
 _hasher = PasswordHasher()
-_hash_slots = threading.BoundedSemaphore(HASH_CONCURRENCY)
-
-
-class Busy(ServiceError):
-    """Every password-hashing slot stayed taken for :data:`HASH_WAIT_S` (a login flood): try again later."""
-
-    status_code = 503
-
-    def __init__(self, retry_after: int = 5):
-        super().__init__(f"The server is busy checking passwords: try again in {retry_after} s.",
-                         retry_after=retry_after)
-        self.retry_after = retry_after
-
-
-def _hashing(work):
-    """``work()`` in one of the :data:`HASH_CONCURRENCY` hashing slots (:class:`Busy` if none frees in time)."""
-    if not _hash_slots.acquire(timeout=HASH_WAIT_S):
-        raise Busy()
-    try:
-        return work()
-    finally:
-        _hash_slots.release()
+HASHING = Gate("checking passwords", HASH_CONCURRENCY, HASH_WAIT_S)
 
 
 def hash_password(password: str) -> str:
-    return _hashing(lambda: _hasher.hash(password))
+    with HASHING.slot():
+        return _hasher.hash(password)
 
 
 def check_password(password_hash: str, password: str) -> bool:
     """Whether ``password`` matches ``password_hash`` (False for a malformed hash)."""
 
-    def verify() -> bool:
+    with HASHING.slot():
         try:
             return _hasher.verify(password_hash, password)
         except (VerificationError, InvalidHashError):
             return False
-
-    return _hashing(verify)
 
 
 _DUMMY_HASH = _hasher.hash("not a real password")

@@ -5,6 +5,9 @@ probabilities and refined by the annotator's foreground / background scribbles.
 it works on the box plus a margin, downscaled to at most :data:`WORK_SIDE` px, and pastes the result back at
 full resolution. :func:`grabcut_png` reads a media's image and its prediction's probabilities from storage and
 answers the mask as a grey PNG (255 = selected). The editor paints the selected pixels as one undoable command.
+
+Each call decodes the whole image (72 MB for 24 Mpx): :data:`GRABCUT` lets :data:`CONCURRENCY` run at once in
+the process and one per user (a 16-call burst cost 4 GB and made other users wait 24 s).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from app.risk.render import encode_png
 from app.risk.taxonomy import CLASSES
 from app.services.errors import Conflict, Invalid
 from app.services.layers import decode_probs
+from app.services.limits import Gate
 from app.services.previews import EXTENSIONS
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -36,6 +40,9 @@ ITERATIONS = 5
 MIN_CONTRAST = 0.2
 """The model seeds GrabCut only when one class is this much more probable inside the box than around it."""
 SCRIBBLE_RADIUS = 3  # px of the working image
+CONCURRENCY = 2
+GRABCUT = Gate("running GrabCut for others", CONCURRENCY, wait_s=10.0, per_key=1)
+"""At most :data:`CONCURRENCY` GrabCut calls at once (the next waits up to 10 s, then 503), one per user (429)."""
 
 
 @dataclass(frozen=True)
@@ -165,14 +172,16 @@ def grabcut(rgb: np.ndarray, box: Sequence[float], probs: np.ndarray | None = No
 
 
 def grabcut_png(storage: Storage, media: models.Media, pred: models.Prediction | None, box: Sequence[float],
-                fg: Sequence[Point] = (), bg: Sequence[Point] = ()) -> tuple[bytes, Cut]:
+                fg: Sequence[Point] = (), bg: Sequence[Point] = (), *, caller: object = None) -> tuple[bytes, Cut]:
     """The GrabCut mask of ``box`` on ``media`` as a grey PNG of the image's size (255 = selected), seeded by
-    the finished prediction ``pred``'s stored probabilities (the plain box for one that stored none)."""
+    the finished prediction ``pred``'s stored probabilities (the plain box for one that stored none); run in one
+    of :data:`GRABCUT`'s slots, ``caller``'s (a user id) only one."""
     check_request(media.width, media.height, box, fg, bg)  # refuse before decoding anything
     if pred is None or pred.status != JobStatus.DONE:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
-    data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
-    rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)
-    probs = decode_probs(storage.read("probs", pred.probs_sha256)) if pred.probs_sha256 else None
-    cut = grabcut(rgb, box, probs, fg, bg)
-    return encode_png(cut.mask.astype(np.uint8) * 255, compression=6), cut
+    with GRABCUT.slot(caller):
+        data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
+        rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)
+        probs = decode_probs(storage.read("probs", pred.probs_sha256)) if pred.probs_sha256 else None
+        cut = grabcut(rgb, box, probs, fg, bg)
+        return encode_png(cut.mask.astype(np.uint8) * 255, compression=6), cut

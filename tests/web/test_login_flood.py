@@ -10,6 +10,7 @@ import itertools
 import sqlite3
 import threading
 import time
+from contextlib import ExitStack
 
 import httpx
 import pytest
@@ -140,14 +141,11 @@ def test_a_dead_lane_is_started_again_and_healthz_says_so(settings, app_client):
 
 
 def test_logins_wait_for_a_hashing_slot_and_are_refused_when_none_frees(app_client, monkeypatch):
-    monkeypatch.setattr(accounts, "HASH_WAIT_S", 0.3)
-    taken = [accounts._hash_slots.acquire(timeout=5) for _ in range(accounts.HASH_CONCURRENCY)]
-    try:
-        assert all(taken)
+    monkeypatch.setattr(accounts.HASHING, "wait_s", 0.3)
+    with ExitStack() as taken:
+        for _ in range(accounts.HASH_CONCURRENCY):  # every slot held, as by a flood of logins in flight
+            taken.enter_context(accounts.HASHING.slot())
         r = app_client.post("/login", data={"username": "analyst", "password": "x" * 12}, follow_redirects=False)
         assert r.status_code == 503 and "busy checking passwords" in r.text and r.headers["retry-after"] == "5"
-    finally:
-        for _ in taken:
-            accounts._hash_slots.release()
     r = app_client.post("/login", data={"username": "analyst", "password": "x" * 12}, follow_redirects=False)
     assert r.status_code == 401
