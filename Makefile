@@ -1,12 +1,12 @@
 # Two entry points for a fresh machine: `make run` (server with the shipped model on SQLite)
-# and `make test` (ruff + every test). Both create .venv when absent.
+# and `make test` (ruff + every test, what CI runs). Both create .venv when absent.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: run test test-postgres lint bench clean
+.PHONY: run test test-fast test-postgres lint bench clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -30,9 +30,13 @@ lint: $(VENV)/.dev
 test: lint
 	$(PY) -m pytest -q
 
+# ruff + the core and API tests: all but the costly markers, torch (training) among them (docs/testing.md)
+test-fast: lint
+	$(PY) -m pytest -q -m "not (browser or fuzz or celery or postgres or video or pdf or torch)"
+
 # the database-backed web tests again, on a throwaway PostgreSQL server (needs Debian's postgresql package)
 test-postgres: $(VENV)/.dev
-	GROUNDRISK_TEST_DATABASE=postgresql $(PY) -m pytest -q tests/web -k "not browser"
+	GROUNDRISK_TEST_DATABASE=postgresql $(PY) -m pytest -q tests/web -m "not browser"
 
 bench: $(VENV)/.dev
 	$(PY) bench/inference.py

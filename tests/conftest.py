@@ -4,6 +4,7 @@ throwaway PostgreSQL server."""
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,16 @@ def need_shared(path: Path = SDD) -> Path:
             pytest.fail(f"{path} is required in CI")
         pytest.skip(f"{path} not present")
     return path
+
+
+def need_program(name: str) -> str:
+    """The path of program ``name`` (node, pdftotext); skip without it on a developer machine, fail in CI."""
+    found = shutil.which(name)
+    if found is None:
+        if os.environ.get("CI"):
+            pytest.fail(f"{name} is required in CI (.ci/run installs it)")
+        pytest.skip(f"{name} not installed")
+    return found
 
 
 def make_tiny_model(path: Path, seed: int = 0) -> Path:
@@ -64,6 +75,17 @@ def make_tiny_model(path: Path, seed: int = 0) -> Path:
     )
     write_card(card, path)
     return path
+
+
+FIXTURE_MARKERS = {"browser": "browser", "postgres": "postgres", "lite0_model": "torch"}
+"""A test that uses one of these fixtures (directly or through another) gets its marker, so a new test is
+sorted by what it costs without being marked by hand (the markers: pyproject.toml, docs/testing.md)."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        for fixture in FIXTURE_MARKERS.keys() & set(getattr(item, "fixturenames", ())):
+            item.add_marker(FIXTURE_MARKERS[fixture])
 
 
 @pytest.fixture(scope="session")

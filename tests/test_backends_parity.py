@@ -15,6 +15,8 @@ from app.ml.processing import IMAGENET_MEAN, IMAGENET_STD, normalize, pad_to_str
 from app.ml.segmenter import Segmenter
 from app.risk.taxonomy import CLASS_NAMES, NUM_CLASSES
 
+pytestmark = pytest.mark.torch
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("efficientnet_lite_pytorch")
 

@@ -34,6 +34,7 @@ def test_balanced_is_a_batch_by_safety_and_class_coverage_in_turn():
     assert corrections.choose("balanced", stems, safety, 3, doubts=doubts.tolist()) == ["b", "c", "d"]
 
 
+@pytest.mark.torch
 def test_corrections_bench_smoke(tmp_path):
     sdd = need_shared(SDD)
     out, png = tmp_path / "corr.json", tmp_path / "corr.png"
@@ -87,6 +88,7 @@ def test_corrections_bench_smoke(tmp_path):
     assert png.stat().st_size > 1000
 
 
+@pytest.mark.torch
 def test_blended_models_run_from_the_tuned_one_to_the_start(tmp_path, capsys):
     """--blend 0 1 tests each fine-tuned model blended with its start: keep 0 is the fine-tuned model itself,
     keep 1 the start (its gain 0 on every figure), each summarised like the fine-tuned models. The fine-tunes

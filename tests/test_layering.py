@@ -1,6 +1,7 @@
 """The code's layers, read from the source with ``ast`` (every import, lazy ones inside functions too): no
 import cycle between app modules, and no module imports a layer above its own (the engine knows nothing of
-the database or the web; services never reach into routes; inference never imports training)."""
+the database or the web; services never reach into routes; inference never imports training). Inside the
+core, the risk logic imports no inference, database or web code; and no app module imports bench/."""
 
 from __future__ import annotations
 
@@ -28,9 +29,21 @@ def module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
+RISK_MAY_IMPORT = ("app.risk", "app.errors", "app.vocabulary")
+"""The app modules the risk logic (``app.risk``) may import: itself and the core's base."""
+NOT_IN_RISK = {"onnxruntime", "torch", "transformers", "onnx", "sqlalchemy", "alembic", "psycopg", "fastapi",
+               "starlette", "uvicorn", "httpx", "jinja2", "celery", "redis", "weasyprint", "av"}
+"""Packages of inference, the database, the web, jobs and media that ``app.risk`` never imports (it works on
+numpy arrays: OpenCV and matplotlib for the arrays and their plots, casex for the critical area)."""
+
+
+def within(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
 def layer(module: str) -> int:
     for rank, (_, prefixes) in enumerate(LAYERS):
-        if any(module == p or module.startswith(p + ".") for p in prefixes):
+        if within(module, prefixes):
             return rank
     return -1 if module == "app" else 99
 
@@ -51,6 +64,17 @@ def imports() -> dict[str, set[str]]:
                     found.add(sub if sub in modules else node.module)
         graph[name] = {m for m in found if m in modules and m != name and m != "app"}
     return graph
+
+
+def top_packages(path: Path) -> set[str]:
+    """The top-level packages ``path`` imports by absolute name (``import a.b`` and ``from a.b import c``: a)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module.split(".")[0])
+    return found
 
 
 def test_every_app_module_has_a_layer():
@@ -80,3 +104,15 @@ def test_no_import_cycle():
         if module not in state:
             visit(module, [])
     assert cycles == []
+
+
+def test_risk_imports_no_inference_database_or_web():
+    from_app = sorted(f"{m} imports {d}" for m, deps in imports().items() if within(m, ("app.risk",))
+                      for d in deps if not within(d, RISK_MAY_IMPORT))
+    packages = sorted(f"{module_name(p)} imports {name}" for p in (APP / "risk").rglob("*.py")
+                      for name in top_packages(p) & NOT_IN_RISK)
+    assert (from_app, packages) == ([], [])
+
+
+def test_no_app_module_imports_bench():
+    assert sorted(module_name(p) for p in APP.rglob("*.py") if "bench" in top_packages(p)) == []

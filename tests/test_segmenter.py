@@ -150,6 +150,7 @@ def test_softmax_is_stable_for_large_logits():
     np.testing.assert_allclose(conf[0, 0], 1 / (1 + np.exp(-1.0)), rtol=1e-6)
 
 
+@pytest.mark.torch
 def test_upsample_argmax_matches_torch_bilinear():
     # torch's bilinear interpolation with align_corners=False is the half-pixel convention the docstring names
     torch = pytest.importorskip("torch")

@@ -55,6 +55,7 @@ def test_shipped_default_is_int8_with_its_float_source_beside_it():
     assert card.extra["metrics"]["classes"]["miou"] >= float_card.extra["metrics"]["classes"]["miou"] - 0.005
 
 
+@pytest.mark.torch
 def test_torch_backend_on_the_default_runs_its_float_source():
     pytest.importorskip("torch")
     from app.imaging import read_image

@@ -21,6 +21,8 @@ from app.video.sampling import iter_frames, sample_times
 from app.video.writer import AnnotatedVideoWriter, compose_frame
 from tests.conftest import SHARED, need_shared, texture
 
+pytestmark = pytest.mark.video
+
 W, H, N, FPS = 320, 240, 64, 16
 PAN = (2, 1)  # camera pan per frame (x, y) in pixels
 SAMPLE = SHARED / "data" / "video" / "nadir_junction.mp4"

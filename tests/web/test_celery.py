@@ -31,6 +31,8 @@ from app.models import utcnow
 from tests.web.conftest import accepted_labels, bearer, connect, encode, free_port, synthetic_rgb, wait_job
 from tests.web.test_video_api import make_video
 
+pytestmark = pytest.mark.celery
+
 ROOT = Path(__file__).resolve().parents[2]
 ENTRYPOINT = ROOT / "docker" / "entrypoint.sh"
 REDIS = shutil.which("redis-server")

@@ -55,6 +55,7 @@ def test_only_analysts_change_a_flight(client, app_client):
     assert app_client.patch("/api/flights/999", json=UA, headers=bearer("admin")).status_code == 404
 
 
+@pytest.mark.pdf
 def test_the_report_carries_the_critical_area(client, tmp_path):
     fid = client.post("/api/flights", json={"name": "report", **UA}).json()["id"]
     expected = critical_area(UaSpec(1.2, 18.0, 4.5))

@@ -42,6 +42,7 @@ def ids_of(png: bytes) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
 
 
+@pytest.mark.video
 def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F811
     get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
     post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731
@@ -124,6 +125,7 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
         (fm["id"], "accepted", fm["filename"])]
 
 
+@pytest.mark.video
 def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
     """A correction belongs to its video frame: a run that samples the frame again shows it at its new place
     (the same media and labels), a run that does not lists it detached; it is never lost."""
@@ -165,6 +167,7 @@ def test_reprocessing_keeps_frame_corrections(api, tmp_path):  # noqa: F811
     assert all(get(f"/api/media/{m}").status_code == 404 for m in sampled)
 
 
+@pytest.mark.video
 def test_correct_a_frame_from_the_timeline(browser, live_server, tmp_path):  # noqa: F811
     with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as http:
         _, video_id, frames = processed_video(http.get, http.post, tmp_path)

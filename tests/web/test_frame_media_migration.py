@@ -14,7 +14,7 @@ from sqlalchemy import text
 
 from app.db import MIGRATIONS_DIR, make_engine, upgrade
 from app.storage import Storage
-from tests.web.test_postgres import _url, pg_url  # noqa: F401  (the fixture)
+from tests.web.test_postgres import BACKENDS, _url, pg_url  # noqa: F401  (the fixture)
 
 SHA = {k: k * 32 for k in ("aa", "bb", "cc", "dd")}
 OLD_LINK = {"video_media_id": 1, "video_filename": "clip.mp4", "prediction_id": 10, "frame_id": 2, "position": 1,
@@ -51,7 +51,7 @@ def _json(value) -> object:
     return json.loads(value) if isinstance(value, str) else value  # SQLite gives the text, psycopg the value
 
 
-@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_frames_and_opened_frame_media_move_to_frame_media_and_back(backend, request, tmp_path):
     url = _url(backend, request, tmp_path)
     storage = Storage(tmp_path / "files")

@@ -12,6 +12,7 @@ import json
 import cv2
 import httpx
 import numpy as np
+import pytest
 
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX
@@ -21,6 +22,8 @@ from tests.web.test_frame_corrections import ids_of, processed_video
 from tests.web.test_labels_api import api, as_, upload  # noqa: F401  (the fixture)
 from tests.web.test_labels_browser import _context
 from tests.web.test_video_api import H, W, make_video
+
+pytestmark = pytest.mark.video
 
 NOISE_INDEX = 12  # the video frame replaced by noise (sampled position 6 at 4 frames/s of an 8 frames/s clip)
 SOURCE = 5  # the corrected sampled position: video frame 10

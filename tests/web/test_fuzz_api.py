@@ -12,6 +12,8 @@ from hypothesis import HealthCheck, settings
 
 from tests.web.conftest import LiveServer, bearer, make_settings
 
+pytestmark = pytest.mark.fuzz
+
 MAX_EXAMPLES = 25
 SEEN: dict[str, int] = {}
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from fastapi.testclient import TestClient
 
 from app import models
@@ -23,6 +24,7 @@ def _upload(c, flight, name, data, mime, options=None):
     return r.json()[0]
 
 
+@pytest.mark.video
 def test_an_image_finishes_while_a_video_runs(settings, tmp_path):
     video = make_video(tmp_path / "long.mp4", frames=240).read_bytes()
     with TestClient(create_app(settings)) as c:

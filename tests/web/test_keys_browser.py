@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from tests.web.conftest import encode, synthetic_rgb, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_video_api import make_video
@@ -28,6 +30,7 @@ def test_question_mark_shows_the_keys_of_the_viewer_and_the_editor(page, http): 
     page.keyboard.press("1")  # the layer keys work once the overlay is closed
     page.wait_for_function(f"() => document.getElementById('toggle-class').checked === {str(not before).lower()}")
 
+@pytest.mark.video
 def test_timeline_arrows_work_after_clicking_step(page, http, tmp_path):  # noqa: F811
     clip = make_video(tmp_path / "keys.mp4", frames=32).read_bytes()
     fid = http.post("/api/flights", json={"name": "video keys"}).json()["id"]

@@ -17,6 +17,8 @@ from tests.web.conftest import LITE0_H as H
 from tests.web.conftest import LITE0_W as W
 from tests.web.conftest import accepted_labels, bearer, encode, make_settings, synthetic_rgb, wait_job
 
+pytestmark = pytest.mark.torch
+
 pytest.importorskip("torch")
 
 

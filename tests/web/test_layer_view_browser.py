@@ -28,6 +28,8 @@ from tests.web.test_frame_corrections import processed_video
 from tests.web.test_video_api import H as VIDEO_H
 from tests.web.test_video_api import W as VIDEO_W
 
+pytestmark = pytest.mark.video
+
 
 @pytest.fixture(scope="module")
 def live_server(tmp_path_factory, template_db, tiny_model):

@@ -109,11 +109,15 @@ def _queue(url: str, n: int) -> tuple[Engine, sessionmaker[Session]]:
     return engine, factory
 
 
+BACKENDS = [pytest.param("postgresql", marks=pytest.mark.postgres), "sqlite"]
+"""The ``backend`` of a test run on both databases (with :func:`_url`); the PostgreSQL one is marked ``postgres``."""
+
+
 def _url(backend: str, request, tmp_path) -> str:
     return request.getfixturevalue("pg_url") if backend == "postgresql" else f"sqlite:///{tmp_path / 'q.sqlite3'}"
 
 
-@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path):
     url = _url(backend, request, tmp_path)
     engine, factory = _queue(url, 40)
@@ -139,7 +143,7 @@ def test_concurrent_workers_never_claim_the_same_job(backend, request, tmp_path)
     engine.dispose()
 
 
-@pytest.mark.parametrize("backend", ["postgresql", "sqlite"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_the_sweep_recovers_only_jobs_whose_heartbeat_is_stale(backend, request, tmp_path):
     """A claim sets the heartbeat and progress refreshes it; with other workers alive (``stale_before``) only
     the running or cancelling jobs of dead workers are recovered, at a lone worker's start all of them."""

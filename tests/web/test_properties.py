@@ -7,12 +7,15 @@ keeps the invariants (levels in range, dilation never lowers a pixel, shares sum
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from app.risk import maps, tables, zones
 from app.risk.taxonomy import CLASSES, NUM_LEVELS
+
+pytestmark = pytest.mark.fuzz
 
 FAST = settings(max_examples=60, deadline=None)
 N = len(CLASSES)

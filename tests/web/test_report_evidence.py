@@ -9,7 +9,6 @@ from __future__ import annotations
 import base64
 import json
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -17,7 +16,7 @@ import pytest
 
 from app.risk.render import encode_png
 from app.risk.taxonomy import CLASS_NAMES, PERSON_CLASS_ID
-from tests.conftest import SHARED, need_shared
+from tests.conftest import SHARED, need_program, need_shared
 from tests.web.conftest import bearer, encode, synthetic_rgb, wait_job
 from tests.web.test_reports import browser  # noqa: F401  (the module-scoped Chromium fixture)
 
@@ -30,8 +29,7 @@ LONG_NAME = "survey-2026-12-17_field-north-east-corner_dji-mavic3-enterprise_000
 
 
 def _pdf_text(pdf: bytes, tmp_path) -> str:
-    if not shutil.which("pdftotext"):
-        pytest.skip("pdftotext not installed")
+    need_program("pdftotext")
     path = tmp_path / "r.pdf"
     path.write_bytes(pdf)
     # -raw: the content stream's order, in which WeasyPrint draws a table cell by cell (a wrapped cell stays whole)
@@ -87,6 +85,8 @@ def _reviewed_flight(c, video: bool) -> dict:
     return out
 
 
+@pytest.mark.pdf
+@pytest.mark.video
 def test_pdf_is_complete_with_sora_sections_and_the_video(client, tmp_path):
     pytest.importorskip("weasyprint")
     f = _reviewed_flight(client, video=True)
@@ -180,6 +180,7 @@ def test_html_report_tables_fit_the_viewport(browser, live_server, http):  # noq
         assert overflow["doc"] <= overflow["view"] and overflow["tables"] == [], (width, overflow)
 
 
+@pytest.mark.pdf
 def test_report_of_a_flight_without_reviews_or_scale(client, tmp_path):
     """No ground scale and no review: the sections say so instead of showing figures they do not have."""
     pytest.importorskip("weasyprint")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 
 import cv2
@@ -14,6 +13,7 @@ import pytest
 
 from app.cli import main
 from app.risk.tables import default_table
+from tests.conftest import need_program
 from tests.web.conftest import bearer, encode, synthetic_rgb, wait_job
 
 CHROMIUM = "/usr/bin/chromium"
@@ -84,10 +84,7 @@ def test_landing_zones_metric_with_flight_camera(client):
 
 
 def _pdf_text(pdf: bytes, tmp_path) -> str:
-    if not shutil.which("pdftotext"):
-        if os.environ.get("CI"):
-            pytest.fail("pdftotext (poppler-utils) is required in CI")
-        pytest.skip("pdftotext not installed")
+    need_program("pdftotext")
     path = tmp_path / "r.pdf"
     path.write_bytes(pdf)
     return subprocess.run(["pdftotext", "-layout", str(path), "-"], capture_output=True, text=True,

@@ -12,6 +12,8 @@ import pytest
 from tests.web.conftest import LiveServer, accepted_labels, bearer, make_settings, wait_job
 from tests.web.test_browser import SHOTS, browser, log_in  # noqa: F401 (the module-scoped browser fixture)
 
+pytestmark = pytest.mark.torch
+
 pytest.importorskip("torch")
 
 

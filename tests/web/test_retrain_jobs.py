@@ -22,6 +22,8 @@ from app.services import jobs
 from app.services.retraining import BASE_PER_EPOCH, KEEP_START
 from tests.web.conftest import accepted_labels, bearer, connect, encode, make_settings, synthetic_rgb, wait_job
 
+pytestmark = pytest.mark.torch
+
 torch = pytest.importorskip("torch")
 
 

@@ -247,6 +247,7 @@ def test_side_by_side_shows_prediction_and_label_panned_together(browser, live_s
     assert not problems, problems
 
 
+@pytest.mark.video
 def test_inbox_lists_submitted_images_and_frames_and_is_for_reviewers(api, tmp_path):  # noqa: F811
     get = lambda path, **kw: api.get(path, **as_("analyst"), **kw)  # noqa: E731
     post = lambda path, **kw: api.post(path, **as_("analyst"), **kw)  # noqa: E731

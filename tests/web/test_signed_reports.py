@@ -58,6 +58,7 @@ def test_hashes_are_checked_against_the_database(settings):
         assert any(m.startswith(f"media {media_id} (s.jpg)") for m in r["hash_mismatches"])
 
 
+@pytest.mark.pdf
 def test_the_regulator_page_checks_a_report(browser, live_server, tmp_path):  # noqa: F811
     import httpx
 
@@ -96,6 +97,7 @@ def test_the_html_report_names_its_signature(settings, fmt):
         assert report["signature"]["key_fingerprint"] in html and "Ed25519" in html
 
 
+@pytest.mark.pdf
 def test_a_report_pdf_is_checked_by_its_embedded_signed_json_and_its_issue_record(settings):
     from app.reporting.received import report_from_pdf
 

@@ -27,6 +27,8 @@ from app.storage import Storage
 from tests.conftest import SHARED, need_shared, texture
 from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job
 
+pytestmark = pytest.mark.video
+
 W, H, FPS = 160, 120, 8
 SAMPLE = SHARED / "data" / "video" / "nadir_junction.mp4"
 

@@ -7,9 +7,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from tests.web.conftest import wait_job
 from tests.web.test_browser import browser, page, shot  # noqa: F401  (fixtures)
 from tests.web.test_video_api import make_video
+
+pytestmark = pytest.mark.video
 
 
 def test_timeline_page(page, http, tmp_path):  # noqa: F811  (page is logged in as an analyst)
