@@ -5,13 +5,13 @@ and the JS functions give the same (tests/web/js/parity.test.mjs under ``node --
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
 
 from tests import parity
+from tests.conftest import need_program
 
 JS_TEST = Path(__file__).parent / "web" / "js" / "parity.test.mjs"
 
@@ -40,8 +40,5 @@ def test_the_fixtures_exercise_both_outcomes():
 
 
 def test_js_gives_what_python_gives():
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node not installed")
-    out = subprocess.run([node, "--test", str(JS_TEST)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([need_program("node"), "--test", str(JS_TEST)], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
-import pytest
+from tests.conftest import need_program
 
 JS_TESTS = sorted((Path(__file__).parent / "js").glob("*.test.mjs"))
 
 
 def test_js_modules():
-    node = shutil.which("node")
-    if node is None:
-        pytest.skip("node not installed")
-    out = subprocess.run([node, "--test", *map(str, JS_TESTS)], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([need_program("node"), "--test", *map(str, JS_TESTS)], capture_output=True, text=True,
+                         timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
