@@ -49,6 +49,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     # --- audit (issue 5)
     ("GET", "/api/audit"): AUDITORS,
     ("GET", "/audit"): AUDITORS,
+    ("GET", "/api/audit/chain"): ("admin", "analyst", "regulator"),  # the regulator page's re-check (issue 38)
     # --- flights and uploads
     ("GET", "/api/flights"): EVERYONE,
     ("POST", "/api/flights"): ANALYSTS,

@@ -1,4 +1,5 @@
-"""The audit trail, read-only: GET /api/audit (JSON, newest first, filters) and the /audit page."""
+"""The audit trail, read-only: GET /api/audit (JSON, newest first, filters), GET /api/audit/chain (the hash chain
+checked now) and the /audit page."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse
 
 from app.deps import SessionDep
+from app.models import utcnow
 from app.schemas import AuditEventPublic
 from app.services import audit
 
@@ -24,6 +26,14 @@ def list_events(session: SessionDep, actor: Filter = None, object_type: Filter =
     rows = audit.listing(session, actor=actor, object_type=object_type, object_id=object_id, limit=limit,
                          before_id=before_id)
     return [AuditEventPublic.model_validate(r) for r in rows]
+
+
+@router.get("/api/audit/chain")
+def check_chain(session: SessionDep) -> dict:
+    """The audit trail's hash chain checked now, every event (as ``groundrisk audit verify``): ``ok`` with the
+    counts (``events``, ``chained``, ``legacy``, ``keyed``), or where it breaks (``broken_at``, ``reason``);
+    ``checked_at``: when (UTC)."""
+    return audit.verify_chain(session) | {"checked_at": utcnow().isoformat(timespec="seconds")}
 
 
 @router.get("/audit", response_class=HTMLResponse, include_in_schema=False)

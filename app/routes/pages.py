@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
 
-from app import policy
+from app import models, policy
 from app.deps import SessionDep
 from app.risk.taxonomy import CLASSES, LEVELS
 from app.services import flights, labels, media, risk_tables, video_runs
@@ -68,6 +68,10 @@ def review_page(request: Request, session: SessionDep) -> HTMLResponse:
 
 
 @router.get("/account", response_class=HTMLResponse)
-def account_page(request: Request) -> HTMLResponse:
-    """One's API tokens; for admins also everyone's tokens and the users."""
-    return _page(request, "account.html")
+def account_page(request: Request, session: SessionDep) -> HTMLResponse:
+    """One's API tokens; for admins also everyone's tokens and the users. ``session_ends_at``: when this browser
+    session ends (naive UTC), the latest a token made here can expire (the form says so, issue 38)."""
+    session_id = getattr(request.state, "session_id", None)
+    row = session.get(models.UserSession, session_id) if session_id is not None else None
+    ends = row.expires_at.isoformat(timespec="seconds") if row is not None else None
+    return _page(request, "account.html", session_ends_at=ends)

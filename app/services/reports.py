@@ -441,7 +441,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         .order_by(models.Media.id)))
     labelled = ids + [m.id for m in frames]
     reviews, corrections = reviews_for(session, labelled), corrections_for(session, labelled)
-    names = {m.id: m.filename for m in (*chosen, *frames)}
+    names = {m.id: m.filename for m in chosen} | {m.id: video_runs.frame_title(session, m) for m in frames}
     frame_of = {m.id: m.video_media_id for m in frames}
     for r in (*reviews, *corrections):
         r.setdefault("filename", names.get(r.get("media_id")))
@@ -505,14 +505,22 @@ def record_issued_pdf(session: Session, report: dict, pdf: bytes, *, actor: str)
 
 
 def issued_pdf(session: Session, pdf_sha256: str) -> dict | None:
-    """When, by whom and for which flight this installation issued the PDF of ``pdf_sha256``, or None."""
-    event = session.scalars(select(models.AuditEvent).where(
-        models.AuditEvent.action == "report.issue",
-        models.AuditEvent.detail["pdf_sha256"].as_string() == pdf_sha256).order_by(models.AuditEvent.id)).first()
+    """When, by whom and for which flight this installation issued the PDF of ``pdf_sha256``, or None; with
+    ``superseded_by`` the newest report PDF issued for that flight since (its issue event id as ``report``,
+    when, by whom), None while it is the newest (issue 38)."""
+    issues = select(models.AuditEvent).where(models.AuditEvent.action == "report.issue")
+    event = session.scalars(issues.where(models.AuditEvent.detail["pdf_sha256"].as_string() == pdf_sha256)
+                            .order_by(models.AuditEvent.id)).first()
     if event is None:
         return None
+    later = session.scalars(issues.where(models.AuditEvent.object_type == event.object_type,
+                                         models.AuditEvent.object_id == event.object_id,
+                                         models.AuditEvent.id > event.id,
+                                         models.AuditEvent.detail["pdf_sha256"].as_string() != pdf_sha256)
+                            .order_by(models.AuditEvent.id.desc())).first()
     return {"at": _iso(event.at), "actor": event.actor, "flight_id": int(event.object_id), "event_id": event.id,
-            "signed_sha256": event.detail.get("signed_sha256")}
+            "signed_sha256": event.detail.get("signed_sha256"),
+            "superseded_by": {"report": later.id, "at": _iso(later.at), "actor": later.actor} if later else None}
 
 
 def open_work(report: dict) -> list[dict]:
@@ -523,7 +531,7 @@ def open_work(report: dict) -> list[dict]:
         if c["media_id"] not in newest or c["label_version"] > newest[c["media_id"]]["label_version"]:
             newest[c["media_id"]] = c
     names = {m["id"]: m["filename"] for m in report.get("media") or []}
-    return [{**c, "filename": names.get(c["media_id"], f"media {c['media_id']}")}
+    return [{**c, "filename": c.get("filename") or names.get(c["media_id"], f"media {c['media_id']}")}
             for c in sorted(newest.values(), key=lambda c: c["created_at"] or "", reverse=True)
             if c["status"] in ("draft", "submitted")]
 

@@ -160,6 +160,19 @@ def newest_frame(session: Session, media: models.Media) -> models.Frame | None:
                            .order_by(models.Frame.frame_prediction_id.desc()).limit(1)).first()
 
 
+def frame_title(session: Session, media: models.Media) -> str:
+    """A frame media as people name it (issue 38): "<video name> @ mm:ss.s", its time in the video (else its frame
+    index); an upload: its file name."""
+    facts = frame_facts(session, media)
+    if facts is None:
+        return media.filename
+    video = facts["video_filename"] or f"video {facts['video_media_id']}"
+    if facts["t_s"] is None:
+        return f"{video} @ frame {facts['index']}"
+    minutes, seconds = divmod(facts["t_s"], 60)
+    return f"{video} @ {int(minutes):02d}:{seconds:04.1f}"
+
+
 def frame_facts(session: Session, media: models.Media) -> dict | None:
     """Which frame a frame media is (None for an upload): its video (``video_media_id``, ``video_filename``), its
     ``index`` and time ``t_s``, and the newest run that sampled it (``prediction_id``, ``frame_id``,

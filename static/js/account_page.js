@@ -12,6 +12,27 @@ function when(iso) {
   return iso ? iso.replace("T", " ").slice(0, 16) : "never";
 }
 
+const daysInput = document.getElementById("token-days");
+
+/** When a token made now would expire: after the days asked, but (made from this browser session) no later than
+ * the session's end (app.services.accounts.create_token), so the form says what the token will get. */
+function expiryPreview() {
+  const days = Number(daysInput.value) || 0;
+  const byDays = new Date(Date.now() + days * 86400e3);
+  const end = app.dataset.sessionEnds ? new Date(`${app.dataset.sessionEnds}Z`) : null;
+  const capped = end !== null && end < byDays;
+  const at = when((capped ? end : byDays).toISOString());
+  return capped ? `It will expire ${at} UTC, when this browser session ends (or at logout), before ${days} days: `
+    + "a token made here never outlives the session it was made in."
+    : `It will expire ${at} UTC.`;
+}
+
+function showExpiry() {
+  document.getElementById("token-expiry").textContent = expiryPreview();
+}
+daysInput.addEventListener("input", showExpiry);
+showExpiry();
+
 function show(id, text) {
   const node = document.getElementById(id);
   node.textContent = text || "";
@@ -50,7 +71,7 @@ document.getElementById("token-form").addEventListener("submit", async (event) =
     const made = await api("/api/tokens", { method: "POST", json: {
       name: document.getElementById("token-name").value,
       expires_days: Number(document.getElementById("token-days").value) } });
-    show("token-secret", `New token (copy it now, it is not shown again): ${made.token}  ·  expires ${when(made.expires_at)}`);
+    show("token-secret", `New token (copy it now, it is not shown again): ${made.token}  ·  expires ${when(made.expires_at)} UTC`);
     show("token-error", "");
   } catch (err) {
     show("token-error", err.message);

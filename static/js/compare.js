@@ -1,7 +1,7 @@
 // Reviewer compare (issue 18): the viewer's Compare mode ('d', or ?compare=<label id> from the review inbox)
 // lays a label's changes against the prediction it corrects (GET /api/labels/{id}/diff.png: transparent where
-// they agree, else R = predicted class, G = label class, B = A = 255) over the image inside the zoomed/panned
-// stage, tells the changed share and pixel count, and adds "prediction → label" classes to the hover readout.
+// they agree, else R = predicted class, G = label class, B = A = 255), drawn in HIGHLIGHT (magenta: no risk
+// level's colour), over the image inside the zoomed/panned stage, tells the changed share and pixel count, and adds "prediction → label" classes to the hover readout.
 // The pure helpers (diffAt, countChanged, formatDiff) have no DOM; the module imports none that needs one.
 import { api } from "./api.js";
 import { el } from "./dom.js";
@@ -22,6 +22,28 @@ export function countChanged(data) {
   let n = 0;
   for (let i = 3; i < data.length; i += 4) n += data[i] !== 0;
   return n;
+}
+
+/** The colour of a changed pixel: magenta, which no risk level uses (level 0 is blue, the raw diff's colour). */
+export const HIGHLIGHT = [255, 0, 255];
+
+/** The diff grid's RGBA ``data`` repainted for display: every changed (opaque) pixel HIGHLIGHT, the rest clear. */
+export function highlightPixels(data) {
+  const out = new Uint8ClampedArray(data.length);
+  for (let i = 0; i < data.length; i += 4) {
+    if (!data[i + 3]) continue;
+    [out[i], out[i + 1], out[i + 2], out[i + 3]] = [...HIGHLIGHT, 255];
+  }
+  return out;
+}
+
+/** An object URL of the grid drawn with highlightPixels (the <img> the stage zooms and pans). */
+async function highlightUrl(grid) {
+  const canvas = document.createElement("canvas");
+  Object.assign(canvas, { width: grid.width, height: grid.height });
+  canvas.getContext("2d").putImageData(new ImageData(highlightPixels(grid.data), grid.width, grid.height), 0, 0);
+  const blob = await new Promise((resolve) => canvas.toBlob(resolve, "image/png"));
+  return URL.createObjectURL(blob);
 }
 
 const className = (classes, id) => (classes[id] ? `${id} ${classes[id].name}` : "unlabelled");
@@ -62,7 +84,10 @@ export function bindCompare({ mediaId, W, H, classes, loadGrid }) {
     const grid = await loadGrid(url);
     if (ticket !== st.loading) return;
     st.grid = grid;
-    img.src = url;
+    const shown = grid ? await highlightUrl(grid) : url;
+    if (ticket !== st.loading) return;
+    if (img.src.startsWith("blob:")) URL.revokeObjectURL(img.src);
+    img.src = shown;
     await img.decode().catch(() => {});
     img.hidden = !st.on;
     const n = grid ? countChanged(grid.data) : 0;

@@ -1,10 +1,16 @@
-// Flights page: create a flight, then go to it.
+// Flights page: create a flight, then go to it (once: a double click or a second Enter while the first request
+// is on its way makes no second flight).
 import { api } from "./api.js";
 import { FLIGHT_NUMBER_FIELDS } from "./flight_details.js";
 
 const form = document.getElementById("new-flight"); // absent for roles that may not create flights
+let creating = false;
 form?.addEventListener("submit", async (event) => {
   event.preventDefault();
+  if (creating) return;
+  creating = true;
+  const submit = form.querySelector("[type=submit]");
+  if (submit) submit.disabled = true;
   const data = new FormData(form);
   const body = { name: data.get("name"), camera: data.get("camera") || null, notes: data.get("notes") || "" };
   for (const key of FLIGHT_NUMBER_FIELDS) {
@@ -15,5 +21,7 @@ form?.addEventListener("submit", async (event) => {
     location.href = `/flights/${flight.id}`;
   } catch (err) {
     document.getElementById("new-flight-error").textContent = err.message;
+    creating = false;
+    if (submit) submit.disabled = false;
   }
 });

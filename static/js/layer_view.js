@@ -51,18 +51,23 @@ export function addKeyHelp(title, entries) {
   keyHelp.set(title, entries);
 }
 
+/** The `?` overlay: a non-modal dialog (the page stays usable: a click outside it goes through and closes it),
+ * opened at its top, closed by Esc, `?` or its Close button (issue 38). */
 function toggleKeyHelp() {
   let dialog = byId("key-help");
   if (dialog?.open) return dialog.close();
   if (!dialog) {
     dialog = el("dialog", { id: "key-help", class: "key-help", "aria-label": "keyboard shortcuts" });
     document.body.append(dialog);
+    document.addEventListener("pointerdown", (e) => { if (dialog.open && !dialog.contains(e.target)) dialog.close(); },
+      true);
   }
-  dialog.replaceChildren(el("h2", {}, "Keyboard shortcuts"),
-    ...[...keyHelp].map(([title, entries]) => el("section", {}, el("h3", {}, title),
-      el("table", {}, entries.map(([keys, what]) => el("tr", {}, el("td", {}, el("kbd", {}, keys)), el("td", {}, what)))))),
-    el("button", { type: "button", onclick: () => dialog.close() }, "Close"));
-  dialog.showModal();
+  dialog.replaceChildren(el("div", { class: "key-help-head" }, el("h2", {}, "Keyboard shortcuts"),
+    el("button", { type: "button", id: "key-help-close", onclick: () => dialog.close() }, "Close (Esc)")),
+  ...[...keyHelp].map(([title, entries]) => el("section", {}, el("h3", {}, title),
+    el("table", {}, entries.map(([keys, what]) => el("tr", {}, el("td", {}, el("kbd", {}, keys)), el("td", {}, what)))))));
+  dialog.show();
+  dialog.scrollTop = 0;
 }
 
 /** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted

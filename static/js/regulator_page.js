@@ -5,9 +5,34 @@ import { el } from "./dom.js";
 
 const result = document.getElementById("verify-result");
 
-function show(ok, ...lines) {
-  result.replaceChildren(el("p", { class: ok ? "ok" : "error", id: "verify-verdict" }, lines[0]), ...lines.slice(1));
+function show(ok, ...lines) { // lines left out (null) print nothing
+  result.replaceChildren(el("p", { class: ok ? "ok" : "error", id: "verify-verdict" }, lines[0]),
+    ...lines.slice(1).filter((line) => line !== null && line !== undefined));
 }
+
+/** A later report of the same flight: the checked PDF is genuine but no longer the newest evidence. */
+function supersededLine(r) {
+  const later = r.issued && r.issued.superseded_by;
+  return later ? el("p", { class: "warn", id: "verify-superseded" }, `Superseded by report ${later.report}, issued `
+    + `${later.at.replace("T", " ")} to ${later.actor}: this one is not the newest evidence for flight ${r.flight}.`) : null;
+}
+
+document.getElementById("audit-recheck").addEventListener("click", async (event) => {
+  const line = document.getElementById("audit-chain");
+  event.target.disabled = true;
+  try {
+    const c = await api("/api/audit/chain");
+    line.className = c.ok ? "ok" : "error";
+    line.textContent = c.ok
+      ? `Audit trail: the hash chain of all ${c.chained} events (of ${c.events}) checked ${c.checked_at.replace("T", " ")} UTC is intact.`
+      : `Audit trail BROKEN at event ${c.broken_at}: ${c.reason} (checked ${c.checked_at.replace("T", " ")} UTC).`;
+  } catch (err) {
+    line.className = "error";
+    line.textContent = err.message;
+  } finally {
+    event.target.disabled = false;
+  }
+});
 
 async function checkPdf(file) {
   const res = await fetch("/api/reports/verify-pdf", {
@@ -44,7 +69,7 @@ document.getElementById("verify-file").addEventListener("change", async (event) 
     const verdict = r.valid
       ? `${file.name}: valid. The signature holds and all ${r.hashes_checked} sha256 values match.${issued}`
       : `${file.name}: NOT valid.${issued}`;
-    show(r.valid, verdict,
+    show(r.valid, verdict, supersededLine(r),
       r.signature_problem ? el("p", { class: "error" }, `Signature: ${r.signature_problem}.`) : null,
       r.hash_mismatches.length ? el("ul", { class: "error" }, r.hash_mismatches.map((m) => el("li", {}, m))) : null);
   } catch (err) {

@@ -641,7 +641,23 @@ async function act(path, json) {
   }
 }
 
+/** The review bar above the image (viewer.html, reviewers only): the newest submitted version by someone else,
+ * with the comment and Accept/Reject, on screen at 1280x720 whatever the side panel's scroll (issue 38). */
+function renderReviewBar() {
+  const bar = byId("review-bar");
+  if (!bar) return;
+  const l = ed.labels.findLast((v) => v.status === "submitted" && who.canReview && v.author !== who.username);
+  bar.hidden = !l;
+  if (!l) return;
+  bar.dataset.labelId = l.id;
+  byId("review-bar-text").textContent = `v${l.version} by ${l.author} awaits your review (${pct(l.changed_share, 2)} changed):`;
+  const decide = (decision) => act(`/api/labels/${l.id}/review`, { decision, comment: byId("review-comment").value });
+  byId("review-accept").onclick = () => decide("accept");
+  byId("review-reject").onclick = () => decide("reject");
+}
+
 function renderVersions() {
+  renderReviewBar();
   const box = byId("label-versions");
   if (!ed.labels.length) return box.replaceChildren(el("p", { class: "meta" }, "no saved correction yet"));
   box.replaceChildren(...ed.labels.slice().reverse().map((l) => el("div", { class: "label-version", "data-label-id": l.id },
@@ -672,6 +688,7 @@ function classDigit(d) {
 window.addEventListener("keydown", (e) => {
   if (e.target.closest && e.target.closest("input, select, textarea")) return;
   const key = e.key.toLowerCase();
+  if (key === "escape" && byId("key-help")?.open) return; // Esc closes the key help first (layer_view.js)
   if (key === "e" && !e.ctrlKey && !e.metaKey && !e.altKey) toggle();
   else if (!ed.on) return;
   else if ((e.ctrlKey || e.metaKey) && key === "z") e.shiftKey ? redo() : undo();
