@@ -43,7 +43,7 @@ def test_predict_writes_every_output_and_continues_after_bad_files(tmp_path, tin
     assert (risk >= default_table().lut()[ids]).all()
     info = json.loads((out / "a.json").read_text())
     assert info["model"]["name"] == "tiny-test" and info["risk_table"] == {"name": "paper-default", "version": 1}
-    assert abs(sum(info["level_shares"].values()) - 1) < 1e-9
+    assert abs(sum(info["level_shares"].values()) + info["uncertain_share"] - 1) < 1e-9  # uncertain: in no level
     shares = np.bincount(risk.ravel(), minlength=6)[:6] / risk.size
     assert np.allclose([info["level_shares"][str(k)] for k in range(6)], shares)
 
@@ -156,6 +156,20 @@ def test_bad_settings_and_rules_are_one_line_errors(tmp_path, tiny_model, rgb_im
     assert main(["predict", str(img), "--out", str(tmp_path / "o"), "--model", str(tiny_model), "--rule",
                  str(tmp_path / "r.json")]) == 2
     assert "threshold for level 5 must be in (0, 1]" in capsys.readouterr().err
+
+
+def test_predict_reads_model_and_threads_through_the_settings(tmp_path, tiny_model, rgb_image, capsys, monkeypatch):
+    img = _write_jpeg(tmp_path / "a.jpg", rgb_image)
+    monkeypatch.setenv("GROUNDRISK_MODEL", str(tiny_model))
+    monkeypatch.setenv("GROUNDRISK_THREADS", "0")  # checked like the server's: at least 1
+    assert main(["predict", str(img), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "GROUNDRISK_THREADS" in err and "Traceback" not in err
+    assert main(["predict", str(img), "--out", str(tmp_path / "o"), "--threads", "1"]) == 0  # a flag wins
+    assert json.loads((tmp_path / "o" / "a.json").read_text())["model"]["name"] == "tiny-test"
+    monkeypatch.setenv("GROUNDRISK_MODEL", str(tmp_path / "nope.onnx"))
+    assert main(["predict", str(img), "--out", str(tmp_path / "p"), "--threads", "1"]) == 2
+    assert "nope.onnx does not exist" in capsys.readouterr().err
 
 
 def test_record_cpu_keeps_the_full_metrics_and_each_cpu_kinds_figures(tmp_path, rgb_image):

@@ -57,11 +57,13 @@ def zone_options(p: argparse.ArgumentParser) -> None:
 
 
 def _segmenter(args):
+    from app.config import Settings
     from app.ml.scale_policy import Budget
     from app.ml.segmenter import Segmenter
     from app.ml.shipped import resolve_model
 
-    return Segmenter.from_path(resolve_model(args.model), threads=args.threads, backend=args.backend,
+    settings = Settings.from_env(model=args.model, threads=args.threads)  # the flags, else GROUNDRISK_MODEL/THREADS
+    return Segmenter.from_path(resolve_model(settings.model), threads=settings.threads, backend=args.backend,
                                policy=args.policy, tile_scale=args.tile_scale, budget=Budget(max_tiles=args.max_tiles),
                                views=args.views)
 

@@ -112,6 +112,7 @@ def cmd_export(args) -> int:
     opt("--plot", help="write the reliability diagram (PNG) here"),
 )
 def cmd_calibrate(args) -> int:
+    from app.config import Settings
     from app.evaluation import calibrate, find_pairs
     from app.ml.model_card import load_card, write_card_section
     from app.ml.segmenter import Segmenter
@@ -124,7 +125,7 @@ def cmd_calibrate(args) -> int:
     pairs = find_pairs(data / "images", data / "labels", split.read_text().split())
     if not pairs:
         raise CommandError(f"no labelled images of {split} under {data}")
-    segmenter = Segmenter.from_path(args.model, threads=args.threads)
+    segmenter = Segmenter.from_path(args.model, threads=Settings.from_env(threads=args.threads).threads)
     result = calibrate(pairs, segmenter, args.pixels, on_progress=progress)
     result["split"] = split.name
     write_card_section(args.model, "calibration", result)
@@ -209,7 +210,8 @@ def cmd_retrain(args) -> int:
         model_versions.sync(session, ModelHandle.load(settings))
         opts = RetrainOptions(out_dir=Path(args.out), data_root=args.data, epochs=args.epochs,
                               max_minutes=args.max_minutes, input_w=args.width, input_h=args.height, crop=args.crop,
-                              batch=args.batch, limit_base=args.limit_base, threads=args.threads, flight_id=args.flight,
+                              batch=args.batch, limit_base=args.limit_base, threads=args.threads or settings.threads,
+                              flight_id=args.flight,
                               holdout=args.holdout, keep_start=args.keep_start,
                               base_per_epoch=args.base_per_epoch)
         result = retrain(session, Storage(settings.files_dir), opts, actor=args.actor)

@@ -25,7 +25,8 @@ class Backend(Protocol):
 
 
 def _default_threads() -> int:
-    return int(os.environ.get("GROUNDRISK_THREADS", "0")) or min(os.cpu_count() or 1, 8)
+    """Threads when the caller names none (``GROUNDRISK_THREADS`` is read by ``app.config.Settings``)."""
+    return min(os.cpu_count() or 1, 8)
 
 
 class OnnxBackend:

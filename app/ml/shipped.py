@@ -1,8 +1,8 @@
-"""Where the shipped model lives and how a user's ``--model`` choice is resolved."""
+"""Where the shipped model lives and how a user's model choice is resolved (``GROUNDRISK_MODEL`` is read by
+``app.config.Settings``, whose ``model`` the callers pass in)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from app.errors import DomainError
@@ -19,10 +19,9 @@ class ModelNotInstalled(DomainError, RuntimeError):
 
 
 def resolve_model(path: str | Path | None = None) -> Path:
-    """``path``, else ``$GROUNDRISK_MODEL``, else the shipped model; raise if none exists."""
-    chosen = path or os.environ.get("GROUNDRISK_MODEL")
-    if chosen:
-        p = Path(chosen)
+    """``path`` (a user's choice: a flag or ``Settings.model``), else the shipped model; raise if none exists."""
+    if path:
+        p = Path(path)
         if not p.is_file():
             raise ModelNotInstalled(f"model file {p} does not exist")
         return p

@@ -1,7 +1,9 @@
-"""Settings: defaults < env < overrides, the default SQLite URL in the data dir, documented fields."""
+"""Settings: defaults < env < overrides, the default SQLite URL in the data dir, documented fields, and the only
+reader of the environment."""
 
 from __future__ import annotations
 
+import ast
 from dataclasses import fields
 from pathlib import Path
 
@@ -44,3 +46,13 @@ def test_serve_help_lists_every_setting(capsys):
         main(["serve", "--help"])
     out = capsys.readouterr().out
     assert all(f"GROUNDRISK_{name.upper()}:" in out for name in SETTINGS_HELP)
+
+
+def test_only_the_settings_read_the_environment():
+    """Every GROUNDRISK_* variable is read in one place, app/config.py (entry points pass Settings' values on)."""
+    app = Path(__file__).resolve().parents[2] / "app"
+    readers = sorted(str(path.relative_to(app.parent)) for path in app.rglob("*.py")
+                     for node in ast.walk(ast.parse(path.read_text()))
+                     if isinstance(node, ast.Attribute) and node.attr in ("environ", "getenv")
+                     or isinstance(node, ast.alias) and node.name in ("environ", "getenv"))
+    assert sorted(set(readers)) == ["app/config.py"]
