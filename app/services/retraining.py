@@ -74,7 +74,8 @@ class RetrainOptions:
     batch: int = 4
     lr: float = 1.5e-4  # a fine-tune from a converged model: v3's own (bench/corrections.py lost IoU at 6e-4)
     freeze_bn: bool = True  # keep the model's BatchNorm statistics: re-estimating them from a few corrections in
-    # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn, docs/bench/corrections.md)
+    # batches of 4 cost 5 class-mIoU points on unseen images (bench/corrections.py --freeze-bn,
+    # docs/bench/corrections.md)
     freeze_encoder: bool = False  # train the decode head only (TrainConfig.freeze_encoder)
     keep_start: float = KEEP_START
     base_per_epoch: int | None = BASE_PER_EPOCH  # None: every base image in every epoch
