@@ -26,6 +26,9 @@ from app.geo.footprint import WGS84, transformer, utm_crs
 
 GDAL_CACHE_MB = 64
 BLOCK = 512
+ZLEVEL = 1
+"""DEFLATE level of every written raster: level 1 translated a noisy synthetic 12000 x 8000 class-like band into a
+COG in 5 s against 25 s at the default 6 (AMD EPYC Zen 5, 2 shared cores)."""
 
 
 class RasterError(DomainError, ValueError):
@@ -147,7 +150,7 @@ class CogWriter:
         self.dst = rasterio.open(
             self.tmp, "w", driver="GTiff", width=like.width, height=like.height, count=1, dtype="uint8",
             crs=like.crs, transform=rasterio.Affine(*like.transform), nodata=nodata, tiled=True, blockxsize=BLOCK,
-            blockysize=BLOCK, compress="deflate")
+            blockysize=BLOCK, compress="deflate", zlevel=ZLEVEL)
         if description:
             self.dst.set_band_description(1, description)
 
@@ -161,8 +164,9 @@ class CogWriter:
         self.dst.close()
         out = self.path.with_name(self.path.name + ".tmp")
         try:
-            cog_translate(self.tmp, out, cog_profiles.get("deflate"), overview_resampling="nearest", quiet=True,
-                          in_memory=False, config={"GDAL_CACHEMAX": GDAL_CACHE_MB, "GDAL_NUM_THREADS": 1})
+            profile = dict(cog_profiles.get("deflate"), zlevel=ZLEVEL)
+            cog_translate(self.tmp, out, profile, overview_resampling="nearest", quiet=True, in_memory=False,
+                          config={"GDAL_CACHEMAX": GDAL_CACHE_MB, "GDAL_NUM_THREADS": 1})
             os.replace(out, self.path)
         finally:
             self.tmp.unlink(missing_ok=True)
