@@ -5,6 +5,7 @@ dir that is gone afterwards."""
 from __future__ import annotations
 
 import io
+import json
 import tracemalloc
 import zipfile
 
@@ -79,3 +80,41 @@ class _Sink(io.RawIOBase):
 
     def seekable(self):
         return False
+
+
+def _decode_rle(seg: dict) -> np.ndarray:
+    h, w = seg["size"]
+    flat = np.repeat(np.arange(len(seg["counts"])) % 2 == 1, seg["counts"])
+    return flat.reshape((w, h)).T
+
+
+def test_coco_rle_is_streamed_and_exact_for_a_checkerboard_label(app_client, settings):
+    """Issue 35 (4): a checkerboard label (a run per pixel) is exported without its RLE counts all in memory:
+    the export's peak stays within a few MB of a flat label's, and the counts decode back to the label."""
+    c, rng = app_client, np.random.default_rng(2)
+    flat, _ = _flight_of_accepted(c, rng, 1)
+    fid = c.post("/api/flights", json={"name": "checker"}, headers=bearer("analyst")).json()["id"]
+    (item,) = c.post(f"/api/flights/{fid}/media", headers=bearer("analyst"),
+                     files=[("files", ("c.png", encode(rng.integers(0, 255, (900, 1200, 3), dtype=np.uint8), "PNG"),
+                                       "image/png"))]).json()
+    wait_job(lambda p: c.get(p, headers=bearer("analyst")), item["prediction"]["job"]["id"])
+    y, x = np.mgrid[0:900, 0:1200]
+    checker = np.where((x + y) % 2 == 0, 3, 1).astype(np.uint8)
+    label = c.post(f"/api/media/{item['id']}/labels", data={"parent": f"prediction:{item['prediction']['id']}"},
+                   files={"mask": ("m.png", encode_png(checker), "image/png")}, headers=bearer("annotator")).json()
+    c.post(f"/api/labels/{label['id']}/submit", headers=bearer("annotator"))
+    c.post(f"/api/labels/{label['id']}/review", json={"decision": "accept"}, headers=bearer("analyst"))
+    engine = make_engine(settings.database_url)
+    storage, out = Storage(settings.files_dir), io.BytesIO()
+    with make_session_factory(engine)() as session:
+        peak_flat, peak_checker = _peak(session, storage, flat), _peak(session, storage, fid)
+        exports.write_zip(out, session, storage, fid)
+    engine.dispose()
+    print(f"\nlabels.zip peak (tracemalloc): flat label {peak_flat / 1e6:.1f} MB, checkerboard "
+          f"{peak_checker / 1e6:.1f} MB")
+    assert peak_checker < peak_flat + 8e6  # in memory, the 1.08 M counts alone were ~9 MB of list, more as JSON
+    coco = json.loads(zipfile.ZipFile(out).read("coco.json"))
+    by_class = {a["category_id"]: a for a in coco["annotations"]}
+    assert set(by_class) == {1, 3} and coco["images"][0]["width"] == 1200
+    for cid, a in by_class.items():
+        assert np.array_equal(_decode_rle(a["segmentation"]), checker == cid) and a["area"] == 540_000
