@@ -21,6 +21,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    false,
     text,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
@@ -335,6 +336,8 @@ class Label(Base):
     reviewer: Mapped[str | None] = mapped_column(String(64))
     reviewed_at: Mapped[datetime | None] = mapped_column(DateTime)
     review_comment: Mapped[str | None] = mapped_column(Text)
+    # the reviewer checked every pixel (0018): the whole label is the record, not only the pixels it changed
+    certified: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
     media: Mapped[Media] = relationship()
     prediction: Mapped[Prediction | None] = relationship()
 

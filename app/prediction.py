@@ -1,7 +1,8 @@
 """One image through the whole pipeline (segment, risk, render) and the files ``groundrisk predict`` writes.
 
 Per input ``NAME``: ``NAME.class.png`` (ids), ``NAME.class.color.png``, ``NAME.risk.png`` (levels under the
-decision rule, :mod:`app.risk.decision`),
+decision rule, :mod:`app.risk.decision`: 0..5 the probable level, 11..15 *uncertain, treat as level value - 10*,
+255 unknown),
 ``NAME.risk.color.png``, ``NAME.overlay.jpg``, ``NAME.confidence.png`` (0..255 = softmax 0..1),
 ``NAME.confidence.color.png`` (heat map) and ``NAME.json`` (provenance, shares, timings, landing zones).
 With landing zones in the JSON (``landing_zones``, best first, input-image pixels) they are drawn on the overlay.
@@ -22,8 +23,8 @@ from app.ml.scale_policy import ScalePlan
 from app.ml.segmenter import Segmenter
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import ARGMAX, DecisionRule, apply_rule, tail_probabilities
-from app.risk.maps import buffer_levels, class_shares, level_shares, risk_map
+from app.risk.decision import ARGMAX, DecisionRule, tail_probabilities
+from app.risk.maps import class_shares, drawn_levels, level_shares, risk_map, uncertain_share
 from app.risk.render import (
     colorize_classes,
     colorize_levels,
@@ -68,10 +69,8 @@ def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, scale: Gro
     seg = segmenter.predict(image, plan_for(segmenter, image.shape[1], image.shape[0], scale))
     t0 = time.perf_counter()
     argmax = risk_map(seg.class_ids, table)
-    risk = apply_rule(argmax, tail_probabilities(seg.probs, table), rule)
     mpp = scale.metres_per_pixel if scale else None
-    if radii := buffers.radii_px(mpp):
-        risk = buffer_levels(risk, radii)
+    risk = drawn_levels(seg.class_ids, table, tail_probabilities(seg.probs, table), rule, buffers.radii_px(mpp))
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
     return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain,
                       buffers.to_dict(mpp), seg.probs)
@@ -108,6 +107,7 @@ def summary(result: RiskResult, segmenter: Segmenter, table: RiskTable, source: 
         "class_shares": dict(zip(CLASS_NAMES, class_shares(result.class_ids), strict=True)),
         "decision_rule": result.rule.to_dict(),
         "level_shares": {str(lv.level): s for lv, s in zip(LEVELS, level_shares(result.risk), strict=True)},
+        "uncertain_share": uncertain_share(result.risk),
         "argmax_level_shares": {str(lv.level): s for lv, s in zip(LEVELS, result.argmax_level_shares, strict=True)}
         if result.argmax_level_shares is not None else None,
         "max_level": int(result.risk[result.risk < len(LEVELS)].max(initial=0)),

@@ -120,9 +120,11 @@ class RiskSummary(BaseModel):
     """Level shares of a done prediction under one risk table version."""
 
     table_id: int
-    level_shares: list[float]
-    max_level: int | None
-    person_share: float
+    level_shares: list[float]  # probable levels 0..5 (uncertain pixels in none: they sum to 1 - uncertain_share)
+    max_level: int | None  # the highest level present, uncertain pixels at the level they are treated as
+    person_share: float  # the people class share of the map's classes (not the level-5 share)
+    uncertain_share: float = 0.0  # uncertain pixels (the rule would raise them): app/risk/decision.py
+    uncertain_shares: list[float] = Field(default_factory=lambda: [0.0] * 6)  # by the level they are treated as
     rule: str = "argmax"  # the decision rule the level shares are under (its label)
     rule_name: str = ""  # that rule in short for listings (``conservative v2``; an argmax stand-in's own words)
     buffers: dict | None = None  # the safety buffers they are under (app.risk.buffers: radii, summary)
@@ -342,12 +344,14 @@ class LabelPublic(_Out):
     reviewer: str | None
     reviewed_at: datetime | None
     review_comment: str | None
+    certified: bool = False
 
 
 class ReviewCreate(BaseModel):
     model_config = ConfigDict(extra="forbid", str_strip_whitespace=True)
     decision: Literal["accept", "reject"]
     comment: str = Field(default="", max_length=5000)
+    certify: bool = False  # with accept: every pixel was checked, the whole label is the map of record
 
 
 class ModelVersionPublic(_Out):

@@ -10,8 +10,17 @@ with ``P(level >= L)`` the sum of the class probabilities whose table level is `
 without a threshold are never raised to. Properties (tested): with no thresholds it *is* argmax; it
 never lowers a level below argmax; lowering any ``t_L`` can only raise levels.
 
+**Uncertain, not raised** (``DecisionRule.style == "uncertain"``, the shipped rule from version 3): the map that
+is drawn (:func:`decide`) keeps the argmax level where it is and marks a pixel the rule would raise to ``L`` as
+*uncertain, treat as level L*, stored as the value ``UNCERTAIN_BASE + L`` (11..15: above 5, below 255). Its
+effective level (:func:`effective_levels`, what :func:`apply_rule` returns and what hazard misses are measured
+on) is ``L``, exactly as the raising rule; what changes is what grows from it: safety buffers grow around
+*probable* hazards (argmax levels) only, and an uncertain pixel is neither counted as a person nor painted as
+one. ``style == "raise"`` (the ``raised`` rule: version 2's behaviour) writes ``L`` itself, for comparison.
+
 Rules are data (``data/decision_rule.json``, versioned like risk tables); the thresholds of the shipped
-rule were chosen on val by ``groundrisk evaluate --decision-curve`` (see the README). Probabilities
+rule were chosen on val by ``groundrisk evaluate --decision-curve`` and ``bench/discrimination.py``
+(docs/discrimination.md). Probabilities
 come at the network's 1/4 resolution (``(C, h, w)``); only the tail planes of thresholded levels are
 upsampled to the image (bilinear, half-pixel centres), so applying a rule costs a few full-size planes.
 """
@@ -30,6 +39,10 @@ from app.errors import DomainError
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS
 
+UNCERTAIN_BASE = 10
+"""A level-map value ``UNCERTAIN_BASE + L`` (``L`` in 1..5) means *uncertain: treat as level L*."""
+STYLES = ("raise", "uncertain")
+
 
 class DecisionRuleError(DomainError, ValueError):
     """A decision rule that cannot be used; the message says why."""
@@ -41,9 +54,15 @@ class DecisionRule:
     version: int
     thresholds: dict[int, float] = field(default_factory=dict)  # level -> t_L in (0, 1]
     note: str = ""
+    style: str = "raise"  # "raise": the map holds the raised level; "uncertain": it holds UNCERTAIN_BASE + L
+    probable: float | None = None  # style "uncertain": P(level >= L) an argmax hazard needs to be probable
 
     def __hash__(self) -> int:  # thresholds is a dict: hash its items (rules key layer caches)
-        return hash((self.name, self.version, tuple(sorted(self.thresholds.items()))))
+        return hash((self.name, self.version, tuple(sorted(self.thresholds.items())), self.style, self.probable))
+
+    @property
+    def marks_uncertain(self) -> bool:
+        return self.style == "uncertain" and bool(self.thresholds)
 
     @property
     def is_argmax(self) -> bool:
@@ -53,14 +72,17 @@ class DecisionRule:
         if self.is_argmax:
             return f"{self.name} v{self.version}: argmax"
         ts = ", ".join(f"P(level>={lv})>={t:g}" for lv, t in sorted(self.thresholds.items(), reverse=True))
-        return f"{self.name} v{self.version}: argmax raised where {ts}"
+        how = "marked uncertain" if self.marks_uncertain else "raised"
+        weak = f"; hazards with P < {self.probable:g} uncertain" if self.marks_uncertain and self.probable else ""
+        return f"{self.name} v{self.version}: argmax {how} where {ts}{weak}"
 
     def short(self) -> str:
         """The rule in short, for listings: ``conservative v2``."""
         return f"{self.name} v{self.version}"
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "version": self.version, "note": self.note,
+        return {"name": self.name, "version": self.version, "note": self.note, "style": self.style,
+                "probable": self.probable,
                 "thresholds": {str(k): v for k, v in sorted(self.thresholds.items())}, "label": self.label()}
 
 
@@ -71,9 +93,15 @@ def parse_rule(data: dict) -> DecisionRule:
     """A rule from its JSON form; refuses unknown levels and thresholds outside (0, 1]."""
     try:
         thresholds = {int(k): float(v) for k, v in (data.get("thresholds") or {}).items()}
-        rule = DecisionRule(str(data["name"]), int(data["version"]), thresholds, str(data.get("note", "")))
+        probable = data.get("probable")
+        rule = DecisionRule(str(data["name"]), int(data["version"]), thresholds, str(data.get("note", "")),
+                            str(data.get("style", "raise")), None if probable is None else float(probable))
     except (KeyError, TypeError, ValueError) as exc:
         raise DecisionRuleError(f"malformed decision rule: {exc}") from None
+    if rule.style not in STYLES:
+        raise DecisionRuleError(f"style must be one of {', '.join(STYLES)}, got {rule.style!r}")
+    if rule.probable is not None and not 0 < rule.probable <= 1:
+        raise DecisionRuleError(f"probable must be in (0, 1], got {rule.probable}")
     for level, t in thresholds.items():
         if not 1 <= level < NUM_LEVELS:
             raise DecisionRuleError(f"threshold for level {level}: levels 1..{NUM_LEVELS - 1} only")
@@ -82,21 +110,33 @@ def parse_rule(data: dict) -> DecisionRule:
     return rule
 
 
-def default_rule() -> DecisionRule:
-    """The shipped conservative rule (``data/decision_rule.json``)."""
-    text = resources.files("app.risk").joinpath("data", "decision_rule.json").read_text(encoding="utf-8")
+def _shipped(name: str) -> DecisionRule:
+    text = resources.files("app.risk").joinpath("data", name).read_text(encoding="utf-8")
     return parse_rule(json.loads(text))
 
 
-RuleName = Literal["conservative", "argmax"]
+def default_rule() -> DecisionRule:
+    """The shipped conservative rule (``data/decision_rule.json``): uncertain pixels marked, not raised."""
+    return _shipped("decision_rule.json")
+
+
+def raised_rule() -> DecisionRule:
+    """The rule before version 3 (``data/decision_rule_raised.json``): doubtful pixels raised to the level, and
+    buffered as if they were that hazard; selectable for comparison."""
+    return _shipped("decision_rule_raised.json")
+
+
+RuleName = Literal["conservative", "raised", "argmax"]
 RULE_NAMES: tuple[str, ...] = get_args(RuleName)
 
 
 def rule_by_name(name: str) -> DecisionRule:
-    """``conservative`` (the shipped rule) or ``argmax``."""
+    """``conservative`` (the shipped rule), ``raised`` (its thresholds, raising: before version 3) or ``argmax``."""
     if name not in RULE_NAMES:
         raise DecisionRuleError(f"unknown decision rule {name!r}; choose one of {', '.join(RULE_NAMES)}")
-    return ARGMAX if name == "argmax" else default_rule()
+    if name == "argmax":
+        return ARGMAX
+    return raised_rule() if name == "raised" else default_rule()
 
 
 def tail_probabilities(class_probs: np.ndarray, table: RiskTable) -> np.ndarray:
@@ -123,6 +163,39 @@ def apply_rule(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule)
     return out
 
 
+def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule) -> np.ndarray:
+    """The drawn level map under ``rule``: :func:`apply_rule`, where a rule of style ``uncertain`` writes a raised
+    pixel as ``UNCERTAIN_BASE + L`` (uncertain, treat as level ``L``) and keeps its argmax level visible. With
+    ``rule.probable``, an argmax pixel of a thresholded level ``L`` whose ``P(level >= L)`` is below it is not a
+    *probable* hazard either: it is marked uncertain (treat as ``L``), so no buffer grows from it."""
+    ruled = apply_rule(argmax_levels, tails, rule)
+    if not rule.marks_uncertain:
+        return ruled
+    weak = ruled != argmax_levels
+    if rule.probable is not None:
+        h, w = argmax_levels.shape
+        for level in rule.thresholds:
+            at = (ruled == level) & ~weak
+            if at.any():
+                plane = cv2.resize(np.ascontiguousarray(tails[level]), (w, h), interpolation=cv2.INTER_LINEAR)
+                weak |= at & (plane < rule.probable)
+    out = argmax_levels.copy()
+    out[weak] = ruled[weak] + UNCERTAIN_BASE
+    return out
+
+
+def effective_levels(levels: np.ndarray) -> np.ndarray:
+    """A drawn level map with each uncertain value ``UNCERTAIN_BASE + L`` as the level ``L`` it is treated as
+    (levels and 255 unchanged): what :func:`apply_rule` gives, what hazard misses are measured on."""
+    u = uncertain_mask(levels)
+    return np.where(u, levels - UNCERTAIN_BASE, levels).astype(levels.dtype) if u.any() else levels
+
+
+def uncertain_mask(levels: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the uncertain pixels of a drawn level map (values ``UNCERTAIN_BASE + 1 .. + 5``)."""
+    return (levels > UNCERTAIN_BASE) & (levels < UNCERTAIN_BASE + NUM_LEVELS)
+
+
 def quantize_probs(probs: np.ndarray) -> np.ndarray:
     """(C, h, w) float probabilities -> uint8 (1/255 steps) for storage; :func:`dequantize_probs` inverts it."""
     return np.clip(np.rint(probs * 255.0), 0, 255).astype(np.uint8)
@@ -133,17 +206,18 @@ def dequantize_probs(q: np.ndarray) -> np.ndarray:
 
 
 def probs_levels(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) -> np.ndarray:
-    """(C, h, w) class probabilities -> (h, w) uint8 levels under ``table`` and ``rule`` at the probabilities' own
-    resolution: the most probable class's level, raised where ``P(level >= L) >= t_L`` (the risk layer's rule
-    without upsampling: the cheap form for summaries such as a gallery's level shares)."""
+    """(C, h, w) class probabilities -> (h, w) uint8 drawn levels (:func:`decide`) under ``table`` and ``rule`` at
+    the probabilities' own resolution (the risk layer's rule without upsampling: the cheap form for summaries
+    such as a gallery's level shares)."""
     argmax = table.lut()[np.argmax(class_probs, axis=0)]
-    return apply_rule(argmax, tail_probabilities(class_probs, table), rule)
+    return decide(argmax, tail_probabilities(class_probs, table), rule)
 
 
 def called_class(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule, class_id: int) -> np.ndarray:
     """(h, w) bool: the cells ``rule`` calls ``class_id``: where it is the most probable class, or where its own
     probability reaches the rule's threshold for its table level (``P(person) >= t_5`` raises a cell to level 5
-    for the person alone). Under argmax: the most probable class only."""
+    for the person alone). Under argmax, and under a rule that marks such cells uncertain: the most probable class
+    only (an uncertain cell is not called a person)."""
     out = np.argmax(class_probs, axis=0) == class_id
     t = rule.thresholds.get(table.levels[class_id])
-    return out if t is None else out | (class_probs[class_id] >= t)
+    return out if t is None or rule.marks_uncertain else out | (class_probs[class_id] >= t)

@@ -1,5 +1,11 @@
-"""Observed people density from a class mask: people counted as connected regions of the person class,
-ground area from the ground scale, mapped to the SORA 2.5 population-density bands.
+"""Observed people density, mapped to the SORA 2.5 population-density bands.
+
+Two counts. :func:`expected_people` (what the SORA sections and the report use) is the **expected count** from
+the calibrated probabilities: the expected person area ``sum P(person) x cell area`` at the image's ground scale
+divided by a person's footprint (:data:`PERSON_FOOTPRINT_M2`, measured on SDD's train labels), with an
+interval from the spread of that footprint between images; pixels a decision rule merely *raised* add only their
+probability, never a whole person. :func:`count_people` counts connected regions of the person class of a class
+mask (a reviewed label: the truth of record).
 
 An observation, not SORA's figure: SORA's density is the maximum over the operational area from an
 authoritative source; a snapshot of one flight can only support or question it. Images without a ground
@@ -30,6 +36,50 @@ def band(density_per_km2: float) -> str:
         if density_per_km2 < upper:
             return label
     return "> 50 000"
+
+
+PERSON_FOOTPRINT_M2 = 0.86
+"""Ground area per counted person (m²): on SDD's 320 train labels at the median ground scale (1.79 cm/px), the
+median over images with people of (labelled person area / person regions of at least MIN_PERSON_M2); groups
+standing together merge into one region, so this is larger than one body's ~0.2 m²."""
+FOOTPRINT_RANGE_M2 = (0.26, 3.82)
+"""The 10th and 90th percentiles of that per-image area per person: the interval of an expected count is
+``area / 3.82 .. area / 0.26`` (bench/discrimination.py --footprint prints all three from the labels)."""
+
+
+@dataclass(frozen=True)
+class ExpectedPeople:
+    """The expected number of people on one map (``expected``) with its interval, from the expected person
+    area ``person_m2``; ``area_km2`` is the ground the map covers."""
+
+    expected: float
+    low: float
+    high: float
+    person_m2: float
+    area_km2: float
+
+    @property
+    def density_per_km2(self) -> float:
+        return self.expected / self.area_km2 if self.area_km2 > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {"expected": round(self.expected, 2), "low": round(self.low, 2), "high": round(self.high, 2),
+                "person_m2": round(self.person_m2, 3), "area_km2": self.area_km2,
+                "density_per_km2": self.density_per_km2, "footprint_m2": PERSON_FOOTPRINT_M2}
+
+
+def expected_people(person_prob: np.ndarray, image_shape: tuple[int, int], metres_per_pixel: float
+                    ) -> ExpectedPeople:
+    """Expected people on an image of ``image_shape`` (H, W) px at ``metres_per_pixel`` from the calibrated
+    ``person_prob`` (any resolution of that image, e.g. the stored 1/4-resolution probabilities)."""
+    if not metres_per_pixel > 0:
+        raise ValueError("metres_per_pixel must be positive")
+    h, w = image_shape
+    cell_m2 = h * w / person_prob.size * metres_per_pixel ** 2
+    person_m2 = float(np.asarray(person_prob, dtype=np.float64).sum()) * cell_m2
+    lo_fp, hi_fp = FOOTPRINT_RANGE_M2
+    return ExpectedPeople(person_m2 / PERSON_FOOTPRINT_M2, person_m2 / hi_fp, person_m2 / lo_fp, person_m2,
+                          h * w * metres_per_pixel ** 2 / 1e6)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,7 @@
-"""Risk maps from class maps: table lookup, safety buffers (per-level dilation), per-level and per-class shares."""
+"""Risk maps from class maps: table lookup, safety buffers (per-level dilation), per-level and per-class shares.
+
+Level maps may hold *uncertain* values (``UNCERTAIN_BASE + L``, :mod:`app.risk.decision`): buffers never grow
+from them, and level shares count them in no level (:func:`uncertain_share` gives their share)."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ from collections.abc import Mapping, Sequence
 import cv2
 import numpy as np
 
+from app.risk.decision import ARGMAX, UNCERTAIN_BASE, DecisionRule, decide, effective_levels
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
 
@@ -14,6 +18,22 @@ from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES, NUM_LEVELS
 def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
     """(H, W) class ids -> (H, W) uint8 risk levels; ignore pixels (255) stay 255."""
     return table.lut()[class_ids]
+
+
+def drawn_levels(class_ids: np.ndarray, table: RiskTable, tails: np.ndarray | None = None,
+                 rule: DecisionRule = ARGMAX, radii: Mapping[int, float] | None = None,
+                 fixed: np.ndarray | None = None) -> np.ndarray:
+    """The risk map as the product draws it (viewer layer, ``NAME.risk.png``, shares, zone search): the table
+    levels of ``class_ids``, decided by ``rule`` with the tail probabilities ``tails`` (any resolution; argmax
+    without them) except on the ``fixed`` pixels (bool; a reviewed label's changed pixels: their class is the
+    record, not a probability), grown by the safety-buffer ``radii`` (level -> px at this map's size)."""
+    levels = risk_map(class_ids, table)
+    out = levels
+    if tails is not None and not rule.is_argmax:
+        out = decide(levels, tails, rule)
+        if fixed is not None:
+            out[fixed] = levels[fixed]
+    return buffer_levels(out, radii) if radii else out
 
 
 def fill_unlabelled(label_ids: np.ndarray, prediction_ids: np.ndarray) -> np.ndarray:
@@ -26,29 +46,51 @@ def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
 
     Where grown areas overlap, the higher level wins; a pixel never ends below its own level and unlabelled
     pixels stay unlabelled. Levels are processed from the top down, so each dilation sees the original areas
-    of its level.
+    of its level. Only *probable* pixels of a level grow (value ``L`` itself); an uncertain pixel
+    (``UNCERTAIN_BASE + L``) grows nothing, and inside a buffer of a level above the one it is treated as it
+    takes that buffer's level.
     """
     valid = risk != IGNORE_INDEX
     out = risk.copy()
+    eff = effective_levels(risk).copy()
     for level in sorted(radii, reverse=True):
         radius = int(round(radii[level]))
         if radius <= 0:
             continue
-        mask = (risk == level).astype(np.uint8)
-        if not mask.any():
-            continue
-        yy, xx = np.ogrid[-radius : radius + 1, -radius : radius + 1]
-        disc = (xx * xx + yy * yy <= radius * radius).astype(np.uint8)  # exact Euclidean disc
-        grown = cv2.dilate(mask, disc).astype(bool)
-        out[grown & valid & (out < level)] = level
+        grown = within(risk == level, radius) & valid & (eff < level)
+        out[grown] = level
+        eff[grown] = level
     return out
 
 
+def within(mask: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool: pixels within Euclidean distance ``radius`` (an integer, px) of a True pixel of ``mask``: the
+    dilation by the exact disc ``x² + y² <= radius²``, from one distance transform (its cost does not grow with
+    the radius)."""
+    if not mask.any():
+        return np.zeros(mask.shape, dtype=bool)
+    dist = cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return dist <= radius + 1e-4  # d² is an integer: sqrt(r² + 1) - r > 1e-4 for every radius below 5000 px
+
+
 def level_shares(risk: np.ndarray) -> list[float]:
-    """Share of labelled pixels at each level 0..5 (ignore pixels excluded); zeros when nothing is labelled."""
-    counts = np.bincount(risk.ravel(), minlength=256)[:NUM_LEVELS].astype(np.float64)
-    total = counts.sum()
-    return (counts / total).tolist() if total else [0.0] * NUM_LEVELS
+    """Share of labelled pixels at each level 0..5 (ignore pixels excluded; uncertain pixels count in the total
+    and in no level, so the shares sum to ``1 - uncertain_share``); zeros when nothing is labelled."""
+    counts = np.bincount(risk.ravel(), minlength=256).astype(np.float64)
+    total = counts.sum() - counts[IGNORE_INDEX]
+    return (counts[:NUM_LEVELS] / total).tolist() if total else [0.0] * NUM_LEVELS
+
+
+def uncertain_level_shares(risk: np.ndarray) -> list[float]:
+    """Share of labelled pixels that are uncertain, treated as each level 0..5 (0 is never treated as)."""
+    counts = np.bincount(risk.ravel(), minlength=256).astype(np.float64)
+    total = counts.sum() - counts[IGNORE_INDEX]
+    return (counts[UNCERTAIN_BASE:UNCERTAIN_BASE + NUM_LEVELS] / total).tolist() if total else [0.0] * NUM_LEVELS
+
+
+def uncertain_share(risk: np.ndarray) -> float:
+    """Share of labelled pixels that are uncertain (values ``UNCERTAIN_BASE + 1 .. + 5``; ignore excluded)."""
+    return float(sum(uncertain_level_shares(risk)[1:]))
 
 
 def class_shares(class_ids: np.ndarray) -> list[float]:

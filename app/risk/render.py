@@ -6,10 +6,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app.risk.taxonomy import CLASSES, LEVELS, class_palette, level_palette
+from app.risk.decision import UNCERTAIN_BASE, uncertain_mask
+from app.risk.taxonomy import CLASSES, LEVELS, NUM_LEVELS, class_palette, level_palette
 
 _CLASS_PAL = class_palette()
 _LEVEL_PAL = level_palette()
+_LEVEL_PAL[UNCERTAIN_BASE + 1:UNCERTAIN_BASE + NUM_LEVELS] = _LEVEL_PAL[1:NUM_LEVELS]
+HATCH_PX = 4
+"""Uncertain pixels are drawn in the colour of the level they are treated as, hatched with white diagonal
+stripes ``HATCH_PX`` wide (every other stripe)."""
+HATCH_RGB = (255, 255, 255)
 
 
 def _colorize(ids: np.ndarray, palette: np.ndarray) -> np.ndarray:
@@ -26,8 +32,14 @@ def colorize_classes(class_ids: np.ndarray) -> np.ndarray:
 
 
 def colorize_levels(risk: np.ndarray) -> np.ndarray:
-    """(H, W) levels -> (H, W, 3) RGB: 0 blue, 1 cyan, 2 green, 3 yellow, 4 orange, 5 red."""
-    return _colorize(risk, _LEVEL_PAL)
+    """(H, W) levels -> (H, W, 3) RGB: 0 blue, 1 cyan, 2 green, 3 yellow, 4 orange, 5 red; an uncertain pixel
+    (treat as level L) in L's colour hatched with white diagonal stripes."""
+    rgb = _colorize(risk, _LEVEL_PAL)
+    u = uncertain_mask(risk)
+    if u.any():
+        yy, xx = np.ogrid[: risk.shape[0], : risk.shape[1]]
+        rgb[u & (((xx + yy) // HATCH_PX) % 2 == 0)] = HATCH_RGB
+    return rgb
 
 
 def overlay(image: np.ndarray, colors: np.ndarray, alpha: float = 0.5) -> np.ndarray:

@@ -18,6 +18,10 @@ from app.risk.taxonomy import NUM_LEVELS
 DEFAULT_BUFFER_FACTORS = {3: 1.0, 4: 2.0, 5: 4.0}
 """Default buffers as multiples of the zone radius (people get the widest)."""
 
+DEFAULT_MAX_DOUBT = 0.5
+"""A zone's pixels may have at most this calibrated probability of level >= k (chosen on val by
+bench/discrimination.py, docs/discrimination.md)."""
+
 SCORE_FORMULA = ("score = (w_risk*mean_level/max(k-1,1) + w_hazard*exp(-clearance/hazard_scale_px) "
                  "+ w_uncertain*uncertain_share + w_centre*centre_distance/(diagonal/2)) / sum(w); lower is better")
 
@@ -92,6 +96,8 @@ class ZoneParams:
     * ``top_n`` zones at most; ``min_separation_px`` between centres (default 2 * radius);
     * ``border_forbidden``: the disc must lie inside the image;
     * ``confidence_threshold``: pixels below it are *uncertain* (confidence in 0..1; uint8 maps are / 255);
+    * ``max_doubt``: with a doubt map (the calibrated ``P(level >= k)``, :func:`app.risk.zones.find_zones`), a
+      disc holds only pixels whose doubt is at most this: ground that is *confidently* safe (None: not checked);
     * ``hazard_scale_px``: decay length of the hazard term (default in :mod:`app.risk.zones`);
     * ``stride`` (px) of the centre grid, or None for ``ceil(sqrt(H*W / max_candidates))``.
     """
@@ -105,6 +111,7 @@ class ZoneParams:
     min_separation_px: float | None = None
     border_forbidden: bool = True
     confidence_threshold: float = 0.5
+    max_doubt: float | None = DEFAULT_MAX_DOUBT
     weights: ScoreWeights = field(default_factory=ScoreWeights)
     hazard_scale_px: float | None = None
     stride: int | None = None
@@ -127,6 +134,10 @@ class ZoneParams:
         if thr > 1:
             raise ValueError(f"confidence_threshold must be in 0..1, got {thr:g}")
         s(self, "confidence_threshold", thr)
+        doubt = check_number("max_doubt", self.max_doubt, allow_none=True)
+        if doubt is not None and doubt > 1:
+            raise ValueError(f"max_doubt must be in 0..1, got {doubt:g}")
+        s(self, "max_doubt", doubt)
         if isinstance(self.weights, Mapping):
             unknown = set(self.weights) - {"risk", "hazard", "uncertain", "centre"}
             if unknown:

@@ -11,7 +11,13 @@ around an integer centre ``c = (x, y)``. With ``k = ZoneParams.max_level`` a cen
 2. for each level ``L`` with a buffer ``b_L``, no disc pixel lies within ``b_L`` of a pixel of level ``>= L``
    (0..5 only). So a level never gets a smaller buffer than a lower one: ``{3: r, 4: 2r, 5: 4r}``
    (the default) keeps a disc edge ``4r`` from people and ``2r`` from cars, dogs and conflicting objects;
-3. unless ``border_forbidden=False``, the disc lies inside the image (ground outside the frame is unseen).
+3. unless ``border_forbidden=False``, the disc lies inside the image (ground outside the frame is unseen);
+4. with a *doubt* map (the calibrated ``P(level >= k)`` per pixel, at any resolution of the image) and
+   ``ZoneParams.max_doubt``, every disc pixel's doubt is at most ``max_doubt``: the ground is *confidently*
+   safe, not only most probably. Doubtful pixels join the unknown ones of condition 1.
+
+Uncertain pixels of a drawn map (``UNCERTAIN_BASE + L``) are unknown for condition 1 and grow no buffer in
+condition 2: buffers keep a zone away from *probable* hazards.
 
 These are tested exactly with Euclidean distance transforms (``cv2.distanceTransform``, ``DIST_L2``,
 ``DIST_MASK_PRECISE``): with ``d_S(c)`` the distance from ``c`` to the nearest pixel of set ``S``,
@@ -195,8 +201,9 @@ def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) 
         widest = float(d_base[grid.feasible].max()) if grid.feasible.any() else 0.0
         grid.feasible &= d_base > r + EPS_PX
         if not grid.feasible.any():
-            grid.reason = (f"no place is {size(r)} from every pixel of level {k} or higher: the widest open ground "
-                           f"leaves {size(widest)}; lower the radius or raise the zone level")
+            grid.reason = (f"no place is {size(r)} from every pixel of level {k} or higher, uncertain or in doubt "
+                           f"(P(level >= {k}) above {rp.params.max_doubt}): the widest open ground leaves "
+                           f"{size(widest)}; lower the radius or raise the zone level")
             return grid
     del d_base
     counts = np.bincount(lv.ravel(), minlength=256)
@@ -218,25 +225,46 @@ def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) 
     return grid
 
 
-def no_zone_reason(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None) -> str | None:
-    """Why :func:`find_zones` finds no zone on ``risk`` with ``params`` (None when some centre is feasible)."""
+def zone_levels(risk: object, params: ZoneParams, doubt: np.ndarray | None = None) -> np.ndarray:
+    """The map a search runs on: :func:`level_map` of ``risk``, with pixels whose ``doubt`` (``P(level >= k)``,
+    resized to the map bilinearly) exceeds ``params.max_doubt`` set unknown (255)."""
     lv = level_map(risk)
+    if doubt is None or params.max_doubt is None or lv.size == 0:
+        return lv
+    d = np.asarray(doubt, dtype=np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"doubt map must be 2-D, got shape {d.shape}")
+    if d.shape != lv.shape:
+        d = cv2.resize(d, (lv.shape[1], lv.shape[0]), interpolation=cv2.INTER_LINEAR)
+    doubtful = d > params.max_doubt + 1e-6
+    if not doubtful.any():
+        return lv
+    out = lv.copy()
+    out[doubtful] = IGNORE_INDEX
+    return out
+
+
+def no_zone_reason(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None,
+                   doubt: np.ndarray | None = None) -> str | None:
+    """Why :func:`find_zones` finds no zone on ``risk`` with ``params`` (None when some centre is feasible)."""
+    lv = zone_levels(risk, params, doubt)
     if lv.shape[0] == 0 or lv.shape[1] == 0:
         return "the image is empty"
     return _feasibility(lv, params.resolve(scale), scale).reason
 
 
 def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None = None,
-               confidence: np.ndarray | None = None) -> list[Zone]:
+               confidence: np.ndarray | None = None, doubt: np.ndarray | None = None) -> list[Zone]:
     """Ranked landing zones (best first, at most ``params.top_n``) on an (H, W) risk map; [] when none fit.
 
-    ``confidence``: optional (H, W) softmax confidence (float 0..1, or uint8 0..255) for the uncertain term.
+    ``confidence``: optional (H, W) softmax confidence (float 0..1, or uint8 0..255) for the uncertain term;
+    ``doubt``: optional calibrated ``P(level >= max_level)`` (any resolution of the image) for condition 4.
     See the module docstring for the feasibility rules, the grid and the score.
     """
     if not isinstance(params, ZoneParams):
         raise ValueError(f"params must be ZoneParams, got {type(params).__name__}")
     rp = params.resolve(scale)
-    lv = level_map(risk)
+    lv = zone_levels(risk, params, doubt)
     shape = (int(lv.shape[0]), int(lv.shape[1]))
     unc_full = _confidence(confidence, shape, params.confidence_threshold) if confidence is not None else None
     h, w = shape
@@ -315,6 +343,7 @@ def search_info(params: ZoneParams, shape: tuple[int, int], scale: GroundScale |
         "min_separation_px": round(rp.min_separation_px, 2),
         "border_forbidden": params.border_forbidden,
         "confidence_threshold": params.confidence_threshold,
+        "max_doubt": params.max_doubt,
         "stride_px": rp.stride_for(shape),
         "weights": params.weights.to_dict(),
         "score": SCORE_FORMULA,

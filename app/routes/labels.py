@@ -86,6 +86,7 @@ def review_label(label_id: int, body: ReviewCreate, session: SessionDep, user: C
     """Accept or reject a submitted label (with a comment; required to reject); only the newest version of a
     media's labels can be reviewed (409 with ``latest`` otherwise)."""
     row = labels.review(session, labels.get(session, label_id), decision=body.decision, comment=body.comment,
+                        certify=body.certify,
                         actor=user.username)
     return labels.public(row)
 

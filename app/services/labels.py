@@ -131,8 +131,11 @@ def submit(session: Session, label: models.Label, *, actor: str, actor_role: str
     return label
 
 
-def review(session: Session, label: models.Label, *, decision: str, comment: str, actor: str) -> models.Label:
-    """Accept or reject a submitted label (by someone other than its author); a rejection needs a comment."""
+def review(session: Session, label: models.Label, *, decision: str, comment: str, actor: str,
+           certify: bool = False) -> models.Label:
+    """Accept or reject a submitted label (by someone other than its author); a rejection needs a comment.
+    ``certify`` (accept only): the reviewer checked every pixel, so the whole label becomes the map of record;
+    otherwise only the pixels the annotator changed replace the model's (:func:`provenance`)."""
     if label.status != LabelStatus.SUBMITTED:
         raise Conflict(f"label {label.id} is {label.status}; only a submitted label can be reviewed")
     if actor == label.author:
@@ -143,10 +146,14 @@ def review(session: Session, label: models.Label, *, decision: str, comment: str
                        "is newer: review the newest version", latest=newest.id)
     if decision == "reject" and not comment:
         raise Invalid("comment: say why the label is rejected")
+    if certify and decision != "accept":
+        raise Invalid("certify: only an accepted label is certified")
     label.status = LabelStatus.ACCEPTED if decision == "accept" else LabelStatus.REJECTED
+    label.certified = certify
     label.reviewer, label.reviewed_at, label.review_comment = actor, models.utcnow(), comment or None
     audit.record(session, actor=actor, action=f"label.{label.status}", object_type="label", object_id=label.id,
-                 before=LabelStatus.SUBMITTED, after=label.status)
+                 before=LabelStatus.SUBMITTED, after=label.status,
+                 detail={"certified": True} if certify else None)
     session.commit()
     return label
 
@@ -163,10 +170,13 @@ def provenance(label: models.Label | None) -> dict:
     reviewed it, which version)."""
     if label is None:
         return {"source": "prediction", "summary": "the model's prediction (no accepted correction)"}
+    scope = ("every pixel checked by the reviewer" if label.certified else
+             f"its {100 * label.changed_share:.1f} % changed pixels; the model under the decision rule elsewhere")
     return {"source": "label", "label_id": label.id, "version": label.version, "author": label.author,
             "reviewer": label.reviewer, "reviewed_at": label.reviewed_at.isoformat() if label.reviewed_at else None,
-            "changed_share": label.changed_share,
-            "summary": f"accepted correction v{label.version} by {label.author}, reviewed by {label.reviewer}"}
+            "changed_share": label.changed_share, "certified": label.certified,
+            "summary": f"accepted correction v{label.version} by {label.author}, reviewed by {label.reviewer}: "
+                       f"{scope}"}
 
 
 def accepted(session: Session, flight_id: int | None = None) -> list[models.Label]:

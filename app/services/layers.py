@@ -25,14 +25,20 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import (
     ARGMAX,
     DecisionRule,
-    apply_rule,
     called_class,
     dequantize_probs,
     probs_levels,
     quantize_probs,
     tail_probabilities,
 )
-from app.risk.maps import buffer_levels, class_shares, fill_unlabelled, fold_class_shares, level_shares, risk_map
+from app.risk.maps import (
+    class_shares,
+    drawn_levels,
+    fill_unlabelled,
+    fold_class_shares,
+    level_shares,
+    uncertain_level_shares,
+)
 from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, review_score
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
@@ -64,32 +70,44 @@ class LayerKey:
     rule: DecisionRule = ARGMAX  # the rule the risk layers are drawn with (argmax without stored probabilities)
     buffers: tuple[tuple[int, float], ...] = ()  # safety buffers: (level, radius in full-resolution px)
     fill_sha: str | None = None  # the map of record is a label: its unlabelled pixels take this (prediction) mask
+    partial: bool = False  # that label is not certified: the rule still decides the pixels it did not change
 
 
 def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
               size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS,
               label: models.Label | None = None) -> LayerKey:
     """What a layer of ``media`` is drawn from: the prediction, or the map of record ``label`` (an accepted
-    correction: its classes, where it left pixels unlabelled the prediction's; no decision rule, a reviewed
-    label is not a probability) for the class and risk layers; confidence is always the model's."""
+    correction: its classes, where it left pixels unlabelled the prediction's) for the class and risk layers;
+    confidence is always the model's. A certified label is all record (no decision rule: a reviewed label is
+    not a probability); otherwise its changed pixels are, and the rule decides the others (``partial``)."""
     if pred is None or pred.status != JobStatus.DONE:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
     radii = buffer_radii(media, buffers) if layer in RULED else ()
-    mask, fill = pred.mask_sha256, None
+    mask, fill, partial = pred.mask_sha256, None, False
     if label is not None and not layer.startswith("confidence"):
-        mask, fill, used, probs_sha = label.mask_sha256, pred.mask_sha256, ARGMAX, None
+        mask, fill, partial = label.mask_sha256, pred.mask_sha256, not label.certified
+        if label.certified:
+            used, probs_sha = ARGMAX, None
     return LayerKey(mask, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
                     media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used, radii,
-                    fill)
+                    fill, partial and probs_sha is not None)
 
 
 def class_ids(storage: Storage, key: LayerKey) -> np.ndarray:
     """The class ids a key's layers are drawn from, at its size (a label's unlabelled pixels filled in)."""
+    return record_ids(storage, key)[0]
+
+
+def record_ids(storage: Storage, key: LayerKey) -> tuple[np.ndarray, np.ndarray | None]:
+    """(the class ids a key's layers are drawn from, at its size; for a ``partial`` label the pixels it fixes:
+    labelled and changed from the prediction, else None)."""
     ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
-    if key.fill_sha is not None:
-        ids = fill_unlabelled(ids, _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST))
-    return ids
+    if key.fill_sha is None:
+        return ids, None
+    pred = _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST)
+    fixed = (ids != IGNORE_INDEX) & (ids != pred) if key.partial else None
+    return fill_unlabelled(ids, pred), fixed
 
 
 def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
@@ -102,18 +120,17 @@ def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionR
 
 def levels_under_rule(storage: Storage, ids: np.ndarray, levels: tuple[int, ...], probs_sha: str | None,
                       rule: DecisionRule, buffers: tuple[tuple[int, float], ...] = (),
-                      full_width: int | None = None) -> np.ndarray:
+                      full_width: int | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
     """Risk levels of class map ``ids`` (any size of the media) under ``levels`` and ``rule`` (with the stored
-    probabilities ``probs_sha``; argmax when None), then grown by the safety ``buffers`` ((level, radius in
-    pixels of the media at ``full_width``), scaled to this map's width)."""
+    probabilities ``probs_sha``; argmax when None; not on the ``fixed`` pixels of a reviewed label), then grown
+    by the safety ``buffers`` ((level, radius in pixels of the media at ``full_width``), scaled to this map's
+    width): :func:`app.risk.maps.drawn_levels`."""
     table = RiskTable("", 1, levels)
-    out = risk_map(ids, table)
+    tails = None
     if not (rule.is_argmax or probs_sha is None):
-        out = apply_rule(out, tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table), rule)
-    if buffers:
-        f = ids.shape[1] / full_width if full_width else 1.0
-        out = buffer_levels(out, {level: radius * f for level, radius in buffers})
-    return out
+        tails = tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table)
+    f = ids.shape[1] / full_width if full_width else 1.0
+    return drawn_levels(ids, table, tails, rule, {level: radius * f for level, radius in buffers}, fixed)
 
 
 PROBS_MAX_SIDE = 512
@@ -169,32 +186,46 @@ def rule_level_shares(storage: Storage, media: models.Media, pred: models.Predic
                       ) -> tuple[list[float], DecisionRule, float]:
     """Level shares of the risk map (of ``label`` when it is the map of record) under ``levels``, ``rule``
     (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`;
-    returns (shares, the rule used, the share of person pixels of that map's classes)."""
+    returns (shares, the rule used, the people class share of that map's classes); :func:`map_shares` also
+    gives the uncertain shares."""
+    got = map_shares(storage, media, pred, levels, rule, buffers, label)
+    return list(got.level_shares), got.used, got.person_share
+
+
+def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
+               rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
+               ) -> Shares:
+    """:func:`rule_level_shares` as :class:`Shares` (uncertain shares included; ``used``: the rule applied)."""
     key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers, label)
-    shares, person = _key_shares(storage, key)
-    return list(shares), key.rule, person
+    shares, uncertain, person = _key_shares(storage, key)
+    text = rule_text(pred, key.rule, label)
+    return Shares(shares, person, text, rule_name(text, key.rule), label is not None, uncertain, key.rule)
 
 
 @lru_cache(maxsize=256)
-def _key_shares(storage: Storage, key: LayerKey) -> tuple[tuple[float, ...], float]:
-    """(level shares, person share) of one risk map; cached by its content key (a report or a viewer asks again)."""
-    ids = class_ids(storage, key)
-    level_map = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width)
+def _key_shares(storage: Storage, key: LayerKey) -> tuple[tuple[float, ...], tuple[float, ...], float]:
+    """(level shares, uncertain shares by level, people class share) of one risk map; cached by its content key
+    (a report or a viewer asks again)."""
+    ids, fixed = record_ids(storage, key)
+    level_map = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width, fixed)
     labelled = int(np.count_nonzero(ids != IGNORE_INDEX))
-    return tuple(level_shares(level_map)), (int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled
-                                            if labelled else 0.0)
+    return (tuple(level_shares(level_map)), tuple(uncertain_level_shares(level_map)),
+            int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled if labelled else 0.0)
 
 
 NO_PROBS = "argmax (no probabilities stored)"
 UNREADABLE_PROBS = "argmax (stored probabilities unreadable)"
 LABEL_RULE = "accepted label (the reviewed classes, no decision rule)"
+PARTIAL_LABEL_RULE = "accepted label where it changed the prediction; elsewhere {rule}"
 
 
 def rule_text(pred: models.Prediction, rule: DecisionRule, label: models.Label | None = None) -> str:
     """What the level shares of ``pred`` (or of the map of record ``label``) under ``rule`` are under, in words:
     the rule's label, or which argmax stands in for it and why."""
-    if label is not None:
+    if label is not None and (label.certified or rule.is_argmax or not pred.probs_sha256):
         return LABEL_RULE
+    if label is not None:
+        return PARTIAL_LABEL_RULE.format(rule=rule.label())
     if rule.is_argmax:
         return rule.label()
     return rule.label() if pred.probs_sha256 else NO_PROBS
@@ -214,6 +245,9 @@ class Shares:
     person_share: float
     rule: str
     rule_name: str
+    from_label: bool = False  # the map of record is an accepted label
+    uncertain: tuple[float, ...] = (0.0,) * 6  # uncertain pixels' shares by the level they are treated as
+    used: DecisionRule = ARGMAX  # the rule the map was drawn with
 
 
 def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int, ...], rule: DecisionRule,
@@ -224,16 +258,21 @@ def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int,
     the cells the rule calls person), else argmax from the stored class shares. No safety buffers. Each is
     cached by content (probabilities or masks sha256, table levels, rule), so a listing decodes each file once
     per process; a file that cannot be read falls back to the class shares and says so in ``rule``."""
-    if label is not None:
+    if label is not None and not label.certified and not rule.is_argmax and pred.probs_sha256:
+        try:  # the pixels the label left alone stay under the rule: the map itself (as the viewer counts it)
+            return map_shares(storage, pred.media, pred, list(levels), rule, NO_BUFFERS, label)
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error):
+            pass  # the prediction's shares below (their rule says which)
+    elif label is not None:
         try:
             cls = record_class_shares(storage, label.mask_sha256, pred.mask_sha256)
-            return Shares(tuple(fold_class_shares(cls, levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE)
+            return Shares(tuple(fold_class_shares(cls, levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE, True)
         except (OSError, ValueError, cv2.error):
             pass  # the prediction's shares below (their rule says which)
     if not rule.is_argmax and pred.probs_sha256:
         try:
             got = probs_summary(storage, pred.probs_sha256, levels, rule)
-            return Shares(got.level_shares, got.person_share, rule.label(), rule.short())
+            return Shares(got.level_shares, got.person_share, rule.label(), rule.short(), False, got.uncertain, rule)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             return _argmax_shares(pred, levels, UNREADABLE_PROBS)
     return _argmax_shares(pred, levels, rule.label() if rule.is_argmax else NO_PROBS)
@@ -282,6 +321,7 @@ class ProbsSummary:
     level_shares: tuple[float, ...]
     person_share: float
     review: dict
+    uncertain: tuple[float, ...] = (0.0,) * 6
 
 
 @lru_cache(maxsize=4096)
@@ -291,8 +331,9 @@ def probs_summary(storage: Storage, probs_sha: str, levels: tuple[int, ...], rul
     probs = decode_probs(storage.read("probs", probs_sha))
     table = RiskTable("", 1, levels)
     person = called_class(probs, table, rule, PERSON_CLASS_ID)
-    return ProbsSummary(tuple(level_shares(probs_levels(probs, table, rule))),
-                        float(np.count_nonzero(person)) / person.size, review_score(probs, table, rule).to_dict())
+    drawn = probs_levels(probs, table, rule)
+    return ProbsSummary(tuple(level_shares(drawn)), float(np.count_nonzero(person)) / person.size,
+                        review_score(probs, table, rule).to_dict(), tuple(uncertain_level_shares(drawn)))
 
 
 @lru_cache(maxsize=1024)
@@ -318,12 +359,12 @@ def render_png(storage: Storage, key: LayerKey) -> bytes:
     if key.layer in ("confidence", "confidence-data"):
         conf = _gray(storage, "confidence", key.confidence_sha, key, cv2.INTER_AREA)
         return render.encode_png(conf if key.layer == "confidence-data" else render.confidence_heatmap(conf / 255.0))
-    ids = class_ids(storage, key)
+    ids, fixed = record_ids(storage, key)
     if key.layer == "classes-data":
         return render.encode_png(ids)
     if key.layer == "class":
         return render.encode_png(render.colorize_classes(ids))
-    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width)
+    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width, fixed)
     if key.layer == "risk-data":
         return render.encode_png(levels)
     risk = render.colorize_levels(levels)

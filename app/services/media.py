@@ -68,10 +68,12 @@ def risk_summary(class_shares: list[float], table: models.RiskTable, rule: str =
 
 
 def _summary(table: models.RiskTable, shares: list[float], person_share: float, rule: str,
-             rule_name: str | None = None) -> RiskSummary:
-    present = [lv for lv, s in enumerate(shares) if s > 0]
+             rule_name: str | None = None, uncertain: tuple[float, ...] | list[float] | None = None) -> RiskSummary:
+    uncertain = list(uncertain) if uncertain is not None else [0.0] * len(shares)
+    present = [lv for lv, s in enumerate(shares) if s > 0] + [lv for lv, s in enumerate(uncertain) if s > 0]
     return RiskSummary(table_id=table.id, level_shares=shares, max_level=max(present) if present else None,
-                       person_share=person_share, rule=rule, rule_name=rule_name or rule)
+                       person_share=person_share, rule=rule, rule_name=rule_name or rule,
+                       uncertain_share=sum(uncertain), uncertain_shares=uncertain)
 
 
 def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
@@ -95,9 +97,8 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     pred = latest_prediction(media)
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
-    shares, used, person = layers.rule_level_shares(storage, media, pred, list(table.levels), rule, buffers, label)
-    text = layers.rule_text(pred, used, label)
-    out.risk_rule = _summary(table, shares, person, text, layers.rule_name(text, used))
+    got = layers.map_shares(storage, media, pred, list(table.levels), rule, buffers, label)
+    out.risk_rule = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
     out.risk_rule.record = label_service.provenance(label)
     scale = media_scale(media)
     out.risk_rule.buffers = buffers.to_dict(scale.metres_per_pixel if scale else None)
@@ -190,8 +191,8 @@ def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media
     if storage is None:  # a caller without the stored files: argmax from the class shares (public's)
         return
     got = layers.summary_shares(storage, pred, tuple(table.levels), rule, record)
-    out.risk = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name)
-    out.risk.record = label_service.provenance(record if got.rule == layers.LABEL_RULE else None)
+    out.risk = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
+    out.risk.record = label_service.provenance(record if got.from_label else None)
 
 
 def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",

@@ -402,14 +402,17 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             record = label_service.record_label(session, m.id)
             item["record"] = label_service.provenance(record)
             try:  # the shares of the map the overlay shows: the record, under the rule and the buffers
-                shares, _, person = layers.rule_level_shares(storage, m, pred, list(table.levels), rule, buffers,
-                                                             record)
-                item["shares_rule"] = layers.rule_text(pred, rule, record)
+                got = layers.map_shares(storage, m, pred, list(table.levels), rule, buffers, record)
+                shares, uncertain, person, item["shares_rule"] = got.level_shares, got.uncertain, got.person_share, \
+                    layers.rule_text(pred, rule, record)
             except (OSError, ValueError, cv2.error):
                 summ = risk_summary(pred.class_shares, table, UNREADABLE_MAP)
                 shares, person, item["shares_rule"] = summ.level_shares, summ.person_share, summ.rule
+                uncertain = summ.uncertain_shares
             item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": shares[lv.level]} for lv in LEVELS]
+            item["uncertain_share"] = float(sum(uncertain))
             present = [lv for lv, share in enumerate(shares) if share > 0]
+            present += [lv for lv, share in enumerate(uncertain) if share > 0]
             item["max_level"], item["person_share"] = (max(present) if present else None), person
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)

@@ -18,13 +18,15 @@ import numpy as np
 from app import models
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import ARGMAX, DecisionRule, default_rule
-from app.risk.maps import fill_unlabelled
+from app.risk.decision import ARGMAX, DecisionRule, default_rule, tail_probabilities
+from app.risk.maps import drawn_levels, fill_unlabelled
 from app.risk.scale import GroundScale
+from app.risk.tables import RiskTable
+from app.risk.taxonomy import IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
 from app.risk.zones import find_zones, no_zone_reason, search_info
 from app.services.errors import Conflict, Invalid
-from app.services.layers import applied_rule, levels_under_rule
+from app.services.layers import applied_rule, decode_probs
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
@@ -69,13 +71,13 @@ _LOCK = threading.Lock()
 
 def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
-            radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), masks, conf_sha, levels, repr(params), scale, probs_sha, rule, radii)  # params: dicts
+            radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
+    key = (str(storage.root), masks, conf_sha, levels, repr(params), scale, probs_sha, rule, radii, partial)
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    value = _compute(storage, masks, conf_sha, levels, params, scale, probs_sha, rule, radii)
+    value = _compute(storage, masks, conf_sha, levels, params, scale, probs_sha, rule, radii, partial)
     with _LOCK:
         _CACHE[key] = value
         while len(_CACHE) > _CACHE_SIZE:
@@ -85,16 +87,28 @@ def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, leve
 
 def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...],
              params: ZoneParams, scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
-             radii: tuple[tuple[int, float], ...]) -> tuple[tuple[dict, ...], dict]:
-    ids = _decode(storage.read("mask", masks[0]))  # full resolution: the radii apply as they are
+             radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
+    """Zones on the drawn map (full resolution: the radii apply as they are); the doubt map is the stored
+    probabilities' ``P(level >= k)``; a label (``masks[1]``: the prediction it fills in) fixes the pixels it
+    changed when ``partial``, every pixel otherwise."""
+    ids, fixed = _decode(storage.read("mask", masks[0])), None
     if masks[1] is not None:  # a label's unlabelled pixels: the prediction's classes
-        ids = fill_unlabelled(ids, _decode(storage.read("mask", masks[1])))
+        pred_ids = _decode(storage.read("mask", masks[1]))
+        fixed = (ids != IGNORE_INDEX) & (ids != pred_ids) if partial else None
+        ids = fill_unlabelled(ids, pred_ids)
     conf = _decode(storage.read("confidence", conf_sha))
-    risk = levels_under_rule(storage, ids, levels, probs_sha, rule, radii)
-    zones = find_zones(risk, params, scale, confidence=conf)
+    table = RiskTable("", 1, levels)
+    tails = tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table) if probs_sha else None
+    risk = drawn_levels(ids, table, tails, rule, dict(radii), fixed)
+    k = params.max_level
+    doubt = tails[k] if tails is not None and k < len(tails) else None
+    if doubt is not None and fixed is not None and fixed.any():  # the reviewed pixels are not in doubt
+        doubt = cv2.resize(doubt, (ids.shape[1], ids.shape[0]), interpolation=cv2.INTER_LINEAR)
+        doubt[fixed] = 0.0
+    zones = find_zones(risk, params, scale, confidence=conf, doubt=doubt)
     info = search_info(params, risk.shape, scale)
     if not zones and params.top_n:
-        info["no_zone_reason"] = no_zone_reason(risk, params, scale)
+        info["no_zone_reason"] = no_zone_reason(risk, params, scale, doubt)
     return tuple(z.to_dict() for z in zones), info
 
 
@@ -110,13 +124,15 @@ def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, 
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
     rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
     masks = (pred.mask_sha256, None)
-    if label is not None:  # a reviewed label is the record: its classes, no probabilities
-        masks, rule, probs_sha = (label.mask_sha256, pred.mask_sha256), ARGMAX, None
+    if label is not None:  # a reviewed label is the record where it changed the prediction (everywhere: certified)
+        masks = (label.mask_sha256, pred.mask_sha256)
+        if label.certified:
+            rule, probs_sha = ARGMAX, None
     mpp = scale.metres_per_pixel if scale else None
     radii = tuple(sorted(buffers.radii_px(mpp).items()))
     try:
         zones, info = _cached(storage, masks, pred.confidence_sha256, tuple(table.levels), params, scale,
-                              probs_sha, rule, radii)
+                              probs_sha, rule, radii, label is not None and not label.certified)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc
     return {"media_id": media.id, "prediction_id": pred.id,

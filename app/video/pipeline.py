@@ -33,7 +33,7 @@ import numpy as np
 
 from app.ml.segmenter import Segmenter
 from app.prediction import assess, plan_for
-from app.risk.decision import ARGMAX, DecisionRule
+from app.risk.decision import ARGMAX, DecisionRule, effective_levels
 from app.risk.maps import level_shares
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
@@ -53,7 +53,7 @@ class FrameResult:
     position: int  # 0-based among the sampled frames
     index: int  # frame index in the video
     t_s: float
-    raw_shares: list[float]
+    raw_shares: list[float]  # uncertain pixels counted at the level they are treated as (effective levels)
     raw_max: int
     remembered_shares: list[float] | None = None
     remembered_max: int | None = None
@@ -185,11 +185,12 @@ def process_video(
                     break
                 t0 = time.perf_counter()
                 res = assess(rgb, segmenter, table, scale, rule)
+                treated = effective_levels(res.risk)  # uncertain pixels at the level they are treated as
                 timings = dict(res.timings_ms)
                 remembered = None
                 if memory is not None:
                     t1 = time.perf_counter()
-                    remembered = memory.update(res.risk, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+                    remembered = memory.update(treated, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
                     timings["memory"] = (time.perf_counter() - t1) * 1e3
                 if pos < start:
                     continue  # replay: only the memory needed this frame
@@ -200,7 +201,7 @@ def process_video(
                 timings["total"] = (time.perf_counter() - t0) * 1e3
                 last = memory.last if memory is not None else None
                 fr = FrameResult(
-                    pos, index, t_s, level_shares(res.risk), _max_level(res.risk),
+                    pos, index, t_s, level_shares(treated), _max_level(treated),
                     level_shares(remembered) if remembered is not None else None,
                     _max_level(remembered) if remembered is not None else None,
                     None if last is None else last.homography is not None, None if last is None else last.inliers,

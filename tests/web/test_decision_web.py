@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from app.risk.decision import effective_levels, uncertain_mask
+from app.risk.maps import within
 from app.risk.tables import default_table
 from tests.web.conftest import encode, synthetic_rgb, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
@@ -33,9 +35,16 @@ def test_risk_data_under_argmax_and_the_conservative_rule(client):
     argmax = _png(client, f"/api/media/{mid}/data/risk.png?rule=argmax&buffers=none")
     assert np.array_equal(argmax, default_table().lut()[ids])  # argmax is the table applied to the classes
     cautious = _png(client, f"/api/media/{mid}/data/risk.png?buffers=none")  # the shipped conservative rule
-    assert (cautious >= argmax).all() and (cautious > argmax).any()
+    assert (effective_levels(cautious) >= argmax).all() and (effective_levels(cautious) > argmax).any()
+    assert uncertain_mask(cautious).any()  # what the rule would raise is marked uncertain (issue 33) ...
+    raised = _png(client, f"/api/media/{mid}/data/risk.png?rule=raised&buffers=none")
+    assert np.array_equal(effective_levels(cautious), raised)  # ... and treated as the level the old rule gave
+    grown = _png(client, f"/api/media/{mid}/data/risk.png?rule=raised")  # the rule, then the safety buffers
+    assert (grown >= raised).all() and (grown > raised).any()
     buffered = _png(client, f"/api/media/{mid}/data/risk.png")  # default: the rule, then the safety buffers
-    assert (buffered >= cautious).all() and (buffered > cautious).any()
+    assert (effective_levels(buffered) >= effective_levels(cautious)).all()
+    probable = (cautious == 4) | (cautious == 5)
+    assert not (buffered != cautious)[~within(probable, 16)].any()  # buffers grow from probable hazards only
     layer_a = _png(client, f"/api/media/{mid}/layers/risk.png?rule=argmax")
     layer_c = _png(client, f"/api/media/{mid}/layers/risk.png?rule=conservative")
     assert not np.array_equal(layer_a, layer_c)
@@ -71,7 +80,8 @@ def test_media_detail_gives_the_shares_of_the_map_it_draws(client):
     assert np.allclose(argmax["risk_rule"]["level_shares"], argmax["risk"]["level_shares"], atol=1e-6)
     cautious = client.get(f"/api/media/{mid}").json()["risk_rule"]
     assert cautious["rule"].startswith("conservative")
-    assert sum(cautious["level_shares"][4:]) > sum(argmax["risk_rule"]["level_shares"][4:])
+    assert sum(cautious["level_shares"][4:]) + sum(cautious["uncertain_shares"][4:]) > \
+        sum(argmax["risk_rule"]["level_shares"][4:])
     levels = _png(client, f"/api/media/{mid}/data/risk.png")
     assert np.allclose(cautious["level_shares"], np.bincount(levels.ravel(), minlength=6)[:6] / levels.size)
 

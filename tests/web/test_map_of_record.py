@@ -10,6 +10,7 @@ import numpy as np
 from PIL import Image
 
 from app.risk.render import encode_png
+from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from tests.web.conftest import bearer, encode, synthetic_rgb, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
@@ -23,7 +24,7 @@ def _png(c, url) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(r.content)))
 
 
-def _accepted(c) -> tuple[int, int, np.ndarray]:
+def _accepted(c, certify: bool = False) -> tuple[int, int, np.ndarray]:
     fid = c.post("/api/flights", json={"name": "record"}, headers=bearer("analyst")).json()["id"]
     (item,) = c.post(f"/api/flights/{fid}/media", headers=bearer("analyst"),
                      files=[("files", ("r.png", encode(synthetic_rgb(300, 200), "PNG"), "image/png"))]).json()
@@ -35,7 +36,8 @@ def _accepted(c) -> tuple[int, int, np.ndarray]:
     label = c.post(f"/api/media/{mid}/labels", data={"parent": f"prediction:{pid}"}, headers=bearer("annotator"),
                    files={"mask": ("m.png", encode_png(ids), "image/png")}).json()
     c.post(f"/api/labels/{label['id']}/submit", headers=bearer("annotator"))
-    r = c.post(f"/api/labels/{label['id']}/review", json={"decision": "accept"}, headers=bearer("analyst"))
+    r = c.post(f"/api/labels/{label['id']}/review", json={"decision": "accept", "certify": certify},
+               headers=bearer("analyst"))
     assert r.status_code == 200, r.text
     return fid, mid, ids
 
@@ -75,3 +77,53 @@ def test_the_viewer_shows_the_map_of_record_and_the_prediction_one_click_away(pa
     page.wait_for_url("**source=prediction**")
     page.wait_for_selector("#shares-record:has-text('prediction')")
     page.wait_for_selector("#layer-risk[data-loaded-url*='source=prediction']", state="attached")
+
+
+def _label(c, mid: int, parent: str, ids: np.ndarray) -> int:
+    label = c.post(f"/api/media/{mid}/labels", data={"parent": parent}, headers=bearer("annotator"),
+                   files={"mask": ("m.png", encode_png(ids), "image/png")}).json()
+    assert c.post(f"/api/labels/{label['id']}/submit", headers=bearer("annotator")).status_code == 200
+    return label["id"]
+
+
+def test_an_accepted_label_keeps_the_rule_where_nobody_changed_the_prediction(client):
+    """The issue's case: an annotator changes a few % of an image; once accepted, the pixels nobody touched keep
+    the model's probabilities under the rule (the uncertain and raised ones included); only a reviewer who
+    certifies every pixel makes the whole label the record."""
+    c = client
+    fid = c.post("/api/flights", json={"name": "partial"}, headers=bearer("analyst")).json()["id"]
+    (item,) = c.post(f"/api/flights/{fid}/media", headers=bearer("analyst"),
+                     files=[("files", ("p.png", encode(synthetic_rgb(300, 200), "PNG"), "image/png"))]).json()
+    wait_job(lambda p: c.get(p, headers=bearer("analyst")), item["prediction"]["job"]["id"])
+    mid, pid = item["id"], item["prediction"]["id"]
+    before = _png(c, f"/api/media/{mid}/data/risk.png?buffers=none")
+    argmax = _png(c, f"/api/media/{mid}/data/risk.png?buffers=none&rule=argmax")
+    ruled = before != argmax
+    assert ruled.any()  # the rule decides some pixels of the model's map (the case needs them)
+    ids = _png(c, f"/api/media/{mid}/data/classes.png?source=prediction").copy()
+    changed = np.zeros(ids.shape, bool)
+    changed[10:40, 10:60] = True  # 5 % of the image, where the annotator paints grass
+    ids[changed] = GRASS
+    first = _label(c, mid, f"prediction:{pid}", ids)
+    r = c.post(f"/api/labels/{first}/review", json={"decision": "accept"}, headers=bearer("analyst"))
+    assert r.status_code == 200 and r.json()["certified"] is False
+    after = _png(c, f"/api/media/{mid}/data/risk.png?buffers=none")
+    touched = changed & (_png(c, f"/api/media/{mid}/data/classes.png?source=prediction") != GRASS)
+    assert np.array_equal(after[~touched], before[~touched])  # nobody checked them: the rule still decides
+    assert (after[changed] == 0).all()  # the reviewed grass, as the annotator painted it
+    assert (ruled & ~touched).any() and (after[ruled & ~touched] != argmax[ruled & ~touched]).any()
+    record = c.get(f"/api/media/{mid}?buffers=none").json()["risk_rule"]
+    assert record["record"]["certified"] is False and "changed pixels" in record["record"]["summary"]
+    assert record["rule"].startswith("accepted label where it changed the prediction; elsewhere conservative v3")
+    gallery = {m["id"]: m for m in c.get(f"/api/flights/{fid}/media", headers=bearer("analyst")).json()}
+    assert gallery[mid]["risk"]["level_shares"] == record["level_shares"]  # one definition, unbuffered shares
+    second = _label(c, mid, f"label:{first}", ids)
+    r = c.post(f"/api/labels/{second}/review", json={"decision": "accept", "certify": True},
+               headers=bearer("analyst"))
+    assert r.status_code == 200 and r.json()["certified"] is True
+    certified = _png(c, f"/api/media/{mid}/data/risk.png?buffers=none")
+    assert np.array_equal(certified, default_table().lut()[ids])  # every pixel checked: all of the label is record
+    reject = _label(c, mid, f"label:{second}", ids)
+    r = c.post(f"/api/labels/{reject}/review", json={"decision": "reject", "comment": "no", "certify": True},
+               headers=bearer("analyst"))
+    assert r.status_code == 422 and "certif" in r.json()["detail"]

@@ -53,15 +53,16 @@ def test_gallery_shares_max_level_and_person_sort_are_under_the_rule(client, set
     assert client.get(f"/api/media/{ids['people.jpg']}").json()["risk"]["max_level"] == 0  # argmax: all grass
     assert people["rule"].startswith("conservative v") and people["record"]["source"] == "prediction"
     assert people["rule_name"] == people["rule"].split(":")[0] and old["rule_name"] == old["rule"]
-    assert people["max_level"] == 5
-    assert abs(people["level_shares"][5] - 200 / (PH * PW)) < 1e-6 and abs(sum(people["level_shares"]) - 1) < 1e-6
-    assert abs(people["person_share"] - 200 / (PH * PW)) < 1e-6  # the cells the rule calls person
+    assert people["max_level"] == 5  # uncertain cells count at the level they are treated as
+    assert people["level_shares"][5] == 0  # ... but they are not painted as people (issue 33)
+    assert abs(people["uncertain_shares"][5] - 200 / (PH * PW)) < 1e-6
+    assert abs(sum(people["level_shares"]) + people["uncertain_share"] - 1) < 1e-6
+    assert people["person_share"] == 0  # an uncertain cell is not a person
     assert plain["max_level"] == 0 and plain["person_share"] == 0 and plain["rule"] == people["rule"]
+    assert plain["uncertain_share"] == 0
     assert old["rule"] == "argmax (no probabilities stored)" and old["max_level"] == 0  # said so, not hidden
     listed = client.get(f"/api/flights/{fid}/media", params={"min_level": 5}).json()
     assert [m["filename"] for m in listed] == ["people.jpg"]
-    ranked = client.get(f"/api/flights/{fid}/media", params={"sort": "person_share", "desc": True}).json()
-    assert ranked[0]["filename"] == "people.jpg"
     ranked = client.get(f"/api/flights/{fid}/media", params={"sort": "max_level", "desc": True}).json()
     assert ranked[0]["filename"] == "people.jpg"
 
@@ -81,8 +82,11 @@ def test_report_shares_are_under_the_rule_and_say_so(client, settings):
     fid, ids = _flight(client, settings)
     rep = {m["filename"]: m for m in client.get(f"/api/flights/{fid}/report.json").json()["media"]}
     people, old = rep["people.jpg"], rep["old.jpg"]
-    assert people["max_level"] == 5 and people["level_shares"][5]["share"] > 0.04
+    assert people["max_level"] == 5 and people["level_shares"][5]["share"] == 0 and people["uncertain_share"] > 0.04
     assert people["shares_rule"].startswith("conservative v")
+    raised = {m["filename"]: m for m in client.get(f"/api/flights/{fid}/report.json",
+                                                   params={"rule": "raised"}).json()["media"]}["people.jpg"]
+    assert raised["level_shares"][5]["share"] > 0.04 and raised["uncertain_share"] == 0  # today's, for comparison
     assert old["max_level"] == 0 and old["shares_rule"] == "argmax (no probabilities stored)"
     argmax = client.get(f"/api/flights/{fid}/report.json", params={"rule": "argmax"}).json()["media"][0]
     assert argmax["max_level"] == 0 and argmax["shares_rule"].startswith("argmax v")
@@ -91,7 +95,7 @@ def test_report_shares_are_under_the_rule_and_say_so(client, settings):
 
 
 def test_an_accepted_label_still_gives_the_gallery_shares(client):
-    fid, mid, ids = _accepted(client)
+    fid, mid, ids = _accepted(client, certify=True)  # every pixel checked: the label's classes, no rule
     (item,) = client.get(f"/api/flights/{fid}/media").json()
     risk = item["risk"]
     assert risk["record"]["source"] == "label" and risk["rule"] == layers.LABEL_RULE

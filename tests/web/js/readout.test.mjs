@@ -31,3 +31,15 @@ test("a risk grid (the server's map under its decision rule) gives the level ins
   const ignored = { ...ctx, riskGrid: grid(1, 1, [255]) };
   assert.equal(readout(ignored, 0, 0, 1, 1).level, undefined);
 });
+
+test("an uncertain risk value (10 + L) reads as 'uncertain, treat as level L'", () => {
+  const classes = Array.from({ length: 24 }, (_, i) => ({ name: `c${i}` }));
+  const levels = Array.from({ length: 6 }, (_, i) => ({ name: `l${i}` }));
+  const tableLevels = Array.from({ length: 24 }, () => 0);
+  const ctx = { classGrid: grid(1, 1, [3]), confGrid: null, riskGrid: grid(1, 1, [15]), tableLevels, classes, levels };
+  const r = readout(ctx, 0, 0, 1, 1);
+  assert.deepEqual([r.level, r.uncertain], [5, true]);
+  assert.match(formatReadout(r), /uncertain, treat as risk 5 l5/);
+  const probable = readout({ ...ctx, riskGrid: grid(1, 1, [5]) }, 0, 0, 1, 1);
+  assert.deepEqual([probable.level, probable.uncertain], [5, false]);
+});
