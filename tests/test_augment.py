@@ -105,3 +105,13 @@ def test_every_image_is_trained_at_the_scale_it_is_predicted():
         sampler = CropSampler(list(images), list(labels), cfg, seed=0)
         runs = [_mean_run(sampler.sample()[1]) for _ in range(30)]
         assert 7 < np.median(runs) < 12, runs
+
+
+def test_a_set_of_class_0_labels_only_still_samples():
+    """Issue 35 LOW: one accepted label that is all class 0 made every retrain fail (no rare-class candidates:
+    a float index array); the sampler draws plain crops instead."""
+    images, labels = [np.full((80, 120, 3), 50, np.uint8)], [np.zeros((80, 120), np.uint8)]
+    sampler = CropSampler(images, labels, AugmentConfig(crop=64, rare_prob=1.0), seed=0)
+    assert sampler.rare_classes.size == 0
+    img, lab = sampler.sample()[:2]
+    assert img.shape == (64, 64, 3) and set(np.unique(lab)) <= {0, 255}

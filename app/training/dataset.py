@@ -148,9 +148,9 @@ class CropSampler(_Batches):
                     pts.append(np.stack([np.full(pick.size, i), ys[pick] * 4, xs[pick] * 4], axis=1))
             if pts:
                 self.points[c] = np.concatenate(pts)
-        cls = np.array(sorted(self.points))
+        cls = np.array(sorted(self.points), dtype=np.intp)  # empty for labels of class 0 only: no rare crops
         p = freq[cls] ** -0.5
-        self.rare_classes, self.rare_p = cls, p / p.sum()
+        self.rare_classes, self.rare_p = cls, p / p.sum() if cls.size else p
 
     def _centre(self) -> tuple[int, float, float]:
         if self.rare_classes.size and self.rng.random() < self.cfg.rare_prob:
