@@ -46,7 +46,7 @@ def _lock_waits(db_path, until: float) -> list[float]:
     return waits
 
 
-def test_a_login_flood_holds_no_write_lock_and_spares_writers_and_workers(settings, live_server):
+def test_a_login_flood_holds_no_write_lock_and_spares_writers_and_workers(settings, live_server, capsys):
     names = itertools.count()
     statuses: list[int] = []
     until = time.monotonic() + FLOOD_S
@@ -73,6 +73,9 @@ def test_a_login_flood_holds_no_write_lock_and_spares_writers_and_workers(settin
         assert r.status_code == 200, r.text
         job = wait_job(c.get, r.json()[0]["prediction"]["job"]["id"])
         health = c.get("/healthz")
+    with capsys.disabled():
+        print(f"\nlogin flood ({FLOODERS} threads, {FLOOD_S:g} s): {len(statuses)} logins {sorted(set(statuses))}, "
+              f"write lock waited at most {max(waits) * 1e3:.0f} ms over {len(waits)} tries")
     assert statuses and set(statuses) <= {401, 503}, sorted(set(statuses))
     assert writes == [201] * 5 and job["status"] == "done", job
     assert waits and max(waits) < 1.0, f"the write lock was held up to {max(waits):.2f} s during the flood"
