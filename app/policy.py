@@ -85,6 +85,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/media/{media_id}"): EVERYONE,
     ("GET", "/risk-tables"): EVERYONE,
     ("GET", "/account"): EVERYONE,  # one's tokens (admins: users and everyone's tokens)
+    ("GET", "/models"): EVERYONE,  # model versions side by side; activating is the admins' (issue 38)
     # --- annotation / labels (issue 6): add lines here
     ("POST", "/api/media/{media_id}/labels"): LABELLERS,
     ("GET", "/api/media/{media_id}/labels"): EVERYONE,

@@ -366,6 +366,7 @@ class ModelVersionPublic(_Out):
     is_active: bool
     created_by: str
     created_at: datetime
+    card: dict | None = None  # GET /api/models: its card's validation figures (model_versions.card_figures)
 
 
 class GrabCutRequest(BaseModel):

@@ -14,8 +14,11 @@ router = APIRouter(prefix="/api/models", tags=["models"])
 
 @router.get("", response_model=list[ModelVersionPublic])
 def list_models(session: SessionDep) -> list[ModelVersionPublic]:
-    """Every registered model version (one is active: new predictions use it)."""
-    return [ModelVersionPublic.model_validate(r) for r in model_versions.list_all(session)]
+    """Every registered model version (one is active: new predictions use it), with ``card``: what its model
+    card says it scored on its validation set (class and risk mIoU, person IoU, level 4/5 and people called
+    safe, images, images/s, the CPU), side by side on the Models page."""
+    return [ModelVersionPublic.model_validate(r).model_copy(update={"card": model_versions.card_figures(r)})
+            for r in model_versions.list_all(session)]
 
 
 @router.post("/{version_id}/activate", response_model=ModelVersionPublic)

@@ -67,6 +67,13 @@ def review_page(request: Request, session: SessionDep) -> HTMLResponse:
     return _page(request, "review.html", items=labels.review_inbox(session))
 
 
+@router.get("/models", response_class=HTMLResponse)
+def models_page(request: Request) -> HTMLResponse:
+    """Model versions side by side with their card's figures; admins activate one, after a confirmation that
+    shows the change from the active one (issue 38)."""
+    return _page(request, "models.html")
+
+
 @router.get("/account", response_class=HTMLResponse)
 def account_page(request: Request, session: SessionDep) -> HTMLResponse:
     """One's API tokens; for admins also everyone's tokens and the users. ``session_ends_at``: when this browser

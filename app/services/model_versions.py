@@ -9,7 +9,7 @@ from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from app import models
-from app.ml.model_card import ModelCard, load_card
+from app.ml.model_card import ModelCard, ModelCardError, load_card
 from app.ml.shipped import shipped_models
 from app.services import audit
 from app.services.errors import Conflict, NotFound
@@ -108,3 +108,23 @@ def sync(session: Session, handle: ModelHandle, threads: int | None = None) -> N
 
 def card_of(row: models.ModelVersion) -> ModelCard:
     return load_card(row.path, verify=False)
+
+
+CARD_FIGURES = ("class_miou", "risk_miou", "person_iou", "high_risk_called_safe", "people_called_safe", "images",
+                "images_per_s")
+"""The figures of a card's validation the Models page puts side by side (higher is better for the IoUs, lower for
+the two 'called safe' shares)."""
+
+
+def card_figures(row: models.ModelVersion) -> dict:
+    """What version ``row``'s card says it scored on its validation set (:data:`CARD_FIGURES`, None where the card
+    has no such figure), on which CPU, and ``error`` when its card cannot be read (issue 38: the Models page)."""
+    try:
+        extra = card_of(row).extra
+    except (ModelCardError, OSError, ValueError) as exc:
+        return dict.fromkeys(CARD_FIGURES) | {"cpu": None, "error": str(exc)}
+    mt = extra.get("metrics") or {}
+    cpu = mt.get("cpu") or {}
+    return {"class_miou": (mt.get("classes") or {}).get("miou"), "risk_miou": (mt.get("risk") or {}).get("miou"),
+            **{k: mt.get(k) for k in CARD_FIGURES[2:]},
+            "cpu": " ".join(str(cpu[k]) for k in ("model", "int8_path") if cpu.get(k)) or None, "error": None}
