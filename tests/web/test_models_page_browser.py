@@ -37,13 +37,19 @@ def register_with_figures(settings) -> int:
         engine.dispose()
 
 
-def test_models_side_by_side_and_activation_asks_first(browser, live_server, settings):  # noqa: F811
-    new = register_with_figures(settings)
+def _models_page(browser, live_server, role: str):  # noqa: F811
+    """(context, page) of ``role`` logged in, on the Models page once it has drawn the versions."""
     context = browser.new_context(viewport={"width": 1280, "height": 720}, base_url=live_server.url)
     page = context.new_page()
-    log_in(page, "admin")
+    log_in(page, role)
     page.click("#nav-models")
     page.wait_for_selector("#models-app[data-ready=true]")
+    return context, page
+
+
+def test_models_side_by_side_and_activation_asks_first(browser, live_server, settings):  # noqa: F811
+    new = register_with_figures(settings)
+    context, page = _models_page(browser, live_server, "admin")
     assert page.locator("#models-table thead th[data-model-id]").count() == 2
     column = page.locator(f"#models-table thead th[data-model-id='{new}']")
     figures = page.locator("#models-table tr[data-figure=class_miou] td").all_inner_texts()
@@ -63,11 +69,7 @@ def test_models_side_by_side_and_activation_asks_first(browser, live_server, set
         sha = next(v["sha256"] for v in c.get("/api/models").json() if v["id"] == new)
     assert sha[:12] in page.inner_text("#model-status")
 
-    other = browser.new_context(viewport={"width": 1280, "height": 720}, base_url=live_server.url)
-    analyst = other.new_page()
-    log_in(analyst, "analyst")
-    analyst.goto("/models")
-    analyst.wait_for_selector("#models-app[data-ready=true]")
+    other, analyst = _models_page(browser, live_server, "analyst")
     assert analyst.locator("button.activate").count() == 0
     other.close()
     context.close()
