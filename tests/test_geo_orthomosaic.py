@@ -145,3 +145,32 @@ def test_peak_memory_is_flat_as_the_raster_grows(tmp_path, tiny_model):
     print(f"peak RSS {small} MB (1 Mpx), {large} MB (9.4 Mpx)")
     assert large - small < 40, (small, large)
     assert large < 1500
+
+
+def test_predict_geotagged_photo_writes_its_footprint(tmp_path, tiny_model, monkeypatch):
+    from tests.test_geo_footprint import DJI_XMP, photo
+
+    monkeypatch.setenv("GROUNDRISK_MODEL", str(tiny_model))
+    src = tmp_path / "dji.jpg"
+    src.write_bytes(photo({1: "N", 2: (47.0, 23.0, 51.72), 3: "E", 4: (8.0, 32.0, 44.16)}, DJI_XMP))
+    out = tmp_path / "out"
+    table = json.loads((Path(__file__).parents[1] / "app/risk/data/default_risk_table.json").read_text())
+    for entry in table["entries"]:
+        entry["level"] = 0  # flat safe ground whatever the tiny model says: room for landing zones
+    (tmp_path / "flat.json").write_text(json.dumps(table))
+    assert main(["predict", str(src), "--out", str(out), "--threads", "1", "--zone-radius-px", "3",
+                 "--sensor-width-mm", "13.2", "--risk-table", str(tmp_path / "flat.json"), "--rule", "argmax"]) == 0
+    info = json.loads((out / "dji.json").read_text())
+    assert info["georeference"]["sources"]["sensor_width_mm"] == "flight sensor width"
+    fc = json.loads((out / "dji.geojson").read_text())
+    (foot,) = [f for f in fc["features"] if f["properties"]["kind"] == "footprint"]
+    poly = shape(foot["geometry"])
+    assert poly.contains(Point(8 + 32 / 60 + 44.16 / 3600, 47 + 23 / 60 + 51.72 / 3600))
+    zones = [f for f in fc["features"] if f["properties"]["kind"] == "landing_zone"]
+    assert len(zones) == len(info["landing_zones"]) > 0
+    assert all(poly.contains(Point(z["geometry"]["coordinates"])) for z in zones)
+    plain = tmp_path / "plain.jpg"
+    plain.write_bytes(photo(None))
+    assert main(["predict", str(plain), "--out", str(out), "--threads", "1"]) == 0
+    assert not (out / "plain.geojson").exists()
+    assert json.loads((out / "plain.json").read_text())["georeference"]["status"] == "unknown"

@@ -139,6 +139,27 @@ def _predict_orthomosaic(args, path: Path, out: Path, stem: str, run: tuple, pos
     return 0
 
 
+def _photo_georef(args, path: Path, width: int, height: int, info: dict, out: Path, stem: str) -> dict:
+    """The photo's georeference (app.geo: its GPS/XMP tags under --altitude-m, --focal-mm, --sensor-width-mm);
+    with a footprint, ``NAME.geojson`` (the footprint and the landing zones as points) is written too."""
+    from app.geo.features import collection, footprint_feature, geojson_bytes, photo_zone_features
+    from app.geo.footprint import georeference
+    from app.geo.metadata import read_geotags
+    from app.prediction import _write
+
+    manual = {"altitude_agl_m": args.altitude_m, "focal_length_mm": args.focal_mm,
+              "sensor_width_mm": args.sensor_width_mm}
+    georef = georeference(read_geotags(path.read_bytes()), {k: v for k, v in manual.items() if v is not None},
+                          width, height)
+    if georef["footprint"] is not None:
+        props = {"name": stem, "max_level": info["max_level"], "level_shares": info["level_shares"],
+                 "gsd_cm": georef["gsd_cm"], "sources": georef["sources"], "notes": georef["notes"]}
+        fc = collection(stem, [footprint_feature(georef["footprint"], props),
+                               *photo_zone_features(georef, width, height, info["landing_zones"], stem)])
+        _write(out / f"{stem}.geojson", geojson_bytes(fc))
+    return georef
+
+
 @commands.command(
     "predict", "class, risk and confidence maps for images (a georeferenced GeoTIFF: COGs + GeoJSON)",
     opt("images", nargs="+"),
@@ -187,6 +208,7 @@ def cmd_predict(args) -> int:
             failed += 1
             progress(i, len(args.images), path.name, f"landing zones: {exc}")
             info.update({"landing_zones": [], "landing_zone_search": {"error": str(exc)}})
+        info["georeference"] = _photo_georef(args, path, image.shape[1], image.shape[0], info, out, stem)
         write_outputs(image, result, out, stem, info, alpha=args.alpha)
         total = sum(result.timings_ms.values())
         progress(i, len(args.images), path.name, None, f"ok {total:.0f} ms, max level {info['max_level']}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 
+from app.geo.footprint import pixel_to_wgs84
 from app.risk.taxonomy import LEVELS
 
 KML_NS = "http://www.opengis.net/kml/2.2"
@@ -32,6 +33,17 @@ def zone_feature(lon: float, lat: float, zone: dict, rank: int, properties: dict
     return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [round(float(lon), 8),
                                                                             round(float(lat), 8)]},
             "properties": props | (properties or {})}
+
+
+def photo_zone_features(georef: dict, width: int, height: int, zones: list[dict], name: str,
+                        properties: dict | None = None) -> list[dict]:
+    """A photo's landing zones (pixels of a ``width`` x ``height`` image) as points placed in its footprint
+    (:func:`app.geo.footprint.pixel_to_wgs84`), named ``NAME zone RANK``."""
+    if not zones:
+        return []
+    lons, lats = pixel_to_wgs84(georef, width, height, [z["x"] + 0.5 for z in zones], [z["y"] + 0.5 for z in zones])
+    return [zone_feature(lon, lat, z, rank, {**(properties or {}), "name": f"{name} zone {rank}"})
+            for rank, (z, lon, lat) in enumerate(zip(zones, lons, lats), 1)]
 
 
 def collection(name: str, features: list[dict], properties: dict | None = None) -> dict:

@@ -12,8 +12,8 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from app import models
-from app.geo.features import collection, footprint_feature, zone_feature
-from app.geo.footprint import georeference, pixel_to_wgs84
+from app.geo.features import collection, footprint_feature, photo_zone_features
+from app.geo.footprint import georeference
 from app.geo.metadata import GeoTags, read_geotags
 from app.geo.raster import raster_georef
 from app.geo.volume import VolumeError, coverage, parse_volume
@@ -65,12 +65,7 @@ def _zones(storage: Storage, media: models.Media, table: models.RiskTable, geore
         found = media_zones(storage, media, table, make_params(scale=scale), scale)["landing_zones"]
     except (Conflict, Invalid):
         return []
-    if not found:
-        return []
-    lons, lats = pixel_to_wgs84(georef, media.width, media.height, [z["x"] + 0.5 for z in found],
-                                [z["y"] + 0.5 for z in found])
-    return [zone_feature(lon, lat, z, rank, {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
-            for rank, (z, lon, lat) in enumerate(zip(found, lons, lats), 1)]
+    return photo_zone_features(georef, media.width, media.height, found, media.filename, {"media_id": media.id})
 
 
 def flight_collection(session: Session, storage: Storage, flight: models.Flight) -> dict:
