@@ -82,6 +82,14 @@ def test_predict_orthomosaic_round_trips_the_georeference(tmp_path, tiny_model, 
         lons, lats = geo.pixel_to_wgs84([0, s.width], [0, s.height])
     assert ring[:, 0].min() == pytest.approx(min(lons), abs=1e-5)
     poly = shape(footprint[0]["geometry"])
+    people = footprint[0]["properties"]["expected_people"]
+    assert people == info["expected_people"] and 0 < people["low"] < people["expected"] < people["high"]
+    assert people["seen_km2"] == pytest.approx(info["seen_share"] * 900 * 700 * GSD_M ** 2 / 1e6)
+    # one window over the whole raster counts the same people: the cores neither overlap nor leave gaps
+    assert main(["predict", str(src), "--out", str(tmp_path / "one"), "--threads", "1", "--window-px", "1024"]) == 0
+    whole = json.loads((tmp_path / "one" / "site.json").read_text())
+    assert whole["windows"] == 1
+    assert whole["expected_people"]["expected"] == pytest.approx(people["expected"], rel=0.05)
     zones = [f for f in fc["features"] if f["properties"]["kind"] == "landing_zone"]
     assert len(zones) == len(info["landing_zones"])
     for z in zones:

@@ -8,7 +8,8 @@ or nodata) are unknown (255) and never landed on. Outputs, with the input's CRS,
 
 - ``NAME.class.tif`` (SDD ids), ``NAME.risk.tif`` (levels under the decision rule and buffers, with the risk
   palette), ``NAME.confidence.tif`` (0..255 = softmax 0..1): Cloud-Optimized GeoTIFFs;
-- ``NAME.geojson``: the footprint (EPSG:4326) with level shares and the best landing zones as points;
+- ``NAME.geojson``: the footprint (EPSG:4326) with level shares and the expected people on the seen ground
+  (:func:`app.risk.density.expected_people` window by window), and the best landing zones as points;
 - ``NAME.json``: provenance, scale, shares, timings, zones in pixels and degrees.
 
 Memory holds one read window's image, maps and logits at a time (and GDAL's capped block cache), whatever the
@@ -23,6 +24,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rasterio
 
@@ -32,10 +34,12 @@ from app.ml.segmenter import Segmenter
 from app.prediction import _write, assess, landing_zones
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import UNCERTAIN_BASE, DecisionRule
+from app.risk.density import WARNING as DENSITY_WARNING
+from app.risk.density import expected_people
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
-from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, NUM_LEVELS, level_palette
+from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID, level_palette
 from app.risk.zone_params import ZoneParams
 
 DEFAULT_WINDOW_PX = 2048
@@ -58,6 +62,18 @@ def _rgb(src, window) -> tuple[np.ndarray, np.ndarray]:
     bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
     rgb = np.ascontiguousarray(src.read(bands, window=window).transpose(1, 2, 0))
     return rgb, src.dataset_mask(window=window) > 0
+
+
+def _core_people(probs: np.ndarray, valid: np.ndarray, ys: slice, xs: slice, gsd_m: float) -> np.ndarray:
+    """(expected, low, high) people on a window's core (seen ground only) from its P(person) cells."""
+    ph, pw = probs.shape[1:]
+    h, w = valid.shape
+    r0, r1, c0, c1 = (round(ys.start * ph / h), round(ys.stop * ph / h), round(xs.start * pw / w),
+                      round(xs.stop * pw / w))
+    seen = cv2.resize(valid.astype(np.float32), (pw, ph), interpolation=cv2.INTER_AREA)
+    core = (probs[PERSON_CLASS_ID] * seen)[r0:r1, c0:c1]
+    got = expected_people(core, (ys.stop - ys.start, xs.stop - xs.start), gsd_m)
+    return np.array([got.expected, got.low, got.high])
 
 
 def _separated(zones: list[dict], top_n: int) -> list[dict]:
@@ -88,6 +104,7 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
         counts = np.zeros(256, np.int64)
         class_counts = np.zeros(256, np.int64)
         zones: list[dict] = []
+        people = np.zeros(3)
         timings = {"inference": 0.0, "postprocess": 0.0, "risk": 0.0}
         plan = None
         try:
@@ -113,6 +130,8 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
                     zones += [z | {"x": z["x"] + read.col_off, "y": z["y"] + read.row_off} for z in found
                               if ys.start <= z["y"] < ys.stop and xs.start <= z["x"] < xs.stop]
                     risk, ids = result.risk[ys, xs], result.class_ids[ys, xs]
+                    if result.probs is not None:
+                        people += _core_people(result.probs, valid, ys, xs, geo.gsd_m)
                     counts += np.bincount(risk.ravel(), minlength=256)
                     class_counts += np.bincount(ids.ravel(), minlength=256)
                     writers["class"].write(core, ids)
@@ -147,11 +166,12 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
         "seen_share": seen / (geo.width * geo.height),
         "level_shares": shares, "max_level": max(present) if present else None,
         "class_shares": {name: float(class_counts[i] / seen) if seen else 0.0 for i, name in enumerate(CLASS_NAMES)},
+        "expected_people": _people_summary(people, seen * geo.gsd_m ** 2 / 1e6),
         "landing_zones": best, "timings_ms": {k: round(v, 1) for k, v in timings.items()},
         "files": {k: p.name for k, p in names.items()} | {"geojson": f"{stem}.geojson", "json": f"{stem}.json"},
     }
     props = {"name": stem, "max_level": info["max_level"], "level_shares": shares, "gsd_cm": round(geo.gsd_m * 100, 4),
-             "crs": geo.crs, "source": path.name}
+             "crs": geo.crs, "source": path.name, "expected_people": info["expected_people"]}
     fc = collection(stem, [footprint_feature(geo.footprint, props)] +
                     [zone_feature(z["lon"], z["lat"], z, i) for i, z in enumerate(best, 1)],
                     {"model": info["model"]["name"], "risk_table": info["risk_table"]})
@@ -159,3 +179,8 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
     _write(out_dir / f"{stem}.json", (json.dumps(info, indent=1) + "\n").encode())
     return info
 
+
+def _people_summary(people: np.ndarray, seen_km2: float) -> dict:
+    expected, low, high = (round(float(v), 2) for v in people)
+    return {"expected": expected, "low": low, "high": high, "seen_km2": seen_km2,
+            "density_per_km2": expected / seen_km2 if seen_km2 else None, "note": DENSITY_WARNING}
