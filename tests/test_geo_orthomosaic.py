@@ -90,6 +90,10 @@ def test_predict_orthomosaic_round_trips_the_georeference(tmp_path, tiny_model, 
     whole = json.loads((tmp_path / "one" / "site.json").read_text())
     assert whole["windows"] == 1
     assert whole["expected_people"]["expected"] == pytest.approx(people["expected"], rel=0.05)
+    with rasterio.open(out / "site.class.tif") as a, rasterio.open(tmp_path / "one" / "site.class.tif") as b:
+        agree = float((a.read(1) == b.read(1)).mean())
+    print(f"class agreement, 6 windows vs 1: {agree:.4f}")
+    assert agree > 0.97, "window seams change few pixels"
     zones = [f for f in fc["features"] if f["properties"]["kind"] == "landing_zone"]
     assert len(zones) == len(info["landing_zones"])
     for z in zones:
