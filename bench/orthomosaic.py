@@ -7,8 +7,11 @@ north up) at ``--gsd-cm`` (default 1.79 cm/px, the median native SDD GSD of the 
 per size: seconds, seconds per megapixel, the network's own time (the backend's ``run`` calls, timed around
 each) and its share of the total, the COG translation's time, and the process's peak RSS.
 
+``--seams W`` also runs the first size in windows of ``W`` px and in one window and gives the share of class and
+risk pixels on which they agree (what the window seams change).
+
     .venv/bin/python bench/orthomosaic.py [--sizes 6 24 96] [--model M.onnx] [--threads 2] [--window-px 2048]
-                                          [--json docs/bench/orthomosaic.json]
+                                          [--seams 1024] [--json docs/bench/orthomosaic.json]
 """
 
 from __future__ import annotations
@@ -52,17 +55,43 @@ def write_mosaic(path: Path, data: Path, cols: int, rows: int, gsd_m: float) -> 
                 dst.write(rgb.transpose(2, 0, 1), window=Window(c * TILE_W, r * TILE_H, TILE_W, TILE_H))
 
 
-def run_one(path: Path, out: Path, model: str | None, threads: int, window: int) -> dict:
-    """One orthomosaic through the pipeline in this process; the network's time is summed around each call."""
+def _predict(path: Path, out: Path, segmenter, window: int) -> dict:
     from app.geo.orthomosaic import predict_orthomosaic
-    from app.ml.segmenter import Segmenter
-    from app.ml.shipped import resolve_model
     from app.risk.buffers import DEFAULT
     from app.risk.decision import default_rule
     from app.risk.tables import default_table
     from app.risk.zone_params import ZoneParams
 
-    segmenter = Segmenter.from_path(resolve_model(model), threads=threads)
+    return predict_orthomosaic(path, out, path.stem, segmenter, default_table(), default_rule(), DEFAULT,
+                               ZoneParams(radius_m=2.5), window=window)
+
+
+def _segmenter(model: str | None, threads: int):
+    from app.ml.segmenter import Segmenter
+    from app.ml.shipped import resolve_model
+
+    return Segmenter.from_path(resolve_model(model), threads=threads)
+
+
+def seams(path: Path, tmp: Path, model: str | None, threads: int, window: int) -> dict:
+    """Class and risk agreement between windows of ``window`` px and one window over the whole raster."""
+    import rasterio
+
+    segmenter, maps = _segmenter(model, threads), {}
+    for name, size in (("windows", window), ("one", 1 << 16)):
+        out = tmp / f"seams-{name}"
+        out.mkdir()
+        info = _predict(path, out, segmenter, size)
+        with rasterio.open(out / f"{path.stem}.class.tif") as c, rasterio.open(out / f"{path.stem}.risk.tif") as r:
+            maps[name] = (c.read(1), r.read(1), info["windows"])
+    (c1, r1, n), (c2, r2, _) = maps["windows"], maps["one"]
+    return {"window_px": window, "windows": n, "class_agreement": float((c1 == c2).mean()),
+            "risk_agreement": float((r1 == r2).mean())}
+
+
+def run_one(path: Path, out: Path, model: str | None, threads: int, window: int) -> dict:
+    """One orthomosaic through the pipeline in this process; the network's time is summed around each call."""
+    segmenter = _segmenter(model, threads)
     network = {"s": 0.0, "calls": 0}
     run = segmenter.backend.run
 
@@ -76,8 +105,7 @@ def run_one(path: Path, out: Path, model: str | None, threads: int, window: int)
 
     segmenter.backend.run = timed  # the bench's stopwatch around the network, nothing else changes
     t0 = time.perf_counter()
-    info = predict_orthomosaic(path, out, path.stem, segmenter, default_table(), default_rule(), DEFAULT,
-                               ZoneParams(radius_m=2.5), window=window)
+    info = _predict(path, out, segmenter, window)
     total = time.perf_counter() - t0
     return {"total_s": total, "network_s": network["s"], "network_calls": network["calls"],
             "cog_s": info["timings_ms"]["cog"] / 1e3, "windows": info["windows"], "scale": info["scale"]["summary"],
@@ -92,13 +120,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gsd-cm", type=float, default=1.79)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--window-px", type=int, default=2048)
+    p.add_argument("--seams", type=int, metavar="W", help="also compare windows of W px with one window")
     p.add_argument("--json")
     p.add_argument("--one", nargs=2, metavar=("TIF", "OUT"), help=argparse.SUPPRESS)  # the child process
     args = p.parse_args(argv)
     if args.one:
         print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), args.model, args.threads, args.window_px)))
         return 0
-    rows = []
+    rows, seam = [], None
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes:
             cols, nrows = GRIDS[size]
@@ -112,13 +141,17 @@ def main(argv: list[str] | None = None) -> int:
                    "s_per_mp": got["total_s"] / mp, "network_share": got["network_s"] / got["total_s"],
                    "pipeline_over_network": got["total_s"] / got["network_s"] - 1 if got["network_s"] else math.nan}
             rows.append(row)
+            if args.seams and seam is None:
+                seam = seams(tif, Path(tmp), args.model, args.threads, args.seams) | {"megapixels": mp}
+                print(f"seams: {seam['windows']} windows of {args.seams} px vs one window: class pixels agree "
+                      f"{100 * seam['class_agreement']:.1f} %, risk {100 * seam['risk_agreement']:.1f} %", flush=True)
             print(f"{mp:5.0f} MP {row['width']}x{row['height']}: {got['total_s']:7.1f} s, {row['s_per_mp']:.2f} s/MP, "
                   f"network {got['network_s']:.1f} s ({100 * row['network_share']:.0f} %), COG {got['cog_s']:.1f} s, "
                   f"peak RSS {got['peak_rss_mb']:.0f} MB", flush=True)
             for f in Path(tmp).glob(f"mosaic{size}*"):
                 f.unlink()
     save({"cpu": cpu_info(), "gsd_cm": args.gsd_cm, "window_px": args.window_px, "threads": args.threads,
-          "rows": rows}, args.json, command=command_line(__file__, argv))
+          "rows": rows, "seams": seam}, args.json, command=command_line(__file__, argv))
     return 0
 
 
