@@ -9,16 +9,16 @@ scale: metres with the ground scale, the pixel fallback without) under two desig
 - ``shipped``: ``default_rule()`` (``app/risk/data/decision_rule.json``): doubtful pixels marked *uncertain*;
 - ``raised``: ``raised_rule()``: doubtful pixels raised to the level and buffered (the design before version 3).
 
-Figures: level-5 share (drawn value 5), uncertain share, share treated as level >= 4 (effective levels);
-on NEON inside and outside the tree-crown boxes of the wheel (``bench/neon_wheel.py``), and the expected people
+Figures: level-5 share (drawn value 5), uncertain share, share treated as level >= 4 (effective levels); on NEON
+inside and outside the tree-crown boxes of the wheel (``bench/neon_wheel.py``), and the expected people
 (``app.risk.density.expected_people``, at the images' true 10 cm/px in both modes: the calibrated P(person), the
-same under both designs) beside the person regions each rule calls (``called_class``, regions of at least
-``MIN_PERSON_M2``). On the video, the same per sampled frame, and the hand-counted cars of
-``bench/data/video_cars.json``: a car is *found* when at least half of its box's pixels have an effective level
->= 4 (uncertain treated as 4 or 5 counts), in the drawn map (buffers included) and, stricter, in the rule's map
-before buffers; beside it, the control: the share of the highway band off the car boxes treated as >= 4 (a map
-that paints the whole road finds every car). Targets (issue 33): level 5 <= 3 % of the ground on both sets,
-cars >= 90 % found.
+same under both designs; with the share of it from cells with P(person) < 0.5) beside the person regions each rule
+calls (``called_class``, regions of at least ``MIN_PERSON_M2``). On the video, the same per sampled frame, and the
+hand-counted cars of ``bench/data/video_cars.json``: a car is *found* when at least half of its box's pixels have
+an effective level >= 4 (uncertain treated as 4 or 5 counts), in the drawn map (buffers included) and, stricter, in
+the rule's map before buffers; beside it, the control: the share of the highway band off the car boxes treated as
+>= 4 (a map that paints the whole road finds every car). Targets (issue 33): level 5 <= 3 % of the ground on both
+sets, cars >= 90 % found.
 
     .venv/bin/python bench/false_alarms.py [--neon NAME ...] [--video FILE] [--rate 1] [--frames I ...]
         [--video-gsd-cm 9 30] [--threads 1] [--json docs/bench/false_alarms.json] [--plot docs/bench/false_alarms.png]
@@ -121,6 +121,25 @@ def draw(seg: Segmentation, table: RiskTable, rule: DecisionRule, mpp: float | N
     return Drawn(drawn, unbuffered, regions)
 
 
+WEAK_P = 0.5  # a cell whose P(person) is below this is no probable person
+
+
+def weak_share(rows: list[dict]) -> float | None:
+    """The share of the expected person area of ``rows`` (summed) that comes from cells below :data:`WEAK_P`."""
+    area = sum(r["expected_people"]["person_m2"] for r in rows)
+    weak = sum(r["expected_people"]["person_m2"] * (r["expected_people"]["from_weak_cells"] or 0) for r in rows)
+    return weak / area if area else None
+
+
+def people(seg: Segmentation, mpp: float) -> dict:
+    """:func:`expected_people` of one image at ``mpp``, with the share of its expected person area that comes from
+    cells with P(person) < :data:`WEAK_P` (how much of the count is diffuse doubt rather than probable people)."""
+    p = seg.probs[PERSON_CLASS_ID]
+    total = float(p.sum())
+    weak = float(p[p < WEAK_P].sum()) / total if total else None
+    return {**expected_people(p, seg.class_ids.shape, mpp).to_dict(), "from_weak_cells": weak}
+
+
 class Predictor:
     """The model's output for one image under each ground scale; scales whose plans run the network alike (same
     policy and working scale, e.g. two GSDs both past the upscaling limit) share one run."""
@@ -152,14 +171,14 @@ def neon(seg: Segmenter, table: RiskTable, names: list[str], cache: Path) -> dic
         for mode, scale in modes([NEON_GSD_M], "NEON AOP 10 cm"):
             out = run_at(scale)
             gsd = scale.metres_per_pixel if scale else None
-            people = expected_people(out.probs[PERSON_CLASS_ID], s.rgb.shape[:2], NEON_GSD_M)
+            expected = people(out, NEON_GSD_M)
             for name, rule in designs().items():
                 d = draw(out, table, rule, gsd, NEON_GSD_M)
                 regions = {"all": valid} if crowns is None else {"all": valid, "crowns": crowns, "off": ~crowns}
                 row = {"image": s.name, "mode": mode, "design": name, "size": list(s.rgb.shape[:2]),
-                       "crowns": None if s.crowns is None else len(s.crowns), "plan": out.plan.to_dict(),
+                       "crown_boxes": None if s.crowns is None else len(s.crowns), "plan": out.plan.to_dict(),
                        "in_domain": out.domain.in_domain if out.domain else None,
-                       "expected_people": people.to_dict(), "person_regions": d.person_regions}
+                       "expected_people": expected, "person_regions": d.person_regions}
                 for key, region in regions.items():
                     c = Counts()
                     c.add(d.drawn, region)
@@ -174,6 +193,7 @@ def neon(seg: Segmenter, table: RiskTable, names: list[str], cache: Path) -> dic
                  **{k: pooled[(mode, name, k)].shares() for k in ("all", "crowns", "off") if (mode, name, k) in pooled},
                  "mean_image_level5": float(np.mean([r["all"]["level5"] for r in rows])),
                  "expected_people": round(sum(r["expected_people"]["expected"] for r in rows), 2),
+                 "expected_from_weak_cells": weak_share(rows),
                  "person_regions": sum(r["person_regions"] for r in rows),
                  "flagged_out_of_domain": sum(r["in_domain"] is False for r in rows)}
         entry["level5_target_met"] = entry["all"]["level5"] <= TARGET_LEVEL5
@@ -230,14 +250,14 @@ def video(seg: Segmenter, table: RiskTable, path: Path, rate: float, frames: lis
             out = run_at(scale)
             gsd = scale.metres_per_pixel if scale else None
             people_mpp = gsd or gsds_m[0]
-            people = expected_people(out.probs[PERSON_CLASS_ID], rgb.shape[:2], people_mpp)
+            expected = people(out, people_mpp)
             for name, rule in designs().items():
                 d = draw(out, table, rule, gsd, people_mpp)
                 c = Counts()
                 c.add(d.drawn, np.ones(rgb.shape[:2], dtype=bool))
                 row = {"frame": index, "t_s": round(t, 3), "mode": mode, "design": name, **c.shares(),
                        "in_domain": out.domain.in_domain if out.domain else None,
-                       "expected_people": people.to_dict(), "person_regions": d.person_regions}
+                       "expected_people": expected, "person_regions": d.person_regions}
                 if index in cars:
                     hit, strict = found(d.drawn, cars[index]), found(d.unbuffered, cars[index])
                     tally = cars_rows.setdefault((mode, name), CarTally())
@@ -262,6 +282,7 @@ def video(seg: Segmenter, table: RiskTable, path: Path, rate: float, frames: lis
                  "mean_treated_high": float(np.mean([r["treated_high"] for r in rows])),
                  "expected_people_per_frame": round(float(np.mean([r["expected_people"]["expected"] for r in rows])),
                                                     2),
+                 "expected_from_weak_cells": weak_share(rows),
                  "flagged_out_of_domain": sum(r["in_domain"] is False for r in rows)}
         entry["level5_target_met"] = entry["mean_level5"] <= TARGET_LEVEL5
         if (t := cars_rows.get((mode, name))) and t.cars:

@@ -92,7 +92,9 @@ def test_false_alarm_bench_on_one_neon_image_and_one_video_frame(tmp_path):
         assert r["level5_target_met"] == (r["all"]["level5"] <= 0.03)
         assert r["all"]["level5"] <= neon[(mode, "raised")]["all"]["level5"]  # raising paints a superset
         assert r["expected_people"] == neon[(mode, "raised")]["expected_people"]  # from P(person), not the rule
+        assert 0 <= r["expected_from_weak_cells"] <= 1
     assert neon[("no-gsd", "raised")]["all"]["uncertain"] == 0  # the raising rule marks nothing uncertain
+    assert [r["crown_boxes"] for r in result["neon"]["images"]] == [61] * 4
     frames = result["video"]["frames"]
     assert {r["frame"] for r in frames} == {0} and len(frames) == 4
     cars = {(r["mode"], r["design"]): r for r in result["video"]["summary"]}
