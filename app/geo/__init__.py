@@ -5,5 +5,6 @@
 position, altitude, camera and yaw into a nadir ground footprint and GSD (:func:`~app.geo.footprint.georeference`
 says where every number came from and what stays unknown); :mod:`~app.geo.raster` reads a GeoTIFF's
 georeference and writes Cloud-Optimized GeoTIFFs; :mod:`~app.geo.orthomosaic` runs the model over an
-orthomosaic window by window; :mod:`~app.geo.features` writes GeoJSON and KML.
+orthomosaic window by window; :mod:`~app.geo.features` writes GeoJSON and KML; :mod:`~app.geo.volume` reads an
+operational volume (GeoJSON or KML polygon) and measures which share of it footprints cover.
 """

@@ -125,7 +125,7 @@ def set_volume(session: Session, flight: models.Flight, filename: str, data: byt
 
 
 def clear_volume(session: Session, flight: models.Flight, actor: str) -> None:
-    """Remove the flight's operational volume (audited); NotFound-free: removing none is a no-op."""
+    """Remove the flight's operational volume (audited); a flight without one is left as it is."""
     if flight.operational_volume is None:
         return
     before = flight.operational_volume.get("filename")
