@@ -7,7 +7,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import ModelVersionPublic
-from app.services import model_versions, retraining
+from app.services import labels, model_versions, retraining
 
 router = APIRouter(prefix="/api/models", tags=["models"])
 
@@ -51,5 +51,8 @@ def start_retrain(body: RetrainRequest, session: SessionDep, state: StateDep, us
 @router.get("/retrain")
 def retrain_status(session: SessionDep) -> dict:
     """The newest retrain job: ``state`` idle (none yet), queued, running, cancelling, cancelled, done (with
-    ``model_version``) or failed (with ``error``), and the ``job``."""
-    return retraining.job_state(session, retraining.latest_job(session))
+    ``model_version``) or failed (with ``error``), and the ``job``; ``accepted_labels``: how many a retrain
+    would train on now, ``min_labels``: the fewest that give it a held-out check (fewer: its verdict is
+    'untested')."""
+    return retraining.job_state(session, retraining.latest_job(session)) | {
+        "accepted_labels": len(labels.accepted(session)), "min_labels": retraining.MIN_LABELS_TO_HOLD_OUT}

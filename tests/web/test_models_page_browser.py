@@ -73,3 +73,19 @@ def test_models_side_by_side_and_activation_asks_first(browser, live_server, set
     assert analyst.locator("button.activate").count() == 0
     other.close()
     context.close()
+
+
+def test_the_retrain_card_names_the_labels_and_asks_first(browser, live_server):  # noqa: F811
+    context, page = _models_page(browser, live_server, "admin")
+    page.wait_for_function("() => document.getElementById('retrain-labels').textContent.includes('accepted')")
+    assert "0 accepted label(s) to train on; at least 3 give" in page.inner_text("#retrain-labels")
+    asked: list[str] = []
+    page.once("dialog", lambda d: (asked.append(d.message), d.dismiss()))
+    page.fill("#retrain-minutes", "12")
+    page.click("#retrain-start")
+    page.wait_for_function("() => document.getElementById('retrain-state').textContent === 'not started'")
+    assert "for up to 12 min" in asked[0] and "Only 0 accepted label(s)" in asked[0]
+    with httpx.Client(base_url=live_server.url, headers=bearer("admin")) as c:
+        state = c.get("/api/models/retrain").json()
+    assert state["state"] == "idle" and state["accepted_labels"] == 0 and state["min_labels"] == 3
+    context.close()

@@ -59,12 +59,12 @@ def test_a_retrain_request_cannot_name_a_server_path(settings):
         for key in ("data_root", "training_data", "out_dir"):
             r = c.post("/api/models/retrain", json={"epochs": 1, key: "/etc"}, headers=bearer("admin"))
             assert r.status_code == 422 and key in r.json()["detail"], r.text
-        assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
+        assert c.get("/api/models/retrain", headers=bearer("analyst")).json()["state"] == "idle"
 
 
 def test_retrain_job_runs_to_done_with_progress_and_registers_a_version(settings, lite0_model):
     with TestClient(create_app(settings)) as c:
-        assert c.get("/api/models/retrain", headers=bearer("analyst")).json() == {"state": "idle"}
+        assert c.get("/api/models/retrain", headers=bearer("analyst")).json()["state"] == "idle"
         accepted_labels(c, n=3)  # one of the three is held out of training to compare old and new on
         (base,) = own_versions(c)
         r = c.post("/api/models/retrain", json={"epochs": 3}, headers=bearer("admin"))
