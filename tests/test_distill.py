@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
+pytestmark = pytest.mark.torch
 
 from app.risk.taxonomy import NUM_CLASSES  # noqa: E402
 from app.training.dataset import AugmentConfig, CropSampler  # noqa: E402
