@@ -77,6 +77,25 @@ def decode_image(data: bytes, name: str = "image", max_pixels: int = DEFAULT_MAX
     return np.asarray(img.convert("RGB"))
 
 
+def check_jpeg_data(data: bytes, name: str = "image") -> None:
+    """Refuse a JPEG whose scans end before its last row (:class:`ImageError`). Pillow decodes such a file (a
+    header claiming more pixels than the data holds, closed by an early EOI marker) and fills the rest with
+    grey; FFmpeg's decoder, told to treat every error as fatal, does not. A second decode, done once, at
+    upload; other formats pass."""
+    if not data.startswith(b"\xff\xd8"):
+        return
+    import av  # the video dependency; loaded only here
+
+    codec = av.CodecContext.create("mjpeg", "r")
+    codec.options = {"err_detect": "explode"}
+    try:
+        frames = codec.decode(av.Packet(data))
+    except av.error.FFmpegError as exc:
+        raise ImageError(f"{name}: the JPEG's data is incomplete or corrupt ({exc.strerror or exc})") from None
+    if not frames:
+        raise ImageError(f"{name}: the JPEG's data is incomplete (no full picture)")
+
+
 def read_image(path: str | Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     path = Path(path)
     try:

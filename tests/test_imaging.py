@@ -308,3 +308,22 @@ def test_a_jpeg_scan_bomb_is_refused_from_its_markers():
     bomb = progressive[:-2] + last_scan * MAX_JPEG_SCANS + b"\xff\xd9"
     with pytest.raises(ImageError, match=r"a JPEG of 1\d\d scans \(at most 100\)"):
         image_format(bomb, "bomb.jpg")
+
+
+def test_a_jpeg_whose_data_ends_early_is_refused():
+    """Issue 35 LOW: a JPEG cut short and closed with an EOI marker decodes in Pillow (grey below the cut); the
+    upload's check refuses it, and passes whole baseline, progressive and EXIF-carrying JPEGs."""
+    from app.imaging import check_jpeg_data
+
+    rgb = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    whole = _encode(Image.fromarray(rgb), "JPEG", quality=80)
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    for ok in (whole, _encode(Image.fromarray(rgb), "JPEG", progressive=True),
+               _encode(Image.fromarray(rgb), "JPEG", exif=exif)):
+        check_jpeg_data(ok, "ok.jpg")
+    cut = whole[:len(whole) // 3] + b"\xff\xd9"
+    assert decode_image(cut).shape == (120, 160, 3)  # what Pillow alone accepts
+    with pytest.raises(ImageError, match="cut.jpg: the JPEG's data is incomplete"):
+        check_jpeg_data(cut, "cut.jpg")
+    check_jpeg_data(_encode(Image.fromarray(rgb), "PNG"), "x.png")  # not a JPEG: not this check's

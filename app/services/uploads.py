@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
-from app.imaging import ImageError, decode_image, image_format, read_exif
+from app.imaging import ImageError, check_jpeg_data, decode_image, image_format, read_exif
 from app.schemas import UploadDuplicate, UploadRefused
 from app.services import audit, video_uploads
 from app.services.geo import upload_georef
@@ -51,7 +51,9 @@ def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
     if len(data) > settings.max_upload_bytes:
         raise _too_large(filename, settings)
     mime, _, _ = image_format(data, filename, settings.max_pixels)  # header first: bombs never decode
-    return _Checked(filename, data, mime, decode_image(data, filename, settings.max_pixels))
+    rgb = decode_image(data, filename, settings.max_pixels)
+    check_jpeg_data(data, filename)  # a header claiming more than the data holds (decoded grey by Pillow)
+    return _Checked(filename, data, mime, rgb)
 
 
 def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked, actor: str) -> models.Media:
