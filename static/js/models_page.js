@@ -3,6 +3,7 @@
 // changes from the active one, and the header's model badge follows.
 import { api } from "./api.js";
 import { el } from "./dom.js";
+import { showActiveModel } from "./model_badge.js";
 
 const app = document.getElementById("models-app");
 const isAdmin = app.dataset.admin === "true";
@@ -50,9 +51,7 @@ async function activate(v, active) {
   try {
     await api(`/api/models/${v.id}/activate`, { method: "POST" });
     msg.textContent = `${label(v)} is active: new predictions use it`;
-    const badge = document.getElementById("model-status");
-    badge.textContent = `Model: ${label(v)} (${v.sha256.slice(0, 12)})`;
-    badge.title = badge.textContent;
+    showActiveModel(v);
   } catch (err) {
     msg.textContent = err.message;
   }

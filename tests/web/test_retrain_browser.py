@@ -61,5 +61,7 @@ def test_an_untested_retrained_version_is_marked_and_activating_it_asks(browser,
         expect(page.locator("#retrain-msg")).to_have_text(re.compile("^activated"))
         active = [v["id"] for v in c.get("/api/models", headers=bearer("analyst")).json() if v["is_active"]]
         assert active == [new_id] and len(dialogs) == 2
+        new_sha = next(v["sha256"] for v in c.get("/api/models", headers=bearer("analyst")).json() if v["id"] == new_id)
+        assert new_sha[:12] in page.inner_text("#model-status")  # the header's badge follows (issue 38)
         context.close()
         assert not errors, errors

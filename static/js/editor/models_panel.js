@@ -2,6 +2,7 @@
 // activate (admin), retrain from accepted labels as a background job (admin), polled with its progress.
 import { api } from "../api.js";
 import { el } from "../dom.js";
+import { showActiveModel } from "../model_badge.js";
 import { taxonomy } from "../format.js";
 
 const box = document.getElementById("model-versions");
@@ -71,6 +72,7 @@ async function activate(v) {
   }
   try {
     await api(`/api/models/${v.id}/activate`, { method: "POST" });
+    showActiveModel(v);
     msg.textContent = "activated: new predictions use it";
   } catch (err) {
     msg.textContent = err.message;
