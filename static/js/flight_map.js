@@ -1,5 +1,6 @@
 // The flight map (/flights/{id}/map): photo footprints from export.geojson on a Leaflet map (the vendored
-// static/vendor/leaflet), filled in the colour of their highest risk level, landing zones as circles to scale,
+// static/vendor/leaflet), filled in the colour of their highest risk level (hovered: the photo with its risk
+// layer), landing zones as circles to scale,
 // the operational volume's outline with the part the imagery did not see in grey; a click opens the photo's
 // viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
 // cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath.
@@ -46,9 +47,13 @@ async function uploadVolume(flightId, input, error) {
 }
 
 function popup(p) {
-  const level = p.max_level === null || p.max_level === undefined ? "not predicted yet" : `max level ${p.max_level}`;
+  const predicted = p.max_level !== null && p.max_level !== undefined;
+  const level = predicted ? `max level ${p.max_level}` : "not predicted yet";
   const gsd = p.gsd_cm ? ` · GSD ${p.gsd_cm.toFixed(2)} cm/px` : "";
-  return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`);
+  // the photo under the cursor with its risk layer over it (the viewer's overlay, its small preview)
+  const layer = predicted ? el("img", { class: "map-layer", alt: `risk layer of ${p.name}`, width: 192,
+                                        src: `/api/media/${p.media_id}/layers/overlay.png?size=256` }) : null;
+  return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`, layer ? el("br") : null, layer);
 }
 
 async function main() {

@@ -1,8 +1,8 @@
 """The flight map page (/flights/{id}/map) in headless Chromium, offline with no basemap: the geotagged photos'
-footprints are drawn in their max level's colour, the scale bar and the cursor's coordinates show, a photo
-without a footprint is named, an operational volume uploaded on the page is outlined with its coverage said,
-and a click on a footprint opens its viewer. Skipped without playwright or
-/usr/bin/chromium unless CI is set."""
+footprints are drawn in their max level's colour, the scale bar and the cursor's coordinates show, hovering a
+footprint shows its photo with the risk layer, a photo without a footprint is named, an operational volume
+uploaded on the page is outlined with its coverage said, and a click on a footprint opens its viewer. Skipped
+without playwright or /usr/bin/chromium unless CI is set."""
 
 from __future__ import annotations
 
@@ -70,5 +70,9 @@ def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server, tmp
         page.screenshot(path=f"{shot_dir}/flight-map.png")
     target = int(shapes.first.get_attribute("data-media-id"))
     sb = shapes.first.bounding_box()
+    page.mouse.move(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)  # the tooltip: the photo's risk layer
+    layer = page.wait_for_selector(".leaflet-tooltip img.map-layer")
+    page.wait_for_function("img => img.complete && img.naturalWidth > 0", arg=layer)
+    assert "/layers/overlay.png" in layer.get_attribute("src")
     page.mouse.click(sb["x"] + sb["width"] / 2, sb["y"] + sb["height"] / 2)
     page.wait_for_url(re.compile(rf"/media/{target}$"))
