@@ -131,7 +131,8 @@ class Tally:
                 "regions_where_none": self.regions_where_none}
 
 
-def designs(quick: bool = False) -> list[Design]:
+def designs(quick: bool = False, thresholds: tuple[float, ...] = RULE_THRESHOLDS,
+            probables: tuple[float | None, ...] = None, doubts: tuple[float | None, ...] = DOUBTS) -> list[Design]:
     """The designs measured: today's raising rule and the uncertain rule over the threshold, probable and doubt
     sweeps (zone searches, the costly part, on a subset); ``quick``: today's rule, the shipped one and the
     uncertain rule without a probable threshold or doubt check, all at t = 0.05."""
@@ -142,12 +143,12 @@ def designs(quick: bool = False) -> list[Design]:
                 Design("uncertain", DecisionRule(base.name, base.version, t, style="uncertain"), None),
                 Design("shipped", base, DEFAULT_MAX_DOUBT)]
     out = []
-    for t in RULE_THRESHOLDS:
+    for t in thresholds:
         out.append(Design("raised", DecisionRule(base.name, base.version, {4: t, 5: t}), None, zones=t == 0.05))
-        for p in PROBABLES:
+        for p in probables or PROBABLES:
             rule = DecisionRule(base.name, base.version, {4: t, 5: t}, style="uncertain", probable=p)
             if t in ZONE_RULE_THRESHOLDS:
-                out += [Design("uncertain", rule, d) for d in DOUBTS]
+                out += [Design("uncertain", rule, d) for d in doubts]
             else:
                 out.append(Design("uncertain", rule, None, zones=False))
     return out
@@ -233,7 +234,7 @@ def measure(t: Tally, tr: Truth, ids: np.ndarray, conf: np.ndarray, probs: np.nd
 
 
 def run(model: Path, data: Path, limit: int | None, threads: int | None, split: str = "val",
-        gsd_cm: float = SDD_GSD_CM, quick: bool = False) -> dict:
+        gsd_cm: float = SDD_GSD_CM, quick: bool = False, sweep: dict | None = None) -> dict:
     seg = Segmenter.from_path(model, threads=threads)
     table = default_table()
     stems = (data / f"{split}.txt").read_text().split()[:limit]
@@ -241,7 +242,7 @@ def run(model: Path, data: Path, limit: int | None, threads: int | None, split: 
     cache.mkdir(parents=True, exist_ok=True)
     rows = []
     for mode, gsd in (("gsd", gsd_cm / 100), ("no-gsd", None)):
-        tallies = {d.key: (d, Tally()) for d in designs(quick)}
+        tallies = {d.key: (d, Tally()) for d in designs(quick, **(sweep or {}))}
         for stem, label, ids, conf, probs in predictions(seg, data, stems, gsd, cache):
             scale = GroundScale(gsd * 1500 / label.shape[1], "bench") if gsd else None
             mpp = scale.metres_per_pixel if scale else None
@@ -328,6 +329,10 @@ def print_rows(result: dict) -> None:
               f"{r['expected_where_none']:6.1f} / {r['regions_where_none']:3d}")
 
 
+def _maybe(text: str) -> float | None:
+    return None if text.lower() == "none" else float(text)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped default)")
@@ -338,13 +343,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--footprint", action="store_true", help="print the person footprint figures and exit")
     ap.add_argument("--quick", action="store_true", help="three designs only (today's, the shipped one, no checks)")
+    ap.add_argument("--thresholds", type=float, nargs="+", help="rule thresholds t (levels 4 and 5) to sweep")
+    ap.add_argument("--probables", type=_maybe, nargs="+", help="probable thresholds to sweep ('none': argmax)")
+    ap.add_argument("--doubts", type=_maybe, nargs="+", help="zone max_doubt values to sweep ('none': no check)")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
     if args.footprint:
         print(json.dumps(footprint(args.data, gsd_cm=args.gsd_cm), indent=1))
         return 0
-    result = run(resolve_model(args.model), args.data, args.limit, args.threads, args.split, args.gsd_cm, args.quick)
+    sweep = {k: tuple(v) for k, v in (("thresholds", args.thresholds), ("probables", args.probables),
+                                       ("doubts", args.doubts)) if v}
+    result = run(resolve_model(args.model), args.data, args.limit, args.threads, args.split, args.gsd_cm, args.quick,
+                 sweep)
     print_rows(result)
     save(result, args.json, args.plot, plot, command_line(__file__, argv))
     return 0

@@ -62,6 +62,10 @@ class ExpectedPeople:
     def density_per_km2(self) -> float:
         return self.expected / self.area_km2 if self.area_km2 > 0 else 0.0
 
+    @property
+    def count(self) -> float:
+        return self.expected
+
     def to_dict(self) -> dict:
         return {"expected": round(self.expected, 2), "low": round(self.low, 2), "high": round(self.high, 2),
                 "person_m2": round(self.person_m2, 3), "area_km2": self.area_km2,
@@ -82,6 +86,16 @@ def expected_people(person_prob: np.ndarray, image_shape: tuple[int, int], metre
                           h * w * metres_per_pixel ** 2 / 1e6)
 
 
+def record_person_prob(person_prob: np.ndarray, fixed: np.ndarray, fixed_person: np.ndarray) -> np.ndarray:
+    """P(person) of a map of record at the probabilities' resolution: the model's where no reviewed pixel lies,
+    certainty on the ``fixed`` pixels (bool, full resolution: a reviewed label's changed pixels), 1 where they
+    are ``fixed_person``; area-weighted per cell, so the expected person area is exact."""
+    h, w = person_prob.shape
+    share = cv2.resize(fixed.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    person = cv2.resize((fixed & fixed_person).astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    return person_prob * (1.0 - share) + person
+
+
 @dataclass(frozen=True)
 class PeopleCount:
     people: int
@@ -91,6 +105,18 @@ class PeopleCount:
     @property
     def density_per_km2(self) -> float:
         return self.people / self.area_km2 if self.area_km2 > 0 else 0.0
+
+    @property
+    def count(self) -> float:
+        return float(self.people)
+
+    @property
+    def low(self) -> float:
+        return float(self.people)
+
+    @property
+    def high(self) -> float:
+        return float(self.people)
 
 
 def count_people(class_ids: np.ndarray, metres_per_pixel: float, min_person_m2: float = MIN_PERSON_M2
@@ -106,14 +132,16 @@ def count_people(class_ids: np.ndarray, metres_per_pixel: float, min_person_m2: 
     return PeopleCount(people, area_km2, min_px)
 
 
-def summary(counts: list[PeopleCount], recall: float | None) -> dict:
-    """People, area, density and band over ``counts`` (a flight's images with a scale), with the estimate
-    corrected by the model's person ``recall`` on val (None: unknown) and the SORA warning."""
-    people = sum(c.people for c in counts)
+def summary(counts: list[PeopleCount | ExpectedPeople], recall: float | None) -> dict:
+    """People, area, density and band over ``counts`` (a flight's images with a scale: expected counts, or the
+    regions of certified labels), with the interval of the expected counts, the estimate corrected by the model's
+    person ``recall`` on val (None: unknown) and the SORA warning."""
+    people = sum(c.count for c in counts)
     area = sum(c.area_km2 for c in counts)
     density = people / area if area > 0 else None
     corrected = density / recall if density is not None and recall else None
-    return {"images": len(counts), "people": people, "area_km2": area, "density_per_km2": density,
+    return {"images": len(counts), "people": round(people, 2), "people_low": round(sum(c.low for c in counts), 2),
+            "people_high": round(sum(c.high for c in counts), 2), "area_km2": area, "density_per_km2": density,
             "band": band(density) if density is not None else None, "person_recall": recall,
             "density_recall_corrected": corrected,
             "band_recall_corrected": band(corrected) if corrected is not None else None, "warning": WARNING}

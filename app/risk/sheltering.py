@@ -32,7 +32,8 @@ ASSEMBLY_MIN_PEOPLE = 50
 ASSEMBLY_RULE = (f"flagged when the observed people density, or that density divided by the model's person recall "
                  f"on val, is at least {ASSEMBLY_DENSITY_PER_KM2:,.0f} people/km² (SORA 2.5's highest population "
                  f"band), or when one map shows at least {ASSEMBLY_MIN_PEOPLE} people (a screening threshold of "
-                 f"this tool); people are connected regions of the class 'person'")
+                 f"this tool); people are expected counts from the calibrated P(person) (person regions of a "
+                 f"certified label); a map outside the validated domain is not assessable")
 
 
 @dataclass(frozen=True)
@@ -79,15 +80,22 @@ def pool(parts: Sequence[Shelter], metres_per_pixel: Sequence[float | None] | No
             "structure_m2": structure if by_area else None, "open_m2": labelled - structure if by_area else None}
 
 
-def assembly(people: int | None, density_per_km2: float | None, person_recall: float | None = None) -> dict:
-    """The open-air assembly check of one map (see the module docstring): ``flagged`` and the ``reasons``."""
+def assembly(people: float | None, density_per_km2: float | None, person_recall: float | None = None) -> dict:
+    """The open-air assembly check of one map (see the module docstring): ``flagged`` and the ``reasons``;
+    ``people`` is an expected count (or a certified label's person regions)."""
     reasons = []
     if people is not None and people >= ASSEMBLY_MIN_PEOPLE:
-        reasons.append(f"{people} people on one map (≥ {ASSEMBLY_MIN_PEOPLE})")
+        reasons.append(f"{people:g} people on one map (≥ {ASSEMBLY_MIN_PEOPLE})")
     if density_per_km2 is not None:
         if density_per_km2 >= ASSEMBLY_DENSITY_PER_KM2:
             reasons.append(f"observed density {density_per_km2:,.0f} people/km² (≥ {ASSEMBLY_DENSITY_PER_KM2:,.0f})")
         elif person_recall and density_per_km2 / person_recall >= ASSEMBLY_DENSITY_PER_KM2:
             reasons.append(f"recall-corrected density {density_per_km2 / person_recall:,.0f} people/km² "
                            f"(≥ {ASSEMBLY_DENSITY_PER_KM2:,.0f})")
-    return {"flagged": bool(reasons), "reasons": reasons}
+    return {"flagged": bool(reasons), "reasons": reasons, "assessable": True}
+
+
+def not_assessable(why: str | None) -> dict:
+    """The assembly check of a map it cannot judge (no ground scale, outside the validated domain): not
+    flagged, and not cleared either: ``assessable`` is False and ``why`` says so."""
+    return {"flagged": False, "reasons": [], "assessable": False, "why": why or "not assessable"}

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import zipfile
 from datetime import UTC, datetime
 
 import cv2
@@ -35,7 +36,7 @@ from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
-from app.risk.taxonomy import CLASS_NAMES, CLASSES, LEVELS, NUM_LEVELS
+from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID
 from app.services import audit, ground, layers, risk_tables, sora_evidence, video_runs, zones
 from app.services import audit as audit_service
 from app.services import flights as flight_service
@@ -130,16 +131,40 @@ def _record_ids(storage: Storage, pred: models.Prediction, record: models.Label 
     return ids
 
 
-def _people(ids: np.ndarray | None, problem: str | None, scale) -> dict:
-    """People counted on the map of record's classes ``ids`` with the image's ground scale; else left out,
-    saying why (``problem``: the map could not be read)."""
+def _people(storage: Storage, pred: models.Prediction, record: models.Label | None, ids: np.ndarray | None,
+            problem: str | None, scale) -> dict:
+    """The people on one image: the **expected count** from the calibrated P(person) of the stored probabilities
+    at the image's ground scale (app.risk.density.expected_people, with its interval), or the person regions of
+    a certified label (every pixel checked: the truth of record); left out, saying why, without a ground scale,
+    outside the model's validated domain ("not assessable here") or when the map cannot be read."""
     if scale is None:
         return {"people": None, "excluded": "no ground scale (flight altitude and camera, or EXIF): no area"}
-    if ids is None:
-        return {"people": None, "excluded": problem}
-    count = density.count_people(ids, scale.metres_per_pixel)
-    return {"people": count.people, "area_km2": count.area_km2, "density_per_km2": count.density_per_km2,
-            "band": density.band(count.density_per_km2), "min_region_px": count.min_region_px, "_count": count}
+    if record is not None and record.certified:
+        if ids is None:
+            return {"people": None, "excluded": problem}
+        count = density.count_people(ids, scale.metres_per_pixel)
+        return {"people": count.people, "basis": "person regions of the certified label",
+                "area_km2": count.area_km2, "density_per_km2": count.density_per_km2,
+                "band": density.band(count.density_per_km2), "min_region_px": count.min_region_px, "_count": count}
+    if (pred.domain or {}).get("in_domain") is False:
+        return {"people": None, "excluded": "outside the model's validated domain: not assessable here"}
+    if not pred.probs_sha256:
+        return {"people": None, "excluded": "no stored probabilities (a prediction made before they were kept)"}
+    try:
+        probs = layers.decode_probs(storage.read("probs", pred.probs_sha256))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        return {"people": None, "excluded": f"probabilities unreadable: {exc}"}
+    media, person, basis = pred.media, probs[PERSON_CLASS_ID], "expected count from the calibrated P(person)"
+    if record is not None:  # the pixels the reviewed label changed are known; the model's elsewhere
+        if ids is None:
+            return {"people": None, "excluded": problem}
+        label = label_service.read_mask(storage, record.mask_sha256)
+        fixed = (label != IGNORE_INDEX) & (label != label_service.read_mask(storage, pred.mask_sha256))
+        person = density.record_person_prob(person, fixed, ids == PERSON_CLASS_ID)
+        basis += " outside the accepted label's changed pixels, which count as they are labelled"
+    got = density.expected_people(person, (media.height, media.width), scale.metres_per_pixel)
+    return {"people": round(got.expected, 2), "basis": basis, **got.to_dict(),
+            "band": density.band(got.density_per_km2), "_count": got}
 
 
 def _person_recall(card_part: dict | None) -> float | None:
@@ -424,7 +449,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 ids, problem = _record_ids(storage, pred, record), None
             except (OSError, ValueError, cv2.error) as exc:
                 ids, problem = None, f"mask unreadable: {exc}"
-            item["people"] = _people(ids, problem, scale)
+            item["people"] = _people(storage, pred, record, ids, problem, scale)
             if item["people"].get("people") is not None:
                 people_counts.append(item["people"].pop("_count"))
             if ids is not None:

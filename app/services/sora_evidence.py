@@ -25,6 +25,7 @@ M1A_METHOD = ("share of the labelled pixels of the map of record (an accepted co
               "model's prediction, else the prediction) that are structure (SDD class roof) and open ground "
               "(every other labelled class); people from the same map (connected person regions); the risk "
               "table and decision rule do not enter")
+OUTSIDE = "outside the model's validated domain: not assessable here"
 M1BC_METHOD = ("people, cars and bicycles counted as connected regions of their SDD class on the map of record "
                "(at least {people} m², {cars} m² and {bicycles} m² of ground with a ground scale, else "
                "{px} px); video frames on the model's class map of each sampled frame, at its time in the video")
@@ -101,22 +102,28 @@ def _sheltering(method: Method, items: list[dict], evidence: list[MapEvidence], 
     rows = []
     for e in evidence:
         people = by_id[e.media.id].get("people") or {}
+        expected = people.get("people")  # the expected count (or a certified label's regions); None: excluded
         rows.append({"media_id": e.media.id, "filename": e.media.filename, "kind": "image",
                      "structure_share": e.shelter.structure_share, "open_share": e.shelter.open_share,
                      "ground_m2": e.width * e.height * e.metres_per_pixel ** 2 if e.metres_per_pixel else None,
-                     "people": e.observed["people"], "density_per_km2": people.get("density_per_km2"),
-                     "assembly": sheltering.assembly(e.observed["people"], people.get("density_per_km2"), recall)})
+                     "people": expected, "people_low": people.get("low"), "people_high": people.get("high"),
+                     "people_basis": people.get("basis"), "density_per_km2": people.get("density_per_km2"),
+                     "assembly": sheltering.assembly(expected, people.get("density_per_km2"), recall)
+                     if expected is not None else sheltering.not_assessable(people.get("excluded"))})
     videos = [i for i in items if (i.get("video") or {}).get("frames")]
     for i in videos:
         frames = i["video"]["frames"]
         share = [f["structure_share"] for f in frames if f["structure_share"] is not None]
+        outside = ((i.get("prediction") or {}).get("domain") or {}).get("in_domain") is False
         top = max(frames, key=lambda f: f["people"] or 0)  # the frame with the most people
         dens = top["people"] / (top["area_m2"] / 1e6) if top["area_m2"] and top["people"] is not None else None
         rows.append({"media_id": i["id"], "filename": i["filename"], "kind": "video", "frames": len(frames),
                      "structure_share": float(np.mean(share)) if share else None,
                      "open_share": 1.0 - float(np.mean(share)) if share else None,
-                     "ground_m2": top["area_m2"], "people": top["people"], "density_per_km2": dens,
-                     "assembly": sheltering.assembly(top["people"], dens, recall)})
+                     "ground_m2": top["area_m2"], "people": None if outside else top["people"],
+                     "density_per_km2": None if outside else dens,
+                     "assembly": sheltering.not_assessable(OUTSIDE) if outside
+                     else sheltering.assembly(top["people"], dens, recall)})
     media = [media_rows[r["media_id"]] for r in rows]
     return {"integrity": {"structure_classes": list(sheltering.STRUCTURE_CLASSES), "maps": rows,
                           "flight": sheltering.pool([e.shelter for e in evidence],

@@ -50,7 +50,8 @@ def _label(c, mid: int, pid: int, ids: np.ndarray, decision: str, comment: str) 
     assert label.status_code in (200, 201), label.text
     lid = label.json()["id"]
     assert c.post(f"/api/labels/{lid}/submit", headers=bearer("annotator")).status_code == 200
-    r = c.post(f"/api/labels/{lid}/review", json={"decision": decision, "comment": comment},
+    r = c.post(f"/api/labels/{lid}/review",  # a label of every pixel: the reviewer certifies all of it
+               json={"decision": decision, "comment": comment, "certify": decision == "accept"},
                headers=bearer("analyst"))
     assert r.status_code == 200, r.text
     return r.json()

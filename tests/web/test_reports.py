@@ -112,10 +112,11 @@ def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
         assert m["scale"]["metres_per_pixel"] == pytest.approx(0.15)
         assert abs(sum(s["share"] for s in m["level_shares"]) - 1) < 1e-6
         assert m["landing_zones"], "zones expected on the free-ground table"
-    density = rep["people_density"]
-    assert density["images"] == 2 and density["area_km2"] == pytest.approx(2 * 300 * 200 * 0.15 ** 2 / 1e6)
-    assert density["people"] == sum(m["people"]["people"] for m in rep["media"])
-    assert density["band"] and "authoritative source" in density["warning"]
+    density = rep["people_density"]  # 15 cm/px lies outside the tiny model's validated range: no count (issue 33)
+    assert all(m["people"] == {"people": None, "excluded": "outside the model's validated domain: not assessable here"}
+               for m in rep["media"])
+    assert density["images"] == 0 and density["people"] == 0 and density["density_per_km2"] is None
+    assert density["band"] is None and "authoritative source" in density["warning"]
     assert rep["safety_buffers"]["metres"] == {"5": 2.0, "4": 1.0}
     assert all(m["buffers"]["summary"].startswith("safety buffers: people 2 m (13 px)") for m in rep["media"])
     assert rep["audit"] is None  # an analyst: the policy gives the audit trail to admin and regulator only
@@ -129,7 +130,7 @@ def test_report_for_two_images_json_and_pdf(client, tiny_model, tmp_path):
     flat = "".join(text.split())
     assert sha in flat  # long hashes may wrap across lines
     assert "not a GRC or SAIL determination" in " ".join(text.split())
-    assert "Observed people density" in text and "SORA 2.5 band" in " ".join(text.split())
+    assert "Observed people density" in text and "not assessable here" in " ".join(text.split())
     assert f"zones-test version {table['version']}" in " ".join(text.split())
     for m in rep["media"]:
         assert m["sha256"] in flat
