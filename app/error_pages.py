@@ -5,6 +5,7 @@ a service's refusal, an invalid request, a value the database cannot hold, an un
 
 from __future__ import annotations
 
+import errno
 import logging
 
 from fastapi import FastAPI, Request
@@ -16,6 +17,19 @@ from sqlalchemy.exc import DataError
 from app.services.errors import ServiceError
 
 log = logging.getLogger(__name__)
+
+
+def disk_full(exc: BaseException | None) -> bool:
+    """Whether ``exc`` (or what caused it) is a full disk: ENOSPC/EDQUOT from a file write, or SQLite's
+    "database or disk is full" (SQLITE_FULL)."""
+    seen = 0
+    while exc is not None and seen < 10:
+        if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if "database or disk is full" in str(getattr(exc, "orig", None) or exc):
+            return True
+        exc, seen = exc.__cause__ or exc.__context__, seen + 1
+    return False
 
 
 def wants_html(path: str, accept: str) -> bool:
@@ -69,5 +83,8 @@ def install_handlers(api: FastAPI) -> None:
 
     @api.exception_handler(Exception)
     async def unexpected(request: Request, exc: Exception):
+        if disk_full(exc):  # a clear 507 that says so, not a generic 500 (nothing was saved: writes are atomic)
+            log.error("disk full on %s: %s", request.url.path, exc)
+            return error_response(request, 507, "the server's disk is full: nothing was saved; tell its operator")
         log.exception("unhandled error on %s", request.url.path)
         return error_response(request, 500, "internal server error")
