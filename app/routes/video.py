@@ -52,7 +52,7 @@ def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | N
                      | {"level_shares": list(s.level_shares), "shares_rule": s.rule_name}
                      for f, s in zip(run_frames, shares, strict=True)]
     out["table_id"] = table.id
-    out["summary"] = run.summary
+    out["summary"] = video_runs.shown_summary(run.summary)
     out["corrections"] = frames.corrections(session, row.id, run_frames)
     if pred.status == JobStatus.DONE:
         out["files"] = {name: f"/api/media/{row.id}/{name}?p={pred.id}" for name in video_outputs.OUTPUTS}

@@ -112,6 +112,14 @@ def latest_run(session: Session, media: models.Media) -> tuple[models.Prediction
 
 # --- frames -------------------------------------------------------------------------------------------------
 
+def shown_summary(summary: dict | None) -> dict | None:
+    """A run's summary as the API shows it: without the server path of the video, which runs made before issue
+    35 stored in ``summary.video.path``."""
+    if not isinstance(summary, dict) or not isinstance(summary.get("video"), dict):
+        return summary
+    return {**summary, "video": {k: v for k, v in summary["video"].items() if k != "path"}}
+
+
 def frames_done(session: Session, prediction_id: int) -> int:
     """How many frames of a run are stored, counted as the contiguous positions 0, 1, ..."""
     positions = session.scalars(select(models.Frame.position).where(models.Frame.prediction_id == prediction_id)

@@ -1,11 +1,13 @@
 """Issue 35 (3): the pixel limit holds for every decoded frame of a video, not only its header and frame 0. An MKV
 whose frame 0 is 64x64 and whose later MJPEG frames are over the limit (muxed as packets: an encoder keeps one
 size) passes the upload's probe, and its analysis fails at the first large frame, before converting it (none of
-the large frames is stored); a stream whose frame size changes within the limit is refused as well."""
+the large frames is stored); a stream whose frame size changes within the limit is refused as well. And (LOW)
+timeline.json names no server path."""
 
 from __future__ import annotations
 
 import io
+import json
 from dataclasses import replace
 from fractions import Fraction
 
@@ -14,11 +16,12 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
+from sqlalchemy import text
 
 from app.main import create_app
 from app.video.probe import VideoError, probe_video
 from app.video.sampling import iter_frames
-from tests.web.conftest import login, wait_job
+from tests.web.conftest import connect, login, wait_job
 
 LIMIT = 1_000_000
 
@@ -68,3 +71,21 @@ def test_a_video_growing_past_the_limit_fails_its_job_with_no_large_frame_stored
         assert job["status"] == "failed" and "frame 1: frames of 1500x1500" in job["error"], job
         frames = c.get(f"/api/media/{item['id']}/frames").json()
         assert [f["index"] for f in frames] == [0]  # frame 0 (64x64) was analysed; none of the large ones
+
+
+def test_timeline_json_shows_no_server_path_even_for_an_old_run(settings):
+    """Issue 35 LOW: a run's summary no longer names the video's absolute path, and one stored by an older
+    version (``summary.video.path``) is shown without it."""
+    with TestClient(create_app(settings)) as c:
+        login(c)
+        flight = c.post("/api/flights", json={"name": "paths"}).json()["id"]
+        (item,) = c.post(f"/api/flights/{flight}/media", data={"video": '{"rate_fps": null}'},
+                         files=[("files", ("even.mkv", mjpeg_mkv([(64, 64)] * 4), "video/x-matroska"))]).json()
+        assert wait_job(c.get, item["prediction"]["job"]["id"])["status"] == "done"
+        assert str(settings.data_dir) not in json.dumps(c.get(f"/api/media/{item['id']}/timeline.json").json())
+        with connect(settings) as conn:  # what a run of an older version stored
+            conn.execute(text("UPDATE video_run SET summary = :s"),
+                         {"s": json.dumps({"video": {"path": str(settings.data_dir / "x.mkv"), "fps": 4.0}})})
+            conn.commit()
+        summary = c.get(f"/api/media/{item['id']}/timeline.json").json()["summary"]
+        assert summary == {"video": {"fps": 4.0}}
