@@ -54,6 +54,7 @@ class RiskResult:
     domain: DomainCheck | None = None
     buffers: dict | None = None  # SafetyBuffers.to_dict() at this image's scale
     probs: np.ndarray | None = None  # (C, h, w) class probabilities at the network's resolution
+    tails: np.ndarray | None = None  # (L, h, w) P(level >= L) under the table: the zone search's doubt
 
 
 def plan_for(segmenter: Segmenter, width: int, height: int, scale: GroundScale | None) -> ScalePlan:
@@ -70,19 +71,23 @@ def assess(image: np.ndarray, segmenter: Segmenter, table: RiskTable, scale: Gro
     t0 = time.perf_counter()
     argmax = risk_map(seg.class_ids, table)
     mpp = scale.metres_per_pixel if scale else None
-    risk = drawn_levels(seg.class_ids, table, tail_probabilities(seg.probs, table), rule, buffers.radii_px(mpp))
+    tails = tail_probabilities(seg.probs, table)
+    risk = drawn_levels(seg.class_ids, table, tails, rule, buffers.radii_px(mpp))
     timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
     return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, level_shares(argmax), seg.domain,
-                      buffers.to_dict(mpp), seg.probs)
+                      buffers.to_dict(mpp), seg.probs, tails)
 
 
 def landing_zones(result: RiskResult, params: ZoneParams, scale: GroundScale | None = None) -> dict:
     """``{"landing_zones": [...best first...], "landing_zone_search": search_info}`` for one result.
 
-    Zones are searched on the written risk map (buffers included) with the confidence map; their
-    coordinates are the input image's pixels (the maps have the image's size).
+    Zones are searched on the written risk map (buffers included) with the confidence map and the doubt
+    ``P(level >= k)``; their coordinates are the input image's pixels (the maps have the image's size).
     """
-    zones = find_zones(result.risk, params, scale, confidence=result.confidence)
+    k = params.max_level  # argmax ignores the probabilities, its zones too
+    doubt = result.tails[k] if result.tails is not None and k < len(result.tails) and not result.rule.is_argmax \
+        else None
+    zones = find_zones(result.risk, params, scale, confidence=result.confidence, doubt=doubt)
     return {"landing_zones": [z.to_dict() for z in zones],
             "landing_zone_search": search_info(params, result.risk.shape, scale)}
 

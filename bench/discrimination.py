@@ -72,7 +72,7 @@ RULE_THRESHOLDS = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5)
 DOUBTS = (0.05, 0.1, 0.2, 0.3, 0.5, None)
 ZONE_RULE_THRESHOLDS = (0.05, 0.1)
 PROBABLES = (None, 0.3, 0.5, 0.7)
-PLOT_PROBABLE = 0.5  # the probable threshold the plots show
+PLOT_PROBABLE = 0.7  # the probable threshold whose threshold and doubt sweeps the plots show
 
 
 @dataclass
@@ -274,44 +274,76 @@ def footprint(data: Path, split: str = "train", gsd_cm: float = SDD_GSD_CM) -> d
 
 
 def plot(result: dict, path: Path) -> Path:
+    """Three figures: the two errors against the rule threshold (``path``), against the probable threshold at
+    t = 0.05 (``*_probable.png``) and the zones against max_doubt (``*_zones.png``); the shipped point starred."""
     from app.risk.plots import pyplot
 
     plt = pyplot()
+    shipped, rows = default_rule(), result["rows"]
+
+    def pick(mode: str, **kv) -> list[dict]:
+        return [r for r in rows if r["mode"] == mode and all(r.get(k) == v for k, v in kv.items())]
+
+    def star(ax, mode: str, x: str, y) -> None:
+        for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5], probable=shipped.probable,
+                      max_doubt=DEFAULT_MAX_DOUBT):
+            ax.plot([r[x] * (100 if x != "max_doubt" else 1)], [y(r)], "r*", ms=14, label="shipped")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, mode in zip(axes, ("gsd", "no-gsd")):
-        for name, marker in (("raised", "s"), ("uncertain", "o")):
-            pts = [r for r in result["rows"] if r["mode"] == mode and r["design"] == name and r["max_doubt"] is None
-                   and r.get("probable") == (PLOT_PROBABLE if name == "uncertain" else None)]
+        for label, kv in (("raised (v2)", {"design": "raised"}),
+                          ("uncertain, probable = argmax", {"design": "uncertain", "probable": None}),
+                          (f"uncertain, probable {PLOT_PROBABLE}", {"design": "uncertain", "probable": PLOT_PROBABLE})):
+            pts = sorted({r["threshold"]: r for r in pick(mode, **kv)}.values(), key=lambda r: r["threshold"])
             ax.plot([100 * r["high_called_safe"] for r in pts], [100 * r["safe_false_alarm"] for r in pts],
-                    marker=marker, label=f"{name}: level >= 4 or uncertain on safe ground")
+                    marker="o", label=label)
             for r in pts:
                 ax.annotate(f"t={r['threshold']:g}", (100 * r["high_called_safe"], 100 * r["safe_false_alarm"]),
                             fontsize=7)
+        star(ax, mode, "high_called_safe", lambda r: 100 * r["safe_false_alarm"])
         ax.axvline(1.0, color="grey", ls=":")
         ax.axhline(2.0, color="grey", ls=":")
         ax.set_xlabel("true level 4/5 called <= 1 (%)")
-        ax.set_ylabel("true safe ground (outside true buffers) painted >= 4 (%)")
-        ax.set_title(f"{mode}: the two errors against the rule threshold")
+        ax.set_ylabel("true safe ground off true buffers painted >= 4 or uncertain >= 4 (%)")
+        ax.set_yscale("log")
+        ax.set_title(f"{mode}: the two errors against the rule threshold t")
         ax.legend(fontsize=7)
     save_figure(fig, path)
-    zp = path.with_name(path.stem + "_zones.png")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, mode in zip(axes, ("gsd", "no-gsd")):
-        for t in ZONE_RULE_THRESHOLDS:
-            pts = [r for r in result["rows"] if r["mode"] == mode and r["design"] == "uncertain"
-                   and r["threshold"] == t and r.get("probable") == PLOT_PROBABLE and r["max_doubt"] is not None
-                   and r["zone_found"] is not None]
-            ax.plot([r["max_doubt"] for r in pts], [100 * r["zone_found"] for r in pts], marker="o",
-                    label=f"found where the truth has one, t={t:g}")
-            ax.plot([r["max_doubt"] for r in pts], [100 * (r["zone_clear"] or 0) for r in pts], marker="x", ls="--",
-                    label=f"top zone clear in the truth, t={t:g}")
+        pts = sorted({r["probable"]: r for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5])
+                      if r["probable"] is not None}.values(), key=lambda r: r["probable"])
+        ps = [r["probable"] for r in pts]
+        ax.plot(ps, [100 * r["safe_painted_high"] for r in pts], marker="o", label="safe ground painted >= 4 (%)")
+        ax.plot(ps, [100 * r["safe_uncertain_high"] for r in pts], marker="s", label="... uncertain >= 4 (%)")
+        ax.axhline(2.0, color="grey", ls=":")
+        ax.set_ylabel("% of true safe ground off the true buffers")
+        twin = ax.twinx()
+        twin.plot(ps, [r["level5_ratio"] for r in pts], marker="x", color="green",
+                  label="painted level 5 / true people grown (right)")
+        twin.axhline(1.5, color="green", ls=":")
+        twin.set_ylabel("painted level-5 area / true people area grown")
+        twin.legend(fontsize=7, loc="upper center")
+        ax.set_xlabel(f"probable: P(level >= L) an argmax hazard needs (t = {shipped.thresholds[5]:g})")
+        ax.set_title(f"{mode}: what grows buffers")
+        ax.legend(fontsize=7)
+    save_figure(fig, path.with_name(path.stem + "_probable.png"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, mode in zip(axes, ("gsd", "no-gsd")):
+        pts = sorted((r for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5],
+                                      probable=PLOT_PROBABLE) if r["max_doubt"] is not None
+                      and r["zone_found"] is not None), key=lambda r: r["max_doubt"])
+        ax.plot([r["max_doubt"] for r in pts], [100 * r["zone_found"] for r in pts], marker="o",
+                label="zone found where the truth has one")
+        ax.plot([r["max_doubt"] for r in pts], [100 * (r["zone_clear"] or 0) for r in pts], marker="x", ls="--",
+                label="top zone clear in the truth")
         ax.axhline(80, color="grey", ls=":")
         ax.axhline(95, color="grey", ls=":")
-        ax.set_xlabel("max_doubt: largest P(level >= k) a zone pixel may have")
+        ax.set_xlabel(f"max_doubt: largest P(level >= k) a zone pixel may have (probable {PLOT_PROBABLE})")
         ax.set_ylabel("%")
-        ax.set_title(f"{mode}: landing zones against max_doubt")
+        n = pts[0]["truth_zone_images"] if pts else 0
+        ax.set_title(f"{mode}: landing zones ({n} images whose truth holds one)")
         ax.legend(fontsize=7)
-    save_figure(fig, zp)
+    save_figure(fig, path.with_name(path.stem + "_zones.png"))
     return path
 
 

@@ -67,7 +67,11 @@ def test_the_shipped_rule_marks_what_the_raising_rule_raises_as_uncertain():
     flipped = raised != argmax
     assert flipped.any()
     assert np.array_equal(drawn[flipped], raised[flipped] + UNCERTAIN_BASE)  # uncertain, treat as the raised level
-    assert np.array_equal(drawn[~flipped], argmax[~flipped])  # the argmax level stays where the rule agrees
+    tails, rule = tail_probabilities(p, table), default_rule()
+    weak = ~flipped & np.isin(argmax, [4, 5]) & (np.take_along_axis(tails, argmax[None].astype(int), 0)[0]
+                                                 < rule.probable)  # an argmax hazard, but not a probable one
+    assert weak.any() and np.array_equal(drawn[weak], argmax[weak] + UNCERTAIN_BASE)
+    assert np.array_equal(drawn[~flipped & ~weak], argmax[~flipped & ~weak])  # probable: the argmax level stays
     assert np.array_equal(effective_levels(drawn), raised)  # hazard misses are measured as before
     assert np.array_equal(effective_levels(drawn), apply_rule(argmax, tail_probabilities(p, table), default_rule()))
 

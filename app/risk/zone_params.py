@@ -18,7 +18,7 @@ from app.risk.taxonomy import NUM_LEVELS
 DEFAULT_BUFFER_FACTORS = {3: 1.0, 4: 2.0, 5: 4.0}
 """Default buffers as multiples of the zone radius (people get the widest)."""
 
-DEFAULT_MAX_DOUBT = 0.5
+DEFAULT_MAX_DOUBT = 0.2
 """A zone's pixels may have at most this calibrated probability of level >= k (chosen on val by
 bench/discrimination.py, docs/discrimination.md)."""
 
@@ -97,7 +97,8 @@ class ZoneParams:
     * ``border_forbidden``: the disc must lie inside the image;
     * ``confidence_threshold``: pixels below it are *uncertain* (confidence in 0..1; uint8 maps are / 255);
     * ``max_doubt``: with a doubt map (the calibrated ``P(level >= k)``, :func:`app.risk.zones.find_zones`), a
-      disc holds only pixels whose doubt is at most this: ground that is *confidently* safe (None: not checked);
+      disc holds only pixels whose doubt is at most this: ground that is *confidently* safe (None: not checked;
+      the product passes no doubt map under the argmax rule, which ignores the probabilities);
     * ``hazard_scale_px``: decay length of the hazard term (default in :mod:`app.risk.zones`);
     * ``stride`` (px) of the centre grid, or None for ``ceil(sqrt(H*W / max_candidates))``.
     """

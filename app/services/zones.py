@@ -101,7 +101,7 @@ def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, lev
     tails = tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table) if probs_sha else None
     risk = drawn_levels(ids, table, tails, rule, dict(radii), fixed)
     k = params.max_level
-    doubt = tails[k] if tails is not None and k < len(tails) else None
+    doubt = tails[k] if tails is not None and k < len(tails) and not rule.is_argmax else None  # argmax: no doubt
     if doubt is not None and fixed is not None and fixed.any():  # the reviewed pixels are not in doubt
         doubt = cv2.resize(doubt, (ids.shape[1], ids.shape[0]), interpolation=cv2.INTER_LINEAR)
         doubt[fixed] = 0.0

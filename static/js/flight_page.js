@@ -37,7 +37,9 @@ function card(m) {
     ? el("button", { type: "button", class: "retry", onclick: () => retryJob(p.job.id) }, "Retry") : null;
   const risk = m.risk // the map of record's shares, else under the decision rule, else argmax (risk.rule says)
     ? [shareBar(shareSegments(m.risk.level_shares, levels)),
-      el("span", { class: "meta" }, `max level ${m.risk.max_level ?? "–"} · person ${pct(m.risk.person_share, 2)}`),
+      el("span", { class: "meta", title: "max level: uncertain pixels at the level they are treated as" },
+        `max level ${m.risk.max_level ?? "–"} · level 5 ${pct(m.risk.level_shares[5], 2)}` +
+        ` · uncertain ${pct(m.risk.uncertain_share ?? 0, 2)} · people class ${pct(m.risk.person_share, 2)}`),
       el("span", { class: "meta shares-rule", title: `level shares under ${m.risk.rule}`, "data-rule": m.risk.rule },
         m.risk.rule_name || m.risk.rule)]
     : [];

@@ -129,7 +129,10 @@ function renderShares() {
     return;
   }
   box.replaceChildren(...shareRows(risk.level_shares),
-    el("p", { class: "meta" }, `person share ${pct(risk.person_share, 2)}`),
+    el("p", { class: "meta", id: "shares-uncertain",
+      title: "pixels the decision rule would raise: not painted or counted as their level, treated as it" },
+      `uncertain ${pct(risk.uncertain_share ?? 0, 2)} · level-5 share ${pct(risk.level_shares[5], 2)}`),
+    el("p", { class: "meta", id: "shares-people" }, `people class share ${pct(risk.person_share, 2)}`),
     el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`),
     risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null,
     risk.record ? el("p", { class: risk.record.source === "label" ? "ok" : "meta", id: "shares-record" },

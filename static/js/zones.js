@@ -100,7 +100,9 @@ function showScale() {
   const buffers = Object.entries(info.buffers_px).map(([lv, px]) =>
     `≥${lv}: ${metric(px, info.buffers_m ? info.buffers_m[lv] : null, scale)}`).join(", ");
   byId("zones-scale").textContent = `scale: ${scale ? scale.label : "none (pixels only)"} · radius `
-    + `${metric(info.radius_px, info.radius_m, scale)} · buffers ${buffers || "none"} (${info.buffers_source})`;
+    + `${metric(info.radius_px, info.radius_m, scale)} · clearance ${buffers || "none"} (${info.buffers_source})`
+    + (info.max_doubt != null ? ` · doubt at most ${info.max_doubt}` : "");
+  byId("zones-scale").title = info.score || "";
 }
 
 async function load() {

@@ -6,6 +6,7 @@ but whose probabilities give people 10 % somewhere."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
 from app.services import layers
@@ -110,3 +111,25 @@ def test_the_gallery_shows_which_rule_its_shares_are_under(page, client, setting
     page.wait_for_selector("figure.thumb .shares-rule:has-text('argmax (no probabilities stored)')")
     rules = page.text_content("#gallery-rule")
     assert rules.startswith("level shares under ") and "(2)" in rules and "(1)" in rules
+
+
+def test_viewer_report_and_risk_data_give_the_same_shares_for_the_same_map(client, settings):
+    """One definition per figure (issue 33): the viewer's shares, the report's and a count of the drawn risk-data
+    PNG agree for the same map (rule and buffers), uncertain share included; the people class share is the
+    classes', apart from the level-5 share."""
+    import io
+
+    from PIL import Image
+
+    fid, ids = _flight(client, settings)
+    mid = ids["people.jpg"]
+    viewer = client.get(f"/api/media/{mid}").json()["risk_rule"]
+    report = {m["id"]: m for m in client.get(f"/api/flights/{fid}/report.json").json()["media"]}[mid]
+    assert [s["share"] for s in report["level_shares"]] == pytest.approx(viewer["level_shares"], abs=1e-9)
+    assert report["uncertain_share"] == pytest.approx(viewer["uncertain_share"], abs=1e-9)
+    assert report["max_level"] == viewer["max_level"] == 5 and report["person_share"] == viewer["person_share"]
+    png = client.get(f"/api/media/{mid}/data/risk.png", params={"size": 1024})
+    levels = np.asarray(Image.open(io.BytesIO(png.content)))
+    counts = np.bincount(levels.ravel(), minlength=256) / levels.size
+    assert counts[:6] == pytest.approx(viewer["level_shares"], abs=1e-9)
+    assert counts[11:16].sum() == pytest.approx(viewer["uncertain_share"], abs=1e-9)
