@@ -7,12 +7,12 @@ import numpy as np
 from sqlalchemy import text
 
 from app.risk.render import encode_png
-from tests.web.conftest import bearer, connect, encode, synthetic_rgb, wait_job
+from tests.web.conftest import bearer, connect, encode, synthetic_rgb, variant, wait_job
 
 
-def _image(c, fid) -> dict:
+def _image(c, fid, k: int = 0) -> dict:
     (item,) = c.post(f"/api/flights/{fid}/media", headers=bearer("analyst"),
-                     files=[("files", ("d.png", encode(synthetic_rgb(), "PNG"), "image/png"))]).json()
+                     files=[("files", ("d.png", encode(variant(synthetic_rgb(), k), "PNG"), "image/png"))]).json()
     wait_job(lambda p: c.get(p, headers=bearer("analyst")), item["prediction"]["job"]["id"])
     return item
 
@@ -20,7 +20,7 @@ def _image(c, fid) -> dict:
 def test_delete_a_media_with_its_labels_and_then_a_flight(app_client, settings):
     c = app_client
     fid = c.post("/api/flights", json={"name": "to delete"}, headers=bearer("analyst")).json()["id"]
-    first, second = _image(c, fid), _image(c, fid)
+    first, second = _image(c, fid), _image(c, fid, 1)
     ids = np.full((200, 300), 3, np.uint8)
     r = c.post(f"/api/media/{first['id']}/labels", data={"parent": f"prediction:{first['prediction']['id']}"},
                files={"mask": ("m.png", encode_png(ids), "image/png")}, headers=bearer("annotator"))
