@@ -49,7 +49,8 @@ def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | N
     run_frames = video_runs.frames(session, pred.id)
     shares = layers.frame_shares(state.storage, run_frames, tuple(table.levels), default_rule())
     out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json")
-                     | {"level_shares": list(s.level_shares), "shares_rule": s.rule_name}
+                     | {"level_shares": list(s.level_shares), "uncertain_share": sum(s.uncertain),
+                        "shares_rule": s.rule_name}
                      for f, s in zip(run_frames, shares, strict=True)]
     out["table_id"] = table.id
     out["summary"] = video_runs.shown_summary(run.summary)

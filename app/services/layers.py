@@ -301,10 +301,17 @@ def review_priority(storage: Storage, pred: models.Prediction | None, levels: tu
 
 def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple[int, ...], rule: DecisionRule
                  ) -> list[Shares]:
-    """:func:`summary_shares` of each sampled frame's prediction in that run (the model's map, no label): the
-    timeline's raw level shares under any table version, decided by ``rule`` where the frame stored its
-    probabilities (cached per frame, so a table what-if decodes each file once)."""
-    return [summary_shares(storage, f.frame_prediction, levels, rule) for f in run_frames]
+    """The level shares of each sampled frame's map in that run (the model's map, no label, no buffers) as the
+    frame's risk layer draws it (:func:`map_shares`: the same map, so the timeline, the layer and the readout
+    agree), decided by ``rule`` where the frame stored its probabilities; cached per frame and table."""
+    out = []
+    for f in run_frames:
+        pred = f.frame_prediction
+        try:
+            out.append(map_shares(storage, pred.media, pred, list(levels), rule))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error, Conflict):
+            out.append(summary_shares(storage, pred, levels, rule))
+    return out
 
 
 def _argmax_shares(pred: models.Prediction, levels: tuple[int, ...], why: str) -> Shares:

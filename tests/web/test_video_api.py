@@ -22,6 +22,7 @@ from app import models
 from app.jobs.registry import Runtime
 from app.jobs.worker import Worker
 from app.main import create_app
+from app.risk.decision import default_rule, effective_levels
 from app.services import jobs, video_execution
 from app.storage import Storage
 from tests.conftest import SHARED, need_shared, texture
@@ -98,12 +99,12 @@ def test_upload_analyse_frames_timeline_outputs(vclient, clip):
         assert sum(f["remembered_shares"]) == pytest.approx(1, abs=1e-4)
         assert f["remembered_max"] >= f["raw_max"]
     tl = c.get(f"/api/media/{item['id']}/timeline.json").json()
-    extra = ("level_shares", "shares_rule")  # the frames' shares under the table asked for (default: default)
+    extra = ("level_shares", "uncertain_share", "shares_rule")  # the frames' shares under the table asked for
     assert [{k: v for k, v in f.items() if k not in extra} for f in tl["frames"]] == frames
     assert tl["run"]["status"] == "done" and tl["run"]["total_frames"] == 12
     for f, run_f in zip(tl["frames"], frames, strict=True):
-        assert f["shares_rule"] == "conservative v2"  # each frame stored its probabilities
-        assert sum(f["level_shares"]) == pytest.approx(1, abs=1e-4)
+        assert f["shares_rule"] == default_rule().short()  # each frame stored its probabilities
+        assert sum(f["level_shares"]) + f["uncertain_share"] == pytest.approx(1, abs=1e-4)  # uncertain: in no level
         assert max(k for k, s in enumerate(f["level_shares"]) if s > 0) <= run_f["raw_max"]  # no buffers here
     default = c.get("/api/risk-tables").json()[0]
     entries = [{"class_id": e["class_id"], "level": 0} for e in default["entries"]]  # a what-if: all ideal
@@ -333,16 +334,18 @@ def test_frame_risk_layers_carry_the_safety_buffers(vclient, clip):
         r = vclient.get(f"/api/media/{frame['media_id']}/data/risk.png?{query}")
         return cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_UNCHANGED)
 
-    plain, buffered = levels("buffers=none"), levels("")
+    plain, buffered = levels("buffers=none&rule=raised"), levels("rule=raised")  # v2: every hazard is probable
     assert (plain >= 4).any(), "the tiny model marks some level-4/5 pixels"
     assert (buffered >= plain).all() and (buffered >= 4).sum() > (plain >= 4).sum()
+    shipped = levels("")  # v3 grows buffers from probable hazards only: never more than v2
+    assert (effective_levels(shipped) <= buffered).all() and (effective_levels(shipped) >= effective_levels(
+        levels("buffers=none"))).all()
 
 
 def test_frames_are_decided_by_the_shipped_rule_like_images(vclient, clip):
     """A video run decides its frames' levels (shares, memory, annotated video) by the shipped conservative rule
     and stores each frame's probabilities, so its layers can show either rule; ``?rule=argmax`` is the plain map."""
-    from app.risk.decision import default_rule
-    from app.risk.maps import level_shares
+    from app.risk.maps import level_shares, uncertain_share
 
     fid = new_flight(vclient)
     (item,) = upload(vclient, fid, [("r.mp4", clip, "video/mp4")], {"rate_fps": 2, "window": 0}).json()
@@ -357,5 +360,9 @@ def test_frames_are_decided_by_the_shipped_rule_like_images(vclient, clip):
 
     ruled, plain = levels(""), levels("rule=argmax")
     assert (ruled >= plain).all() and (ruled != plain).any(), "the rule raises some pixels of the tiny model"
-    assert level_shares(ruled) == pytest.approx(frame["raw_shares"], abs=0.02)  # stored shares: under the rule
+    # the run's raw shares count uncertain pixels at the level they are treated as; the timeline's (the layer's)
+    # count them apart: both from the same map
+    assert level_shares(effective_levels(ruled)) == pytest.approx(frame["raw_shares"], abs=0.02)
+    assert frame["level_shares"] == pytest.approx(level_shares(ruled), abs=0.02)
+    assert frame["uncertain_share"] == pytest.approx(uncertain_share(ruled), abs=0.02)
     assert vclient.get(f"/api/media/{frame['media_id']}").json()["prediction"]["model_name"]  # its provenance
