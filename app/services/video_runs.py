@@ -169,7 +169,7 @@ def newest_frame(session: Session, media: models.Media) -> models.Frame | None:
 
 
 def frame_title(session: Session, media: models.Media) -> str:
-    """A frame media as people name it (issue 38): "<video name> @ mm:ss.s", its time in the video (else its frame
+    """A frame media as people name it (issue 38): "<video name> @ mm:ss.ss", its time in the video (else its frame
     index); an upload: its file name."""
     facts = frame_facts(session, media)
     if facts is None:
@@ -178,7 +178,7 @@ def frame_title(session: Session, media: models.Media) -> str:
     if facts["t_s"] is None:
         return f"{video} @ frame {facts['index']}"
     minutes, seconds = divmod(facts["t_s"], 60)
-    return f"{video} @ {int(minutes):02d}:{seconds:04.1f}"
+    return f"{video} @ {int(minutes):02d}:{seconds:05.2f}"
 
 
 def frame_facts(session: Session, media: models.Media) -> dict | None:

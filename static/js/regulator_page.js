@@ -18,8 +18,9 @@ function supersededLine(r) {
 }
 
 document.getElementById("audit-recheck").addEventListener("click", async (event) => {
+  event.preventDefault();
   const line = document.getElementById("audit-chain");
-  event.target.disabled = true;
+  event.target.setAttribute("aria-disabled", "true");
   try {
     const c = await api("/api/audit/chain");
     line.className = c.ok ? "ok" : "error";
@@ -30,7 +31,7 @@ document.getElementById("audit-recheck").addEventListener("click", async (event)
     line.className = "error";
     line.textContent = err.message;
   } finally {
-    event.target.disabled = false;
+    event.target.removeAttribute("aria-disabled");
   }
 });
 

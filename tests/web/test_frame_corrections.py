@@ -122,7 +122,7 @@ def test_frame_corrected_submitted_reviewed_exported(api, tmp_path):  # noqa: F8
     assert [m["id"] for m in report["media"]] == [video_id]
     assert {(c["media_id"], c["label_version"]) for c in report["corrections"]} == {(fm["id"], 1), (fm["id"], 2)}
     assert [(r["media_id"], r["status"], r["filename"]) for r in report["reviews"]] == [
-        (fm["id"], "accepted", fm["filename"])]
+        (fm["id"], "accepted", "moving.mp4 @ 00:00.75")]  # named by its video and time (issue 38)
 
 
 @pytest.mark.video

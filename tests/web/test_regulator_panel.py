@@ -1,4 +1,4 @@
-"""The regulator's views (issue 38): a corrected video frame is named "video name @ mm:ss.s", not "media 17"; the
+"""The regulator's views (issue 38): a corrected video frame is named "video name @ mm:ss.ss", not "media 17"; the
 audit hash chain is checked on demand (GET /api/audit/chain, every event). Real SQLite file, real tiny model,
 real video pipeline."""
 
@@ -27,9 +27,9 @@ def test_a_corrected_frame_is_named_by_its_video_and_time(client, tmp_path):
                     files={"mask": ("m.png", cv2.imencode(".png", ids)[1].tobytes(), "image/png")})
     assert r.status_code == 201, r.text
     page = client.get(f"/regulator/flights/{fid}", headers={"accept": "text/html"}).text
-    assert "junction.mp4 @ 00:01.0" in page and f"media {frame['media_id']}<" not in page
+    assert "junction.mp4 @ 00:01.00" in page and f"media {frame['media_id']}<" not in page
     report = client.get(f"/api/flights/{fid}/report.json").json()
-    assert [c["filename"] for c in report["corrections"]] == ["junction.mp4 @ 00:01.0"]
+    assert [c["filename"] for c in report["corrections"]] == ["junction.mp4 @ 00:01.00"]
 
 
 def test_the_hash_chain_is_checked_on_demand(client):
