@@ -132,11 +132,14 @@ def test_16_bit_orthomosaic_is_refused_by_name(tmp_path, tiny_model, monkeypatch
 
 
 PEAK = """
-import resource, sys
+import sys
 from app.cli import main
 rc = main(["predict", sys.argv[1], "--out", sys.argv[2], "--threads", "1", "--window-px", "512", "--zone-top", "1"])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024, rc)
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(int(hwm.split()[1]) // 1024, rc)
 """
+# VmHWM, not ru_maxrss: Linux keeps ru_maxrss across fork + exec, so a child of a large pytest process would
+# report the parent's resident size (2.3 GB seen at the end of a full run) instead of its own peak
 
 
 def _peak_mb(tmp_path: Path, src: Path, model: Path) -> int:

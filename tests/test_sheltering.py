@@ -47,8 +47,12 @@ def test_flight_share_pools_by_ground_area_when_every_map_has_a_scale():
 
 def test_assembly_check_thresholds():
     limit, crowd = sheltering.ASSEMBLY_DENSITY_PER_KM2, sheltering.ASSEMBLY_MIN_PEOPLE
-    assert sheltering.assembly(3, 2_000.0) == {"flagged": False, "reasons": []}
-    assert sheltering.assembly(None, None) == {"flagged": False, "reasons": []}
+    assert sheltering.assembly(3, 2_000.0) == {"flagged": False, "reasons": [], "assessable": True}
+    assert sheltering.assembly(None, None) == {"flagged": False, "reasons": [], "assessable": True}
+    assert sheltering.assembly(2.5, None) == {"flagged": False, "reasons": [], "assessable": True}  # expected count
+    assert sheltering.assembly(crowd + 0.5, None)["reasons"] == [f"{crowd + 0.5:g} people on one map (≥ {crowd})"]
+    assert sheltering.not_assessable("outside") == {"flagged": False, "reasons": [], "assessable": False,
+                                                     "why": "outside"}
     assert sheltering.assembly(crowd, None)["flagged"]  # a crowd needs no ground scale
     assert not sheltering.assembly(crowd - 1, limit - 1)["flagged"]
     assert "observed density" in sheltering.assembly(2, limit)["reasons"][0]

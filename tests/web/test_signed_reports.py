@@ -35,7 +35,7 @@ def test_signature_round_trip_and_a_changed_byte(settings):
         ok = c.post("/api/reports/verify", json=report, headers=bearer("regulator")).json()
         assert ok["valid"] and ok["signature_valid"] and ok["hashes_checked"] >= 6 and not ok["hash_mismatches"]
         changed = json.loads(json.dumps(report))
-        changed["media"][0]["people"]["people"] = changed["media"][0]["people"]["people"] + 1
+        changed["media"][0]["level_shares"][0]["share"] += 0.01  # one figure changed after signing
         bad = c.post("/api/reports/verify", json=changed, headers=bearer("regulator")).json()
         assert not bad["valid"] and "changed after signing" in bad["signature_problem"]
         assert c.post("/api/reports/verify", json=report, headers=bearer("annotator")).status_code == 403
