@@ -94,11 +94,6 @@ def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[
                     fill, partial and probs_sha is not None)
 
 
-def class_ids(storage: Storage, key: LayerKey) -> np.ndarray:
-    """The class ids a key's layers are drawn from, at its size (a label's unlabelled pixels filled in)."""
-    return record_ids(storage, key)[0]
-
-
 def record_ids(storage: Storage, key: LayerKey) -> tuple[np.ndarray, np.ndarray | None]:
     """(the class ids a key's layers are drawn from, at its size; for a ``partial`` label the pixels it fixes:
     labelled and changed from the prediction, else None)."""
@@ -181,21 +176,13 @@ def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
 SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this size (long side)
 
 
-def rule_level_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
-                      rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
-                      ) -> tuple[list[float], DecisionRule, float]:
-    """Level shares of the risk map (of ``label`` when it is the map of record) under ``levels``, ``rule``
-    (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`;
-    returns (shares, the rule used, the people class share of that map's classes); :func:`map_shares` also
-    gives the uncertain shares."""
-    got = map_shares(storage, media, pred, levels, rule, buffers, label)
-    return list(got.level_shares), got.used, got.person_share
-
-
 def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
                rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
                ) -> Shares:
-    """:func:`rule_level_shares` as :class:`Shares` (uncertain shares included; ``used``: the rule applied)."""
+    """The level shares of the risk map (of ``label`` when it is the map of record) under ``levels``, ``rule``
+    (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`, as
+    :class:`Shares`: uncertain shares by level, the people class share of that map's classes, ``used``: the rule
+    applied. The viewer, the report and the timeline count with it, so they agree."""
     key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers, label)
     shares, uncertain, person = _key_shares(storage, key)
     text = rule_text(pred, key.rule, label)
