@@ -153,13 +153,21 @@ def apply_rule(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule)
     """
     if rule.is_argmax:
         return argmax_levels
-    h, w = argmax_levels.shape
+    return _raised(argmax_levels, _planes(tails, rule, argmax_levels.shape), rule)
+
+
+def _planes(tails: np.ndarray, rule: DecisionRule, shape: tuple[int, int]) -> dict[int, np.ndarray]:
+    """The tail planes of the rule's thresholded levels, upsampled (bilinear) to ``shape`` (H, W)."""
+    h, w = shape
+    return {lv: cv2.resize(np.ascontiguousarray(tails[lv]), (w, h), interpolation=cv2.INTER_LINEAR)
+            for lv in sorted(rule.thresholds)}
+
+
+def _raised(argmax_levels: np.ndarray, planes: dict[int, np.ndarray], rule: DecisionRule) -> np.ndarray:
     out = argmax_levels.copy()
     valid = argmax_levels != IGNORE_INDEX
-    for level in sorted(rule.thresholds):  # ascending, so the highest level reached wins
-        plane = cv2.resize(np.ascontiguousarray(tails[level]), (w, h), interpolation=cv2.INTER_LINEAR)
-        raise_to = (plane >= rule.thresholds[level]) & valid & (out < level)
-        out[raise_to] = level
+    for level, plane in planes.items():  # ascending, so the highest level reached wins
+        out[(plane >= rule.thresholds[level]) & valid & (out < level)] = level
     return out
 
 
@@ -168,17 +176,14 @@ def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule) -> 
     pixel as ``UNCERTAIN_BASE + L`` (uncertain, treat as level ``L``) and keeps its argmax level visible. With
     ``rule.probable``, an argmax pixel of a thresholded level ``L`` whose ``P(level >= L)`` is below it is not a
     *probable* hazard either: it is marked uncertain (treat as ``L``), so no buffer grows from it."""
-    ruled = apply_rule(argmax_levels, tails, rule)
     if not rule.marks_uncertain:
-        return ruled
+        return apply_rule(argmax_levels, tails, rule)
+    planes = _planes(tails, rule, argmax_levels.shape)  # upsampled once for both checks
+    ruled = _raised(argmax_levels, planes, rule)
     weak = ruled != argmax_levels
     if rule.probable is not None:
-        h, w = argmax_levels.shape
-        for level in rule.thresholds:
-            at = (ruled == level) & ~weak
-            if at.any():
-                plane = cv2.resize(np.ascontiguousarray(tails[level]), (w, h), interpolation=cv2.INTER_LINEAR)
-                weak |= at & (plane < rule.probable)
+        for level, plane in planes.items():
+            weak |= (argmax_levels == level) & (ruled == level) & (plane < rule.probable)
     out = argmax_levels.copy()
     out[weak] = ruled[weak] + UNCERTAIN_BASE
     return out
