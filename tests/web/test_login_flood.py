@@ -23,6 +23,7 @@ from app.jobs.worker import Worker
 from app.services import accounts
 from app.services.predictions import ModelHandle
 from app.storage import Storage
+from tests.pg_server import WEB_TESTS_ON_POSTGRES
 from tests.web.conftest import DB_NAME, bearer, encode, synthetic_rgb, wait_job
 
 FLOOD_S = 4.0
@@ -108,6 +109,7 @@ def _status(worker: Worker, job_id: int, timeout: float = 20.0) -> models.Job:
     return job
 
 
+@pytest.mark.skipif(WEB_TESTS_ON_POSTGRES, reason="holds SQLite's file lock; PostgreSQL locks rows, not the file")
 def test_a_lane_survives_a_locked_database(settings):
     worker = _worker(settings, poll_s=3.0)
     worker.start()
@@ -127,9 +129,12 @@ def test_a_lane_survives_a_locked_database(settings):
     finally:
         locker.close()
         worker.stop()
+        worker.runtime.session_factory.kw["bind"].dispose()  # the lane's pooled connections
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the lane killed on purpose
+@pytest.mark.skipif(WEB_TESTS_ON_POSTGRES, reason="a thread killed mid-claim leaves its PostgreSQL connection for the "
+                    "garbage collector to warn about in a later test; the restart does not depend on the database")
 def test_a_dead_lane_is_started_again_and_healthz_says_so(settings, app_client):
     worker = app_client.app.state.groundrisk.worker
     lane = worker._lanes[0]

@@ -38,8 +38,11 @@ def test_tokens_listed_revoked_and_only_by_their_owner_or_an_admin(app_client):
     r = c.delete(f"/api/tokens/{tid}", headers=bearer("admin"))
     assert r.status_code == 200 and r.json()["revoked_at"] and not r.json()["active"]
     assert _me(c, token) == 401
-    with TestClient(c.app) as browser:  # a regulator's token, made in its browser session
+    browser = TestClient(c.app)  # a regulator's browser session on the running app (no second start-up)
+    try:
         other = login(browser, "regulator").post("/api/tokens", json={"name": "b"}).json()["token"]
+    finally:
+        browser.close()
     oid = c.get("/api/tokens", headers=bearer("regulator")).json()[0]["id"]
     assert c.delete(f"/api/tokens/{oid}", headers=bearer("analyst")).status_code == 404  # not the owner
     assert c.delete(f"/api/tokens/{oid}", headers=bearer("admin")).status_code == 200 and _me(c, other) == 401
