@@ -123,16 +123,19 @@ def _limits(confusion: list | None, ious: list) -> list[dict] | None:
     return rows
 
 
-def _record_ids(storage: Storage, pred: models.Prediction, record: models.Label | None) -> np.ndarray:
-    """The class map of record: an accepted label filled in by the prediction, else the prediction."""
+def _record_ids(storage: Storage, pred: models.Prediction, record: models.Label | None
+                ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The class map of record (an accepted label filled in by the prediction, else the prediction) and the
+    pixels that label changed (labelled and unlike the prediction; None without a label)."""
     ids = label_service.read_mask(storage, pred.mask_sha256)
-    if record is not None:
-        ids = fill_unlabelled(label_service.read_mask(storage, record.mask_sha256), ids)
-    return ids
+    if record is None:
+        return ids, None
+    label = label_service.read_mask(storage, record.mask_sha256)
+    return fill_unlabelled(label, ids), (label != IGNORE_INDEX) & (label != ids)
 
 
 def _people(storage: Storage, pred: models.Prediction, record: models.Label | None, ids: np.ndarray | None,
-            problem: str | None, scale) -> dict:
+            fixed: np.ndarray | None, problem: str | None, scale) -> dict:
     """The people on one image: the **expected count** from the calibrated P(person) of the stored probabilities
     at the image's ground scale (app.risk.density.expected_people, with its interval), or the person regions of
     a certified label (every pixel checked: the truth of record); left out, saying why, without a ground scale,
@@ -158,8 +161,6 @@ def _people(storage: Storage, pred: models.Prediction, record: models.Label | No
     if record is not None:  # the pixels the reviewed label changed are known; the model's elsewhere
         if ids is None:
             return {"people": None, "excluded": problem}
-        label = label_service.read_mask(storage, record.mask_sha256)
-        fixed = (label != IGNORE_INDEX) & (label != label_service.read_mask(storage, pred.mask_sha256))
         person = density.record_person_prob(person, fixed, ids == PERSON_CLASS_ID)
         basis += " outside the accepted label's changed pixels, which count as they are labelled"
     got = density.expected_people(person, (media.height, media.width), scale.metres_per_pixel)
@@ -446,10 +447,10 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
             try:
-                ids, problem = _record_ids(storage, pred, record), None
+                (ids, fixed), problem = _record_ids(storage, pred, record), None
             except (OSError, ValueError, cv2.error) as exc:
-                ids, problem = None, f"mask unreadable: {exc}"
-            item["people"] = _people(storage, pred, record, ids, problem, scale)
+                ids, fixed, problem = None, None, f"mask unreadable: {exc}"
+            item["people"] = _people(storage, pred, record, ids, fixed, problem, scale)
             if item["people"].get("people") is not None:
                 people_counts.append(item["people"].pop("_count"))
             if ids is not None:
