@@ -44,16 +44,22 @@ def _peak(session, storage, fid) -> int:
     return peak
 
 
+def _peaks_and_zip(settings, small: int, large: int) -> tuple[int, int, io.BytesIO]:
+    """labels.zip's traced peak for flight ``small`` and flight ``large``, and the whole zip of ``large``."""
+    engine = make_engine(settings.database_url)
+    storage, out = Storage(settings.files_dir), io.BytesIO()
+    with make_session_factory(engine)() as session:
+        peaks = _peak(session, storage, small), _peak(session, storage, large)
+        exports.write_zip(out, session, storage, large)
+    engine.dispose()
+    return *peaks, out
+
+
 def test_labels_zip_memory_does_not_grow_with_the_files(app_client, settings):
     c, rng = app_client, np.random.default_rng(1)
     one, _ = _flight_of_accepted(c, rng, 1)
     five, sizes = _flight_of_accepted(c, rng, 5)
-    engine = make_engine(settings.database_url)
-    storage, out = Storage(settings.files_dir), io.BytesIO()
-    with make_session_factory(engine)() as session:
-        peak_one, peak_five = _peak(session, storage, one), _peak(session, storage, five)
-        exports.write_zip(out, session, storage, five)
-    engine.dispose()
+    peak_one, peak_five, out = _peaks_and_zip(settings, one, five)
     assert peak_five < 1.3 * peak_one, (peak_one, peak_five)  # bounded by one image's work, not by the export
     assert peak_five < sum(sizes) / 2, f"peak {peak_five / 1e6:.1f} MB for {sum(sizes) / 1e6:.1f} MB of images"
     assert len(zipfile.ZipFile(out).namelist()) == 5 * 2 + 3
@@ -104,12 +110,7 @@ def test_coco_rle_is_streamed_and_exact_for_a_checkerboard_label(app_client, set
                    files={"mask": ("m.png", encode_png(checker), "image/png")}, headers=bearer("annotator")).json()
     c.post(f"/api/labels/{label['id']}/submit", headers=bearer("annotator"))
     c.post(f"/api/labels/{label['id']}/review", json={"decision": "accept"}, headers=bearer("analyst"))
-    engine = make_engine(settings.database_url)
-    storage, out = Storage(settings.files_dir), io.BytesIO()
-    with make_session_factory(engine)() as session:
-        peak_flat, peak_checker = _peak(session, storage, flat), _peak(session, storage, fid)
-        exports.write_zip(out, session, storage, fid)
-    engine.dispose()
+    peak_flat, peak_checker, out = _peaks_and_zip(settings, flat, fid)
     print(f"\nlabels.zip peak (tracemalloc): flat label {peak_flat / 1e6:.1f} MB, checkerboard "
           f"{peak_checker / 1e6:.1f} MB")
     assert peak_checker < peak_flat + 8e6  # in memory, the 1.08 M counts alone were ~9 MB of list, more as JSON
