@@ -63,14 +63,20 @@ def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
     return out
 
 
+def distance_to(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 exact Euclidean distance (px) from every pixel to the nearest True pixel of the bool
+    ``mask`` (which must hold one)."""
+    return cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
 def within(mask: np.ndarray, radius: int) -> np.ndarray:
     """(H, W) bool: pixels within Euclidean distance ``radius`` (an integer, px) of a True pixel of ``mask``: the
     dilation by the exact disc ``x² + y² <= radius²``, from one distance transform (its cost does not grow with
     the radius)."""
     if not mask.any():
         return np.zeros(mask.shape, dtype=bool)
-    dist = cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return dist <= radius + 1e-4  # d² is an integer: sqrt(r² + 1) - r > 1e-4 for every radius below 5000 px
+    # d² is an integer: sqrt(r² + 1) - r > 1e-4 for every radius below 5000 px
+    return distance_to(mask) <= radius + 1e-4
 
 
 def level_shares(risk: np.ndarray) -> list[float]:

@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from app.risk.maps import distance_to
 from app.risk.scale import GroundScale
 from app.risk.taxonomy import IGNORE_INDEX, LEVELS, NUM_LEVELS
 from app.risk.zone_params import SCORE_FORMULA, ResolvedParams, ZoneParams
@@ -143,8 +144,7 @@ def _grid_distance(mask: np.ndarray, oy: int, ox: int, s: int) -> np.ndarray | N
     """Exact Euclidean distance to the nearest True pixel, read at the grid; None when ``mask`` is empty."""
     if not mask.any():
         return None
-    dist = cv2.distanceTransform((~mask).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return dist[oy::s, ox::s].copy()
+    return distance_to(mask)[oy::s, ox::s].copy()
 
 
 def _disc_mean(values: np.ndarray, gh: int, gw: int, radius_cells: float) -> np.ndarray:
