@@ -37,8 +37,10 @@ def colorize_levels(risk: np.ndarray) -> np.ndarray:
     rgb = _colorize(risk, _LEVEL_PAL)
     u = uncertain_mask(risk)
     if u.any():
-        yy, xx = np.ogrid[: risk.shape[0], : risk.shape[1]]
-        rgb[u & (((xx + yy) // HATCH_PX) % 2 == 0)] = HATCH_RGB
+        h, w = risk.shape
+        p = 2 * HATCH_PX  # the stripes repeat every p px along x + y: one p x p bool tile, no int index planes
+        tile = (np.add.outer(np.arange(p), np.arange(p)) // HATCH_PX) % 2 == 0
+        rgb[u & np.tile(tile, (h // p + 1, w // p + 1))[:h, :w]] = HATCH_RGB
     return rgb
 
 
