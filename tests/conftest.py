@@ -28,6 +28,18 @@ def need_shared(path: Path = SDD) -> Path:
     return path
 
 
+def need_wheel() -> Path:
+    """The pinned deepforest wheel (fetched into the cache when absent); skips only off CI when it cannot be had."""
+    from app.training.neon_wheel import DEFAULT_CACHE, WheelError, fetch_wheel
+
+    try:
+        return fetch_wheel(DEFAULT_CACHE)
+    except WheelError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"the deepforest wheel is required in CI: {exc}")
+        pytest.skip(f"deepforest wheel not available: {exc}")
+
+
 def need_program(name: str) -> str:
     """The path of program ``name`` (node, pdftotext); skip without it on a developer machine, fail in CI."""
     found = shutil.which(name)

@@ -6,7 +6,6 @@ file itself: boxes inside the frame, on frames of the video."""
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import zipfile
 
@@ -14,22 +13,12 @@ import numpy as np
 import pytest
 
 from app.risk.decision import UNCERTAIN_BASE
+from app.training.neon_wheel import licence, samples
 from bench import false_alarms
-from bench.neon_wheel import DEFAULT_CACHE, WheelError, fetch_wheel, licence, samples
 
-from .conftest import SHARED, need_shared
+from .conftest import SHARED, need_shared, need_wheel
 
 VIDEO = SHARED / "data" / "video" / "nadir_junction.mp4"
-
-
-def need_wheel():
-    """The pinned deepforest wheel (fetched into the cache when absent); skips only off CI when it cannot be had."""
-    try:
-        return fetch_wheel(DEFAULT_CACHE)
-    except WheelError as exc:
-        if os.environ.get("CI"):
-            pytest.fail(f"the deepforest wheel is required in CI: {exc}")
-        pytest.skip(f"deepforest wheel not available: {exc}")
 
 
 def test_the_hand_counted_car_boxes_lie_in_frames_of_the_video():

@@ -120,6 +120,8 @@ def export_checkpoint(checkpoint: str | Path, out_path: str | Path, name: str, v
         # the teacher whose soft targets the run distilled (app.training.distill), None: no distillation
         "distillation": {"teacher": state["teacher"], "kd_weight": cfg["kd_weight"],
                          "kd_temperature": cfg["kd_temperature"]} if state.get("teacher") else None,
+        # NEON crops trained as "no person here" (app.training.neon): images, share, weight, licence, attribution
+        "neon_negatives": state.get("neon"),
         "parity_torch_vs_onnxruntime": check,
     }
     card = build_card(out_path, cfg["arch"], name, version, cfg["input_w"], cfg["input_h"], training,

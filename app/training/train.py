@@ -49,6 +49,7 @@ from app.training.dataset import (
     read_split,
 )
 from app.training.distill import kd_loss, load_cache
+from app.training.neon import NeonCrops, WithNegatives, level5_classes, neon_images, no_person_loss
 
 log = logging.getLogger("groundrisk.train")
 
@@ -116,6 +117,12 @@ class TrainConfig:
     kd_temperature: float = 1.0
     # hard negatives: share of the mosaic crops centred on trees, roofs and vegetation (dataset.HARD_NEGATIVES)
     negative_prob: float = 0.0
+    # NEON tree-crown crops (app.training.neon) as "no person here" negatives: the share of a batch's samples that
+    # are such crops, the weight of their loss, and the reference GSD (cm/px) the product scales 10 cm/px by
+    # (None: the start model's card, ``init_from``)
+    neon_negatives: float = 0.0
+    neon_weight: float = 1.0
+    neon_reference_cm: float | None = None
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -280,6 +287,23 @@ def _soft_maps(cache: str, stems: list[str], labels: list[np.ndarray]) -> tuple[
                      for m, lab in zip(maps, labels)]
 
 
+def _with_neon(sampler, cfg: TrainConfig) -> tuple[WithNegatives, dict]:
+    """``sampler`` with NEON crops mixed in (``cfg.neon_negatives``), and the record of them for the card."""
+    reference = cfg.neon_reference_cm
+    if reference is None:
+        gsd = load_card(cfg.init_from, verify=False).extra.get("gsd") if cfg.init_from and \
+            card_path_for(cfg.init_from).is_file() else None
+        if not gsd:
+            raise ValueError("NEON negatives need a reference GSD: --init-from a model whose card has one")
+        reference = float(gsd["reference_cm_per_px"])
+    images, record = neon_images()
+    crops = NeonCrops(images, record["gsd_m"], reference, cfg.crop, (cfg.input_w, cfg.input_h))
+    record = {**record, "share": cfg.neon_negatives, "weight": cfg.neon_weight, "reference_cm_per_px": reference,
+              "scales": [[round(a, 3), round(b, 3)] for a, b in crops.scales],
+              "loss": "mean over logit cells of -log(1 - P(level-5 classes)); labels all ignore"}
+    return WithNegatives(sampler, crops, cfg.neon_negatives), record
+
+
 def _save(obj: dict, path: Path) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(obj, tmp)
@@ -351,6 +375,12 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
             raise ValueError("base_per_epoch 0 and no extra images: an epoch of nothing")
         sampler = MixedSampler((split_images, split_labels), (extra_images, extra_labels),
                                len(extra_images) / epoch_images, aug, seed=cfg.seed)
+    neon = None
+    if cfg.neon_negatives:
+        sampler, neon = _with_neon(sampler, cfg)
+        log.info("NEON negatives: %.0f %% of samples from %s, weight %g, scales %s", 100 * cfg.neon_negatives,
+                 ", ".join(neon["names"]), cfg.neon_weight, neon["scales"])
+    person = level5_classes(default_table().levels)
     model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
     if cfg.init_from:
         init_from_onnx(model, cfg.init_from)
@@ -366,7 +396,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
     if total_iters is None and budget_s is None:
         raise ValueError("give epochs or max_minutes")
     state = {"iter": 0, "epoch": 0, "elapsed_s": 0.0, "best_miou": -1.0, "history": [], "losses": [],
-             "class_weights": weight_list, "teacher": teacher, "kd_losses": []}
+             "class_weights": weight_list, "teacher": teacher, "kd_losses": [], "neon": neon, "neon_losses": []}
     last = out / "last.pt"
     if cfg.resume and last.exists():
         ck = torch.load(last, weights_only=False)
@@ -374,7 +404,8 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         opt.load_state_dict(ck["optimizer"])
         sampler.rng.bit_generator.state = ck["rng"]
         # checkpoints from before per-iteration losses / recorded class weights lack the keys
-        state = {"losses": [], "class_weights": weight_list, "teacher": teacher, "kd_losses": [], **ck["state"]}
+        state = {"losses": [], "class_weights": weight_list, "teacher": teacher, "kd_losses": [], "neon": neon,
+                 "neon_losses": [], **ck["state"]}
         if average is not None:
             if "ema" not in ck:
                 raise ValueError(f"{last} was written without a weight average: resume without --ema")
@@ -402,6 +433,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         for g in opt.param_groups:
             g["lr"] = lr
         xb, yb, *sb = sampler.batch(cfg.batch)
+        on_neon = torch.from_numpy(sb.pop()) if neon is not None else None
         x, y = _to_tensor(xb), torch.from_numpy(yb).long()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
             quarter = model(x)  # (B, C, crop/4, crop/4)
@@ -413,6 +445,10 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
             kd = kd_loss(quarter, torch.from_numpy(sb[0]), cfg.kd_temperature)
             state["kd_losses"].append(round(kd.item(), 4))
             loss = loss + cfg.kd_weight * kd
+        if on_neon is not None and on_neon.any():
+            neg = no_person_loss(quarter[on_neon], person)
+            state["neon_losses"].append(round(neg.item(), 4))
+            loss = loss + cfg.neon_weight * neg
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -436,6 +472,8 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
                 raise Stopped(f"stopped at iteration {state['iter']}")
         if state["iter"] % 25 == 0:
             kd_text = f" kd {np.mean(state['kd_losses'][-25:]):.4f}" if sb else ""
+            if neon is not None and state["neon_losses"]:
+                kd_text += f" neon {np.mean(state['neon_losses'][-25:]):.4f}"
             log.info("iter %d loss %.4f%s lr %.2e %.2f img/s elapsed %.1f min", state["iter"], loss_ema, kd_text, lr,
                      cfg.batch / max(step_s, 1e-9), state["elapsed_s"] / 60)
         epoch_done = state["iter"] % iters_per_epoch == 0
