@@ -111,9 +111,8 @@ def draw(seg: Segmentation, table: RiskTable, rule: DecisionRule, mpp: float | N
     """The map as the product draws it at scale ``mpp`` (None: pixel buffers), the rule's map without buffers,
     and the person regions the rule calls, counted at the true scale ``true_mpp`` (None: not counted)."""
     tails = tail_probabilities(seg.probs, table)
-    areas = rule.min_areas_px(mpp)  # the product's probable-person check at this scale
-    drawn = drawn_levels(seg.class_ids, table, tails, rule, DEFAULT_BUFFERS.radii_px(mpp), min_areas=areas)
-    unbuffered = drawn_levels(seg.class_ids, table, tails, rule, min_areas=areas)
+    drawn = drawn_levels(seg.class_ids, table, tails, rule, DEFAULT_BUFFERS.radii_px(mpp))
+    unbuffered = drawn_levels(seg.class_ids, table, tails, rule)
     regions = None
     if true_mpp:
         called = called_class(seg.probs, table, rule, PERSON_CLASS_ID)  # at the probabilities' resolution
