@@ -158,7 +158,7 @@ class MediaPublic(_Out):
     risk: RiskSummary | None = None  # gallery: the map of record's, else under the shipped rule from the stored
     # probabilities (its resolution), else argmax; elsewhere argmax from the class shares (``rule`` says which)
     risk_rule: RiskSummary | None = None  # from the stored map under a decision rule (one media's detail)
-    review: dict | None = None  # review priority: score, its parts and regions (app.services.layers.review_priority)
+    review: dict | None = None  # review priority: score, its parts and regions (app.maps.layers.review_priority)
     prev_id: int | None = None
     next_id: int | None = None
     label_status: str | None = None  # the newest label version's review state (issue 6); None: no label

@@ -42,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app.imaging import read_image, read_label  # noqa: E402
+from app.maps.zones import make_params  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
@@ -64,7 +65,6 @@ from app.risk.tables import RiskTable, default_table  # noqa: E402
 from app.risk.taxonomy import PERSON_CLASS_ID  # noqa: E402
 from app.risk.zone_params import DEFAULT_MAX_DOUBT  # noqa: E402
 from app.risk.zones import find_zones  # noqa: E402
-from app.services.zones import make_params  # noqa: E402
 from bench.outputs import ROOT, command_line, save, save_figure  # noqa: E402
 
 SDD_GSD_CM = 1.792  # the model card's median SDD ground scale at 1500 px (docs/model/sdd_gsd.json)

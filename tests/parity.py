@@ -122,7 +122,7 @@ def data_pngs() -> dict:
     """The server's data PNGs as the browser decodes them: class / risk-level / confidence grids (grey value
     in R; ``app.risk.render.encode_png``; ``static/js/readout.js`` ``sample``, ``editor/tools.js``
     ``redChannel``), superpixel ids (R + 256 G; ``app.ml.superpixels.encode_ids``; ``tools.js``
-    ``superpixelIds``), a GrabCut answer (selected where R > 127; ``app.services.assist.grabcut_png``'s
+    ``superpixelIds``), a GrabCut answer (selected where R > 127; ``app.maps.assist.cut_png``'s
     encoding; ``editor/assist.js`` ``maskIndices``) and a reviewer's compare layer (``app.services.labels
     .diff_png``: R = prediction class, G = label class, opaque where they differ; ``static/js/compare.js``
     ``diffAt``, ``countChanged``)."""

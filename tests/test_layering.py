@@ -1,7 +1,8 @@
 """The code's layers, read from the source with ``ast`` (every import, lazy ones inside functions too): no
 import cycle between app modules, and no module imports a layer above its own (the engine knows nothing of
 the database or the web; services never reach into routes; inference never imports training). Inside the
-core, the risk logic imports no inference, database or web code; and no app module imports bench/."""
+core, the risk logic imports no inference, database or web code; the map engine (``app.maps``) works on stored
+files and the rows it is handed, with no database session; and no app module imports bench/."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ LAYERS = [
               "app.prediction", "app.evaluation")),
     ("training", ("app.training",)),
     ("data", ("app.db", "app.models", "app.schemas", "app.policy")),
+    ("maps", ("app.maps",)),
     ("services", ("app.services", "app.reporting")),
     ("jobs", ("app.jobs",)),
     ("web", ("app.deps", "app.security", "app.request_body", "app.error_pages", "app.routes")),
@@ -116,3 +118,17 @@ def test_risk_imports_no_inference_database_or_web():
 
 def test_no_app_module_imports_bench():
     assert sorted(module_name(p) for p in APP.rglob("*.py") if "bench" in top_packages(p)) == []
+
+
+MAPS_MAY_IMPORT = ("app.maps", "app.risk", "app.ml", "app.storage", "app.imaging", "app.errors", "app.vocabulary",
+                   "app.models")
+"""The app modules the map engine may import: the core it draws with, and the row classes (read, never queried)."""
+NOT_IN_MAPS = {"sqlalchemy", "alembic", "psycopg", "fastapi", "starlette", "uvicorn", "httpx", "jinja2", "celery"}
+
+
+def test_maps_imports_no_services_database_or_web():
+    from_app = sorted(f"{m} imports {d}" for m, deps in imports().items() if within(m, ("app.maps",))
+                      for d in deps if not within(d, MAPS_MAY_IMPORT))
+    packages = sorted(f"{module_name(p)} imports {name}" for p in (APP / "maps").rglob("*.py")
+                      for name in top_packages(p) & NOT_IN_MAPS)
+    assert (from_app, packages) == ([], [])

@@ -11,8 +11,8 @@ from fastapi import Query, Request, Response
 from pydantic import ValidationError
 
 from app.deps import StateDep
+from app.maps import layers
 from app.schemas import VideoOptions
-from app.services import layers
 from app.services.errors import Invalid
 
 IMMUTABLE = "public, max-age=31536000, immutable"

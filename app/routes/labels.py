@@ -12,10 +12,11 @@ from fastapi.responses import StreamingResponse
 from starlette.background import BackgroundTask
 
 from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
+from app.maps import superpixels
 from app.request_body import MASK_BYTES
 from app.routes.common import IMMUTABLE
 from app.schemas import GrabCutRequest, LabelPublic, ReviewCreate, ReviewInboxItem
-from app.services import assist, exports, labels, media, superpixels
+from app.services import assist, exports, labels, media
 from app.services.errors import Invalid
 
 router = APIRouter(tags=["labels"])

@@ -9,11 +9,12 @@ from fastapi import APIRouter, Request, Response, status
 from fastapi.responses import FileResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep
+from app.maps import layers, previews
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import JobPublic, MediaPublic, VideoOptions
-from app.services import deletion, labels, layers, media, previews, processing, risk_tables, video_outputs, video_runs
+from app.services import deletion, labels, media, processing, risk_tables, video_outputs, video_runs
 from app.vocabulary import DataKind, Layer
 
 router = APIRouter(prefix="/api/media", tags=["media"])

@@ -10,12 +10,13 @@ from fastapi import APIRouter, Body, Depends, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 
 from app.deps import CurrentUser, SessionDep, StateDep
+from app.maps import ground, zones
 from app.policy import AUDITORS
 from app.reporting import render_html, render_pdf
 from app.reporting.received import report_from_json, report_from_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
-from app.services import ground, labels, media, reports, risk_tables, signing, zones
+from app.services import labels, media, reports, risk_tables, signing
 
 router = APIRouter(tags=["landing zones and reports"])
 Buffer = Annotated[float | None, Query(ge=0, le=100_000)]

@@ -10,9 +10,10 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
+from app.maps import layers
 from app.risk.decision import default_rule
 from app.schemas import FramePublic, JobPublic, VideoRunPublic
-from app.services import frames, layers, media, risk_tables, video_outputs, video_runs
+from app.services import frames, media, risk_tables, video_outputs, video_runs
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])

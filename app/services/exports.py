@@ -25,11 +25,11 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app import models
+from app.maps.previews import EXTENSIONS
 from app.risk.taxonomy import CLASSES, IGNORE_INDEX
 from app.services import labels as label_service
 from app.services import risk_tables, video_runs
 from app.services.errors import NotFound
-from app.services.previews import EXTENSIONS
 from app.storage import Storage
 
 ZIP_TIME = (1980, 1, 1, 0, 0, 0)

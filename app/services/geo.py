@@ -17,12 +17,12 @@ from app.geo.footprint import georeference
 from app.geo.metadata import GeoTags, read_geotags
 from app.geo.raster import raster_georef
 from app.geo.volume import VolumeError, coverage, parse_volume
+from app.maps.ground import media_scale
+from app.maps.zones import make_params, media_zones
 from app.models import utcnow
 from app.services import audit, risk_tables
 from app.services import media as media_service
 from app.services.errors import Conflict, Invalid
-from app.services.ground import media_scale
-from app.services.zones import make_params, media_zones
 from app.storage import Storage
 from app.vocabulary import JobStatus
 

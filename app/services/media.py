@@ -11,6 +11,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, selectinload
 
 from app import models
+from app.maps import layers
+from app.maps.ground import media_scale
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule
@@ -18,10 +20,9 @@ from app.risk.maps import fold_class_shares
 from app.risk.review import balanced_order
 from app.risk.taxonomy import PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionBrief, PredictionPublic, RiskSummary
-from app.services import jobs, layers
+from app.services import jobs
 from app.services import labels as label_service
 from app.services.errors import NotFound
-from app.services.ground import media_scale
 from app.services.video_runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus

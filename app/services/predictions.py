@@ -12,6 +12,9 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.imaging import decode_image
+from app.maps.ground import media_scale
+from app.maps.layers import encode_probs
+from app.maps.previews import EXTENSIONS
 from app.ml.model_card import ModelCardError
 from app.ml.segmenter import Segmenter
 from app.ml.shipped import ModelNotInstalled, resolve_model
@@ -19,9 +22,6 @@ from app.prediction import plan_for
 from app.risk.maps import class_shares
 from app.risk.render import encode_png, quantize_confidence
 from app.services import jobs
-from app.services.ground import media_scale
-from app.services.layers import encode_probs
-from app.services.previews import EXTENSIONS
 from app.storage import Storage
 
 

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session
 
 import app
 from app import models
+from app.maps import ground, layers, zones
 from app.ml.cpu import cpu_info
 from app.ml.model_card import ModelCard
 from app.risk import density, observation, render, sheltering
@@ -37,7 +38,7 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID
-from app.services import audit, ground, layers, risk_tables, sora_evidence, video_runs, zones
+from app.services import audit, risk_tables, sora_evidence, video_runs
 from app.services import audit as audit_service
 from app.services import flights as flight_service
 from app.services import labels as label_service

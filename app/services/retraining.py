@@ -37,6 +37,7 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.imaging import decode_image
+from app.maps.previews import EXTENSIONS
 from app.ml.model_card import ARCHITECTURES, load_card, write_card
 from app.ml.segmenter import Segmenter
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
@@ -45,7 +46,6 @@ from app.risk.taxonomy import NUM_CLASSES, NUM_LEVELS
 from app.services import audit, jobs, model_versions
 from app.services import labels as label_service
 from app.services.errors import Invalid
-from app.services.previews import EXTENSIONS
 from app.storage import Storage
 from app.vocabulary import ACTIVE, JobKind, JobStatus
 

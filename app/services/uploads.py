@@ -19,11 +19,11 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.imaging import ImageError, check_jpeg_data, decode_image, image_format, read_exif
+from app.maps.previews import EXTENSIONS, make_previews
 from app.schemas import UploadDuplicate, UploadRefused
 from app.services import audit, video_uploads
 from app.services.geo import upload_georef
 from app.services.media import LISTED
-from app.services.previews import EXTENSIONS, make_previews
 from app.services.processing import queue_prediction
 from app.storage import Storage
 from app.video.probe import VideoError, is_video_name

@@ -24,13 +24,13 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
+from app.maps.ground import media_scale
+from app.maps.layers import encode_probs
+from app.maps.previews import make_previews
 from app.risk import render
 from app.risk.decision import default_rule
 from app.risk.maps import class_shares
 from app.services import jobs, risk_tables
-from app.services.ground import media_scale
-from app.services.layers import encode_probs
-from app.services.previews import make_previews
 from app.services.video_outputs import run_dir
 from app.services.video_runs import FRAME_MIME, frame_media, frames_done, video_info, video_path
 from app.storage import Storage

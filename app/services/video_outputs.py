@@ -11,9 +11,9 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app import models
+from app.maps.previews import snap_size
 from app.risk import render
 from app.services.errors import Conflict, NotFound
-from app.services.previews import snap_size
 from app.services.video_runs import FRAME_KIND, latest_run, newest_frame
 from app.storage import Storage
 from app.video.segments import CSV_NAME, JSON_NAME, VIDEO_NAME

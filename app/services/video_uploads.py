@@ -14,8 +14,8 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
+from app.maps.previews import make_previews
 from app.schemas import VideoOptions
-from app.services.previews import make_previews
 from app.services.video_runs import check_options, enqueue
 from app.storage import Storage
 from app.video.probe import VideoError, probe_video

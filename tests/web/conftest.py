@@ -140,8 +140,8 @@ def grass_prediction(settings: Settings, pred_id: int, probs: np.ndarray | None,
     from sqlalchemy import update
 
     from app import models
+    from app.maps import layers
     from app.risk.render import encode_png
-    from app.services import layers
     from app.storage import Storage
 
     storage = Storage(settings.files_dir)

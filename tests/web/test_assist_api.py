@@ -1,6 +1,6 @@
 """The editor's GrabCut endpoint (``POST /api/media/{id}/assist/grabcut``) on a real server with the tiny model:
 a disc inside a box is cut out far better than the box itself, scribbles are obeyed, bad boxes and points are
-refused with messages, and only the roles that may label may call it. Also :func:`app.services.assist.grabcut`
+refused with messages, and only the roles that may label may call it. Also :func:`app.maps.assist.grabcut`
 on arrays, seeded by class probabilities that point at the object."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import httpx
 import numpy as np
 import pytest
 
-from app.services.assist import grabcut
+from app.maps.assist import grabcut
 from tests.web.conftest import bearer, encode, wait_job
 
 W, H, CX, CY, R = 320, 240, 160, 120, 50

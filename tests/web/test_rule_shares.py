@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.maps import layers
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
-from app.services import layers
 from tests.web.conftest import encode, grass_prediction, synthetic_rgb, variant, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_map_of_record import _accepted

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 
 from app import models
+from app.errors import Conflict, Invalid
+from app.maps.layers import applied_rule, decode_probs
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule, tail_probabilities
@@ -25,8 +27,6 @@ from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
 from app.risk.zones import find_zones, no_zone_reason, search_info
-from app.services.errors import Conflict, Invalid
-from app.services.layers import applied_rule, decode_probs
 from app.storage import Storage
 from app.vocabulary import JobStatus
 

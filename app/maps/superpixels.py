@@ -7,9 +7,9 @@ import threading
 
 from app import models
 from app.imaging import decode_image
+from app.maps.previews import EXTENSIONS
 from app.ml.superpixels import encode_ids, slic
 from app.risk.render import encode_png
-from app.services.previews import EXTENSIONS
 from app.storage import Storage
 
 N_SEGMENTS, COMPACTNESS, MAX_SIDE = 2000, 10, 1024

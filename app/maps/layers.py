@@ -18,7 +18,10 @@ import cv2
 import numpy as np
 
 from app import models
+from app.errors import Conflict
 from app.imaging import decode_image
+from app.maps.ground import buffer_radii
+from app.maps.previews import EXTENSIONS, snap_size
 from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
@@ -42,9 +45,6 @@ from app.risk.maps import (
 from app.risk.review import FLIP_WEIGHT, HIGH_WEIGHT, review_score
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
-from app.services.errors import Conflict
-from app.services.ground import buffer_radii
-from app.services.previews import EXTENSIONS, snap_size
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
