@@ -76,6 +76,9 @@ def test_neon_crops_carry_no_labels_and_come_at_both_scales():
     images, record = neon_images(need_wheel().parent)
     assert len(images) == len(record["names"]) == 5 and not any("Pigeon" in n for n in record["names"])  # no birds
     assert "NEON" in record["attribution"] and "CC BY 4.0" in record["licence"]["images"]
+    assert record["held_out"] == []
+    one, held = neon_images(need_wheel().parent, ["OSBS_029"])
+    assert len(one) == 1 and held["names"] == ["OSBS_029"] and len(held["held_out"]) == 4
     crops = NeonCrops(images, record["gsd_m"], 3.499, crop=96)
     assert crops.scales[0] == pytest.approx((2.5, 1.0))
     rng = np.random.default_rng(0)
@@ -119,7 +122,8 @@ def test_a_run_with_neon_negatives_logs_their_loss_and_its_card_records_them(tmp
     cfg = TrainConfig(data_root=str(sdd), train_split=str(tmp_path / "train.txt"),
                       val_split=str(tmp_path / "val.txt"), out_dir=str(tmp_path / "run"), crop=96, batch=4,
                       input_w=192, input_h=128, epochs=1, max_minutes=None, lr=2e-3, warmup_iters=1, threads=1,
-                      neon_negatives=0.5, neon_weight=0.7, neon_reference_cm=3.499)
+                      neon_negatives=0.5, neon_weight=0.7, neon_reference_cm=3.499,
+                      neon_images=["OSBS_029", "2019_YELL_2_541000_4977000_image_crop"])
     train(cfg)
     ck = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
     assert ck["state"]["neon_losses"] and min(ck["state"]["neon_losses"]) > 0
@@ -127,6 +131,7 @@ def test_a_run_with_neon_negatives_logs_their_loss_and_its_card_records_them(tmp
     card, _ = export_checkpoint(tmp_path / "run" / "best.pt", tmp_path / "m.onnx", "neon", "0", [])
     neon = card.extra["training"]["neon_negatives"]
     assert neon["share"] == 0.5 and neon["weight"] == 0.7 and "NEON" in neon["attribution"]
-    assert neon["scales"][0] == [2.5, round(128 / 400, 3)]
+    assert neon["scales"][0] == [2.5, round(128 / 400, 3)] and len(neon["scales"]) == 2
+    assert "SOAP_031" in neon["held_out"] and "OSBS_029" not in neon["held_out"]
     with pytest.raises(ValueError, match="reference GSD"):
         train(replace(cfg, neon_reference_cm=None, out_dir=str(tmp_path / "r2")))

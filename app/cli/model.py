@@ -58,6 +58,7 @@ commands = CommandGroup()
     opt("--neon-negatives", type=float, default=0.0,
         help="share of samples that are NEON tree-crown crops of the deepforest wheel, trained as 'no person here'"),
     opt("--neon-weight", type=float, default=1.0, help="weight of the NEON crops' no-person loss"),
+    opt("--neon-images", nargs="+", help="the NEON images to train on (default: all; hold some out to evaluate)"),
 )
 def cmd_train(args) -> int:
     from app.training.train import TrainConfig, train
@@ -71,7 +72,7 @@ def cmd_train(args) -> int:
         dice_weight=args.dice_weight, rare_prob=args.rare_prob, class_weight_power=args.class_weight_power,
         mosaic_prob=args.mosaic_prob, init_from=args.init_from, ema=args.ema, soft_targets=args.soft_targets,
         kd_weight=args.kd_weight, kd_temperature=args.kd_temperature, negative_prob=args.negative_prob,
-        neon_negatives=args.neon_negatives, neon_weight=args.neon_weight,
+        neon_negatives=args.neon_negatives, neon_weight=args.neon_weight, neon_images=args.neon_images,
     )
     result = train(cfg)
     best = result["best"] or {}

@@ -123,6 +123,7 @@ class TrainConfig:
     neon_negatives: float = 0.0
     neon_weight: float = 1.0
     neon_reference_cm: float | None = None
+    neon_images: list[str] | None = None  # the wheel's NEON images to train on (None: all); the rest are held out
 
     def splits(self) -> tuple[Path, Path]:
         root = Path(self.data_root)
@@ -296,7 +297,7 @@ def _with_neon(sampler, cfg: TrainConfig) -> tuple[WithNegatives, dict]:
         if not gsd:
             raise ValueError("NEON negatives need a reference GSD: --init-from a model whose card has one")
         reference = float(gsd["reference_cm_per_px"])
-    images, record = neon_images()
+    images, record = neon_images(names=cfg.neon_images)
     crops = NeonCrops(images, record["gsd_m"], reference, cfg.crop, (cfg.input_w, cfg.input_h))
     record = {**record, "share": cfg.neon_negatives, "weight": cfg.neon_weight, "reference_cm_per_px": reference,
               "scales": [[round(a, 3), round(b, 3)] for a, b in crops.scales],
