@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from shapely.geometry import shape
 
 from app.geo.footprint import WGS84, transformer
-from app.geo.volume import VolumeError, coverage, parse_volume
+from app.geo.volume import VolumeError, contains, coverage, parse_volume, pixel_mask
 
 CRS = "EPSG:32632"
 E0, N0 = 465_000.0, 5_250_000.0
@@ -83,3 +84,39 @@ def test_kml_hole_is_kept_and_nothing_seen_is_said():
 def test_refusals_say_why(data, message):
     with pytest.raises(VolumeError, match=message):
         parse_volume(data)
+
+
+def test_pixel_mask_lays_the_volume_on_the_photo_grid():
+    # a photo footprint 100 m square, north up (top-left first); the volume: its west 40 m and beyond, with a hole
+    tl, tr, br, bl = (E0, N0 + 100), (E0 + 100, N0 + 100), (E0 + 100, N0), (E0, N0)
+    georef = {"footprint_metric": {"crs": CRS, "coordinates": [[tl, tr, br, bl, tl]]}}
+    vol = parse_volume(kml(square(E0 - 60, N0, 100), holes=[square(E0 + 10, N0 + 40, 10)]))
+    mask = pixel_mask(vol, georef, (10, 20))  # cells 5 m wide, 10 m high
+    expected = np.zeros((10, 20), bool)
+    expected[:, :8] = True  # the west 40 m: 8 columns of 5 m
+    expected[5, 2:4] = False  # the hole: 10 m x 10 m, 40-50 m north of the bottom edge
+    np.testing.assert_array_equal(mask, expected)
+    # a coarser grid, and a point test on the same volume
+    assert pixel_mask(vol, georef, (4, 4))[:, :2].all() and not pixel_mask(vol, georef, (4, 4))[:, 2:].any()
+    points = [transformer(CRS, WGS84).transform(E0 + x, N0 + y) for x, y in ((30, 70), (15, 45), (60, 70))]
+    assert contains(vol, points) == [True, False, False]  # inside; in the hole; east of the volume
+
+
+def test_people_inside_count_only_the_cells_inside():
+    from app.risk.density import PERSON_FOOTPRINT_M2, count_people, expected_people
+    from app.risk.taxonomy import PERSON_CLASS_ID
+
+    prob = np.zeros((10, 20), np.float32)
+    prob[:, :10], prob[:, 10:] = 0.2, 0.6
+    inside = np.zeros((10, 20), bool)
+    inside[:, :5] = True
+    got = expected_people(prob, (40, 80), 0.5, inside=inside)  # each cell 4x4 px of 0.25 m²: 4 m²
+    assert got.area_km2 == pytest.approx(50 * 4 / 1e6)
+    assert got.expected == pytest.approx(50 * 0.2 * 4 / PERSON_FOOTPRINT_M2)
+    ids = np.zeros((40, 80), np.uint8)
+    ids[0:4, 0:4] = ids[10:14, 18:24] = ids[30:34, 60:64] = PERSON_CLASS_ID  # the second crosses the edge
+    edge = np.zeros((40, 80), bool)
+    edge[:, :20] = True
+    count = count_people(ids, 0.5, inside=edge)
+    assert count.people == 2 and count.area_km2 == pytest.approx(40 * 20 * 0.25 / 1e6)
+    assert count_people(ids, 0.5).people == 3

@@ -4,7 +4,8 @@ GeoJSON or KML, and which share of it a flight's photo footprints cover.
 :func:`parse_volume` accepts a GeoJSON Polygon / MultiPolygon geometry, Feature or FeatureCollection (their
 polygons together) or a KML document (its ``Polygon`` elements, holes included); anything else, a ring outside
 longitude/latitude, or a self-intersecting polygon is refused with a :class:`VolumeError` that says why.
-:func:`coverage` measures areas in the UTM zone of the volume's centre.
+:func:`coverage` measures areas in the UTM zone of the volume's centre; :func:`pixel_mask` lays the volume on a
+photo's pixel grid (which of its pixels lie inside) and :func:`contains` tells which points lie inside.
 """
 
 from __future__ import annotations
@@ -12,6 +13,9 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 
+import numpy as np
+from rasterio.features import rasterize
+from rasterio.transform import Affine
 from shapely import make_valid
 from shapely.geometry import MultiPolygon, Point, Polygon, mapping, shape
 from shapely.ops import transform, unary_union
@@ -127,4 +131,25 @@ def coverage(volume: dict, footprints: list[dict], points: list[tuple[float, flo
     return {"crs": crs, "area_m2": round(vol_m.area, 1), "covered_m2": round(seen_m.area, 1),
             "covered_share": round(seen_m.area / vol_m.area, 6) if vol_m.area else 0.0,
             "not_seen": mapping(transform(to_deg, unseen)) if not unseen.is_empty else None,
-            "points_inside": sum(vol.contains(Point(p)) for p in points)}
+            "points_inside": sum(contains(volume, points))}
+
+
+def contains(volume: dict, points) -> list[bool]:
+    """Whether each (lon, lat) point lies inside the volume."""
+    vol = make_valid(shape(volume))
+    return [bool(vol.contains(Point(p))) for p in points]
+
+
+def pixel_mask(volume: dict, georef: dict, shape_hw: tuple[int, int]) -> np.ndarray:
+    """Which cells of a ``shape_hw`` (H, W) grid over a photo (its pixels or a coarser grid) lie inside the volume
+    (bool; a cell is inside when its centre is): the volume is taken into the CRS of the photo's footprint, whose
+    corners map the image affinely (as :func:`app.geo.footprint.pixel_to_wgs84`), and rasterised there."""
+    h, w = shape_hw
+    ring = np.asarray(georef["footprint_metric"]["coordinates"][0], float)
+    tl, tr, bl = ring[0], ring[1], ring[3]
+    across, down = (tr - tl) / w, (bl - tl) / h  # one cell of the grid along x and along y, in the CRS
+    grid = Affine(across[0], down[0], tl[0], across[1], down[1], tl[1])
+    vol = transform(transformer(WGS84, georef["footprint_metric"]["crs"]).transform, make_valid(shape(volume)))
+    if vol.is_empty:
+        return np.zeros((h, w), bool)
+    return rasterize([(vol, 1)], out_shape=(h, w), transform=grid, fill=0, dtype="uint8").astype(bool)

@@ -72,18 +72,22 @@ class ExpectedPeople:
                 "density_per_km2": self.density_per_km2, "footprint_m2": PERSON_FOOTPRINT_M2}
 
 
-def expected_people(person_prob: np.ndarray, image_shape: tuple[int, int], metres_per_pixel: float
-                    ) -> ExpectedPeople:
+def expected_people(person_prob: np.ndarray, image_shape: tuple[int, int], metres_per_pixel: float,
+                    inside: np.ndarray | None = None) -> ExpectedPeople:
     """Expected people on an image of ``image_shape`` (H, W) px at ``metres_per_pixel`` from the calibrated
-    ``person_prob`` (any resolution of that image, e.g. the stored 1/4-resolution probabilities)."""
+    ``person_prob`` (any resolution of that image, e.g. the stored 1/4-resolution probabilities); with
+    ``inside`` (bool, ``person_prob``'s shape, e.g. the cells inside an operational volume) only those cells
+    count and the area is theirs."""
     if not metres_per_pixel > 0:
         raise ValueError("metres_per_pixel must be positive")
     h, w = image_shape
     cell_m2 = h * w / person_prob.size * metres_per_pixel ** 2
-    person_m2 = float(np.asarray(person_prob, dtype=np.float64).sum()) * cell_m2
+    prob = np.asarray(person_prob, dtype=np.float64)
+    cells = prob.size if inside is None else int(np.count_nonzero(inside))
+    person_m2 = float(prob.sum() if inside is None else prob[inside].sum()) * cell_m2
     lo_fp, hi_fp = FOOTPRINT_RANGE_M2
     return ExpectedPeople(person_m2 / PERSON_FOOTPRINT_M2, person_m2 / hi_fp, person_m2 / lo_fp, person_m2,
-                          h * w * metres_per_pixel ** 2 / 1e6)
+                          cells * cell_m2 / 1e6)
 
 
 def record_person_prob(person_prob: np.ndarray, fixed: np.ndarray, fixed_person: np.ndarray) -> np.ndarray:
@@ -119,17 +123,21 @@ class PeopleCount:
         return float(self.people)
 
 
-def count_people(class_ids: np.ndarray, metres_per_pixel: float, min_person_m2: float = MIN_PERSON_M2
-                 ) -> PeopleCount:
+def count_people(class_ids: np.ndarray, metres_per_pixel: float, min_person_m2: float = MIN_PERSON_M2,
+                 inside: np.ndarray | None = None) -> PeopleCount:
     """People in a (H, W) class-id mask whose pixels are ``metres_per_pixel`` on the ground: 8-connected
-    regions of the person class of at least ``min_person_m2``; the area is the whole image's."""
+    regions of the person class of at least ``min_person_m2``; the area is the whole image's, or with ``inside``
+    (bool, the mask's shape) only those pixels count: regions are cut at its edge and the area is theirs."""
     if not metres_per_pixel > 0:
         raise ValueError("metres_per_pixel must be positive")
     min_px = max(1, int(np.ceil(min_person_m2 / metres_per_pixel ** 2)))
-    n, _, stats, _ = cv2.connectedComponentsWithStats((class_ids == PERSON_CLASS_ID).astype(np.uint8), connectivity=8)
+    person = class_ids == PERSON_CLASS_ID
+    if inside is not None:
+        person &= inside
+    n, _, stats, _ = cv2.connectedComponentsWithStats(person.astype(np.uint8), connectivity=8)
     people = int((stats[1:, cv2.CC_STAT_AREA] >= min_px).sum()) if n > 1 else 0
-    area_km2 = class_ids.shape[0] * class_ids.shape[1] * metres_per_pixel ** 2 / 1e6
-    return PeopleCount(people, area_km2, min_px)
+    pixels = class_ids.size if inside is None else int(np.count_nonzero(inside))
+    return PeopleCount(people, pixels * metres_per_pixel ** 2 / 1e6, min_px)
 
 
 def summary(counts: list[PeopleCount | ExpectedPeople], recall: float | None) -> dict:

@@ -56,6 +56,13 @@ def media_georef(media: models.Media) -> dict | None:
                         media.height)
 
 
+def no_footprint_why(georef: dict | None) -> str:
+    """Why a media has no footprint (its :func:`media_georef` is None or has none)."""
+    if georef is None:
+        return NO_GEOREF
+    return "; ".join(georef["notes"]) or "unknown: " + ", ".join(georef["unknown"])
+
+
 def _zones(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict) -> list[dict]:
     pred = media_service.latest_prediction(media)
     if pred is None or pred.status != JobStatus.DONE:
@@ -78,9 +85,7 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             continue
         georef = media_georef(row)
         if georef is None or georef["footprint"] is None:
-            why = NO_GEOREF if georef is None else "; ".join(georef["notes"]) or "unknown: " + ", ".join(
-                georef["unknown"])
-            missing.append({"media_id": row.id, "filename": row.filename, "why": why})
+            missing.append({"media_id": row.id, "filename": row.filename, "why": no_footprint_why(georef)})
             continue
         item = listed.get(row.id)
         risk = item.risk if item else None

@@ -46,6 +46,7 @@ from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
 from app.services.retraining import verdict
 from app.services.signing import digest
+from app.services.volume_evidence import VolumeEvidence
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
@@ -166,7 +167,7 @@ def _people(storage: Storage, pred: models.Prediction, record: models.Label | No
         basis += " outside the accepted label's changed pixels, which count as they are labelled"
     got = density.expected_people(person, (media.height, media.width), scale.metres_per_pixel)
     return {"people": round(got.expected, 2), "basis": basis, **got.to_dict(),
-            "band": density.band(got.density_per_km2), "_count": got}
+            "band": density.band(got.density_per_km2), "_count": got, "_person": person}
 
 
 def _person_recall(card_part: dict | None) -> float | None:
@@ -397,6 +398,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             raise Invalid(f"media {', '.join(map(str, missing))} not in flight {flight_id}")
         chosen = [m for m in chosen if m.id in set(media_ids)]
     items, used_models, pred_ids, job_ids, people_counts, evidence = [], {}, [], [], [], []
+    volume = VolumeEvidence(flight)
     for m in chosen:
         pred = m.predictions[-1] if m.predictions else None
         scale = ground.media_scale(m, flight)
@@ -454,6 +456,8 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["people"] = _people(storage, pred, record, ids, fixed, problem, scale)
             if item["people"].get("people") is not None:
                 people_counts.append(item["people"].pop("_count"))
+            volume.add(m, item, item["people"].pop("_person", None), ids if record and record.certified else None,
+                       scale.metres_per_pixel if scale else None)
             if ids is not None:
                 mpp = scale.metres_per_pixel * m.width / ids.shape[1] if scale else None
                 evidence.append(sora_evidence.MapEvidence(m, sheltering.shelter(ids), observation.observe(ids, mpp),
@@ -462,6 +466,8 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers,
                                                record)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
+        else:
+            volume.add(m, item)
         items.append(item)
     ids = [m.id for m in chosen]
     used = [{**u, **model_lineage(session, u["sha256"])} for u in used_models.values()]
@@ -501,7 +507,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         "critical_area": flight_service.ua_critical_area(flight),
         "selection": {"media_ids": ids if media_ids else None, "media_count": len(ids)},
         "sora": sora_evidence.sora_sections(method, items, evidence, reviews, frame_of, {m.id: m for m in chosen},
-                              people_density),
+                              people_density, volume.section(people_density["person_recall"])),
         "risk_table": table_part,
         "decision_rule": rule_part,
         "safety_buffers": {"name": buffers.name, "metres": {str(k): v for k, v in buffers.metres.items()},

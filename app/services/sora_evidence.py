@@ -1,9 +1,10 @@
 """The SORA 2.5-structured mitigation evidence of a report (``report["sora"]``), built from what
 :func:`app.services.reports.gather` already collected: M1(A) sheltering (structure vs open ground and the
 open-air assembly check), M1(B)/M1(C) people and vehicles observed per image and over each video's sampled
-frames, and emergency landing (ranked zones and the decision rule). Each section is ``integrity`` (the figures)
-and ``assurance`` (method, data, validation, reviewer sign-off). Supporting evidence only, never a GRC or SAIL
-determination. Reads no database and no files: plain functions over the gathered rows.
+frames, emergency landing (ranked zones and the decision rule) and, for a flight with an operational volume,
+what the imagery saw of it (``volume``: coverage, people and zones inside, what was not seen). Each section is
+``integrity`` (the figures) and ``assurance`` (method, data, validation, reviewer sign-off). Supporting evidence
+only, never a GRC or SAIL determination. Reads no database and no files: plain functions over the gathered rows.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ M1BC_METHOD = ("people, cars and bicycles counted as connected regions of their 
                "{px} px); video frames on the model's class map of each sampled frame, at its time in the video")
 LANDING_METHOD = ("landing-zone search on the risk map (class map of record, risk table, decision rule, safety "
                   "buffers), ranked by score")
+
+VOLUME_METHOD = ("the analysed images' footprints (GPS, height above ground, camera and yaw, or a GeoTIFF's "
+                 "geotransform) laid on the uploaded operational volume, areas in metres in the UTM zone of its "
+                 "centre; people on the cells of each image inside the volume; landing zones whose centre lies in it")
 
 
 @dataclass(frozen=True)
@@ -201,11 +206,25 @@ def _landing(method: Method, items: list[dict], reviews: list[dict], frame_of: d
             "assurance": _assurance(method, LANDING_METHOD, media, reviews, frame_of, ("person", "car"))}
 
 
+def _volume(method: Method, volume: dict | None, reviews: list[dict], frame_of: dict[int, int],
+            media_rows: dict[int, models.Media]) -> dict | None:
+    """The operational volume (:mod:`app.services.volume_evidence`): its coverage, people and landing zones
+    inside it and what was not seen as ``integrity``; the assurance over the analysed images that overlap it."""
+    if volume is None:
+        return None
+    media = [media_rows[i] for i in volume["media_ids"]]
+    return {"integrity": volume,
+            "assurance": _assurance(method, VOLUME_METHOD, media, reviews, frame_of, ("person",))}
+
+
 def sora_sections(method: Method, items: list[dict], evidence: list[MapEvidence], reviews: list[dict],
-                  frame_of: dict[int, int], media_rows: dict[int, models.Media], people_density: dict) -> dict:
-    """``report["sora"]``: the SORA 2.5-structured mitigation evidence (M1(A), M1(B)/M1(C), emergency landing),
-    each as ``integrity`` (the figures) and ``assurance`` (method, data, validation, reviewer sign-off)."""
+                  frame_of: dict[int, int], media_rows: dict[int, models.Media], people_density: dict,
+                  volume: dict | None = None) -> dict:
+    """``report["sora"]``: the SORA 2.5-structured mitigation evidence (M1(A), M1(B)/M1(C), emergency landing,
+    and with an operational ``volume`` what the imagery saw of it), each as ``integrity`` (the figures) and
+    ``assurance`` (method, data, validation, reviewer sign-off)."""
     return {"note": SORA_NOTE,
             "m1a": _sheltering(method, items, evidence, reviews, frame_of, media_rows, people_density),
             "m1bc": _observation(method, items, evidence, reviews, frame_of, media_rows),
-            "landing": _landing(method, items, reviews, frame_of, media_rows)}
+            "landing": _landing(method, items, reviews, frame_of, media_rows),
+            "volume": _volume(method, volume, reviews, frame_of, media_rows)}
