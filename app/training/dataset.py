@@ -113,6 +113,26 @@ class AugmentConfig:
     negative_classes: tuple[int, ...] = HARD_NEGATIVES
 
 
+def crop_matrix(cx: float, cy: float, angle: float, scale: float, crop: int, rng: np.random.Generator) -> np.ndarray:
+    """The affine map (2x3) taking source pixel (cx, cy) to the centre of a ``crop`` x ``crop`` output, rotated by
+    ``angle`` degrees and scaled by ``scale``, with a horizontal flip folded in half the time (drawn from ``rng``)."""
+    m = cv2.getRotationMatrix2D((cx, cy), angle, scale)
+    m[:, 2] += (crop / 2 - cx, crop / 2 - cy)
+    if rng.random() < 0.5:
+        m[0] = -m[0]
+        m[0, 2] += crop
+    return m
+
+
+def jitter_colour(image: np.ndarray, rng: np.random.Generator, contrast: tuple[float, float],
+                  brightness: float) -> np.ndarray:
+    """``image`` (uint8 or float) with a random contrast about its mean and a random brightness shift, as uint8."""
+    c = rng.uniform(*contrast)
+    b = rng.uniform(-brightness, brightness)
+    mean = image.mean()
+    return np.clip((image.astype(np.float32) - mean) * c + mean + b, 0, 255).astype(np.uint8)
+
+
 class _Batches:
     """``batch(n)``: ``n`` of a sampler's ``sample()`` stacked into an image and a label array."""
 
@@ -200,18 +220,11 @@ class CropSampler(_Batches):
         cx = float(np.clip(cx, min(half_src, w / 2), max(w - half_src, w / 2)))
         cy = float(np.clip(cy, min(half_src, h / 2), max(h - half_src, h / 2)))
         angle = rng.uniform(0, 360) if rng.random() < cfg.free_rotation_prob else 90.0 * rng.integers(4)
-        m = cv2.getRotationMatrix2D((cx, cy), angle, s)
-        m[:, 2] += (cfg.crop / 2 - cx, cfg.crop / 2 - cy)
-        if rng.random() < 0.5:  # horizontal flip folded into the same warp
-            m[0] = -m[0]
-            m[0, 2] += cfg.crop
+        m = crop_matrix(cx, cy, angle, s, cfg.crop, rng)
         size = (cfg.crop, cfg.crop)
         out = cv2.warpAffine(img, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
         out_lab = cv2.warpAffine(lab, m, size, flags=cv2.INTER_NEAREST, borderValue=IGNORE_INDEX)
-        c = rng.uniform(*cfg.contrast)
-        b = rng.uniform(-cfg.brightness, cfg.brightness)
-        mean = out.mean()
-        out = np.clip((out.astype(np.float32) - mean) * c + mean + b, 0, 255).astype(np.uint8)
+        out = jitter_colour(out, rng, cfg.contrast, cfg.brightness)
         if soft is None:
             return out, out_lab
         cells = cfg.crop // STRIDE

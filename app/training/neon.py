@@ -25,6 +25,7 @@ import torch
 from app.ml.processing import fit_scale
 from app.ml.scale_policy import Budget, GsdRange, plan_scale
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
+from app.training.dataset import crop_matrix, jitter_colour
 from app.training.distill import STRIDE
 from app.training.neon_wheel import ATTRIBUTION, DEFAULT_CACHE, NEON_GSD_M, SAMPLES, fetch_wheel, licence, samples
 
@@ -83,16 +84,11 @@ class NeonCrops:
         half = self.crop / 2 / s
         cx = rng.uniform(min(half, w / 2), max(w - half, w / 2))
         cy = rng.uniform(min(half, h / 2), max(h - half, h / 2))
-        m = cv2.getRotationMatrix2D((cx, cy), float(rng.uniform(0, 360)), s)
-        m[:, 2] += (self.crop / 2 - cx, self.crop / 2 - cy)
-        if rng.random() < 0.5:
-            m[0] = -m[0]
-            m[0, 2] += self.crop
+        m = crop_matrix(cx, cy, float(rng.uniform(0, 360)), s, self.crop, rng)
         out = cv2.warpAffine(img, m, (self.crop, self.crop), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REFLECT_101).astype(np.float32)
-        mean = out.mean()
-        out = (out - mean) * rng.uniform(*self.contrast) + mean + rng.uniform(-self.brightness, self.brightness)
-        return np.clip(out, 0, 255).astype(np.uint8), np.full((self.crop, self.crop), IGNORE_INDEX, np.uint8)
+                             borderMode=cv2.BORDER_REFLECT_101)
+        out = jitter_colour(out, rng, self.contrast, self.brightness)
+        return out, np.full((self.crop, self.crop), IGNORE_INDEX, np.uint8)
 
 
 class WithNegatives:
