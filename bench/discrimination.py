@@ -20,7 +20,12 @@ metric buffers) and without (pixel buffers):
   (no true pixel of level >= k, buffers included, within the disc); ``zone_where_none``: zones proposed where
   the truth holds none;
 - people (with a ground scale): the expected count (``app.risk.density.expected_people``) and the count of
-  person regions of the argmax mask against the true regions, and both where the truth has no one.
+  person regions of the argmax mask against the true regions, and both where the truth has no one;
+  ``people_painted``: the true person regions that touch painted level 5 (a probable person or its buffer: the
+  others are only *uncertain*, with no buffer around them).
+
+Designs may also ask a probable person to be a component of some ground area (``--areas``, m²; smaller specks stay
+uncertain and grow no buffer: ``app.risk.decision.decide``'s ``min_areas``; no shipped rule does).
 
     .venv/bin/python bench/discrimination.py [--data ../shared/data/sdd] [--limit N] [--model M.onnx]
         [--json docs/bench/discrimination.json] [--plot docs/bench/discrimination.png]
@@ -83,10 +88,17 @@ class Design:
     rule: DecisionRule
     max_doubt: float | None
     zones: bool = True
+    min_area: float | None = None  # ground area (m²) a probable person's component needs (None: no such check)
 
     @property
     def key(self) -> str:
-        return f"{self.name} t={self.rule.thresholds.get(5):g} probable={self.rule.probable} doubt={self.max_doubt}"
+        return (f"{self.name} t={self.rule.thresholds.get(5):g} probable={self.rule.probable} doubt={self.max_doubt}"
+                f" area={self.min_area}")
+
+    def min_areas(self, mpp: float | None) -> dict[int, float]:
+        """Level -> pixels a probable hazard's component needs at scale ``mpp`` (None: the scale the pixel buffers
+        imply), for :func:`app.risk.decision.decide`."""
+        return {5: DEFAULT_BUFFERS.area_px(self.min_area, mpp)} if self.min_area else {}
 
 
 @dataclass
@@ -107,6 +119,7 @@ class Tally:
     zone_where_none: int = 0
     images: int = 0
     people_true: int = 0
+    people_painted: int = 0
     people_expected: float = 0.0
     people_regions: int = 0
     empty_images: int = 0
@@ -125,17 +138,19 @@ class Tally:
                 "truth_zone_images": self.truth_zone, "zone_found": ratio(self.found_where_truth, self.truth_zone),
                 "zone_clear": ratio(self.top_clear, self.found), "zones_proposed": self.found,
                 "zone_where_none": self.zone_where_none,
-                "people_true": self.people_true, "people_expected": round(self.people_expected, 2),
+                "people_true": self.people_true, "people_painted": self.people_painted,
+                "people_expected": round(self.people_expected, 2),
                 "people_regions": self.people_regions, "images_without_people": self.empty_images,
                 "expected_where_none": round(self.expected_where_none, 2),
                 "regions_where_none": self.regions_where_none}
 
 
 def designs(quick: bool = False, thresholds: tuple[float, ...] = RULE_THRESHOLDS,
-            probables: tuple[float | None, ...] = None, doubts: tuple[float | None, ...] = DOUBTS) -> list[Design]:
-    """The designs measured: today's raising rule and the uncertain rule over the threshold, probable and doubt
-    sweeps (zone searches, the costly part, on a subset); ``quick``: today's rule, the shipped one and the
-    uncertain rule without a probable threshold or doubt check, all at t = 0.05."""
+            probables: tuple[float | None, ...] = None, doubts: tuple[float | None, ...] = DOUBTS,
+            areas: tuple[float | None, ...] = (None,)) -> list[Design]:
+    """The designs measured: today's raising rule and the uncertain rule over the threshold, probable, doubt and
+    probable-person area sweeps (zone searches, the costly part, on a subset); ``quick``: today's rule, the
+    shipped one and the uncertain rule without a probable threshold, area or doubt check, all at t = 0.05."""
     base = default_rule()
     if quick:
         t = {4: 0.05, 5: 0.05}
@@ -147,10 +162,11 @@ def designs(quick: bool = False, thresholds: tuple[float, ...] = RULE_THRESHOLDS
         out.append(Design("raised", DecisionRule(base.name, base.version, {4: t, 5: t}), None, zones=t == 0.05))
         for p in probables or PROBABLES:
             rule = DecisionRule(base.name, base.version, {4: t, 5: t}, style="uncertain", probable=p)
-            if t in ZONE_RULE_THRESHOLDS:
-                out += [Design("uncertain", rule, d) for d in doubts]
-            else:
-                out.append(Design("uncertain", rule, None, zones=False))
+            for a in areas:
+                if t in ZONE_RULE_THRESHOLDS:
+                    out += [Design("uncertain", rule, d, min_area=a) for d in doubts]
+                else:
+                    out.append(Design("uncertain", rule, None, zones=False, min_area=a))
     return out
 
 
@@ -183,15 +199,27 @@ class Truth:
     grown: np.ndarray
     safe: np.ndarray
     people: int | None
+    regions: np.ndarray | None  # the true person regions counted in ``people``: 1..n, 0 elsewhere
     has_zone: bool | None = None
+
+
+def person_regions(label: np.ndarray, mpp: float) -> np.ndarray:
+    """(H, W) int32: the label's 8-connected person regions of at least MIN_PERSON_M2 as 1..n, 0 elsewhere
+    (those :func:`app.risk.density.count_people` counts)."""
+    _, regions, stats, _ = cv2.connectedComponentsWithStats((label == PERSON_CLASS_ID).view(np.uint8), connectivity=8)
+    small = stats[:, cv2.CC_STAT_AREA] < max(1, int(np.ceil(MIN_PERSON_M2 / mpp ** 2)))
+    small[0] = True
+    kept = np.cumsum(~small) * ~small  # the kept regions renumbered 1..n
+    return kept[regions].astype(np.int32)
 
 
 def truth_of(label: np.ndarray, table: RiskTable, radii: dict[int, float], mpp: float | None) -> Truth:
     truth = risk_map(label, table)
     valid = truth != 255
     grown = buffer_levels(truth, radii)
+    regions = person_regions(label, mpp) if mpp else None
     return Truth(truth, valid, valid & (truth >= 4) & (truth <= 5), grown, valid & (grown <= 1),
-                 count_people(label, mpp).people if mpp else None)
+                 int(regions.max()) if regions is not None else None, regions)
 
 
 def measure(t: Tally, tr: Truth, ids: np.ndarray, conf: np.ndarray, probs: np.ndarray, table: RiskTable,
@@ -199,7 +227,8 @@ def measure(t: Tally, tr: Truth, ids: np.ndarray, conf: np.ndarray, probs: np.nd
     """Add one image to ``t`` (``tr``: its truth at this scale; its ``has_zone`` is filled on first use)."""
     mpp = scale.metres_per_pixel if scale else None
     tails = tail_probabilities(probs, table)
-    drawn = drawn_levels(ids, table, tails, design.rule, DEFAULT_BUFFERS.radii_px(mpp))
+    drawn = drawn_levels(ids, table, tails, design.rule, DEFAULT_BUFFERS.radii_px(mpp),
+                         min_areas=design.min_areas(mpp))
     called = apply_rule(risk_map(ids, table), tails, design.rule)  # the rule's levels before buffers
     t.high += int(tr.high.sum())
     t.high_safe += int((tr.high & (called <= 1)).sum())
@@ -213,6 +242,7 @@ def measure(t: Tally, tr: Truth, ids: np.ndarray, conf: np.ndarray, probs: np.nd
         expected = expected_people(probs[PERSON_CLASS_ID], ids.shape, mpp).expected
         regions = count_people(ids, mpp).people
         t.people_true += tr.people
+        t.people_painted += int(np.count_nonzero(np.unique(tr.regions[drawn == 5])))  # inside painted level 5
         t.people_expected += expected
         t.people_regions += regions
         if tr.people == 0:
@@ -252,7 +282,8 @@ def run(model: Path, data: Path, limit: int | None, threads: int | None, split: 
             print(f"{mode} {stem}", flush=True)
         for d, t in tallies.values():
             rows.append({"mode": mode, "design": d.name, "threshold": d.rule.thresholds[5],
-                         "probable": d.rule.probable, "max_doubt": d.max_doubt, "zones": d.zones, **t.row()})
+                         "probable": d.rule.probable, "min_area_m2": d.min_area, "max_doubt": d.max_doubt,
+                         "zones": d.zones, **t.row()})
     return {"model": {"name": seg.card.name, "version": seg.card.version, "sha256": seg.card.sha256},
             "split": split, "images": len(stems), "gsd_cm": gsd_cm, "buffers": DEFAULT_BUFFERS.to_dict(gsd_cm / 100),
             "cpu": cpu_info(), "rows": rows}
@@ -350,14 +381,16 @@ def plot(result: dict, path: Path) -> Path:
 def print_rows(result: dict) -> None:
     def pct(v: float | None) -> str:
         return "   -  " if v is None else f"{100 * v:6.2f}"
-    print("mode    design     t    prob  doubt | 4/5 safe | L5 ratio | safe>=4 | unc>=4 | zone found | clear | "
-          "people true/exp/regions | where none exp/regions")
+    print("mode    design     t    prob  area  doubt | 4/5 safe | L5 ratio | safe>=4 | unc>=4 | zone found | clear | "
+          "people true/painted/exp/regions | where none exp/regions")
     for r in result["rows"]:
-        print(f"{r['mode']:7s} {r['design']:9s} {r['threshold']:5.2f} {r['probable']!s:4s} {r['max_doubt']!s:5s} |"
+        print(f"{r['mode']:7s} {r['design']:9s} {r['threshold']:5.2f} {r['probable']!s:4s} {r.get('min_area_m2')!s:5s}"
+              f" {r['max_doubt']!s:5s} |"
               f"  {pct(r['high_called_safe'])}"
               f" | {r['level5_ratio'] or 0:8.2f} | {pct(r['safe_painted_high'])} | {pct(r['safe_uncertain_high'])} |"
               f" {pct(r['zone_found'])} ({r['truth_zone_images']:2d}) | {pct(r['zone_clear'])} | "
-              f"{r['people_true']:4d} / {r['people_expected']:7.1f} / {r['people_regions']:4d} | "
+              f"{r['people_true']:4d} / {r['people_painted']:4d} / {r['people_expected']:7.1f} / "
+              f"{r['people_regions']:4d} | "
               f"{r['expected_where_none']:6.1f} / {r['regions_where_none']:3d}")
 
 
@@ -378,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--thresholds", type=float, nargs="+", help="rule thresholds t (levels 4 and 5) to sweep")
     ap.add_argument("--probables", type=_maybe, nargs="+", help="probable thresholds to sweep ('none': argmax)")
     ap.add_argument("--doubts", type=_maybe, nargs="+", help="zone max_doubt values to sweep ('none': no check)")
+    ap.add_argument("--areas", type=_maybe, nargs="+",
+                    help="ground areas (m²) a probable person's component needs, to sweep ('none': no check)")
     ap.add_argument("--json")
     ap.add_argument("--plot")
     args = ap.parse_args(argv)
@@ -385,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(footprint(args.data, gsd_cm=args.gsd_cm), indent=1))
         return 0
     sweep = {k: tuple(v) for k, v in (("thresholds", args.thresholds), ("probables", args.probables),
-                                       ("doubts", args.doubts)) if v}
+                                       ("doubts", args.doubts), ("areas", args.areas)) if v}
     result = run(resolve_model(args.model), args.data, args.limit, args.threads, args.split, args.gsd_cm, args.quick,
                  sweep)
     print_rows(result)

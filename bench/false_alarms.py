@@ -7,7 +7,10 @@ once with it (``Segmenter.plan(w, h, gsd_m, "bench")``); the map is drawn as the
 scale: metres with the ground scale, the pixel fallback without) under two designs, read at run time:
 
 - ``shipped``: ``default_rule()`` (``app/risk/data/decision_rule.json``): doubtful pixels marked *uncertain*;
-- ``raised``: ``raised_rule()``: doubtful pixels raised to the level and buffered (the design before version 3).
+- ``raised``: ``raised_rule()``: doubtful pixels raised to the level and buffered (the design before version 3);
+- ``specks`` (measured, not shipped): the shipped rule where a probable person must also be a component of at least
+  :data:`SPECK_M2` of ground (the footprint interval's lower end, ``app.risk.density.FOOTPRINT_RANGE_M2``; without
+  a ground scale at the scale the pixel buffers imply); smaller specks stay uncertain and grow no buffer.
 
 Figures: level-5 share (drawn value 5), uncertain share, share treated as level >= 4 (effective levels); on NEON
 inside and outside the tree-crown boxes of the wheel (``app/training/neon_wheel.py``), and the expected people
@@ -50,7 +53,7 @@ from app.risk.decision import (  # noqa: E402
     tail_probabilities,
     uncertain_mask,
 )
-from app.risk.density import count_people, expected_people  # noqa: E402
+from app.risk.density import FOOTPRINT_RANGE_M2, count_people, expected_people  # noqa: E402
 from app.risk.maps import drawn_levels  # noqa: E402
 from app.risk.scale import GroundScale  # noqa: E402
 from app.risk.tables import RiskTable, default_table  # noqa: E402
@@ -66,10 +69,26 @@ VIDEO_GSD_M = 0.09  # the ground scale issue 33 gave the video (9 cm/px)
 FOUND_SHARE = 0.5  # a car is found when this share of its box is treated as level >= 4
 TARGET_LEVEL5 = 0.03
 TARGET_CARS = 0.90
+SPECK_M2 = FOOTPRINT_RANGE_M2[0]
 
 
-def designs() -> dict[str, DecisionRule]:
-    return {"shipped": default_rule(), "raised": raised_rule()}
+@dataclass(frozen=True)
+class MapDesign:
+    """A rule and the ground area (m²) a probable person's component needs (None: no such check)."""
+
+    rule: DecisionRule
+    min_area_m2: float | None = None
+
+    def min_areas(self, mpp: float | None) -> dict[int, float]:
+        return {5: DEFAULT_BUFFERS.area_px(self.min_area_m2, mpp)} if self.min_area_m2 else {}
+
+    def to_dict(self) -> dict:
+        return {**self.rule.to_dict(), "min_area_m2": self.min_area_m2}
+
+
+def designs() -> dict[str, MapDesign]:
+    return {"shipped": MapDesign(default_rule()), "raised": MapDesign(raised_rule()),
+            "specks": MapDesign(default_rule(), SPECK_M2)}
 
 
 @dataclass
@@ -107,12 +126,13 @@ class Drawn:
     person_regions: int | None
 
 
-def draw(seg: Segmentation, table: RiskTable, rule: DecisionRule, mpp: float | None, true_mpp: float | None) -> Drawn:
+def draw(seg: Segmentation, table: RiskTable, design: MapDesign, mpp: float | None, true_mpp: float | None) -> Drawn:
     """The map as the product draws it at scale ``mpp`` (None: pixel buffers), the rule's map without buffers,
     and the person regions the rule calls, counted at the true scale ``true_mpp`` (None: not counted)."""
+    rule, areas = design.rule, design.min_areas(mpp)
     tails = tail_probabilities(seg.probs, table)
-    drawn = drawn_levels(seg.class_ids, table, tails, rule, DEFAULT_BUFFERS.radii_px(mpp))
-    unbuffered = drawn_levels(seg.class_ids, table, tails, rule)
+    drawn = drawn_levels(seg.class_ids, table, tails, rule, DEFAULT_BUFFERS.radii_px(mpp), min_areas=areas)
+    unbuffered = drawn_levels(seg.class_ids, table, tails, rule, min_areas=areas)
     regions = None
     if true_mpp:
         called = called_class(seg.probs, table, rule, PERSON_CLASS_ID)  # at the probabilities' resolution
@@ -172,8 +192,8 @@ def neon(seg: Segmenter, table: RiskTable, names: list[str], cache: Path) -> dic
             out = run_at(scale)
             gsd = scale.metres_per_pixel if scale else None
             expected = people(out, NEON_GSD_M)
-            for name, rule in designs().items():
-                d = draw(out, table, rule, gsd, NEON_GSD_M)
+            for name, design in designs().items():
+                d = draw(out, table, design, gsd, NEON_GSD_M)
                 regions = {"all": valid} if crowns is None else {"all": valid, "crowns": crowns, "off": ~crowns}
                 row = {"image": s.name, "mode": mode, "design": name, "size": list(s.rgb.shape[:2]),
                        "crown_boxes": None if s.crowns is None else len(s.crowns), "plan": out.plan.to_dict(),
@@ -251,8 +271,8 @@ def video(seg: Segmenter, table: RiskTable, path: Path, rate: float, frames: lis
             gsd = scale.metres_per_pixel if scale else None
             people_mpp = gsd or gsds_m[0]
             expected = people(out, people_mpp)
-            for name, rule in designs().items():
-                d = draw(out, table, rule, gsd, people_mpp)
+            for name, design in designs().items():
+                d = draw(out, table, design, gsd, people_mpp)
                 c = Counts()
                 c.add(d.drawn, np.ones(rgb.shape[:2], dtype=bool))
                 row = {"frame": index, "t_s": round(t, 3), "mode": mode, "design": name, **c.shares(),
@@ -299,7 +319,7 @@ def run(model: Path, neon_names: list[str], video_path: Path | None, rate: float
         threads: int | None, cache: Path, video_gsds_m: list[float] = (VIDEO_GSD_M,)) -> dict:
     seg = Segmenter.from_path(model, threads=threads)
     table = default_table()
-    rules = {name: rule.to_dict() for name, rule in designs().items()}
+    rules = {name: design.to_dict() for name, design in designs().items()}
     result = {"model": {"name": seg.card.name, "version": seg.card.version, "sha256": seg.card.sha256},
               "rules": rules, "buffers": DEFAULT_BUFFERS.to_dict(None), "cpu": cpu_info(),
               "targets": {"level5": TARGET_LEVEL5, "cars_found": TARGET_CARS}}

@@ -73,6 +73,24 @@ def test_an_argmax_hazard_below_the_probable_threshold_is_uncertain_too():
     assert grown[1, 0] == 0 and grown[0, 1] == 0  # ... not from the uncertain one at (0, 0)
 
 
+def test_a_probable_speck_below_the_min_area_is_uncertain_and_grows_no_buffer():
+    table, rule = default_table(), default_rule()
+    p = _probs(60, 60)
+    _set(p, slice(5, 7), slice(5, 8), 0.95)  # a confident 2x3 speck: 6 px
+    _set(p, slice(40, 44), slice(40, 44), 0.95)  # a confident 4x4 person: 16 px
+    ids, tails = np.argmax(p, axis=0).astype(np.uint8), tail_probabilities(p, table)
+    plain = drawn_levels(ids, table, tails, rule, {5: 3.0})
+    gated = drawn_levels(ids, table, tails, rule, {5: 3.0}, min_areas={5: 10})
+    assert (plain[5:7, 5:8] == 5).all() and plain[3, 6] == 5  # without the check: probable and buffered
+    assert (gated[5:7, 5:8] == UNCERTAIN_BASE + 5).all() and gated[3, 6] == 0  # a speck: uncertain, no buffer
+    assert (gated[37:47, 40:44] == 5).all()  # the 16 px person is probable and grows its 3 px buffer
+    assert np.array_equal(gated[30:, 30:], plain[30:, 30:])
+    before = drawn_levels(ids, table, tails, rule)
+    assert np.array_equal(effective_levels(drawn_levels(ids, table, tails, rule, min_areas={5: 10})),
+                          effective_levels(before))  # hazard misses as before: the speck is still treated as 5
+    assert np.array_equal(drawn_levels(ids, table, tails, rule, min_areas={5: 6}), before)  # 6 px is no speck
+
+
 def test_a_buffer_over_an_uncertain_pixel_takes_the_buffer_level_when_higher():
     risk = np.zeros((5, 9), np.uint8)
     risk[2, 0] = 5
@@ -178,6 +196,7 @@ def test_the_bench_on_two_val_images(tmp_path):
         raised = rows[(mode, "raised", 0.05, None, None)]
         assert shipped["high_called_safe"] == raised["high_called_safe"]  # hazard misses measured as before
         assert shipped["safe_painted_high"] < raised["safe_painted_high"]  # fewer false alarms without buffers
-        for key in ("level5_ratio", "safe_false_alarm", "truth_zone_images", "zone_found", "people_expected"):
+        for key in ("level5_ratio", "safe_false_alarm", "truth_zone_images", "zone_found", "people_expected",
+                    "people_painted"):
             assert key in shipped
     assert (tmp_path / "d.png").exists() and (tmp_path / "d_zones.png").exists()

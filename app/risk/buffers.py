@@ -31,6 +31,12 @@ class SafetyBuffers:
             return {lv: m / metres_per_pixel for lv, m in self.metres.items() if m > 0}
         return {lv: px for lv, px in self.fallback_px.items() if px > 0}
 
+    def area_px(self, m2: float, metres_per_pixel: float | None) -> float:
+        """A ground area (m²) in full-resolution pixels of an image with this scale; without one (None), at the
+        scale the people buffer's pixel fallback implies (2 m = 16 px: 12.5 cm/px)."""
+        mpp = metres_per_pixel or DEFAULT.metres[5] / DEFAULT.fallback_px[5]
+        return m2 / mpp ** 2
+
     def describe(self, metres_per_pixel: float | None) -> str:
         if not self.metres and not self.fallback_px:
             return "no safety buffers"

@@ -28,6 +28,7 @@ upsampled to the image (bilinear, half-pixel centres), so applying a rule costs 
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Literal, get_args
@@ -171,11 +172,15 @@ def _raised(argmax_levels: np.ndarray, planes: dict[int, np.ndarray], rule: Deci
     return out
 
 
-def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule) -> np.ndarray:
+def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule,
+           min_areas: Mapping[int, float] | None = None) -> np.ndarray:
     """The drawn level map under ``rule``: :func:`apply_rule`, where a rule of style ``uncertain`` writes a raised
     pixel as ``UNCERTAIN_BASE + L`` (uncertain, treat as level ``L``) and keeps its argmax level visible. With
     ``rule.probable``, an argmax pixel of a thresholded level ``L`` whose ``P(level >= L)`` is below it is not a
-    *probable* hazard either: it is marked uncertain (treat as ``L``), so no buffer grows from it."""
+    *probable* hazard either: it is marked uncertain (treat as ``L``), so no buffer grows from it. With
+    ``min_areas`` (level -> pixels of this map), so is a *speck*: an 8-connected component of probable level ``L``
+    smaller than ``min_areas[L]`` (a design ``bench/discrimination.py --areas`` measures; no shipped rule uses it,
+    docs/discrimination.md says why)."""
     if not rule.marks_uncertain:
         return apply_rule(argmax_levels, tails, rule)
     planes = _planes(tails, rule, argmax_levels.shape)  # upsampled once for both checks
@@ -186,7 +191,19 @@ def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule) -> 
             weak |= (argmax_levels == level) & (ruled == level) & (plane < rule.probable)
     out = argmax_levels.copy()
     out[weak] = ruled[weak] + UNCERTAIN_BASE
+    for level, area in sorted((min_areas or {}).items()):
+        out[small_components(out == level, area)] = level + UNCERTAIN_BASE
     return out
+
+
+def small_components(mask: np.ndarray, min_area: float) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask``'s 8-connected components with fewer than ``min_area`` pixels."""
+    if min_area <= 1 or not mask.any():
+        return np.zeros(mask.shape, dtype=bool)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    small = stats[:, cv2.CC_STAT_AREA] < min_area
+    small[0] = False  # the background
+    return small[labels]
 
 
 def effective_levels(levels: np.ndarray) -> np.ndarray:

@@ -22,15 +22,17 @@ def risk_map(class_ids: np.ndarray, table: RiskTable) -> np.ndarray:
 
 def drawn_levels(class_ids: np.ndarray, table: RiskTable, tails: np.ndarray | None = None,
                  rule: DecisionRule = ARGMAX, radii: Mapping[int, float] | None = None,
-                 fixed: np.ndarray | None = None) -> np.ndarray:
+                 fixed: np.ndarray | None = None, min_areas: Mapping[int, float] | None = None) -> np.ndarray:
     """The risk map as the product draws it (viewer layer, ``NAME.risk.png``, shares, zone search): the table
     levels of ``class_ids``, decided by ``rule`` with the tail probabilities ``tails`` (any resolution; argmax
-    without them) except on the ``fixed`` pixels (bool; a reviewed label's changed pixels: their class is the
-    record, not a probability), grown by the safety-buffer ``radii`` (level -> px at this map's size)."""
+    without them; with ``min_areas``, level -> px at this map's size, a probable hazard must be a component of
+    that many pixels: :func:`app.risk.decision.decide`) except on the ``fixed`` pixels (bool; a reviewed label's
+    changed pixels: their class is the record, not a probability), grown by the safety-buffer ``radii``
+    (level -> px at this map's size)."""
     levels = risk_map(class_ids, table)
     out = levels
     if tails is not None and not rule.is_argmax:
-        out = decide(levels, tails, rule)
+        out = decide(levels, tails, rule, min_areas)
         if fixed is not None:
             out[fixed] = levels[fixed]
     return buffer_levels(out, radii) if radii else out
