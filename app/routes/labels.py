@@ -9,6 +9,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Response
 from fastapi.responses import StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.background import BackgroundTask
 
 from app.deps import CurrentUser, MaskForm, SessionDep, StateDep, multipart_body
@@ -16,7 +17,7 @@ from app.maps import superpixels
 from app.request_body import MASK_BYTES
 from app.routes.common import IMMUTABLE
 from app.schemas import GrabCutRequest, LabelPublic, ReviewCreate, ReviewInboxItem
-from app.services import assist, exports, labels, media
+from app.services import assist, exports, labels, media, work_inbox
 from app.services.errors import Invalid
 
 router = APIRouter(tags=["labels"])
@@ -75,9 +76,34 @@ def review_inbox(session: SessionDep) -> list[dict]:
     return labels.review_inbox(session)
 
 
+@router.get("/api/inbox")
+def inbox(session: SessionDep, state: StateDep, user: CurrentUser) -> dict:
+    """What awaits the caller (issue 38): ``rejected`` (their newest label was rejected: reviewer, comment),
+    ``drafts`` (unsubmitted, ``propagated_from`` where carried to a video frame), ``submitted`` (awaiting a
+    reviewer) and ``queue`` (unlabelled images, most uncertain first); each row's ``url`` opens it."""
+    return work_inbox.inbox(session, state.storage, user.username)
+
+
+class SubmitMany(BaseModel):
+    """Body of POST /api/labels/submit (one field, kept beside its route)."""
+
+    model_config = ConfigDict(extra="forbid")
+    label_ids: list[int] = Field(min_length=1, max_length=500, description="drafts to submit, all or none")
+
+
+@router.post("/api/labels/submit", response_model=list[LabelPublic],
+             responses={409: {"description": "one is not a draft, not the caller's or not its media's newest"}})
+def submit_labels(body: SubmitMany, session: SessionDep, user: CurrentUser) -> list[LabelPublic]:
+    """Submit several of one's drafts for review in one transaction (all or none), e.g. the drafts a frame's
+    correction was carried to."""
+    return [labels.public(r) for r in labels.submit_many(session, body.label_ids, actor=user.username,
+                                                          actor_role=user.role)]
+
+
 @router.post("/api/labels/{label_id}/submit", response_model=LabelPublic)
 def submit_label(label_id: int, session: SessionDep, user: CurrentUser) -> LabelPublic:
-    """Submit one's own draft for review (an admin may submit anyone's)."""
+    """Submit one's own draft for review (an admin may submit anyone's); a rejected label is corrected by a new
+    version over it, not submitted again (409)."""
     return labels.public(labels.submit(session, labels.get(session, label_id), actor=user.username,
                                        actor_role=user.role))
 

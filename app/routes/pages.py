@@ -7,9 +7,9 @@ from fastapi.responses import HTMLResponse
 from fastapi.templating import Jinja2Templates
 
 from app import models, policy
-from app.deps import SessionDep
+from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.taxonomy import CLASSES, LEVELS
-from app.services import flights, labels, media, risk_tables, video_runs
+from app.services import flights, labels, media, risk_tables, video_runs, work_inbox
 
 router = APIRouter(include_in_schema=False)
 TAXONOMY = {
@@ -65,6 +65,13 @@ def risk_tables_page(request: Request, session: SessionDep) -> HTMLResponse:
 def review_page(request: Request, session: SessionDep) -> HTMLResponse:
     """The review inbox: every submitted label awaiting review, video frames included (issue 18)."""
     return _page(request, "review.html", items=labels.review_inbox(session))
+
+
+@router.get("/inbox", response_class=HTMLResponse)
+def inbox_page(request: Request, session: SessionDep, state: StateDep, user: CurrentUser) -> HTMLResponse:
+    """The annotator's inbox (issue 38): their rejected labels with the reviewer's comment, their drafts (those
+    carried to video frames submitted in one batch), and the unlabelled images most uncertain first."""
+    return _page(request, "inbox.html", inbox=work_inbox.inbox(session, state.storage, user.username))
 
 
 @router.get("/models", response_class=HTMLResponse)

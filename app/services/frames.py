@@ -22,6 +22,7 @@ from sqlalchemy import exists, select
 from sqlalchemy.orm import Session
 
 from app import models
+from app.maps.images import read_png
 from app.risk.render import encode_png
 from app.services import audit, labels, video_runs
 from app.services.errors import Conflict, Invalid
@@ -64,7 +65,7 @@ def propagated_note(row: models.Media, head: models.Label | None) -> dict | None
 
 
 def _gray(storage: Storage, sha: str) -> np.ndarray:
-    return cv2.imdecode(np.frombuffer(storage.read("image", sha, ".jpg"), np.uint8), cv2.IMREAD_GRAYSCALE)
+    return read_png(storage, "image", sha, cv2.IMREAD_GRAYSCALE, ".jpg")
 
 
 def _occupied(row: models.Media, head: models.Label | None, actor: str) -> str | None:
@@ -159,6 +160,9 @@ def _carry_to(session: Session, storage: Storage, frame: models.Frame, label: np
     try:
         saved = labels.save(session, storage, row, mask_png=encode_png(carried.label, compression=6),
                             parent=parent, author=actor)
+    except labels.Unchanged as exc:  # carried again, the same label: the draft there stands
+        session.rollback()
+        return result | {"reason": exc.detail}
     except Conflict as exc:  # a save between our read and write: theirs stands
         session.rollback()
         return result | {"reason": f"already labelled: {exc.detail}"}

@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.imaging import ImageError, image_format
+from app.maps.images import read_png
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 from app.schemas import LabelPublic
@@ -69,7 +70,7 @@ def decode_mask(data: bytes, width: int, height: int) -> np.ndarray:
 
 
 def read_mask(storage: Storage, sha: str) -> np.ndarray:
-    return cv2.imdecode(np.frombuffer(storage.read("mask", sha), np.uint8), cv2.IMREAD_UNCHANGED)
+    return read_png(storage, "mask", sha)
 
 
 def _parse_parent(parent: str) -> tuple[str, int]:
@@ -77,6 +78,10 @@ def _parse_parent(parent: str) -> tuple[str, int]:
     if kind not in ("prediction", "label") or not (ident.isascii() and ident.isdigit()):  # "²".isdigit() too
         raise Invalid("parent: expected 'prediction:ID' or 'label:ID'")
     return kind, int(ident)
+
+
+class Unchanged(Conflict):
+    """A save whose mask is its parent's (no pixel changed): no version is made (issue 38)."""
 
 
 def _stale(session: Session, latest: models.Label) -> Conflict:
@@ -101,6 +106,10 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
     changed = 1.0
     if pred is not None and pred.mask_sha256:
         changed = float(np.count_nonzero(read_mask(storage, pred.mask_sha256) != ids)) / ids.size
+    if latest is not None and np.array_equal(read_mask(storage, latest.mask_sha256), ids):
+        raise Unchanged(f"nothing to save: no pixel differs from v{latest.version}; no new version was made")
+    if latest is None and changed == 0.0:
+        raise Unchanged(f"nothing to save: no pixel differs from prediction {pred.id}; no version was made")
     row = models.Label(media_id=media.id, version=(latest.version + 1) if latest else 1,
                        parent_label_id=latest.id if latest else None, prediction_id=pred.id if pred else None,
                        mask_sha256=storage.put("mask", encode_png(ids, compression=6)), author=author,
@@ -118,17 +127,44 @@ def save(session: Session, storage: Storage, media: models.Media, *, mask_png: b
     return row
 
 
-def submit(session: Session, label: models.Label, *, actor: str, actor_role: str) -> models.Label:
-    """Submit a draft (or rejected) label for review: by its author, or an admin."""
-    if label.status not in (LabelStatus.DRAFT, LabelStatus.REJECTED):
-        raise Conflict(f"label {label.id} is {label.status}; only a draft or rejected label can be submitted")
+def _submit(session: Session, label: models.Label, actor: str, actor_role: str) -> None:
+    """Mark a draft submitted (audited, not committed): by its author, or an admin. A rejected label is not
+    submitted again as it was: its correction is a new version over it (which :func:`save` refuses unchanged)."""
+    if label.status == LabelStatus.REJECTED:
+        raise Conflict(f"label {label.id} (v{label.version}) was rejected by {label.reviewer}: save a corrected "
+                       "version over it and submit that")
+    if label.status != LabelStatus.DRAFT:
+        raise Conflict(f"label {label.id} is {label.status}; only a draft can be submitted")
     if actor != label.author and actor_role != "admin":
         raise Conflict(f"label {label.id} is {label.author}'s draft: only its author (or an admin) submits it")
-    before, label.status, label.submitted_at = label.status, LabelStatus.SUBMITTED, models.utcnow()
+    label.status, label.submitted_at = LabelStatus.SUBMITTED, models.utcnow()
     audit.record(session, actor=actor, action="label.submit", object_type="label", object_id=label.id,
-                 before=before, after=label.status)
+                 before=LabelStatus.DRAFT, after=label.status)
+
+
+def submit(session: Session, label: models.Label, *, actor: str, actor_role: str) -> models.Label:
+    """Submit a draft for review: by its author, or an admin."""
+    _submit(session, label, actor, actor_role)
     session.commit()
     return label
+
+
+def submit_many(session: Session, label_ids: list[int], *, actor: str, actor_role: str) -> list[models.Label]:
+    """Submit several drafts in one transaction (the annotator's inbox: the drafts carried to video frames):
+    all or none; each must be the newest version of its media."""
+    rows = [get(session, i) for i in dict.fromkeys(label_ids)]
+    try:
+        for row in rows:
+            newest = head(session, row.media_id)
+            if newest.id != row.id:
+                raise Conflict(f"label {row.id} is v{row.version} of media {row.media_id}; v{newest.version} is "
+                               "newer: submit the newest version")
+            _submit(session, row, actor, actor_role)
+    except Conflict:
+        session.rollback()
+        raise
+    session.commit()
+    return rows
 
 
 def review(session: Session, label: models.Label, *, decision: str, comment: str, actor: str,

@@ -86,8 +86,10 @@ def test_correction_carried_to_aligned_neighbours_only(api, tmp_path):  # noqa: 
     src = opened[SOURCE]
     label = source_label()
     v1 = save(api, src["id"], label, f"prediction:{src['prediction']['id']}", "annotator")
-    theirs = save(api, opened[4]["id"], ids_of(get(f"/api/media/{opened[4]['id']}/data/classes.png").content),
-                  f"prediction:{opened[4]['prediction']['id']}", "analyst")  # another user's draft on frame 8
+    mine = ids_of(get(f"/api/media/{opened[4]['id']}/data/classes.png").content).copy()
+    mine[0, 0] = 255  # a version changes a pixel at least (issue 38)
+    theirs = save(api, opened[4]["id"], mine, f"prediction:{opened[4]['prediction']['id']}",
+                  "analyst")  # another user's draft on frame 8
 
     r = api.post(f"/api/media/{src['id']}/propagate", json={"span": 2}, **as_("annotator"))
     assert r.status_code == 200, r.text
@@ -119,8 +121,7 @@ def test_correction_carried_to_aligned_neighbours_only(api, tmp_path):  # noqa: 
         assert np.mean(carried[both] == expected[both]) > 0.95
         assert iou(carried != IGNORE_INDEX, expected != IGNORE_INDEX) > 0.9  # 255 where the source does not reach
     assert (ids_of(get(f"/api/labels/{by_index[14]['label_id']}.png").content)[:, -4:] == IGNORE_INDEX).all()
-    assert np.array_equal(ids_of(get(f"/api/labels/{theirs['id']}.png").content),
-                          ids_of(get(f"/api/media/{opened[4]['id']}/data/classes.png").content))  # untouched
+    assert np.array_equal(ids_of(get(f"/api/labels/{theirs['id']}.png").content), mine)  # untouched
 
     # the timeline marks the carried drafts; the audit trail has each carry with its source and alignment
     tl = {c["index"]: c for c in get(f"/api/media/{video_id}/timeline.json").json()["corrections"]}
@@ -153,7 +154,9 @@ def test_correction_carried_to_aligned_neighbours_only(api, tmp_path):  # noqa: 
     assert tl[14]["propagated_from"]["from_label_id"] == v2["id"] and tl[14]["label_version"] == 2
 
     # once the annotator edits the carried draft by hand, it is their own work: never carried over again
-    save(api, again[14]["media_id"], carried, f"label:{v14[1]['id']}", "annotator")
+    edited = carried.copy()
+    edited[0, 0] = 15 if edited[0, 0] != 15 else 3  # a hand edit changes a pixel at least (issue 38)
+    save(api, again[14]["media_id"], edited, f"label:{v14[1]['id']}", "annotator")
     third = {n["index"]: n for n in api.post(f"/api/media/{src['id']}/propagate", json={"span": 2},
                                              **as_("annotator")).json()["neighbours"]}
     assert third[14]["reason"] == "already labelled: v3 is your own draft"

@@ -100,11 +100,18 @@ def test_save_lineage_conflict_review_and_export(api):
     assert r.status_code == 422
     r = api.post(f"/api/labels/{v3['id']}/review", json={"decision": "reject", "comment": "road edge"}, **as_("admin"))
     assert r.json()["status"] == "rejected" and r.json()["review_comment"] == "road edge"
-    api.post(f"/api/labels/{v3['id']}/submit", **as_("analyst"))
-    r = api.post(f"/api/labels/{v3['id']}/review", json={"decision": "accept", "comment": "ok"}, **as_("admin"))
+    # a rejected label is not submitted again as it was, nor saved again unchanged (issue 38): corrected, it is v4
+    r = api.post(f"/api/labels/{v3['id']}/submit", **as_("analyst"))
+    assert r.status_code == 409 and "save a corrected version" in r.json()["detail"], r.text
+    r = save(api, media_id, b, f"label:{v3['id']}", role="analyst")
+    assert r.status_code == 409 and "no pixel differs from v3" in r.json()["detail"] and "latest" not in r.json()
+    b[70:80, 100:120] = 1
+    v4 = save(api, media_id, b, f"label:{v3['id']}", role="analyst").json()
+    assert api.post(f"/api/labels/{v4['id']}/submit", **as_("analyst")).json()["status"] == "submitted"
+    r = api.post(f"/api/labels/{v4['id']}/review", json={"decision": "accept", "comment": "ok"}, **as_("admin"))
     assert r.json()["status"] == "accepted" and r.json()["reviewer"] == "admin"
     gallery = api.get(f"/api/flights/{flight}/media?label_status=accepted", **as_("regulator")).json()
-    assert [(m["id"], m["label_status"], m["label_version"]) for m in gallery] == [(media_id, "accepted", 3)]
+    assert [(m["id"], m["label_status"], m["label_version"]) for m in gallery] == [(media_id, "accepted", 4)]
     assert api.get(f"/api/flights/{flight}/media?label_status=none", **as_("analyst")).json() == []
     audit = api.get("/api/audit?object_type=label", **as_("admin")).json()
     assert {"label.save", "label.submit", "label.rejected", "label.accepted"} <= {e["action"] for e in audit}
@@ -122,7 +129,7 @@ def test_save_lineage_conflict_review_and_export(api):
     assert all(i.date_time == (1980, 1, 1, 0, 0, 0) for i in zf.infolist())
     manifest = json.loads(zf.read("manifest.json"))
     (item,) = manifest["items"]
-    assert (item["label_version"], item["author"], item["reviewer"]) == (3, "analyst", "admin")
+    assert (item["label_version"], item["author"], item["reviewer"]) == (4, "analyst", "admin")
     assert item["label_sha256"] == hashlib.sha256(zf.read(label_name)).hexdigest()
     assert item["model"]["sha256"] and manifest["risk_table"]["version"] == 1
     assert zf.read("class_dict.csv").decode().startswith("name, r, g, b\nunlabeled, 0, 0, 0\n")

@@ -117,12 +117,14 @@ def test_an_accepted_label_keeps_the_rule_where_nobody_changed_the_prediction(cl
     assert record["rule"].startswith("accepted label where it changed the prediction; elsewhere conservative v3")
     gallery = {m["id"]: m for m in c.get(f"/api/flights/{fid}/media", headers=bearer("analyst")).json()}
     assert gallery[mid]["risk"]["level_shares"] == record["level_shares"]  # one definition, unbuffered shares
+    ids[150:160, 250:290] = 20  # a version must change a pixel (issue 38): a block of a class the model missed
     second = _label(c, mid, f"label:{first}", ids)
     r = c.post(f"/api/labels/{second}/review", json={"decision": "accept", "certify": True},
                headers=bearer("analyst"))
     assert r.status_code == 200 and r.json()["certified"] is True
     certified = _png(c, f"/api/media/{mid}/data/risk.png?buffers=none")
     assert np.array_equal(certified, default_table().lut()[ids])  # every pixel checked: all of the label is record
+    ids[150:160, 250:290] = 21
     reject = _label(c, mid, f"label:{second}", ids)
     r = c.post(f"/api/labels/{reject}/review", json={"decision": "reject", "comment": "no", "certify": True},
                headers=bearer("analyst"))

@@ -20,7 +20,8 @@ def test_flight_evidence_page(app_client):
     (item,) = r.json()
     assert wait_job(lambda p: c.get(p, headers=analyst), item["prediction"]["job"]["id"])["status"] == "done"
     ids = cv2.imdecode(np.frombuffer(c.get(f"/api/media/{item['id']}/data/classes.png", headers=analyst).content,
-                                     np.uint8), cv2.IMREAD_UNCHANGED)
+                                     np.uint8), cv2.IMREAD_UNCHANGED).copy()
+    ids[0:10, 0:10] = 15  # a correction changes a pixel at least (issue 38)
     pred = c.get(f"/api/media/{item['id']}", headers=analyst).json()["prediction"]["id"]
     r = c.post(f"/api/media/{item['id']}/labels", data={"parent": f"prediction:{pred}"},
                files={"mask": ("m.png", encode_png(ids), "image/png")}, headers=bearer("annotator"))
