@@ -73,7 +73,8 @@ def test_false_alarm_bench_on_one_neon_image_and_one_video_frame(tmp_path):
     assert shlex.split(result["command"])[:4] == ["python", "bench/false_alarms.py", "--neon", "OSBS_029"]
     assert result["rules"]["shipped"]["style"] == "uncertain" and result["rules"]["raised"]["style"] == "raise"
     neon = {(r["mode"], r["design"]): r for r in result["neon"]["summary"]}
-    assert set(neon) == {(m, d) for m in ("no-gsd", "gsd 10 cm") for d in ("shipped", "raised")}
+    assert set(neon) == {(m, d) for m in ("no-gsd", "gsd 10 cm") for d in ("shipped", "raised", "specks")}
+    assert result["rules"]["specks"]["min_area_m2"] == false_alarms.SPECK_M2
     for (mode, _), r in neon.items():
         assert r["images"] == 1 and r["crowns"]["pixels"] + r["off"]["pixels"] == r["all"]["pixels"] == 160_000
         pooled = (r["crowns"]["level5"] * r["crowns"]["pixels"] + r["off"]["level5"] * r["off"]["pixels"]) / 160_000
@@ -81,11 +82,13 @@ def test_false_alarm_bench_on_one_neon_image_and_one_video_frame(tmp_path):
         assert r["level5_target_met"] == (r["all"]["level5"] <= 0.03)
         assert r["all"]["level5"] <= neon[(mode, "raised")]["all"]["level5"]  # raising paints a superset
         assert r["expected_people"] == neon[(mode, "raised")]["expected_people"]  # from P(person), not the rule
+        assert neon[(mode, "specks")]["all"]["level5"] <= neon[(mode, "shipped")]["all"]["level5"]  # fewer seeds
+        assert neon[(mode, "specks")]["all"]["treated_high"] <= neon[(mode, "shipped")]["all"]["treated_high"]
         assert 0 <= r["expected_from_weak_cells"] <= 1
     assert neon[("no-gsd", "raised")]["all"]["uncertain"] == 0  # the raising rule marks nothing uncertain
-    assert [r["crown_boxes"] for r in result["neon"]["images"]] == [61] * 4
+    assert [r["crown_boxes"] for r in result["neon"]["images"]] == [61] * 6
     frames = result["video"]["frames"]
-    assert {r["frame"] for r in frames} == {0} and len(frames) == 4
+    assert {r["frame"] for r in frames} == {0} and len(frames) == 6
     cars = {(r["mode"], r["design"]): r for r in result["video"]["summary"]}
     for (mode, _), r in cars.items():
         assert r["cars"] == 47 and 0 <= r["cars_found_unbuffered"] <= r["cars_found"] <= 1
