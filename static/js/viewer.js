@@ -1,7 +1,8 @@
-// Viewer page: image + class/risk/confidence layers, opacity, keyboard toggles, zoom/pan over a preview
+// The image viewer: image + class/risk/confidence layers, opacity, keyboard toggles, zoom/pan over a preview
 // pyramid (full resolution once zoomed in), swipe compare, a label's changes against the prediction (compare.js),
 // side by side prediction | label (side_by_side.js), hover readout, share bars, prev/next, table choice.
-import { api } from "./api.js";
+// createViewer(root, api) builds it over viewer.html's parts and returns its interface (the ViewerApi below):
+// the mask editor (editor/editor.js) and the tests drive the viewer through it, and nothing else.
 import { bindCompare } from "./compare.js";
 import { el } from "./dom.js";
 import { bindSideBySide } from "./side_by_side.js";
@@ -11,41 +12,46 @@ import { imageBox, viewForBox } from "./editor/assist.js";
 import { showDomainBanner } from "./domain_banner.js";
 import { chooseLevel, MAX_SCALE, Viewport } from "./viewport.js";
 
-const app = document.getElementById("viewer-app");
-const mediaId = app.dataset.mediaId;
-const W = Number(app.dataset.width);
-const H = Number(app.dataset.height);
-const view = document.getElementById("viewport");
-const layersBox = document.getElementById("layers");
-const vp = new Viewport(W, H);
-const state = { media: null, tables: [], table: null, rule: "conservative", buffers: "default", source: "record",
-  swipe: false, swipeAt: 0.5, grids: {},
-  shown: {}, riskGridFor: null };
+/**
+ * What the viewer offers the editor, the page's other modules and the tests.
+ * @typedef {object} ViewerApi
+ * @property {number} width the image's width (px)
+ * @property {number} height the image's height (px)
+ * @property {() => {scale: number, tx: number, ty: number, minScale: number}} view the zoom and pan now
+ * @property {(x: number, y: number) => number[]} toImage a view point (CSS px from the viewport's corner) in image px
+ * @property {(x: number, y: number) => number[]} toView an image point in view CSS px
+ * @property {(factor: number, cx: number, cy: number) => void} zoomAt zoom by `factor` about a view point
+ * @property {(dx: number, dy: number) => void} panBy pan by CSS px
+ * @property {() => void} fit fit the whole image
+ * @property {(box: number[]) => void} showBox zoom onto an image-px box [x0, y0, x1, y1], centred
+ * @property {() => any} media the media JSON shown (null before the first load)
+ * @property {() => {table: any, rule: string, buffers: string, source: string}} risk the risk map's settings
+ * @property {() => Promise<void>} ready resolves once a finished prediction and its readout grids are loaded
+ * @property {() => Promise<void>} refreshLabels re-reads the label versions the compare mode offers
+ * @property {(labelId: number) => Promise<void>} compareLabel shows a label version's changes (compare mode)
+ * @property {(editor: EditorView) => void} attachEditor the mask editor whose corrections the readout and badge show
+ * @property {() => Promise<void>} start loads tables and media, then polls the job
+ */
+
+/**
+ * What the viewer reads of an attached editor.
+ * @typedef {object} EditorView
+ * @property {() => boolean} isOpen
+ * @property {() => string} tool
+ * @property {() => number} cls
+ * @property {(x: number, y: number) => ({id: number, edited: boolean} | null)} classAt the corrected class at a pixel
+ * @property {(fn: () => void) => void} onChange calls `fn` when the editor opens or closes or its tool or class changes
+ */
+
+const TOOL_NAMES = { brush: "Brush", eraser: "Eraser", polygon: "Polygon", fill: "Fill", wand: "Wand",
+  segment: "Segment", accept: "Accept prediction", grabcut: "GrabCut" };
+
+/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first, the
+ * most doubt about people and vehicles first, or the batch for retraining (people and every class in turn). */
+const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first",
+  balanced: "review walk: for retraining (people and every class in turn)" };
+
 const byId = (id) => document.getElementById(id);
-
-const { classes, levels } = taxonomy();
-const compare = bindCompare({ mediaId, W, H, classes, loadGrid });
-
-// ---- transform and pyramid levels -------------------------------------------------------------------------
-let upgradeTimer = 0;
-const { render, fit } = bindViewport(vp, W, H, state, {
-  readoutExtra: compare.readout,
-  readoutAdjust: editedReadout,
-  draw() {
-    byId("zoom-level").textContent = `zoom ${(100 * vp.scale).toFixed(0)}%`;
-    applySwipe();
-    clearTimeout(upgradeTimer);
-    upgradeTimer = setTimeout(upgradeLevels, 120);
-  },
-  onSwipe(at) {
-    state.swipeAt = at;
-    render();
-  },
-});
-
-function levelFor() {
-  return chooseLevel(state.media.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
-}
 
 function withSize(url, level) {
   return level === Infinity ? url : `${url}${url.includes("?") ? "&" : "?"}size=${level}`;
@@ -59,133 +65,6 @@ function want(img, base, level) {
   if (!sameBase) img.dataset.level = 0;
   const url = withSize(base, level);
   swap(img, url, { level, loadedUrl: url });
-}
-
-/** Previous/next follow the upload order, or (a review walk from the gallery) the most uncertain first, the
- * most doubt about people and vehicles first, or the batch for retraining (people and every class in turn). */
-const WALKS = { uncertainty: "review walk: most uncertain first", high_doubt: "review walk: doubt about people first",
-  balanced: "review walk: for retraining (people and every class in turn)" };
-const askedOrder = new URLSearchParams(location.search).get("order");
-const walkOrder = Object.hasOwn(WALKS, askedOrder) ? askedOrder : "uploaded";
-if (walkOrder !== "uploaded") Object.assign(byId("walk-order"), { hidden: false, textContent: WALKS[walkOrder] });
-
-/** The query of everything the server's risk map depends on: table version, decision rule, safety buffers. */
-function riskQuery() {
-  return `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}&source=${state.source}`;
-}
-
-function layerBase(layer) {
-  const p = state.media.prediction;
-  const table = layer === "risk" ? `&${riskQuery()}` : layer === "class" ? `&source=${state.source}` : "";
-  return `/api/media/${mediaId}/layers/${layer}.png?p=${p.id}${table}`;
-}
-
-function upgradeLevels() {
-  if (!state.media) return;
-  const level = levelFor();
-  want(byId("layer-image"), `/api/media/${mediaId}/image`, level);
-  if (!done()) return;
-  for (const layer of LAYERS) {
-    if (state.shown[layer]) want(byId(`layer-${layer}`), layerBase(layer), Math.max(level, 1024));
-  }
-}
-
-// ---- layers, opacity, swipe -------------------------------------------------------------------------------
-const done = () => state.media && state.media.prediction && state.media.prediction.status === "done";
-
-function setShown(layer, on) {
-  state.shown[layer] = on;
-  byId(`toggle-${layer}`).checked = on;
-  byId(`layer-${layer}`).hidden = !on || !done();
-  upgradeLevels();
-}
-
-function applySwipe() {
-  const handle = byId("swipe-handle");
-  handle.hidden = !state.swipe;
-  if (!state.swipe) {
-    layersBox.style.clipPath = "";
-    return;
-  }
-  const x = state.swipeAt * view.clientWidth;
-  handle.style.left = `${x}px`;
-  const left = Math.min(W, Math.max(0, vp.toImage(x, 0)[0]));
-  layersBox.style.clipPath = `inset(0 0 0 ${left}px)`;
-}
-
-function setSwipe(on) {
-  state.swipe = on;
-  byId("toggle-swipe").checked = on;
-  if (on && !state.shown.risk) setShown("risk", true);
-  render();
-}
-
-// ---- data: media, tables, readout grids, shares, job -------------------------------------------------------
-function renderShares() {
-  const box = byId("shares");
-  const risk = state.media.risk_rule || state.media.risk; // the shares of the map shown (table + decision rule)
-  if (!risk) {
-    box.replaceChildren(el("p", { class: "meta" }, "available once the prediction is done"));
-    return;
-  }
-  box.replaceChildren(...shareRows(risk.level_shares),
-    el("p", { class: "meta", id: "shares-uncertain",
-      title: "pixels the decision rule would raise: not painted or counted as their level, treated as it" },
-      `uncertain ${pct(risk.uncertain_share ?? 0, 2)} · level-5 share ${pct(risk.level_shares[5], 2)}`),
-    el("p", { class: "meta", id: "shares-people" }, `people class share ${pct(risk.person_share, 2)}`),
-    el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`),
-    risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null,
-    risk.record ? el("p", { class: risk.record.source === "label" ? "ok" : "meta", id: "shares-record" },
-      `map: ${risk.record.summary}`) : null);
-}
-
-function renderJob() {
-  const p = state.media.prediction;
-  showDomainBanner(p && p.domain);
-  byId("status").textContent = statusText(p);
-  byId("status").className = `badge ${p ? p.status : ""}`;
-  if (!p) return byId("job").replaceChildren(el("p", {}, "no prediction"));
-  const rows = [el("p", {}, statusText(p))];
-  if (p.job && !["done", "failed"].includes(p.status)) rows.push(el("progress", { max: 1, value: p.job.progress }));
-  if (p.status === "failed") {
-    rows.push(el("p", { class: "error" }, p.error || "failed"),
-      el("button", { type: "button", id: "retry", onclick: retry }, "Retry"));
-  }
-  if (p.model_name) {
-    rows.push(el("p", { class: "meta" }, `model ${p.model_name} ${p.model_version} · sha256 ${p.model_sha256.slice(0, 12)}`));
-  }
-  if (p.scale) rows.push(scaleLine(p.scale));
-  if (p.domain) {
-    rows.push(el("p", { class: p.domain.in_domain === false ? "warn" : "meta", id: "domain-info" }, p.domain.summary));
-  }
-  if (app.dataset.canProcess === "true" && !["queued", "running"].includes(p.status)) {
-    rows.push(el("button", { type: "button", id: "reprocess", onclick: reprocess,
-      title: "a new prediction by the model now active, beside this one; corrections stay" },
-    "Re-process with the active model"));
-  }
-  rows.push(historyList(state.media.history || [], p.id));
-  if (state.media.review) rows.push(reviewInfo(state.media.review));
-  if (p.timings_ms) {
-    rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
-  }
-  byId("job").replaceChildren(...rows);
-}
-
-/** The review priority and a button per region that drives it (zooms the view onto it). */
-function reviewInfo(r) {
-  const parts = r.high_share == null ? r.basis
-    : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`
-      + (r.high_doubt == null ? "" : ` · doubt about people/vehicles ${pct(r.high_doubt, 2)}`);
-  const zoomTo = (g) => {
-    Object.assign(vp, viewForBox(imageBox(g, W, H), view.clientWidth, view.clientHeight,
-      { maxScale: MAX_SCALE, minScale: vp.minScale }));
-    render();
-  };
-  return el("p", { class: "meta", id: "review-info", "data-score": r.score },
-    `review priority ${r.score.toFixed(3)} (${parts})`,
-    ...r.regions.map((g, i) => el("button", { type: "button", class: "review-region", "data-region": i,
-      title: `zoom to the part of the image that carries ${pct(g.share, 0)} of the priority`,
-      onclick: () => zoomTo(g) }, `region ${i + 1} · ${pct(g.share, 0)}`)));
 }
 
 /** What scale the prediction ran at (the server's summary of app/ml/scale_policy.py's plan). */
@@ -204,200 +83,379 @@ function historyList(history, shownId) {
       + (h.id === shownId ? " · shown" : ""))));
 }
 
-async function reprocess() {
-  byId("reprocess").disabled = true;
-  try {
-    await api(`/api/media/${mediaId}/process`, { method: "POST" });
-  } catch (err) {
-    byId("job").append(el("p", { class: "error", role: "alert" }, err.message));
-    return;
-  }
-  poll();
-}
+/** The viewer of the media in `root` (#viewer-app: data-media-id, -width, -height, -can-process), its data
+ * read with `api` (api.js's). Binds its controls; `start()` loads the data.
+ * @param {HTMLElement} root
+ * @param {(path: string, init?: object) => Promise<any>} api
+ * @returns {ViewerApi}
+ */
+export function createViewer(root, api) {
+  const mediaId = root.dataset.mediaId;
+  const W = Number(root.dataset.width);
+  const H = Number(root.dataset.height);
+  const view = byId("viewport");
+  const layersBox = byId("layers");
+  const vp = new Viewport(W, H);
+  const state = { media: null, tables: [], table: null, rule: "conservative", buffers: "default", source: "record",
+    swipe: false, swipeAt: 0.5, grids: {}, shown: {}, riskGridFor: null, gridsFor: null };
+  let editor = null;
+  let markReady = () => {};
+  const readyPromise = new Promise((resolve) => { markReady = () => resolve(undefined); });
 
-async function retry() {
-  await api(`/api/jobs/${state.media.prediction.job.id}/retry`, { method: "POST" });
-  poll();
-}
+  const { classes, levels } = taxonomy();
+  const compare = bindCompare({ mediaId, W, H, classes, loadGrid });
 
-function setNav(id, target) {
-  const a = byId(id);
-  a.href = target ? `/media/${target}${location.search}` : "#";
-  a.setAttribute("aria-disabled", target ? "false" : "true");
-}
-
-async function loadMedia() {
-  const wasDone = done();
-  state.media = await api(`/api/media/${mediaId}?${riskQuery()}&order=${walkOrder}`);
-  setNav("prev", state.media.prev_id);
-  setNav("next", state.media.next_id);
-  renderJob();
-  renderShares();
-  if (done() && (!wasDone || state.gridsFor !== state.source)) {
-    for (const layer of LAYERS) setShown(layer, state.shown[layer]);
-    state.gridsFor = state.source;
-    state.grids = await readoutGrids((kind) =>
-      `/api/media/${mediaId}/data/${kind}.png?size=2048&p=${state.media.prediction.id}&source=${state.source}`);
-    app.dataset.ready = "true";
-  }
-  if (done()) await loadRiskGrid();
-  upgradeLevels();
-}
-
-/** The readout's risk levels as the server draws them (table and decision rule), reloaded when either changes. */
-async function loadRiskGrid() {
-  const url = `/api/media/${mediaId}/data/risk.png?size=2048&p=${state.media.prediction.id}&${riskQuery()}`;
-  if (state.riskGridFor === url) return;
-  state.riskGridFor = url;
-  const { riskGrid } = await readoutGrids(() => url, ["risk"]);
-  if (state.riskGridFor === url) state.grids = { ...state.grids, riskGrid };
-}
-
-async function poll() {
-  await loadMedia();
-  const p = state.media.prediction;
-  if (p && ["queued", "running"].includes(p.status)) setTimeout(poll, 800);
-}
-
-function showTable() {
-  byId("table-shown").textContent = `showing ${tableLabel(state.table)}`;
-  app.dataset.tableId = state.table.id;
-}
-
-async function loadTables() {
-  Object.assign(state, await tablePicker(async (table) => {
-    state.table = table;
-    const q = new URLSearchParams(location.search);
-    q.set("table", state.table.id);
-    history.replaceState(null, "", `?${q}`);
-    showTable();
-    await loadMedia();
-  }));
-  showTable();
-  bindQuerySelect("rule-select", "rule", "argmax", "conservative");
-  bindQuerySelect("buffers-select", "buffers", "none", "default");
-  bindQuerySelect("source-select", "source", "prediction", "record");
-}
-
-/** Show the map of record or the prediction, as if picked in the Map select. */
-function setSource(source) {
-  const select = byId("source-select");
-  if (select.value === source) return;
-  select.value = source;
-  select.dispatchEvent(new Event("change"));
-}
-
-/** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */
-function bindQuerySelect(id, name, other, fallback) {
-  const select = byId(id);
-  select.value = new URLSearchParams(location.search).get(name) === other ? other : fallback;
-  state[name] = select.value;
-  select.addEventListener("change", async () => {
-    state[name] = select.value;
-    const q = new URLSearchParams(location.search);
-    q.set(name, state[name]);
-    history.replaceState(null, "", `?${q}`);
-    await loadMedia();
+  // ---- transform and pyramid levels -----------------------------------------------------------------------
+  let upgradeTimer = 0;
+  const { render, fit } = bindViewport(vp, W, H, state, {
+    readoutExtra: compare.readout,
+    readoutAdjust: editedReadout,
+    draw() {
+      byId("zoom-level").textContent = `zoom ${(100 * vp.scale).toFixed(0)}%`;
+      applySwipe();
+      clearTimeout(upgradeTimer);
+      upgradeTimer = setTimeout(upgradeLevels, 120);
+    },
+    onSwipe(at) {
+      state.swipeAt = at;
+      render();
+    },
   });
-}
 
-// ---- the mask editor's view (static/js/editor/editor.js, read only) -----------------------------------------
-const TOOL_NAMES = { brush: "Brush", eraser: "Eraser", polygon: "Polygon", fill: "Fill", wand: "Wand",
-  segment: "Segment", accept: "Accept prediction", grabcut: "GrabCut" };
+  const levelFor = () => chooseLevel(state.media.preview_sizes, Math.max(W, H), vp.neededSide(devicePixelRatio));
 
-/** The open editor's state, or null (the editor sets window.groundriskEditor; its `ed.on` says it is open). */
-function openEditor() {
-  const ed = window.groundriskEditor && window.groundriskEditor.ed;
-  return ed && ed.on ? ed : null;
-}
+  const askedOrder = new URLSearchParams(location.search).get("order");
+  const walkOrder = askedOrder && Object.hasOwn(WALKS, askedOrder) ? askedOrder : "uploaded";
 
-/** While editing, the readout's class is the editor's corrected one (its label map), marked "edited" where it
- * differs from the model's prediction; a changed class takes the risk table's level. */
-function editedReadout(r) {
-  const ed = openEditor();
-  if (!ed || !ed.map) return r;
-  const i = r.y * W + r.x;
-  const id = ed.map.labels[i];
-  const edited = id !== ed.map.prediction[i];
-  if (id === r.classId) return edited ? { ...r, edited } : r;
-  const cls = classes[id];
-  const entry = cls && state.table ? state.table.entries[id] : undefined;
-  const level = entry ? entry.level : undefined;
-  return { ...r, classId: id, className: cls ? cls.name : "unlabelled", edited,
-    level, levelName: level === undefined || !levels[level] ? "–" : levels[level].name };
-}
+  /** The query of everything the server's risk map depends on: table version, decision rule, safety buffers. */
+  function riskQuery() {
+    return `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}&source=${state.source}`;
+  }
 
-/** The on-image badge of the editor's tool and class, the page's `editing` class (zone markers off, the
- * editor's card first), both following the editor's buttons, which it marks on every change. */
-function bindEditorView() {
-  const badge = byId("edit-badge");
-  let last = "";
-  const update = () => {
+  function layerBase(layer) {
+    const p = state.media.prediction;
+    const table = layer === "risk" ? `&${riskQuery()}` : layer === "class" ? `&source=${state.source}` : "";
+    return `/api/media/${mediaId}/layers/${layer}.png?p=${p.id}${table}`;
+  }
+
+  function upgradeLevels() {
+    if (!state.media) return;
+    const level = levelFor();
+    want(byId("layer-image"), `/api/media/${mediaId}/image`, level);
+    if (!done()) return;
+    for (const layer of LAYERS) {
+      if (state.shown[layer]) want(byId(`layer-${layer}`), layerBase(layer), Math.max(level, 1024));
+    }
+  }
+
+  // ---- layers, opacity, swipe -----------------------------------------------------------------------------
+  const done = () => state.media && state.media.prediction && state.media.prediction.status === "done";
+
+  function setShown(layer, on) {
+    state.shown[layer] = on;
+    byId(`toggle-${layer}`).checked = on;
+    byId(`layer-${layer}`).hidden = !on || !done();
+    upgradeLevels();
+  }
+
+  function applySwipe() {
+    const handle = byId("swipe-handle");
+    handle.hidden = !state.swipe;
+    if (!state.swipe) {
+      layersBox.style.clipPath = "";
+      return;
+    }
+    const x = state.swipeAt * view.clientWidth;
+    handle.style.left = `${x}px`;
+    const left = Math.min(W, Math.max(0, vp.toImage(x, 0)[0]));
+    layersBox.style.clipPath = `inset(0 0 0 ${left}px)`;
+  }
+
+  function setSwipe(on) {
+    state.swipe = on;
+    byId("toggle-swipe").checked = on;
+    if (on && !state.shown.risk) setShown("risk", true);
+    render();
+  }
+
+  // ---- data: media, tables, readout grids, shares, job -----------------------------------------------------
+  function renderShares() {
+    const box = byId("shares");
+    const risk = state.media.risk_rule || state.media.risk; // the shares of the map shown (table + decision rule)
+    if (!risk) {
+      box.replaceChildren(el("p", { class: "meta" }, "available once the prediction is done"));
+      return;
+    }
+    box.replaceChildren(...shareRows(risk.level_shares),
+      el("p", { class: "meta", id: "shares-uncertain",
+        title: "pixels the decision rule would raise: not painted or counted as their level, treated as it" },
+      `uncertain ${pct(risk.uncertain_share ?? 0, 2)} · level-5 share ${pct(risk.level_shares[5], 2)}`),
+      el("p", { class: "meta", id: "shares-people" }, `people class share ${pct(risk.person_share, 2)}`),
+      el("p", { class: "meta", id: "shares-rule" }, `levels under ${risk.rule}`),
+      risk.buffers ? el("p", { class: "meta", id: "shares-buffers" }, risk.buffers.summary) : null,
+      risk.record ? el("p", { class: risk.record.source === "label" ? "ok" : "meta", id: "shares-record" },
+        `map: ${risk.record.summary}`) : null);
+  }
+
+  function renderJob() {
+    const p = state.media.prediction;
+    showDomainBanner(p && p.domain);
+    byId("status").textContent = statusText(p);
+    byId("status").className = `badge ${p ? p.status : ""}`;
+    if (!p) return byId("job").replaceChildren(el("p", {}, "no prediction"));
+    const rows = [el("p", {}, statusText(p))];
+    if (p.job && !["done", "failed"].includes(p.status)) rows.push(el("progress", { max: 1, value: p.job.progress }));
+    if (p.status === "failed") {
+      rows.push(el("p", { class: "error" }, p.error || "failed"),
+        el("button", { type: "button", id: "retry", onclick: retry }, "Retry"));
+    }
+    if (p.model_name) {
+      rows.push(el("p", { class: "meta" }, `model ${p.model_name} ${p.model_version} · sha256 ${p.model_sha256.slice(0, 12)}`));
+    }
+    if (p.scale) rows.push(scaleLine(p.scale));
+    if (p.domain) {
+      rows.push(el("p", { class: p.domain.in_domain === false ? "warn" : "meta", id: "domain-info" }, p.domain.summary));
+    }
+    if (root.dataset.canProcess === "true" && !["queued", "running"].includes(p.status)) {
+      rows.push(el("button", { type: "button", id: "reprocess", onclick: reprocess,
+        title: "a new prediction by the model now active, beside this one; corrections stay" },
+      "Re-process with the active model"));
+    }
+    rows.push(historyList(state.media.history || [], p.id));
+    if (state.media.review) rows.push(reviewInfo(state.media.review));
+    if (p.timings_ms) {
+      rows.push(el("p", { class: "meta" }, Object.entries(p.timings_ms).map(([k, v]) => `${k} ${v} ms`).join(" · ")));
+    }
+    byId("job").replaceChildren(...rows);
+  }
+
+  /** Zoom onto an image-px box, centred. */
+  function showBox(box) {
+    Object.assign(vp, viewForBox(box, view.clientWidth, view.clientHeight, { maxScale: MAX_SCALE, minScale: vp.minScale }));
+    render();
+  }
+
+  /** The review priority and a button per region that drives it (zooms the view onto it). */
+  function reviewInfo(r) {
+    const parts = r.high_share == null ? r.basis
+      : `uncertainty ${pct(r.uncertainty, 1)} · level 4-5 ${pct(r.high_share, 1)} · decided by the rule ${pct(r.flip_share, 1)}`
+        + (r.high_doubt == null ? "" : ` · doubt about people/vehicles ${pct(r.high_doubt, 2)}`);
+    return el("p", { class: "meta", id: "review-info", "data-score": r.score },
+      `review priority ${r.score.toFixed(3)} (${parts})`,
+      ...r.regions.map((g, i) => el("button", { type: "button", class: "review-region", "data-region": i,
+        title: `zoom to the part of the image that carries ${pct(g.share, 0)} of the priority`,
+        onclick: () => showBox(imageBox(g, W, H)) }, `region ${i + 1} · ${pct(g.share, 0)}`)));
+  }
+
+  async function reprocess() {
+    byId("reprocess").disabled = true;
+    try {
+      await api(`/api/media/${mediaId}/process`, { method: "POST" });
+    } catch (err) {
+      byId("job").append(el("p", { class: "error", role: "alert" }, err.message));
+      return;
+    }
+    poll();
+  }
+
+  async function retry() {
+    await api(`/api/jobs/${state.media.prediction.job.id}/retry`, { method: "POST" });
+    poll();
+  }
+
+  function setNav(id, target) {
+    const a = byId(id);
+    a.href = target ? `/media/${target}${location.search}` : "#";
+    a.setAttribute("aria-disabled", target ? "false" : "true");
+  }
+
+  async function loadMedia() {
+    const wasDone = done();
+    state.media = await api(`/api/media/${mediaId}?${riskQuery()}&order=${walkOrder}`);
+    setNav("prev", state.media.prev_id);
+    setNav("next", state.media.next_id);
+    renderJob();
+    renderShares();
+    if (done() && (!wasDone || state.gridsFor !== state.source)) {
+      for (const layer of LAYERS) setShown(layer, state.shown[layer]);
+      state.gridsFor = state.source;
+      state.grids = await readoutGrids((kind) =>
+        `/api/media/${mediaId}/data/${kind}.png?size=2048&p=${state.media.prediction.id}&source=${state.source}`);
+      root.dataset.ready = "true";
+      markReady();
+    }
+    if (done()) await loadRiskGrid();
+    upgradeLevels();
+  }
+
+  /** The readout's risk levels as the server draws them (table and decision rule), reloaded when either changes. */
+  async function loadRiskGrid() {
+    const url = `/api/media/${mediaId}/data/risk.png?size=2048&p=${state.media.prediction.id}&${riskQuery()}`;
+    if (state.riskGridFor === url) return;
+    state.riskGridFor = url;
+    const { riskGrid } = await readoutGrids(() => url, ["risk"]);
+    if (state.riskGridFor === url) state.grids = { ...state.grids, riskGrid };
+  }
+
+  async function poll() {
+    await loadMedia();
+    const p = state.media.prediction;
+    if (p && ["queued", "running"].includes(p.status)) setTimeout(poll, 800);
+  }
+
+  function showTable() {
+    byId("table-shown").textContent = `showing ${tableLabel(state.table)}`;
+    root.dataset.tableId = state.table.id;
+  }
+
+  async function loadTables() {
+    Object.assign(state, await tablePicker(async (table) => {
+      state.table = table;
+      const q = new URLSearchParams(location.search);
+      q.set("table", state.table.id);
+      history.replaceState(null, "", `?${q}`);
+      showTable();
+      await loadMedia();
+    }));
+    showTable();
+    bindQuerySelect("rule-select", "rule", "argmax", "conservative");
+    bindQuerySelect("buffers-select", "buffers", "none", "default");
+    bindQuerySelect("source-select", "source", "prediction", "record");
+  }
+
+  /** Show the map of record or the prediction, as if picked in the Map select. */
+  function setSource(source) {
+    const select = byId("source-select");
+    if (select.value === source) return;
+    select.value = source;
+    select.dispatchEvent(new Event("change"));
+  }
+
+  /** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */
+  function bindQuerySelect(id, name, other, fallback) {
+    const select = byId(id);
+    select.value = new URLSearchParams(location.search).get(name) === other ? other : fallback;
+    state[name] = select.value;
+    select.addEventListener("change", async () => {
+      state[name] = select.value;
+      const q = new URLSearchParams(location.search);
+      q.set(name, state[name]);
+      history.replaceState(null, "", `?${q}`);
+      await loadMedia();
+    });
+  }
+
+  // ---- the mask editor's view (attachEditor) ---------------------------------------------------------------
+  const openEditor = () => (editor && editor.isOpen() ? editor : null);
+
+  /** While editing, the readout's class is the editor's corrected one (its label map), marked "edited" where it
+   * differs from the model's prediction; a changed class takes the risk table's level. */
+  function editedReadout(r) {
+    const at = openEditor()?.classAt(r.x, r.y);
+    if (!at) return r;
+    const { id, edited } = at;
+    if (id === r.classId) return edited ? { ...r, edited } : r;
+    const cls = classes[id];
+    const entry = cls && state.table ? state.table.entries[id] : undefined;
+    const level = entry ? entry.level : undefined;
+    return { ...r, classId: id, className: cls ? cls.name : "unlabelled", edited,
+      level, levelName: level === undefined || !levels[level] ? "–" : levels[level].name };
+  }
+
+  /** The on-image badge of the editor's tool and class and the page's `editing` class (zone markers off, the
+   * editor's card first), both following the editor. */
+  function showEditorBadge() {
+    const badge = byId("edit-badge");
     const ed = openEditor();
-    app.classList.toggle("editing", Boolean(ed));
+    root.classList.toggle("editing", Boolean(ed));
     badge.hidden = !ed;
     if (!ed) return;
-    const key = `${ed.tool}/${ed.cls}`;
-    if (key === last && badge.childElementCount) return;
-    last = key;
-    const cls = classes[ed.cls];
-    badge.dataset.tool = ed.tool;
-    badge.dataset.cls = ed.cls;
-    badge.replaceChildren(el("span", { class: "edit-badge-tool" }, TOOL_NAMES[ed.tool] || ed.tool), "·",
+    const tool = ed.tool(), id = ed.cls();
+    if (badge.dataset.tool === tool && badge.dataset.cls === String(id) && badge.childElementCount) return;
+    const cls = classes[id];
+    badge.dataset.tool = tool;
+    badge.dataset.cls = id;
+    badge.replaceChildren(el("span", { class: "edit-badge-tool" }, TOOL_NAMES[tool] || tool), "·",
       el("span", { class: "swatch", style: { background: cls ? rgb(cls.color) : "transparent" } }),
-      el("span", { class: "edit-badge-class" }, cls ? `${cls.id} ${cls.name}` : String(ed.cls)));
+      el("span", { class: "edit-badge-class" }, cls ? `${cls.id} ${cls.name}` : String(id)));
+  }
+
+  // ---- input ----------------------------------------------------------------------------------------------
+  function zoomBy(factor) {
+    vp.zoomAt(factor, view.clientWidth / 2, view.clientHeight / 2);
+    render();
+  }
+
+  /** Side by side shows the prediction's classes alone on the left; leaving it puts the map and layers back. */
+  const beforeSide = { source: null, shown: {} };
+  const sideBySide = bindSideBySide({
+    classes, loadGrid,
+    labels: async () => (compare.state.labels.length ? compare.state.labels : (await compare.refresh(), compare.state.labels)),
+    chosen: () => Number(byId("compare-select").value) || null,
+    enter() {
+      Object.assign(beforeSide, { source: state.source, shown: { ...state.shown } });
+      setSource("prediction");
+      for (const layer of LAYERS) setShown(layer, layer === "class");
+    },
+    leave() {
+      setSource(beforeSide.source || "record");
+      for (const layer of LAYERS) setShown(layer, Boolean(beforeSide.shown[layer]));
+    },
+    relayout: fit,
+  });
+
+  bindKeys("input, select, textarea", state.shown, setShown, {
+    s: () => setSwipe(!state.swipe),
+    d: () => { compare.toggle(); },
+    v: () => { sideBySide.toggle(); },
+    0: fit,
+    home: fit,
+    "+": () => zoomBy(1.25),
+    "=": () => zoomBy(1.25),
+    "-": () => zoomBy(0.8),
+    arrowleft: () => (state.media && state.media.prev_id ? byId("prev").click() : false),
+    arrowright: () => (state.media && state.media.next_id ? byId("next").click() : false),
+  }, [["s", "swipe compare"], ["0 · Home", "fit the image (in the editor 0 is a class digit: use Home)"],
+    ["+ −", "zoom"], ["← →", "previous / next image (asks first if an edit is unsaved)"],
+    ["d", "compare a label version with the prediction (changed pixels; the readout says from / to)"],
+    ["v", "side by side: the prediction's classes | the label version's, panned and zoomed together"],
+    ["z", "landing zones"], ["e", "open / close the mask editor"]]);
+  bindLayerRows(state.shown, setShown);
+  byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
+  if (walkOrder !== "uploaded") Object.assign(byId("walk-order"), { hidden: false, textContent: WALKS[walkOrder] });
+
+  return {
+    width: W,
+    height: H,
+    view: () => ({ scale: vp.scale, tx: vp.tx, ty: vp.ty, minScale: vp.minScale }),
+    toImage: (x, y) => vp.toImage(x, y),
+    toView: (x, y) => [x * vp.scale + vp.tx, y * vp.scale + vp.ty],
+    zoomAt(factor, cx, cy) {
+      vp.zoomAt(factor, cx, cy);
+      render();
+    },
+    panBy(dx, dy) {
+      vp.panBy(dx, dy);
+      render();
+    },
+    fit,
+    showBox,
+    media: () => state.media,
+    risk: () => ({ table: state.table, rule: state.rule, buffers: state.buffers, source: state.source }),
+    ready: () => readyPromise,
+    refreshLabels: () => compare.refresh(),
+    compareLabel: (labelId) => compare.show(labelId),
+    attachEditor(ed) {
+      editor = ed;
+      ed.onChange(showEditorBadge);
+      showEditorBadge();
+    },
+    async start() {
+      await loadTables();
+      fit();
+      poll();
+      const compareId = Number(new URLSearchParams(location.search).get("compare")); // from the review inbox
+      compare.refresh().then(() => (compareId ? compare.show(compareId) : null)).catch(() => {});
+    },
   };
-  const watch = new MutationObserver(update);
-  watch.observe(view, { attributes: true, attributeFilter: ["class"] });
-  watch.observe(byId("editor-tools"), { attributes: true, attributeFilter: ["class", "hidden"], subtree: true });
-  update();
 }
-
-// ---- input ------------------------------------------------------------------------------------------------
-function zoomBy(factor) {
-  vp.zoomAt(factor, view.clientWidth / 2, view.clientHeight / 2);
-  render();
-}
-
-bindKeys("input, select, textarea", state.shown, setShown, {
-  s: () => setSwipe(!state.swipe),
-  d: () => { compare.toggle(); },
-  v: () => { sideBySide.toggle(); },
-  0: fit,
-  home: fit,
-  "+": () => zoomBy(1.25),
-  "=": () => zoomBy(1.25),
-  "-": () => zoomBy(0.8),
-  arrowleft: () => (state.media && state.media.prev_id ? byId("prev").click() : false),
-  arrowright: () => (state.media && state.media.next_id ? byId("next").click() : false),
-}, [["s", "swipe compare"], ["0 · Home", "fit the image (in the editor 0 is a class digit: use Home)"],
-  ["+ −", "zoom"], ["← →", "previous / next image (asks first if an edit is unsaved)"],
-  ["d", "compare a label version with the prediction (changed pixels; the readout says from / to)"],
-  ["v", "side by side: the prediction's classes | the label version's, panned and zoomed together"],
-  ["z", "landing zones"], ["e", "open / close the mask editor"]]);
-bindLayerRows(state.shown, setShown);
-/** Side by side shows the prediction's classes alone on the left; leaving it puts the map and layers back. */
-const beforeSide = { source: null, shown: {} };
-const sideBySide = bindSideBySide({
-  classes, loadGrid,
-  labels: async () => (compare.state.labels.length ? compare.state.labels : (await compare.refresh(), compare.state.labels)),
-  chosen: () => Number(byId("compare-select").value) || null,
-  enter() {
-    Object.assign(beforeSide, { source: state.source, shown: { ...state.shown } });
-    setSource("prediction");
-    for (const layer of LAYERS) setShown(layer, layer === "class");
-  },
-  leave() {
-    setSource(beforeSide.source || "record");
-    for (const layer of LAYERS) setShown(layer, Boolean(beforeSide.shown[layer]));
-  },
-  relayout: fit,
-});
-byId("toggle-swipe").addEventListener("change", (e) => setSwipe(e.target.checked));
-window.groundriskViewer = { viewport: vp, render, state, compare, sideBySide };
-bindEditorView();
-await loadTables();
-fit();
-poll();
-const compareId = Number(new URLSearchParams(location.search).get("compare")); // from the review inbox
-compare.refresh().then(() => (compareId ? compare.show(compareId) : null)).catch(() => {});

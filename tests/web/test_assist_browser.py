@@ -16,8 +16,8 @@ from tests.web.test_assist_api import CX, CY, R, disc_scene
 from tests.web.test_browser import browser, scene, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_browser import _context, _drag, _open_editor, _upload
 
-LABELS = "() => Array.from(window.groundriskEditor.ed.map.labels)"
-DONE = "() => window.groundriskEditor.ed.history.done.length"
+LABELS = "() => Array.from(window.groundrisk.editor.labels())"
+DONE = "() => window.groundrisk.editor.undoDepth()"
 GRASS, GRAVEL = 3, 4  # both level 0 in the shipped table
 
 
@@ -33,12 +33,11 @@ def _prediction(live_server, media_id: int) -> np.ndarray:
 
 def _to_image(page, x: float, y: float) -> tuple[float, float]:
     """The image point under view point (x, y) (CSS px from the viewport's corner)."""
-    return tuple(page.evaluate("([x, y]) => window.groundriskViewer.viewport.toImage(x, y)", [x, y]))
+    return tuple(page.evaluate("([x, y]) => window.groundrisk.viewer.toImage(x, y)", [x, y]))
 
 
 def _to_view(page, x: float, y: float) -> tuple[float, float]:
-    return tuple(page.evaluate("([x, y]) => { const v = window.groundriskViewer.viewport;"
-                               " return [x * v.scale + v.tx, y * v.scale + v.ty]; }", [x, y]))
+    return tuple(page.evaluate("([x, y]) => window.groundrisk.viewer.toView(x, y)", [x, y]))
 
 
 def _click(page, x: float, y: float) -> None:
@@ -59,7 +58,7 @@ def test_take_the_predicted_segment_and_undo_it(browser, live_server):  # noqa: 
     page.keyboard.press("m")
     page.uncheck("#segment-grow")
     page.evaluate("() => window.scrollTo(0, 0)")  # the checkbox scrolled the page
-    assert page.evaluate("() => window.groundriskEditor.ed.tool") == "segment"
+    assert page.evaluate("() => window.groundrisk.editor.tool()") == "segment"
     before = _labels(page, 450, 300)
     assert (before == pred).all()  # the editor starts from the model's classes
     _click(page, 420, 380)
@@ -150,13 +149,13 @@ def _media(live_server, media_id: int) -> dict:
 
 OUTLINE = """() => { const o = document.querySelector('.uncertain-outline');
   return ['x', 'y', 'width', 'height'].map((k) => +o.getAttribute(k)); }"""
-VIEW = "() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }"
+VIEW = "() => { const v = window.groundrisk.viewer.view(); return [v.scale, v.tx, v.ty]; }"
 
 
 def _outline_centred(page) -> None:
     """The outlined region is centred in the view."""
     centre = page.evaluate("""() => {
-      const o = document.querySelector('.uncertain-outline'), v = window.groundriskViewer.viewport;
+      const o = document.querySelector('.uncertain-outline'), v = window.groundrisk.viewer.view();
       const x = +o.getAttribute('x') + o.getAttribute('width') / 2;
       const y = +o.getAttribute('y') + o.getAttribute('height') / 2;
       const view = document.getElementById('viewport');

@@ -192,14 +192,13 @@ def test_upload_view_toggle_and_edit_table(page, tmp_path, live_server):
 
 
 MEASURE_JS = """async ([frames, zoom, pan]) => {
-  const v = window.groundriskViewer;
+  const v = window.groundrisk.viewer;
   const view = document.getElementById('viewport');
   const times = [];
   let last = performance.now();
   for (let i = 0; i < frames; i++) {
-    v.viewport.zoomAt(zoom, view.clientWidth / 2, view.clientHeight / 2);
-    v.viewport.panBy(i % 2 ? pan : -pan, 0);
-    v.render();
+    v.zoomAt(zoom, view.clientWidth / 2, view.clientHeight / 2);
+    v.panBy(i % 2 ? pan : -pan, 0);
     await new Promise(requestAnimationFrame);
     const now = performance.now();
     times.push(now - last);
@@ -223,8 +222,7 @@ def test_zoom_and_pan_on_a_6000x4000_image(page, live_server, capsys):
     assert "size=" in page.get_attribute("#layer-image", "src")  # a preview level, not the 24 Mpx original
     fitted = page.evaluate(MEASURE_JS, [60, 1.0, 4])
     zoom = page.evaluate(MEASURE_JS, [60, 1.06, 2])  # from fit (~0.15) to ~5x deeper
-    page.evaluate("() => { const v = window.groundriskViewer; v.viewport.zoomAt(1 / v.viewport.scale, 400, 300);"
-                  " v.render(); }")
+    page.evaluate("() => { const v = window.groundrisk.viewer; v.zoomAt(1 / v.view().scale, 400, 300); }")
     page.wait_for_function("() => !document.getElementById('layer-image').src.includes('size=')", timeout=60_000)
     full = page.evaluate(MEASURE_JS, [60, 1.0, 6])
     shot(page, "viewer_6000x4000_full_res.png")

@@ -64,7 +64,7 @@ def test_editor_toolbar_on_screen_badge_zones_and_edited_readout(browser, live_s
     # the badge names the tool and the class, and follows keys and clicks
     classes = json.loads(page.inner_text("#taxonomy"))["classes"]
     name = {c["id"]: c["name"] for c in classes}
-    cls = page.evaluate("() => window.groundriskEditor.ed.cls")
+    cls = page.evaluate("() => window.groundrisk.editor.cls()")
     assert "Brush" in _badge(page) and name[cls] in _badge(page)
     page.keyboard.press("x")
     page.wait_for_function("() => document.getElementById('edit-badge').textContent.includes('Eraser')")
@@ -76,7 +76,7 @@ def test_editor_toolbar_on_screen_badge_zones_and_edited_readout(browser, live_s
     scroll_before = page.evaluate("() => window.scrollY")
     last = classes[-1]["id"]
     page.click(f"#class-picker [data-class='{last}']")
-    assert page.evaluate("() => window.groundriskEditor.ed.cls") == last
+    assert page.evaluate("() => window.groundrisk.editor.cls()") == last
     assert page.evaluate("() => window.scrollY") == scroll_before
     assert page.locator("#layer-image").bounding_box() == image_before
     page.wait_for_function("(n) => document.getElementById('edit-badge').textContent.includes(n)", arg=name[last])
@@ -91,12 +91,12 @@ def test_editor_toolbar_on_screen_badge_zones_and_edited_readout(browser, live_s
     page.wait_for_function("() => document.getElementById('edit-badge').textContent.includes('person')")
     assert "Brush" in _badge(page)
     box = page.locator("#viewport").bounding_box()
-    spot = page.evaluate("""([w, h]) => { const ed = window.groundriskEditor.ed, vp = window.groundriskViewer.viewport;
+    spot = page.evaluate("""([w, h]) => { const g = window.groundrisk, pred = g.editor.prediction(), vp = g.viewer;
       const W = 450;
       for (let sy = h * 0.3; sy < h * 0.7; sy += 7) for (let sx = w * 0.3; sx < w * 0.7; sx += 7) {
         const [x, y] = vp.toImage(sx, sy);
         if (x < 0 || y < 0 || x >= 450 || y >= 300) continue;
-        if (ed.map.prediction[Math.floor(y) * W + Math.floor(x)] !== 15) return [sx, sy]; }
+        if (pred[Math.floor(y) * W + Math.floor(x)] !== 15) return [sx, sy]; }
       return null; }""", [box["width"], box["height"]])
     assert spot is not None
     x, y = box["x"] + spot[0], box["y"] + spot[1]

@@ -52,7 +52,7 @@ def _drag(page, points, steps=12):
     page.mouse.up()
 
 
-LABELS_SHA = """() => { const l = window.groundriskEditor.ed.map.labels; let h = 0;
+LABELS_SHA = """() => { const l = window.groundrisk.editor.labels(); let h = 0;
   for (let i = 0; i < l.length; i++) h = (h * 31 + l[i]) >>> 0; return h; }"""
 
 
@@ -85,27 +85,27 @@ def test_paint_undo_save_submit_accept(browser, live_server):  # noqa: F811
     page.keyboard.press("g")  # flood fill one region with class 9
     box = page.locator("#viewport").bounding_box()
     page.mouse.click(box["x"] + 200, box["y"] + 700)
-    fills = page.evaluate("() => window.groundriskEditor.ed.stats.fillMs.length")
+    fills = page.evaluate("() => window.groundrisk.editor.stats().fillMs.length")
     before = int(page.get_attribute("#viewer-app", "data-edited"))
     page.keyboard.press("w")  # superpixel wand: one click paints a whole superpixel
     page.click("#class-picker [data-class='2']")  # dirt, from the palette (scrolls the page)
     page.evaluate("() => window.scrollTo(0, 0)")
     box = page.locator("#viewport").bounding_box()
     page.mouse.click(box["x"] + 800, box["y"] + 250)
-    page.wait_for_function("(n) => window.groundriskEditor.ed.stats.fillMs.length > n", arg=fills, timeout=60_000)
+    page.wait_for_function("(n) => window.groundrisk.editor.stats().fillMs.length > n", arg=fills, timeout=60_000)
     after_wand = int(page.get_attribute("#viewer-app", "data-edited"))
-    wand = page.evaluate("() => { const h = window.groundriskEditor.ed.history.done; const c = h[h.length - 1];"
-                         " return [c.indices.length, c.after[0], h.length]; }")
+    wand = page.evaluate("() => { const e = window.groundrisk.editor, c = e.lastChange();"
+                         " return [c.pixels, c.value, e.undoDepth()]; }")
     assert wand[0] > 10 and wand[1] == 2, (wand, before, after_wand)
     page.keyboard.press("p")  # polygon: three vertices, Enter closes (class 13 typed as two digits)
     page.keyboard.press("1")
     page.keyboard.press("3")
     for x, y in ((850, 400), (950, 420), (900, 520)):
         page.mouse.click(box["x"] + x, box["y"] + y)
-    vertices = page.evaluate("() => [window.groundriskEditor.ed.poly.length, window.groundriskEditor.ed.tool]")
+    vertices = page.evaluate("() => [window.groundrisk.editor.vertices(), window.groundrisk.editor.tool()]")
     page.keyboard.press("Enter")
-    poly = page.evaluate("() => { const h = window.groundriskEditor.ed.history.done; const c = h[h.length - 1];"
-                         " return [c.indices.length, h.length]; }")
+    poly = page.evaluate("() => { const e = window.groundrisk.editor, c = e.lastChange();"
+                         " return [c.pixels, e.undoDepth()]; }")
     assert poly[0] > 100 and poly[1] == wand[2] + 1, (poly, wand, vertices)
     page.keyboard.press("t")  # show the prediction, then the correction again
     assert "prediction" in page.inner_text("#show-toggle")
@@ -139,23 +139,23 @@ def test_paint_undo_save_submit_accept(browser, live_server):  # noqa: F811
 
 
 STROKE_JS = """async ([n, size]) => {
-  const g = window.groundriskEditor, ed = g.ed, W = ed.map.width, H = ed.map.height;
-  ed.size = size; ed.stats.moveMs = []; ed.view.flushMs = [];
+  const ed = window.groundrisk.editor, W = window.groundrisk.viewer.width, H = window.groundrisk.viewer.height;
+  ed.setTool('brush'); ed.setSize(size);
   const frames = [];
-  ed.stroke = { tool: 'brush', x: W * 0.2, y: H * 0.3 }; ed.map.begin();
+  ed.beginStroke(W * 0.2, H * 0.3); ed.resetStats();
   let last = performance.now();
   for (let i = 0; i < n; i++) {
-    const x = W * (0.2 + 0.6 * i / n), y = H * (0.3 + 0.2 * Math.sin(i / 7));
-    g.strokeTo(ed.stroke.x, ed.stroke.y, x, y); ed.stroke.x = x; ed.stroke.y = y;
+    ed.strokeTo(W * (0.2 + 0.6 * i / n), H * (0.3 + 0.2 * Math.sin(i / 7)));
     await new Promise(requestAnimationFrame);
     const now = performance.now(); frames.push(now - last); last = now;
   }
-  ed.stroke = null; g.commit();
+  ed.endStroke();
   const q = (a, p) => { const s = [...a].sort((u, v) => u - v);
     return s[Math.min(s.length - 1, Math.floor(s.length * p))]; };
-  return { paint_median: q(ed.stats.moveMs, 0.5), paint_p95: q(ed.stats.moveMs, 0.95),
-           flush_median: q(ed.view.flushMs, 0.5), flush_p95: q(ed.view.flushMs, 0.95),
-           frame_median: q(frames, 0.5), frame_p95: q(frames, 0.95), edited: ed.map.edited };
+  const { moveMs, flushMs } = ed.stats();
+  return { paint_median: q(moveMs, 0.5), paint_p95: q(moveMs, 0.95),
+           flush_median: q(flushMs, 0.5), flush_p95: q(flushMs, 0.95),
+           frame_median: q(frames, 0.5), frame_p95: q(frames, 0.95), edited: ed.edited() };
 }"""
 
 
@@ -166,14 +166,14 @@ def test_stroke_latency(browser, live_server, capsys, width, height, size):  # n
     context, page, problems = _context(browser, live_server, "annotator")
     _open_editor(page, media_id)
     m = page.evaluate(STROKE_JS, [120, size])
-    page.evaluate("() => { window.groundriskEditor.ed.stats.moveMs = []; }")
+    page.evaluate("() => window.groundrisk.editor.resetStats()")
     _drag(page, [(200, 200), (900, 500), (400, 700)], steps=40)  # real mouse events
-    real = page.evaluate("() => { const a = [...window.groundriskEditor.ed.stats.moveMs].sort((u, v) => u - v);"
+    real = page.evaluate("() => { const a = [...window.groundrisk.editor.stats().moveMs].sort((u, v) => u - v);"
                          " return [a[Math.floor(a.length / 2)], a[Math.floor(a.length * 0.95)], a.length]; }")
     page.keyboard.press("Control+z")
     page.click("#save")
     page.wait_for_selector("#editor-msg .ok:has-text('saved v1')", timeout=120_000)
-    stats_js = "() => { const s = window.groundriskEditor.ed.stats; return [s.loadMs, s.saveMs]; }"
+    stats_js = "() => { const s = window.groundrisk.editor.stats(); return [s.loadMs, s.saveMs]; }"
     load_ms, save_ms = page.evaluate(stats_js)
     context.close()
     assert not problems, problems

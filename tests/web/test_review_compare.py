@@ -18,7 +18,7 @@ from tests.web.test_frame_corrections import ids_of, processed_video
 from tests.web.test_labels_api import api, as_, prediction_ids, save, upload  # noqa: F401  (the fixture)
 from tests.web.test_labels_browser import LABELS_SHA, _context, _drag, _hash, _open_editor, _upload
 
-DRAFT_EDITED = """async (n) => { const d = await window.groundriskEditor.drafts.load();
+DRAFT_EDITED = """async (n) => { const d = await window.groundrisk.editor.drafts.load();
   return n === null ? d === null : Boolean(d && d.edited === n); }"""
 
 
@@ -68,7 +68,7 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     page.wait_for_selector("#editor-msg .ok:has-text('restored the unsaved edits')")
     assert page.is_hidden("#draft-offer")
     assert page.evaluate(LABELS_SHA) == painted and _edited(page) == edited  # exactly the painted pixels, dirty
-    assert page.evaluate("() => window.groundriskEditor.ed.history.done.length") == 1  # one undoable step
+    assert page.evaluate("() => window.groundrisk.editor.undoDepth()") == 1  # one undoable step
     page.keyboard.press("Control+z")
     assert page.evaluate(LABELS_SHA) == original and _edited(page) == 0
     _wait_for_draft(page, None)  # nothing unsaved: no draft
@@ -99,7 +99,7 @@ def test_draft_survives_a_reload_restores_as_one_undo_and_is_cleared_by_save(bro
     assert page.evaluate(LABELS_SHA) == _hash(ids)  # v2 as saved
     page.click("#draft-restore")
     page.wait_for_selector("#editor-msg .ok:has-text('restored')")
-    labels = np.array(page.evaluate("() => Array.from(window.groundriskEditor.ed.map.labels)"), np.uint8)
+    labels = np.array(page.evaluate("() => Array.from(window.groundrisk.editor.labels())"), np.uint8)
     labels = labels.reshape(ids.shape)
     assert (labels[:10] == 2).all()  # v2's change is kept
     assert np.count_nonzero(labels != ids) == _edited(page) > 0  # and the draft's own stroke is carried onto it
@@ -115,8 +115,8 @@ def test_a_draft_edited_just_before_leaving_is_kept(browser, live_server):  # no
     context, page, problems = _context(browser, live_server, "annotator")
     _open_editor(page, media_id)
     original = page.evaluate(LABELS_SHA)
-    page.evaluate("() => { const a = window.groundriskEditor.autosave; a.delay = a.interval = 3_600_000; }")
-    page.evaluate("""() => { const d = window.groundriskEditor.drafts, encode = d.encode;  // a big map, a busy CPU
+    page.evaluate("() => { const a = window.groundrisk.editor.autosave; a.delay = a.interval = 3_600_000; }")
+    page.evaluate("""() => { const d = window.groundrisk.editor.drafts, encode = d.encode;  // a big map, a busy CPU
       d.encode = (...args) => new Promise((r) => setTimeout(() => r(encode(...args)), 10_000)); }""")
     page.keyboard.press("1")  # class 15 (person)
     page.keyboard.press("5")
@@ -131,7 +131,7 @@ def test_a_draft_edited_just_before_leaving_is_kept(browser, live_server):  # no
     page.click("#draft-restore")
     page.wait_for_selector("#editor-msg .ok:has-text('restored the unsaved edits')")
     assert page.evaluate(LABELS_SHA) == painted and _edited(page) == edited  # every painted pixel
-    assert page.evaluate("() => window.groundriskEditor.ed.history.done.length") == 1
+    assert page.evaluate("() => window.groundrisk.editor.undoDepth()") == 1
     context.close()
     assert not problems, problems
 
@@ -185,14 +185,13 @@ def test_compare_shows_the_changed_pixels_at_the_viewers_zoom(browser, live_serv
     page.keyboard.press("+")
     page.wait_for_timeout(300)
     box = page.locator("#viewport").bounding_box()
-    sx, sy = page.evaluate("([x, y]) => { const v = window.groundriskViewer.viewport;"
-                           " return [v.tx + x * v.scale, v.ty + y * v.scale]; }", [160.5, 65.5])
+    sx, sy = page.evaluate("([x, y]) => window.groundrisk.viewer.toView(x, y)", [160.5, 65.5])
     page.mouse.move(box["x"] + sx, box["y"] + sy)
     before = pred[65, 160]
     text = page.inner_text("#readout")
     if before != 15:
         assert "changed:" in text and "→ 15 person" in text, text
-    page.mouse.move(box["x"] + sx, box["y"] + sy + 40 * page.evaluate("() => window.groundriskViewer.viewport.scale"))
+    page.mouse.move(box["x"] + sx, box["y"] + sy + 40 * page.evaluate("() => window.groundrisk.viewer.view().scale"))
     assert page.inner_text("#readout").endswith("· unchanged")  # (160, 105): the label kept the prediction
     shot(page, "review_compare.png")
     page.keyboard.press("d")  # off

@@ -97,9 +97,9 @@ def test_the_card_shows_the_priority_and_the_viewer_zooms_to_its_region(page, cl
     page.wait_for_selector("#viewer-app[data-ready=true]", timeout=60_000)
     page.wait_for_selector("#review-info .review-region")
     assert "review priority" in page.inner_text("#review-info")
-    fit = page.evaluate("() => window.groundriskViewer.viewport.scale")
+    fit = page.evaluate("() => window.groundrisk.viewer.view().scale")
     page.click("#review-info .review-region[data-region='0']")
-    v = page.evaluate("() => { const v = window.groundriskViewer.viewport; return [v.scale, v.tx, v.ty]; }")
+    v = page.evaluate("() => { const v = window.groundrisk.viewer.view(); return [v.scale, v.tx, v.ty]; }")
     assert v[0] > 2 * fit  # zoomed onto the 80 x 40 px region
     box = page.locator("#viewport").bounding_box()
     cx, cy = (W * 30 / PW) * v[0] + v[1], (H * 15 / PH) * v[0] + v[2]  # the region's centre on screen

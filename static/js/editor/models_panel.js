@@ -5,10 +5,6 @@ import { el } from "../dom.js";
 import { showActiveModel } from "../model_badge.js";
 import { taxonomy } from "../format.js";
 
-const box = document.getElementById("model-versions");
-const isAdmin = document.getElementById("models-card").dataset.admin === "true";
-const msg = document.getElementById("retrain-msg");
-const { classes } = taxonomy();
 const f = (x) => (x === null || x === undefined ? "–" : x.toFixed(3));
 
 // the before/after comparisons of a retrained version, in reading order (app/services/retraining.py COMPARISONS)
@@ -18,6 +14,7 @@ const pct = (x) => (x === null || x === undefined ? "–" : `${(100 * x).toFixed
 
 function comparison(metrics) {
   if (!metrics || !metrics.corrected) return null;
+  const { classes } = taxonomy();
   const rows = [];
   for (const [name, title] of COMPARISONS) {
     const m = metrics[name];
@@ -47,39 +44,6 @@ function verdictBadge(v) {
     v.status === "better" ? "held-out: not worse" : v.status === "worse" ? "held-out: worse" : "held-out: untested");
 }
 
-async function refresh() {
-  try {
-    const versions = await api("/api/models");
-    box.replaceChildren(...versions.map((v) => el("div", { class: "model-version", "data-model-id": v.id },
-      el("span", { class: `badge ${v.is_active ? "accepted" : ""}` }, v.is_active ? "active" : v.source),
-      ` ${v.name} ${v.version} · ${v.sha256.slice(0, 10)}`,
-      " ", verdictBadge(verdictOf(v.metrics)),
-      v.is_active || !isAdmin ? null
-        : el("button", { type: "button", class: "activate", onclick: () => activate(v) }, "Activate"),
-      verdictOf(v.metrics) ? el("p", { class: "meta verdict-reason" }, verdictOf(v.metrics).reason) : null,
-      comparison(v.metrics))));
-  } catch (err) {
-    box.replaceChildren(el("p", { class: "error" }, err.message));
-  }
-}
-
-async function activate(v) {
-  const verdict = verdictOf(v.metrics);  // a retrained version not shown better on unseen images: ask first
-  if (verdict && verdict.status !== "better"
-      && !window.confirm(`Activate ${v.name} ${v.version}? ${verdict.reason}. New predictions would use it.`)) {
-    msg.textContent = "not activated";
-    return;
-  }
-  try {
-    await api(`/api/models/${v.id}/activate`, { method: "POST" });
-    showActiveModel(v);
-    msg.textContent = "activated: new predictions use it";
-  } catch (err) {
-    msg.textContent = err.message;
-  }
-  refresh();
-}
-
 const ACTIVE = ["queued", "running", "cancelling"];
 
 // "retrain running 42% (training: epoch 1 iter 12/40 loss 0.532)"; the job's progress and stage while active
@@ -92,21 +56,61 @@ function retrainText(s) {
   return `retrain ${s.state}${pct}${stage}${done}${s.error ? `: ${s.error}` : ""}`;
 }
 
-async function poll() {
-  const s = await api("/api/models/retrain");
-  msg.textContent = retrainText(s);
-  if (ACTIVE.includes(s.state)) setTimeout(poll, 2000);
-  else refresh();
-}
+/** The card's versions and the retrain button (admins), loaded now and polled while a retrain runs. */
+export function bindModelsPanel() {
+  const box = document.getElementById("model-versions");
+  const isAdmin = document.getElementById("models-card").dataset.admin === "true";
+  const msg = document.getElementById("retrain-msg");
 
-document.getElementById("retrain")?.addEventListener("click", async () => {
-  try {
-    await api("/api/models/retrain", { method: "POST", json: {} });
-  } catch (err) {
-    msg.textContent = err.message;
-    return;
+  async function refresh() {
+    try {
+      const versions = await api("/api/models");
+      box.replaceChildren(...versions.map((v) => el("div", { class: "model-version", "data-model-id": v.id },
+        el("span", { class: `badge ${v.is_active ? "accepted" : ""}` }, v.is_active ? "active" : v.source),
+        ` ${v.name} ${v.version} · ${v.sha256.slice(0, 10)}`,
+        " ", verdictBadge(verdictOf(v.metrics)),
+        v.is_active || !isAdmin ? null
+          : el("button", { type: "button", class: "activate", onclick: () => activate(v) }, "Activate"),
+        verdictOf(v.metrics) ? el("p", { class: "meta verdict-reason" }, verdictOf(v.metrics).reason) : null,
+        comparison(v.metrics))));
+    } catch (err) {
+      box.replaceChildren(el("p", { class: "error" }, err.message));
+    }
   }
-  poll();
-});
-refresh();
-poll().catch(() => {});
+
+  async function activate(v) {
+    const verdict = verdictOf(v.metrics);  // a retrained version not shown better on unseen images: ask first
+    if (verdict && verdict.status !== "better"
+        && !window.confirm(`Activate ${v.name} ${v.version}? ${verdict.reason}. New predictions would use it.`)) {
+      msg.textContent = "not activated";
+      return;
+    }
+    try {
+      await api(`/api/models/${v.id}/activate`, { method: "POST" });
+      showActiveModel(v);
+      msg.textContent = "activated: new predictions use it";
+    } catch (err) {
+      msg.textContent = err.message;
+    }
+    refresh();
+  }
+
+  async function poll() {
+    const s = await api("/api/models/retrain");
+    msg.textContent = retrainText(s);
+    if (ACTIVE.includes(s.state)) setTimeout(poll, 2000);
+    else refresh();
+  }
+
+  document.getElementById("retrain")?.addEventListener("click", async () => {
+    try {
+      await api("/api/models/retrain", { method: "POST", json: {} });
+    } catch (err) {
+      msg.textContent = err.message;
+      return;
+    }
+    poll();
+  });
+  refresh();
+  poll().catch(() => {});
+}
