@@ -6,7 +6,7 @@ PIP := $(PY) -m pip
 HOST ?= 127.0.0.1
 PORT ?= 8000
 
-.PHONY: run test test-fast test-postgres lint bench clean
+.PHONY: run test test-fast test-postgres lint lint-js bench clean
 
 $(PY):
 	python3 -m venv $(VENV)
@@ -24,8 +24,18 @@ $(VENV)/.dev: pyproject.toml | $(PY)
 run: $(VENV)/.runtime
 	$(VENV)/bin/groundrisk serve --host $(HOST) --port $(PORT)
 
-lint: $(VENV)/.dev
+lint: $(VENV)/.dev lint-js
 	$(VENV)/bin/ruff check app tests bench
+
+# eslint over the browser's ES modules and their node tests (eslint.config.js), the pinned eslint of
+# package-lock.json installed by npm ci into node_modules; without npm it is skipped with a note, except in CI
+# (.ci/run installs node and npm)
+lint-js:
+	@if command -v npm >/dev/null; then \
+	  [ node_modules/.package-lock.json -nt package-lock.json ] || npm ci --no-audit --no-fund --silent; \
+	  npx --no-install eslint static/js tests/web/js; \
+	elif [ -n "$$CI" ]; then echo "lint-js: npm is required in CI (.ci/run installs it)"; exit 1; \
+	else echo "lint-js: npm not installed: eslint skipped"; fi
 
 test: lint
 	$(PY) -m pytest -q
@@ -42,4 +52,4 @@ bench: $(VENV)/.dev
 	$(PY) bench/inference.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache node_modules

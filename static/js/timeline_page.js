@@ -421,7 +421,6 @@ async function loadTables() {
   showTable();
 }
 
-window.groundriskTimeline = { state, showFrame, viewport: vp };
 await loadTables();
 fit();
 await loadTimeline();
