@@ -21,7 +21,7 @@ from app.errors import Invalid
 from app.imaging import decode_image
 from app.maps.layers import decode_probs
 from app.maps.previews import EXTENSIONS
-from app.ml.processing import fit_size
+from app.ml.processing import fit_longest
 from app.risk.render import encode_png
 from app.risk.taxonomy import CLASSES
 from app.storage import Storage
@@ -130,7 +130,7 @@ def grabcut(rgb: np.ndarray, box: Sequence[float], probs: np.ndarray | None = No
     margin = max(8, round(0.25 * max(bx1 - bx0, by1 - by0)))
     crop = (max(0, bx0 - margin), max(0, by0 - margin), min(width, bx1 + margin), min(height, by1 + margin))
     cw, ch = crop[2] - crop[0], crop[3] - crop[1]
-    ww, wh = fit_size(cw, ch, work_side, work_side) if max(cw, ch) > work_side else (cw, ch)
+    ww, wh = fit_longest(cw, ch, work_side)
     f = (ww / cw, wh / ch)
     img = np.ascontiguousarray(rgb[crop[1]:crop[3], crop[0]:crop[2]])
     if (ww, wh) != (cw, ch):

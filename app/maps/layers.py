@@ -4,7 +4,7 @@ Risk layers are computed on request from the stored class mask and a table versi
 a decision rule (:mod:`app.risk.decision`): the conservative rule raises levels where the stored class
 probabilities (1/4 resolution, uint8) say so; predictions made before probabilities were stored are shown
 under argmax (``LayerKey.rule`` says which). Results are cached in memory by content (mask and probability
-sha, table levels, rule, layer, size), which never goes stale.
+sha, table, rule, layer, size), which never goes stale.
 """
 
 from __future__ import annotations
@@ -20,8 +20,11 @@ import numpy as np
 from app import models
 from app.errors import Conflict
 from app.imaging import decode_image
+from app.maps import drawn
 from app.maps.ground import buffer_radii
+from app.maps.images import read_png
 from app.maps.previews import EXTENSIONS, snap_size
+from app.ml.processing import fit_longest
 from app.risk import render
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
@@ -32,11 +35,9 @@ from app.risk.decision import (
     dequantize_probs,
     probs_levels,
     quantize_probs,
-    tail_probabilities,
 )
 from app.risk.maps import (
     class_shares,
-    drawn_levels,
     fill_unlabelled,
     fold_class_shares,
     level_shares,
@@ -63,7 +64,7 @@ class LayerKey:
     mime: str
     width: int
     height: int
-    levels: tuple[int, ...]
+    table: RiskTable | None  # None for the layers no table changes (class, confidence)
     layer: str
     size: int | None
     probs_sha: str | None = None
@@ -73,7 +74,7 @@ class LayerKey:
     partial: bool = False  # that label is not certified: the rule still decides the pixels it did not change
 
 
-def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[int], layer: str,
+def layer_key(media: models.Media, pred: models.Prediction | None, table: RiskTable | None, layer: str,
               size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS,
               label: models.Label | None = None) -> LayerKey:
     """What a layer of ``media`` is drawn from: the prediction, or the map of record ``label`` (an accepted
@@ -90,17 +91,17 @@ def layer_key(media: models.Media, pred: models.Prediction | None, levels: list[
         if label.certified:
             used, probs_sha = ARGMAX, None
     return LayerKey(mask, pred.confidence_sha256, media.sha256, EXTENSIONS[media.mime], media.mime,
-                    media.width, media.height, tuple(levels), layer, snap_size(media, size), probs_sha, used, radii,
+                    media.width, media.height, table, layer, snap_size(media, size), probs_sha, used, radii,
                     fill, partial and probs_sha is not None)
 
 
 def record_ids(storage: Storage, key: LayerKey) -> tuple[np.ndarray, np.ndarray | None]:
     """(the class ids a key's layers are drawn from, at its size; for a ``partial`` label the pixels it fixes:
     labelled and changed from the prediction, else None)."""
-    ids = _gray(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
+    ids = _sized(storage, "mask", key.mask_sha, key, cv2.INTER_NEAREST)
     if key.fill_sha is None:
         return ids, None
-    pred = _gray(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST)
+    pred = _sized(storage, "mask", key.fill_sha, key, cv2.INTER_NEAREST)
     fixed = (ids != IGNORE_INDEX) & (ids != pred) if key.partial else None
     return fill_unlabelled(ids, pred), fixed
 
@@ -113,19 +114,13 @@ def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionR
     return rule, pred.probs_sha256
 
 
-def levels_under_rule(storage: Storage, ids: np.ndarray, levels: tuple[int, ...], probs_sha: str | None,
-                      rule: DecisionRule, buffers: tuple[tuple[int, float], ...] = (),
-                      full_width: int | None = None, fixed: np.ndarray | None = None) -> np.ndarray:
-    """Risk levels of class map ``ids`` (any size of the media) under ``levels`` and ``rule`` (with the stored
-    probabilities ``probs_sha``; argmax when None; not on the ``fixed`` pixels of a reviewed label), then grown
-    by the safety ``buffers`` ((level, radius in pixels of the media at ``full_width``), scaled to this map's
-    width): :func:`app.risk.maps.drawn_levels`."""
-    table = RiskTable("", 1, levels)
-    tails = None
-    if not (rule.is_argmax or probs_sha is None):
-        tails = tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table)
-    f = ids.shape[1] / full_width if full_width else 1.0
-    return drawn_levels(ids, table, tails, rule, {level: radius * f for level, radius in buffers}, fixed)
+def key_levels(storage: Storage, key: LayerKey, ids: np.ndarray, fixed: np.ndarray | None = None) -> np.ndarray:
+    """The risk levels of ``key``'s class map ``ids`` (any size of the media; not decided on the ``fixed`` pixels
+    of a reviewed label): :func:`app.maps.drawn.levels` with the stored probabilities, the buffers' radii scaled
+    from the media's width to this map's."""
+    probs = decode_probs(storage.read("probs", key.probs_sha)) if key.probs_sha and not key.rule.is_argmax else None
+    f = ids.shape[1] / key.width
+    return drawn.levels(ids, probs, key.table, key.rule, {level: radius * f for level, radius in key.buffers}, fixed)
 
 
 PROBS_MAX_SIDE = 512
@@ -137,8 +132,7 @@ def encode_probs(probs: np.ndarray) -> bytes:
     """(C, h, w) float probabilities as compressed uint8 ``.npz`` bytes (the stored form)."""
     c, h, w = probs.shape
     if max(h, w) > PROBS_MAX_SIDE:
-        f = PROBS_MAX_SIDE / max(h, w)
-        size = (max(1, round(w * f)), max(1, round(h * f)))
+        size = fit_longest(w, h, PROBS_MAX_SIDE)
         probs = np.stack([cv2.resize(np.ascontiguousarray(p), size, interpolation=cv2.INTER_AREA) for p in probs])
     buf = io.BytesIO()
     np.savez_compressed(buf, probs=quantize_probs(probs))
@@ -151,14 +145,11 @@ def decode_probs(data: bytes) -> np.ndarray:
 
 
 def _fit(key: LayerKey) -> tuple[int, int]:
-    if key.size is None:
-        return key.width, key.height
-    scale = key.size / max(key.width, key.height)
-    return max(1, round(key.width * scale)), max(1, round(key.height * scale))
+    return (key.width, key.height) if key.size is None else fit_longest(key.width, key.height, key.size)
 
 
-def _gray(storage: Storage, kind: str, sha: str, key: LayerKey, interpolation: int) -> np.ndarray:
-    arr = cv2.imdecode(np.frombuffer(storage.read(kind, sha), np.uint8), cv2.IMREAD_UNCHANGED)
+def _sized(storage: Storage, kind: str, sha: str, key: LayerKey, interpolation: int) -> np.ndarray:
+    arr = read_png(storage, kind, sha)
     w, h = _fit(key)
     return arr if (w, h) == (key.width, key.height) else cv2.resize(arr, (w, h), interpolation=interpolation)
 
@@ -176,14 +167,14 @@ def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
 SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this size (long side)
 
 
-def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, levels: list[int],
+def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, table: RiskTable,
                rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
                ) -> Shares:
-    """The level shares of the risk map (of ``label`` when it is the map of record) under ``levels``, ``rule``
+    """The level shares of the risk map (of ``label`` when it is the map of record) under ``table``, ``rule``
     (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`, as
     :class:`Shares`: uncertain shares by level, the people class share of that map's classes, ``used``: the rule
     applied. The viewer, the report and the timeline count with it, so they agree."""
-    key = layer_key(media, pred, levels, "risk-data", SHARES_SIZE, rule, buffers, label)
+    key = layer_key(media, pred, table, "risk-data", SHARES_SIZE, rule, buffers, label)
     shares, uncertain, person = _key_shares(storage, key)
     text = rule_text(pred, key.rule, label)
     return Shares(shares, person, text, rule_name(text, key.rule), label is not None, uncertain, key.rule)
@@ -194,7 +185,7 @@ def _key_shares(storage: Storage, key: LayerKey) -> tuple[tuple[float, ...], tup
     """(level shares, uncertain shares by level, people class share) of one risk map; cached by its content key
     (a report or a viewer asks again)."""
     ids, fixed = record_ids(storage, key)
-    level_map = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width, fixed)
+    level_map = key_levels(storage, key, ids, fixed)
     labelled = int(np.count_nonzero(ids != IGNORE_INDEX))
     return (tuple(level_shares(level_map)), tuple(uncertain_level_shares(level_map)),
             int(np.count_nonzero(ids == PERSON_CLASS_ID)) / labelled if labelled else 0.0)
@@ -237,45 +228,46 @@ class Shares:
     used: DecisionRule = ARGMAX  # the rule the map was drawn with
 
 
-def summary_shares(storage: Storage, pred: models.Prediction, levels: tuple[int, ...], rule: DecisionRule,
+def summary_shares(storage: Storage, pred: models.Prediction, table: RiskTable, rule: DecisionRule,
                    label: models.Label | None = None) -> Shares:
     """Level and person shares of a done prediction for listings (the gallery): of the map of record ``label``
     when given (its classes, unlabelled pixels filled by the prediction; no rule), else under ``rule`` from
     the stored probabilities at their own resolution (:func:`app.risk.decision.probs_levels`; person share:
     the cells the rule calls person), else argmax from the stored class shares. No safety buffers. Each is
-    cached by content (probabilities or masks sha256, table levels, rule), so a listing decodes each file once
+    cached by content (probabilities or masks sha256, table, rule), so a listing decodes each file once
     per process; a file that cannot be read falls back to the class shares and says so in ``rule``."""
     if label is not None and not label.certified and not rule.is_argmax and pred.probs_sha256:
         try:  # the pixels the label left alone stay under the rule: the map itself (as the viewer counts it)
-            return map_shares(storage, pred.media, pred, list(levels), rule, NO_BUFFERS, label)
+            return map_shares(storage, pred.media, pred, table, rule, NO_BUFFERS, label)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error):
             pass  # the prediction's shares below (their rule says which)
     elif label is not None:
         try:
             cls = record_class_shares(storage, label.mask_sha256, pred.mask_sha256)
-            return Shares(tuple(fold_class_shares(cls, levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE, True)
+            return Shares(tuple(fold_class_shares(cls, table.levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE,
+                          True)
         except (OSError, ValueError, cv2.error):
             pass  # the prediction's shares below (their rule says which)
     if not rule.is_argmax and pred.probs_sha256:
         try:
-            got = probs_summary(storage, pred.probs_sha256, levels, rule)
+            got = probs_summary(storage, pred.probs_sha256, table, rule)
             return Shares(got.level_shares, got.person_share, rule.label(), rule.short(), False, got.uncertain, rule)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            return _argmax_shares(pred, levels, UNREADABLE_PROBS)
-    return _argmax_shares(pred, levels, rule.label() if rule.is_argmax else NO_PROBS)
+            return _argmax_shares(pred, table, UNREADABLE_PROBS)
+    return _argmax_shares(pred, table, rule.label() if rule.is_argmax else NO_PROBS)
 
 
-def review_priority(storage: Storage, pred: models.Prediction | None, levels: tuple[int, ...], rule: DecisionRule
+def review_priority(storage: Storage, pred: models.Prediction | None, table: RiskTable, rule: DecisionRule
                     ) -> dict | None:
     """The review priority of a done prediction (app/risk/review.py: its uncertainty weighted towards level 4-5
-    and rule-flipped pixels, with the regions that drive it) from its stored probabilities under ``levels`` and
+    and rule-flipped pixels, with the regions that drive it) from its stored probabilities under ``table`` and
     ``rule``; without probabilities, the domain check's mean uncertainty at neutral weight (``u / 3``: what the
     score is where no pixel is high or flipped; ``regions`` empty, ``basis`` says so). None: nothing to score."""
     if pred is None or pred.status != JobStatus.DONE:
         return None
     if pred.probs_sha256:
         try:
-            return {**probs_summary(storage, pred.probs_sha256, levels, rule).review, "basis": "probabilities"}
+            return {**probs_summary(storage, pred.probs_sha256, table, rule).review, "basis": "probabilities"}
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             pass  # the domain score below
     u = (pred.domain or {}).get("score")
@@ -286,7 +278,7 @@ def review_priority(storage: Storage, pred: models.Prediction | None, levels: tu
             "basis": "mean uncertainty (no probabilities)"}
 
 
-def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple[int, ...], rule: DecisionRule
+def frame_shares(storage: Storage, run_frames: list[models.Frame], table: RiskTable, rule: DecisionRule
                  ) -> list[Shares]:
     """The level shares of each sampled frame's map in that run (the model's map, no label, no buffers) as the
     frame's risk layer draws it (:func:`map_shares`: the same map, so the timeline, the layer and the readout
@@ -295,16 +287,17 @@ def frame_shares(storage: Storage, run_frames: list[models.Frame], levels: tuple
     for f in run_frames:
         pred = f.frame_prediction
         try:
-            out.append(map_shares(storage, pred.media, pred, list(levels), rule))
+            out.append(map_shares(storage, pred.media, pred, table, rule))
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error, Conflict):
-            out.append(summary_shares(storage, pred, levels, rule))
+            out.append(summary_shares(storage, pred, table, rule))
     return out
 
 
-def _argmax_shares(pred: models.Prediction, levels: tuple[int, ...], why: str) -> Shares:
+def _argmax_shares(pred: models.Prediction, table: RiskTable, why: str) -> Shares:
     cls = pred.class_shares or []
     person = cls[PERSON_CLASS_ID] if len(cls) > PERSON_CLASS_ID else 0.0
-    return Shares(tuple(fold_class_shares(cls, levels)), person, why, ARGMAX.short() if why == ARGMAX.label() else why)
+    name = ARGMAX.short() if why == ARGMAX.label() else why
+    return Shares(tuple(fold_class_shares(cls, table.levels)), person, why, name)
 
 
 @dataclass(frozen=True)
@@ -319,15 +312,14 @@ class ProbsSummary:
 
 
 @lru_cache(maxsize=4096)
-def probs_summary(storage: Storage, probs_sha: str, levels: tuple[int, ...], rule: DecisionRule) -> ProbsSummary:
-    """:class:`ProbsSummary` of stored probabilities under ``levels`` and ``rule``, from one decode; cached by
-    (probabilities sha256, table levels, rule name/version/thresholds), so a gallery reads each file once."""
+def probs_summary(storage: Storage, probs_sha: str, table: RiskTable, rule: DecisionRule) -> ProbsSummary:
+    """:class:`ProbsSummary` of stored probabilities under ``table`` and ``rule``, from one decode; cached by
+    (probabilities sha256, table, rule name/version/thresholds), so a gallery reads each file once."""
     probs = decode_probs(storage.read("probs", probs_sha))
-    table = RiskTable("", 1, levels)
     person = called_class(probs, table, rule, PERSON_CLASS_ID)
-    drawn = probs_levels(probs, table, rule)
-    return ProbsSummary(tuple(level_shares(drawn)), float(np.count_nonzero(person)) / person.size,
-                        review_score(probs, table, rule).to_dict(), tuple(uncertain_level_shares(drawn)))
+    level_map = probs_levels(probs, table, rule)
+    return ProbsSummary(tuple(level_shares(level_map)), float(np.count_nonzero(person)) / person.size,
+                        review_score(probs, table, rule).to_dict(), tuple(uncertain_level_shares(level_map)))
 
 
 @lru_cache(maxsize=1024)
@@ -341,8 +333,8 @@ def record_class_shares(storage: Storage, label_sha: str, fill_sha: str | None) 
 
 
 def _mask(storage: Storage, sha: str) -> np.ndarray:
-    arr = cv2.imdecode(np.frombuffer(storage.read("mask", sha), np.uint8), cv2.IMREAD_UNCHANGED)
-    if arr is None or arr.ndim != 2:
+    arr = read_png(storage, "mask", sha)
+    if arr.ndim != 2:
         raise ValueError(f"mask {sha} is not a single-channel PNG")
     return arr
 
@@ -351,14 +343,14 @@ def _mask(storage: Storage, sha: str) -> np.ndarray:
 def render_png(storage: Storage, key: LayerKey) -> bytes:
     """PNG bytes of one layer (colourised) or data kind ('classes' ids / 'confidence' 0..255 values)."""
     if key.layer in ("confidence", "confidence-data"):
-        conf = _gray(storage, "confidence", key.confidence_sha, key, cv2.INTER_AREA)
+        conf = _sized(storage, "confidence", key.confidence_sha, key, cv2.INTER_AREA)
         return render.encode_png(conf if key.layer == "confidence-data" else render.confidence_heatmap(conf / 255.0))
     ids, fixed = record_ids(storage, key)
     if key.layer == "classes-data":
         return render.encode_png(ids)
     if key.layer == "class":
         return render.encode_png(render.colorize_classes(ids))
-    levels = levels_under_rule(storage, ids, key.levels, key.probs_sha, key.rule, key.buffers, key.width, fixed)
+    levels = key_levels(storage, key, ids, fixed)
     if key.layer == "risk-data":
         return render.encode_png(levels)
     risk = render.colorize_levels(levels)

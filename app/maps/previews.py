@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from app import models
+from app.ml.processing import fit_longest
 from app.risk.render import encode_jpeg
 from app.storage import Storage
 
@@ -28,8 +29,7 @@ def make_previews(storage: Storage, sha: str, rgb: np.ndarray, mime: str) -> lis
     if mime not in BROWSER_MIMES:
         sizes.append(max(w, h))
     for size in sizes:
-        scale = size / max(w, h)
-        small = cv2.resize(rgb, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(rgb, fit_longest(w, h, size), interpolation=cv2.INTER_AREA)
         storage.put("preview", encode_jpeg(small, 85), name=f"{sha}_{size}")
     return sizes
 

@@ -13,15 +13,16 @@ import threading
 from collections import OrderedDict
 
 import cv2
-import numpy as np
 
 from app import models
 from app.errors import Conflict, Invalid
+from app.maps import drawn
+from app.maps.images import read_png
 from app.maps.layers import applied_rule, decode_probs
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule, tail_probabilities
-from app.risk.maps import drawn_levels, fill_unlabelled
+from app.risk.maps import fill_unlabelled
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import IGNORE_INDEX
@@ -60,24 +61,20 @@ def make_params(max_level: int = 2, radius_px: float | None = None, radius_m: fl
         raise Invalid(str(exc)) from exc
 
 
-def _decode(data: bytes) -> np.ndarray:
-    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-
-
 _CACHE: OrderedDict[tuple, tuple[tuple[dict, ...], dict]] = OrderedDict()
 _CACHE_SIZE = 64
 _LOCK = threading.Lock()
 
 
-def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...], params: ZoneParams,
+def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, table: RiskTable, params: ZoneParams,
             scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
             radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), masks, conf_sha, levels, repr(params), scale, probs_sha, rule, radii, partial)
+    key = (str(storage.root), masks, conf_sha, table, repr(params), scale, probs_sha, rule, radii, partial)
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
             return _CACHE[key]
-    value = _compute(storage, masks, conf_sha, levels, params, scale, probs_sha, rule, radii, partial)
+    value = _compute(storage, masks, conf_sha, table, params, scale, probs_sha, rule, radii, partial)
     with _LOCK:
         _CACHE[key] = value
         while len(_CACHE) > _CACHE_SIZE:
@@ -85,23 +82,23 @@ def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, leve
     return value
 
 
-def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, levels: tuple[int, ...],
+def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, table: RiskTable,
              params: ZoneParams, scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
              radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
     """Zones on the drawn map (full resolution: the radii apply as they are); the doubt map is the stored
     probabilities' ``P(level >= k)``; a label (``masks[1]``: the prediction it fills in) fixes the pixels it
     changed when ``partial``, every pixel otherwise."""
-    ids, fixed = _decode(storage.read("mask", masks[0])), None
+    ids, fixed = read_png(storage, "mask", masks[0]), None
     if masks[1] is not None:  # a label's unlabelled pixels: the prediction's classes
-        pred_ids = _decode(storage.read("mask", masks[1]))
+        pred_ids = read_png(storage, "mask", masks[1])
         fixed = (ids != IGNORE_INDEX) & (ids != pred_ids) if partial else None
         ids = fill_unlabelled(ids, pred_ids)
-    conf = _decode(storage.read("confidence", conf_sha))
-    table = RiskTable("", 1, levels)
-    tails = tail_probabilities(decode_probs(storage.read("probs", probs_sha)), table) if probs_sha else None
-    risk = drawn_levels(ids, table, tails, rule, dict(radii), fixed)
+    conf = read_png(storage, "confidence", conf_sha)
+    probs = decode_probs(storage.read("probs", probs_sha)) if probs_sha and not rule.is_argmax else None
+    risk = drawn.levels(ids, probs, table, rule, dict(radii), fixed)
     k = params.max_level
-    doubt = tails[k] if tails is not None and k < len(tails) and not rule.is_argmax else None  # argmax: no doubt
+    tails = tail_probabilities(probs, table) if probs is not None else None  # argmax: no doubt
+    doubt = tails[k] if tails is not None and k < len(tails) else None
     if doubt is not None and fixed is not None and fixed.any():  # the reviewed pixels are not in doubt
         doubt = cv2.resize(doubt, (ids.shape[1], ids.shape[0]), interpolation=cv2.INTER_LINEAR)
         doubt[fixed] = 0.0
@@ -112,7 +109,7 @@ def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, lev
     return tuple(z.to_dict() for z in zones), info
 
 
-def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, params: ZoneParams,
+def media_zones(storage: Storage, media: models.Media, table: RiskTable, params: ZoneParams,
                 scale: GroundScale | None, rule: DecisionRule | None = None,
                 buffers: SafetyBuffers = DEFAULT_BUFFERS, label: models.Label | None = None) -> dict:
     """``{"media_id", "table", "rule", "buffers", "landing_zones", "landing_zone_search", "scale"}`` of the
@@ -131,7 +128,7 @@ def media_zones(storage: Storage, media: models.Media, table: models.RiskTable, 
     mpp = scale.metres_per_pixel if scale else None
     radii = tuple(sorted(buffers.radii_px(mpp).items()))
     try:
-        zones, info = _cached(storage, masks, pred.confidence_sha256, tuple(table.levels), params, scale,
+        zones, info = _cached(storage, masks, pred.confidence_sha256, table, params, scale,
                               probs_sha, rule, radii, label is not None and not label.certified)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc

@@ -44,6 +44,11 @@ def fit_size(width: int, height: int, max_side_w: int, max_side_h: int) -> tuple
     return max(1, round(width * scale)), max(1, round(height * scale))
 
 
+def fit_longest(width: int, height: int, side: int) -> tuple[int, int]:
+    """(w, h) of a (width, height) image whose longest side is brought down to ``side`` (kept when shorter)."""
+    return fit_size(width, height, side, side)
+
+
 def resize_image(image: np.ndarray, width: int, height: int) -> np.ndarray:
     """Area-averaged downscale (or linear upscale) of an RGB image."""
     if image.shape[1] == width and image.shape[0] == height:

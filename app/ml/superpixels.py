@@ -13,6 +13,8 @@ import math
 import cv2
 import numpy as np
 
+from app.ml.processing import fit_longest
+
 MAX_IDS = 65536  # ids travel as R + 256 G of an 8-bit RGB PNG
 
 
@@ -20,9 +22,8 @@ def slic(rgb: np.ndarray, n_segments: int = 2000, compactness: float = 10.0, ite
          max_side: int = 1024) -> np.ndarray:
     """int32 superpixel ids (H' x W', the working size: ``rgb`` scaled to at most ``max_side``)."""
     h0, w0 = rgb.shape[:2]
-    scale = min(1.0, max_side / max(h0, w0))
-    if scale < 1.0:
-        rgb = cv2.resize(rgb, (max(1, round(w0 * scale)), max(1, round(h0 * scale))), interpolation=cv2.INTER_AREA)
+    if (size := fit_longest(w0, h0, max_side)) != (w0, h0):
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     h, w = rgb.shape[:2]
     lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB).astype(np.float32).reshape(-1, 3)
     step = max(6.0, math.sqrt(h * w / max(1, min(n_segments, MAX_IDS - 1))))  # superpixels of >= 6x6 px

@@ -24,10 +24,13 @@ class RiskTableError(DomainError, ValueError):
 
 @dataclass(frozen=True)
 class RiskTable:
+    """A table version as a value (hashable: it keys the map engine's caches)."""
+
     name: str
     version: int
     levels: tuple[int, ...]  # levels[class_id] -> risk level
     note: str = ""
+    id: int | None = None  # the stored version's id (None: a table from a file or the default)
 
     def lut(self) -> np.ndarray:
         """(256,) uint8 lookup table class id -> level; the ignore id maps to itself (255)."""

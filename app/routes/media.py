@@ -95,8 +95,8 @@ def get_layer(media_id: int, layer: Layer, request: Request, session: SessionDep
     if layer == Layer.REMEMBERED:
         png = video_outputs.remembered_layer(session, state.storage, row, size)
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
-    levels = risk_tables.resolve(session, table).levels
-    key = layers.layer_key(row, media.latest_prediction(row), levels, layer, size, rule_by_name(rule),
+    risk_table = risk_tables.as_table(risk_tables.resolve(session, table))
+    key = layers.layer_key(row, media.latest_prediction(row), risk_table, layer, size, rule_by_name(rule),
                            buffers_by_name(buffers), record_label(session, media_id, source))
     return layer_png(request, key, state, immutable=table is not None or layer in ("class", "confidence"))
 
@@ -109,7 +109,7 @@ def get_data(media_id: int, kind: DataKind, request: Request, session: SessionDe
     """Grey PNG of raw values for the hover readout: class ids, confidence x 255, or risk levels (under
     ``table``, ``rule`` and ``buffers``), of the map of record or (``source=prediction``) the prediction."""
     row = media.get(session, media_id)
-    levels = risk_tables.resolve(session, table).levels if kind == "risk" else []
-    key = layers.layer_key(row, media.latest_prediction(row), levels, f"{kind}-data", size, rule_by_name(rule),
+    risk_table = risk_tables.as_table(risk_tables.resolve(session, table)) if kind == "risk" else None
+    key = layers.layer_key(row, media.latest_prediction(row), risk_table, f"{kind}-data", size, rule_by_name(rule),
                            buffers_by_name(buffers), record_label(session, media_id, source))
     return layer_png(request, key, state, immutable=kind != "risk" or table is not None)

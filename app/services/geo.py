@@ -69,7 +69,8 @@ def _zones(storage: Storage, media: models.Media, table: models.RiskTable, geore
         return []
     scale = media_scale(media)
     try:
-        found = media_zones(storage, media, table, make_params(scale=scale), scale)["landing_zones"]
+        found = media_zones(storage, media, risk_tables.as_table(table), make_params(scale=scale),
+                            scale)["landing_zones"]
     except (Conflict, Invalid):
         return []
     return photo_zone_features(georef, media.width, media.height, found, media.filename, {"media_id": media.id})

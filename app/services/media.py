@@ -23,6 +23,7 @@ from app.schemas import JobPublic, MediaPublic, PredictionBrief, PredictionPubli
 from app.services import jobs
 from app.services import labels as label_service
 from app.services.errors import NotFound
+from app.services.risk_tables import as_table
 from app.services.video_runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -98,7 +99,7 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     pred = latest_prediction(media)
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
-    got = layers.map_shares(storage, media, pred, list(table.levels), rule, buffers, label)
+    got = layers.map_shares(storage, media, pred, as_table(table), rule, buffers, label)
     out.risk_rule = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
     out.risk_rule.record = label_service.provenance(label)
     scale = media_scale(media)
@@ -118,7 +119,7 @@ def review(storage: Storage, media: models.Media, table: models.RiskTable, rule:
     """The latest prediction's review priority under ``table`` and ``rule`` (default: the shipped rule):
     app/risk/review.py from the stored probabilities, else the mean uncertainty at neutral weight; None
     without a finished prediction."""
-    return layers.review_priority(storage, latest_prediction(media), tuple(table.levels),
+    return layers.review_priority(storage, latest_prediction(media), as_table(table),
                                   rule if rule is not None else default_rule())
 
 
@@ -191,7 +192,7 @@ def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media
         return
     if storage is None:  # a caller without the stored files: argmax from the class shares (public's)
         return
-    got = layers.summary_shares(storage, pred, tuple(table.levels), rule, record)
+    got = layers.summary_shares(storage, pred, as_table(table), rule, record)
     out.risk = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
     out.risk.record = label_service.provenance(record if got.from_label else None)
 

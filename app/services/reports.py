@@ -32,6 +32,7 @@ from app import models
 from app.maps import ground, layers, zones
 from app.ml.cpu import cpu_info
 from app.ml.model_card import ModelCard
+from app.ml.processing import fit_longest
 from app.risk import density, observation, render, sheltering
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
@@ -263,16 +264,15 @@ def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, tab
                  record: models.Label | None) -> str | None:
     """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
     try:
-        key = layers.layer_key(m, pred, list(table.levels), "overlay", min(1024, max(m.width, m.height)), rule,
+        key = layers.layer_key(m, pred, risk_tables.as_table(table), "overlay", min(1024, max(m.width, m.height)), rule,
                                buffers, record)
         rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
                                         cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     except (OSError, ValueError, KeyError, cv2.error):
         return None
-    f = min(1.0, OVERLAY_SIDE / max(rgb.shape[:2]))
-    if f < 1.0:
-        rgb = cv2.resize(rgb, (max(1, round(rgb.shape[1] * f)), max(1, round(rgb.shape[0] * f))),
-                         interpolation=cv2.INTER_AREA)
+    size = fit_longest(rgb.shape[1], rgb.shape[0], OVERLAY_SIDE)
+    if size != (rgb.shape[1], rgb.shape[0]):
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
     rgb = render.draw_zones(rgb, zone_list, scale=rgb.shape[1] / m.width)
     return "data:image/jpeg;base64," + base64.b64encode(render.encode_jpeg(rgb, 82)).decode("ascii")
 
@@ -431,7 +431,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             record = label_service.record_label(session, m.id)
             item["record"] = label_service.provenance(record)
             try:  # the shares of the map the overlay shows: the record, under the rule and the buffers
-                got = layers.map_shares(storage, m, pred, list(table.levels), rule, buffers, record)
+                got = layers.map_shares(storage, m, pred, risk_tables.as_table(table), rule, buffers, record)
                 shares, uncertain, person, item["shares_rule"] = got.level_shares, got.uncertain, got.person_share, \
                     layers.rule_text(pred, rule, record)
             except (OSError, ValueError, cv2.error):
@@ -445,7 +445,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["max_level"], item["person_share"] = (max(present) if present else None), person
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
-                z = zones.media_zones(storage, m, table, params, scale, rule, buffers, record)
+                z = zones.media_zones(storage, m, risk_tables.as_table(table), params, scale, rule, buffers, record)
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}

@@ -44,7 +44,8 @@ def resolve(session: Session, table_id: int | None) -> models.RiskTable:
 
 
 def as_table(row: models.RiskTable) -> tables.RiskTable:
-    return tables.RiskTable(name=row.name, version=row.version, levels=tuple(row.levels), note=row.note)
+    """The stored version ``row`` as the value the map engine takes."""
+    return tables.RiskTable(name=row.name, version=row.version, levels=tuple(row.levels), note=row.note, id=row.id)
 
 
 def list_all(session: Session) -> list[models.RiskTable]:

@@ -7,11 +7,12 @@ from functools import lru_cache
 from pathlib import Path
 
 import cv2
-import numpy as np
 from sqlalchemy.orm import Session
 
 from app import models
+from app.maps.images import read_png
 from app.maps.previews import snap_size
+from app.ml.processing import fit_longest
 from app.risk import render
 from app.services.errors import Conflict, NotFound
 from app.services.video_runs import FRAME_KIND, latest_run, newest_frame
@@ -55,9 +56,7 @@ def remembered_layer(session: Session, storage: Storage, media: models.Media, si
 @lru_cache(maxsize=48)
 def remembered_png(storage: Storage, sha: str, width: int, height: int, size: int | None) -> bytes:
     """Colourised remembered-risk levels of a frame (computed with the run's table), at ``size``."""
-    levels = cv2.imdecode(np.frombuffer(storage.read("mask", sha), np.uint8), cv2.IMREAD_UNCHANGED)
+    levels = read_png(storage, "mask", sha)
     if size is not None:
-        scale = size / max(width, height)
-        levels = cv2.resize(levels, (max(1, round(width * scale)), max(1, round(height * scale))),
-                            interpolation=cv2.INTER_NEAREST)
+        levels = cv2.resize(levels, fit_longest(width, height, size), interpolation=cv2.INTER_NEAREST)
     return render.encode_png(render.colorize_levels(levels))
