@@ -72,10 +72,10 @@ function toggleKeyHelp() {
 
 /** #stage holds the W x H image in #viewport, zoomed by the wheel and panned by dragging (`vp`), refitted
  * when the view resizes; #readout shows what `state.grids` and `state.table` say under the pointer. A drag
- * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view); `readoutExtra(x, y)` adds
- * text to the readout (the viewer's compare mode); `readoutAdjust(r)` may replace the readout's object before
- * it is written (the mask editor's corrected class). Returns {render, fit}: render() applies `vp` to #stage,
- * then calls `draw()`, once per animation frame. */
+ * started on #swipe-handle calls `onSwipe(x)` instead (x: 0..1 across the view); `readoutExtra(x, y, r)` adds
+ * text to the readout (`r`: the readout's object; the viewer's compare and side-by-side modes); `readoutAdjust(r)`
+ * may replace the readout's object before it is written (the mask editor's corrected class). Returns
+ * {render, fit}: render() applies `vp` to #stage, then calls `draw()`, once per animation frame. */
 export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readoutExtra, readoutAdjust } = {}) {
   const view = byId("viewport");
   const stage = byId("stage");
@@ -117,7 +117,7 @@ export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readou
     let at = readout({ ...state.grids, tableLevels: state.table
       ? state.table.entries.map((t) => t.level) : [], classes, levels }, x, y, W, H);
     if (at && readoutAdjust) at = readoutAdjust(at);
-    byId("readout").textContent = formatReadout(at) + (readoutExtra ? readoutExtra(x, y) : "");
+    byId("readout").textContent = formatReadout(at) + (readoutExtra ? readoutExtra(x, y, at) : "");
   });
   view.addEventListener("pointerup", () => { drag = null; });
   view.addEventListener("pointerleave", () => { byId("readout").textContent = ""; });

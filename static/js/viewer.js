@@ -108,7 +108,9 @@ export function createViewer(root, api) {
   // ---- transform and pyramid levels -----------------------------------------------------------------------
   let upgradeTimer = 0;
   const { render, fit } = bindViewport(vp, W, H, state, {
-    readoutExtra: compare.readout,
+    // side by side: the prediction's class and level against the label version's; else the compare mode's
+    readoutExtra: (x, y, at) => sideBySide.readout(x, y, at, state.table ? state.table.entries.map((t) => t.level) : [])
+      || compare.readout(x, y),
     readoutAdjust: editedReadout,
     draw() {
       byId("zoom-level").textContent = `zoom ${(100 * vp.scale).toFixed(0)}%`;
@@ -389,7 +391,7 @@ export function createViewer(root, api) {
   /** Side by side shows the prediction's classes alone on the left; leaving it puts the map and layers back. */
   const beforeSide = { source: null, shown: {} };
   const sideBySide = bindSideBySide({
-    classes, loadGrid,
+    classes, levels, W, H, loadGrid,
     labels: async () => (compare.state.labels.length ? compare.state.labels : (await compare.refresh(), compare.state.labels)),
     chosen: () => Number(byId("compare-select").value) || null,
     enter() {

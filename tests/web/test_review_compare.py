@@ -205,6 +205,22 @@ def test_compare_shows_the_changed_pixels_at_the_viewers_zoom(browser, live_serv
     assert not problems, problems
 
 
+def _readout_at(page, x: float, y: float, wanted: str, timeout_s: float = 20) -> str:
+    """The readout with the pointer on image point (x, y), once it holds ``wanted`` (the readout grids load
+    after the view changes; the pointer is moved by a fraction of a pixel to read again)."""
+    box = page.locator("#viewport").bounding_box()
+    deadline = time.monotonic() + timeout_s
+    nudge = 0.0
+    while True:
+        sx, sy = page.evaluate("([x, y]) => window.groundrisk.viewer.toView(x, y)", [x, y])
+        page.mouse.move(box["x"] + sx + nudge, box["y"] + sy)
+        text = page.inner_text("#readout")
+        if wanted in text or time.monotonic() > deadline:
+            return text
+        nudge = 0.2 - nudge
+        page.wait_for_timeout(100)
+
+
 TWIN_PIXEL_JS = """([x, y]) => { const c = document.getElementById('twin-label');
   return Array.from(c.getContext('2d').getImageData(x, y, 1, 1).data); }"""
 
@@ -237,6 +253,14 @@ def test_side_by_side_shows_prediction_and_label_panned_together(browser, live_s
     assert page.evaluate("() => document.getElementById('twin-stage').style.transform"
                          " === document.getElementById('stage').style.transform")
     assert "scale(" in page.evaluate("() => document.getElementById('twin-stage').style.transform")
+    # the readout on the left says, per layer, what the prediction has and what the label makes of it (issue 38)
+    names = page.evaluate("() => JSON.parse(document.getElementById('taxonomy').textContent).classes.map(c => c.name)")
+    added = _readout_at(page, 150.5, 60.5, "prediction → v1")
+    if pred[60, 150] != 15:
+        assert f"class {pred[60, 150]} {names[pred[60, 150]]} → 15 person" in added and "→ 5 " in added, added
+    kept = _readout_at(page, 300.5, 150.5, "prediction → v1")
+    assert f"class same ({pred[150, 300]} {names[pred[150, 300]]})" in kept, kept
+    assert "unlabelled (the prediction stays)" in _readout_at(page, 225.5, 215.5, "v1: unlabelled")
     shot(page, "review_side_by_side.png")
     page.keyboard.press("v")  # off: the map of record again, one pane
     page.wait_for_selector("#twin", state="hidden")
