@@ -43,9 +43,9 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
-from app.jobs.registry import Runtime
 from app.jobs.worker import recover, run_job
 from app.services import jobs
+from app.services.job_kinds import Runtime, lane_kinds
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -163,13 +163,13 @@ def run_worker(settings: Settings) -> None:
         training.set()
         with session_factory() as session:
             model_versions.sync(session, model, settings.threads)  # an admin may have activated another version
-        while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, jobs.MEDIA_KINDS)):
+        while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, lane_kinds("media"))):
             ran_job(ran, "pool", job_id)
 
     def training_lane() -> None:
         """Retrain jobs, one at a time, beside the pool (woken by messages, else every ``sweep_s``)."""
         while not stopping.is_set():
-            while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, jobs.TRAINING_KINDS)):
+            while not stopping.is_set() and (ran := run_job(runtime, stopping.is_set, lane_kinds("training"))):
                 ran_job(ran, "training", None)
             training.wait(settings.sweep_s)
             training.clear()

@@ -1,7 +1,8 @@
 """The embedded worker and the loop every worker runs: :func:`run_job` (claim the next queued job, run it with
-its kind's runner from the registry, record a failure) and :class:`Worker`: one thread per lane of :data:`LANES`
-in the server (an image lane, a media lane for videos and images, a training lane for retraining), so an image
-never waits behind a video and neither waits behind a retrain; woken on new jobs, polling as a fallback.
+its kind's runner (``app.services.job_kinds``), record a failure) and :class:`Worker`: one thread per lane of
+:data:`LANES` (derived from the job kinds' specs) in the server (an image lane, a media lane for videos and
+images, a training lane for retraining), so an image never waits behind a video and neither waits behind a
+retrain; woken on new jobs, polling as a fallback.
 
 Inference and training run here, never on a request. onnxruntime, torch and the numpy/OpenCV post-processing
 release the GIL for their heavy parts, so a thread keeps the event loop responsive (tests/web measure it).
@@ -23,16 +24,10 @@ from datetime import datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.jobs.registry import Runtime, runner_for
-from app.services import jobs
+from app.services import job_kinds, jobs
+from app.services.job_kinds import LANES, Runtime
 
 log = logging.getLogger(__name__)
-
-LANES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("images", jobs.IMAGE_KINDS), ("media", jobs.MEDIA_KINDS), ("training", jobs.TRAINING_KINDS))
-"""The embedded worker's threads: one for image jobs only, one for videos (and images when free), one for
-retraining (minutes to hours: it never holds up the others)."""
-
 
 MAX_BACKOFF_S = 30.0
 """The longest pause of a lane after repeated errors of its loop."""
@@ -139,7 +134,7 @@ def recover(session_factory: sessionmaker[Session], stale_before: datetime | Non
 def run_job(runtime: Runtime, stopping: Callable[[], bool] | None = None,
             kinds: tuple[str, ...] | None = None) -> int | None:
     """Claim the next queued job of ``kinds`` (``jobs.claim_next``: concurrent workers never get the same one) and
-    run it with its kind's runner (``registry.runner_for``; a kind without one fails its job); a failure is recorded
+    run it with its kind's runner (``job_kinds.spec``; a kind without one fails its job); a failure is recorded
     on the job, unless the job was taken from this worker meanwhile (re-queued by another's sweep: its status may
     no longer become failed). ``stopping`` tells a long job (a video, a retrain) that the process is shutting down
     (it goes back to the queue at its next step). Returns the job's id, or None when nothing was queued."""
@@ -148,7 +143,7 @@ def run_job(runtime: Runtime, stopping: Callable[[], bool] | None = None,
         if job is None:
             return None
         try:
-            runner_for(job.kind)(session, job, runtime, stopping or (lambda: False))
+            job_kinds.spec(job.kind).run(session, job, runtime, stopping or (lambda: False))
         except Exception as exc:  # every failure is recorded on the job, shown and retryable
             session.rollback()
             log.warning("job %d failed: %s", job.id, exc)

@@ -55,7 +55,6 @@ def process_flight(flight_id: int, session: SessionDep, state: StateDep, user: C
     seg = state.model.segmenter
     out = processing.reprocess_flight(session, state.storage, flights.get(session, flight_id),
                                       seg.card.sha256 if seg is not None else None, actor=user.username)
-    state.worker.wake(*out["jobs"])
     return out
 
 
@@ -104,7 +103,5 @@ def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDe
         duplicates = all(isinstance(r, UploadDuplicate) for r in refused)
         return JSONResponse({"detail": detail, "items": [r.model_dump() for r in refused]},
                             status_code=409 if duplicates else 422)
-    state.worker.wake(*(m.prediction.job.id for m in items if isinstance(m, MediaPublic) and m.prediction
-                        and m.prediction.job))
     response.status_code = 207 if refused else 200
     return items

@@ -14,7 +14,7 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import JobPublic, MediaPublic, VideoOptions
-from app.services import deletion, labels, media, processing, risk_tables, video_outputs, video_runs
+from app.services import deletion, job_kinds, labels, media, processing, risk_tables, video_outputs, video_runs
 from app.vocabulary import DataKind, Layer
 
 router = APIRouter(prefix="/api/media", tags=["media"])
@@ -61,8 +61,7 @@ def process(media_id: int, session: SessionDep, state: StateDep, user: CurrentUs
     ``start_s``/``end_s``, memory ``window`` (past frames, 0: none) and ``decay`` (levels lost per frame),
     ``table``. A sampled frame is re-processed with its video (422)."""
     job = processing.process(session, state.storage, media.get(session, media_id), options, actor=user.username)
-    state.worker.wake(job.id)
-    return JobPublic.model_validate(job)
+    return job_kinds.public(session, job)
 
 
 @router.delete("/{media_id}")

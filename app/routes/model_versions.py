@@ -7,7 +7,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.schemas import ModelVersionPublic
-from app.services import labels, model_versions, retraining
+from app.services import job_kinds, labels, model_versions, retraining
 
 router = APIRouter(prefix="/api/models", tags=["models"])
 
@@ -36,16 +36,14 @@ class RetrainRequest(BaseModel):
 
 
 @router.post("/retrain", status_code=202)
-def start_retrain(body: RetrainRequest, session: SessionDep, state: StateDep, user: CurrentUser) -> dict:
+def start_retrain(body: RetrainRequest, session: SessionDep, user: CurrentUser) -> dict:
     """Queue a job that fine-tunes the active model on accepted labels (one at a time: while one is queued or
     running, that one is answered); poll GET, or the job (``job.progress``, ``job.stage``); cancel it with POST
     /api/jobs/{id}/cancel. The base training set is the server's ``GROUNDRISK_TRAINING_DATA`` (a request cannot
     name a server path)."""
-    job, new = retraining.enqueue(session, epochs=body.epochs, max_minutes=body.max_minutes, flight_id=body.flight,
-                                  actor=user.username)
-    if new:
-        state.worker.wake(job.id)
-    return retraining.job_state(session, job)
+    job, _ = retraining.enqueue(session, epochs=body.epochs, max_minutes=body.max_minutes, flight_id=body.flight,
+                                actor=user.username)
+    return job_kinds.retrain_state(session, job)
 
 
 @router.get("/retrain")
@@ -54,5 +52,5 @@ def retrain_status(session: SessionDep) -> dict:
     ``model_version``) or failed (with ``error``), and the ``job``; ``accepted_labels``: how many a retrain
     would train on now, ``min_labels``: the fewest that give it a held-out check (fewer: its verdict is
     'untested')."""
-    return retraining.job_state(session, retraining.latest_job(session)) | {
+    return job_kinds.retrain_state(session, retraining.latest_job(session)) | {
         "accepted_labels": len(labels.accepted(session)), "min_labels": retraining.MIN_LABELS_TO_HOLD_OUT}

@@ -12,8 +12,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.maps import layers
 from app.risk.decision import default_rule
-from app.schemas import FramePublic, JobPublic, VideoRunPublic
-from app.services import frames, media, risk_tables, video_outputs, video_runs
+from app.schemas import FramePublic, VideoRunPublic
+from app.services import frames, job_kinds, media, risk_tables, video_outputs, video_runs
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])
@@ -45,7 +45,7 @@ def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | N
         return out
     pred, run = found
     out["run"] = VideoRunPublic.model_validate(run).model_dump(mode="json") | {
-        "status": pred.status, "job": JobPublic.model_validate(pred.job).model_dump(mode="json") if pred.job else None,
+        "status": pred.status, "job": job_kinds.public(session, pred.job).model_dump(mode="json") if pred.job else None,
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
     run_frames = video_runs.frames(session, pred.id)
     shares = layers.frame_shares(state.storage, run_frames, risk_tables.as_table(table), default_rule())

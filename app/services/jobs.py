@@ -18,24 +18,21 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime, timedelta
 
-from sqlalchemy import ColumnElement, case, func, select, update
-from sqlalchemy.exc import IntegrityError, OperationalError
-from sqlalchemy.orm import Session
+from sqlalchemy import ColumnElement, case, event, func, select, update
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.orm.util import identity_key
 from sqlalchemy.sql import ClauseElement
 
 from app import models
 from app.models import utcnow
-from app.policy import POLICY
-from app.schemas import JobPublic
-from app.services import audit
-from app.services.errors import Conflict, Forbidden, NotFound
-from app.vocabulary import JobKind, JobStatus
+from app.services.errors import Conflict, NotFound
+from app.vocabulary import JobStatus
 
 
 def get(session: Session, job_id: int) -> models.Job:
@@ -179,18 +176,6 @@ def queued_ids(session: Session) -> list[int]:
                                 .order_by(models.Job.id)))
 
 
-IMAGE_KINDS = (JobKind.PREDICT,)
-"""The kinds of the image lane: an embedded worker keeps one thread for them, so a video never holds up images."""
-MEDIA_KINDS = (JobKind.PREDICT, JobKind.VIDEO)
-"""The kinds of the media lane (videos, and images when it is free)."""
-TRAINING_KINDS = (JobKind.RETRAIN,)
-"""The kinds of the training lane: a retrain (minutes to hours) never holds up media jobs."""
-LANE_KINDS = (IMAGE_KINDS, MEDIA_KINDS, TRAINING_KINDS)
-"""The kinds of each lane, the narrowest first (:func:`queue_positions`; app/jobs/worker.py LANES)."""
-CANCELLABLE = (JobKind.VIDEO, JobKind.RETRAIN)
-"""The kinds whose runner stops at its next step when its job is 'cancelling'."""
-
-
 def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: int | None = None) -> list[int]:
     """Queued job ids (of ``kinds``; None: all) in the order workers take them: round robin over who asked and
     flights (the n-th queued job of every (user, flight) before the (n+1)-th of any), oldest first within a
@@ -205,23 +190,6 @@ def queue_order(session: Session, kinds: tuple[str, ...] | None = None, limit: i
         ranked = ranked.where(models.Job.kind.in_(kinds))
     sub = ranked.subquery()
     return list(session.scalars(select(sub.c.id).order_by(sub.c.rank, sub.c.id).limit(limit)))
-
-
-def queue_positions(session: Session) -> dict[int, int]:
-    """For every queued job, how many queued jobs its lane takes before it (the narrowest lane of its kind:
-    images the image lane, videos the media lane, retrains the training lane)."""
-    positions: dict[int, int] = {}
-    for kinds in reversed(LANE_KINDS):  # the narrower lanes last: theirs count
-        positions |= {job_id: i for i, job_id in enumerate(queue_order(session, kinds))}
-    return positions
-
-
-def public(session: Session, job: models.Job) -> JobPublic:
-    """The job as the API shows it; a queued one with its place in its lane."""
-    out = JobPublic.model_validate(job)
-    if job.status == JobStatus.QUEUED:
-        out.queue_position = queue_positions(session).get(job.id)
-    return out
 
 
 def claim_next(session: Session, kinds: tuple[str, ...] | None = None) -> models.Job | None:
@@ -319,50 +287,38 @@ def cancelling(session: Session, job: models.Job) -> bool:
     return session.scalar(select(models.Job.status).where(models.Job.id == job.id)) == JobStatus.CANCELLING
 
 
-STARTED_BY = {JobKind.RETRAIN: POLICY[("POST", "/api/models/retrain")]}
-"""Kinds only some roles may start; only those roles may cancel or retry a job of that kind."""
+_WAKE = "groundrisk.wake"
+"""The ``session.info`` key of the ids of the jobs a session queued, told to the queue once it commits."""
 
 
-def _may_steer(job: models.Job, role: str | None, what: str) -> None:
-    allowed = STARTED_BY.get(job.kind)
-    if role is not None and allowed is not None and role not in allowed:
-        raise Forbidden(f"a {job.kind} job is {what} by {' or '.join(allowed)} only (the roles that start one)")
-
-
-def cancel(session: Session, job_id: int, *, actor: str = "system", role: str | None = None) -> models.Job:
-    """Cancel a job of a :data:`CANCELLABLE` kind: a queued one at once, a running one at its runner's next step
-    (a video's next frame, a retrain's next iteration), which then ends it 'cancelled'. ``role``: the caller's,
-    checked against :data:`STARTED_BY`."""
-    job = get(session, job_id)
-    _may_steer(job, role, "cancelled")
-    if job.kind not in CANCELLABLE:
-        raise Conflict(f"job {job_id} is a {job.kind} job; only {' and '.join(CANCELLABLE)} jobs can be cancelled")
-    before = job.status
-    if job.status == JobStatus.QUEUED:
-        transition(session, job, JobStatus.CANCELLED, frm=JobStatus.QUEUED)
-    elif job.status == JobStatus.RUNNING:
-        transition(session, job, JobStatus.CANCELLING, frm=JobStatus.RUNNING, stage="cancel requested")
-    elif job.status != JobStatus.CANCELLING:
-        raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can be cancelled")
-    audit.record(session, actor=actor, action="job.cancel", object_type="job", object_id=job.id,
-                 before=before, after=job.status)
-    session.commit()
+def enqueue(session: Session, kind: str, *, media: models.Media | None = None,
+            prediction: models.Prediction | None = None, params: dict | None = None) -> models.Job:
+    """The one way a job is created: a queued job of ``kind`` (app.services.job_kinds) on ``media`` and its
+    ``prediction`` (none for a retrain) with ``params`` (its options and who asked), added and flushed; the queue
+    is told once the session commits (:func:`wake_on_commit`). The caller commits."""
+    job = models.Job(kind=kind, media=media, prediction=prediction, stage=JobStatus.QUEUED, params=params)
+    session.add(job)
+    session.flush()
+    wake_on_commit(session, job.id)
     return job
 
 
-def retry(session: Session, job_id: int, *, actor: str = "system", role: str | None = None) -> models.Job:
-    """Put a failed job back in the queue (its prediction too); a retrain only while no other is active, and
-    only by the roles of :data:`STARTED_BY`."""
-    job = get(session, job_id)
-    _may_steer(job, role, "retried")
-    if job.status != JobStatus.FAILED:
-        raise Conflict(f"job {job_id} is {job.status}; only failed jobs can be retried")
-    try:
-        transition(session, job, JobStatus.QUEUED, frm=JobStatus.FAILED, progress=0.0, stage="queued for retry")
-        audit.record(session, actor=actor, action="job.retry", object_type="job", object_id=job.id,
-                     before=JobStatus.FAILED, after=JobStatus.QUEUED)
-        session.commit()
-    except IntegrityError:  # ix_job_one_active_retrain: another retrain is queued or running
-        session.rollback()
-        raise Conflict(f"job {job_id}: another {job.kind} job is queued or running") from None
-    return job
+def wake_on_commit(session: Session, *job_ids: int) -> None:
+    """Tell the queue that jobs ``job_ids`` are queued once ``session`` commits (a rollback forgets them)."""
+    session.info.setdefault(_WAKE, []).extend(job_ids)
+
+
+def wake_after_commit(factory: sessionmaker[Session], wake: Callable[..., None]) -> None:
+    """Sessions of ``factory`` call ``wake(*job ids)`` with the jobs they queued once their transaction commits
+    (the server's queue: app/jobs/queue.py)."""
+
+    def committed(session: Session) -> None:
+        if job_ids := session.info.pop(_WAKE, None):
+            wake(*job_ids)
+
+    def rolled_back(session: Session, transaction) -> None:
+        if transaction.parent is None:  # the whole transaction, not a savepoint
+            session.info.pop(_WAKE, None)
+
+    event.listen(factory, "after_commit", committed)
+    event.listen(factory, "after_soft_rollback", rolled_back)

@@ -20,7 +20,7 @@ from app.risk.maps import fold_class_shares
 from app.risk.review import balanced_order
 from app.risk.taxonomy import PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionBrief, PredictionPublic, RiskSummary
-from app.services import jobs
+from app.services import job_kinds
 from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.risk_tables import as_table
@@ -222,7 +222,7 @@ def gallery(session: Session, flight: models.Flight, table: models.RiskTable, so
             items[-1].review = review(storage, m, table, rule)
     _add_label_states(session, flight, items)
     if any(m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED for m in items):
-        positions = jobs.queue_positions(session)
+        positions = job_kinds.queue_positions(session)
         for m in items:
             if m.prediction and m.prediction.job and m.prediction.job.status == JobStatus.QUEUED:
                 m.prediction.job.queue_position = positions.get(m.prediction.job.id)

@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.schemas import VideoOptions
-from app.services import audit, video_runs
+from app.services import audit, jobs, video_runs
 from app.services.errors import Conflict, Invalid
 from app.services.media import latest_prediction, uploads
 from app.storage import Storage
@@ -18,11 +18,10 @@ from app.vocabulary import ACTIVE, JobKind, JobStatus, MediaKind
 
 
 def queue_prediction(session: Session, media: models.Media, actor: str | None) -> models.Job:
-    """A queued prediction of an image and its job (added to the session, not committed)."""
+    """A queued prediction of an image and its job (flushed, not committed: ``jobs.enqueue``)."""
     prediction = models.Prediction(media=media, status=JobStatus.QUEUED)
-    job = models.Job(kind=JobKind.PREDICT, media=media, prediction=prediction, params={"actor": actor})
-    session.add_all([prediction, job])
-    return job
+    session.add(prediction)
+    return jobs.enqueue(session, JobKind.PREDICT, media=media, prediction=prediction, params={"actor": actor})
 
 
 def _busy(session: Session, media: models.Media) -> bool:
@@ -81,7 +80,7 @@ def reprocess_flight(session: Session, storage: Storage, flight: models.Flight, 
     if model_sha256 is None:
         raise Conflict("no model is installed: nothing can be re-processed")
     out: dict[str, list[int]] = {"queued": [], "current": [], "busy": []}
-    jobs: list[int] = []
+    job_ids: list[int] = []
     for media in uploads(session, flight.id):
         pred = latest_prediction(media)
         if _busy(session, media):
@@ -92,6 +91,6 @@ def reprocess_flight(session: Session, storage: Storage, flight: models.Flight, 
             job = (video_runs.enqueue(session, storage, media, _last_options(session, media), actor=actor, commit=False)
                    if media.kind == MediaKind.VIDEO else reprocess_image(session, media, actor, commit=False))
             out["queued"].append(media.id)
-            jobs.append(job.id)
+            job_ids.append(job.id)
     session.commit()
-    return out | {"jobs": jobs}
+    return out | {"jobs": job_ids}

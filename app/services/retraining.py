@@ -266,11 +266,9 @@ def enqueue(session: Session, *, epochs: int, max_minutes: float, flight_id: int
     The database's ix_job_one_active_retrain settles two requests at once: the second gets the first's job."""
     if (job := active_job(session)) is not None:
         return job, False
-    job = models.Job(kind=JobKind.RETRAIN, stage=JobStatus.QUEUED, params={"epochs": epochs, "max_minutes": max_minutes,
-                                                            "flight": flight_id, "actor": actor})
     try:
-        session.add(job)
-        session.flush()
+        job = jobs.enqueue(session, JobKind.RETRAIN, params={"epochs": epochs, "max_minutes": max_minutes,
+                                                             "flight": flight_id, "actor": actor})
         audit.record(session, actor=actor, action="model.retrain", object_type="job", object_id=job.id,
                      after=JobStatus.QUEUED, detail={"epochs": epochs, "max_minutes": max_minutes, "flight": flight_id})
         session.commit()
@@ -280,19 +278,6 @@ def enqueue(session: Session, *, epochs: int, max_minutes: float, flight_id: int
             raise
         return job, False
     return job, True
-
-
-def job_state(session: Session, job: models.Job | None) -> dict:
-    """A retrain job as GET/POST /api/models/retrain show it: ``state`` (its status; ``idle`` without a job),
-    ``model_version`` when done, ``error`` when failed, and the ``job`` itself (progress, stage, result)."""
-    if job is None:
-        return {"state": "idle"}
-    out: dict = {"state": job.status, "job": jobs.public(session, job).model_dump(mode="json")}
-    if job.status == JobStatus.DONE:
-        out["model_version"] = (job.result or {}).get("model_version")
-    elif job.status == JobStatus.FAILED:
-        out["error"] = job.error
-    return out
 
 
 def job_dir(settings: Settings, job: models.Job) -> Path:

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session, selectinload
 
 from app import models
 from app.schemas import VideoOptions
-from app.services import risk_tables
+from app.services import jobs, risk_tables
 from app.services.errors import Conflict, Invalid, NotFound
 from app.storage import Storage
 from app.video.probe import VideoError, VideoInfo
@@ -93,9 +93,8 @@ def enqueue(session: Session, storage: Storage, media: models.Media, options: Vi
     run = models.VideoRun(prediction=pred, media_id=media.id, risk_table_id=table.id, rate_fps=options.rate_fps,
                           start_s=options.start_s, end_s=options.end_s, window=options.window, decay=options.decay,
                           total_frames=total)
-    job = models.Job(kind=JobKind.VIDEO, media=media, prediction=pred, stage=JobStatus.QUEUED, params={"actor": actor})
-    session.add_all([pred, run, job])
-    session.flush()
+    session.add_all([pred, run])
+    job = jobs.enqueue(session, JobKind.VIDEO, media=media, prediction=pred, params={"actor": actor})
     _audit(session, actor, "video.process", "media", media.id, after=f"prediction {pred.id}")
     if commit:
         session.commit()

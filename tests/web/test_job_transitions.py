@@ -11,10 +11,9 @@ import pytest
 
 from app import models
 from app.db import make_engine, make_session_factory
-from app.jobs import registry
-from app.jobs.registry import Runtime
 from app.jobs.worker import run_job
-from app.services import jobs
+from app.services import job_kinds, jobs
+from app.services.job_kinds import JobSpec, Runtime
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.vocabulary import JobStatus
@@ -164,10 +163,10 @@ def test_a_job_of_an_unknown_kind_fails_clearly_and_the_worker_goes_on(settings,
     status, pred_status, error, _, _ = statuses(session_factory, job_id)
     assert (status, pred_status) == (S.FAILED, S.FAILED)
     assert error == "no runner for job kind 'from-the-future' (known: predict, retrain, video)"
-    with pytest.raises(registry.UnknownKind):
-        registry.runner_for("from-the-future")
+    with pytest.raises(job_kinds.UnknownKind):
+        job_kinds.spec("from-the-future")
     with pytest.raises(ValueError, match="already has a runner"):
-        registry.register("predict")(lambda *a: None)
+        job_kinds.index((*job_kinds.SPECS, JobSpec("predict", lambda *a: None, lanes=("images",))))
 
 
 def test_a_failure_after_another_worker_took_the_job_leaves_it_to_that_worker(settings, session_factory,
@@ -177,7 +176,7 @@ def test_a_failure_after_another_worker_took_the_job_leaves_it_to_that_worker(se
             jobs.requeue_interrupted(other)
         raise RuntimeError("lost the database")
 
-    monkeypatch.setitem(registry._RUNNERS, "test-taken", taken_then_crash)
+    monkeypatch.setitem(job_kinds.KINDS, "test-taken", JobSpec("test-taken", taken_then_crash, lanes=("images",)))
     job_id = new_job(session_factory, S.QUEUED, kind="test-taken")
     drain(runtime(settings, session_factory), job_id)
     status, pred_status, error, _, _ = statuses(session_factory, job_id)

@@ -18,9 +18,9 @@ from sqlalchemy import insert, select
 
 from app import models
 from app.db import make_engine, make_session_factory
-from app.jobs.registry import Runtime
 from app.jobs.worker import Worker
 from app.services import accounts
+from app.services.job_kinds import Runtime
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from tests.pg_server import WEB_TESTS_ON_POSTGRES

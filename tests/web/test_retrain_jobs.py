@@ -14,11 +14,10 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
-from app.jobs import registry
 from app.jobs.worker import LANES
 from app.main import create_app
 from app.ml.backends import onnx_state_dict
-from app.services import jobs
+from app.services import job_kinds, jobs
 from app.services.retraining import BASE_PER_EPOCH, KEEP_START
 from tests.web.conftest import accepted_labels, bearer, connect, encode, make_settings, synthetic_rgb, wait_job
 
@@ -46,7 +45,7 @@ def wait_for(c, job_id: int, check, timeout: float = 60.0) -> dict:
 
 
 def test_every_kind_has_a_runner_and_a_lane_and_retraining_has_its_own():
-    assert set(registry.kinds()) == {k for kinds in jobs.LANE_KINDS for k in kinds} == {"predict", "video", "retrain"}
+    assert set(job_kinds.KINDS) == {k for _, kinds in LANES for k in kinds} == {"predict", "video", "retrain"}
     lanes = dict(LANES)
     assert lanes["training"] == ("retrain",)
     assert all("retrain" not in kinds for name, kinds in lanes.items() if name != "training")
