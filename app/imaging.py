@@ -71,10 +71,10 @@ def decode_image(data: bytes, name: str = "image", max_pixels: int = DEFAULT_MAX
     img = _open(data, name, max_pixels)
     _load(img, name)
     try:
-        img = ImageOps.exif_transpose(img)
+        ImageOps.exif_transpose(img, in_place=True)  # in place: no copy of an upright image
     except Exception:  # a broken orientation tag is not worth refusing the image for
         pass
-    return np.asarray(img.convert("RGB"))
+    return np.asarray(img if img.mode == "RGB" else img.convert("RGB"))
 
 
 def check_jpeg_data(data: bytes, name: str = "image") -> None:

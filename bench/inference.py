@@ -5,11 +5,17 @@ autocast (only where the CPU has native bf16; elsewhere it is emulated, far slow
 Runtime fp32 (the exported graph with the factorized head, full graph optimisation, tuned threads) and
 ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped default's own
 file when the default is quantised, else quantised here). For each: images/s of the network at 768x512
-and 1500x1000 and the class/risk mIoU on the validation split. Also: the pre/post-processing profile of
-one image at 1500x1000 and at the working size 768x512, and the end-to-end time and peak memory of a
-tiled 6000x4000 image (in a subprocess, so its peak is its own). The JSON records the CPU (``cpu``).
+and 1500x1000 and the class/risk mIoU on the validation split. The variants are timed in ``--rounds`` rounds
+within this one process, each round timing every variant in turn, so a busy moment of the machine falls on all
+of them: each ratio against eager torch is taken within its round, and the median and the spread (lowest,
+highest) over the rounds are given. Also: one photo end to end (:func:`end_to_end`: the val image's JPEG
+bytes decoded, segmented by the default model and encoded into what a prediction stores) with the network's
+share of it, in the same rounds; the pre/post-processing profile of one image at 1500x1000 and at the working
+size 768x512; and the end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak
+is its own). The JSON records the CPU (``cpu``).
 
-    .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--json OUT]
+    .venv/bin/python bench/inference.py [--model M.onnx] [--data ../shared/data/sdd] [--rounds 5] [--repeats 3]
+                                        [--json OUT]
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -28,16 +35,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app.evaluation import evaluate, find_pairs, report  # noqa: E402
-from app.imaging import read_image  # noqa: E402
+from app.imaging import decode_image, read_image  # noqa: E402
 from app.ml.backends import OnnxBackend, TorchBackend  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.model_card import float_weights_file, load_card  # noqa: E402
 from app.ml.processing import normalize, pad_to_stride, resize_image  # noqa: E402
 from app.ml.segmenter import Segmenter, upsample_argmax  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
+from app.prediction import plan_for  # noqa: E402
 from app.risk.maps import risk_map  # noqa: E402
 from app.risk.render import colorize_levels, encode_png  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
+from app.services.predictions import encode_outputs  # noqa: E402
 from bench.outputs import command_line, save  # noqa: E402
 
 SIZES = ((768, 512), (1500, 1000))
@@ -53,6 +62,43 @@ def time_backend(backend, image: np.ndarray, card, width: int, height: int, repe
     for _ in range(repeats):
         backend.run(x)
     return repeats / (time.perf_counter() - t0)
+
+
+def end_to_end(segmenter: Segmenter, data: bytes, repeats: int) -> dict:
+    """One photo from its file's bytes to what a prediction job stores (decode, scale plan without a ground
+    scale, segmentation, the mask and confidence PNGs and the probabilities' npz, the class shares: the job's
+    own functions, without the database and the file writes): images/s and the network's share of the time
+    (its ``backend.run`` calls, timed around each)."""
+    backend, spent = segmenter.backend, [0.0]
+    run = backend.run
+
+    def timed(x):
+        t = time.perf_counter()
+        try:
+            return run(x)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    def once():
+        rgb = decode_image(data, "photo.jpg")
+        encode_outputs(segmenter.predict(rgb, plan_for(segmenter, rgb.shape[1], rgb.shape[0], None)))
+
+    once()
+    backend.run = timed
+    try:
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            once()
+        total = time.perf_counter() - t0
+    finally:
+        del backend.run  # the instance attribute: the class's method again
+    return {"img_per_s": repeats / total, "ms": total / repeats * 1e3, "network_ms": spent[0] / repeats * 1e3,
+            "network_share": spent[0] / total}
+
+
+def spread(values: list[float]) -> dict:
+    """Median and range of one figure over the rounds."""
+    return {"median": statistics.median(values), "low": min(values), "high": max(values), "rounds": values}
 
 
 def profile_processing(image: np.ndarray, segmenter: Segmenter, repeats: int = 3) -> dict:
@@ -109,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model")
     ap.add_argument("--data", default=str(Path(__file__).resolve().parent.parent.parent / "shared/data/sdd"))
     ap.add_argument("--threads", type=int, default=os.cpu_count())
-    ap.add_argument("--repeats", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=3, help="runs per variant and size in each round")
+    ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--val-limit", type=int, default=40)
     ap.add_argument("--calibration", type=int, default=16, help="training images for int8 calibration")
     ap.add_argument("--json")
@@ -147,30 +194,43 @@ def main(argv: list[str] | None = None) -> int:
     if not cpu["bf16_native"]:  # emulated bf16 autocast is many times slower than fp32 (did not finish in 20 min)
         skipped["torch-bf16"] = "this CPU has no native bf16 (avx512_bf16/amx_bf16): autocast would be emulated"
         del variants["torch-bf16"]
+    backends = {name: (make(), vcard) for name, (make, vcard) in variants.items()}
+    default_card = load_card(model)
+    default_segmenter = Segmenter(OnnxBackend(model, args.threads), default_card)
+    photo = pairs[0][0].read_bytes()
+    keys = [f"{w}x{h}" for w, h in SIZES]
+    speed = {name: {k: [] for k in keys} for name in backends}
+    ratio = {name: {k: [] for k in keys} for name in backends}
+    photo_rounds = []
+    for r in range(args.rounds):  # every variant in each round: a busy moment falls on all of them
+        for name, (backend, vcard) in backends.items():
+            for (w, h), k in zip(SIZES, keys):
+                speed[name][k].append(time_backend(backend, sample, vcard, w, h, args.repeats))
+        for name in backends:
+            for k in keys:
+                ratio[name][k].append(speed[name][k][r] / speed["torch-eager-fp32"][k][r])
+        photo_rounds.append(end_to_end(default_segmenter, photo, args.repeats))
+        print(json.dumps({"round": r, **{n: {k: round(v[-1], 2) for k, v in sp.items()} for n, sp in speed.items()},
+                          "photo": {k: round(v, 3) for k, v in photo_rounds[-1].items()}}), flush=True)
     results = []
-    for name, (make, vcard) in variants.items():
-        backend = make()
+    for name, (backend, vcard) in backends.items():
         row = {"name": name}
-        for w, h in SIZES:
-            row[f"img_per_s_{w}x{h}"] = time_backend(backend, sample, vcard, w, h, args.repeats)
+        for k in keys:
+            row[f"img_per_s_{k}"] = statistics.median(speed[name][k])
+            row[f"img_per_s_{k}_spread"] = spread(speed[name][k])
+            row[f"speedup_vs_eager_{k}"] = statistics.median(ratio[name][k])
+            row[f"speedup_vs_eager_{k}_spread"] = spread(ratio[name][k])
         state = evaluate(pairs, Segmenter(backend, vcard))
         metrics = report(state, default_table(), Segmenter(backend, vcard))
         row["class_miou"], row["risk_miou"] = metrics["classes"]["miou"], metrics["risk"]["miou"]
         results.append(row)
-        print(json.dumps(row), flush=True)
+        print(json.dumps({k: v for k, v in row.items() if not k.endswith("_spread")}), flush=True)
 
     by = {r["name"]: r for r in results}
-    eager = by["torch-eager-fp32"]["img_per_s_768x512"]
-    for r in results:
-        for w, h in SIZES:
-            base = by["torch-eager-fp32"][f"img_per_s_{w}x{h}"]
-            r[f"speedup_vs_eager_{w}x{h}"] = r[f"img_per_s_{w}x{h}"] / base
     fp32 = by["onnxruntime-fp32"]
     int8 = by["onnxruntime-int8-qdq"]
     # int8 may be the default only within 0.5 class-mIoU points of fp32 (reported below)
     default = int8 if int8_path == model else fp32
-    default_card = load_card(model)
-    default_segmenter = Segmenter(OnnxBackend(model, args.threads), default_card)
     out = {
         "model": {"name": default_card.name, "sha256": default_card.sha256, "float_source": card.name},
         "threads": args.threads,
@@ -179,7 +239,10 @@ def main(argv: list[str] | None = None) -> int:
         "val_images": len(pairs),
         "default_variant": default["name"],
         "default_img_per_s": default["img_per_s_768x512"],
-        "speedup_vs_eager_torch": default["img_per_s_768x512"] / eager,
+        "speedup_vs_eager_torch": default["speedup_vs_eager_768x512"],
+        "speedup_vs_eager_torch_spread": default["speedup_vs_eager_768x512_spread"],
+        "rounds": args.rounds,
+        "photo_1500x1000_end_to_end": {k: spread([p[k] for p in photo_rounds]) for k in photo_rounds[0]},
         "int8_within_half_point_of_fp32": int8["class_miou"] >= fp32["class_miou"] - 0.005,
         "variants": results,
         "processing_1500x1000": profile_processing(sample, default_segmenter),

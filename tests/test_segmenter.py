@@ -185,6 +185,31 @@ def test_upsample_argmax_equals_full_reference(shape, size):
     np.testing.assert_allclose(conf, ref_conf, atol=1e-5)
 
 
+def _whole_planes(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """The direct pass of upsample_argmax as it was before its band-by-band updates: every operation on whole
+    full-resolution planes (what the bands must reproduce bit for bit)."""
+    planes = [cv2.resize(np.ascontiguousarray(p), (width, height), interpolation=cv2.INTER_LINEAR) for p in logits]
+    best, ids = planes[0].copy(), np.zeros((height, width), np.uint8)
+    total = cv2.exp(best)
+    for k, plane in enumerate(planes[1:], 1):
+        ids[cv2.compare(plane, best, cv2.CMP_GT) > 0] = k
+        cv2.max(best, plane, dst=best)
+        cv2.add(total, cv2.exp(plane), dst=total)
+    return ids, cv2.divide(cv2.exp(best), total)
+
+
+@pytest.mark.parametrize("shape, size", [((NUM_CLASSES, 128, 192), (1500, 1000)), ((7, 40, 30), (257, 333)),
+                                         ((NUM_CLASSES, 16, 20), (80, 64)), ((3, 5, 4), (9, 130))])
+def test_upsample_argmax_bands_give_the_same_bits(shape, size):
+    # smooth logits of a trained model's range (ties and near-ties included: rounded to 1/8), band edges inside
+    rng = np.random.default_rng(shape[1])
+    logits = np.round(rng.normal(0, 4, shape) * 8).astype(np.float32) / 8
+    ids, conf = upsample_argmax(logits, *size)
+    ref_ids, ref_conf = _whole_planes(logits, *size)
+    np.testing.assert_array_equal(ids, ref_ids)
+    assert conf.tobytes() == ref_conf.tobytes()
+
+
 def test_upsample_argmax_with_huge_logit_jumps():
     # neighbouring cells whose winners differ by hundreds: the single-pass shift would underflow exp;
     # the result must still be the exact softmax (the second pass against the true maximum)

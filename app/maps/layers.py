@@ -128,14 +128,21 @@ PROBS_MAX_SIDE = 512
 768x512 gives 192x128 logits, stored as they are; a tiled scale-aware run can give far more)."""
 
 
+PROBS_ZLEVEL = 1
+"""Deflate level of the stored probabilities: about 20 % larger than np.savez_compressed's level 6 in a third of
+the time (docs/bench/inference.md); np.load reads either."""
+
+
 def encode_probs(probs: np.ndarray) -> bytes:
     """(C, h, w) float probabilities as compressed uint8 ``.npz`` bytes (the stored form)."""
     c, h, w = probs.shape
     if max(h, w) > PROBS_MAX_SIDE:
         size = fit_longest(w, h, PROBS_MAX_SIDE)
         probs = np.stack([cv2.resize(np.ascontiguousarray(p), size, interpolation=cv2.INTER_AREA) for p in probs])
-    buf = io.BytesIO()
-    np.savez_compressed(buf, probs=quantize_probs(probs))
+    buf = io.BytesIO()  # the archive np.savez_compressed writes, at PROBS_ZLEVEL
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, compresslevel=PROBS_ZLEVEL) as archive:
+        with archive.open("probs.npy", "w", force_zip64=True) as f:
+            np.lib.format.write_array(f, quantize_probs(probs), allow_pickle=False)
     return buf.getvalue()
 
 

@@ -59,6 +59,11 @@ class Segmentation:
     domain: DomainCheck | None = None
 
 
+BAND_ROWS = 64
+"""Output rows :func:`upsample_argmax` updates at a time: a band of the running maximum, sum, ids and the plane
+stays in the CPU's cache across the per-class operations (64 rows of 1500 px: about 1 MB)."""
+
+
 def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """(C, h, w) logits -> (height, width) uint8 ids and float32 softmax confidence of the chosen class.
 
@@ -69,31 +74,39 @@ def upsample_argmax(logits: np.ndarray, width: int, height: int) -> tuple[np.nda
     sum of positive terms keeps its relative precision. Otherwise a second pass sums ``exp(plane - best)``
     against the per-pixel maximum (the usual stable softmax). Only a few full-resolution planes are alive
     at once (about 4 floats per output pixel, not C), which keeps a 6000x4000 output within a few
-    hundred MB.
+    hundred MB. The per-pixel updates of each plane run band by band (:data:`BAND_ROWS`), each band's
+    operations one after another while it is in cache: element by element the same operations in the same
+    order as on whole planes, so the same bits, with a fraction of the memory traffic.
     """
     c = logits.shape[0]
     planes = [np.ascontiguousarray(logits[k], dtype=np.float32) for k in range(c)]
     direct = max(max(-float(p.min()), float(p.max())) for p in planes) < EXP_SAFE
+    bands = [slice(y, min(height, y + BAND_ROWS)) for y in range(0, height, BAND_ROWS)]
 
-    def up(plane: np.ndarray) -> np.ndarray:
-        return cv2.resize(plane, (width, height), interpolation=cv2.INTER_LINEAR)
+    def up(plane: np.ndarray, dst: np.ndarray | None = None) -> np.ndarray:
+        return cv2.resize(plane, (width, height), dst=dst, interpolation=cv2.INTER_LINEAR)
 
     best = up(planes[0])
     total = cv2.exp(best) if direct else None
     ids = np.zeros((height, width), dtype=np.uint8)
-    label = np.empty_like(ids)  # OpenCV's masked copy is several times faster than numpy's ids[mask] = k
+    label = np.empty((BAND_ROWS, width), dtype=np.uint8)  # OpenCV's masked copy is several times faster than numpy's
+    mask = np.empty_like(label)
+    plane = np.empty_like(best)
     for k in range(1, c):
-        plane = up(planes[k])
+        up(planes[k], plane)
         label.fill(k)
-        cv2.copyTo(label, cv2.compare(plane, best, cv2.CMP_GT), ids)
-        cv2.max(best, plane, dst=best)
-        if direct:
-            cv2.add(total, cv2.exp(plane, dst=plane), dst=total)
+        for band in bands:
+            p, b, n = plane[band], best[band], band.stop - band.start
+            higher = cv2.compare(p, b, cv2.CMP_GT, dst=mask[:n])
+            cv2.copyTo(label[:n], higher, ids[band])
+            cv2.copyTo(p, higher, b)  # the running maximum (where equal, it already holds the value)
+            if direct:
+                cv2.add(total[band], cv2.exp(p, dst=p), dst=total[band])
     if direct:
         return ids, cv2.divide(cv2.exp(best, dst=best), total, dst=best)
     total = np.zeros_like(best)
     for k in range(c):
-        plane = up(planes[k])
+        up(planes[k], plane)
         cv2.subtract(plane, best, dst=plane)
         cv2.add(total, cv2.exp(plane, dst=plane), dst=total)
     return ids, np.reciprocal(total, out=total)

@@ -16,7 +16,7 @@ from app.maps.ground import media_scale
 from app.maps.layers import encode_probs
 from app.maps.previews import EXTENSIONS
 from app.ml.model_card import ModelCardError
-from app.ml.segmenter import Segmenter
+from app.ml.segmenter import Segmentation, Segmenter
 from app.ml.shipped import ModelNotInstalled, resolve_model
 from app.prediction import plan_for
 from app.risk.maps import class_shares
@@ -45,6 +45,23 @@ class ModelHandle:
         return cls(seg, f"{seg.card.name} {seg.card.version} ({seg.card.sha256[:12]})", settings.views)
 
 
+@dataclass(frozen=True)
+class StoredOutputs:
+    """What a prediction stores of a segmentation: the class-id and confidence PNGs, the probabilities' npz."""
+
+    mask_png: bytes
+    confidence_png: bytes
+    probs_npz: bytes
+    class_shares: list[float]
+
+
+def encode_outputs(out: Segmentation) -> StoredOutputs:
+    """The stored forms of ``out`` (bench/inference.py times a photo from its bytes to these)."""
+    return StoredOutputs(encode_png(out.class_ids.astype(np.uint8), compression=6),
+                         encode_png(quantize_confidence(out.confidence), 6), encode_probs(out.probs),
+                         class_shares(out.class_ids))
+
+
 def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job) -> None:
     """Do ``job`` (already claimed); raise on failure, the worker records the error."""
     if model.segmenter is None:
@@ -57,10 +74,11 @@ def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job)
     jobs.progress(session, job, 0.15, f"segmenting ({plan.tiles} tile{'s' if plan.tiles > 1 else ''})")
     out = seg.predict(rgb, plan)
     jobs.progress(session, job, 0.85, "saving masks")
-    pred.mask_sha256 = storage.put("mask", encode_png(out.class_ids.astype(np.uint8), compression=6))
-    pred.confidence_sha256 = storage.put("confidence", encode_png(quantize_confidence(out.confidence), 6))
-    pred.probs_sha256 = storage.put("probs", encode_probs(out.probs))
-    pred.class_shares = class_shares(out.class_ids)
+    files = encode_outputs(out)
+    pred.mask_sha256 = storage.put("mask", files.mask_png)
+    pred.confidence_sha256 = storage.put("confidence", files.confidence_png)
+    pred.probs_sha256 = storage.put("probs", files.probs_npz)
+    pred.class_shares = files.class_shares
     pred.timings_ms = {k: round(v, 1) for k, v in out.timings_ms.items()}
     pred.scale = plan.to_dict()
     pred.domain = out.domain.to_dict() if out.domain else None
