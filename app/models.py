@@ -60,7 +60,7 @@ class Flight(Base):
 
 
 class Media(Base):
-    """One uploaded image or video (``kind``), or a sampled video frame (kind ``frame``, app.services.video_runs):
+    """One uploaded image or video (``kind``), or a sampled video frame (kind ``frame``, app.services.video.runs):
     its file is ``images/<sha256>`` (a video's ``video/<sha256>``). A frame media belongs to its video frame,
     ``video_media_id`` and ``frame_index``, unique together (one media per frame, whichever run sampled it; the
     runs' temporal facts are its Frame rows); both are NULL for uploads."""
@@ -82,7 +82,7 @@ class Media(Base):
     focal_length_mm: Mapped[float | None] = mapped_column(Float)
     taken_at: Mapped[str | None] = mapped_column(String(32))
     video: Mapped[dict | None] = mapped_column(JSON)  # kind 'video': codec, fps, frame_count, duration_s (0004);
-    # kind 'frame': only ``propagated``, where its newest label was carried from (app.services.frames)
+    # kind 'frame': only ``propagated``, where its newest label was carried from (app.services.video.frames)
     video_media_id: Mapped[int | None] = mapped_column(  # kind 'frame': its video (0015)
         ForeignKey("media.id", ondelete="CASCADE", name="fk_media_video_media_id"))
     frame_index: Mapped[int | None] = mapped_column(Integer)  # kind 'frame': its index in the video (0015)

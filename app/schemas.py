@@ -147,7 +147,7 @@ class MediaPublic(_Out):
     focal_length_mm: float | None
     taken_at: str | None
     video: dict | None = None  # kind 'video': container, codec, fps, frame_count, duration_s; kind 'frame': only
-    # ``propagated`` (where its newest label was carried from, app.services.frames)
+    # ``propagated`` (where its newest label was carried from, app.services.video.frames)
     video_media_id: int | None = None  # kind 'frame': the video it was sampled from
     frame_index: int | None = None  # kind 'frame': its index in the video
     frame: dict | None = Field(default=None, description="kind 'frame', one media's detail: video_media_id, "

@@ -14,7 +14,9 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import JobPublic, MediaPublic, VideoOptions
-from app.services import deletion, job_kinds, labels, media, processing, risk_tables, video_outputs, video_runs
+from app.services import deletion, job_kinds, labels, media, processing, risk_tables
+from app.services.video import outputs as video_outputs
+from app.services.video import runs as video_runs
 from app.vocabulary import DataKind, Layer
 
 router = APIRouter(prefix="/api/media", tags=["media"])

@@ -9,7 +9,8 @@ from fastapi.templating import Jinja2Templates
 from app import models, policy
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.risk.taxonomy import CLASSES, LEVELS
-from app.services import flights, labels, media, risk_tables, video_runs, work_inbox
+from app.services import flights, labels, media, risk_tables, work_inbox
+from app.services.video import runs as video_runs
 
 router = APIRouter(include_in_schema=False)
 TAXONOMY = {

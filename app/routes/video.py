@@ -13,7 +13,10 @@ from app.deps import CurrentUser, SessionDep, StateDep
 from app.maps import layers
 from app.risk.decision import default_rule
 from app.schemas import FramePublic, VideoRunPublic
-from app.services import frames, job_kinds, media, risk_tables, video_outputs, video_runs
+from app.services import job_kinds, media, risk_tables
+from app.services.video import frames
+from app.services.video import outputs as video_outputs
+from app.services.video import runs as video_runs
 from app.vocabulary import JobStatus
 
 router = APIRouter(tags=["video"])

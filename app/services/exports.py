@@ -4,7 +4,7 @@
 Deterministic: entries sorted, fixed timestamps and permissions, no export time, JSON with sorted keys,
 so the same accepted labels give the same bytes. A corrected video frame (a media of kind ``frame``) is
 exported like an image: its names carry the video's media id, the frame index and the time, and its
-manifest item a ``frame`` entry (``app.services.video_runs.frame_facts``: video media id and file name, index,
+manifest item a ``frame`` entry (``app.services.video.runs.frame_facts``: video media id and file name, index,
 ``t_s``, the newest run that sampled it and the frame's position there).
 """
 
@@ -28,8 +28,9 @@ from app import models
 from app.maps.previews import EXTENSIONS
 from app.risk.taxonomy import CLASSES, IGNORE_INDEX
 from app.services import labels as label_service
-from app.services import risk_tables, video_runs
+from app.services import risk_tables
 from app.services.errors import NotFound
+from app.services.video import runs as video_runs
 from app.storage import Storage
 
 ZIP_TIME = (1980, 1, 1, 0, 0, 0)

@@ -20,9 +20,10 @@ from app import models
 from app.config import Settings
 from app.policy import POLICY
 from app.schemas import JobPublic
-from app.services import audit, jobs, predictions, retraining, video_execution
+from app.services import audit, jobs, predictions, retraining
 from app.services.errors import Conflict, Forbidden
 from app.services.predictions import ModelHandle
+from app.services.video import execution as video_execution
 from app.storage import Storage
 from app.vocabulary import JobKind, JobStatus
 

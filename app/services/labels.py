@@ -15,8 +15,9 @@ from app.maps.images import read_png
 from app.risk.render import encode_png
 from app.risk.taxonomy import IGNORE_INDEX, NUM_CLASSES
 from app.schemas import LabelPublic
-from app.services import audit, video_runs
+from app.services import audit
 from app.services.errors import Conflict, Invalid, NotFound
+from app.services.video import runs as video_runs
 from app.storage import Storage
 from app.vocabulary import JobStatus, LabelStatus
 

@@ -1,6 +1,6 @@
 """Media views: one media with its latest prediction, job and risk summary; a flight's gallery list.
 
-Media of kind ``frame`` (a sampled video frame, app.services.video_runs) are not uploads: the gallery, prev/next,
+Media of kind ``frame`` (a sampled video frame, app.services.video.runs) are not uploads: the gallery, prev/next,
 flight counts and reports list only :data:`LISTED` media (:func:`uploads`)."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from app.services import job_kinds
 from app.services import labels as label_service
 from app.services.errors import NotFound
 from app.services.risk_tables import as_table
-from app.services.video_runs import FRAME_KIND
+from app.services.video.runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus
 

@@ -1,5 +1,5 @@
 """(Re-)processing with the active model: an image gets a new prediction beside its earlier ones (queued as a job;
-its labels stay, each names the prediction it corrected), a video a new analysis run (app.services.video_runs);
+its labels stay, each names the prediction it corrected), a video a new analysis run (app.services.video.runs);
 a flight's uploads all at once, those not yet made by the active model; a sampled video frame goes with its video.
 """
 
@@ -10,9 +10,10 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.schemas import VideoOptions
-from app.services import audit, jobs, video_runs
+from app.services import audit, jobs
 from app.services.errors import Conflict, Invalid
 from app.services.media import latest_prediction, uploads
+from app.services.video import runs as video_runs
 from app.storage import Storage
 from app.vocabulary import ACTIVE, JobKind, JobStatus, MediaKind
 

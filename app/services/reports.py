@@ -39,7 +39,7 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID
-from app.services import audit, risk_tables, sora_evidence, video_runs
+from app.services import audit, risk_tables, sora_evidence
 from app.services import audit as audit_service
 from app.services import flights as flight_service
 from app.services import labels as label_service
@@ -47,6 +47,7 @@ from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
 from app.services.retraining import verdict
 from app.services.signing import digest
+from app.services.video import runs as video_runs
 from app.services.volume_evidence import VolumeEvidence
 from app.storage import Storage
 from app.vocabulary import JobStatus

@@ -21,10 +21,11 @@ from app.config import Settings
 from app.imaging import ImageError, check_jpeg_data, decode_image, image_format, read_exif
 from app.maps.previews import EXTENSIONS, make_previews
 from app.schemas import UploadDuplicate, UploadRefused
-from app.services import audit, video_uploads
+from app.services import audit
 from app.services.geo import upload_georef
 from app.services.media import LISTED
 from app.services.processing import queue_prediction
+from app.services.video import uploads as video_uploads
 from app.storage import Storage
 from app.video.probe import VideoError, is_video_name
 
@@ -94,7 +95,7 @@ def add_files(session: Session, storage: Storage, settings: Settings, flight: mo
 
     ``files`` are (client file name, read) pairs, read one at a time; ``read()`` gives None for a file that
     was over the upload limit (the request reader stopped keeping it). Videos (by extension) go to
-    :func:`app.services.video_uploads.store_upload` with ``video_options``."""
+    :func:`app.services.video.uploads.store_upload` with ``video_options``."""
     results: list[models.Media | UploadRefused] = []
     for raw_name, read in files:
         name = clean_filename(raw_name)

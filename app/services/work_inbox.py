@@ -2,7 +2,7 @@
 
 ``rejected``: media whose newest label is the caller's and was rejected, with the reviewer and the comment (the
 fix is a new version over it: a rejected label is not submitted again as it was). ``drafts``: media whose newest
-label is the caller's unsubmitted draft, those carried to video frames (app.services.frames.propagate) marked
+label is the caller's unsubmitted draft, those carried to video frames (app.services.video.frames.propagate) marked
 with where they came from; :func:`app.services.labels.submit_many` submits them in one batch. ``submitted``: the
 caller's labels awaiting a reviewer. ``queue``: images nobody has labelled yet, most uncertain first by the
 review priority the flight's review walk uses (app.services.media.review), the first :data:`QUEUE_SIZE`.
@@ -14,9 +14,11 @@ from sqlalchemy import exists, func, select
 from sqlalchemy.orm import Session, selectinload
 
 from app import models
-from app.services import frames, risk_tables, video_runs
+from app.services import risk_tables
 from app.services.media import latest_prediction
 from app.services.media import review as review_priority
+from app.services.video import frames
+from app.services.video import runs as video_runs
 from app.storage import Storage
 from app.vocabulary import JobStatus, LabelStatus
 

@@ -11,7 +11,7 @@ to keep remembering risk) and at least :data:`MIN_INLIER_SHARE` of the ratio-tes
 (random matches, as on noise or a cut, rarely agree on one homography). Neighbouring sampled frames of a
 nadir flight have hundreds to thousands of inliers (the 1080p test video 1000-1700 at 0.6 s apart, a
 160x120 synthetic clip 60-200) with 70-99 % of the matches inliers; a noise frame, a cut or a featureless
-view has none. No database here: :func:`app.services.frames.propagate` picks the frames and stores the result.
+view has none. No database here: :func:`app.services.video.frames.propagate` picks the frames and stores the result.
 """
 
 from __future__ import annotations

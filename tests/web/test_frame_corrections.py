@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from app import models
 from app.db import make_engine, make_session_factory
 from app.risk.render import encode_png
-from app.services import video_runs
+from app.services.video import runs as video_runs
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_labels_api import api, as_  # noqa: F401  (the fixture)

@@ -22,8 +22,9 @@ from app import models
 from app.jobs.worker import Worker
 from app.main import create_app
 from app.risk.decision import default_rule, effective_levels
-from app.services import jobs, video_execution
+from app.services import jobs
 from app.services.job_kinds import Runtime
+from app.services.video import execution as video_execution
 from app.storage import Storage
 from tests.conftest import SHARED, need_shared, texture
 from tests.web.conftest import encode, login, make_settings, synthetic_rgb, wait_job

@@ -16,7 +16,7 @@ from app import models
 from app.config import Settings
 from app.maps.previews import make_previews
 from app.schemas import VideoOptions
-from app.services.video_runs import check_options, enqueue
+from app.services.video.runs import check_options, enqueue
 from app.storage import Storage
 from app.video.probe import VideoError, probe_video
 from app.video.sampling import iter_frames

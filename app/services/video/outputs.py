@@ -15,7 +15,7 @@ from app.maps.previews import snap_size
 from app.ml.processing import fit_longest
 from app.risk import render
 from app.services.errors import Conflict, NotFound
-from app.services.video_runs import FRAME_KIND, latest_run, newest_frame
+from app.services.video.runs import FRAME_KIND, latest_run, newest_frame
 from app.storage import Storage
 from app.video.segments import CSV_NAME, JSON_NAME, VIDEO_NAME
 from app.vocabulary import JobStatus

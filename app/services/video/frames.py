@@ -1,4 +1,4 @@
-"""Corrections of video frames. Every sampled frame is a media of kind ``frame`` (app.services.video_runs: its JPEG,
+"""Corrections of video frames. Every sampled frame is a media of kind ``frame`` (app.services.video.runs: its JPEG,
 one finished Prediction per run that sampled it), so the viewer, the mask editor and every label endpoint
 (versions with lineage, 409 merge, submit, review), the label export and retraining treat it like an uploaded
 image, with the same code. A frame media belongs to the video frame (``video_media_id``, ``frame_index``), not
@@ -24,9 +24,10 @@ from sqlalchemy.orm import Session
 from app import models
 from app.maps.images import read_png
 from app.risk.render import encode_png
-from app.services import audit, labels, video_runs
+from app.services import audit, labels
 from app.services.errors import Conflict, Invalid
 from app.services.media import get as get_media
+from app.services.video import runs as video_runs
 from app.storage import Storage
 from app.video.propagation import MIN_INLIER_SHARE, MIN_INLIERS, carry_label
 from app.vocabulary import ACTIVE

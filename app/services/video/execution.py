@@ -1,8 +1,8 @@
 """A claimed ``video`` job, done in the worker: the run through the pipeline, each finished frame stored.
 
 The worker runs :func:`app.video.pipeline.process_video` into the run's directory
-(app.services.video_outputs.run_dir) and, as each sampled frame finishes, stores it (:func:`_store_frame`):
-its JPEG ``images/<sha>.jpg`` and previews as the frame's media (app.services.video_runs.frame_media), the run's
+(app.services.video.outputs.run_dir) and, as each sampled frame finishes, stores it (:func:`_store_frame`):
+its JPEG ``images/<sha>.jpg`` and previews as the frame's media (app.services.video.runs.frame_media), the run's
 class mask, confidence and probabilities as a finished Prediction of that media, and the run's temporal facts
 (position, time, raw and remembered shares, remembered levels, alignment) as a Frame row.
 
@@ -31,8 +31,8 @@ from app.risk import render
 from app.risk.decision import default_rule
 from app.risk.maps import class_shares
 from app.services import jobs, risk_tables
-from app.services.video_outputs import run_dir
-from app.services.video_runs import FRAME_MIME, frame_media, frames_done, video_info, video_path
+from app.services.video.outputs import run_dir
+from app.services.video.runs import FRAME_MIME, frame_media, frames_done, video_info, video_path
 from app.storage import Storage
 from app.video.memory import RiskMemory
 from app.video.pipeline import process_video

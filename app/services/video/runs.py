@@ -3,7 +3,7 @@
 A video is a Media row (``kind='video'``, ``media.video`` = the probe: codec, size, fps, frame count,
 duration) whose file is ``video/<sha256><ext>`` (:func:`video_path`). An analysis run is a Prediction row
 (status, model provenance) with a VideoRun row (sampling and memory options, risk table, summary) and a Job of
-kind ``video`` (:func:`enqueue`; the job runs in app.services.video_execution).
+kind ``video`` (:func:`enqueue`; the job runs in app.services.video.execution).
 
 Each sampled frame is a Media of kind ``frame`` in the video's flight: :func:`frame_media` gets or makes the
 one media of that video frame, unique in the database on (``video_media_id``, ``frame_index``), whichever run
