@@ -26,18 +26,16 @@ from app.maps.images import read_png
 from app.maps.previews import EXTENSIONS, snap_size
 from app.ml.processing import fit_longest
 from app.risk import render
+from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import (
     ARGMAX,
     DecisionRule,
-    called_class,
     dequantize_probs,
-    probs_levels,
     quantize_probs,
 )
 from app.risk.maps import (
-    class_shares,
     fill_unlabelled,
     fold_class_shares,
     level_shares,
@@ -183,8 +181,8 @@ def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, t
     applied. The viewer, the report and the timeline count with it, so they agree."""
     key = layer_key(media, pred, table, "risk-data", SHARES_SIZE, rule, buffers, label)
     shares, uncertain, person = _key_shares(storage, key)
-    text = rule_text(pred, key.rule, label)
-    return Shares(shares, person, text, rule_name(text, key.rule), label is not None, uncertain, key.rule)
+    text = rule_text(pred, rule, label)  # what stands in for ``rule`` and why, as the report says it
+    return Shares(shares, person, text, rule_name(text, rule), label is not None, uncertain, key.rule)
 
 
 @lru_cache(maxsize=256)
@@ -199,7 +197,7 @@ def _key_shares(storage: Storage, key: LayerKey) -> tuple[tuple[float, ...], tup
 
 
 NO_PROBS = "argmax (no probabilities stored)"
-UNREADABLE_PROBS = "argmax (stored probabilities unreadable)"
+UNREADABLE_MAP = "argmax (from the stored class shares: the stored map could not be read)"
 LABEL_RULE = "accepted label (the reviewed classes, no decision rule)"
 PARTIAL_LABEL_RULE = "accepted label where it changed the prediction; elsewhere {rule}"
 
@@ -236,32 +234,15 @@ class Shares:
 
 
 def summary_shares(storage: Storage, pred: models.Prediction, table: RiskTable, rule: DecisionRule,
-                   label: models.Label | None = None) -> Shares:
-    """Level and person shares of a done prediction for listings (the gallery): of the map of record ``label``
-    when given (its classes, unlabelled pixels filled by the prediction; no rule), else under ``rule`` from
-    the stored probabilities at their own resolution (:func:`app.risk.decision.probs_levels`; person share:
-    the cells the rule calls person), else argmax from the stored class shares. No safety buffers. Each is
-    cached by content (probabilities or masks sha256, table, rule), so a listing decodes each file once
-    per process; a file that cannot be read falls back to the class shares and says so in ``rule``."""
-    if label is not None and not label.certified and not rule.is_argmax and pred.probs_sha256:
-        try:  # the pixels the label left alone stay under the rule: the map itself (as the viewer counts it)
-            return map_shares(storage, pred.media, pred, table, rule, NO_BUFFERS, label)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error):
-            pass  # the prediction's shares below (their rule says which)
-    elif label is not None:
-        try:
-            cls = record_class_shares(storage, label.mask_sha256, pred.mask_sha256)
-            return Shares(tuple(fold_class_shares(cls, table.levels)), cls[PERSON_CLASS_ID], LABEL_RULE, LABEL_RULE,
-                          True)
-        except (OSError, ValueError, cv2.error):
-            pass  # the prediction's shares below (their rule says which)
-    if not rule.is_argmax and pred.probs_sha256:
-        try:
-            got = probs_summary(storage, pred.probs_sha256, table, rule)
-            return Shares(got.level_shares, got.person_share, rule.label(), rule.short(), False, got.uncertain, rule)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            return _argmax_shares(pred, table, UNREADABLE_PROBS)
-    return _argmax_shares(pred, table, rule.label() if rule.is_argmax else NO_PROBS)
+                   label: models.Label | None = None, buffers: SafetyBuffers = DEFAULT_BUFFERS) -> Shares:
+    """Level and person shares of a done prediction for listings (the gallery): the viewer's figure at its default
+    settings, :func:`map_shares` of the same map (the map of record ``label`` when given, the rule, the safety
+    ``buffers``, counted at :data:`SHARES_SIZE`; cached by content, so a listing draws each map once per process);
+    a map that cannot be read falls back to the stored class shares (argmax, no buffers) and says so in ``rule``."""
+    try:
+        return map_shares(storage, pred.media, pred, table, rule, buffers, label)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error, Conflict):
+        return _argmax_shares(pred, table, UNREADABLE_MAP)
 
 
 def review_priority(storage: Storage, pred: models.Prediction | None, table: RiskTable, rule: DecisionRule
@@ -274,7 +255,7 @@ def review_priority(storage: Storage, pred: models.Prediction | None, table: Ris
         return None
     if pred.probs_sha256:
         try:
-            return {**probs_summary(storage, pred.probs_sha256, table, rule).review, "basis": "probabilities"}
+            return {**probs_review(storage, pred.probs_sha256, table, rule), "basis": "probabilities"}
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
             pass  # the domain score below
     u = (pred.domain or {}).get("score")
@@ -285,19 +266,12 @@ def review_priority(storage: Storage, pred: models.Prediction | None, table: Ris
             "basis": "mean uncertainty (no probabilities)"}
 
 
-def frame_shares(storage: Storage, run_frames: list[models.Frame], table: RiskTable, rule: DecisionRule
-                 ) -> list[Shares]:
-    """The level shares of each sampled frame's map in that run (the model's map, no label, no buffers) as the
-    frame's risk layer draws it (:func:`map_shares`: the same map, so the timeline, the layer and the readout
-    agree), decided by ``rule`` where the frame stored its probabilities; cached per frame and table."""
-    out = []
-    for f in run_frames:
-        pred = f.frame_prediction
-        try:
-            out.append(map_shares(storage, pred.media, pred, table, rule))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error, Conflict):
-            out.append(summary_shares(storage, pred, table, rule))
-    return out
+def frame_shares(storage: Storage, run_frames: list[models.Frame], table: RiskTable, rule: DecisionRule,
+                 buffers: SafetyBuffers = DEFAULT_BUFFERS) -> list[Shares]:
+    """The level shares of each sampled frame's map in that run (the model's map, no label) as the frame's risk
+    layer draws it with ``rule`` (where the frame stored its probabilities) and the safety ``buffers``
+    (:func:`summary_shares`: the same map, so the timeline, the layer and the readout agree); cached per frame."""
+    return [summary_shares(storage, f.frame_prediction, table, rule, None, buffers) for f in run_frames]
 
 
 def _argmax_shares(pred: models.Prediction, table: RiskTable, why: str) -> Shares:
@@ -307,43 +281,11 @@ def _argmax_shares(pred: models.Prediction, table: RiskTable, why: str) -> Share
     return Shares(tuple(fold_class_shares(cls, table.levels)), person, why, name)
 
 
-@dataclass(frozen=True)
-class ProbsSummary:
-    """What listings need of one prediction's stored probabilities: level shares and person share under a table
-    and rule at the probabilities' resolution, and the review priority (``ReviewScore.to_dict()``)."""
-
-    level_shares: tuple[float, ...]
-    person_share: float
-    review: dict
-    uncertain: tuple[float, ...] = (0.0,) * 6
-
-
 @lru_cache(maxsize=4096)
-def probs_summary(storage: Storage, probs_sha: str, table: RiskTable, rule: DecisionRule) -> ProbsSummary:
-    """:class:`ProbsSummary` of stored probabilities under ``table`` and ``rule``, from one decode; cached by
-    (probabilities sha256, table, rule name/version/thresholds), so a gallery reads each file once."""
-    probs = decode_probs(storage.read("probs", probs_sha))
-    person = called_class(probs, table, rule, PERSON_CLASS_ID)
-    level_map = probs_levels(probs, table, rule)
-    return ProbsSummary(tuple(level_shares(level_map)), float(np.count_nonzero(person)) / person.size,
-                        review_score(probs, table, rule).to_dict(), tuple(uncertain_level_shares(level_map)))
-
-
-@lru_cache(maxsize=1024)
-def record_class_shares(storage: Storage, label_sha: str, fill_sha: str | None) -> tuple[float, ...]:
-    """Class shares of a label's mask with its unlabelled pixels filled from the mask ``fill_sha``; cached."""
-    ids = _mask(storage, label_sha)
-    if fill_sha is not None:
-        fill = _mask(storage, fill_sha)
-        ids = fill_unlabelled(ids, fill) if fill.shape == ids.shape else ids
-    return tuple(class_shares(ids))
-
-
-def _mask(storage: Storage, sha: str) -> np.ndarray:
-    arr = read_png(storage, "mask", sha)
-    if arr.ndim != 2:
-        raise ValueError(f"mask {sha} is not a single-channel PNG")
-    return arr
+def probs_review(storage: Storage, probs_sha: str, table: RiskTable, rule: DecisionRule) -> dict:
+    """The review priority (``ReviewScore.to_dict()``) of stored probabilities under ``table`` and ``rule``, from
+    one decode; cached by (probabilities sha256, table, rule), so a gallery reads each file once."""
+    return review_score(decode_probs(storage.read("probs", probs_sha)), table, rule).to_dict()
 
 
 @lru_cache(maxsize=48)

@@ -11,7 +11,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.deps import CurrentUser, SessionDep, StateDep
 from app.maps import layers
-from app.risk.decision import default_rule
+from app.risk.buffers import BufferName, buffers_by_name
+from app.risk.decision import RuleName, rule_by_name
 from app.schemas import FramePublic, VideoRunPublic
 from app.services import job_kinds, media, risk_tables
 from app.services.video import frames
@@ -30,15 +31,17 @@ def list_frames(media_id: int, session: SessionDep) -> list[FramePublic]:
 
 
 @router.get("/api/media/{media_id}/timeline.json")
-def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | None = None) -> dict:
+def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | None = None,
+             rule: RuleName = "conservative", buffers: BufferName = "default") -> dict:
     """What the timeline page draws: the video, the latest run (options, status, job), its frames with raw
     and remembered level shares, the run summary, the output URLs (null until the run is done) and the frames
     with labels, sampled in this or an earlier run (``corrections``: media id, frame index and time, newest label
     version and state, ``position`` in this run or null when detached: this run does not sample that frame).
 
     Each frame's ``raw_shares`` are the run's (its table, its rule); ``level_shares`` are the model's map of the
-    frame under the risk table version ``table`` (default: the default table) and the shipped decision rule,
-    and ``shares_rule`` says which rule they are under (argmax where the frame stored no probabilities)."""
+    frame under the risk table version ``table`` (default: the default table), the decision ``rule`` and the
+    safety ``buffers`` (the viewer's selectors; the frame's risk layer and readout data under the same query
+    agree), and ``shares_rule`` says which rule they are under (argmax where the frame stored no probabilities)."""
     row = video_runs.get_video(session, media_id)
     table = risk_tables.resolve(session, table)
     out = {"media": media.public(row, table).model_dump(mode="json"),
@@ -51,7 +54,8 @@ def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | N
         "status": pred.status, "job": job_kinds.public(session, pred.job).model_dump(mode="json") if pred.job else None,
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
     run_frames = video_runs.frames(session, pred.id)
-    shares = layers.frame_shares(state.storage, run_frames, risk_tables.as_table(table), default_rule())
+    shares = layers.frame_shares(state.storage, run_frames, risk_tables.as_table(table), rule_by_name(rule),
+                                 buffers_by_name(buffers))
     out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json")
                      | {"level_shares": list(s.level_shares), "uncertain_share": sum(s.uncertain),
                         "shares_rule": s.rule_name}

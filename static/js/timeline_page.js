@@ -25,8 +25,12 @@ const PLOT_W = 1000;
 const PLOT_H = 160;
 const SVG = "http://www.w3.org/2000/svg";
 const vp = new Viewport(W, H);
+const query = new URLSearchParams(location.search);
 const state = { tl: null, frames: [], pos: -1, level: 0, mode: "raw", tables: [], table: null, shown: {}, grids: {},
-  playing: false, pollTimer: 0, startT: new URLSearchParams(location.search).get("t") };
+  playing: false, pollTimer: 0, startT: query.get("t"),
+  rule: query.get("rule") === "argmax" ? "argmax" : "conservative", buffers: query.get("buffers") === "none" ? "none" : "default" };
+/** The query of everything a frame's risk map depends on (the viewer's selectors): table, rule, buffers. */
+const riskQuery = () => `table=${state.table.id}&rule=${state.rule}&buffers=${state.buffers}`;
 
 const svg = (tag, attrs = {}) => {
   const node = document.createElementNS(SVG, tag);
@@ -60,7 +64,7 @@ function layerUrl(frame, layer, size) {
     return `/api/media/${frame.media_id}/layers/remembered.png?${q.filter(Boolean).join("&")}`;
   }
   q.push("source=prediction");
-  if (layer === "risk") q.push(`table=${state.table.id}`);
+  if (layer === "risk") q.push(riskQuery());
   return `/api/media/${frame.media_id}/layers/${layer}.png?${q.filter(Boolean).join("&")}`;
 }
 
@@ -86,9 +90,10 @@ async function showFrame(pos, { grids = true } = {}) {
   if (grids && !state.playing) loadGrids(f);
 }
 
+// the readout's classes, confidence and risk levels as the server draws the frame's map (table, rule, buffers)
 async function loadGrids(frame) {
   const grids = await readoutGrids((kind) => `/api/media/${frame.media_id}/data/${kind}.png?size=1024`
-    + `&source=prediction&p=${frame.frame_prediction_id}`);
+    + `&source=prediction&p=${frame.frame_prediction_id}&${riskQuery()}`, ["classes", "confidence", "risk"]);
   if (current() === frame) state.grids = grids;
 }
 
@@ -101,8 +106,8 @@ function rulesOf(frames) {
   return [...counts].map(([rule, n]) => (counts.size > 1 ? `${rule} for ${n} frames` : rule)).join(" · ");
 }
 
-/** The frames with their raw shares under the table shown: the server's (timeline.json?table=), decided by the
- * shipped rule where the frame stored its probabilities. */
+/** The frames with their raw shares under the table, rule and buffers shown: the server's (timeline.json?table=
+ * &rule=&buffers=), the same maps as the frame's risk layer and readout. */
 function plotFrames() {
   return state.frames.map((f) => ({ ...f, raw_shares: f.level_shares }));
 }
@@ -222,7 +227,7 @@ function renderOutputs() {
 async function loadTimeline() {
   clearTimeout(state.pollTimer);
   const before = state.frames.length;
-  state.tl = await api(`/api/media/${mediaId}/timeline.json?table=${state.table.id}`);
+  state.tl = await api(`/api/media/${mediaId}/timeline.json?${riskQuery()}`);
   const samePrediction = state.frames.length && state.tl.frames.length
     && state.frames[0].prediction_id === state.tl.frames[0].prediction_id;
   state.frames = state.tl.frames;
@@ -411,16 +416,33 @@ function showTable() {
   byId("table-shown").textContent = `raw risk under ${tableLabel(state.table)}`;
 }
 
+/** The decision rule and buffers selects (the viewer's): a query parameter of the page each; a change redraws
+ * the frames' shares, the frame's risk layer and its readout under the new setting. */
+function bindRiskSelect(id, name) {
+  const select = byId(id);
+  select.value = state[name];
+  select.addEventListener("change", async () => {
+    state[name] = select.value;
+    const q = new URLSearchParams(location.search);
+    q.set(name, state[name]);
+    history.replaceState(null, "", `?${q}`);
+    await loadTimeline();
+    if (current()) await showFrame(state.pos);
+  });
+}
+
 async function loadTables() {
   Object.assign(state, await tablePicker(async (table) => {
     state.table = table;
     showTable();
     await loadTimeline(); // the frames' shares under this table
-    if (current()) showFrame(state.pos, { grids: false });
+    if (current()) showFrame(state.pos); // its layer and readout too
   }));
   showTable();
 }
 
+bindRiskSelect("rule-select", "rule");
+bindRiskSelect("buffers-select", "buffers");
 await loadTables();
 fit();
 await loadTimeline();

@@ -21,6 +21,7 @@ import httpx
 import numpy as np
 import pytest
 
+from app.risk.decision import UNCERTAIN_BASE
 from app.risk.taxonomy import CLASS_NAMES, LEVELS
 from tests.web.conftest import LiveServer, bearer, encode, make_settings, wait_job
 from tests.web.test_browser import ROOT, browser, page, scene, shot  # noqa: F401  (fixtures)
@@ -56,6 +57,7 @@ def media(live_server, tmp_path_factory) -> dict:
 TRANSFORM = re.compile(r"translate\(([-\d.e]+)px, ([-\d.e]+)px\) scale\(([-\d.e]+)\)")
 STAGE = "document.getElementById('stage').style.transform"
 READOUT = re.compile(r"^\((\d+), (\d+)\) (.+) · risk (\d) (.+) · confidence (\d+)%$")
+TIMELINE_READOUT = re.compile(r"^\((\d+), (\d+)\) (.+) · (uncertain, treat as )?risk (\d) (.+) · confidence (\d+)%$")
 
 
 def transform(pg) -> tuple[float, float, float]:
@@ -128,23 +130,23 @@ def test_timeline_hover_readout(page, media, live_server):  # noqa: F811  (page 
     }""", arg=[x, y])
     page.mouse.move(x - 3, y + 2)
     text = page.inner_text("#readout")
-    m = READOUT.match(text)
+    m = TIMELINE_READOUT.match(text)
     assert m, text
     ix, iy = to_image(page, x - 3, y + 2)
     assert (int(m[1]), int(m[2])) == (math.floor(ix), math.floor(iy))
     with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as http:
-        classes = png(http.get, f"/api/media/{frame['media_id']}/data/classes.png?size=1024")
-        confidence = png(http.get, f"/api/media/{frame['media_id']}/data/confidence.png?size=1024")
-    gh, gw = classes.shape[:2]
-    class_id = int(classes[min(gh - 1, int(iy * gh / VIDEO_H)), min(gw - 1, int(ix * gw / VIDEO_W))])
-    level = media["levels"][class_id]
-    conf = int(confidence[min(gh - 1, int(iy * gh / VIDEO_H)), min(gw - 1, int(ix * gw / VIDEO_W))])
-    assert (m[3], int(m[4]), m[5], int(m[6])) == (CLASS_NAMES[class_id], level, LEVELS[level].name,
-                                                  round(100 * conf / 255))
+        data = {kind: png(http.get, f"/api/media/{frame['media_id']}/data/{kind}.png?size=1024&source=prediction")
+                for kind in ("classes", "confidence", "risk")}  # the risk levels under the page's rule and buffers
+    gh, gw = data["classes"].shape[:2]
+    at = {k: int(v[min(gh - 1, int(iy * gh / VIDEO_H)), min(gw - 1, int(ix * gw / VIDEO_W))]) for k, v in data.items()}
+    uncertain = at["risk"] > UNCERTAIN_BASE
+    level = at["risk"] - UNCERTAIN_BASE if uncertain else at["risk"]
+    assert (m[3], bool(m[4]), int(m[5]), m[6], int(m[7])) == (CLASS_NAMES[at["classes"]], uncertain, level,
+                                                              LEVELS[level].name, round(100 * at["confidence"] / 255))
     assert page.is_visible("#readout")
 
     page.mouse.move(x + 10, y + 10)  # follows the pointer
-    assert page.inner_text("#readout") != text and READOUT.match(page.inner_text("#readout"))
+    assert page.inner_text("#readout") != text and TIMELINE_READOUT.match(page.inner_text("#readout"))
     page.mouse.move(2, 2)  # off the view: the readout clears and hides
     page.wait_for_function("() => document.getElementById('readout').textContent === ''")
     assert not page.is_visible("#readout")

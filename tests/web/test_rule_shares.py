@@ -56,7 +56,7 @@ def test_gallery_shares_max_level_and_person_sort_are_under_the_rule(client, set
     assert people["rule_name"] == people["rule"].split(":")[0] and old["rule_name"] == old["rule"]
     assert people["max_level"] == 5  # uncertain cells count at the level they are treated as
     assert people["level_shares"][5] == 0  # ... but they are not painted as people (issue 33)
-    assert abs(people["uncertain_shares"][5] - 200 / (PH * PW)) < 1e-6
+    assert abs(people["uncertain_shares"][5] - 200 / (PH * PW)) < 1e-3  # the viewer's map: upsampled cells
     assert abs(sum(people["level_shares"]) + people["uncertain_share"] - 1) < 1e-6
     assert people["person_share"] == 0  # an uncertain cell is not a person
     assert plain["max_level"] == 0 and plain["person_share"] == 0 and plain["rule"] == people["rule"]
@@ -71,12 +71,14 @@ def test_gallery_shares_max_level_and_person_sort_are_under_the_rule(client, set
 def test_gallery_decodes_each_probability_file_once(client, settings):
     fid, _ = _flight(client, settings)
     client.get(f"/api/flights/{fid}/media")
-    before = layers.probs_summary.cache_info()
+    before = layers.probs_review.cache_info(), layers._key_shares.cache_info()
     client.get(f"/api/flights/{fid}/media")
     client.get(f"/api/flights/{fid}/media", params={"sort": "person_share"})
-    after = layers.probs_summary.cache_info()
-    # 2 images with probabilities x 2 listings x (shares, review priority): all from the first listing's decode
-    assert after.misses == before.misses and after.hits == before.hits + 8
+    after = layers.probs_review.cache_info(), layers._key_shares.cache_info()
+    # 2 images with probabilities x 2 listings (review priority); 3 maps x 2 listings (the viewer's shares): all
+    # from the first listing's decode
+    assert after[0].misses == before[0].misses and after[0].hits == before[0].hits + 4
+    assert after[1].misses == before[1].misses and after[1].hits == before[1].hits + 6
 
 
 def test_report_shares_are_under_the_rule_and_say_so(client, settings):
@@ -124,6 +126,9 @@ def test_viewer_report_and_risk_data_give_the_same_shares_for_the_same_map(clien
     fid, ids = _flight(client, settings)
     mid = ids["people.jpg"]
     viewer = client.get(f"/api/media/{mid}").json()["risk_rule"]
+    gallery = {m["id"]: m for m in client.get(f"/api/flights/{fid}/media").json()}[mid]["risk"]
+    for key in ("level_shares", "uncertain_shares", "person_share", "max_level", "rule"):  # the same figure
+        assert gallery[key] == viewer[key], key
     report = {m["id"]: m for m in client.get(f"/api/flights/{fid}/report.json").json()["media"]}[mid]
     assert [s["share"] for s in report["level_shares"]] == pytest.approx(viewer["level_shares"], abs=1e-9)
     assert report["uncertain_share"] == pytest.approx(viewer["uncertain_share"], abs=1e-9)
