@@ -133,5 +133,12 @@ def test_a_run_with_neon_negatives_logs_their_loss_and_its_card_records_them(tmp
     assert neon["share"] == 0.5 and neon["weight"] == 0.7 and "NEON" in neon["attribution"]
     assert neon["scales"][0] == [2.5, round(128 / 400, 3)] and len(neon["scales"]) == 2
     assert "SOAP_031" in neon["held_out"] and "OSBS_029" not in neon["held_out"]
+    # resumed with another weight: the card keeps the settings of both parts
+    first = ck["state"]["iter"]
+    train(replace(cfg, epochs=2, neon_weight=2.0, resume=True))
+    card, _ = export_checkpoint(tmp_path / "run" / "last.pt", tmp_path / "m2.onnx", "neon", "0", [])
+    neon = card.extra["training"]["neon_negatives"]
+    assert neon["weight"] == 2.0 and neon["from_iter"] == first and neon["before"]["weight"] == 0.7
+    assert "NEON negatives changed at iter" in (tmp_path / "run" / "train.log").read_text()
     with pytest.raises(ValueError, match="reference GSD"):
         train(replace(cfg, neon_reference_cm=None, out_dir=str(tmp_path / "r2")))

@@ -412,6 +412,10 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
                 raise ValueError(f"{last} was written without a weight average: resume without --ema")
             average.load(ck["ema"])
         log.info("resumed at iter %d (epoch %d, %.1f min)", state["iter"], state["epoch"], state["elapsed_s"] / 60)
+        if neon != state["neon"]:  # NEON settings changed at the resume: the card keeps the earlier ones too
+            log.info("NEON negatives changed at iter %d: %s", state["iter"], json.dumps(
+                {k: (neon or {}).get(k) for k in ("share", "weight", "names")}))
+            state["neon"] = {**(neon or {}), "from_iter": state["iter"], "before": state["neon"]}
 
     def checkpoint(path: Path, weights: torch.nn.Module | None = None) -> None:
         """``weights``: the model whose state goes under "model" (best.pt keeps the validated one)."""
