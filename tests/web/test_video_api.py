@@ -351,7 +351,7 @@ def test_frames_are_decided_by_the_shipped_rule_like_images(vclient, clip):
     fid = new_flight(vclient)
     (item,) = upload(vclient, fid, [("r.mp4", clip, "video/mp4")], {"rate_fps": 2, "window": 0}).json()
     assert wait_job(vclient.get, item["prediction"]["job"]["id"])["status"] == "done"
-    tl = vclient.get(f"/api/media/{item['id']}/timeline.json").json()
+    tl = vclient.get(f"/api/media/{item['id']}/timeline.json?buffers=none").json()  # the maps below: no buffers
     assert tl["summary"]["settings"]["decision_rule"]["label"] == default_rule().label()
     frame = tl["frames"][0]
 
