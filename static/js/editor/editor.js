@@ -522,7 +522,7 @@ export function createEditor(viewer, root, api) {
       l.review_comment ? el("span", { class: "meta" }, ` · “${l.review_comment}”`) : null,
       el("button", { type: "button", class: "compare", title: "highlight what this version changed from the prediction (d)",
         onclick: () => viewer.compareLabel(l.id) }, "Compare"),
-      ["draft", "rejected"].includes(l.status) && (l.author === who.username || who.role === "admin")
+      l.status === "draft" && (l.author === who.username || who.role === "admin") // rejected: save a corrected version
         ? el("button", { type: "button", class: "submit", onclick: () => act(`/api/labels/${l.id}/submit`) }, "Submit") : null,
       mayReview(l) ? [
         el("button", { type: "button", class: "accept", onclick: () => review(l, "accept") }, "Accept"),
