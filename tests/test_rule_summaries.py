@@ -1,4 +1,5 @@
-"""Summaries under the decision rule at the probabilities' resolution (the gallery's shares), on arrays."""
+"""The decision rule applied at the probabilities' own resolution (no upsampling), on arrays: what it raises, marks
+uncertain and calls a person."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ from app.risk.decision import (
     UNCERTAIN_BASE,
     apply_rule,
     called_class,
+    decide,
     default_rule,
     effective_levels,
-    probs_levels,
     raised_rule,
     tail_probabilities,
 )
@@ -20,6 +21,11 @@ from app.risk.tables import default_table
 from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
 
 GRASS = 3
+
+
+def probs_levels(p: np.ndarray, table, rule) -> np.ndarray:
+    """The drawn levels of (C, h, w) probabilities at their own resolution (:func:`decide` on the argmax levels)."""
+    return decide(table.lut()[np.argmax(p, axis=0)], tail_probabilities(p, table), rule)
 
 
 def _probs(seed: int = 0, h: int = 12, w: int = 16) -> np.ndarray:

@@ -227,14 +227,6 @@ def dequantize_probs(q: np.ndarray) -> np.ndarray:
     return q.astype(np.float32) / 255.0
 
 
-def probs_levels(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule) -> np.ndarray:
-    """(C, h, w) class probabilities -> (h, w) uint8 drawn levels (:func:`decide`) under ``table`` and ``rule`` at
-    the probabilities' own resolution (the risk layer's rule without upsampling: the cheap form for summaries
-    such as a gallery's level shares)."""
-    argmax = table.lut()[np.argmax(class_probs, axis=0)]
-    return decide(argmax, tail_probabilities(class_probs, table), rule)
-
-
 def called_class(class_probs: np.ndarray, table: RiskTable, rule: DecisionRule, class_id: int) -> np.ndarray:
     """(h, w) bool: the cells ``rule`` calls ``class_id``: where it is the most probable class, or where its own
     probability reaches the rule's threshold for its table level (``P(person) >= t_5`` raises a cell to level 5
