@@ -122,20 +122,36 @@ def _orthomosaic(path: Path) -> bool:
 
 
 def _predict_orthomosaic(args, path: Path, out: Path, stem: str, run: tuple, position: tuple[int, int]) -> int:
-    """One orthomosaic through :func:`app.geo.orthomosaic.predict_orthomosaic`; 1 when it failed, else 0."""
-    from app.geo.orthomosaic import predict_orthomosaic
+    """One orthomosaic through :func:`app.geo.orthomosaic.predict_orthomosaic` (with GROUNDRISK_QUEUE=celery, its
+    windows on the Celery workers: app/jobs/orthomosaic_tasks.py); 1 when it failed, else 0."""
+    from app.config import Settings
+    from app.geo.orthomosaic import predict_orthomosaic, recipe
     from app.geo.raster import RasterError
+    from app.jobs.orthomosaic_tasks import FanOutError, fan_out
 
     if args.window_px < 256:
         raise CommandError(f"--window-px must be at least 256, got {args.window_px}")
+    settings = Settings.from_env()
+    app = None
     try:
-        info = predict_orthomosaic(path, out, stem, *run, window=args.window_px)
-    except (RasterError, ValueError) as exc:
+        if settings.queue == "celery":
+            from app.jobs.celery_tasks import celery_app
+
+            app = celery_app(settings.broker_url)
+            windows = fan_out(app, recipe(path, *run), out, settings.stale_s)
+        else:
+            windows = None
+        info = predict_orthomosaic(path, out, stem, *run, window=args.window_px, run_windows=windows)
+    except (RasterError, FanOutError, ValueError) as exc:
         progress(*position, path.name, str(exc))
         return 1
+    finally:
+        if app is not None:
+            app.close()
     progress(*position, path.name, None, f"ok orthomosaic {info['size']['width']}x{info['size']['height']} at "
              f"{info['georeference']['gsd_cm']:.3g} cm/px, {info['windows']} windows, "
-             f"{info['timings_ms']['total']:.0f} ms, max level {info['max_level']}")
+             f"{info['timings_ms']['total']:.0f} ms, max level {info['max_level']}"
+             + (f", windows on {len(info['workers'])} worker(s)" if app is not None else ""))
     return 0
 
 

@@ -12,6 +12,11 @@ or nodata) are unknown (255) and never landed on. Outputs, with the input's CRS,
   (:func:`app.risk.density.expected_people` window by window), and the best landing zones as points;
 - ``NAME.json``: provenance, scale, shares, timings, zones in pixels and degrees.
 
+Each window is :func:`assess_window`, computed by a :data:`WindowRunner`: one after another in this process
+(:func:`local_windows`), or on Celery workers from the run's :func:`recipe` (``GROUNDRISK_QUEUE=celery``:
+app/jobs/orthomosaic_tasks.py); :func:`predict_orthomosaic` writes the windows into the COGs as they come and adds
+their figures up in window order, so both give the same outputs.
+
 Memory holds one read window's image, maps and logits at a time (and GDAL's capped block cache), whatever the
 raster's size.
 """
@@ -21,24 +26,28 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import cv2
 import numpy as np
 import rasterio
+from rasterio.windows import Window
 
 from app.geo.features import collection, footprint_feature, geojson_bytes, zone_feature
-from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, windows
+from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, read_georeference, windows
+from app.ml.scale_policy import Budget
 from app.ml.segmenter import Segmenter
 from app.prediction import _write, assess, landing_zones
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import UNCERTAIN_BASE, DecisionRule
+from app.risk.decision import UNCERTAIN_BASE, DecisionRule, parse_rule
 from app.risk.density import WARNING as DENSITY_WARNING
 from app.risk.density import expected_people
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
-from app.risk.tables import RiskTable
+from app.risk.tables import RiskTable, parse_table
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID, level_palette
 from app.risk.zone_params import ZoneParams
 
@@ -87,59 +96,153 @@ def _separated(zones: list[dict], top_n: int) -> list[dict]:
     return picked
 
 
+@dataclass
+class WindowResult:
+    """What one read window gives its core: the class ids, risk levels and quantized confidence of the core, its
+    level and class counts, landing zones (raster pixels), expected people (expected, low, high), timings and
+    scale plan (None for a window outside the orthomosaic); ``worker``: who computed it (a fan-out's worker)."""
+
+    n: int
+    ids: np.ndarray
+    risk: np.ndarray
+    confidence: np.ndarray
+    counts: np.ndarray
+    class_counts: np.ndarray
+    people: np.ndarray
+    zones: list[dict]
+    timings: dict
+    plan: dict | None
+    worker: str = ""
+
+    def save(self, path: Path) -> None:
+        """Write it to ``path`` (``.npz``) atomically."""
+        meta = {"n": self.n, "zones": self.zones, "timings": self.timings, "plan": self.plan, "worker": self.worker}
+        tmp = path.with_name(path.name + ".part.npz")
+        np.savez_compressed(tmp, ids=self.ids, risk=self.risk, confidence=self.confidence, counts=self.counts,
+                            class_counts=self.class_counts, people=self.people, meta=np.array(json.dumps(meta)))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> WindowResult:
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+            return cls(meta["n"], z["ids"], z["risk"], z["confidence"], z["counts"], z["class_counts"], z["people"],
+                       meta["zones"], meta["timings"], meta["plan"], meta["worker"])
+
+
+def margin_px(buffers: SafetyBuffers, gsd_m: float) -> int:
+    """The context every core window is read with: :data:`MIN_MARGIN_PX` plus the largest safety buffer."""
+    return MIN_MARGIN_PX + math.ceil(max(buffers.radii_px(gsd_m).values(), default=0.0))
+
+
+def assess_window(src, n: int, core: Window, read: Window, segmenter: Segmenter, table: RiskTable,
+                  rule: DecisionRule, buffers: SafetyBuffers, zone_params: ZoneParams) -> WindowResult:
+    """Window ``n`` of the open orthomosaic ``src``: ``read`` (the core and its context) through
+    :func:`app.prediction.assess` at the transform's GSD, kept on ``core``."""
+    gsd_m = georeference_of(src).gsd_m
+    scale = GroundScale(gsd_m, "geotransform")
+    rgb, valid = _rgb(src, read)
+    ys = slice(core.row_off - read.row_off, core.row_off - read.row_off + core.height)
+    xs = slice(core.col_off - read.col_off, core.col_off - read.col_off + core.width)
+    none = np.zeros(256, np.int64)
+    if not valid.any():
+        empty = np.full((core.height, core.width), IGNORE_INDEX, np.uint8)
+        return WindowResult(n, empty, empty, np.zeros_like(empty), none, none, np.zeros(3), [], {}, None)
+    result = assess(rgb, segmenter, table, scale, rule, buffers)
+    result.risk[~valid] = IGNORE_INDEX
+    result.class_ids[~valid] = IGNORE_INDEX
+    result.confidence[~valid] = 0.0
+    found = landing_zones(result, zone_params, scale)["landing_zones"]
+    zones = [z | {"x": z["x"] + read.col_off, "y": z["y"] + read.row_off} for z in found
+             if ys.start <= z["y"] < ys.stop and xs.start <= z["x"] < xs.stop]
+    risk, ids = np.ascontiguousarray(result.risk[ys, xs]), np.ascontiguousarray(result.class_ids[ys, xs])
+    people = _core_people(result.probs, valid, ys, xs, gsd_m) if result.probs is not None else np.zeros(3)
+    return WindowResult(n, ids, risk, quantize_confidence(result.confidence[ys, xs]),
+                        np.bincount(risk.ravel(), minlength=256), np.bincount(ids.ravel(), minlength=256), people,
+                        zones, dict(result.timings_ms), result.plan.to_dict())
+
+
+WindowRunner = Callable[[Path, list[tuple[Window, Window]]], Iterator[WindowResult]]
+"""``run(orthomosaic path, [(core, read) window pairs])``: every window's :class:`WindowResult`, in any order
+(here one after another; with ``GROUNDRISK_QUEUE=celery`` on Celery workers: app/jobs/orthomosaic_tasks.py)."""
+
+
+def local_windows(segmenter: Segmenter, table: RiskTable, rule: DecisionRule, buffers: SafetyBuffers,
+                  zone_params: ZoneParams) -> WindowRunner:
+    """The windows run one after another in this process."""
+
+    def run(path: Path, pairs: list[tuple[Window, Window]]) -> Iterator[WindowResult]:
+        with gdal_env(), rasterio.open(path) as src:
+            for n, (core, read) in enumerate(pairs):
+                yield assess_window(src, n, core, read, segmenter, table, rule, buffers, zone_params)
+
+    return run
+
+
+def recipe(path: Path, segmenter: Segmenter, table: RiskTable, rule: DecisionRule, buffers: SafetyBuffers,
+           zone_params: ZoneParams) -> dict:
+    """What another process needs to compute this run's windows as this one would, as JSON: the raster's path, the
+    model file (with its sha256: a worker refuses another) and options, the table, rule, buffers and zone
+    parameters (:func:`from_recipe`)."""
+    zones = {f.name: getattr(zone_params, f.name) for f in fields(zone_params)}
+    zones |= {"weights": zone_params.weights.to_dict()}
+    return {"path": str(Path(path).resolve()),
+            "model": {"path": str(Path(segmenter.model_path).resolve()), "sha256": segmenter.card.sha256,
+                      "backend": segmenter.backend.name, "policy": segmenter.policy, "tile_scale": segmenter.tile_scale,
+                      "overlap": segmenter.overlap, "max_tiles": segmenter.budget.max_tiles,
+                      "max_upscale": segmenter.budget.max_upscale, "views": segmenter.views},
+            "table": table.to_dict(), "rule": rule.to_dict(),
+            "buffers": {"name": buffers.name, "metres": buffers.metres, "fallback_px": buffers.fallback_px},
+            "zones": zones}
+
+
+def from_recipe(data: dict, threads: int | None) -> tuple[Segmenter, RiskTable, DecisionRule, SafetyBuffers,
+                                                          ZoneParams]:
+    """The segmenter (on ``threads``), table, rule, buffers and zone parameters of a :func:`recipe`."""
+    m = data["model"]
+    segmenter = Segmenter.from_path(m["path"], threads=threads, backend=m["backend"], policy=m["policy"],
+                                    tile_scale=m["tile_scale"], overlap=m["overlap"], views=m["views"],
+                                    budget=Budget(max_tiles=m["max_tiles"], max_upscale=m["max_upscale"]))
+    if segmenter.card.sha256 != m["sha256"]:
+        raise RasterError(f"{m['path']}: this model is not the one the run asked for (sha256 {m['sha256'][:12]})")
+    b = data["buffers"]
+    buffers = SafetyBuffers(b["name"], {int(k): float(v) for k, v in b["metres"].items()},
+                            {int(k): float(v) for k, v in b["fallback_px"].items()})
+    return segmenter, parse_table(data["table"]), parse_rule(data["rule"]), buffers, ZoneParams(**data["zones"])
+
+
 def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segmenter, table: RiskTable,
                         rule: DecisionRule, buffers: SafetyBuffers, zone_params: ZoneParams,
                         window: int = DEFAULT_WINDOW_PX,
-                        on_window: Callable[[int, int], None] | None = None) -> dict:
-    """Run the orthomosaic at ``path``; write the outputs named in the module docstring; return the summary."""
+                        on_window: Callable[[int, int], None] | None = None,
+                        run_windows: WindowRunner | None = None) -> dict:
+    """Run the orthomosaic at ``path``; write the outputs named in the module docstring; return the summary.
+    ``run_windows`` computes the windows (default: :func:`local_windows`, in this process); they are merged into
+    the outputs as they come, in any order, and the summary adds them up in window order (the same figures,
+    whoever computed them)."""
     t0 = time.perf_counter()
-    with gdal_env(), rasterio.open(path) as src:
-        geo = georeference_of(src)
-        scale = GroundScale(geo.gsd_m, "geotransform")
-        margin = MIN_MARGIN_PX + math.ceil(max(buffers.radii_px(geo.gsd_m).values(), default=0.0))
-        names = {k: out_dir / f"{stem}.{k}.tif" for k in ("class", "risk", "confidence")}
+    run_windows = run_windows or local_windows(segmenter, table, rule, buffers, zone_params)
+    geo = read_georeference(path)
+    margin = margin_px(buffers, geo.gsd_m)
+    pairs = list(windows(geo.width, geo.height, window, margin))
+    names = {k: out_dir / f"{stem}.{k}.tif" for k in ("class", "risk", "confidence")}
+    got: dict[int, WindowResult] = {}  # each window's figures, without its maps
+    with gdal_env():
         writers = {"class": CogWriter(names["class"], geo, IGNORE_INDEX, description="SDD class id"),
                    "risk": CogWriter(names["risk"], geo, IGNORE_INDEX, _palette(), "risk level"),
                    "confidence": CogWriter(names["confidence"], geo, description="confidence x 255")}
-        counts = np.zeros(256, np.int64)
-        class_counts = np.zeros(256, np.int64)
-        zones: list[dict] = []
-        people = np.zeros(3)
-        timings = {"inference": 0.0, "postprocess": 0.0, "risk": 0.0}
-        plan = None
         try:
-            pairs = list(windows(geo.width, geo.height, window, margin))
-            for n, (core, read) in enumerate(pairs, 1):
-                rgb, valid = _rgb(src, read)
-                ys = slice(core.row_off - read.row_off, core.row_off - read.row_off + core.height)
-                xs = slice(core.col_off - read.col_off, core.col_off - read.col_off + core.width)
-                if not valid.any():
-                    empty = np.full((core.height, core.width), IGNORE_INDEX, np.uint8)
-                    writers["class"].write(core, empty)
-                    writers["risk"].write(core, empty)
-                    writers["confidence"].write(core, np.zeros_like(empty))
-                else:
-                    result = assess(rgb, segmenter, table, scale, rule, buffers)
-                    plan = plan or result.plan
-                    for k, v in result.timings_ms.items():
-                        timings[k] = timings.get(k, 0.0) + v
-                    result.risk[~valid] = IGNORE_INDEX
-                    result.class_ids[~valid] = IGNORE_INDEX
-                    result.confidence[~valid] = 0.0
-                    found = landing_zones(result, zone_params, scale)["landing_zones"]
-                    zones += [z | {"x": z["x"] + read.col_off, "y": z["y"] + read.row_off} for z in found
-                              if ys.start <= z["y"] < ys.stop and xs.start <= z["x"] < xs.stop]
-                    risk, ids = result.risk[ys, xs], result.class_ids[ys, xs]
-                    if result.probs is not None:
-                        people += _core_people(result.probs, valid, ys, xs, geo.gsd_m)
-                    counts += np.bincount(risk.ravel(), minlength=256)
-                    class_counts += np.bincount(ids.ravel(), minlength=256)
-                    writers["class"].write(core, ids)
-                    writers["risk"].write(core, risk)
-                    writers["confidence"].write(core, quantize_confidence(result.confidence[ys, xs]))
-                    del result
+            for done, one in enumerate(run_windows(path, pairs), 1):
+                core = pairs[one.n][0]
+                writers["class"].write(core, one.ids)
+                writers["risk"].write(core, one.risk)
+                writers["confidence"].write(core, one.confidence)
+                one.ids = one.risk = one.confidence = None
+                got[one.n] = one
                 if on_window:
-                    on_window(n, len(pairs))
+                    on_window(done, len(pairs))
+            if len(got) != len(pairs):
+                raise RasterError(f"{path}: {len(pairs) - len(got)} of {len(pairs)} windows were not computed")
             t1 = time.perf_counter()
             for w in writers.values():
                 w.finish()
@@ -147,6 +250,17 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
             for w in writers.values():
                 w.abort()
             raise
+    ordered = [got[n] for n in range(len(pairs))]
+    counts = sum((w.counts for w in ordered), np.zeros(256, np.int64))
+    class_counts = sum((w.class_counts for w in ordered), np.zeros(256, np.int64))
+    people = np.zeros(3)
+    timings = {"inference": 0.0, "postprocess": 0.0, "risk": 0.0}
+    for w in ordered:
+        people += w.people
+        for k, v in w.timings.items():
+            timings[k] = timings.get(k, 0.0) + v
+    plan = next((w.plan for w in ordered if w.plan is not None), None)
+    zones = [z for w in ordered for z in w.zones]
     timings["cog"] = (time.perf_counter() - t1) * 1e3
     timings["total"] = (time.perf_counter() - t0) * 1e3
     seen = int(counts.sum() - counts[IGNORE_INDEX])
@@ -162,12 +276,13 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
         "model": {"name": segmenter.card.name, "version": segmenter.card.version, "sha256": segmenter.card.sha256,
                   "backend": segmenter.backend.name, "size_policy": segmenter.policy},
         "risk_table": {"name": table.name, "version": table.version}, "decision_rule": rule.to_dict(),
-        "scale": plan.to_dict() if plan else None, "buffers": buffers.to_dict(geo.gsd_m),
+        "scale": plan, "buffers": buffers.to_dict(geo.gsd_m),
         "seen_share": seen / (geo.width * geo.height),
         "level_shares": shares, "max_level": max(present) if present else None,
         "class_shares": {name: float(class_counts[i] / seen) if seen else 0.0 for i, name in enumerate(CLASS_NAMES)},
         "expected_people": _people_summary(people, seen * geo.gsd_m ** 2 / 1e6),
         "landing_zones": best, "timings_ms": {k: round(v, 1) for k, v in timings.items()},
+        "workers": dict(Counter(w.worker or "this process" for w in ordered)),
         "files": {k: p.name for k, p in names.items()} | {"geojson": f"{stem}.geojson", "json": f"{stem}.json"},
     }
     props = {"name": stem, "max_level": info["max_level"], "level_shares": shares, "gsd_cm": round(geo.gsd_m * 100, 4),

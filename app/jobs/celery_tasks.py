@@ -29,6 +29,9 @@ stops a running video before its next frame (a retrain at its next progress repo
 and sends a message for it. Cancel is the database flag that ``video_execution.run`` checks before each frame and a
 retrain at each progress report, whichever process runs it.
 
+A worker also computes an orthomosaic's windows for ``groundrisk predict ORTHO.tif`` run with
+GROUNDRISK_QUEUE=celery (``app.jobs.orthomosaic_tasks``: one task per window, on the same queue).
+
 Celery is imported only in this module's functions: a server with the embedded worker never imports it.
 """
 
@@ -43,6 +46,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
 from app.config import Settings
+from app.jobs import orthomosaic_tasks
 from app.jobs.worker import recover, run_job
 from app.services import jobs
 from app.services.job_kinds import Runtime, lane_kinds
@@ -187,6 +191,7 @@ def run_worker(settings: Settings) -> None:
         stopping.set()
         training.set()
 
+    orthomosaic_tasks.register(app, settings)  # an orthomosaic's windows, sent by `groundrisk predict`
     signals.worker_shutting_down.connect(shutting_down, weak=False)
     storage.sweep_temp(TEMP_GRACE_S)
     if _alone(app):
