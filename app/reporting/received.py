@@ -10,7 +10,8 @@ a JSON of millions of tiny members, would otherwise cost gigabytes per request.
   pypdf's own errors and limits, an encrypted file, a name tree that is not one: 422 or 413, never a 500.
 
 :data:`REPORT_BYTES` is the largest report this server issues (its overlays are at most ``OVERLAY_SIDE`` px
-JPEGs, one per image) with a margin; it is also the body limit of both routes (``app.request_body``).
+JPEGs, one per image, and a video's key frames a few ``KEY_FRAME_SIDE`` px JPEGs: app.services.report_images)
+with a margin; it is also the body limit of both routes (``app.request_body``).
 """
 
 from __future__ import annotations

@@ -32,8 +32,7 @@ from app import models
 from app.maps import ground, layers, zones
 from app.ml.cpu import cpu_info
 from app.ml.model_card import ModelCard
-from app.ml.processing import fit_longest
-from app.risk import density, observation, render, sheltering
+from app.risk import density, observation, sheltering
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
@@ -45,6 +44,7 @@ from app.services import flights as flight_service
 from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
+from app.services.report_images import key_frames, overlay_uri
 from app.services.retraining import verdict
 from app.services.signing import digest
 from app.services.video import runs as video_runs
@@ -54,7 +54,6 @@ from app.vocabulary import JobStatus
 
 REPORT_FORMAT = 1
 UNREADABLE_MAP = "argmax (from the stored class shares: the stored map could not be read)"
-OVERLAY_SIDE = 640
 SCOPE = (
     "This report is image-based, SORA-informed evidence for ground-risk mitigation and emergency-landing "
     "planning: per-pixel class and risk maps of nadir aerial images, derived by a segmentation model and a "
@@ -260,24 +259,6 @@ def table_section(row: models.RiskTable) -> dict:
                         for c, lv in zip(CLASSES, row.levels)], "levels_sha256": digest(list(row.levels))}
 
 
-def _overlay_uri(storage: Storage, m: models.Media, pred: models.Prediction, table: models.RiskTable,
-                 zone_list: list[dict], rule: DecisionRule, buffers: SafetyBuffers,
-                 record: models.Label | None) -> str | None:
-    """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn, as a JPEG data: URI."""
-    try:
-        key = layers.layer_key(m, pred, risk_tables.as_table(table), "overlay", min(1024, max(m.width, m.height)), rule,
-                               buffers, record)
-        rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8),
-                                        cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-    except (OSError, ValueError, KeyError, cv2.error):
-        return None
-    size = fit_longest(rgb.shape[1], rgb.shape[0], OVERLAY_SIDE)
-    if size != (rgb.shape[1], rgb.shape[0]):
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-    rgb = render.draw_zones(rgb, zone_list, scale=rgb.shape[1] / m.width)
-    return "data:image/jpeg;base64," + base64.b64encode(render.encode_jpeg(rgb, 82)).decode("ascii")
-
-
 def _labels(session: Session, media_ids: list[int]) -> list:
     """Label versions (issue 6's ``label`` table: corrected masks carrying their review state) of the media;
     [] when this installation has no such table."""
@@ -338,16 +319,19 @@ def _frame_observed(storage: Storage, frame: models.Frame, mpp: float | None) ->
     return {k: seen[k] for k in observation.OBSERVED}
 
 
-def video_section(session: Session, storage: Storage, media: models.Media, scale) -> dict | None:
+def video_section(session: Session, storage: Storage, media: models.Media, scale, rule: DecisionRule | None = None,
+                  buffers: SafetyBuffers = DEFAULT_BUFFERS, with_images: bool = True) -> dict | None:
     """A video's latest analysis run for the report: per sampled frame its time, max risk level (raw and
     remembered) and level shares under the run's risk table, structure share and the people and vehicles
-    counted on its class map; the summary over time and the timeline plot (a PNG data: URI). None without run."""
+    counted on its class map; the summary over time, the timeline plot (a PNG data: URI) and ``key_frames``
+    (app.services.report_images: each under its risk layer by the run's table, ``rule`` and ``buffers``, and its
+    remembered risk; [] unless ``with_images``). None without run."""
     found = video_runs.latest_run(session, media)
     if found is None:
         return None
     pred, run = found
-    rows = []
-    for fr in video_runs.frames(session, pred.id):
+    rows, run_frames = [], video_runs.frames(session, pred.id)
+    for fr in run_frames:
         mpp = scale.metres_per_pixel * media.width / fr.width if scale is not None and fr.width else None
         rows.append({"frame_id": fr.id, "position": fr.position, "index": fr.index, "t_s": fr.t_s,
                      "max_level": fr.raw_max, "remembered_max": fr.remembered_max,
@@ -362,17 +346,19 @@ def video_section(session: Session, storage: Storage, media: models.Media, scale
                                        [r["people"] for r in rows], title=f"{media.filename}: sampled frames")
         plot = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
     settings = (run.summary or {}).get("settings") or {}
-    table = settings.get("risk_table")
+    table, row = settings.get("risk_table"), session.get(models.RiskTable, run.risk_table_id)
     if table is None:
-        row = session.get(models.RiskTable, run.risk_table_id)
         table = {"name": row.name, "version": row.version} if row is not None else None
+    keys = key_frames(storage, run_frames, rows, row, rule if rule is not None else default_rule(), buffers) \
+        if with_images and row is not None else []
     info = media.video or {}
     return {"prediction_id": pred.id, "status": pred.status, "model_name": pred.model_name,
             "model_version": pred.model_version, "risk_table": table, "rate_fps": run.rate_fps,
             "start_s": run.start_s, "end_s": run.end_s,
             "memory": {"window": run.window, "decay": run.decay} if run.window else None,
             "total_frames": run.total_frames, "frames_done": len(rows), "duration_s": info.get("duration_s"),
-            "fps": info.get("fps"), "frames": rows, "summary": observation.timeline_summary(rows), "plot": plot}
+            "fps": info.get("fps"), "frames": rows, "summary": observation.timeline_summary(rows), "plot": plot,
+            "key_frames": keys}
 
 
 def _scale_text(scale: dict | None) -> str:
@@ -420,7 +406,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "finished_at": _iso(pred.finished_at), "error": pred.error,
                                   "probs_sha256": pred.probs_sha256, "scale": pred.scale, "domain": pred.domain}
         if m.kind == "video" and pred is not None:
-            item["video"] = video_section(session, storage, m, scale)
+            item["video"] = video_section(session, storage, m, scale, rule, buffers, with_overlays)
             if pred.status == JobStatus.DONE and pred.model_sha256:
                 used_models.setdefault(pred.model_sha256, {"name": pred.model_name, "version": pred.model_version,
                                                           "sha256": pred.model_sha256, "media_ids": []}
@@ -464,8 +450,8 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 evidence.append(sora_evidence.MapEvidence(m, sheltering.shelter(ids), observation.observe(ids, mpp),
                                                           mpp, ids.shape[1], ids.shape[0]))
             if with_overlays:
-                item["overlay"] = _overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers,
-                                               record)
+                item["overlay"] = overlay_uri(storage, m, pred, table, item["landing_zones"], rule, buffers,
+                                              record)
             item["buffers"] = buffers.to_dict(scale.metres_per_pixel if scale else None)
         else:
             volume.add(m, item)
