@@ -96,6 +96,14 @@ def check_jpeg_data(data: bytes, name: str = "image") -> None:
         raise ImageError(f"{name}: the JPEG's data is incomplete (no full picture)")
 
 
+def single_pass(data: bytes) -> bool:
+    """Whether decoding ``data`` (an image :func:`decode_image` accepts) is one pass over its pixels: a baseline
+    JPEG or a PNG; not a progressive JPEG (a pass per scan, up to :data:`MAX_JPEG_SCANS`) or a TIFF (any
+    compression, strips or tiles)."""
+    img = Image.open(io.BytesIO(data))
+    return img.format == "PNG" or (img.format in ("JPEG", "MPO") and not img.info.get("progressive"))
+
+
 def read_image(path: str | Path, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
     path = Path(path)
     try:

@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 
 KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "probs": ".npz", "video": "",
-         "superpixels": ".png"}
+         "superpixels": ".png", "work": ".png"}
+"""Stored kinds and their default extension (``work``: an upload's decoded pixels, ``app.maps.images``)."""
 
 
 class Storage:

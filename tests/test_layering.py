@@ -108,12 +108,18 @@ def test_no_import_cycle():
     assert cycles == []
 
 
+def foreign_imports(package: str, may_import: tuple[str, ...], not_in: set[str]) -> tuple[list[str], list[str]]:
+    """(the app modules ``package`` (``app.<name>``) imports beyond ``may_import``, the packages of ``not_in`` it
+    imports)."""
+    from_app = sorted(f"{m} imports {d}" for m, deps in imports().items() if within(m, (package,))
+                      for d in deps if not within(d, may_import))
+    packages = sorted(f"{module_name(p)} imports {name}" for p in (APP / package.split(".")[1]).rglob("*.py")
+                      for name in top_packages(p) & not_in)
+    return from_app, packages
+
+
 def test_risk_imports_no_inference_database_or_web():
-    from_app = sorted(f"{m} imports {d}" for m, deps in imports().items() if within(m, ("app.risk",))
-                      for d in deps if not within(d, RISK_MAY_IMPORT))
-    packages = sorted(f"{module_name(p)} imports {name}" for p in (APP / "risk").rglob("*.py")
-                      for name in top_packages(p) & NOT_IN_RISK)
-    assert (from_app, packages) == ([], [])
+    assert foreign_imports("app.risk", RISK_MAY_IMPORT, NOT_IN_RISK) == ([], [])
 
 
 def test_no_app_module_imports_bench():
@@ -127,8 +133,4 @@ NOT_IN_MAPS = {"sqlalchemy", "alembic", "psycopg", "fastapi", "starlette", "uvic
 
 
 def test_maps_imports_no_services_database_or_web():
-    from_app = sorted(f"{m} imports {d}" for m, deps in imports().items() if within(m, ("app.maps",))
-                      for d in deps if not within(d, MAPS_MAY_IMPORT))
-    packages = sorted(f"{module_name(p)} imports {name}" for p in (APP / "maps").rglob("*.py")
-                      for name in top_packages(p) & NOT_IN_MAPS)
-    assert (from_app, packages) == ([], [])
+    assert foreign_imports("app.maps", MAPS_MAY_IMPORT, NOT_IN_MAPS) == ([], [])

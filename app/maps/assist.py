@@ -4,7 +4,10 @@ probabilities and refined by the annotator's foreground / background scribbles.
 :func:`grabcut` is pure (an RGB array, a box, optional probabilities and scribbles in; a boolean mask out):
 it works on the box plus a margin, downscaled to at most :data:`WORK_SIDE` px, and pastes the result back at
 full resolution. :func:`cut_png` reads a media's image and its prediction's probabilities from storage and
-answers the mask as a grey PNG (255 = selected). The editor paints the selected pixels as one undoable command.
+answers the mask as a grey PNG (255 = selected); it decodes no more of the image than the cut needs, and never
+more than :data:`MAX_SIDE` px on the long side (the smallest stored level, a preview, that gives the box and its
+margin :data:`WORK_SIDE` px, :func:`app.maps.images.rgb_at_least`), so a 24 Mpx photograph costs a 2048 px
+preview, not a full decode. The editor paints the selected pixels as one undoable command.
 How many run at once is :mod:`app.services.assist`'s business.
 """
 
@@ -18,9 +21,9 @@ import numpy as np
 
 from app import models
 from app.errors import Invalid
-from app.imaging import decode_image
+from app.maps.images import rgb_at_least
 from app.maps.layers import decode_probs
-from app.maps.previews import EXTENSIONS
+from app.maps.previews import PREVIEW_SIZES
 from app.ml.processing import fit_longest
 from app.risk.render import encode_png
 from app.risk.taxonomy import CLASSES
@@ -36,6 +39,9 @@ ITERATIONS = 5
 MIN_CONTRAST = 0.2
 """The model seeds GrabCut only when one class is this much more probable inside the box than around it."""
 SCRIBBLE_RADIUS = 3  # px of the working image
+MAX_SIDE = max(PREVIEW_SIZES)
+"""The longest side of the image level a cut decodes at most: a box smaller than :data:`WORK_SIDE` there is cut
+at that level's resolution (up to 1/3 of a 6000 px image's)."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,15 @@ def _probs_in(probs: np.ndarray, crop: tuple[int, int, int, int], full: tuple[in
     return out
 
 
+def _crop(rgb: np.ndarray, crop: tuple[int, int, int, int], full: tuple[int, int]) -> np.ndarray:
+    """The pixels of ``crop`` (px of an image of ``full`` (W, H) size) in ``rgb``: that image or a smaller level
+    of it (at the level's resolution)."""
+    fx, fy = rgb.shape[1] / full[0], rgb.shape[0] / full[1]
+    x0, y0 = int(np.floor(crop[0] * fx)), int(np.floor(crop[1] * fy))
+    x1, y1 = max(x0 + 1, int(np.ceil(crop[2] * fx))), max(y0 + 1, int(np.ceil(crop[3] * fy)))
+    return np.ascontiguousarray(rgb[y0:y1, x0:x1])
+
+
 def _model_seed(mask: np.ndarray, inside: np.ndarray, probs: np.ndarray) -> str | None:
     """Mark the box's pixels probable foreground / background by the class that sets the box apart from its
     margin (most probable inside minus around); None (and ``mask`` unchanged) when no class does."""
@@ -118,23 +133,25 @@ def _model_seed(mask: np.ndarray, inside: np.ndarray, probs: np.ndarray) -> str 
 
 
 def grabcut(rgb: np.ndarray, box: Sequence[float], probs: np.ndarray | None = None, fg: Sequence[Point] = (),
-            bg: Sequence[Point] = (), iterations: int = ITERATIONS, work_side: int = WORK_SIDE) -> Cut:
-    """GrabCut of the object in ``box`` ([x0, y0, x1, y1], image px) of an (H, W, 3) uint8 image.
+            bg: Sequence[Point] = (), iterations: int = ITERATIONS, work_side: int = WORK_SIDE,
+            size: tuple[int, int] | None = None) -> Cut:
+    """GrabCut of the object in ``box`` ([x0, y0, x1, y1], image px) of an (H, W, 3) uint8 image; ``rgb`` may be
+    a smaller level of an image of ``size`` (W, H): the box, the scribbles and the result are in that image's px.
 
     ``probs``: the model's (C, h, w) class probabilities of the whole image (any resolution): where one class
     sets the box apart from its margin, its probability seeds probable foreground / background instead of the
     plain box (GrabCut re-estimates both). ``fg`` / ``bg``: scribble points [x, y] that are certainly object /
     certainly not. The result lies within the box."""
-    height, width = rgb.shape[:2]
+    width, height = size or (rgb.shape[1], rgb.shape[0])
     bx0, by0, bx1, by1 = check_request(width, height, box, fg, bg)
     margin = max(8, round(0.25 * max(bx1 - bx0, by1 - by0)))
     crop = (max(0, bx0 - margin), max(0, by0 - margin), min(width, bx1 + margin), min(height, by1 + margin))
     cw, ch = crop[2] - crop[0], crop[3] - crop[1]
-    ww, wh = fit_longest(cw, ch, work_side)
-    f = (ww / cw, wh / ch)
-    img = np.ascontiguousarray(rgb[crop[1]:crop[3], crop[0]:crop[2]])
-    if (ww, wh) != (cw, ch):
+    img = _crop(rgb, crop, (width, height))
+    ww, wh = fit_longest(img.shape[1], img.shape[0], work_side)  # no more px than the level holds
+    if (ww, wh) != (img.shape[1], img.shape[0]):
         img = cv2.resize(img, (ww, wh), interpolation=cv2.INTER_AREA)
+    f = (ww / cw, wh / ch)
     # the box in work px (at least one px inside)
     wx0, wy0 = int(np.floor((bx0 - crop[0]) * f[0])), int(np.floor((by0 - crop[1]) * f[1]))
     wx1 = max(wx0 + 1, int(np.ceil((bx1 - crop[0]) * f[0])))
@@ -164,12 +181,21 @@ def grabcut(rgb: np.ndarray, box: Sequence[float], probs: np.ndarray | None = No
     return Cut(out & keep, seed or "box")
 
 
+def level_side(width: int, height: int, bounds: tuple[int, int, int, int]) -> int:
+    """The longest side of the image level a cut of the box ``bounds`` (:func:`check_request`'s) reads, of a
+    ``width`` x ``height`` image: one where the box and its margin span :data:`WORK_SIDE` px (their
+    full-resolution size, when smaller), at most :data:`MAX_SIDE`."""
+    side = max(bounds[2] - bounds[0], bounds[3] - bounds[1])
+    span = min(side + 2 * max(8, round(0.25 * side)), max(width, height))  # the box and its margin (grabcut's)
+    return min(MAX_SIDE, int(np.ceil(max(width, height) * min(span, WORK_SIDE) / span)))
+
+
 def cut_png(storage: Storage, media: models.Media, probs_sha: str | None, box: Sequence[float],
            fg: Sequence[Point] = (), bg: Sequence[Point] = ()) -> tuple[bytes, Cut]:
     """The GrabCut mask of ``box`` on ``media`` as a grey PNG of the image's size (255 = selected), seeded by
-    the stored probabilities ``probs_sha`` (the plain box without)."""
-    data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
-    rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)
+    the stored probabilities ``probs_sha`` (the plain box without), read at the level :func:`level_side` asks."""
+    bounds = check_request(media.width, media.height, box, fg, bg)
+    rgb = rgb_at_least(storage, media, level_side(media.width, media.height, bounds))
     probs = decode_probs(storage.read("probs", probs_sha)) if probs_sha else None
-    cut = grabcut(rgb, box, probs, fg, bg)
+    cut = grabcut(rgb, box, probs, fg, bg, size=(media.width, media.height))
     return encode_png(cut.mask.astype(np.uint8) * 255, compression=6), cut

@@ -22,7 +22,7 @@ from app.errors import Conflict
 from app.imaging import decode_image
 from app.maps import drawn
 from app.maps.ground import buffer_radii
-from app.maps.images import read_png
+from app.maps.images import read_png, working_rgb
 from app.maps.previews import EXTENSIONS, snap_size
 from app.ml.processing import fit_longest
 from app.risk import render
@@ -160,11 +160,11 @@ def _sized(storage: Storage, kind: str, sha: str, key: LayerKey, interpolation: 
 
 
 def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
-    if key.size is not None:
-        data = storage.read("preview", f"{key.image_sha}_{key.size}")
+    if key.size is None:
+        rgb = working_rgb(storage, key.image_sha, key.image_ext, key.width * key.height, key.image_sha)
     else:
-        data = storage.read("image", key.image_sha, key.image_ext)
-    rgb = decode_image(data, key.image_sha, max_pixels=key.width * key.height + 1)
+        rgb = decode_image(storage.read("preview", f"{key.image_sha}_{key.size}"), key.image_sha,
+                           max_pixels=key.width * key.height + 1)
     w, h = _fit(key)
     return rgb if rgb.shape[:2] == (h, w) else cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
 

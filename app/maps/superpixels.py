@@ -1,13 +1,13 @@
-"""The superpixels of a media for the editor's magic wand: SLIC on the stored image, cached by content
-(``superpixels/<image sha>_<params>.png``, ids as R + 256 G)."""
+"""The superpixels of a media for the editor's magic wand: SLIC on the stored image at its working size
+(:data:`MAX_SIDE`: read from the smallest stored level that large, a preview, not a full decode), cached by
+content (``superpixels/<image sha>_<params>.png``, ids as R + 256 G)."""
 
 from __future__ import annotations
 
 import threading
 
 from app import models
-from app.imaging import decode_image
-from app.maps.previews import EXTENSIONS
+from app.maps.images import rgb_at_least
 from app.ml.superpixels import encode_ids, slic
 from app.risk.render import encode_png
 from app.storage import Storage
@@ -24,8 +24,7 @@ def png(storage: Storage, media: models.Media) -> bytes:
     with _lock:
         if path.is_file():
             return path.read_bytes()
-        data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
-        rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1) + 1)
+        rgb = rgb_at_least(storage, media, MAX_SIDE)
         out = encode_png(encode_ids(slic(rgb, N_SEGMENTS, COMPACTNESS, max_side=MAX_SIDE)), compression=6)
         storage.put("superpixels", out, name=name)
         return out

@@ -11,10 +11,9 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
-from app.imaging import decode_image
 from app.maps.ground import media_scale
+from app.maps.images import media_rgb
 from app.maps.layers import encode_probs
-from app.maps.previews import EXTENSIONS
 from app.ml.model_card import ModelCardError
 from app.ml.segmenter import Segmentation, Segmenter
 from app.ml.shipped import ModelNotInstalled, resolve_model
@@ -68,8 +67,7 @@ def run(session: Session, storage: Storage, model: ModelHandle, job: models.Job)
         raise RuntimeError(model.status)
     seg, media, pred = model.segmenter, job.media, job.prediction
     jobs.progress(session, job, 0.05, "decoding image")
-    data = storage.read("image", media.sha256, EXTENSIONS[media.mime])
-    rgb = decode_image(data, media.filename, max_pixels=max(media.width * media.height, 1))
+    rgb = media_rgb(storage, media)
     plan = plan_for(seg, rgb.shape[1], rgb.shape[0], media_scale(media))
     jobs.progress(session, job, 0.15, f"segmenting ({plan.tiles} tile{'s' if plan.tiles > 1 else ''})")
     out = seg.predict(rgb, plan)

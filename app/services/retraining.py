@@ -36,8 +36,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
-from app.imaging import decode_image
-from app.maps.previews import EXTENSIONS
+from app.maps.images import media_rgb
 from app.ml.model_card import ARCHITECTURES, load_card, write_card
 from app.ml.segmenter import Segmenter
 from app.risk.metrics import confusion_matrix, fold_confusion, summarize, under_predicted_share
@@ -194,8 +193,7 @@ def retrain(session: Session, storage: Storage, opts: RetrainOptions, *, actor: 
     pairs, corrected, held_pairs = [], [], []
     for i, row in enumerate(rows):
         media = row.media
-        rgb = decode_image(storage.read("image", media.sha256, EXTENSIONS[media.mime]), media.filename,
-                           max_pixels=media.width * media.height + 1)
+        rgb = media_rgb(storage, media)
         ids = label_service.read_mask(storage, row.mask_sha256)
         if i in held:
             held_pairs.append((rgb, ids))

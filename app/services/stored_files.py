@@ -21,7 +21,7 @@ from app.storage import Storage
 log = logging.getLogger(__name__)
 
 FILE_REFERENCES = (
-    ("media", "sha256", ("image", "video")),
+    ("media", "sha256", ("image", "video", "work")),
     ("prediction", "mask_sha256", ("mask",)),
     ("prediction", "confidence_sha256", ("confidence",)),
     ("prediction", "probs_sha256", ("probs",)),
@@ -29,7 +29,7 @@ FILE_REFERENCES = (
     ("label", "mask_sha256", ("mask",)),
 )
 """(table, column, storage kinds): every stored file a row names, by its sha256 (``app.storage`` layout)."""
-SWEPT_KINDS = ("image", "video", "mask", "confidence", "probs", "preview")
+SWEPT_KINDS = ("image", "video", "work", "mask", "confidence", "probs", "preview")
 ORPHAN_GRACE_S = 3600.0
 """A file younger than this is never swept: its row may be about to commit in another process."""
 

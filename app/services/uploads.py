@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 from app import models
 from app.config import Settings
 from app.imaging import ImageError, check_jpeg_data, decode_image, image_format, read_exif
+from app.maps.images import store_working_copy
 from app.maps.previews import EXTENSIONS, make_previews
 from app.schemas import UploadDuplicate, UploadRefused
 from app.services import audit
@@ -59,6 +60,7 @@ def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
 
 def _store(session: Session, storage: Storage, flight: models.Flight, item: _Checked, actor: str) -> models.Media:
     sha = storage.put("image", item.data, ext=EXTENSIONS[item.mime])
+    store_working_copy(storage, sha, item.data, item.rgb)  # the one decode: later reads take its pixels
     exif = read_exif(item.data)
     h, w = item.rgb.shape[:2]
     media = models.Media(
