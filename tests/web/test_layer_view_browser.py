@@ -152,6 +152,25 @@ def test_timeline_hover_readout(page, media, live_server):  # noqa: F811  (page 
     assert not page.is_visible("#readout")
 
 
+def test_timeline_rule_and_buffers_selectors_redraw_layer_shares_and_readout(page, media, live_server):  # noqa: F811
+    open_timeline(page, media)
+    page.select_option("#rule-select", "argmax")
+    page.wait_for_function("() => document.getElementById('layer-risk').src.includes('rule=argmax')")
+    readout = lambda r: "/data/risk.png" in r.url and "rule=argmax" in r.url and "buffers=none" in r.url  # noqa: E731
+    with page.expect_request(readout):  # the readout's risk grid: the same map
+        page.select_option("#buffers-select", "none")
+    page.wait_for_function("() => document.getElementById('layer-risk').src.includes('buffers=none')")
+    assert "rule=argmax" in page.url and "buffers=none" in page.url  # the page's query keeps the choice
+    page.wait_for_selector("#plot-caption:has-text('argmax')")
+    frame = media["frames"][int(page.get_attribute("#timeline-app", "data-position"))]
+    with httpx.Client(base_url=live_server.url, headers=bearer("analyst")) as http:
+        tl = http.get(f"/api/media/{media['video']}/timeline.json?rule=argmax&buffers=none").json()
+    shown = [f for f in tl["frames"] if f["media_id"] == frame["media_id"]][0]
+    assert shown["shares_rule"].startswith("argmax")
+    rows = page.inner_text("#shares")
+    assert f"raw under {shown['shares_rule']}" in rows  # the side panel shows the argmax shares of that map
+
+
 def test_timeline_wheel_zoom_drag_pan_and_fit_key(page, media):  # noqa: F811
     open_timeline(page, media)
     fitted = transform(page)
