@@ -35,19 +35,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from app.evaluation import evaluate, find_pairs, report  # noqa: E402
-from app.imaging import decode_image, read_image  # noqa: E402
+from app.imaging import read_image  # noqa: E402
 from app.ml.backends import OnnxBackend, TorchBackend  # noqa: E402
 from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.model_card import float_weights_file, load_card  # noqa: E402
 from app.ml.processing import normalize, pad_to_stride, resize_image  # noqa: E402
 from app.ml.segmenter import Segmenter, upsample_argmax  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
-from app.prediction import plan_for  # noqa: E402
 from app.risk.maps import risk_map  # noqa: E402
 from app.risk.render import colorize_levels, encode_png  # noqa: E402
 from app.risk.tables import default_table  # noqa: E402
-from app.services.predictions import encode_outputs  # noqa: E402
 from bench.outputs import command_line, save  # noqa: E402
+from bench.photo_profile import Clock, instrumented, photo  # noqa: E402
 
 SIZES = ((768, 512), (1500, 1000))
 
@@ -65,35 +64,20 @@ def time_backend(backend, image: np.ndarray, card, width: int, height: int, repe
 
 
 def end_to_end(segmenter: Segmenter, data: bytes, repeats: int) -> dict:
-    """One photo from its file's bytes to what a prediction job stores (decode, scale plan without a ground
-    scale, segmentation, the mask and confidence PNGs and the probabilities' npz, the class shares: the job's
-    own functions, without the database and the file writes): images/s and the network's share of the time
+    """One photo from its file's bytes to what a prediction job stores (:func:`bench.photo_profile.photo`: decode,
+    scale plan without a ground scale, segmentation, the mask and confidence PNGs and the probabilities' npz,
+    the class shares, without the database and the file writes): images/s and the network's share of the time
     (its ``backend.run`` calls, timed around each)."""
-    backend, spent = segmenter.backend, [0.0]
-    run = backend.run
-
-    def timed(x):
-        t = time.perf_counter()
-        try:
-            return run(x)
-        finally:
-            spent[0] += time.perf_counter() - t
-
-    def once():
-        rgb = decode_image(data, "photo.jpg")
-        encode_outputs(segmenter.predict(rgb, plan_for(segmenter, rgb.shape[1], rgb.shape[0], None)))
-
-    once()
-    backend.run = timed
-    try:
+    photo(segmenter, data)
+    clock = Clock()
+    with instrumented(segmenter, clock):
         t0 = time.perf_counter()
         for _ in range(repeats):
-            once()
+            photo(segmenter, data)
         total = time.perf_counter() - t0
-    finally:
-        del backend.run  # the instance attribute: the class's method again
-    return {"img_per_s": repeats / total, "ms": total / repeats * 1e3, "network_ms": spent[0] / repeats * 1e3,
-            "network_share": spent[0] / total}
+    network = clock.wall["network"]
+    return {"img_per_s": repeats / total, "ms": total / repeats * 1e3, "network_ms": network / repeats * 1e3,
+            "network_share": network / total}
 
 
 def spread(values: list[float]) -> dict:

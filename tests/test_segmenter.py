@@ -115,6 +115,15 @@ def test_normalize_imagenet_mean_is_zero():
     np.testing.assert_allclose(out[:, 0, 0], [0.325 / 58.395, -0.28 / 57.12, 0.47 / 57.375], rtol=1e-4)
 
 
+def test_normalize_gives_the_whole_image_formula_bit_for_bit():
+    # the planes are written channel by channel: the same float32 bits as the formula on the whole image, also
+    # for a window of a larger image (a tile: rows not contiguous)
+    img = np.random.default_rng(3).integers(0, 256, (70, 90, 3), dtype=np.uint8)
+    for view in (img, img[5:61, 7:80]):
+        whole = (view.astype(np.float32) - IMAGENET_MEAN) / IMAGENET_STD
+        assert normalize(view, IMAGENET_MEAN, IMAGENET_STD).tobytes() == whole.transpose(2, 0, 1).copy().tobytes()
+
+
 def test_resize_image_identity_and_area():
     img = _smooth_image(40, 30)
     assert resize_image(img, 40, 30) is img

@@ -14,9 +14,16 @@ STRIDE = 32
 
 
 def normalize(image: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 -> (3, H, W) float32, ``(x - mean) / std`` per channel on the 0..255 scale."""
-    x = (image.astype(np.float32) - mean.astype(np.float32)) / std.astype(np.float32)
-    return np.ascontiguousarray(x.transpose(2, 0, 1))
+    """(H, W, 3) uint8 -> (3, H, W) float32, ``(x - mean) / std`` per channel on the 0..255 scale, written channel
+    by channel into the output planes (the same float32 operations as on the whole image, without its float
+    copy and transpose: several times faster)."""
+    h, w, _ = image.shape
+    out = np.empty((3, h, w), np.float32)
+    m, s = mean.astype(np.float32), std.astype(np.float32)
+    for c in range(3):
+        np.subtract(image[:, :, c], m[c], out=out[c], dtype=np.float32)
+        np.divide(out[c], s[c], out=out[c])
+    return out
 
 
 def pad_to_stride(chw: np.ndarray, stride: int = STRIDE) -> tuple[np.ndarray, tuple[int, int]]:
