@@ -108,6 +108,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     # --- landing zones + reports (issue 7): add lines here
     ("GET", "/api/media/{media_id}/landing-zones"): EVERYONE,  # drawn in the viewer
     ("GET", "/api/flights/{flight_id}/report.{fmt}"): ("admin", "analyst", "regulator"),
+    ("GET", "/api/report-progress/{token}"): ("admin", "analyst", "regulator"),  # one's own builds (issue 38)
     ("GET", "/regulator"): ("admin", "analyst", "regulator"),
     ("GET", "/regulator/flights/{flight_id}"): ("admin", "analyst", "regulator"),
     ("GET", "/api/signing-key"): EVERYONE,

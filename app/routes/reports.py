@@ -16,7 +16,7 @@ from app.reporting import render_html, render_pdf
 from app.reporting.received import report_from_json, report_from_pdf
 from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
-from app.services import labels, media, reports, risk_tables, signing
+from app.services import labels, media, report_progress, reports, risk_tables, signing
 
 router = APIRouter(tags=["landing zones and reports"])
 Buffer = Annotated[float | None, Query(ge=0, le=100_000)]
@@ -47,6 +47,10 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
                              scale, rule_by_name(rule), buffers_by_name(buffers), label)
 
 
+PROGRESS = report_progress.ReportProgress()
+"""The report builds of this server process that asked to be tracked (``progress=TOKEN``)."""
+
+
 def _report(session, state, user, flight_id: int, media_ids: list[int] | None, table: int | None, **options) -> dict:
     card = state.model.segmenter.card if state.model.segmenter is not None else None
     return reports.gather(session, state.storage, flight_id, media_ids=media_ids or None, table_id=table,
@@ -62,23 +66,44 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
                   max_level: Annotated[int, Query(ge=1, le=6)] = 2,
                   radius_px: Annotated[float | None, Query(ge=0, le=100_000)] = None,
                   radius_m: Annotated[float | None, Query(ge=0, le=10_000)] = None,
-                  rule: RuleName = "conservative") -> Response:
+                  rule: RuleName = "conservative",
+                  progress: Annotated[str | None, Query(description="a token of the caller's choosing (8-64 of "
+                                                        "A-Z a-z 0-9 - _): GET /api/report-progress/{token} says "
+                                                        "how far the build has got")] = None) -> Response:
     """The flight's evidence report (``media=ID`` repeated: only those images) as HTML, PDF or JSON;
     landing zones with ``max_level``/``radius_m``/``radius_px`` (default 2.5 m with a scale, else 16 px);
     overlays and zones under the decision ``rule``; the audit trail for the roles allowed to read it."""
-    report = _report(session, state, user, flight_id, media_id, table, zone_level=max_level, radius_px=radius_px,
-                     radius_m=radius_m, rule=rule_by_name(rule))
-    name = f"groundrisk-flight-{flight_id}-report.{fmt}"
-    report = state.signer.sign(report)
-    if fmt == "json":
-        return JSONResponse(report, headers={"Content-Disposition": f'inline; filename="{name}"'})
-    html = render_html(report)
-    if fmt == "html":
-        return HTMLResponse(html)
-    pdf = render_pdf(html, report)
-    reports.record_issued_pdf(session, report, pdf, actor=user.username)
-    return Response(pdf, media_type="application/pdf",
-                    headers={"Content-Disposition": f'attachment; filename="{name}"'})
+    step = PROGRESS.start(user.id, progress) if progress is not None else None
+    try:
+        report = _report(session, state, user, flight_id, media_id, table, zone_level=max_level,
+                         radius_px=radius_px, radius_m=radius_m, rule=rule_by_name(rule), progress=step)
+        n = report["selection"]["media_count"]
+        name = f"groundrisk-flight-{flight_id}-report.{fmt}"
+        report = state.signer.sign(report)
+        if fmt == "json":
+            return JSONResponse(report, headers={"Content-Disposition": f'inline; filename="{name}"'})
+        if step:
+            step(n, n, "signing and laying out the HTML")
+        html = render_html(report)
+        if fmt == "html":
+            return HTMLResponse(html)
+        if step:
+            step(n, n, "rendering the PDF")
+        pdf = render_pdf(html, report)
+        reports.record_issued_pdf(session, report, pdf, actor=user.username)
+        return Response(pdf, media_type="application/pdf",
+                        headers={"Content-Disposition": f'attachment; filename="{name}"'})
+    finally:
+        if progress is not None:
+            PROGRESS.finish(user.id, progress)
+
+
+@router.get("/api/report-progress/{token}")
+def report_progress_of(token: str, user: CurrentUser) -> dict:
+    """How far the caller's report build under ``token`` (``progress=`` of the report request) has got:
+    ``done`` of ``total`` media, the ``stage``, ``finished``, ``elapsed_s``; 404 before it starts (or once this
+    server process has forgotten it)."""
+    return PROGRESS.get(user.id, token)
 
 
 @router.get("/regulator", response_class=HTMLResponse, include_in_schema=False)

@@ -45,6 +45,7 @@ from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
 from app.services.report_images import key_frames, overlay_uri
+from app.services.report_progress import Step
 from app.services.retraining import verdict
 from app.services.signing import digest
 from app.services.video import runs as video_runs
@@ -369,11 +370,13 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
            table_id: int | None = None, model_card: ModelCard | None = None, zone_level: int = 2,
            radius_px: float | None = None, radius_m: float | None = None, top_n: int = 5,
            now: datetime | None = None, rule: DecisionRule | None = None, with_audit: bool = True,
-           buffers: SafetyBuffers = DEFAULT_BUFFERS, with_overlays: bool = True) -> dict:
+           buffers: SafetyBuffers = DEFAULT_BUFFERS, with_overlays: bool = True, progress: Step | None = None) -> dict:
     """The report of ``flight_id`` (only ``media_ids`` when given) under risk table ``table_id`` (default) and
     decision ``rule`` (default: the shipped conservative rule) for overlays and landing zones; the audit
     trail only ``with_audit`` (readers the policy lets see it), else ``audit`` is None; the overlay images only
-    ``with_overlays`` (a page that shows the figures alone skips encoding them; ``overlay`` is then None)."""
+    ``with_overlays`` (a page that shows the figures alone skips encoding them; ``overlay`` is then None).
+    ``progress(done, total, stage)`` is called before each media and once they are all done
+    (app.services.report_progress)."""
     rule = rule if rule is not None else default_rule()
     flight = flight_service.get(session, flight_id)
     table = risk_tables.resolve(session, table_id)
@@ -386,7 +389,9 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         chosen = [m for m in chosen if m.id in set(media_ids)]
     items, used_models, pred_ids, job_ids, people_counts, evidence = [], {}, [], [], [], []
     volume = VolumeEvidence(flight)
-    for m in chosen:
+    step = progress or (lambda done, total, stage: None)
+    for done, m in enumerate(chosen):
+        step(done, len(chosen), f"{m.kind} {done + 1} of {len(chosen)}: {m.filename}")
         pred = m.predictions[-1] if m.predictions else None
         scale = ground.media_scale(m, flight)
         item = {"id": m.id, "kind": m.kind, "filename": m.filename, "mime": m.mime, "width": m.width,
@@ -456,6 +461,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
         else:
             volume.add(m, item)
         items.append(item)
+    step(len(chosen), len(chosen), "reviews, corrections, audit trail and the SORA sections")
     ids = [m.id for m in chosen]
     used = [{**u, **model_lineage(session, u["sha256"])} for u in used_models.values()]
     # corrected frames of the chosen videos are reviewed and corrected like images
