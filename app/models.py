@@ -87,6 +87,8 @@ class Media(Base):
         ForeignKey("media.id", ondelete="CASCADE", name="fk_media_video_media_id"))
     frame_index: Mapped[int | None] = mapped_column(Integer)  # kind 'frame': its index in the video (0015)
     georef: Mapped[dict | None] = mapped_column(JSON)  # uploads: app.geo.footprint.georeference (0016)
+    # the labeller an image or frame is assigned to (0020; app.services.work_inbox.assign), None: nobody
+    assignee: Mapped[str | None] = mapped_column(String(64), index=True)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
     flight: Mapped[Flight] = relationship(back_populates="media")
     predictions: Mapped[list[Prediction]] = relationship(back_populates="media", order_by="Prediction.id")

@@ -94,6 +94,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/api/labels/submit"): LABELLERS,  # several drafts in one batch (issue 38)
     ("GET", "/api/inbox"): LABELLERS,  # what awaits the caller: rejected labels, drafts, the uncertainty queue
     ("GET", "/inbox"): LABELLERS,  # its page (issue 38)
+    ("PUT", "/api/media/{media_id}/assignee"): ANALYSTS,  # who labels an image or frame (the inbox, issue 38)
     ("POST", "/api/labels/{label_id}/review"): ANALYSTS,
     ("GET", "/api/labels/{label_id}/diff.png"): EVERYONE,  # the reviewer's compare layer (issue 18)
     ("GET", "/api/review-inbox"): ANALYSTS,  # submitted labels awaiting review (issue 18)

@@ -164,6 +164,7 @@ class MediaPublic(_Out):
     label_status: str | None = None  # the newest label version's review state (issue 6); None: no label
     label_version: int | None = None
     history: list[PredictionBrief] | None = None  # one media's detail: every prediction, oldest first (issue 38)
+    assignee: str | None = None  # the labeller it is assigned to (the annotator's inbox, issue 38)
 
 
 class UploadRefused(BaseModel):

@@ -80,8 +80,24 @@ def review_inbox(session: SessionDep) -> list[dict]:
 def inbox(session: SessionDep, state: StateDep, user: CurrentUser) -> dict:
     """What awaits the caller (issue 38): ``rejected`` (their newest label was rejected: reviewer, comment),
     ``drafts`` (unsubmitted, ``propagated_from`` where carried to a video frame), ``submitted`` (awaiting a
-    reviewer) and ``queue`` (unlabelled images, most uncertain first); each row's ``url`` opens it."""
+    reviewer), ``assigned`` (images and frames assigned to them, not yet submitted) and ``queue`` (unlabelled,
+    unassigned images, most uncertain first); each row's ``url`` opens it."""
     return work_inbox.inbox(session, state.storage, user.username)
+
+
+class Assignee(BaseModel):
+    """Body of PUT /api/media/{id}/assignee (one field, kept beside its route)."""
+
+    model_config = ConfigDict(extra="forbid")
+    username: str | None = Field(max_length=64, description="the labeller, or null: nobody")
+
+
+@router.put("/api/media/{media_id}/assignee", responses={422: {"description": "a video, or not a labeller"}})
+def assign(media_id: int, body: Assignee, session: SessionDep, user: CurrentUser) -> dict:
+    """Assign an image or video frame to a labeller (it is in their inbox until a label of it is submitted or
+    accepted), or to nobody; audited."""
+    row = work_inbox.assign(session, media.get(session, media_id), body.username, actor=user.username)
+    return {"media_id": row.id, "assignee": row.assignee}
 
 
 class SubmitMany(BaseModel):

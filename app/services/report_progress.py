@@ -25,7 +25,8 @@ Step = Callable[[int, int, str], None]
 
 
 class ReportProgress:
-    """Builds by (user id, token): ``done``, ``total``, ``stage``, ``finished``, seconds since the start."""
+    """Builds by (user id, token): ``done``, ``total``, ``stage``, ``finished``, seconds from the start (to the
+    end, once finished)."""
 
     def __init__(self, keep: int = KEEP):
         self._lock = threading.Lock()
@@ -52,8 +53,9 @@ class ReportProgress:
 
     def finish(self, owner: int, token: str, stage: str = "done") -> None:
         with self._lock:
-            if (owner, token) in self._builds:
-                self._builds[(owner, token)].update(finished=True, stage=stage)
+            build = self._builds.get((owner, token))
+            if build is not None:
+                build.update(finished=True, stage=stage, ended=time.monotonic())
 
     def get(self, owner: int, token: str) -> dict:
         """The build's state; NotFound when none of ``owner``'s is tracked under ``token`` (yet)."""
@@ -61,5 +63,5 @@ class ReportProgress:
             build = self._builds.get((owner, token))
             if build is None:
                 raise NotFound(f"no report build under progress token {token!r} (not started yet, or forgotten)")
-            return {k: v for k, v in build.items() if k != "started"} | {
-                "elapsed_s": round(time.monotonic() - build["started"], 1)}
+            return {k: v for k, v in build.items() if k not in ("started", "ended")} | {
+                "elapsed_s": round(build.get("ended", time.monotonic()) - build["started"], 1)}

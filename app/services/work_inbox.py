@@ -4,8 +4,10 @@
 fix is a new version over it: a rejected label is not submitted again as it was). ``drafts``: media whose newest
 label is the caller's unsubmitted draft, those carried to video frames (app.services.video.frames.propagate) marked
 with where they came from; :func:`app.services.labels.submit_many` submits them in one batch. ``submitted``: the
-caller's labels awaiting a reviewer. ``queue``: images nobody has labelled yet, most uncertain first by the
-review priority the flight's review walk uses (app.services.media.review), the first :data:`QUEUE_SIZE`.
+caller's labels awaiting a reviewer. ``assigned``: images and video frames an analyst assigned to the caller
+(:func:`assign`, ``media.assignee``) that no submitted or accepted label covers yet. ``queue``: images nobody
+has labelled yet or been assigned, most uncertain first by the review priority the flight's review walk uses
+(app.services.media.review), the first :data:`QUEUE_SIZE`.
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ from __future__ import annotations
 from sqlalchemy import exists, func, select
 from sqlalchemy.orm import Session, selectinload
 
-from app import models
-from app.services import risk_tables
+from app import models, policy
+from app.services import audit, risk_tables
+from app.services.errors import Invalid
 from app.services.media import latest_prediction
 from app.services.media import review as review_priority
 from app.services.video import frames
@@ -49,10 +52,12 @@ def _newest_labels(session: Session, author: str):
 
 
 def _queue(session: Session, storage: Storage) -> list[dict]:
-    """Unlabelled images with a finished prediction, highest review priority first (:data:`QUEUE_SIZE`)."""
+    """Unlabelled images nobody is assigned, with a finished prediction, highest review priority first
+    (:data:`QUEUE_SIZE`)."""
     table = risk_tables.resolve(session, None)
     rows = session.scalars(select(models.Media).where(
-        models.Media.kind == "image", ~exists().where(models.Label.media_id == models.Media.id))
+        models.Media.kind == "image", models.Media.assignee.is_(None),
+        ~exists().where(models.Label.media_id == models.Media.id))
         .order_by(models.Media.id).options(selectinload(models.Media.predictions), selectinload(models.Media.flight)))
     scored = []
     for m in rows:
@@ -67,9 +72,39 @@ def _queue(session: Session, storage: Storage) -> list[dict]:
             for score, m in scored[:QUEUE_SIZE]]
 
 
+def assign(session: Session, media: models.Media, username: str | None, *, actor: str) -> models.Media:
+    """Assign an image or video frame to a labeller (an active admin, analyst or annotator), or to nobody
+    (``None``); audited as ``media.assign``."""
+    if media.kind == "video":
+        raise Invalid(f"media {media.id} is a video: assign its sampled frames, or the images")
+    if username is not None:
+        user = session.scalars(select(models.User).where(models.User.username == username)).first()
+        if user is None or user.disabled or user.role not in policy.LABELLERS:
+            raise Invalid(f"username: {username!r} is not an active user who labels (admin, analyst, annotator)")
+    before, media.assignee = media.assignee, username
+    audit.record(session, actor=actor, action="media.assign", object_type="media", object_id=media.id,
+                 before=before, after=username)
+    session.commit()
+    return media
+
+
+def _assigned(session: Session, username: str) -> list[dict]:
+    """The media assigned to ``username`` whose newest label (anyone's) is neither submitted nor accepted."""
+    newest = (select(models.Label.media_id, func.max(models.Label.version).label("version"))
+              .group_by(models.Label.media_id).subquery())
+    done = exists().where(models.Label.media_id == models.Media.id, newest.c.media_id == models.Label.media_id,
+                          newest.c.version == models.Label.version,
+                          models.Label.status.in_((LabelStatus.SUBMITTED, LabelStatus.ACCEPTED)))
+    rows = session.scalars(select(models.Media).where(models.Media.assignee == username, ~done)
+                           .order_by(models.Media.id).options(selectinload(models.Media.flight)))
+    return [_where(session, m, m.flight) | {"url": f"/media/{m.id}"} for m in rows]
+
+
 def inbox(session: Session, storage: Storage, username: str) -> dict:
-    """The caller's rejected labels, drafts, submitted labels and the uncertainty queue (module docstring)."""
+    """The caller's rejected labels, drafts, submitted labels, assigned media and the uncertainty queue (module
+    docstring)."""
     out: dict[str, list[dict]] = {"rejected": [], "drafts": [], "submitted": []}
+    out["assigned"] = _assigned(session, username)
     for label, media, flight in _newest_labels(session, username):
         row = _where(session, media, flight) | {"label_id": label.id, "version": label.version,
                                                 "changed_share": label.changed_share, "status": label.status}

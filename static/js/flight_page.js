@@ -52,6 +52,7 @@ function card(m) {
     el("figcaption", {}, el("a", { href: `/media/${m.id}`, class: "name" }, m.filename),
       el("span", { class: `badge ${status}` }, statusText(p)),
       m.label_status ? el("span", { class: `badge label ${m.label_status}` }, `label v${m.label_version} ${m.label_status}`) : null,
+      m.assignee ? el("span", { class: "badge assignee", title: "assigned to label it (their inbox)" }, `→ ${m.assignee}`) : null,
       domainBadge(p), progress, ...risk, reviewLine(m.review),
       p && p.error ? el("span", { class: "error" }, p.error) : null, retry,
       canDelete ? el("button", { type: "button", class: "delete", title: "delete this file with its predictions "
@@ -206,6 +207,11 @@ document.getElementById("bulk-all")?.addEventListener("click", () => {
 document.getElementById("bulk-retry")?.addEventListener("click", () => each(
   chosen().filter((m) => m.prediction && m.prediction.status === "failed" && m.prediction.job), "Retry",
   (m) => api(`/api/jobs/${m.prediction.job.id}/retry`, { method: "POST" })));
+document.getElementById("bulk-assign")?.addEventListener("click", () => {
+  const username = document.getElementById("bulk-assignee").value.trim() || null; // empty: assigned to nobody
+  each(chosen().filter((m) => m.kind !== "video"), username ? `Assign to ${username}` : "Unassign",
+    (m) => api(`/api/media/${m.id}/assignee`, { method: "PUT", json: { username } }));
+});
 document.getElementById("bulk-delete")?.addEventListener("click", () => {
   const items = chosen();
   if (!items.length || !window.confirm(`Delete ${items.length} file(s) with their predictions and corrections? `

@@ -79,3 +79,32 @@ def test_drafts_are_submitted_in_one_batch_all_or_none(api):  # noqa: F811
     assert api.get("/api/inbox", **as_("annotator")).json()["drafts"] == []
     assert api.post("/api/labels/submit", json={"label_ids": []}, **as_("annotator")).status_code == 422
     assert api.post("/api/labels/submit", json={"label_ids": [10**9]}, **as_("annotator")).status_code == 404
+
+
+def test_an_analyst_assigns_images_to_a_labeller_and_the_inbox_keeps_them_until_submitted(api):  # noqa: F811
+    (_, first, pred_id), (_, second, _) = upload(api, "a1.png"), upload(api, "a2.png", seed=1)
+    put = lambda mid, who, role="analyst": api.put(f"/api/media/{mid}/assignee", json={"username": who},  # noqa: E731
+                                                   **as_(role))
+    assert put(first, "annotator").json() == {"media_id": first, "assignee": "annotator"}
+    assert put(second, "annotator").status_code == 200
+    assert put(second, "annotator", role="annotator").status_code == 403  # analysts and admins assign
+    r = put(first, "regulator")
+    assert r.status_code == 422 and "not an active user who labels" in r.json()["detail"]
+    assert put(first, "nobody-here").status_code == 422
+    box = api.get("/api/inbox", **as_("annotator")).json()
+    assert [a["media_id"] for a in box["assigned"]] == [first, second] and box["queue"] == []  # assigned: not queued
+    assert api.get(f"/api/media/{first}", **as_("annotator")).json()["assignee"] == "annotator"
+
+    ids = prediction_ids(api, first)
+    ids[0:8, 0:8] = 15
+    label = save(api, first, ids, f"prediction:{pred_id}").json()
+    assert [a["media_id"] for a in api.get("/api/inbox", **as_("annotator")).json()["assigned"]] == [first, second]
+    api.post(f"/api/labels/{label['id']}/submit", **as_("annotator"))  # submitted: no longer waiting on them
+    assert [a["media_id"] for a in api.get("/api/inbox", **as_("annotator")).json()["assigned"]] == [second]
+    assert put(second, None).json()["assignee"] is None
+    box = api.get("/api/inbox", **as_("annotator")).json()
+    assert box["assigned"] == [] and [q["media_id"] for q in box["queue"]] == [second]
+    events = api.get("/api/audit?object_type=media", **as_("admin")).json()
+    assigned = {(e["object_id"], e["before"], e["after"]) for e in events if e["action"] == "media.assign"}
+    assert assigned == {(str(first), None, "annotator"), (str(second), None, "annotator"),
+                        (str(second), "annotator", None)}

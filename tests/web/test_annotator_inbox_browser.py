@@ -1,6 +1,7 @@
 """The annotator's inbox in Chromium at 1280x720 (issue 38): the nav's Inbox shows the rejected label with the
 reviewer's comment (one click opens the viewer comparing it), the drafts carried to video frames checked and
-submitted in one batch, and the unlabelled image at the top of the uncertainty queue one click away. Real
+submitted in one batch, and the unlabelled image at the top of the uncertainty queue one click away; images an
+analyst assigns from the flight page's bulk bar are in the annotator's inbox. Real
 server on loopback, real SQLite file, the tiny real ONNX model, a synthetic clip.
 
 Skipped when playwright or /usr/bin/chromium is missing, unless CI is set (then they must run)."""
@@ -11,13 +12,11 @@ import httpx
 import pytest
 
 from app.risk.render import encode_png
-from tests.web.conftest import bearer
+from tests.web.conftest import bearer, encode, wait_job
 from tests.web.test_browser import browser, scene  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_frame_corrections import ids_of, processed_video
 from tests.web.test_frame_propagation import source_label
 from tests.web.test_labels_browser import _context, _upload
-
-pytestmark = pytest.mark.video
 
 
 def _save(http, media_id: int, ids, parent: str) -> dict:
@@ -27,6 +26,7 @@ def _save(http, media_id: int, ids, parent: str) -> dict:
     return r.json()
 
 
+@pytest.mark.video
 def test_the_inbox_opens_the_rejected_label_and_submits_the_carried_drafts_at_once(browser, live_server,  # noqa: F811
                                                                                  tmp_path):
     _, rejected_media = _upload(live_server, scene(450, 300, seed=3), "rejected.png")
@@ -78,3 +78,31 @@ def test_the_inbox_opens_the_rejected_label_and_submits_the_carried_drafts_at_on
     page.wait_for_url(f"**/media/{unlabelled}?order=uncertainty")
     context.close()
     assert not problems, problems
+
+
+def test_images_assigned_on_the_flight_page_are_in_the_annotators_inbox(browser, live_server):  # noqa: F811
+    flight, first = _upload(live_server, scene(300, 200, seed=5), "first.png")
+    with httpx.Client(base_url=live_server.url, timeout=60, headers=bearer("analyst")) as analyst:
+        (item,) = analyst.post(f"/api/flights/{flight}/media", files=[
+            ("files", ("second.png", encode(scene(300, 200, seed=6), "PNG"), "image/png"))]).json()
+        assert wait_job(analyst.get, item["prediction"]["job"]["id"], timeout=240)["status"] == "done"
+    context, page, problems = _context(browser, live_server, "analyst")
+    page.goto(f"/flights/{flight}")
+    page.wait_for_selector(f".thumb[data-media-id='{item['id']}']")
+    page.click("#bulk-all")
+    page.fill("#bulk-assignee", "annotator")
+    page.click("#bulk-assign")
+    page.wait_for_selector("#upload-messages li.ok:has-text('Assign to annotator: 2 of 2 done')")
+    page.wait_for_selector(f".thumb[data-media-id='{first}'] .badge.assignee:has-text('annotator')")
+    context.close()
+
+    context2, page, problems2 = _context(browser, live_server, "annotator")
+    page.set_viewport_size({"width": 1280, "height": 720})
+    page.goto("/inbox")
+    rows = page.locator("#inbox-assigned .inbox-row")
+    assert [r.get_attribute("data-media-id") for r in rows.all()] == [str(first), str(item["id"])]
+    assert page.locator("#inbox-queue .inbox-row").count() == 0  # assigned images leave the open queue
+    rows.first.locator("a.open").click()
+    page.wait_for_url(f"**/media/{first}")
+    context2.close()
+    assert not problems and not problems2, (problems, problems2)
