@@ -58,6 +58,7 @@ from app.risk.decision import (  # noqa: E402
     default_rule,
     dequantize_probs,
     effective_levels,
+    parse_probable,
     quantize_probs,
     tail_probabilities,
     uncertain_mask,
@@ -282,7 +283,7 @@ def run(model: Path, data: Path, limit: int | None, threads: int | None, split: 
             print(f"{mode} {stem}", flush=True)
         for d, t in tallies.values():
             rows.append({"mode": mode, "design": d.name, "threshold": d.rule.thresholds[5],
-                         "probable": d.rule.probable, "min_area_m2": d.min_area, "max_doubt": d.max_doubt,
+                         "probable": d.rule.to_dict()["probable"], "min_area_m2": d.min_area, "max_doubt": d.max_doubt,
                          "zones": d.zones, **t.row()})
     return {"model": {"name": seg.card.name, "version": seg.card.version, "sha256": seg.card.sha256},
             "split": split, "images": len(stems), "gsd_cm": gsd_cm, "buffers": DEFAULT_BUFFERS.to_dict(gsd_cm / 100),
@@ -316,8 +317,8 @@ def plot(result: dict, path: Path) -> Path:
         return [r for r in rows if r["mode"] == mode and all(r.get(k) == v for k, v in kv.items())]
 
     def star(ax, mode: str, x: str, y) -> None:
-        for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5], probable=shipped.probable,
-                      max_doubt=DEFAULT_MAX_DOUBT):
+        for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5],
+                      probable=shipped.to_dict()["probable"], max_doubt=DEFAULT_MAX_DOUBT):
             ax.plot([r[x] * (100 if x != "max_doubt" else 1)], [y(r)], "r*", ms=14, label="shipped")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, mode in zip(axes, ("gsd", "no-gsd")):
@@ -341,20 +342,30 @@ def plot(result: dict, path: Path) -> Path:
     save_figure(fig, path)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, mode in zip(axes, ("gsd", "no-gsd")):
-        pts = sorted({r["probable"]: r for r in pick(mode, design="uncertain", threshold=shipped.thresholds[5])
-                      if r["probable"] is not None}.values(), key=lambda r: r["probable"])
-        ps = [r["probable"] for r in pts]
-        ax.plot(ps, [100 * r["safe_painted_high"] for r in pts], marker="o", label="safe ground painted >= 4 (%)")
-        ax.plot(ps, [100 * r["safe_uncertain_high"] for r in pts], marker="s", label="... uncertain >= 4 (%)")
+        at_t = pick(mode, design="uncertain", threshold=shipped.thresholds[5])
+        one = sorted({r["probable"]: r for r in at_t if isinstance(r["probable"], float)}.values(),
+                     key=lambda r: r["probable"])
+        per = sorted({r["probable"]["4"]: r for r in at_t if isinstance(r["probable"], dict)
+                      and set(r["probable"]) == {"4", "5"}}.values(), key=lambda r: r["probable"]["4"])
+        twin = ax.twinx()
+        for pts, ps, how in ((one, [r["probable"] for r in one], "both levels"),
+                             (per, [r["probable"]["4"] for r in per], "level 4 only")):
+            if not pts and how == "level 4 only":  # the one-value series is drawn even when empty (the legend)
+                continue
+            ls = "-" if how == "both levels" else "--"
+            ax.plot(ps, [100 * r["safe_painted_high"] for r in pts], marker="o", ls=ls, color="C0",
+                    label=f"safe ground painted >= 4 (%), {how}")
+            ax.plot(ps, [100 * r["safe_uncertain_high"] for r in pts], marker="s", ls=ls, color="C1",
+                    label=f"... uncertain >= 4 (%), {how}")
+            twin.plot(ps, [r["level5_ratio"] for r in pts], marker="x", ls=ls, color="green",
+                      label=f"painted level 5 / true people grown (right), {how}")
         ax.axhline(2.0, color="grey", ls=":")
         ax.set_ylabel("% of true safe ground off the true buffers")
-        twin = ax.twinx()
-        twin.plot(ps, [r["level5_ratio"] for r in pts], marker="x", color="green",
-                  label="painted level 5 / true people grown (right)")
         twin.axhline(1.5, color="green", ls=":")
         twin.set_ylabel("painted level-5 area / true people area grown")
         twin.legend(fontsize=7, loc="upper center")
-        ax.set_xlabel(f"probable: P(level >= L) an argmax hazard needs (t = {shipped.thresholds[5]:g})")
+        ax.set_xlabel(f"probable: P(level >= L) an argmax hazard needs (t = {shipped.thresholds[5]:g}; level 4 only:"
+                      " level 5 keeps its own)")
         ax.set_title(f"{mode}: what grows buffers")
         ax.legend(fontsize=7)
     save_figure(fig, path.with_name(path.stem + "_probable.png"))
@@ -398,6 +409,15 @@ def _maybe(text: str) -> float | None:
     return None if text.lower() == "none" else float(text)
 
 
+def probable_arg(text: str) -> float | dict[int, float] | None:
+    """A ``--probables`` value: ``none``, one number, or a per-level JSON mapping such as ``{"4":0.5,"5":0.8}``
+    (``app.risk.decision.parse_probable`` checks it)."""
+    try:
+        return parse_probable(None if text.lower() == "none" else json.loads(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--model", type=Path, default=None, help="ONNX model (default: the shipped default)")
@@ -409,7 +429,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--footprint", action="store_true", help="print the person footprint figures and exit")
     ap.add_argument("--quick", action="store_true", help="three designs only (today's, the shipped one, no checks)")
     ap.add_argument("--thresholds", type=float, nargs="+", help="rule thresholds t (levels 4 and 5) to sweep")
-    ap.add_argument("--probables", type=_maybe, nargs="+", help="probable thresholds to sweep ('none': argmax)")
+    ap.add_argument("--probables", type=probable_arg, nargs="+",
+                    help="probable thresholds to sweep: a number, a per-level JSON mapping '{\"4\":0.5,\"5\":0.8}', "
+                         "or 'none' (argmax)")
     ap.add_argument("--doubts", type=_maybe, nargs="+", help="zone max_doubt values to sweep ('none': no check)")
     ap.add_argument("--areas", type=_maybe, nargs="+",
                     help="ground areas (m²) a probable person's component needs, to sweep ('none': no check)")

@@ -15,9 +15,11 @@ from app.risk.decision import (
     ARGMAX,
     UNCERTAIN_BASE,
     DecisionRule,
+    DecisionRuleError,
     decide,
     default_rule,
     effective_levels,
+    parse_rule,
     raised_rule,
     tail_probabilities,
     uncertain_mask,
@@ -71,6 +73,40 @@ def test_an_argmax_hazard_below_the_probable_threshold_is_uncertain_too():
     grown = buffer_levels(drawn, {5: 2.0})
     assert grown[3, 1] == 5 and grown[1, 3] == 5  # grown from the probable one at (3, 3) ...
     assert grown[1, 0] == 0 and grown[0, 1] == 0  # ... not from the uncertain one at (0, 0)
+
+
+def test_a_per_level_probable_lets_a_vehicle_grow_its_buffer_at_a_lower_confidence_people_unchanged():
+    table = default_table()
+    one = DecisionRule("t", 1, {4: 0.05, 5: 0.05}, style="uncertain", probable=0.8)
+    per = parse_rule({**one.to_dict(), "probable": {"4": 0.5, "5": 0.8}})
+    p = _probs(12, 12)
+    p[GRASS, 2, 2], p[CAR, 2, 2] = 0.4, 0.6  # argmax car (level 4) at P(level >= 4) = 0.6
+    p[GRASS, 9, 9], p[PERSON_CLASS_ID, 9, 9] = 0.4, 0.6  # argmax person (level 5) at 0.6
+    _set(p, slice(5, 6), slice(9, 10), 0.9)  # a probable person
+    argmax, tails = table.lut()[np.argmax(p, axis=0)], tail_probabilities(p, table)
+    under_one, under_per = decide(argmax, tails, one), decide(argmax, tails, per)
+    assert under_one[2, 2] == UNCERTAIN_BASE + 4 and under_per[2, 2] == 4  # probable under {"4": 0.5} only
+    assert under_one[9, 9] == under_per[9, 9] == UNCERTAIN_BASE + 5 and under_per[5, 9] == 5
+    assert np.array_equal(under_one == 5, under_per == 5)  # level 5 unchanged
+    assert np.array_equal(effective_levels(under_one), effective_levels(under_per))  # hazard misses unchanged
+    grown = buffer_levels(under_per, {4: 1.0, 5: 1.0})
+    assert grown[2, 3] == 4 and buffer_levels(under_one, {4: 1.0, 5: 1.0})[2, 3] == 0  # the car's buffer
+    assert per.probable_at(4) == 0.5 and per.probable_at(5) == 0.8 and one.probable_at(4) == 0.8
+    assert parse_rule(per.to_dict()) == per and hash(parse_rule(per.to_dict())) == hash(per) != hash(one)
+    assert json.loads(json.dumps(per.to_dict()))["probable"] == {"4": 0.5, "5": 0.8}
+    assert "P(level>=4)<0.5" in per.label() and "P(level>=5)<0.8" in per.label()
+    only4 = parse_rule({**one.to_dict(), "probable": {"4": 0.5}})  # a level left out: every argmax pixel probable
+    assert only4.probable_at(5) is None and decide(argmax, tails, only4)[9, 9] == 5
+
+
+@pytest.mark.parametrize(("probable", "message"), [
+    ({"3": 0.5}, "no threshold for that level"), ({"9": 0.5}, "levels 1..5"), ({"4": 0}, r"in \(0, 1\]"),
+    ({"4": "high"}, "map levels to numbers"), ("high", "a number or a mapping"), (1.5, r"in \(0, 1\]"),
+    (True, "a number or a mapping")])
+def test_a_bad_probable_is_refused_with_a_clear_message(probable, message):
+    with pytest.raises(DecisionRuleError, match=message):
+        parse_rule({"name": "x", "version": 1, "style": "uncertain", "thresholds": {"4": 0.05, "5": 0.05},
+                    "probable": probable})
 
 
 def test_a_probable_speck_below_the_min_area_is_uncertain_and_grows_no_buffer():

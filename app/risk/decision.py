@@ -16,7 +16,9 @@ is drawn (:func:`decide`) keeps the argmax level where it is and marks a pixel t
 effective level (:func:`effective_levels`, what :func:`apply_rule` returns and what hazard misses are measured
 on) is ``L``, exactly as the raising rule; what changes is what grows from it: safety buffers grow around
 *probable* hazards (argmax levels) only, and an uncertain pixel is neither counted as a person nor painted as
-one. ``style == "raise"`` (the ``raised`` rule: version 2's behaviour) writes ``L`` itself, for comparison.
+one. An argmax hazard is probable where its ``P(level >= L)`` reaches ``DecisionRule.probable``: one value for
+every level, or one per level (``{"4": 0.5, "5": 0.8}``: a vehicle needs less confidence than a person to grow
+its buffer). ``style == "raise"`` (the ``raised`` rule: version 2's behaviour) writes ``L`` itself, for comparison.
 
 Rules are data (``data/decision_rule.json``, versioned like risk tables); the thresholds of the shipped
 rule were chosen on val by ``groundrisk evaluate --decision-curve`` and ``bench/discrimination.py``
@@ -56,10 +58,17 @@ class DecisionRule:
     thresholds: dict[int, float] = field(default_factory=dict)  # level -> t_L in (0, 1]
     note: str = ""
     style: str = "raise"  # "raise": the map holds the raised level; "uncertain": it holds UNCERTAIN_BASE + L
-    probable: float | None = None  # style "uncertain": P(level >= L) an argmax hazard needs to be probable
+    probable: float | dict[int, float] | None = None  # style "uncertain": see :meth:`probable_at`
 
-    def __hash__(self) -> int:  # thresholds is a dict: hash its items (rules key layer caches)
-        return hash((self.name, self.version, tuple(sorted(self.thresholds.items())), self.style, self.probable))
+    def __hash__(self) -> int:  # thresholds (and a per-level probable) are dicts: hash their items
+        probable = tuple(sorted(self.probable.items())) if isinstance(self.probable, dict) else self.probable
+        return hash((self.name, self.version, tuple(sorted(self.thresholds.items())), self.style, probable))
+
+    def probable_at(self, level: int) -> float | None:
+        """The ``P(level >= L)`` an argmax hazard of level ``L`` needs to be *probable* (style ``uncertain``): the
+        rule's one ``probable`` value, or its value for ``L`` when ``probable`` is per level (a level left out, or
+        no ``probable``: None, every argmax pixel of that level is probable)."""
+        return self.probable.get(level) if isinstance(self.probable, dict) else self.probable
 
     @property
     def marks_uncertain(self) -> bool:
@@ -74,7 +83,12 @@ class DecisionRule:
             return f"{self.name} v{self.version}: argmax"
         ts = ", ".join(f"P(level>={lv})>={t:g}" for lv, t in sorted(self.thresholds.items(), reverse=True))
         how = "marked uncertain" if self.marks_uncertain else "raised"
-        weak = f"; hazards with P < {self.probable:g} uncertain" if self.marks_uncertain and self.probable else ""
+        weak = ""
+        if self.marks_uncertain and isinstance(self.probable, dict):
+            ps = ", ".join(f"P(level>={lv})<{p:g}" for lv, p in sorted(self.probable.items(), reverse=True))
+            weak = f"; hazards with {ps} uncertain"
+        elif self.marks_uncertain and self.probable:
+            weak = f"; hazards with P < {self.probable:g} uncertain"
         return f"{self.name} v{self.version}: argmax {how} where {ts}{weak}"
 
     def short(self) -> str:
@@ -83,32 +97,60 @@ class DecisionRule:
 
     def to_dict(self) -> dict:
         return {"name": self.name, "version": self.version, "note": self.note, "style": self.style,
-                "probable": self.probable,
+                "probable": ({str(k): v for k, v in sorted(self.probable.items())}
+                             if isinstance(self.probable, dict) else self.probable),
                 "thresholds": {str(k): v for k, v in sorted(self.thresholds.items())}, "label": self.label()}
 
 
 ARGMAX = DecisionRule("argmax", 1, {}, "the most probable class's level")
 
 
+def parse_probable(value: object) -> float | dict[int, float] | None:
+    """A rule's ``probable`` from its JSON form: None, one number in (0, 1] for every thresholded level, or a
+    mapping level -> number (``{"4": 0.5, "5": 0.8}``); anything else is a :class:`DecisionRuleError`."""
+    if value is None:
+        return None
+    if isinstance(value, Mapping):
+        try:
+            per_level = {int(k): float(v) for k, v in value.items()}
+        except (TypeError, ValueError):
+            raise DecisionRuleError(f"probable per level must map levels to numbers, got {value!r}") from None
+        return _per_level("probable", per_level)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DecisionRuleError(f"probable must be a number or a mapping level -> number, got {value!r}")
+    if not 0 < value <= 1:
+        raise DecisionRuleError(f"probable must be in (0, 1], got {value}")
+    return float(value)
+
+
 def parse_rule(data: dict) -> DecisionRule:
-    """A rule from its JSON form; refuses unknown levels and thresholds outside (0, 1]."""
+    """A rule from its JSON form; refuses unknown levels, thresholds outside (0, 1] and a ``probable``
+    (:func:`parse_probable`) for a level the rule has no threshold for."""
     try:
         thresholds = {int(k): float(v) for k, v in (data.get("thresholds") or {}).items()}
-        probable = data.get("probable")
         rule = DecisionRule(str(data["name"]), int(data["version"]), thresholds, str(data.get("note", "")),
-                            str(data.get("style", "raise")), None if probable is None else float(probable))
+                            str(data.get("style", "raise")), parse_probable(data.get("probable")))
+    except DecisionRuleError:
+        raise
     except (KeyError, TypeError, ValueError) as exc:
         raise DecisionRuleError(f"malformed decision rule: {exc}") from None
     if rule.style not in STYLES:
         raise DecisionRuleError(f"style must be one of {', '.join(STYLES)}, got {rule.style!r}")
-    if rule.probable is not None and not 0 < rule.probable <= 1:
-        raise DecisionRuleError(f"probable must be in (0, 1], got {rule.probable}")
-    for level, t in thresholds.items():
-        if not 1 <= level < NUM_LEVELS:
-            raise DecisionRuleError(f"threshold for level {level}: levels 1..{NUM_LEVELS - 1} only")
-        if not 0 < t <= 1:
-            raise DecisionRuleError(f"threshold for level {level} must be in (0, 1], got {t}")
+    _per_level("threshold", thresholds)
+    for level in rule.probable if isinstance(rule.probable, dict) else ():
+        if level not in thresholds:
+            raise DecisionRuleError(f"probable for level {level}: the rule has no threshold for that level")
     return rule
+
+
+def _per_level(what: str, values: dict[int, float]) -> dict[int, float]:
+    """``values`` (level -> number), refused unless every level is 1..5 and every number in (0, 1]."""
+    for level, v in values.items():
+        if not 1 <= level < NUM_LEVELS:
+            raise DecisionRuleError(f"{what} for level {level}: levels 1..{NUM_LEVELS - 1} only")
+        if not 0 < v <= 1:
+            raise DecisionRuleError(f"{what} for level {level} must be in (0, 1], got {v}")
+    return values
 
 
 def _shipped(name: str) -> DecisionRule:
@@ -176,8 +218,9 @@ def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule,
            min_areas: Mapping[int, float] | None = None) -> np.ndarray:
     """The drawn level map under ``rule``: :func:`apply_rule`, where a rule of style ``uncertain`` writes a raised
     pixel as ``UNCERTAIN_BASE + L`` (uncertain, treat as level ``L``) and keeps its argmax level visible. With
-    ``rule.probable``, an argmax pixel of a thresholded level ``L`` whose ``P(level >= L)`` is below it is not a
-    *probable* hazard either: it is marked uncertain (treat as ``L``), so no buffer grows from it. With
+    ``rule.probable`` (one value, or one per level: :meth:`DecisionRule.probable_at`), an argmax pixel of a
+    thresholded level ``L`` whose ``P(level >= L)`` is below its value is not a *probable* hazard either: it is
+    marked uncertain (treat as ``L``), so no buffer grows from it. With
     ``min_areas`` (level -> pixels of this map), so is a *speck*: an 8-connected component of probable level ``L``
     smaller than ``min_areas[L]`` (a design ``bench/discrimination.py --areas`` measures; no shipped rule uses it,
     docs/discrimination.md says why)."""
@@ -186,9 +229,9 @@ def decide(argmax_levels: np.ndarray, tails: np.ndarray, rule: DecisionRule,
     planes = _planes(tails, rule, argmax_levels.shape)  # upsampled once for both checks
     ruled = _raised(argmax_levels, planes, rule)
     weak = ruled != argmax_levels
-    if rule.probable is not None:
-        for level, plane in planes.items():
-            weak |= (argmax_levels == level) & (ruled == level) & (plane < rule.probable)
+    for level, plane in planes.items():
+        if (p := rule.probable_at(level)) is not None:
+            weak |= (argmax_levels == level) & (ruled == level) & (plane < p)
     out = argmax_levels.copy()
     out[weak] = ruled[weak] + UNCERTAIN_BASE
     for level, area in sorted((min_areas or {}).items()):
