@@ -9,7 +9,6 @@ import { formatReadout, readout } from "./readout.js";
 
 export const LAYERS = ["class", "risk", "confidence"];
 const LAYER_KEYS = { 1: "class", c: "class", 2: "risk", r: "risk", 3: "confidence", f: "confidence" };
-const { classes, levels } = taxonomy();
 const byId = (id) => document.getElementById(id);
 
 /** `shown[layer]` starts from the layer's checkbox, which then calls `setShown(layer, on)`; opacity follows
@@ -77,6 +76,7 @@ function toggleKeyHelp() {
  * may replace the readout's object before it is written (the mask editor's corrected class). Returns
  * {render, fit}: render() applies `vp` to #stage, then calls `draw()`, once per animation frame. */
 export function bindViewport(vp, W, H, state, { draw = () => {}, onSwipe, readoutExtra, readoutAdjust } = {}) {
+  const { classes, levels } = taxonomy();
   const view = byId("viewport");
   const stage = byId("stage");
   let raf = 0;
@@ -165,7 +165,7 @@ export async function swap(img, url, data = {}) {
 
 /** One share bar row per risk level of `shares` (indexed by level). */
 export function shareRows(shares) {
-  return levels.map((lv) => el("div", { class: "share-row", title: lv.definition },
+  return taxonomy().levels.map((lv) => el("div", { class: "share-row", title: lv.definition },
     el("span", { class: "share-label" }, `${lv.level} ${lv.name}`),
     el("span", { class: "share-track" }, el("span", { class: "share-fill",
       style: { width: pct(shares[lv.level], 3), background: rgb(lv.color) } })),

@@ -206,7 +206,7 @@ MEASURE_JS = """async ([frames, zoom, pan]) => {
   }
   times.sort((a, b) => a - b);
   return {median: times[Math.floor(times.length / 2)], p95: times[Math.floor(times.length * 0.95)],
-          max: times[times.length - 1], scale: v.viewport.scale};
+          max: times[times.length - 1], scale: v.view().scale};
 }"""
 
 

@@ -1,0 +1,4 @@
+// The account page's entry (account.html).
+import { startAccountPage } from "../account_page.js";
+
+startAccountPage();
