@@ -18,7 +18,7 @@ from app.risk.decision import (
 )
 from app.risk.maps import class_shares, fold_class_shares, level_shares, risk_map, uncertain_share
 from app.risk.tables import default_table
-from app.risk.taxonomy import NUM_CLASSES, PERSON_CLASS_ID
+from app.risk.taxonomy import NUM_CLASSES, NUM_LEVELS, PERSON_CLASS_ID
 
 GRASS = 3
 
@@ -74,8 +74,9 @@ def test_the_shipped_rule_marks_what_the_raising_rule_raises_as_uncertain():
     assert flipped.any()
     assert np.array_equal(drawn[flipped], raised[flipped] + UNCERTAIN_BASE)  # uncertain, treat as the raised level
     tails, rule = tail_probabilities(p, table), default_rule()
+    needs = np.array([rule.probable_at(lv) or 0.0 for lv in range(NUM_LEVELS)])[argmax]  # one value or per level
     weak = ~flipped & np.isin(argmax, [4, 5]) & (np.take_along_axis(tails, argmax[None].astype(int), 0)[0]
-                                                 < rule.probable)  # an argmax hazard, but not a probable one
+                                                 < needs)  # an argmax hazard, but not a probable one
     assert weak.any() and np.array_equal(drawn[weak], argmax[weak] + UNCERTAIN_BASE)
     assert np.array_equal(drawn[~flipped & ~weak], argmax[~flipped & ~weak])  # probable: the argmax level stays
     assert np.array_equal(effective_levels(drawn), raised)  # hazard misses are measured as before
