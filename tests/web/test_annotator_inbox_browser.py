@@ -13,7 +13,7 @@ import pytest
 
 from app.risk.render import encode_png
 from tests.web.conftest import bearer, encode, wait_job
-from tests.web.test_browser import browser, scene  # noqa: F401  (the module-scoped fixture)
+from tests.web.test_browser import browser, scene, shot  # noqa: F401  (the module-scoped fixture)
 from tests.web.test_frame_corrections import ids_of, processed_video
 from tests.web.test_frame_propagation import source_label
 from tests.web.test_labels_browser import _context, _upload
@@ -57,9 +57,10 @@ def test_the_inbox_opens_the_rejected_label_and_submits_the_carried_drafts_at_on
     assert drafts.count() == len(carried_ids) + 1  # the source frame's own draft too
     checked = {int(b.get_attribute("value")) for b in page.locator("#inbox-drafts .draft-pick:checked").all()}
     assert checked == carried_ids  # the carried drafts start checked, the hand-made one does not
-    assert all("carried from frame" in page.locator(f".inbox-row[data-label-id='{i}']").inner_text()
+    assert all("carried from t = " in page.locator(f".inbox-row[data-label-id='{i}']").inner_text()
                for i in carried_ids)
     assert page.locator("#inbox-queue .inbox-row").first.get_attribute("data-media-id") == str(unlabelled)
+    shot(page, "annotator_inbox.png")
 
     page.click("#submit-drafts-button")
     page.wait_for_load_state("load")
