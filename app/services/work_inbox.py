@@ -7,7 +7,7 @@ with where they came from; :func:`app.services.labels.submit_many` submits them 
 caller's labels awaiting a reviewer. ``assigned``: images and video frames an analyst assigned to the caller
 (:func:`assign`, ``media.assignee``) that no submitted or accepted label covers yet. ``queue``: images nobody
 has labelled yet or been assigned, most uncertain first by the review priority the flight's review walk uses
-(app.services.media.review), the first :data:`QUEUE_SIZE`.
+(app.services.media.review), the first :data:`QUEUE_SIZE` (ranked among :data:`CANDIDATES`).
 """
 
 from __future__ import annotations
@@ -27,6 +27,10 @@ from app.vocabulary import JobStatus, LabelStatus
 
 QUEUE_SIZE = 10
 """How many unlabelled images the queue offers (the most uncertain first)."""
+CANDIDATES = 50
+"""How many unlabelled images, those of highest mean uncertainty (the domain check's score, stored with the
+prediction), are ranked by the review priority (which reads each one's stored probabilities): the inbox's
+cost stays bounded however many images the installation holds."""
 
 
 def _where(session: Session, media: models.Media, flight: models.Flight) -> dict:
@@ -53,17 +57,16 @@ def _newest_labels(session: Session, author: str):
 
 def _queue(session: Session, storage: Storage) -> list[dict]:
     """Unlabelled images nobody is assigned, with a finished prediction, highest review priority first
-    (:data:`QUEUE_SIZE`)."""
+    (:data:`QUEUE_SIZE`), among the :data:`CANDIDATES` of highest stored mean uncertainty."""
     table = risk_tables.resolve(session, None)
     rows = session.scalars(select(models.Media).where(
         models.Media.kind == "image", models.Media.assignee.is_(None),
         ~exists().where(models.Label.media_id == models.Media.id))
         .order_by(models.Media.id).options(selectinload(models.Media.predictions), selectinload(models.Media.flight)))
+    done = [m for m in rows if (pred := latest_prediction(m)) is not None and pred.status == JobStatus.DONE]
+    done.sort(key=lambda m: -((latest_prediction(m).domain or {}).get("score") or 0.0))  # stable
     scored = []
-    for m in rows:
-        pred = latest_prediction(m)
-        if pred is None or pred.status != JobStatus.DONE:
-            continue
+    for m in done[:CANDIDATES]:
         got = review_priority(storage, m, table)
         if got is not None:
             scored.append((got["score"], m))
