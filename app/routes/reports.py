@@ -101,8 +101,8 @@ def flight_report(flight_id: int, fmt: Literal["html", "pdf", "json"], session: 
 @router.get("/api/report-progress/{token}")
 def report_progress_of(token: str, user: CurrentUser) -> dict:
     """How far the caller's report build under ``token`` (``progress=`` of the report request) has got:
-    ``done`` of ``total`` media, the ``stage``, ``finished``, ``elapsed_s``; 404 before it starts (or once this
-    server process has forgotten it)."""
+    ``done`` of ``total`` media, the ``stage``, ``finished``, ``elapsed_s``; ``started`` false before it starts
+    (or once this server process has forgotten it)."""
     return PROGRESS.get(user.id, token)
 
 

@@ -13,7 +13,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 
-from app.services.errors import Invalid, NotFound
+from app.services.errors import Invalid
 
 KEEP = 256
 """How many builds are remembered (the oldest go first)."""
@@ -58,10 +58,13 @@ class ReportProgress:
                 build.update(finished=True, stage=stage, ended=time.monotonic())
 
     def get(self, owner: int, token: str) -> dict:
-        """The build's state; NotFound when none of ``owner``'s is tracked under ``token`` (yet)."""
+        """The build's state, ``started`` True; where none of ``owner``'s is tracked under ``token`` (not started
+        yet: the page polls from its click on, or forgotten) ``started`` False and nothing done (an answer, not a
+        404: a poll that comes first is not an error)."""
         with self._lock:
             build = self._builds.get((owner, token))
             if build is None:
-                raise NotFound(f"no report build under progress token {token!r} (not started yet, or forgotten)")
+                return {"started": False, "done": 0, "total": 0, "stage": "waiting for the build to start",
+                        "finished": False, "elapsed_s": 0.0}
             return {k: v for k, v in build.items() if k not in ("started", "ended")} | {
-                "elapsed_s": round(build.get("ended", time.monotonic()) - build["started"], 1)}
+                "started": True, "elapsed_s": round(build.get("ended", time.monotonic()) - build["started"], 1)}

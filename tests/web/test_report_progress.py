@@ -40,13 +40,14 @@ def test_gather_steps_through_the_media_and_the_route_tracks_the_token(app_clien
                      (2, 2, "reviews, corrections, audit trail and the SORA sections")]
 
     token = "tok-12345678"
-    assert c.get(f"/api/report-progress/{token}", headers=bearer("analyst")).status_code == 404  # not started
+    assert c.get(f"/api/report-progress/{token}", headers=bearer("analyst")).json()["started"] is False
     r = c.get(f"/api/flights/{fid}/report.html?progress={token}", headers=bearer("analyst"))
     assert r.status_code == 200 and "Ground-risk evidence report" in r.text
     state = c.get(f"/api/report-progress/{token}", headers=bearer("analyst")).json()
-    assert (state["done"], state["total"], state["stage"], state["finished"]) == (2, 2, "done", True)
+    assert (state["started"], state["done"], state["total"], state["stage"], state["finished"]) == (
+        True, 2, 2, "done", True)
     assert state["elapsed_s"] >= 0
-    assert c.get(f"/api/report-progress/{token}", headers=bearer("regulator")).status_code == 404  # not theirs
+    assert c.get(f"/api/report-progress/{token}", headers=bearer("regulator")).json()["started"] is False  # not theirs
     assert c.get(f"/api/report-progress/{token}", headers=bearer("annotator")).status_code == 403
     bad = c.get(f"/api/flights/{fid}/report.json?progress=no", headers=bearer("analyst"))
     assert bad.status_code == 422 and "progress" in bad.json()["detail"]
