@@ -48,6 +48,14 @@ class Settings:
     max_upload_bytes: int = setting(100 * 1024 * 1024, "largest accepted file (default 100 MB)", minimum=1)
     max_pixels: int = setting(DEFAULT_MAX_PIXELS, f"largest accepted image in pixels (default {DEFAULT_MAX_PIXELS})",
                               minimum=1)
+    max_ortho_bytes: int = setting(2 * 1024 * 1024 * 1024, "largest accepted orthomosaic file (a georeferenced "
+                                   "GeoTIFF, streamed to disk; default 2 GiB; GROUNDRISK_MAX_REQUEST_BYTES bounds "
+                                   "the whole request too)", minimum=1)
+    max_ortho_pixels: int = setting(1_000_000_000, "largest accepted orthomosaic in pixels (default 1 Gpx)",
+                                    minimum=1)
+    ortho_min_pixels: int = setting(4_000_000, "a georeferenced GeoTIFF of more pixels than this is stored as an "
+                                    "orthomosaic (run window by window, shown through tiles); smaller ones as an "
+                                    "image (default 4 Mpx; 0: every one)", minimum=0)
     max_request_bytes: int = setting(512 * 1024 * 1024, "largest request body, all files together (default 512 MB)",
                                      minimum=1)
     max_json_bytes: int = setting(1024 * 1024, "largest body of a route that takes JSON (default 1 MiB; url-encoded "

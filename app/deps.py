@@ -78,6 +78,9 @@ def _multipart(file_cap: Callable[[Settings], int]):
 
 UploadForm = Annotated[MultipartForm, Depends(_multipart(lambda settings: settings.max_upload_bytes))]
 """The upload's multipart body, streamed to the data dir (files over ``max_upload_bytes`` marked, not kept)."""
+MediaUploadForm = Annotated[MultipartForm, Depends(_multipart(lambda s: max(s.max_upload_bytes, s.max_ortho_bytes)))]
+"""A flight's media upload: files up to the larger of ``max_upload_bytes`` and ``max_ortho_bytes`` kept (on disk),
+as an orthomosaic may be larger than an image; the service refuses an image over ``max_upload_bytes`` unread."""
 MaskForm = Annotated[MultipartForm, Depends(_multipart(lambda settings: MASK_BYTES))]
 """A label save's multipart body (the mask PNG up to ``MASK_BYTES``)."""
 

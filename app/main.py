@@ -34,6 +34,7 @@ from app.routes import (
     reports,
     risk_tables,
     setup,
+    tiles,
     video,
 )
 from app.security import SecurityMiddleware, warm_routes
@@ -116,8 +117,8 @@ def create_app(settings: Settings) -> FastAPI:
     api.mount("/static", StaticFiles(directory=ROOT / "static"), name="static")
     api.mount(docs.ASSETS, docs.assets(), name="docs-assets")
     api.add_middleware(SecurityMiddleware)  # login, app.policy roles, CSRF, rate limits, security headers
-    for module in (docs, health, auth, setup, audit, flights, geo, media, jobs, risk_tables, video, reports, labels,
-                   model_versions, pages):
+    for module in (docs, health, auth, setup, audit, flights, geo, media, tiles, jobs, risk_tables, video, reports,
+                   labels, model_versions, pages):
         api.include_router(module.router)
     install_handlers(api)
     warm_routes(api)

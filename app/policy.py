@@ -69,6 +69,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/media/{media_id}/image"): EVERYONE,
     ("GET", "/api/media/{media_id}/layers/{layer}.png"): EVERYONE,
     ("GET", "/api/media/{media_id}/data/{kind}.png"): EVERYONE,
+    ("GET", "/api/media/{media_id}/tiles/{layer}/{z}/{x}/{y}.png"): EVERYONE,  # an orthomosaic's tiles (issue 37)
     # --- jobs
     ("GET", "/api/jobs/{job_id}"): EVERYONE,
     ("POST", "/api/jobs/{job_id}/retry"): ANALYSTS,

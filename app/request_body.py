@@ -102,6 +102,14 @@ class FilePart:
         self.file.seek(0)
         return self.file.read()
 
+    def stream(self) -> tempfile.SpooledTemporaryFile | None:
+        """The stored bytes as a file at its start (an orthomosaic is copied from it, never read whole), or None
+        when it was over the cap."""
+        if self.over_cap or self.file is None:
+            return None
+        self.file.seek(0)
+        return self.file
+
 
 @dataclass
 class MultipartForm:

@@ -14,8 +14,9 @@ import time
 from pathlib import Path
 
 KINDS = {"image": "", "preview": ".jpg", "mask": ".png", "confidence": ".png", "probs": ".npz", "video": "",
-         "superpixels": ".png", "work": ".png"}
-"""Stored kinds and their default extension (``work``: an upload's decoded pixels, ``app.maps.images``)."""
+         "superpixels": ".png", "work": ".png", "ortho": ".tif"}
+"""Stored kinds and their default extension (``work``: an upload's decoded pixels, ``app.maps.images``; ``ortho``:
+an orthomosaic's Cloud-Optimized GeoTIFFs, named ``<media sha>_<what>``, ``app.services.orthomosaics``)."""
 
 
 class Storage:
@@ -50,6 +51,22 @@ class Storage:
             Path(tmp).unlink(missing_ok=True)
             raise
         return name
+
+    def temp_file(self, kind: str) -> Path:
+        """A new empty temp file in ``kind``'s folder (``.*.tmp``: swept by :meth:`sweep_temp` if left behind), to
+        write a large file in place and :meth:`adopt` it."""
+        folder = self.root / kind
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".", suffix=".tmp")
+        os.close(fd)
+        return Path(tmp)
+
+    def adopt(self, tmp: Path, kind: str, name: str, ext: str = "") -> Path:
+        """Move the finished file ``tmp`` (same file system) into place as ``name`` (atomic); returns its path."""
+        target = self.path(kind, name, ext)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(tmp, target)
+        return target
 
     def read(self, kind: str, name: str, ext: str = "") -> bytes:
         return self.path(kind, name, ext).read_bytes()

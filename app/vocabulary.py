@@ -30,14 +30,17 @@ class JobKind(StrEnum):
     PREDICT = "predict"
     VIDEO = "video"
     RETRAIN = "retrain"
+    ORTHO = "ortho"
 
 
 class MediaKind(StrEnum):
-    """An upload (image, video) or a sampled video frame (a media from the moment it is sampled)."""
+    """An upload (image, video, orthomosaic: a large georeferenced GeoTIFF run window by window) or a sampled video
+    frame (a media from the moment it is sampled)."""
 
     IMAGE = "image"
     VIDEO = "video"
     FRAME = "frame"
+    ORTHO = "ortho"
 
 
 class Layer(StrEnum):

@@ -116,6 +116,11 @@ def raster_georef(data: bytes) -> dict | None:
                 geo = georeference_of(src)
     except (RasterioError, RasterError, OSError):
         return None
+    return georef_record(geo)
+
+
+def georef_record(geo: RasterGeo) -> dict:
+    """``media.georef`` of a georeferenced raster (:func:`raster_georef`; an orthomosaic's at upload)."""
     a, b, c, d, e, f = geo.transform
     corners = [[a * x + b * y + c, d * x + e * y + f] for x, y in ((0, 0), (geo.width, 0), (geo.width, geo.height),
                                                                     (0, geo.height), (0, 0))]
@@ -126,6 +131,48 @@ def raster_georef(data: bytes) -> dict | None:
             "values": {"crs": geo.crs, "transform": list(geo.transform), "yaw_deg": None},
             "sources": {"footprint": "geotransform", "gsd_cm": "geotransform"}, "unknown": [],
             "notes": ["an orthomosaic: footprint and GSD from its geotransform"], "tags": None}
+
+
+def check_orthomosaic(path: str | Path, name: str, max_pixels: int) -> RasterGeo:
+    """The georeference of the orthomosaic at ``path`` (the client's file ``name``), after checking what the
+    window-by-window run needs: a CRS and geotransform giving a ground scale, 8-bit samples, 1 (grey), 3 (RGB) or
+    4 (RGBA) bands, at most ``max_pixels``; :class:`RasterError` naming the file and what is wrong otherwise."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            with gdal_env(), rasterio.open(path) as src:
+                if src.width * src.height > max_pixels:
+                    raise RasterError(f"{name}: {src.width}x{src.height} is {src.width * src.height / 1e6:.1f} Mpx, "
+                                      f"over the orthomosaic limit of {max_pixels / 1e6:.1f} Mpx")
+                if src.count not in (1, 3, 4):
+                    raise RasterError(f"{name}: {src.count} bands; an orthomosaic has 1 (grey), 3 (RGB) or 4 (RGBA)")
+                if any(dt != "uint8" for dt in src.dtypes):
+                    raise RasterError(f"{name}: {src.dtypes[0]} samples; an 8-bit orthomosaic is expected")
+                try:
+                    return georeference_of(src)
+                except RasterError as exc:
+                    raise RasterError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
+    except RasterioError as exc:
+        raise RasterError(f"{name}: not a readable GeoTIFF ({exc})") from exc
+
+
+def is_tiled_with_overviews(path: str | Path) -> bool:
+    """Whether the raster at ``path`` is internally tiled with overviews (served as it is, else copied to a COG)."""
+    with gdal_env(), rasterio.open(path) as src:
+        return bool(src.block_shapes and src.block_shapes[0][1] < src.width and src.overviews(1))
+
+
+def image_cog(src_path: Path, out: Path) -> None:
+    """A Cloud-Optimized GeoTIFF copy of the orthomosaic at ``src_path`` (DEFLATE, internal tiles and overviews),
+    written by GDAL block by block and moved to ``out`` (atomic)."""
+    tmp = out.with_name(out.name + ".part.tif")
+    try:
+        profile = dict(cog_profiles.get("deflate"), zlevel=ZLEVEL)
+        cog_translate(src_path, tmp, profile, overview_resampling="average", quiet=True, in_memory=False,
+                      config={"GDAL_CACHEMAX": GDAL_CACHE_MB, "GDAL_NUM_THREADS": 1})
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def windows(width: int, height: int, size: int, margin: int):

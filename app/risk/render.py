@@ -83,13 +83,16 @@ def legend_image(kind: str = "risk", row_h: int = 22, width: int = 360) -> np.nd
 
 
 def encode_png(array: np.ndarray, compression: int = 3, flat: bool = True) -> bytes:
-    """PNG bytes of an (H, W) grey/id array or an (H, W, 3) RGB array.
+    """PNG bytes of an (H, W) grey/id array, an (H, W, 3) RGB or an (H, W, 4) RGBA array.
 
     Every row uses the "up" filter rather than libpng's per-row search (2-4x faster, files no larger);
     ``flat`` content (class/risk maps, their colours, confidence) is deflated with the run-length strategy,
     which is faster still and smaller for piecewise-constant maps; photographic overlays pass ``flat=False``.
     """
-    data = array if array.ndim == 2 else cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
+    if array.ndim == 2:
+        data = array
+    else:
+        data = cv2.cvtColor(array, cv2.COLOR_RGBA2BGRA if array.shape[2] == 4 else cv2.COLOR_RGB2BGR)
     params = [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
     if flat:
         params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]

@@ -8,7 +8,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Response, status
 from fastapi.responses import JSONResponse
 
-from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
+from app.deps import CurrentUser, MediaUploadForm, SessionDep, StateDep, multipart_body
 from app.routes.common import parse_options
 from app.schemas import FlightCreate, FlightPublic, FlightUpdate, MediaPublic, UploadDuplicate, UploadRefused
 from app.services import deletion, flights, media, processing, risk_tables, uploads
@@ -83,18 +83,20 @@ def list_media(flight_id: int, session: SessionDep, state: StateDep, table: int 
                  "files": {"type": "array", "items": {"type": "string", "format": "binary"}},
                  "video": {"type": "string", "description": 'videos: JSON sampling options, e.g. '
                                                            '{"rate_fps": 2, "window": 6}'}}, ["files"]))
-def upload(flight_id: int, form: UploadForm, state: StateDep, session: SessionDep, response: Response,
+def upload(flight_id: int, form: MediaUploadForm, state: StateDep, session: SessionDep, response: Response,
            user: CurrentUser):
     """Upload images and videos (multipart field ``files``); one item per file: a media, or {filename, error}.
 
-    Files are read one at a time; one over the upload limit is refused by name and the others still go in."""
+    Files are read one at a time; one over the upload limit is refused by name and the others still go in. A
+    georeferenced GeoTIFF over GROUNDRISK_ORTHO_MIN_PIXELS is an orthomosaic (kind ``ortho``: copied to the store
+    from disk, never read whole, run window by window by an ``ortho`` job, shown through tiles)."""
     flight = flights.get(session, flight_id)
     files = form.files_named("files")
     if not files:
         raise Invalid("files: send at least one file (multipart field 'files')")
     options = parse_options(form.fields.get("video"))
     results = uploads.add_files(session, state.storage, state.settings, flight,
-                                ((f.filename, f.read) for f in files), options, actor=user.username)
+                                files, options, actor=user.username)
     table = risk_tables.default(session)
     items = [r if isinstance(r, UploadRefused) else media.public(r, table) for r in results]
     refused = [r for r in items if isinstance(r, UploadRefused)]

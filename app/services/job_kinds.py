@@ -20,7 +20,7 @@ from app import models
 from app.config import Settings
 from app.policy import POLICY
 from app.schemas import JobPublic
-from app.services import audit, jobs, predictions, retraining
+from app.services import audit, jobs, orthomosaics, predictions, retraining
 from app.services.errors import Conflict, Forbidden
 from app.services.predictions import ModelHandle
 from app.services.video import execution as video_execution
@@ -64,6 +64,10 @@ def _video(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[]
     video_execution.run(session, rt.storage, rt.model, job, rt.session_factory, stopping, rt.settings.max_pixels)
 
 
+def _ortho(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
+    orthomosaics.run(session, rt.storage, rt.settings, rt.model, job, stopping)
+
+
 def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
     retraining.run(session, rt.storage, rt.settings, job, stopping)
 
@@ -71,11 +75,13 @@ def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[
 SPECS = (
     JobSpec(JobKind.PREDICT, _predict, lanes=("images", "media")),
     JobSpec(JobKind.VIDEO, _video, lanes=("media",), cancellable=True),
+    JobSpec(JobKind.ORTHO, _ortho, lanes=("media",), cancellable=True),
     JobSpec(JobKind.RETRAIN, _retrain, lanes=("training",), cancellable=True,
             started_by=POLICY[("POST", "/api/models/retrain")]),
 )
 """Every job kind: segment one image (``predict``: the image lane, and the media lane when it is free), analyse
-a video frame by frame (``video``: cancellable and resumable), fine-tune the active model on accepted labels and
+a video frame by frame (``video``: cancellable and resumable), run an orthomosaic window by window into COGs
+(``ortho``: the media lane, cancellable at a window), fine-tune the active model on accepted labels and
 register the result (``retrain``: a lane of its own, minutes to hours; cancellable, resumable from its
 checkpoint; started by the roles of its route)."""
 

@@ -19,10 +19,12 @@ from app.vocabulary import ACTIVE, JobKind, JobStatus, MediaKind
 
 
 def queue_prediction(session: Session, media: models.Media, actor: str | None) -> models.Job:
-    """A queued prediction of an image and its job (flushed, not committed: ``jobs.enqueue``)."""
+    """A queued prediction of an image (an orthomosaic's: an ortho job) and its job (flushed, not committed:
+    ``jobs.enqueue``)."""
     prediction = models.Prediction(media=media, status=JobStatus.QUEUED)
     session.add(prediction)
-    return jobs.enqueue(session, JobKind.PREDICT, media=media, prediction=prediction, params={"actor": actor})
+    kind = JobKind.ORTHO if media.kind == MediaKind.ORTHO else JobKind.PREDICT
+    return jobs.enqueue(session, kind, media=media, prediction=prediction, params={"actor": actor})
 
 
 def _busy(session: Session, media: models.Media) -> bool:

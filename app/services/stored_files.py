@@ -3,8 +3,8 @@ file's write and its row's commit).
 
 :data:`FILE_REFERENCES` is the one list of (table, column, storage kinds) holding a stored file's sha256;
 :func:`referenced` reads them through any ``execute(sql) -> rows`` (a SQLAlchemy session, or sqlite3 for
-backups). Previews are named ``<image sha>_<size>`` and belong to their image. Superpixel files are a cache
-keyed by other names and are left alone.
+backups). Previews (``<image sha>_<size>``) and an orthomosaic's COGs (``<image sha>_<layer>``) belong to their
+image. Superpixel files are a cache keyed by other names and are left alone.
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ FILE_REFERENCES = (
     ("label", "mask_sha256", ("mask",)),
 )
 """(table, column, storage kinds): every stored file a row names, by its sha256 (``app.storage`` layout)."""
-SWEPT_KINDS = ("image", "video", "work", "mask", "confidence", "probs", "preview")
+SWEPT_KINDS = ("image", "video", "work", "mask", "confidence", "probs", "preview", "ortho")
+OWNED_KINDS = ("preview", "ortho")
+"""Kinds named ``<image sha>_<what>``: they belong to their image (previews; an orthomosaic's COGs)."""
 ORPHAN_GRACE_S = 3600.0
 """A file younger than this is never swept: its row may be about to commit in another process."""
 
@@ -50,7 +52,7 @@ def sweep_orphans(session: Session, storage: Storage, older_than_s: float = ORPH
             if not path.is_file() or path.name.startswith("."):
                 continue
             name = path.name.split(".", 1)[0]
-            if (name.rsplit("_", 1)[0] if kind == "preview" else name) in names:
+            if (name.rsplit("_", 1)[0] if kind in OWNED_KINDS else name) in names:
                 continue
             try:
                 if path.stat().st_mtime <= cutoff:

@@ -1,0 +1,253 @@
+"""Orthomosaics on the server: a large georeferenced GeoTIFF upload stored as it came (streamed to disk, checked
+with rasterio), run window by window into Cloud-Optimized GeoTIFFs in the store (the ``ortho`` job), and served
+as map tiles of the image and of every layer.
+
+* :func:`spool`: a TIFF part of an upload copied to a temp file in the store while hashed (never in memory);
+  an orthomosaic when it has a CRS and geotransform and more than ``Settings.ortho_min_pixels`` pixels, checked
+  by :func:`app.geo.raster.check_orthomosaic` (8-bit, 1/3/4 bands, ``max_ortho_pixels``);
+  :func:`store` makes it a media (kind ``ortho``; footprint and GSD from the geotransform; JPEG previews read
+  decimated), whose prediction is an ``ortho`` job (``processing.queue_prediction``).
+* :func:`run` (the job): :func:`app.geo.orthomosaic.predict_orthomosaic` under the default risk table, the
+  shipped decision rule and the default safety buffers, its class, risk and confidence COGs kept as
+  ``ortho/<sha>_<prediction>-<layer>.tif``, an image COG (``<sha>_image``) when the upload is not tiled with
+  overviews; progress per window; a cancel stops it at the next window.
+* :func:`tile_png`: tile (z, x, y) of a layer (:mod:`app.geo.tiles`) coloured with the project's palettes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import tempfile
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+import cv2
+import numpy as np
+import rasterio
+from rasterio.enums import Resampling
+from rasterio.errors import NotGeoreferencedWarning
+from sqlalchemy.orm import Session
+
+from app import models
+from app.config import Settings
+from app.geo.orthomosaic import predict_orthomosaic
+from app.geo.raster import (
+    RasterGeo,
+    check_orthomosaic,
+    gdal_env,
+    georef_record,
+    image_cog,
+    is_georeferenced,
+    is_tiled_with_overviews,
+)
+from app.geo.tiles import TILE, max_zoom, read_tile, tile_window
+from app.maps.previews import PREVIEW_SIZES
+from app.maps.zones import DEFAULT_RADIUS_M
+from app.ml.processing import fit_longest
+from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
+from app.risk.decision import default_rule
+from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_jpeg, encode_png
+from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX
+from app.risk.zone_params import ZoneParams
+from app.services import jobs, risk_tables
+from app.services.errors import Conflict, NotFound
+from app.services.predictions import ModelHandle
+from app.storage import Storage
+from app.vocabulary import JobStatus, MediaKind
+
+LAYERS = ("class", "risk", "confidence")
+"""The COGs a finished ortho job keeps (and the tile layers besides ``image``)."""
+TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")  # classic and BigTIFF, both byte orders
+CHUNK = 1024 * 1024
+
+
+@dataclass
+class Spooled:
+    """An orthomosaic upload in its temp file ``tmp`` (in the store), with its sha256, size and georeference."""
+
+    tmp: Path
+    sha256: str
+    size: int
+    geo: RasterGeo
+
+    def discard(self) -> None:
+        self.tmp.unlink(missing_ok=True)
+
+
+def _copy_hashed(stream: BinaryIO, target: Path) -> tuple[str, int]:
+    digest, size = hashlib.sha256(), 0
+    with target.open("wb") as out:
+        while chunk := stream.read(CHUNK):
+            digest.update(chunk)
+            out.write(chunk)
+            size += len(chunk)
+    return digest.hexdigest(), size
+
+
+def _pixels(path: Path) -> int:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with gdal_env(), rasterio.open(path) as src:
+            return src.width * src.height
+
+
+def spool(storage: Storage, settings: Settings, name: str, stream: BinaryIO | None) -> Spooled | None:
+    """The upload ``stream`` of file ``name`` as an orthomosaic in a temp file of the store, or None when it is
+    not one (not a TIFF, no georeference, or not more than ``settings.ortho_min_pixels``: an image then);
+    :class:`RasterError` (the file is refused, naming why) for a georeferenced TIFF that cannot be run."""
+    if stream is None:
+        return None
+    stream.seek(0)
+    if stream.read(4) not in TIFF_MAGIC:
+        return None
+    stream.seek(0)
+    tmp = storage.temp_file("image")
+    try:
+        sha, size = _copy_hashed(stream, tmp)
+        if not is_georeferenced(tmp) or _pixels(tmp) <= settings.ortho_min_pixels:
+            tmp.unlink()
+            return None
+        return Spooled(tmp, sha, size, check_orthomosaic(tmp, name, settings.max_ortho_pixels))
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def original_path(storage: Storage, media: models.Media) -> Path:
+    return storage.path("image", media.sha256, ".tif")
+
+
+def _previews(storage: Storage, sha: str, path: Path, geo: RasterGeo) -> list[int]:
+    """The preview JPEGs (``<sha>_<size>``) of the levels :data:`PREVIEW_SIZES` smaller than the raster, from one
+    decimated read of the largest (GDAL reads overviews when there are some)."""
+    sizes = [s for s in PREVIEW_SIZES if s < max(geo.width, geo.height)]
+    if not sizes:
+        return []
+    w, h = fit_longest(geo.width, geo.height, sizes[-1])
+    with gdal_env(), rasterio.open(path) as src:
+        bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
+        big = np.ascontiguousarray(src.read(bands, out_shape=(3, h, w), resampling=Resampling.average)
+                                   .transpose(1, 2, 0))
+    for size in sizes:
+        small = big if size == sizes[-1] else cv2.resize(big, fit_longest(w, h, size), interpolation=cv2.INTER_AREA)
+        storage.put("preview", encode_jpeg(small, 85), name=f"{sha}_{size}")
+    return sizes
+
+
+def store(session: Session, storage: Storage, flight: models.Flight, item: Spooled, name: str) -> models.Media:
+    """Move the spooled orthomosaic into the store as its original and add its media (the caller queues its
+    ortho job: ``processing.queue_prediction``)."""
+    path = storage.adopt(item.tmp, "image", item.sha256, ".tif")
+    geo = item.geo
+    media = models.Media(
+        flight=flight, kind=MediaKind.ORTHO, filename=name, mime="image/tiff", width=geo.width, height=geo.height,
+        size_bytes=item.size, sha256=item.sha256, preview_sizes=_previews(storage, item.sha256, path, geo),
+        georef=georef_record(geo))
+    session.add(media)
+    return media
+
+
+def output_path(storage: Storage, media: models.Media, pred_id: int, layer: str) -> Path:
+    """Where prediction ``pred_id`` of orthomosaic ``media`` keeps its ``layer`` COG (``image``: the image COG)."""
+    if layer == "image":
+        return storage.path("ortho", f"{media.sha256}_image")
+    return storage.path("ortho", f"{media.sha256}_{pred_id}-{layer}")
+
+
+class _Stopped(Exception):
+    """The job was cancelled, or the process is stopping: the run ends at this window."""
+
+
+def _image_cog(storage: Storage, media: models.Media) -> None:
+    """The image COG tiles are read from, when the upload is not itself tiled with overviews."""
+    src, out = original_path(storage, media), output_path(storage, media, 0, "image")
+    if not out.exists() and not is_tiled_with_overviews(src):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        image_cog(src, out)
+
+
+def run(session: Session, storage: Storage, settings: Settings, model: ModelHandle, job: models.Job,
+        stopping: Callable[[], bool]) -> None:
+    """Do ortho ``job`` (claimed): the image COG if needed, then the windows into the layer COGs; finish it with
+    the run's summary, or stop it at a window on cancel or shutdown."""
+    if model.segmenter is None:
+        raise RuntimeError(model.status)
+    segmenter = model.segmenter
+    media, pred = job.media, job.prediction
+    table = risk_tables.as_table(risk_tables.default(session))
+    rule, buffers = default_rule(), DEFAULT_BUFFERS
+    jobs.progress(session, job, 0.02, "tiling the image")
+    _image_cog(storage, media)
+    total = {"n": 0}
+
+    def on_window(done: int, n: int) -> None:
+        total["n"] = n
+        jobs.progress(session, job, 0.05 + 0.9 * done / n, f"window {done} of {n}")
+        if stopping() or jobs.cancelling(session, job):
+            raise _Stopped(f"after window {done} of {n}")
+
+    settings.temp_dir.mkdir(parents=True, exist_ok=True)
+    out = Path(tempfile.mkdtemp(prefix="ortho-", dir=settings.temp_dir))
+    try:
+        info = predict_orthomosaic(original_path(storage, media), out, "ortho", segmenter, table, rule, buffers,
+                                   ZoneParams(radius_m=DEFAULT_RADIUS_M), on_window=on_window)
+        for layer in LAYERS:
+            storage.adopt(out / f"ortho.{layer}.tif", "ortho", f"{media.sha256}_{pred.id}-{layer}")
+    except _Stopped as exc:
+        jobs.stop(session, job, str(exc), shutdown=stopping())
+        return
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    pred.class_shares = [info["class_shares"][c] for c in CLASS_NAMES]
+    pred.timings_ms, pred.scale = info["timings_ms"], info["scale"]
+    pred.model_name, pred.model_version = info["model"]["name"], info["model"]["version"]
+    pred.model_sha256 = info["model"]["sha256"]
+    keep = ("size", "windows", "window_px", "margin_px", "seen_share", "level_shares", "max_level",
+            "expected_people", "landing_zones", "risk_table", "decision_rule", "buffers")
+    jobs.finish(session, job, {k: info[k] for k in keep})
+
+
+def _done_prediction(media: models.Media) -> models.Prediction:
+    pred = next((p for p in reversed(media.predictions) if p.status == JobStatus.DONE), None)
+    if pred is None:
+        raise Conflict(f"media {media.id}: no finished run of this orthomosaic yet")
+    return pred
+
+
+def tile_source(storage: Storage, media: models.Media, layer: str) -> tuple[Path, str]:
+    """(COG path, version tag for the ETag) of ``layer`` of orthomosaic ``media``."""
+    if media.kind != MediaKind.ORTHO:
+        raise NotFound(f"media {media.id} is not an orthomosaic: it has no tiles (its layers are whole PNGs)")
+    if layer == "image":
+        cog = output_path(storage, media, 0, "image")
+        return (cog if cog.exists() else original_path(storage, media)), media.sha256
+    pred = _done_prediction(media)
+    return output_path(storage, media, pred.id, layer), f"{media.sha256}-{pred.id}"
+
+
+def tile_png(path: Path, media: models.Media, layer: str, z: int, x: int, y: int) -> bytes:
+    """Tile (z, x, y) of ``layer`` as an RGBA PNG: the image, class ids and risk levels in the project's palettes,
+    confidence as its heat map; transparent past the raster's edge, outside the mosaic and (class, risk) where
+    unknown. NotFound for a tile outside the raster."""
+    where = tile_window(media.width, media.height, z, x, y)
+    if where is None:
+        raise NotFound(f"tile {z}/{x}/{y} lies outside orthomosaic {media.id} (zoom 0 to "
+                       f"{max_zoom(media.width, media.height)})")
+    if layer == "image":
+        with gdal_env(), rasterio.open(path) as src:
+            bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
+        data, valid = read_tile(path, where, bands)
+        rgb = np.ascontiguousarray(data.transpose(1, 2, 0))
+    else:
+        (values,), valid = read_tile(path, where, (1,))
+        if layer == "confidence":
+            rgb = confidence_heatmap(values.astype(np.float32) / 255.0)
+        else:
+            rgb = colorize_classes(values) if layer == "class" else colorize_levels(values)
+            valid &= values != IGNORE_INDEX
+    alpha = np.where(valid, 255, 0).astype(np.uint8)
+    return encode_png(np.dstack([rgb, alpha]).reshape(TILE, TILE, 4), compression=1, flat=False)

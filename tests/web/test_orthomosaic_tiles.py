@@ -1,0 +1,144 @@
+"""An orthomosaic through the server: a 3000 x 2000 GeoTIFF the test writes is uploaded to a real server (stored
+as kind ``ortho``, streamed), its ``ortho`` job runs the real (tiny) model window by window into COGs, and the
+tiles of the image and of every layer come back in the project's palettes with the COGs' own pixels at the
+largest zoom, 404 outside the raster; bad GeoTIFFs are refused by name."""
+
+from __future__ import annotations
+
+import io
+from dataclasses import replace
+
+import httpx
+import numpy as np
+import pytest
+import rasterio
+from PIL import Image
+from rasterio.transform import from_origin
+
+from app.geo.tiles import TILE, max_zoom
+from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap
+from app.services import orthomosaics
+from app.storage import Storage
+from tests.test_geo_orthomosaic import write_ortho
+from tests.web.conftest import LiveServer, bearer, encode, synthetic_rgb, wait_job
+
+W, H = 3000, 2000
+
+
+def _tile(c, media_id: int, layer: str, z: int, x: int, y: int) -> np.ndarray:
+    r = c.get(f"/api/media/{media_id}/tiles/{layer}/{z}/{x}/{y}.png")
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "image/png" and r.headers["etag"]
+    return np.asarray(Image.open(io.BytesIO(r.content)).convert("RGBA"))
+
+
+@pytest.fixture(scope="module")
+def ortho_run(tmp_path_factory, template_db, tiny_model):
+    """A live server with one orthomosaic uploaded and run (module-wide: the run is the slow part)."""
+    from tests.web.conftest import make_settings
+
+    base = tmp_path_factory.mktemp("ortho")
+    settings = make_settings(base / "data", template_db, tiny_model)
+    tif = write_ortho(base / "site.tif", W, H)
+    with LiveServer(settings) as server, httpx.Client(base_url=server.url, timeout=60,
+                                                      headers=bearer("analyst")) as c:
+        flight = c.post("/api/flights", json={"name": "ortho"}).json()["id"]
+        with tif.open("rb") as f:
+            r = c.post(f"/api/flights/{flight}/media", files=[("files", ("site.tif", f, "image/tiff"))])
+        assert r.status_code == 200, r.text
+        (item,) = r.json()
+        job = wait_job(c.get, item["prediction"]["job"]["id"], timeout=300)
+        yield c, settings, tif, item, job
+
+
+def test_a_large_geotiff_is_stored_as_an_orthomosaic_and_run_window_by_window(ortho_run):
+    c, settings, tif, item, job = ortho_run
+    assert item["kind"] == "ortho" and (item["width"], item["height"]) == (W, H)
+    assert job["status"] == "done", job
+    assert job["kind"] == "ortho" and job["result"]["windows"] == 2  # 2048 px windows over 3000 x 2000
+    assert job["result"]["seen_share"] == pytest.approx(1 - (600 * 400) / (W * H), abs=1e-3)
+    media = c.get(f"/api/media/{item['id']}").json()
+    assert media["prediction"]["status"] == "done" and len(media["prediction"]["class_shares"]) == 24
+    storage = Storage(settings.files_dir)
+    with rasterio.open(tif) as src, rasterio.open(storage.path("image", item["sha256"], ".tif")) as kept:
+        assert (kept.crs, kept.transform, kept.count) == (src.crs, src.transform, src.count)
+    assert c.get(f"/api/media/{item['id']}/image", params={"size": 256}).status_code == 200  # the gallery preview
+
+
+def test_tiles_at_the_largest_zoom_are_the_cogs_pixels_in_the_palettes(ortho_run):
+    c, settings, tif, item, _ = ortho_run
+    storage = Storage(settings.files_dir)
+    top = max_zoom(W, H)
+    assert top == 4
+    pred_id = c.get(f"/api/media/{item['id']}").json()["prediction"]["id"]
+    for layer, colour in (("class", colorize_classes), ("risk", colorize_levels),
+                          ("confidence", lambda q: confidence_heatmap(q.astype(np.float32) / 255))):
+        with rasterio.open(orthomosaics.output_path(storage, _row(item), pred_id, layer)) as cog:
+            assert (cog.width, cog.height) == (W, H) and cog.overviews(1)
+            for x, y in ((4, 3), (11, 7)):  # an inner tile and the bottom-right edge tile
+                got = _tile(c, item["id"], layer, top, x, y)
+                assert got.shape == (TILE, TILE, 4)
+                w, h = min(TILE, W - x * TILE), min(TILE, H - y * TILE)
+                values = cog.read(1, window=((y * TILE, y * TILE + h), (x * TILE, x * TILE + w)))
+                want = colour(values)
+                seen = values != 255 if layer != "confidence" else np.ones_like(values, bool)
+                assert (got[:h, :w, 3][seen] == 255).all() and (got[:h, :w, 3][~seen] == 0).all()
+                assert (got[:h, :w, :3][seen] == want[seen]).all(), layer
+                assert (got[h:, :, 3] == 0).all() and (got[:, w:, 3] == 0).all()  # past the raster's edge
+    with rasterio.open(tif) as src:
+        rgb = src.read((1, 2, 3), window=((768, 1024), (1024, 1280))).transpose(1, 2, 0)
+    got = _tile(c, item["id"], "image", top, 4, 3)
+    assert (got[..., :3] == rgb).all() and (got[..., 3] == 255).all()
+    corner = _tile(c, item["id"], "risk", top, 0, 0)
+    assert (corner[..., 3] == 0).all(), "outside the mosaic (its alpha) is transparent"
+
+
+def _row(item: dict):
+    from app import models
+
+    return models.Media(id=item["id"], sha256=item["sha256"], width=item["width"], height=item["height"])
+
+
+def test_low_zoom_tiles_cover_the_raster_and_tiles_outside_are_404(ortho_run):
+    c, _, _, item, _ = ortho_run
+    whole = _tile(c, item["id"], "risk", 0, 0, 0)  # 3000 x 2000 at 1/16: 188 x 125 px
+    assert (whole[:125, :188, 3] > 0).any() and (whole[126:, :, 3] == 0).all() and (whole[:, 189:, 3] == 0).all()
+    for z, x, y in ((0, 1, 0), (0, 0, 1), (4, 12, 0), (4, 0, 8), (5, 0, 0), (-1, 0, 0), (2, -1, 0)):
+        r = c.get(f"/api/media/{item['id']}/tiles/risk/{z}/{x}/{y}.png")
+        assert r.status_code == 404 and "outside" in r.json()["detail"], (z, x, y, r.text)
+    assert c.get(f"/api/media/{item['id']}/tiles/probs/0/0/0.png").status_code == 422
+
+
+def test_tiles_revalidate_by_etag_and_follow_the_media_permission(ortho_run):
+    c, _, _, item, _ = ortho_run
+    url = f"/api/media/{item['id']}/tiles/image/2/1/1.png"
+    first = c.get(url)
+    assert first.headers["cache-control"].startswith("public") and "immutable" in first.headers["cache-control"]
+    assert c.get(url, headers={"If-None-Match": first.headers["etag"]}).status_code == 304
+    risk = c.get(f"/api/media/{item['id']}/tiles/risk/2/1/1.png")
+    assert risk.headers["cache-control"] == "no-cache"
+    assert c.get(url, headers={"Authorization": f"Bearer {bearer('regulator')['Authorization'][7:]}"}).status_code \
+        == 200
+    assert httpx.get(c.base_url.join(url)).status_code == 401
+
+
+def test_a_photo_has_no_tiles_and_bad_geotiffs_are_refused_by_name(settings, tmp_path):
+    with LiveServer(replace(settings, ortho_min_pixels=0, max_ortho_pixels=500_000)) as server, \
+            httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as c:
+        flight = c.post("/api/flights", json={"name": "bad"}).json()["id"]
+        (photo,) = c.post(f"/api/flights/{flight}/media",
+                          files=[("files", ("a.jpg", encode(synthetic_rgb()), "image/jpeg"))]).json()
+        r = c.get(f"/api/media/{photo['id']}/tiles/image/0/0/0.png")
+        assert r.status_code == 404 and "not an orthomosaic" in r.json()["detail"]
+        deep = tmp_path / "deep.tif"
+        with rasterio.open(deep, "w", driver="GTiff", width=300, height=200, count=3, dtype="uint16",
+                           crs="EPSG:32633", transform=from_origin(390_000, 5_820_000, 0.05, 0.05)) as dst:
+            dst.write(np.zeros((3, 200, 300), np.uint16))
+        big = write_ortho(tmp_path / "big.tif", 1000, 600)
+        r = c.post(f"/api/flights/{flight}/media", files=[("files", ("deep.tif", deep.read_bytes(), "image/tiff")),
+                                                         ("files", ("big.tif", big.read_bytes(), "image/tiff"))])
+        assert r.status_code == 422, r.text
+        errors = [i["error"] for i in r.json()["items"]]
+        assert "deep.tif: uint16 samples" in errors[0]
+        assert "big.tif: 1000x600 is 0.6 Mpx, over the orthomosaic limit of 0.5 Mpx" in errors[1]
+        assert not list((settings.files_dir / "image").rglob("*.tmp")), "a refused orthomosaic leaves nothing"
