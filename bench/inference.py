@@ -6,9 +6,11 @@ Runtime fp32 (the exported graph with the factorized head, full graph optimisati
 ONNX Runtime static int8 (QDQ, per-channel, calibrated on training images: the shipped default's own
 file when the default is quantised, else quantised here). For each: images/s of the network at 768x512
 and 1500x1000 and the class/risk mIoU on the validation split. The variants are timed in ``--rounds`` rounds
-within this one process, each round timing every variant in turn, so a busy moment of the machine falls on all
-of them: each ratio against eager torch is taken within its round, and the median and the spread (lowest,
-highest) over the rounds are given. Also: one photo end to end (:func:`end_to_end`: the val image's JPEG
+within this one process, each round running every variant once in turn, ``--repeats`` times at each size, so a
+busy moment of the machine falls on all of them: each ratio against eager torch is taken within its round, from
+the wall clock and from the CPU time (``time.process_time``: far less disturbed by other jobs on a shared
+machine, and with one thread the same ratio on a quiet one), and the median and the spread (lowest, highest) over
+the rounds are given. Also: one photo end to end (:func:`end_to_end`: the val image's JPEG
 bytes decoded, segmented by the default model and encoded into what a prediction stores) with the network's
 share of it, in the same rounds; the pre/post-processing profile of one image at 1500x1000 and at the working
 size 768x512; and the end-to-end time and peak memory of a tiled 6000x4000 image (in a subprocess, so its peak
@@ -51,16 +53,32 @@ from bench.photo_profile import Clock, instrumented, photo  # noqa: E402
 SIZES = ((768, 512), (1500, 1000))
 
 
-def time_backend(backend, image: np.ndarray, card, width: int, height: int, repeats: int) -> float:
-    """Images/s of ``backend.run`` on one preprocessed image at (width, height)."""
+def network_input(image: np.ndarray, card, width: int, height: int) -> np.ndarray:
+    """The (1, 3, h, w) network input of ``image`` at (width, height)."""
     x, _ = pad_to_stride(normalize(resize_image(image, width, height), card.mean_array, card.std_array))
-    x = x[None]
-    for _ in range(2):
-        backend.run(x)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        backend.run(x)
-    return repeats / (time.perf_counter() - t0)
+    return x[None]
+
+
+def timed_run(backend, x: np.ndarray) -> tuple[float, float]:
+    """Wall and CPU seconds (this process's threads together) of one ``backend.run``."""
+    w, c = time.perf_counter(), time.process_time()
+    backend.run(x)
+    return time.perf_counter() - w, time.process_time() - c
+
+
+def speed_round(backends: dict, inputs: dict, repeats: int) -> dict:
+    """One round: at each size, ``repeats`` times one network run of every variant in turn (so the variants
+    share every moment of the machine's load); per variant and size the images/s and the CPU seconds per image."""
+    wall = {name: dict.fromkeys(inputs[name], 0.0) for name in backends}
+    cpu = {name: dict.fromkeys(inputs[name], 0.0) for name in backends}
+    for size in next(iter(inputs.values())):
+        for _ in range(repeats):
+            for name, (backend, _) in backends.items():
+                dw, dc = timed_run(backend, inputs[name][size])
+                wall[name][size] += dw
+                cpu[name][size] += dc
+    return {name: {size: {"img_per_s": repeats / wall[name][size], "cpu_s": cpu[name][size] / repeats}
+                   for size in wall[name]} for name in backends}
 
 
 def end_to_end(segmenter: Segmenter, data: bytes, repeats: int) -> dict:
@@ -183,16 +201,22 @@ def main(argv: list[str] | None = None) -> int:
     default_segmenter = Segmenter(OnnxBackend(model, args.threads), default_card)
     photo = pairs[0][0].read_bytes()
     keys = [f"{w}x{h}" for w, h in SIZES]
+    inputs = {name: {k: network_input(sample, vcard, w, h) for (w, h), k in zip(SIZES, keys)}
+              for name, (_, vcard) in backends.items()}
+    for name, (backend, _) in backends.items():  # warm-up
+        for x in inputs[name].values():
+            backend.run(x)
     speed = {name: {k: [] for k in keys} for name in backends}
     ratio = {name: {k: [] for k in keys} for name in backends}
+    cpu_ratio = {name: {k: [] for k in keys} for name in backends}
     photo_rounds = []
-    for r in range(args.rounds):  # every variant in each round: a busy moment falls on all of them
-        for name, (backend, vcard) in backends.items():
-            for (w, h), k in zip(SIZES, keys):
-                speed[name][k].append(time_backend(backend, sample, vcard, w, h, args.repeats))
+    for r in range(args.rounds):
+        got = speed_round(backends, inputs, args.repeats)
         for name in backends:
             for k in keys:
-                ratio[name][k].append(speed[name][k][r] / speed["torch-eager-fp32"][k][r])
+                speed[name][k].append(got[name][k]["img_per_s"])
+                ratio[name][k].append(got[name][k]["img_per_s"] / got["torch-eager-fp32"][k]["img_per_s"])
+                cpu_ratio[name][k].append(got["torch-eager-fp32"][k]["cpu_s"] / got[name][k]["cpu_s"])
         photo_rounds.append(end_to_end(default_segmenter, photo, args.repeats))
         print(json.dumps({"round": r, **{n: {k: round(v[-1], 2) for k, v in sp.items()} for n, sp in speed.items()},
                           "photo": {k: round(v, 3) for k, v in photo_rounds[-1].items()}}), flush=True)
@@ -204,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
             row[f"img_per_s_{k}_spread"] = spread(speed[name][k])
             row[f"speedup_vs_eager_{k}"] = statistics.median(ratio[name][k])
             row[f"speedup_vs_eager_{k}_spread"] = spread(ratio[name][k])
+            row[f"cpu_speedup_vs_eager_{k}_spread"] = spread(cpu_ratio[name][k])
         state = evaluate(pairs, Segmenter(backend, vcard))
         metrics = report(state, default_table(), Segmenter(backend, vcard))
         row["class_miou"], row["risk_miou"] = metrics["classes"]["miou"], metrics["risk"]["miou"]
@@ -225,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         "default_img_per_s": default["img_per_s_768x512"],
         "speedup_vs_eager_torch": default["speedup_vs_eager_768x512"],
         "speedup_vs_eager_torch_spread": default["speedup_vs_eager_768x512_spread"],
+        "cpu_speedup_vs_eager_torch_spread": default["cpu_speedup_vs_eager_768x512_spread"],
         "rounds": args.rounds,
         "photo_1500x1000_end_to_end": {k: spread([p[k] for p in photo_rounds]) for k in photo_rounds[0]},
         "int8_within_half_point_of_fp32": int8["class_miou"] >= fp32["class_miou"] - 0.005,
