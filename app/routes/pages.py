@@ -54,6 +54,8 @@ def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLRes
     row = media.get(session, media_id)
     if row.kind == "video":  # the timeline page (issue 8): frames, plot, annotated video
         return _page(request, "timeline.html", media=row, flight=row.flight)
+    if row.kind == "ortho":  # an orthomosaic: its tiles on a map (issue 37)
+        return _page(request, "ortho.html", media=row, flight=row.flight)
     return _page(request, "viewer.html", media=row, flight=row.flight, frame=video_runs.frame_facts(session, row))
 
 
