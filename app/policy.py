@@ -61,6 +61,7 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("POST", "/api/flights/{flight_id}/process"): ANALYSTS,  # re-process with the active model (issue 38)
     ("GET", "/api/flights/{flight_id}/export.geojson"): EVERYONE,  # footprints and zones (issue 37)
     ("GET", "/api/flights/{flight_id}/export.kml"): EVERYONE,
+    ("GET", "/api/flights/{flight_id}/export.tif"): EVERYONE,  # the risk mosaic of the footprints
     ("PUT", "/api/flights/{flight_id}/volume"): ANALYSTS,  # the operational volume (issue 37)
     ("DELETE", "/api/flights/{flight_id}/volume"): ANALYSTS,
     # --- media and layers

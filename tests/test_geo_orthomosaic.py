@@ -101,6 +101,15 @@ def test_predict_orthomosaic_round_trips_the_georeference(tmp_path, tiny_model, 
         assert z["properties"]["radius_m"] == pytest.approx(1.5)
     for z in info["landing_zones"]:
         assert not (z["x"] < 180 and z["y"] < 140), "no zone outside the mosaic"
+    objects = [f for f in fc["features"] if f["properties"]["kind"] == "probable_object"]
+    print(f"probable objects: {len(objects)} in 6 windows, {len(whole['probable_objects'])} in one")
+    assert len(objects) == len(info["probable_objects"]) > 0
+    found = info["probable_objects"]
+    lons, lats = geo.pixel_to_wgs84([o["x"] for o in found], [o["y"] for o in found])
+    for f, o, lon, lat in zip(objects, found, lons, lats):
+        assert poly.contains(Point(f["geometry"]["coordinates"])) and not (o["x"] < 180 and o["y"] < 140)
+        np.testing.assert_allclose(f["geometry"]["coordinates"], [lon, lat], atol=1e-8)
+        assert f["properties"]["area_m2"] == pytest.approx(o["pixels"] * GSD_M ** 2, rel=1e-3)
 
 
 def test_geographic_crs_gsd_in_metres(tmp_path):

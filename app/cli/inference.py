@@ -155,13 +155,18 @@ def _predict_orthomosaic(args, path: Path, out: Path, stem: str, run: tuple, pos
     return 0
 
 
-def _photo_georef(args, path: Path, width: int, height: int, info: dict, out: Path, stem: str) -> dict:
+def _photo_georef(args, path: Path, result, info: dict, out: Path, stem: str, table, rule) -> dict:
     """The photo's georeference (app.geo: its GPS/XMP tags under --altitude-m, --focal-mm, --sensor-width-mm);
-    with a footprint, ``NAME.geojson`` (the footprint and the landing zones as points) is written too."""
-    from app.geo.features import collection, footprint_feature, geojson_bytes, photo_zone_features
-    from app.geo.footprint import georeference
+    with a footprint, ``NAME.geojson`` (the footprint, the landing zones and the probable people and vehicles
+    with their expected counts, app.geo.objects, as points) is written too, and the objects (in pixels) go into
+    ``info["probable_objects"]``."""
+    from app.geo.features import collection, footprint_feature, geojson_bytes, object_features, photo_zone_features
+    from app.geo.footprint import georeference, pixel_to_wgs84
     from app.geo.metadata import read_geotags
+    from app.geo.objects import assessed_objects
     from app.prediction import _write
+
+    height, width = result.class_ids.shape
 
     manual = {"altitude_agl_m": args.altitude_m, "focal_length_mm": args.focal_mm,
               "sensor_width_mm": args.sensor_width_mm}
@@ -170,8 +175,13 @@ def _photo_georef(args, path: Path, width: int, height: int, info: dict, out: Pa
     if georef["footprint"] is not None:
         props = {"name": stem, "max_level": info["max_level"], "level_shares": info["level_shares"],
                  "gsd_cm": georef["gsd_cm"], "sources": georef["sources"], "notes": georef["notes"]}
+        objects = assessed_objects(result.class_ids, result.tails, result.probs, table, rule, georef["gsd_cm"] / 100,
+                                   result.domain.in_domain if result.domain else None)
+        info["probable_objects"] = objects
         fc = collection(stem, [footprint_feature(georef["footprint"], props),
-                               *photo_zone_features(georef, width, height, info["landing_zones"], stem)])
+                               *photo_zone_features(georef, width, height, info["landing_zones"], stem),
+                               *object_features(lambda c, r: pixel_to_wgs84(georef, width, height, c, r), objects,
+                                                stem)])
         _write(out / f"{stem}.geojson", geojson_bytes(fc))
     return georef
 
@@ -224,7 +234,7 @@ def cmd_predict(args) -> int:
             failed += 1
             progress(i, len(args.images), path.name, f"landing zones: {exc}")
             info.update({"landing_zones": [], "landing_zone_search": {"error": str(exc)}})
-        info["georeference"] = _photo_georef(args, path, image.shape[1], image.shape[0], info, out, stem)
+        info["georeference"] = _photo_georef(args, path, result, info, out, stem, table, rule)
         write_outputs(image, result, out, stem, info, alpha=args.alpha)
         total = sum(result.timings_ms.values())
         progress(i, len(args.images), path.name, None, f"ok {total:.0f} ms, max level {info['max_level']}")

@@ -1,10 +1,11 @@
-"""Geographic outputs: GeoJSON FeatureCollections (RFC 7946: EPSG:4326, longitude first) of footprints and
-landing zones, and the same collection as KML for Google Earth and DJI Pilot (footprints filled in the colour
-of their highest risk level, zones as point placemarks).
+"""Geographic outputs: GeoJSON FeatureCollections (RFC 7946: EPSG:4326, longitude first) of footprints,
+landing zones and probable people and vehicles, and the same collection as KML for Google Earth and DJI Pilot
+(footprints filled in the colour of their highest risk level, zones and objects as point placemarks).
 
 A footprint feature has ``kind: "footprint"`` and ``max_level`` (None: not predicted yet); a zone feature
-``kind: "landing_zone"`` with ``radius_m`` and its ``reasons``; an ``operational_volume`` is drawn as an outline
-and the part of it ``not_seen`` by the imagery in translucent grey.
+``kind: "landing_zone"`` with ``radius_m`` and its ``reasons``; a probable object (:mod:`app.geo.objects`)
+``kind: "probable_object"`` with its class, level, areas and expected count; an ``operational_volume`` is drawn
+as an outline and the part of it ``not_seen`` by the imagery in translucent grey.
 """
 
 from __future__ import annotations
@@ -46,6 +47,25 @@ def photo_zone_features(georef: dict, width: int, height: int, zones: list[dict]
             for rank, (z, lon, lat) in enumerate(zip(zones, lons, lats), 1)]
 
 
+def object_feature(lon: float, lat: float, obj: dict, name: str, properties: dict | None = None) -> dict:
+    """A probable object (:func:`app.geo.objects.probable_objects`) at (lon, lat) as a Point feature."""
+    props = {"kind": "probable_object", "name": name, "object": obj["kind"],
+             **{k: v for k, v in obj.items() if k != "kind"}}
+    return {"type": "Feature", "geometry": {"type": "Point", "coordinates": [round(float(lon), 8),
+                                                                            round(float(lat), 8)]},
+            "properties": props | (properties or {})}
+
+
+def object_features(to_wgs84, objects: list[dict], name: str, properties: dict | None = None) -> list[dict]:
+    """Probable objects (their ``x``, ``y``: continuous image pixels) placed by ``to_wgs84(cols, rows)`` ->
+    (lons, lats) (a photo's footprint or a raster's transform), named ``NAME person N`` / ``NAME vehicle N``."""
+    if not objects:
+        return []
+    lons, lats = to_wgs84([o["x"] for o in objects], [o["y"] for o in objects])
+    return [object_feature(lon, lat, o, f"{name} {o['kind']} {i}", properties)
+            for i, (o, lon, lat) in enumerate(zip(objects, lons, lats), 1)]
+
+
 def collection(name: str, features: list[dict], properties: dict | None = None) -> dict:
     return {"type": "FeatureCollection", "name": name, "properties": properties or {}, "features": features}
 
@@ -70,6 +90,7 @@ def _style(doc: ET.Element, sid: str, rgb, fill: str = FILL_ALPHA) -> None:
     style = _sub(doc, "Style", id=sid)
     _sub(_sub(style, "LineStyle"), "color", _kml_color(rgb, "ff"))
     _sub(_sub(style, "PolyStyle"), "color", _kml_color(rgb, fill))
+    _sub(_sub(style, "IconStyle"), "color", _kml_color(rgb, "ff"))
 
 
 def _description(props: dict) -> str:
@@ -92,7 +113,7 @@ def _polygon(parent: ET.Element, rings) -> None:
 def _style_url(props: dict) -> str:
     if props.get("kind") in AREA_STYLES:
         return f"#{AREA_STYLES[props['kind']][0]}"
-    level = props.get("max_level")
+    level = props.get("level") if props.get("kind") == "probable_object" else props.get("max_level")
     return f"#level-{level}" if level is not None else f"#{UNKNOWN_STYLE}"
 
 
@@ -127,6 +148,8 @@ def to_kml(fc: dict) -> bytes:
                 label += f" (r {props['radius_m']:g} m)"
             _sub(mark, "name", str(props.get("name", label)))
             _sub(mark, "description", _description(props))
+            if props.get("kind") == "probable_object":
+                _sub(mark, "styleUrl", _style_url(props))
             _sub(_sub(mark, "Point"), "coordinates", _coords([geom["coordinates"]]))
         else:
             doc.remove(mark)

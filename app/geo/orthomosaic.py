@@ -28,7 +28,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import cv2
@@ -36,7 +36,9 @@ import numpy as np
 import rasterio
 from rasterio.windows import Window
 
-from app.geo.features import collection, footprint_feature, geojson_bytes, zone_feature
+from app.geo.features import collection, footprint_feature, geojson_bytes, object_features, zone_feature
+from app.geo.mosaic import risk_colormap
+from app.geo.objects import assessed_objects
 from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, read_georeference, windows
 from app.ml.scale_policy import Budget
 from app.ml.segmenter import Segmenter
@@ -48,20 +50,11 @@ from app.risk.density import expected_people
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable, parse_table
-from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID, level_palette
+from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, PERSON_CLASS_ID
 from app.risk.zone_params import ZoneParams
 
 DEFAULT_WINDOW_PX = 2048
 MIN_MARGIN_PX = 128
-
-
-def _palette() -> dict[int, tuple[int, int, int]]:
-    """The risk COG's colour table: levels in their colours, uncertain values in their level's, unknown white."""
-    pal = level_palette()
-    colours = {v: tuple(int(c) for c in pal[v]) for v in range(256)}
-    for lv in range(1, NUM_LEVELS):
-        colours[UNCERTAIN_BASE + lv] = colours[lv]
-    return colours
 
 
 def _rgb(src, window) -> tuple[np.ndarray, np.ndarray]:
@@ -83,6 +76,21 @@ def _core_people(probs: np.ndarray, valid: np.ndarray, ys: slice, xs: slice, gsd
     core = (probs[PERSON_CLASS_ID] * seen)[r0:r1, c0:c1]
     got = expected_people(core, (ys.stop - ys.start, xs.stop - xs.start), gsd_m)
     return np.array([got.expected, got.low, got.high])
+
+
+def _core_objects(result, valid: np.ndarray, table: RiskTable, rule: DecisionRule, gsd_m: float, core: Window,
+                  read: Window) -> list[dict]:
+    """The probable objects of a read window whose centroid lies in its core, in raster pixels (each object is
+    found whole in the window that holds its centroid, so none is counted twice)."""
+    seen = None
+    if result.probs is not None:
+        ph, pw = result.probs.shape[1:]
+        seen = cv2.resize(valid.astype(np.float32), (pw, ph), interpolation=cv2.INTER_AREA)
+    found = assessed_objects(result.class_ids, result.tails, result.probs, table, rule, gsd_m,
+                             result.domain.in_domain if result.domain else None, seen)
+    x0, y0 = core.col_off - read.col_off, core.row_off - read.row_off
+    return [o | {"x": round(o["x"] + read.col_off, 2), "y": round(o["y"] + read.row_off, 2)} for o in found
+            if x0 <= o["x"] < x0 + core.width and y0 <= o["y"] < y0 + core.height]
 
 
 def _separated(zones: list[dict], top_n: int) -> list[dict]:
@@ -113,10 +121,12 @@ class WindowResult:
     timings: dict
     plan: dict | None
     worker: str = ""
+    objects: list[dict] = field(default_factory=list)
 
     def save(self, path: Path) -> None:
         """Write it to ``path`` (``.npz``) atomically."""
-        meta = {"n": self.n, "zones": self.zones, "timings": self.timings, "plan": self.plan, "worker": self.worker}
+        meta = {"n": self.n, "zones": self.zones, "timings": self.timings, "plan": self.plan, "worker": self.worker,
+                "objects": self.objects}
         tmp = path.with_name(path.name + ".part.npz")
         np.savez_compressed(tmp, ids=self.ids, risk=self.risk, confidence=self.confidence, counts=self.counts,
                             class_counts=self.class_counts, people=self.people, meta=np.array(json.dumps(meta)))
@@ -127,7 +137,7 @@ class WindowResult:
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
             return cls(meta["n"], z["ids"], z["risk"], z["confidence"], z["counts"], z["class_counts"], z["people"],
-                       meta["zones"], meta["timings"], meta["plan"], meta["worker"])
+                       meta["zones"], meta["timings"], meta["plan"], meta["worker"], meta["objects"])
 
 
 def margin_px(buffers: SafetyBuffers, gsd_m: float) -> int:
@@ -159,7 +169,8 @@ def assess_window(src, n: int, core: Window, read: Window, segmenter: Segmenter,
     people = _core_people(result.probs, valid, ys, xs, gsd_m) if result.probs is not None else np.zeros(3)
     return WindowResult(n, ids, risk, quantize_confidence(result.confidence[ys, xs]),
                         np.bincount(risk.ravel(), minlength=256), np.bincount(ids.ravel(), minlength=256), people,
-                        zones, dict(result.timings_ms), result.plan.to_dict())
+                        zones, dict(result.timings_ms), result.plan.to_dict(),
+                        objects=_core_objects(result, valid, table, rule, gsd_m, core, read))
 
 
 WindowRunner = Callable[[Path, list[tuple[Window, Window]]], Iterator[WindowResult]]
@@ -229,7 +240,7 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
     got: dict[int, WindowResult] = {}  # each window's figures, without its maps
     with gdal_env():
         writers = {"class": CogWriter(names["class"], geo, IGNORE_INDEX, description="SDD class id"),
-                   "risk": CogWriter(names["risk"], geo, IGNORE_INDEX, _palette(), "risk level"),
+                   "risk": CogWriter(names["risk"], geo, IGNORE_INDEX, risk_colormap(), "risk level"),
                    "confidence": CogWriter(names["confidence"], geo, description="confidence x 255")}
         try:
             for done, one in enumerate(run_windows(path, pairs), 1):
@@ -261,6 +272,7 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
             timings[k] = timings.get(k, 0.0) + v
     plan = next((w.plan for w in ordered if w.plan is not None), None)
     zones = [z for w in ordered for z in w.zones]
+    objects = sorted((o for w in ordered for o in w.objects), key=lambda o: -o["pixels"])
     timings["cog"] = (time.perf_counter() - t1) * 1e3
     timings["total"] = (time.perf_counter() - t0) * 1e3
     seen = int(counts.sum() - counts[IGNORE_INDEX])
@@ -281,14 +293,15 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
         "level_shares": shares, "max_level": max(present) if present else None,
         "class_shares": {name: float(class_counts[i] / seen) if seen else 0.0 for i, name in enumerate(CLASS_NAMES)},
         "expected_people": _people_summary(people, seen * geo.gsd_m ** 2 / 1e6),
-        "landing_zones": best, "timings_ms": {k: round(v, 1) for k, v in timings.items()},
+        "landing_zones": best, "probable_objects": objects, "timings_ms": {k: round(v, 1) for k, v in timings.items()},
         "workers": dict(Counter(w.worker or "this process" for w in ordered)),
         "files": {k: p.name for k, p in names.items()} | {"geojson": f"{stem}.geojson", "json": f"{stem}.json"},
     }
     props = {"name": stem, "max_level": info["max_level"], "level_shares": shares, "gsd_cm": round(geo.gsd_m * 100, 4),
              "crs": geo.crs, "source": path.name, "expected_people": info["expected_people"]}
     fc = collection(stem, [footprint_feature(geo.footprint, props)] +
-                    [zone_feature(z["lon"], z["lat"], z, i) for i, z in enumerate(best, 1)],
+                    [zone_feature(z["lon"], z["lat"], z, i) for i, z in enumerate(best, 1)] +
+                    object_features(geo.pixel_to_wgs84, objects, stem),
                     {"model": info["model"]["name"], "risk_table": info["risk_table"]})
     _write(out_dir / f"{stem}.geojson", geojson_bytes(fc))
     _write(out_dir / f"{stem}.json", (json.dumps(info, indent=1) + "\n").encode())

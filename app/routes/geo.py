@@ -1,22 +1,26 @@
-"""Flights on the map: GeoJSON and KML exports of a flight (footprints coloured by max level, landing zones, the
-operational volume and its coverage), the volume's upload, and the flight map page (Leaflet, offline; a basemap
+"""Flights on the map: GeoJSON and KML exports of a flight (footprints coloured by max level, landing zones,
+probable people and vehicles, the operational volume and its coverage), its risk GeoTIFF mosaic, the volume's
+upload, and the flight map page (Leaflet, offline; a basemap
 when GROUNDRISK_BASEMAP_URL is set)."""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import HTMLResponse
 
 from app.deps import CurrentUser, SessionDep, StateDep, UploadForm, multipart_body
 from app.geo.features import geojson_bytes, to_kml
 from app.routes.pages import _page
-from app.services import flights, geo
+from app.services import flights, geo, geo_exports
 from app.services.errors import Invalid
 from app.services.uploads import clean_filename
 
 router = APIRouter(tags=["flights"])
 GEOJSON = "application/geo+json"
 KML = "application/vnd.google-earth.kml+xml"
+GEOTIFF = "image/tiff; application=geotiff; profile=cloud-optimized"
 
 
 def _download(body: bytes, media_type: str, name: str) -> Response:
@@ -39,6 +43,19 @@ def export_kml(flight_id: int, session: SessionDep, state: StateDep) -> Response
     colour, zones as placemarks."""
     fc = geo.flight_collection(session, state.storage, flights.get(session, flight_id))
     return _download(to_kml(fc), KML, f"flight-{flight_id}.kml")
+
+
+@router.get("/api/flights/{flight_id}/export.tif", response_class=Response,
+            responses={200: {"content": {GEOTIFF: {}}, "description": "Cloud-Optimized GeoTIFF (UTM, risk palette)"}})
+def export_mosaic(flight_id: int, session: SessionDep, state: StateDep,
+                  resolution_m: Annotated[float | None, Query(gt=0, le=1000, description=(
+                      "cell size in metres (default: the finest GSD of the photos, coarsened to fit the size "
+                      "limit)"))] = None) -> Response:
+    """The flight's risk mosaic: every analysed photo's risk layer warped onto one grid in the UTM zone of the
+    flight's centre, the worst level where footprints overlap, 255 where no photo looked; a grid over the size
+    limit is a 422 naming the finest resolution that fits; no photo to draw is a 409."""
+    body = geo_exports.flight_mosaic(session, state.storage, flights.get(session, flight_id), resolution_m)
+    return _download(body, GEOTIFF, f"flight-{flight_id}-risk.tif")
 
 
 @router.put("/api/flights/{flight_id}/volume",

@@ -1,7 +1,8 @@
 """Flights on the map: each upload's georeference (stored at upload in ``media.georef``, recomputed with the
 flight's current fields), the flight's operational volume (``flight.operational_volume``) and its GeoJSON / KML
 export: footprints coloured by their highest risk level (the gallery's: the map of record, else the shipped
-decision rule), landing zones as points, and the volume with the share of it the footprints cover.
+decision rule), landing zones as points, the probable people and vehicles of each map of record as points with
+their expected counts (:mod:`app.geo.objects`), and the volume with the share of it the footprints cover.
 
 Only photos with a footprint are drawn; the collection's ``properties`` count and name those without, and why,
 and say what share of the volume was not seen.
@@ -9,24 +10,39 @@ and say what share of the volume was not seen.
 
 from __future__ import annotations
 
+import zipfile
+
+import cv2
+import numpy as np
 from sqlalchemy.orm import Session
 
 from app import models
-from app.geo.features import collection, footprint_feature, photo_zone_features
-from app.geo.footprint import georeference
+from app.geo.features import collection, footprint_feature, object_features, photo_zone_features
+from app.geo.footprint import georeference, pixel_to_wgs84
 from app.geo.metadata import GeoTags, read_geotags
+from app.geo.objects import NOT_ASSESSABLE, probable_objects
 from app.geo.raster import raster_georef
 from app.geo.volume import VolumeError, coverage, parse_volume
+from app.maps import layers
 from app.maps.ground import media_scale
 from app.maps.zones import make_params, media_zones
 from app.models import utcnow
+from app.risk.buffers import NONE as NO_BUFFERS
+from app.risk.buffers import SafetyBuffers
+from app.risk.decision import default_rule
+from app.risk.density import record_person_prob
+from app.risk.taxonomy import PERSON_CLASS_ID
 from app.services import audit, risk_tables
+from app.services import labels as label_service
 from app.services import media as media_service
 from app.services.errors import Conflict, Invalid
 from app.storage import Storage
 from app.vocabulary import JobStatus
 
 NO_GEOREF = "uploaded before georeferencing was stored"
+CERTIFIED_COUNT = "a person region of a certified label: one person, as the report counts them"
+MAP_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, cv2.error, Conflict)
+"""What reading a stored map can raise (a missing or damaged file)."""
 
 
 def flight_fields(flight: models.Flight | None) -> dict:
@@ -76,11 +92,48 @@ def _zones(storage: Storage, media: models.Media, table: models.RiskTable, geore
     return photo_zone_features(georef, media.width, media.height, found, media.filename, {"media_id": media.id})
 
 
+def record_levels(storage: Storage, media: models.Media, table: models.RiskTable, buffers: SafetyBuffers,
+                  label: models.Label | None) -> tuple[layers.LayerKey, np.ndarray, np.ndarray | None, np.ndarray]:
+    """(layer key, class ids, pixels a reviewed label fixed or None, drawn levels) of a media's map of record
+    (``label``, filled in by the prediction, else the prediction) at full resolution under the shipped rule and
+    ``buffers``: the viewer's risk layer. Conflict without a finished prediction."""
+    key = layers.layer_key(media, media_service.latest_prediction(media), risk_tables.as_table(table), "risk-data",
+                           None, default_rule(), buffers, label)
+    ids, fixed = layers.record_ids(storage, key)
+    return key, ids, fixed, layers.key_levels(storage, key, ids, fixed)
+
+
+def _objects(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict,
+             label: models.Label | None) -> list[dict]:
+    """The probable people and vehicles of a media's map of record (before buffers) as points in its footprint,
+    with expected counts from its P(person) (a partial label's changed pixels as labelled); a certified label's
+    person regions count one each; outside the validated domain: no counts, "not assessable here"."""
+    pred = media_service.latest_prediction(media)
+    key, ids, fixed, levels = record_levels(storage, media, table, NO_BUFFERS, label)
+    probs = layers.decode_probs(storage.read("probs", pred.probs_sha256)) \
+        if pred.probs_sha256 and not (label is not None and label.certified) else None
+    person, no_count = None, None
+    if label is not None and label.certified:
+        no_count = CERTIFIED_COUNT
+    elif (pred.domain or {}).get("in_domain") is False:
+        no_count = NOT_ASSESSABLE
+    elif probs is not None:
+        person = probs[PERSON_CLASS_ID]
+        if fixed is not None:
+            person = record_person_prob(person, fixed, ids == PERSON_CLASS_ID)
+    found = probable_objects(ids, levels, key.table.levels, georef["gsd_cm"] / 100, probs, person, no_count)
+    props = {"media_id": media.id, "url": f"/media/{media.id}",
+             "map": "accepted label" if label is not None else "prediction"}
+    return object_features(lambda c, r: pixel_to_wgs84(georef, media.width, media.height, c, r), found,
+                           media.filename, props)
+
+
 def flight_collection(session: Session, storage: Storage, flight: models.Flight) -> dict:
     """The flight as a GeoJSON FeatureCollection (module docstring)."""
     table = risk_tables.default(session)
     listed = {m.id: m for m in media_service.gallery(session, flight, table, storage=storage)}
-    features, zones, missing = [], [], []
+    records = {lab.media_id: lab for lab in label_service.accepted(session, flight.id)}
+    features, zones, objects, missing, unlisted = [], [], [], [], []
     for row in media_service.uploads(session, flight.id):
         if row.kind != "image":
             continue
@@ -96,8 +149,17 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             "rule": risk.rule if risk else None, "gsd_cm": georef["gsd_cm"], "centre": georef["centre"],
             "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"]}))
         zones += _zones(storage, row, table, georef)
+        if risk is None or item.prediction is None or item.prediction.status != JobStatus.DONE:
+            continue
+        try:
+            objects += _objects(storage, row, table, georef, records.get(row.id))
+        except MAP_ERRORS as exc:
+            unlisted.append({"media_id": row.id, "filename": row.filename, "why": f"map unreadable: {exc}"})
     properties = {"flight_id": flight.id, "risk_table": {"id": table.id, "name": table.name, "version": table.version},
-                  "drawn": len(features), "not_drawn": missing, "operational_volume": None}
+                  "drawn": len(features), "not_drawn": missing, "operational_volume": None,
+                  "probable_objects": {"listed": len(objects), "not_listed": unlisted, "rule": default_rule().short(),
+                                       "method": "one point per probable component of a person, car or bicycle "
+                                                 "on the map of record before safety buffers (docs/geo.md)"}}
     volume = flight.operational_volume
     if volume:
         cover = coverage(volume["geometry"], [f["geometry"] for f in features],
@@ -110,7 +172,7 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             features.append({"type": "Feature", "geometry": cover["not_seen"], "properties": {
                 "kind": "not_seen", "name": "not seen by the imagery",
                 "area_m2": round(cover["area_m2"] - cover["covered_m2"], 1)}})
-    return collection(f"flight {flight.id}: {flight.name}", features + zones, properties)
+    return collection(f"flight {flight.id}: {flight.name}", features + zones + objects, properties)
 
 
 def set_volume(session: Session, flight: models.Flight, filename: str, data: bytes | None, actor: str) -> dict:

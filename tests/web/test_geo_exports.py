@@ -226,7 +226,8 @@ def test_uploaded_geotiff_is_drawn_from_its_geotransform(client, tmp_path):
     (item,) = client.post(f"/api/flights/{flight}/media",
                           files=[("files", ("ortho.tif", tif.read_bytes(), "image/tiff"))]).json()
     assert wait_job(client.get, item["prediction"]["job"]["id"])["status"] == "done"
-    (foot,) = client.get(f"/api/flights/{flight}/export.geojson").json()["features"]
+    (foot,) = [f for f in client.get(f"/api/flights/{flight}/export.geojson").json()["features"]
+               if f["properties"]["kind"] == "footprint"]
     assert foot["properties"]["sources"] == {"footprint": "geotransform", "gsd_cm": "geotransform"}
     assert foot["properties"]["gsd_cm"] == pytest.approx(5.0, rel=1e-3)  # the flight's altitude plays no part
     from app.geo.raster import read_georeference

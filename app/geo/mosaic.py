@@ -1,0 +1,167 @@
+"""A risk GeoTIFF mosaic of photo footprints: every photo's level map warped onto one metric grid, written as a
+Cloud-Optimized GeoTIFF with the risk palette as its colour table (QGIS shows it coloured).
+
+The grid is north-up in the WGS 84 / UTM zone of the footprints' centre, its cells ``resolution_m`` square
+(default: the finest GSD of the photos, coarsened until the grid fits :data:`MAX_MOSAIC_PX`; a resolution asked
+for that does not fit is refused, :class:`MosaicError`, with the finest one that does), its bounds the
+footprints' snapped out to whole cells. A photo's pixels map onto the ground through its footprint (the nadir
+rectangle or a GeoTIFF's transform: the affine from the footprint's top-left, top-right and bottom-left metric
+corners, in the footprint's own UTM zone) and are warped by :func:`rasterio.warp.reproject` (nearest).
+
+Where footprints overlap, the **worst** level wins: the higher level it is treated as (an uncertain value
+``UNCERTAIN_BASE + L`` counts as ``L``), and a probable ``L`` over an uncertain ``L``. Cells no photo covers are
+255 (nodata). Memory: the grid (at most :data:`MAX_MOSAIC_PX` bytes) and one photo's map at a time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import rasterio
+from rasterio.enums import Resampling
+from rasterio.warp import reproject
+from rasterio.windows import Window
+from rasterio.windows import transform as window_transform
+
+from app.errors import DomainError
+from app.geo.footprint import WGS84, transformer, utm_crs
+from app.geo.raster import CogWriter, RasterGeo, gdal_env
+from app.risk.decision import UNCERTAIN_BASE
+from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS, level_palette
+
+MAX_MOSAIC_PX = 64_000_000
+"""Most cells of a mosaic grid (one byte each in memory)."""
+
+
+class MosaicError(DomainError, ValueError):
+    """A mosaic that cannot be made as asked; the message says why and what would do."""
+
+
+def risk_colormap() -> dict[int, tuple[int, int, int]]:
+    """A risk GeoTIFF's colour table: levels in their colours, uncertain values in their level's, others white."""
+    pal = level_palette()
+    colours = {v: tuple(int(c) for c in pal[v]) for v in range(256)}
+    for lv in range(1, NUM_LEVELS):
+        colours[UNCERTAIN_BASE + lv] = colours[lv]
+    return colours
+
+
+def _severity() -> np.ndarray:
+    """(256,) rank of each level-map value: 2 L + 1 for a probable L, 2 L for an uncertain L, -1 for nodata."""
+    rank = np.full(256, -1, np.int16)
+    rank[:NUM_LEVELS] = 2 * np.arange(NUM_LEVELS) + 1
+    rank[UNCERTAIN_BASE + 1:UNCERTAIN_BASE + NUM_LEVELS] = 2 * np.arange(1, NUM_LEVELS)
+    return rank
+
+
+SEVERITY = _severity()
+
+
+def worst(current: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """``current`` with each cell the worse of it and ``new`` (module docstring), in place."""
+    take = SEVERITY[new] > SEVERITY[current]
+    current[take] = new[take]
+    return current
+
+
+def pixel_affine(footprint_metric: dict, width: int, height: int) -> rasterio.Affine:
+    """The affine from a ``width`` x ``height`` map's pixels (col, row) to its footprint's metric CRS."""
+    ring = np.asarray(footprint_metric["coordinates"][0], float)
+    tl, tr, bl = ring[0], ring[1], ring[3]
+    (a, d), (b, e) = (tr - tl) / width, (bl - tl) / height
+    return rasterio.Affine(a, b, tl[0], d, e, tl[1])
+
+
+def _corners(footprint_metric: dict, crs: str) -> np.ndarray:
+    ring = np.asarray(footprint_metric["coordinates"][0], float)[:4]
+    if footprint_metric["crs"] == crs:
+        return ring
+    return np.stack(transformer(footprint_metric["crs"], crs).transform(ring[:, 0], ring[:, 1]), axis=1)
+
+
+def _cells(box: tuple[float, float, float, float], r: float) -> int:
+    """Cells of a grid of ``r`` m snapped out around ``box`` (x0, y0, x1, y1)."""
+    x0, y0, x1, y1 = box
+    return (math.ceil(x1 / r) - math.floor(x0 / r)) * (math.ceil(y1 / r) - math.floor(y0 / r))
+
+
+def _fitting(box: tuple[float, float, float, float], max_px: int) -> float:
+    """The finest resolution (m, 4 decimals, rounded up) whose grid around ``box`` has at most ``max_px`` cells."""
+    x0, y0, x1, y1 = box
+    r = math.ceil(math.sqrt((x1 - x0) * (y1 - y0) / max_px) * 1e4) / 1e4
+    while _cells(box, r) > max_px:
+        r = math.ceil(r * 1.01 * 1e4) / 1e4
+    return r
+
+
+class Mosaic:
+    """The grid of the footprints ``footprints_metric`` (``{"crs", "coordinates"}``) at ``resolution_m`` (None: the
+    finest of ``gsds_m``, coarsened to fit ``max_px``); :meth:`paint` each map, then :meth:`write`."""
+
+    def __init__(self, footprints_metric: Sequence[dict], gsds_m: Sequence[float], resolution_m: float | None = None,
+                 max_px: int = MAX_MOSAIC_PX):
+        if not footprints_metric:
+            raise MosaicError("no footprint to make a mosaic of")
+        centres = np.array([np.mean(transformer(f["crs"], WGS84).transform(*_corners(f, f["crs"]).T), axis=1)
+                            for f in footprints_metric])
+        lon, lat = centres.mean(axis=0)
+        self.crs = utm_crs(float(lon), float(lat))
+        pts = np.concatenate([_corners(f, self.crs) for f in footprints_metric])
+        (x0, y0), (x1, y1) = pts.min(axis=0), pts.max(axis=0)
+        box = (x0, y0, x1, y1)
+        self.coarsened = False
+        if resolution_m is None:
+            resolution_m = min(gsds_m)
+            if _cells(box, resolution_m) > max_px:
+                resolution_m, self.coarsened = _fitting(box, max_px), True
+        elif not (math.isfinite(resolution_m) and resolution_m > 0):
+            raise MosaicError(f"resolution_m must be a positive number of metres, got {resolution_m}")
+        if (n := _cells(box, resolution_m)) > max_px:
+            raise MosaicError(f"a mosaic at {resolution_m:g} m per cell would be {n / 1e6:.1f} Mpx, over the limit "
+                              f"of {max_px / 1e6:.0f} Mpx: ask for resolution_m of at least "
+                              f"{_fitting(box, max_px):g}")
+        self.resolution_m = float(resolution_m)
+        self.left = math.floor(x0 / resolution_m) * resolution_m
+        self.top = math.ceil(y1 / resolution_m) * resolution_m
+        self.width = math.ceil(x1 / resolution_m) - math.floor(x0 / resolution_m)
+        self.height = math.ceil(y1 / resolution_m) - math.floor(y0 / resolution_m)
+        self.transform = rasterio.Affine(resolution_m, 0.0, self.left, 0.0, -resolution_m, self.top)
+        self.grid = np.full((self.height, self.width), IGNORE_INDEX, np.uint8)
+
+    def paint(self, levels: np.ndarray, footprint_metric: dict) -> None:
+        """Warp one photo's level map (any size of the photo, 255 unknown) onto the grid, the worse level winning."""
+        pts = _corners(footprint_metric, self.crs)
+        c0, r0 = ~self.transform * (pts[:, 0].min(), pts[:, 1].max())
+        c1, r1 = ~self.transform * (pts[:, 0].max(), pts[:, 1].min())
+        col0, row0 = max(0, math.floor(c0)), max(0, math.floor(r0))
+        col1, row1 = min(self.width, math.ceil(c1)), min(self.height, math.ceil(r1))
+        if col1 <= col0 or row1 <= row0:
+            return
+        window = Window(col0, row0, col1 - col0, row1 - row0)
+        part = np.full((row1 - row0, col1 - col0), IGNORE_INDEX, np.uint8)
+        h, w = levels.shape
+        with gdal_env():
+            reproject(np.ascontiguousarray(levels, np.uint8), part, src_transform=pixel_affine(footprint_metric, w, h),
+                      src_crs=footprint_metric["crs"], src_nodata=IGNORE_INDEX,
+                      dst_transform=window_transform(window, self.transform), dst_crs=self.crs,
+                      dst_nodata=IGNORE_INDEX, resampling=Resampling.nearest)
+        worst(self.grid[row0:row1, col0:col1], part)
+
+    def georeference(self) -> RasterGeo:
+        return RasterGeo(self.crs, tuple(self.transform[:6]), self.width, self.height, self.resolution_m, {})
+
+    def write(self, path: Path, tags: dict[str, str] | None = None) -> None:
+        """The grid as a COG at ``path`` (risk palette, nodata 255, ``tags`` as dataset metadata)."""
+        with gdal_env():
+            writer = CogWriter(path, self.georeference(), IGNORE_INDEX, risk_colormap(),
+                               "risk level (the worst where photos overlap)")
+            try:
+                writer.dst.update_tags(**(tags or {}))
+                writer.write(Window(0, 0, self.width, self.height), self.grid)
+                writer.finish()
+            except BaseException:
+                writer.abort()
+                raise
