@@ -345,27 +345,31 @@ def plot(result: dict, path: Path) -> Path:
         at_t = pick(mode, design="uncertain", threshold=shipped.thresholds[5])
         one = sorted({r["probable"]: r for r in at_t if isinstance(r["probable"], float)}.values(),
                      key=lambda r: r["probable"])
+        level5 = shipped.probable_at(5)  # the per-level series: level 4's own value, level 5 at the shipped one
         per = sorted({r["probable"]["4"]: r for r in at_t if isinstance(r["probable"], dict)
-                      and set(r["probable"]) == {"4", "5"}}.values(), key=lambda r: r["probable"]["4"])
+                      and set(r["probable"]) == {"4", "5"} and r["probable"]["5"] == level5}.values(),
+                     key=lambda r: r["probable"]["4"])
         twin = ax.twinx()
         for pts, ps, how in ((one, [r["probable"] for r in one], "both levels"),
                              (per, [r["probable"]["4"] for r in per], "level 4 only")):
             if not pts and how == "level 4 only":  # the one-value series is drawn even when empty (the legend)
                 continue
-            ls = "-" if how == "both levels" else "--"
+            one_value = how == "both levels"  # the per-level series is dashed, its legend entry drawn once below
+            ls = "-" if one_value else "--"
             ax.plot(ps, [100 * r["safe_painted_high"] for r in pts], marker="o", ls=ls, color="C0",
-                    label=f"safe ground painted >= 4 (%), {how}")
+                    label="safe ground painted >= 4 (%)" if one_value else None)
             ax.plot(ps, [100 * r["safe_uncertain_high"] for r in pts], marker="s", ls=ls, color="C1",
-                    label=f"... uncertain >= 4 (%), {how}")
+                    label="... uncertain >= 4 (%)" if one_value else None)
             twin.plot(ps, [r["level5_ratio"] for r in pts], marker="x", ls=ls, color="green",
-                      label=f"painted level 5 / true people grown (right), {how}")
+                      label="painted level 5 / true people grown (right)" if one_value else None)
+            if not one_value:
+                ax.plot([], [], ls="--", color="grey", label=f"dashed: level 4's own probable, level 5 at {level5}")
         ax.axhline(2.0, color="grey", ls=":")
         ax.set_ylabel("% of true safe ground off the true buffers")
         twin.axhline(1.5, color="green", ls=":")
         twin.set_ylabel("painted level-5 area / true people area grown")
         twin.legend(fontsize=7, loc="upper center")
-        ax.set_xlabel(f"probable: P(level >= L) an argmax hazard needs (t = {shipped.thresholds[5]:g}; level 4 only:"
-                      " level 5 keeps its own)")
+        ax.set_xlabel(f"probable: P(level >= L) an argmax hazard needs (t = {shipped.thresholds[5]:g})")
         ax.set_title(f"{mode}: what grows buffers")
         ax.legend(fontsize=7)
     save_figure(fig, path.with_name(path.stem + "_probable.png"))

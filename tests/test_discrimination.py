@@ -225,11 +225,12 @@ def test_the_bench_on_two_val_images(tmp_path):
     assert main(["--data", str(SHARED), "--limit", "2", "--quick", "--json", str(out), "--plot",
                  str(tmp_path / "d.png")]) == 0
     result = json.loads(out.read_text())
-    rows = {(r["mode"], r["design"], r["threshold"], r["probable"], r["max_doubt"]): r for r in result["rows"]}
-    assert {m for m, *_ in rows} == {"gsd", "no-gsd"}
+    rows = {(r["mode"], r["design"]): r for r in result["rows"]}  # --quick: one row per design and mode
+    assert {m for m, _ in rows} == {"gsd", "no-gsd"} and len(rows) == len(result["rows"])
+    assert rows[("gsd", "shipped")]["probable"] == default_rule().to_dict()["probable"]  # JSON form, per level too
     for mode in ("gsd", "no-gsd"):
-        shipped = rows[(mode, "uncertain", 0.05, None, None)]
-        raised = rows[(mode, "raised", 0.05, None, None)]
+        shipped, raised = rows[(mode, "uncertain")], rows[(mode, "raised")]
+        assert [(r["threshold"], r["probable"], r["max_doubt"]) for r in (shipped, raised)] == [(0.05, None, None)] * 2
         assert shipped["high_called_safe"] == raised["high_called_safe"]  # hazard misses measured as before
         assert shipped["safe_painted_high"] < raised["safe_painted_high"]  # fewer false alarms without buffers
         for key in ("level5_ratio", "safe_false_alarm", "truth_zone_images", "zone_found", "people_expected",

@@ -9,6 +9,7 @@ import io
 import numpy as np
 from PIL import Image
 
+from app.risk.decision import default_rule
 from app.risk.render import encode_png
 from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
@@ -114,7 +115,8 @@ def test_an_accepted_label_keeps_the_rule_where_nobody_changed_the_prediction(cl
     assert (ruled & ~touched).any() and (after[ruled & ~touched] != argmax[ruled & ~touched]).any()
     record = c.get(f"/api/media/{mid}?buffers=none").json()["risk_rule"]
     assert record["record"]["certified"] is False and "changed pixels" in record["record"]["summary"]
-    assert record["rule"].startswith("accepted label where it changed the prediction; elsewhere conservative v3")
+    elsewhere = f"elsewhere {default_rule().short()}"  # the shipped rule
+    assert record["rule"].startswith(f"accepted label where it changed the prediction; {elsewhere}")
     gallery = {m["id"]: m for m in c.get(f"/api/flights/{fid}/media", headers=bearer("analyst")).json()}
     assert gallery[mid]["risk"]["level_shares"] == record["level_shares"]  # one definition, unbuffered shares
     ids[150:160, 250:290] = 20  # a version must change a pixel (issue 38): a block of a class the model missed
