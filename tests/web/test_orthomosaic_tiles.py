@@ -6,6 +6,7 @@ largest zoom, 404 outside the raster; bad GeoTIFFs are refused by name."""
 from __future__ import annotations
 
 import io
+import warnings
 from dataclasses import replace
 
 import httpx
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 import rasterio
 from PIL import Image
+from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import from_origin
 
 from app.geo.tiles import TILE, max_zoom
@@ -142,3 +144,36 @@ def test_a_photo_has_no_tiles_and_bad_geotiffs_are_refused_by_name(settings, tmp
         assert "deep.tif: uint16 samples" in errors[0]
         assert "big.tif: 1000x600 is 0.6 Mpx, over the orthomosaic limit of 0.5 Mpx" in errors[1]
         assert not list((settings.files_dir / "image").rglob("*.tmp")), "a refused orthomosaic leaves nothing"
+
+
+def _raw_tiff(path, width: int, height: int, crs: str | None = "EPSG:32633"):
+    """An uncompressed RGB TIFF (georeferenced unless ``crs`` is None), written strip by strip."""
+    geo = {"crs": crs, "transform": from_origin(390_000, 5_820_000, 0.05, 0.05)} if crs else {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=3, dtype="uint8",
+                           **geo) as dst:
+            for row in range(0, height, 500):
+                h = min(500, height - row)
+                y, x = np.mgrid[row:row + h, 0:width]
+                dst.write(np.stack([x % 256, y % 256, (x + y) % 256]).astype(np.uint8),
+                          window=((row, row + h), (0, width)))
+    return path
+
+
+def test_an_orthomosaic_upload_is_streamed_to_disk_past_the_image_limit(settings, tmp_path):
+    from tests.web.test_body_limits import RssPeak
+
+    raw = _raw_tiff(tmp_path / "raw.tif", 6000, 4000)  # 72 MB, 9 times the tests' 8 MB image limit
+    plain = _raw_tiff(tmp_path / "plain.tif", 3000, 1000, crs=None)  # 9 MB, no georeference: an image
+    with LiveServer(replace(settings, model=tmp_path / "absent.onnx")) as server, \
+            httpx.Client(base_url=server.url, timeout=120, headers=bearer("analyst")) as c:
+        flight = c.post("/api/flights", json={"name": "raw"}).json()["id"]
+        with RssPeak() as rss, raw.open("rb") as f:
+            r = c.post(f"/api/flights/{flight}/media", files=[("files", ("raw.tif", f, "image/tiff"))])
+        assert r.status_code == 200, r.text
+        (item,) = r.json()
+        assert item["kind"] == "ortho" and item["size_bytes"] == raw.stat().st_size
+        assert rss.peak < 45, f"server memory grew by {rss.peak:.0f} MB for a {raw.stat().st_size / 1e6:.0f} MB upload"
+        r = c.post(f"/api/flights/{flight}/media", files=[("files", ("plain.tif", plain.read_bytes(), "image/tiff"))])
+        assert r.status_code == 422 and "plain.tif: larger than the upload limit of 8.0 MB" in r.text
