@@ -1,7 +1,7 @@
 // Layer view shared by the image viewer (viewer.js) and the video timeline (timeline_page.js): the
 // _layer_rows.html toggles and opacity sliders, shortcut keys, wheel zoom / drag pan of #stage in #viewport
-// with the hover readout in #readout, readout grids, decode-then-swap of layer images, level share rows and
-// the #table-select risk-table picker.
+// with the hover readout in #readout, readout grids, decode-then-swap of layer images, level share rows,
+// the #table-select risk-table picker and the selects kept in the page's query (rule, buffers).
 import { api } from "./api.js";
 import { el } from "./dom.js";
 import { pct, rgb, tableLabel, taxonomy } from "./format.js";
@@ -170,6 +170,21 @@ export function shareRows(shares) {
     el("span", { class: "share-track" }, el("span", { class: "share-fill",
       style: { width: pct(shares[lv.level], 3), background: rgb(lv.color) } })),
     el("span", { class: "share-value" }, pct(shares[lv.level]))));
+}
+
+/** A select whose value is a query parameter of the page and `state[name]`: `other` where the query names it,
+ * else `fallback`; a change sets both and awaits `onChange()` (the page draws again under the new value). */
+export function bindQuerySelect(state, id, name, [fallback, other], onChange) {
+  const select = byId(id);
+  select.value = new URLSearchParams(location.search).get(name) === other ? other : fallback;
+  state[name] = select.value;
+  select.addEventListener("change", async () => {
+    state[name] = select.value;
+    const q = new URLSearchParams(location.search);
+    q.set(name, state[name]);
+    history.replaceState(null, "", `?${q}`);
+    await onChange();
+  });
 }
 
 /** Fill #table-select with the risk tables, choosing ?table= or the default; `onChange(table)` on another

@@ -7,7 +7,8 @@ import { bindCompare } from "./compare.js";
 import { el } from "./dom.js";
 import { bindSideBySide } from "./side_by_side.js";
 import { pct, rgb, statusText, tableLabel, taxonomy } from "./format.js";
-import { bindKeys, bindLayerRows, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap, tablePicker } from "./layer_view.js";
+import { bindKeys, bindLayerRows, bindQuerySelect, bindViewport, LAYERS, loadGrid, readoutGrids, shareRows, swap,
+  tablePicker } from "./layer_view.js";
 import { imageBox, viewForBox } from "./editor/assist.js";
 import { showDomainBanner } from "./domain_banner.js";
 import { chooseLevel, MAX_SCALE, Viewport } from "./viewport.js";
@@ -320,9 +321,9 @@ export function createViewer(root, api) {
       await loadMedia();
     }));
     showTable();
-    bindQuerySelect("rule-select", "rule", "argmax", "conservative");
-    bindQuerySelect("buffers-select", "buffers", "none", "default");
-    bindQuerySelect("source-select", "source", "prediction", "record");
+    bindQuerySelect(state, "rule-select", "rule", ["conservative", "argmax"], loadMedia);
+    bindQuerySelect(state, "buffers-select", "buffers", ["default", "none"], loadMedia);
+    bindQuerySelect(state, "source-select", "source", ["record", "prediction"], loadMedia);
   }
 
   /** Show the map of record or the prediction, as if picked in the Map select. */
@@ -331,20 +332,6 @@ export function createViewer(root, api) {
     if (select.value === source) return;
     select.value = source;
     select.dispatchEvent(new Event("change"));
-  }
-
-  /** A select whose value is a query parameter of the page and a field of ``state`` (reloads the media). */
-  function bindQuerySelect(id, name, other, fallback) {
-    const select = byId(id);
-    select.value = new URLSearchParams(location.search).get(name) === other ? other : fallback;
-    state[name] = select.value;
-    select.addEventListener("change", async () => {
-      state[name] = select.value;
-      const q = new URLSearchParams(location.search);
-      q.set(name, state[name]);
-      history.replaceState(null, "", `?${q}`);
-      await loadMedia();
-    });
   }
 
   // ---- the mask editor's view (attachEditor) ---------------------------------------------------------------

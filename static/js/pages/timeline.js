@@ -1,0 +1,4 @@
+// A video's timeline page's entry (timeline.html).
+import { startTimeline } from "../timeline_page.js";
+
+await startTimeline();
