@@ -56,6 +56,8 @@ class Settings:
     ortho_min_pixels: int = setting(4_000_000, "a georeferenced GeoTIFF of more pixels than this is stored as an "
                                     "orthomosaic (run window by window, shown through tiles); smaller ones as an "
                                     "image (default 4 Mpx; 0: every one)", minimum=0)
+    ortho_window_px: int = setting(2048, "an orthomosaic is run in core windows of this many px, each with its "
+                                   "context margin (default 2048)", minimum=256)
     max_request_bytes: int = setting(512 * 1024 * 1024, "largest request body, all files together (default 512 MB)",
                                      minimum=1)
     max_json_bytes: int = setting(1024 * 1024, "largest body of a route that takes JSON (default 1 MiB; url-encoded "

@@ -182,10 +182,7 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     rule, buffers = default_rule(), DEFAULT_BUFFERS
     jobs.progress(session, job, 0.02, "tiling the image")
     _image_cog(storage, media)
-    total = {"n": 0}
-
     def on_window(done: int, n: int) -> None:
-        total["n"] = n
         jobs.progress(session, job, 0.05 + 0.9 * done / n, f"window {done} of {n}")
         if stopping() or jobs.cancelling(session, job):
             raise _Stopped(f"after window {done} of {n}")
@@ -194,7 +191,8 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     out = Path(tempfile.mkdtemp(prefix="ortho-", dir=settings.temp_dir))
     try:
         info = predict_orthomosaic(original_path(storage, media), out, "ortho", segmenter, table, rule, buffers,
-                                   ZoneParams(radius_m=DEFAULT_RADIUS_M), on_window=on_window)
+                                   ZoneParams(radius_m=DEFAULT_RADIUS_M), window=settings.ortho_window_px,
+                                   on_window=on_window)
         for layer in LAYERS:
             storage.adopt(out / f"ortho.{layer}.tif", "ortho", f"{media.sha256}_{pred.id}-{layer}")
     except _Stopped as exc:

@@ -6,6 +6,7 @@ largest zoom, 404 outside the raster; bad GeoTIFFs are refused by name."""
 from __future__ import annotations
 
 import io
+import time
 import warnings
 from dataclasses import replace
 
@@ -177,3 +178,35 @@ def test_an_orthomosaic_upload_is_streamed_to_disk_past_the_image_limit(settings
         assert rss.peak < 45, f"server memory grew by {rss.peak:.0f} MB for a {raw.stat().st_size / 1e6:.0f} MB upload"
         r = c.post(f"/api/flights/{flight}/media", files=[("files", ("plain.tif", plain.read_bytes(), "image/tiff"))])
         assert r.status_code == 422 and "plain.tif: larger than the upload limit of 8.0 MB" in r.text
+
+
+def _poll(c, job_id: int, until, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        job = c.get(f"/api/jobs/{job_id}").json()
+        if until(job):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id}: {job}")
+
+
+def test_an_ortho_job_counts_its_windows_and_a_cancel_stops_it_at_one(settings, tmp_path):
+    tif = write_ortho(tmp_path / "c.tif", 3000, 2000)
+    with LiveServer(replace(settings, ortho_window_px=256)) as server, \
+            httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as c:
+        flight = c.post("/api/flights", json={"name": "cancel"}).json()["id"]
+        with tif.open("rb") as f:
+            (item,) = c.post(f"/api/flights/{flight}/media", files=[("files", ("c.tif", f, "image/tiff"))]).json()
+        job_id = item["prediction"]["job"]["id"]
+        running = _poll(c, job_id, lambda j: (j["stage"] or "").startswith("window "))
+        assert running["status"] == "running" and running["stage"].endswith(" of 96")  # 12 x 8 windows of 256 px
+        assert c.post(f"/api/jobs/{job_id}/cancel").status_code == 200
+        job = _poll(c, job_id, lambda j: j["status"] not in ("running", "cancelling"))
+        assert job["status"] == "cancelled" and job["stage"].startswith("cancelled after window "), job
+        done = int(job["stage"].split()[3])
+        assert done < 96
+        storage = Storage(settings.files_dir)
+        assert not list(storage.root.joinpath("ortho").rglob(f"{item['sha256']}_*-*")), "no layer COG is kept"
+        assert not list(settings.temp_dir.glob("ortho-*")), "the run's folder is removed"
+        assert c.get(f"/api/media/{item['id']}/tiles/risk/0/0/0.png").status_code == 409
+        assert c.get(f"/api/media/{item['id']}/tiles/image/0/0/0.png").status_code == 200
