@@ -30,7 +30,8 @@ def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server, tmp
         for item in items:
             assert wait_job(http.get, item["prediction"]["job"]["id"])["status"] == "done"
         fc = http.get(f"/api/flights/{flight}/export.geojson").json()
-    levels = {f["properties"]["media_id"]: f["properties"]["max_level"] for f in fc["features"]}
+    feet = [f for f in fc["features"] if f["properties"]["kind"] == "footprint"]  # the tiny model's objects aside
+    levels = {f["properties"]["media_id"]: f["properties"]["max_level"] for f in feet}
     page.goto(f"/flights/{flight}")
     page.click("#flight-map-link")
     page.wait_for_selector("#flight-map-page[data-ready='true']")
@@ -51,8 +52,8 @@ def test_flight_map_shows_footprints_and_opens_the_viewer(page, live_server, tmp
     lat, lon = map(float, re.match(r"([-\d.]+)°, ([-\d.]+)° \(WGS 84\)", page.inner_text("#map-cursor")).groups())
     assert abs(lat - (LAT + 0.00015)) < 0.0005 and abs(lon - LON) < 0.0005
     assert "No operational volume" in page.inner_text("#volume-summary")
-    lons = [c[0] for f in fc["features"] for c in f["geometry"]["coordinates"][0]]
-    lats = [c[1] for f in fc["features"] for c in f["geometry"]["coordinates"][0]]
+    lons = [c[0] for f in feet for c in f["geometry"]["coordinates"][0]]
+    lats = [c[1] for f in feet for c in f["geometry"]["coordinates"][0]]
     w, s, e, n = min(lons), min(lats), max(lons), max(lats)
     ring = [(w, s), (e + (e - w), s), (e + (e - w), n), (w, n), (w, s)]  # twice the photos' box, to the east
     path = tmp_path / "buffer.kml"
