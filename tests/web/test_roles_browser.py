@@ -41,6 +41,7 @@ def test_each_role_sees_the_controls_it_can_use(browser, live_server, flight_id,
     if report:
         with page.expect_popup() as popup:
             page.click("#report-links >> text=HTML")
+        popup.value.wait_for_url(lambda url: url.startswith("blob:"))  # built with its progress shown, then opened
         popup.value.wait_for_load_state()
         assert "Ground-risk evidence report" in popup.value.content()
     page.select_option("#status-filter", "failed")
