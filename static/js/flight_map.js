@@ -3,7 +3,8 @@
 // layer), landing zones as circles to scale,
 // the operational volume's outline with the part the imagery did not see in grey; a click opens the photo's
 // viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
-// cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath.
+// cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath. The page's entry
+// (static/js/pages/flight_map.js) calls `startFlightMap`.
 
 import { api } from "./api.js";
 import { el } from "./dom.js";
@@ -56,7 +57,8 @@ function popup(p) {
   return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`, layer ? el("br") : null, layer);
 }
 
-async function main() {
+/** The map of #flight-map-page (Leaflet's `L` loaded before): footprints, zones, the volume and its upload. */
+export async function startFlightMap() {
   const root = document.getElementById("flight-map-page");
   const L = globalThis.L;
   const { levels } = taxonomy();
@@ -106,5 +108,3 @@ async function main() {
     ...missing.map((m) => el("li", {}, el("a", { href: `/media/${m.media_id}` }, m.filename), `: ${m.why}`)));
   root.dataset.ready = "true";
 }
-
-if (globalThis.document?.getElementById("flight-map-page")) main();

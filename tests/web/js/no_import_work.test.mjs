@@ -6,7 +6,9 @@ import { test } from "node:test";
 const EXPORTS = { "viewer.js": "createViewer", "editor/editor.js": "createEditor", "zones.js": "bindZones",
   "editor/models_panel.js": "bindModelsPanel", "index_page.js": "bindNewFlight", "models_page.js": "startModelsPage",
   "models_retrain.js": "bindRetrainCard", "regulator_page.js": "bindVerifier", "risk_tables_page.js": "startRiskTables",
-  "account_page.js": "startAccountPage" };
+  "account_page.js": "startAccountPage", "flight_page.js": "startFlightPage", "inbox_page.js": "bindDraftSubmit",
+  "timeline_page.js": "startTimeline", "report_progress.js": "bindReportLinks",
+  "flight_map.js": "startFlightMap" };
 
 for (const [path, name] of Object.entries(EXPORTS)) {
   test(`${path} imports without a page and exports ${name}`, async () => {
