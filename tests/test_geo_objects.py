@@ -168,3 +168,34 @@ def test_predict_writes_a_geotagged_photos_objects_into_its_geojson(tmp_path, ti
         np.testing.assert_allclose(f["geometry"]["coordinates"], [lon, lat], atol=1e-8)
         assert f["properties"]["area_m2"] == pytest.approx(o["pixels"] * gsd ** 2, rel=1e-3)
         assert (o["expected"] is None) == (o["class"] != "person")
+
+
+def test_mosaic_command_draws_predicts_photos_and_names_what_it_cannot(tmp_path, tiny_model, monkeypatch, capsys):
+    import json
+
+    import cv2
+
+    from app.cli import main
+    from tests.web.test_geo_exports import geotagged_jpeg, plain_jpeg
+
+    monkeypatch.setenv("GROUNDRISK_MODEL", str(tiny_model))
+    (tmp_path / "a.jpg").write_bytes(geotagged_jpeg())
+    (tmp_path / "b.jpg").write_bytes(geotagged_jpeg(lon=LON + 20 / 75_370))  # ~20 m east
+    (tmp_path / "plain.jpg").write_bytes(plain_jpeg())
+    out = tmp_path / "out"
+    assert main(["predict", *(str(tmp_path / n) for n in ("a.jpg", "b.jpg", "plain.jpg")), "--out", str(out),
+                 "--threads", "1"]) == 0
+    assert main(["mosaic", str(out), "--out", str(tmp_path / "flight.tif")]) == 2  # plain.jpg has no footprint
+    assert "plain.json error: no footprint" in capsys.readouterr().err
+    geo = {n: json.loads((out / f"{n}.json").read_text())["georeference"] for n in ("a", "b")}
+    with rasterio.open(tmp_path / "flight.tif") as src:
+        assert src.crs.to_epsg() == 32632 and src.res[0] == pytest.approx(geo["a"]["gsd_cm"] / 100)
+        assert json.loads(src.tags()["GROUNDRISK_SOURCES"]) == ["a.json", "b.json"]
+        grid = src.read(1)
+        for n in ("a", "b"):  # the centre pixel of each photo: its level, or the other's where that is worse
+            ring = np.array(geo[n]["footprint_metric"]["coordinates"][0])
+            r, c = src.index(*(ring[0] + 150.5 / 300 * (ring[1] - ring[0]) + 100.5 / 200 * (ring[3] - ring[0])))
+            own = cv2.imread(str(out / f"{n}.risk.png"), cv2.IMREAD_UNCHANGED)[100, 150]
+            assert worst(np.array([grid[r, c]], np.uint8), np.array([own], np.uint8))[0] == grid[r, c]
+    assert main(["mosaic", str(out / "a.json"), "--out", str(tmp_path / "x.tif"), "--resolution-m", "0.0001"]) == 2
+    assert "ask for resolution_m of at least" in capsys.readouterr().err

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 
-from app.cli import accounts, inference, model, records, server
+from app.cli import accounts, geo, inference, model, records, server
 from app.cli.common import EXIT_INPUT_ERROR, print_error
 from app.errors import DomainError
 
-GROUPS = (server.commands, inference.commands, model.commands, accounts.commands, records.commands)
+GROUPS = (server.commands, inference.commands, geo.commands, model.commands, accounts.commands, records.commands)
 
 
 def build_parser() -> argparse.ArgumentParser:
