@@ -11,6 +11,7 @@ and say what share of the volume was not seen.
 from __future__ import annotations
 
 import zipfile
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -93,14 +94,14 @@ def _zones(storage: Storage, media: models.Media, table: models.RiskTable, geore
 
 
 def record_levels(storage: Storage, media: models.Media, table: models.RiskTable, buffers: SafetyBuffers,
-                  label: models.Label | None) -> tuple[layers.LayerKey, np.ndarray, np.ndarray | None, np.ndarray]:
-    """(layer key, class ids, pixels a reviewed label fixed or None, drawn levels) of a media's map of record
-    (``label``, filled in by the prediction, else the prediction) at full resolution under the shipped rule and
-    ``buffers``: the viewer's risk layer. Conflict without a finished prediction."""
+                  label: models.Label | None) -> np.ndarray:
+    """The drawn levels of a media's map of record (``label``, filled in by the prediction, else the prediction)
+    at full resolution under the shipped rule and ``buffers``: the viewer's risk layer. Conflict without a
+    finished prediction."""
     key = layers.layer_key(media, media_service.latest_prediction(media), risk_tables.as_table(table), "risk-data",
                            None, default_rule(), buffers, label)
     ids, fixed = layers.record_ids(storage, key)
-    return key, ids, fixed, layers.key_levels(storage, key, ids, fixed)
+    return layers.key_levels(storage, key, ids, fixed)
 
 
 def _objects(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict,
@@ -109,23 +110,31 @@ def _objects(storage: Storage, media: models.Media, table: models.RiskTable, geo
     with expected counts from its P(person) (a partial label's changed pixels as labelled); a certified label's
     person regions count one each; outside the validated domain: no counts, "not assessable here"."""
     pred = media_service.latest_prediction(media)
-    key, ids, fixed, levels = record_levels(storage, media, table, NO_BUFFERS, label)
-    probs = layers.decode_probs(storage.read("probs", pred.probs_sha256)) \
-        if pred.probs_sha256 and not (label is not None and label.certified) else None
-    person, no_count = None, None
-    if label is not None and label.certified:
-        no_count = CERTIFIED_COUNT
-    elif (pred.domain or {}).get("in_domain") is False:
-        no_count = NOT_ASSESSABLE
-    elif probs is not None:
-        person = probs[PERSON_CLASS_ID]
-        if fixed is not None:
-            person = record_person_prob(person, fixed, ids == PERSON_CLASS_ID)
-    found = probable_objects(ids, levels, key.table.levels, georef["gsd_cm"] / 100, probs, person, no_count)
+    key = layers.layer_key(media, pred, risk_tables.as_table(table), "risk-data", None, default_rule(), NO_BUFFERS,
+                           label)
+    no_count = CERTIFIED_COUNT if label is not None and label.certified else \
+        NOT_ASSESSABLE if (pred.domain or {}).get("in_domain") is False else None
+    found = [dict(o) for o in _key_objects(storage, key, no_count, georef["gsd_cm"] / 100)]
     props = {"media_id": media.id, "url": f"/media/{media.id}",
              "map": "accepted label" if label is not None else "prediction"}
     return object_features(lambda c, r: pixel_to_wgs84(georef, media.width, media.height, c, r), found,
                            media.filename, props)
+
+
+@lru_cache(maxsize=256)
+def _key_objects(storage: Storage, key: layers.LayerKey, no_count: str | None, metres_per_pixel: float
+                 ) -> tuple[dict, ...]:
+    """:func:`app.geo.objects.probable_objects` of one map of record (its layer key: all immutable content, so the
+    flight map's repeated exports draw each map once per process)."""
+    ids, fixed = layers.record_ids(storage, key)
+    levels = layers.key_levels(storage, key, ids, fixed)
+    probs = layers.decode_probs(storage.read("probs", key.probs_sha)) if key.probs_sha else None
+    person = None
+    if probs is not None and no_count is None:
+        person = probs[PERSON_CLASS_ID]
+        if fixed is not None:
+            person = record_person_prob(person, fixed, ids == PERSON_CLASS_ID)
+    return tuple(probable_objects(ids, levels, key.table.levels, metres_per_pixel, probs, person, no_count))
 
 
 def flight_collection(session: Session, storage: Storage, flight: models.Flight) -> dict:

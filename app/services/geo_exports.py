@@ -57,7 +57,7 @@ def flight_mosaic(session: Session, storage: Storage, flight: models.Flight, res
     painted = []
     for row, georef in drawn:
         try:
-            levels = record_levels(storage, row, table, DEFAULT_BUFFERS, records.get(row.id))[3]
+            levels = record_levels(storage, row, table, DEFAULT_BUFFERS, records.get(row.id))
         except MAP_ERRORS as exc:
             left_out.append({"media_id": row.id, "filename": row.filename, "why": f"map unreadable: {exc}"})
             continue
