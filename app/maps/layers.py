@@ -81,6 +81,9 @@ def layer_key(media: models.Media, pred: models.Prediction | None, table: RiskTa
     not a probability); otherwise its changed pixels are, and the rule decides the others (``partial``)."""
     if pred is None or pred.status != JobStatus.DONE:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
+    if pred.mask_sha256 is None:  # an orthomosaic's run keeps COGs (app.services.orthomosaics), not a mask
+        raise Conflict(f"media {media.id} has no whole-image maps: an orthomosaic's layers are its tiles "
+                       f"(/api/media/{media.id}/tiles/{{layer}}/{{z}}/{{x}}/{{y}}.png)")
     used, probs_sha = applied_rule(pred, rule) if layer in RULED else (ARGMAX, None)
     radii = buffer_radii(media, buffers) if layer in RULED else ()
     mask, fill, partial = pred.mask_sha256, None, False

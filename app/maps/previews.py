@@ -43,12 +43,15 @@ def snap_size(media: models.Media, size: int | None) -> int | None:
 
 
 def image_file(storage: Storage, media: models.Media, size: int | None) -> tuple[Path, str]:
-    """(path, MIME) of the stored image level closest above ``size``; the original at full size."""
+    """(path, MIME) of the stored image level closest above ``size``; the original at full size (a TIFF: its
+    full-size JPEG; an orthomosaic, which has none, its largest preview)."""
     level = snap_size(media, size)
     if level is not None:
         return storage.path("preview", f"{media.sha256}_{level}"), "image/jpeg"
     if media.mime in BROWSER_MIMES:
         return storage.path("image", media.sha256, EXTENSIONS[media.mime]), media.mime
-    return storage.path("preview", f"{media.sha256}_{max(media.width, media.height)}"), "image/jpeg"
+    full = max(media.width, media.height)
+    largest = full if full in (media.preview_sizes or [full]) else max(media.preview_sizes)
+    return storage.path("preview", f"{media.sha256}_{largest}"), "image/jpeg"
 
 

@@ -66,6 +66,12 @@ def test_a_large_geotiff_is_stored_as_an_orthomosaic_and_run_window_by_window(or
     with rasterio.open(tif) as src, rasterio.open(storage.path("image", item["sha256"], ".tif")) as kept:
         assert (kept.crs, kept.transform, kept.count) == (src.crs, src.transform, src.count)
     assert c.get(f"/api/media/{item['id']}/image", params={"size": 256}).status_code == 200  # the gallery preview
+    full = c.get(f"/api/media/{item['id']}/image")  # no full-size JPEG of an orthomosaic: its largest preview
+    assert full.status_code == 200 and Image.open(io.BytesIO(full.content)).size == (2048, 1365)
+    for url in ("layers/risk.png", "data/classes.png"):  # its layers are tiles, not whole PNGs
+        r = c.get(f"/api/media/{item['id']}/{url}")
+        assert r.status_code == 409 and "tiles" in r.json()["detail"], (url, r.text)
+    assert c.get(f"/api/media/{item['id']}/landing-zones").status_code == 409
 
 
 def test_tiles_at_the_largest_zoom_are_the_cogs_pixels_in_the_palettes(ortho_run):
