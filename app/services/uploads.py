@@ -61,8 +61,9 @@ def clean_filename(name: str | None) -> str:
 
 
 def _too_large(filename: str, settings: Settings) -> ImageError:
-    return ImageError(f"{filename}: larger than the upload limit of {settings.max_upload_bytes / 1e6:.1f} MB "
-                      f"(an orthomosaic: {settings.max_ortho_bytes / 1e6:.1f} MB)")
+    ortho = (f" (a georeferenced orthomosaic: {settings.max_ortho_bytes / 1e6:.1f} MB)"
+             if filename.lower().endswith((".tif", ".tiff")) else "")
+    return ImageError(f"{filename}: larger than the upload limit of {settings.max_upload_bytes / 1e6:.1f} MB{ortho}")
 
 
 def _check(filename: str, data: bytes, settings: Settings) -> _Checked:
