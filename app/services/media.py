@@ -26,7 +26,7 @@ from app.services.errors import NotFound
 from app.services.risk_tables import as_table
 from app.services.video.runs import FRAME_KIND
 from app.storage import Storage
-from app.vocabulary import JobStatus
+from app.vocabulary import JobStatus, MediaKind
 
 SortKey = Literal["uploaded", "name", "max_level", "person_share", "status", "uncertainty", "high_doubt"]
 LISTED = models.Media.kind != FRAME_KIND
@@ -62,6 +62,8 @@ def history(session: Session, media: models.Media) -> list[PredictionBrief]:
 
 CLASS_SHARES_RULE = "argmax (from the stored class shares)"
 VIDEO_RULE = "argmax (a video: the mean class shares of its sampled frames)"
+ORTHO_RULE = ("the orthomosaic's run (its risk COG: the default table, the shipped decision rule and the default "
+              "safety buffers when it ran)")
 
 
 def risk_summary(class_shares: list[float], table: models.RiskTable, rule: str = CLASS_SHARES_RULE) -> RiskSummary:
@@ -189,6 +191,13 @@ def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media
         return
     if media.kind == "video":
         out.risk.rule = out.risk.rule_name = VIDEO_RULE
+        return
+    if media.kind == MediaKind.ORTHO:  # no whole-image map: the shares its ortho job counted on its risk COG
+        result = (pred.job.result if pred.job else None) or {}
+        if "level_shares" in result:
+            out.risk = _summary(table, [result["level_shares"][str(lv)] for lv in range(len(out.risk.level_shares))],
+                                out.risk.person_share, ORTHO_RULE)
+            out.risk.max_level = result["max_level"]
         return
     if storage is None:  # a caller without the stored files: argmax from the class shares (public's)
         return

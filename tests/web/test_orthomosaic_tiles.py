@@ -62,6 +62,10 @@ def test_a_large_geotiff_is_stored_as_an_orthomosaic_and_run_window_by_window(or
     assert job["result"]["seen_share"] == pytest.approx(1 - (600 * 400) / (W * H), abs=1e-3)
     media = c.get(f"/api/media/{item['id']}").json()
     assert media["prediction"]["status"] == "done" and len(media["prediction"]["class_shares"]) == 24
+    (listed,) = c.get(f"/api/flights/{item['flight_id']}/media").json()  # the gallery: the run's own shares
+    assert listed["risk"]["rule"].startswith("the orthomosaic's run")
+    assert listed["risk"]["max_level"] == job["result"]["max_level"]
+    assert listed["risk"]["level_shares"] == [job["result"]["level_shares"][str(lv)] for lv in range(6)]
     storage = Storage(settings.files_dir)
     with rasterio.open(tif) as src, rasterio.open(storage.path("image", item["sha256"], ".tif")) as kept:
         assert (kept.crs, kept.transform, kept.count) == (src.crs, src.transform, src.count)
