@@ -33,12 +33,12 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import default_rule
 from app.risk.density import record_person_prob
 from app.risk.taxonomy import PERSON_CLASS_ID
-from app.services import audit, risk_tables
+from app.services import audit, orthomosaics, risk_tables
 from app.services import labels as label_service
 from app.services import media as media_service
 from app.services.errors import Conflict, Invalid
 from app.storage import Storage
-from app.vocabulary import JobStatus
+from app.vocabulary import JobStatus, MediaKind
 
 NO_GEOREF = "uploaded before georeferencing was stored"
 CERTIFIED_COUNT = "a person region of a certified label: one person, as the report counts them"
@@ -144,7 +144,7 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
     records = {lab.media_id: lab for lab in label_service.accepted(session, flight.id)}
     features, zones, objects, missing, unlisted = [], [], [], [], []
     for row in media_service.uploads(session, flight.id):
-        if row.kind != "image":
+        if row.kind not in (MediaKind.IMAGE, MediaKind.ORTHO):
             continue
         georef = media_georef(row)
         if georef is None or georef["footprint"] is None:
@@ -157,6 +157,9 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             "max_level": risk.max_level if risk else None, "level_shares": risk.level_shares if risk else None,
             "rule": risk.rule if risk else None, "gsd_cm": georef["gsd_cm"], "centre": georef["centre"],
             "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"]}))
+        if row.kind == MediaKind.ORTHO:  # its run's zones; no probable objects (no whole-image map)
+            zones += orthomosaics.zone_features(row)
+            continue
         zones += _zones(storage, row, table, georef)
         if risk is None or item.prediction is None or item.prediction.status != JobStatus.DONE:
             continue

@@ -34,6 +34,7 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
+from app.geo.features import zone_feature
 from app.geo.orthomosaic import predict_orthomosaic
 from app.geo.raster import (
     RasterGeo,
@@ -207,6 +208,15 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     keep = ("size", "windows", "window_px", "margin_px", "seen_share", "level_shares", "max_level",
             "expected_people", "landing_zones", "risk_table", "decision_rule", "buffers")
     jobs.finish(session, job, {k: info[k] for k in keep})
+
+
+def zone_features(media: models.Media) -> list[dict]:
+    """The landing zones of the orthomosaic's latest finished run (degrees in its job's result) as GeoJSON points
+    (``NAME zone RANK``), none before one finished."""
+    pred = next((p for p in reversed(media.predictions) if p.status == JobStatus.DONE), None)
+    result = (pred.job.result if pred is not None and pred.job else None) or {}
+    return [zone_feature(z["lon"], z["lat"], z, rank, {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
+            for rank, z in enumerate(result.get("landing_zones", []), 1)]
 
 
 def _done_prediction(media: models.Media) -> models.Prediction:

@@ -62,6 +62,15 @@ def test_a_large_geotiff_is_stored_as_an_orthomosaic_and_run_window_by_window(or
     assert job["result"]["seen_share"] == pytest.approx(1 - (600 * 400) / (W * H), abs=1e-3)
     media = c.get(f"/api/media/{item['id']}").json()
     assert media["prediction"]["status"] == "done" and len(media["prediction"]["class_shares"]) == 24
+    fc = c.get(f"/api/flights/{item['flight_id']}/export.geojson").json()  # on the flight's map, with its zones
+    (foot,) = [f for f in fc["features"] if f["properties"]["kind"] == "footprint"]
+    assert foot["properties"]["sources"] == {"footprint": "geotransform", "gsd_cm": "geotransform"}
+    assert foot["properties"]["max_level"] == job["result"]["max_level"]
+    zones = [f for f in fc["features"] if f["properties"]["kind"] == "landing_zone"]
+    # (the tiny model leaves no zone on this raster: this only checks that none is invented)
+    want = [[z["lon"], z["lat"]] for z in job["result"]["landing_zones"]]
+    assert [z["geometry"]["coordinates"] for z in zones] == want
+    assert c.get(f"/api/flights/{item['flight_id']}/export.kml").status_code == 200
     (listed,) = c.get(f"/api/flights/{item['flight_id']}/media").json()  # the gallery: the run's own shares
     assert listed["risk"]["rule"].startswith("the orthomosaic's run")
     assert listed["risk"]["max_level"] == job["result"]["max_level"]
