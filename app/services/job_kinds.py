@@ -130,7 +130,7 @@ def lane_kinds(lane: str) -> tuple[str, ...]:
 def queue_positions(session: Session) -> dict[int, int]:
     """For every queued job, how many queued jobs its own lane (its spec's first) takes before it."""
     kinds = dict(session.execute(select(models.Job.id, models.Job.kind)
-                                 .where(models.Job.status == JobStatus.QUEUED)).tuples().all())
+                                 .where(models.Job.status == JobStatus.QUEUED)).all())
     positions: dict[int, int] = {}
     for lane, lane_has in LANES:
         positions |= {job_id: i for i, job_id in enumerate(jobs.queue_order(session, lane_has))
