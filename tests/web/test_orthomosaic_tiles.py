@@ -71,6 +71,8 @@ def test_a_large_geotiff_is_stored_as_an_orthomosaic_and_run_window_by_window(or
     want = [[z["lon"], z["lat"]] for z in job["result"]["landing_zones"]]
     assert [z["geometry"]["coordinates"] for z in zones] == want
     assert c.get(f"/api/flights/{item['flight_id']}/export.kml").status_code == 200
+    for export in ("report.json", "report.html", "export.tif"):  # an orthomosaic in the flight breaks none
+        assert c.get(f"/api/flights/{item['flight_id']}/{export}").status_code in (200, 409, 422), export
     (listed,) = c.get(f"/api/flights/{item['flight_id']}/media").json()  # the gallery: the run's own shares
     assert listed["risk"]["rule"].startswith("the orthomosaic's run")
     assert listed["risk"]["max_level"] == job["result"]["max_level"]
