@@ -16,7 +16,7 @@ Protocol (every figure and setting goes into the JSON):
 - **Editor**: each (image, tool set) opens the image's editor in a fresh browser context (``--viewport``, default
   1400x900 CSS px, the tests' window; the image is shown fitted, never zoomed or panned: a view px is
   ``1 / scale`` label px, ``scale`` in the JSON), starting from the unedited prediction. After every command
-  the labels are read back from the page (``window.groundriskEditor.ed.map.labels``) and scored against the
+  the labels are read back from the page (``window.groundrisk.editor.labels()``) and scored against the
   truth: pixel accuracy and class mIoU (``app.risk.metrics``).
 - **Annotator** (deterministic, greedy, sees the truth): before each command it lists the commands its tool
   set allows, estimates each one's net gain (pixels it would make right minus pixels it would make wrong) and
@@ -94,13 +94,13 @@ CLOSE_RADIUS_VIEW = 10.0  # px: the editor closes a polygon on a click within 8 
 INTERIOR_VIEW = 1.5  # px: a segment is clicked at a pixel at least this far (in view px) from its edge
 GRABCUT_TRIES = 3
 
-READ_JS = """(which) => { const a = window.groundriskEditor.ed.map[which]; let s = '';
+READ_JS = """(which) => { const a = window.groundrisk.editor[which](); let s = '';
   for (let i = 0; i < a.length; i += 0x8000) s += String.fromCharCode.apply(null, a.subarray(i, i + 0x8000));
   return btoa(s); }"""
-STATE_JS = """() => { const ed = window.groundriskEditor.ed, v = window.groundriskViewer.viewport;
-  return { tool: ed.tool, cls: ed.cls, grow: document.getElementById('segment-grow').checked,
-           width: ed.map.width, height: ed.map.height, scale: v.scale, tx: v.tx, ty: v.ty,
-           fills: ed.stats.fillMs.length, cutMs: ed.stats.cutMs ?? null, cutBusy: ed.cutBusy }; }"""
+STATE_JS = """() => { const { viewer, editor } = window.groundrisk, v = viewer.view(), st = editor.stats();
+  return { tool: editor.tool(), cls: editor.cls(), grow: document.getElementById('segment-grow').checked,
+           width: viewer.width, height: viewer.height, scale: v.scale, tx: v.tx, ty: v.ty,
+           fills: st.fillMs.length, cutMs: st.cutMs ?? null, cutBusy: editor.busy() }; }"""
 
 
 def class_keys(cls: int) -> list[str]:
@@ -409,12 +409,12 @@ class Editor:
             self.key("Enter")
         elif move.kind == "segment":
             self.click(*move.points[0])
-            self.page.wait_for_function(f"() => window.groundriskEditor.ed.stats.fillMs.length > {before['fills']}",
+            self.page.wait_for_function(f"() => window.groundrisk.editor.stats().fillMs.length > {before['fills']}",
                                         timeout=120_000)
         else:
             self.drag(*move.points)
             self.page.wait_for_function(
-                "(prev) => { const ed = window.groundriskEditor.ed; return !ed.cutBusy && ((ed.stats.cutMs ?? null)"
+                "(prev) => { const ed = window.groundrisk.editor; return !ed.busy() && ((ed.stats().cutMs ?? null)"
                 " !== prev || document.querySelector('#editor-msg .error')); }", arg=before["cutMs"], timeout=120_000)
 
     def undo(self) -> None:

@@ -28,11 +28,10 @@ def small_disk(tmp_path):
 
 
 def _fill(disk) -> None:
-    with open(disk / "filler", "wb") as f:
+    with open(disk / "filler", "wb", buffering=0) as f:  # unbuffered: nothing is left to flush (and fail) on close
         try:
             while True:
                 f.write(b"\0" * (1 << 16))
-                f.flush()
         except OSError:
             pass
 

@@ -162,7 +162,7 @@ def test_a_job_of_an_unknown_kind_fails_clearly_and_the_worker_goes_on(settings,
     drain(runtime(settings, session_factory), job_id)
     status, pred_status, error, _, _ = statuses(session_factory, job_id)
     assert (status, pred_status) == (S.FAILED, S.FAILED)
-    assert error == "no runner for job kind 'from-the-future' (known: predict, retrain, video)"
+    assert error == "no runner for job kind 'from-the-future' (known: ortho, predict, retrain, video)"
     with pytest.raises(job_kinds.UnknownKind):
         job_kinds.spec("from-the-future")
     with pytest.raises(ValueError, match="already has a runner"):

@@ -22,6 +22,7 @@ def test_a_corrected_frame_is_named_by_its_video_and_time(client, tmp_path):
     frame = client.get(f"/api/media/{video['id']}/frames").json()[2]  # t = 1.0 s
     ids = cv2.imdecode(np.frombuffer(client.get(f"/api/media/{frame['media_id']}/data/classes.png").content,
                                      np.uint8), cv2.IMREAD_UNCHANGED)
+    ids[:4, :4] = (ids[:4, :4] + 1) % 24  # a correction: a save identical to the prediction makes no version
     r = client.post(f"/api/media/{frame['media_id']}/labels", headers=bearer("annotator"),
                     data={"parent": f"prediction:{frame['frame_prediction_id']}"},
                     files={"mask": ("m.png", cv2.imencode(".png", ids)[1].tobytes(), "image/png")})

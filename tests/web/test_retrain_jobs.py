@@ -45,7 +45,7 @@ def wait_for(c, job_id: int, check, timeout: float = 60.0) -> dict:
 
 
 def test_every_kind_has_a_runner_and_a_lane_and_retraining_has_its_own():
-    assert set(job_kinds.KINDS) == {k for _, kinds in LANES for k in kinds} == {"predict", "video", "retrain"}
+    assert set(job_kinds.KINDS) == {k for _, kinds in LANES for k in kinds} == {"predict", "video", "retrain", "ortho"}
     lanes = dict(LANES)
     assert lanes["training"] == ("retrain",)
     assert all("retrain" not in kinds for name, kinds in lanes.items() if name != "training")

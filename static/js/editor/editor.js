@@ -654,6 +654,7 @@ export function createEditor(viewer, root, api) {
     },
     beginStroke, strokeTo, endStroke,
     stats: () => ({ ...stats, cutMs: grabCut.stats.cutMs, flushMs: doc.view ? doc.view.flushMs : [] }),
+    busy: () => grabCut.busy(),
     resetStats() {
       stats.moveMs = [];
       if (doc.view) doc.view.flushMs = [];

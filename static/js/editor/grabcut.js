@@ -9,7 +9,8 @@ import { setBox, setPoints } from "./overlay.js";
 
 /** The tool for media `mediaId` (W x H), drawn on `overlay` (overlay.js's); `paint(indices)` paints the cut as
  * one command and returns it, `replace(cmd)` undoes `cmd` when it is still the last one; `message(text, cls)`
- * reports. Returns {start(e, x, y, view), move(x, y), end(x, y), drop(), dragging(), stats}. */
+ * reports. Returns {start(e, x, y, view), move(x, y), end(x, y), drop(), dragging(), busy(), stats}; busy(): a cut
+ * is in flight. */
 export function createGrabCut({ mediaId, W, H, overlay, paint, replace, message }) {
   let cut = null; // {box, fg, bg, cmd}: the box being refined
   let drag = null; // {kind: box | fg | bg, start, points}
@@ -88,5 +89,5 @@ export function createGrabCut({ mediaId, W, H, overlay, paint, replace, message 
     }
   }
 
-  return { start, move, end, drop, dragging: () => Boolean(drag), stats };
+  return { start, move, end, drop, dragging: () => Boolean(drag), busy: () => busy, stats };
 }
