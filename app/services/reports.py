@@ -54,7 +54,6 @@ from app.storage import Storage
 from app.vocabulary import JobStatus
 
 REPORT_FORMAT = 1
-UNREADABLE_MAP = "argmax (from the stored class shares: the stored map could not be read)"
 SCOPE = (
     "This report is image-based, SORA-informed evidence for ground-risk mitigation and emergency-landing "
     "planning: per-pixel class and risk maps of nadir aerial images, derived by a segmentation model and a "
@@ -427,7 +426,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                 shares, uncertain, person, item["shares_rule"] = got.level_shares, got.uncertain, got.person_share, \
                     layers.rule_text(pred, rule, record)
             except (OSError, ValueError, cv2.error):
-                summ = risk_summary(pred.class_shares, table, UNREADABLE_MAP)
+                summ = risk_summary(pred.class_shares, table, layers.UNREADABLE_MAP)
                 shares, person, item["shares_rule"] = summ.level_shares, summ.person_share, summ.rule
                 uncertain = summ.uncertain_shares
             item["level_shares"] = [{"level": lv.level, "name": lv.name, "share": shares[lv.level]} for lv in LEVELS]
