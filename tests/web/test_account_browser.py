@@ -5,15 +5,11 @@ from __future__ import annotations
 
 import httpx
 
-from tests.web.test_browser import browser, log_in  # noqa: F401 (the module-scoped browser fixture)
+from tests.web.test_browser import browser, log_in, logged_in_page  # noqa: F401 (the module-scoped browser fixture)
 
 
 def test_tokens_made_and_revoked_in_the_browser(browser, live_server):  # noqa: F811
-    context = browser.new_context(viewport={"width": 1280, "height": 720}, base_url=live_server.url)
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    log_in(page, "analyst")
+    context, page, errors = logged_in_page(browser, live_server.url, "analyst")
     page.click("#current-user")
     page.wait_for_url("**/account")
     page.fill("#token-name", "nightly upload")

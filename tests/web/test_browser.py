@@ -67,6 +67,17 @@ def log_in(page, role: str) -> None:
     assert role in page.inner_text("#current-user")
 
 
+def logged_in_page(browser, base_url: str, role: str, viewport: tuple[int, int] = (1280, 720)):
+    """A new context at ``viewport`` whose page is logged in as ``role``: (context, page, errors), where errors
+    collects the page's uncaught errors (the tests assert it stays empty)."""
+    context = browser.new_context(viewport={"width": viewport[0], "height": viewport[1]}, base_url=base_url)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    log_in(page, role)
+    return context, page, errors
+
+
 def shot(page, name: str) -> None:
     SHOTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SHOTS / name))

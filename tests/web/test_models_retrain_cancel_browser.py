@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from tests.web.conftest import LiveServer, accepted_labels, bearer, make_settings
-from tests.web.test_browser import browser, log_in  # noqa: F401  (the module-scoped fixture)
+from tests.web.test_browser import browser, logged_in_page  # noqa: F401  (the module-scoped fixture)
 
 pytestmark = pytest.mark.torch
 
@@ -26,11 +26,7 @@ def test_cancel_asks_first_then_stops_the_retrain_with_no_version(browser, tmp_p
     with LiveServer(settings) as server, httpx.Client(base_url=server.url, timeout=60) as c:
         accepted_labels(c)
         versions = len(c.get("/api/models", headers=bearer("admin")).json())
-        context = browser.new_context(viewport={"width": 1280, "height": 720}, base_url=server.url)
-        page = context.new_page()
-        errors: list[str] = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))
-        log_in(page, "admin")
+        context, page, errors = logged_in_page(browser, server.url, "admin")
         page.goto("/models")
         page.wait_for_function("() => document.getElementById('retrain-labels').textContent.includes('2 accepted')")
         page.fill("#retrain-epochs", "500")  # far more than runs before the cancel

@@ -10,7 +10,7 @@ import httpx
 import pytest
 
 from tests.web.conftest import LiveServer, accepted_labels, bearer, make_settings, wait_job
-from tests.web.test_browser import SHOTS, browser, log_in  # noqa: F401 (the module-scoped browser fixture)
+from tests.web.test_browser import SHOTS, browser, logged_in_page  # noqa: F401 (the module-scoped browser fixture)
 
 pytestmark = pytest.mark.torch
 
@@ -32,11 +32,7 @@ def test_an_untested_retrained_version_is_marked_and_activating_it_asks(browser,
         media_id = (media["items"] if isinstance(media, dict) else media)[0]["id"]
         new_id = c.get("/api/models/retrain", headers=bearer("analyst")).json()["model_version"]
 
-        context = browser.new_context(base_url=server.url)
-        page = context.new_page()
-        errors: list[str] = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))
-        log_in(page, "admin")
+        context, page, errors = logged_in_page(browser, server.url, "admin")
         page.goto(f"/media/{media_id}")
         version = page.locator(f".model-version[data-model-id='{new_id}']")
         version.wait_for()

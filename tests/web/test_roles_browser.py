@@ -7,7 +7,7 @@ import httpx
 import pytest
 
 from tests.web.conftest import bearer
-from tests.web.test_browser import browser, log_in  # noqa: F401 (the module-scoped browser fixture)
+from tests.web.test_browser import browser, log_in, logged_in_page  # noqa: F401 (the module-scoped browser fixture)
 
 
 @pytest.fixture
@@ -23,11 +23,7 @@ def flight_id(live_server):
 ])
 def test_each_role_sees_the_controls_it_can_use(browser, live_server, flight_id, role, upload, report,  # noqa: F811
                                                 export, create):
-    context = browser.new_context(base_url=live_server.url)
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    log_in(page, role)
+    context, page, errors = logged_in_page(browser, live_server.url, role)
     assert (page.locator("#new-flight").count() == 1) == create
     assert (page.locator("#new-flight-note").count() == 1) == (not create)
     assert (page.locator("#nav-regulator").count() == 1) == report
@@ -120,11 +116,7 @@ def test_viewer_controls_per_role(browser, live_server, flight_id):  # noqa: F81
         c.post(f"/api/labels/{label['id']}/submit")
     seen = {}
     for role in ("regulator", "annotator", "analyst"):
-        context = browser.new_context(base_url=live_server.url)
-        page = context.new_page()
-        errors: list[str] = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))  # noqa: B023
-        log_in(page, role)
+        context, page, errors = logged_in_page(browser, live_server.url, role)
         page.goto(f"/media/{item['id']}")
         page.wait_for_selector("#viewer-app[data-ready=true]")
         page.wait_for_selector(".label-version")
@@ -155,11 +147,7 @@ def test_tables_and_timeline_controls_per_role(browser, live_server, tmp_path): 
                          data={"video": json.dumps({"rate_fps": 4, "window": 2})}).json()
         wait_job(c.get, item["prediction"]["job"]["id"])
     for role, allowed in (("regulator", False), ("analyst", True)):
-        context = browser.new_context(base_url=live_server.url)
-        page = context.new_page()
-        errors: list[str] = []
-        page.on("pageerror", lambda exc: errors.append(str(exc)))  # noqa: B023
-        log_in(page, role)
+        context, page, errors = logged_in_page(browser, live_server.url, role)
         page.goto("/risk-tables")
         page.wait_for_selector("#versions li")
         assert (page.locator("#save").count() == 1) == allowed and (page.locator("#save-note").count() == 1) != allowed

@@ -4,15 +4,11 @@ saying who does, and saving a table without a change is refused with a message n
 from __future__ import annotations
 
 from app.risk.tables import default_table
-from tests.web.test_browser import browser, log_in  # noqa: F401  (fixture)
+from tests.web.test_browser import browser, logged_in_page  # noqa: F401  (fixture)
 
 
 def _page(browser, live_server, role: str, ready: str = "#save"):  # noqa: F811
-    context = browser.new_context(viewport={"width": 1400, "height": 900}, base_url=live_server.url)
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    log_in(page, role)
+    context, page, errors = logged_in_page(browser, live_server.url, role, (1400, 900))
     page.goto("/risk-tables")
     page.wait_for_selector(ready)
     return context, page, errors
