@@ -24,6 +24,11 @@ from rio_cogeo.profiles import cog_profiles
 from app.errors import DomainError
 from app.geo.footprint import WGS84, transformer, utm_crs
 
+# Plain TIFFs are opened on purpose (is_georeferenced tells them from GeoTIFFs): rasterio's warning about them is
+# silenced once for the process. Not per call with warnings.catch_warnings(): that swaps the process's filter list
+# and is not thread-safe, and the server opens rasters on several threads at once.
+warnings.filterwarnings("ignore", category=NotGeoreferencedWarning)
+
 GDAL_CACHE_MB = 64
 BLOCK = 512
 ZLEVEL = 1
@@ -70,10 +75,8 @@ def _crs_name(crs) -> str:
 def is_georeferenced(path: str | Path) -> bool:
     """Whether ``path`` opens as a raster with a CRS and a non-identity transform."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with gdal_env(), rasterio.open(path) as src:
-                return src.crs is not None and not src.transform.is_identity
+        with gdal_env(), rasterio.open(path) as src:
+            return src.crs is not None and not src.transform.is_identity
     except (RasterioError, OSError):
         return False
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import shutil
 import tempfile
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,6 @@ import cv2
 import numpy as np
 import rasterio
 from rasterio.enums import Resampling
-from rasterio.errors import NotGeoreferencedWarning
 from sqlalchemy.orm import Session
 
 from app import models
@@ -90,10 +88,8 @@ def _copy_hashed(stream: BinaryIO, target: Path) -> tuple[str, int]:
 
 
 def _pixels(path: Path) -> int:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with gdal_env(), rasterio.open(path) as src:
-            return src.width * src.height
+    with gdal_env(), rasterio.open(path) as src:
+        return src.width * src.height
 
 
 def spool(storage: Storage, settings: Settings, name: str, stream: BinaryIO | None) -> Spooled | None:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import io
 import time
-import warnings
 from dataclasses import replace
 
 import httpx
@@ -15,7 +14,6 @@ import numpy as np
 import pytest
 import rasterio
 from PIL import Image
-from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import from_origin
 
 from app.geo.tiles import TILE, max_zoom
@@ -171,15 +169,13 @@ def test_a_photo_has_no_tiles_and_bad_geotiffs_are_refused_by_name(settings, tmp
 def _raw_tiff(path, width: int, height: int, crs: str | None = "EPSG:32633"):
     """An uncompressed RGB TIFF (georeferenced unless ``crs`` is None), written strip by strip."""
     geo = {"crs": crs, "transform": from_origin(390_000, 5_820_000, 0.05, 0.05)} if crs else {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NotGeoreferencedWarning)
-        with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=3, dtype="uint8",
-                           **geo) as dst:
-            for row in range(0, height, 500):
-                h = min(500, height - row)
-                y, x = np.mgrid[row:row + h, 0:width]
-                dst.write(np.stack([x % 256, y % 256, (x + y) % 256]).astype(np.uint8),
-                          window=((row, row + h), (0, width)))
+    with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=3, dtype="uint8",
+                       **geo) as dst:
+        for row in range(0, height, 500):
+            h = min(500, height - row)
+            y, x = np.mgrid[row:row + h, 0:width]
+            dst.write(np.stack([x % 256, y % 256, (x + y) % 256]).astype(np.uint8),
+                      window=((row, row + h), (0, width)))
     return path
 
 
