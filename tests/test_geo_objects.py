@@ -105,7 +105,7 @@ def test_mosaic_holds_every_footprint_with_the_worse_level_where_they_overlap(tm
         """The mosaic's value under pixel (col, row) of the photo with footprint ``f``."""
         ring = np.array(f["coordinates"][0])
         x = ring[0] + (col + 0.5) / 100 * (ring[1] - ring[0]) + (row + 0.5) / 50 * (ring[3] - ring[0])
-        c, r = ~mosaic.transform * tuple(x)
+        c, r = ~mosaic.transform @ tuple(x)
         return int(mosaic.grid[int(r), int(c)])
 
     assert at(a, 10, 25) == 1  # a alone

@@ -134,8 +134,8 @@ class Mosaic:
     def paint(self, levels: np.ndarray, footprint_metric: dict) -> None:
         """Warp one photo's level map (any size of the photo, 255 unknown) onto the grid, the worse level winning."""
         pts = _corners(footprint_metric, self.crs)
-        c0, r0 = ~self.transform * (pts[:, 0].min(), pts[:, 1].max())
-        c1, r1 = ~self.transform * (pts[:, 0].max(), pts[:, 1].min())
+        c0, r0 = ~self.transform @ (pts[:, 0].min(), pts[:, 1].max())
+        c1, r1 = ~self.transform @ (pts[:, 0].max(), pts[:, 1].min())
         col0, row0 = max(0, math.floor(c0)), max(0, math.floor(r0))
         col1, row1 = min(self.width, math.ceil(c1)), min(self.height, math.ceil(r1))
         if col1 <= col0 or row1 <= row0:
