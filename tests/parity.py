@@ -2,7 +2,7 @@
 (docs/architecture.md, "Shared rules").
 
 Each fixture under ``tests/fixtures/parity`` holds inputs and the outputs the *Python* functions give for them;
-nothing in it is typed by hand. ``tests/test_parity.py`` checks that the files are what the Python functions
+nothing in it is typed by hand. ``tests/ml/test_parity.py`` checks that the files are what the Python functions
 give now, ``tests/web/js/parity.test.mjs`` that the JS functions give the same. After changing one of the
 rules (or its inputs below), rewrite the files with ``.venv/bin/python -m tests.parity`` and make the JS agree.
 """

@@ -111,7 +111,7 @@ def class_shares(class_ids: np.ndarray) -> list[float]:
 def fold_class_shares(class_shares: Sequence[float], levels: Sequence[int]) -> list[float]:
     """Level shares 0..5 from per-class shares under a table's ``levels`` (class id -> level): argmax's shares
     without the map. The timeline page folds frames the same way (``static/js/timeline_logic.js``
-    ``levelShares``, kept in step by ``tests/test_parity.py``)."""
+    ``levelShares``, kept in step by ``tests/ml/test_parity.py``)."""
     out = [0.0] * NUM_LEVELS
     for share, level in zip(class_shares, levels):
         if 0 <= level < NUM_LEVELS:

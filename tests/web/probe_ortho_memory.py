@@ -22,7 +22,7 @@ def test_ortho_memory_probe(tmp_path, template_db, tiny_model):
     tif = tmp_path / "big.tif"
     subprocess.run([sys.executable, "-c", f"""
 import sys; sys.path.insert(0, '.')
-from tests.test_geo_orthomosaic import write_ortho
+from tests.geo.test_geo_orthomosaic import write_ortho
 from pathlib import Path
 write_ortho(Path('{tif}'), {SIDE_W}, {SIDE_H})
 """], check=True)

@@ -16,7 +16,7 @@ from rio_cogeo.cogeo import cog_validate
 
 from app.cli import main
 from app.cli.common import EXIT_INPUT_ERROR
-from tests.test_geo_orthomosaic import write_ortho
+from tests.geo.test_geo_orthomosaic import write_ortho
 from tests.web.test_celery import redis_url, stack  # noqa: F401 (fixtures)
 
 pytestmark = pytest.mark.celery

@@ -12,7 +12,7 @@ import re
 import httpx
 import pytest
 
-from tests.test_geo_volume import kml
+from tests.geo.test_geo_volume import kml
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 from tests.web.test_geo_exports import LAT, LON, geotagged_jpeg, plain_jpeg

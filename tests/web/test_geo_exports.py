@@ -17,7 +17,7 @@ from sqlalchemy import select
 from app import models
 from app.config import Settings, SettingsError
 from app.db import make_engine, make_session_factory
-from tests.test_geo_footprint import DJI_XMP
+from tests.geo.test_geo_footprint import DJI_XMP
 from tests.web.conftest import bearer, grass_prediction, synthetic_rgb, wait_job
 
 LAT, LON = 47.3977, 8.5456  # UTM zone 32N
@@ -177,7 +177,7 @@ def test_basemap_setting_is_checked_and_allowed_by_the_csp(tmp_path, template_db
 
 
 def test_operational_volume_coverage_in_the_exports(client):
-    from tests.test_geo_volume import kml
+    from tests.geo.test_geo_volume import kml
 
     flight = client.post("/api/flights", json={"name": "volume"}).json()["id"]
     upload(client, flight, [("a.jpg", geotagged_jpeg())])
@@ -219,7 +219,7 @@ def test_volume_is_for_analysts(app_client):
 
 
 def test_uploaded_geotiff_is_drawn_from_its_geotransform(client, tmp_path):
-    from tests.test_geo_orthomosaic import write_ortho
+    from tests.geo.test_geo_orthomosaic import write_ortho
 
     tif = write_ortho(tmp_path / "ortho.tif", 320, 256, alpha_corner=False)
     flight = client.post("/api/flights", json={"name": "ortho", "altitude_m": 999.0}).json()["id"]

@@ -11,7 +11,7 @@ import re
 import httpx
 import pytest
 
-from tests.test_geo_orthomosaic import write_ortho
+from tests.geo.test_geo_orthomosaic import write_ortho
 from tests.web.conftest import bearer, wait_job
 from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 

@@ -20,7 +20,7 @@ from app.geo.tiles import TILE, max_zoom
 from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap
 from app.services import orthomosaics
 from app.storage import Storage
-from tests.test_geo_orthomosaic import write_ortho
+from tests.geo.test_geo_orthomosaic import write_ortho
 from tests.web.conftest import LiveServer, bearer, encode, synthetic_rgb, wait_job
 
 W, H = 3000, 2000

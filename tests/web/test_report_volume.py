@@ -15,7 +15,7 @@ from app.db import make_engine, make_session_factory
 from app.geo.footprint import WGS84, transformer
 from app.risk.density import PERSON_FOOTPRINT_M2
 from app.risk.taxonomy import PERSON_CLASS_ID
-from tests.test_geo_volume import kml
+from tests.geo.test_geo_volume import kml
 from tests.web.conftest import grass_prediction, wait_job
 from tests.web.test_geo_exports import geotagged_jpeg, plain_jpeg, stored_georef
 

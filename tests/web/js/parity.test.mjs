@@ -1,5 +1,5 @@
 // The browser's copies of server rules give what the server's Python gives: each fixture of
-// tests/fixtures/parity holds inputs and the Python outputs (written by tests/parity.py; tests/test_parity.py
+// tests/fixtures/parity holds inputs and the Python outputs (written by tests/parity.py; tests/ml/test_parity.py
 // checks the files against Python). See docs/architecture.md, "Shared rules".
 import assert from "node:assert/strict";
 import { readFileSync } from "node:fs";

@@ -7,8 +7,7 @@ import numpy as np
 
 from app.ml.domain import check_domain, uncertainty
 from app.ml.scale_policy import GsdRange, plan_scale
-
-from .conftest import SDD, need_shared
+from tests.conftest import SDD, need_shared
 
 RANGE = GsdRange(3.5, (0.9, 7.2))
 CARD = {"threshold": 0.2}

@@ -15,8 +15,7 @@ import pytest
 from app.risk.decision import UNCERTAIN_BASE
 from app.training.neon_wheel import licence, samples
 from bench import false_alarms
-
-from .conftest import SHARED, need_shared, need_wheel
+from tests.conftest import SHARED, need_shared, need_wheel
 
 VIDEO = SHARED / "data" / "video" / "nadir_junction.mp4"
 

@@ -154,7 +154,7 @@ print(int(hwm.split()[1]) // 1024, rc)
 def _peak_mb(tmp_path: Path, src: Path, model: Path) -> int:
     env = {"GROUNDRISK_MODEL": str(model), "PATH": "/usr/bin:/bin", "OMP_NUM_THREADS": "1"}
     done = subprocess.run([sys.executable, "-c", PEAK, str(src), str(tmp_path / src.stem)], capture_output=True,
-                          text=True, env=env, cwd=Path(__file__).resolve().parents[1], check=True)
+                          text=True, env=env, cwd=Path(__file__).resolve().parents[2], check=True)
     peak, rc = done.stdout.split()
     assert rc == "0", done.stderr
     return int(peak)
@@ -172,13 +172,13 @@ def test_peak_memory_is_flat_as_the_raster_grows(tmp_path, tiny_model):
 
 
 def test_predict_geotagged_photo_writes_its_footprint(tmp_path, tiny_model, monkeypatch):
-    from tests.test_geo_footprint import DJI_XMP, photo
+    from tests.geo.test_geo_footprint import DJI_XMP, photo
 
     monkeypatch.setenv("GROUNDRISK_MODEL", str(tiny_model))
     src = tmp_path / "dji.jpg"
     src.write_bytes(photo({1: "N", 2: (47.0, 23.0, 51.72), 3: "E", 4: (8.0, 32.0, 44.16)}, DJI_XMP))
     out = tmp_path / "out"
-    table = json.loads((Path(__file__).parents[1] / "app/risk/data/default_risk_table.json").read_text())
+    table = json.loads((Path(__file__).parents[2] / "app/risk/data/default_risk_table.json").read_text())
     for entry in table["entries"]:
         entry["level"] = 0  # flat safe ground whatever the tiny model says: room for landing zones
     (tmp_path / "flat.json").write_text(json.dumps(table))

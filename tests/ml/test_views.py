@@ -9,7 +9,7 @@ import pytest
 from app.config import Settings, SettingsError
 from app.ml.segmenter import Segmenter
 from app.ml.views import VIEW_NAMES, averaged_logits, view_count
-from tests.test_segmenter import _smooth_image
+from tests.ml.test_segmenter import _smooth_image
 
 
 def _pooling_net(mix: np.ndarray):

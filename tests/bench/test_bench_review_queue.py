@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from bench import review_queue
-
-from .conftest import SDD, need_shared
+from tests.conftest import SDD, need_shared
 
 
 def _rows(errors: list[int], review: list[float], uncertainty: list[float]) -> list[dict]:

@@ -13,7 +13,7 @@ import pytest
 from tests import parity
 from tests.conftest import need_program
 
-JS_TEST = Path(__file__).parent / "web" / "js" / "parity.test.mjs"
+JS_TEST = Path(__file__).parents[1] / "web" / "js" / "parity.test.mjs"
 
 
 @pytest.mark.parametrize("name", sorted(parity.BUILDERS))

@@ -15,8 +15,7 @@ from app.imaging import read_image  # noqa: E402
 from app.ml.model_card import load_card  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.training.train import TrainConfig, train  # noqa: E402
-
-from .conftest import SDD, need_shared  # noqa: E402
+from tests.conftest import SDD, need_shared  # noqa: E402
 
 
 def _cfg(tmp_path, **kw) -> TrainConfig:

@@ -14,8 +14,7 @@ pytestmark = pytest.mark.torch
 from app.risk.taxonomy import NUM_CLASSES  # noqa: E402
 from app.training.dataset import AugmentConfig, CropSampler  # noqa: E402
 from app.training.distill import build_cache, encode_probs, kd_loss, load_cache, soft_warp_matrix  # noqa: E402
-
-from .conftest import SDD, need_shared  # noqa: E402
+from tests.conftest import SDD, need_shared  # noqa: E402
 
 
 def _probs(logits: torch.Tensor) -> np.ndarray:

@@ -33,7 +33,7 @@ from app.risk.zone_params import ZoneParams
 from app.risk.zones import find_zones, no_zone_reason
 
 GRASS, CAR = 3, 17
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "sdd"
+SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "sdd"
 
 
 def _probs(h: int, w: int) -> np.ndarray:

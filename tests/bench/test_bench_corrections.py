@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from bench import corrections
-
-from .conftest import SDD, need_shared
+from tests.conftest import SDD, need_shared
 
 
 def test_choose_is_stable_and_seeded():

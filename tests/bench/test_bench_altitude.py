@@ -7,8 +7,7 @@ import json
 import shlex
 
 from bench import altitude
-
-from .conftest import SDD, need_shared
+from tests.conftest import SDD, need_shared
 
 
 def test_altitude_bench_on_two_val_images(tmp_path):

@@ -12,8 +12,7 @@ import numpy as np
 
 from app.cli import main
 from app.risk.tables import default_table
-
-from .conftest import SDD, make_tiny_model, need_shared
+from tests.conftest import SDD, make_tiny_model, need_shared
 
 
 def _write_jpeg(path: Path, img: np.ndarray) -> Path:
@@ -39,7 +38,7 @@ def test_predict_writes_every_output_and_continues_after_bad_files(tmp_path, tin
     ids = cv2.imread(str(out / "a.class.png"), cv2.IMREAD_UNCHANGED)
     risk = cv2.imread(str(out / "a.risk.png"), cv2.IMREAD_UNCHANGED)
     assert ids.shape == risk.shape == rgb_image.shape[:2]
-    # the shipped decision rule only raises levels above the table applied to the classes (tests/test_decision.py)
+    # the shipped decision rule only raises levels above the table applied to the classes (tests/risk/test_decision.py)
     assert (risk >= default_table().lut()[ids]).all()
     info = json.loads((out / "a.json").read_text())
     assert info["model"]["name"] == "tiny-test" and info["risk_table"] == {"name": "paper-default", "version": 1}

@@ -21,8 +21,7 @@ from app.training.neon import (  # noqa: E402
     no_person_loss,
     product_scales,
 )
-
-from .conftest import SDD, need_shared, need_wheel  # noqa: E402
+from tests.conftest import SDD, need_shared, need_wheel  # noqa: E402
 
 PEOPLE = level5_classes(default_table().levels)
 

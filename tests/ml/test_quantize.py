@@ -13,8 +13,7 @@ from app.cli import main
 from app.ml.backends import onnx_state_dict
 from app.ml.model_card import ModelCardError, float_weights_file, load_card, write_card
 from app.ml.segmenter import Segmenter
-
-from .conftest import make_tiny_model
+from tests.conftest import make_tiny_model
 
 
 @pytest.fixture

@@ -11,8 +11,7 @@ from app.ml.cpu import cpu_info
 from app.ml.model_card import load_card, sha256_file
 from app.ml.shipped import resolve_model
 from app.risk.taxonomy import CLASS_NAMES
-
-from .conftest import SDD, need_shared
+from tests.conftest import SDD, need_shared
 
 
 def test_shipped_model_exists_and_card_matches_sha256():
