@@ -97,7 +97,7 @@ def upload(flight_id: int, form: MediaUploadForm, state: StateDep, session: Sess
     options = parse_options(form.fields.get("video"))
     results = uploads.add_files(session, state.storage, state.settings, flight,
                                 files, options, actor=user.username)
-    table = risk_tables.default(session)
+    table = risk_tables.resolve(session)
     items = [r if isinstance(r, UploadRefused) else media.public(r, table) for r in results]
     refused = [r for r in items if isinstance(r, UploadRefused)]
     if len(refused) == len(items):

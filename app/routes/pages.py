@@ -61,7 +61,7 @@ def viewer_page(media_id: int, request: Request, session: SessionDep) -> HTMLRes
 
 @router.get("/risk-tables", response_class=HTMLResponse)
 def risk_tables_page(request: Request, session: SessionDep) -> HTMLResponse:
-    return _page(request, "risk_tables.html", default=risk_tables.default(session))
+    return _page(request, "risk_tables.html", default=risk_tables.resolve(session))
 
 
 @router.get("/review", response_class=HTMLResponse)

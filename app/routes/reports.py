@@ -43,7 +43,7 @@ def landing_zones(media_id: int, session: SessionDep, state: StateDep,
     params = zones.make_params(max_level, radius_px, radius_m, {3: buffer_3, 4: buffer_4, 5: buffer_5}, top_n,
                                scale)
     label = labels.record_label(session, media_id) if source == "record" else None
-    return zones.media_zones(state.storage, row, risk_tables.as_table(risk_tables.resolve(session, table)), params,
+    return zones.media_zones(state.storage, row, risk_tables.resolve(session, table), params,
                              scale, rule_by_name(rule), buffers_by_name(buffers), label)
 
 

@@ -54,7 +54,7 @@ def timeline(media_id: int, session: SessionDep, state: StateDep, table: int | N
         "status": pred.status, "job": job_kinds.public(session, pred.job).model_dump(mode="json") if pred.job else None,
         "model_name": pred.model_name, "model_version": pred.model_version, "error": pred.error}
     run_frames = video_runs.frames(session, pred.id)
-    shares = layers.frame_shares(state.storage, run_frames, risk_tables.as_table(table), rule_by_name(rule),
+    shares = layers.frame_shares(state.storage, run_frames, table, rule_by_name(rule),
                                  buffers_by_name(buffers))
     out["frames"] = [FramePublic.model_validate(f).model_dump(mode="json")
                      | {"level_shares": list(s.level_shares), "uncertain_share": sum(s.uncertain),

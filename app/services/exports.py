@@ -112,7 +112,7 @@ def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int 
     if flight_id is not None and session.get(models.Flight, flight_id) is None:
         raise NotFound(f"flight {flight_id} not found")
     rows = label_service.accepted(session, flight_id)
-    table = risk_tables.default(session)
+    table = risk_tables.resolve(session)
     entries: dict[str, Callable[[], bytes] | Path] = {}
     items, images, annotations = [], [], 0
     tmp_dir = storage.root / "tmp"
@@ -130,7 +130,7 @@ def write_zip(out: BinaryIO, session: Session, storage: Storage, flight_id: int 
             "format": FORMAT, "flight_id": flight_id, "count": len(items), "items": items,
             "classes": [{"id": c.id, "name": c.name, "color": list(c.color)} for c in CLASSES],
             "ignore_index": IGNORE_INDEX,
-            "risk_table": {"id": table.id, "name": table.name, "version": table.version, "levels": table.levels},
+            "risk_table": {"id": table.id, "name": table.name, "version": table.version, "levels": list(table.levels)},
         }
         entries["class_dict.csv"] = class_dict_csv().encode
         entries["manifest.json"] = partial(_json, manifest)

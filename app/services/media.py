@@ -18,12 +18,12 @@ from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule
 from app.risk.maps import fold_class_shares
 from app.risk.review import balanced_order
+from app.risk.tables import RiskTable
 from app.risk.taxonomy import PERSON_CLASS_ID
 from app.schemas import JobPublic, MediaPublic, PredictionBrief, PredictionPublic, RiskSummary
 from app.services import job_kinds
 from app.services import labels as label_service
 from app.services.errors import NotFound
-from app.services.risk_tables import as_table
 from app.services.video.runs import FRAME_KIND
 from app.storage import Storage
 from app.vocabulary import JobStatus, MediaKind
@@ -66,12 +66,12 @@ ORTHO_RULE = ("the orthomosaic's run (its risk COG: the default table, the shipp
               "safety buffers when it ran)")
 
 
-def risk_summary(class_shares: list[float], table: models.RiskTable, rule: str = CLASS_SHARES_RULE) -> RiskSummary:
+def risk_summary(class_shares: list[float], table: RiskTable, rule: str = CLASS_SHARES_RULE) -> RiskSummary:
     """Level shares of a prediction under ``table``, from its stored class shares (no mask needed): argmax."""
     return _summary(table, fold_class_shares(class_shares, table.levels), class_shares[PERSON_CLASS_ID], rule)
 
 
-def _summary(table: models.RiskTable, shares: list[float], person_share: float, rule: str,
+def _summary(table: RiskTable, shares: list[float], person_share: float, rule: str,
              rule_name: str | None = None, uncertain: tuple[float, ...] | list[float] | None = None) -> RiskSummary:
     uncertain = list(uncertain) if uncertain is not None else [0.0] * len(shares)
     present = [lv for lv, s in enumerate(shares) if s > 0] + [lv for lv, s in enumerate(uncertain) if s > 0]
@@ -80,7 +80,7 @@ def _summary(table: models.RiskTable, shares: list[float], person_share: float, 
                        uncertain_share=sum(uncertain), uncertain_shares=uncertain)
 
 
-def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
+def public(media: models.Media, table: RiskTable, neighbours: tuple[int | None, int | None] = (None, None)
            ) -> MediaPublic:
     out = MediaPublic.model_validate(media)
     pred = latest_prediction(media)
@@ -93,7 +93,7 @@ def public(media: models.Media, table: models.RiskTable, neighbours: tuple[int |
     return out
 
 
-def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, table: models.RiskTable,
+def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, table: RiskTable,
                      rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
                      ) -> MediaPublic:
     """``out`` with ``risk_rule``: the level shares of the map the viewer shows (the map of record ``label``
@@ -101,7 +101,7 @@ def with_rule_shares(out: MediaPublic, storage: Storage, media: models.Media, ta
     pred = latest_prediction(media)
     if out.risk is None or pred is None or not pred.mask_sha256:
         return out
-    got = layers.map_shares(storage, media, pred, as_table(table), rule, buffers, label)
+    got = layers.map_shares(storage, media, pred, table, rule, buffers, label)
     out.risk_rule = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
     out.risk_rule.record = label_service.provenance(label)
     scale = media_scale(media)
@@ -116,12 +116,12 @@ the highest doubt about people and vehicles and the image that adds most doubt o
 (app/risk/review.py ``balanced_order``; bench/corrections.py's ``balanced`` strategy)."""
 
 
-def review(storage: Storage, media: models.Media, table: models.RiskTable, rule: DecisionRule | None = None
+def review(storage: Storage, media: models.Media, table: RiskTable, rule: DecisionRule | None = None
            ) -> dict | None:
     """The latest prediction's review priority under ``table`` and ``rule`` (default: the shipped rule):
     app/risk/review.py from the stored probabilities, else the mean uncertainty at neutral weight; None
     without a finished prediction."""
-    return layers.review_priority(storage, latest_prediction(media), as_table(table),
+    return layers.review_priority(storage, latest_prediction(media), table,
                                   rule if rule is not None else default_rule())
 
 
@@ -129,7 +129,7 @@ def _review_key(item: dict | None, key: str = "score") -> float:
     return item[key] if item and item.get(key) is not None else -1.0
 
 
-def neighbours(session: Session, media: models.Media, order: WalkOrder, storage: Storage, table: models.RiskTable
+def neighbours(session: Session, media: models.Media, order: WalkOrder, storage: Storage, table: RiskTable
                ) -> tuple[int | None, int | None]:
     """Previous and next media ids in the same flight, in upload order or, for a review walk, highest first by
     the :func:`review` priority under ``table`` (``uncertainty``) or by its doubt about people and vehicles
@@ -181,7 +181,7 @@ def domain_state(m: MediaPublic) -> str:
     return "inside" if check["in_domain"] else "outside"
 
 
-def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media, table: models.RiskTable,
+def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media, table: RiskTable,
                   rule: DecisionRule, record: models.Label | None) -> None:
     """``out.risk`` as the gallery shows it: the map of record's shares (an accepted label), else the
     prediction's under ``rule`` from its stored probabilities (cached, at their resolution), else argmax from
@@ -201,12 +201,12 @@ def _gallery_risk(out: MediaPublic, storage: Storage | None, media: models.Media
         return
     if storage is None:  # a caller without the stored files: argmax from the class shares (public's)
         return
-    got = layers.summary_shares(storage, pred, as_table(table), rule, record)
+    got = layers.summary_shares(storage, pred, table, rule, record)
     out.risk = _summary(table, list(got.level_shares), got.person_share, got.rule, got.rule_name, got.uncertain)
     out.risk.record = label_service.provenance(record if got.from_label else None)
 
 
-def gallery(session: Session, flight: models.Flight, table: models.RiskTable, sort: SortKey = "uploaded",
+def gallery(session: Session, flight: models.Flight, table: RiskTable, sort: SortKey = "uploaded",
             descending: bool = False, status: str | None = None, min_level: int | None = None,
             label_status: str | None = None, domain: str | None = None, name: str | None = None,
             storage: Storage | None = None, rule: DecisionRule | None = None) -> list[MediaPublic]:

@@ -17,7 +17,7 @@ from app.ml.processing import fit_longest
 from app.risk import render
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule
-from app.services import risk_tables
+from app.risk.tables import RiskTable
 
 OVERLAY_SIDE = 640
 """The longest side of an image's overlay in the report."""
@@ -25,31 +25,33 @@ KEY_FRAME_SIDE = 480
 """The longest side of a key frame's images."""
 
 
-def _jpeg_uri(rgb: np.ndarray, side: int) -> str:
+def _downscaled(rgb: np.ndarray, side: int) -> np.ndarray:
+    """``rgb`` with its longest side brought down to ``side`` px (area-averaged; kept when shorter)."""
     size = fit_longest(rgb.shape[1], rgb.shape[0], side)
-    if size != (rgb.shape[1], rgb.shape[0]):
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-    return "data:image/jpeg;base64," + base64.b64encode(render.encode_jpeg(rgb, 82)).decode("ascii")
+    return rgb if size == (rgb.shape[1], rgb.shape[0]) else cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
 
 
-def _overlay_rgb(storage, m: models.Media, pred: models.Prediction, table: models.RiskTable, rule: DecisionRule,
+def _jpeg_uri(rgb: np.ndarray, side: int) -> str:
+    jpeg = render.encode_jpeg(_downscaled(rgb, side), 82)
+    return "data:image/jpeg;base64," + base64.b64encode(jpeg).decode("ascii")
+
+
+def _overlay_rgb(storage, m: models.Media, pred: models.Prediction, table: RiskTable, rule: DecisionRule,
                  buffers: SafetyBuffers, record: models.Label | None) -> np.ndarray:
-    key = layers.layer_key(m, pred, risk_tables.as_table(table), "overlay", min(1024, max(m.width, m.height)), rule,
+    key = layers.layer_key(m, pred, table, "overlay", min(1024, max(m.width, m.height)), rule,
                            buffers, record)
     return cv2.cvtColor(cv2.imdecode(np.frombuffer(layers.render_png(storage, key), np.uint8), cv2.IMREAD_COLOR),
                         cv2.COLOR_BGR2RGB)
 
 
-def overlay_uri(storage, m: models.Media, pred: models.Prediction, table: models.RiskTable, zone_list: list[dict],
+def overlay_uri(storage, m: models.Media, pred: models.Prediction, table: RiskTable, zone_list: list[dict],
                 rule: DecisionRule, buffers: SafetyBuffers, record: models.Label | None) -> str | None:
     """The risk overlay, downscaled to OVERLAY_SIDE px, with the zones drawn (None: its maps are unreadable)."""
     try:
         rgb = _overlay_rgb(storage, m, pred, table, rule, buffers, record)
     except (OSError, ValueError, KeyError, cv2.error):
         return None
-    size = fit_longest(rgb.shape[1], rgb.shape[0], OVERLAY_SIDE)
-    if size != (rgb.shape[1], rgb.shape[0]):
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    rgb = _downscaled(rgb, OVERLAY_SIDE)
     return _jpeg_uri(render.draw_zones(rgb, zone_list, scale=rgb.shape[1] / m.width), OVERLAY_SIDE)
 
 
@@ -79,7 +81,7 @@ def _remembered_rgb(storage, frame: models.Frame) -> np.ndarray:
     return render.overlay(rgb, render.colorize_levels(remembered))
 
 
-def key_frames(storage, frames: list[models.Frame], rows: list[dict], table: models.RiskTable, rule: DecisionRule,
+def key_frames(storage, frames: list[models.Frame], rows: list[dict], table: RiskTable, rule: DecisionRule,
                buffers: SafetyBuffers) -> list[dict]:
     """The key frames (:func:`pick`) of a run's ``frames`` (``rows``: their report rows, the same order): time,
     index, max level, why, ``risk`` (the frame under its risk layer: ``table``, ``rule`` and ``buffers``, the

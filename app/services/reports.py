@@ -37,6 +37,7 @@ from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
+from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID
 from app.services import audit, risk_tables, sora_evidence
 from app.services import audit as audit_service
@@ -252,11 +253,13 @@ def _calibration(extra: dict) -> dict | None:
     return None if not cal else {k: cal.get(k) for k in ("temperature", "ece_before", "ece_after", "split")}
 
 
-def table_section(row: models.RiskTable) -> dict:
-    return {"id": row.id, "name": row.name, "version": row.version, "note": row.note, "author": row.author,
-            "created_at": _iso(row.created_at), "is_default": row.is_default,
+def table_section(session: Session, table: RiskTable) -> dict:
+    """The report's part on the stored version ``table``: its levels (and their digest), who saved it and when."""
+    author, created_at, is_default = risk_tables.saved(session, table)
+    return {"id": table.id, "name": table.name, "version": table.version, "note": table.note, "author": author,
+            "created_at": _iso(created_at), "is_default": is_default,
             "entries": [{"class_id": c.id, "name": c.name, "level": lv, "level_name": LEVELS[lv].name}
-                        for c, lv in zip(CLASSES, row.levels)], "levels_sha256": digest(list(row.levels))}
+                        for c, lv in zip(CLASSES, table.levels)], "levels_sha256": digest(list(table.levels))}
 
 
 def _labels(session: Session, media_ids: list[int]) -> list:
@@ -346,11 +349,11 @@ def video_section(session: Session, storage: Storage, media: models.Media, scale
                                        [r["people"] for r in rows], title=f"{media.filename}: sampled frames")
         plot = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
     settings = (run.summary or {}).get("settings") or {}
-    table, row = settings.get("risk_table"), session.get(models.RiskTable, run.risk_table_id)
+    table, run_table = settings.get("risk_table"), risk_tables.find(session, run.risk_table_id)
     if table is None:
-        table = {"name": row.name, "version": row.version} if row is not None else None
-    keys = key_frames(storage, run_frames, rows, row, rule if rule is not None else default_rule(), buffers) \
-        if with_images and row is not None else []
+        table = {"name": run_table.name, "version": run_table.version} if run_table is not None else None
+    keys = key_frames(storage, run_frames, rows, run_table, rule if rule is not None else default_rule(), buffers) \
+        if with_images and run_table is not None else []
     info = media.video or {}
     return {"prediction_id": pred.id, "status": pred.status, "model_name": pred.model_name,
             "model_version": pred.model_version, "risk_table": table, "rate_fps": run.rate_fps,
@@ -422,7 +425,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             record = label_service.record_label(session, m.id)
             item["record"] = label_service.provenance(record)
             try:  # the shares of the map the overlay shows: the record, under the rule and the buffers
-                got = layers.map_shares(storage, m, pred, risk_tables.as_table(table), rule, buffers, record)
+                got = layers.map_shares(storage, m, pred, table, rule, buffers, record)
                 shares, uncertain, person, item["shares_rule"] = got.level_shares, got.uncertain, got.person_share, \
                     layers.rule_text(pred, rule, record)
             except (OSError, ValueError, cv2.error):
@@ -436,7 +439,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
             item["max_level"], item["person_share"] = (max(present) if present else None), person
             try:
                 params = zones.make_params(zone_level, radius_px, radius_m, None, top_n, scale)
-                z = zones.media_zones(storage, m, risk_tables.as_table(table), params, scale, rule, buffers, record)
+                z = zones.media_zones(storage, m, table, params, scale, rule, buffers, record)
                 item["landing_zones"], item["landing_zone_search"] = z["landing_zones"], z["landing_zone_search"]
             except (Invalid, OSError) as exc:
                 item["landing_zone_search"] = {"error": getattr(exc, "detail", str(exc))}
@@ -481,7 +484,7 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
     card_part = model_section(model_card, used)
     people_density = density.summary(people_counts, _person_recall(card_part))
     rule_part = {**rule.to_dict(), "sha256": digest(rule.to_dict())}
-    table_part = table_section(table)
+    table_part = table_section(session, table)
     zone_settings = {"max_level": zone_level, "radius_px": radius_px, "radius_m": radius_m, "top_n": top_n,
                      "default_radius": f"{zones.DEFAULT_RADIUS_M:g} m with a ground scale, else "
                                        f"{zones.DEFAULT_RADIUS_PX:g} px"}
@@ -580,7 +583,7 @@ def model_lineage(session: Session, sha256: str) -> dict:
 
 def provenance_overview(session: Session) -> list[dict]:
     """Per flight, for the regulator page: media counts, models used, default table, reviewers."""
-    default = risk_tables.default(session)
+    default = risk_tables.resolve(session)
     out = []
     for f in session.scalars(select(models.Flight).order_by(models.Flight.id.desc())):
         listed = uploads(session, f.id)
@@ -628,8 +631,8 @@ def verify_hashes(session: Session, report: dict) -> tuple[list[str], int]:
         for key in ("mask_sha256", "confidence_sha256", "probs_sha256", "model_sha256"):
             check(f"prediction {named.get('id')} {key}", named.get(key), getattr(pred, key, None) if pred else None)
     table = part(report.get("risk_table"))
-    row = session.get(models.RiskTable, table.get("id")) if isinstance(table.get("id"), int) else None
-    check(f"risk table {table.get('id')}", table.get("levels_sha256"), digest(list(row.levels)) if row else None)
+    stored = risk_tables.find(session, table.get("id")) if isinstance(table.get("id"), int) else None
+    check(f"risk table {table.get('id')}", table.get("levels_sha256"), digest(list(stored.levels)) if stored else None)
     rule = part(report.get("decision_rule"))
     try:
         known = rule_by_name(rule.get("name", "")).to_dict()

@@ -1,6 +1,12 @@
-"""Risk table versions: seed the paper's table, create immutable versions, pick the default, diff."""
+"""Risk table versions: seed the paper's table, create immutable versions, pick the default, diff.
+
+The stored rows stay in this module (CRUD and :func:`public`): whatever draws or reports with a version gets it
+as the value :class:`app.risk.tables.RiskTable` (:func:`resolve`, :func:`find`), loaded once where a request or a
+job names it and passed down from there."""
 
 from __future__ import annotations
+
+from datetime import datetime
 
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError, OperationalError
@@ -38,14 +44,26 @@ def default(session: Session) -> models.RiskTable:
     return row
 
 
-def resolve(session: Session, table_id: int | None) -> models.RiskTable:
-    """The version ``table_id``, or the default one when None."""
-    return default(session) if table_id is None else get(session, table_id)
+def resolve(session: Session, table_id: int | None = None) -> tables.RiskTable:
+    """The version ``table_id``, or the default one when None, as a value (NotFound when there is none)."""
+    return as_table(default(session) if table_id is None else get(session, table_id))
+
+
+def find(session: Session, table_id: int) -> tables.RiskTable | None:
+    """The version ``table_id`` as a value, None when it is not stored (a report naming a table since removed)."""
+    row = session.get(models.RiskTable, table_id)
+    return None if row is None else as_table(row)
 
 
 def as_table(row: models.RiskTable) -> tables.RiskTable:
     """The stored version ``row`` as the value the map engine takes."""
     return tables.RiskTable(name=row.name, version=row.version, levels=tuple(row.levels), note=row.note, id=row.id)
+
+
+def saved(session: Session, table: tables.RiskTable) -> tuple[str, datetime, bool]:
+    """(author, created_at, is_default now) of the stored version ``table``."""
+    row = get(session, table.id)
+    return row.author, row.created_at, row.is_default
 
 
 def list_all(session: Session) -> list[models.RiskTable]:

@@ -58,7 +58,7 @@ def _newest_labels(session: Session, author: str):
 def _queue(session: Session, storage: Storage) -> list[dict]:
     """Unlabelled images nobody is assigned, with a finished prediction, highest review priority first
     (:data:`QUEUE_SIZE`), among the :data:`CANDIDATES` of highest stored mean uncertainty."""
-    table = risk_tables.resolve(session, None)
+    table = risk_tables.resolve(session)
     rows = session.scalars(select(models.Media).where(
         models.Media.kind == "image", models.Media.assignee.is_(None),
         ~exists().where(models.Label.media_id == models.Media.id))

@@ -86,7 +86,7 @@ def run(session: Session, storage: Storage, model, job: models.Job,
     vr = session.get(models.VideoRun, pred.id)
     if vr is None:
         raise RuntimeError(f"prediction {pred.id} has no video run")
-    table = risk_tables.as_table(risk_tables.get(session, vr.risk_table_id))
+    table = risk_tables.resolve(session, vr.risk_table_id)
     resume_from = frames_done(session, pred.id)
     jobs.progress(session, job, job.progress, f"resuming after frame {resume_from}" if resume_from else "decoding")
     stopped = {"shutdown": False}
