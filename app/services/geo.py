@@ -32,6 +32,7 @@ from app.risk.buffers import NONE as NO_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import default_rule
 from app.risk.density import record_person_prob
+from app.risk.tables import RiskTable
 from app.risk.taxonomy import PERSON_CLASS_ID
 from app.services import audit, orthomosaics, risk_tables
 from app.services import labels as label_service
@@ -80,38 +81,36 @@ def no_footprint_why(georef: dict | None) -> str:
     return "; ".join(georef["notes"]) or "unknown: " + ", ".join(georef["unknown"])
 
 
-def _zones(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict) -> list[dict]:
+def _zones(storage: Storage, media: models.Media, table: RiskTable, georef: dict) -> list[dict]:
     pred = media_service.latest_prediction(media)
     if pred is None or pred.status != JobStatus.DONE:
         return []
     scale = media_scale(media)
     try:
-        found = media_zones(storage, media, risk_tables.as_table(table), make_params(scale=scale),
-                            scale)["landing_zones"]
+        found = media_zones(storage, media, table, make_params(scale=scale), scale)["landing_zones"]
     except (Conflict, Invalid):
         return []
     return photo_zone_features(georef, media.width, media.height, found, media.filename, {"media_id": media.id})
 
 
-def record_levels(storage: Storage, media: models.Media, table: models.RiskTable, buffers: SafetyBuffers,
+def record_levels(storage: Storage, media: models.Media, table: RiskTable, buffers: SafetyBuffers,
                   label: models.Label | None) -> np.ndarray:
     """The drawn levels of a media's map of record (``label``, filled in by the prediction, else the prediction)
     at full resolution under the shipped rule and ``buffers``: the viewer's risk layer. Conflict without a
     finished prediction."""
-    key = layers.layer_key(media, media_service.latest_prediction(media), risk_tables.as_table(table), "risk-data",
-                           None, default_rule(), buffers, label)
+    key = layers.layer_key(media, media_service.latest_prediction(media), table, "risk-data", None, default_rule(),
+                           buffers, label)
     ids, fixed = layers.record_ids(storage, key)
     return layers.key_levels(storage, key, ids, fixed)
 
 
-def _objects(storage: Storage, media: models.Media, table: models.RiskTable, georef: dict,
+def _objects(storage: Storage, media: models.Media, table: RiskTable, georef: dict,
              label: models.Label | None) -> list[dict]:
     """The probable people and vehicles of a media's map of record (before buffers) as points in its footprint,
     with expected counts from its P(person) (a partial label's changed pixels as labelled); a certified label's
     person regions count one each; outside the validated domain: no counts, "not assessable here"."""
     pred = media_service.latest_prediction(media)
-    key = layers.layer_key(media, pred, risk_tables.as_table(table), "risk-data", None, default_rule(), NO_BUFFERS,
-                           label)
+    key = layers.layer_key(media, pred, table, "risk-data", None, default_rule(), NO_BUFFERS, label)
     no_count = CERTIFIED_COUNT if label is not None and label.certified else \
         NOT_ASSESSABLE if (pred.domain or {}).get("in_domain") is False else None
     found = [dict(o) for o in _key_objects(storage, key, no_count, georef["gsd_cm"] / 100)]
@@ -139,7 +138,7 @@ def _key_objects(storage: Storage, key: layers.LayerKey, no_count: str | None, m
 
 def flight_collection(session: Session, storage: Storage, flight: models.Flight) -> dict:
     """The flight as a GeoJSON FeatureCollection (module docstring)."""
-    table = risk_tables.default(session)
+    table = risk_tables.resolve(session)
     listed = {m.id: m for m in media_service.gallery(session, flight, table, storage=storage)}
     records = {lab.media_id: lab for lab in label_service.accepted(session, flight.id)}
     features, zones, objects, missing, unlisted = [], [], [], [], []

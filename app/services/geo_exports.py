@@ -32,7 +32,7 @@ def flight_mosaic(session: Session, storage: Storage, flight: models.Flight, res
                   max_px: int = MAX_MOSAIC_PX) -> bytes:
     """The COG bytes of the flight's risk mosaic (module docstring). Conflict when no photo has both a footprint
     and a finished prediction; Invalid when the grid at ``resolution_m`` would exceed ``max_px`` cells."""
-    table = risk_tables.default(session)
+    table = risk_tables.resolve(session)
     records = {lab.media_id: lab for lab in label_service.accepted(session, flight.id)}
     drawn, left_out = [], []
     for row in media_service.uploads(session, flight.id):

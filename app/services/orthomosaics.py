@@ -175,7 +175,7 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
         raise RuntimeError(model.status)
     segmenter = model.segmenter
     media, pred = job.media, job.prediction
-    table = risk_tables.as_table(risk_tables.default(session))
+    table = risk_tables.resolve(session)
     rule, buffers = default_rule(), DEFAULT_BUFFERS
     jobs.progress(session, job, 0.02, "tiling the image")
     _image_cog(storage, media)
