@@ -10,15 +10,21 @@ each) and its share of the total, the COG translation's time, and the process's 
 ``--seams W`` also runs the first size in windows of ``W`` px and in one window and gives the share of class and
 risk pixels on which they agree (what the window seams change).
 
+``--profile`` runs each size under cProfile and adds ``stages``: the seconds spent in each stage of the pipeline
+(:data:`STAGES`: the cumulative time of the functions that do it, the network's from the stopwatch), ``other``
+what none of them holds, and the ten functions of most own time (cProfile's overhead included: read the shares).
+
     .venv/bin/python bench/orthomosaic.py [--sizes 6 24 96] [--model M.onnx] [--threads 2] [--window-px 2048]
-                                          [--seams 1024] [--json docs/bench/orthomosaic.json]
+                                          [--seams 1024] [--profile] [--json docs/bench/orthomosaic.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import math
+import pstats
 import resource
 import subprocess
 import sys
@@ -33,6 +39,24 @@ from bench.outputs import command_line, save  # noqa: E402
 
 TILE_W, TILE_H = 1500, 1000
 GRIDS = {6: (2, 2), 24: (4, 4), 96: (8, 8)}
+STAGES = {
+    "read windows": [("app/geo/orthomosaic.py", "_rgb")],
+    "tiling and blending logits": [("app/ml/segmenter.py", "logits")],  # less the network's time
+    "upsample + softmax + argmax": [("app/ml/segmenter.py", "upsample_argmax"), ("app/ml/segmenter.py", "softmax")],
+    "domain check": [("app/ml/domain.py", "check_domain")],
+    "tail probabilities": [("app/risk/decision.py", "tail_probabilities")],
+    "table lookup": [("app/risk/maps.py", "risk_map")],
+    "decision rule planes": [("app/risk/decision.py", "decide")],
+    "safety buffers": [("app/risk/maps.py", "buffer_levels")],
+    "argmax level shares": [("app/risk/maps.py", "level_shares")],
+    "zone search": [("app/risk/zones.py", "find_zones")],
+    "probable objects": [("app/geo/objects.py", "probable_objects")],
+    "people": [("app/geo/orthomosaic.py", "_core_people")],
+    "COG window writes": [("app/geo/raster.py", "write")],
+    "COG finish (overviews, layout)": [("app/geo/raster.py", "finish")],
+    "GeoJSON + JSON": [("app/geo/features.py", "geojson_bytes"), ("app/prediction.py", "_write")],
+}
+"""Stage -> the (file, function) pairs whose cumulative time it is (none of them calls another of another stage)."""
 
 
 def write_mosaic(path: Path, data: Path, cols: int, rows: int, gsd_m: float) -> None:
@@ -89,8 +113,31 @@ def seams(path: Path, tmp: Path, model: str | None, threads: int, window: int) -
             "risk_agreement": float((r1 == r2).mean())}
 
 
-def run_one(path: Path, out: Path, model: str | None, threads: int, window: int) -> dict:
-    """One orthomosaic through the pipeline in this process; the network's time is summed around each call."""
+def _stages(stats, total_s: float, network_s: float) -> dict:
+    """Seconds per :data:`STAGES` entry from a run's ``pstats.Stats`` (the network from the stopwatch)."""
+    cum: dict[str, float] = {}
+    for (file, _, name), (*_, inclusive, _) in stats.stats.items():
+        for stage, where in STAGES.items():
+            if any(file.endswith(f) and name == n for f, n in where):
+                cum[stage] = cum.get(stage, 0.0) + inclusive
+    stages = {"network": network_s} | {k: cum.get(k, 0.0) for k in STAGES}
+    stages["tiling and blending logits"] -= network_s
+    stages["other"] = total_s - sum(stages.values())
+    return {k: round(v, 4) for k, v in stages.items()}
+
+
+def _top(stats, n: int = 10) -> list[dict]:
+    """The ``n`` functions of most own time in a run's ``pstats.Stats``."""
+    rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:n]
+    return [{"function": f"{Path(file).name}:{line}({name})", "calls": nc, "own_s": round(own, 4),
+             "cumulative_s": round(inclusive, 4)} for (file, line, name), (_, nc, own, inclusive, _) in rows]
+
+
+def run_one(path: Path, out: Path, model: str | None, threads: int, window: int, profile: bool = False) -> dict:
+    """One orthomosaic through the pipeline in this process; the network's time is summed around each call
+    (the modules are imported before the clock starts: their import is no part of a run)."""
+    import app.geo.orthomosaic  # noqa: F401
+
     segmenter = _segmenter(model, threads)
     network = {"s": 0.0, "calls": 0}
     run = segmenter.backend.run
@@ -104,12 +151,21 @@ def run_one(path: Path, out: Path, model: str | None, threads: int, window: int)
             network["calls"] += 1
 
     segmenter.backend.run = timed  # the bench's stopwatch around the network, nothing else changes
+    profiler = cProfile.Profile() if profile else None
     t0 = time.perf_counter()
+    if profiler:
+        profiler.enable()
     info = _predict(path, out, segmenter, window)
+    if profiler:
+        profiler.disable()
     total = time.perf_counter() - t0
-    return {"total_s": total, "network_s": network["s"], "network_calls": network["calls"],
-            "cog_s": info["timings_ms"]["cog"] / 1e3, "windows": info["windows"], "scale": info["scale"]["summary"],
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    got = {"total_s": total, "network_s": network["s"], "network_calls": network["calls"],
+           "cog_s": info["timings_ms"]["cog"] / 1e3, "windows": info["windows"], "scale": info["scale"]["summary"],
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    if profiler:
+        stats = pstats.Stats(profiler)
+        got |= {"stages": _stages(stats, total, network["s"]), "top": _top(stats)}
+    return got
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,11 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--window-px", type=int, default=2048)
     p.add_argument("--seams", type=int, metavar="W", help="also compare windows of W px with one window")
+    p.add_argument("--profile", action="store_true", help="run under cProfile: seconds per stage")
     p.add_argument("--json")
     p.add_argument("--one", nargs=2, metavar=("TIF", "OUT"), help=argparse.SUPPRESS)  # the child process
     args = p.parse_args(argv)
     if args.one:
-        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), args.model, args.threads, args.window_px)))
+        print(json.dumps(run_one(Path(args.one[0]), Path(args.one[1]), args.model, args.threads, args.window_px,
+                                 args.profile)))
         return 0
     rows, seam = [], None
     with tempfile.TemporaryDirectory() as tmp:
@@ -134,7 +192,8 @@ def main(argv: list[str] | None = None) -> int:
             tif = Path(tmp) / f"mosaic{size}.tif"
             write_mosaic(tif, Path(args.data), cols, nrows, args.gsd_cm / 100)
             child = [sys.executable, __file__, "--one", str(tif), tmp, "--threads", str(args.threads),
-                     "--window-px", str(args.window_px), *(["--model", args.model] if args.model else [])]
+                     "--window-px", str(args.window_px), *(["--model", args.model] if args.model else []),
+                     *(["--profile"] if args.profile else [])]
             got = json.loads(subprocess.run(child, capture_output=True, text=True, check=True).stdout)
             mp = cols * TILE_W * nrows * TILE_H / 1e6
             row = {"megapixels": mp, "width": cols * TILE_W, "height": nrows * TILE_H, **got,
@@ -148,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{mp:5.0f} MP {row['width']}x{row['height']}: {got['total_s']:7.1f} s, {row['s_per_mp']:.2f} s/MP, "
                   f"network {got['network_s']:.1f} s ({100 * row['network_share']:.0f} %), COG {got['cog_s']:.1f} s, "
                   f"peak RSS {got['peak_rss_mb']:.0f} MB", flush=True)
+            for stage, sec in got.get("stages", {}).items():
+                print(f"      {stage:32s} {sec:6.2f} s  {100 * sec / got['total_s']:4.1f} %", flush=True)
             for f in Path(tmp).glob(f"mosaic{size}*"):
                 f.unlink()
     save({"cpu": cpu_info(), "gsd_cm": args.gsd_cm, "window_px": args.window_px, "threads": args.threads,

@@ -34,19 +34,21 @@ from pathlib import Path
 import cv2
 import numpy as np
 import rasterio
+from rasterio.enums import MaskFlags
 from rasterio.windows import Window
 
 from app.geo.features import collection, footprint_feature, geojson_bytes, object_features, zone_feature
 from app.geo.mosaic import risk_colormap
-from app.geo.objects import assessed_objects
+from app.geo.objects import NOT_ASSESSABLE, probable_objects
 from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, read_georeference, windows
 from app.ml.scale_policy import Budget
 from app.ml.segmenter import Segmenter
-from app.prediction import _write, assess, landing_zones
+from app.prediction import RiskResult, _write, landing_zones, plan_for
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import UNCERTAIN_BASE, DecisionRule, parse_rule
+from app.risk.decision import UNCERTAIN_BASE, DecisionRule, parse_rule, tail_probabilities
 from app.risk.density import WARNING as DENSITY_WARNING
 from app.risk.density import expected_people
+from app.risk.maps import buffer_levels, drawn_levels
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable, parse_table
@@ -57,37 +59,50 @@ DEFAULT_WINDOW_PX = 2048
 MIN_MARGIN_PX = 128
 
 
-def _rgb(src, window) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W, 3) uint8 RGB of a window and its validity mask (True: inside the orthomosaic)."""
+def _rgb(src, window) -> tuple[np.ndarray, np.ndarray | None]:
+    """(H, W, 3) uint8 RGB of a window (GDAL writes the pixels straight into that array: no band-first copy to
+    transpose) and its validity mask (True: inside the orthomosaic; None where every pixel is, a raster without
+    alpha, mask or nodata)."""
     if src.dtypes[0] != "uint8":
         raise RasterError(f"{src.name}: {src.dtypes[0]} samples; an 8-bit RGB orthomosaic is expected")
     bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
-    rgb = np.ascontiguousarray(src.read(bands, window=window).transpose(1, 2, 0))
+    rgb = np.empty((window.height, window.width, 3), np.uint8)
+    src.read(bands, window=window, out=rgb.transpose(2, 0, 1))
+    if all(flags == [MaskFlags.all_valid] for flags in src.mask_flag_enums):
+        return rgb, None
     return rgb, src.dataset_mask(window=window) > 0
 
 
-def _core_people(probs: np.ndarray, valid: np.ndarray, ys: slice, xs: slice, gsd_m: float) -> np.ndarray:
-    """(expected, low, high) people on a window's core (seen ground only) from its P(person) cells."""
+def _seen(valid: np.ndarray | None, shape: tuple[int, int], cells: tuple[int, int]) -> np.ndarray:
+    """(h, w) float32: the share of each of the ``cells`` (the probabilities' grid) inside the orthomosaic, from the
+    (H, W) ``valid`` mask (None: all of it, averaged from a mask of ones: the float bits of an all-True mask)."""
+    mask = np.ones(shape, np.float32) if valid is None else valid.astype(np.float32)
+    return cv2.resize(mask, (cells[1], cells[0]), interpolation=cv2.INTER_AREA)
+
+
+def _core_people(probs: np.ndarray, seen: np.ndarray, shape: tuple[int, int], ys: slice, xs: slice,
+                 gsd_m: float) -> np.ndarray:
+    """(expected, low, high) people on a window's core (seen ground only) from its P(person) cells; ``shape``: the
+    read window's (H, W)."""
     ph, pw = probs.shape[1:]
-    h, w = valid.shape
+    h, w = shape
     r0, r1, c0, c1 = (round(ys.start * ph / h), round(ys.stop * ph / h), round(xs.start * pw / w),
                       round(xs.stop * pw / w))
-    seen = cv2.resize(valid.astype(np.float32), (pw, ph), interpolation=cv2.INTER_AREA)
     core = (probs[PERSON_CLASS_ID] * seen)[r0:r1, c0:c1]
     got = expected_people(core, (ys.stop - ys.start, xs.stop - xs.start), gsd_m)
     return np.array([got.expected, got.low, got.high])
 
 
-def _core_objects(result, valid: np.ndarray, table: RiskTable, rule: DecisionRule, gsd_m: float, core: Window,
-                  read: Window) -> list[dict]:
+def _core_objects(result: RiskResult, levels: np.ndarray, seen: np.ndarray | None, table: RiskTable, gsd_m: float,
+                  core: Window, read: Window) -> list[dict]:
     """The probable objects of a read window whose centroid lies in its core, in raster pixels (each object is
-    found whole in the window that holds its centroid, so none is counted twice)."""
-    seen = None
-    if result.probs is not None:
-        ph, pw = result.probs.shape[1:]
-        seen = cv2.resize(valid.astype(np.float32), (pw, ph), interpolation=cv2.INTER_AREA)
-    found = assessed_objects(result.class_ids, result.tails, result.probs, table, rule, gsd_m,
-                             result.domain.in_domain if result.domain else None, seen)
+    found whole in the window that holds its centroid, so none is counted twice). ``levels``: the window's levels
+    under the rule before the buffers, which :func:`app.geo.objects.assessed_objects` would draw again; the rest
+    is its call."""
+    person = None if result.probs is None else result.probs[PERSON_CLASS_ID] * seen
+    in_domain = result.domain.in_domain if result.domain else None
+    found = probable_objects(result.class_ids, levels, table.levels, gsd_m, result.probs, person,
+                             NOT_ASSESSABLE if in_domain is False else None)
     x0, y0 = core.col_off - read.col_off, core.row_off - read.row_off
     return [o | {"x": round(o["x"] + read.col_off, 2), "y": round(o["y"] + read.row_off, 2)} for o in found
             if x0 <= o["x"] < x0 + core.width and y0 <= o["y"] < y0 + core.height]
@@ -145,32 +160,51 @@ def margin_px(buffers: SafetyBuffers, gsd_m: float) -> int:
     return MIN_MARGIN_PX + math.ceil(max(buffers.radii_px(gsd_m).values(), default=0.0))
 
 
+def _assess(rgb: np.ndarray, segmenter: Segmenter, table: RiskTable, scale: GroundScale, rule: DecisionRule,
+            buffers: SafetyBuffers) -> tuple[RiskResult, np.ndarray]:
+    """:func:`app.prediction.assess` of one read window (the same class ids, confidence, tails and risk levels)
+    and its levels under the rule before the buffers, which the probable objects are found on; without the argmax
+    level shares (no window reports them)."""
+    seg = segmenter.predict(rgb, plan_for(segmenter, rgb.shape[1], rgb.shape[0], scale))
+    t0 = time.perf_counter()
+    tails = tail_probabilities(seg.probs, table)
+    ruled = drawn_levels(seg.class_ids, table, tails, rule)
+    radii = buffers.radii_px(scale.metres_per_pixel)
+    risk = buffer_levels(ruled, radii) if radii else ruled
+    timings = {**seg.timings_ms, "risk": (time.perf_counter() - t0) * 1e3}
+    return RiskResult(seg.class_ids, seg.confidence, risk, timings, seg.plan, rule, None, seg.domain,
+                      buffers.to_dict(scale.metres_per_pixel), seg.probs, tails), ruled
+
+
 def assess_window(src, n: int, core: Window, read: Window, segmenter: Segmenter, table: RiskTable,
                   rule: DecisionRule, buffers: SafetyBuffers, zone_params: ZoneParams) -> WindowResult:
-    """Window ``n`` of the open orthomosaic ``src``: ``read`` (the core and its context) through
-    :func:`app.prediction.assess` at the transform's GSD, kept on ``core``."""
+    """Window ``n`` of the open orthomosaic ``src``: ``read`` (the core and its context) through :func:`_assess`
+    (:func:`app.prediction.assess`) at the transform's GSD, kept on ``core``."""
     gsd_m = georeference_of(src).gsd_m
     scale = GroundScale(gsd_m, "geotransform")
     rgb, valid = _rgb(src, read)
     ys = slice(core.row_off - read.row_off, core.row_off - read.row_off + core.height)
     xs = slice(core.col_off - read.col_off, core.col_off - read.col_off + core.width)
     none = np.zeros(256, np.int64)
-    if not valid.any():
+    if valid is not None and not valid.any():
         empty = np.full((core.height, core.width), IGNORE_INDEX, np.uint8)
         return WindowResult(n, empty, empty, np.zeros_like(empty), none, none, np.zeros(3), [], {}, None)
-    result = assess(rgb, segmenter, table, scale, rule, buffers)
-    result.risk[~valid] = IGNORE_INDEX
-    result.class_ids[~valid] = IGNORE_INDEX
-    result.confidence[~valid] = 0.0
+    result, ruled = _assess(rgb, segmenter, table, scale, rule, buffers)
+    if valid is not None:
+        outside = ~valid
+        for plane, value in ((result.risk, IGNORE_INDEX), (ruled, IGNORE_INDEX), (result.class_ids, IGNORE_INDEX),
+                             (result.confidence, 0.0)):
+            plane[outside] = value
     found = landing_zones(result, zone_params, scale)["landing_zones"]
     zones = [z | {"x": z["x"] + read.col_off, "y": z["y"] + read.row_off} for z in found
              if ys.start <= z["y"] < ys.stop and xs.start <= z["x"] < xs.stop]
     risk, ids = np.ascontiguousarray(result.risk[ys, xs]), np.ascontiguousarray(result.class_ids[ys, xs])
-    people = _core_people(result.probs, valid, ys, xs, gsd_m) if result.probs is not None else np.zeros(3)
+    seen = None if result.probs is None else _seen(valid, rgb.shape[:2], result.probs.shape[1:])
+    people = np.zeros(3) if seen is None else _core_people(result.probs, seen, rgb.shape[:2], ys, xs, gsd_m)
     return WindowResult(n, ids, risk, quantize_confidence(result.confidence[ys, xs]),
                         np.bincount(risk.ravel(), minlength=256), np.bincount(ids.ravel(), minlength=256), people,
                         zones, dict(result.timings_ms), result.plan.to_dict(),
-                        objects=_core_objects(result, valid, table, rule, gsd_m, core, read))
+                        objects=_core_objects(result, ruled, seen, table, gsd_m, core, read))
 
 
 WindowRunner = Callable[[Path, list[tuple[Window, Window]]], Iterator[WindowResult]]

@@ -2,8 +2,8 @@
 Cloud-Optimized GeoTIFF outputs written window by window (never a whole raster in memory).
 
 :class:`CogWriter` writes windows into a tiled temporary GeoTIFF with the input's CRS, transform and size,
-then :func:`rio_cogeo.cogeo.cog_translate` turns it into a COG (internal tiles + overviews) moved into place
-atomically. GDAL's block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow.
+builds its overviews and copies it into a COG (internal tiles + overviews) moved into place atomically. GDAL's
+block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow.
 """
 
 from __future__ import annotations
@@ -16,9 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import rasterio
+from rasterio.enums import Resampling
 from rasterio.errors import NotGeoreferencedWarning, RasterioError
+from rasterio.shutil import copy
 from rasterio.windows import Window
-from rio_cogeo.cogeo import cog_translate
+from rio_cogeo.cogeo import cog_translate, get_maximum_overview_level
 from rio_cogeo.profiles import cog_profiles
 
 from app.errors import DomainError
@@ -191,7 +193,15 @@ def windows(width: int, height: int, size: int, margin: int):
 
 class CogWriter:
     """One single-band uint8 output with a reference raster's CRS, transform and size, written window by window
-    and finished as a COG (``colormap``: optional palette {value: (r, g, b)}); open it inside :func:`gdal_env`."""
+    and finished as a COG (``colormap``: optional palette {value: (r, g, b)}); open it inside :func:`gdal_env`.
+
+    The windows go into an uncompressed tiled temporary GeoTIFF beside the output (the size of the one
+    :func:`rio_cogeo.cogeo.cog_translate` writes for it, so no more disk than that needs); :meth:`finish` builds
+    its overviews once (nearest, halving down to a tile, as ``cog_translate`` does) and GDAL copies it with them
+    into the DEFLATE COG, compressing every tile once. The same file as ``cog_translate`` of a deflated temporary
+    (the pixels, overviews, tags and layout: tests/geo/test_geo_cog_writer.py), without its second compressed
+    copy, its uncompressed copy read back through a warped VRT, and the decompressing in between.
+    """
 
     def __init__(self, path: Path, like: RasterGeo, nodata: int | None = None, colormap: dict | None = None,
                  description: str = ""):
@@ -200,7 +210,7 @@ class CogWriter:
         self.dst = rasterio.open(
             self.tmp, "w", driver="GTiff", width=like.width, height=like.height, count=1, dtype="uint8",
             crs=like.crs, transform=rasterio.Affine(*like.transform), nodata=nodata, tiled=True, blockxsize=BLOCK,
-            blockysize=BLOCK, compress="deflate", zlevel=ZLEVEL)
+            blockysize=BLOCK, BIGTIFF="IF_SAFER")
         if description:
             self.dst.set_band_description(1, description)
 
@@ -208,18 +218,19 @@ class CogWriter:
         self.dst.write(array, 1, window=window)
 
     def finish(self) -> None:
-        """Close the temporary file and translate it into the COG at ``path`` (atomic replace)."""
-        if self.colormap:
-            self.dst.write_colormap(1, self.colormap)
-        self.dst.close()
+        """Build the temporary file's overviews, copy it into the COG at ``path`` (atomic replace), remove it."""
         out = self.path.with_name(self.path.name + ".tmp")
         try:
-            profile = dict(cog_profiles.get("deflate"), zlevel=ZLEVEL)
-            cog_translate(self.tmp, out, profile, overview_resampling="nearest", quiet=True, in_memory=False,
-                          config={"GDAL_CACHEMAX": GDAL_CACHE_MB, "GDAL_NUM_THREADS": 1})
+            if self.colormap:
+                self.dst.write_colormap(1, self.colormap)
+            levels = get_maximum_overview_level(self.dst.width, self.dst.height, minsize=BLOCK)
+            self.dst.build_overviews([2 ** j for j in range(1, levels + 1)], Resampling.nearest)
+            self.dst.update_tags(OVERVIEW_RESAMPLING="NEAREST")
+            self.dst.close()
+            copy(self.tmp, out, copy_src_overviews=True, **dict(cog_profiles.get("deflate"), zlevel=ZLEVEL))
             os.replace(out, self.path)
         finally:
-            self.tmp.unlink(missing_ok=True)
+            self.abort()
             out.unlink(missing_ok=True)
 
     def abort(self) -> None:

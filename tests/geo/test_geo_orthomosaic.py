@@ -24,20 +24,25 @@ GSD_M = 0.05
 
 
 def write_ortho(path: Path, width: int, height: int, alpha_corner: bool = True, crs: str = CRS,
-                gsd: float = GSD_M) -> Path:
-    """An RGB + alpha GeoTIFF of smooth structure (tiled, written block by block: never whole in memory)."""
+                gsd: float = GSD_M, alpha: bool = True) -> Path:
+    """An RGB + alpha GeoTIFF of smooth structure (tiled, written block by block: never whole in memory); RGB
+    alone (every pixel inside the mosaic) without ``alpha``."""
     transform = from_origin(390_000.0, 5_820_000.0, gsd, gsd) if crs == CRS else from_origin(13.4, 52.5, gsd, gsd)
-    with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=4, dtype="uint8", crs=crs,
-                       transform=transform, tiled=True, blockxsize=256, blockysize=256, compress="deflate") as dst:
+    with rasterio.open(path, "w", driver="GTiff", width=width, height=height, count=4 if alpha else 3,
+                       dtype="uint8", crs=crs, transform=transform, tiled=True, blockxsize=256, blockysize=256,
+                       compress="deflate") as dst:
         for _, win in dst.block_windows(1):
             y, x = np.mgrid[win.row_off:win.row_off + win.height, win.col_off:win.col_off + win.width]
             rgb = np.stack([(x * 0.8) % 256, (y * 1.2) % 256, ((x + y) * 0.5) % 256]).astype(np.uint8)
-            alpha = np.full((win.height, win.width), 255, np.uint8)
+            if not alpha:
+                dst.write(rgb, window=win)
+                continue
+            mask = np.full((win.height, win.width), 255, np.uint8)
             if alpha_corner:
-                alpha[(x < width // 5) & (y < height // 5)] = 0  # outside the mosaic
-            dst.write(np.concatenate([rgb, alpha[None]]), window=win)
-        dst.colorinterp = [rasterio.enums.ColorInterp.red, rasterio.enums.ColorInterp.green,
-                           rasterio.enums.ColorInterp.blue, rasterio.enums.ColorInterp.alpha]
+                mask[(x < width // 5) & (y < height // 5)] = 0  # outside the mosaic
+            dst.write(np.concatenate([rgb, mask[None]]), window=win)
+        interp = rasterio.enums.ColorInterp
+        dst.colorinterp = [interp.red, interp.green, interp.blue] + ([interp.alpha] if alpha else [])
     return path
 
 
