@@ -2,7 +2,8 @@
 import cycle between app modules, and no module imports a layer above its own (the engine knows nothing of
 the database or the web; services never reach into routes; inference never imports training). Inside the
 core, the risk logic imports no inference, database or web code; the map engine (``app.maps``) works on stored
-files and the rows it is handed, with no database session; and no app module imports bench/."""
+files and the fields of the records it is handed, importing neither the ORM nor the database layer; and no app
+module imports bench/."""
 
 from __future__ import annotations
 
@@ -126,9 +127,9 @@ def test_no_app_module_imports_bench():
     assert sorted(module_name(p) for p in APP.rglob("*.py") if "bench" in top_packages(p)) == []
 
 
-MAPS_MAY_IMPORT = ("app.maps", "app.risk", "app.ml", "app.storage", "app.imaging", "app.errors", "app.vocabulary",
-                   "app.models")
-"""The app modules the map engine may import: the core it draws with, and the row classes (read, never queried)."""
+MAPS_MAY_IMPORT = ("app.maps", "app.risk", "app.ml", "app.storage", "app.imaging", "app.errors", "app.vocabulary")
+"""The app modules the map engine may import: the core it draws with; not the data layer (``app.models``,
+``app.db``): it names the fields it reads of the rows it is handed (``app.maps.records``), not their classes."""
 NOT_IN_MAPS = {"sqlalchemy", "alembic", "psycopg", "fastapi", "starlette", "uvicorn", "httpx", "jinja2", "celery"}
 
 

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app import models
 from app.errors import Invalid
 from app.maps.images import rgb_at_least
 from app.maps.layers import decode_probs
 from app.maps.previews import PREVIEW_SIZES
+from app.maps.records import StoredMedia
 from app.ml.processing import fit_longest
 from app.risk.render import encode_png
 from app.risk.taxonomy import CLASSES
@@ -190,7 +190,7 @@ def level_side(width: int, height: int, bounds: tuple[int, int, int, int]) -> in
     return min(MAX_SIDE, int(np.ceil(max(width, height) * min(span, WORK_SIDE) / span)))
 
 
-def cut_png(storage: Storage, media: models.Media, probs_sha: str | None, box: Sequence[float],
+def cut_png(storage: Storage, media: StoredMedia, probs_sha: str | None, box: Sequence[float],
            fg: Sequence[Point] = (), bg: Sequence[Point] = ()) -> tuple[bytes, Cut]:
     """The GrabCut mask of ``box`` on ``media`` as a grey PNG of the image's size (255 = selected), seeded by
     the stored probabilities ``probs_sha`` (the plain box without), read at the level :func:`level_side` asks."""

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from app import models
+from app.maps.records import StoredFlight, StoredMedia
 from app.risk.buffers import SafetyBuffers
 from app.risk.scale import GroundScale, scale_from_metadata
 
 
-def media_scale(media: models.Media, flight: models.Flight | None = None) -> GroundScale | None:
+def media_scale(media: StoredMedia, flight: StoredFlight | None = None) -> GroundScale | None:
     """Ground scale of a media: the flight's height above ground, sensor width and focal length override
     the media's EXIF (whose GPS altitude is usually above sea level)."""
     flight = flight if flight is not None else media.flight
@@ -20,7 +20,7 @@ def media_scale(media: models.Media, flight: models.Flight | None = None) -> Gro
                                image_width_px=media.width, image_height_px=media.height)
 
 
-def buffer_radii(media: models.Media, buffers: SafetyBuffers) -> tuple[tuple[int, float], ...]:
+def buffer_radii(media: StoredMedia, buffers: SafetyBuffers) -> tuple[tuple[int, float], ...]:
     """(level, radius in full-resolution pixels) of ``buffers`` on ``media`` (metres where its scale is known)."""
     scale = media_scale(media)
     return tuple(sorted(buffers.radii_px(scale.metres_per_pixel if scale else None).items()))

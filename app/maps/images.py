@@ -15,9 +15,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app import models
 from app.imaging import decode_image, single_pass
 from app.maps.previews import EXTENSIONS
+from app.maps.records import StoredMedia
 from app.risk.render import encode_png
 from app.storage import Storage
 
@@ -51,12 +51,12 @@ def working_rgb(storage: Storage, sha: str, ext: str, pixels: int, name: str = "
     return decode_image(data, name, max_pixels=max(pixels, 1))
 
 
-def media_rgb(storage: Storage, media: models.Media) -> np.ndarray:
+def media_rgb(storage: Storage, media: StoredMedia) -> np.ndarray:
     """:func:`working_rgb` of an uploaded image or a sampled frame."""
     return working_rgb(storage, media.sha256, EXTENSIONS[media.mime], media.width * media.height, media.filename)
 
 
-def rgb_at_least(storage: Storage, media: models.Media, side: int) -> np.ndarray:
+def rgb_at_least(storage: Storage, media: StoredMedia, side: int) -> np.ndarray:
     """The image at the smallest stored level whose longest side is at least ``side`` px: a preview
     (``media.preview_sizes``), else the full size (:func:`media_rgb`)."""
     full = max(media.width, media.height)

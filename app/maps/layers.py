@@ -17,13 +17,13 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from app import models
 from app.errors import Conflict
 from app.imaging import decode_image
 from app.maps import drawn
 from app.maps.ground import buffer_radii
 from app.maps.images import read_png, working_rgb
 from app.maps.previews import EXTENSIONS, snap_size
+from app.maps.records import StoredFrame, StoredLabel, StoredMedia, StoredPrediction
 from app.ml.processing import fit_longest
 from app.risk import render
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
@@ -72,9 +72,9 @@ class LayerKey:
     partial: bool = False  # that label is not certified: the rule still decides the pixels it did not change
 
 
-def layer_key(media: models.Media, pred: models.Prediction | None, table: RiskTable | None, layer: str,
+def layer_key(media: StoredMedia, pred: StoredPrediction | None, table: RiskTable | None, layer: str,
               size: int | None, rule: DecisionRule = ARGMAX, buffers: SafetyBuffers = NO_BUFFERS,
-              label: models.Label | None = None) -> LayerKey:
+              label: StoredLabel | None = None) -> LayerKey:
     """What a layer of ``media`` is drawn from: the prediction, or the map of record ``label`` (an accepted
     correction: its classes, where it left pixels unlabelled the prediction's) for the class and risk layers;
     confidence is always the model's. A certified label is all record (no decision rule: a reviewed label is
@@ -107,7 +107,7 @@ def record_ids(storage: Storage, key: LayerKey) -> tuple[np.ndarray, np.ndarray 
     return fill_unlabelled(ids, pred), fixed
 
 
-def applied_rule(pred: models.Prediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
+def applied_rule(pred: StoredPrediction, rule: DecisionRule) -> tuple[DecisionRule, str | None]:
     """(the rule a prediction's risk maps are drawn with, the probabilities it needs): ``rule`` with the stored
     probabilities, or argmax and none for argmax itself and for predictions that stored none."""
     if rule.is_argmax or not pred.probs_sha256:
@@ -175,8 +175,8 @@ def _base_image(storage: Storage, key: LayerKey) -> np.ndarray:
 SHARES_SIZE = 1024  # level shares under a rule are counted on the map at this size (long side)
 
 
-def map_shares(storage: Storage, media: models.Media, pred: models.Prediction, table: RiskTable,
-               rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: models.Label | None = None
+def map_shares(storage: Storage, media: StoredMedia, pred: StoredPrediction, table: RiskTable,
+               rule: DecisionRule, buffers: SafetyBuffers = NO_BUFFERS, label: StoredLabel | None = None
                ) -> Shares:
     """The level shares of the risk map (of ``label`` when it is the map of record) under ``table``, ``rule``
     (argmax without stored probabilities) and safety ``buffers``, counted on the map at :data:`SHARES_SIZE`, as
@@ -205,7 +205,7 @@ LABEL_RULE = "accepted label (the reviewed classes, no decision rule)"
 PARTIAL_LABEL_RULE = "accepted label where it changed the prediction; elsewhere {rule}"
 
 
-def rule_text(pred: models.Prediction, rule: DecisionRule, label: models.Label | None = None) -> str:
+def rule_text(pred: StoredPrediction, rule: DecisionRule, label: StoredLabel | None = None) -> str:
     """What the level shares of ``pred`` (or of the map of record ``label``) under ``rule`` are under, in words:
     the rule's label, or which argmax stands in for it and why."""
     if label is not None and (label.certified or rule.is_argmax or not pred.probs_sha256):
@@ -236,8 +236,8 @@ class Shares:
     used: DecisionRule = ARGMAX  # the rule the map was drawn with
 
 
-def summary_shares(storage: Storage, pred: models.Prediction, table: RiskTable, rule: DecisionRule,
-                   label: models.Label | None = None, buffers: SafetyBuffers = DEFAULT_BUFFERS) -> Shares:
+def summary_shares(storage: Storage, pred: StoredPrediction, table: RiskTable, rule: DecisionRule,
+                   label: StoredLabel | None = None, buffers: SafetyBuffers = DEFAULT_BUFFERS) -> Shares:
     """Level and person shares of a done prediction for listings (the gallery): the viewer's figure at its default
     settings, :func:`map_shares` of the same map (the map of record ``label`` when given, the rule, the safety
     ``buffers``, counted at :data:`SHARES_SIZE`; cached by content, so a listing draws each map once per process);
@@ -248,7 +248,7 @@ def summary_shares(storage: Storage, pred: models.Prediction, table: RiskTable, 
         return _argmax_shares(pred, table, UNREADABLE_MAP)
 
 
-def review_priority(storage: Storage, pred: models.Prediction | None, table: RiskTable, rule: DecisionRule
+def review_priority(storage: Storage, pred: StoredPrediction | None, table: RiskTable, rule: DecisionRule
                     ) -> dict | None:
     """The review priority of a done prediction (app/risk/review.py: its uncertainty weighted towards level 4-5
     and rule-flipped pixels, with the regions that drive it) from its stored probabilities under ``table`` and
@@ -269,7 +269,7 @@ def review_priority(storage: Storage, pred: models.Prediction | None, table: Ris
             "basis": "mean uncertainty (no probabilities)"}
 
 
-def frame_shares(storage: Storage, run_frames: list[models.Frame], table: RiskTable, rule: DecisionRule,
+def frame_shares(storage: Storage, run_frames: list[StoredFrame], table: RiskTable, rule: DecisionRule,
                  buffers: SafetyBuffers = DEFAULT_BUFFERS) -> list[Shares]:
     """The level shares of each sampled frame's map in that run (the model's map, no label) as the frame's risk
     layer draws it with ``rule`` (where the frame stored its probabilities) and the safety ``buffers``
@@ -277,7 +277,7 @@ def frame_shares(storage: Storage, run_frames: list[models.Frame], table: RiskTa
     return [summary_shares(storage, f.frame_prediction, table, rule, None, buffers) for f in run_frames]
 
 
-def _argmax_shares(pred: models.Prediction, table: RiskTable, why: str) -> Shares:
+def _argmax_shares(pred: StoredPrediction, table: RiskTable, why: str) -> Shares:
     cls = pred.class_shares or []
     person = cls[PERSON_CLASS_ID] if len(cls) > PERSON_CLASS_ID else 0.0
     name = ARGMAX.short() if why == ARGMAX.label() else why

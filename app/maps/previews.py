@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app import models
+from app.maps.records import StoredMedia
 from app.ml.processing import fit_longest
 from app.risk.render import encode_jpeg
 from app.storage import Storage
@@ -34,7 +34,7 @@ def make_previews(storage: Storage, sha: str, rgb: np.ndarray, mime: str) -> lis
     return sizes
 
 
-def snap_size(media: models.Media, size: int | None) -> int | None:
+def snap_size(media: StoredMedia, size: int | None) -> int | None:
     """The pyramid level serving a request for ``size`` px (longest side); None = full resolution."""
     if size is None:
         return None
@@ -42,7 +42,7 @@ def snap_size(media: models.Media, size: int | None) -> int | None:
     return None if level is None or level >= max(media.width, media.height) else level
 
 
-def image_file(storage: Storage, media: models.Media, size: int | None) -> tuple[Path, str]:
+def image_file(storage: Storage, media: StoredMedia, size: int | None) -> tuple[Path, str]:
     """(path, MIME) of the stored image level closest above ``size``; the original at full size (a TIFF: its
     full-size JPEG; an orthomosaic, which has none, its largest preview)."""
     level = snap_size(media, size)

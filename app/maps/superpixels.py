@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import threading
 
-from app import models
 from app.maps.images import rgb_at_least
+from app.maps.records import StoredMedia
 from app.ml.superpixels import encode_ids, slic
 from app.risk.render import encode_png
 from app.storage import Storage
@@ -16,7 +16,7 @@ N_SEGMENTS, COMPACTNESS, MAX_SIDE = 2000, 10, 1024
 _lock = threading.Lock()  # one computation at a time (CPU heavy); later callers find the cached file
 
 
-def png(storage: Storage, media: models.Media) -> bytes:
+def png(storage: Storage, media: StoredMedia) -> bytes:
     name = f"{media.sha256}_slic{N_SEGMENTS}c{COMPACTNESS}s{MAX_SIDE}"
     path = storage.path("superpixels", name)
     if path.is_file():

@@ -14,11 +14,11 @@ from collections import OrderedDict
 
 import cv2
 
-from app import models
 from app.errors import Conflict, Invalid
 from app.maps import drawn
 from app.maps.images import read_png
 from app.maps.layers import applied_rule, decode_probs
+from app.maps.records import StoredLabel, StoredMedia
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import ARGMAX, DecisionRule, default_rule, tail_probabilities
@@ -109,9 +109,9 @@ def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, tab
     return tuple(z.to_dict() for z in zones), info
 
 
-def media_zones(storage: Storage, media: models.Media, table: RiskTable, params: ZoneParams,
+def media_zones(storage: Storage, media: StoredMedia, table: RiskTable, params: ZoneParams,
                 scale: GroundScale | None, rule: DecisionRule | None = None,
-                buffers: SafetyBuffers = DEFAULT_BUFFERS, label: models.Label | None = None) -> dict:
+                buffers: SafetyBuffers = DEFAULT_BUFFERS, label: StoredLabel | None = None) -> dict:
     """``{"media_id", "table", "rule", "buffers", "landing_zones", "landing_zone_search", "scale"}`` of the
     latest prediction, searched on its risk map under ``rule`` (default: the shipped conservative rule; argmax
     for predictions that stored no probabilities) grown by the safety ``buffers``; on the map of record
