@@ -47,7 +47,12 @@ class DomainCheck:
 
 def check_domain(probs: np.ndarray, plan: ScalePlan | None, domain: dict | None) -> DomainCheck:
     """The check of one image from its probabilities, its scale plan and the card's ``domain`` section."""
-    score = uncertainty(probs)
+    return check_score(uncertainty(probs), plan, domain)
+
+
+def check_score(score: float, plan: ScalePlan | None, domain: dict | None) -> DomainCheck:
+    """The check of an input whose mean uncertainty ``score`` was measured elsewhere (an orthomosaic's, on its
+    confidence COG: app/services/orthomosaics.py), by the same rule and wording as :func:`check_domain`."""
     threshold = float(domain["threshold"]) if domain and domain.get("threshold") is not None else None
     reasons, notes = [], []
     if threshold is not None and score > threshold:

@@ -14,10 +14,11 @@ from app.risk.buffers import BufferName, buffers_by_name
 from app.risk.decision import RuleName, rule_by_name
 from app.routes.common import IMMUTABLE, Size, layer_png
 from app.schemas import JobPublic, MediaPublic, VideoOptions
-from app.services import deletion, job_kinds, labels, media, processing, risk_tables
+from app.services import deletion, job_kinds, labels, media, orthomosaics, processing, risk_tables
+from app.services.errors import Invalid
 from app.services.video import outputs as video_outputs
 from app.services.video import runs as video_runs
-from app.vocabulary import DataKind, Layer
+from app.vocabulary import DataKind, Layer, MediaKind
 
 router = APIRouter(prefix="/api/media", tags=["media"])
 Source = Literal["record", "prediction"]
@@ -82,7 +83,8 @@ def get_image(media_id: int, session: SessionDep, state: StateDep, size: Size = 
 
 @router.get("/{media_id}/layers/{layer}.png", response_class=Response,
             responses={200: {"content": {"image/png": {}}},
-                       409: {"description": "no finished prediction; remembered: not a frame, or no memory"}})
+                       409: {"description": "no finished prediction; remembered: not a frame, or no memory; an "
+                                             "orthomosaic's class or confidence layer, or one without size"}})
 def get_layer(media_id: int, layer: Layer, request: Request, session: SessionDep, state: StateDep,
               table: int | None = None, size: Size = None, rule: RuleName = "conservative",
               buffers: BufferName = "default", source: Source = "record") -> Response:
@@ -91,11 +93,22 @@ def get_layer(media_id: int, layer: Layer, request: Request, session: SessionDep
     decision ``rule`` (conservative: the shipped rule, where the prediction stored its probabilities) and the
     safety ``buffers`` (default: people 2 m, very high 1 m where the ground scale is known, else pixels).
     ``remembered`` (a video frame): the temporal memory of the newest run that sampled it, decided by that run's
-    rule and table (``table``, ``rule``, ``buffers`` and ``source`` do not apply)."""
+    rule and table (``table``, ``rule``, ``buffers`` and ``source`` do not apply). An orthomosaic's ``risk`` and
+    ``overlay`` at ``size`` up to 1024: its latest run's risk COG (default table, shipped rule, default buffers)
+    read from its overviews, the worst level of each block, transparent outside the mosaic (``table`` refused;
+    ``rule``, ``buffers`` and ``source`` do not apply); its other layers are its tiles."""
     row = media.get(session, media_id)
     if layer == Layer.REMEMBERED:
         png = video_outputs.remembered_layer(session, state.storage, row, size)
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-cache"})
+    if row.kind == MediaKind.ORTHO:
+        if table is not None:
+            raise Invalid("table: an orthomosaic's layers are its run's, under the default risk table")
+        png, version = orthomosaics.overview_png(state.storage, row, layer, size)
+        headers = {"ETag": f'"{version}"', "Cache-Control": "no-cache"}
+        if request.headers.get("if-none-match") == headers["ETag"]:
+            return Response(status_code=304, headers=headers)
+        return Response(png, media_type="image/png", headers=headers)
     risk_table = risk_tables.resolve(session, table)
     key = layers.layer_key(row, media.latest_prediction(row), risk_table, layer, size, rule_by_name(rule),
                            buffers_by_name(buffers), record_label(session, media_id, source))

@@ -1,8 +1,9 @@
 """Flights on the map: each upload's georeference (stored at upload in ``media.georef``, recomputed with the
 flight's current fields), the flight's operational volume (``flight.operational_volume``) and its GeoJSON / KML
 export: footprints coloured by their highest risk level (the gallery's: the map of record, else the shipped
-decision rule), landing zones as points, the probable people and vehicles of each map of record as points with
-their expected counts (:mod:`app.geo.objects`), and the volume with the share of it the footprints cover.
+decision rule; with the validated-domain check of its latest prediction), landing zones as points, the probable
+people and vehicles of each map of record (an orthomosaic's: its run's) as points with their expected counts
+(:mod:`app.geo.objects`), and the volume with the share of it the footprints cover.
 
 Only photos with a footprint are drawn; the collection's ``properties`` count and name those without, and why,
 and say what share of the volume was not seen.
@@ -151,13 +152,16 @@ def flight_collection(session: Session, storage: Storage, flight: models.Flight)
             continue
         item = listed.get(row.id)
         risk = item.risk if item else None
+        domain = item.prediction.domain if item and item.prediction else None
         features.append(footprint_feature(georef["footprint"], {
-            "media_id": row.id, "name": row.filename, "url": f"/media/{row.id}",
+            "media_id": row.id, "name": row.filename, "url": f"/media/{row.id}", "media_kind": row.kind,
             "max_level": risk.max_level if risk else None, "level_shares": risk.level_shares if risk else None,
             "rule": risk.rule if risk else None, "gsd_cm": georef["gsd_cm"], "centre": georef["centre"],
-            "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"]}))
-        if row.kind == MediaKind.ORTHO:  # its run's zones; no probable objects (no whole-image map)
+            "yaw_deg": georef["values"]["yaw_deg"], "sources": georef["sources"], "notes": georef["notes"],
+            "domain": {k: domain.get(k) for k in ("in_domain", "summary")} if domain else None}))
+        if row.kind == MediaKind.ORTHO:  # its run's zones and objects (its maps are COGs)
             zones += orthomosaics.zone_features(row)
+            objects += orthomosaics.object_features(row, georef)
             continue
         zones += _zones(storage, row, table, georef)
         if risk is None or item.prediction is None or item.prediction.status != JobStatus.DONE:

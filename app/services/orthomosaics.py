@@ -12,6 +12,11 @@ as map tiles of the image and of every layer.
   ``ortho/<sha>_<prediction>-<layer>.tif``, an image COG (``<sha>_image``) when the upload is not tiled with
   overviews; progress per window; a cancel stops it at the next window.
 * :func:`tile_png`: tile (z, x, y) of a layer (:mod:`app.geo.tiles`) coloured with the project's palettes.
+* :func:`overview_png`: the run's risk layer (or the image with it drawn over) as one small PNG of at most
+  :data:`OVERVIEW_MAX_PX`, read from the COGs' overviews (:mod:`app.geo.overviews`): the flight map's hover.
+* :func:`domain_check`: the run's validated-domain check (:func:`app.ml.domain.check_score`, the photos' rule and
+  wording): the transform's GSD through the run's scale plan against the card's validated range, and the mean
+  uncertainty over the seen ground from the confidence COG's overview; stored on the prediction.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ import hashlib
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from functools import lru_cache
 from pathlib import Path
 from typing import BinaryIO
 
@@ -32,8 +38,11 @@ from sqlalchemy.orm import Session
 
 from app import models
 from app.config import Settings
-from app.geo.features import zone_feature
+from app.geo import features
+from app.geo.footprint import pixel_to_wgs84
+from app.geo.objects import NOT_ASSESSABLE
 from app.geo.orthomosaic import predict_orthomosaic
+from app.geo.overviews import read_level, worst_pool
 from app.geo.raster import (
     RasterGeo,
     check_orthomosaic,
@@ -44,22 +53,29 @@ from app.geo.raster import (
     is_tiled_with_overviews,
 )
 from app.geo.tiles import TILE, max_zoom, read_tile, tile_window
+from app.maps.layers import OVERLAY_ALPHA
 from app.maps.previews import PREVIEW_SIZES
 from app.maps.zones import DEFAULT_RADIUS_M
+from app.ml.domain import check_score
 from app.ml.processing import fit_longest
+from app.ml.scale_policy import ScalePlan
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.decision import default_rule
-from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_jpeg, encode_png
+from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_jpeg, encode_png, overlay
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
 from app.services import jobs, risk_tables
-from app.services.errors import Conflict, NotFound
+from app.services.errors import Conflict, Invalid, NotFound
 from app.services.predictions import ModelHandle
 from app.storage import Storage
 from app.vocabulary import JobStatus, MediaKind
 
 LAYERS = ("class", "risk", "confidence")
 """The COGs a finished ortho job keeps (and the tile layers besides ``image``)."""
+OVERVIEW_LAYERS = ("risk", "overlay")
+"""The whole-image layer PNGs an orthomosaic has (:func:`overview_png`); its other layers are tiles only."""
+OVERVIEW_MAX_PX = 1024
+"""The longest side of an orthomosaic's whole-image layer PNG (a view for the flight map, not the map)."""
 TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")  # classic and BigTIFF, both byte orders
 CHUNK = 1024 * 1024
 
@@ -201,18 +217,64 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     pred.timings_ms, pred.scale = info["timings_ms"], info["scale"]
     pred.model_name, pred.model_version = info["model"]["name"], info["model"]["version"]
     pred.model_sha256 = info["model"]["sha256"]
+    pred.domain = domain_check(storage, media, pred.id, info["scale"], segmenter.card.extra.get("domain"))
     keep = ("size", "windows", "window_px", "margin_px", "seen_share", "level_shares", "max_level",
-            "expected_people", "landing_zones", "risk_table", "decision_rule", "buffers")
+            "expected_people", "landing_zones", "probable_objects", "risk_table", "decision_rule", "buffers")
     jobs.finish(session, job, {k: info[k] for k in keep})
+
+
+def domain_check(storage: Storage, media: models.Media, pred_id: int, plan: dict | None,
+                 card_domain: dict | None) -> dict | None:
+    """The validated-domain check of run ``pred_id`` (module docstring) as a prediction stores it
+    (``DomainCheck.to_dict()`` plus ``score_from``); None when the run saw no ground (no window had a plan).
+
+    A photo's score is the mean ``1 - top-1 p`` of its 1/4-resolution probabilities; an orthomosaic keeps none,
+    so its score is the mean ``1 - confidence`` (the top-1 p at full resolution, 8-bit) over the seen cells of
+    the confidence COG's overview of at most :data:`OVERVIEW_MAX_PX` (on 10 SDD val images the two differ by
+    -0.001 on average, at most 0.002: docs/geo.md)."""
+    if plan is None:
+        return None
+    w, h = fit_longest(media.width, media.height, min(OVERVIEW_MAX_PX, max(media.width, media.height)))
+    (conf,), _ = read_level(output_path(storage, media, pred_id, "confidence"), w, h, (1,))
+    (ids,), _ = read_level(output_path(storage, media, pred_id, "class"), w, h, (1,))
+    seen = ids != IGNORE_INDEX
+    if not seen.any():
+        return None
+    score = 1.0 - float(conf[seen].mean()) / 255.0
+    scale = ScalePlan(**{f.name: plan[f.name] for f in fields(ScalePlan) if f.name in plan})
+    return check_score(score, scale, card_domain).to_dict() | {
+        "score_from": f"the confidence COG's {conf.shape[1]}x{conf.shape[0]} overview (seen ground)"}
+
+
+def _latest_run(media: models.Media) -> tuple[models.Prediction | None, dict]:
+    """(the orthomosaic's latest finished prediction, its job's result); (None, {}) before one finished."""
+    pred = next((p for p in reversed(media.predictions) if p.status == JobStatus.DONE), None)
+    return pred, (pred.job.result if pred is not None and pred.job else None) or {}
 
 
 def zone_features(media: models.Media) -> list[dict]:
     """The landing zones of the orthomosaic's latest finished run (degrees in its job's result) as GeoJSON points
     (``NAME zone RANK``), none before one finished."""
-    pred = next((p for p in reversed(media.predictions) if p.status == JobStatus.DONE), None)
-    result = (pred.job.result if pred is not None and pred.job else None) or {}
-    return [zone_feature(z["lon"], z["lat"], z, rank, {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
+    _, result = _latest_run(media)
+    return [features.zone_feature(z["lon"], z["lat"], z, rank,
+                                  {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
             for rank, z in enumerate(result.get("landing_zones", []), 1)]
+
+
+def object_features(media: models.Media, georef: dict) -> list[dict]:
+    """The probable people and vehicles of the orthomosaic's latest finished run (raster pixels in its job's
+    result, :mod:`app.geo.objects`) as GeoJSON points through its transform (``georef``: ``media.georef``); a
+    run outside the validated domain (:func:`domain_check`) counts no one (``NOT_ASSESSABLE``), whatever its
+    windows said; none before a run finished, and none of runs made before objects were kept."""
+    pred, result = _latest_run(media)
+    found = [dict(o) for o in result.get("probable_objects", [])]
+    if pred is not None and (pred.domain or {}).get("in_domain") is False:
+        for o in found:
+            if o["kind"] == "person":
+                o["expected"], o["count_note"] = None, NOT_ASSESSABLE
+    return features.object_features(lambda c, r: pixel_to_wgs84(georef, media.width, media.height, c, r), found,
+                                    media.filename, {"media_id": media.id, "url": f"/media/{media.id}",
+                                                     "map": "orthomosaic run"})
 
 
 def _done_prediction(media: models.Media) -> models.Prediction:
@@ -231,6 +293,43 @@ def tile_source(storage: Storage, media: models.Media, layer: str) -> tuple[Path
         return (cog if cog.exists() else original_path(storage, media)), media.sha256
     pred = _done_prediction(media)
     return output_path(storage, media, pred.id, layer), f"{media.sha256}-{pred.id}"
+
+
+def overview_png(storage: Storage, media: models.Media, layer: str, size: int | None) -> tuple[bytes, str]:
+    """(PNG, version tag for the ETag) of ``layer`` (:data:`OVERVIEW_LAYERS`) of orthomosaic ``media``'s latest
+    finished run at ``size`` px on the long side (the raster's if smaller): ``risk`` in the risk palette
+    (:func:`app.geo.overviews.worst_pool` of the risk COG's overview: the worst level of each block), ``overlay``
+    that risk drawn over the image's overview as the photos' overlay is; RGBA, transparent outside the mosaic.
+    Conflict (409) for another layer, for no ``size`` (the whole raster: its tiles) and while no run finished;
+    Invalid (422) for a ``size`` over :data:`OVERVIEW_MAX_PX`."""
+    tiles = f"/api/media/{media.id}/tiles/{{layer}}/{{z}}/{{x}}/{{y}}.png"
+    if layer not in OVERVIEW_LAYERS or size is None:
+        raise Conflict(f"media {media.id} is an orthomosaic: its layers are its tiles ({tiles}); the risk and "
+                       f"overlay layers also come whole as an overview, with ?size= up to {OVERVIEW_MAX_PX}")
+    if size > OVERVIEW_MAX_PX:
+        raise Invalid(f"size {size}: an orthomosaic's {layer} layer comes whole up to {OVERVIEW_MAX_PX} px "
+                      f"(its tiles: {tiles})")
+    pred = _done_prediction(media)
+    w, h = fit_longest(media.width, media.height, min(size, max(media.width, media.height)))
+    image = tile_source(storage, media, "image")[0] if layer == "overlay" else None
+    png = _overview(output_path(storage, media, pred.id, "risk"), image, w, h)
+    return png, f"{media.sha256}-{pred.id}-{layer}-{w}x{h}"
+
+
+@lru_cache(maxsize=32)
+def _overview(risk_cog: Path, image: Path | None, w: int, h: int) -> bytes:
+    """:func:`overview_png`'s PNG (the risk alone, or over ``image``); cached by its files (a run's never change)."""
+    (values,), _ = read_level(risk_cog, w, h, (1,))
+    levels = worst_pool(values, h, w)
+    rgb = colorize_levels(levels)
+    seen = levels != IGNORE_INDEX  # the mosaic: the risk COG's nodata is what lies outside it
+    if image is not None:
+        with gdal_env(), rasterio.open(image) as src:
+            bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
+        data, _ = read_level(image, w, h, bands)
+        base = cv2.resize(np.ascontiguousarray(data.transpose(1, 2, 0)), (w, h), interpolation=cv2.INTER_AREA)
+        rgb = overlay(base, rgb, OVERLAY_ALPHA)
+    return encode_png(np.dstack([rgb, np.where(seen, 255, 0).astype(np.uint8)]), flat=False)
 
 
 def tile_png(path: Path, media: models.Media, layer: str, z: int, x: int, y: int) -> bytes:

@@ -1,0 +1,63 @@
+"""Small whole views of a large raster (an orthomosaic's COGs) read from its overviews, never from the raster.
+
+:func:`read_level` reads the smallest level of a raster (one of its overviews, the raster itself only when no
+overview is as large) that is at least as large as the view wanted, so a 256 px view of a 96 Mpx COG reads a few
+hundred kilobytes; :func:`worst_pool` then brings a level map down to the view's size with the **worst** level
+of each block of cells (the order of :data:`app.geo.mosaic.SEVERITY`: the higher level, a probable ``L`` over an
+uncertain ``L``), so no hazard is averaged or sampled away on the last step. (The COGs' own overviews are
+nearest-sampled, :class:`app.geo.raster.CogWriter`: a hazard smaller than an overview's cell can be missing
+from it already; a view is for looking, the tiles and the COG are the map.)
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import rasterio
+
+from app.geo.mosaic import SEVERITY
+from app.geo.raster import gdal_env
+from app.risk.taxonomy import IGNORE_INDEX
+
+
+def _level(src, width: int, height: int) -> int | None:
+    """The index of ``src``'s smallest overview at least ``width`` x ``height`` (None: the raster itself)."""
+    level = None
+    for i, factor in enumerate(src.overviews(1)):
+        if math.ceil(src.width / factor) >= width and math.ceil(src.height / factor) >= height:
+            level = i
+    return level
+
+
+def read_level(path: Path, width: int, height: int, bands: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """(bands, h, w) samples of ``bands`` and the (h, w) mask of what holds data (inside the raster's own mask or
+    nodata) of the smallest level of the raster at ``path`` at least ``width`` x ``height`` (module docstring)."""
+    with gdal_env():
+        with rasterio.open(path) as src:
+            level = _level(src, width, height)
+        with rasterio.open(path, overview_level=level) if level is not None else rasterio.open(path) as src:
+            return src.read(bands), src.dataset_mask() > 0
+
+
+def _values_by_rank() -> np.ndarray:
+    """The level-map value of each :data:`SEVERITY` rank (index rank + 1; rank -1, nodata: ``IGNORE_INDEX``)."""
+    out = np.full(int(SEVERITY.max()) + 2, IGNORE_INDEX, np.uint8)
+    for value in np.flatnonzero(SEVERITY >= 0):
+        out[SEVERITY[value] + 1] = value
+    return out
+
+
+VALUE_BY_RANK = _values_by_rank()
+
+
+def worst_pool(levels: np.ndarray, height: int, width: int) -> np.ndarray:
+    """An (H, W) level map brought down to ``height`` x ``width`` (no larger than it): each cell the worst value of
+    its block (module docstring), ``IGNORE_INDEX`` where its block holds no level."""
+    h, w = levels.shape
+    if height > h or width > w:
+        raise ValueError(f"a {w}x{h} map cannot be pooled up to {width}x{height}")
+    rows, cols = np.arange(height) * h // height, np.arange(width) * w // width
+    rank = np.maximum.reduceat(np.maximum.reduceat(SEVERITY[levels], rows, axis=0), cols, axis=1)
+    return VALUE_BY_RANK[rank + 1]
