@@ -4,28 +4,28 @@
 Buffers in a request are in the unit of its radius: metres when ``radius_m`` is given (and a scale is
 known), pixels otherwise; a level without a buffer gets none unless no buffer at all is given, in which
 case the engine's default multiples of the radius apply (``app.risk.zone_params.DEFAULT_BUFFER_FACTORS``).
-Results are cached in memory by content (mask sha, table levels, parameters, scale).
+The map searched is the risk layer's (:func:`app.maps.layers.layer_key` at full size: the same class map, rule and
+buffers); results are cached in memory by content (that key, the parameters, the scale).
 """
 
 from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from dataclasses import replace
 
 import cv2
 
 from app.errors import Conflict, Invalid
 from app.maps import drawn
 from app.maps.images import read_png
-from app.maps.layers import applied_rule, decode_probs
+from app.maps.layers import LayerKey, decode_probs, layer_key, record_ids
 from app.maps.records import StoredLabel, StoredMedia
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
-from app.risk.decision import ARGMAX, DecisionRule, default_rule, tail_probabilities
-from app.risk.maps import fill_unlabelled
+from app.risk.decision import DecisionRule, default_rule, tail_probabilities
 from app.risk.scale import GroundScale
 from app.risk.tables import RiskTable
-from app.risk.taxonomy import IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
 from app.risk.zones import find_zones, no_zone_reason, search_info
 from app.storage import Storage
@@ -66,38 +66,32 @@ _CACHE_SIZE = 64
 _LOCK = threading.Lock()
 
 
-def _cached(storage: Storage, masks: tuple[str, str | None], conf_sha: str, table: RiskTable, params: ZoneParams,
-            scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
-            radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
-    key = (str(storage.root), masks, conf_sha, table, repr(params), scale, probs_sha, rule, radii, partial)
+def _cached(storage: Storage, key: LayerKey, params: ZoneParams, scale: GroundScale | None
+            ) -> tuple[tuple[dict, ...], dict]:
+    cache_key = (str(storage.root), key, repr(params), scale)
     with _LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key]
-    value = _compute(storage, masks, conf_sha, table, params, scale, probs_sha, rule, radii, partial)
+        if cache_key in _CACHE:
+            _CACHE.move_to_end(cache_key)
+            return _CACHE[cache_key]
+    value = _compute(storage, key, params, scale)
     with _LOCK:
-        _CACHE[key] = value
+        _CACHE[cache_key] = value
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
     return value
 
 
-def _compute(storage: Storage, masks: tuple[str, str | None], conf_sha: str, table: RiskTable,
-             params: ZoneParams, scale: GroundScale | None, probs_sha: str | None, rule: DecisionRule,
-             radii: tuple[tuple[int, float], ...], partial: bool) -> tuple[tuple[dict, ...], dict]:
-    """Zones on the drawn map (full resolution: the radii apply as they are); the doubt map is the stored
-    probabilities' ``P(level >= k)``; a label (``masks[1]``: the prediction it fills in) fixes the pixels it
-    changed when ``partial``, every pixel otherwise."""
-    ids, fixed = read_png(storage, "mask", masks[0]), None
-    if masks[1] is not None:  # a label's unlabelled pixels: the prediction's classes
-        pred_ids = read_png(storage, "mask", masks[1])
-        fixed = (ids != IGNORE_INDEX) & (ids != pred_ids) if partial else None
-        ids = fill_unlabelled(ids, pred_ids)
-    conf = read_png(storage, "confidence", conf_sha)
-    probs = decode_probs(storage.read("probs", probs_sha)) if probs_sha and not rule.is_argmax else None
-    risk = drawn.levels(ids, probs, table, rule, dict(radii), fixed)
+def _compute(storage: Storage, key: LayerKey, params: ZoneParams, scale: GroundScale | None
+             ) -> tuple[tuple[dict, ...], dict]:
+    """Zones on the drawn map of ``key`` (full resolution: the radii apply as they are); the doubt map is the
+    stored probabilities' ``P(level >= k)``; a label fixes the pixels it changed (``key.partial``), every pixel
+    when certified (no rule)."""
+    ids, fixed = record_ids(storage, key)
+    conf = read_png(storage, "confidence", key.confidence_sha)
+    probs = decode_probs(storage.read("probs", key.probs_sha)) if key.probs_sha and not key.rule.is_argmax else None
+    risk = drawn.levels(ids, probs, key.table, key.rule, dict(key.buffers), fixed)
     k = params.max_level
-    tails = tail_probabilities(probs, table) if probs is not None else None  # argmax: no doubt
+    tails = tail_probabilities(probs, key.table) if probs is not None else None  # argmax: no doubt
     doubt = tails[k] if tails is not None and k < len(tails) else None
     if doubt is not None and fixed is not None and fixed.any():  # the reviewed pixels are not in doubt
         doubt = cv2.resize(doubt, (ids.shape[1], ids.shape[0]), interpolation=cv2.INTER_LINEAR)
@@ -119,21 +113,15 @@ def media_zones(storage: Storage, media: StoredMedia, table: RiskTable, params: 
     pred = media.predictions[-1] if media.predictions else None
     if pred is None or pred.status != JobStatus.DONE or not pred.mask_sha256:
         raise Conflict(f"media {media.id} has no finished prediction ({pred.status if pred else 'none'})")
-    rule, probs_sha = applied_rule(pred, rule if rule is not None else default_rule())
-    masks = (pred.mask_sha256, None)
-    if label is not None:  # a reviewed label is the record where it changed the prediction (everywhere: certified)
-        masks = (label.mask_sha256, pred.mask_sha256)
-        if label.certified:
-            rule, probs_sha = ARGMAX, None
     mpp = scale.metres_per_pixel if scale else None
-    radii = tuple(sorted(buffers.radii_px(mpp).items()))
+    key = replace(layer_key(media, pred, table, "risk-data", None, rule if rule is not None else default_rule(),
+                            buffers, label), buffers=tuple(sorted(buffers.radii_px(mpp).items())))  # at ``scale``
     try:
-        zones, info = _cached(storage, masks, pred.confidence_sha256, table, params, scale,
-                              probs_sha, rule, radii, label is not None and not label.certified)
+        zones, info = _cached(storage, key, params, scale)
     except ValueError as exc:
         raise Invalid(str(exc)) from exc
     return {"media_id": media.id, "prediction_id": pred.id,
-            "table": {"id": table.id, "name": table.name, "version": table.version}, "rule": rule.to_dict(),
+            "table": {"id": table.id, "name": table.name, "version": table.version}, "rule": key.rule.to_dict(),
             "buffers": buffers.to_dict(mpp),
             "width": media.width, "height": media.height,
             "landing_zones": [dict(z) for z in zones], "landing_zone_search": info,
