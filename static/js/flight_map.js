@@ -1,8 +1,9 @@
-// The flight map (/flights/{id}/map): photo footprints from export.geojson on a Leaflet map (the vendored
-// static/vendor/leaflet), filled in the colour of their highest risk level (hovered: the photo with its risk
-// layer), landing zones as circles to scale,
-// the operational volume's outline with the part the imagery did not see in grey; a click opens the photo's
-// viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
+// The flight map (/flights/{id}/map): photo and orthomosaic footprints from export.geojson on a Leaflet map (the
+// vendored static/vendor/leaflet), filled in the colour of their highest risk level (hovered: the photo with its
+// risk layer and its validated-domain check; an orthomosaic's risk overview also laid on its footprint's bounds),
+// landing zones as circles to scale, the probable people and vehicles as points in their level's colour (a layer
+// of their own, toggled; a click gives their figures), the operational volume's outline with the part the imagery
+// did not see in grey; a click on a footprint opens its viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
 // cursor's coordinates; with GROUNDRISK_BASEMAP_URL its tiles lie underneath. The page's entry
 // (static/js/pages/flight_map.js) calls `startFlightMap`.
 
@@ -47,14 +48,67 @@ async function uploadVolume(flightId, input, error) {
   }
 }
 
+/** A footprint's validated-domain line ("" when its prediction was not checked). */
+export function domainText(domain) {
+  if (!domain || domain.in_domain === null || domain.in_domain === undefined) return "";
+  return domain.in_domain ? domain.summary : `Warning: ${domain.summary}`;
+}
+
 function popup(p) {
   const predicted = p.max_level !== null && p.max_level !== undefined;
   const level = predicted ? `max level ${p.max_level}` : "not predicted yet";
   const gsd = p.gsd_cm ? ` · GSD ${p.gsd_cm.toFixed(2)} cm/px` : "";
-  // the photo under the cursor with its risk layer over it (the viewer's overlay, its small preview)
+  const domain = domainText(p.domain);
+  // the photo under the cursor with its risk layer over it (the viewer's overlay, its small preview; an
+  // orthomosaic's: its run's risk COG's overview over the image's)
   const layer = predicted ? el("img", { class: "map-layer", alt: `risk layer of ${p.name}`, width: 192,
                                         src: `/api/media/${p.media_id}/layers/overlay.png?size=256` }) : null;
-  return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`, layer ? el("br") : null, layer);
+  return el("div", {}, el("a", { href: p.url }, p.name), el("br"), `${level}${gsd}`,
+            domain ? el("div", { class: p.domain.in_domain ? "map-domain" : "map-domain warn" }, domain) : null,
+            layer ? el("br") : null, layer);
+}
+
+/** What a probable person or vehicle's popup says, line by line (export.geojson's probable_object properties). */
+export function objectLines(p) {
+  const head = `probable ${p.object} (${p.class}) · level ${p.level}`;
+  const e = p.expected;
+  const count = e ? `expected people ${e.expected.toFixed(2)} (interval ${e.low.toFixed(2)}–${e.high.toFixed(2)})`
+    : (p.count_note ?? "no expected count");
+  const area = `${p.pixels} px, ${p.area_m2.toFixed(2)} m²` +
+    (p.mean_p !== null && p.mean_p !== undefined ? ` · mean p(${p.class}) ${p.mean_p.toFixed(2)}` : "");
+  return [head, count, area, `from the ${p.map}`];
+}
+
+function objectMarker(L, f, levels) {
+  const [lng, lat] = f.geometry.coordinates;
+  const p = f.properties;
+  const colour = levelColour(p.level, levels);
+  const person = p.object === "person";
+  const mark = L.circleMarker([lat, lng], { radius: person ? 6 : 5, color: person ? "#fff" : "#222", weight: 2,
+                                            fillColor: colour, fillOpacity: 0.95,
+                                            className: `map-object map-object-${p.object}` });
+  const lines = objectLines(p);
+  mark.bindTooltip(`${lines[0]} · ${lines[1]}`);
+  mark.bindPopup(() => el("div", { class: "map-object-popup" }, el("a", { href: p.url }, p.name),
+                          ...lines.map((line) => el("div", {}, line))));
+  return mark;
+}
+
+/** On hover, an orthomosaic's risk overview on its footprint's bounds (the footprint's fill made clear). */
+function hoverRisk(L, map, shape) {
+  const p = shape.feature.properties;
+  if (p.media_kind !== "ortho" || p.max_level === null || p.max_level === undefined) return;
+  let image = null;
+  shape.on("mouseover", () => {
+    image = L.imageOverlay(`/api/media/${p.media_id}/layers/risk.png?size=512`, shape.getBounds(),
+                           { opacity: 0.85, interactive: false, className: "map-ortho-risk" }).addTo(map);
+    shape.setStyle({ fillOpacity: 0 });
+  });
+  shape.on("mouseout", () => {
+    image?.remove();
+    image = null;
+    shape.setStyle({ fillOpacity: 0.45 });
+  });
 }
 
 /** The map of #flight-map-page (Leaflet's `L` loaded before): footprints, zones, the volume and its upload. */
@@ -84,7 +138,10 @@ export async function startFlightMap() {
       shape.on("click", () => { globalThis.location.assign(f.properties.url); });
     },
   }).addTo(map);
-  layer.eachLayer((shape) => shape.getElement()?.setAttribute("data-media-id", shape.feature.properties.media_id));
+  layer.eachLayer((shape) => {
+    shape.getElement()?.setAttribute("data-media-id", shape.feature.properties.media_id);
+    hoverRisk(L, map, shape);
+  });
   for (const z of zones) {
     const [lng, lat] = z.geometry.coordinates;
     const radius = z.properties.radius_m;
@@ -92,6 +149,14 @@ export async function startFlightMap() {
       : L.circleMarker([lat, lng], { radius: 6, color: "#fff", weight: 2 });
     mark.bindTooltip(`${z.properties.name}${radius ? ` · radius ${radius} m` : ""}`).addTo(map);
   }
+  const objects = fc.features.filter((f) => f.properties.kind === "probable_object");
+  const objectLayer = L.layerGroup(objects.map((f) => objectMarker(L, f, levels))).addTo(map);
+  const toggle = document.getElementById("map-objects");
+  document.getElementById("map-objects-count").textContent = String(objects.length);
+  toggle.addEventListener("change", () => {
+    if (toggle.checked) objectLayer.addTo(map);
+    else objectLayer.remove();
+  });
   const bounds = layer.getBounds();
   if (areas.length) bounds.extend(areaLayer.getBounds());
   if (bounds.isValid()) map.fitBounds(bounds, { padding: [24, 24] });
@@ -102,7 +167,8 @@ export async function startFlightMap() {
   const missing = fc.properties.not_drawn || [];
   document.getElementById("map-summary").textContent =
     `${footprints.length} footprint${footprints.length === 1 ? "" : "s"}, ${zones.length} landing zone` +
-    `${zones.length === 1 ? "" : "s"}; ${missing.length} photo${missing.length === 1 ? "" : "s"} without a footprint`;
+    `${zones.length === 1 ? "" : "s"}, ${objects.length} probable ${objects.length === 1 ? "person or vehicle" :
+      "people and vehicles"}; ${missing.length} photo${missing.length === 1 ? "" : "s"} without a footprint`;
   document.getElementById("not-drawn-count").textContent = String(missing.length);
   document.getElementById("not-drawn-list").replaceChildren(
     ...missing.map((m) => el("li", {}, el("a", { href: `/media/${m.media_id}` }, m.filename), `: ${m.why}`)));

@@ -1,7 +1,8 @@
 """The orthomosaic viewer in headless Chromium: a 3000 x 2000 GeoTIFF uploaded to a real server and run by its
 ortho job opens (from the flight's gallery link, /media/{id}) as a Leaflet map of tiles: image tiles and risk tiles
 are fetched (counted, every one a 200 PNG), the layer selector switches to class tiles, zooming in fetches the
-full-resolution zoom's tiles, and the opacity slider sets the layer's opacity. Skipped without playwright or
+full-resolution zoom's tiles, the opacity slider sets the layer's opacity, and the domain banner says the run's
+validated-domain check. Skipped without playwright or
 /usr/bin/chromium unless CI is set."""
 
 from __future__ import annotations
@@ -17,6 +18,10 @@ from tests.web.test_browser import browser, page  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.browser
 TILE_URL = re.compile(r"/api/media/(\d+)/tiles/(\w+)/(-?\d+)/(-?\d+)/(-?\d+)\.png")
+
+
+def http_get(server, url: str) -> dict:
+    return httpx.get(server.url + url, headers=bearer("analyst"), timeout=60).json()
 
 
 def test_the_ortho_page_pans_and_zooms_the_image_and_its_layers_through_tiles(page, live_server,  # noqa: F811
@@ -45,6 +50,11 @@ def test_the_ortho_page_pans_and_zooms_the_image_and_its_layers_through_tiles(pa
     assert sum(1 for layer, _, _ in tiles if layer == "image") >= 1
     assert sum(1 for layer, _, _ in tiles if layer == "risk") >= 1
     assert "GSD 5.00 cm/px" in page.inner_text("#ortho-page .toolbar")
+    # the run's domain check: 5 cm/px is inside the tiny card's 0.5-8 cm/px, but the tiny net's 256 px input
+    # needs more tiles per 2048 px window than the budget, so the scale is capped: outside, as a photo would be
+    domain = http_get(live_server, f"/api/media/{item['id']}")["prediction"]["domain"]
+    assert domain["in_domain"] is False and domain["reasons"] and domain["reasons"][0].startswith("scale capped")
+    assert page.inner_text("#domain-banner").startswith(f"Warning: {domain['summary']}.")
     assert page.locator("details.legend").count() == 1
     with page.expect_response(lambda r: "/tiles/class/" in r.url):
         page.select_option("#ortho-layer", "class")
