@@ -1,5 +1,6 @@
-"""Pre/post-processing (fit_size, padding, normalisation, plane-by-plane upsampling) and the Segmenter size policies,
-run on the tiny real ONNX model of conftest."""
+"""Pre/post-processing (fit_size, padding, normalisation, upsampling by hand) and the Segmenter size policies, run
+on the tiny real ONNX model of conftest (upsample_argmax against the full algorithm: tests/ml/test_upsample_argmax.py).
+"""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from app.ml.processing import (
 from app.ml.scale_policy import tile_starts
 from app.ml.segmenter import POLICIES, Segmentation, Segmenter, _window, upsample_argmax
 from app.risk.taxonomy import NUM_CLASSES
+from tests.ml.test_upsample_argmax import full_upsample
 
 
 def _smooth_image(w: int, h: int, seed: int = 0) -> np.ndarray:
@@ -27,20 +29,6 @@ def _smooth_image(w: int, h: int, seed: int = 0) -> np.ndarray:
     small = rng.integers(0, 256, (max(2, h // 16), max(2, w // 16), 3)).astype(np.uint8)
     img = cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
     return np.ascontiguousarray(img)
-
-
-def _reference_upsample(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Full-resolution reference: one cv2 bilinear resize of all channels, then argmax and softmax."""
-    hwc = cv2.resize(np.ascontiguousarray(logits.transpose(1, 2, 0)), (width, height), interpolation=cv2.INTER_LINEAR)
-    if hwc.ndim == 2:
-        hwc = hwc[:, :, None]
-    ids = hwc.argmax(axis=2)
-    e = np.exp(hwc - hwc.max(axis=2, keepdims=True))
-    prob = e / e.sum(axis=2, keepdims=True)
-    conf = np.take_along_axis(prob, ids[:, :, None], axis=2)[:, :, 0]
-    srt = np.sort(hwc, axis=2)
-    gap = srt[:, :, -1] - srt[:, :, -2] if hwc.shape[2] > 1 else np.full(ids.shape, np.inf)
-    return ids, conf, gap
 
 
 # --------------------------------------------------------------------------------------------- fit_size
@@ -174,61 +162,8 @@ def test_upsample_argmax_matches_torch_bilinear():
     ids, conf = upsample_argmax(logits, 68, 48)
     differ = ids != ref_ids.numpy()
     assert (gap[differ] < 1e-4).all()
-    np.testing.assert_allclose(conf, prob.numpy(), atol=1e-5)
-
-
-@pytest.mark.parametrize(
-    "shape, size", [((NUM_CLASSES, 50, 75), (300, 200)), ((7, 13, 17), (67, 50)), ((NUM_CLASSES, 32, 48), (190, 129))]
-)
-def test_upsample_argmax_equals_full_reference(shape, size):
-    rng = np.random.default_rng(sum(shape))
-    logits = rng.normal(0, 3, shape).astype(np.float32)
-    width, height = size
-    ref_ids, ref_conf, gap = _reference_upsample(logits, width, height)
-    ids, conf = upsample_argmax(logits, width, height)
-    assert ids.shape == (height, width) and ids.dtype == np.uint8
-    assert conf.shape == (height, width) and conf.dtype == np.float32
-    differ = ids != ref_ids
-    assert (gap[differ] < 1e-4).all()  # ids differ only at near-ties
-    assert differ.mean() < 1e-3
-    np.testing.assert_allclose(conf, ref_conf, atol=1e-5)
-
-
-def _whole_planes(logits: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """The direct pass of upsample_argmax as it was before its band-by-band updates: every operation on whole
-    full-resolution planes (what the bands must reproduce bit for bit)."""
-    planes = [cv2.resize(np.ascontiguousarray(p), (width, height), interpolation=cv2.INTER_LINEAR) for p in logits]
-    best, ids = planes[0].copy(), np.zeros((height, width), np.uint8)
-    total = cv2.exp(best)
-    for k, plane in enumerate(planes[1:], 1):
-        ids[cv2.compare(plane, best, cv2.CMP_GT) > 0] = k
-        cv2.max(best, plane, dst=best)
-        cv2.add(total, cv2.exp(plane), dst=total)
-    return ids, cv2.divide(cv2.exp(best), total)
-
-
-@pytest.mark.parametrize("shape, size", [((NUM_CLASSES, 128, 192), (1500, 1000)), ((7, 40, 30), (257, 333)),
-                                         ((NUM_CLASSES, 16, 20), (80, 64)), ((3, 5, 4), (9, 130))])
-def test_upsample_argmax_bands_give_the_same_bits(shape, size):
-    # smooth logits of a trained model's range (ties and near-ties included: rounded to 1/8), band edges inside
-    rng = np.random.default_rng(shape[1])
-    logits = np.round(rng.normal(0, 4, shape) * 8).astype(np.float32) / 8
-    ids, conf = upsample_argmax(logits, *size)
-    ref_ids, ref_conf = _whole_planes(logits, *size)
-    np.testing.assert_array_equal(ids, ref_ids)
-    assert conf.tobytes() == ref_conf.tobytes()
-
-
-def test_upsample_argmax_with_huge_logit_jumps():
-    # neighbouring cells whose winners differ by hundreds: the single-pass shift would underflow exp;
-    # the result must still be the exact softmax (the second pass against the true maximum)
-    rng = np.random.default_rng(1)
-    logits = rng.normal(0, 300, (5, 6, 7)).astype(np.float32)
-    ref_ids, ref_conf, gap = _reference_upsample(logits, 29, 23)
-    ids, conf = upsample_argmax(logits, 29, 23)
-    assert np.isfinite(conf).all()
-    assert (gap[ids != ref_ids] < 1e-2).all()
-    np.testing.assert_allclose(conf, ref_conf, atol=1e-4)  # float32 logits of magnitude ~1000 carry ~1e-4
+    # a lower bound of the softmax (tests/ml/test_upsample_argmax.py: the ids are OpenCV's to the bit)
+    assert (conf <= prob.numpy() + 1e-5).all() and (conf >= prob.numpy() / 2).all()
 
 
 def test_upsample_argmax_single_channel():
@@ -370,9 +305,8 @@ def test_tile_policy_covers_every_logit_cell(seg_tile, w, h):
 def test_downscale_inside_box_equals_direct_forward(seg, rgb_image):
     img = rgb_image[:150, :200]  # 200x150 fits the box: no resize, one forward pass
     logits = seg.logits(img)
-    ref_ids, _, gap = _reference_upsample(logits, 200, 150)
     res = seg.predict(img)
-    assert (gap[res.class_ids != ref_ids] < 1e-4).all()
+    np.testing.assert_array_equal(res.class_ids, full_upsample(logits, 200, 150)[0])
 
 
 def test_unknown_policy_raises(tiny_model):
