@@ -7,7 +7,8 @@ on a shared machine) of each stage, by timing the stage's own functions where th
 (``decode_image``), the network (``backend.run``), upsampling + softmax + argmax (``upsample_argmax``), the
 low-resolution softmax and domain check, the class-id and confidence PNGs, the probabilities' npz and the class
 shares; "other" is the rest (scale plan, resizing and normalising the input, the temperature). Then a cProfile of
-the same loop (CPU time) with its top functions. Medians over the rounds, with the lowest and highest.
+the same loop (CPU time) with its top functions, and each stored PNG on its own (``png``: the class-id and the
+confidence PNG's CPU ms and bytes). Medians over the rounds, with the lowest and highest.
 
     .venv/bin/python bench/photo_profile.py [--model M.onnx] [--image PHOTO.jpg] [--threads 1 2] [--rounds 5]
                                             [--repeats 3] [--json OUT]
@@ -36,6 +37,7 @@ from app.ml.cpu import cpu_info  # noqa: E402
 from app.ml.segmenter import Segmenter  # noqa: E402
 from app.ml.shipped import resolve_model  # noqa: E402
 from app.prediction import plan_for  # noqa: E402
+from app.risk.render import encode_png, quantize_confidence  # noqa: E402
 from bench.outputs import command_line, save  # noqa: E402
 
 STAGES = {  # stage: (module, function name) timed where the pipeline calls it
@@ -89,6 +91,22 @@ def photo(segmenter: Segmenter, data: bytes, clock: Clock | None = None) -> None
     predictions_module.encode_outputs(out)
 
 
+def pngs(segmenter: Segmenter, data: bytes, repeats: int) -> dict:
+    """The class-id and the confidence PNG of the photo, each encoded as encode_outputs does: CPU ms (median of
+    ``repeats``) and bytes."""
+    rgb = decode_image(data, "photo.jpg")
+    out = segmenter.predict(rgb, plan_for(segmenter, rgb.shape[1], rgb.shape[0], None))
+    result = {}
+    for name, plane in (("class ids", out.class_ids), ("confidence", quantize_confidence(out.confidence))):
+        times = []
+        for _ in range(repeats):
+            c = time.process_time()
+            png = encode_png(plane, 6)
+            times.append((time.process_time() - c) * 1e3)
+        result[name] = {"cpu_ms": statistics.median(times), "bytes": len(png)}
+    return result
+
+
 def one_count(model: Path, data: bytes, threads: int, rounds: int, repeats: int) -> dict:
     cv2.setNumThreads(threads)
     seg = Segmenter.from_path(model, threads=threads)
@@ -119,6 +137,7 @@ def one_count(model: Path, data: bytes, threads: int, rounds: int, repeats: int)
                                    if not k.startswith("stages")},
             **{key: {s: summary([r[key][s] for r in per_round]) for s in per_round[0][key]}
                for key in ("stages_wall_ms", "stages_cpu_ms")},
+            "png": pngs(seg, data, max(5, repeats)),
             "cprofile_top_cpu_ms": [{"function": f"{Path(f).name}:{line}({name})", "calls": calls // repeats,
                                      "tottime_ms": tt / repeats * 1e3, "cumtime_ms": ct / repeats * 1e3}
                                     for (f, line, name), (_, calls, tt, ct, _) in top]}
