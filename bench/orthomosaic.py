@@ -5,14 +5,18 @@ north up) at ``--gsd-cm`` (default 1.79 cm/px, the median native SDD GSD of the 
 ``--sizes`` megapixel count (6: 2x2, 24: 4x4, 96: 8x8 images). Each runs in its own process through
 :func:`app.geo.orthomosaic.predict_orthomosaic` (windows, scale-aware tiles, risk, zones, three COGs, GeoJSON);
 per size: seconds, seconds per megapixel, the network's own time (the backend's ``run`` calls, timed around
-each) and its share of the total, the COG translation's time, and the process's peak RSS.
+each) and its share of the total, the COG translation's time, and the process's peak RSS. The same in CPU seconds
+of the process (``cpu_s``, ``network_cpu_s``, ``cpu_pipeline_over_network``): on a machine shared with other jobs a
+process waits for a core for part of its wall time, in the network and around it alike, and its CPU time leaves
+that wait out.
 
 ``--seams W`` also runs the first size in windows of ``W`` px and in one window and gives the share of class and
 risk pixels on which they agree (what the window seams change).
 
-``--profile`` runs each size under cProfile and adds ``stages``: the seconds spent in each stage of the pipeline
-(:data:`STAGES`: the cumulative time of the functions that do it, the network's from the stopwatch), ``other``
-what none of them holds, and the ten functions of most own time (cProfile's overhead included: read the shares).
+``--profile`` runs each size under cProfile on the process's CPU clock and adds ``stages``: the CPU seconds spent in
+each stage of the pipeline (:data:`STAGES`: the cumulative time of the functions that do it, the network's from the
+stopwatch), ``other`` what none of them holds, and the ten functions of most own time (cProfile's overhead
+included: read the shares).
 
     .venv/bin/python bench/orthomosaic.py [--sizes 6 24 96] [--model M.onnx] [--threads 2] [--window-px 2048]
                                           [--seams 1024] [--profile] [--json docs/bench/orthomosaic.json]
@@ -114,7 +118,7 @@ def seams(path: Path, tmp: Path, model: str | None, threads: int, window: int) -
 
 
 def _stages(stats, total_s: float, network_s: float) -> dict:
-    """Seconds per :data:`STAGES` entry from a run's ``pstats.Stats`` (the network from the stopwatch)."""
+    """CPU seconds per :data:`STAGES` entry from a run's ``pstats.Stats`` (the network from the stopwatch)."""
     cum: dict[str, float] = {}
     for (file, _, name), (*_, inclusive, _) in stats.stats.items():
         for stage, where in STAGES.items():
@@ -139,32 +143,34 @@ def run_one(path: Path, out: Path, model: str | None, threads: int, window: int,
     import app.geo.orthomosaic  # noqa: F401
 
     segmenter = _segmenter(model, threads)
-    network = {"s": 0.0, "calls": 0}
+    network = {"s": 0.0, "cpu_s": 0.0, "calls": 0}
     run = segmenter.backend.run
 
     def timed(x):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             return run(x)
         finally:
             network["s"] += time.perf_counter() - t
+            network["cpu_s"] += time.process_time() - c
             network["calls"] += 1
 
     segmenter.backend.run = timed  # the bench's stopwatch around the network, nothing else changes
-    profiler = cProfile.Profile() if profile else None
-    t0 = time.perf_counter()
+    profiler = cProfile.Profile(time.process_time) if profile else None  # CPU seconds, as cpu_s
+    t0, c0 = time.perf_counter(), time.process_time()
     if profiler:
         profiler.enable()
     info = _predict(path, out, segmenter, window)
     if profiler:
         profiler.disable()
-    total = time.perf_counter() - t0
-    got = {"total_s": total, "network_s": network["s"], "network_calls": network["calls"],
+    total, cpu = time.perf_counter() - t0, time.process_time() - c0
+    got = {"total_s": total, "network_s": network["s"], "network_calls": network["calls"], "cpu_s": cpu,
+           "network_cpu_s": network["cpu_s"], "cpu_pipeline_over_network": cpu / network["cpu_s"] - 1,
            "cog_s": info["timings_ms"]["cog"] / 1e3, "windows": info["windows"], "scale": info["scale"]["summary"],
            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if profiler:
         stats = pstats.Stats(profiler)
-        got |= {"stages": _stages(stats, total, network["s"]), "top": _top(stats)}
+        got |= {"stages": _stages(stats, cpu, network["cpu_s"]), "top": _top(stats)}
     return got
 
 
@@ -206,9 +212,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{100 * seam['class_agreement']:.1f} %, risk {100 * seam['risk_agreement']:.1f} %", flush=True)
             print(f"{mp:5.0f} MP {row['width']}x{row['height']}: {got['total_s']:7.1f} s, {row['s_per_mp']:.2f} s/MP, "
                   f"network {got['network_s']:.1f} s ({100 * row['network_share']:.0f} %), COG {got['cog_s']:.1f} s, "
-                  f"peak RSS {got['peak_rss_mb']:.0f} MB", flush=True)
+                  f"peak RSS {got['peak_rss_mb']:.0f} MB; CPU {got['cpu_s']:.1f} s, network "
+                  f"{got['network_cpu_s']:.1f} s: the pipeline adds {got['cpu_pipeline_over_network']:.2f} x it",
+                  flush=True)
             for stage, sec in got.get("stages", {}).items():
-                print(f"      {stage:32s} {sec:6.2f} s  {100 * sec / got['total_s']:4.1f} %", flush=True)
+                print(f"      {stage:32s} {sec:6.2f} s CPU  {100 * sec / got['cpu_s']:4.1f} %", flush=True)
             for f in Path(tmp).glob(f"mosaic{size}*"):
                 f.unlink()
     save({"cpu": cpu_info(), "gsd_cm": args.gsd_cm, "window_px": args.window_px, "threads": args.threads,
