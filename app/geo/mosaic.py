@@ -6,11 +6,18 @@ The grid is north-up in the WGS 84 / UTM zone of the footprints' centre, its cel
 for that does not fit is refused, :class:`MosaicError`, with the finest one that does), its bounds the
 footprints' snapped out to whole cells. A photo's pixels map onto the ground through its footprint (the nadir
 rectangle or a GeoTIFF's transform: the affine from the footprint's top-left, top-right and bottom-left metric
-corners, in the footprint's own UTM zone) and are warped by :func:`rasterio.warp.reproject` (nearest).
+corners, in the footprint's own UTM zone) and are warped by :func:`rasterio.warp.reproject`: nearest where the
+photo's pixels are at least as large as the grid's cells, the **worst** level of the pixels each cell covers where
+they are smaller (the grid coarsened or asked coarser: a hazard smaller than a cell is never sampled away).
+An orthomosaic's risk COG (:meth:`Mosaic.paint_raster`) is read at the coarsest of its levels (its overviews, or
+the raster) whose cells are no larger than the grid's and always brought onto it with the worst level per cell,
+strip by strip. (The COG's own overviews are nearest-sampled, :class:`app.geo.raster.CogWriter`: a hazard
+smaller than an overview's cell can be missing from the level read already; the grid then loses no more.)
 
 Where footprints overlap, the **worst** level wins: the higher level it is treated as (an uncertain value
 ``UNCERTAIN_BASE + L`` counts as ``L``), and a probable ``L`` over an uncertain ``L``. Cells no photo covers are
-255 (nodata). Memory: the grid (at most :data:`MAX_MOSAIC_PX` bytes) and one photo's map at a time.
+255 (nodata). Memory: the grid (at most :data:`MAX_MOSAIC_PX` bytes) and one photo's map at a time (of an
+orthomosaic: one strip of the level read, for :data:`STRIP_CELLS` cells of the grid).
 """
 
 from __future__ import annotations
@@ -22,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import rasterio
 from rasterio.enums import Resampling
-from rasterio.warp import reproject
+from rasterio.transform import array_bounds
+from rasterio.warp import reproject, transform_bounds
 from rasterio.windows import Window
 from rasterio.windows import transform as window_transform
 
@@ -34,6 +42,8 @@ from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS, level_palette
 
 MAX_MOSAIC_PX = 64_000_000
 """Most cells of a mosaic grid (one byte each in memory)."""
+STRIP_CELLS = 4_000_000
+"""Grid cells warped at a time from an orthomosaic's risk COG (:meth:`Mosaic.paint_raster`)."""
 
 
 class MosaicError(DomainError, ValueError):
@@ -58,6 +68,18 @@ def _severity() -> np.ndarray:
 
 
 SEVERITY = _severity()
+
+
+def _values_by_rank() -> np.ndarray:
+    """The level-map value of each :data:`SEVERITY` rank (index rank + 1; rank -1, nodata: ``IGNORE_INDEX``)."""
+    out = np.full(int(SEVERITY.max()) + 2, IGNORE_INDEX, np.uint8)
+    for value in np.flatnonzero(SEVERITY >= 0):
+        out[SEVERITY[value] + 1] = value
+    return out
+
+
+VALUE_BY_RANK = _values_by_rank()
+"""Inverse of :data:`SEVERITY`, shifted by one: ``VALUE_BY_RANK[SEVERITY[v] + 1] == v`` (0: nodata)."""
 
 
 def worst(current: np.ndarray, new: np.ndarray) -> np.ndarray:
@@ -97,6 +119,23 @@ def _fitting(box: tuple[float, float, float, float], max_px: int) -> float:
     return r
 
 
+def _source_window(src, box: tuple[float, float, float, float]) -> Window | None:
+    """The window of raster ``src`` around ``box`` (in its CRS) with a pixel more on each side, clipped (None:
+    outside it)."""
+    x0, y0, x1, y1 = box
+    cols, rows = zip(*(~src.transform @ (x, y) for x, y in ((x0, y0), (x0, y1), (x1, y0), (x1, y1))))
+    col0, row0 = max(0, math.floor(min(cols)) - 1), max(0, math.floor(min(rows)) - 1)
+    col1, row1 = min(src.width, math.ceil(max(cols)) + 1), min(src.height, math.ceil(max(rows)) + 1)
+    return Window(col0, row0, col1 - col0, row1 - row0) if col1 > col0 and row1 > row0 else None
+
+
+def _strips(span: Window) -> list[Window]:
+    """``span`` cut into strips of whole rows of at most :data:`STRIP_CELLS` cells (at least one row each)."""
+    step = max(1, STRIP_CELLS // span.width)
+    end = span.row_off + span.height
+    return [Window(span.col_off, row, span.width, min(step, end - row)) for row in range(span.row_off, end, step)]
+
+
 class Mosaic:
     """The grid of the footprints ``footprints_metric`` (``{"crs", "coordinates"}``) at ``resolution_m`` (None: the
     finest of ``gsds_m``, coarsened to fit ``max_px``); :meth:`paint` each map, then :meth:`write`."""
@@ -131,24 +170,64 @@ class Mosaic:
         self.transform = rasterio.Affine(resolution_m, 0.0, self.left, 0.0, -resolution_m, self.top)
         self.grid = np.full((self.height, self.width), IGNORE_INDEX, np.uint8)
 
-    def paint(self, levels: np.ndarray, footprint_metric: dict) -> None:
-        """Warp one photo's level map (any size of the photo, 255 unknown) onto the grid, the worse level winning."""
-        pts = _corners(footprint_metric, self.crs)
-        c0, r0 = ~self.transform @ (pts[:, 0].min(), pts[:, 1].max())
-        c1, r1 = ~self.transform @ (pts[:, 0].max(), pts[:, 1].min())
+    def _span(self, box: tuple[float, float, float, float]) -> Window | None:
+        """The grid's window around ``box`` (x0, y0, x1, y1 in the grid's CRS), clipped; None outside the grid."""
+        c0, r0 = ~self.transform @ (box[0], box[3])
+        c1, r1 = ~self.transform @ (box[2], box[1])
         col0, row0 = max(0, math.floor(c0)), max(0, math.floor(r0))
         col1, row1 = min(self.width, math.ceil(c1)), min(self.height, math.ceil(r1))
-        if col1 <= col0 or row1 <= row0:
-            return
-        window = Window(col0, row0, col1 - col0, row1 - row0)
-        part = np.full((row1 - row0, col1 - col0), IGNORE_INDEX, np.uint8)
-        h, w = levels.shape
+        return Window(col0, row0, col1 - col0, row1 - row0) if col1 > col0 and row1 > row0 else None
+
+    def _warp(self, levels: np.ndarray, src_transform, src_crs: str, window: Window, worst_cells: bool) -> None:
+        """Warp the level map ``levels`` (``src_transform``, ``src_crs``) onto ``window`` of the grid, the worse
+        level winning: nearest, or with ``worst_cells`` the worst of the source pixels each cell covers (GDAL's
+        ``max`` on the :data:`SEVERITY` ranks, nodata as 0, so its order is the overlap's)."""
+        part = np.zeros((window.height, window.width), np.uint8)
+        if worst_cells:
+            src, nodata, resampling = (SEVERITY[levels] + 1).astype(np.uint8), 0, Resampling.max
+        else:
+            src, nodata, resampling = np.ascontiguousarray(levels, np.uint8), IGNORE_INDEX, Resampling.nearest
+            part[:] = IGNORE_INDEX
         with gdal_env():
-            reproject(np.ascontiguousarray(levels, np.uint8), part, src_transform=pixel_affine(footprint_metric, w, h),
-                      src_crs=footprint_metric["crs"], src_nodata=IGNORE_INDEX,
-                      dst_transform=window_transform(window, self.transform), dst_crs=self.crs,
-                      dst_nodata=IGNORE_INDEX, resampling=Resampling.nearest)
-        worst(self.grid[row0:row1, col0:col1], part)
+            reproject(src, part, src_transform=src_transform, src_crs=src_crs, src_nodata=nodata,
+                      dst_transform=window_transform(window, self.transform), dst_crs=self.crs, dst_nodata=nodata,
+                      resampling=resampling)
+        rows, cols = window.toslices()
+        worst(self.grid[rows, cols], VALUE_BY_RANK[part] if worst_cells else part)
+
+    def paint(self, levels: np.ndarray, footprint_metric: dict) -> None:
+        """Warp one photo's level map (any size of the photo, 255 unknown) onto the grid, the worse level winning
+        (module docstring: the worst of the pixels a cell covers where they are smaller than the cell)."""
+        pts = _corners(footprint_metric, self.crs)
+        window = self._span((pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()))
+        if window is None:
+            return
+        h, w = levels.shape
+        affine = pixel_affine(footprint_metric, w, h)
+        pixel_m = min(math.hypot(affine.a, affine.d), math.hypot(affine.b, affine.e))
+        self._warp(levels, affine, footprint_metric["crs"], window, pixel_m < self.resolution_m * (1 - 1e-9))
+
+    def paint_raster(self, path: Path, gsd_m: float) -> dict:
+        """Warp a georeferenced level map (an orthomosaic's risk COG at ``gsd_m`` m per pixel: 0..5, uncertain
+        ``UNCERTAIN_BASE + L``, 255 nodata) onto the grid, the worse level winning: read at the coarsest level whose
+        cells are no larger than the grid's (one of its overviews, else the raster) and brought onto the grid with
+        the worst level of the cells each grid cell covers, :data:`STRIP_CELLS` grid cells at a time. Returns what
+        was read: ``overview`` (its index, None: the raster), ``factor`` and ``cell_m``."""
+        with gdal_env():
+            with rasterio.open(path) as src:
+                level, factor = None, 1
+                for i, f in enumerate(src.overviews(1)):
+                    if gsd_m * f <= self.resolution_m * (1 + 1e-9):
+                        level, factor = i, f
+            with rasterio.open(path, overview_level=level) if level is not None else rasterio.open(path) as src:
+                span = self._span(transform_bounds(src.crs, self.crs, *src.bounds, densify_pts=21))
+                for strip in _strips(span) if span is not None else []:
+                    box = array_bounds(strip.height, strip.width, window_transform(strip, self.transform))
+                    read = _source_window(src, transform_bounds(self.crs, src.crs, *box, densify_pts=21))
+                    if read is not None:
+                        self._warp(src.read(1, window=read), src.window_transform(read), src.crs, strip, True)
+        cell_m = gsd_m * factor
+        return {"overview": level, "factor": factor, "cell_m": cell_m}
 
     def georeference(self) -> RasterGeo:
         return RasterGeo(self.crs, tuple(self.transform[:6]), self.width, self.height, self.resolution_m, {})

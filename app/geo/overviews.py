@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
-from app.geo.mosaic import SEVERITY
+from app.geo.mosaic import SEVERITY, VALUE_BY_RANK
 from app.geo.raster import gdal_env
-from app.risk.taxonomy import IGNORE_INDEX
 
 
 def _level(src, width: int, height: int) -> int | None:
@@ -39,17 +38,6 @@ def read_level(path: Path, width: int, height: int, bands: tuple[int, ...]) -> t
             level = _level(src, width, height)
         with rasterio.open(path, overview_level=level) if level is not None else rasterio.open(path) as src:
             return src.read(bands), src.dataset_mask() > 0
-
-
-def _values_by_rank() -> np.ndarray:
-    """The level-map value of each :data:`SEVERITY` rank (index rank + 1; rank -1, nodata: ``IGNORE_INDEX``)."""
-    out = np.full(int(SEVERITY.max()) + 2, IGNORE_INDEX, np.uint8)
-    for value in np.flatnonzero(SEVERITY >= 0):
-        out[SEVERITY[value] + 1] = value
-    return out
-
-
-VALUE_BY_RANK = _values_by_rank()
 
 
 def worst_pool(levels: np.ndarray, height: int, width: int) -> np.ndarray:
