@@ -1,20 +1,23 @@
 """The operational volume (flight geography and ground risk buffer, SORA): a polygon an analyst uploads as
-GeoJSON or KML, and which share of it a flight's photo footprints cover.
+GeoJSON or KML, and which share of it a flight's photo footprints (and orthomosaics' seen ground) cover.
 
 :func:`parse_volume` accepts a GeoJSON Polygon / MultiPolygon geometry, Feature or FeatureCollection (their
 polygons together) or a KML document (its ``Polygon`` elements, holes included); anything else, a ring outside
 longitude/latitude, or a self-intersecting polygon is refused with a :class:`VolumeError` that says why.
 :func:`coverage` measures areas in the UTM zone of the volume's centre; :func:`pixel_mask` lays the volume on a
-photo's pixel grid (which of its pixels lie inside) and :func:`contains` tells which points lie inside.
+photo's pixel grid (which of its pixels lie inside) and :func:`contains` tells which points lie inside;
+:func:`seen_extent` is the ground an orthomosaic's run saw (its risk COG's known cells, from an overview).
 """
 
 from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
+import cv2
 import numpy as np
-from rasterio.features import rasterize
+from rasterio.features import rasterize, shapes
 from rasterio.transform import Affine
 from shapely import make_valid
 from shapely.geometry import MultiPolygon, Point, Polygon, mapping, shape
@@ -23,6 +26,9 @@ from shapely.validation import explain_validity
 
 from app.errors import DomainError
 from app.geo.footprint import WGS84, transformer, utm_crs
+from app.geo.overviews import read_level
+from app.ml.processing import fit_longest
+from app.risk.taxonomy import IGNORE_INDEX
 
 MAX_BYTES = 5 * 1024 * 1024
 MAX_VERTICES = 100_000
@@ -153,3 +159,26 @@ def pixel_mask(volume: dict, georef: dict, shape_hw: tuple[int, int]) -> np.ndar
     if vol.is_empty:
         return np.zeros((h, w), bool)
     return rasterize([(vol, 1)], out_shape=(h, w), transform=grid, fill=0, dtype="uint8").astype(bool)
+
+
+SEEN_EXTENT_PX = 1024
+"""The longest side of the overview :func:`seen_extent` reads."""
+
+
+def seen_extent(risk_cog: Path, geotransform: tuple[float, ...], crs: str, width: int, height: int) -> dict:
+    """The ground an orthomosaic's run saw, as a GeoJSON (Multi)Polygon in EPSG:4326: the cells of its risk COG
+    (``geotransform``, ``crs``, ``width`` x ``height``) that hold a level (not 255: outside the mosaic), read from
+    its overview of at most :data:`SEEN_EXTENT_PX` px on the long side and **shrunk by one of that overview's
+    cells** wherever it borders unknown ground inside the raster (the overview is nearest-sampled, so its edge is
+    known to a cell: the extent never claims ground the run did not see; the raster's own edges are exact and
+    kept). Also ``cell_m``, the overview's cell along x in the raster's units (metres for a projected CRS)."""
+    w, h = fit_longest(width, height, min(SEEN_EXTENT_PX, max(width, height)))
+    (values,), _ = read_level(risk_cog, w, h, (1,))
+    lh, lw = values.shape
+    known = (values != IGNORE_INDEX).astype(np.uint8)
+    known = cv2.erode(known, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    level = Affine(*geotransform[:6]) * Affine.scale(width / lw, height / lh)
+    parts = [shape(g) for g, v in shapes(known, mask=known.astype(bool), transform=level) if v == 1]
+    to_deg = transformer(crs, WGS84).transform
+    seen = transform(to_deg, unary_union(parts)) if parts else Polygon()
+    return {"geometry": mapping(seen) if not seen.is_empty else None, "cell_m": abs(level.a), "overview": f"{lw}x{lh}"}

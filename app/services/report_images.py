@@ -1,8 +1,9 @@
-"""The evidence report's images, as JPEG data: URIs the HTML and the PDF carry: an image's risk overlay with its
-landing zones (:func:`overlay_uri`), and a video's key frames (:func:`key_frames`, issue 38): a few sampled
-frames of its analysis run, picked for what they show (:func:`pick`: the first, the first at the run's highest
-risk level, the one with the most people, the last), each with its risk layer over it and, where the run
-remembered risk, its remembered risk over it."""
+"""The evidence report's images, as data: URIs the HTML and the PDF carry: an image's risk overlay with its
+landing zones (:func:`overlay_uri`, JPEG), an orthomosaic's risk overview (:func:`ortho_overview_uri`, PNG: its
+run's risk over its image, read from the COGs' overviews), and a video's key frames (:func:`key_frames`, issue
+38, JPEG): a few sampled frames of its analysis run, picked for what they show (:func:`pick`: the first, the
+first at the run's highest risk level, the one with the most people, the last), each with its risk layer over it
+and, where the run remembered risk, its remembered risk over it."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import base64
 
 import cv2
 import numpy as np
+import rasterio.errors
 
 from app import models
 from app.maps import images, layers
@@ -18,6 +20,8 @@ from app.risk import render
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import DecisionRule
 from app.risk.tables import RiskTable
+from app.services import orthomosaics
+from app.services.errors import ServiceError
 
 OVERLAY_SIDE = 640
 """The longest side of an image's overlay in the report."""
@@ -53,6 +57,18 @@ def overlay_uri(storage, m: models.Media, pred: models.Prediction, table: RiskTa
         return None
     rgb = _downscaled(rgb, OVERLAY_SIDE)
     return _jpeg_uri(render.draw_zones(rgb, zone_list, scale=rgb.shape[1] / m.width), OVERLAY_SIDE)
+
+
+def ortho_overview_uri(storage, m: models.Media) -> str | None:
+    """Orthomosaic ``m``'s latest finished run as its flight map's hover shows it, at OVERLAY_SIDE px: the risk
+    COG's overview, the worst level of each block, over the image's overview
+    (:func:`app.services.orthomosaics.overview_png`; never the whole raster), as a PNG data: URI (transparent
+    outside the mosaic); None when it cannot be read."""
+    try:
+        png, _ = orthomosaics.overview_png(storage, m, "overlay", OVERLAY_SIDE)
+    except (OSError, ValueError, rasterio.errors.RasterioError, ServiceError):
+        return None
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
 def pick(rows: list[dict]) -> list[tuple[int, list[str]]]:

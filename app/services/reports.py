@@ -8,7 +8,9 @@ Beside the inputs, model, risk table and per-image maps, the dict holds ``sora``
 (:func:`app.services.sora_evidence.sora_sections`: M1(A) sheltering, M1(B)/M1(C) people and vehicles observed,
 emergency landing, each with its integrity figures and assurance) and, per video, ``video``
 (:func:`video_section`): its sampled frames' max risk level, level shares and people over time with a timeline
-plot. Supporting evidence only, never a GRC or SAIL determination.
+plot; per orthomosaic, ``orthomosaic`` (:func:`ortho_section`): its georeference and its latest finished run's
+figures as the ``ortho`` job stored them, a risk overview and the sha256 of the run's COGs. Supporting evidence
+only, never a GRC or SAIL determination.
 
 Review states and corrections come from the annotation/review tables when this installation has them
 (:func:`reviews_for`, :func:`corrections_for` are the only places that know about them); the audit trail
@@ -21,6 +23,8 @@ import base64
 import hashlib
 import zipfile
 from datetime import UTC, datetime
+from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -29,6 +33,8 @@ from sqlalchemy.orm import Session
 
 import app
 from app import models
+from app.geo.footprint import pixel_to_wgs84
+from app.geo.objects import NOT_ASSESSABLE
 from app.maps import ground, layers, zones
 from app.ml.cpu import cpu_info
 from app.ml.model_card import ModelCard
@@ -39,20 +45,20 @@ from app.risk.decision import DecisionRule, default_rule, rule_by_name
 from app.risk.maps import fill_unlabelled
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, CLASSES, IGNORE_INDEX, LEVELS, NUM_LEVELS, PERSON_CLASS_ID
-from app.services import audit, risk_tables, sora_evidence
+from app.services import audit, orthomosaics, risk_tables, sora_evidence
 from app.services import audit as audit_service
 from app.services import flights as flight_service
 from app.services import labels as label_service
 from app.services.errors import Invalid
 from app.services.media import risk_summary, uploads
-from app.services.report_images import key_frames, overlay_uri
+from app.services.report_images import key_frames, ortho_overview_uri, overlay_uri
 from app.services.report_progress import Step
 from app.services.retraining import verdict
 from app.services.signing import digest
 from app.services.video import runs as video_runs
 from app.services.volume_evidence import VolumeEvidence
 from app.storage import Storage
-from app.vocabulary import JobStatus
+from app.vocabulary import JobStatus, MediaKind
 
 REPORT_FORMAT = 1
 SCOPE = (
@@ -364,6 +370,116 @@ def video_section(session: Session, storage: Storage, media: models.Media, scale
             "key_frames": keys}
 
 
+# --- orthomosaics -------------------------------------------------------------------------------------------
+
+ORTHO_TOP_OBJECTS = 10
+"""The probable people and vehicles an orthomosaic's section lists (the largest first); all are counted."""
+ORTHO_PEOPLE = "expected count of the orthomosaic's run: the calibrated P(person) of each window's core"
+
+
+@lru_cache(maxsize=64)
+def _file_sha256(path: Path, size: int, mtime_ns: int) -> str:
+    """The sha256 of the file at ``path`` (read in 1 MiB chunks); cached by its size and time (a run's COGs are
+    written once)."""
+    digest_ = hashlib.sha256()
+    with path.open("rb") as f:
+        while chunk := f.read(1 << 20):
+            digest_.update(chunk)
+    return digest_.hexdigest()
+
+
+def _cog_provenance(storage: Storage, media: models.Media, pred_id: int) -> dict:
+    """Per layer COG of run ``pred_id``: its file name in the store, size and sha256 (None: the file is missing)."""
+    out = {}
+    for layer in orthomosaics.LAYERS:
+        path = orthomosaics.output_path(storage, media, pred_id, layer)
+        try:
+            st = path.stat()
+        except OSError:
+            out[layer] = {"file": path.name, "bytes": None, "sha256": None}
+            continue
+        out[layer] = {"file": path.name, "bytes": st.st_size, "sha256": _file_sha256(path, st.st_size, st.st_mtime_ns)}
+    return out
+
+
+def ortho_section(storage: Storage, media: models.Media, with_overview: bool = True) -> dict:
+    """The report's part on orthomosaic ``media``: name, size, CRS, transform and GSD (from the geotransform) and,
+    of its latest finished run (an ``ortho`` job's stored figures, counted on its risk COG at full resolution):
+    model, risk table, decision rule and buffers, level shares, max level and uncertain share, its landing zones
+    (the best it kept, with their coordinates), probable people and vehicles, expected people ("not assessable here"
+    outside the validated domain), the domain check, a risk overview (``overview``: a PNG data: URI from the
+    risk COG's overview, only ``with_overview``) and the sha256 of its COGs. Without a finished run, ``run`` is
+    None and ``no_run`` says why."""
+    georef = media.georef or {}
+    values = georef.get("values") or {}
+    part = {"name": media.filename, "width": media.width, "height": media.height,
+            "megapixels": round(media.width * media.height / 1e6, 2), "crs": values.get("crs"),
+            "transform": values.get("transform"), "gsd_cm": georef.get("gsd_cm"), "gsd_from": "the geotransform",
+            "run": None, "no_run": None}
+    pred, result = orthomosaics._latest_run(media)
+    if pred is None:
+        latest = media.predictions[-1] if media.predictions else None
+        why = f"its latest run is {latest.status}" if latest else "it was never run"
+        if latest is not None and latest.error:
+            why += f": {latest.error}"
+        part["no_run"] = f"no finished run of this orthomosaic yet ({why}): no figures, no risk layer"
+        return part
+    shares = {int(k): float(v) for k, v in (result.get("level_shares") or {}).items()}
+    uncertain = 1.0 - sum(shares.values())
+    outside = (pred.domain or {}).get("in_domain") is False
+    part["run"] = {"prediction_id": pred.id, "finished_at": _iso(pred.finished_at),
+                   "model": {"name": pred.model_name, "version": pred.model_version, "sha256": pred.model_sha256},
+                   "risk_table": result.get("risk_table"), "decision_rule": result.get("decision_rule"),
+                   "buffers": result.get("buffers"), "windows": result.get("windows"),
+                   "window_px": result.get("window_px"), "seen_share": result.get("seen_share")}
+    part["level_shares"] = [{"level": lv.level, "name": lv.name, "share": shares.get(lv.level, 0.0)} for lv in LEVELS]
+    part["uncertain_share"] = uncertain if uncertain > 1e-9 else 0.0  # the seen cells not at a probable level
+    part["max_level"] = result.get("max_level")
+    part["domain"] = {k: pred.domain.get(k) for k in ("in_domain", "summary", "reasons")} if pred.domain else None
+
+    zone_list = result.get("landing_zones") or []
+    part["landing_zones"] = {"count": len(zone_list), "top": [
+        {"rank": rank, "lon": z.get("lon"), "lat": z.get("lat"), "x": z.get("x"), "y": z.get("y"),
+         "radius_m": z.get("radius_m"), "radius_px": z.get("radius_px"), "score": z.get("score")}
+        for rank, z in enumerate(zone_list, 1)]}  # the run keeps its best top_n (5), apart from each other
+    found = result.get("probable_objects") or []
+    top = found[:ORTHO_TOP_OBJECTS]
+    lons, lats = pixel_to_wgs84(georef, media.width, media.height, [o["x"] for o in top], [o["y"] for o in top]) \
+        if top else ([], [])
+    listed = []
+    for o, lon, lat in zip(top, lons, lats):
+        listed.append({"object": o.get("kind"), "class": o.get("class"), "level": o.get("level"),
+                       "lon": round(float(lon), 8), "lat": round(float(lat), 8), "area_m2": o.get("area_m2"),
+                       "mean_p": o.get("mean_p"), "expected": None if outside else o.get("expected"),
+                       "count_note": NOT_ASSESSABLE if outside and o.get("kind") == "person" else o.get("count_note")})
+    part["probable_objects"] = {"people": sum(o.get("kind") == "person" for o in found),
+                                "vehicles": sum(o.get("kind") == "vehicle" for o in found), "listed": listed,
+                                "method": "probable components of a person, car or bicycle on the run's levels "
+                                          "before the safety buffers (docs/geo.md)"}
+    people = result.get("expected_people")
+    if outside:
+        part["people"] = {"people": None, "excluded": NOT_ASSESSABLE}
+    elif people is None:
+        part["people"] = {"people": None, "excluded": "the run kept no expected people (a run made before they were)"}
+    else:
+        part["people"] = {"people": people["expected"], "low": people["low"], "high": people["high"],
+                          "area_km2": people["seen_km2"], "density_per_km2": people["density_per_km2"],
+                          "band": density.band(people["density_per_km2"])
+                          if people["density_per_km2"] is not None else None, "basis": ORTHO_PEOPLE}
+    part["overview"] = ortho_overview_uri(storage, media) if with_overview else None
+    part["provenance"] = {"image_sha256": media.sha256, "cogs": _cog_provenance(storage, media, pred.id)}
+    return part
+
+
+def _ortho_count(part: dict) -> density.ExpectedPeople | None:
+    """An orthomosaic's expected people as the flight's density adds them up (None: not counted)."""
+    people = part.get("people") or {}
+    if people.get("people") is None or not people.get("area_km2"):
+        return None
+    return density.ExpectedPeople(people["people"], people["low"], people["high"],
+                                  people["people"] * density.PERSON_FOOTPRINT_M2, people["area_km2"])
+
+
 def _scale_text(scale: dict | None) -> str:
     return scale["label"] if scale else "no ground scale (pixels only)"
 
@@ -412,6 +528,18 @@ def gather(session: Session, storage: Storage, flight_id: int, media_ids: list[i
                                   "mask_sha256": pred.mask_sha256, "confidence_sha256": pred.confidence_sha256,
                                   "finished_at": _iso(pred.finished_at), "error": pred.error,
                                   "probs_sha256": pred.probs_sha256, "scale": pred.scale, "domain": pred.domain}
+        if m.kind == MediaKind.ORTHO:
+            item["orthomosaic"] = ortho = ortho_section(storage, m, with_overlays)
+            if ortho["run"] is not None:
+                run_model = ortho["run"]["model"]
+                used_models.setdefault(run_model["sha256"], {**run_model, "media_ids": []})["media_ids"].append(m.id)
+                item["people"] = ortho["people"]
+                if (count := _ortho_count(ortho)) is not None:
+                    people_counts.append(count)
+            volume.add(m, item, risk_cog=orthomosaics.output_path(storage, m, ortho["run"]["prediction_id"], "risk")
+                       if ortho["run"] is not None else None)
+            items.append(item)
+            continue
         if m.kind == "video" and pred is not None:
             item["video"] = video_section(session, storage, m, scale, rule, buffers, with_overlays)
             if pred.status == JobStatus.DONE and pred.model_sha256:

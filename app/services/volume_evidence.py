@@ -10,24 +10,32 @@ certified label) on the cells of each image that lie inside the volume only (:fu
 an image outside the model's validated domain is "not assessable here". Footprints that overlap count their
 shared ground once per image, in the people and in the area alike, so the density is an area-weighted mean of
 the images; the expected people on the covered ground is that density times the covered (union) area.
+An orthomosaic counts the ground its latest finished run saw (:func:`app.geo.volume.seen_extent`: its risk COG's
+known cells, not its bounds) and its landing zones inside; its people inside the volume are not counted (its run
+keeps no per-cell probabilities: said in *Not seen*).
 No HTTP, no database session: the flight's rows and the gathered report items in, a dict out.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from app import models
 from app.geo.features import photo_zone_features
-from app.geo.volume import contains, coverage, pixel_mask
+from app.geo.volume import contains, coverage, pixel_mask, seen_extent
 from app.risk import density
 from app.services.geo import media_georef, no_footprint_why
+from app.vocabulary import MediaKind
 
 NOT_SEEN = ("nothing is known there from this imagery: no people, vehicles, structures or landing zones were "
             "observed on it, which is not evidence that there are none")
 COUNTED = ("people counted on the cells of each analysed image that lie inside the volume, as the report counts "
            "them per image (expected count from the calibrated P(person); person regions of certified labels); "
            "overlapping images count their shared ground once each, in the people and the area alike")
+ORTHO_NOT_COUNTED = ("an orthomosaic's run keeps no per-cell probabilities, so its people inside the volume are not "
+                     "counted (its expected people on the whole mosaic are in its section)")
 
 
 class VolumeEvidence:
@@ -42,10 +50,15 @@ class VolumeEvidence:
         self.unseen: list[dict] = []  # media that add nothing to what is seen, and why
 
     def add(self, media: models.Media, item: dict, person: np.ndarray | None = None,
-            label_ids: np.ndarray | None = None, metres_per_pixel: float | None = None) -> None:
+            label_ids: np.ndarray | None = None, metres_per_pixel: float | None = None,
+            risk_cog: Path | None = None) -> None:
         """One chosen media of the report: ``item`` its report row; ``person`` the P(person) plane of its map of
-        record (any resolution), or ``label_ids`` a certified label's class map; ``metres_per_pixel`` its scale."""
-        if self.volume is None or media.kind != "image":
+        record (any resolution), or ``label_ids`` a certified label's class map; ``metres_per_pixel`` its scale;
+        an orthomosaic's ``risk_cog``: its latest finished run's (None: no run finished)."""
+        if self.volume is None or media.kind not in (MediaKind.IMAGE, MediaKind.ORTHO):
+            return
+        if media.kind == MediaKind.ORTHO:
+            self._add_ortho(media, item, risk_cog)
             return
         georef = media_georef(media)
         if georef is None or georef["footprint"] is None:
@@ -85,6 +98,36 @@ class VolumeEvidence:
             row |= {"people": round(got.count, 2), "people_low": round(got.low, 2), "people_high": round(got.high, 2),
                     "area_km2": got.area_km2, "density_per_km2": got.density_per_km2, "basis": people.get("basis")}
         self.images.append(row)
+
+    def _add_ortho(self, media: models.Media, item: dict, risk_cog: Path | None) -> None:
+        """An orthomosaic: the ground its run saw as covered, its zones inside; its people not counted."""
+        georef = media_georef(media)
+        if risk_cog is None or georef is None:
+            why = (item.get("orthomosaic") or {}).get("no_run") or "no georeference"
+            self.unseen.append({"media_id": media.id, "filename": media.filename,
+                                "why": f"not analysed ({why}): its ground is not counted as seen"})
+            return
+        values = georef["values"]
+        seen = seen_extent(risk_cog, values["transform"], values["crs"], media.width, media.height)
+        if seen["geometry"] is None:
+            self.unseen.append({"media_id": media.id, "filename": media.filename,
+                                "why": "its run saw no ground (every cell outside the mosaic)"})
+            return
+        self.footprints.append(seen["geometry"])
+        geometry = self.volume["geometry"]
+        zones = (item.get("orthomosaic") or {}).get("landing_zones", {}).get("top", [])
+        for z, inside in zip(zones, contains(geometry, [(z["lon"], z["lat"]) for z in zones])):
+            if inside:
+                self.zones.append({"media_id": media.id, "filename": media.filename, "rank": z["rank"],
+                                   "lon": z["lon"], "lat": z["lat"], "radius_m": z["radius_m"],
+                                   "radius_px": z["radius_px"], "score": z["score"]})
+        self.images.append({
+            "media_id": media.id, "filename": media.filename,
+            "inside_share": coverage(seen["geometry"], [geometry])["covered_share"],  # of its seen ground
+            "zones_inside": sum(z["media_id"] == media.id for z in self.zones), "people": None,
+            "excluded": ORTHO_NOT_COUNTED,
+            "extent": f"the ground its run saw: its risk COG's known cells on its {seen['overview']} overview, less "
+                      f"one cell ({seen['cell_m']:.3g} m) where they border unknown ground (not its bounds)"})
 
     def section(self, person_recall: float | None) -> dict | None:
         """``report["sora"]["volume"]``: the volume's coverage, people and landing zones inside it, and what was
