@@ -246,7 +246,7 @@ def domain_check(storage: Storage, media: models.Media, pred_id: int, plan: dict
         "score_from": f"the confidence COG's {conf.shape[1]}x{conf.shape[0]} overview (seen ground)"}
 
 
-def _latest_run(media: models.Media) -> tuple[models.Prediction | None, dict]:
+def latest_run(media: models.Media) -> tuple[models.Prediction | None, dict]:
     """(the orthomosaic's latest finished prediction, its job's result); (None, {}) before one finished."""
     pred = next((p for p in reversed(media.predictions) if p.status == JobStatus.DONE), None)
     return pred, (pred.job.result if pred is not None and pred.job else None) or {}
@@ -255,7 +255,7 @@ def _latest_run(media: models.Media) -> tuple[models.Prediction | None, dict]:
 def zone_features(media: models.Media) -> list[dict]:
     """The landing zones of the orthomosaic's latest finished run (degrees in its job's result) as GeoJSON points
     (``NAME zone RANK``), none before one finished."""
-    _, result = _latest_run(media)
+    _, result = latest_run(media)
     return [features.zone_feature(z["lon"], z["lat"], z, rank,
                                   {"media_id": media.id, "name": f"{media.filename} zone {rank}"})
             for rank, z in enumerate(result.get("landing_zones", []), 1)]
@@ -266,7 +266,7 @@ def object_features(media: models.Media, georef: dict) -> list[dict]:
     result, :mod:`app.geo.objects`) as GeoJSON points through its transform (``georef``: ``media.georef``); a
     run outside the validated domain (:func:`domain_check`) counts no one (``NOT_ASSESSABLE``), whatever its
     windows said; none before a run finished, and none of runs made before objects were kept."""
-    pred, result = _latest_run(media)
+    pred, result = latest_run(media)
     found = [dict(o) for o in result.get("probable_objects", [])]
     if pred is not None and (pred.domain or {}).get("in_domain") is False:
         for o in found:

@@ -416,7 +416,7 @@ def ortho_section(storage: Storage, media: models.Media, with_overview: bool = T
             "megapixels": round(media.width * media.height / 1e6, 2), "crs": values.get("crs"),
             "transform": values.get("transform"), "gsd_cm": georef.get("gsd_cm"), "gsd_from": "the geotransform",
             "run": None, "no_run": None}
-    pred, result = orthomosaics._latest_run(media)
+    pred, result = orthomosaics.latest_run(media)
     if pred is None:
         latest = media.predictions[-1] if media.predictions else None
         why = f"its latest run is {latest.status}" if latest else "it was never run"
