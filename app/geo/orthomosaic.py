@@ -7,7 +7,8 @@ logits inside the window), and only its core is written. Pixels outside the orth
 or nodata) are unknown (255) and never landed on. Outputs, with the input's CRS, transform and size:
 
 - ``NAME.class.tif`` (SDD ids), ``NAME.risk.tif`` (levels under the decision rule and buffers, with the risk
-  palette), ``NAME.confidence.tif`` (0..255 = softmax 0..1): Cloud-Optimized GeoTIFFs;
+  palette; its overviews hold the worst level of the cells they cover), ``NAME.confidence.tif`` (0..255 =
+  softmax 0..1): Cloud-Optimized GeoTIFFs;
 - ``NAME.geojson``: the footprint (EPSG:4326) with level shares and the expected people on the seen ground
   (:func:`app.risk.density.expected_people` window by window), and the best landing zones as points;
 - ``NAME.json``: provenance, scale, shares, timings, zones in pixels and degrees.
@@ -38,7 +39,7 @@ from rasterio.enums import MaskFlags
 from rasterio.windows import Window
 
 from app.geo.features import collection, footprint_feature, geojson_bytes, object_features, zone_feature
-from app.geo.mosaic import risk_colormap
+from app.geo.mosaic import SEVERITY, risk_colormap
 from app.geo.objects import NOT_ASSESSABLE, probable_objects
 from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, read_georeference, windows
 from app.ml.scale_policy import Budget
@@ -274,7 +275,8 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
     got: dict[int, WindowResult] = {}  # each window's figures, without its maps
     with gdal_env():
         writers = {"class": CogWriter(names["class"], geo, IGNORE_INDEX, description="SDD class id"),
-                   "risk": CogWriter(names["risk"], geo, IGNORE_INDEX, risk_colormap(), "risk level"),
+                   "risk": CogWriter(names["risk"], geo, IGNORE_INDEX, risk_colormap(), "risk level",
+                                     overview_ranks=SEVERITY),  # overviews keep the worst level
                    "confidence": CogWriter(names["confidence"], geo, description="confidence x 255")}
         try:
             for done, one in enumerate(run_windows(path, pairs), 1):

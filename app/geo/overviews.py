@@ -4,9 +4,9 @@
 overview is as large) that is at least as large as the view wanted, so a 256 px view of a 96 Mpx COG reads a few
 hundred kilobytes; :func:`worst_pool` then brings a level map down to the view's size with the **worst** level
 of each block of cells (the order of :data:`app.geo.mosaic.SEVERITY`: the higher level, a probable ``L`` over an
-uncertain ``L``), so no hazard is averaged or sampled away on the last step. (The COGs' own overviews are
-nearest-sampled, :class:`app.geo.raster.CogWriter`: a hazard smaller than an overview's cell can be missing
-from it already; a view is for looking, the tiles and the COG are the map.)
+uncertain ``L``), so no hazard is averaged or sampled away on the last step. An orthomosaic's risk COG holds the
+worst level in its overviews already (:class:`app.geo.raster.CogWriter` with ``overview_ranks``), so its view
+shows every hazard of the full-resolution map; the class and confidence COGs' overviews are nearest-sampled.
 """
 
 from __future__ import annotations

@@ -3,7 +3,10 @@ Cloud-Optimized GeoTIFF outputs written window by window (never a whole raster i
 
 :class:`CogWriter` writes windows into a tiled temporary GeoTIFF with the input's CRS, transform and size,
 builds its overviews and copies it into a COG (internal tiles + overviews) moved into place atomically. GDAL's
-block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow.
+block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow. A level map's overviews
+(``overview_ranks``: a rank per value) hold the highest-ranked value of the cells each overview cell covers, so a
+hazard of one pixel is in every overview (:func:`worst_halve`); the COG says so in its ``OVERVIEW_RESAMPLING``
+tag (:data:`WORST_OVERVIEWS`), which the tile reader follows (:mod:`app.geo.tiles`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,10 @@ BLOCK = 512
 ZLEVEL = 1
 """DEFLATE level of every written raster: level 1 translated a noisy synthetic 12000 x 8000 class-like band into a
 COG in 5 s against 25 s at the default 6 (AMD EPYC Zen 5, 2 shared cores)."""
+WORST_OVERVIEWS = "WORST_SEVERITY"
+"""``OVERVIEW_RESAMPLING`` tag of a COG whose overviews hold the worst value of the cells each cell covers."""
+STRIP_CELLS = 8_000_000
+"""Cells of the level below read at a time while an overview is rewritten (:class:`CogWriter`; 8 MB)."""
 
 
 class RasterError(DomainError, ValueError):
@@ -191,6 +198,31 @@ def windows(width: int, height: int, size: int, margin: int):
             yield core, Window(x0, y0, x1 - x0, y1 - y0)
 
 
+def worst_halve(values: np.ndarray, ranks: np.ndarray) -> np.ndarray:
+    """An (h, w) map halved to (ceil(h / 2), ceil(w / 2)): each cell the value of highest ``ranks[value]`` among the
+    2 x 2 cells it covers (those inside the map at an odd edge; the top-left one of a tie)."""
+    best = values[::2, ::2].copy()
+    best_rank = ranks[best]
+    for dy, dx in ((0, 1), (1, 0), (1, 1)):
+        part = values[dy::2, dx::2]
+        h, w = part.shape
+        rank = ranks[part]
+        take = rank > best_rank[:h, :w]
+        np.copyto(best[:h, :w], part, where=take)
+        np.copyto(best_rank[:h, :w], rank, where=take)
+    return best
+
+
+def worst_reduce(values: np.ndarray, ranks: np.ndarray, factor: int) -> np.ndarray:
+    """An (h, w) map brought down by ``factor`` (a power of two) with :func:`worst_halve`: each cell the value of
+    highest rank in the ``factor`` x ``factor`` block it covers, to (ceil(h / factor), ceil(w / factor))."""
+    if factor < 1 or factor & (factor - 1):
+        raise ValueError(f"a map is reduced by a power of two, not by {factor}")
+    while factor > 1:
+        values, factor = worst_halve(values, ranks), factor // 2
+    return values
+
+
 class CogWriter:
     """One single-band uint8 output with a reference raster's CRS, transform and size, written window by window
     and finished as a COG (``colormap``: optional palette {value: (r, g, b)}); open it inside :func:`gdal_env`.
@@ -199,13 +231,19 @@ class CogWriter:
     :func:`rio_cogeo.cogeo.cog_translate` writes for it, so no more disk than that needs); :meth:`finish` builds
     its overviews once (nearest, halving down to a tile, as ``cog_translate`` does) and GDAL copies it with them
     into the DEFLATE COG, compressing every tile once. The same file as ``cog_translate`` of a deflated temporary
-    (the pixels, overviews, tags and layout: tests/geo/test_geo_cog_writer.py), without its second compressed
+    (the pixels, overviews, tags and layout: tests/geo/test_geo_ortho_exact.py), without its second compressed
     copy, its uncompressed copy read back through a warped VRT, and the decompressing in between.
+
+    With ``overview_ranks`` (a (256,) rank of each value; a level map's: :data:`app.geo.mosaic.SEVERITY`) each
+    overview is then rewritten in place from the level below it with :func:`worst_halve`, :data:`STRIP_CELLS`
+    cells at a time, so every overview cell holds the highest-ranked value of the full-resolution cells it covers
+    (the overview's size is GDAL's ceil of the halving: an odd edge's cells are covered too), and the COG is
+    tagged :data:`WORST_OVERVIEWS`; the full-resolution pixels are the same either way.
     """
 
     def __init__(self, path: Path, like: RasterGeo, nodata: int | None = None, colormap: dict | None = None,
-                 description: str = ""):
-        self.path, self.colormap = Path(path), colormap
+                 description: str = "", overview_ranks: np.ndarray | None = None):
+        self.path, self.colormap, self.ranks = Path(path), colormap, overview_ranks
         self.tmp = self.path.with_name(self.path.name + ".part.tif")
         self.dst = rasterio.open(
             self.tmp, "w", driver="GTiff", width=like.width, height=like.height, count=1, dtype="uint8",
@@ -225,13 +263,28 @@ class CogWriter:
                 self.dst.write_colormap(1, self.colormap)
             levels = get_maximum_overview_level(self.dst.width, self.dst.height, minsize=BLOCK)
             self.dst.build_overviews([2 ** j for j in range(1, levels + 1)], Resampling.nearest)
-            self.dst.update_tags(OVERVIEW_RESAMPLING="NEAREST")
+            self.dst.update_tags(OVERVIEW_RESAMPLING="NEAREST" if self.ranks is None else WORST_OVERVIEWS)
             self.dst.close()
+            if self.ranks is not None:
+                self._worst_overviews(levels)
             copy(self.tmp, out, copy_src_overviews=True, **dict(cog_profiles.get("deflate"), zlevel=ZLEVEL))
             os.replace(out, self.path)
         finally:
             self.abort()
             out.unlink(missing_ok=True)
+
+    def _worst_overviews(self, levels: int) -> None:
+        """Rewrite the temporary file's ``levels`` overviews, finest first, each from the level below it (class
+        docstring), in strips of whole rows (tile rows where a strip holds more than one)."""
+        for k in range(levels):
+            with (rasterio.open(self.tmp, overview_level=k - 1) if k else rasterio.open(self.tmp)) as below, \
+                    rasterio.open(self.tmp, "r+", overview_level=k) as level:
+                rows = max(1, STRIP_CELLS // (2 * below.width))
+                rows -= rows % BLOCK if rows > BLOCK else 0
+                for row in range(0, level.height, rows):
+                    n = min(rows, level.height - row)
+                    part = below.read(1, window=Window(0, 2 * row, below.width, min(2 * n, below.height - 2 * row)))
+                    level.write(worst_halve(part, self.ranks), 1, window=Window(0, row, level.width, n))
 
     def abort(self) -> None:
         if not self.dst.closed:

@@ -4,6 +4,12 @@ Zoom :func:`max_zoom` shows the raster at full resolution (one tile pixel = one 
 below halves it. Tile ``(z, x, y)`` covers raster pixels ``x * span .. (x + 1) * span`` (``span = TILE * 2 **
 (max_zoom - z)``) across and the same down, read decimated to ``TILE`` px (GDAL takes the overview nearest the
 wanted resolution, so a low zoom of a COG reads little); an edge tile is padded (``valid`` False there).
+
+A level map whose overviews hold the worst level (tagged :data:`app.geo.raster.WORST_OVERVIEWS`: an orthomosaic's
+risk COG) is never sampled: its tile reads the window from the coarsest of its levels whose cells are no larger than
+the tile's (an overview, or the raster when zoomed in) and brings it down to the tile with the worst level of each
+block (:func:`app.geo.raster.worst_reduce` on :data:`app.geo.mosaic.SEVERITY`), so a one-pixel hazard shows at
+every zoom; a tile pixel holds data where any of its cells does.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ import rasterio
 from rasterio.enums import Resampling
 from rasterio.windows import Window
 
-from app.geo.raster import gdal_env
+from app.geo.mosaic import SEVERITY
+from app.geo.raster import WORST_OVERVIEWS, gdal_env, worst_reduce
 
 TILE = 256
 
@@ -29,11 +36,13 @@ def max_zoom(width: int, height: int) -> int:
 
 @dataclass(frozen=True)
 class TileWindow:
-    """Where tile (z, x, y) lies: the raster ``window`` it reads and the ``out`` (height, width) it fills of the
-    ``TILE`` x ``TILE`` tile (its top-left part: the rest lies past the raster's edge)."""
+    """Where tile (z, x, y) lies: the raster ``window`` it reads, the ``out`` (height, width) it fills of the
+    ``TILE`` x ``TILE`` tile (its top-left part: the rest lies past the raster's edge) and the ``factor`` of raster
+    pixels per tile pixel across (a power of two)."""
 
     window: Window
     out: tuple[int, int]
+    factor: int
 
 
 def tile_window(width: int, height: int, z: int, x: int, y: int) -> TileWindow | None:
@@ -48,18 +57,38 @@ def tile_window(width: int, height: int, z: int, x: int, y: int) -> TileWindow |
     if col >= width or row >= height:
         return None
     w, h = min(span, width - col), min(span, height - row)
-    return TileWindow(Window(col, row, w, h), (max(1, math.ceil(h / factor)), max(1, math.ceil(w / factor))))
+    return TileWindow(Window(col, row, w, h), (max(1, math.ceil(h / factor)), max(1, math.ceil(w / factor))), factor)
 
 
 def read_tile(path: Path, where: TileWindow, bands: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """(bands, TILE, TILE) samples of ``bands`` over the tile ``where`` (nearest resampling: class ids stay ids)
-    and the (TILE, TILE) mask of what holds raster data (inside the raster, and inside its own mask)."""
+    """(bands, TILE, TILE) samples of ``bands`` over the tile ``where`` (nearest resampling: class ids stay ids; a
+    worst-overview level map's worst level, module docstring) and the (TILE, TILE) mask of what holds raster data
+    (inside the raster, and inside its own mask)."""
     oh, ow = where.out
     data = np.zeros((len(bands), TILE, TILE), np.uint8)
     valid = np.zeros((TILE, TILE), bool)
     with gdal_env(), rasterio.open(path) as src:
+        if src.tags().get("OVERVIEW_RESAMPLING") == WORST_OVERVIEWS:
+            data[:, :oh, :ow], valid[:oh, :ow] = _worst_tile(path, src.overviews(1), where, bands)
+            return data, valid
         data[:, :oh, :ow] = src.read(bands, window=where.window, out_shape=(len(bands), oh, ow),
                                      resampling=Resampling.nearest)
         valid[:oh, :ow] = src.dataset_mask(window=where.window, out_shape=(oh, ow),
                                            resampling=Resampling.nearest) > 0
     return data, valid
+
+
+def _worst_tile(path: Path, factors: list[int], where: TileWindow, bands: tuple[int, ...]):
+    """The ``where.out`` samples and data mask of a worst-overview level map (module docstring): the window read
+    from the overview of the largest factor (``factors``: the raster's, powers of two) no larger than the tile's,
+    else from the raster, and reduced by what is left of the tile's factor."""
+    level, f = None, 1
+    for i, factor in enumerate(factors):
+        if factor <= where.factor:
+            level, f = i, factor
+    w = where.window
+    cells = Window(w.col_off // f, w.row_off // f, math.ceil(w.width / f), math.ceil(w.height / f))
+    with rasterio.open(path, overview_level=level) if level is not None else rasterio.open(path) as src:
+        values = [worst_reduce(band, SEVERITY, where.factor // f) for band in src.read(bands, window=cells)]
+        seen = worst_reduce(src.dataset_mask(window=cells), np.arange(256), where.factor // f) > 0
+    return np.stack(values), seen

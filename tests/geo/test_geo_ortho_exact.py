@@ -5,7 +5,9 @@ expected people, landing zones and probable objects that the photo pipeline give
 (:func:`app.prediction.assess`, masked, then the zone search and :func:`app.geo.objects.assessed_objects`: how a
 window was computed before), on a raster with an alpha band and on one without (every pixel inside: no mask read);
 :class:`app.geo.raster.CogWriter` writes, byte for byte, the file that :func:`rio_cogeo.cogeo.cog_translate` makes of
-a DEFLATE temporary (pixels, overviews, tags, palette, layout).
+a DEFLATE temporary (pixels, overviews, tags, palette, layout); a risk layer's (``overview_ranks``) differs from it
+by design in its overviews alone (the worst level of the cells they cover: tests/geo/test_geo_worst_overviews.py),
+and in its ``OVERVIEW_RESAMPLING`` tag.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from rasterio.windows import Window
 from rio_cogeo.cogeo import cog_translate, cog_validate
 from rio_cogeo.profiles import cog_profiles
 
-from app.geo.mosaic import risk_colormap
+from app.geo.mosaic import SEVERITY, risk_colormap
 from app.geo.objects import assessed_objects
 from app.geo.orthomosaic import assess_window, margin_px
 from app.geo.raster import (
@@ -42,6 +44,7 @@ from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.risk.zone_params import ZoneParams
 from tests.geo.test_geo_orthomosaic import write_ortho
+from tests.geo.test_geo_worst_overviews import block_worst
 
 
 def _plain_window(src, core: Window, read: Window, segmenter, table, rule, buffers, zone_params) -> dict:
@@ -120,7 +123,7 @@ def _old_cog(path, like, nodata, colormap, description, arrays: dict) -> None:
 
 
 @pytest.mark.parametrize("layer", ["risk", "confidence"])
-def test_cog_writer_writes_cog_translates_file_byte_for_byte(tmp_path, layer):
+def test_cog_writer_writes_cog_translates_file_byte_for_byte_but_risk_overviews(tmp_path, layer):
     like = read_georeference(write_ortho(tmp_path / "like.tif", 1300, 1100, alpha=False))
     rng = np.random.default_rng(7)
     y, x = np.mgrid[0:like.height, 0:like.width]
@@ -132,19 +135,31 @@ def test_cog_writer_writes_cog_translates_file_byte_for_byte(tmp_path, layer):
                                              core.col_off:core.col_off + core.width])
              for core, _ in windows(like.width, like.height, 600, 50)}
     new, old = tmp_path / "new.tif", tmp_path / "old.tif"
+    ranks = SEVERITY if layer == "risk" else None  # as the orthomosaic writes them
     with gdal_env():
-        writer = CogWriter(new, like, nodata, colormap, layer)
+        writer = CogWriter(new, like, nodata, colormap, layer, overview_ranks=ranks)
         for window in reversed(list(cores)):  # windows come back in any order
             writer.write(window, cores[window])
         writer.finish()
         _old_cog(old, like, nodata, colormap, layer, cores)
-    assert new.read_bytes() == old.read_bytes()
+    if ranks is None:
+        assert new.read_bytes() == old.read_bytes()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["like.tif", "new.tif", "old.tif"], "no temporary left"
     valid, errors, _ = cog_validate(new, quiet=True)
     assert valid, errors
-    with rasterio.open(new) as cog:
+    with rasterio.open(new) as cog, rasterio.open(old) as was:
         np.testing.assert_array_equal(cog.read(1), full)
+        np.testing.assert_array_equal(was.read(1), full)  # the full-resolution pixels are the old ones
         assert cog.overviews(1) == [2, 4] and cog.block_shapes == [(BLOCK, BLOCK)]
+        assert (cog.profile, cog.descriptions) == (was.profile, was.descriptions)
+        if ranks is not None:
+            assert cog.colormap(1) == was.colormap(1)
+            assert cog.tags() == was.tags() | {"OVERVIEW_RESAMPLING": "WORST_SEVERITY"}
+    if ranks is not None:  # the risk layer's overviews: the worst level of their cells, not the nearest one
+        for level, factor in enumerate([2, 4]):
+            with rasterio.open(new, overview_level=level) as ov, rasterio.open(old, overview_level=level) as nearest:
+                np.testing.assert_array_equal(ov.read(1), block_worst(full, factor))
+                assert (ov.read(1) != nearest.read(1)).any()
 
 
 def test_an_aborted_cog_writer_leaves_nothing(tmp_path):
