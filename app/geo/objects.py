@@ -24,7 +24,7 @@ import numpy as np
 
 from app.risk.decision import DecisionRule
 from app.risk.density import expected_people
-from app.risk.maps import drawn_levels
+from app.risk.maps import drawn_levels, grown_box
 from app.risk.observation import OBSERVED_IDS, min_pixels
 from app.risk.tables import RiskTable
 from app.risk.taxonomy import CLASS_NAMES, PERSON_CLASS_ID
@@ -44,6 +44,32 @@ def _cell_weights(rows: np.ndarray, cols: np.ndarray, image_shape: tuple[int, in
     return counts / (hh * ww / (h * w))
 
 
+def _component(key: str, cid: int, level: int, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int],
+               metres_per_pixel: float, probs: np.ndarray | None, person_prob: np.ndarray | None,
+               no_count: str | None) -> dict:
+    """The object of one probable component of class ``cid``, its pixels at (``rows``, ``cols``) of the (H, W) map
+    (:func:`probable_objects`); its centroid is OpenCV's on the whole map: the exact sum of coordinates over the
+    count."""
+    pixels = len(rows)
+    obj = {"kind": KINDS[key], "class": CLASS_NAMES[cid], "class_id": cid, "level": level,
+           "x": round(int(cols.sum()) / pixels + 0.5, 2), "y": round(int(rows.sum()) / pixels + 0.5, 2),
+           "pixels": pixels, "area_m2": round(pixels * metres_per_pixel ** 2, 4), "mean_p": None,
+           "expected": None, "count_note": None}
+    if probs is not None:
+        wts = _cell_weights(rows, cols, shape, probs.shape[1:])
+        obj["mean_p"] = round(float((probs[cid] * wts).sum() / wts.sum()), 4)
+    if cid != PERSON_CLASS_ID:
+        obj["count_note"] = VEHICLE_NOTE
+    elif no_count is not None or person_prob is None:
+        obj["count_note"] = no_count or "no probabilities: no expected count"
+    else:
+        wts = _cell_weights(rows, cols, shape, person_prob.shape)
+        got = expected_people(person_prob * wts, shape, metres_per_pixel, inside=wts > 0)
+        obj["expected"] = {k2: v for k2, v in got.to_dict().items() if k2 in
+                           ("expected", "low", "high", "person_m2", "footprint_m2")}
+    return obj
+
+
 def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence[int], metres_per_pixel: float,
                      probs: np.ndarray | None = None, person_prob: np.ndarray | None = None,
                      no_count: str | None = None) -> list[dict]:
@@ -53,7 +79,9 @@ def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence
     risk table's level per class; ``probs`` (C, h, w) class probabilities (their mean over each component;
     None: not given); ``person_prob`` (h', w') the P(person) the expected count is taken from (the model's, or a
     map of record's: :func:`app.risk.density.record_person_prob`); None, or ``no_count`` given (why, e.g.
-    :data:`NOT_ASSESSABLE`): no expected count, ``count_note`` says why."""
+    :data:`NOT_ASSESSABLE`): no expected count, ``count_note`` says why. Each class is labelled on the bounding
+    box of its pixels (started on even rows and columns: :func:`app.risk.maps.grown_box`), which finds the same
+    components in the same order as the whole map."""
     if not metres_per_pixel > 0:
         raise ValueError("metres_per_pixel must be positive")
     shape = ids.shape
@@ -61,32 +89,18 @@ def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence
     for key, cid in OBSERVED_IDS.items():
         level = int(table_levels[cid])
         mask = (ids == cid) & (levels == level)
-        if not mask.any():
+        box = grown_box(mask, 0, even=True)
+        if box is None:
             continue
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask[box].view(np.uint8), connectivity=8)
         for k in range(1, n):
             x, y, w, h, pixels = (int(v) for v in stats[k])
             if pixels < min_pixels(key, metres_per_pixel):
                 continue
             rows, cols = np.nonzero(labels[y:y + h, x:x + w] == k)
-            rows, cols = rows + y, cols + x
-            obj = {"kind": KINDS[key], "class": CLASS_NAMES[cid], "class_id": cid, "level": level,
-                   "x": round(float(centroids[k][0]) + 0.5, 2), "y": round(float(centroids[k][1]) + 0.5, 2),
-                   "pixels": pixels, "area_m2": round(pixels * metres_per_pixel ** 2, 4), "mean_p": None,
-                   "expected": None, "count_note": None}
-            if probs is not None:
-                wts = _cell_weights(rows, cols, shape, probs.shape[1:])
-                obj["mean_p"] = round(float((probs[cid] * wts).sum() / wts.sum()), 4)
-            if cid != PERSON_CLASS_ID:
-                obj["count_note"] = VEHICLE_NOTE
-            elif no_count is not None or person_prob is None:
-                obj["count_note"] = no_count or "no probabilities: no expected count"
-            else:
-                wts = _cell_weights(rows, cols, shape, person_prob.shape)
-                got = expected_people(person_prob * wts, shape, metres_per_pixel, inside=wts > 0)
-                obj["expected"] = {k2: v for k2, v in got.to_dict().items() if k2 in
-                                   ("expected", "low", "high", "person_m2", "footprint_m2")}
-            out.append(obj)
+            rows, cols = rows + (y + box[0].start), cols + (x + box[1].start)
+            out.append(_component(key, cid, level, rows, cols, shape, metres_per_pixel, probs, person_prob,
+                                  no_count))
     return sorted(out, key=lambda o: -o["pixels"])
 
 

@@ -50,19 +50,37 @@ def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
     pixels stay unlabelled. Levels are processed from the top down, so each dilation sees the original areas
     of its level. Only *probable* pixels of a level grow (value ``L`` itself); an uncertain pixel
     (``UNCERTAIN_BASE + L``) grows nothing, and inside a buffer of a level above the one it is treated as it
-    takes that buffer's level.
+    takes that buffer's level. Each dilation runs on the level's bounding box grown by its radius and a pixel
+    (:func:`grown_box`): no pixel outside lies within the radius of the level, so the result is the same.
     """
-    valid = risk != IGNORE_INDEX
     out = risk.copy()
-    eff = effective_levels(risk).copy()
     for level in sorted(radii, reverse=True):
         radius = int(round(radii[level]))
         if radius <= 0:
             continue
-        grown = within(risk == level, radius) & valid & (eff < level)
-        out[grown] = level
-        eff[grown] = level
+        mask = risk == level
+        box = grown_box(mask, radius + 1)
+        if box is None:
+            continue
+        part = out[box]  # a view: the grown pixels land in ``out``
+        # effective_levels(out) is the levels below with the buffers above applied, so the higher level wins
+        grown = within(mask[box], radius) & (risk[box] != IGNORE_INDEX) & (effective_levels(part) < level)
+        part[grown] = level
     return out
+
+
+def grown_box(mask: np.ndarray, grow: int, even: bool = False) -> tuple[slice, slice] | None:
+    """The bounding box of the True pixels of the bool (H, W) ``mask`` grown by ``grow`` px on every side and
+    clipped to the map, as (rows, cols) slices; None when it holds none. ``even``: the box starts at an even row
+    and column (OpenCV's 8-connected labelling scans 2 x 2 blocks, so a box aligned with them numbers the
+    components in the same order as the whole map)."""
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    if w == 0 or h == 0:
+        return None
+    y0, x0 = max(y - grow, 0), max(x - grow, 0)
+    if even:
+        y0, x0 = y0 - y0 % 2, x0 - x0 % 2
+    return slice(y0, min(y + h + grow, mask.shape[0])), slice(x0, min(x + w + grow, mask.shape[1]))
 
 
 def distance_to(mask: np.ndarray) -> np.ndarray:
