@@ -11,8 +11,9 @@ photo's pixels are at least as large as the grid's cells, the **worst** level of
 they are smaller (the grid coarsened or asked coarser: a hazard smaller than a cell is never sampled away).
 An orthomosaic's risk COG (:meth:`Mosaic.paint_raster`) is read at the coarsest of its levels (its overviews, or
 the raster) whose cells are no larger than the grid's and always brought onto it with the worst level per cell,
-strip by strip. (The COG's own overviews are nearest-sampled, :class:`app.geo.raster.CogWriter`: a hazard
-smaller than an overview's cell can be missing from the level read already; the grid then loses no more.)
+strip by strip (its overviews keep the worst level too, :class:`app.geo.raster.CogWriter` with
+``overview_ranks``; a run before they did has nearest-sampled ones, on which a hazard smaller than an overview's
+cell can be missing already). The mosaic's own overviews keep the worst level.
 
 Where footprints overlap, the **worst** level wins: the higher level it is treated as (an uncertain value
 ``UNCERTAIN_BASE + L`` counts as ``L``), and a probable ``L`` over an uncertain ``L``. Cells no photo covers are
@@ -38,6 +39,7 @@ from app.errors import DomainError
 from app.geo.footprint import WGS84, transformer, utm_crs
 from app.geo.raster import CogWriter, RasterGeo, gdal_env
 from app.risk.decision import UNCERTAIN_BASE
+from app.risk.severity import SEVERITY, VALUE_BY_RANK, worst
 from app.risk.taxonomy import IGNORE_INDEX, NUM_LEVELS, level_palette
 
 MAX_MOSAIC_PX = 64_000_000
@@ -57,36 +59,6 @@ def risk_colormap() -> dict[int, tuple[int, int, int]]:
     for lv in range(1, NUM_LEVELS):
         colours[UNCERTAIN_BASE + lv] = colours[lv]
     return colours
-
-
-def _severity() -> np.ndarray:
-    """(256,) rank of each level-map value: 2 L + 1 for a probable L, 2 L for an uncertain L, -1 for nodata."""
-    rank = np.full(256, -1, np.int16)
-    rank[:NUM_LEVELS] = 2 * np.arange(NUM_LEVELS) + 1
-    rank[UNCERTAIN_BASE + 1:UNCERTAIN_BASE + NUM_LEVELS] = 2 * np.arange(1, NUM_LEVELS)
-    return rank
-
-
-SEVERITY = _severity()
-
-
-def _values_by_rank() -> np.ndarray:
-    """The level-map value of each :data:`SEVERITY` rank (index rank + 1; rank -1, nodata: ``IGNORE_INDEX``)."""
-    out = np.full(int(SEVERITY.max()) + 2, IGNORE_INDEX, np.uint8)
-    for value in np.flatnonzero(SEVERITY >= 0):
-        out[SEVERITY[value] + 1] = value
-    return out
-
-
-VALUE_BY_RANK = _values_by_rank()
-"""Inverse of :data:`SEVERITY`, shifted by one: ``VALUE_BY_RANK[SEVERITY[v] + 1] == v`` (0: nodata)."""
-
-
-def worst(current: np.ndarray, new: np.ndarray) -> np.ndarray:
-    """``current`` with each cell the worse of it and ``new`` (module docstring), in place."""
-    take = SEVERITY[new] > SEVERITY[current]
-    current[take] = new[take]
-    return current
 
 
 def pixel_affine(footprint_metric: dict, width: int, height: int) -> rasterio.Affine:
@@ -236,7 +208,7 @@ class Mosaic:
         """The grid as a COG at ``path`` (risk palette, nodata 255, ``tags`` as dataset metadata)."""
         with gdal_env():
             writer = CogWriter(path, self.georeference(), IGNORE_INDEX, risk_colormap(),
-                               "risk level (the worst where photos overlap)")
+                               "risk level (the worst where photos overlap)", overview_ranks=SEVERITY)
             try:
                 writer.dst.update_tags(**(tags or {}))
                 writer.write(Window(0, 0, self.width, self.height), self.grid)

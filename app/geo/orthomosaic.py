@@ -39,7 +39,7 @@ from rasterio.enums import MaskFlags
 from rasterio.windows import Window
 
 from app.geo.features import collection, footprint_feature, geojson_bytes, object_features, zone_feature
-from app.geo.mosaic import SEVERITY, risk_colormap
+from app.geo.mosaic import risk_colormap
 from app.geo.objects import NOT_ASSESSABLE, probable_objects
 from app.geo.raster import CogWriter, RasterError, gdal_env, georeference_of, read_georeference, windows
 from app.ml.scale_policy import Budget
@@ -52,6 +52,7 @@ from app.risk.density import expected_people
 from app.risk.maps import buffer_levels, drawn_levels
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
+from app.risk.severity import SEVERITY
 from app.risk.tables import RiskTable, parse_table
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, PERSON_CLASS_ID
 from app.risk.zone_params import ZoneParams

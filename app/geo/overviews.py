@@ -2,11 +2,12 @@
 
 :func:`read_level` reads the smallest level of a raster (one of its overviews, the raster itself only when no
 overview is as large) that is at least as large as the view wanted, so a 256 px view of a 96 Mpx COG reads a few
-hundred kilobytes; :func:`worst_pool` then brings a level map down to the view's size with the **worst** level
-of each block of cells (the order of :data:`app.geo.mosaic.SEVERITY`: the higher level, a probable ``L`` over an
-uncertain ``L``), so no hazard is averaged or sampled away on the last step. An orthomosaic's risk COG holds the
-worst level in its overviews already (:class:`app.geo.raster.CogWriter` with ``overview_ranks``), so its view
-shows every hazard of the full-resolution map; the class and confidence COGs' overviews are nearest-sampled.
+hundred kilobytes; :func:`app.risk.severity.worst_pool` then brings a level map down to the view's size with the
+**worst** level of each block of cells (the order of :data:`app.risk.severity.SEVERITY`: the higher level, a
+probable ``L`` over an uncertain ``L``), so no hazard is averaged or sampled away on the last step. An
+orthomosaic's risk COG holds the worst level in its overviews already (:class:`app.geo.raster.CogWriter` with
+``overview_ranks``), so its view shows every hazard of the full-resolution map; the class and
+confidence COGs' overviews are nearest-sampled.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import rasterio
 
-from app.geo.mosaic import SEVERITY, VALUE_BY_RANK
 from app.geo.raster import gdal_env
 
 
@@ -38,14 +38,3 @@ def read_level(path: Path, width: int, height: int, bands: tuple[int, ...]) -> t
             level = _level(src, width, height)
         with rasterio.open(path, overview_level=level) if level is not None else rasterio.open(path) as src:
             return src.read(bands), src.dataset_mask() > 0
-
-
-def worst_pool(levels: np.ndarray, height: int, width: int) -> np.ndarray:
-    """An (H, W) level map brought down to ``height`` x ``width`` (no larger than it): each cell the worst value of
-    its block (module docstring), ``IGNORE_INDEX`` where its block holds no level."""
-    h, w = levels.shape
-    if height > h or width > w:
-        raise ValueError(f"a {w}x{h} map cannot be pooled up to {width}x{height}")
-    rows, cols = np.arange(height) * h // height, np.arange(width) * w // width
-    rank = np.maximum.reduceat(np.maximum.reduceat(SEVERITY[levels], rows, axis=0), cols, axis=1)
-    return VALUE_BY_RANK[rank + 1]

@@ -5,8 +5,8 @@ Cloud-Optimized GeoTIFF outputs written window by window (never a whole raster i
 builds its overviews and copies it into a COG (internal tiles + overviews) moved into place atomically. GDAL's
 block cache is capped at :data:`GDAL_CACHE_MB` so memory stays flat as rasters grow. A level map's overviews
 (``overview_ranks``: a rank per value) hold the highest-ranked value of the cells each overview cell covers, so a
-hazard of one pixel is in every overview (:func:`worst_halve`); the COG says so in its ``OVERVIEW_RESAMPLING``
-tag (:data:`WORST_OVERVIEWS`), which the tile reader follows (:mod:`app.geo.tiles`).
+hazard of one pixel is in every overview (:func:`app.risk.severity.worst_halve`); the COG says so in its
+``OVERVIEW_RESAMPLING`` tag (:data:`WORST_OVERVIEWS`), which the tile reader follows (:mod:`app.geo.tiles`).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from rio_cogeo.profiles import cog_profiles
 
 from app.errors import DomainError
 from app.geo.footprint import WGS84, transformer, utm_crs
+from app.risk.severity import worst_halve
 
 # Plain TIFFs are opened on purpose (is_georeferenced tells them from GeoTIFFs): rasterio's warning about them is
 # silenced once for the process. Not per call with warnings.catch_warnings(): that swaps the process's filter list
@@ -198,31 +199,6 @@ def windows(width: int, height: int, size: int, margin: int):
             yield core, Window(x0, y0, x1 - x0, y1 - y0)
 
 
-def worst_halve(values: np.ndarray, ranks: np.ndarray) -> np.ndarray:
-    """An (h, w) map halved to (ceil(h / 2), ceil(w / 2)): each cell the value of highest ``ranks[value]`` among the
-    2 x 2 cells it covers (those inside the map at an odd edge; the top-left one of a tie)."""
-    best = values[::2, ::2].copy()
-    best_rank = ranks[best]
-    for dy, dx in ((0, 1), (1, 0), (1, 1)):
-        part = values[dy::2, dx::2]
-        h, w = part.shape
-        rank = ranks[part]
-        take = rank > best_rank[:h, :w]
-        np.copyto(best[:h, :w], part, where=take)
-        np.copyto(best_rank[:h, :w], rank, where=take)
-    return best
-
-
-def worst_reduce(values: np.ndarray, ranks: np.ndarray, factor: int) -> np.ndarray:
-    """An (h, w) map brought down by ``factor`` (a power of two) with :func:`worst_halve`: each cell the value of
-    highest rank in the ``factor`` x ``factor`` block it covers, to (ceil(h / factor), ceil(w / factor))."""
-    if factor < 1 or factor & (factor - 1):
-        raise ValueError(f"a map is reduced by a power of two, not by {factor}")
-    while factor > 1:
-        values, factor = worst_halve(values, ranks), factor // 2
-    return values
-
-
 class CogWriter:
     """One single-band uint8 output with a reference raster's CRS, transform and size, written window by window
     and finished as a COG (``colormap``: optional palette {value: (r, g, b)}); open it inside :func:`gdal_env`.
@@ -234,7 +210,7 @@ class CogWriter:
     (the pixels, overviews, tags and layout: tests/geo/test_geo_ortho_exact.py), without its second compressed
     copy, its uncompressed copy read back through a warped VRT, and the decompressing in between.
 
-    With ``overview_ranks`` (a (256,) rank of each value; a level map's: :data:`app.geo.mosaic.SEVERITY`) each
+    With ``overview_ranks`` (a (256,) rank of each value; a level map's: :data:`app.risk.severity.SEVERITY`) each
     overview is then rewritten in place from the level below it with :func:`worst_halve`, :data:`STRIP_CELLS`
     cells at a time, so every overview cell holds the highest-ranked value of the full-resolution cells it covers
     (the overview's size is GDAL's ceil of the halving: an odd edge's cells are covered too), and the COG is

@@ -8,8 +8,8 @@ wanted resolution, so a low zoom of a COG reads little); an edge tile is padded 
 A level map whose overviews hold the worst level (tagged :data:`app.geo.raster.WORST_OVERVIEWS`: an orthomosaic's
 risk COG) is never sampled: its tile reads the window from the coarsest of its levels whose cells are no larger than
 the tile's (an overview, or the raster when zoomed in) and brings it down to the tile with the worst level of each
-block (:func:`app.geo.raster.worst_reduce` on :data:`app.geo.mosaic.SEVERITY`), so a one-pixel hazard shows at
-every zoom; a tile pixel holds data where any of its cells does.
+block (:func:`app.risk.severity.worst_reduce` on its :data:`~app.risk.severity.SEVERITY`), so a one-pixel hazard
+shows at every zoom; a tile pixel holds data where any of its cells does.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ import rasterio
 from rasterio.enums import Resampling
 from rasterio.windows import Window
 
-from app.geo.mosaic import SEVERITY
-from app.geo.raster import WORST_OVERVIEWS, gdal_env, worst_reduce
+from app.geo.raster import WORST_OVERVIEWS, gdal_env
+from app.risk.severity import SEVERITY, worst_reduce
 
 TILE = 256
 

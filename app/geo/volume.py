@@ -169,9 +169,11 @@ def seen_extent(risk_cog: Path, geotransform: tuple[float, ...], crs: str, width
     """The ground an orthomosaic's run saw, as a GeoJSON (Multi)Polygon in EPSG:4326: the cells of its risk COG
     (``geotransform``, ``crs``, ``width`` x ``height``) that hold a level (not 255: outside the mosaic), read from
     its overview of at most :data:`SEEN_EXTENT_PX` px on the long side and **shrunk by one of that overview's
-    cells** wherever it borders unknown ground inside the raster (the overview is nearest-sampled, so its edge is
-    known to a cell: the extent never claims ground the run did not see; the raster's own edges are exact and
-    kept). Also ``cell_m``, the overview's cell along x in the raster's units (metres for a projected CRS)."""
+    cells** wherever it borders unknown ground inside the raster (an overview cell holds a level where any cell it
+    covers does, or for a run before worst-level overviews where its sampled cell does: either way its edge is known
+    to a cell, so the extent claims no unseen ground along it; a hole smaller than a cell is not seen as one; the
+    raster's own edges are exact and kept).
+    Also ``cell_m``, the overview's cell along x in the raster's units (metres for a projected CRS)."""
     w, h = fit_longest(width, height, min(SEEN_EXTENT_PX, max(width, height)))
     (values,), _ = read_level(risk_cog, w, h, (1,))
     lh, lw = values.shape

@@ -42,7 +42,7 @@ from app.geo import features
 from app.geo.footprint import pixel_to_wgs84
 from app.geo.objects import NOT_ASSESSABLE
 from app.geo.orthomosaic import predict_orthomosaic
-from app.geo.overviews import read_level, worst_pool
+from app.geo.overviews import read_level
 from app.geo.raster import (
     RasterGeo,
     check_orthomosaic,
@@ -62,6 +62,7 @@ from app.ml.scale_policy import ScalePlan
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.decision import default_rule
 from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_jpeg, encode_png, overlay
+from app.risk.severity import worst_pool
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
 from app.services import jobs, risk_tables
@@ -298,7 +299,7 @@ def tile_source(storage: Storage, media: models.Media, layer: str) -> tuple[Path
 def overview_png(storage: Storage, media: models.Media, layer: str, size: int | None) -> tuple[bytes, str]:
     """(PNG, version tag for the ETag) of ``layer`` (:data:`OVERVIEW_LAYERS`) of orthomosaic ``media``'s latest
     finished run at ``size`` px on the long side (the raster's if smaller): ``risk`` in the risk palette
-    (:func:`app.geo.overviews.worst_pool` of the risk COG's overview: the worst level of each block), ``overlay``
+    (:func:`app.risk.severity.worst_pool` of the risk COG's overview: the worst level of each block), ``overlay``
     that risk drawn over the image's overview as the photos' overlay is; RGBA, transparent outside the mosaic.
     Conflict (409) for another layer, for no ``size`` (the whole raster: its tiles) and while no run finished;
     Invalid (422) for a ``size`` over :data:`OVERVIEW_MAX_PX`."""

@@ -15,9 +15,10 @@ import rasterio
 from rasterio.transform import from_origin
 from rasterio.windows import Window
 
-from app.geo.mosaic import SEVERITY, Mosaic, pixel_affine
+from app.geo.mosaic import Mosaic, pixel_affine
 from app.geo.raster import CogWriter, RasterGeo, georef_record
 from app.risk.decision import UNCERTAIN_BASE as U
+from app.risk.severity import SEVERITY
 from app.risk.taxonomy import IGNORE_INDEX
 
 CRS, GSD = "EPSG:32633", 0.05
@@ -142,3 +143,20 @@ def test_a_photo_finer_than_the_grid_keeps_its_hazards_and_one_as_fine_is_neares
     r0, c0 = round((same.top - Y0) / GSD), round((X0 - same.left) / GSD)  # the bounds snapped out to whole cells
     assert same.resolution_m == GSD and (same.grid[r0:r0 + H, c0:c0 + W] == levels).all()
     assert pixel_affine(footprint, W, H).a == pytest.approx(GSD)
+
+
+def test_the_written_mosaic_keeps_every_hazard_in_its_overviews(cog, tmp_path):
+    _, georef, levels = cog
+    footprint = georef["footprint_metric"]
+    mosaic = Mosaic([footprint], [GSD])
+    mosaic.paint(levels, footprint)
+    out = tmp_path / "flight.tif"
+    mosaic.write(out)
+    with rasterio.open(out) as src:
+        factors = src.overviews(1)
+        assert factors
+    for level in range(len(factors)):
+        with rasterio.open(out, overview_level=level) as ov:
+            values = ov.read(1)
+        # the two single level-5 pixels, the level-4 one and the uncertain 5 survive every halving
+        assert (values == 5).any() and (values == 4).any() and (values == U + 5).any(), f"overview {level}"

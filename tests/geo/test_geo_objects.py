@@ -12,10 +12,11 @@ import rasterio
 from rio_cogeo.cogeo import cog_validate
 
 from app.geo.footprint import footprint_polygons, nadir_corners, transformer
-from app.geo.mosaic import Mosaic, MosaicError, risk_colormap, worst
+from app.geo.mosaic import Mosaic, MosaicError, risk_colormap
 from app.geo.objects import NOT_ASSESSABLE, VEHICLE_NOTE, probable_objects
 from app.risk.decision import UNCERTAIN_BASE
 from app.risk.density import expected_people
+from app.risk.severity import worst
 from app.risk.tables import default_table
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX, LEVELS, NUM_CLASSES, PERSON_CLASS_ID
 

@@ -20,7 +20,7 @@ from rasterio.windows import Window
 from rio_cogeo.cogeo import cog_translate, cog_validate
 from rio_cogeo.profiles import cog_profiles
 
-from app.geo.mosaic import SEVERITY, risk_colormap
+from app.geo.mosaic import risk_colormap
 from app.geo.objects import assessed_objects
 from app.geo.orthomosaic import assess_window, margin_px
 from app.geo.raster import (
@@ -40,6 +40,7 @@ from app.risk.decision import default_rule
 from app.risk.density import expected_people
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
+from app.risk.severity import SEVERITY
 from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX, PERSON_CLASS_ID
 from app.risk.zone_params import ZoneParams

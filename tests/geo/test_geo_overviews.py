@@ -9,9 +9,10 @@ import pytest
 from rasterio.windows import Window
 
 from app.geo.mosaic import risk_colormap
-from app.geo.overviews import read_level, worst_pool
+from app.geo.overviews import read_level
 from app.geo.raster import CogWriter, gdal_env, read_georeference
 from app.risk.decision import UNCERTAIN_BASE
+from app.risk.severity import worst_pool
 from app.risk.taxonomy import IGNORE_INDEX
 from tests.geo.test_geo_orthomosaic import write_ortho
 

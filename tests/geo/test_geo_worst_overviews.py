@@ -17,11 +17,12 @@ from rio_cogeo.cogeo import cog_validate
 
 import app.geo.raster as raster
 from app.cli import main
-from app.geo.mosaic import SEVERITY, VALUE_BY_RANK, risk_colormap
-from app.geo.overviews import read_level, worst_pool
-from app.geo.raster import WORST_OVERVIEWS, CogWriter, gdal_env, read_georeference, worst_halve, worst_reduce
+from app.geo.mosaic import risk_colormap
+from app.geo.overviews import read_level
+from app.geo.raster import WORST_OVERVIEWS, CogWriter, gdal_env, read_georeference
 from app.geo.tiles import TILE, max_zoom, read_tile, tile_window
 from app.risk.decision import UNCERTAIN_BASE
+from app.risk.severity import SEVERITY, VALUE_BY_RANK, worst_halve, worst_pool, worst_reduce
 from app.risk.taxonomy import IGNORE_INDEX
 from tests.geo.test_geo_orthomosaic import write_ortho
 
