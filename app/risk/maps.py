@@ -50,8 +50,8 @@ def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
     pixels stay unlabelled. Levels are processed from the top down, so each dilation sees the original areas
     of its level. Only *probable* pixels of a level grow (value ``L`` itself); an uncertain pixel
     (``UNCERTAIN_BASE + L``) grows nothing, and inside a buffer of a level above the one it is treated as it
-    takes that buffer's level. Each dilation runs on the level's bounding box grown by its radius and a pixel
-    (:func:`grown_box`): no pixel outside lies within the radius of the level, so the result is the same.
+    takes that buffer's level. Each dilation runs on the boxes of :func:`grown_boxes` (the level's pixels grown by
+    the radius and a pixel): no pixel outside them lies within the radius of the level, so the result is the same.
     """
     out = risk.copy()
     for level in sorted(radii, reverse=True):
@@ -59,13 +59,11 @@ def buffer_levels(risk: np.ndarray, radii: Mapping[int, float]) -> np.ndarray:
         if radius <= 0:
             continue
         mask = risk == level
-        box = grown_box(mask, radius + 1)
-        if box is None:
-            continue
-        part = out[box]  # a view: the grown pixels land in ``out``
-        # effective_levels(out) is the levels below with the buffers above applied, so the higher level wins
-        grown = within(mask[box], radius) & (risk[box] != IGNORE_INDEX) & (effective_levels(part) < level)
-        part[grown] = level
+        for box in grown_boxes(mask, radius + 1):
+            part = out[box]  # a view: the grown pixels land in ``out``
+            # effective_levels(out) is the levels below with the buffers above applied, so the higher level wins
+            grown = within(mask[box], radius) & (risk[box] != IGNORE_INDEX) & (effective_levels(part) < level)
+            part[grown] = level
     return out
 
 
@@ -81,6 +79,32 @@ def grown_box(mask: np.ndarray, grow: int, even: bool = False) -> tuple[slice, s
     if even:
         y0, x0 = y0 - y0 % 2, x0 - x0 % 2
     return slice(y0, min(y + h + grow, mask.shape[0])), slice(x0, min(x + w + grow, mask.shape[1]))
+
+
+def grown_boxes(mask: np.ndarray, grow: int) -> list[tuple[slice, slice]]:
+    """Disjoint boxes (as :func:`grown_box` gives) that hold every pixel within ``grow`` px (Chebyshev) of a True
+    pixel of the bool (H, W) ``mask``: its bounding box grown by ``grow``, cut where more than ``2 * grow`` rows
+    or columns in a row hold no True pixel (a recursive XY cut), so that scattered pixels need not cover the map.
+    [] when it holds none."""
+    out, todo = [], [(0, 0, mask)]
+    while todo:
+        y0, x0, part = todo.pop()
+        for axis in (0, 1):
+            lines = np.flatnonzero(part.any(axis=1 - axis))
+            if not lines.size:
+                break
+            gaps = np.flatnonzero(np.diff(lines) > 2 * grow + 1)
+            if gaps.size:  # cut in the middle of the first wide gap
+                cut = int(lines[gaps[0]] + lines[gaps[0] + 1]) // 2
+                if axis == 0:
+                    todo += [(y0, x0, part[:cut]), (y0 + cut, x0, part[cut:])]
+                else:
+                    todo += [(y0, x0, part[:, :cut]), (y0, x0 + cut, part[:, cut:])]
+                break
+        else:
+            ys, xs = grown_box(part, grow)  # a cut leaves over ``grow`` empty lines on each side: no clip lost
+            out.append((slice(ys.start + y0, ys.stop + y0), slice(xs.start + x0, xs.stop + x0)))
+    return out
 
 
 def distance_to(mask: np.ndarray) -> np.ndarray:

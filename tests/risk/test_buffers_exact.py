@@ -1,8 +1,8 @@
-"""app.risk.maps.buffer_levels, which dilates each level on its bounding box grown by the radius, against the
+"""app.risk.maps.buffer_levels, which dilates each level on boxes around its pixels (grown_boxes), against the
 algorithm it replaced (a distance transform of the whole map per level, kept here only): the same levels bit for
 bit on the shipped model's maps of SDD val images at the orthomosaic bench's 1.79 cm/px (buffers of 112 and 56 px)
 and on crafted maps: hazards on every border and corner, no hazard, a radius larger than the map, uncertain and
-unlabelled pixels, random maps.
+unlabelled pixels, scattered hazards the boxes are cut between, random maps.
 
 :func:`sdd_maps` (the model's class ids, probabilities and levels under the shipped rule before the buffers) serves
 tests/geo/test_objects_exact.py too."""
@@ -11,12 +11,13 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import cv2
 import numpy as np
 import pytest
 
 from app.risk.buffers import DEFAULT
 from app.risk.decision import UNCERTAIN_BASE, default_rule, effective_levels, tail_probabilities
-from app.risk.maps import buffer_levels, drawn_levels, grown_box, within
+from app.risk.maps import buffer_levels, drawn_levels, grown_box, grown_boxes, within
 from app.risk.tables import default_table
 from app.risk.taxonomy import IGNORE_INDEX
 from tests.conftest import SDD, need_shared
@@ -82,6 +83,7 @@ def test_the_shipped_models_maps_get_the_same_buffers():
             same(ruled, {5: r5, 4: r5 / 2, 3: 3.0})
         same(ruled, {5: 112.0, 3: 40.0})  # a level with no buffer between two with one
     assert grown_any > 0
+    assert max(len(grown_boxes(m["ruled"] == 5, 113)) for m in sdd_maps()) > 1  # people apart: boxes cut
 
 
 def test_uncertain_values_of_the_model_get_the_same_buffers():
@@ -121,6 +123,37 @@ def test_random_maps(rng=np.random.default_rng(37)):
                           p=[0.5, 0.15, 0.1, 0.08, 0.04, 0.03, 0.02, 0.03, 0.02, 0.03])
         radii = {int(lv): float(rng.uniform(0, 70)) for lv in rng.choice([1, 2, 3, 4, 5], size=3, replace=False)}
         same(risk, radii)
+
+
+def test_scattered_hazards_cut_into_boxes(rng=np.random.default_rng(71)):
+    for _ in range(30):
+        h, w = rng.integers(40, 300, size=2)
+        risk = np.zeros((h, w), np.uint8)
+        for level in (5, 4, 3, 14):
+            n = int(rng.integers(0, 9))
+            risk[rng.integers(0, h, n), rng.integers(0, w, n)] = level
+        radius = int(rng.integers(1, 25))
+        assert len(grown_boxes(risk == 5, radius + 1)) >= 1 or not (risk == 5).any()
+        same(risk, {5: radius, 4: radius / 3, 3: 1})
+
+
+def test_the_boxes_are_disjoint_and_hold_every_pixel_near_the_mask(rng=np.random.default_rng(3)):
+    for _ in range(60):
+        h, w = rng.integers(1, 120, size=2)
+        mask = rng.random((h, w)) < rng.choice([0.0, 0.0005, 0.003, 0.05])
+        grow = int(rng.integers(0, 12))
+        boxes = grown_boxes(mask, grow)
+        cover = np.zeros((h, w), np.int64)
+        for ys, xs in boxes:
+            assert 0 <= ys.start < ys.stop <= h and 0 <= xs.start < xs.stop <= w
+            cover[ys, xs] += 1
+        near = cv2.dilate(mask.view(np.uint8), np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)) > 0
+        assert cover.max(initial=0) <= 1 and (cover[near] == 1).all()
+        assert (len(boxes) == 0) == (not mask.any())
+        if mask.any() and grow:
+            whole = grown_box(mask, grow)
+            assert sum((b[0].stop - b[0].start) * (b[1].stop - b[1].start) for b in boxes) <= \
+                (whole[0].stop - whole[0].start) * (whole[1].stop - whole[1].start)
 
 
 def test_the_grown_box_holds_the_mask_grown_and_is_clipped():
