@@ -70,6 +70,23 @@ def _component(key: str, cid: int, level: int, rows: np.ndarray, cols: np.ndarra
     return obj
 
 
+def _bands(mask: np.ndarray) -> list[tuple[slice, slice]]:
+    """Boxes, top to bottom, that hold every True pixel of the bool (H, W) ``mask`` and no 8-connected component
+    across two: the map cut at each even row next to a row without a True pixel, each band shrunk to the bounding
+    box of its pixels started on an even row and column (:func:`app.risk.maps.grown_box`). OpenCV's 8-connected
+    labelling numbers components by the first 2 x 2 block of each in raster order, so labelling these boxes in
+    turn numbers them as the whole map does."""
+    empty = ~mask.any(axis=1)
+    even = np.arange(2, mask.shape[0], 2)
+    cuts = even[empty[even - 1] | empty[even]].tolist()
+    out = []
+    for y0, y1 in zip([0, *cuts], [*cuts, mask.shape[0]]):
+        if not empty[y0:y1].all():
+            rows, cols = grown_box(mask[y0:y1], 0, even=True)
+            out.append((slice(rows.start + y0, rows.stop + y0), cols))
+    return out
+
+
 def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence[int], metres_per_pixel: float,
                      probs: np.ndarray | None = None, person_prob: np.ndarray | None = None,
                      no_count: str | None = None) -> list[dict]:
@@ -79,9 +96,8 @@ def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence
     risk table's level per class; ``probs`` (C, h, w) class probabilities (their mean over each component;
     None: not given); ``person_prob`` (h', w') the P(person) the expected count is taken from (the model's, or a
     map of record's: :func:`app.risk.density.record_person_prob`); None, or ``no_count`` given (why, e.g.
-    :data:`NOT_ASSESSABLE`): no expected count, ``count_note`` says why. Each class is labelled on the bounding
-    box of its pixels (started on even rows and columns: :func:`app.risk.maps.grown_box`), which finds the same
-    components in the same order as the whole map."""
+    :data:`NOT_ASSESSABLE`): no expected count, ``count_note`` says why. Each class is labelled on the boxes of
+    :func:`_bands`, which find the same components in the same order as the whole map."""
     if not metres_per_pixel > 0:
         raise ValueError("metres_per_pixel must be positive")
     shape = ids.shape
@@ -89,18 +105,16 @@ def probable_objects(ids: np.ndarray, levels: np.ndarray, table_levels: Sequence
     for key, cid in OBSERVED_IDS.items():
         level = int(table_levels[cid])
         mask = (ids == cid) & (levels == level)
-        box = grown_box(mask, 0, even=True)
-        if box is None:
-            continue
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask[box].view(np.uint8), connectivity=8)
-        for k in range(1, n):
-            x, y, w, h, pixels = (int(v) for v in stats[k])
-            if pixels < min_pixels(key, metres_per_pixel):
-                continue
-            rows, cols = np.nonzero(labels[y:y + h, x:x + w] == k)
-            rows, cols = rows + (y + box[0].start), cols + (x + box[1].start)
-            out.append(_component(key, cid, level, rows, cols, shape, metres_per_pixel, probs, person_prob,
-                                  no_count))
+        for box in _bands(mask):
+            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask[box].view(np.uint8), connectivity=8)
+            for k in range(1, n):
+                x, y, w, h, pixels = (int(v) for v in stats[k])
+                if pixels < min_pixels(key, metres_per_pixel):
+                    continue
+                rows, cols = np.nonzero(labels[y:y + h, x:x + w] == k)
+                rows, cols = rows + (y + box[0].start), cols + (x + box[1].start)
+                out.append(_component(key, cid, level, rows, cols, shape, metres_per_pixel, probs, person_prob,
+                                      no_count))
     return sorted(out, key=lambda o: -o["pixels"])
 
 

@@ -1,7 +1,8 @@
-"""app.geo.objects.probable_objects, which labels each observed class on the bounding box of its pixels, against the
+"""app.geo.objects.probable_objects, which labels each observed class on bands of its pixels' rows, against the
 algorithm it replaced (the whole map labelled per class, OpenCV's centroids; kept here only): the same objects,
 fields and order, on the shipped model's maps of SDD val images (tests/risk/test_buffers_exact.py's) and on crafted
-maps: components on the borders and corners, at odd offsets, of equal sizes (their order), no object, one pixel."""
+maps: components on the borders and corners, at odd offsets, of equal sizes (their order), random sparse specks, no
+object, one pixel."""
 
 from __future__ import annotations
 
@@ -84,6 +85,19 @@ def test_equal_components_at_odd_offsets_keep_their_order():
             ids, levels = _blocks(25, 52, [(c, y + dy, x + dx, h, w) for c, y, x, h, w in spots])
             got = same(ids, levels, 0.5)
             assert len(got) == 15 and len({o["pixels"] for o in got}) == 2
+
+
+def test_random_sparse_maps_of_equal_specks(rng=np.random.default_rng(11)):
+    """Many one- and two-pixel objects of each class, bands cut at every even row next to an empty one: their
+    order (ties of equal size) as the whole map's."""
+    for density in (0.002, 0.01, 0.05, 0.3):
+        for _ in range(6):
+            h, w = (int(v) for v in rng.integers(1, 140, size=2))
+            ids = rng.choice(np.array([3, PERSON_CLASS_ID, CAR, BICYCLE], np.uint8), size=(h, w),
+                             p=[1 - density, density / 2, density / 4, density / 4])
+            levels = TABLE.lut()[ids]
+            levels[rng.random((h, w)) < 0.05] = 15  # some uncertain: no objects there
+            same(ids, levels, 1.0)  # 1 m2 a pixel: every speck an object
 
 
 def test_diagonal_and_ring_shapes_and_uncertain_pixels():
