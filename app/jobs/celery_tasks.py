@@ -30,7 +30,8 @@ and sends a message for it. Cancel is the database flag that ``video_execution.r
 retrain at each progress report, whichever process runs it.
 
 A worker also computes an orthomosaic's windows for ``groundrisk predict ORTHO.tif`` run with
-GROUNDRISK_QUEUE=celery (``app.jobs.orthomosaic_tasks``: one task per window, on the same queue).
+GROUNDRISK_QUEUE=celery and for the ``ortho`` jobs of any worker (``app.jobs.orthomosaic_tasks``: one task per
+window, on the same queue; the job computes windows too, so one worker of concurrency 1 never waits on itself).
 
 Celery is imported only in this module's functions: a server with the embedded worker never imports it.
 """
@@ -145,8 +146,8 @@ def run_worker(settings: Settings) -> None:
     with session_factory() as session:
         model_versions.sync(session, model, settings.threads)
     log.info("model: %s", model.status)
-    runtime = Runtime(settings, session_factory, storage, model)
     app = celery_app(settings.broker_url)
+    runtime = Runtime(settings, session_factory, storage, model, orthomosaic_tasks.for_jobs(app, settings.stale_s))
     stopping, done, training = threading.Event(), threading.Event(), threading.Event()
     handoff: list[int | None] = []  # messages for other workers, sent once this one has stopped consuming
 

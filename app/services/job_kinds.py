@@ -30,12 +30,14 @@ from app.vocabulary import JobKind, JobStatus
 
 @dataclass(frozen=True)
 class Runtime:
-    """What job runners use besides their job: the server's settings, database, files and loaded model."""
+    """What job runners use besides their job: the server's settings, database, files and loaded model, and in a
+    ``groundrisk worker`` the fan-out of an ortho job's windows to the Celery workers (``orthomosaics.FanOut``)."""
 
     settings: Settings
     session_factory: sessionmaker[Session]
     storage: Storage
     model: ModelHandle
+    fan_out: orthomosaics.FanOut | None = None
 
 
 Runner = Callable[[Session, models.Job, Runtime, Callable[[], bool]], None]
@@ -65,7 +67,7 @@ def _video(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[]
 
 
 def _ortho(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:
-    orthomosaics.run(session, rt.storage, rt.settings, rt.model, job, stopping)
+    orthomosaics.run(session, rt.storage, rt.settings, rt.model, job, stopping, rt.fan_out)
 
 
 def _retrain(session: Session, job: models.Job, rt: Runtime, stopping: Callable[[], bool]) -> None:

@@ -41,7 +41,7 @@ from app.config import Settings
 from app.geo import features
 from app.geo.footprint import pixel_to_wgs84
 from app.geo.objects import NOT_ASSESSABLE
-from app.geo.orthomosaic import predict_orthomosaic
+from app.geo.orthomosaic import WindowRunner, predict_orthomosaic, recipe
 from app.geo.overviews import read_level
 from app.geo.raster import (
     RasterGeo,
@@ -184,16 +184,25 @@ def _image_cog(storage: Storage, media: models.Media) -> None:
         image_cog(src, out)
 
 
+FanOut = Callable[[dict, Path, tuple], WindowRunner]
+"""``fan_out(recipe, out_dir, here)``: the runner that spreads a run's windows over other processes
+(:func:`app.geo.orthomosaic.recipe`; its folder in ``out_dir``; ``here``: the run's loaded segmenter, table,
+rule, buffers and zone parameters, for the windows it computes itself). A ``groundrisk worker`` hands its jobs
+``app.jobs.orthomosaic_tasks.for_jobs`` (``Runtime.fan_out``); the embedded worker none."""
+
+
 def run(session: Session, storage: Storage, settings: Settings, model: ModelHandle, job: models.Job,
-        stopping: Callable[[], bool]) -> None:
-    """Do ortho ``job`` (claimed): the image COG if needed, then the windows into the layer COGs; finish it with
-    the run's summary, or stop it at a window on cancel or shutdown."""
+        stopping: Callable[[], bool], fan_out: FanOut | None = None) -> None:
+    """Do ortho ``job`` (claimed): the image COG if needed, then the windows into the layer COGs (computed here,
+    or with ``fan_out`` by the Celery workers and this job together, merged here: the same outputs); finish it
+    with the run's summary (``workers``: who computed how many windows), or stop it at a window on cancel or
+    shutdown (no window is sent or waited for after that, and the windows' folder goes with the run's)."""
     if model.segmenter is None:
         raise RuntimeError(model.status)
     segmenter = model.segmenter
     media, pred = job.media, job.prediction
     table = risk_tables.resolve(session)
-    rule, buffers = default_rule(), DEFAULT_BUFFERS
+    here = (segmenter, table, default_rule(), DEFAULT_BUFFERS, ZoneParams(radius_m=DEFAULT_RADIUS_M))
     jobs.progress(session, job, 0.02, "tiling the image")
     _image_cog(storage, media)
     def on_window(done: int, n: int) -> None:
@@ -203,10 +212,11 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
 
     settings.temp_dir.mkdir(parents=True, exist_ok=True)
     out = Path(tempfile.mkdtemp(prefix="ortho-", dir=settings.temp_dir))
+    path = original_path(storage, media)
     try:
-        info = predict_orthomosaic(original_path(storage, media), out, "ortho", segmenter, table, rule, buffers,
-                                   ZoneParams(radius_m=DEFAULT_RADIUS_M), window=settings.ortho_window_px,
-                                   on_window=on_window)
+        windows = None if fan_out is None else fan_out(recipe(path, *here), out, here)
+        info = predict_orthomosaic(path, out, "ortho", *here, window=settings.ortho_window_px, on_window=on_window,
+                                   run_windows=windows)
         for layer in LAYERS:
             storage.adopt(out / f"ortho.{layer}.tif", "ortho", f"{media.sha256}_{pred.id}-{layer}")
     except _Stopped as exc:
@@ -220,7 +230,8 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     pred.model_sha256 = info["model"]["sha256"]
     pred.domain = domain_check(storage, media, pred.id, info["scale"], segmenter.card.extra.get("domain"))
     keep = ("size", "windows", "window_px", "margin_px", "seen_share", "level_shares", "max_level",
-            "expected_people", "landing_zones", "probable_objects", "risk_table", "decision_rule", "buffers")
+            "expected_people", "landing_zones", "probable_objects", "risk_table", "decision_rule", "buffers",
+            "workers")
     jobs.finish(session, job, {k: info[k] for k in keep})
 
 
