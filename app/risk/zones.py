@@ -174,10 +174,15 @@ class _Grid:
     reason: str | None
 
 
-def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) -> _Grid:
+def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None, in_order: bool = True) -> _Grid:
     """Feasible centres of the grid (module docstring), checked in order: inside the image, clear of levels
     >= k by the radius, clear of each buffered level by radius + buffer; the first check that leaves none is
-    the reason no zone fits, said in words (metres too, with a scale)."""
+    the reason no zone fits, said in words (metres too, with a scale). ``in_order`` False (:func:`find_zones`,
+    which needs only whether a centre is left): the buffers are checked from the highest level down (the
+    default's widest first), so a map whose people's buffer leaves no place takes no distance to the other
+    levels (the same feasible centres; the reason is then that of the first check that left none in this order).
+    Each hazard level's distance is taken when a check first needs it, and for every level present once a centre
+    is left."""
     params, (h, w) = rp.params, lv.shape
     r, k = rp.radius_px, params.max_level
 
@@ -207,12 +212,16 @@ def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) 
             return grid
     del d_base
     counts = np.bincount(lv.ravel(), minlength=256)
-    for L in range(HAZARD_LEVEL, NUM_LEVELS):  # distance to the nearest pixel of each hazard level, exactly
-        if counts[L]:
+    present = [L for L in range(HAZARD_LEVEL, NUM_LEVELS) if counts[L]]
+
+    def level_distance(L: int) -> np.ndarray:  # to the nearest pixel of hazard level L, exactly
+        if L not in grid.d_level:
             grid.d_level[L] = _grid_distance(lv == L, oy, ox, s)
-    for L, b in rp.buffers_px.items():
+        return grid.d_level[L]
+
+    for L, b in sorted(rp.buffers_px.items(), reverse=not in_order):
         if L >= HAZARD_LEVEL:
-            ds = [grid.d_level[m] for m in range(L, NUM_LEVELS) if m in grid.d_level]
+            ds = [level_distance(m) for m in present if m >= L]
             d = np.minimum.reduce(ds) if ds else None
         else:
             d = _grid_distance((lv >= L) & (lv < NUM_LEVELS), oy, ox, s) if counts[L:NUM_LEVELS].any() else None
@@ -222,6 +231,7 @@ def _feasibility(lv: np.ndarray, rp: ResolvedParams, scale: GroundScale | None) 
                 grid.reason = (f"the buffer of {size(b)} around level {L} and higher (plus the radius {size(r)}) "
                                "leaves no place; lower that buffer or the radius")
                 return grid
+    grid.d_level = {L: level_distance(L) for L in present}  # level order, as the zones' reasons list them
     return grid
 
 
@@ -271,7 +281,7 @@ def find_zones(risk: np.ndarray, params: ZoneParams, scale: GroundScale | None =
     if h == 0 or w == 0 or params.top_n == 0:
         return []
     r, k = rp.radius_px, params.max_level
-    grid = _feasibility(lv, rp, scale)
+    grid = _feasibility(lv, rp, scale, in_order=False)
     if grid.reason is not None:
         return []
     feasible, gy, gx, ys, xs, s, d_level = grid.feasible, grid.gy, grid.gx, grid.ys, grid.xs, grid.s, grid.d_level

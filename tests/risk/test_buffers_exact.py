@@ -43,8 +43,8 @@ def whole_map_buffers(risk: np.ndarray, radii: dict[int, float]) -> np.ndarray:
 
 @lru_cache(maxsize=1)
 def sdd_maps() -> tuple[dict, ...]:
-    """Per val image of :data:`STEMS`: the shipped model's ``ids``, ``probs`` and the levels under the shipped rule
-    before the buffers (``ruled``), at 1.79 cm/px."""
+    """Per val image of :data:`STEMS`: the shipped model's ``ids``, ``probs``, confidence (``conf``) and the levels
+    under the shipped rule before the buffers (``ruled``), at 1.79 cm/px."""
     from app.imaging import decode_image
     from app.ml.segmenter import Segmenter
     from app.ml.shipped import resolve_model
@@ -59,7 +59,7 @@ def sdd_maps() -> tuple[dict, ...]:
         rgb = decode_image((images / f"{stem}.jpg").read_bytes(), f"{stem}.jpg")
         got = seg.predict(rgb, plan_for(seg, rgb.shape[1], rgb.shape[0], scale))
         ruled = drawn_levels(got.class_ids, table, tail_probabilities(got.probs, table), default_rule())
-        out.append({"stem": stem, "ids": got.class_ids, "probs": got.probs, "ruled": ruled})
+        out.append({"stem": stem, "ids": got.class_ids, "probs": got.probs, "conf": got.confidence, "ruled": ruled})
     return tuple(out)
 
 
