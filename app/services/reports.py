@@ -37,7 +37,7 @@ from app.geo.footprint import pixel_to_wgs84
 from app.geo.objects import NOT_ASSESSABLE
 from app.maps import ground, layers, zones
 from app.ml.cpu import cpu_info
-from app.ml.model_card import ModelCard
+from app.ml.model_card import ModelCard, sha256_file
 from app.risk import density, observation, sheltering
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.buffers import SafetyBuffers
@@ -379,13 +379,8 @@ ORTHO_PEOPLE = "expected count of the orthomosaic's run: the calibrated P(person
 
 @lru_cache(maxsize=64)
 def _file_sha256(path: Path, size: int, mtime_ns: int) -> str:
-    """The sha256 of the file at ``path`` (read in 1 MiB chunks); cached by its size and time (a run's COGs are
-    written once)."""
-    digest_ = hashlib.sha256()
-    with path.open("rb") as f:
-        while chunk := f.read(1 << 20):
-            digest_.update(chunk)
-    return digest_.hexdigest()
+    """The sha256 of the file at ``path``, cached by its size and time (a run's COGs are written once)."""
+    return sha256_file(path)
 
 
 def _cog_provenance(storage: Storage, media: models.Media, pred_id: int) -> dict:
