@@ -9,6 +9,7 @@ through the transform."""
 from __future__ import annotations
 
 import io
+from contextlib import contextmanager
 from dataclasses import replace
 
 import httpx
@@ -36,6 +37,17 @@ def _upload(c, flight: int, path, name: str) -> dict:
     (item,) = r.json()
     assert item["kind"] == "ortho", item
     return item
+
+
+@contextmanager
+def unrun_ortho(settings, tmp_path, flight_name: str):
+    """(client, flight id, media item) of an orthomosaic uploaded to a server without a model: its ortho job can
+    never finish, so it has no finished run."""
+    tif = write_ortho(tmp_path / "queued.tif", 600, 400)
+    with LiveServer(replace(settings, ortho_min_pixels=0, model=tmp_path / "absent.onnx")) as server, \
+            httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as c:
+        flight = c.post("/api/flights", json={"name": flight_name}).json()["id"]
+        yield c, flight, _upload(c, flight, tif, "queued.tif")
 
 
 @pytest.fixture(scope="module")
@@ -174,11 +186,7 @@ def test_the_overlay_draws_the_risk_overview_over_the_image_and_bad_asks_are_ref
 
 
 def test_a_run_not_finished_is_a_409_that_says_so(settings, tmp_path):
-    tif = write_ortho(tmp_path / "queued.tif", 600, 400)
-    with LiveServer(replace(settings, ortho_min_pixels=0, model=tmp_path / "absent.onnx")) as server, \
-            httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as c:
-        flight = c.post("/api/flights", json={"name": "queued"}).json()["id"]
-        item = _upload(c, flight, tif, "queued.tif")
+    with unrun_ortho(settings, tmp_path, "queued") as (c, _, item):
         r = c.get(f"/api/media/{item['id']}/layers/overlay.png", params={"size": 256})
         assert r.status_code == 409 and "no finished run of this orthomosaic yet" in r.json()["detail"], r.text
 

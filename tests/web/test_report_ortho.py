@@ -36,7 +36,7 @@ from tests.geo.test_geo_mosaic_ortho import _worst_covered
 from tests.geo.test_geo_orthomosaic import write_ortho
 from tests.geo.test_geo_volume import kml
 from tests.web.conftest import LiveServer, bearer, make_settings, wait_job
-from tests.web.test_ortho_overview import _row, _upload
+from tests.web.test_ortho_overview import _row, _upload, unrun_ortho
 
 W, H, GSD = 1200, 800, 0.018
 
@@ -248,11 +248,7 @@ def test_export_tif_over_the_cap_is_a_422_naming_a_resolution_that_fits(site):
 
 
 def test_an_orthomosaic_without_a_finished_run_is_said_not_a_500(settings, tmp_path):
-    tif = write_ortho(tmp_path / "queued.tif", 600, 400)
-    with LiveServer(replace(settings, ortho_min_pixels=0, model=tmp_path / "absent.onnx")) as server, \
-            httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as c:
-        flight = c.post("/api/flights", json={"name": "not run"}).json()["id"]
-        item = _upload(c, flight, tif, "queued.tif")
+    with unrun_ortho(settings, tmp_path, "not run") as (c, flight, item):
         r = c.get(f"/api/flights/{flight}/report.json")
         assert r.status_code == 200, r.text
         o = _media_item(r.json(), item["id"])["orthomosaic"]
