@@ -8,7 +8,6 @@ decompression bomb is refused without being decoded.
 from __future__ import annotations
 
 import io
-import warnings
 from datetime import datetime
 from pathlib import Path
 
@@ -59,9 +58,7 @@ def _load(img: Image.Image, name: str) -> None:
     # strict decoding is our policy; WeasyPrint sets this process-wide flag to True when it is imported
     ImageFile.LOAD_TRUNCATED_IMAGES = False
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            img.load()
+        img.load()
     except Exception as exc:
         raise ImageError(f"{name}: corrupt or truncated image data ({exc})") from exc
 

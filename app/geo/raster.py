@@ -121,12 +121,10 @@ def raster_georef(data: bytes) -> dict | None:
     :func:`app.geo.footprint.georeference`'s with ``kind: "raster"``: every number from the geotransform); None
     when ``data`` is not a georeferenced raster."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with gdal_env(), rasterio.MemoryFile(data) as mem, mem.open() as src:
-                if src.crs is None or src.transform.is_identity:
-                    return None
-                geo = georeference_of(src)
+        with gdal_env(), rasterio.MemoryFile(data) as mem, mem.open() as src:
+            if src.crs is None or src.transform.is_identity:
+                return None
+            geo = georeference_of(src)
     except (RasterioError, RasterError, OSError):
         return None
     return georef_record(geo)
@@ -151,20 +149,18 @@ def check_orthomosaic(path: str | Path, name: str, max_pixels: int) -> RasterGeo
     window-by-window run needs: a CRS and geotransform giving a ground scale, 8-bit samples, 1 (grey), 3 (RGB) or
     4 (RGBA) bands, at most ``max_pixels``; :class:`RasterError` naming the file and what is wrong otherwise."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", NotGeoreferencedWarning)
-            with gdal_env(), rasterio.open(path) as src:
-                if src.width * src.height > max_pixels:
-                    raise RasterError(f"{name}: {src.width}x{src.height} is {src.width * src.height / 1e6:.1f} Mpx, "
-                                      f"over the orthomosaic limit of {max_pixels / 1e6:.1f} Mpx")
-                if src.count not in (1, 3, 4):
-                    raise RasterError(f"{name}: {src.count} bands; an orthomosaic has 1 (grey), 3 (RGB) or 4 (RGBA)")
-                if any(dt != "uint8" for dt in src.dtypes):
-                    raise RasterError(f"{name}: {src.dtypes[0]} samples; an 8-bit orthomosaic is expected")
-                try:
-                    return georeference_of(src)
-                except RasterError as exc:
-                    raise RasterError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
+        with gdal_env(), rasterio.open(path) as src:
+            if src.width * src.height > max_pixels:
+                raise RasterError(f"{name}: {src.width}x{src.height} is {src.width * src.height / 1e6:.1f} Mpx, "
+                                  f"over the orthomosaic limit of {max_pixels / 1e6:.1f} Mpx")
+            if src.count not in (1, 3, 4):
+                raise RasterError(f"{name}: {src.count} bands; an orthomosaic has 1 (grey), 3 (RGB) or 4 (RGBA)")
+            if any(dt != "uint8" for dt in src.dtypes):
+                raise RasterError(f"{name}: {src.dtypes[0]} samples; an 8-bit orthomosaic is expected")
+            try:
+                return georeference_of(src)
+            except RasterError as exc:
+                raise RasterError(f"{name}: {str(exc).split(': ', 1)[-1]}") from None
     except RasterioError as exc:
         raise RasterError(f"{name}: not a readable GeoTIFF ({exc})") from exc
 
