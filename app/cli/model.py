@@ -46,7 +46,8 @@ commands = CommandGroup()
         help="loss weights (median freq / freq) ** P; 0 gives plain cross-entropy"),
     opt("--mosaic-prob", type=float, default=0.0,
         help="share of crops from k x k mosaics of images shrunk by k (altitude augmentation)"),
-    opt("--init-from", help="start from an exported ONNX model's weights (its card's arch must match)"),
+    opt("--init-from", help="start from an exported ONNX model's weights (its card's arch must match --arch, or "
+                            "be a shallower Lite, deepened into it)"),
     opt("--ema", type=float, default=0.0,
         help="validate and keep an exponential moving average of the weights with this decay per iteration "
              "(e.g. 0.995); 0: off"),

@@ -36,6 +36,15 @@ def _lite_weights(variant: int) -> str:
     return getattr(module, f"EfficientnetLite{variant}ModelFile").get_model_file_path()
 
 
+PADDING_SIZE = 224
+"""The image size every Lite variant's "same" padding is computed for. The EfficientNet code pads each strided
+convolution by a fixed amount computed from a nominal input size (its ImageNet size: 224 for Lite0, 240 for Lite1,
+260 for Lite2), whatever size the input has; all variants take Lite0's, so that Lite1 and Lite2 pad every stride-2
+convolution as Lite0 does and a trained Lite0 nests exactly in a deeper Lite (:mod:`app.training.deepen`). For
+Lite1 and Lite2 from ImageNet it moves the last stride-2 convolution's padding by one pixel (their weights were
+trained with their own), nothing a segmentation fine-tune at 768x512 notices."""
+
+
 class LiteSegFormer(nn.Module):
     """EfficientNet-Lite{0,1,2} features + ``SegformerDecodeHead``."""
 
@@ -48,9 +57,9 @@ class LiteSegFormer(nn.Module):
 
         name = f"efficientnet-lite{variant}"
         if pretrained:
-            enc = EfficientNet.from_pretrained(name, weights_path=_lite_weights(variant))
+            enc = EfficientNet.from_pretrained(name, weights_path=_lite_weights(variant), image_size=PADDING_SIZE)
         else:
-            enc = EfficientNet.from_name(name)
+            enc = EfficientNet.from_name(name, image_size=PADDING_SIZE)
         self.stem = nn.Sequential(enc._conv_stem, enc._bn0, nn.ReLU6())
         self.blocks = enc._blocks
         # the stride 4/8/16/32 features: the block before each later stride-2 block, and the last block

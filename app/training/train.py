@@ -48,6 +48,7 @@ from app.training.dataset import (
     load_pairs,
     read_split,
 )
+from app.training.deepen import deepen
 from app.training.distill import kd_loss, load_cache
 from app.training.neon import NeonCrops, WithNegatives, level5_classes, neon_images, no_person_loss
 
@@ -93,7 +94,7 @@ class TrainConfig:
     resume: bool = False
     # fine-tuning (groundrisk retrain): more (image, id label) file pairs to train on, added to the split's
     # (the split files may then be absent: the extras alone train, and validate); initial weights from an
-    # ONNX file's initializers (a model card's architecture must equal ``arch``)
+    # ONNX file's initializers (its card's architecture ``arch``, or a shallower Lite deepened into it: start_model)
     extra_train: list[tuple[str, str]] = field(default_factory=list)
     init_from: str | None = None
     # keep every BatchNorm layer's running statistics as loaded (its layers in eval mode while the rest trains):
@@ -266,6 +267,31 @@ def blend_with_start(model: torch.nn.Module, onnx_path: str, keep: float) -> tor
     return model
 
 
+def start_architecture(init_from: str) -> str | None:
+    """The architecture of the exported model ``init_from`` (its card's), None without a card."""
+    return load_card(init_from, verify=False).architecture if card_path_for(init_from).is_file() else None
+
+
+def start_model(cfg: TrainConfig) -> torch.nn.Module:
+    """The network to train: ``cfg.arch`` from ImageNet (``cfg.pretrained``), or loaded from ``cfg.init_from``:
+    its weights as they are when its card names ``cfg.arch`` (or it has no card), else deepened from the
+    shallower Lite it names (:mod:`app.training.deepen`: ``cfg.arch``'s ImageNet weights only in the added
+    blocks, which start as the identity)."""
+    source_arch = start_architecture(cfg.init_from) if cfg.init_from else None
+    if source_arch is None or source_arch == cfg.arch:
+        model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
+        if cfg.init_from:
+            init_from_onnx(model, cfg.init_from)
+        return model
+    source = build_model(source_arch, NUM_CLASSES, pretrained=False)
+    init_from_onnx(source, cfg.init_from)
+    model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained)
+    done = deepen(model, source)
+    log.info("deepened %s (%s) into %s: blocks %s added as the identity", cfg.init_from, source_arch, cfg.arch,
+             done["added"])
+    return model
+
+
 def start_class_weights(init_from: str | None) -> list[float] | None:
     """The loss weights the model in ``init_from`` was trained with (its card's ``training.class_weights``).
 
@@ -382,9 +408,7 @@ def _train(cfg: TrainConfig, out: Path, report: Progress | None) -> dict:
         log.info("NEON negatives: %.0f %% of samples from %s, weight %g, scales %s", 100 * cfg.neon_negatives,
                  ", ".join(neon["names"]), cfg.neon_weight, neon["scales"])
     person = level5_classes(default_table().levels)
-    model = build_model(cfg.arch, NUM_CLASSES, cfg.pretrained and not cfg.init_from)
-    if cfg.init_from:
-        init_from_onnx(model, cfg.init_from)
+    model = start_model(cfg)
     model = model.to(memory_format=torch.channels_last)
     train_mode(model, cfg.freeze_bn, cfg.freeze_encoder)
     average = WeightAverage(model, cfg.ema) if cfg.ema else None
