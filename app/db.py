@@ -15,6 +15,9 @@ from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 
 MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
 
+MAX_ROW_ID = 2**31 - 1
+"""The largest primary key a row can have (the tables' ids are ``INTEGER``: 32 bits on PostgreSQL)."""
+
 
 class Base(DeclarativeBase):
     """Declarative base of every ORM table (``app.models``)."""
@@ -27,6 +30,15 @@ def _sqlite_pragmas(dbapi_conn, _record) -> None:
     cur.execute("PRAGMA busy_timeout=5000")
     cur.execute("PRAGMA synchronous=NORMAL")
     cur.close()
+
+
+def get_row(session: Session, model: type, value: object):
+    """The row of ``model`` whose primary key is ``value``, None when there is none or ``value`` cannot be one
+    (not an int, a bool, or outside 1..:data:`MAX_ROW_ID`): for ids read from a document a client sent back,
+    such as a report to verify, which would otherwise overflow the database driver."""
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= MAX_ROW_ID:
+        return None
+    return session.get(model, value)
 
 
 def make_engine(database_url: str) -> Engine:

@@ -134,7 +134,7 @@ def signing_key(state: StateDep) -> dict:
 
 def _verdict(session, state, report: dict) -> dict:
     problem = signing.check_signature(report, state.signer.public_key)
-    mismatches, checked = reports.verify_hashes(session, report)
+    mismatches, checked = reports.verify_hashes(session, state.storage, report)
     return {"signature_valid": problem is None, "signature_problem": problem, "hashes_checked": checked,
             "hash_mismatches": mismatches, "valid": problem is None and not mismatches,
             "signed_sha256": report["signature"].get("signed_sha256") if problem is None else None}
@@ -149,7 +149,8 @@ async def _raw_body(request: Request) -> bytes:
              "as downloaded", "content": {"application/json": {"schema": {"type": "object"}}}}})
 def verify_report(body: Annotated[bytes, Depends(_raw_body)], session: SessionDep, state: StateDep) -> dict:
     """Check a downloaded report: its signature (unchanged since it was made, made by this installation), then
-    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule). The
+    every sha256 it names against the database (inputs, output maps, models, risk table, decision rule) and an
+    orthomosaic's COGs against the store's files, hashed again. The
     JSON is bounded before it is parsed (``app.reporting.received``: 413 past the largest report this server
     issues, 422 for duplicate keys). ``signed_sha256`` is given only for a valid signature."""
     return _verdict(session, state, report_from_json(body))

@@ -38,6 +38,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import models
+from app.db import get_row
 from app.models import utcnow
 from app.services.signing import canonical_json
 
@@ -179,7 +180,7 @@ def head_problem(session: Session, named: object) -> str | None:
     """Why a report's recorded chain head (:func:`chain_head`) no longer matches the trail, else None."""
     if not isinstance(named, dict) or not isinstance(named.get("head_id"), int):
         return None
-    event = session.get(models.AuditEvent, named["head_id"])
+    event = get_row(session, models.AuditEvent, named["head_id"])
     if event is None or event.sha256 != named.get("head_sha256"):
         return (f"audit event {named['head_id']}, the trail's head when the report was made, is "
                 f"{'gone' if event is None else 'changed'}: the audit trail was cut or rewritten")

@@ -33,6 +33,7 @@ from sqlalchemy.orm import Session
 
 import app
 from app import models
+from app.db import get_row
 from app.geo.footprint import pixel_to_wgs84
 from app.geo.objects import NOT_ASSESSABLE
 from app.maps import ground, layers, zones
@@ -728,33 +729,56 @@ def provenance_overview(session: Session) -> list[dict]:
     return out
 
 
-def verify_hashes(session: Session, report: dict) -> tuple[list[str], int]:
-    """(what no longer matches the database, how many hashes were checked) for a report's inputs, output
-    maps, models, risk table and decision rule."""
+def _stored_sha256(path: Path) -> str | None:
+    """The sha256 of the stored file at ``path`` read now (no cache: a check must read the bytes), None when
+    it is missing."""
+    try:
+        return sha256_file(path)
+    except OSError:
+        return None
+
+
+def verify_hashes(session: Session, storage: Storage, report: dict) -> tuple[list[str], int]:
+    """(what no longer matches, how many hashes were checked) for a report's inputs, output maps, models, risk
+    table and decision rule against the database, and an orthomosaic's COGs against the files in the store
+    (hashed again now)."""
     problems, checked = [], 0
 
-    def check(what: str, named: object, actual: object) -> None:
+    def check(what: str, named: object, actual: object, where: str = "the database") -> None:
         nonlocal checked
         if named is None:
             return
         checked += 1
         if named != actual:
-            problems.append(f"{what}: the report names {str(named)[:16]}…, the database has "
+            problems.append(f"{what}: the report names {str(named)[:16]}…, {where} has "
                             f"{str(actual)[:16] + '…' if actual else 'nothing'}")
+
+    def cogs(media: models.Media | None, ortho: dict) -> None:  # an orthomosaic section's run and its COGs
+        run, pred_id = part(ortho.get("run")), part(ortho.get("run")).get("prediction_id")
+        if media is None or not isinstance(pred_id, int) or isinstance(pred_id, bool):
+            return
+        pred = get_row(session, models.Prediction, pred_id)
+        check(f"orthomosaic {media.id} run {pred_id} model", part(run.get("model")).get("sha256"),
+              pred.model_sha256 if pred is not None and pred.media_id == media.id else None)
+        named = part(part(ortho.get("provenance")).get("cogs"))
+        for layer in orthomosaics.LAYERS:
+            check(f"orthomosaic {media.id} run {pred_id} {layer} COG", part(named.get(layer)).get("sha256"),
+                  _stored_sha256(orthomosaics.output_path(storage, media, pred_id, layer)), "the store")
 
     def part(value: object) -> dict:  # a part of a report sent back: whatever it holds, never a 500
         return value if isinstance(value, dict) else {}
 
     media_list = report.get("media")
     for item in map(part, media_list if isinstance(media_list, list) else []):
-        media = session.get(models.Media, item.get("id")) if isinstance(item.get("id"), int) else None
+        media = get_row(session, models.Media, item.get("id"))
         check(f"media {item.get('id')} ({item.get('filename')})", item.get("sha256"), media.sha256 if media else None)
         named = part(item.get("prediction"))
-        pred = session.get(models.Prediction, named.get("id")) if isinstance(named.get("id"), int) else None
+        pred = get_row(session, models.Prediction, named.get("id"))
         for key in ("mask_sha256", "confidence_sha256", "probs_sha256", "model_sha256"):
             check(f"prediction {named.get('id')} {key}", named.get(key), getattr(pred, key, None) if pred else None)
+        cogs(media, part(item.get("orthomosaic")))
     table = part(report.get("risk_table"))
-    stored = risk_tables.find(session, table.get("id")) if isinstance(table.get("id"), int) else None
+    stored = risk_tables.find(session, table.get("id"))
     check(f"risk table {table.get('id')}", table.get("levels_sha256"), digest(list(stored.levels)) if stored else None)
     rule = part(report.get("decision_rule"))
     try:

@@ -13,6 +13,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from sqlalchemy.orm import Session
 
 from app import models
+from app.db import get_row
 from app.risk import tables
 from app.risk.taxonomy import CLASSES
 from app.schemas import LevelChange, RiskEntry, RiskTableCreate, RiskTablePublic
@@ -50,8 +51,9 @@ def resolve(session: Session, table_id: int | None = None) -> tables.RiskTable:
 
 
 def find(session: Session, table_id: int) -> tables.RiskTable | None:
-    """The version ``table_id`` as a value, None when it is not stored (a report naming a table since removed)."""
-    row = session.get(models.RiskTable, table_id)
+    """The version ``table_id`` as a value, None when it is not stored (a report naming a table since removed) or
+    ``table_id`` cannot be an id."""
+    row = get_row(session, models.RiskTable, table_id)
     return None if row is None else as_table(row)
 
 

@@ -6,6 +6,7 @@ signature holds."""
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -119,6 +120,13 @@ def test_malformed_reports_get_a_4xx_or_a_plain_verdict(verify):
     odd = verify(b'{"media": [5, {"prediction": 3}], "risk_table": [], "decision_rule": {"name": 5}, '
                  b'"audit_chain": {"head_id": "x"}}', pdf=False)
     assert odd.status_code == 200 and odd.json()["hashes_checked"] == 0
+    huge = 2 ** 70  # past SQLite's integers: a plain mismatch, not an overflow's 500
+    far = verify(json.dumps({"media": [{"id": huge, "sha256": "ab", "prediction": {"id": -huge, "mask_sha256": "cd"},
+                                        "orthomosaic": {"run": {"prediction_id": huge}}}],
+                             "risk_table": {"id": huge, "levels_sha256": "ef"},
+                             "audit_chain": {"head_id": huge, "head_hash": "01"}}).encode(), pdf=False)
+    assert far.status_code == 200, far.text
+    assert far.json()["hashes_checked"] == 4 and len(far.json()["hash_mismatches"]) == 4
     assert verify(b"[1, 2]", pdf=False).status_code == 422
     assert verify(b"{not json", pdf=False).status_code == 422
     report = b'{"flight": {"id": 1}}'

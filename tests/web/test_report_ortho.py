@@ -258,3 +258,37 @@ def test_an_orthomosaic_without_a_finished_run_is_said_not_a_500(settings, tmp_p
         assert html.status_code == 200 and "no finished run of this orthomosaic yet" in html.text
         r = c.get(f"/api/flights/{flight}/export.tif")
         assert r.status_code == 409 and "no photo or orthomosaic" in r.json()["detail"], r.text
+
+
+def test_verify_hashes_the_orthomosaics_cogs_in_the_store_again(site):
+    """``POST /api/reports/verify`` reads each COG the report names from the store: one changed bit of the risk
+    COG, or the file gone, is a mismatch naming it (the signature still valid); put back, the report verifies."""
+    s = site
+    report = s.c.get(f"/api/flights/{s.flights['main']}/report.json").json()
+    o = _media_item(report, s.items["main"]["id"])["orthomosaic"]
+    pred_id, named = o["run"]["prediction_id"], o["provenance"]["cogs"]["risk"]["sha256"]
+
+    def verify(body: dict) -> dict:
+        r = s.c.post("/api/reports/verify", json=body, headers=bearer("regulator"))
+        assert r.status_code == 200, r.text
+        return r.json()
+
+    ok = verify(report)
+    assert ok["valid"] and not ok["hash_mismatches"], ok
+    stripped = json.loads(json.dumps(report))
+    _media_item(stripped, s.items["main"]["id"])["orthomosaic"]["provenance"]["cogs"] = {}
+    assert verify(stripped)["hashes_checked"] == ok["hashes_checked"] - len(orthomosaics.LAYERS)
+    path = _cog(s, "main", pred_id, "risk")
+    data = path.read_bytes()
+    what = f"orthomosaic {s.items['main']['id']} run {pred_id} risk COG: the report names {named[:16]}…, the store has"
+    try:
+        path.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+        bad = verify(report)
+        changed = hashlib.sha256(path.read_bytes()).hexdigest()
+        assert bad["signature_valid"] and not bad["valid"] and bad["hashes_checked"] == ok["hashes_checked"]
+        assert bad["hash_mismatches"] == [f"{what} {changed[:16]}…"]
+        path.unlink()
+        assert verify(report)["hash_mismatches"] == [f"{what} nothing"]
+    finally:
+        path.write_bytes(data)
+    assert verify(report)["valid"]
