@@ -11,7 +11,9 @@ or nodata) are unknown (255) and never landed on. Outputs, with the input's CRS,
   softmax 0..1): Cloud-Optimized GeoTIFFs;
 - ``NAME.geojson``: the footprint (EPSG:4326) with level shares and the expected people on the seen ground
   (:func:`app.risk.density.expected_people` window by window), and the best landing zones as points;
-- ``NAME.json``: provenance, scale, shares, timings, zones in pixels and degrees.
+- ``NAME.json``: provenance, scale, shares, timings, zones in pixels and degrees, and ``people_grid``
+  (:func:`people_grid`): the expected person area and the seen pixels of each block of :func:`block_px` raster
+  pixels, so that the people of any part of the mosaic (an operational volume) can be counted from them.
 
 Each window is :func:`assess_window`, computed by a :data:`WindowRunner`: one after another in this process
 (:func:`local_windows`), or on Celery workers from the run's :func:`recipe` (``GROUNDRISK_QUEUE=celery``:
@@ -47,8 +49,8 @@ from app.ml.segmenter import Segmenter
 from app.prediction import RiskResult, _write, landing_zones, plan_for
 from app.risk.buffers import SafetyBuffers
 from app.risk.decision import UNCERTAIN_BASE, DecisionRule, parse_rule, tail_probabilities
+from app.risk.density import FOOTPRINT_RANGE_M2, PERSON_FOOTPRINT_M2, expected_people
 from app.risk.density import WARNING as DENSITY_WARNING
-from app.risk.density import expected_people
 from app.risk.maps import buffer_levels, drawn_levels
 from app.risk.render import quantize_confidence
 from app.risk.scale import GroundScale
@@ -59,6 +61,19 @@ from app.risk.zone_params import ZoneParams
 
 DEFAULT_WINDOW_PX = 2048
 MIN_MARGIN_PX = 128
+BLOCK_PX = 512
+"""The side of a block of the people grid (raster pixels), doubled by :func:`block_px` for a large raster."""
+MAX_BLOCKS = 1024
+"""The most blocks a people grid has (about 20 bytes of JSON each)."""
+
+
+def block_px(width: int, height: int) -> int:
+    """The people grid's block side for a ``width`` x ``height`` raster: :data:`BLOCK_PX`, doubled until the grid
+    has at most :data:`MAX_BLOCKS` blocks (512 px up to 2^28 px: 96 blocks at 24 Mpx)."""
+    size = BLOCK_PX
+    while math.ceil(width / size) * math.ceil(height / size) > MAX_BLOCKS:
+        size *= 2
+    return size
 
 
 def _rgb(src, window) -> tuple[np.ndarray, np.ndarray | None]:
@@ -95,6 +110,43 @@ def _core_people(probs: np.ndarray, seen: np.ndarray, shape: tuple[int, int], ys
     return np.array([got.expected, got.low, got.high])
 
 
+def _edges(start: int, stop: int, offset: int, size: int) -> list[int]:
+    """The edges of the blocks of ``size`` px that the core pixels ``start..stop`` (in the read window, which starts
+    at raster pixel ``offset``) meet, in read-window pixels: ``start``, each block edge inside, ``stop``."""
+    first = (start + offset) // size + 1
+    return [start] + [e * size - offset for e in range(first, math.ceil((stop + offset) / size))] + [stop]
+
+
+def _core_blocks(probs: np.ndarray | None, seen: np.ndarray | None, risk_core: np.ndarray, shape: tuple[int, int],
+                 core: Window, read: Window, gsd_m: float, size: int) -> np.ndarray:
+    """(2, rows, cols) float64 over the blocks of ``size`` px the core meets (the first at raster block
+    ``(core.row_off // size, core.col_off // size)``): each block's part of :func:`_core_people`'s expected person
+    area (m², ``sum P(person) x cell area`` on the same cells, a block edge taken to the nearest cell edge as the
+    core's are) and its seen pixels (``risk_core`` not 255). The blocks of a core add up to its person area."""
+    ys = _edges(core.row_off - read.row_off, core.row_off - read.row_off + core.height, read.row_off, size)
+    xs = _edges(core.col_off - read.col_off, core.col_off - read.col_off + core.width, read.col_off, size)
+    out = np.zeros((2, len(ys) - 1, len(xs) - 1))
+    known = risk_core != IGNORE_INDEX
+    for i in range(len(ys) - 1):
+        for j in range(len(xs) - 1):
+            out[1, i, j] = np.count_nonzero(known[ys[i] - ys[0]:ys[i + 1] - ys[0], xs[j] - xs[0]:xs[j + 1] - xs[0]])
+    if probs is None:
+        return out
+    ph, pw = probs.shape[1:]
+    h, w = shape
+    rows, cols = [round(y * ph / h) for y in ys], [round(x * pw / w) for x in xs]
+    cells = (rows[-1] - rows[0]) * (cols[-1] - cols[0])
+    if not cells:
+        return out
+    cell_m2 = core.height * core.width / cells * gsd_m ** 2  # as expected_people takes it on the core
+    person = probs[PERSON_CLASS_ID] * seen
+    for i in range(len(rows) - 1):
+        for j in range(len(cols) - 1):
+            part = np.asarray(person[rows[i]:rows[i + 1], cols[j]:cols[j + 1]], np.float64)
+            out[0, i, j] = float(part.sum()) * cell_m2
+    return out
+
+
 def _core_objects(result: RiskResult, levels: np.ndarray, seen: np.ndarray | None, table: RiskTable, gsd_m: float,
                   core: Window, read: Window) -> list[dict]:
     """The probable objects of a read window whose centroid lies in its core, in raster pixels (each object is
@@ -125,7 +177,9 @@ def _separated(zones: list[dict], top_n: int) -> list[dict]:
 class WindowResult:
     """What one read window gives its core: the class ids, risk levels and quantized confidence of the core, its
     level and class counts, landing zones (raster pixels), expected people (expected, low, high), timings and
-    scale plan (None for a window outside the orthomosaic); ``worker``: who computed it (a fan-out's worker)."""
+    scale plan (None for a window outside the orthomosaic); ``worker``: who computed it (a fan-out's worker);
+    ``blocks``: its part of the people grid (:func:`_core_blocks`: person area and seen pixels of the blocks its
+    core meets, the first at block ``block_at`` (row, col))."""
 
     n: int
     ids: np.ndarray
@@ -139,14 +193,17 @@ class WindowResult:
     plan: dict | None
     worker: str = ""
     objects: list[dict] = field(default_factory=list)
+    blocks: np.ndarray = field(default_factory=lambda: np.zeros((2, 0, 0)))
+    block_at: tuple[int, int] = (0, 0)
 
     def save(self, path: Path) -> None:
         """Write it to ``path`` (``.npz``) atomically."""
         meta = {"n": self.n, "zones": self.zones, "timings": self.timings, "plan": self.plan, "worker": self.worker,
-                "objects": self.objects}
+                "objects": self.objects, "block_at": list(self.block_at)}
         tmp = path.with_name(path.name + ".part.npz")
         np.savez_compressed(tmp, ids=self.ids, risk=self.risk, confidence=self.confidence, counts=self.counts,
-                            class_counts=self.class_counts, people=self.people, meta=np.array(json.dumps(meta)))
+                            class_counts=self.class_counts, people=self.people, blocks=self.blocks,
+                            meta=np.array(json.dumps(meta)))
         tmp.replace(path)
 
     @classmethod
@@ -154,7 +211,8 @@ class WindowResult:
         with np.load(path) as z:
             meta = json.loads(str(z["meta"]))
             return cls(meta["n"], z["ids"], z["risk"], z["confidence"], z["counts"], z["class_counts"], z["people"],
-                       meta["zones"], meta["timings"], meta["plan"], meta["worker"], meta["objects"])
+                       meta["zones"], meta["timings"], meta["plan"], meta["worker"], meta["objects"], z["blocks"],
+                       tuple(meta["block_at"]))
 
 
 def margin_px(buffers: SafetyBuffers, gsd_m: float) -> int:
@@ -188,9 +246,13 @@ def assess_window(src, n: int, core: Window, read: Window, segmenter: Segmenter,
     ys = slice(core.row_off - read.row_off, core.row_off - read.row_off + core.height)
     xs = slice(core.col_off - read.col_off, core.col_off - read.col_off + core.width)
     none = np.zeros(256, np.int64)
+    size = block_px(src.width, src.height)
+    block_at = (core.row_off // size, core.col_off // size)
     if valid is not None and not valid.any():
         empty = np.full((core.height, core.width), IGNORE_INDEX, np.uint8)
-        return WindowResult(n, empty, empty, np.zeros_like(empty), none, none, np.zeros(3), [], {}, None)
+        blocks = _core_blocks(None, None, empty, rgb.shape[:2], core, read, gsd_m, size)
+        return WindowResult(n, empty, empty, np.zeros_like(empty), none, none, np.zeros(3), [], {}, None,
+                            blocks=blocks, block_at=block_at)
     result, ruled = _assess(rgb, segmenter, table, scale, rule, buffers)
     if valid is not None:
         outside = ~valid
@@ -206,7 +268,9 @@ def assess_window(src, n: int, core: Window, read: Window, segmenter: Segmenter,
     return WindowResult(n, ids, risk, quantize_confidence(result.confidence[ys, xs]),
                         np.bincount(risk.ravel(), minlength=256), np.bincount(ids.ravel(), minlength=256), people,
                         zones, dict(result.timings_ms), result.plan.to_dict(),
-                        objects=_core_objects(result, ruled, seen, table, gsd_m, core, read))
+                        objects=_core_objects(result, ruled, seen, table, gsd_m, core, read),
+                        blocks=_core_blocks(result.probs, seen, risk, rgb.shape[:2], core, read, gsd_m, size),
+                        block_at=block_at)
 
 
 WindowRunner = Callable[[Path, list[tuple[Window, Window]]], Iterator[WindowResult]]
@@ -302,9 +366,13 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
     counts = sum((w.counts for w in ordered), np.zeros(256, np.int64))
     class_counts = sum((w.class_counts for w in ordered), np.zeros(256, np.int64))
     people = np.zeros(3)
+    size = block_px(geo.width, geo.height)
+    grid = np.zeros((2, math.ceil(geo.height / size), math.ceil(geo.width / size)))
     timings = {"inference": 0.0, "postprocess": 0.0, "risk": 0.0}
     for w in ordered:
         people += w.people
+        (r, c), (_, bh, bw) = w.block_at, w.blocks.shape
+        grid[:, r:r + bh, c:c + bw] += w.blocks
         for k, v in w.timings.items():
             timings[k] = timings.get(k, 0.0) + v
     plan = next((w.plan for w in ordered if w.plan is not None), None)
@@ -330,6 +398,7 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
         "level_shares": shares, "max_level": max(present) if present else None,
         "class_shares": {name: float(class_counts[i] / seen) if seen else 0.0 for i, name in enumerate(CLASS_NAMES)},
         "expected_people": _people_summary(people, seen * geo.gsd_m ** 2 / 1e6),
+        "people_grid": people_grid(grid, size, geo.gsd_m),
         "landing_zones": best, "probable_objects": objects, "timings_ms": {k: round(v, 1) for k, v in timings.items()},
         "workers": dict(Counter(w.worker or "this process" for w in ordered)),
         "files": {k: p.name for k, p in names.items()} | {"geojson": f"{stem}.geojson", "json": f"{stem}.json"},
@@ -343,6 +412,23 @@ def predict_orthomosaic(path: Path, out_dir: Path, stem: str, segmenter: Segment
     _write(out_dir / f"{stem}.geojson", geojson_bytes(fc))
     _write(out_dir / f"{stem}.json", (json.dumps(info, indent=1) + "\n").encode())
     return info
+
+
+PEOPLE_GRID_BASIS = ("each block's expected person area (m², sum of the calibrated P(person) x cell area on its seen "
+                     "cells, of the windows' cores) and its seen pixels; its expected people are that area / "
+                     "footprint_m2, with the interval area / footprint_range_m2[1] .. area / footprint_range_m2[0] "
+                     "(app.risk.density); the blocks add up to the mosaic's expected_people")
+
+
+def people_grid(grid: np.ndarray, size: int, gsd_m: float) -> dict:
+    """The run's people grid as JSON: ``person_m2`` and ``seen_px`` per block of ``size`` raster pixels (rows from
+    the raster's top, the last row and column cut by its edge), the person area to 6 significant digits (so the
+    blocks add up to the whole mosaic's within a millionth of it), with what turns it into people."""
+    return {"block_px": size, "rows": int(grid.shape[1]), "cols": int(grid.shape[2]), "pixel_m2": gsd_m ** 2,
+            "person_m2": [[float(f"{v:.6g}") for v in row] for row in grid[0]],
+            "seen_px": [[int(v) for v in row] for row in grid[1]],
+            "footprint_m2": PERSON_FOOTPRINT_M2, "footprint_range_m2": list(FOOTPRINT_RANGE_M2),
+            "basis": PEOPLE_GRID_BASIS}
 
 
 def _people_summary(people: np.ndarray, seen_km2: float) -> dict:

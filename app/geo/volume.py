@@ -6,7 +6,8 @@ polygons together) or a KML document (its ``Polygon`` elements, holes included);
 longitude/latitude, or a self-intersecting polygon is refused with a :class:`VolumeError` that says why.
 :func:`coverage` measures areas in the UTM zone of the volume's centre; :func:`pixel_mask` lays the volume on a
 photo's pixel grid (which of its pixels lie inside) and :func:`contains` tells which points lie inside;
-:func:`seen_extent` is the ground an orthomosaic's run saw (its risk COG's known cells, from an overview).
+:func:`seen_extent` is the ground an orthomosaic's run saw (its risk COG's known cells, from an overview) and
+:func:`block_shares_inside` the share of each block of its people grid's seen cells inside the volume.
 """
 
 from __future__ import annotations
@@ -17,16 +18,21 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import rasterio
 from rasterio.features import rasterize, shapes
 from rasterio.transform import Affine
+from rasterio.windows import Window
 from shapely import make_valid
-from shapely.geometry import MultiPolygon, Point, Polygon, mapping, shape
+from shapely.affinity import affine_transform
+from shapely.geometry import MultiPolygon, Point, Polygon, box, mapping, shape
 from shapely.ops import transform, unary_union
+from shapely.prepared import prep
 from shapely.validation import explain_validity
 
 from app.errors import DomainError
 from app.geo.footprint import WGS84, transformer, utm_crs
 from app.geo.overviews import read_level
+from app.geo.raster import gdal_env
 from app.ml.processing import fit_longest
 from app.risk.taxonomy import IGNORE_INDEX
 
@@ -184,3 +190,35 @@ def seen_extent(risk_cog: Path, geotransform: tuple[float, ...], crs: str, width
     to_deg = transformer(crs, WGS84).transform
     seen = transform(to_deg, unary_union(parts)) if parts else Polygon()
     return {"geometry": mapping(seen) if not seen.is_empty else None, "cell_m": abs(level.a), "overview": f"{lw}x{lh}"}
+
+
+def block_shares_inside(volume: dict, risk_cog: Path, geotransform: tuple[float, ...], crs: str, block: int,
+                        rows: int, cols: int) -> np.ndarray:
+    """(rows, cols) float64: the share of each ``block`` x ``block`` px block of an orthomosaic (its risk COG's
+    grid: ``geotransform``, ``crs``) whose seen cells (a level, not 255) lie inside the volume, a cell being inside
+    when its centre is (as :func:`pixel_mask`). The volume is taken into the raster's CRS (its vertices) and its
+    pixels; a block it holds whole is 1 and one it misses 0 without reading anything; a block its edge crosses is
+    counted exactly, at full resolution: its COG window read and the volume rasterised on it (0 where the block
+    has no seen cell)."""
+    vol = transform(transformer(WGS84, crs).transform, make_valid(shape(volume)))
+    inv = ~Affine(*geotransform[:6])
+    vol_px = affine_transform(vol, [inv.a, inv.b, inv.d, inv.e, inv.xoff, inv.yoff])
+    shares = np.zeros((rows, cols))
+    if vol_px.is_empty:
+        return shares
+    whole = prep(vol_px)
+    with gdal_env(), rasterio.open(risk_cog) as src:
+        for i in range(rows):
+            for j in range(cols):
+                y0, x0 = i * block, j * block
+                y1, x1 = min(y0 + block, src.height), min(x0 + block, src.width)
+                cell = box(x0, y0, x1, y1)
+                if whole.contains(cell):
+                    shares[i, j] = 1.0
+                elif whole.intersects(cell):
+                    seen = src.read(1, window=Window(x0, y0, x1 - x0, y1 - y0)) != IGNORE_INDEX
+                    inside = rasterize([(vol_px, 1)], out_shape=seen.shape, transform=Affine.translation(x0, y0),
+                                       fill=0, dtype="uint8").astype(bool)
+                    n = np.count_nonzero(seen)
+                    shares[i, j] = np.count_nonzero(seen & inside) / n if n else 0.0
+    return shares

@@ -10,7 +10,8 @@ as map tiles of the image and of every layer.
 * :func:`run` (the job): :func:`app.geo.orthomosaic.predict_orthomosaic` under the default risk table, the
   shipped decision rule and the default safety buffers, its class, risk and confidence COGs kept as
   ``ortho/<sha>_<prediction>-<layer>.tif``, an image COG (``<sha>_image``) when the upload is not tiled with
-  overviews; progress per window; a cancel stops it at the next window.
+  overviews; progress per window; a cancel stops it at the next window. Its job's result keeps the run's
+  figures, its people grid among them (the expected people per block of the mosaic: the volume's count).
 * :func:`tile_png`: tile (z, x, y) of a layer (:mod:`app.geo.tiles`) coloured with the project's palettes.
 * :func:`overview_png`: the run's risk layer (or the image with it drawn over) as one small PNG of at most
   :data:`OVERVIEW_MAX_PX`, read from the COGs' overviews (:mod:`app.geo.overviews`): the flight map's hover.
@@ -230,8 +231,8 @@ def run(session: Session, storage: Storage, settings: Settings, model: ModelHand
     pred.model_sha256 = info["model"]["sha256"]
     pred.domain = domain_check(storage, media, pred.id, info["scale"], segmenter.card.extra.get("domain"))
     keep = ("size", "windows", "window_px", "margin_px", "seen_share", "level_shares", "max_level",
-            "expected_people", "landing_zones", "probable_objects", "risk_table", "decision_rule", "buffers",
-            "workers")
+            "expected_people", "people_grid", "landing_zones", "probable_objects", "risk_table", "decision_rule",
+            "buffers", "workers")
     jobs.finish(session, job, {k: info[k] for k in keep})
 
 

@@ -11,8 +11,12 @@ an image outside the model's validated domain is "not assessable here". Footprin
 shared ground once per image, in the people and in the area alike, so the density is an area-weighted mean of
 the images; the expected people on the covered ground is that density times the covered (union) area.
 An orthomosaic counts the ground its latest finished run saw (:func:`app.geo.volume.seen_extent`: its risk COG's
-known cells, not its bounds) and its landing zones inside; its people inside the volume are not counted (its run
-keeps no per-cell probabilities: said in *Not seen*).
+known cells, not its bounds), its landing zones inside and its people inside from the run's people grid
+(:func:`app.geo.orthomosaic.people_grid`: the expected person area and seen pixels of each block of the mosaic):
+each block adds its people times the exact share of its seen cells inside the volume
+(:func:`app.geo.volume.block_shares_inside`), i.e. its people are taken as spread evenly over its seen cells
+(:data:`ORTHO_COUNTED`); the area is those seen cells' own. A run made before runs kept the grid has its people
+inside the volume not counted (said in *Not seen*), as has a run outside the model's validated domain.
 No HTTP, no database session: the flight's rows and the gathered report items in, a dict out.
 """
 
@@ -24,8 +28,9 @@ import numpy as np
 
 from app import models
 from app.geo.features import photo_zone_features
-from app.geo.volume import contains, coverage, pixel_mask, seen_extent
+from app.geo.volume import block_shares_inside, contains, coverage, pixel_mask, seen_extent
 from app.risk import density
+from app.services import orthomosaics
 from app.services.geo import media_georef, no_footprint_why
 from app.vocabulary import MediaKind
 
@@ -34,8 +39,14 @@ NOT_SEEN = ("nothing is known there from this imagery: no people, vehicles, stru
 COUNTED = ("people counted on the cells of each analysed image that lie inside the volume, as the report counts "
            "them per image (expected count from the calibrated P(person); person regions of certified labels); "
            "overlapping images count their shared ground once each, in the people and the area alike")
-ORTHO_NOT_COUNTED = ("an orthomosaic's run keeps no per-cell probabilities, so its people inside the volume are not "
-                     "counted (its expected people on the whole mosaic are in its section)")
+ORTHO_NOT_COUNTED = ("its run was made before orthomosaic runs kept their people per block of the mosaic (and keeps "
+                     "no per-cell probabilities), so its people inside the volume are not counted (its expected "
+                     "people on the whole mosaic are in its section)")
+ORTHO_COUNTED = ("an orthomosaic's people inside the volume come from its run's people grid: the expected people of "
+                 "each {block} x {block} px block of the mosaic ({side:.3g} m a side), taken as spread evenly over "
+                 "the block's seen cells, times the exact share of those cells inside the volume (full resolution, "
+                 "a cell inside when its centre is); the area is those cells'; a block the volume's edge crosses "
+                 "is so an approximation, one it holds whole is its run's count")
 
 
 class VolumeEvidence:
@@ -100,7 +111,8 @@ class VolumeEvidence:
         self.images.append(row)
 
     def _add_ortho(self, media: models.Media, item: dict, risk_cog: Path | None) -> None:
-        """An orthomosaic: the ground its run saw as covered, its zones inside; its people not counted."""
+        """An orthomosaic: the ground its run saw as covered, its zones inside, its people inside from its run's
+        people grid (module docstring)."""
         georef = media_georef(media)
         if risk_cog is None or georef is None:
             why = (item.get("orthomosaic") or {}).get("no_run") or "no georeference"
@@ -121,13 +133,40 @@ class VolumeEvidence:
                 self.zones.append({"media_id": media.id, "filename": media.filename, "rank": z["rank"],
                                    "lon": z["lon"], "lat": z["lat"], "radius_m": z["radius_m"],
                                    "radius_px": z["radius_px"], "score": z["score"]})
-        self.images.append({
-            "media_id": media.id, "filename": media.filename,
-            "inside_share": coverage(seen["geometry"], [geometry])["covered_share"],  # of its seen ground
-            "zones_inside": sum(z["media_id"] == media.id for z in self.zones), "people": None,
-            "excluded": ORTHO_NOT_COUNTED,
-            "extent": f"the ground its run saw: its risk COG's known cells on its {seen['overview']} overview, less "
-                      f"one cell ({seen['cell_m']:.3g} m) where they border unknown ground (not its bounds)"})
+        row = {"media_id": media.id, "filename": media.filename,
+               "inside_share": coverage(seen["geometry"], [geometry])["covered_share"],  # of its seen ground
+               "zones_inside": sum(z["media_id"] == media.id for z in self.zones), "people": None,
+               "extent": f"the ground its run saw: its risk COG's known cells on its {seen['overview']} overview, less "
+                         f"one cell ({seen['cell_m']:.3g} m) where they border unknown ground (not its bounds)"}
+        people = item.get("people") or {}
+        grid = orthomosaics.latest_run(media)[1].get("people_grid")
+        if people.get("people") is None:
+            row["excluded"] = people.get("excluded") or "its run kept no expected people"
+        elif grid is None:
+            row["excluded"] = ORTHO_NOT_COUNTED
+        else:
+            row |= self._ortho_people(geometry, risk_cog, values, grid)
+        self.images.append(row)
+
+    def _ortho_people(self, geometry: dict, risk_cog: Path, values: dict, grid: dict) -> dict:
+        """An orthomosaic's people inside the volume from its run's people ``grid`` (module docstring): the row's
+        figures, its count added to the volume's; or ``excluded`` when no seen cell of it lies inside."""
+        size = grid["block_px"]
+        shares = block_shares_inside(geometry, risk_cog, values["transform"], values["crs"], size, grid["rows"],
+                                     grid["cols"])
+        seen_px = float((shares * np.asarray(grid["seen_px"], float)).sum())
+        if seen_px == 0:
+            return {"excluded": "no cell of the ground its run saw lies inside the volume"}
+        person_m2 = float((shares * np.asarray(grid["person_m2"], float)).sum())
+        low_fp, high_fp = grid["footprint_range_m2"]
+        got = density.ExpectedPeople(person_m2 / grid["footprint_m2"], person_m2 / high_fp, person_m2 / low_fp,
+                                     person_m2, seen_px * grid["pixel_m2"] / 1e6)
+        self.counts.append(got)
+        return {"people": round(got.count, 2), "people_low": round(got.low, 2), "people_high": round(got.high, 2),
+                "area_km2": got.area_km2, "density_per_km2": got.density_per_km2,
+                "basis": ORTHO_COUNTED.format(block=size, side=size * grid["pixel_m2"] ** 0.5),
+                "blocks": {"inside": int((shares == 1).sum()), "crossed": int(((shares > 0) & (shares < 1)).sum()),
+                           "of": int(shares.size)}}
 
     def section(self, person_recall: float | None) -> dict | None:
         """``report["sora"]["volume"]``: the volume's coverage, people and landing zones inside it, and what was
@@ -138,7 +177,8 @@ class VolumeEvidence:
         people = density.summary(self.counts, person_recall)
         dens = people["density_per_km2"]
         people["expected_on_covered"] = round(dens * cover["covered_m2"] / 1e6, 2) if dens is not None else None
-        people["method"] = COUNTED
+        ortho = next((r["basis"] for r in self.images if r.get("blocks") and r["people"] is not None), None)
+        people["method"] = COUNTED if ortho is None else f"{COUNTED}; {ortho}"
         not_seen_m2 = round(cover["area_m2"] - cover["covered_m2"], 1)
         touching = [r for r in self.images if r["inside_share"] > 0]
         statements = []
