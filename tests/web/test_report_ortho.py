@@ -177,14 +177,15 @@ def test_the_volume_counts_the_ground_the_run_saw_not_its_bounds(site):
     assert half - corner - 1.5 * band <= v["covered_m2"] <= half - corner + 0.002 * half
     assert v["covered_share"] == pytest.approx(v["covered_m2"] / v["area_m2"], abs=1e-3)  # areas: to 0.1 m²
     (row,) = v["images"]
-    assert row["media_id"] == s.items["main"]["id"] and row["people"] is None
-    assert "not counted" in row["excluded"] and "not its bounds" in row["extent"]
+    assert row["media_id"] == s.items["main"]["id"] and "not its bounds" in row["extent"]
+    assert row["people_low"] <= row["people"] <= row["people_high"]  # from the run's people grid (its left half)
+    assert "spread evenly over the block's seen cells" in row["basis"]
     assert row["inside_share"] == pytest.approx((half - corner) / (2 * half - corner), abs=0.003)
     _, result = _run(s, "main")
     left = [z for z in result["landing_zones"] if z["x"] < W / 2]
     assert row["zones_inside"] == len(left) == len(v["landing_zones"]) == 1
     assert (v["landing_zones"][0]["lon"], v["landing_zones"][0]["lat"]) == (left[0]["lon"], left[0]["lat"])
-    assert any("not counted" in line for line in v["not_seen"])
+    assert not any("not counted" in line for line in v["not_seen"])
 
 
 def test_report_html_shows_the_section(site):
