@@ -1,6 +1,7 @@
 // The flight map (/flights/{id}/map): photo and orthomosaic footprints from export.geojson on a Leaflet map (the
 // vendored static/vendor/leaflet), filled in the colour of their highest risk level (hovered: the photo with its
-// risk layer and its validated-domain check; an orthomosaic's risk overview also laid on its footprint's bounds),
+// risk layer and its validated-domain check), each run orthomosaic's risk layer in place as Web Mercator tiles
+// (/api/media/{id}/maptiles/risk/{z}/{x}/{y}.png: a layer of its own, toggled, on at first),
 // landing zones as circles to scale, the probable people and vehicles as points in their level's colour (a layer
 // of their own, toggled; a click gives their figures), the operational volume's outline with the part the imagery
 // did not see in grey; a click on a footprint opens its viewer; analysts upload the volume (GeoJSON or KML) here. Without a basemap the map is blank ground with a scale bar and the
@@ -94,21 +95,33 @@ function objectMarker(L, f, levels) {
   return mark;
 }
 
-/** On hover, an orthomosaic's risk overview on its footprint's bounds (the footprint's fill made clear). */
-function hoverRisk(L, map, shape) {
-  const p = shape.feature.properties;
-  if (p.media_kind !== "ortho" || p.max_level === null || p.max_level === undefined) return;
-  let image = null;
-  shape.on("mouseover", () => {
-    image = L.imageOverlay(`/api/media/${p.media_id}/layers/risk.png?size=512`, shape.getBounds(),
-                           { opacity: 0.85, interactive: false, className: "map-ortho-risk" }).addTo(map);
-    shape.setStyle({ fillOpacity: 0 });
+/** Each orthomosaic's risk layer in place: its Web Mercator tiles (the run's risk COG warped, the worst level of
+ * every cell a tile pixel meets) from zoom 0 to its TileJSON's maxzoom (two past its native resolution; the map
+ * zoomed further scales them up), drawn only over its bounds; its footprint keeps its outline, its fill made clear
+ * while the layer is shown. Resolves to the layer group (empty without a finished orthomosaic run). */
+async function orthoRiskLayers(L, map, shapes) {
+  const group = L.layerGroup();
+  const orthos = shapes.filter((shape) => {
+    const p = shape.feature.properties;
+    return p.media_kind === "ortho" && p.max_level !== null && p.max_level !== undefined;
   });
-  shape.on("mouseout", () => {
-    image?.remove();
-    image = null;
-    shape.setStyle({ fillOpacity: 0.45 });
-  });
+  const placed = await Promise.all(orthos.map(async (shape) => {
+    const id = shape.feature.properties.media_id;
+    const doc = await api(`/api/media/${id}/maptiles/risk.json`).catch(() => null);  // a run since replaced
+    if (!doc) return null;
+    const [west, south, east, north] = doc.bounds;
+    L.tileLayer(doc.tiles[0], { bounds: L.latLngBounds([south, west], [north, east]), minZoom: doc.minzoom,
+                                maxNativeZoom: doc.maxzoom, maxZoom: map.getMaxZoom(), opacity: 0.85,
+                                zIndex: 2, className: "map-ortho-risk" }).addTo(group);  // over a basemap
+    return shape;
+  }));
+  const covered = placed.filter(Boolean);
+  const show = (on) => {
+    if (on) group.addTo(map);
+    else group.remove();
+    for (const shape of covered) shape.setStyle({ fillOpacity: on ? 0 : 0.45 });
+  };
+  return { group, count: covered.length, show };
 }
 
 /** The map of #flight-map-page (Leaflet's `L` loaded before): footprints, zones, the volume and its upload. */
@@ -140,8 +153,11 @@ export async function startFlightMap() {
   }).addTo(map);
   layer.eachLayer((shape) => {
     shape.getElement()?.setAttribute("data-media-id", shape.feature.properties.media_id);
-    hoverRisk(L, map, shape);
   });
+  const orthoRisk = await orthoRiskLayers(L, map, layer.getLayers());
+  const orthoToggle = document.getElementById("map-ortho-risk");
+  document.getElementById("map-ortho-count").textContent = String(orthoRisk.count);
+  orthoToggle.addEventListener("change", () => orthoRisk.show(orthoToggle.checked));
   for (const z of zones) {
     const [lng, lat] = z.geometry.coordinates;
     const radius = z.properties.radius_m;
@@ -160,6 +176,7 @@ export async function startFlightMap() {
   const bounds = layer.getBounds();
   if (areas.length) bounds.extend(areaLayer.getBounds());
   if (bounds.isValid()) map.fitBounds(bounds, { padding: [24, 24] });
+  orthoRisk.show(orthoToggle.checked);  // once in view: no tiles asked for the first view
   document.getElementById("volume-summary").textContent = volumeText(fc.properties.operational_volume, zones.length);
   const input = document.getElementById("volume-file");
   input?.addEventListener("change", () => uploadVolume(root.dataset.flightId, input,

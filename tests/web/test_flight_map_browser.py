@@ -3,9 +3,10 @@ footprints are drawn in their max level's colour, the scale bar and the cursor's
 footprint shows its photo with the risk layer, a photo without a footprint is named, an operational volume
 uploaded on the page is outlined with its coverage said, and a click on a footprint opens its viewer; the probable
 people and vehicles are drawn one marker per export.geojson point in their level's colour, their popups give the
-expected count (or "not assessable here" outside the validated domain) and their toggle hides them; hovering an
-orthomosaic lays its run's risk overview on its footprint and says its domain check, and a click opens its viewer,
-whose banner says it is outside the validated domain. Skipped without playwright or /usr/bin/chromium unless CI
+expected count (or "not assessable here" outside the validated domain) and their toggle hides them; an
+orthomosaic's risk layer lies in place as Web Mercator tiles (app/geo/map_tiles.py) that load over its footprint,
+opaque over the mosaic, with a toggle; hovering it says its domain check, and a click opens its viewer, whose
+banner says it is outside the validated domain. Skipped without playwright or /usr/bin/chromium unless CI
 is set."""
 
 from __future__ import annotations
@@ -140,8 +141,8 @@ def test_probable_people_and_vehicles_are_drawn_with_their_figures(page, live_se
     assert "probable person" in legend and "probable vehicle" in legend
 
 
-def test_an_orthomosaic_hovered_shows_its_risk_overview_and_domain_and_opens_its_viewer(browser, settings,  # noqa: F811
-                                                                                       tmp_path):
+def test_an_orthomosaic_shows_its_risk_layer_in_place_its_domain_and_opens_its_viewer(browser, settings,  # noqa: F811
+                                                                                        tmp_path):
     tif = write_ortho(tmp_path / "high.tif", 1200, 800, gsd=0.10)  # 10 cm/px: outside the tiny card's 0.5-8
     with LiveServer(replace(settings, ortho_min_pixels=0)) as server:
         with httpx.Client(base_url=server.url, timeout=60, headers=bearer("analyst")) as http:
@@ -152,22 +153,47 @@ def test_an_orthomosaic_hovered_shows_its_risk_overview_and_domain_and_opens_its
             assert wait_job(http.get, item["prediction"]["job"]["id"], timeout=300)["status"] == "done"
         context, pg, errors = logged_in_page(browser, server.url, "analyst", (1400, 900))
         try:
+            failed = []
+            pg.on("response", lambda r: "/maptiles/" in r.url and r.status != 200 and failed.append(r.url))
             pg.goto(f"/flights/{flight}/map")
             pg.wait_for_selector("#flight-map-page[data-ready='true']")
+            assert pg.inner_text("#map-ortho-count") == "1"
             shape = pg.locator(f"path[data-media-id='{item['id']}']")
+            assert shape.get_attribute("fill-opacity") == "0"  # the risk layer in place shows through
+            pg.wait_for_function("() => { const t = [...document.querySelectorAll('.map-ortho-risk img')];"
+                                 " return t.length > 0 && t.every((i) => i.complete && i.naturalWidth === 256); }")
+            tiles = pg.locator(".map-ortho-risk img.leaflet-tile")
+            srcs = [tiles.nth(i).get_attribute("src") for i in range(tiles.count())]
+            assert all(f"/api/media/{item['id']}/maptiles/risk/" in src for src in srcs), srcs
             box = shape.bounding_box()
+            boxes = [tiles.nth(i).bounding_box() for i in range(tiles.count())]
+            assert min(b["x"] for b in boxes) <= box["x"] + 1 and min(b["y"] for b in boxes) <= box["y"] + 1
+            assert max(b["x"] + b["width"] for b in boxes) >= box["x"] + box["width"] - 1
+            assert max(b["y"] + b["height"] for b in boxes) >= box["y"] + box["height"] - 1  # over the footprint
+            centre = (box["x"] + box["width"] * 0.6, box["y"] + box["height"] * 0.6)  # inside the mosaic
+            alpha = pg.evaluate("""([x, y]) => {
+                const img = [...document.querySelectorAll('.map-ortho-risk img')].find((i) => {
+                  const r = i.getBoundingClientRect();
+                  return x >= r.left && x < r.right && y >= r.top && y < r.bottom; });
+                const r = img.getBoundingClientRect();
+                const c = document.createElement('canvas');
+                c.width = c.height = 256;
+                const g = c.getContext('2d');
+                g.drawImage(img, 0, 0);
+                return g.getImageData(Math.floor((x - r.left) / r.width * 256),
+                                      Math.floor((y - r.top) / r.height * 256), 1, 1).data[3]; }""", list(centre))
+            assert alpha == 255, "the risk layer's tile is opaque over the mosaic"
+            pg.uncheck("#map-ortho-risk")  # the layer's toggle: off, the footprint filled again
+            assert pg.locator(".map-ortho-risk").count() == 0 and shape.get_attribute("fill-opacity") == "0.45"
+            pg.check("#map-ortho-risk")
+            pg.wait_for_selector(".map-ortho-risk img.leaflet-tile-loaded")
+            assert shape.get_attribute("fill-opacity") == "0"
             pg.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
-            overview = pg.wait_for_selector("img.map-ortho-risk")
-            pg.wait_for_function("img => img.complete && img.naturalWidth === 512", arg=overview)
-            assert f"/api/media/{item['id']}/layers/risk.png?size=512" in overview.get_attribute("src")
-            placed = overview.bounding_box()  # on the footprint's bounds
-            assert abs(placed["width"] - box["width"]) < 3 and abs(placed["height"] - box["height"]) < 3
             tip = pg.wait_for_selector(".leaflet-tooltip img.map-layer")
             pg.wait_for_function("img => img.complete && img.naturalWidth > 0", arg=tip)
             assert "Warning: outside the validated domain: GSD 10 cm/px outside the validated range" in \
                 pg.inner_text(".leaflet-tooltip")
-            pg.mouse.move(5, 5)
-            pg.wait_for_selector("img.map-ortho-risk", state="detached")
+            assert not failed, failed
             pg.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
             pg.wait_for_url(re.compile(rf"/media/{item['id']}$"))
             pg.wait_for_selector("#ortho-page[data-ready='true']")
