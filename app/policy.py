@@ -71,6 +71,8 @@ POLICY: dict[tuple[str, str], tuple[str, ...]] = {
     ("GET", "/api/media/{media_id}/layers/{layer}.png"): EVERYONE,
     ("GET", "/api/media/{media_id}/data/{kind}.png"): EVERYONE,
     ("GET", "/api/media/{media_id}/tiles/{layer}/{z}/{x}/{y}.png"): EVERYONE,  # an orthomosaic's tiles (issue 37)
+    ("GET", "/api/media/{media_id}/maptiles/{layer}/{z}/{x}/{y}.png"): EVERYONE,  # in place on a web map
+    ("GET", "/api/media/{media_id}/maptiles/{layer}.json"): EVERYONE,  # their TileJSON
     # --- jobs
     ("GET", "/api/jobs/{job_id}"): EVERYONE,
     ("POST", "/api/jobs/{job_id}/retry"): ANALYSTS,
