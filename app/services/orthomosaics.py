@@ -14,7 +14,8 @@ as map tiles of the image and of every layer.
   figures, its people grid among them (the expected people per block of the mosaic: the volume's count).
 * :func:`tile_png`: tile (z, x, y) of a layer (:mod:`app.geo.tiles`) coloured with the project's palettes.
 * :func:`overview_png`: the run's risk layer (or the image with it drawn over) as one small PNG of at most
-  :data:`OVERVIEW_MAX_PX`, read from the COGs' overviews (:mod:`app.geo.overviews`): the flight map's hover.
+  :data:`OVERVIEW_MAX_PX`, read from the COGs' overviews (:mod:`app.geo.overviews`): the report's overview and
+  the flight map's hover preview (the map lays the risk in place from :mod:`app.geo.map_tiles`).
 * :func:`domain_check`: the run's validated-domain check (:func:`app.ml.domain.check_score`, the photos' rule and
   wording): the transform's GSD through the run's scale plan against the card's validated range, and the mean
   uncertainty over the seen ground from the confidence COG's overview; stored on the prediction.
