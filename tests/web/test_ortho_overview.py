@@ -1,9 +1,9 @@
-"""An orthomosaic on the flight map, through a real server: two GeoTIFFs the test writes, at 1.8 cm/px (inside
-the tiny model card's validated 0.5-8 cm/px) and at 10 cm/px (outside), are uploaded and run by their ortho jobs.
-Each run's validated-domain check is the photos' rule and wording, its score the confidence COG's overview's
-(recomputed here from the COG); the small risk overview (the report's; the map's hover preview) is the risk
-COG's overview level in the risk palette, the worst level of each block (recomputed here block by block), and the
-overlay draws it over the image; a 409 while no run finished, bad sizes and tables refused; the run's probable objects are on export.geojson
+"""An orthomosaic on the flight map, through a real server: two GeoTIFFs the test writes, at 1.8 cm/px (inside the tiny
+model card's validated 0.5-8 cm/px) and at 10 cm/px (outside), are uploaded and run by their ortho jobs. Each run's
+validated-domain check is the photos' rule and wording, its score the confidence COG's overview's (recomputed here
+from the COG); the small risk overview (the report's; the map's hover preview) is the risk COG's overview level in
+the risk palette, the worst level of each block (recomputed here block by block), and the overlay draws it over the
+image; a 409 while no run finished, bad sizes and tables refused; the run's probable objects are on export.geojson
 through the transform."""
 
 from __future__ import annotations
