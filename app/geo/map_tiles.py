@@ -172,14 +172,19 @@ def layer_rgba(layer: str, data: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.dstack([rgb, np.where(valid, 255, 0).astype(np.uint8)])
 
 
+def layer_bands(path: Path, layer: str) -> tuple[int, ...]:
+    """The bands a tile of ``layer`` reads from its COG at ``path``: RGB of the image (grey thrice), else band 1."""
+    if layer != "image":
+        return (1,)
+    with gdal_env(), rasterio.open(path) as src:
+        return (1, 2, 3) if src.count >= 3 else (1, 1, 1)
+
+
 def map_tile_png(path: Path, layer: str, z: int, x: int, y: int) -> bytes:
     """XYZ tile (z, x, y) of ``layer`` (``image``, ``class``, ``risk``, ``confidence``: its COG at ``path``) as an
     RGBA PNG (:func:`layer_rgba`); NotFound for a tile off the raster's grid."""
-    bands = (1,)
-    if layer == "image":
-        with gdal_env(), rasterio.open(path) as src:
-            bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
-    return encode_png(layer_rgba(layer, *read_map_tile(path, z, x, y, bands)), compression=1, flat=False)
+    data, valid = read_map_tile(path, z, x, y, layer_bands(path, layer))
+    return encode_png(layer_rgba(layer, data, valid), compression=1, flat=False)
 
 
 def tilejson(path: Path, url: str, name: str) -> dict:

@@ -42,6 +42,7 @@ from app import models
 from app.config import Settings
 from app.geo import features
 from app.geo.footprint import pixel_to_wgs84
+from app.geo.map_tiles import layer_bands, layer_rgba
 from app.geo.objects import NOT_ASSESSABLE
 from app.geo.orthomosaic import WindowRunner, predict_orthomosaic, recipe
 from app.geo.overviews import read_level
@@ -63,7 +64,7 @@ from app.ml.processing import fit_longest
 from app.ml.scale_policy import ScalePlan
 from app.risk.buffers import DEFAULT as DEFAULT_BUFFERS
 from app.risk.decision import default_rule
-from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_jpeg, encode_png, overlay
+from app.risk.render import colorize_levels, encode_jpeg, encode_png, overlay
 from app.risk.severity import worst_pool
 from app.risk.taxonomy import CLASS_NAMES, IGNORE_INDEX
 from app.risk.zone_params import ZoneParams
@@ -354,17 +355,5 @@ def tile_png(path: Path, media: models.Media, layer: str, z: int, x: int, y: int
     if where is None:
         raise NotFound(f"tile {z}/{x}/{y} lies outside orthomosaic {media.id} (zoom 0 to "
                        f"{max_zoom(media.width, media.height)})")
-    if layer == "image":
-        with gdal_env(), rasterio.open(path) as src:
-            bands = (1, 2, 3) if src.count >= 3 else (1, 1, 1)
-        data, valid = read_tile(path, where, bands)
-        rgb = np.ascontiguousarray(data.transpose(1, 2, 0))
-    else:
-        (values,), valid = read_tile(path, where, (1,))
-        if layer == "confidence":
-            rgb = confidence_heatmap(values.astype(np.float32) / 255.0)
-        else:
-            rgb = colorize_classes(values) if layer == "class" else colorize_levels(values)
-            valid &= values != IGNORE_INDEX
-    alpha = np.where(valid, 255, 0).astype(np.uint8)
-    return encode_png(np.dstack([rgb, alpha]).reshape(TILE, TILE, 4), compression=1, flat=False)
+    data, valid = read_tile(path, where, layer_bands(path, layer))
+    return encode_png(layer_rgba(layer, data, valid).reshape(TILE, TILE, 4), compression=1, flat=False)
