@@ -41,14 +41,14 @@ from rasterio.windows import Window
 from rasterio.windows import from_bounds as window_from_bounds
 
 from app.errors import NotFound
-from app.geo.raster import WORST_OVERVIEWS, gdal_env
+from app.geo.footprint import WGS84
+from app.geo.raster import gdal_env, has_worst_overviews
 from app.geo.tiles import TILE
 from app.risk.render import colorize_classes, colorize_levels, confidence_heatmap, encode_png
 from app.risk.severity import SEVERITY, VALUE_BY_RANK, worst_reduce
 from app.risk.taxonomy import IGNORE_INDEX
 
 MERCATOR = "EPSG:3857"
-WGS84 = "EPSG:4326"
 HALF_WORLD_M = math.pi * 6378137.0
 """Half the Web Mercator world's width in EPSG:3857 metres: x and y run from -HALF_WORLD_M to HALF_WORLD_M."""
 ZOOMS_PAST_NATIVE = 2
@@ -109,7 +109,7 @@ def read_map_tile(path: Path, z: int, x: int, y: int, bands: tuple[int, ...]) ->
         if not grid.meets(z, x, y):
             raise NotFound(f"map tile {z}/{x}/{y} is off the orthomosaic (its tiles: zoom 0 to {grid.max_zoom}, "
                            "over its bounds)")
-        worst = src.tags().get("OVERVIEW_RESAMPLING") == WORST_OVERVIEWS
+        worst = has_worst_overviews(src)
         level, factor = None, 1
         for i, f in enumerate(src.overviews(1)):
             if grid.cell_m * f <= pixel_m(z) * (1 + 1e-9):

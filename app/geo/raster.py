@@ -42,6 +42,13 @@ ZLEVEL = 1
 COG in 5 s against 25 s at the default 6 (AMD EPYC Zen 5, 2 shared cores)."""
 WORST_OVERVIEWS = "WORST_SEVERITY"
 """``OVERVIEW_RESAMPLING`` tag of a COG whose overviews hold the worst value of the cells each cell covers."""
+
+
+def has_worst_overviews(src) -> bool:
+    """Whether the open raster ``src`` is tagged :data:`WORST_OVERVIEWS` (an orthomosaic's risk COG)."""
+    return src.tags().get("OVERVIEW_RESAMPLING") == WORST_OVERVIEWS
+
+
 STRIP_CELLS = 8_000_000
 """Cells of the level below read at a time while an overview is rewritten (:class:`CogWriter`; 8 MB)."""
 

@@ -23,7 +23,7 @@ import rasterio
 from rasterio.enums import Resampling
 from rasterio.windows import Window
 
-from app.geo.raster import WORST_OVERVIEWS, gdal_env
+from app.geo.raster import gdal_env, has_worst_overviews
 from app.risk.severity import SEVERITY, worst_reduce
 
 TILE = 256
@@ -68,7 +68,7 @@ def read_tile(path: Path, where: TileWindow, bands: tuple[int, ...]) -> tuple[np
     data = np.zeros((len(bands), TILE, TILE), np.uint8)
     valid = np.zeros((TILE, TILE), bool)
     with gdal_env(), rasterio.open(path) as src:
-        if src.tags().get("OVERVIEW_RESAMPLING") == WORST_OVERVIEWS:
+        if has_worst_overviews(src):
             data[:, :oh, :ow], valid[:oh, :ow] = _worst_tile(path, src.overviews(1), where, bands)
             return data, valid
         data[:, :oh, :ow] = src.read(bands, window=where.window, out_shape=(len(bands), oh, ow),

@@ -754,7 +754,8 @@ def verify_hashes(session: Session, storage: Storage, report: dict) -> tuple[lis
                             f"{str(actual)[:16] + '…' if actual else 'nothing'}")
 
     def cogs(media: models.Media | None, ortho: dict) -> None:  # an orthomosaic section's run and its COGs
-        run, pred_id = part(ortho.get("run")), part(ortho.get("run")).get("prediction_id")
+        run = part(ortho.get("run"))
+        pred_id = run.get("prediction_id")
         if media is None or not isinstance(pred_id, int) or isinstance(pred_id, bool):
             return
         pred = get_row(session, models.Prediction, pred_id)
